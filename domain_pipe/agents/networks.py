@@ -1,0 +1,196 @@
+"""Batched networks: stacked MLP members (critics, ensembles) and the tanh-Gaussian actor.
+
+Every random draw takes an explicit ``torch.Generator``: parameter initialisation (optional,
+``None`` falls back to torch's global RNG) and action noise (required when sampling).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import torch
+from torch import Tensor, nn
+from torch.nn import functional as F
+
+LOG_STD_MIN = -5.0
+LOG_STD_MAX = 2.0
+_LOG_2 = math.log(2.0)
+_HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
+
+
+def _uniform_(tensor: Tensor, bound: float, generator: torch.Generator | None) -> None:
+    """Fill ``tensor`` in place with U(-bound, bound) drawn from ``generator``."""
+    with torch.no_grad():
+        tensor.uniform_(-bound, bound, generator=generator)
+
+
+class EnsembleLinear(nn.Module):
+    """E independent affine maps applied in one ``torch.baddbmm``.
+
+    Args:
+        num_members: E.
+        in_features, out_features: per-member sizes.
+        generator: RNG for the nn.Linear-style init U(±1/sqrt(in_features)).
+    """
+
+    def __init__(self, num_members: int, in_features: int, out_features: int,
+                 generator: torch.Generator | None = None, device: torch.device | str | None = None) -> None:
+        super().__init__()
+        self.num_members, self.in_features, self.out_features = num_members, in_features, out_features
+        self.weight = nn.Parameter(torch.empty(num_members, in_features, out_features, device=device))  # (E, in, out)
+        self.bias = nn.Parameter(torch.empty(num_members, 1, out_features, device=device))  # (E, 1, out)
+        self.reset_parameters(generator)
+
+    def reset_parameters(self, generator: torch.Generator | None = None) -> None:
+        """Re-draw weights and biases like ``nn.Linear`` does, member by member."""
+        bound = 1.0 / math.sqrt(self.in_features)
+        _uniform_(self.weight, bound, generator)
+        _uniform_(self.bias, bound, generator)
+
+    def forward(self, x: Tensor) -> Tensor:
+        """Args: x (E, N, in). Returns: (E, N, out)."""
+        return torch.baddbmm(self.bias, x, self.weight)
+
+    def extra_repr(self) -> str:
+        return f"num_members={self.num_members}, in={self.in_features}, out={self.out_features}"
+
+
+class StackedMLP(nn.Module):
+    """E MLPs with identical shapes, evaluated together (one baddbmm per layer).
+
+    Args:
+        num_members: E.
+        in_dim, out_dim: input and output sizes of each member.
+        hidden_sizes: hidden layer widths, e.g. (256, 256).
+        activation: module class applied between layers (ReLU; SiLU for the dynamics ensemble).
+        generator: RNG for the initialisation.
+    """
+
+    def __init__(self, num_members: int, in_dim: int, out_dim: int, hidden_sizes: Sequence[int],
+                 activation: type[nn.Module] = nn.ReLU, generator: torch.Generator | None = None,
+                 device: torch.device | str | None = None) -> None:
+        super().__init__()
+        self.num_members = num_members
+        sizes = [in_dim, *hidden_sizes, out_dim]
+        self.layers = nn.ModuleList(
+            EnsembleLinear(num_members, n_in, n_out, generator, device) for n_in, n_out in zip(sizes[:-1], sizes[1:])
+        )
+        self.activation = activation()
+
+    def forward(self, x: Tensor) -> Tensor:
+        """Args: x (E, N, in), or (N, in) shared by all members. Returns: (E, N, out)."""
+        if x.dim() == 2:
+            x = x.unsqueeze(0).expand(self.num_members, -1, -1)  # (E, N, in), no copy
+        for index, layer in enumerate(self.layers):
+            x = layer(x)
+            if index < len(self.layers) - 1:
+                x = self.activation(x)
+        return x
+
+
+class TwinCritic(nn.Module):
+    """``num_critics`` Q-networks Q(s, a) stacked into one StackedMLP (no loop over critics).
+
+    Args:
+        obs_dim, act_dim: sizes of s and a.
+        hidden_sizes: hidden widths of every critic (paper: (256, 256), ReLU).
+        num_critics: 2 for clipped double-Q.
+        generator: RNG for the initialisation.
+    """
+
+    def __init__(self, obs_dim: int, act_dim: int, hidden_sizes: Sequence[int] = (256, 256),
+                 num_critics: int = 2, generator: torch.Generator | None = None,
+                 device: torch.device | str | None = None) -> None:
+        super().__init__()
+        self.num_critics = num_critics
+        self.net = StackedMLP(num_critics, obs_dim + act_dim, 1, hidden_sizes, nn.ReLU, generator, device)
+
+    def forward(self, obs: Tensor, act: Tensor) -> Tensor:
+        """Q-values of every critic.
+
+        Args:
+            obs: (*lead, obs_dim); broadcast against ``act``'s leading dims, so (B, 1, o) or
+                (B, K, o) with act (B, K, a) both work.
+            act: (*lead, act_dim).
+
+        Returns:
+            (num_critics, *lead), e.g. (2, B) or (2, B, K).
+        """
+        lead = torch.broadcast_shapes(obs.shape[:-1], act.shape[:-1])
+        obs = obs.expand(*lead, obs.shape[-1])
+        act = act.expand(*lead, act.shape[-1])
+        inputs = torch.cat([obs, act], dim=-1).reshape(-1, obs.shape[-1] + act.shape[-1])  # (N, o+a)
+        q = self.net(inputs)  # (C, N, 1)
+        return q.reshape(self.num_critics, *lead)
+
+
+def tanh_log_det_jacobian(pre_tanh: Tensor) -> Tensor:
+    """log |d tanh(u)/du| = log(1 - tanh(u)^2), computed stably. Args: u (..., A). Returns: (..., A)."""
+    return 2.0 * (_LOG_2 - pre_tanh - F.softplus(-2.0 * pre_tanh))
+
+
+class TanhGaussianActor(nn.Module):
+    """π(a|s) = tanh(u), u ~ N(μ(s), σ(s)); log σ clamped to [log_std_min, log_std_max].
+
+    Args:
+        obs_dim, act_dim: sizes of s and a (actions lie in (-1, 1)).
+        hidden_sizes: hidden widths (paper: (256, 256), ReLU).
+        log_std_min, log_std_max: clamp range of the pre-tanh log-std.
+        generator: RNG for the initialisation.
+    """
+
+    def __init__(self, obs_dim: int, act_dim: int, hidden_sizes: Sequence[int] = (256, 256),
+                 log_std_min: float = LOG_STD_MIN, log_std_max: float = LOG_STD_MAX,
+                 generator: torch.Generator | None = None, device: torch.device | str | None = None) -> None:
+        super().__init__()
+        self.act_dim = act_dim
+        self.log_std_min, self.log_std_max = log_std_min, log_std_max
+        sizes = [obs_dim, *hidden_sizes]
+        layers: list[nn.Module] = []
+        for n_in, n_out in zip(sizes[:-1], sizes[1:]):
+            layers += [nn.Linear(n_in, n_out, device=device), nn.ReLU()]
+        self.trunk = nn.Sequential(*layers)
+        self.head = nn.Linear(sizes[-1], 2 * act_dim, device=device)
+        self.reset_parameters(generator)
+
+    def reset_parameters(self, generator: torch.Generator | None = None) -> None:
+        """nn.Linear-style init U(±1/sqrt(fan_in)) of every layer, drawn from ``generator``."""
+        for module in self.modules():
+            if isinstance(module, nn.Linear):
+                bound = 1.0 / math.sqrt(module.in_features)
+                _uniform_(module.weight, bound, generator)
+                _uniform_(module.bias, bound, generator)
+
+    def distribution_params(self, obs: Tensor) -> tuple[Tensor, Tensor]:
+        """Pre-tanh Gaussian parameters (for the AD attack's Jeffreys divergence, SPEC §8).
+
+        Args: obs (*lead, obs_dim). Returns: mean (*lead, A), std (*lead, A).
+        """
+        mean, log_std = self.head(self.trunk(obs)).chunk(2, dim=-1)
+        log_std = log_std.clamp(self.log_std_min, self.log_std_max)
+        return mean, log_std.exp()
+
+    def forward(self, obs: Tensor, generator: torch.Generator | None = None,
+                deterministic: bool = False) -> tuple[Tensor, Tensor]:
+        """Sample (or take the mode of) the policy, with its log-density.
+
+        Args:
+            obs: (*lead, obs_dim).
+            generator: RNG of the action noise; required unless ``deterministic``.
+            deterministic: return tanh(μ) (log-prob evaluated at u = μ).
+
+        Returns:
+            action (*lead, A) in (-1, 1); log_prob (*lead,) of the action under π.
+        """
+        mean, std = self.distribution_params(obs)  # (*lead, A) each
+        if deterministic:
+            noise = torch.zeros_like(mean)
+        elif generator is None:
+            raise ValueError("sampling an action needs an explicit torch.Generator")
+        else:
+            noise = torch.randn(mean.shape, generator=generator, device=mean.device, dtype=mean.dtype)
+        pre_tanh = mean + std * noise  # (*lead, A)
+        gaussian_log_prob = -0.5 * noise.square() - std.log() - _HALF_LOG_2PI  # (*lead, A)
+        log_prob = (gaussian_log_prob - tanh_log_det_jacobian(pre_tanh)).sum(dim=-1)  # (*lead,)
+        return torch.tanh(pre_tanh), log_prob

@@ -1,0 +1,216 @@
+"""The one SAC engine shared by online SAC (dataset generation) and DOMAIN / COMBO / MOPO.
+
+The offline methods differ from plain SAC only in two places, both kept as small overridable
+methods of ``SAC`` so a subclass changes one line of behaviour, not the update:
+
+- ``backup_rewards(batch)``: the reward used in the TD target (MOPO: r − c·uncertainty);
+- ``extra_critic_penalty(batch, q_pred, generator)``: a term added to the critic loss
+  (DOMAIN / COMBO: λ·(ω-weighted LSE_k Q − mean offline Q); plain SAC: 0).
+
+An optional ``batch["td_weights"]`` (B,) weights each sample's TD error (H2O's ``--td-weight``).
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from domain_pipe.agents.networks import LOG_STD_MAX, LOG_STD_MIN, TanhGaussianActor, TwinCritic
+
+Metrics = dict[str, Tensor]
+
+
+@dataclass(frozen=True)
+class SACConfig:
+    """SAC hyper-parameters; defaults are the DOMAIN paper's (SPEC §6)."""
+
+    actor_hidden: tuple[int, ...] = (256, 256)  # actor hidden widths (ReLU)
+    critic_hidden: tuple[int, ...] = (256, 256)  # hidden widths of each critic (ReLU)
+    num_critics: int = 2  # stacked Q-networks; the backup takes their min
+    lr_actor: float = 1e-4  # Adam learning rate of the actor
+    lr_critic: float = 3e-4  # Adam learning rate of the critics
+    lr_alpha: float = 1e-4  # Adam learning rate of log α
+    gamma: float = 0.99  # discount factor
+    tau: float = 5e-3  # Polyak rate of the target critics
+    batch_size: int = 256  # transitions per gradient step (consumers sample this many)
+    init_alpha: float = 1.0  # initial entropy temperature α
+    auto_alpha: bool = True  # tune α towards target_entropy; False keeps α = init_alpha
+    target_entropy: float | None = None  # None → −act_dim
+    backup_entropy: bool = False  # subtract α·log π(a'|s') in the TD target (online SAC: True; DOMAIN: False)
+    log_std_min: float = LOG_STD_MIN  # lower clamp of the actor's pre-tanh log-std
+    log_std_max: float = LOG_STD_MAX  # upper clamp of the actor's pre-tanh log-std
+
+    @classmethod
+    def from_dict(cls, values: dict) -> SACConfig:
+        """Inverse of ``dataclasses.asdict`` (lists back to tuples)."""
+        fixed = {k: tuple(v) if isinstance(v, list) else v for k, v in values.items()}
+        return cls(**fixed)
+
+
+class SAC:
+    """Actor, stacked twin critic + target, log α and their three Adam optimisers.
+
+    Args:
+        obs_dim, act_dim: sizes of s and a (actions in [-1, 1]).
+        config: hyper-parameters.
+        generator: RNG for the parameter initialisation (on ``device``).
+        device: where the networks live.
+    """
+
+    def __init__(self, obs_dim: int, act_dim: int, config: SACConfig, generator: torch.Generator,
+                 device: torch.device | str = "cpu") -> None:
+        self.obs_dim, self.act_dim, self.config = obs_dim, act_dim, config
+        self.device = torch.device(device)
+        self.actor = TanhGaussianActor(obs_dim, act_dim, config.actor_hidden, config.log_std_min,
+                                       config.log_std_max, generator, self.device)
+        self.critic = TwinCritic(obs_dim, act_dim, config.critic_hidden, config.num_critics, generator, self.device)
+        self.target_critic = copy.deepcopy(self.critic).requires_grad_(False)
+        self.log_alpha = torch.tensor(math.log(config.init_alpha), device=self.device, requires_grad=True)
+        self.target_entropy = float(-act_dim if config.target_entropy is None else config.target_entropy)
+        self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=config.lr_actor)
+        self.critic_optimizer = torch.optim.Adam(self.critic.parameters(), lr=config.lr_critic)
+        self.alpha_optimizer = torch.optim.Adam([self.log_alpha], lr=config.lr_alpha)
+
+    @property
+    def alpha(self) -> Tensor:
+        """Current temperature α (detached scalar tensor)."""
+        return self.log_alpha.detach().exp()
+
+    # ----------------------------------------------------------------------------- hooks
+    def backup_rewards(self, batch: dict[str, Tensor]) -> Tensor:
+        """Reward used in the TD target. Returns: (B,). Plain SAC: ``batch["rewards"]``."""
+        return batch["rewards"]
+
+    def extra_critic_penalty(self, batch: dict[str, Tensor], q_pred: Tensor,
+                             generator: torch.Generator) -> tuple[Tensor, Metrics]:
+        """Term added to the critic loss (conservative penalty). Plain SAC: 0.
+
+        Args: batch; q_pred (C, B) the critics' Q(s, a) on the batch; generator for any sampling.
+        Returns: scalar penalty, metrics.
+        """
+        return q_pred.new_zeros(()), {}
+
+    # ----------------------------------------------------------------------------- losses
+    @torch.no_grad()
+    def td_target(self, batch: dict[str, Tensor], generator: torch.Generator) -> Tensor:
+        """y = r + γ(1−d)(min_c Q̄_c(s', a') [− α log π(a'|s')]), a' ~ π(·|s'). Returns: (B,)."""
+        next_actions, next_log_prob = self.actor(batch["next_observations"], generator)  # (B, a), (B,)
+        next_q = self.target_critic(batch["next_observations"], next_actions).min(dim=0).values  # (B,)
+        if self.config.backup_entropy:
+            next_q = next_q - self.alpha * next_log_prob
+        not_done = 1.0 - batch["terminals"]  # (B,)
+        return self.backup_rewards(batch) + self.config.gamma * not_done * next_q
+
+    def critic_loss(self, batch: dict[str, Tensor], generator: torch.Generator) -> tuple[Tensor, Metrics]:
+        """Sum over critics of the (optionally weighted) mean squared TD error, plus the penalty."""
+        target = self.td_target(batch, generator)  # (B,)
+        q_pred = self.critic(batch["observations"], batch["actions"])  # (C, B)
+        squared_error = (q_pred - target).square()  # (C, B)
+        if "td_weights" in batch:
+            squared_error = squared_error * batch["td_weights"]
+        td_loss = squared_error.mean(dim=1).sum()
+        penalty, metrics = self.extra_critic_penalty(batch, q_pred, generator)
+        metrics = {"td_loss": td_loss.detach(), "q_mean": q_pred.detach().mean(),
+                   "target_mean": target.mean(), **metrics}
+        return td_loss + penalty, metrics
+
+    def actor_loss(self, batch: dict[str, Tensor], generator: torch.Generator) -> tuple[Tensor, Tensor, Metrics]:
+        """E[α log π(a|s) − min_c Q_c(s, a)], a ~ π(·|s); gradients reach the actor only.
+
+        Returns: loss, log_prob (B,) detached (for the α loss), metrics.
+        """
+        actions, log_prob = self.actor(batch["observations"], generator)  # (B, a), (B,)
+        self.critic.requires_grad_(False)
+        q_min = self.critic(batch["observations"], actions).min(dim=0).values  # (B,)
+        self.critic.requires_grad_(True)
+        loss = (self.alpha * log_prob - q_min).mean()
+        return loss, log_prob.detach(), {"actor_loss": loss.detach(), "entropy": -log_prob.detach().mean()}
+
+    def alpha_loss(self, log_prob: Tensor) -> Tensor:
+        """−E[log α · (log π + target entropy)]. Args: log_prob (B,) detached."""
+        return -(self.log_alpha * (log_prob + self.target_entropy)).mean()
+
+    # ----------------------------------------------------------------------------- update
+    def update(self, batch: dict[str, Tensor], generator: torch.Generator) -> Metrics:
+        """One gradient step on critics, actor and α, then the soft target update.
+
+        Args:
+            batch: observations (B, o), actions (B, a), rewards (B,), next_observations (B, o),
+                terminals (B,) float; optional td_weights (B,).
+            generator: RNG for every action sample in the step.
+
+        Returns: detached scalar tensors (no host sync inside).
+        """
+        critic_loss, metrics = self.critic_loss(batch, generator)
+        self.critic_optimizer.zero_grad(set_to_none=True)
+        critic_loss.backward()
+        self.critic_optimizer.step()
+
+        actor_loss, log_prob, actor_metrics = self.actor_loss(batch, generator)
+        self.actor_optimizer.zero_grad(set_to_none=True)
+        actor_loss.backward()
+        self.actor_optimizer.step()
+        metrics.update(actor_metrics, critic_loss=critic_loss.detach())
+
+        if self.config.auto_alpha:
+            alpha_loss = self.alpha_loss(log_prob)
+            self.alpha_optimizer.zero_grad(set_to_none=True)
+            alpha_loss.backward()
+            self.alpha_optimizer.step()
+            metrics["alpha_loss"] = alpha_loss.detach()
+        metrics["alpha"] = self.alpha
+        self.soft_update_target()
+        return metrics
+
+    @torch.no_grad()
+    def soft_update_target(self) -> None:
+        """Q̄ ← (1 − τ) Q̄ + τ Q, parameter tensor by parameter tensor (critics are stacked)."""
+        for target, source in zip(self.target_critic.parameters(), self.critic.parameters()):
+            target.lerp_(source, self.config.tau)
+
+    # ----------------------------------------------------------------------------- acting
+    @torch.no_grad()
+    def act(self, obs: np.ndarray | Tensor, deterministic: bool = False,
+            generator: torch.Generator | None = None) -> np.ndarray:
+        """Policy action(s) for environment interaction.
+
+        Args:
+            obs: (o,) or (N, o).
+            deterministic: tanh(μ) instead of a sample.
+            generator: RNG of the action noise (required unless deterministic).
+
+        Returns: float32 array shaped like ``obs`` with the last dim = act_dim.
+        """
+        obs_tensor = torch.as_tensor(obs, dtype=torch.float32, device=self.device)
+        action, _ = self.actor(obs_tensor, generator=generator, deterministic=deterministic)
+        return action.cpu().numpy()
+
+    # ----------------------------------------------------------------------------- state
+    def state_dict(self) -> dict[str, object]:
+        """Networks, optimisers and log α; every value loads with ``torch.load(weights_only=True)``."""
+        return {
+            "config": asdict(self.config),
+            "actor": self.actor.state_dict(),
+            "critic": self.critic.state_dict(),
+            "target_critic": self.target_critic.state_dict(),
+            "log_alpha": self.log_alpha.detach().clone(),
+            "actor_optimizer": self.actor_optimizer.state_dict(),
+            "critic_optimizer": self.critic_optimizer.state_dict(),
+            "alpha_optimizer": self.alpha_optimizer.state_dict(),
+        }
+
+    def load_state_dict(self, state: dict[str, object]) -> None:
+        """Restore everything saved by ``state_dict()`` (the config is informational)."""
+        self.actor.load_state_dict(state["actor"])
+        self.critic.load_state_dict(state["critic"])
+        self.target_critic.load_state_dict(state["target_critic"])
+        with torch.no_grad():
+            self.log_alpha.copy_(state["log_alpha"])
+        self.actor_optimizer.load_state_dict(state["actor_optimizer"])
+        self.critic_optimizer.load_state_dict(state["critic_optimizer"])
+        self.alpha_optimizer.load_state_dict(state["alpha_optimizer"])

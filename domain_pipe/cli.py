@@ -1,0 +1,211 @@
+"""The ``domain-pipe`` command line: parse options, call the pipeline, print the result.
+
+Results go to stdout (one JSON object with --json); logs and progress go to stderr.
+Exit codes: 0 success or up to date, 1 a stage failed, 2 a usage or input error.
+"""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from . import ui
+from .errors import UserError
+from .store.dag import PipelineError
+
+app = typer.Typer(
+    name="domain-pipe",
+    help="DOMAIN (mildly conservative model-based offline RL) as a content-hashed pipeline. "
+         "Every table and figure of the paper is a target of stages.yaml; `repro TARGET` "
+         "rebuilds only what changed.",
+    no_args_is_help=True, add_completion=False, pretty_exceptions_enable=False,
+    rich_markup_mode=None, context_settings={"help_option_names": ["-h", "--help"]})
+
+StoreOpt = Annotated[Optional[Path], typer.Option(
+    "--store", help="Artifact store directory [default: $DOMAIN_PIPE_STORE or ./artifacts].")]
+ProfileOpt = Annotated[Optional[str], typer.Option(
+    "--profile", help="Budget profile: paper | cpu | smoke [default: stages.yaml's default_profile].")]
+SeedOpt = Annotated[Optional[int], typer.Option(
+    "--seed", help="Seed for every stage that has a seed parameter [default: the profile's].")]
+JsonOpt = Annotated[bool, typer.Option("--json", help="Print one JSON object on stdout; logs go to stderr.")]
+DebugOpt = Annotated[bool, typer.Option("--debug", help="Show tracebacks on errors.")]
+DeviceOpt = Annotated[str, typer.Option("--device", help="auto | cpu | cuda.")]
+SetOpt = Annotated[Optional[list[str]], typer.Option(
+    "--set", help="Override a node parameter: NODE.PARAM=VALUE (repeatable).")]
+
+
+def _profile(pipeline: ui.Pipeline, profile: str | None) -> str:
+    return pipeline.check_profile(profile or pipeline.spec.default_profile)
+
+
+def _overrides(items: list[str] | None) -> dict[str, dict]:
+    out: dict[str, dict] = {}
+    for item in items or []:
+        lhs, sep, value = item.partition("=")
+        node, dot, param = lhs.rpartition(".")
+        if not (sep and dot and node and param):
+            raise PipelineError(f"--set {item!r}: expected NODE.PARAM=VALUE")
+        out.setdefault(node, {})[param] = value
+    return out
+
+
+@app.command("make-dataset")
+def make_dataset(
+    env: Annotated[str, typer.Argument(help="toy (the paper's toy MDP, Table 4).")],
+    level: Annotated[Optional[str], typer.Argument(help="Dataset level (MuJoCo envs only).")] = None,
+    transitions: Annotated[Optional[int], typer.Option(help="Toy: number of transitions.")] = None,
+    episode_length: Annotated[Optional[int], typer.Option(help="Toy: steps per episode.")] = None,
+    behaviour_std: Annotated[Optional[float], typer.Option(help="Toy: std of the behaviour policy.")] = None,
+    store: StoreOpt = None, profile: ProfileOpt = None, seed: SeedOpt = None,
+    device: DeviceOpt = "auto", json_out: JsonOpt = False, debug: DebugOpt = False,
+) -> None:
+    """Build an offline dataset in D4RL HDF5 layout (cached by its parameters)."""
+    with ui.exit_codes(debug):
+        pipeline = ui.open_pipeline(store)
+        prof = _profile(pipeline, profile)
+        if env != "toy":
+            raise UserError(f"unknown env {env!r} for make-dataset (known: toy)")
+        if level is not None:
+            raise UserError("the toy MDP has no dataset levels; drop LEVEL")
+        values = {"transitions": transitions, "episode_length": episode_length,
+                  "behaviour_std": behaviour_std, "seed": seed}
+        planned = pipeline.plan_stage("make-dataset-toy", prof,
+                                      {k: v for k, v in values.items() if v is not None})
+        hooks = ui.RichHooks()
+        outcome = pipeline.execute(planned, {}, prof, ui.resolve_device(device), hooks)
+        ui.print_outcome(outcome, json_out)
+
+
+@app.command()
+def repro(
+    target: Annotated[str, typer.Argument(help="A target or node of stages.yaml (e.g. toy).")],
+    dry_run: Annotated[bool, typer.Option("--dry-run", help="Show what would run; run nothing.")] = False,
+    set_: SetOpt = None, store: StoreOpt = None, profile: ProfileOpt = None, seed: SeedOpt = None,
+    device: DeviceOpt = "auto", json_out: JsonOpt = False, debug: DebugOpt = False,
+) -> None:
+    """Build a target: run every stale or missing stage upstream first, reuse the rest."""
+    with ui.exit_codes(debug):
+        pipeline = ui.open_pipeline(store)
+        prof = _profile(pipeline, profile)
+        plan = pipeline.plan(target, prof, _overrides(set_), seed)
+        if dry_run:
+            statuses = pipeline.status(plan, prof)
+            _print_status(target, prof, statuses, json_out, why=True)
+            return
+        outcomes = pipeline.run(plan, prof, ui.resolve_device(device), ui.RichHooks())
+        ran = sum(not o.cached for o in outcomes)
+        if json_out:
+            ui.emit_json({"target": target, "profile": prof, "ran": ran,
+                          "stages": [o.as_json() for o in outcomes]})
+            return
+        for o in outcomes:
+            print(f"{'cached' if o.cached else 'built ':<6}  {o.node:<24} {o.ref.stage}/{o.ref.key}")
+        verdict = "up to date, nothing ran (all cached)" if ran == 0 else \
+            f"{ran} stage(s) ran, {len(outcomes) - ran} cached"
+        print(f"{target} [{prof}]: {verdict}")
+
+
+def _print_status(target: str, profile: str, statuses, json_out: bool, why: bool) -> None:
+    if json_out:
+        ui.emit_json({"target": target, "profile": profile,
+                      "stages": [vars(s) for s in statuses]})
+        return
+    for s in statuses:
+        reason = f"  ({s.why})" if why and s.why else ""
+        print(f"{s.state:<8} {s.node:<24} {s.stage}/{s.key}{reason}")
+
+
+@app.command()
+def status(
+    target: Annotated[str, typer.Argument(help="A target or node of stages.yaml.")],
+    why: Annotated[bool, typer.Option("--why", help="Name the first field that differs from the cached run.")] = False,
+    set_: SetOpt = None, store: StoreOpt = None, profile: ProfileOpt = None, seed: SeedOpt = None,
+    json_out: JsonOpt = False, debug: DebugOpt = False,
+) -> None:
+    """Each stage of a target: cached, stale or missing (and why, with --why). Runs nothing."""
+    with ui.exit_codes(debug):
+        pipeline = ui.open_pipeline(store)
+        prof = _profile(pipeline, profile)
+        plan = pipeline.plan(target, prof, _overrides(set_), seed)
+        _print_status(target, prof, pipeline.status(plan, prof), json_out, why)
+
+
+@app.command()
+def dag(
+    target: Annotated[str, typer.Argument(help="A target or node of stages.yaml.")],
+    store: StoreOpt = None, profile: ProfileOpt = None, debug: DebugOpt = False,
+) -> None:
+    """Print a target's graph as a mermaid flowchart, with each node's state."""
+    with ui.exit_codes(debug):
+        pipeline = ui.open_pipeline(store)
+        prof = _profile(pipeline, profile)
+        plan = pipeline.plan(target, prof)
+        print(pipeline.mermaid(plan, pipeline.status(plan, prof)))
+
+
+@app.command()
+def verify(store: StoreOpt = None, json_out: JsonOpt = False, debug: DebugOpt = False) -> None:
+    """Re-hash every artifact against its manifest; exit 1 if any file is corrupt or missing."""
+    with ui.exit_codes(debug):
+        pipeline = ui.open_pipeline(store)
+        count = sum(1 for _ in pipeline.store.artifacts())
+        problems = pipeline.store.verify()
+        if json_out:
+            ui.emit_json({"artifacts": count, "problems": problems})
+        else:
+            for line in problems:
+                print(line)
+            print(f"{count} artifact(s) checked, {len(problems)} problem(s)")
+        if problems:
+            raise SystemExit(1)
+
+
+@app.command()
+def gc(
+    dry_run: Annotated[bool, typer.Option("--dry-run/--delete", help="List (default) or delete.")] = True,
+    store: StoreOpt = None, json_out: JsonOpt = False, debug: DebugOpt = False,
+) -> None:
+    """Remove artifacts no target of stages.yaml reaches (any profile), and crash leftovers."""
+    with ui.exit_codes(debug):
+        pipeline = ui.open_pipeline(store)
+        keep = pipeline.reachable_keys()
+        doomed = [ref for ref in pipeline.store.artifacts() if ref.key not in keep]
+        strays = pipeline.store.stray_paths()
+        if not dry_run:
+            for ref in doomed:
+                pipeline.store.remove(ref)
+            for path in strays:
+                shutil.rmtree(path, ignore_errors=True)
+        verb = "would remove" if dry_run else "removed"
+        if json_out:
+            ui.emit_json({"dry_run": dry_run, "artifacts": [f"{r.stage}/{r.key}" for r in doomed],
+                          "stray": [str(p) for p in strays]})
+            return
+        for ref in doomed:
+            print(f"{verb} {ref.stage}/{ref.key}")
+        for path in strays:
+            print(f"{verb} {path}")
+        print(f"{verb} {len(doomed)} artifact(s) and {len(strays)} leftover dir(s)"
+              + (" (dry run: pass --delete to remove)" if dry_run else ""))
+
+
+def main() -> None:
+    """Console entry point: usage errors become one line and exit code 2."""
+    usage_error = typer.BadParameter.__mro__[1]  # click's UsageError (vendored by new typers)
+    try:
+        code = app(standalone_mode=False)
+    except usage_error as e:
+        cmd = e.ctx.command_path if e.ctx else "domain-pipe"
+        ui.err_console.print(f"[red]error:[/] {e.format_message()} (see '{cmd} --help')",
+                             soft_wrap=True)
+        raise SystemExit(2) from None
+    except typer.Abort:
+        raise SystemExit(130) from None
+    raise SystemExit(code if isinstance(code, int) else 0)
+
+
+if __name__ == "__main__":
+    main()

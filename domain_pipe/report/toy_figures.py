@@ -1,0 +1,41 @@
+"""Figures of the toy MDP (paper Fig. 6)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
+from domain_pipe.data.batch import TransitionBatch
+from domain_pipe.data.toy import toy_mean, toy_std
+
+
+def save_png(fig: Figure, path: Path, dpi: int) -> None:
+    FigureCanvasAgg(fig)
+    fig.savefig(path, dpi=dpi, metadata={"Software": None})  # no timestamp: stable bytes
+
+
+def plot_toy_data(batch: TransitionBatch, path: Path, bins: int, dpi: int) -> dict:
+    """Fig. 6(a): the offline data (a, s') over the true mu(a) +- sigma(a), and the action
+    histogram of the behaviour policy. Returns summary numbers of the plotted data."""
+    a = batch.actions[:, 0]
+    s_next = batch.next_observations[:, 0]
+    grid = np.linspace(-1, 1, 401)
+    fig = Figure(figsize=(8, 3.2))
+    ax_data, ax_hist = fig.subplots(1, 2)
+    mu, sigma = toy_mean(grid), toy_std(grid)
+    ax_data.fill_between(grid, mu - 2 * sigma, mu + 2 * sigma, color="tab:blue", alpha=0.25,
+                         label="true $\\mu(a) \\pm 2\\sigma(a)$")
+    ax_data.plot(grid, mu, color="tab:blue", lw=1)
+    ax_data.scatter(a, s_next, s=4, color="black", alpha=0.5, label="offline data")
+    ax_data.set(xlabel="action a", ylabel="next state s'", xlim=(-1, 1), title="(a) offline data")
+    ax_data.legend(loc="lower center", fontsize=7)
+    counts, edges = np.histogram(a, bins=bins, range=(-1, 1))
+    ax_hist.bar(edges[:-1], counts, width=np.diff(edges), align="edge", color="gray")
+    ax_hist.set(xlabel="action a", ylabel="count", xlim=(-1, 1), title="behaviour actions")
+    fig.tight_layout()
+    save_png(fig, path, dpi)
+    inside = float(np.mean(np.abs(a) < 0.6))
+    return {"action_share_abs_below_0.6": inside, "action_std": float(a.std())}

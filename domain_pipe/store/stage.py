@@ -1,0 +1,125 @@
+"""How a stage declares itself: typed parameters, named inputs, and a run function."""
+
+from __future__ import annotations
+
+import dataclasses
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+from .store import ArtifactRef
+
+
+@dataclass
+class RunContext:
+    """Everything a stage's run function may use; nothing global.
+
+    Attributes:
+        params: the stage's parameter dataclass, resolved for this run.
+        inputs: input name -> finished upstream artifact.
+        out_dir: write outputs here (it becomes the artifact directory when the run succeeds).
+        scratch_dir: resumable state (checkpoints) of this key; survives a crash.
+        device: "cpu" or "cuda", resolved from --device.
+        progress: callback(description, completed, total) for long work; may be a no-op.
+        log: callback(message) writing one human-readable line to stderr.
+    """
+
+    params: Any
+    inputs: dict[str, ArtifactRef]
+    out_dir: Path
+    scratch_dir: Path
+    device: str = "cpu"
+    progress: Callable[[str, float, float | None], None] = lambda *a: None
+    log: Callable[[str], None] = lambda msg: None
+
+
+@dataclass
+class StageResult:
+    """What a run function returns: output name -> path relative to out_dir, and metrics."""
+
+    outputs: dict[str, str]
+    metrics: dict = field(default_factory=dict)
+    extra: dict = field(default_factory=dict)  # more manifest fields (e.g. the dataset source)
+
+
+@dataclass(frozen=True)
+class StageSpec:
+    """A stage implementation. Each stage module exposes one as ``STAGE``.
+
+    Attributes:
+        name: the artifact namespace, e.g. "make-dataset-toy".
+        params_type: a dataclass whose fields are the stage's declared parameters (all of them
+            enter the artifact key; nothing else the run reads may change its result).
+        inputs: names of the input artifacts the run expects.
+        run: the computation.
+        module: the module whose code (and the project modules it imports) is fingerprinted.
+    """
+
+    name: str
+    params_type: type
+    inputs: tuple[str, ...]
+    run: Callable[[RunContext], StageResult]
+    module: str
+
+
+def _coerce(value: Any, annotation: Any, where: str) -> Any:
+    """Convert a YAML / command-line value to a parameter's declared type, or raise ValueError."""
+    origin = typing.get_origin(annotation)
+    if annotation is bool:
+        if isinstance(value, str) and value.lower() in ("true", "false", "1", "0", "yes", "no"):
+            return value.lower() in ("true", "1", "yes")
+        if isinstance(value, bool):
+            return value
+        raise ValueError(f"{where}: expected true/false, got {value!r}")
+    if annotation in (int, float):
+        try:
+            out = annotation(value)
+        except (TypeError, ValueError):
+            raise ValueError(f"{where}: expected {annotation.__name__}, got {value!r}") from None
+        if annotation is int and isinstance(value, float) and not value.is_integer():
+            raise ValueError(f"{where}: expected an integer, got {value!r}")
+        return out
+    if annotation is str:
+        return str(value)
+    if origin in (tuple, list):
+        items = value.split(",") if isinstance(value, str) else list(value)
+        (inner, *_rest) = typing.get_args(annotation) or (str,)
+        return tuple(_coerce(v, inner, where) for v in items)
+    if origin is typing.Literal:
+        if value not in typing.get_args(annotation):
+            raise ValueError(f"{where}: expected one of {typing.get_args(annotation)}, got {value!r}")
+        return value
+    if origin in (typing.Union, types.UnionType):
+        args = typing.get_args(annotation)
+        if value is None or (isinstance(value, str) and value.lower() in ("none", "null")):
+            if type(None) in args:
+                return None
+        for arg in (a for a in args if a is not type(None)):
+            return _coerce(value, arg, where)
+    return value
+
+
+def make_params(params_type: type, values: dict[str, Any], where: str) -> Any:
+    """Build the params dataclass from defaults overridden by ``values``; unknown names raise."""
+    hints = typing.get_type_hints(params_type)
+    names = {f.name for f in dataclasses.fields(params_type)}
+    unknown = sorted(set(values) - names)
+    if unknown:
+        raise ValueError(f"{where}: unknown parameter {unknown[0]!r} (known: {', '.join(sorted(names))})")
+    coerced = {k: _coerce(v, hints[k], f"{where}.{k}") for k, v in values.items()}
+    return params_type(**coerced)
+
+
+def params_dict(params: Any) -> dict:
+    """The params dataclass as plain JSON-able values (tuples become lists)."""
+    return json_ready(dataclasses.asdict(params))
+
+
+def json_ready(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        return {str(k): json_ready(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_ready(v) for v in obj]
+    return obj
