@@ -117,9 +117,10 @@ class TwinCritic(nn.Module):
         Returns:
             (num_critics, *lead), e.g. (2, B) or (2, B, K).
         """
-        lead = torch.broadcast_shapes(obs.shape[:-1], act.shape[:-1])
-        obs = obs.expand(*lead, obs.shape[-1])
-        act = act.expand(*lead, act.shape[-1])
+        lead = obs.shape[:-1]
+        if lead != act.shape[:-1]:
+            lead = torch.broadcast_shapes(lead, act.shape[:-1])
+            obs, act = obs.expand(*lead, obs.shape[-1]), act.expand(*lead, act.shape[-1])
         inputs = torch.cat([obs, act], dim=-1).reshape(-1, obs.shape[-1] + act.shape[-1])  # (N, o+a)
         q = self.net(inputs)  # (C, N, 1)
         return q.reshape(self.num_critics, *lead)

@@ -70,6 +70,7 @@ class SAC:
                                        config.log_std_max, generator, self.device)
         self.critic = TwinCritic(obs_dim, act_dim, config.critic_hidden, config.num_critics, generator, self.device)
         self.target_critic = copy.deepcopy(self.critic).requires_grad_(False)
+        self._critic_params = list(self.critic.parameters())
         self.log_alpha = torch.tensor(math.log(config.init_alpha), device=self.device, requires_grad=True)
         self.target_entropy = float(-act_dim if config.target_entropy is None else config.target_entropy)
         self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=config.lr_actor)
@@ -125,9 +126,11 @@ class SAC:
         Returns: loss, log_prob (B,) detached (for the α loss), metrics.
         """
         actions, log_prob = self.actor(batch["observations"], generator)  # (B, a), (B,)
-        self.critic.requires_grad_(False)
+        for param in self._critic_params:  # no critic weight gradients from the actor loss
+            param.requires_grad_(False)
         q_min = self.critic(batch["observations"], actions).min(dim=0).values  # (B,)
-        self.critic.requires_grad_(True)
+        for param in self._critic_params:
+            param.requires_grad_(True)
         loss = (self.alpha * log_prob - q_min).mean()
         return loss, log_prob.detach(), {"actor_loss": loss.detach(), "entropy": -log_prob.detach().mean()}
 
