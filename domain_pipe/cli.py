@@ -12,8 +12,8 @@ from typing import Annotated, Optional
 
 import typer
 
-from . import ui
-from .errors import UserError
+from . import ui, workflows
+from .data.validate import check_dims, describe
 from .store.dag import PipelineError
 
 app = typer.Typer(
@@ -66,17 +66,70 @@ def make_dataset(
     with ui.exit_codes(debug):
         pipeline = ui.open_pipeline(store)
         prof = _profile(pipeline, profile)
-        if env != "toy":
-            raise UserError(f"unknown env {env!r} for make-dataset (known: toy)")
-        if level is not None:
-            raise UserError("the toy MDP has no dataset levels; drop LEVEL")
         values = {"transitions": transitions, "episode_length": episode_length,
                   "behaviour_std": behaviour_std, "seed": seed}
-        planned = pipeline.plan_stage("make-dataset-toy", prof,
-                                      {k: v for k, v in values.items() if v is not None})
-        hooks = ui.RichHooks()
-        outcome = pipeline.execute(planned, {}, prof, ui.resolve_device(device), hooks)
+        outcome = workflows.make_generated(
+            pipeline, env, level, prof, {k: v for k, v in values.items() if v is not None},
+            ui.resolve_device(device), ui.RichHooks())
         ui.print_outcome(outcome, json_out)
+
+
+dataset_app = typer.Typer(help="Describe or check a dataset: a file, a Minari id or a name.",
+                          no_args_is_help=True)
+app.add_typer(dataset_app, name="dataset")
+DatasetArg = Annotated[str, typer.Argument(
+    help="A D4RL .hdf5 path, a Minari dataset dir or id, 'toy', or a name like hopper-medium-v2.")]
+EnvOpt = Annotated[Optional[str], typer.Option(
+    "--env", help="Check dims against this env (hopper, halfcheetah, walker2d, toy) [default: from the name].")]
+
+
+def _load(dataset: str, env: str | None, store, profile, device) -> workflows.LoadedDataset:
+    pipeline = ui.open_pipeline(store)
+    loaded = workflows.load_dataset(pipeline, dataset, _profile(pipeline, profile),
+                                    ui.resolve_device(device), ui.RichHooks())
+    env = env or loaded.source.env
+    if env is not None:
+        check_dims(loaded.batch, env)
+    ui.err_console.print(f"dataset {loaded.source.describe()}")
+    return loaded
+
+
+@dataset_app.command("info")
+def dataset_info(
+    dataset: DatasetArg, env: EnvOpt = None, store: StoreOpt = None, profile: ProfileOpt = None,
+    device: DeviceOpt = "auto", json_out: JsonOpt = False, debug: DebugOpt = False,
+) -> None:
+    """Transitions, episodes, dims, returns of complete episodes, normalised score, source."""
+    with ui.exit_codes(debug):
+        loaded = _load(dataset, env, store, profile, device)
+        info = describe(loaded.batch, env or loaded.source.env)
+        if json_out:
+            ui.emit_json(info)
+            return
+        r = info["returns"]
+        print(f"source:      {info['source']}")
+        print(f"transitions: {info['transitions']}   episodes: {info['episodes']}   "
+              f"obs_dim: {info['obs_dim']}   act_dim: {info['act_dim']}")
+        if r["mean"] is not None:
+            print(f"returns:     mean {r['mean']:.2f}  std {r['std']:.2f}  "
+                  f"min {r['min']:.2f}  max {r['max']:.2f}")
+        score = info["normalized_score"]
+        print(f"normalized:  {'n/a (no D4RL reference returns)' if score is None else f'{score:.2f}'}")
+
+
+@dataset_app.command("validate")
+def dataset_validate(
+    dataset: DatasetArg, env: EnvOpt = None, store: StoreOpt = None, profile: ProfileOpt = None,
+    device: DeviceOpt = "auto", json_out: JsonOpt = False, debug: DebugOpt = False,
+) -> None:
+    """Check a dataset: readable, all keys, equal lengths, finite, non-empty, env dims (exit 2 if not)."""
+    with ui.exit_codes(debug):
+        loaded = _load(dataset, env, store, profile, device)
+        if json_out:
+            ui.emit_json({"valid": True, "source": loaded.batch.source,
+                          "transitions": len(loaded.batch)})
+        else:
+            print(f"ok: {loaded.batch.source} ({len(loaded.batch)} transitions)")
 
 
 @app.command()

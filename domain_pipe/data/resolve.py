@@ -1,0 +1,108 @@
+"""``--dataset`` resolution (SPEC §4.3): a path, a Minari id, or a name like hopper-medium-v2.
+
+A name resolves to the local D4RL file, else the local Minari dataset, else the project's own
+generated dataset (a ``make-dataset`` artifact, built on demand). Nothing is downloaded.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+from domain_pipe.data.batch import TransitionBatch
+from domain_pipe.data.d4rl import read_d4rl
+from domain_pipe.data.minari_io import MAIN_DATA, find_minari, read_minari
+from domain_pipe.data.scores import env_from_name
+from domain_pipe.errors import UserError
+
+MUJOCO_ENVS = ("hopper", "halfcheetah", "walker2d")
+LEVELS = ("random", "medium", "medium-replay", "expert", "medium-expert")
+_NAME = re.compile(r"^(?P<env>[a-z0-9]+)-(?P<level>[a-z-]+?)(?:-v(?P<version>\d+))?$")
+
+
+@dataclass(frozen=True)
+class DatasetSource:
+    """Where a dataset name points.
+
+    Attributes:
+        kind: "d4rl" (a local D4RL HDF5 file), "minari" (a local Minari dataset) or
+            "generated" (made by ``make-dataset``; ``path`` is None until built).
+        env: base env ("hopper", "toy", ...), or None when a bare file gives no hint.
+        level: dataset level ("medium", ...) for generated MuJoCo data, else None.
+    """
+
+    kind: str
+    name: str
+    env: str | None
+    level: str | None = None
+    path: Path | None = None
+
+    def describe(self) -> str:
+        where = f" at {self.path}" if self.path else ""
+        return f"{self.name}: {self.kind}{where}"
+
+
+def d4rl_dir() -> Path:
+    """``$D4RL_DATASET_DIR`` or ``~/.d4rl/datasets``."""
+    env = os.environ.get("D4RL_DATASET_DIR")
+    return Path(env) if env else Path.home() / ".d4rl" / "datasets"
+
+
+def parse_name(name: str) -> tuple[str, str, str]:
+    """``hopper-medium-replay-v2`` -> ("hopper", "medium-replay", "2"); version defaults to 2."""
+    match = _NAME.match(name.strip().lower())
+    if not match or match["env"] not in MUJOCO_ENVS or match["level"] not in LEVELS:
+        raise UserError(f"unknown dataset {name!r}: expected a path, a Minari id, 'toy' or "
+                        f"ENV-LEVEL[-vN] with ENV in {MUJOCO_ENVS} and LEVEL in {LEVELS}")
+    return match["env"], match["level"], match["version"] or "2"
+
+
+def d4rl_filename(env: str, level: str, version: str) -> str:
+    """D4RL's file name, e.g. ``hopper_medium_replay-v2.hdf5``."""
+    return f"{env}_{level.replace('-', '_')}-v{version}.hdf5"
+
+
+def resolve_dataset(spec: str) -> DatasetSource:
+    """Resolve a ``--dataset`` value (see the module docstring); UserError when nothing fits."""
+    path = Path(spec).expanduser()
+    if path.is_file():
+        return DatasetSource("d4rl", spec, _env_hint(path.name), path=path)
+    if path.is_dir():
+        if (path / MAIN_DATA).is_file():
+            return DatasetSource("minari", spec, _env_hint(str(path)), path=path)
+        raise UserError(f"{spec}: a directory without {MAIN_DATA} (not a Minari dataset)")
+    if spec.strip().lower() == "toy":
+        return DatasetSource("generated", "toy", "toy")
+    if "/" in spec:
+        found = find_minari(spec)
+        if found is None:
+            raise UserError(f"{spec}: no such file, and no local Minari dataset with that id "
+                            "(offline: nothing is downloaded)")
+        return DatasetSource("minari", spec, env_from_name(spec), path=found)
+    env, level, version = parse_name(spec)
+    d4rl_file = d4rl_dir() / d4rl_filename(env, level, version)
+    if d4rl_file.is_file():
+        return DatasetSource("d4rl", spec, env, level, d4rl_file)
+    for minari_id in (f"mujoco/{env}/{level}-v0", f"D4RL/{env}/{level}-v{version}"):
+        if (found := find_minari(minari_id)) is not None:
+            return DatasetSource("minari", spec, env, level, found)
+    return DatasetSource("generated", spec, env, level)
+
+
+def _env_hint(text: str) -> str | None:
+    try:
+        env = env_from_name(text)
+    except ValueError:
+        return None
+    return env if env in MUJOCO_ENVS or env == "toy" else None
+
+
+def read_local(source: DatasetSource) -> TransitionBatch:
+    """Read a d4rl/minari source from disk (generated sources are read from their artifact)."""
+    if source.kind == "d4rl":
+        return read_d4rl(source.path)
+    if source.kind == "minari":
+        return read_minari(source.path)
+    raise ValueError("generated datasets are read from their artifact")
