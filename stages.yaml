@@ -2,7 +2,8 @@
 # upstream first, reusing every artifact whose key (params, inputs, code, versions) exists.
 #
 #   stages:  implementations (a module exposing STAGE) and their parameters per profile,
-#            applied over the defaults of the stage's params dataclass
+#            applied over the defaults of the stage's params dataclass (the one source of
+#            defaults; `paper` mostly keeps them)
 #   nodes:   uses of a stage in the graph, with node-level params and inputs from other nodes
 #   targets: named sets of nodes (one per table/figure of the paper, plus `toy` and `paper`)
 
@@ -17,6 +18,24 @@ stages:
     module: domain_pipe.stages.make_dataset_toy
   plot-toy-data:
     module: domain_pipe.stages.plot_toy_data
+  train-sac-online:
+    module: domain_pipe.stages.train_sac_online
+    params:
+      cpu: {total_steps: 120000, start_steps: 5000, eval_every: 5000, eval_episodes: 5}
+      smoke: {total_steps: 3000, start_steps: 1000, eval_every: 1000, eval_episodes: 2,
+              hidden: 64, checkpoint_every: 1000}
+  make-dataset-random:
+    module: domain_pipe.stages.make_dataset_random
+    params:
+      cpu: {transitions: 100000}
+      smoke: {transitions: 5000}
+  export-minari:
+    module: domain_pipe.stages.export_minari
+  make-dataset-mujoco:
+    module: domain_pipe.stages.make_dataset_mujoco
+    params:
+      cpu: {transitions: 100000}
+      smoke: {transitions: 5000}
 
 nodes:
   toy-dataset:
@@ -25,7 +44,33 @@ nodes:
     stage: plot-toy-data
     inputs: {dataset: toy-dataset}
 
+  sac-hopper: {stage: train-sac-online, params: {env: hopper}}
+  sac-halfcheetah: {stage: train-sac-online, params: {env: halfcheetah}}
+  sac-walker2d: {stage: train-sac-online, params: {env: walker2d}}
+
+  hopper-random: {stage: make-dataset-random, params: {env: hopper}}
+  hopper-medium: {stage: make-dataset-mujoco, params: {env: hopper, level: medium}, inputs: {sac: sac-hopper}}
+  hopper-medium-replay: {stage: make-dataset-mujoco, params: {env: hopper, level: medium-replay}, inputs: {sac: sac-hopper}}
+  hopper-expert: {stage: make-dataset-mujoco, params: {env: hopper, level: expert}, inputs: {sac: sac-hopper}}
+  hopper-medium-expert: {stage: make-dataset-mujoco, params: {env: hopper, level: medium-expert}, inputs: {sac: sac-hopper}}
+
+  halfcheetah-random: {stage: make-dataset-random, params: {env: halfcheetah}}
+  halfcheetah-medium: {stage: make-dataset-mujoco, params: {env: halfcheetah, level: medium}, inputs: {sac: sac-halfcheetah}}
+  halfcheetah-medium-replay: {stage: make-dataset-mujoco, params: {env: halfcheetah, level: medium-replay}, inputs: {sac: sac-halfcheetah}}
+  halfcheetah-expert: {stage: make-dataset-mujoco, params: {env: halfcheetah, level: expert}, inputs: {sac: sac-halfcheetah}}
+  halfcheetah-medium-expert: {stage: make-dataset-mujoco, params: {env: halfcheetah, level: medium-expert}, inputs: {sac: sac-halfcheetah}}
+
+  walker2d-random: {stage: make-dataset-random, params: {env: walker2d}}
+  walker2d-medium: {stage: make-dataset-mujoco, params: {env: walker2d, level: medium}, inputs: {sac: sac-walker2d}}
+  walker2d-medium-replay: {stage: make-dataset-mujoco, params: {env: walker2d, level: medium-replay}, inputs: {sac: sac-walker2d}}
+  walker2d-expert: {stage: make-dataset-mujoco, params: {env: walker2d, level: expert}, inputs: {sac: sac-walker2d}}
+  walker2d-medium-expert: {stage: make-dataset-mujoco, params: {env: walker2d, level: medium-expert}, inputs: {sac: sac-walker2d}}
+
 targets:
   toy: [toy-fig6a]
   fig6: [toy-fig6a]
-  paper: [toy]
+  datasets-hopper: [hopper-random, hopper-medium, hopper-medium-replay, hopper-expert, hopper-medium-expert]
+  datasets-halfcheetah: [halfcheetah-random, halfcheetah-medium, halfcheetah-medium-replay, halfcheetah-expert, halfcheetah-medium-expert]
+  datasets-walker2d: [walker2d-random, walker2d-medium, walker2d-medium-replay, walker2d-expert, walker2d-medium-expert]
+  datasets: [datasets-hopper, datasets-halfcheetah, datasets-walker2d]
+  paper: [toy, datasets]

@@ -14,6 +14,7 @@ import typer
 
 from . import ui, workflows
 from .data.validate import check_dims, describe
+from .errors import UserError
 from .store.dag import PipelineError
 
 app = typer.Typer(
@@ -54,23 +55,37 @@ def _overrides(items: list[str] | None) -> dict[str, dict]:
 
 @app.command("make-dataset")
 def make_dataset(
-    env: Annotated[str, typer.Argument(help="toy (the paper's toy MDP, Table 4).")],
-    level: Annotated[Optional[str], typer.Argument(help="Dataset level (MuJoCo envs only).")] = None,
-    transitions: Annotated[Optional[int], typer.Option(help="Toy: number of transitions.")] = None,
+    env: Annotated[str, typer.Argument(help="toy (the paper's toy MDP, Table 4), hopper, halfcheetah or walker2d.")],
+    level: Annotated[Optional[str], typer.Argument(
+        help="MuJoCo only: random | medium | medium-replay | expert | medium-expert.")] = None,
+    transitions: Annotated[Optional[int], typer.Option(
+        help="Transitions per rollout [default: the profile's]; medium-replay takes the SAC replay as is.")] = None,
     episode_length: Annotated[Optional[int], typer.Option(help="Toy: steps per episode.")] = None,
     behaviour_std: Annotated[Optional[float], typer.Option(help="Toy: std of the behaviour policy.")] = None,
+    minari: Annotated[bool, typer.Option("--minari", help="Also write a Minari dataset (its own artifact).")] = False,
     store: StoreOpt = None, profile: ProfileOpt = None, seed: SeedOpt = None,
     device: DeviceOpt = "auto", json_out: JsonOpt = False, debug: DebugOpt = False,
 ) -> None:
-    """Build an offline dataset in D4RL HDF5 layout (cached by its parameters)."""
+    """Build an offline dataset in D4RL HDF5 layout (cached by its parameters).
+
+    MuJoCo levels follow D4RL: one online SAC run per env (itself a cached, resumable stage)
+    gives the medium snapshot (first evaluation at >= 1/3 of the final return), the expert
+    (final) policy and the replay buffer; behaviour actions are sampled, not the mean.
+    """
     with ui.exit_codes(debug):
         pipeline = ui.open_pipeline(store)
         prof = _profile(pipeline, profile)
-        values = {"transitions": transitions, "episode_length": episode_length,
-                  "behaviour_std": behaviour_std, "seed": seed}
+        toy_only = {"episode_length": episode_length, "behaviour_std": behaviour_std}
+        if env != "toy" and any(v is not None for v in toy_only.values()):
+            raise UserError("--episode-length and --behaviour-std apply to the toy MDP only")
+        values = {"transitions": transitions, "seed": seed, **toy_only}
+        dev, hooks = ui.resolve_device(device), ui.RichHooks()
         outcome = workflows.make_generated(
             pipeline, env, level, prof, {k: v for k, v in values.items() if v is not None},
-            ui.resolve_device(device), ui.RichHooks())
+            dev, hooks)
+        if minari:
+            exported = workflows.export_minari(pipeline, outcome, prof, dev, hooks)
+            ui.err_console.print(f"minari dataset: {exported.ref.file('minari')}")
         ui.print_outcome(outcome, json_out)
 
 

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 from domain_pipe.data.batch import TransitionBatch
 from domain_pipe.data.d4rl import read_d4rl
-from domain_pipe.data.resolve import DatasetSource, read_local, resolve_dataset
+from domain_pipe.data.resolve import LEVELS, MUJOCO_ENVS, DatasetSource, read_local, resolve_dataset
 from domain_pipe.errors import UserError
 from domain_pipe.store.dag import Hooks, Outcome, Pipeline
 
@@ -26,7 +26,30 @@ def make_generated(pipeline: Pipeline, env: str, level: str | None, profile: str
             raise UserError("the toy MDP has no dataset levels; drop LEVEL")
         planned = pipeline.plan_stage("make-dataset-toy", profile, values)
         return pipeline.execute(planned, {}, profile, device, hooks)
-    raise UserError(f"unknown env {env!r} for make-dataset (known: toy)")
+    if env not in MUJOCO_ENVS:
+        raise UserError(f"unknown env {env!r} (known: toy, {', '.join(MUJOCO_ENVS)})")
+    if level not in LEVELS:
+        raise UserError(f"make-dataset {env} needs LEVEL, one of {', '.join(LEVELS)}")
+    values = {"env": env, **values}
+    if level == "random":
+        planned = pipeline.plan_stage("make-dataset-random", profile, values)
+        return pipeline.execute(planned, {}, profile, device, hooks)
+    sac_values = {k: v for k, v in values.items() if k in ("env", "seed")}
+    sac = pipeline.execute(pipeline.plan_stage("train-sac-online", profile, sac_values), {},
+                           profile, device, hooks)
+    planned = pipeline.plan_stage("make-dataset-mujoco", profile, {**values, "level": level},
+                                  {"sac": sac.ref})
+    return pipeline.execute(planned, {"sac": sac.ref}, profile, device, hooks)
+
+
+def export_minari(pipeline: Pipeline, dataset: Outcome, profile: str, device: str,
+                  hooks: Hooks) -> Outcome:
+    """Write a dataset artifact as a Minari dataset (its own cached artifact)."""
+    meta = dataset.ref.manifest.get("dataset") or {}
+    name = "-".join(p for p in (meta.get("env") or "data", meta.get("level")) if p)
+    values = {"dataset_id": f"domain-pipe/{name}-v0"}
+    planned = pipeline.plan_stage("export-minari", profile, values, {"dataset": dataset.ref})
+    return pipeline.execute(planned, {"dataset": dataset.ref}, profile, device, hooks)
 
 
 def load_dataset(pipeline: Pipeline, spec: str, profile: str, device: str,

@@ -179,7 +179,7 @@ def _train_step(config: OnlineSACConfig, state: _RunState, env: gym.Env, eval_en
     state.obs = next_obs
     if terminated or truncated:
         state.episode_log.append([state.step, state.episode_return, state.episode_length])
-        state.info["episode_return"] = state.episode_return
+        state.info.update(episodes=len(state.episode_log), episode_return=state.episode_return)
         state.obs = None
     _update_agent(config, state)
     if state.step in config.snapshot_steps:

@@ -5,7 +5,7 @@ ships with gymnasium, whose foot frictions are 0.9 (right) / 1.9 (left) as in D4
 default asset sets both feet to 1.9 (SPEC §4.4).
 
 The toy MDP (SPEC §4.5) lives in ``domain_pipe.data.toy``; ``make_env("toy")`` imports it on
-demand and calls its ``make_toy_env(seed=...)``, so this module does not depend on it at import.
+demand and constructs its ``ToyEnv()``, so this module does not depend on it at import.
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ ENV_KWARGS: dict[str, dict[str, Any]] = {
 }
 TOY_ENV = "toy"
 _TOY_MODULE = "domain_pipe.data.toy"
-_TOY_FACTORY = "make_toy_env"
+_TOY_FACTORY = "ToyEnv"  # zero-argument constructor of a gym.Env
 
 
 def known_env_names() -> list[str]:
@@ -50,7 +50,7 @@ def make_env(name: str, seed: int | None = None) -> gym.Env:
         UserError: unknown name.
     """
     if name == TOY_ENV:
-        env = _make_toy_env(seed)
+        env = _make_toy_env()
     elif name in ENV_IDS:
         env = gym.make(ENV_IDS[name], **ENV_KWARGS.get(name, {}))
     else:
@@ -62,8 +62,8 @@ def make_env(name: str, seed: int | None = None) -> gym.Env:
     return env
 
 
-def _make_toy_env(seed: int | None) -> gym.Env:
-    """Delegate to ``domain_pipe.data.toy.make_toy_env``; a clear error while it is missing."""
+def _make_toy_env() -> gym.Env:
+    """Delegate to ``domain_pipe.data.toy.ToyEnv``; a clear error while it is missing."""
     try:
         module = importlib.import_module(_TOY_MODULE)
     except ModuleNotFoundError as exc:
@@ -73,4 +73,4 @@ def _make_toy_env(seed: int | None) -> gym.Env:
     factory = getattr(module, _TOY_FACTORY, None)
     if factory is None:
         raise UserError(f"the toy env is not available: {_TOY_MODULE}.{_TOY_FACTORY} is missing")
-    return factory(seed=seed)
+    return factory()

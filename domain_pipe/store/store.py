@@ -112,7 +112,7 @@ class Store:
     """A directory of content-addressed artifacts. Knows nothing of what the stages compute."""
 
     def __init__(self, root: Path):
-        self.root = Path(root)
+        self.root = Path(root).absolute()
 
     # -- paths ---------------------------------------------------------------------------
     def artifact_dir(self, stage: str, key: str) -> Path:

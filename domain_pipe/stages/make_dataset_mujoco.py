@@ -1,0 +1,97 @@
+"""Stage ``make-dataset-mujoco``: D4RL-style MuJoCo datasets from an online SAC run.
+
+``medium`` / ``expert`` roll the online SAC run's medium /
+final snapshot with *sampled* actions; ``medium-replay`` is the run's replay buffer up to the
+medium snapshot; ``medium-expert`` is medium followed by expert (SPEC §4.4).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from domain_pipe.agents.networks import TanhGaussianActor
+from domain_pipe.data.batch import TransitionBatch
+from domain_pipe.data.collect import collect_transitions, concatenate
+from domain_pipe.data.d4rl import read_d4rl
+from domain_pipe.envs.make import make_env
+from domain_pipe.errors import UserError
+from domain_pipe.stages.dataset_output import publish_dataset
+from domain_pipe.store.stage import RunContext, StageResult, StageSpec
+from domain_pipe.store.store import ArtifactRef
+
+POLICY_LEVELS = ("medium", "medium-replay", "expert", "medium-expert")
+
+
+@dataclass(frozen=True)
+class MakeMujocoDatasetParams:
+    env: str = "hopper"  # hopper | halfcheetah | walker2d (must match the SAC run)
+    level: str = "medium"  # medium | medium-replay | expert | medium-expert
+    transitions: int = 1_000_000  # rollout size per policy (medium-expert holds twice this)
+    seed: int = 0  # seeds resets and action noise of the rollouts
+
+
+def _load_actor(sac: ArtifactRef, step: int, obs_dim: int, act_dim: int) -> TanhGaussianActor:
+    state = torch.load(sac.path / f"actor_{step}.pt", weights_only=True)
+    hidden = int(sac.manifest["params"]["hidden"])
+    actor = TanhGaussianActor(obs_dim, act_dim, (hidden, hidden))
+    actor.load_state_dict(state)
+    return actor.eval()
+
+
+def _rollout(ctx: RunContext, actor: TanhGaussianActor, part: str, seed: int) -> TransitionBatch:
+    params: MakeMujocoDatasetParams = ctx.params
+    generator = torch.Generator().manual_seed(seed)
+
+    @torch.no_grad()
+    def policy(obs: np.ndarray) -> np.ndarray:
+        action, _ = actor(torch.as_tensor(obs, dtype=torch.float32), generator=generator)
+        return action.numpy()
+
+    env = make_env(params.env)
+    return collect_transitions(env, policy, params.transitions, np.random.default_rng(seed),
+                               source=f"generated:{params.env}-{part}",
+                               progress=lambda t: ctx.progress(f"collect-{part}", t, params.transitions))
+
+
+def _policy_dataset(ctx: RunContext) -> TransitionBatch:
+    params: MakeMujocoDatasetParams = ctx.params
+    sac = ctx.inputs["sac"]
+    if sac.manifest["params"]["env"] != params.env:
+        raise UserError(f"SAC run is for {sac.manifest['params']['env']}, dataset asks {params.env}")
+    summary = json.loads(sac.file("snapshots").read_text())
+    medium, expert = summary["medium_step"], summary["expert_step"]
+    if params.level == "medium-replay":
+        replay = read_d4rl(sac.file("replay"))
+        return _head(replay, summary["replay_counts"][str(medium)], f"{params.env}-medium-replay")
+    env = make_env(params.env)
+    dims = env.observation_space.shape[0], env.action_space.shape[0]
+    # Each part has its own seed, so medium-expert = the medium and expert datasets, in order.
+    parts = {"medium": medium, "expert": expert}
+    batches = {part: _rollout(ctx, _load_actor(sac, step, *dims), part, params.seed * 1000 + i)
+               for i, (part, step) in enumerate(parts.items()) if part in params.level.split("-")}
+    if params.level == "medium-expert":
+        return concatenate(batches["medium"], batches["expert"], f"generated:{params.env}-medium-expert")
+    return batches[params.level]
+
+
+def _head(batch: TransitionBatch, count: int, name: str) -> TransitionBatch:
+    """The first ``count`` transitions of a dataset read from disk."""
+    starts = batch.episode_starts[batch.episode_starts < count]
+    return TransitionBatch(batch.observations[:count], batch.actions[:count], batch.rewards[:count],
+                           batch.next_observations[:count], batch.terminals[:count],
+                           batch.timeouts[:count], starts, source=f"generated:{name}")
+
+
+def run_policy(ctx: RunContext) -> StageResult:
+    params: MakeMujocoDatasetParams = ctx.params
+    if params.level not in POLICY_LEVELS:
+        raise UserError(f"unknown level {params.level!r} (levels: random, {', '.join(POLICY_LEVELS)})")
+    return publish_dataset(ctx, _policy_dataset(ctx), params.env, params.level)
+
+
+STAGE = StageSpec(name="make-dataset-mujoco", params_type=MakeMujocoDatasetParams,
+                  inputs=("sac",), run=run_policy, module=__name__)

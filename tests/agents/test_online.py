@@ -1,0 +1,107 @@
+"""Online SAC trainer: outputs, and exact resume after an interruption."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+import torch
+
+from domain_pipe.agents.networks import TanhGaussianActor
+from domain_pipe.agents.online import CHECKPOINT_NAME, OnlineResult, OnlineSACConfig, online_sac_defaults, train_online
+from domain_pipe.errors import StageError
+
+TINY = OnlineSACConfig(
+    env="hopper", total_steps=600, start_steps=100, batch_size=32, eval_every=200, eval_episodes=2,
+    snapshot_steps=(300,), checkpoint_every=100, seed=7,
+    sac=replace(online_sac_defaults(), actor_hidden=(16, 16), critic_hidden=(16, 16)),
+)
+
+
+class _Interrupt(Exception):
+    """Simulated crash raised from the progress callback."""
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory: pytest.TempPathFactory) -> OnlineResult:
+    """One uninterrupted run."""
+    return train_online(TINY, tmp_path_factory.mktemp("reference"))
+
+
+def _assert_same_run(result: OnlineResult, reference: OnlineResult, assert_states_equal) -> None:
+    assert result.steps == reference.steps == TINY.total_steps
+    assert_states_equal(result.agent.state_dict(), reference.agent.state_dict())
+    assert_states_equal(result.replay.state_dict(), reference.replay.state_dict())
+    assert result.eval_log == reference.eval_log
+    assert result.episode_log == reference.episode_log
+    assert result.replay_counts == reference.replay_counts
+    for step, path in reference.snapshots.items():
+        assert_states_equal(torch.load(result.snapshots[step], weights_only=True), torch.load(path, weights_only=True))
+    eval_file = "eval.jsonl"
+    assert (result.workdir / eval_file).read_text() == (reference.workdir / eval_file).read_text()
+
+
+def test_crash_then_resume_equals_uninterrupted(tmp_path: Path, reference: OnlineResult,
+                                                assert_states_equal) -> None:
+    def crash(step: int, total: int, info: dict) -> None:
+        if step == 450:
+            raise _Interrupt
+
+    with pytest.raises(_Interrupt):
+        train_online(TINY, tmp_path, progress=crash)
+    saved = torch.load(tmp_path / CHECKPOINT_NAME, weights_only=True)
+    assert 300 <= saved["step"] < 450  # the resume replays the steps since the checkpoint
+    _assert_same_run(train_online(TINY, tmp_path), reference, assert_states_equal)
+
+
+def test_shorter_run_then_longer_run_equals_uninterrupted(tmp_path: Path, reference: OnlineResult,
+                                                          assert_states_equal) -> None:
+    first = train_online(replace(TINY, total_steps=330), tmp_path)
+    assert first.steps == 330 and sorted(first.snapshots) == [300, 330]
+    _assert_same_run(train_online(TINY, tmp_path), reference, assert_states_equal)
+
+
+def test_checkpoints_sit_at_episode_boundaries(reference: OnlineResult) -> None:
+    saved = torch.load(reference.workdir / CHECKPOINT_NAME, weights_only=True)
+    last = saved["replay"]["size"] - 1
+    assert saved["replay"]["data"]["terminals"][last] or saved["replay"]["data"]["timeouts"][last]
+    assert saved["episode_log"][-1][0] == saved["step"]
+
+
+def test_outputs(reference: OnlineResult) -> None:
+    workdir = reference.workdir
+    assert [record["step"] for record in reference.eval_log] == [200, 400, 600]
+    lines = [json.loads(line) for line in (workdir / "eval.jsonl").read_text().splitlines()]
+    assert lines == reference.eval_log and len(lines[0]["returns"]) == 2
+    assert sorted(reference.snapshots) == [300, 600] and reference.replay_counts == {300: 300, 600: 600}
+    actor = TanhGaussianActor(11, 3, (16, 16))
+    actor.load_state_dict(torch.load(reference.snapshots[300], weights_only=True))
+    medium_replay = reference.replay.to_transition_batch(reference.replay_counts[300])
+    assert len(medium_replay) == 300 and medium_replay.obs_dim == 11
+    assert medium_replay.episode_returns().size == len([e for e in reference.episode_log if e[0] <= 300])
+    replay_state = torch.load(reference.replay_path, weights_only=True)
+    assert replay_state["total_added"] == 600
+    summary = json.loads((workdir / "result.json").read_text())
+    assert summary["snapshots"] == {"300": "snapshot_300.pt", "600": "snapshot_600.pt"}
+
+
+def test_resume_refuses_a_different_run(tmp_path: Path) -> None:
+    train_online(replace(TINY, total_steps=150), tmp_path)
+    with pytest.raises(StageError, match="seed"):
+        train_online(replace(TINY, total_steps=150, seed=8), tmp_path)
+
+
+def test_config_round_trips_through_a_dict() -> None:
+    from dataclasses import asdict
+
+    assert OnlineSACConfig.from_dict(json.loads(json.dumps(asdict(TINY)))) == TINY
+
+
+def test_runs_on_the_toy_env(tmp_path: Path) -> None:
+    pytest.importorskip("domain_pipe.data.toy")
+    config = replace(TINY, env="toy", total_steps=80, start_steps=40, eval_every=40, snapshot_steps=())
+    result = train_online(config, tmp_path)
+    assert [record["lengths"] for record in result.eval_log] == [[10, 10], [10, 10]]
+    assert len(result.episode_log) == 8 and result.replay.to_transition_batch().num_episodes == 8

@@ -1,0 +1,259 @@
+"""The ``domain-pipe`` console script end to end (SPEC §2-3), each call a real subprocess.
+
+Covers: repro caching and selective reruns, status --why, concurrent runs of one key,
+kill -9 mid-publish and of a lock holder, verify, gc, and the exit-code contract.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from domain_pipe.store.store import Store
+
+CPU = ("--device", "cpu")  # skips importing torch for device detection: ~1 s less per call
+HANG = {"DOMAIN_PIPE_TEST_HANG_AT": "before-publish"}
+HANG_LINE = "domain-pipe: test hang at before-publish"
+
+
+def stage_keys(store: Path, stage: str) -> list[str]:
+    d = store / stage
+    return sorted(p.name for p in d.iterdir()) if d.is_dir() else []
+
+
+def tmp_dirs(store: Path) -> list[Path]:
+    d = store / ".tmp"
+    return sorted(d.iterdir()) if d.is_dir() else []
+
+
+def ok(res: subprocess.CompletedProcess, code: int = 0) -> subprocess.CompletedProcess:
+    assert res.returncode == code, f"rc={res.returncode}\nstdout:\n{res.stdout}\nstderr:\n{res.stderr}"
+    return res
+
+
+def status_lines(res: subprocess.CompletedProcess) -> dict[str, str]:
+    """{node: full line} of `status` output."""
+    return {line.split()[1]: line for line in ok(res).stdout.splitlines() if line.strip()}
+
+
+def built_toy(tmp_path: Path, repo_root: Path) -> tuple[Store, dict]:
+    """The real `toy` target built in-process (cheaper than a CLI call where the CLI isn't tested)."""
+    from domain_pipe.store.dag import Pipeline, load_pipeline
+
+    store = Store(tmp_path / "S")
+    p = Pipeline(load_pipeline(repo_root / "stages.yaml"), store)
+    return store, {o.node: o.ref for o in p.run(p.plan("toy", "cpu"), "cpu", device="cpu")}
+
+
+# --------------------------------------------------------------------------- repro / status
+
+
+def test_repro_caches_and_reruns_only_downstream_of_a_change(dp, tmp_path) -> None:
+    s = str(tmp_path / "S")
+    first = json.loads(ok(dp("repro", "toy", "--store", s, "--json")).stdout)  # default --device
+    assert first["ran"] == 2 and [st["cached"] for st in first["stages"]] == [False, False]
+    keys = {st["node"]: st["key"] for st in first["stages"]}
+    assert list(keys) == ["toy-dataset", "toy-fig6a"]
+
+    second = ok(dp("repro", "toy", "--store", s, *CPU))
+    assert "nothing ran" in second.stdout
+    assert "running" not in second.stderr and "built" not in second.stdout
+    lines = second.stdout.splitlines()
+    assert lines[0].split()[:3] == ["cached", "toy-dataset", f"make-dataset-toy/{keys['toy-dataset']}"]
+    assert lines[1].split()[:3] == ["cached", "toy-fig6a", f"plot-toy-data/{keys['toy-fig6a']}"]
+    assert [e["event"] for e in Store(Path(s)).events()].count("publish") == 2
+
+    st = status_lines(dp("status", "toy", "--why", "--store", s, "--set", "toy-dataset.transitions=500"))
+    assert st["toy-dataset"].startswith("stale") and "(params.transitions: 1000 -> 500)" in st["toy-dataset"]
+    assert st["toy-fig6a"].startswith("stale")
+    assert f"inputs.dataset: '{keys['toy-dataset']}' -> '" in st["toy-fig6a"]
+    assert st["toy-fig6a"].endswith("(upstream toy-dataset is stale))")
+
+    third = json.loads(ok(dp("repro", "toy", "--store", s, *CPU, "--json",
+                             "--set", "toy-dataset.transitions=500")).stdout)
+    assert third["ran"] == 2 and [x["cached"] for x in third["stages"]] == [False, False]
+    assert third["stages"][0]["metrics"]["transitions"] == 500
+
+    st = status_lines(dp("status", "toy", "--why", "--store", s, "--set", "toy-fig6a.bins=20"))
+    assert st["toy-dataset"].split()[0] == "cached" and keys["toy-dataset"] in st["toy-dataset"]
+    assert st["toy-fig6a"].startswith("stale") and st["toy-fig6a"].endswith("(params.bins: 40 -> 20)")
+
+    fourth = json.loads(ok(dp("repro", "toy", "--store", s, *CPU, "--json",
+                              "--set", "toy-fig6a.bins=20")).stdout)
+    assert fourth["ran"] == 1
+    by_node = {x["node"]: x for x in fourth["stages"]}
+    assert by_node["toy-dataset"]["cached"] and by_node["toy-dataset"]["key"] == keys["toy-dataset"]
+    assert not by_node["toy-fig6a"]["cached"] and by_node["toy-fig6a"]["key"] != keys["toy-fig6a"]
+    assert len(stage_keys(Path(s), "make-dataset-toy")) == 2 and len(stage_keys(Path(s), "plot-toy-data")) == 3
+
+
+def test_comment_edit_is_cached_and_code_edit_is_stale_through_the_cli(dp, mini, tmp_path) -> None:
+    s, env = str(tmp_path / "S"), mini.env()
+    first = json.loads(ok(dp("repro", "na", "--store", s, *CPU, "--json", env=env)).stdout)
+    assert first["ran"] == 1 and mini.take_calls() == ["a"]
+    mini.pkg.edit("stage_a.py", "    value = helper", "    # why: the helper scales\n    value = helper")
+    mini.pkg.edit("stage_a.py", '"""Stage a: n -> helper.scale(n)."""', '"""Reworded."""')
+    again = json.loads(ok(dp("repro", "na", "--store", s, *CPU, "--json", env=env)).stdout)
+    assert again["ran"] == 0 and again["stages"][0]["cached"] and mini.take_calls() == []
+    mini.pkg.edit("stage_a.py", "helper.scale(ctx.params.n)", "helper.scale(ctx.params.n) + 100")
+    st = status_lines(dp("status", "na", "--why", "--store", s, env=env))
+    assert st["na"].startswith("stale") and st["na"].endswith(f"(code.{mini.module('stage_a')}: code changed)")
+    rerun = json.loads(ok(dp("repro", "na", "--store", s, *CPU, "--json", env=env)).stdout)
+    assert rerun["ran"] == 1 and rerun["stages"][0]["metrics"]["value"] == 106 and mini.take_calls() == ["a"]
+
+
+# --------------------------------------------------------------------------- concurrency and kills
+
+
+def test_two_concurrent_runs_of_one_key_build_it_once(dp, tmp_path) -> None:
+    s = tmp_path / "S"
+    args = ("make-dataset", "toy", "--store", str(s), "--json", *CPU)
+    procs = [dp.popen(*args), dp.popen(*args)]  # back to back
+    results = [p.communicate(timeout=120) for p in procs]
+    for p, (out, err) in zip(procs, results):
+        assert p.returncode == 0, err
+    objs = [json.loads(out) for out, _ in results]
+    assert objs[0]["key"] == objs[1]["key"] and objs[0]["path"] == objs[1]["path"]
+    assert sorted(o["cached"] for o in objs) == [False, True]  # one built, the other reused it
+    assert stage_keys(s, "make-dataset-toy") == [objs[0]["key"]]
+    assert [e["event"] for e in Store(s).events()].count("publish") == 1
+    assert tmp_dirs(s) == []
+
+
+def test_kill_9_mid_publish_leaves_no_partial_artifact(dp, tmp_path, read_until) -> None:
+    s = tmp_path / "S"
+    proc = dp.popen("make-dataset", "toy", "--store", str(s), *CPU, env=HANG, stdout=subprocess.DEVNULL)
+    read_until(proc, proc.stderr, HANG_LINE)
+    os.kill(proc.pid, signal.SIGKILL)
+    assert proc.wait() == -signal.SIGKILL
+    proc.stderr.close()
+    assert stage_keys(s, "make-dataset-toy") == []  # nothing under a final path
+    (orphan,) = tmp_dirs(s)  # the complete but unpublished work
+    assert (orphan / "manifest.json").exists() and (orphan / "dataset.hdf5").exists()
+    key = orphan.name.split("-")[-3]
+    assert orphan.name == f"make-dataset-toy-{key}-{proc.pid}-0"
+    assert Store(s).lock_holder(key)["pid"] == proc.pid  # died holding the key's lock
+
+    rerun = json.loads(ok(dp("make-dataset", "toy", "--store", str(s), *CPU, "--json")).stdout)
+    assert rerun["key"] == key and rerun["cached"] is False
+    assert stage_keys(s, "make-dataset-toy") == [key] and Path(rerun["path"], "dataset.hdf5").exists()
+    assert tmp_dirs(s) == []  # the rerun cleaned the dead run's temp dir
+    assert "0 problem(s)" in ok(dp("verify", "--store", str(s))).stdout
+
+
+def test_waiter_takes_over_when_the_lock_holder_is_killed(dp, tmp_path, read_until) -> None:
+    s = tmp_path / "S"
+    args = ("make-dataset", "toy", "--store", str(s), *CPU)
+    holder = dp.popen(*args, env=HANG, stdout=subprocess.DEVNULL)
+    read_until(holder, holder.stderr, HANG_LINE)
+    waiter = dp.popen(*args, "--json", env={"COLUMNS": "300"})
+    try:
+        line, _ = read_until(waiter, waiter.stderr, "waiting:")
+        assert f"is being built by pid {holder.pid} on " in line
+    finally:
+        os.kill(holder.pid, signal.SIGKILL)
+        holder.wait()
+        holder.stderr.close()
+    out, err = waiter.communicate(timeout=120)
+    assert waiter.returncode == 0, err
+    result = json.loads(out)
+    assert result["cached"] is False  # it built the key itself once the dead holder's lock went
+    assert stage_keys(s, "make-dataset-toy") == [result["key"]]
+    assert Store(s).verify() == []
+    # the killed holder's temp dir is gone, or left for `gc` (when the waiter got the lock
+    # before the test reaped the zombie, that pid still looked alive)
+    assert set(tmp_dirs(s)) <= set(Store(s).stray_paths())
+
+
+# --------------------------------------------------------------------------- verify / gc
+
+
+def test_verify_detects_a_flipped_byte(dp, tmp_path, repo_root) -> None:
+    store, refs = built_toy(tmp_path, repo_root)
+    clean = ok(dp("verify", "--store", str(store.root)))
+    assert clean.stdout.strip().splitlines()[-1] == "2 artifact(s) checked, 0 problem(s)"
+    target = refs["toy-dataset"].file("dataset")
+    data = bytearray(target.read_bytes())
+    data[len(data) // 2] ^= 0x01
+    target.write_bytes(bytes(data))
+    bad = ok(dp("verify", "--store", str(store.root)), code=1)
+    problems = [line for line in bad.stdout.splitlines() if "problem" not in line]
+    assert problems == [f"make-dataset-toy/{refs['toy-dataset'].key}: dataset.hdf5 is corrupt (sha256 differs)"]
+    assert "1 problem(s)" in bad.stdout
+
+
+def test_gc_lists_then_deletes_only_unreachable_artifacts(dp, tmp_path, repo_root) -> None:
+    store, refs = built_toy(tmp_path, repo_root)
+    s = str(store.root)
+    extra = json.loads(ok(dp("make-dataset", "toy", "--transitions", "300", "--store", s, *CPU, "--json")).stdout)
+    assert extra["metrics"]["transitions"] == 300
+    stray = store.root / ".tmp" / "make-dataset-toy-0123-4194305-0"  # a dead pid's leftover
+    stray.mkdir(parents=True)
+    reachable = [f"{r.stage}/{r.key}" for r in refs.values()]
+
+    dry = ok(dp("gc", "--store", s))
+    assert f"would remove make-dataset-toy/{extra['key']}" in dry.stdout
+    assert f"would remove {stray}" in dry.stdout
+    assert not any(r in dry.stdout for r in reachable)
+    assert Path(extra["path"]).is_dir() and stray.is_dir()  # dry run by default: nothing removed
+
+    ok(dp("gc", "--delete", "--store", s))
+    assert not Path(extra["path"]).exists() and not stray.exists()
+    assert sorted(f"{r.stage}/{r.key}" for r in store.artifacts()) == sorted(reachable)
+    assert store.verify() == []
+
+
+# --------------------------------------------------------------------------- exit codes
+
+BAD_INPUT = {
+    "unknown-target": (("repro", "nope"), "unknown target 'nope'"),
+    "unknown-target-status": (("status", "nope", "--why"), "unknown target 'nope'"),
+    "unknown-profile": (("repro", "toy", "--profile", "nope"), "unknown profile 'nope'"),
+    "unknown-flag": (("repro", "toy", "--bogus"), "--bogus"),
+    "bad-set-syntax": (("repro", "toy", "--set", "bins=20"), "expected NODE.PARAM=VALUE"),
+    "set-unknown-node": (("repro", "toy", "--set", "ghost.bins=20"), "unknown node 'ghost'"),
+    "set-unknown-param": (("repro", "toy", "--set", "toy-fig6a.nope=1"), "unknown parameter 'nope'"),
+    "set-wrong-type": (("repro", "toy", "--set", "toy-fig6a.bins=abc"), "expected int"),
+    "option-wrong-type": (("make-dataset", "toy", "--transitions", "abc"), "--transitions"),
+    "unknown-env": (("make-dataset", "nope"), "unknown env 'nope'"),
+}
+
+
+@pytest.fixture(scope="module")
+def bad_input_runs(tmp_path_factory, cli_at) -> dict:
+    """Every bad-input case, started at once (they are independent), then collected."""
+    root = tmp_path_factory.mktemp("bad")
+    cli = cli_at(root)
+    procs = {name: (cli.popen(*args, "--store", str(root / name)), root / name)
+             for name, (args, _) in BAD_INPUT.items()}
+    return {name: (*p.communicate(timeout=120), p.returncode, store) for name, (p, store) in procs.items()}
+
+
+@pytest.mark.parametrize("case", sorted(BAD_INPUT))
+def test_bad_input_exits_2_with_one_line(bad_input_runs, case: str) -> None:
+    out, err, code, store = bad_input_runs[case]
+    assert code == 2, (out, err)
+    assert "Traceback" not in err
+    assert len(err.splitlines()) == 1, err
+    assert err.startswith("error: ") and BAD_INPUT[case][1] in err
+    assert out == ""
+    assert list(Store(store).artifacts()) == [] and tmp_dirs(store) == []
+
+
+def test_failing_stage_exits_1_with_one_line_and_a_traceback_with_debug(dp, mini, tmp_path) -> None:
+    s, env = tmp_path / "S", mini.env()
+    res = ok(dp("repro", "fails", "--store", str(s), *CPU, env=env), code=1)
+    errors = [line for line in res.stderr.splitlines() if line.startswith("error:")]
+    assert errors == ["error: RuntimeError: boom: deliberate failure (rerun with --debug for the traceback)"]
+    assert "Traceback" not in res.stderr
+    assert [line for line in res.stderr.splitlines() if not line.startswith(("error:", "running "))] == []
+    assert stage_keys(s, "boom") == [] and tmp_dirs(s) == []
+
+    dbg = ok(dp("repro", "fails", "--store", str(s), *CPU, "--debug", env=env), code=1)
+    assert "Traceback (most recent call last)" in dbg.stderr and "RuntimeError: boom" in dbg.stderr
+    assert stage_keys(s, "boom") == [] and tmp_dirs(s) == []

@@ -1,0 +1,291 @@
+"""Shared fixtures: run the real ``domain-pipe`` console script, and throw-away stage packages."""
+
+from __future__ import annotations
+
+import importlib
+import os
+import shutil
+import subprocess
+import sys
+import textwrap
+import threading
+import uuid
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+_SCRIPT = Path(sys.executable).with_name("domain-pipe")
+CLI = [str(_SCRIPT)] if _SCRIPT.exists() else [shutil.which("domain-pipe") or "domain-pipe"]
+CLEARED_ENV = ("DOMAIN_PIPE_STORE", "DOMAIN_PIPE_TEST_HANG_AT", "DOMAIN_PIPE_STAGES")
+
+
+def cli_env(extra: dict | None = None) -> dict:
+    """The caller's environment without our variables, with the repo's stages.yaml."""
+    env = {k: v for k, v in os.environ.items() if k not in CLEARED_ENV}
+    env["DOMAIN_PIPE_STAGES"] = str(REPO / "stages.yaml")
+    env.update(extra or {})
+    return env
+
+
+class Cli:
+    """Runs ``domain-pipe`` in a subprocess (cwd: a temp dir, so ./stages.yaml is never picked up)."""
+
+    def __init__(self, cwd: Path):
+        self.cwd = cwd
+
+    def popen(self, *args: str, env: dict | None = None, **kw) -> subprocess.Popen:
+        kw.setdefault("stdout", subprocess.PIPE)
+        kw.setdefault("stderr", subprocess.PIPE)
+        return subprocess.Popen([*CLI, *args], cwd=self.cwd, env=cli_env(env), text=True, **kw)
+
+    def __call__(self, *args: str, env: dict | None = None, timeout: float = 120) -> subprocess.CompletedProcess:
+        return subprocess.run([*CLI, *args], cwd=self.cwd, env=cli_env(env), text=True,
+                              capture_output=True, timeout=timeout)
+
+
+@pytest.fixture(scope="session")
+def cli_at():
+    """Cli(cwd) for fixtures wider than one test."""
+    return Cli
+
+
+@pytest.fixture
+def dp(tmp_path: Path) -> Cli:
+    work = tmp_path / "cwd"
+    work.mkdir()
+    return Cli(work)
+
+
+def read_until(proc: subprocess.Popen, stream, marker: str, limit_s: float = 60.0) -> tuple[str, list[str]]:
+    """Read ``stream`` line by line until a line containing ``marker``; fail at EOF.
+
+    The watchdog only kills a process that never shows the marker (a broken hook), so a
+    failing test ends instead of hanging; it is not used to synchronise anything.
+    """
+    watchdog = threading.Timer(limit_s, proc.kill)
+    watchdog.start()
+    seen = []
+    try:
+        for line in stream:
+            seen.append(line.rstrip("\n"))
+            if marker in line:
+                return line.rstrip("\n"), seen
+    finally:
+        watchdog.cancel()
+    pytest.fail(f"process ended (rc={proc.wait()}) before printing {marker!r}; saw {seen}")
+
+
+class TmpPackage:
+    """A throw-away top-level package on sys.path, with edits that always change the mtime."""
+
+    def __init__(self, root: Path):
+        self.src = root
+        self.name = f"dpt_{uuid.uuid4().hex[:10]}"
+        self.dir = root / self.name
+        self.dir.mkdir(parents=True)
+        (self.dir / "__init__.py").write_text("")
+
+    def path(self, rel: str) -> Path:
+        return self.dir / rel
+
+    def write(self, rel: str, text: str) -> Path:
+        path = self.dir / rel
+        path.parent.mkdir(parents=True, exist_ok=True)
+        existed = path.exists()
+        old = path.stat().st_mtime_ns if existed else 0
+        path.write_text(textwrap.dedent(text).replace("PKG", self.name))
+        if False:
+            # hashing.py caches digests by (path, mtime_ns) and .pyc files by whole-second
+            # mtime + size: make every edit visible to both, however fast the test runs.
+            st = path.stat()
+            new = max(st.st_mtime_ns, old) + 2_000_000_000
+            os.utime(path, ns=(st.st_atime_ns, new))
+        importlib.invalidate_caches()
+        return path
+
+    def edit(self, rel: str, old: str, new: str) -> None:
+        text = (self.dir / rel).read_text()
+        assert old in text, f"{old!r} not in {rel}"
+        self.write(rel, text.replace(old, new, 1))
+
+    def purge(self) -> None:
+        """Forget the imported modules (as a new process would)."""
+        for mod in [m for m in sys.modules if m == self.name or m.startswith(self.name + ".")]:
+            del sys.modules[mod]
+        importlib.invalidate_caches()
+
+
+@pytest.fixture
+def tmp_package(tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
+    """A factory of TmpPackage under tmp_path/src (on sys.path for this test only)."""
+    src = tmp_path / "src"
+    src.mkdir()
+    monkeypatch.syspath_prepend(str(src))
+    made: list[TmpPackage] = []
+
+    def make() -> TmpPackage:
+        pkg = TmpPackage(src)
+        made.append(pkg)
+        return pkg
+
+    yield make
+    for pkg in made:
+        pkg.purge()
+
+
+@pytest.fixture(name="read_until")
+def _read_until_fixture():
+    return read_until
+
+
+@pytest.fixture
+def repo_root() -> Path:
+    return REPO
+
+
+STAGE_A = '''\
+"""Stage a: n -> helper.scale(n)."""
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass
+
+from domain_pipe.store.stage import RunContext, StageResult, StageSpec
+
+from . import helper
+
+
+@dataclass(frozen=True)
+class Params:
+    n: int = 3
+    seed: int = 0
+
+
+def run(ctx: RunContext) -> StageResult:
+    with open(os.environ["DPT_CALLS"], "a") as f:
+        f.write("a\\n")
+    value = helper.scale(ctx.params.n)
+    (ctx.out_dir / "a.json").write_text(json.dumps({"value": value}))
+    return StageResult(outputs={"a": "a.json"}, metrics={"value": value})
+
+
+STAGE = StageSpec(name="a", params_type=Params, inputs=(), run=run, module=__name__)
+'''
+
+STAGE_B = '''\
+"""Stage b: a's value + k."""
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass
+
+from domain_pipe.store.stage import RunContext, StageResult, StageSpec
+
+
+@dataclass(frozen=True)
+class Params:
+    k: int = 1
+
+
+def run(ctx: RunContext) -> StageResult:
+    with open(os.environ["DPT_CALLS"], "a") as f:
+        f.write("b\\n")
+    value = json.loads(ctx.inputs["a"].file("a").read_text())["value"] + ctx.params.k
+    (ctx.out_dir / "b.json").write_text(json.dumps({"value": value}))
+    return StageResult(outputs={"b": "b.json"}, metrics={"value": value})
+
+
+STAGE = StageSpec(name="b", params_type=Params, inputs=("a",), run=run, module=__name__)
+'''
+
+HELPER = '''\
+"""Helper imported by stage a (a transitive project import)."""
+
+
+def scale(x):
+    return x * 2
+'''
+
+STAGE_BOOM = '''\
+"""A stage that fails like ordinary code does."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from domain_pipe.store.stage import RunContext, StageResult, StageSpec
+
+
+@dataclass(frozen=True)
+class Params:
+    pass
+
+
+def run(ctx: RunContext) -> StageResult:
+    (ctx.out_dir / "half.txt").write_text("partial")
+    raise RuntimeError("boom: deliberate failure")
+
+
+STAGE = StageSpec(name="boom", params_type=Params, inputs=(), run=run, module=__name__)
+'''
+
+STAGES_YAML = '''\
+default_profile: dev
+profiles:
+  dev: small
+  big: larger
+stages:
+  a:
+    module: PKG.stage_a
+    params:
+      big: {n: 5}
+  b:
+    module: PKG.stage_b
+  boom:
+    module: PKG.stage_boom
+nodes:
+  na: {stage: a}
+  nb: {stage: b, inputs: {a: na}}
+  nboom: {stage: boom}
+targets:
+  t: [nb]
+  all: [t]
+  fails: [nboom]
+'''
+
+
+class MiniPipeline:
+    """A two-stage pipeline (na -> nb, plus a failing nboom) in a TmpPackage."""
+
+    def __init__(self, pkg: TmpPackage, calls: Path):
+        self.pkg = pkg
+        self.calls = calls
+        pkg.write("helper.py", HELPER)
+        pkg.write("stage_a.py", STAGE_A)
+        pkg.write("stage_b.py", STAGE_B)
+        pkg.write("stage_boom.py", STAGE_BOOM)
+        self.yaml = pkg.src / "stages.yaml"
+        self.yaml.write_text(STAGES_YAML.replace("PKG", pkg.name))
+
+    def module(self, short: str) -> str:
+        return f"{self.pkg.name}.{short}"
+
+    def take_calls(self) -> list[str]:
+        """Stage runs since the last call (each run appends its stage name)."""
+        text = self.calls.read_text() if self.calls.exists() else ""
+        self.calls.write_text("")
+        return text.split()
+
+    def env(self) -> dict:
+        """Environment for a CLI subprocess using this pipeline."""
+        path = os.pathsep.join([str(self.pkg.src), os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep)
+        return {"DOMAIN_PIPE_STAGES": str(self.yaml), "PYTHONPATH": path, "DPT_CALLS": str(self.calls)}
+
+
+@pytest.fixture
+def mini(tmp_package, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> MiniPipeline:
+    calls = tmp_path / "calls.log"
+    monkeypatch.setenv("DPT_CALLS", str(calls))
+    return MiniPipeline(tmp_package(), calls)

@@ -1,0 +1,88 @@
+"""`make-dataset hopper medium --profile smoke` from a clean store, end to end (issue: datasets).
+
+One SAC smoke run (~20 s on 2 cores) serves every test of this module.
+"""
+
+from __future__ import annotations
+
+import json
+
+import h5py
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from domain_pipe.cli import app
+from domain_pipe.data.d4rl import read_d4rl
+from domain_pipe.data.minari_io import read_minari
+from domain_pipe.data.scores import normalized_score
+
+
+def invoke(*args: str):
+    return CliRunner().invoke(app, list(args))
+
+
+@pytest.fixture(scope="module")
+def store(tmp_path_factory):
+    return tmp_path_factory.mktemp("store")
+
+
+@pytest.fixture(scope="module")
+def medium(store):
+    result = invoke("make-dataset", "hopper", "medium", "--profile", "smoke", "--store", str(store),
+                    "--minari", "--json", "--device", "cpu")
+    assert result.exit_code == 0, result.stderr
+    return json.loads(result.stdout)
+
+
+def test_medium_dataset_is_valid_and_described(medium, store):
+    assert medium["stage"] == "make-dataset-mujoco" and not medium["cached"]
+    path = store / "make-dataset-mujoco" / medium["key"] / "dataset.hdf5"
+    result = invoke("dataset", "validate", str(path), "--env", "hopper", "--store", str(store))
+    assert result.exit_code == 0, result.stderr
+    batch = read_d4rl(path)
+    assert len(batch) == 5000 and (batch.obs_dim, batch.act_dim) == (11, 3)
+    assert np.abs(batch.actions).max() <= 1.0
+    info = medium["metrics"]
+    assert info["transitions"] == 5000
+    assert info["normalized_score"] == pytest.approx(normalized_score("hopper", info["returns"]["mean"]))
+    with h5py.File(path) as f:
+        assert {"observations", "actions", "rewards", "terminals", "timeouts",
+                "next_observations"} <= set(f)
+
+
+def test_minari_copy_reads_the_same_transitions(medium, store):
+    d4rl = read_d4rl(store / "make-dataset-mujoco" / medium["key"] / "dataset.hdf5")
+    (exported,) = (store / "export-minari").iterdir()
+    minari = read_minari(exported / "minari" / "domain-pipe" / "hopper-medium-v0")
+    assert len(minari) == len(d4rl)
+    np.testing.assert_allclose(minari.observations, d4rl.observations)
+    np.testing.assert_array_equal(minari.terminals, d4rl.terminals)
+
+
+def test_levels_share_one_sac_run(medium, store):
+    result = invoke("make-dataset", "hopper", "medium-replay", "--profile", "smoke",
+                    "--store", str(store), "--json", "--device", "cpu")
+    assert result.exit_code == 0, result.stderr
+    replay = json.loads(result.stdout)
+    assert len(list((store / "train-sac-online").iterdir())) == 1  # the SAC run was reused
+    sac_dir = next((store / "train-sac-online").iterdir())
+    summary = json.loads((sac_dir / "snapshots.json").read_text())
+    assert replay["metrics"]["transitions"] == summary["replay_counts"][str(summary["medium_step"])]
+    again = invoke("make-dataset", "hopper", "medium", "--profile", "smoke", "--store", str(store),
+                   "--json", "--device", "cpu")
+    assert json.loads(again.stdout)["cached"] is True
+
+
+@pytest.mark.parametrize("args, message", [
+    (("make-dataset", "ant", "medium"), "unknown env 'ant'"),
+    (("make-dataset", "hopper", "superb"), "needs LEVEL"),
+    (("make-dataset", "hopper"), "needs LEVEL"),
+    (("make-dataset", "toy", "medium"), "no dataset levels"),
+    (("make-dataset", "hopper", "medium", "--behaviour-std", "0.1"), "toy MDP only"),
+])
+def test_bad_make_dataset_input_is_one_line_exit_2(args, message, tmp_path):
+    result = invoke(*args, "--profile", "smoke", "--store", str(tmp_path / "s"))
+    assert result.exit_code == 2
+    assert message in result.stderr and len(result.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "s" / "train-sac-online").exists()
