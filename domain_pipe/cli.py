@@ -236,15 +236,19 @@ def gc(
     dry_run: Annotated[bool, typer.Option("--dry-run/--delete", help="List (default) or delete.")] = True,
     store: StoreOpt = None, json_out: JsonOpt = False, debug: DebugOpt = False,
 ) -> None:
-    """Remove artifacts no target of stages.yaml reaches (any profile), and crash leftovers."""
+    """Remove what no target of stages.yaml reaches (under any profile): artifacts, scratch
+    areas of unfinished runs nobody is building, and temp dirs of dead processes."""
     with ui.exit_codes(debug):
         pipeline = ui.open_pipeline(store)
+        st = pipeline.store
         keep = pipeline.reachable_keys()
-        doomed = [ref for ref in pipeline.store.artifacts() if ref.key not in keep]
-        strays = pipeline.store.stray_paths()
+        doomed = [ref for ref in st.artifacts() if ref.key not in keep]
+        scratch = [path for _, key, path in st.scratch_areas()
+                   if key not in keep and not st.is_locked(key)]
+        strays = st.stray_paths() + scratch
         if not dry_run:
             for ref in doomed:
-                pipeline.store.remove(ref)
+                st.remove(ref)
             for path in strays:
                 shutil.rmtree(path, ignore_errors=True)
         verb = "would remove" if dry_run else "removed"
@@ -267,9 +271,7 @@ def main() -> None:
         code = app(standalone_mode=False)
     except usage_error as e:
         cmd = e.ctx.command_path if e.ctx else "domain-pipe"
-        ui.err_console.print(f"[red]error:[/] {e.format_message()} (see '{cmd} --help')",
-                             soft_wrap=True)
-        raise SystemExit(2) from None
+        ui.fail(f"{e.format_message()} (see '{cmd} --help')", 2)
     except typer.Abort:
         raise SystemExit(130) from None
     raise SystemExit(code if isinstance(code, int) else 0)

@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Iterator
 
 from rich.console import Console
+from rich.markup import escape
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
 from .errors import StageError, UserError
@@ -63,7 +64,7 @@ class RichHooks(Hooks):
         self.on_done = self._done
         self.on_wait = self._wait
         self.progress = self._advance
-        self.log = self._log
+        self.log = lambda message: self._log(message, markup=False)  # stage text: no markup
 
     def _start(self, planned: PlannedNode) -> None:
         self._log(f"[bold]running[/] {planned.node} ({planned.stage.name}) key {planned.key}")
@@ -98,9 +99,9 @@ class RichHooks(Hooks):
             self._progress.stop()
             self._progress, self._tasks = None, {}
 
-    def _log(self, message: str) -> None:
+    def _log(self, message: str, markup: bool = True) -> None:
         if not self.quiet:
-            err_console.print(message)
+            err_console.print(message, markup=markup, highlight=False)
 
 
 def emit_json(obj: dict) -> None:
@@ -122,7 +123,7 @@ def print_outcome(outcome: Outcome, as_json: bool) -> None:
 
 
 def fail(message: str, code: int) -> None:
-    err_console.print(f"[red]error:[/] {message}", soft_wrap=True)
+    err_console.print(f"[red]error:[/] {escape(message)}", soft_wrap=True)
     raise SystemExit(code)
 
 

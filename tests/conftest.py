@@ -95,7 +95,7 @@ class TmpPackage:
         existed = path.exists()
         old = path.stat().st_mtime_ns if existed else 0
         path.write_text(textwrap.dedent(text).replace("PKG", self.name))
-        if False:
+        if existed:
             # hashing.py caches digests by (path, mtime_ns) and .pyc files by whole-second
             # mtime + size: make every edit visible to both, however fast the test runs.
             st = path.stat()

@@ -15,6 +15,7 @@ import gymnasium as gym
 import numpy as np
 
 from .batch import TransitionBatch
+from .checks import require_positive
 
 # Table 4: action-interval lower edges and (mu(a), sigma) per interval.
 _EDGES = np.array([-0.6, -0.2, 0.2, 0.6])  # interval i is [edge_{i-1}, edge_i)
@@ -69,6 +70,9 @@ class ToyDataConfig:
     transitions: int = 1000  # dataset size (Table 4)
     episode_length: int = 10  # steps per episode, all ending by time limit
     behaviour_std: float = 0.35  # behaviour policy a ~ N(0, behaviour_std), clipped
+
+    def __post_init__(self) -> None:
+        require_positive(self, "transitions", "episode_length", "behaviour_std")
 
 
 def generate_toy_dataset(config: ToyDataConfig, rng: np.random.Generator) -> TransitionBatch:

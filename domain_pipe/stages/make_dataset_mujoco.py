@@ -15,8 +15,10 @@ import torch
 
 from domain_pipe.agents.networks import TanhGaussianActor
 from domain_pipe.data.batch import TransitionBatch
+from domain_pipe.data.checks import require_choice, require_positive
 from domain_pipe.data.collect import collect_transitions, concatenate
 from domain_pipe.data.d4rl import read_d4rl
+from domain_pipe.data.resolve import MUJOCO_ENVS
 from domain_pipe.envs.make import make_env
 from domain_pipe.errors import UserError
 from domain_pipe.stages.dataset_output import publish_dataset
@@ -32,6 +34,11 @@ class MakeMujocoDatasetParams:
     level: str = "medium"  # medium | medium-replay | expert | medium-expert
     transitions: int = 1_000_000  # rollout size per policy (medium-expert holds twice this)
     seed: int = 0  # seeds resets and action noise of the rollouts
+
+    def __post_init__(self) -> None:
+        require_choice(self, "env", MUJOCO_ENVS)
+        require_choice(self, "level", POLICY_LEVELS)
+        require_positive(self, "transitions")
 
 
 def _load_actor(sac: ArtifactRef, step: int, obs_dim: int, act_dim: int) -> TanhGaussianActor:
@@ -88,8 +95,6 @@ def _head(batch: TransitionBatch, count: int, name: str) -> TransitionBatch:
 
 def run_policy(ctx: RunContext) -> StageResult:
     params: MakeMujocoDatasetParams = ctx.params
-    if params.level not in POLICY_LEVELS:
-        raise UserError(f"unknown level {params.level!r} (levels: random, {', '.join(POLICY_LEVELS)})")
     return publish_dataset(ctx, _policy_dataset(ctx), params.env, params.level)
 
 

@@ -6,7 +6,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from domain_pipe.data.checks import require_choice, require_positive
 from domain_pipe.data.collect import collect_transitions
+from domain_pipe.data.resolve import MUJOCO_ENVS
 from domain_pipe.envs.make import make_env
 from domain_pipe.stages.dataset_output import publish_dataset
 from domain_pipe.store.stage import RunContext, StageResult, StageSpec
@@ -17,6 +19,10 @@ class MakeRandomDatasetParams:
     env: str = "hopper"  # hopper | halfcheetah | walker2d
     transitions: int = 1_000_000  # dataset size (D4RL: 1M)
     seed: int = 0  # seeds resets and actions
+
+    def __post_init__(self) -> None:
+        require_choice(self, "env", MUJOCO_ENVS)
+        require_positive(self, "transitions")
 
 
 def run_random(ctx: RunContext) -> StageResult:

@@ -15,7 +15,9 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from domain_pipe.agents.online import OnlineSACConfig, online_sac_defaults, train_online
+from domain_pipe.data.checks import require_choice, require_positive
 from domain_pipe.data.d4rl import write_d4rl
+from domain_pipe.data.resolve import MUJOCO_ENVS
 from domain_pipe.data.scores import normalized_score
 from domain_pipe.store.stage import RunContext, StageResult, StageSpec
 
@@ -36,6 +38,11 @@ class TrainSACOnlineParams:
     hidden: int = 256  # width of the two hidden layers of actor and critics
     checkpoint_every: int = 10_000  # steps between resume checkpoints (at episode ends)
     seed: int = 0  # seeds every RNG of the run
+
+    def __post_init__(self) -> None:
+        require_choice(self, "env", MUJOCO_ENVS)
+        require_positive(self, "total_steps", "eval_every", "eval_episodes", "hidden",
+                         "checkpoint_every")
 
 
 def online_config(params: TrainSACOnlineParams, device: str) -> OnlineSACConfig:

@@ -264,6 +264,9 @@ class Pipeline:
             material = self.key_material(stage, params, input_keys)
             keys[name] = digest_json(material)
             plan.append(PlannedNode(name, stage, params, dict(decl.inputs), keys[name], material))
+        outside = sorted(set(overrides) - set(keys))
+        if outside:
+            raise PipelineError(f"--set: node {outside[0]!r} is not part of target {target!r}")
         return plan
 
     def plan_stage(self, stage_name: str, profile: str, values: dict,

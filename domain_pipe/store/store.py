@@ -17,6 +17,7 @@ import json
 import os
 import shutil
 import signal
+import socket
 import sys
 import time
 from dataclasses import dataclass, field
@@ -24,7 +25,7 @@ from pathlib import Path
 from typing import Callable, Iterator
 
 from .hashing import file_sha256
-from .lock import KeyLock, holder_info
+from .lock import KeyLock, LockTimeout, holder_info
 
 MANIFEST = "manifest.json"
 SPECIAL = (".tmp", ".scratch", ".locks")
@@ -79,13 +80,21 @@ def _fsync_tree(root: Path) -> None:
 
 def _file_table(root: Path) -> dict[str, dict]:
     return {p.relative_to(root).as_posix(): {"sha256": file_sha256(p), "bytes": p.stat().st_size}
-            for p in sorted(root.rglob("*")) if p.is_file() and p.name != MANIFEST}
+            for p in sorted(root.rglob("*")) if p.is_file() and p != root / MANIFEST}
 
 
-def _owner_pid(tmp_name: str) -> int:
-    """The pid embedded in a temp dir name ``<...>-<pid>-<n>`` (-1 when there is none)."""
-    parts = tmp_name.split("-")
-    return int(parts[-2]) if len(parts) > 2 and parts[-2].isdigit() else -1
+def _tmp_name(prefix: str) -> str:
+    """A temp dir name ``<prefix>@<host>@<pid>@<n>``: unique, and names its owner."""
+    return f"{prefix}@{socket.gethostname()}@{os.getpid()}@{next(_counter)}"
+
+
+def _orphaned(tmp_name: str) -> bool:
+    """True when a temp dir's owner is a dead process of this host. Dirs made on other hosts
+    (a store shared on a cluster) are never judged: their pids mean nothing here."""
+    parts = tmp_name.split("@")
+    if len(parts) < 4 or parts[-3] != socket.gethostname():
+        return False
+    return not (parts[-2].isdigit() and _pid_alive(int(parts[-2])))
 
 
 def _pid_alive(pid: int) -> bool:
@@ -193,7 +202,7 @@ class Store:
                       inputs: dict[str, ArtifactRef]) -> ArtifactRef:
         self._remove_orphan_tmp(stage, key)
         before = self._check_inputs(inputs)
-        tmp = self.root / ".tmp" / f"{stage}-{key}-{os.getpid()}-{next(_counter)}"
+        tmp = self.root / ".tmp" / _tmp_name(f"{stage}-{key}")
         scratch = self.scratch_dir(stage, key)
         tmp.mkdir(parents=True)
         scratch.mkdir(parents=True, exist_ok=True)
@@ -240,7 +249,7 @@ class Store:
     def _remove_orphan_tmp(self, stage: str, key: str) -> None:
         """Drop temp dirs of this key left by dead processes (we hold the key's lock)."""
         for path in self.stray_paths():
-            if path.name.startswith(f"{stage}-{key}-"):
+            if path.name.startswith(f"{stage}-{key}@"):
                 shutil.rmtree(path, ignore_errors=True)
 
     # -- maintenance ---------------------------------------------------------------------
@@ -261,7 +270,7 @@ class Store:
 
     def remove(self, ref: ArtifactRef) -> None:
         """Delete an artifact: renamed out of place first, so readers never see half of it."""
-        trash = self.root / ".tmp" / f"trash-{ref.key}-{os.getpid()}-{next(_counter)}"
+        trash = self.root / ".tmp" / _tmp_name(f"trash-{ref.key}")
         trash.parent.mkdir(parents=True, exist_ok=True)
         os.rename(ref.path, trash)
         shutil.rmtree(trash, ignore_errors=True)
@@ -274,7 +283,23 @@ class Store:
         if not tmp_root.is_dir():
             return []
         return [path for path in sorted(tmp_root.iterdir())
-                if not _pid_alive(_owner_pid(path.name))]
+                if _orphaned(path.name)]
 
     def lock_holder(self, key: str) -> dict:
         return holder_info(self.lock_path(key))
+
+    def is_locked(self, key: str) -> bool:
+        """Whether some process holds the key's lock right now (is building it)."""
+        try:
+            with KeyLock(self.lock_path(key), timeout=0):
+                return False
+        except LockTimeout:
+            return True
+
+    def scratch_areas(self) -> list[tuple[str, str, Path]]:
+        """(stage, key, path) of every scratch area (resumable state of unpublished work)."""
+        root = self.root / ".scratch"
+        if not root.is_dir():
+            return []
+        return [(stage.name, key.name, key) for stage in sorted(root.iterdir()) if stage.is_dir()
+                for key in sorted(stage.iterdir()) if key.is_dir()]

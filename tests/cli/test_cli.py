@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import os
 import signal
+import socket
 import subprocess
 from pathlib import Path
 
@@ -135,8 +136,8 @@ def test_kill_9_mid_publish_leaves_no_partial_artifact(dp, tmp_path, read_until)
     assert stage_keys(s, "make-dataset-toy") == []  # nothing under a final path
     (orphan,) = tmp_dirs(s)  # the complete but unpublished work
     assert (orphan / "manifest.json").exists() and (orphan / "dataset.hdf5").exists()
-    key = orphan.name.split("-")[-3]
-    assert orphan.name == f"make-dataset-toy-{key}-{proc.pid}-0"
+    key = orphan.name.split("@")[0].split("-")[-1]
+    assert orphan.name.startswith(f"make-dataset-toy-{key}@{socket.gethostname()}@{proc.pid}@")
     assert Store(s).lock_holder(key)["pid"] == proc.pid  # died holding the key's lock
 
     rerun = json.loads(ok(dp("make-dataset", "toy", "--store", str(s), *CPU, "--json")).stdout)
@@ -192,18 +193,24 @@ def test_gc_lists_then_deletes_only_unreachable_artifacts(dp, tmp_path, repo_roo
     s = str(store.root)
     extra = json.loads(ok(dp("make-dataset", "toy", "--transitions", "300", "--store", s, *CPU, "--json")).stdout)
     assert extra["metrics"]["transitions"] == 300
-    stray = store.root / ".tmp" / "make-dataset-toy-0123-4194305-0"  # a dead pid's leftover
+    # a dead pid's leftover temp dir, and the scratch area of an unreachable unfinished run
+    stray = store.root / ".tmp" / f"make-dataset-toy-0123@{socket.gethostname()}@4194305@0"
     stray.mkdir(parents=True)
+    scratch = store.root / ".scratch" / "make-dataset-toy" / "0123"
+    scratch.mkdir(parents=True)
+    kept_scratch = store.root / ".scratch" / "plot-toy-data" / refs["toy-fig6a"].key
+    kept_scratch.mkdir(parents=True)  # a reachable key's scratch stays (its run may resume)
     reachable = [f"{r.stage}/{r.key}" for r in refs.values()]
 
     dry = ok(dp("gc", "--store", s))
     assert f"would remove make-dataset-toy/{extra['key']}" in dry.stdout
-    assert f"would remove {stray}" in dry.stdout
-    assert not any(r in dry.stdout for r in reachable)
+    assert f"would remove {stray}" in dry.stdout and f"would remove {scratch}" in dry.stdout
+    assert not any(r in dry.stdout for r in reachable) and str(kept_scratch) not in dry.stdout
     assert Path(extra["path"]).is_dir() and stray.is_dir()  # dry run by default: nothing removed
 
     ok(dp("gc", "--delete", "--store", s))
-    assert not Path(extra["path"]).exists() and not stray.exists()
+    assert not Path(extra["path"]).exists() and not stray.exists() and not scratch.exists()
+    assert kept_scratch.exists()
     assert sorted(f"{r.stage}/{r.key}" for r in store.artifacts()) == sorted(reachable)
     assert store.verify() == []
 
@@ -220,7 +227,13 @@ BAD_INPUT = {
     "set-unknown-param": (("repro", "toy", "--set", "toy-fig6a.nope=1"), "unknown parameter 'nope'"),
     "set-wrong-type": (("repro", "toy", "--set", "toy-fig6a.bins=abc"), "expected int"),
     "option-wrong-type": (("make-dataset", "toy", "--transitions", "abc"), "--transitions"),
-    "unknown-env": (("make-dataset", "nope"), "unknown env 'nope'"),
+    "unknown-env": (("make-dataset", "nope", "--device", "cpu"), "unknown env 'nope'"),
+    "set-node-outside-target": (("repro", "toy", "--set", "sac-hopper.seed=3"), "not part of target 'toy'"),
+    "zero-transitions": (("make-dataset", "toy", "--transitions", "0"), "transitions must be > 0"),
+    "negative-episode-length": (("make-dataset", "toy", "--episode-length", "-1"), "episode_length must be > 0"),
+    # user text that looks like rich markup is printed as is (not parsed as markup)
+    "markup-in-target": (("repro", "[bold]x"), "unknown target '[bold]x'"),
+    "markup-in-set": (("repro", "toy", "--set", "[/x]"), "--set '[/x]': expected NODE.PARAM=VALUE"),
 }
 
 

@@ -119,15 +119,18 @@ def test_declared_outputs_not_written_are_refused(store: Store) -> None:
 
 
 def test_orphan_temp_dir_of_a_dead_process_is_removed_by_the_rebuild(store: Store) -> None:
-    orphan = store.root / ".tmp" / f"st-k1-{DEAD_PID}-0"
-    other_key = store.root / ".tmp" / f"st-k2-{DEAD_PID}-0"
-    live = store.root / ".tmp" / f"st-k3-{os.getpid()}-0"
-    for d in (orphan, other_key, live):
+    host = socket.gethostname()
+    orphan = store.root / ".tmp" / f"st-k1@{host}@{DEAD_PID}@0"
+    other_key = store.root / ".tmp" / f"st-k2@{host}@{DEAD_PID}@0"
+    live = store.root / ".tmp" / f"st-k3@{host}@{os.getpid()}@0"
+    other_host = store.root / ".tmp" / f"st-k1@not-{host}@{DEAD_PID}@0"
+    for d in (orphan, other_key, live, other_host):
         d.mkdir(parents=True)
         (d / "junk").write_text("j")
-    assert store.stray_paths() == [orphan, other_key]  # the live process's dir is not stray
+    # the live process's dir is not stray; another host's pids are never judged here
+    assert store.stray_paths() == [orphan, other_key]
     store.build("st", "k1", {}, writer(), {})
-    assert not orphan.exists() and other_key.exists() and live.exists()
+    assert not orphan.exists() and other_key.exists() and live.exists() and other_host.exists()
 
 
 # --------------------------------------------------------------------------- inputs
@@ -213,6 +216,18 @@ def test_verify_reports_corrupt_missing_and_unlisted_files(store: Store) -> None
     (ref.path / "a.txt").unlink()
     (ref.path / "extra.txt").write_text("e")
     assert store.verify() == ["st/k1: a.txt is missing", "st/k1: extra.txt is not in the manifest"]
+
+
+def test_nested_file_named_manifest_is_hashed_and_verified(store: Store) -> None:
+    def nested(out: Path, scratch: Path) -> BuildOutput:
+        (out / "export").mkdir()
+        (out / "export" / MANIFEST).write_text('{"a": 1}')  # e.g. an exported dataset's own file
+        return BuildOutput({"export": "export"})
+
+    ref, _ = store.build("st", "k1", {}, nested, {})
+    assert f"export/{MANIFEST}" in ref.manifest["files"]
+    flip_byte(ref.path / "export" / MANIFEST, 0)
+    assert store.verify() == [f"st/k1: export/{MANIFEST} is corrupt (sha256 differs)"]
 
 
 def test_remove_and_index(store: Store) -> None:

@@ -1,0 +1,176 @@
+"""The Gaussian dynamics ensemble of SPEC §5: E members in one batched network.
+
+Each member maps standardised [s, a] to a diagonal Gaussian over y = [s' − s, r] (reward in the
+last column). All members run in one ``torch.baddbmm`` per layer (``EnsembleLinear`` weights
+[E, in, out]); there is no Python loop over members anywhere.
+
+Loss (MBPO's form, so the weight-decay and bound coefficients keep the scale they were tuned at):
+  Σ_members mean_{batch, dims}[(μ − y)² e^{−logvar} + logvar]        (2 × Gaussian NLL − log 2π)
+  + logvar_bound_coef · (Σ max_logvar − Σ min_logvar)
+  + Σ_layers weight_decay_l · ½‖W_l‖²                                 (weights only, as MBPO)
+The log-variance bounds are learnable and shared by the members (one value per output dim, as
+in MBPO / mbrl-lib); the soft clamp keeps gradients finite at and beyond them.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import torch
+from torch import Tensor, nn
+from torch.nn import functional as F
+
+from domain_pipe.agents.networks import StackedMLP
+
+_ACTIVATIONS: dict[str, type[nn.Module]] = {"silu": nn.SiLU, "swish": nn.SiLU, "relu": nn.ReLU, "tanh": nn.Tanh}
+_LOG_2PI = math.log(2.0 * math.pi)
+_MIN_STD = 1e-12  # scaler: input dims with a smaller std are left unscaled (std := 1)
+
+
+@dataclass(frozen=True)
+class EnsembleConfig:
+    """Hyper-parameters of the dynamics ensemble and its training; defaults are SPEC §5's."""
+
+    num_members: int = 7  # N Gaussian members trained together
+    num_elites: int = 5  # M members with the lowest holdout MSE used for rollouts
+    hidden: tuple[int, ...] = (200, 200, 200, 200)  # hidden layer widths of every member
+    activation: str = "silu"  # hidden activation: "silu" (= Swish), "relu" or "tanh"
+    weight_decay: tuple[float, ...] = (2.5e-5, 5e-5, 7.5e-5, 7.5e-5, 1e-4)  # L2 coefficient per layer (len(hidden)+1)
+    lr: float = 1e-4  # Adam learning rate (paper; MBPO uses 1e-3)
+    batch_size: int = 256  # transitions per member per gradient step
+    max_holdout: int = 1000  # holdout size cap: min(holdout_fraction·N, max_holdout)
+    holdout_fraction: float = 0.2  # fraction of transitions held out for early stopping / elites
+    patience: int = 5  # stop after this many epochs in a row without any member improving
+    improvement_threshold: float = 0.01  # relative holdout-MSE drop that counts as an improvement
+    max_epochs: int | None = None  # hard epoch cap; None = train until early stopping
+    logvar_bound_coef: float = 0.01  # coefficient of Σ max_logvar − Σ min_logvar in the loss
+    init_max_logvar: float = 0.5  # initial value of the learnable upper log-variance bound
+    init_min_logvar: float = -10.0  # initial value of the learnable lower log-variance bound
+    bootstrap: bool = True  # each member trains on its own bootstrap resample (MBPO); False: the full set
+
+    def __post_init__(self) -> None:
+        if len(self.weight_decay) != len(self.hidden) + 1:
+            raise ValueError(f"weight_decay needs {len(self.hidden) + 1} values (one per layer), "
+                             f"got {len(self.weight_decay)}")
+        if not 0 < self.num_elites <= self.num_members:
+            raise ValueError(f"num_elites must be in [1, num_members={self.num_members}], got {self.num_elites}")
+        if self.activation not in _ACTIVATIONS:
+            raise ValueError(f"unknown activation {self.activation!r}; known: {sorted(_ACTIVATIONS)}")
+
+    def to_dict(self) -> dict:
+        """Plain dict (tuples as lists), loadable with ``torch.load(weights_only=True)``."""
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
+
+    @classmethod
+    def from_dict(cls, values: dict) -> EnsembleConfig:
+        """Inverse of ``to_dict`` (lists back to tuples; unknown keys are an error)."""
+        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in values.items()})
+
+
+def soft_bound_logvar(raw: Tensor, max_logvar: Tensor, min_logvar: Tensor) -> Tensor:
+    """MBPO's soft clamp: max − softplus(max − raw), then min + softplus(· − min). Shapes broadcast."""
+    logvar = max_logvar - F.softplus(max_logvar - raw)
+    return min_logvar + F.softplus(logvar - min_logvar)
+
+
+class GaussianEnsemble(nn.Module):
+    """E probabilistic MLPs p(s' − s, r | s, a) = N(μ, diag e^{logvar}), batched over members.
+
+    Args:
+        obs_dim, act_dim: sizes of s and a.
+        config: architecture and loss coefficients.
+        generator: RNG of the initialisation (CPU; the model is built on CPU, then moved, so a
+            seed gives the same initial weights on every device).
+        device: where the model lives.
+    """
+
+    def __init__(self, obs_dim: int, act_dim: int, config: EnsembleConfig = EnsembleConfig(),
+                 generator: torch.Generator | None = None, device: torch.device | str = "cpu") -> None:
+        super().__init__()
+        self.obs_dim, self.act_dim, self.config = obs_dim, act_dim, config
+        self.in_dim, self.out_dim = obs_dim + act_dim, obs_dim + 1
+        self.num_members = config.num_members
+        self.net = StackedMLP(config.num_members, self.in_dim, 2 * self.out_dim, config.hidden,
+                              _ACTIVATIONS[config.activation], generator)
+        self.max_logvar = nn.Parameter(torch.full((1, self.out_dim), config.init_max_logvar))  # (1, out)
+        self.min_logvar = nn.Parameter(torch.full((1, self.out_dim), config.init_min_logvar))  # (1, out)
+        self.register_buffer("input_mean", torch.zeros(self.in_dim))  # (in,)
+        self.register_buffer("input_std", torch.ones(self.in_dim))  # (in,)
+        self.to(device)
+
+    @property
+    def device(self) -> torch.device:
+        return self.input_mean.device
+
+    @torch.no_grad()
+    def fit_scaler(self, inputs: Tensor) -> None:
+        """Set the input standardisation from data. Args: inputs (N, obs_dim + act_dim)."""
+        std = inputs.std(dim=0)
+        self.input_mean.copy_(inputs.mean(dim=0))
+        self.input_std.copy_(torch.where(std < _MIN_STD, torch.ones_like(std), std))
+
+    def forward(self, obs: Tensor, act: Tensor, members: Tensor | None = None) -> tuple[Tensor, Tensor]:
+        """Predicted mean and bounded log-variance of [s' − s, r].
+
+        Args:
+            obs: (B, o) shared by all members, or (K, B, o) one batch per member.
+            act: (B, a) or (K, B, a), matching ``obs``.
+            members: optional (K,) long indices: evaluate only these members (e.g. the elites);
+                None = all E members (K = E).
+
+        Returns:
+            mean (K, B, o + 1), logvar (K, B, o + 1).
+        """
+        x = (torch.cat([obs, act], dim=-1) - self.input_mean) / self.input_std  # (B, in) or (K, B, in)
+        layers = self.net.layers
+        num = self.num_members if members is None else members.shape[0]
+        if x.dim() == 2:
+            x = x.unsqueeze(0).expand(num, -1, -1)  # (K, B, in), no copy
+        for index, layer in enumerate(layers):
+            weight, bias = (layer.weight, layer.bias) if members is None else (layer.weight[members], layer.bias[members])
+            x = torch.baddbmm(bias, x, weight)  # (K, B, width)
+            if index < len(layers) - 1:
+                x = self.net.activation(x)
+        mean, raw_logvar = x.split(self.out_dim, dim=-1)  # (K, B, out) each
+        return mean, soft_bound_logvar(raw_logvar, self.max_logvar, self.min_logvar)
+
+    def weight_decay_loss(self) -> Tensor:
+        """Σ_l decay_l · ½‖W_l‖² over the weights (not biases) of every layer and member."""
+        terms = [decay * 0.5 * layer.weight.square().sum()
+                 for decay, layer in zip(self.config.weight_decay, self.net.layers)]
+        return torch.stack(terms).sum()
+
+    def loss(self, obs: Tensor, act: Tensor, target: Tensor) -> tuple[Tensor, Tensor]:
+        """Training loss (module docstring) on per-member batches.
+
+        Args:
+            obs: (E, B, o) or (B, o); act: (E, B, a) or (B, a); target: (E, B, o + 1) or (B, o + 1).
+
+        Returns:
+            total scalar loss; per-member NLL term (E,) (detached), for logging.
+        """
+        mean, logvar = self(obs, act)  # (E, B, out) each
+        nll = ((mean - target).square() * torch.exp(-logvar) + logvar).mean(dim=(1, 2))  # (E,)
+        bounds = self.config.logvar_bound_coef * (self.max_logvar.sum() - self.min_logvar.sum())
+        return nll.sum() + bounds + self.weight_decay_loss(), nll.detach()
+
+    @torch.no_grad()
+    def evaluate(self, obs: Tensor, act: Tensor, target: Tensor) -> tuple[Tensor, Tensor]:
+        """Holdout scores of every member on one shared batch.
+
+        Args: obs (B, o), act (B, a), target (B, o + 1).
+
+        Returns:
+            mse (E,): mean over batch and dims of (μ − y)²;
+            nll (E,): mean per-dimension Gaussian negative log-likelihood (with the ½ log 2π).
+        """
+        mean, logvar = self(obs, act)  # (E, B, out)
+        sq = (mean - target).square()  # (E, B, out)
+        nll = 0.5 * (sq * torch.exp(-logvar) + logvar + _LOG_2PI)
+        return sq.mean(dim=(1, 2)), nll.mean(dim=(1, 2))
+
+
+def make_targets(obs: Tensor, rewards: Tensor, next_obs: Tensor) -> Tensor:
+    """Regression targets [s' − s, r]. Args: obs (N, o), rewards (N,), next_obs (N, o). Returns: (N, o + 1)."""
+    return torch.cat([next_obs - obs, rewards.unsqueeze(-1)], dim=-1)

@@ -1,0 +1,116 @@
+"""Rollouts in the learned model (SPEC §5, §6 step 1): one random elite per row, true termination.
+
+Everything is batched on the model's device: the elites run in one forward pass (K = number of
+elites) and each row gathers its own member's Gaussian; there is no loop over members or rows.
+Random draws use an explicit ``torch.Generator``; draws are made on the generator's device and
+moved to the model's, so a CPU generator also drives a CUDA model (a CUDA generator avoids the copy).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+
+import torch
+from torch import Tensor, nn
+
+from domain_pipe.dynamics.termination import termination_fn
+
+Policy = Callable[[Tensor], Tensor]  # obs (N, o) -> action (N, a)
+
+
+def uniform_random_policy(act_dim: int, generator: torch.Generator) -> Policy:
+    """A policy drawing actions U(−1, 1)^act_dim from ``generator`` (benchmarks, tests)."""
+    def policy(obs: Tensor) -> Tensor:
+        draw = torch.rand(obs.shape[0], act_dim, generator=generator, device=generator.device)
+        return (2.0 * draw - 1.0).to(obs.device)  # (N, a)
+    return policy
+
+
+def _module_device(module: nn.Module) -> torch.device:
+    """Device of a module's first buffer or parameter (CPU if it has neither)."""
+    for tensor in (*module.buffers(), *module.parameters()):
+        return tensor.device
+    return torch.device("cpu")
+
+
+class ModelEnv:
+    """The learned MDP: s', r ~ N(μ_k(s, a), σ_k(s, a)) with k a uniformly random elite per row.
+
+    Args:
+        model: a ``GaussianEnsemble`` (or any module with ``forward(obs, act, members)`` returning
+            mean, logvar of shape (K, N, obs_dim + 1) and an ``obs_dim`` attribute).
+        elites: member indices to sample from.
+        env_name: selects the true termination function (``termination.termination_fn``).
+    """
+
+    def __init__(self, model: nn.Module, elites: Sequence[int], env_name: str) -> None:
+        self.model = model
+        self.device = _module_device(model)
+        self.elites = torch.as_tensor(list(elites), dtype=torch.long, device=self.device)  # (K,)
+        self.env_name = env_name
+        self.terminated = termination_fn(env_name)
+
+    def _randint(self, high: int, shape: tuple[int, ...], generator: torch.Generator) -> Tensor:
+        return torch.randint(high, shape, generator=generator, device=generator.device).to(self.device)
+
+    def _randn(self, shape: tuple[int, ...], generator: torch.Generator) -> Tensor:
+        return torch.randn(shape, generator=generator, device=generator.device).to(self.device)
+
+    @torch.no_grad()
+    def _sample(self, obs: Tensor, act: Tensor, num_samples: int, generator: torch.Generator) -> Tensor:
+        """``num_samples`` draws of [s' − s, r], each row from its own random elite. Returns (m, N, o + 1)."""
+        mean, logvar = self.model(obs, act, members=self.elites)  # (K, N, o + 1) each
+        n = obs.shape[0]
+        choice = self._randint(len(self.elites), (num_samples, n), generator)  # (m, N) elite per row
+        rows = torch.arange(n, device=self.device).expand(num_samples, n)  # (m, N)
+        mean, std = mean[choice, rows], torch.exp(0.5 * logvar[choice, rows])  # (m, N, o + 1)
+        return mean + std * self._randn(tuple(mean.shape), generator)
+
+    @torch.no_grad()
+    def step(self, obs: Tensor, act: Tensor, generator: torch.Generator) -> tuple[Tensor, Tensor, Tensor]:
+        """One model step.
+
+        Args: obs (N, o), act (N, a) on the model's device; generator for the elite choice and noise.
+
+        Returns: next_obs (N, o), reward (N,), done (N,) bool (the true termination of next_obs).
+        """
+        sample = self._sample(obs, act, 1, generator)[0]  # (N, o + 1)
+        next_obs = obs + sample[:, :-1]  # (N, o)
+        return next_obs, sample[:, -1], self.terminated(next_obs)
+
+    @torch.no_grad()
+    def sample_next_states(self, obs: Tensor, act: Tensor, m: int, generator: torch.Generator) -> Tensor:
+        """m next-state samples per row (DOMAIN's KL estimate), a fresh random elite per row and sample.
+
+        Args: obs (N, o), act (N, a); m samples; generator. Returns: (m, N, o).
+        """
+        return obs + self._sample(obs, act, m, generator)[..., :-1]
+
+    @torch.no_grad()
+    def rollout(self, policy: Policy, start_obs: Tensor, horizon: int, generator: torch.Generator) -> dict[str, Tensor]:
+        """H-step rollouts from N start states with fixed shapes and an alive mask.
+
+        Args:
+            policy: obs (N, o) -> action (N, a), e.g. ``lambda o: sac.actor(o, gen)[0]``.
+            start_obs: (N, o) on the model's device.
+            horizon: H.
+            generator: RNG of the model noise and elite choice (the policy brings its own).
+
+        Returns (all on the model's device):
+            observations, next_observations (H, N, o); actions (H, N, a); rewards (H, N);
+            terminals (H, N) bool; alive (H, N) bool — transition t of row n is real iff
+            alive[t, n]; a row that terminates at step t has terminals[t] and alive[t+1:] False.
+            Masked-out entries are finite filler (a dead row keeps stepping from its last valid
+            state), never data.
+        """
+        obs, alive = start_obs, torch.ones(start_obs.shape[0], dtype=torch.bool, device=start_obs.device)
+        out: dict[str, list[Tensor]] = {k: [] for k in
+                                        ("observations", "actions", "rewards", "next_observations", "terminals", "alive")}
+        for _ in range(horizon):
+            act = policy(obs)  # (N, a)
+            next_obs, reward, done = self.step(obs, act, generator)
+            for key, value in zip(out, (obs, act, reward, next_obs, done & alive, alive)):
+                out[key].append(value)
+            alive = alive & ~done
+            obs = torch.where(alive.unsqueeze(-1), next_obs, obs)  # (N, o) dead rows stay put
+        return {key: torch.stack(values) for key, values in out.items()}
