@@ -15,9 +15,10 @@ from domain_pipe.data.batch import TransitionBatch
 from domain_pipe.data.d4rl import read_d4rl
 from domain_pipe.data.minari_io import MAIN_DATA, find_minari, read_minari
 from domain_pipe.data.scores import env_from_name
+from domain_pipe.envs.make import ENV_IDS
 from domain_pipe.errors import UserError
 
-MUJOCO_ENVS = ("hopper", "halfcheetah", "walker2d")
+MUJOCO_ENVS = tuple(ENV_IDS)  # hopper, halfcheetah, walker2d
 LEVELS = ("random", "medium", "medium-replay", "expert", "medium-expert")
 _NAME = re.compile(r"^(?P<env>[a-z0-9]+)-(?P<level>[a-z-]+?)(?:-v(?P<version>\d+))?$")
 

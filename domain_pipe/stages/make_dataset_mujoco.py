@@ -18,8 +18,7 @@ from domain_pipe.data.batch import TransitionBatch
 from domain_pipe.data.checks import require_choice, require_positive
 from domain_pipe.data.collect import collect_transitions, concatenate
 from domain_pipe.data.d4rl import read_d4rl
-from domain_pipe.data.resolve import MUJOCO_ENVS
-from domain_pipe.envs.make import make_env
+from domain_pipe.envs.make import ENV_IDS, make_env
 from domain_pipe.errors import UserError
 from domain_pipe.stages.dataset_output import publish_dataset
 from domain_pipe.store.stage import RunContext, StageResult, StageSpec
@@ -36,7 +35,7 @@ class MakeMujocoDatasetParams:
     seed: int = 0  # seeds resets and action noise of the rollouts
 
     def __post_init__(self) -> None:
-        require_choice(self, "env", MUJOCO_ENVS)
+        require_choice(self, "env", tuple(ENV_IDS))
         require_choice(self, "level", POLICY_LEVELS)
         require_positive(self, "transitions")
 

@@ -17,8 +17,8 @@ import numpy as np
 from domain_pipe.agents.online import OnlineSACConfig, online_sac_defaults, train_online
 from domain_pipe.data.checks import require_choice, require_positive
 from domain_pipe.data.d4rl import write_d4rl
-from domain_pipe.data.resolve import MUJOCO_ENVS
 from domain_pipe.data.scores import normalized_score
+from domain_pipe.envs.make import ENV_IDS
 from domain_pipe.store.stage import RunContext, StageResult, StageSpec
 
 REPLAY_FILE = "replay.hdf5"
@@ -40,7 +40,7 @@ class TrainSACOnlineParams:
     seed: int = 0  # seeds every RNG of the run
 
     def __post_init__(self) -> None:
-        require_choice(self, "env", MUJOCO_ENVS)
+        require_choice(self, "env", tuple(ENV_IDS))
         require_positive(self, "total_steps", "eval_every", "eval_episodes", "hidden",
                          "checkpoint_every")
 
