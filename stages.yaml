@@ -31,6 +31,8 @@ stages:
       smoke: {transitions: 5000}
   export-minari:
     module: domain_pipe.stages.export_minari
+  import-dataset:
+    module: domain_pipe.stages.import_dataset
   make-dataset-mujoco:
     module: domain_pipe.stages.make_dataset_mujoco
     params:

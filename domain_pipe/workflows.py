@@ -8,6 +8,8 @@ from domain_pipe.data.batch import TransitionBatch
 from domain_pipe.data.d4rl import read_d4rl
 from domain_pipe.data.resolve import LEVELS, MUJOCO_ENVS, DatasetSource, read_local, resolve_dataset
 from domain_pipe.errors import UserError
+from domain_pipe.stages.import_dataset import data_file
+from domain_pipe.store.hashing import file_sha256
 from domain_pipe.store.dag import Hooks, Outcome, Pipeline
 
 
@@ -50,6 +52,22 @@ def export_minari(pipeline: Pipeline, dataset: Outcome, profile: str, device: st
     values = {"dataset_id": f"domain-pipe/{name}-v0"}
     planned = pipeline.plan_stage("export-minari", profile, values, {"dataset": dataset.ref})
     return pipeline.execute(planned, {"dataset": dataset.ref}, profile, device, hooks)
+
+
+def dataset_artifact(pipeline: Pipeline, spec: str, profile: str, device: str,
+                     hooks: Hooks) -> tuple[Outcome, DatasetSource]:
+    """The dataset artifact for a ``--dataset`` value: a generated dataset (built on demand)
+    or a local D4RL / Minari dataset imported into the store. Downstream stages take this;
+    its manifest's ``dataset.source`` says where the data came from."""
+    source = resolve_dataset(spec)
+    hooks.log(f"dataset {source.describe()}")
+    if source.kind == "generated":
+        return make_generated(pipeline, source.env, source.level, profile, {}, device, hooks), source
+    values = {"path": str(source.path.resolve()), "format": source.kind,
+              "sha256": file_sha256(data_file(source.path, source.kind)),
+              "env": source.env or "", "level": source.level or ""}
+    planned = pipeline.plan_stage("import-dataset", profile, values)
+    return pipeline.execute(planned, {}, profile, device, hooks), source
 
 
 def load_dataset(pipeline: Pipeline, spec: str, profile: str, device: str,
