@@ -14,6 +14,17 @@ from pathlib import Path
 
 import pytest
 
+# One intra-op thread per test process (subprocesses inherit it). The test networks are tiny,
+# and two OpenMP threads on a loaded 2-core machine spin-wait each other: measured here, the SAC
+# resume test took 344 s with two threads under load and 16 s with one.
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    import torch
+
+    torch.set_num_threads(int(os.environ["OMP_NUM_THREADS"]))
+
 REPO = Path(__file__).resolve().parents[1]
 _SCRIPT = Path(sys.executable).with_name("domain-pipe")
 CLI = [str(_SCRIPT)] if _SCRIPT.exists() else [shutil.which("domain-pipe") or "domain-pipe"]

@@ -1,0 +1,61 @@
+"""The online SAC stage resumes from its scratch checkpoints after an interruption."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+
+from domain_pipe.stages.train_sac_online import choose_medium
+from domain_pipe.store.dag import Hooks, Pipeline, load_pipeline
+from domain_pipe.store.store import Store
+from domain_pipe.ui import stages_file
+
+TINY = {"env": "hopper", "total_steps": 1200, "start_steps": 400, "eval_every": 400,
+        "eval_episodes": 1, "hidden": 32, "checkpoint_every": 300, "seed": 3}
+
+
+class Interrupt(Exception):
+    pass
+
+
+def _pipeline(root) -> Pipeline:
+    return Pipeline(load_pipeline(stages_file()), Store(root))
+
+
+def _stop_at(step_limit: int) -> Hooks:
+    def progress(description, completed, total):
+        if completed >= step_limit:
+            raise Interrupt
+
+    return Hooks(progress=progress)
+
+
+def test_interrupted_run_resumes_and_equals_an_uninterrupted_one(tmp_path):
+    crashed = _pipeline(tmp_path / "a")
+    planned = crashed.plan_stage("train-sac-online", "smoke", TINY)
+    with pytest.raises(Interrupt):
+        crashed.execute(planned, {}, "smoke", "cpu", _stop_at(1000))
+    scratch = crashed.store.scratch_dir("train-sac-online", planned.key)
+    assert (scratch / "sac" / "checkpoint.pt").exists()  # resumable state survived the crash
+    assert crashed.store.get("train-sac-online", planned.key) is None  # nothing published
+    resumed = crashed.execute(planned, {}, "smoke", "cpu", Hooks())
+    assert not scratch.exists()  # removed once the artifact is published
+
+    clean = _pipeline(tmp_path / "b")
+    straight = clean.execute(clean.plan_stage("train-sac-online", "smoke", TINY), {}, "smoke", "cpu", Hooks())
+    assert straight.ref.key == resumed.ref.key
+    assert resumed.ref.file("eval_log").read_text() == straight.ref.file("eval_log").read_text()
+    final = f"actor_{TINY['total_steps']}.pt"
+    a = torch.load(resumed.ref.path / final, weights_only=True)
+    b = torch.load(straight.ref.path / final, weights_only=True)
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    summary = json.loads(resumed.ref.file("snapshots").read_text())
+    assert summary["expert_step"] == 1200 and str(summary["medium_step"]) in summary["snapshots"]
+
+
+def test_choose_medium_takes_the_earliest_snapshot_at_a_third_of_expert():
+    log = [{"step": s, "return_mean": r} for s, r in [(1, 10), (2, 200), (3, 400), (4, 900), (5, 900), (6, 900)]]
+    assert choose_medium(log, [1, 2, 3, 4, 5, 6]) == (3, 400.0, 900.0)
+    assert choose_medium(log, [1, 2, 4, 5, 6])[0] == 4  # only snapshots count
