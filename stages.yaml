@@ -18,6 +18,13 @@ stages:
     module: domain_pipe.stages.make_dataset_toy
   plot-toy-data:
     module: domain_pipe.stages.plot_toy_data
+  plot-toy-model:
+    module: domain_pipe.stages.plot_toy_model
+  fit-model:
+    module: domain_pipe.stages.fit_model
+    params:
+      cpu: {max_epochs: 60}
+      smoke: {max_epochs: 3, hidden: [64, 64, 64, 64]}
   train-sac-online:
     module: domain_pipe.stages.train_sac_online
     params:
@@ -45,6 +52,17 @@ nodes:
   toy-fig6a:
     stage: plot-toy-data
     inputs: {dataset: toy-dataset}
+  toy-model:
+    stage: fit-model
+    inputs: {dataset: toy-dataset}
+    # 1000 transitions: an epoch is 4 steps at batch 256, and at the paper's lr 1e-4 the
+    # 5-epoch patience ends the fit long before it fits (measured: elite holdout MSE 0.016,
+    # |error| 0.13 at s=0 in the data region); lr 1e-3 (MBPO's) with batch 32 fits (MSE 8e-4,
+    # |error| 0.016). Trained to early stopping under every profile.
+    params: {lr: 0.001, batch_size: 32, max_epochs: null}
+  toy-fig6b:
+    stage: plot-toy-model
+    inputs: {model: toy-model}
 
   sac-hopper: {stage: train-sac-online, params: {env: hopper}}
   sac-halfcheetah: {stage: train-sac-online, params: {env: halfcheetah}}
@@ -69,8 +87,8 @@ nodes:
   walker2d-medium-expert: {stage: make-dataset-mujoco, params: {env: walker2d, level: medium-expert}, inputs: {sac: sac-walker2d}}
 
 targets:
-  toy: [toy-fig6a]
-  fig6: [toy-fig6a]
+  toy: [toy-fig6a, toy-fig6b]
+  fig6: [toy-fig6a, toy-fig6b]
   datasets-hopper: [hopper-random, hopper-medium, hopper-medium-replay, hopper-expert, hopper-medium-expert]
   datasets-halfcheetah: [halfcheetah-random, halfcheetah-medium, halfcheetah-medium-replay, halfcheetah-expert, halfcheetah-medium-expert]
   datasets-walker2d: [walker2d-random, walker2d-medium, walker2d-medium-replay, walker2d-expert, walker2d-medium-expert]

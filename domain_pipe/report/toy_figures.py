@@ -39,3 +39,23 @@ def plot_toy_data(batch: TransitionBatch, path: Path, bins: int, dpi: int) -> di
     save_png(fig, path, dpi)
     inside = float(np.mean(np.abs(a) < 0.6))
     return {"action_share_abs_below_0.6": inside, "action_std": float(a.std())}
+
+
+def plot_toy_model(table: dict[str, np.ndarray], path: Path, dpi: int) -> None:
+    """Fig. 6(b): the model's mean of s' at s = 0 over a, ± the spread across elites, against the
+    true mu(a) ± sigma(a). ``table`` holds the columns of ``toy_model_table``."""
+    a = table["action"]
+    fig = Figure(figsize=(5, 3.4))
+    ax = fig.subplots()
+    ax.fill_between(a, table["true_mean"] - table["true_std"], table["true_mean"] + table["true_std"],
+                    color="tab:blue", alpha=0.25, label="true $\\mu(a) \\pm \\sigma(a)$")
+    ax.plot(a, table["true_mean"], color="tab:blue", lw=1)
+    lo, hi = table["model_mean"] - table["model_spread"], table["model_mean"] + table["model_spread"]
+    ax.fill_between(a, lo, hi, color="tab:red", alpha=0.3, label="model mean ± elite spread")
+    ax.plot(a, table["model_mean"], color="tab:red", lw=1.2)
+    ax.axvspan(-0.35, 0.35, color="gray", alpha=0.08, label="behaviour ±1 std")
+    ax.set(xlabel="action a", ylabel="next state s' at s = 0", xlim=(-1, 1),
+           title="(b) learned dynamics at s = 0")
+    ax.legend(loc="lower center", fontsize=7)
+    fig.tight_layout()
+    save_png(fig, path, dpi)
