@@ -3,8 +3,9 @@
 #
 #   stages:  implementations (a module exposing STAGE) and their parameters per profile,
 #            applied over the defaults of the stage's params dataclass (the one source of
-#            defaults; `paper` mostly keeps them)
-#   nodes:   uses of a stage in the graph, with node-level params and inputs from other nodes
+#            defaults; `paper` keeps them)
+#   nodes:   uses of a stage in the graph, with node-level params and inputs from other nodes;
+#            `foreach: {var: [values]}` makes one node per value, `{var}` substituted
 #   targets: named sets of nodes (one per table/figure of the paper, plus `toy` and `paper`)
 
 default_profile: cpu
@@ -20,11 +21,6 @@ stages:
     module: domain_pipe.stages.plot_toy_data
   plot-toy-model:
     module: domain_pipe.stages.plot_toy_model
-  fit-model:
-    module: domain_pipe.stages.fit_model
-    params:
-      cpu: {max_epochs: 60}
-      smoke: {max_epochs: 3, hidden: [64, 64, 64, 64]}
   train-sac-online:
     module: domain_pipe.stages.train_sac_online
     params:
@@ -36,17 +32,27 @@ stages:
     params:
       cpu: {transitions: 100000}
       smoke: {transitions: 5000}
-  export-minari:
-    module: domain_pipe.stages.export_minari
-  import-dataset:
-    module: domain_pipe.stages.import_dataset
   make-dataset-mujoco:
     module: domain_pipe.stages.make_dataset_mujoco
     params:
       cpu: {transitions: 100000}
       smoke: {transitions: 5000}
+  import-dataset:
+    module: domain_pipe.stages.import_dataset
+  export-minari:
+    module: domain_pipe.stages.export_minari
+  fit-model:
+    module: domain_pipe.stages.fit_model
+    params:
+      cpu: {max_epochs: 60}
+      smoke: {max_epochs: 3, hidden: [64, 64, 64, 64]}
+  eval-model-error:
+    module: domain_pipe.stages.eval_model_error
+    params:
+      smoke: {starts: 20, bc_steps: 300}
 
 nodes:
+  # The toy MDP (paper §5, Fig. 6)
   toy-dataset:
     stage: make-dataset-toy
   toy-fig6a:
@@ -64,27 +70,30 @@ nodes:
     stage: plot-toy-model
     inputs: {model: toy-model}
 
-  sac-hopper: {stage: train-sac-online, params: {env: hopper}}
-  sac-halfcheetah: {stage: train-sac-online, params: {env: halfcheetah}}
-  sac-walker2d: {stage: train-sac-online, params: {env: walker2d}}
+  # D4RL-style MuJoCo datasets: one online SAC run per env feeds every level
+  sac-{env}:
+    foreach: {env: [hopper, halfcheetah, walker2d]}
+    stage: train-sac-online
+    params: {env: "{env}"}
+  "{env}-random":
+    foreach: {env: [hopper, halfcheetah, walker2d]}
+    stage: make-dataset-random
+    params: {env: "{env}"}
+  "{env}-{level}":
+    foreach: {env: [hopper, halfcheetah, walker2d], level: [medium, medium-replay, expert, medium-expert]}
+    stage: make-dataset-mujoco
+    params: {env: "{env}", level: "{level}"}
+    inputs: {sac: "sac-{env}"}
 
-  hopper-random: {stage: make-dataset-random, params: {env: hopper}}
-  hopper-medium: {stage: make-dataset-mujoco, params: {env: hopper, level: medium}, inputs: {sac: sac-hopper}}
-  hopper-medium-replay: {stage: make-dataset-mujoco, params: {env: hopper, level: medium-replay}, inputs: {sac: sac-hopper}}
-  hopper-expert: {stage: make-dataset-mujoco, params: {env: hopper, level: expert}, inputs: {sac: sac-hopper}}
-  hopper-medium-expert: {stage: make-dataset-mujoco, params: {env: hopper, level: medium-expert}, inputs: {sac: sac-hopper}}
-
-  halfcheetah-random: {stage: make-dataset-random, params: {env: halfcheetah}}
-  halfcheetah-medium: {stage: make-dataset-mujoco, params: {env: halfcheetah, level: medium}, inputs: {sac: sac-halfcheetah}}
-  halfcheetah-medium-replay: {stage: make-dataset-mujoco, params: {env: halfcheetah, level: medium-replay}, inputs: {sac: sac-halfcheetah}}
-  halfcheetah-expert: {stage: make-dataset-mujoco, params: {env: halfcheetah, level: expert}, inputs: {sac: sac-halfcheetah}}
-  halfcheetah-medium-expert: {stage: make-dataset-mujoco, params: {env: halfcheetah, level: medium-expert}, inputs: {sac: sac-halfcheetah}}
-
-  walker2d-random: {stage: make-dataset-random, params: {env: walker2d}}
-  walker2d-medium: {stage: make-dataset-mujoco, params: {env: walker2d, level: medium}, inputs: {sac: sac-walker2d}}
-  walker2d-medium-replay: {stage: make-dataset-mujoco, params: {env: walker2d, level: medium-replay}, inputs: {sac: sac-walker2d}}
-  walker2d-expert: {stage: make-dataset-mujoco, params: {env: walker2d, level: expert}, inputs: {sac: sac-walker2d}}
-  walker2d-medium-expert: {stage: make-dataset-mujoco, params: {env: walker2d, level: medium-expert}, inputs: {sac: sac-walker2d}}
+  # Fig. 4: the dynamics model of each of the paper's nine datasets and its cumulative error
+  model-{env}-{level}:
+    foreach: {env: [hopper, halfcheetah, walker2d], level: [medium, medium-replay, medium-expert]}
+    stage: fit-model
+    inputs: {dataset: "{env}-{level}"}
+  model-error-{env}-{level}:
+    foreach: {env: [hopper, halfcheetah, walker2d], level: [medium, medium-replay, medium-expert]}
+    stage: eval-model-error
+    inputs: {dataset: "{env}-{level}", model: "model-{env}-{level}"}
 
 targets:
   toy: [toy-fig6a, toy-fig6b]
@@ -93,4 +102,8 @@ targets:
   datasets-halfcheetah: [halfcheetah-random, halfcheetah-medium, halfcheetah-medium-replay, halfcheetah-expert, halfcheetah-medium-expert]
   datasets-walker2d: [walker2d-random, walker2d-medium, walker2d-medium-replay, walker2d-expert, walker2d-medium-expert]
   datasets: [datasets-hopper, datasets-halfcheetah, datasets-walker2d]
-  paper: [toy, datasets]
+  fig4-hopper: [model-error-hopper-medium, model-error-hopper-medium-replay, model-error-hopper-medium-expert]
+  fig4-halfcheetah: [model-error-halfcheetah-medium, model-error-halfcheetah-medium-replay, model-error-halfcheetah-medium-expert]
+  fig4-walker2d: [model-error-walker2d-medium, model-error-walker2d-medium-replay, model-error-walker2d-medium-expert]
+  fig4: [fig4-hopper, fig4-halfcheetah, fig4-walker2d]
+  paper: [toy, datasets, fig4]

@@ -147,6 +147,48 @@ def dataset_validate(
             print(f"ok: {loaded.batch.source} ({len(loaded.batch)} transitions)")
 
 
+DatasetOpt = Annotated[str, typer.Option(
+    "--dataset", help="A D4RL .hdf5 path, a Minari dir or id, 'toy', or a name like hopper-medium-v2 "
+                      "(local D4RL file, else local Minari, else generated on demand).")]
+
+
+@app.command("fit-model")
+def fit_model(
+    dataset: DatasetOpt,
+    max_epochs: Annotated[Optional[int], typer.Option(help="Epoch cap [default: the profile's; none = early stopping].")] = None,
+    lr: Annotated[Optional[float], typer.Option(help="Adam learning rate [default 1e-4, the paper's].")] = None,
+    store: StoreOpt = None, profile: ProfileOpt = None, seed: SeedOpt = None,
+    device: DeviceOpt = "auto", json_out: JsonOpt = False, debug: DebugOpt = False,
+) -> None:
+    """Train the Gaussian dynamics ensemble (7 members, 5 elites; SPEC §5) on a dataset."""
+    with ui.exit_codes(debug):
+        pipeline = ui.open_pipeline(store)
+        values = {k: v for k, v in {"max_epochs": max_epochs, "lr": lr, "seed": seed}.items() if v is not None}
+        _, outcome = workflows.fit_model(pipeline, dataset, _profile(pipeline, profile), values,
+                                         ui.resolve_device(device), ui.RichHooks())
+        ui.print_outcome(outcome, json_out)
+
+
+@app.command("eval-model-error")
+def eval_model_error(
+    dataset: DatasetOpt,
+    policy: Annotated[Optional[str], typer.Option(help="bc (behaviour cloning) | random [default: bc].")] = None,
+    starts: Annotated[Optional[int], typer.Option(help="Initial states from env.reset().")] = None,
+    store: StoreOpt = None, profile: ProfileOpt = None, seed: SeedOpt = None,
+    device: DeviceOpt = "auto", json_out: JsonOpt = False, debug: DebugOpt = False,
+) -> None:
+    """Cumulative model error vs the true simulator for H = 1, 3, 5, 7 (paper Fig. 4)."""
+    with ui.exit_codes(debug):
+        pipeline = ui.open_pipeline(store)
+        values = {k: v for k, v in {"policy": policy, "starts": starts, "seed": seed}.items() if v is not None}
+        outcome = workflows.eval_model_error(pipeline, dataset, _profile(pipeline, profile), values,
+                                             ui.resolve_device(device), ui.RichHooks())
+        ui.print_outcome(outcome, json_out)
+        if not json_out:
+            for row in outcome.ref.manifest["metrics"]["rows"]:
+                print(f"  H={row['horizon']}: {row['mean']:.4g} ± {row['std']:.3g} ({row['starts']} starts)")
+
+
 @app.command()
 def repro(
     target: Annotated[str, typer.Argument(help="A target or node of stages.yaml (e.g. toy).")],

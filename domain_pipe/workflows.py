@@ -80,3 +80,21 @@ def load_dataset(pipeline: Pipeline, spec: str, profile: str, device: str,
     batch = read_d4rl(outcome.ref.file("dataset"))
     batch.source = f"generated:{outcome.ref.stage}/{outcome.ref.key}"
     return LoadedDataset(batch, source, outcome)
+
+
+def fit_model(pipeline: Pipeline, spec: str, profile: str, values: dict, device: str,
+              hooks: Hooks) -> tuple[Outcome, Outcome]:
+    """(dataset artifact, fitted ensemble artifact) for a ``--dataset`` value."""
+    dataset, _ = dataset_artifact(pipeline, spec, profile, device, hooks)
+    inputs = {"dataset": dataset.ref}
+    planned = pipeline.plan_stage("fit-model", profile, values, inputs)
+    return dataset, pipeline.execute(planned, inputs, profile, device, hooks)
+
+
+def eval_model_error(pipeline: Pipeline, spec: str, profile: str, values: dict, device: str,
+                     hooks: Hooks) -> Outcome:
+    """Fig. 4's cumulative model error for a ``--dataset`` value (fits the model if needed)."""
+    dataset, model = fit_model(pipeline, spec, profile, {}, device, hooks)
+    inputs = {"dataset": dataset.ref, "model": model.ref}
+    planned = pipeline.plan_stage("eval-model-error", profile, values, inputs)
+    return pipeline.execute(planned, inputs, profile, device, hooks)

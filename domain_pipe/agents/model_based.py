@@ -19,7 +19,7 @@ from __future__ import annotations
 import json
 import random
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Protocol
 
@@ -56,13 +56,13 @@ LOGGED_METRICS = ("q_mean", "target_mean", "td_loss", "alpha", "entropy", "actor
                   "omega_mean", "omega_max", "omega_entropy", "model_error_mean", "td_weight_mean",
                   "disc_accuracy", "disc_accuracy_sa", "disc_loss_sas")
 ProgressCallback = Callable[[int, int, dict], None]
-RolloutPolicy = Callable[[Tensor, torch.Generator], Tensor]
+RolloutPolicy = Callable[[Tensor], Tensor]  # obs (N, o) -> action (N, a); brings its own generator
 
 
 class ModelEnvLike(Protocol):
     """What the engine needs from the learned dynamics (``domain_pipe.dynamics``)."""
 
-    elites: list[int]  # indices of the elite members
+    elites: Tensor | list[int]  # (M,) indices of the elite members
 
     def step(self, obs: Tensor, act: Tensor, generator: torch.Generator) -> tuple[Tensor, Tensor, Tensor]:
         """(N, o), (N, a) → next_obs (N, o), reward (N,), done (N,) bool; one random elite per row."""
@@ -205,9 +205,7 @@ class ModelBasedAgent(SAC):
 
         Returns: detached scalar metrics.
         """
-        batch_size = self.config.batch_size
-        batch = _concat_batches(offline_buffer.sample(self.num_offline, generator),
-                                model_buffer.sample(batch_size - self.num_offline, generator))  # (B, ·)
+        batch = self.sample_batch(offline_buffer, model_buffer, generator)  # (B, ·)
         metrics: Metrics = {}
         if self.discriminator is not None:
             size = self.method.disc_batch_size
@@ -218,6 +216,12 @@ class ModelBasedAgent(SAC):
         metrics.update(weight_metrics)
         metrics.update(self.update(batch, generator))
         return metrics
+
+    def sample_batch(self, offline_buffer: ReplayBuffer, model_buffer: ReplayBuffer,
+                     generator: torch.Generator) -> dict[str, Tensor]:
+        """``num_offline`` offline rows, then ``batch_size − num_offline`` model rows. Returns: (B, ·) fields."""
+        return _concat_batches(offline_buffer.sample(self.num_offline, generator),
+                               model_buffer.sample(self.config.batch_size - self.num_offline, generator))
 
     @torch.no_grad()
     def batch_weights(self, batch: dict[str, Tensor], model_env: ModelEnvLike,
@@ -287,10 +291,12 @@ class ModelBasedAgent(SAC):
         return q[..., :num_random], q[..., num_random:], log_prob_pi
 
     # ----------------------------------------------------------------------------- rollouts
-    @torch.no_grad()
-    def rollout_policy(self, obs: Tensor, generator: torch.Generator) -> Tensor:
-        """The current stochastic policy for model rollouts. Args: obs (N, o). Returns: (N, a)."""
-        return self.actor(obs, generator)[0]
+    def rollout_policy(self, generator: torch.Generator) -> RolloutPolicy:
+        """The current stochastic policy for model rollouts, drawing its noise from ``generator``."""
+        @torch.no_grad()
+        def policy(obs: Tensor) -> Tensor:
+            return self.actor(obs, generator)[0]  # (N, a)
+        return policy
 
     # ----------------------------------------------------------------------------- state
     def state_dict(self) -> dict[str, object]:
@@ -339,7 +345,7 @@ def mopo_penalised_rewards(model_env: ModelEnvLike, obs: Tensor, act: Tensor, re
 
     Args: obs (N, o), act (N, a), rewards (N,). Returns: penalised rewards (N,).
     """
-    elites = list(model_env.elites)
+    elites = torch.as_tensor(model_env.elites, dtype=torch.long, device=obs.device)  # (M,)
     penalised = [rewards[:0]]
     for start in range(0, obs.shape[0], _MOPO_CHUNK):
         chunk = slice(start, start + _MOPO_CHUNK)
@@ -360,7 +366,7 @@ def collect_rollouts(agent: ModelBasedAgent, model_env: ModelEnvLike, offline_bu
     method = agent.method
     starts = torch.randint(0, len(offline_buffer), (method.rollout_batch,), generator=generator,
                            device=offline_buffer.device)  # (N,)
-    rollout = model_env.rollout(agent.rollout_policy, offline_buffer.data["observations"][starts],
+    rollout = model_env.rollout(agent.rollout_policy(generator), offline_buffer.data["observations"][starts],
                                 method.rollout_length, generator)
     alive = rollout["alive"].reshape(-1)  # (H·N,)
     rows = {name: rollout[name].flatten(0, 1)[alive]

@@ -53,12 +53,12 @@ def omega_from_g(g: Tensor) -> Tensor:
     g = g.detach()
     total = g.sum()
     uniform = torch.full_like(g, 1.0 / g.shape[0])
-    return torch.where(total > 0, g / total.clamp_min(torch.finfo(g.dtype).tiny), uniform)  # (B,)
+    return torch.where(total > 0, g / total, uniform)  # (B,); denormal sums divide exactly
 
 
-def uniform_omega(batch_size: int, device: torch.device | str = "cpu") -> Tensor:
+def uniform_omega(batch_size: int, device: torch.device | str = "cpu", dtype: torch.dtype = torch.float32) -> Tensor:
     """ω = 1/B for every state: the ω-weighted penalty becomes exactly COMBO's mean. Returns (B,)."""
-    return torch.full((batch_size,), 1.0 / batch_size, device=device)
+    return torch.full((batch_size,), 1.0 / batch_size, device=device, dtype=dtype)
 
 
 def omega_entropy(omega: Tensor) -> Tensor:

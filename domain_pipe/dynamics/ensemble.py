@@ -106,7 +106,7 @@ class GaussianEnsemble(nn.Module):
     @torch.no_grad()
     def fit_scaler(self, inputs: Tensor) -> None:
         """Set the input standardisation from data. Args: inputs (N, obs_dim + act_dim)."""
-        std = inputs.std(dim=0)
+        std = inputs.std(dim=0, correction=0)  # population std, as MBPO's scaler (defined for N = 1)
         self.input_mean.copy_(inputs.mean(dim=0))
         self.input_std.copy_(torch.where(std < _MIN_STD, torch.ones_like(std), std))
 
@@ -128,7 +128,9 @@ class GaussianEnsemble(nn.Module):
         if x.dim() == 2:
             x = x.unsqueeze(0).expand(num, -1, -1)  # (K, B, in), no copy
         for index, layer in enumerate(layers):
-            weight, bias = (layer.weight, layer.bias) if members is None else (layer.weight[members], layer.bias[members])
+            weight, bias = layer.weight, layer.bias  # (E, in, out), (E, 1, out)
+            if members is not None:
+                weight, bias = weight[members], bias[members]  # (K, in, out), (K, 1, out)
             x = torch.baddbmm(bias, x, weight)  # (K, B, width)
             if index < len(layers) - 1:
                 x = self.net.activation(x)

@@ -9,10 +9,11 @@ Subtleties, checked against ``gymnasium/envs/mujoco/{hopper,walker2d}_v5.py``:
 - Hopper-v5 ``is_healthy``: ``state_vector()[2:]`` = [qpos[2:], qvel] strictly inside
   (−100, 100), 0.7 < z < ∞, −0.2 < angle < 0.2. ``state_vector()[2:]`` corresponds to obs[1:],
   except that gymnasium tests the *unclipped* velocities while the observation holds them
-  clipped to ±10: an env step with |qvel| ≥ 100 terminates although its observation looks
-  healthy. That case cannot be seen from observations (and needs a simulator blow-up); on model
-  predictions, which are not clipped, the |obs[1:]| < 100 test is the meaningful one. The
-  "all finite" test adds z = +inf (gymnasium's z range (0.7, inf) is open, so it agrees).
+  clipped to ±10: a step with some |qvel| ≥ 100 (e.g. an x velocity of 150, seen as obs[5] = 10)
+  terminates although its observation looks healthy. No function of the observation can see
+  that (it does not happen in ordinary episodes; the tests pin it down); on model predictions,
+  which are not clipped, the |obs[1:]| < 100 test is the meaningful one. The "all finite" test
+  adds z = +inf (gymnasium's z range (0.7, inf) is open, so it agrees).
 - Walker2d-v5 ``is_healthy`` tests only 0.8 < z < 2.0 and −1 < angle < 1. SPEC §5 adds
   |s'| < 100 for every dim, a guard for diverging model rollouts; on real observations it never
   fires (velocities are clipped to ±10, joint angles are bounded), so it agrees with the env.

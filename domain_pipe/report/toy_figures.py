@@ -5,16 +5,11 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from domain_pipe.data.batch import TransitionBatch
 from domain_pipe.data.toy import toy_mean, toy_std
-
-
-def save_png(fig: Figure, path: Path, dpi: int) -> None:
-    FigureCanvasAgg(fig)
-    fig.savefig(path, dpi=dpi, metadata={"Software": None})  # no timestamp: stable bytes
+from domain_pipe.report.figures import save_png
 
 
 def plot_toy_data(batch: TransitionBatch, path: Path, bins: int, dpi: int) -> dict:

@@ -8,6 +8,7 @@ needs. Keys are computed top-down without running anything, so ``status`` is fre
 from __future__ import annotations
 
 import importlib
+import itertools
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
@@ -82,8 +83,7 @@ def load_pipeline(path: Path) -> PipelineSpec:
         stages[name] = StageDecl(decl["module"], {p: _mapping(v, f"stages.{name}.params.{p}")
                                                   for p, v in per_profile.items()})
     nodes = {}
-    for name, decl in _mapping(raw.get("nodes"), "nodes").items():
-        decl = _mapping(decl, f"nodes.{name}")
+    for name, decl in _expand_foreach(_mapping(raw.get("nodes"), "nodes")).items():
         if decl.get("stage") not in stages:
             raise PipelineError(f"{path}: nodes.{name}: unknown stage {decl.get('stage')!r}")
         nodes[name] = NodeDecl(name, decl["stage"], _mapping(decl.get("params"), f"nodes.{name}.params"),
@@ -102,6 +102,37 @@ def load_pipeline(path: Path) -> PipelineSpec:
     for target in targets:
         _topological(spec, _target_nodes(spec, target))
     return spec
+
+
+def _substitute(value: Any, env: dict[str, str]) -> Any:
+    if isinstance(value, str):
+        return value.format(**env)
+    if isinstance(value, dict):
+        return {_substitute(k, env): _substitute(v, env) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_substitute(v, env) for v in value]
+    return value
+
+
+def _expand_foreach(raw_nodes: dict) -> dict[str, dict]:
+    """Expand node templates: a node with ``foreach: {var: [values]}`` (several vars: their
+    product) becomes one node per combination, ``{var}`` substituted in its name, params and
+    inputs. A value of the form ``"{var}"`` stays a string; write numbers without templates."""
+    out: dict[str, dict] = {}
+    for name, decl in raw_nodes.items():
+        decl = dict(_mapping(decl, f"nodes.{name}"))
+        loops = _mapping(decl.pop("foreach", None), f"nodes.{name}.foreach")
+        combos = [dict(zip(loops, values)) for values in itertools.product(*loops.values())]
+        for env in combos or [{}]:
+            try:
+                expanded = _substitute({"name": name, **decl}, {k: str(v) for k, v in env.items()})
+            except (KeyError, IndexError, ValueError) as e:
+                raise PipelineError(f"nodes.{name}: bad template ({e})") from None
+            node_name = expanded.pop("name")
+            if node_name in out:
+                raise PipelineError(f"nodes: {node_name!r} is declared twice")
+            out[node_name] = expanded
+    return out
 
 
 def _target_nodes(spec: PipelineSpec, target: str, _seen: frozenset = frozenset()) -> list[str]:

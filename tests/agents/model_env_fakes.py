@@ -77,7 +77,7 @@ class LinearModelEnv:
                                           ("observations", "actions", "rewards", "next_observations", "terminals",
                                            "alive")}
         for _ in range(horizon):
-            act = policy(obs, generator)
+            act = policy(obs)
             next_obs, reward, done = self.step(obs, act, generator)
             for name, value in zip(steps, (obs, act, reward, next_obs, done, alive)):
                 steps[name].append(value)
@@ -124,3 +124,4 @@ def linear_dataset(size: int = 2000, obs_dim: int = 3, act_dim: int = 2, seed: i
     timeouts[9::10] = True
     return TransitionBatch(obs.numpy(), act.numpy(), reward.numpy(), next_obs.numpy(), np.zeros(size, dtype=bool),
                            timeouts, np.arange(0, size, 10, dtype=np.int64), source="memory:linear")
+

@@ -42,13 +42,16 @@ def status_lines(res: subprocess.CompletedProcess) -> dict[str, str]:
     return {line.split()[1]: line for line in ok(res).stdout.splitlines() if line.strip()}
 
 
+TOY = "toy-fig6a"  # the toy target's data branch: toy-dataset -> toy-fig6a (no model fit: fast)
+
+
 def built_toy(tmp_path: Path, repo_root: Path) -> tuple[Store, dict]:
     """The real `toy` target built in-process (cheaper than a CLI call where the CLI isn't tested)."""
     from domain_pipe.store.dag import Pipeline, load_pipeline
 
     store = Store(tmp_path / "S")
     p = Pipeline(load_pipeline(repo_root / "stages.yaml"), store)
-    return store, {o.node: o.ref for o in p.run(p.plan("toy", "cpu"), "cpu", device="cpu")}
+    return store, {o.node: o.ref for o in p.run(p.plan(TOY, "cpu"), "cpu", device="cpu")}
 
 
 # --------------------------------------------------------------------------- repro / status
@@ -56,12 +59,12 @@ def built_toy(tmp_path: Path, repo_root: Path) -> tuple[Store, dict]:
 
 def test_repro_caches_and_reruns_only_downstream_of_a_change(dp, tmp_path) -> None:
     s = str(tmp_path / "S")
-    first = json.loads(ok(dp("repro", "toy", "--store", s, "--json")).stdout)  # default --device
+    first = json.loads(ok(dp("repro", TOY, "--store", s, "--json")).stdout)  # default --device
     assert first["ran"] == 2 and [st["cached"] for st in first["stages"]] == [False, False]
     keys = {st["node"]: st["key"] for st in first["stages"]}
     assert list(keys) == ["toy-dataset", "toy-fig6a"]
 
-    second = ok(dp("repro", "toy", "--store", s, *CPU))
+    second = ok(dp("repro", TOY, "--store", s, *CPU))
     assert "nothing ran" in second.stdout
     assert "running" not in second.stderr and "built" not in second.stdout
     lines = second.stdout.splitlines()
@@ -69,22 +72,22 @@ def test_repro_caches_and_reruns_only_downstream_of_a_change(dp, tmp_path) -> No
     assert lines[1].split()[:3] == ["cached", "toy-fig6a", f"plot-toy-data/{keys['toy-fig6a']}"]
     assert [e["event"] for e in Store(Path(s)).events()].count("publish") == 2
 
-    st = status_lines(dp("status", "toy", "--why", "--store", s, "--set", "toy-dataset.transitions=500"))
+    st = status_lines(dp("status", TOY, "--why", "--store", s, "--set", "toy-dataset.transitions=500"))
     assert st["toy-dataset"].startswith("stale") and "(params.transitions: 1000 -> 500)" in st["toy-dataset"]
     assert st["toy-fig6a"].startswith("stale")
     assert f"inputs.dataset: '{keys['toy-dataset']}' -> '" in st["toy-fig6a"]
     assert st["toy-fig6a"].endswith("(upstream toy-dataset is stale))")
 
-    third = json.loads(ok(dp("repro", "toy", "--store", s, *CPU, "--json",
+    third = json.loads(ok(dp("repro", TOY, "--store", s, *CPU, "--json",
                              "--set", "toy-dataset.transitions=500")).stdout)
     assert third["ran"] == 2 and [x["cached"] for x in third["stages"]] == [False, False]
     assert third["stages"][0]["metrics"]["transitions"] == 500
 
-    st = status_lines(dp("status", "toy", "--why", "--store", s, "--set", "toy-fig6a.bins=20"))
+    st = status_lines(dp("status", TOY, "--why", "--store", s, "--set", "toy-fig6a.bins=20"))
     assert st["toy-dataset"].split()[0] == "cached" and keys["toy-dataset"] in st["toy-dataset"]
     assert st["toy-fig6a"].startswith("stale") and st["toy-fig6a"].endswith("(params.bins: 40 -> 20)")
 
-    fourth = json.loads(ok(dp("repro", "toy", "--store", s, *CPU, "--json",
+    fourth = json.loads(ok(dp("repro", TOY, "--store", s, *CPU, "--json",
                               "--set", "toy-fig6a.bins=20")).stdout)
     assert fourth["ran"] == 1
     by_node = {x["node"]: x for x in fourth["stages"]}

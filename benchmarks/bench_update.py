@@ -1,0 +1,139 @@
+"""Updates/s of DOMAIN vs COMBO vs MOPO on the same batches, side by side in one run (SPEC §9).
+
+Paper networks (critics / actor 2×256, discriminators 1×256), batch 256 = 128 offline + 128 model,
+hopper dims (o=11, a=3). The model env is the real ``domain_pipe.dynamics.ModelEnv`` around an
+untrained 7-member 4×200 ensemble (DOMAIN's m=10 next-state draws cost one ensemble forward per
+step); without the dynamics package it falls back to a fixed linear sample function. Rollouts are
+not timed (they happen once per 1000 steps); the buffers are filled with random transitions.
+
+Methods are timed in interleaved rounds (D, C, M, D, C, M, …) and each reports its median round,
+so load from other processes hits all three alike. Also prints the share of a DOMAIN update spent
+in matrix multiplications (aten::addmm / mm / bmm / baddbmm), from torch.profiler.
+
+Usage: python benchmarks/bench_update.py [--quick] [--threads N] [--device cpu|cuda]
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import torch
+from torch import Tensor
+
+from domain_pipe.agents.model_based import ModelBasedAgent, ModelBasedConfig
+from domain_pipe.agents.replay import ReplayBuffer
+
+OBS_DIM, ACT_DIM = 11, 3  # hopper
+METHODS = ("domain", "combo", "mopo")
+MATMUL_OPS = ("aten::addmm", "aten::mm", "aten::bmm", "aten::baddbmm")
+
+
+class _FixedSampleModelEnv:
+    """Fallback model env: s' = 0.9 s + 0.1·pad(a) + 0.05 ε (only what an update calls)."""
+
+    elites = [0, 1, 2, 3, 4]
+
+    def sample_next_states(self, obs: Tensor, act: Tensor, m: int, generator: torch.Generator) -> Tensor:
+        noise = torch.randn((m, *obs.shape), generator=generator, device=obs.device)  # (m, N, o)
+        shift = torch.zeros_like(obs)
+        shift[:, :act.shape[1]] = act
+        return 0.9 * obs + 0.1 * shift + 0.05 * noise
+
+
+def make_model_env(device: torch.device) -> tuple[object, str]:
+    """The real ModelEnv with a paper-sized ensemble, or the fallback. Returns: env, description."""
+    try:
+        from domain_pipe.dynamics import EnsembleConfig, GaussianEnsemble, ModelEnv
+    except ImportError:
+        return _FixedSampleModelEnv(), "fixed linear sample function (dynamics package missing)"
+    generator = torch.Generator().manual_seed(0)
+    ensemble = GaussianEnsemble(OBS_DIM, ACT_DIM, EnsembleConfig(), generator, device)
+    return ModelEnv(ensemble, elites=range(5), env_name="hopper"), "ModelEnv, 7-member 4x200 ensemble"
+
+
+def random_buffer(rows: int, device: torch.device, seed: int) -> ReplayBuffer:
+    """A buffer of ``rows`` random hopper-sized transitions."""
+    g = torch.Generator().manual_seed(seed)
+    buffer = ReplayBuffer(rows, OBS_DIM, ACT_DIM, device)
+    buffer.add_batch(observations=torch.randn(rows, OBS_DIM, generator=g),
+                     actions=torch.rand(rows, ACT_DIM, generator=g) * 2 - 1,
+                     rewards=torch.randn(rows, generator=g), next_observations=torch.randn(rows, OBS_DIM, generator=g),
+                     terminals=torch.rand(rows, generator=g) < 0.01, timeouts=torch.zeros(rows, dtype=torch.bool))
+    return buffer
+
+
+class Runner:
+    """One agent of a method with its own generator, sharing the buffers and model env."""
+
+    def __init__(self, algo: str, offline: ReplayBuffer, model_buffer: ReplayBuffer, model_env: object,
+                 device: torch.device) -> None:
+        self.generator = torch.Generator(device=device).manual_seed(0)
+        self.agent = ModelBasedAgent(OBS_DIM, ACT_DIM, ModelBasedConfig(algo=algo, device=str(device)),
+                                     self.generator, device)
+        self.offline, self.model_buffer, self.model_env, self.device = offline, model_buffer, model_env, device
+
+    def run(self, updates: int) -> float:
+        """``updates`` train steps. Returns: wall seconds (device synchronised)."""
+        start = time.perf_counter()
+        for _ in range(updates):
+            metrics = self.agent.train_step(self.offline, self.model_buffer, self.model_env, self.generator)
+        if self.device.type == "cuda":
+            torch.cuda.synchronize(self.device)
+        float(metrics["q_mean"])  # one host sync at the end, so queued work is counted
+        return time.perf_counter() - start
+
+
+def time_methods(runners: dict[str, Runner], updates: int, rounds: int) -> dict[str, float]:
+    """Interleaved rounds of ``updates`` steps per method. Returns: median updates/s per method."""
+    for runner in runners.values():
+        runner.run(max(updates // 5, 5))  # warm-up (allocator, fused Adam state, caches)
+    rates: dict[str, list[float]] = {name: [] for name in runners}
+    for _ in range(rounds):
+        for name, runner in runners.items():
+            rates[name].append(updates / runner.run(updates))
+    return {name: statistics.median(values) for name, values in rates.items()}
+
+
+def matmul_share(runner: Runner, updates: int) -> tuple[float, float, float]:
+    """Profile ``updates`` DOMAIN steps. Returns: matmul self time / all ops' self time,
+    matmul self time / wall time, wall ms per update."""
+    from torch.profiler import ProfilerActivity, profile
+
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        wall = runner.run(updates)
+    events = prof.key_averages()
+    total_self = sum(e.self_cpu_time_total for e in events)  # µs
+    matmul_self = sum(e.self_cpu_time_total for e in events if e.key in MATMUL_OPS)
+    return matmul_self / total_self, matmul_self / (wall * 1e6), 1e3 * wall / updates
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="few updates (a smoke run, noisy numbers)")
+    parser.add_argument("--threads", type=int, default=None, help="torch intra-op threads (default: torch's)")
+    parser.add_argument("--device", default="cpu")
+    args = parser.parse_args()
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    updates, rounds, profiled = (20, 3, 20) if args.quick else (200, 7, 100)
+    device = torch.device(args.device)
+    model_env, env_description = make_model_env(device)
+    offline, model_buffer = random_buffer(20_000, device, 1), random_buffer(50_000, device, 2)
+    runners = {algo: Runner(algo, offline, model_buffer, model_env, device) for algo in METHODS}
+    print(f"device {device}, torch {torch.__version__}, threads {torch.get_num_threads()}, model env: {env_description}")
+    print(f"batch 256 (128 offline + 128 model), hopper dims, {rounds} interleaved rounds x {updates} updates")
+    rates = time_methods(runners, updates, rounds)
+    for algo in METHODS:
+        print(f"  {algo:7s} {rates[algo]:8.1f} updates/s  {1e3 / rates[algo]:7.2f} ms/update")
+    print(f"DOMAIN / COMBO time per update: {rates['combo'] / rates['domain']:.3f}x (paper: 47377.7 / 43908.6 s "
+          f"= 1.079x for whole runs incl. model training)")
+    print(f"MOPO / COMBO time per update:   {rates['combo'] / rates['mopo']:.3f}x")
+    of_ops, of_wall, ms = matmul_share(runners["domain"], profiled)
+    print(f"DOMAIN update under the profiler: {ms:.2f} ms; matmuls (addmm/mm/bmm/baddbmm) = "
+          f"{of_ops:.1%} of op self time, {of_wall:.1%} of wall time")
+
+
+if __name__ == "__main__":
+    main()
