@@ -21,6 +21,8 @@ stages:
     module: domain_pipe.stages.plot_toy_data
   plot-toy-model:
     module: domain_pipe.stages.plot_toy_model
+  toy-q-analysis:
+    module: domain_pipe.stages.toy_q_analysis
   train-sac-online:
     module: domain_pipe.stages.train_sac_online
     params:
@@ -46,6 +48,14 @@ stages:
     params:
       cpu: {max_epochs: 60}
       smoke: {max_epochs: 3, hidden: [64, 64, 64, 64]}
+  train-policy:
+    module: domain_pipe.stages.train_policy
+    params:
+      cpu: {total_steps: 20000, rollout_batch: 5000, eval_every: 2000, eval_episodes: 5,
+            checkpoint_every: 2000}
+      smoke: {total_steps: 300, rollout_every: 100, rollout_batch: 500, eval_every: 100,
+              eval_episodes: 1, checkpoint_every: 100, disc_hidden: 64,
+              sac: {actor_hidden: [64, 64], critic_hidden: [64, 64]}}
   eval-model-error:
     module: domain_pipe.stages.eval_model_error
     params:
@@ -69,6 +79,21 @@ nodes:
   toy-fig6b:
     stage: plot-toy-model
     inputs: {model: toy-model}
+  # DOMAIN vs COMBO on the toy MDP, 3 seeds each: 3000 iterations as in the paper's Fig. 6;
+  # 64-unit networks (a 1-D problem; the whole toy target stays within minutes on 2 cores)
+  toy-{algo}-s{seed}:
+    foreach: {algo: [domain, combo], seed: [0, 1, 2]}
+    stage: train-policy
+    inputs: {dataset: toy-dataset, model: toy-model}
+    params: {algo: "{algo}", seed: "{seed}", total_steps: 3000, rollout_every: 1000,
+             rollout_batch: 1000, rollout_length: 5, cql_lambda: 5.0, eval_every: 1000,
+             eval_episodes: 10, checkpoint_every: 1000, disc_hidden: 64,
+             sac: {actor_hidden: [64, 64], critic_hidden: [64, 64]}}
+  toy-fig6cd:
+    stage: toy-q-analysis
+    inputs: {dataset: toy-dataset, model: toy-model,
+             policy_domain_s0: toy-domain-s0, policy_domain_s1: toy-domain-s1, policy_domain_s2: toy-domain-s2,
+             policy_combo_s0: toy-combo-s0, policy_combo_s1: toy-combo-s1, policy_combo_s2: toy-combo-s2}
 
   # D4RL-style MuJoCo datasets: one online SAC run per env feeds every level
   sac-{env}:
@@ -96,8 +121,8 @@ nodes:
     inputs: {dataset: "{env}-{level}", model: "model-{env}-{level}"}
 
 targets:
-  toy: [toy-fig6a, toy-fig6b]
-  fig6: [toy-fig6a, toy-fig6b]
+  toy: [toy-fig6a, toy-fig6b, toy-fig6cd]
+  fig6: [toy]
   datasets-hopper: [hopper-random, hopper-medium, hopper-medium-replay, hopper-expert, hopper-medium-expert]
   datasets-halfcheetah: [halfcheetah-random, halfcheetah-medium, halfcheetah-medium-replay, halfcheetah-expert, halfcheetah-medium-expert]
   datasets-walker2d: [walker2d-random, walker2d-medium, walker2d-medium-replay, walker2d-expert, walker2d-medium-expert]

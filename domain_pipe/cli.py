@@ -46,7 +46,7 @@ def _overrides(items: list[str] | None) -> dict[str, dict]:
     out: dict[str, dict] = {}
     for item in items or []:
         lhs, sep, value = item.partition("=")
-        node, dot, param = lhs.rpartition(".")
+        node, dot, param = lhs.partition(".")  # node names have no dots; params may (sac.lr_actor)
         if not (sep and dot and node and param):
             raise PipelineError(f"--set {item!r}: expected NODE.PARAM=VALUE")
         out.setdefault(node, {})[param] = value
@@ -187,6 +187,42 @@ def eval_model_error(
         if not json_out:
             for row in outcome.ref.manifest["metrics"]["rows"]:
                 print(f"  H={row['horizon']}: {row['mean']:.4g} ± {row['std']:.3g} ({row['starts']} starts)")
+
+
+@app.command("train-policy")
+def train_policy(
+    dataset: Annotated[Optional[str], typer.Option(
+        "--dataset", help="Dataset (as for fit-model) [default: ENV-medium-v2 with --env].")] = None,
+    env: Annotated[Optional[str], typer.Option("--env", help="hopper | halfcheetah | walker2d | toy.")] = None,
+    algo: Annotated[Optional[str], typer.Option("--algo", help="domain | combo | mopo [default: domain].")] = None,
+    lam: Annotated[Optional[float], typer.Option("--lambda", help="λ of the critic penalty [default: paper §5.1 per dataset].")] = None,
+    rollout_length: Annotated[Optional[int], typer.Option(help="H [default: paper §5.1 per dataset].")] = None,
+    omega: Annotated[Optional[str], typer.Option(help="kl | ratio | uniform [default: kl; uniform = COMBO].")] = None,
+    td_weight: Annotated[Optional[str], typer.Option(help="none | ratio (H2O-style TD weights).")] = None,
+    steps: Annotated[Optional[int], typer.Option(help="Gradient steps [default: the profile's].")] = None,
+    store: StoreOpt = None, profile: ProfileOpt = None, seed: SeedOpt = None,
+    device: DeviceOpt = "auto", json_out: JsonOpt = False, debug: DebugOpt = False,
+) -> None:
+    """Train DOMAIN (or COMBO / MOPO) offline; evaluate in the true env every epoch.
+
+    The score is the mean normalised score of the last 5 evaluations (never the best).
+    """
+    with ui.exit_codes(debug):
+        if dataset is None and env is None:
+            raise UserError("give --dataset or --env")
+        spec = dataset or ("toy" if env == "toy" else f"{env}-medium-v2")
+        pipeline = ui.open_pipeline(store)
+        values = {"algo": algo, "cql_lambda": lam, "rollout_length": rollout_length, "omega": omega,
+                  "td_weight": td_weight, "total_steps": steps, "seed": seed}
+        outcome = workflows.train_policy(pipeline, spec, _profile(pipeline, profile),
+                                         {k: v for k, v in values.items() if v is not None},
+                                         ui.resolve_device(device), ui.RichHooks())
+        ui.print_outcome(outcome, json_out)
+        if not json_out:
+            m = outcome.ref.manifest["metrics"]
+            shown = m["final_score"] if m["final_score"] is not None else m["final_return"]
+            what = "normalised score" if m["final_score"] is not None else "return"
+            print(f"  final {what}: {shown:.2f} ({m['score_of']})" if shown is not None else "")
 
 
 @app.command()

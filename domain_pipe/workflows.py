@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from domain_pipe.agents.model_based import paper_hyperparameters
 from domain_pipe.data.batch import TransitionBatch
 from domain_pipe.data.d4rl import read_d4rl
 from domain_pipe.data.resolve import LEVELS, MUJOCO_ENVS, DatasetSource, read_local, resolve_dataset
@@ -97,4 +98,18 @@ def eval_model_error(pipeline: Pipeline, spec: str, profile: str, values: dict, 
     dataset, model = fit_model(pipeline, spec, profile, {}, device, hooks)
     inputs = {"dataset": dataset.ref, "model": model.ref}
     planned = pipeline.plan_stage("eval-model-error", profile, values, inputs)
+    return pipeline.execute(planned, inputs, profile, device, hooks)
+
+
+def train_policy(pipeline: Pipeline, spec: str, profile: str, values: dict, device: str,
+                 hooks: Hooks) -> Outcome:
+    """DOMAIN / COMBO / MOPO on a ``--dataset`` value; H and λ default to the paper's §5.1
+    choice for that dataset unless ``values`` sets them."""
+    dataset, model = fit_model(pipeline, spec, profile, {}, device, hooks)
+    inputs = {"dataset": dataset.ref, "model": model.ref}
+    defaults = {}
+    if resolve_dataset(spec).env != "toy":
+        horizon, lam = paper_hyperparameters(spec)
+        defaults = {"rollout_length": horizon, "cql_lambda": lam}
+    planned = pipeline.plan_stage("train-policy", profile, {**defaults, **values}, inputs)
     return pipeline.execute(planned, inputs, profile, device, hooks)

@@ -54,3 +54,36 @@ def plot_toy_model(table: dict[str, np.ndarray], path: Path, dpi: int) -> None:
     ax.legend(loc="lower center", fontsize=7)
     fig.tight_layout()
     save_png(fig, path, dpi)
+
+
+def plot_toy_q(a: np.ndarray, curves: dict[str, list[np.ndarray]], halfwidth: float, path: Path,
+               dpi: int = 120) -> None:
+    """Fig. 6(d): Q(0, a), mean ± std over seeds per algorithm, behaviour region shaded."""
+    fig = Figure(figsize=(5, 3.4))
+    ax = fig.subplots()
+    ax.axvspan(-halfwidth, halfwidth, color="gray", alpha=0.12, label="behaviour region")
+    for (algo, qs), color in zip(sorted(curves.items()), ("tab:blue", "tab:orange", "tab:green")):
+        q = np.stack(qs)  # (seeds, G)
+        mean, std = q.mean(0), q.std(0)
+        ax.fill_between(a, mean - std, mean + std, color=color, alpha=0.25)
+        ax.plot(a, mean, color=color, label=f"{algo.upper()} ({len(qs)} seeds)")
+        ax.axvline(a[int(np.argmax(mean))], color=color, ls="--", lw=0.8)
+    ax.set(xlabel="action a", ylabel="Q(s=0, a)", xlim=(-1, 1), title="(d) Q of model data at s = 0")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    save_png(fig, path, dpi)
+
+
+def plot_model_data_error(data: dict[str, np.ndarray], halfwidth: float, path: Path,
+                          dpi: int = 120) -> None:
+    """Fig. 6(c): model transitions (a, ŝ') coloured by their error against the true dynamics."""
+    fig = Figure(figsize=(5, 3.4))
+    ax = fig.subplots()
+    points = ax.scatter(data["action"], data["next_state"], c=data["error"], s=3, cmap="RdYlGn_r",
+                        vmin=0, vmax=float(np.quantile(data["error"], 0.98)) or 1.0)
+    fig.colorbar(points, ax=ax, label="|ŝ' − E[s'|a]|")
+    ax.axvspan(-halfwidth, halfwidth, color="gray", alpha=0.08)
+    ax.set(xlabel="action a", ylabel="model next state ŝ'", xlim=(-1, 1),
+           title="(c) error of model data")
+    fig.tight_layout()
+    save_png(fig, path, dpi)

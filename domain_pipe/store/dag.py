@@ -17,7 +17,7 @@ import yaml
 
 from .hashing import code_fingerprint, digest_json
 from .provenance import git_state, host_info, major_versions, package_version
-from .stage import RunContext, StageSpec, make_params, params_dict
+from .stage import RunContext, StageSpec, make_params, nest_params, params_dict
 from .store import ArtifactRef, BuildOutput, Store
 
 KEY_SCHEME = 1  # bump when the meaning of a key changes; every artifact then rebuilds
@@ -254,9 +254,9 @@ class Pipeline:
     def resolve_params(self, stage_name: str, profile: str, *layers: dict, where: str = "") -> Any:
         """Dataclass defaults <- stages.yaml profile values <- each layer in turn."""
         stage = self.stage(stage_name)
-        values = dict(self.spec.stages[stage_name].profile_params.get(self.check_profile(profile), {}))
+        values = nest_params(self.spec.stages[stage_name].profile_params.get(self.check_profile(profile), {}))
         for layer in layers:
-            values.update(layer)
+            values = _deep_merge(values, nest_params(layer))
         try:
             return make_params(stage.params_type, values, where or stage_name)
         except (TypeError, ValueError) as e:
@@ -288,9 +288,7 @@ class Pipeline:
             seed_layer = {"seed": seed} if seed is not None and _has_field(stage.params_type, "seed") else {}
             params = self.resolve_params(decl.stage, profile, decl.params, seed_layer,
                                          overrides.get(name, {}), where=name)
-            missing = set(stage.inputs) - set(decl.inputs)
-            if missing:
-                raise PipelineError(f"node {name}: stage {decl.stage} needs input(s) {sorted(missing)}")
+            check_inputs(stage, decl.inputs, f"node {name}")
             input_keys = {inp: keys[up] for inp, up in decl.inputs.items()}
             material = self.key_material(stage, params, input_keys)
             keys[name] = digest_json(material)
@@ -309,9 +307,7 @@ class Pipeline:
         """
         stage = self.stage(stage_name)
         inputs = inputs or {}
-        missing = set(stage.inputs) - set(inputs)
-        if missing:
-            raise PipelineError(f"stage {stage_name} needs input(s) {sorted(missing)}")
+        check_inputs(stage, inputs, f"stage {stage_name}")
         params = self.resolve_params(stage_name, profile, values)
         material = self.key_material(stage, params, {n: r.key for n, r in inputs.items()})
         return PlannedNode(stage_name, stage, params, {n: r.key for n, r in inputs.items()},
@@ -418,6 +414,31 @@ class Pipeline:
             for inp, up in planned.inputs.items():
                 lines.append(f"    {_mid(up)} -->|{inp}| {_mid(planned.node)}")
         return "\n".join(lines)
+
+
+def check_inputs(stage: StageSpec, given: dict, where: str) -> None:
+    """Every declared input is given; extra ones must match a declared ``prefix*`` pattern."""
+    fixed = {n for n in stage.inputs if not n.endswith("*")}
+    patterns = [n[:-1] for n in stage.inputs if n.endswith("*")]
+    missing = fixed - set(given)
+    if missing:
+        raise PipelineError(f"{where}: stage {stage.name} needs input(s) {sorted(missing)}")
+    extra = [n for n in set(given) - fixed if not any(n.startswith(p) for p in patterns)]
+    if extra:
+        raise PipelineError(f"{where}: stage {stage.name} takes no input {sorted(extra)[0]!r}")
+    if patterns and not any(n.startswith(p) for n in given for p in patterns):
+        raise PipelineError(f"{where}: stage {stage.name} needs at least one input {stage.inputs}")
+
+
+def _deep_merge(base: dict, update: dict) -> dict:
+    """``update`` over ``base``; mappings (nested dataclass params) merge key by key."""
+    out = dict(base)
+    for key, value in update.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = _deep_merge(out[key], value)
+        else:
+            out[key] = value
+    return out
 
 
 def _mid(node: str) -> str:

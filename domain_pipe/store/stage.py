@@ -52,7 +52,8 @@ class StageSpec:
         name: the artifact namespace, e.g. "make-dataset-toy".
         params_type: a dataclass whose fields are the stage's declared parameters (all of them
             enter the artifact key; nothing else the run reads may change its result).
-        inputs: names of the input artifacts the run expects.
+        inputs: names of the input artifacts the run expects; a name ending in ``*`` is a prefix
+            that any number (at least one) of inputs may match (``policy_*``).
         run: the computation.
         module: the module whose code (and the project modules it imports) is fingerprinted.
     """
@@ -101,14 +102,44 @@ def _coerce(value: Any, annotation: Any, where: str) -> Any:
     return value
 
 
-def make_params(params_type: type, values: dict[str, Any], where: str) -> Any:
-    """Build the params dataclass from defaults overridden by ``values``; unknown names raise."""
+def nest_params(values: dict[str, Any]) -> dict[str, Any]:
+    """``{"sac.lr_actor": 1}`` -> ``{"sac": {"lr_actor": 1}}`` (dotted names reach nested dataclasses)."""
+    out: dict[str, Any] = {}
+    for key, value in values.items():
+        head, dot, rest = key.partition(".")
+        if dot:
+            inner = out.setdefault(head, {})
+            if not isinstance(inner, dict):
+                raise ValueError(f"{head!r} is given both as a value and with sub-fields")
+            inner.update(nest_params({rest: value}))
+        elif isinstance(value, dict) and isinstance(out.get(head), dict):
+            out[head].update(value)
+        else:
+            out[key] = value
+    return out
+
+
+def make_params(params_type: type, values: dict[str, Any], where: str, base: Any = None) -> Any:
+    """Build the params dataclass from defaults (or ``base``) overridden by ``values``.
+
+    A field that is itself a dataclass takes a mapping (or dotted names, ``sac.lr_actor``) of
+    its own fields. Unknown names and values of the wrong type raise ValueError.
+    """
+    values = nest_params(values)
     hints = typing.get_type_hints(params_type)
     names = {f.name for f in dataclasses.fields(params_type)}
     unknown = sorted(set(values) - names)
     if unknown:
         raise ValueError(f"{where}: unknown parameter {unknown[0]!r} (known: {', '.join(sorted(names))})")
-    coerced = {k: _coerce(v, hints[k], f"{where}.{k}") for k, v in values.items()}
+    coerced = {}
+    for key, value in values.items():
+        if dataclasses.is_dataclass(hints[key]) and isinstance(value, dict):
+            current = getattr(base, key) if base is not None else None
+            coerced[key] = make_params(hints[key], value, f"{where}.{key}", current)
+        else:
+            coerced[key] = _coerce(value, hints[key], f"{where}.{key}")
+    if base is not None:
+        return dataclasses.replace(base, **coerced)
     return params_type(**coerced)
 
 
