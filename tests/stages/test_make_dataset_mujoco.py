@@ -86,3 +86,35 @@ def test_bad_make_dataset_input_is_one_line_exit_2(args, message, tmp_path):
     assert result.exit_code == 2
     assert message in result.stderr and len(result.stderr.strip().splitlines()) == 1
     assert not (tmp_path / "s" / "train-sac-online").exists()
+
+
+def test_model_error_grows_with_the_rollout_length(medium, store):
+    """Fig. 4 on the smoke hopper-medium data: cumulative error grows with H (same starts)."""
+    result = invoke("eval-model-error", "--dataset", "hopper-medium-v2", "--profile", "smoke",
+                    "--store", str(store), "--json", "--device", "cpu")
+    assert result.exit_code == 0, result.stderr
+    rows = json.loads(result.stdout)["metrics"]["rows"]
+    assert [r["horizon"] for r in rows] == [1, 3, 5, 7]
+    means = [r["mean"] for r in rows]
+    assert all(a < b for a, b in zip(means, means[1:])), means
+    assert all(r["starts"] > 0 for r in rows)
+    fig = store / "eval-model-error" / json.loads(result.stdout)["key"] / "fig4.png"
+    assert fig.stat().st_size > 10_000
+
+
+def test_train_policy_short_form_on_smoke_data(medium, store):
+    """The card's call `train-policy --env hopper` (dataset hopper-medium, paper H and λ)."""
+    result = invoke("train-policy", "--env", "hopper", "--profile", "smoke", "--store", str(store),
+                    "--json", "--device", "cpu")
+    assert result.exit_code == 0, result.stderr
+    out = json.loads(result.stdout)
+    manifest = json.loads((store / "train-policy" / out["key"] / "manifest.json").read_text())
+    assert manifest["params"]["rollout_length"] == 5 and manifest["params"]["cql_lambda"] == 5.0
+    assert manifest["params"]["algo"] == "domain"
+    assert manifest["dataset"]["source"].startswith("generated:hopper-medium")
+    log = [json.loads(line) for line in (store / "train-policy" / out["key"] / "eval.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in log] == [100, 200, 300]
+    scores = [r["normalized_score"] for r in log]
+    assert out["metrics"]["final_score"] == pytest.approx(np.mean(scores))  # mean of the last 5 (<= 3 here)
+    for key in ("q_mean", "alpha", "penalty", "omega_mean", "omega_max", "omega_entropy", "disc_accuracy"):
+        assert key in log[-1], key

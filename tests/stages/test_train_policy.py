@@ -1,0 +1,61 @@
+"""train-policy as a stage: resume after a crash equals an uninterrupted run; MOPO and COMBO run."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from domain_pipe.store.dag import Hooks, Pipeline, load_pipeline
+from domain_pipe.store.store import Store
+from domain_pipe.ui import stages_file
+
+TINY = {"total_steps": 300, "rollout_every": 100, "rollout_batch": 200, "rollout_length": 2,
+        "eval_every": 100, "eval_episodes": 2, "checkpoint_every": 100, "disc_hidden": 32,
+        "sac.actor_hidden": [32, 32], "sac.critic_hidden": [32, 32], "seed": 5}
+
+
+class Interrupt(Exception):
+    pass
+
+
+@pytest.fixture(scope="module")
+def toy_inputs(tmp_path_factory):
+    """The toy dataset and its fitted model, built once (in a store other tests copy from)."""
+    pipeline = Pipeline(load_pipeline(stages_file()), Store(tmp_path_factory.mktemp("toy")))
+    refs = {o.node: o.ref for o in pipeline.run(pipeline.plan("toy-model", "smoke"), "smoke")}
+    return {"dataset": refs["toy-dataset"], "model": refs["toy-model"]}
+
+
+def _train(root, toy_inputs, values, hooks=None):
+    pipeline = Pipeline(load_pipeline(stages_file()), Store(root))
+    planned = pipeline.plan_stage("train-policy", "smoke", {**TINY, **values}, toy_inputs)
+    return pipeline, planned, lambda: pipeline.execute(planned, toy_inputs, "smoke", "cpu", hooks or Hooks())
+
+
+def test_resumed_run_equals_uninterrupted(tmp_path, toy_inputs):
+    def stop(description, completed, total):
+        if completed >= 200:
+            raise Interrupt
+
+    pipeline, planned, go = _train(tmp_path / "a", toy_inputs, {}, Hooks(progress=stop))
+    with pytest.raises(Interrupt):
+        go()
+    assert pipeline.store.get("train-policy", planned.key) is None
+    assert (pipeline.store.scratch_dir("train-policy", planned.key) / "run").is_dir()
+    resumed = pipeline.execute(planned, toy_inputs, "smoke", "cpu", Hooks())
+    _, _, straight_go = _train(tmp_path / "b", toy_inputs, {})
+    straight = straight_go()
+    assert resumed.ref.key == straight.ref.key
+    assert resumed.ref.file("eval_log").read_text() == straight.ref.file("eval_log").read_text()
+    a = torch.load(resumed.ref.file("agent"), weights_only=True)
+    b = torch.load(straight.ref.file("agent"), weights_only=True)
+    for name in ("actor", "critic", "target_critic"):
+        assert all(torch.equal(a[name][k], b[name][k]) for k in a[name]), name
+
+
+@pytest.mark.parametrize("algo", ["combo", "mopo"])
+def test_baselines_run_on_the_same_engine(tmp_path, toy_inputs, algo):
+    _, planned, go = _train(tmp_path, toy_inputs, {"algo": algo})
+    outcome = go()
+    assert outcome.ref.manifest["params"]["algo"] == algo
+    assert outcome.ref.manifest["metrics"]["evaluations"] == 3
