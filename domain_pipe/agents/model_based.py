@@ -30,7 +30,7 @@ from torch import Tensor
 
 from domain_pipe.agents.discriminator import DynamicsDiscriminator
 from domain_pipe.agents.evaluation import evaluate_policy, evaluation_seeds
-from domain_pipe.agents.online import _atomic_save, _atomic_write_text
+from domain_pipe.agents.checkpoint import atomic_torch_save, atomic_write_text, check_resumable, write_jsonl
 from domain_pipe.agents.penalties import (
     RATIO_CLIP, kl_weights, mopo_reward, omega_entropy, omega_from_g, ratio_weights,
     uniform_omega, weighted_cql_penalty,
@@ -315,7 +315,7 @@ class ModelBasedAgent(SAC):
 
     def save(self, path: Path) -> None:
         """Atomically write ``state_dict()`` to ``path``."""
-        _atomic_save(self.state_dict(), Path(path))
+        atomic_torch_save(self.state_dict(), Path(path))
 
     @classmethod
     def load(cls, path: Path, device: torch.device | str = "cpu") -> ModelBasedAgent:
@@ -518,7 +518,7 @@ def _finish(config: ModelBasedConfig, state: _RunState, workdir: Path) -> ModelB
     score, mean_return = final_scores(state.eval_log, config.score_last_evals)
     summary = {"steps": state.step, "config": asdict(config), "final_score": score, "final_return": mean_return,
                "eval_log": EVAL_LOG_NAME, "agent": AGENT_NAME}
-    _atomic_write_text(json.dumps(summary, indent=2), workdir / RESULT_NAME)
+    atomic_write_text(json.dumps(summary, indent=2), workdir / RESULT_NAME)
     return ModelBasedResult(workdir, state.step, state.eval_log, score, mean_return, agent_path, state.agent,
                             state.model_buffer)
 
@@ -545,7 +545,7 @@ def _checkpoint_dict(config: ModelBasedConfig, state: _RunState) -> dict:
 
 def _save_checkpoint(config: ModelBasedConfig, state: _RunState, workdir: Path) -> None:
     """Atomically write the full resume state."""
-    _atomic_save(_checkpoint_dict(config, state), workdir / CHECKPOINT_NAME)
+    atomic_torch_save(_checkpoint_dict(config, state), workdir / CHECKPOINT_NAME)
 
 
 def _initial_state(config: ModelBasedConfig, dataset: TransitionBatch, workdir: Path) -> _RunState:
@@ -569,19 +569,12 @@ def _initial_state(config: ModelBasedConfig, dataset: TransitionBatch, workdir: 
 
 
 def _check_resumable(config: ModelBasedConfig, saved: dict, dataset_size: int) -> None:
-    """The checkpoint must come from the same run (up to budget fields) and not be past its end."""
-    if saved.get("format") != _CHECKPOINT_FORMAT:
-        raise StageError(f"unsupported checkpoint format {saved.get('format')!r}")
-    current, previous = asdict(config), saved["config"]
-    differing = [k for k in current if k not in _RESUME_FREE_FIELDS and current[k] != previous.get(k)]
-    if differing:
-        raise StageError(f"checkpoint was written by a different run (fields differ: {', '.join(differing)})")
+    """The checkpoint must come from the same run (up to budget fields) and dataset size."""
+    check_resumable(saved, asdict(config), _CHECKPOINT_FORMAT, _RESUME_FREE_FIELDS, config.total_steps)
     if int(saved["dataset_size"]) != dataset_size:
         raise StageError(f"checkpoint was written for {saved['dataset_size']} transitions, dataset has {dataset_size}")
-    if int(saved["step"]) > config.total_steps:
-        raise StageError(f"checkpoint is at step {saved['step']}, past total_steps={config.total_steps}")
 
 
 def _write_eval_log(workdir: Path, eval_log: list[dict]) -> None:
     """Rewrite ``eval.jsonl`` from the in-memory log (one JSON object per line)."""
-    _atomic_write_text("".join(json.dumps(record) + "\n" for record in eval_log), workdir / EVAL_LOG_NAME)
+    write_jsonl(eval_log, workdir / EVAL_LOG_NAME)

@@ -17,7 +17,6 @@ loads with ``torch.load(weights_only=True)``.
 from __future__ import annotations
 
 import json
-import os
 import random
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
@@ -27,11 +26,12 @@ import gymnasium as gym
 import numpy as np
 import torch
 
+from domain_pipe.agents.checkpoint import atomic_torch_save, atomic_write_text, check_resumable, write_jsonl
 from domain_pipe.agents.evaluation import evaluate_policy, evaluation_seeds
 from domain_pipe.agents.replay import ReplayBuffer
 from domain_pipe.agents.sac import SAC, SACConfig
 from domain_pipe.envs.make import make_env
-from domain_pipe.errors import StageError, UserError
+from domain_pipe.errors import UserError
 
 ProgressCallback = Callable[[int, int, dict], None]
 CHECKPOINT_NAME = "checkpoint.pt"
@@ -212,7 +212,7 @@ def _evaluate(config: OnlineSACConfig, state: _RunState, eval_env: gym.Env, work
 def _save_snapshot(state: _RunState, workdir: Path) -> Path:
     """Write ``snapshot_<step>.pt`` (the actor's state dict) and record the replay count."""
     path = workdir / f"snapshot_{state.step}.pt"
-    _atomic_save(state.agent.actor.state_dict(), path)
+    atomic_torch_save(state.agent.actor.state_dict(), path)
     state.replay_counts[state.step] = state.replay.total_added
     return path
 
@@ -222,12 +222,12 @@ def _finish(config: OnlineSACConfig, state: _RunState, workdir: Path) -> OnlineR
     if state.step not in state.replay_counts:
         _save_snapshot(state, workdir)
     replay_path = workdir / REPLAY_NAME
-    _atomic_save(state.replay.state_dict(), replay_path)
+    atomic_torch_save(state.replay.state_dict(), replay_path)
     snapshots = {step: workdir / f"snapshot_{step}.pt" for step in sorted(state.replay_counts)}
     summary = {"steps": state.step, "config": asdict(config), "replay": REPLAY_NAME, "eval_log": EVAL_LOG_NAME,
                "snapshots": {str(s): p.name for s, p in snapshots.items()},
                "replay_counts": {str(s): c for s, c in state.replay_counts.items()}}
-    _atomic_write_text(json.dumps(summary, indent=2), workdir / RESULT_NAME)
+    atomic_write_text(json.dumps(summary, indent=2), workdir / RESULT_NAME)
     return OnlineResult(workdir, state.step, state.eval_log, snapshots, dict(state.replay_counts),
                         state.episode_log, replay_path, state.agent, state.replay)
 
@@ -255,7 +255,7 @@ def _save_checkpoint(config: OnlineSACConfig, state: _RunState, workdir: Path) -
     if state.obs is not None:
         raise RuntimeError("checkpoints are only exact at episode boundaries")
     state.last_checkpoint_step = state.step
-    _atomic_save(_checkpoint_dict(config, state), workdir / CHECKPOINT_NAME)
+    atomic_torch_save(_checkpoint_dict(config, state), workdir / CHECKPOINT_NAME)
 
 
 def _initial_state(config: OnlineSACConfig, obs_dim: int, act_dim: int, workdir: Path) -> _RunState:
@@ -279,36 +279,9 @@ def _initial_state(config: OnlineSACConfig, obs_dim: int, act_dim: int, workdir:
 
 def _check_resumable(config: OnlineSACConfig, saved: dict) -> None:
     """The checkpoint must come from the same run (up to budget fields) and not be past its end."""
-    if saved.get("format") != _CHECKPOINT_FORMAT:
-        raise StageError(f"unsupported checkpoint format {saved.get('format')!r}")
-    current, previous = asdict(config), saved["config"]
-    differing = [k for k in current if k not in _RESUME_FREE_FIELDS and current[k] != previous.get(k)]
-    if differing:
-        raise StageError(f"checkpoint was written by a different run (fields differ: {', '.join(differing)})")
-    if int(saved["step"]) > config.total_steps:
-        raise StageError(f"checkpoint is at step {saved['step']}, past total_steps={config.total_steps}")
-
-
-def _atomic_save(obj: object, path: Path) -> None:
-    """torch.save to a temp file in the same directory, fsync, then os.replace."""
-    tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "wb") as handle:
-        torch.save(obj, handle)
-        handle.flush()
-        os.fsync(handle.fileno())
-    os.replace(tmp, path)
-
-
-def _atomic_write_text(text: str, path: Path) -> None:
-    """Write text via a temp file and os.replace."""
-    tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "w", encoding="utf-8") as handle:
-        handle.write(text)
-        handle.flush()
-        os.fsync(handle.fileno())
-    os.replace(tmp, path)
+    check_resumable(saved, asdict(config), _CHECKPOINT_FORMAT, _RESUME_FREE_FIELDS, config.total_steps)
 
 
 def _write_eval_log(workdir: Path, eval_log: list[dict]) -> None:
     """Rewrite ``eval.jsonl`` from the in-memory log (one JSON object per line)."""
-    _atomic_write_text("".join(json.dumps(record) + "\n" for record in eval_log), workdir / EVAL_LOG_NAME)
+    write_jsonl(eval_log, workdir / EVAL_LOG_NAME)

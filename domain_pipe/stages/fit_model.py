@@ -6,12 +6,11 @@ epoch, and a rerun after a crash continues from the last finished epoch.
 
 from __future__ import annotations
 
-import json
-import os
 from dataclasses import dataclass, fields
 
 import torch
 
+from domain_pipe.agents.checkpoint import atomic_torch_save, write_jsonl
 from domain_pipe.data.d4rl import read_d4rl
 from domain_pipe.dynamics.ensemble import EnsembleConfig
 from domain_pipe.dynamics.train import EnsembleTrainer, save_model
@@ -33,12 +32,6 @@ def ensemble_config(params: FitModelParams) -> EnsembleConfig:
     return EnsembleConfig(**{k: getattr(params, k) for k in names})
 
 
-def _save_checkpoint(trainer: EnsembleTrainer, ctx: RunContext) -> None:
-    tmp = ctx.scratch_dir / (CHECKPOINT + ".tmp")
-    torch.save(trainer.state_dict(), tmp)
-    os.replace(tmp, ctx.scratch_dir / CHECKPOINT)
-
-
 def run(ctx: RunContext) -> StageResult:
     params: FitModelParams = ctx.params
     dataset = ctx.inputs["dataset"]
@@ -53,11 +46,11 @@ def run(ctx: RunContext) -> StageResult:
         best = min(record["holdout_mse"])
         limit = params.max_epochs or record["epoch"] + params.patience - record["epochs_since_update"]
         ctx.progress(f"fit-model holdout-mse {best:.4g}", record["epoch"], limit)
-        _save_checkpoint(trainer, ctx)
+        atomic_torch_save(trainer.state_dict(), ctx.scratch_dir / CHECKPOINT)
     result = trainer.finish()
     save_model(ctx.out_dir / MODEL_FILE, result.model, result.elites,
                metadata={"holdout_mse": result.holdout_mse, "holdout_nll": result.holdout_nll})
-    (ctx.out_dir / CURVES_FILE).write_text("".join(json.dumps(r) + "\n" for r in result.curves))
+    write_jsonl(result.curves, ctx.out_dir / CURVES_FILE)
     meta = dataset.manifest.get("dataset") or {}
     metrics = {"elites": result.elites, "epochs": result.epochs, "stopped_early": result.stopped_early,
                "holdout_mse": result.holdout_mse, "holdout_nll": result.holdout_nll,

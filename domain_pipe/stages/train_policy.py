@@ -7,10 +7,10 @@ into the key's scratch area; a rerun after a crash continues from the last check
 
 from __future__ import annotations
 
-import json
 import shutil
 from dataclasses import replace
 
+from domain_pipe.agents.checkpoint import write_jsonl
 from domain_pipe.agents.model_based import ModelBasedConfig, train_offline
 from domain_pipe.data.d4rl import read_d4rl
 from domain_pipe.dynamics.model_env import ModelEnv
@@ -45,7 +45,7 @@ def run(ctx: RunContext) -> StageResult:
                            ModelEnv(model, elites, env_name), lambda: make_env(env_name),
                            ctx.scratch_dir / "run", progress, env_name=env_name)
     shutil.copyfile(result.agent_path, ctx.out_dir / AGENT_FILE)
-    (ctx.out_dir / EVAL_FILE).write_text("".join(json.dumps(r) + "\n" for r in result.eval_log))
+    write_jsonl(result.eval_log, ctx.out_dir / EVAL_FILE)
     metrics = {"final_score": result.final_score, "final_return": result.final_return,
                "steps": result.steps, "evaluations": len(result.eval_log),
                "score_of": f"mean of the last {params.score_last_evals} evaluations"}

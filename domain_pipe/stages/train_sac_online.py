@@ -14,6 +14,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from domain_pipe.agents.checkpoint import write_jsonl
 from domain_pipe.agents.online import OnlineSACConfig, online_sac_defaults, train_online
 from domain_pipe.data.checks import require_choice, require_positive
 from domain_pipe.data.d4rl import write_d4rl
@@ -87,7 +88,7 @@ def run(ctx: RunContext) -> StageResult:
         shutil.copyfile(path, ctx.out_dir / f"actor_{step}.pt")
     write_d4rl(ctx.out_dir / REPLAY_FILE, result.replay.to_transition_batch(source="replay"),
                metadata={"env": params.env})
-    (ctx.out_dir / EVAL_FILE).write_text("".join(json.dumps(r) + "\n" for r in result.eval_log))
+    write_jsonl(result.eval_log, ctx.out_dir / EVAL_FILE)
     summary = {"medium_step": medium_step, "expert_step": result.steps,
                "replay_counts": {str(s): c for s, c in result.replay_counts.items()},
                "snapshots": {str(s): f"actor_{s}.pt" for s in result.snapshots}}
