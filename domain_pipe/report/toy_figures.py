@@ -81,7 +81,7 @@ def plot_model_data_error(data: dict[str, np.ndarray], halfwidth: float, path: P
     ax = fig.subplots()
     points = ax.scatter(data["action"], data["next_state"], c=data["error"], s=3, cmap="RdYlGn_r",
                         vmin=0, vmax=float(np.quantile(data["error"], 0.98)) or 1.0)
-    fig.colorbar(points, ax=ax, label="|ŝ' − E[s'|a]|")
+    fig.colorbar(points, ax=ax, label="|ŝ' − μ(a)|")
     ax.axvspan(-halfwidth, halfwidth, color="gray", alpha=0.08)
     ax.set(xlabel="action a", ylabel="model next state ŝ'", xlim=(-1, 1),
            title="(c) error of model data")

@@ -1,7 +1,7 @@
 """Stage ``toy-q-analysis``: paper Fig. 6(c, d) and the paper's two toy claims as numbers.
 
 (c) the error of model data: DOMAIN (first seed) rolls out in the learned model from the
-offline states; each model transition's error is |ŝ' − E[s' | a]| under the true dynamics.
+offline states; each model transition's error is |ŝ' − clip(μ(a), −1, 1)| against the true mean of Table 4.
 (d) Q(0, a) over a ∈ [−1, 1] (min of the twin critics), mean ± std over seeds, per algorithm.
 Claims (paper Theorem 2 and Fig. 6d): DOMAIN's mean Q(0, a) over the accurate in-distribution
 actions exceeds COMBO's (less conservative), and argmax_a Q(0, a) ≈ 0, inside the behaviour
