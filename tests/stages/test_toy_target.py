@@ -1,29 +1,64 @@
-"""The README's main job: `repro toy` builds Fig. 6(a, b) from the toy MDP, then is a cache hit."""
+"""The README's main job, `repro toy`: Fig. 6(a, b) from the toy MDP and its model, and
+Fig. 6(c, d) with the paper's two claims recorded from DOMAIN vs COMBO over 3 seeds.
+
+The policies here run 150 iterations instead of the graph's 3000 (the test checks the pipeline,
+not the claims; the README reports the full run)."""
 
 from __future__ import annotations
 
+import json
+
 import pandas as pd
+import pytest
 
 from domain_pipe.store.dag import Pipeline, load_pipeline
 from domain_pipe.store.store import Store
 from domain_pipe.ui import stages_file
 
+POLICIES = [f"toy-{algo}-s{seed}" for algo in ("domain", "combo") for seed in range(3)]
+SHORT = {"total_steps": 150, "rollout_every": 50, "eval_every": 50, "checkpoint_every": 50,
+         "rollout_batch": 200, "eval_episodes": 2}
 
-def test_toy_target_end_to_end(tmp_path):
-    pipeline = Pipeline(load_pipeline(stages_file()), Store(tmp_path / "store"))
-    plan = pipeline.plan("toy", "cpu")
-    assert [p.node for p in plan] == ["toy-dataset", "toy-fig6a", "toy-model", "toy-fig6b"]
-    outcomes = {o.node: o for o in pipeline.run(plan, "cpu")}
+
+@pytest.fixture(scope="module")
+def toy(tmp_path_factory):
+    pipeline = Pipeline(load_pipeline(stages_file()), Store(tmp_path_factory.mktemp("toy")))
+    plan = pipeline.plan("toy", "cpu", {node: dict(SHORT) for node in POLICIES})
+    return pipeline, plan, {o.node: o for o in pipeline.run(plan, "cpu")}
+
+
+def test_toy_target_builds_every_figure_then_is_a_cache_hit(toy):
+    pipeline, plan, outcomes = toy
+    assert [p.node for p in plan] == ["toy-dataset", "toy-fig6a", "toy-model", "toy-fig6b",
+                                      *POLICIES, "toy-fig6cd"]
     assert not any(o.cached for o in outcomes.values())
+    again = pipeline.run(pipeline.plan("toy", "cpu", {node: dict(SHORT) for node in POLICIES}), "cpu")
+    assert all(o.cached for o in again)
+
+
+def test_toy_model_is_accurate_in_the_data_and_uncertain_outside(toy):
+    _, _, outcomes = toy
     model = outcomes["toy-model"].ref.manifest["metrics"]
     assert model["stopped_early"] and len(model["elites"]) == 5
     fig6b = outcomes["toy-fig6b"].ref
     metrics = fig6b.manifest["metrics"]
-    # accurate in the data region, uncertain outside it (issue: dynamics, "Must show")
     assert metrics["mean_abs_error_abs_a_below_0.2"] < 0.05
     assert metrics["spread_abs_a_above_0.8"] > 2 * metrics["spread_abs_a_below_0.2"]
     table = pd.read_csv(fig6b.file("table"))
     assert list(table.columns) == ["action", "true_mean", "true_std", "model_mean", "model_spread", "model_std"]
-    assert fig6b.file("figure").stat().st_size > 10_000
-    again = pipeline.run(pipeline.plan("toy", "cpu"), "cpu")
-    assert all(o.cached for o in again)
+
+
+def test_claims_are_recorded_as_numbers(toy):
+    _, _, outcomes = toy
+    ref = outcomes["toy-fig6cd"].ref
+    claims = json.loads(ref.file("claims").read_text())
+    assert claims == {k: v for k, v in ref.manifest["metrics"].items()}
+    for algo in ("domain", "combo"):
+        assert len(claims[algo]["mean_q_accurate_in_distribution"]) == 3
+        assert len(claims[algo]["argmax_a"]) == 3 and all(-1 <= a <= 1 for a in claims[algo]["argmax_a"])
+    assert isinstance(claims["domain_less_conservative"], bool)
+    assert claims["accurate_in_distribution_actions"] > 0
+    q = pd.read_csv(ref.file("q_table"))
+    assert q.shape == (201, 7)  # action + 2 algorithms x 3 seeds
+    for name in ("fig6c", "fig6d"):
+        assert ref.file(name).stat().st_size > 10_000

@@ -188,15 +188,18 @@ def test_load_pipeline_rejects_bad_files(tmp_path: Path, yaml_text: str, message
 
 def test_real_pipeline_keys(repo_root, store) -> None:
     p = Pipeline(load_pipeline(repo_root / "stages.yaml"), store)
-    plan = p.plan("toy", "cpu")
+    assert [n.node for n in p.plan("toy", "cpu")] == [
+        "toy-dataset", "toy-fig6a", "toy-model", "toy-fig6b", *(f"toy-{algo}-s{seed}"
+        for algo in ("domain", "combo") for seed in range(3)), "toy-fig6cd"]
+    plan = p.plan("toy-fig6a", "cpu")
     assert [n.node for n in plan] == ["toy-dataset", "toy-fig6a"]
     assert plan[1].material["inputs"] == {"dataset": plan[0].key}
     # a stage command with no extra values shares the graph node's key (and so its cache)
     assert p.plan_stage("make-dataset-toy", "cpu", {}).key == plan[0].key
     assert p.plan_stage("make-dataset-toy", "cpu", {"transitions": 300}).key != plan[0].key
-    bins = p.plan("toy", "cpu", {"toy-fig6a": {"bins": "20"}})
+    bins = p.plan("toy-fig6a", "cpu", {"toy-fig6a": {"bins": "20"}})
     assert bins[0].key == plan[0].key and bins[1].key != plan[1].key
-    data = p.plan("toy", "cpu", {"toy-dataset": {"transitions": "500"}})
+    data = p.plan("toy-fig6a", "cpu", {"toy-dataset": {"transitions": "500"}})
     assert data[0].key != plan[0].key and data[1].key != plan[1].key
-    assert p.plan("toy", "cpu") == plan  # deterministic
+    assert p.plan("toy-fig6a", "cpu") == plan  # deterministic
     assert {n.key for n in plan} <= p.reachable_keys()

@@ -14,6 +14,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
+import torch
 
 from domain_pipe.store.dag import Pipeline, load_pipeline
 from domain_pipe.store.hashing import file_sha256
@@ -244,11 +245,12 @@ def test_remove_and_index(store: Store) -> None:
 
 @pytest.fixture(scope="module")
 def toy_store(tmp_path_factory) -> tuple[Store, dict]:
-    """The real `toy` target built in-process into a fresh store."""
+    """The real toy data branch (toy-dataset -> toy-fig6a) and the toy model, built in-process."""
     repo = Path(__file__).resolve().parents[2]
     store = Store(tmp_path_factory.mktemp("toy") / "S")
     pipeline = Pipeline(load_pipeline(repo / "stages.yaml"), store)
-    outcomes = pipeline.run(pipeline.plan("toy", "cpu"), "cpu", device="cpu")
+    outcomes = pipeline.run(pipeline.plan("toy-fig6a", "cpu"), "cpu", device="cpu")
+    outcomes += pipeline.run(pipeline.plan("toy-model", "cpu"), "cpu", device="cpu")[1:]
     return store, {o.node: o for o in outcomes}
 
 
@@ -295,8 +297,10 @@ def test_artifacts_need_no_pickle(toy_store) -> None:
     for ref in store.artifacts():
         json.loads((ref.path / MANIFEST).read_text())
         for path in ref.path.rglob("*"):
-            assert path.suffix in {".json", ".hdf5", ".png"}, path
+            assert path.suffix in {".json", ".jsonl", ".hdf5", ".png", ".pt", ".csv"}, path
             assert not path.read_bytes().startswith(b"\x80"), f"{path} looks like a pickle"
+            if path.suffix == ".pt":  # tensors load without unpickling arbitrary objects
+                torch.load(path, weights_only=True)
     for line in (store.root / "index.jsonl").read_text().splitlines():
         json.loads(line)  # the index is JSON lines too
 
@@ -307,7 +311,7 @@ def test_rerun_in_process_is_a_cache_hit(toy_store, tmp_path) -> None:
     shutil.copytree(store.root, copy.root)
     repo = Path(__file__).resolve().parents[2]
     pipeline = Pipeline(load_pipeline(repo / "stages.yaml"), copy)
-    again = pipeline.run(pipeline.plan("toy", "cpu"), "cpu", device="cpu")
+    again = pipeline.run(pipeline.plan("toy-fig6a", "cpu"), "cpu", device="cpu")
     assert [o.cached for o in again] == [True, True]
     assert [o.ref.key for o in again] == [outcomes["toy-dataset"].ref.key, outcomes["toy-fig6a"].ref.key]
-    assert [e["event"] for e in copy.events()].count("publish") == 2  # nothing new published
+    assert [e["event"] for e in copy.events()].count("publish") == 3  # nothing new published
