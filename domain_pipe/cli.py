@@ -173,6 +173,8 @@ def fit_model(
 def eval_model_error(
     dataset: DatasetOpt,
     policy: Annotated[Optional[str], typer.Option(help="bc (behaviour cloning) | random [default: bc].")] = None,
+    agent: Annotated[Optional[str], typer.Option(
+        help="Key of a train-policy artifact whose (deterministic) policy picks the actions.")] = None,
     starts: Annotated[Optional[int], typer.Option(help="Initial states from env.reset().")] = None,
     store: StoreOpt = None, profile: ProfileOpt = None, seed: SeedOpt = None,
     device: DeviceOpt = "auto", json_out: JsonOpt = False, debug: DebugOpt = False,
@@ -181,8 +183,10 @@ def eval_model_error(
     with ui.exit_codes(debug):
         pipeline = ui.open_pipeline(store)
         values = {k: v for k, v in {"policy": policy, "starts": starts, "seed": seed}.items() if v is not None}
+        if agent is not None and policy is not None:
+            raise UserError("give --policy or --agent, not both")
         outcome = workflows.eval_model_error(pipeline, dataset, _profile(pipeline, profile), values,
-                                             ui.resolve_device(device), ui.RichHooks())
+                                             ui.resolve_device(device), ui.RichHooks(), agent)
         ui.print_outcome(outcome, json_out)
         if not json_out:
             for row in outcome.ref.manifest["metrics"]["rows"]:

@@ -93,10 +93,17 @@ def fit_model(pipeline: Pipeline, spec: str, profile: str, values: dict, device:
 
 
 def eval_model_error(pipeline: Pipeline, spec: str, profile: str, values: dict, device: str,
-                     hooks: Hooks) -> Outcome:
-    """Fig. 4's cumulative model error for a ``--dataset`` value (fits the model if needed)."""
+                     hooks: Hooks, agent_key: str | None = None) -> Outcome:
+    """Fig. 4's cumulative model error for a ``--dataset`` value (fits the model if needed);
+    ``agent_key`` names a train-policy artifact whose policy drives the rollouts."""
     dataset, model = fit_model(pipeline, spec, profile, {}, device, hooks)
     inputs = {"dataset": dataset.ref, "model": model.ref}
+    if agent_key is not None:
+        agent = pipeline.store.get("train-policy", agent_key)
+        if agent is None:
+            raise UserError(f"--agent {agent_key}: no train-policy artifact with that key in the store")
+        inputs["policy"] = agent
+        values = {**values, "policy": "agent"}
     planned = pipeline.plan_stage("eval-model-error", profile, values, inputs)
     return pipeline.execute(planned, inputs, profile, device, hooks)
 

@@ -9,6 +9,7 @@ import pandas as pd
 import torch
 
 from domain_pipe.agents.bc import fit_bc
+from domain_pipe.agents.model_based import ModelBasedAgent
 from domain_pipe.data.checks import require_choice, require_positive
 from domain_pipe.data.d4rl import read_d4rl
 from domain_pipe.dynamics.model_env import ModelEnv
@@ -24,18 +25,25 @@ from domain_pipe.store.stage import RunContext, StageResult, StageSpec
 class EvalModelErrorParams:
     horizons: tuple[int, ...] = (1, 3, 5, 7)  # rollout lengths H reported (Fig. 4)
     starts: int = 200  # initial states from env.reset()
-    policy: str = "bc"  # bc (behaviour cloning on the dataset) | random (uniform actions)
+    policy: str = "bc"  # bc (cloned from the dataset) | random (uniform) | agent (the `policy` input)
     bc_steps: int = 3000  # Adam steps of behaviour cloning
     seed: int = 0  # seeds resets, BC and the model's sampling
 
     def __post_init__(self) -> None:
-        require_choice(self, "policy", ("bc", "random"))
+        require_choice(self, "policy", ("bc", "random", "agent"))
         require_positive(self, "starts", "bc_steps")
         if not self.horizons or any(h < 1 for h in self.horizons):
             raise ValueError(f"horizons must be >= 1, got {self.horizons}")
 
 
 def _policy(params: EvalModelErrorParams, ctx: RunContext, act_dim: int):
+    """obs -> action for the true rollouts: a trained agent (deterministic, as evaluated), random
+    actions, or behaviour cloning of the dataset."""
+    if ("policy" in ctx.inputs) != (params.policy == "agent"):
+        raise UserError("eval-model-error: policy 'agent' and a policy input go together")
+    if params.policy == "agent":
+        agent = ModelBasedAgent.load(ctx.inputs["policy"].file("agent"), ctx.device)
+        return lambda obs: agent.act(obs, deterministic=True)
     generator = torch.Generator().manual_seed(params.seed)
     if params.policy == "random":
         rng = np.random.default_rng(params.seed)
@@ -67,4 +75,4 @@ def run(ctx: RunContext) -> StageResult:
 
 
 STAGE = StageSpec(name="eval-model-error", params_type=EvalModelErrorParams,
-                  inputs=("dataset", "model"), run=run, module=__name__)
+                  inputs=("dataset", "model", "policy?"), run=run, module=__name__)

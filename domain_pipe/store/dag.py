@@ -417,13 +417,15 @@ class Pipeline:
 
 
 def check_inputs(stage: StageSpec, given: dict, where: str) -> None:
-    """Every declared input is given; extra ones must match a declared ``prefix*`` pattern."""
-    fixed = {n for n in stage.inputs if not n.endswith("*")}
+    """Every required input is given; ``name?`` inputs are optional; extra ones must match a
+    declared ``prefix*`` pattern (at least one of them)."""
+    fixed = {n for n in stage.inputs if not n.endswith(("*", "?"))}
+    optional = {n[:-1] for n in stage.inputs if n.endswith("?")}
     patterns = [n[:-1] for n in stage.inputs if n.endswith("*")]
     missing = fixed - set(given)
     if missing:
         raise PipelineError(f"{where}: stage {stage.name} needs input(s) {sorted(missing)}")
-    extra = [n for n in set(given) - fixed if not any(n.startswith(p) for p in patterns)]
+    extra = [n for n in set(given) - fixed - optional if not any(n.startswith(p) for p in patterns)]
     if extra:
         raise PipelineError(f"{where}: stage {stage.name} takes no input {sorted(extra)[0]!r}")
     if patterns and not any(n.startswith(p) for n in given for p in patterns):

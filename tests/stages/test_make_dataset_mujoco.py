@@ -118,3 +118,19 @@ def test_train_policy_short_form_on_smoke_data(medium, store):
     assert out["metrics"]["final_score"] == pytest.approx(np.mean(scores))  # mean of the last 5 (<= 3 here)
     for key in ("q_mean", "alpha", "penalty", "omega_mean", "omega_max", "omega_entropy", "disc_accuracy"):
         assert key in log[-1], key
+
+
+def test_model_error_with_a_trained_policy(medium, store):
+    """Fig. 4 as the paper draws it: the rollouts follow a learned policy (a train-policy key)."""
+    trained = json.loads(invoke("train-policy", "--env", "hopper", "--profile", "smoke", "--store",
+                                str(store), "--json", "--device", "cpu").stdout)
+    result = invoke("eval-model-error", "--dataset", "hopper-medium-v2", "--agent", trained["key"],
+                    "--profile", "smoke", "--store", str(store), "--json", "--device", "cpu")
+    assert result.exit_code == 0, result.stderr
+    out = json.loads(result.stdout)
+    manifest = json.loads((store / "eval-model-error" / out["key"] / "manifest.json").read_text())
+    assert manifest["params"]["policy"] == "agent"
+    assert manifest["inputs"]["policy"] == {"stage": "train-policy", "key": trained["key"]}
+    bad = invoke("eval-model-error", "--dataset", "hopper-medium-v2", "--agent", "0000",
+                 "--profile", "smoke", "--store", str(store))
+    assert bad.exit_code == 2 and "no train-policy artifact" in bad.stderr
