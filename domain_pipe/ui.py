@@ -14,10 +14,9 @@ from rich.console import Console
 from rich.markup import escape
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
-from .errors import StageError, UserError
-from .store.dag import Hooks, Outcome, Pipeline, PipelineError, PlannedNode, load_pipeline
-from .store.lock import LockTimeout
-from .store.store import PublishRefused, Store
+from .errors import CommandError, UserError
+from .store.dag import Hooks, Outcome, Pipeline, PlannedNode, load_pipeline
+from .store.store import Store
 
 err_console = Console(stderr=True, highlight=False)
 STORE_ENV = "DOMAIN_PIPE_STORE"
@@ -132,14 +131,10 @@ def exit_codes(debug: bool) -> Iterator[None]:
     """Map exceptions to the exit-code contract: 2 bad input, 1 a stage failed."""
     try:
         yield
-    except (UserError, PipelineError) as e:
+    except CommandError as e:
         if debug:
             traceback.print_exc()
-        fail(str(e), 2)
-    except (StageError, PublishRefused, LockTimeout) as e:
-        if debug:
-            traceback.print_exc()
-        fail(str(e), 1)
+        fail(str(e), e.exit_code)
     except KeyboardInterrupt:
         fail("interrupted; rerun the same command to resume", 130)
     except Exception as e:  # noqa: BLE001 - the contract is one line unless --debug

@@ -31,7 +31,7 @@ from domain_pipe.agents.evaluation import evaluate_policy, evaluation_seeds
 from domain_pipe.agents.replay import ReplayBuffer
 from domain_pipe.agents.sac import SAC, SACConfig
 from domain_pipe.envs.make import make_env
-from domain_pipe.errors import UserError
+from domain_pipe.errors import StageError, UserError
 
 ProgressCallback = Callable[[int, int, dict], None]
 CHECKPOINT_NAME = "checkpoint.pt"
@@ -253,7 +253,7 @@ def _checkpoint_dict(config: OnlineSACConfig, state: _RunState) -> dict:
 def _save_checkpoint(config: OnlineSACConfig, state: _RunState, workdir: Path) -> None:
     """Atomically write the resume state (only called at an episode boundary)."""
     if state.obs is not None:
-        raise RuntimeError("checkpoints are only exact at episode boundaries")
+        raise StageError("checkpoints are only exact at episode boundaries")
     state.last_checkpoint_step = state.step
     atomic_torch_save(_checkpoint_dict(config, state), workdir / CHECKPOINT_NAME)
 

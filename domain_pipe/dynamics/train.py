@@ -31,7 +31,7 @@ from torch import Tensor
 
 from domain_pipe.data.batch import TransitionBatch
 from domain_pipe.dynamics.ensemble import EnsembleConfig, GaussianEnsemble, make_targets
-from domain_pipe.errors import UserError
+from domain_pipe.errors import StageError, UserError
 
 MODEL_FORMAT = "domain-pipe/gaussian-ensemble"
 MODEL_VERSION = 1
@@ -206,7 +206,7 @@ class EnsembleTrainer:
     def load_state_dict(self, state: dict) -> None:
         """Restore a ``state_dict()`` taken on the same data and config (checked)."""
         if state["config"] != self.config.to_dict() or state["num_transitions"] != self.num_transitions:
-            raise UserError("this ensemble checkpoint was made with another config or dataset")
+            raise StageError("this ensemble checkpoint was made with another config or dataset")
         if not torch.equal(state["train_index"], self.train_index):  # made with another generator state
             self.train_index, self.holdout_index = state["train_index"].clone(), state["holdout_index"].clone()
             self._set_data(self._batch)

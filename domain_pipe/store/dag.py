@@ -15,6 +15,7 @@ from typing import Any, Callable
 
 import yaml
 
+from .errors import UsageError
 from .hashing import code_fingerprint, digest_json
 from .provenance import git_state, host_info, major_versions, package_version
 from .stage import RunContext, StageSpec, make_params, nest_params, params_dict
@@ -26,7 +27,7 @@ RECORDED_PACKAGES = ("torch", "numpy", "mujoco", "gymnasium", "h5py", "minari", 
                      "matplotlib", "typer", "rich", "pyyaml", "domain-pipe")
 
 
-class PipelineError(ValueError):
+class PipelineError(UsageError, ValueError):
     """stages.yaml, a target or an override is invalid (a usage error: exit 2)."""
 
 

@@ -15,8 +15,10 @@ import socket
 import time
 from pathlib import Path
 
+from .errors import RunError
 
-class LockTimeout(Exception):
+
+class LockTimeout(RunError):
     """The lock stayed held by another process for longer than the timeout."""
 
 

@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Iterator
 
+from .errors import RunError
 from .hashing import file_sha256
 from .lock import KeyLock, LockTimeout, holder_info
 
@@ -33,7 +34,7 @@ TEST_HANG_ENV = "DOMAIN_PIPE_TEST_HANG_AT"  # test hook: block at a named point 
 _counter = itertools.count()
 
 
-class PublishRefused(Exception):
+class PublishRefused(RunError):
     """An input artifact is corrupt, or changed while the stage ran."""
 
 

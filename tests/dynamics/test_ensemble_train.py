@@ -11,7 +11,7 @@ import torch
 
 from domain_pipe.data.batch import TransitionBatch
 from domain_pipe.dynamics import EnsembleConfig, EnsembleTrainer, fit_ensemble, select_elites
-from domain_pipe.errors import UserError
+from domain_pipe.errors import StageError, UserError
 
 NOISE_STD = 0.05
 # A small, fast config for a linear problem (the paper's 4 × 200 / lr 1e-4 needs far more steps
@@ -131,5 +131,5 @@ def test_resume_rejects_other_config():
     batch = linear_batch(300, seed=4)
     state = EnsembleTrainer(batch, LINEAR, torch.Generator().manual_seed(0)).state_dict()
     other = EnsembleTrainer(batch, dataclasses.replace(LINEAR, lr=1e-4), torch.Generator().manual_seed(0))
-    with pytest.raises(UserError, match="another config"):
+    with pytest.raises(StageError, match="another config"):
         other.load_state_dict(state)
