@@ -3,7 +3,9 @@
 #
 #   stages:  implementations (a module exposing STAGE) and their parameters per profile,
 #            applied over the defaults of the stage's params dataclass (the one source of
-#            defaults; `paper` keeps them)
+#            defaults; `paper` keeps them). A stage's params are {its engine config(s), seed}:
+#            nested mappings (`method: {total_steps: ...}`), or dotted in --set
+#            (`--set toy-domain-s0.method.cql_lambda=1`)
 #   nodes:   uses of a stage in the graph, with node-level params and inputs from other nodes;
 #            `foreach: {var: [values]}` makes one node per value, `{var}` substituted
 #   targets: named sets of nodes (one per table/figure of the paper, plus `toy` and `paper`)
@@ -26,9 +28,10 @@ stages:
   train-sac-online:
     module: domain_pipe.stages.train_sac_online
     params:
-      cpu: {total_steps: 120000, start_steps: 5000, eval_every: 5000, eval_episodes: 5}
-      smoke: {total_steps: 3000, start_steps: 1000, eval_every: 1000, eval_episodes: 2,
-              hidden: 64, checkpoint_every: 1000}
+      cpu: {online: {total_steps: 120000, start_steps: 5000, eval_every: 5000, eval_episodes: 5}}
+      smoke: {online: {total_steps: 3000, start_steps: 1000, eval_every: 1000, eval_episodes: 2,
+                       checkpoint_every: 1000,
+                       sac: {actor_hidden: [64, 64], critic_hidden: [64, 64]}}}
   make-dataset-random:
     module: domain_pipe.stages.make_dataset_random
     params:
@@ -46,16 +49,16 @@ stages:
   fit-model:
     module: domain_pipe.stages.fit_model
     params:
-      cpu: {max_epochs: 60}
-      smoke: {max_epochs: 3, hidden: [64, 64, 64, 64]}
+      cpu: {ensemble: {max_epochs: 60}}
+      smoke: {ensemble: {max_epochs: 3, hidden: [64, 64, 64, 64]}}
   train-policy:
     module: domain_pipe.stages.train_policy
     params:
-      cpu: {total_steps: 20000, rollout_batch: 5000, eval_every: 2000, eval_episodes: 5,
-            checkpoint_every: 2000}
-      smoke: {total_steps: 300, rollout_every: 100, rollout_batch: 500, eval_every: 100,
-              eval_episodes: 1, checkpoint_every: 100, disc_hidden: 64,
-              sac: {actor_hidden: [64, 64], critic_hidden: [64, 64]}}
+      cpu: {method: {total_steps: 20000, rollout_batch: 5000, eval_every: 2000, eval_episodes: 5,
+                     checkpoint_every: 2000}}
+      smoke: {method: {total_steps: 300, rollout_every: 100, rollout_batch: 500, eval_every: 100,
+                       eval_episodes: 1, checkpoint_every: 100, disc_hidden: 64,
+                       sac: {actor_hidden: [64, 64], critic_hidden: [64, 64]}}}
   eval-model-error:
     module: domain_pipe.stages.eval_model_error
     params:
@@ -75,7 +78,7 @@ nodes:
     # 5-epoch patience ends the fit long before it fits (measured: elite holdout MSE 0.016,
     # |error| 0.13 at s=0 in the data region); lr 1e-3 (MBPO's) with batch 32 fits (MSE 8e-4,
     # |error| 0.016). Trained to early stopping under every profile.
-    params: {lr: 0.001, batch_size: 32, max_epochs: null}
+    params: {ensemble: {lr: 0.001, batch_size: 32, max_epochs: null}}
   toy-fig6b:
     stage: plot-toy-model
     inputs: {model: toy-model}
@@ -85,10 +88,11 @@ nodes:
     foreach: {algo: [domain, combo], seed: [0, 1, 2]}
     stage: train-policy
     inputs: {dataset: toy-dataset, model: toy-model}
-    params: {algo: "{algo}", seed: "{seed}", total_steps: 3000, rollout_every: 1000,
-             rollout_batch: 1000, rollout_length: 5, cql_lambda: 5.0, eval_every: 1000,
-             eval_episodes: 10, checkpoint_every: 1000, disc_hidden: 64,
-             sac: {actor_hidden: [64, 64], critic_hidden: [64, 64]}}
+    params: {seed: "{seed}",
+             method: {algo: "{algo}", total_steps: 3000, rollout_every: 1000,
+                      rollout_batch: 1000, rollout_length: 5, cql_lambda: 5.0, eval_every: 1000,
+                      eval_episodes: 10, checkpoint_every: 1000, disc_hidden: 64,
+                      sac: {actor_hidden: [64, 64], critic_hidden: [64, 64]}}}
   toy-fig6cd:
     stage: toy-q-analysis
     inputs: {dataset: toy-dataset, model: toy-model,

@@ -1,4 +1,4 @@
-"""Dynamics-ensemble speed, measured side by side in one run (SPEC §9).
+"""Dynamics-ensemble speed, measured side by side in one run.
 
 1. fit-model: seconds per epoch of ``EnsembleTrainer`` on synthetic hopper-sized data (o=11, a=3;
    100 000 transitions, so 99 000 train rows = 387 steps of 7 × 256), paper config (7 × 4×200 Swish);

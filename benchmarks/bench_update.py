@@ -1,4 +1,4 @@
-"""Updates/s of DOMAIN vs COMBO vs MOPO on the same batches, side by side in one run (SPEC §9).
+"""Updates/s of DOMAIN vs COMBO vs MOPO on the same batches, side by side in one run.
 
 Paper networks (critics / actor 2×256, discriminators 1×256), batch 256 = 128 offline + 128 model,
 hopper dims (o=11, a=3). The model env is the real ``domain_pipe.dynamics.ModelEnv`` around an
@@ -22,7 +22,8 @@ import time
 import torch
 from torch import Tensor
 
-from domain_pipe.agents.model_based import ModelBasedAgent, ModelBasedConfig
+from domain_pipe.agents.model_based import ModelBasedAgent
+from domain_pipe.agents.model_based_config import ModelBasedConfig
 from domain_pipe.agents.replay import ReplayBuffer
 
 OBS_DIM, ACT_DIM = 11, 3  # hopper
@@ -70,7 +71,7 @@ class Runner:
     def __init__(self, algo: str, offline: ReplayBuffer, model_buffer: ReplayBuffer, model_env: object,
                  device: torch.device) -> None:
         self.generator = torch.Generator(device=device).manual_seed(0)
-        self.agent = ModelBasedAgent(OBS_DIM, ACT_DIM, ModelBasedConfig(algo=algo, device=str(device)),
+        self.agent = ModelBasedAgent(OBS_DIM, ACT_DIM, ModelBasedConfig(algo=algo),
                                      self.generator, device)
         self.offline, self.model_buffer, self.model_env, self.device = offline, model_buffer, model_env, device
 

@@ -6,7 +6,6 @@ Exit codes: 0 success or up to date, 1 a stage failed, 2 a usage or input error.
 
 from __future__ import annotations
 
-import shutil
 from pathlib import Path
 from typing import Annotated, Optional
 
@@ -15,7 +14,8 @@ import typer
 from . import ui, workflows
 from .data.validate import check_dims, describe
 from .errors import UserError
-from .store.dag import PipelineError
+from .store.gc import remove_garbage
+from .store.pipeline import PipelineError
 
 app = typer.Typer(
     name="domain-pipe",
@@ -40,6 +40,11 @@ SetOpt = Annotated[Optional[list[str]], typer.Option(
 
 def _profile(pipeline: ui.Pipeline, profile: str | None) -> str:
     return pipeline.check_profile(profile or pipeline.spec.default_profile)
+
+
+def _given(values: dict) -> dict:
+    """The options the user gave (None: not given, the params' own default applies)."""
+    return {k: v for k, v in values.items() if v is not None}
 
 
 def _overrides(items: list[str] | None) -> dict[str, dict]:
@@ -78,11 +83,10 @@ def make_dataset(
         toy_only = {"episode_length": episode_length, "behaviour_std": behaviour_std}
         if env != "toy" and any(v is not None for v in toy_only.values()):
             raise UserError("--episode-length and --behaviour-std apply to the toy MDP only")
-        values = {"transitions": transitions, "seed": seed, **toy_only}
+        values = _given({"transitions": transitions, "seed": seed, **toy_only})
+        plan = workflows.plan_generated(pipeline, env, level, prof, values)
         dev, hooks = ui.resolve_device(device), ui.RichHooks()
-        outcome = workflows.make_generated(
-            pipeline, env, level, prof, {k: v for k, v in values.items() if v is not None},
-            dev, hooks)
+        outcome = workflows.run_plan(pipeline, plan, prof, dev, hooks)[-1]
         if minari:
             exported = workflows.export_minari(pipeline, outcome, prof, dev, hooks)
             ui.err_console.print(f"minari dataset: {exported.ref.file('minari')}")
@@ -160,12 +164,14 @@ def fit_model(
     store: StoreOpt = None, profile: ProfileOpt = None, seed: SeedOpt = None,
     device: DeviceOpt = "auto", json_out: JsonOpt = False, debug: DebugOpt = False,
 ) -> None:
-    """Train the Gaussian dynamics ensemble (7 members, 5 elites; SPEC §5) on a dataset."""
+    """Train the Gaussian dynamics ensemble (7 members, 5 elites; docs/design.md §4) on a dataset."""
     with ui.exit_codes(debug):
         pipeline = ui.open_pipeline(store)
-        values = {k: v for k, v in {"max_epochs": max_epochs, "lr": lr, "seed": seed}.items() if v is not None}
-        _, outcome = workflows.fit_model(pipeline, dataset, _profile(pipeline, profile), values,
-                                         ui.resolve_device(device), ui.RichHooks())
+        prof = _profile(pipeline, profile)
+        values = _given({"ensemble.max_epochs": max_epochs, "ensemble.lr": lr, "seed": seed})
+        plan = workflows.plan_fit_model(pipeline, dataset, prof, values)
+        outcome = workflows.run_plan(pipeline, plan, prof, ui.resolve_device(device),
+                                     ui.RichHooks())[-1]
         ui.print_outcome(outcome, json_out)
 
 
@@ -182,11 +188,16 @@ def eval_model_error(
     """Cumulative model error vs the true simulator for H = 1, 3, 5, 7 (paper Fig. 4)."""
     with ui.exit_codes(debug):
         pipeline = ui.open_pipeline(store)
-        values = {k: v for k, v in {"policy": policy, "starts": starts, "seed": seed}.items() if v is not None}
+        prof = _profile(pipeline, profile)
+        values = _given({"policy": policy, "starts": starts, "seed": seed})
         if agent is not None and policy is not None:
             raise UserError("give --policy or --agent, not both")
-        outcome = workflows.eval_model_error(pipeline, dataset, _profile(pipeline, profile), values,
-                                             ui.resolve_device(device), ui.RichHooks(), agent)
+        given = {"policy": workflows.agent_input(pipeline, agent)} if agent is not None else {}
+        if given:
+            values["policy"] = "agent"
+        plan = workflows.plan_on_model(pipeline, "eval-model-error", dataset, prof, values, given)
+        outcome = workflows.run_plan(pipeline, plan, prof, ui.resolve_device(device),
+                                     ui.RichHooks(), given)[-1]
         ui.print_outcome(outcome, json_out)
         if not json_out:
             for row in outcome.ref.manifest["metrics"]["rows"]:
@@ -216,11 +227,14 @@ def train_policy(
             raise UserError("give --dataset or --env")
         spec = dataset or ("toy" if env == "toy" else f"{env}-medium-v2")
         pipeline = ui.open_pipeline(store)
-        values = {"algo": algo, "cql_lambda": lam, "rollout_length": rollout_length, "omega": omega,
-                  "td_weight": td_weight, "total_steps": steps, "seed": seed}
-        outcome = workflows.train_policy(pipeline, spec, _profile(pipeline, profile),
-                                         {k: v for k, v in values.items() if v is not None},
-                                         ui.resolve_device(device), ui.RichHooks())
+        prof = _profile(pipeline, profile)
+        values = _given({"method.algo": algo, "method.cql_lambda": lam,
+                         "method.rollout_length": rollout_length, "method.omega": omega,
+                         "method.td_weight": td_weight, "method.total_steps": steps,
+                         "seed": seed})
+        plan = workflows.plan_on_model(pipeline, "train-policy", spec, prof, values)
+        outcome = workflows.run_plan(pipeline, plan, prof, ui.resolve_device(device),
+                                     ui.RichHooks())[-1]
         ui.print_outcome(outcome, json_out)
         if not json_out:
             m = outcome.ref.manifest["metrics"]
@@ -322,17 +336,10 @@ def gc(
     areas of unfinished runs nobody is building, and temp dirs of dead processes."""
     with ui.exit_codes(debug):
         pipeline = ui.open_pipeline(store)
-        st = pipeline.store
-        keep = pipeline.reachable_keys()
-        doomed = [ref for ref in st.artifacts() if ref.key not in keep]
-        scratch = [path for _, key, path in st.scratch_areas()
-                   if key not in keep and not st.is_locked(key)]
-        strays = st.stray_paths() + scratch
+        garbage = pipeline.garbage()
+        doomed, strays = garbage.artifacts, garbage.leftovers
         if not dry_run:
-            for ref in doomed:
-                st.remove(ref)
-            for path in strays:
-                shutil.rmtree(path, ignore_errors=True)
+            remove_garbage(pipeline.store, garbage)
         verb = "would remove" if dry_run else "removed"
         if json_out:
             ui.emit_json({"dry_run": dry_run, "artifacts": [f"{r.stage}/{r.key}" for r in doomed],

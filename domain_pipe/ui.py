@@ -15,12 +15,26 @@ from rich.markup import escape
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
 from .errors import CommandError, UserError
-from .store.dag import Hooks, Outcome, Pipeline, PlannedNode, load_pipeline
-from .store.store import Store
+from .store.pipeline import Hooks, Outcome, Pipeline, PlannedNode, Project
+from .store.pipeline import open_pipeline as _open_pipeline
 
 err_console = Console(stderr=True, highlight=False)
 STORE_ENV = "DOMAIN_PIPE_STORE"
 STAGES_ENV = "DOMAIN_PIPE_STAGES"
+PACKAGE_DIR = Path(__file__).resolve().parent
+
+PROJECT = Project(
+    package="domain_pipe",
+    exclude=("domain_pipe.store", "domain_pipe.cli"),  # plumbing: never part of a stage's key
+    keyed_packages=("torch", "mujoco", "gymnasium"),  # major versions enter every key
+    recorded_packages=("torch", "numpy", "mujoco", "gymnasium", "h5py", "minari", "pandas",
+                       "matplotlib", "typer", "rich", "pyyaml", "domain-pipe"),
+    repo_root=PACKAGE_DIR.parent,
+    command="domain-pipe",
+    verify_hint="run `domain-pipe verify`",
+    hang_env="DOMAIN_PIPE_TEST_HANG_AT",  # test hook: block at a named point so a test can kill -9
+)
+"""This project as the store sees it: what enters keys and manifests, and its messages."""
 
 
 def stages_file() -> Path:
@@ -28,12 +42,18 @@ def stages_file() -> Path:
     if os.environ.get(STAGES_ENV):
         return Path(os.environ[STAGES_ENV])
     local = Path("stages.yaml")
-    return local if local.exists() else Path(__file__).resolve().parents[1] / "stages.yaml"
+    return local if local.exists() else PACKAGE_DIR.parent / "stages.yaml"
 
 
-def open_pipeline(store: Path | None) -> Pipeline:
+def open_pipeline(store: Path | None, stages: Path | None = None) -> Pipeline:
+    """This project's pipeline.
+
+    Args:
+        store: the store directory [default: $DOMAIN_PIPE_STORE, else ./artifacts].
+        stages: the stages.yaml [default: ``stages_file()``].
+    """
     root = store or Path(os.environ.get(STORE_ENV, "artifacts"))
-    return Pipeline(load_pipeline(stages_file()), Store(root))
+    return _open_pipeline(stages or stages_file(), root, PROJECT)
 
 
 def resolve_device(device: str) -> str:

@@ -1,17 +1,29 @@
-"""Multi-step jobs the CLI runs on the pipeline (no Typer here, no printing)."""
+"""What the stage commands plan and run (no Typer here, no printing).
+
+A command is planned in full before anything runs: its upstream comes from the graph's own
+nodes (a generated dataset is the ``stages.yaml`` node that makes it, with that node's inputs,
+e.g. ``sac-hopper -> hopper-medium``), and the command's own stage is planned against those
+nodes exactly as a graph node of that stage without node-level params would be. Per-dataset
+defaults (the paper's H and λ) are derived by the stage from its dataset input, so a graph node
+and the equivalent command plan the same key.
+"""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
-from domain_pipe.agents.model_based import paper_hyperparameters
 from domain_pipe.data.batch import TransitionBatch
 from domain_pipe.data.d4rl import read_d4rl
 from domain_pipe.data.resolve import LEVELS, MUJOCO_ENVS, DatasetSource, read_local, resolve_dataset
 from domain_pipe.errors import UserError
+from domain_pipe.stages.identity import dataset_identity
 from domain_pipe.stages.import_dataset import data_file
 from domain_pipe.store.hashing import file_sha256
-from domain_pipe.store.dag import Hooks, Outcome, Pipeline
+from domain_pipe.store.pipeline import Hooks, Outcome, Pipeline, PlannedNode
+from domain_pipe.store.store import ArtifactRef
+
+Plan = list[PlannedNode]  # upstream first; the command's own node last
+DATASET_STAGES = ("make-dataset-toy", "make-dataset-random", "make-dataset-mujoco")
 
 
 @dataclass
@@ -21,28 +33,99 @@ class LoadedDataset:
     outcome: Outcome | None  # the make-dataset artifact when the data is generated
 
 
-def make_generated(pipeline: Pipeline, env: str, level: str | None, profile: str,
-                   values: dict, device: str, hooks: Hooks) -> Outcome:
-    """Build (or reuse) the project's own dataset for ``env`` / ``level``."""
-    if env == "toy":
-        if level is not None:
-            raise UserError("the toy MDP has no dataset levels; drop LEVEL")
-        planned = pipeline.plan_stage("make-dataset-toy", profile, values)
-        return pipeline.execute(planned, {}, profile, device, hooks)
-    if env not in MUJOCO_ENVS:
+def dataset_node(pipeline: Pipeline, env: str, level: str | None) -> str:
+    """The graph node that generates ``env``/``level`` data (UserError if the graph has none)."""
+    if env == "toy" and level is not None:
+        raise UserError("the toy MDP has no dataset levels; drop LEVEL")
+    if env != "toy" and env not in MUJOCO_ENVS:
         raise UserError(f"unknown env {env!r} (known: toy, {', '.join(MUJOCO_ENVS)})")
-    if level not in LEVELS:
+    if env != "toy" and level not in LEVELS:
         raise UserError(f"make-dataset {env} needs LEVEL, one of {', '.join(LEVELS)}")
-    values = {"env": env, **values}
-    if level == "random":
-        planned = pipeline.plan_stage("make-dataset-random", profile, values)
-        return pipeline.execute(planned, {}, profile, device, hooks)
-    sac_values = {k: v for k, v in values.items() if k in ("env", "seed")}
-    sac = pipeline.execute(pipeline.plan_stage("train-sac-online", profile, sac_values), {},
-                           profile, device, hooks)
-    planned = pipeline.plan_stage("make-dataset-mujoco", profile, {**values, "level": level},
-                                  {"sac": sac.ref})
-    return pipeline.execute(planned, {"sac": sac.ref}, profile, device, hooks)
+    for name, node in pipeline.spec.nodes.items():
+        if node.stage in DATASET_STAGES and dataset_identity(node.stage, node.params) == (
+                env, level):
+            return name
+    raise UserError(f"{pipeline.spec.path} has no node that makes {env} {level or ''} data")
+
+
+def plan_generated(pipeline: Pipeline, env: str, level: str | None, profile: str,
+                   values: dict | None = None) -> Plan:
+    """The graph's plan for the project's own ``env``/``level`` dataset; ``values`` override the
+    dataset node's params (``seed`` seeds every stage of the chain, as ``repro --seed``)."""
+    values = dict(values or {})
+    seed = values.pop("seed", None)
+    node = dataset_node(pipeline, env, level)
+    return pipeline.plan(node, profile, {node: values} if values else None, seed)
+
+
+def plan_dataset(pipeline: Pipeline, spec: str, profile: str) -> tuple[Plan, DatasetSource]:
+    """The plan whose last node is the dataset artifact of a ``--dataset`` value: generated
+    data (the graph's node) or a local D4RL / Minari dataset imported into the store (its
+    manifest's ``dataset.source`` says where it came from)."""
+    source = resolve_dataset(spec)
+    if source.kind == "generated":
+        return plan_generated(pipeline, source.env, source.level, profile), source
+    values = {"path": str(source.path.resolve()), "format": source.kind,
+              "sha256": file_sha256(data_file(source.path, source.kind)),
+              "env": source.env or "", "level": source.level or ""}
+    return [pipeline.plan_stage("import-dataset", profile, values)], source
+
+
+def plan_fit_model(pipeline: Pipeline, spec: str, profile: str, values: dict | None = None
+                   ) -> Plan:
+    """Dataset plan, then the ensemble fitted on it."""
+    plan, _ = plan_dataset(pipeline, spec, profile)
+    inputs = {"dataset": plan[-1]}
+    return [*plan, pipeline.plan_stage("fit-model", profile, values or {}, inputs)]
+
+
+def plan_on_model(pipeline: Pipeline, stage: str, spec: str, profile: str, values: dict,
+                  extra: dict[str, ArtifactRef] | None = None) -> Plan:
+    """Dataset and model plan, then ``stage`` on both (plus ``extra`` existing artifacts)."""
+    plan = plan_fit_model(pipeline, spec, profile)
+    dataset = next(p for p in plan if p.stage.name in (*DATASET_STAGES, "import-dataset"))
+    inputs = {"dataset": dataset, "model": plan[-1], **(extra or {})}
+    return [*plan, pipeline.plan_stage(stage, profile, values, inputs)]
+
+
+def agent_input(pipeline: Pipeline, agent_key: str) -> ArtifactRef:
+    """The train-policy artifact named by ``--agent KEY``."""
+    agent = pipeline.store.get("train-policy", agent_key)
+    if agent is None:
+        raise UserError(f"--agent {agent_key}: no train-policy artifact with that key in the store")
+    return agent
+
+
+def run_plan(pipeline: Pipeline, plan: Plan, profile: str, device: str, hooks: Hooks,
+             given: dict[str, ArtifactRef] | None = None) -> list[Outcome]:
+    """Make every node of a command's plan, upstream first (cached ones are reused).
+
+    Args:
+        given: existing artifacts the plan's nodes take as inputs, by the key they planned with.
+    """
+    refs = {ref.key: ref for ref in (given or {}).values()}
+    made: dict[str, ArtifactRef] = {}
+    outcomes = []
+    for planned in plan:
+        inputs = {name: made.get(up) or refs[planned.material["inputs"][name]]
+                  for name, up in planned.inputs.items()}
+        outcome = pipeline.execute(planned, inputs, profile, device, hooks)
+        made[planned.node] = outcome.ref
+        outcomes.append(outcome)
+    return outcomes
+
+
+def load_dataset(pipeline: Pipeline, spec: str, profile: str, device: str,
+                 hooks: Hooks) -> LoadedDataset:
+    """Resolve ``spec`` and read it; generated data is built on demand."""
+    source = resolve_dataset(spec)
+    if source.kind != "generated":
+        return LoadedDataset(read_local(source), source, None)
+    plan = plan_generated(pipeline, source.env, source.level, profile)
+    outcome = run_plan(pipeline, plan, profile, device, hooks)[-1]
+    batch = read_d4rl(outcome.ref.file("dataset"))
+    batch.source = f"generated:{outcome.ref.stage}/{outcome.ref.key}"
+    return LoadedDataset(batch, source, outcome)
 
 
 def export_minari(pipeline: Pipeline, dataset: Outcome, profile: str, device: str,
@@ -53,70 +136,3 @@ def export_minari(pipeline: Pipeline, dataset: Outcome, profile: str, device: st
     values = {"dataset_id": f"domain-pipe/{name}-v0"}
     planned = pipeline.plan_stage("export-minari", profile, values, {"dataset": dataset.ref})
     return pipeline.execute(planned, {"dataset": dataset.ref}, profile, device, hooks)
-
-
-def dataset_artifact(pipeline: Pipeline, spec: str, profile: str, device: str,
-                     hooks: Hooks) -> tuple[Outcome, DatasetSource]:
-    """The dataset artifact for a ``--dataset`` value: a generated dataset (built on demand)
-    or a local D4RL / Minari dataset imported into the store. Downstream stages take this;
-    its manifest's ``dataset.source`` says where the data came from."""
-    source = resolve_dataset(spec)
-    hooks.log(f"dataset {source.describe()}")
-    if source.kind == "generated":
-        return make_generated(pipeline, source.env, source.level, profile, {}, device, hooks), source
-    values = {"path": str(source.path.resolve()), "format": source.kind,
-              "sha256": file_sha256(data_file(source.path, source.kind)),
-              "env": source.env or "", "level": source.level or ""}
-    planned = pipeline.plan_stage("import-dataset", profile, values)
-    return pipeline.execute(planned, {}, profile, device, hooks), source
-
-
-def load_dataset(pipeline: Pipeline, spec: str, profile: str, device: str,
-                 hooks: Hooks) -> LoadedDataset:
-    """Resolve ``spec`` (SPEC §4.3) and read it; generated data is built on demand."""
-    source = resolve_dataset(spec)
-    if source.kind != "generated":
-        return LoadedDataset(read_local(source), source, None)
-    outcome = make_generated(pipeline, source.env, source.level, profile, {}, device, hooks)
-    batch = read_d4rl(outcome.ref.file("dataset"))
-    batch.source = f"generated:{outcome.ref.stage}/{outcome.ref.key}"
-    return LoadedDataset(batch, source, outcome)
-
-
-def fit_model(pipeline: Pipeline, spec: str, profile: str, values: dict, device: str,
-              hooks: Hooks) -> tuple[Outcome, Outcome]:
-    """(dataset artifact, fitted ensemble artifact) for a ``--dataset`` value."""
-    dataset, _ = dataset_artifact(pipeline, spec, profile, device, hooks)
-    inputs = {"dataset": dataset.ref}
-    planned = pipeline.plan_stage("fit-model", profile, values, inputs)
-    return dataset, pipeline.execute(planned, inputs, profile, device, hooks)
-
-
-def eval_model_error(pipeline: Pipeline, spec: str, profile: str, values: dict, device: str,
-                     hooks: Hooks, agent_key: str | None = None) -> Outcome:
-    """Fig. 4's cumulative model error for a ``--dataset`` value (fits the model if needed);
-    ``agent_key`` names a train-policy artifact whose policy drives the rollouts."""
-    dataset, model = fit_model(pipeline, spec, profile, {}, device, hooks)
-    inputs = {"dataset": dataset.ref, "model": model.ref}
-    if agent_key is not None:
-        agent = pipeline.store.get("train-policy", agent_key)
-        if agent is None:
-            raise UserError(f"--agent {agent_key}: no train-policy artifact with that key in the store")
-        inputs["policy"] = agent
-        values = {**values, "policy": "agent"}
-    planned = pipeline.plan_stage("eval-model-error", profile, values, inputs)
-    return pipeline.execute(planned, inputs, profile, device, hooks)
-
-
-def train_policy(pipeline: Pipeline, spec: str, profile: str, values: dict, device: str,
-                 hooks: Hooks) -> Outcome:
-    """DOMAIN / COMBO / MOPO on a ``--dataset`` value; H and λ default to the paper's §5.1
-    choice for that dataset unless ``values`` sets them."""
-    dataset, model = fit_model(pipeline, spec, profile, {}, device, hooks)
-    inputs = {"dataset": dataset.ref, "model": model.ref}
-    defaults = {}
-    if resolve_dataset(spec).env != "toy":
-        horizon, lam = paper_hyperparameters(spec)
-        defaults = {"rollout_length": horizon, "cql_lambda": lam}
-    planned = pipeline.plan_stage("train-policy", profile, {**defaults, **values}, inputs)
-    return pipeline.execute(planned, inputs, profile, device, hooks)

@@ -10,6 +10,7 @@ import torch
 from torch import Tensor, nn
 
 from domain_pipe.data.batch import TransitionBatch
+from domain_pipe.layers import linear_init_
 
 
 class BCPolicy(nn.Module):
@@ -20,12 +21,9 @@ class BCPolicy(nn.Module):
         super().__init__()
         self.net = nn.Sequential(nn.Linear(obs_dim, hidden), nn.ReLU(), nn.Linear(hidden, hidden),
                                  nn.ReLU(), nn.Linear(hidden, act_dim), nn.Tanh())
-        with torch.no_grad():
-            for layer in self.net:
-                if isinstance(layer, nn.Linear):
-                    bound = layer.in_features ** -0.5
-                    for p in (layer.weight, layer.bias):
-                        p.copy_(torch.rand(p.shape, generator=generator) * 2 * bound - bound)
+        for layer in self.net:
+            if isinstance(layer, nn.Linear):
+                linear_init_(layer, generator)
 
     def forward(self, obs: Tensor) -> Tensor:
         return self.net(obs)  # (N, act_dim)

@@ -1,4 +1,4 @@
-"""The pair of discriminators that estimate the dynamics ratio T̂/T (paper Eq. 12–13, SPEC §6 step 2–3).
+"""The pair of discriminators that estimate the dynamics ratio T̂/T (paper Eq. 12–13, docs/design.md §5.2 step 2–3).
 
 ``D_sa(s, a)`` and ``D_sas(s, a, s')`` classify a transition as offline (class 0) or model (class 1).
 Each is one hidden layer (ReLU) with ``2·tanh`` output logits. ``D_sas`` is residual, as in
@@ -15,13 +15,11 @@ exactly its own Eq. 13 term and ``D_sa`` is a plain (s, a) classifier.
 
 from __future__ import annotations
 
-import math
-
 import torch
 from torch import Tensor, nn
 from torch.nn import functional as F
 
-from domain_pipe.agents.networks import _uniform_
+from domain_pipe.layers import linear_init_
 
 OFFLINE, MODEL = 0, 1  # class indices of the logits
 
@@ -30,9 +28,7 @@ def _one_hidden_mlp(in_dim: int, hidden: int, device: torch.device, generator: t
     """Linear(in, hidden) → ReLU → Linear(hidden, 2), nn.Linear-style init from ``generator``."""
     net = nn.Sequential(nn.Linear(in_dim, hidden, device=device), nn.ReLU(), nn.Linear(hidden, 2, device=device))
     for layer in (net[0], net[2]):
-        bound = 1.0 / math.sqrt(layer.in_features)
-        _uniform_(layer.weight, bound, generator)
-        _uniform_(layer.bias, bound, generator)
+        linear_init_(layer, generator)
     return net
 
 

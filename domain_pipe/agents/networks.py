@@ -1,4 +1,7 @@
-"""Batched networks: stacked MLP members (critics, ensembles) and the tanh-Gaussian actor.
+"""The agents' networks: the stacked twin critic and the tanh-Gaussian actor.
+
+The stacked layers (``EnsembleLinear``, ``StackedMLP``) live in ``domain_pipe.layers``, shared
+with the dynamics ensemble; they are re-exported here.
 
 Every random draw takes an explicit ``torch.Generator``: parameter initialisation (optional,
 ``None`` falls back to torch's global RNG) and action noise (required when sampling).
@@ -13,80 +16,15 @@ import torch
 from torch import Tensor, nn
 from torch.nn import functional as F
 
+from domain_pipe.layers import EnsembleLinear, StackedMLP, linear_init_
+
+__all__ = ["LOG_STD_MAX", "LOG_STD_MIN", "EnsembleLinear", "StackedMLP", "TanhGaussianActor",
+           "TwinCritic", "tanh_log_det_jacobian"]
+
 LOG_STD_MIN = -5.0
 LOG_STD_MAX = 2.0
 _LOG_2 = math.log(2.0)
 _HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
-
-
-def _uniform_(tensor: Tensor, bound: float, generator: torch.Generator | None) -> None:
-    """Fill ``tensor`` in place with U(-bound, bound) drawn from ``generator``."""
-    with torch.no_grad():
-        tensor.uniform_(-bound, bound, generator=generator)
-
-
-class EnsembleLinear(nn.Module):
-    """E independent affine maps applied in one ``torch.baddbmm``.
-
-    Args:
-        num_members: E.
-        in_features, out_features: per-member sizes.
-        generator: RNG for the nn.Linear-style init U(±1/sqrt(in_features)).
-    """
-
-    def __init__(self, num_members: int, in_features: int, out_features: int,
-                 generator: torch.Generator | None = None, device: torch.device | str | None = None) -> None:
-        super().__init__()
-        self.num_members, self.in_features, self.out_features = num_members, in_features, out_features
-        self.weight = nn.Parameter(torch.empty(num_members, in_features, out_features, device=device))  # (E, in, out)
-        self.bias = nn.Parameter(torch.empty(num_members, 1, out_features, device=device))  # (E, 1, out)
-        self.reset_parameters(generator)
-
-    def reset_parameters(self, generator: torch.Generator | None = None) -> None:
-        """Re-draw weights and biases like ``nn.Linear`` does, member by member."""
-        bound = 1.0 / math.sqrt(self.in_features)
-        _uniform_(self.weight, bound, generator)
-        _uniform_(self.bias, bound, generator)
-
-    def forward(self, x: Tensor) -> Tensor:
-        """Args: x (E, N, in). Returns: (E, N, out)."""
-        return torch.baddbmm(self.bias, x, self.weight)
-
-    def extra_repr(self) -> str:
-        return f"num_members={self.num_members}, in={self.in_features}, out={self.out_features}"
-
-
-class StackedMLP(nn.Module):
-    """E MLPs with identical shapes, evaluated together (one baddbmm per layer).
-
-    Args:
-        num_members: E.
-        in_dim, out_dim: input and output sizes of each member.
-        hidden_sizes: hidden layer widths, e.g. (256, 256).
-        activation: module class applied between layers (ReLU; SiLU for the dynamics ensemble).
-        generator: RNG for the initialisation.
-    """
-
-    def __init__(self, num_members: int, in_dim: int, out_dim: int, hidden_sizes: Sequence[int],
-                 activation: type[nn.Module] = nn.ReLU, generator: torch.Generator | None = None,
-                 device: torch.device | str | None = None) -> None:
-        super().__init__()
-        self.num_members = num_members
-        sizes = [in_dim, *hidden_sizes, out_dim]
-        self.layers = nn.ModuleList(
-            EnsembleLinear(num_members, n_in, n_out, generator, device) for n_in, n_out in zip(sizes[:-1], sizes[1:])
-        )
-        self.activation = activation()
-
-    def forward(self, x: Tensor) -> Tensor:
-        """Args: x (E, N, in), or (N, in) shared by all members. Returns: (E, N, out)."""
-        if x.dim() == 2:
-            x = x.unsqueeze(0).expand(self.num_members, -1, -1)  # (E, N, in), no copy
-        for index, layer in enumerate(self.layers):
-            x = layer(x)
-            if index < len(self.layers) - 1:
-                x = self.activation(x)
-        return x
 
 
 class TwinCritic(nn.Module):
@@ -159,12 +97,10 @@ class TanhGaussianActor(nn.Module):
         """nn.Linear-style init U(±1/sqrt(fan_in)) of every layer, drawn from ``generator``."""
         for module in self.modules():
             if isinstance(module, nn.Linear):
-                bound = 1.0 / math.sqrt(module.in_features)
-                _uniform_(module.weight, bound, generator)
-                _uniform_(module.bias, bound, generator)
+                linear_init_(module, generator)
 
     def distribution_params(self, obs: Tensor) -> tuple[Tensor, Tensor]:
-        """Pre-tanh Gaussian parameters (for the AD attack's Jeffreys divergence, SPEC §8).
+        """Pre-tanh Gaussian parameters (for the AD attack's Jeffreys divergence, docs/design.md §9.2).
 
         Args: obs (*lead, obs_dim). Returns: mean (*lead, A), std (*lead, A).
         """

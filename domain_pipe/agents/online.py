@@ -8,7 +8,7 @@ steps are deterministic. So a resumed run replays the steps after the last check
 bit-for-bit equal (weights, replay, eval log, snapshots) to an uninterrupted run on the same
 device. Evaluation episodes use seeds derived from (seed, round), never a training RNG.
 
-Files in ``workdir``: ``checkpoint.pt`` (resume state), ``snapshot_<step>.pt`` (actor state
+Files in ``workdir`` (``agents/trainer.py`` names the shared ones): ``checkpoint.pt`` (resume state), ``snapshot_<step>.pt`` (actor state
 dicts; ``snapshot_<total_steps>.pt`` is the final policy), ``eval.jsonl``, and at the end
 ``replay.pt`` (the replay buffer, in insertion order) and ``result.json``. Every ``.pt`` file
 loads with ``torch.load(weights_only=True)``.
@@ -16,32 +16,40 @@ loads with ``torch.load(weights_only=True)``.
 
 from __future__ import annotations
 
-import json
-import random
-from collections.abc import Callable
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 import torch
 
-from domain_pipe.agents.checkpoint import atomic_torch_save, atomic_write_text, check_resumable, write_jsonl
+from domain_pipe.agents.checkpoint import atomic_torch_save
 from domain_pipe.agents.evaluation import evaluate_policy, evaluation_seeds
 from domain_pipe.agents.replay import ReplayBuffer
 from domain_pipe.agents.sac import SAC, SACConfig
+from domain_pipe.agents.trainer import (
+    CHECKPOINT_NAME,
+    EVAL_LOG_NAME,
+    Checkpointer,
+    EvalLog,
+    ProgressCallback,
+    RunRNG,
+    write_result,
+)
+from domain_pipe.data.checks import require_positive
 from domain_pipe.envs.make import make_env
 from domain_pipe.errors import StageError, UserError
+from domain_pipe.store.stage import params_dict
 
-ProgressCallback = Callable[[int, int, dict], None]
-CHECKPOINT_NAME = "checkpoint.pt"
-EVAL_LOG_NAME = "eval.jsonl"
+__all__ = ["CHECKPOINT_NAME", "OnlineResult", "OnlineSACConfig", "online_sac_defaults",
+           "train_online"]
+
 REPLAY_NAME = "replay.pt"
-RESULT_NAME = "result.json"
-_CHECKPOINT_FORMAT = 1
+_CHECKPOINT_FORMAT = 2  # 2: env and seed beside the config, batch size only in ``sac``
 _METRICS_EVERY = 1000  # steps between host syncs of the update metrics (progress info only)
 # Fields that may differ between an interrupted run and its resumption.
-_RESUME_FREE_FIELDS = frozenset({"total_steps", "snapshot_steps", "checkpoint_every", "replay_capacity"})
+_RESUME_FREE_FIELDS = frozenset({"total_steps", "snapshot_steps", "checkpoint_every",
+                                 "replay_capacity"})
 
 
 def online_sac_defaults() -> SACConfig:
@@ -51,29 +59,22 @@ def online_sac_defaults() -> SACConfig:
 
 @dataclass(frozen=True)
 class OnlineSACConfig:
-    """Budget and schedule of one online SAC run."""
+    """Budget and schedule of one online SAC run (env, seed and device are run arguments)."""
 
-    env: str = "hopper"  # short env name for make_env
     total_steps: int = 1_000_000  # environment steps
     start_steps: int = 10_000  # initial steps with uniform random actions (updates start after)
-    batch_size: int = 256  # transitions per gradient step
     updates_per_step: int = 1  # gradient steps per env step once updates started
     eval_every: int = 5_000  # env steps between deterministic evaluations
     eval_episodes: int = 10  # episodes per evaluation
-    snapshot_steps: tuple[int, ...] = ()  # steps at which to save the actor (total_steps always)
-    checkpoint_every: int = 10_000  # env steps between checkpoints (written at the next episode end)
-    seed: int = 0  # seeds every RNG of the run
-    replay_capacity: int | None = None  # None → total_steps (never wraps, so medium-replay is exact)
-    device: str = "cpu"  # torch device of networks and replay buffer
-    sac: SACConfig = field(default_factory=online_sac_defaults)  # agent hyper-parameters
+    snapshot_steps: tuple[int, ...] = ()  # steps at which to save the actor (and at the end)
+    snapshot_at_evals: bool = False  # also save the actor at every evaluation
+    checkpoint_every: int = 10_000  # env steps between checkpoints (at the next episode end)
+    replay_capacity: int | None = None  # None: total_steps (never wraps: medium-replay exact)
+    sac: SACConfig = field(default_factory=online_sac_defaults)  # agent; its batch_size is used
 
-    @classmethod
-    def from_dict(cls, values: dict) -> OnlineSACConfig:
-        """Inverse of ``dataclasses.asdict``."""
-        values = dict(values)
-        sac = SACConfig.from_dict(values.pop("sac")) if "sac" in values else online_sac_defaults()
-        values["snapshot_steps"] = tuple(values.get("snapshot_steps", ()))
-        return cls(**values, sac=sac)
+    def __post_init__(self) -> None:
+        require_positive(self, "total_steps", "updates_per_step", "eval_every", "eval_episodes",
+                         "checkpoint_every")
 
 
 @dataclass
@@ -84,7 +85,7 @@ class OnlineResult:
     steps: int  # env steps done
     eval_log: list[dict]  # one record per evaluation: step, return_mean, return_std, returns, lengths
     snapshots: dict[int, Path]  # step → actor state dict file
-    replay_counts: dict[int, int]  # step → transitions in the replay (in order) when the snapshot was taken
+    replay_counts: dict[int, int]  # step → transitions in the replay when the snapshot was taken
     episode_log: list[list[float]]  # [end step, return, length] of every training episode
     replay_path: Path
     agent: SAC
@@ -97,12 +98,10 @@ class _RunState:
 
     agent: SAC
     replay: ReplayBuffer
-    torch_rng: torch.Generator
-    numpy_rng: np.random.Generator
-    python_rng: random.Random
+    rng: RunRNG
+    eval_log: EvalLog
     step: int = 0
     last_checkpoint_step: int = 0
-    eval_log: list[dict] = field(default_factory=list)
     episode_log: list[list[float]] = field(default_factory=list)
     replay_counts: dict[int, int] = field(default_factory=dict)
     obs: np.ndarray | None = None  # None: the next step starts a new episode
@@ -110,63 +109,91 @@ class _RunState:
     episode_length: int = 0
     info: dict = field(default_factory=dict)  # last progress info (floats)
 
+    def checkpoint_state(self) -> dict:
+        """Plain tensors / numbers / lists (``weights_only``-loadable); only at an episode end."""
+        if self.obs is not None:
+            raise StageError("checkpoints are only exact at episode boundaries")
+        return {"step": self.step, "agent": self.agent.state_dict(),
+                "replay": self.replay.state_dict(), **self.rng.state_dict(),
+                "eval_log": self.eval_log.records, "episode_log": self.episode_log,
+                "replay_counts": self.replay_counts}
 
-def train_online(config: OnlineSACConfig, workdir: Path, progress: ProgressCallback | None = None) -> OnlineResult:
-    """Train SAC online, resuming from ``workdir/checkpoint.pt`` when present.
+    def restore(self, saved: dict) -> None:
+        """Load a ``checkpoint_state()``."""
+        self.agent.load_state_dict(saved["agent"])
+        self.replay.load_state_dict(saved["replay"])
+        self.rng.load_state_dict(saved)
+        self.step = self.last_checkpoint_step = int(saved["step"])
+        self.eval_log.records = list(saved["eval_log"])
+        self.episode_log = list(saved["episode_log"])
+        self.replay_counts = dict(saved["replay_counts"])
+
+
+def train_online(config: OnlineSACConfig, env_name: str, workdir: Path, seed: int,
+                 device: torch.device | str = "cpu",
+                 progress: ProgressCallback | None = None) -> OnlineResult:
+    """Train SAC online in ``env_name``, resuming from ``workdir/checkpoint.pt`` when present.
 
     Args:
         config: the run; ``config.sac`` the agent.
+        env_name: short env name for ``make_env``.
         workdir: scratch directory for checkpoints, snapshots and logs (created).
+        seed: seeds every RNG of the run.
+        device: torch device of networks and replay buffer.
         progress: called after every env step as ``progress(step, total_steps, info)``.
 
     Returns: the finished run (agent and replay in memory, files in ``workdir``).
     """
     workdir = Path(workdir)
     workdir.mkdir(parents=True, exist_ok=True)
-    env, eval_env = make_env(config.env), make_env(config.env)
+    env, eval_env = make_env(env_name), make_env(env_name)
     _check_action_space(env)
-    state = _initial_state(config, env.observation_space.shape[0], env.action_space.shape[0], workdir)
-    _write_eval_log(workdir, state.eval_log)
+    checkpointer = Checkpointer(workdir, {**params_dict(config), "env": env_name, "seed": seed},
+                                _CHECKPOINT_FORMAT, _RESUME_FREE_FIELDS)
+    state = _new_state(config, env, workdir, seed, torch.device(device))
+    saved = checkpointer.load(config.total_steps, state.agent.device)
+    if saved is not None:
+        state.restore(saved)
+    state.eval_log.write()
     while state.step < config.total_steps:
-        _train_step(config, state, env, eval_env, workdir)
+        _train_step(config, state, env, eval_env, workdir, seed)
         if state.obs is None and state.step - state.last_checkpoint_step >= config.checkpoint_every:
-            _save_checkpoint(config, state, workdir)
+            state.last_checkpoint_step = state.step
+            checkpointer.save(state.checkpoint_state())
         if progress is not None:
             progress(state.step, config.total_steps, state.info)
-    return _finish(config, state, workdir)
+    return _finish(config, state, workdir, env_name, seed)
 
 
 def _check_action_space(env: gym.Env) -> None:
     """The actor's tanh outputs (-1, 1): require a [-1, 1] Box action space."""
     space = env.action_space
-    if not isinstance(space, gym.spaces.Box) or not (np.all(space.low == -1.0) and np.all(space.high == 1.0)):
+    box = isinstance(space, gym.spaces.Box)
+    if not box or not (np.all(space.low == -1.0) and np.all(space.high == 1.0)):
         raise UserError(f"online SAC needs a Box action space in [-1, 1], got {space}")
 
 
-def _new_state(config: OnlineSACConfig, obs_dim: int, act_dim: int) -> _RunState:
-    """Fresh agent, empty replay and RNGs seeded from ``config.seed``."""
-    device = torch.device(config.device)
-    torch_rng = torch.Generator(device=device).manual_seed(config.seed)
-    agent = SAC(obs_dim, act_dim, replace(config.sac, batch_size=config.batch_size), torch_rng, device)
+def _new_state(config: OnlineSACConfig, env: gym.Env, workdir: Path, seed: int,
+               device: torch.device) -> _RunState:
+    """Fresh agent, empty replay and RNGs seeded from ``seed``."""
+    obs_dim, act_dim = env.observation_space.shape[0], env.action_space.shape[0]
+    rng = RunRNG.seeded(seed, device)
+    agent = SAC(obs_dim, act_dim, config.sac, rng.torch, device)
     capacity = config.replay_capacity or config.total_steps
-    return _RunState(
-        agent=agent,
-        replay=ReplayBuffer(capacity, obs_dim, act_dim, device),
-        torch_rng=torch_rng,
-        numpy_rng=np.random.Generator(np.random.PCG64(config.seed)),
-        python_rng=random.Random(config.seed),
-    )
+    return _RunState(agent=agent, replay=ReplayBuffer(capacity, obs_dim, act_dim, device), rng=rng,
+                     eval_log=EvalLog(workdir))
 
 
-def _train_step(config: OnlineSACConfig, state: _RunState, env: gym.Env, eval_env: gym.Env, workdir: Path) -> None:
+def _train_step(config: OnlineSACConfig, state: _RunState, env: gym.Env, eval_env: gym.Env,
+                workdir: Path, seed: int) -> None:
     """One env step (starting an episode if needed), its updates, snapshot and evaluation."""
     if state.obs is None:
-        state.obs, _ = env.reset(seed=state.python_rng.getrandbits(31))
+        state.obs, _ = env.reset(seed=state.rng.python.getrandbits(31))
         state.episode_return, state.episode_length = 0.0, 0
     if state.step < config.start_steps:
-        action = state.numpy_rng.uniform(-1.0, 1.0, env.action_space.shape).astype(np.float32)
+        action = state.rng.numpy.uniform(-1.0, 1.0, env.action_space.shape).astype(np.float32)
     else:
-        action = state.agent.act(state.obs, deterministic=False, generator=state.torch_rng)
+        action = state.agent.act(state.obs, deterministic=False, generator=state.rng.torch)
     next_obs, reward, terminated, truncated, _ = env.step(action)
     state.replay.add_batch(
         observations=state.obs[None], actions=action[None], rewards=np.array([reward]),
@@ -182,31 +209,33 @@ def _train_step(config: OnlineSACConfig, state: _RunState, env: gym.Env, eval_en
         state.info.update(episodes=len(state.episode_log), episode_return=state.episode_return)
         state.obs = None
     _update_agent(config, state)
-    if state.step in config.snapshot_steps:
+    evaluating = state.step % config.eval_every == 0
+    if state.step in config.snapshot_steps or (evaluating and config.snapshot_at_evals):
         _save_snapshot(state, workdir)
-    if state.step % config.eval_every == 0:
-        _evaluate(config, state, eval_env, workdir)
+    if evaluating:
+        _evaluate(config, state, eval_env, seed)
 
 
 def _update_agent(config: OnlineSACConfig, state: _RunState) -> None:
     """``updates_per_step`` SAC updates once past ``start_steps``; metrics synced now and then."""
-    if state.step < config.start_steps or len(state.replay) < config.batch_size:
+    batch_size = config.sac.batch_size
+    if state.step < config.start_steps or len(state.replay) < batch_size:
         return
     for _ in range(config.updates_per_step):
-        metrics = state.agent.update(state.replay.sample(config.batch_size, state.torch_rng), state.torch_rng)
+        metrics = state.agent.update(state.replay.sample(batch_size, state.rng.torch),
+                                     state.rng.torch)
     if state.step % _METRICS_EVERY == 0:
         state.info.update({name: float(value) for name, value in metrics.items()})
 
 
-def _evaluate(config: OnlineSACConfig, state: _RunState, eval_env: gym.Env, workdir: Path) -> None:
-    """Deterministic evaluation round; appends to the log and rewrites ``eval.jsonl``."""
-    seeds = evaluation_seeds(config.seed, state.step // config.eval_every, config.eval_episodes)
+def _evaluate(config: OnlineSACConfig, state: _RunState, eval_env: gym.Env, seed: int) -> None:
+    """Deterministic evaluation round; appends to the log (which rewrites ``eval.jsonl``)."""
+    seeds = evaluation_seeds(seed, state.step // config.eval_every, config.eval_episodes)
     returns, lengths = evaluate_policy(state.agent, eval_env, seeds)
-    record = {"step": state.step, "return_mean": float(np.mean(returns)), "return_std": float(np.std(returns)),
-              "returns": returns, "lengths": lengths}
+    record = {"step": state.step, "return_mean": float(np.mean(returns)),
+              "return_std": float(np.std(returns)), "returns": returns, "lengths": lengths}
     state.eval_log.append(record)
     state.info["eval_return"] = record["return_mean"]
-    _write_eval_log(workdir, state.eval_log)
 
 
 def _save_snapshot(state: _RunState, workdir: Path) -> Path:
@@ -217,71 +246,19 @@ def _save_snapshot(state: _RunState, workdir: Path) -> Path:
     return path
 
 
-def _finish(config: OnlineSACConfig, state: _RunState, workdir: Path) -> OnlineResult:
+def _finish(config: OnlineSACConfig, state: _RunState, workdir: Path, env_name: str,
+            seed: int) -> OnlineResult:
     """Final snapshot, replay file and ``result.json``."""
     if state.step not in state.replay_counts:
         _save_snapshot(state, workdir)
     replay_path = workdir / REPLAY_NAME
     atomic_torch_save(state.replay.state_dict(), replay_path)
     snapshots = {step: workdir / f"snapshot_{step}.pt" for step in sorted(state.replay_counts)}
-    summary = {"steps": state.step, "config": asdict(config), "replay": REPLAY_NAME, "eval_log": EVAL_LOG_NAME,
-               "snapshots": {str(s): p.name for s, p in snapshots.items()},
-               "replay_counts": {str(s): c for s, c in state.replay_counts.items()}}
-    atomic_write_text(json.dumps(summary, indent=2), workdir / RESULT_NAME)
-    return OnlineResult(workdir, state.step, state.eval_log, snapshots, dict(state.replay_counts),
-                        state.episode_log, replay_path, state.agent, state.replay)
-
-
-# --------------------------------------------------------------------------------- checkpoints
-def _checkpoint_dict(config: OnlineSACConfig, state: _RunState) -> dict:
-    """Plain dict of tensors / ints / floats / lists / tuples (``weights_only``-loadable)."""
-    return {
-        "format": _CHECKPOINT_FORMAT,
-        "config": asdict(config),
-        "step": state.step,
-        "agent": state.agent.state_dict(),
-        "replay": state.replay.state_dict(),
-        "torch_rng": state.torch_rng.get_state(),
-        "numpy_rng": state.numpy_rng.bit_generator.state,
-        "python_rng": state.python_rng.getstate(),
-        "eval_log": state.eval_log,
-        "episode_log": state.episode_log,
-        "replay_counts": state.replay_counts,
-    }
-
-
-def _save_checkpoint(config: OnlineSACConfig, state: _RunState, workdir: Path) -> None:
-    """Atomically write the resume state (only called at an episode boundary)."""
-    if state.obs is not None:
-        raise StageError("checkpoints are only exact at episode boundaries")
-    state.last_checkpoint_step = state.step
-    atomic_torch_save(_checkpoint_dict(config, state), workdir / CHECKPOINT_NAME)
-
-
-def _initial_state(config: OnlineSACConfig, obs_dim: int, act_dim: int, workdir: Path) -> _RunState:
-    """A fresh state, or the one in ``workdir/checkpoint.pt``."""
-    state = _new_state(config, obs_dim, act_dim)
-    path = workdir / CHECKPOINT_NAME
-    if not path.exists():
-        return state
-    saved = torch.load(path, weights_only=True, map_location=state.agent.device)
-    _check_resumable(config, saved)
-    state.agent.load_state_dict(saved["agent"])
-    state.replay.load_state_dict(saved["replay"])
-    state.torch_rng.set_state(saved["torch_rng"].cpu())
-    state.numpy_rng.bit_generator.state = saved["numpy_rng"]
-    state.python_rng.setstate(saved["python_rng"])
-    state.step = state.last_checkpoint_step = int(saved["step"])
-    state.eval_log, state.episode_log = list(saved["eval_log"]), list(saved["episode_log"])
-    state.replay_counts = dict(saved["replay_counts"])
-    return state
-
-
-def _check_resumable(config: OnlineSACConfig, saved: dict) -> None:
-    """The checkpoint must come from the same run (up to budget fields) and not be past its end."""
-    check_resumable(saved, asdict(config), _CHECKPOINT_FORMAT, _RESUME_FREE_FIELDS, config.total_steps)
-
-
-def _write_eval_log(workdir: Path, eval_log: list[dict]) -> None:
-    """Rewrite ``eval.jsonl`` from the in-memory log (one JSON object per line)."""
-    write_jsonl(eval_log, workdir / EVAL_LOG_NAME)
+    write_result(workdir, {
+        "steps": state.step, "config": params_dict(config), "env": env_name, "seed": seed,
+        "replay": REPLAY_NAME, "eval_log": EVAL_LOG_NAME,
+        "snapshots": {str(s): p.name for s, p in snapshots.items()},
+        "replay_counts": {str(s): c for s, c in state.replay_counts.items()}})
+    return OnlineResult(workdir, state.step, state.eval_log.records, snapshots,
+                        dict(state.replay_counts), state.episode_log, replay_path, state.agent,
+                        state.replay)

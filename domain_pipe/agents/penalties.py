@@ -1,7 +1,7 @@
 """Pure functions for DOMAIN / COMBO / MOPO: model-error weights ω, the ω-weighted CQL penalty and
-MOPO's reward penalty (SPEC §6 steps 4–5 and the baselines).
+MOPO's reward penalty (docs/design.md §5.2 steps 4–5 and the baselines).
 
-Conventions fixed here (and documented in the reply / docs):
+Conventions fixed here:
 
 - ``weighted_cql_penalty`` *sums* over the critics, like the TD loss in ``SAC.critic_loss``
   (mean over the batch, sum over critics), so λ trades off the same quantities for every critic.

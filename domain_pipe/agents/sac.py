@@ -1,11 +1,13 @@
 """The one SAC engine shared by online SAC (dataset generation) and DOMAIN / COMBO / MOPO.
 
-The offline methods differ from plain SAC only in two places, both kept as small overridable
-methods of ``SAC`` so a subclass changes one line of behaviour, not the update:
+DOMAIN and COMBO differ from plain SAC in one small overridable method of ``SAC``, so a
+subclass changes one line of behaviour, not the update:
 
-- ``backup_rewards(batch)``: the reward used in the TD target (MOPO: r − c·uncertainty);
 - ``extra_critic_penalty(batch, q_pred, generator)``: a term added to the critic loss
   (DOMAIN / COMBO: λ·(ω-weighted LSE_k Q − mean offline Q); plain SAC: 0).
+
+MOPO overrides nothing here: its penalised reward r − c·uncertainty is computed when the model
+rollouts are generated and stored, so the TD target reads it from ``batch["rewards"]``.
 
 An optional ``batch["td_weights"]`` (B,) weights each sample's TD error (H2O's ``--td-weight``).
 """
@@ -27,7 +29,7 @@ Metrics = dict[str, Tensor]
 
 @dataclass(frozen=True)
 class SACConfig:
-    """SAC hyper-parameters; defaults are the DOMAIN paper's (SPEC §6)."""
+    """SAC hyper-parameters; defaults are the DOMAIN paper's (docs/design.md §5)."""
 
     actor_hidden: tuple[int, ...] = (256, 256)  # actor hidden widths (ReLU)
     critic_hidden: tuple[int, ...] = (256, 256)  # hidden widths of each critic (ReLU)
@@ -44,12 +46,6 @@ class SACConfig:
     backup_entropy: bool = False  # subtract α·log π(a'|s') in the TD target (online SAC: True; DOMAIN: False)
     log_std_min: float = LOG_STD_MIN  # lower clamp of the actor's pre-tanh log-std
     log_std_max: float = LOG_STD_MAX  # upper clamp of the actor's pre-tanh log-std
-
-    @classmethod
-    def from_dict(cls, values: dict) -> SACConfig:
-        """Inverse of ``dataclasses.asdict`` (lists back to tuples)."""
-        fixed = {k: tuple(v) if isinstance(v, list) else v for k, v in values.items()}
-        return cls(**fixed)
 
 
 class SAC:

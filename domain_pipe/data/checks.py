@@ -1,8 +1,12 @@
-"""Range checks for parameter dataclasses (a failed check is the user's input error: exit 2)."""
+"""Range checks for parameter dataclasses (a failed check is the user's input error: exit 2),
+and the one-line error of a malformed dataset file."""
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
+
+from domain_pipe.errors import UserError
 
 
 def require_positive(params: Any, *names: str) -> None:
@@ -18,3 +22,9 @@ def require_choice(params: Any, name: str, choices: tuple[str, ...]) -> None:
     value = getattr(params, name)
     if value not in choices:
         raise ValueError(f"{name} must be one of {', '.join(choices)}, got {value!r}")
+
+
+def dataset_error(kind: str, path: Path, key: str | None, problem: str) -> UserError:
+    """One-line error naming the dataset kind (``D4RL``, ``Minari``), file, key and problem."""
+    where = f"{path}: key '{key}'" if key else f"{path}"
+    return UserError(f"{kind} dataset {where}: {problem}".replace("\n", " "))

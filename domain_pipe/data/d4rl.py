@@ -1,4 +1,4 @@
-"""D4RL flat-HDF5 datasets: read (SPEC §4.1) and write.
+"""D4RL flat-HDF5 datasets: read (docs/design.md §2.1) and write.
 
 Layout (N rows, one per transition):
   observations (N, obs_dim), actions (N, act_dim), rewards (N,) or (N, 1),
@@ -8,13 +8,14 @@ Layout (N rows, one per transition):
 
 from __future__ import annotations
 
+from functools import partial
 from pathlib import Path
 
 import h5py
 import numpy as np
 
 from domain_pipe.data.batch import TransitionBatch
-from domain_pipe.errors import UserError
+from domain_pipe.data.checks import dataset_error
 
 REQUIRED_KEYS = ("observations", "actions", "rewards", "terminals")
 FLOAT_KEYS = ("observations", "actions", "rewards", "next_observations")
@@ -46,7 +47,7 @@ def write_d4rl(
 
 
 def read_d4rl(path: Path) -> TransitionBatch:
-    """Read a D4RL HDF5 file into a :class:`TransitionBatch` (SPEC §4.1).
+    """Read a D4RL HDF5 file into a :class:`TransitionBatch` (docs/design.md §2.1).
 
     Episodes end where ``terminals`` or ``timeouts`` is set; the last episode may end without
     a flag. Timeouts are not terminal. With ``next_observations`` every row is kept. Without
@@ -65,10 +66,7 @@ def read_d4rl(path: Path) -> TransitionBatch:
     return _to_batch(path, arrays)
 
 
-def _fail(path: Path, key: str | None, problem: str) -> UserError:
-    """One-line error naming the file, the key (if any) and the problem."""
-    where = f"{path}: key '{key}'" if key else f"{path}"
-    return UserError(f"D4RL dataset {where}: {problem}".replace("\n", " "))
+_fail = partial(dataset_error, "D4RL")  # (path, key, problem) -> one-line UserError
 
 
 def _load_arrays(path: Path) -> dict[str, np.ndarray]:

@@ -1,4 +1,4 @@
-"""Local Minari datasets (SPEC §4.1): read ``data/main_data.hdf5`` with h5py, write with minari.
+"""Local Minari datasets (docs/design.md §2.1): read ``data/main_data.hdf5`` with h5py, write with minari.
 
 On disk: ``<root>/<id>/data/main_data.hdf5`` (+ ``metadata.json``), ``<root>`` is
 ``$MINARI_DATASETS_PATH`` or ``~/.minari/datasets``; ids look like ``mujoco/hopper/medium-v0``
@@ -14,6 +14,7 @@ import os
 import re
 import warnings
 from collections.abc import Iterator
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -21,6 +22,7 @@ import h5py
 import numpy as np
 
 from domain_pipe.data.batch import TransitionBatch
+from domain_pipe.data.checks import dataset_error
 from domain_pipe.errors import UserError
 
 MAIN_DATA = Path("data") / "main_data.hdf5"
@@ -83,10 +85,7 @@ def read_minari(id_or_path: str | Path, root: Path | None = None) -> TransitionB
     return _concat(file, episodes, source)
 
 
-def _fail(path: Path, key: str | None, problem: str) -> UserError:
-    """One-line error naming the file, the key (if any) and the problem."""
-    where = f"{path}: key '{key}'" if key else f"{path}"
-    return UserError(f"Minari dataset {where}: {problem}".replace("\n", " "))
+_fail = partial(dataset_error, "Minari")  # (path, key, problem) -> one-line UserError
 
 
 def _resolve(id_or_path: str | Path, root: Path | None) -> tuple[Path, str]:

@@ -1,4 +1,4 @@
-"""``--dataset`` resolution (SPEC §4.3): a path, a Minari id, or a name like hopper-medium-v2.
+"""``--dataset`` resolution (docs/design.md §2.3): a path, a Minari id, or a name like hopper-medium-v2.
 
 A name resolves to the local D4RL file, else the local Minari dataset, else the project's own
 generated dataset (a ``make-dataset`` artifact, built on demand). Nothing is downloaded.
@@ -14,12 +14,26 @@ from pathlib import Path
 from domain_pipe.data.batch import TransitionBatch
 from domain_pipe.data.d4rl import read_d4rl
 from domain_pipe.data.minari_io import MAIN_DATA, find_minari, read_minari
-from domain_pipe.data.scores import env_from_name
-from domain_pipe.envs.make import ENV_IDS
+from domain_pipe.envs.registry import ENV_SPECS, MUJOCO_ENVS, TOY_ENV, env_from_name
 from domain_pipe.errors import UserError
 
-MUJOCO_ENVS = tuple(ENV_IDS)  # hopper, halfcheetah, walker2d
+__all__ = ["LEVELS", "MUJOCO_ENVS", "DatasetSource", "d4rl_dir", "d4rl_filename",
+           "paper_hyperparameters", "parse_name", "read_local", "resolve_dataset"]
+
 LEVELS = ("random", "medium", "medium-replay", "expert", "medium-expert")
+# Paper §5.1: (rollout length H, CQL weight λ) of the datasets the paper trains on.
+# H = 1 for walker2d, else 5; λ = 0.5 for medium-replay and halfcheetah-medium, else 5.
+_PAPER_HYPERPARAMETERS: dict[tuple[str, str], tuple[int, float]] = {
+    ("halfcheetah", "medium"): (5, 0.5),
+    ("halfcheetah", "medium-replay"): (5, 0.5),
+    ("halfcheetah", "medium-expert"): (5, 5.0),
+    ("hopper", "medium"): (5, 5.0),
+    ("hopper", "medium-replay"): (5, 0.5),
+    ("hopper", "medium-expert"): (5, 5.0),
+    ("walker2d", "medium"): (1, 5.0),
+    ("walker2d", "medium-replay"): (1, 0.5),
+    ("walker2d", "medium-expert"): (1, 5.0),
+}
 _NAME = re.compile(r"^(?P<env>[a-z0-9]+)-(?P<level>[a-z-]+?)(?:-v(?P<version>\d+))?$")
 
 
@@ -74,8 +88,8 @@ def resolve_dataset(spec: str) -> DatasetSource:
         if (path / MAIN_DATA).is_file():
             return DatasetSource("minari", spec, _env_hint(str(path)), path=path)
         raise UserError(f"{spec}: a directory without {MAIN_DATA} (not a Minari dataset)")
-    if spec.strip().lower() == "toy":
-        return DatasetSource("generated", "toy", "toy")
+    if spec.strip().lower() == TOY_ENV:
+        return DatasetSource("generated", TOY_ENV, TOY_ENV)
     if "/" in spec:
         found = find_minari(spec)
         if found is None:
@@ -97,7 +111,20 @@ def _env_hint(text: str) -> str | None:
         env = env_from_name(text)
     except ValueError:
         return None
-    return env if env in MUJOCO_ENVS or env == "toy" else None
+    return env if env in ENV_SPECS else None
+
+
+def paper_hyperparameters(env: str, level: str | None) -> tuple[int, float]:
+    """Paper §5.1 (rollout_length H, cql_lambda λ) for the dataset ``env``-``level``.
+
+    Levels the paper does not train on (random, expert, None) keep the env's H (it depends on
+    the env only) with λ = 5; the toy MDP and unknown envs get (5, 5.0).
+    """
+    key = env_from_name(env)
+    if (key, level) in _PAPER_HYPERPARAMETERS:
+        return _PAPER_HYPERPARAMETERS[key, level]
+    horizon, _ = _PAPER_HYPERPARAMETERS.get((key, "medium"), (5, 5.0))
+    return horizon, 5.0
 
 
 def read_local(source: DatasetSource) -> TransitionBatch:

@@ -1,27 +1,23 @@
-"""Dataset summaries and env-dimension checks (SPEC §4.1, last bullet)."""
+"""Dataset summaries and env-dimension checks (docs/design.md §2.1, last bullet)."""
 
 from __future__ import annotations
 
 from typing import Any
 
 from domain_pipe.data.batch import TransitionBatch
-from domain_pipe.data.scores import env_from_name, normalized_score
+from domain_pipe.data.scores import normalized_score
+from domain_pipe.envs.registry import ENV_SPECS, env_from_name, known_env_names
 from domain_pipe.errors import UserError
 
-# (obs_dim, act_dim) of each env (gymnasium v5 MuJoCo tasks and D4RL v2 agree); no gym import.
-ENV_DIMS: dict[str, tuple[int, int]] = {
-    "hopper": (11, 3),
-    "halfcheetah": (17, 6),
-    "walker2d": (17, 6),
-    "toy": (1, 1),
-}
+# (obs_dim, act_dim) of each env: a view of the registry.
+ENV_DIMS: dict[str, tuple[int, int]] = {n: (s.obs_dim, s.act_dim) for n, s in ENV_SPECS.items()}
 
 
 def describe(batch: TransitionBatch, env: str | None) -> dict[str, Any]:
     """Summary dict: ``transitions, episodes, obs_dim, act_dim, returns{mean,std,min,max},
     normalized_score, source``. Returns cover complete episodes only (ending in a terminal or
     timeout flag); with none complete every return value is None. ``normalized_score`` is
-    the mean return normalised (SPEC §4.2), None without an env, without reference returns
+    the mean return normalised (docs/design.md §2.2), None without an env, without reference returns
     (the toy MDP) or without complete episodes."""
     returns = batch.episode_returns(complete_only=True)
     if len(returns):
@@ -51,8 +47,8 @@ def check_dims(batch: TransitionBatch, env: str) -> None:
     """Raise :class:`UserError` (one line) if the batch's obs/action widths don't match ``env``
     (a base env or any name :func:`env_from_name` understands) or the env is unknown."""
     key = env_from_name(env)
-    if key not in ENV_DIMS:
-        raise UserError(f"unknown env '{env}': expected one of {sorted(ENV_DIMS)}")
+    if key not in ENV_SPECS:
+        raise UserError(f"unknown env '{env}'; known envs: {', '.join(known_env_names())}")
     obs_dim, act_dim = ENV_DIMS[key]
     if (batch.obs_dim, batch.act_dim) != (obs_dim, act_dim):
         raise UserError(

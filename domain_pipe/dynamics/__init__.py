@@ -1,4 +1,4 @@
-"""The learned dynamics (SPEC §5): Gaussian ensemble, its fit, termination functions, model rollouts."""
+"""The learned dynamics (docs/design.md §4): Gaussian ensemble, its fit, termination functions, model rollouts."""
 
 from domain_pipe.dynamics.ensemble import EnsembleConfig, GaussianEnsemble, make_targets, soft_bound_logvar
 from domain_pipe.dynamics.model_env import ModelEnv, uniform_random_policy

@@ -1,8 +1,8 @@
-"""The Gaussian dynamics ensemble of SPEC §5: E members in one batched network.
+"""The Gaussian dynamics ensemble of docs/design.md §4: E members in one batched network.
 
 Each member maps standardised [s, a] to a diagonal Gaussian over y = [s' − s, r] (reward in the
-last column). All members run in one ``torch.baddbmm`` per layer (``EnsembleLinear`` weights
-[E, in, out]); there is no Python loop over members anywhere.
+last column). All members run in one ``torch.baddbmm`` per layer (``domain_pipe.layers``'
+``EnsembleLinear`` weights [E, in, out]); there is no Python loop over members anywhere.
 
 Loss (MBPO's form, so the weight-decay and bound coefficients keep the scale they were tuned at):
   Σ_members mean_{batch, dims}[(μ − y)² e^{−logvar} + logvar]        (2 × Gaussian NLL − log 2π)
@@ -21,7 +21,7 @@ import torch
 from torch import Tensor, nn
 from torch.nn import functional as F
 
-from domain_pipe.agents.networks import StackedMLP
+from domain_pipe.layers import StackedMLP
 
 _ACTIVATIONS: dict[str, type[nn.Module]] = {"silu": nn.SiLU, "swish": nn.SiLU, "relu": nn.ReLU, "tanh": nn.Tanh}
 _LOG_2PI = math.log(2.0 * math.pi)
@@ -30,7 +30,7 @@ _MIN_STD = 1e-12  # scaler: input dims with a smaller std are left unscaled (std
 
 @dataclass(frozen=True)
 class EnsembleConfig:
-    """Hyper-parameters of the dynamics ensemble and its training; defaults are SPEC §5's."""
+    """Hyper-parameters of the dynamics ensemble and its training; defaults as in docs/design.md §4."""
 
     num_members: int = 7  # N Gaussian members trained together
     num_elites: int = 5  # M members with the lowest holdout MSE used for rollouts
@@ -122,19 +122,9 @@ class GaussianEnsemble(nn.Module):
         Returns:
             mean (K, B, o + 1), logvar (K, B, o + 1).
         """
-        x = (torch.cat([obs, act], dim=-1) - self.input_mean) / self.input_std  # (B, in) or (K, B, in)
-        layers = self.net.layers
-        num = self.num_members if members is None else members.shape[0]
-        if x.dim() == 2:
-            x = x.unsqueeze(0).expand(num, -1, -1)  # (K, B, in), no copy
-        for index, layer in enumerate(layers):
-            weight, bias = layer.weight, layer.bias  # (E, in, out), (E, 1, out)
-            if members is not None:
-                weight, bias = weight[members], bias[members]  # (K, in, out), (K, 1, out)
-            x = torch.baddbmm(bias, x, weight)  # (K, B, width)
-            if index < len(layers) - 1:
-                x = self.net.activation(x)
-        mean, raw_logvar = x.split(self.out_dim, dim=-1)  # (K, B, out) each
+        x = (torch.cat([obs, act], dim=-1) - self.input_mean) / self.input_std  # (B|K, B, in)
+        out = self.net(x, members)  # (K, B, 2 out)
+        mean, raw_logvar = out.split(self.out_dim, dim=-1)  # (K, B, out) each
         return mean, soft_bound_logvar(raw_logvar, self.max_logvar, self.min_logvar)
 
     def weight_decay_loss(self) -> Tensor:

@@ -1,4 +1,4 @@
-"""Rollouts in the learned model (SPEC §5, §6 step 1): one random elite per row, true termination.
+"""Rollouts in the learned model (docs/design.md §4.3, §5.2 step 1): one random elite per row, true termination.
 
 Everything is batched on the model's device, with no loop over members or rows. ``step`` (and so
 ``rollout``) draws an elite per row, groups the rows by elite into one (K, ≈N/K, ·) batch and runs
@@ -15,7 +15,7 @@ from collections.abc import Callable, Sequence
 import torch
 from torch import Tensor, nn
 
-from domain_pipe.dynamics.termination import termination_fn
+from domain_pipe.envs.registry import get_env_spec
 
 Policy = Callable[[Tensor], Tensor]  # obs (N, o) -> action (N, a)
 
@@ -42,7 +42,7 @@ class ModelEnv:
         model: a ``GaussianEnsemble`` (or any module with ``forward(obs, act, members)`` returning
             mean, logvar of shape (K, N, obs_dim + 1) and an ``obs_dim`` attribute).
         elites: member indices to sample from.
-        env_name: selects the true termination function (``termination.termination_fn``).
+        env_name: selects the true termination function (``EnvSpec.termination``).
     """
 
     def __init__(self, model: nn.Module, elites: Sequence[int], env_name: str) -> None:
@@ -50,7 +50,7 @@ class ModelEnv:
         self.device = _module_device(model)
         self.elites = torch.as_tensor(list(elites), dtype=torch.long, device=self.device)  # (K,)
         self.env_name = env_name
-        self.terminated = termination_fn(env_name)
+        self.terminated = get_env_spec(env_name).termination
 
     def _randint(self, high: int, shape: tuple[int, ...], generator: torch.Generator) -> Tensor:
         return torch.randint(high, shape, generator=generator, device=generator.device).to(self.device)

@@ -1,6 +1,6 @@
-"""Fitting the Gaussian ensemble (SPEC §5) with early stopping, elites and resumable state.
+"""Fitting the Gaussian ensemble (docs/design.md §4) with early stopping, elites and resumable state.
 
-Decisions (MBPO's ``BNN.train``, which SPEC §5 follows):
+Decisions (MBPO's ``BNN.train``, which docs/design.md §4 follows):
 - holdout: ``min(int(holdout_fraction · N), max_holdout)`` transitions drawn at random (from
   the generator) before anything else; the input scaler is fitted on the training part only;
 - minibatches: with ``config.bootstrap`` (default) each member gets one bootstrap resample of the

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 from domain_pipe.data.d4rl import read_d4rl
 from domain_pipe.data.minari_io import write_minari
-from domain_pipe.envs.make import ENV_IDS
+from domain_pipe.envs.registry import ENV_SPECS
 from domain_pipe.store.stage import RunContext, StageResult, StageSpec
 
 
@@ -24,7 +24,8 @@ def run(ctx: RunContext) -> StageResult:
     source = ctx.inputs["dataset"]
     batch = read_d4rl(source.file("dataset"))
     env = (source.manifest.get("dataset") or {}).get("env")
-    path = write_minari(batch, params.dataset_id, ENV_IDS.get(env), ctx.out_dir / "minari",
+    gym_id = ENV_SPECS[env].gym_id if env in ENV_SPECS else None  # None: the toy, or unknown
+    path = write_minari(batch, params.dataset_id, gym_id, ctx.out_dir / "minari",
                         author="domain-pipe", description=f"exported from {source.stage}/{source.key}")
     rel = path.relative_to(ctx.out_dir).as_posix()
     return StageResult(outputs={"minari": rel}, metrics={"episodes": batch.num_episodes,

@@ -1,4 +1,4 @@
-"""Stage ``fit-model``: the Gaussian dynamics ensemble of SPEC §5 on one dataset artifact.
+"""Stage ``fit-model``: the Gaussian dynamics ensemble (docs/design.md §4) on one dataset.
 
 Resumable: the trainer's full state is checkpointed into the key's scratch area after every
 epoch, and a rerun after a crash continues from the last finished epoch.
@@ -6,14 +6,14 @@ epoch, and a rerun after a crash continues from the last finished epoch.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field
 
 import torch
 
 from domain_pipe.agents.checkpoint import atomic_torch_save, write_jsonl
 from domain_pipe.data.d4rl import read_d4rl
 from domain_pipe.dynamics.ensemble import EnsembleConfig
-from domain_pipe.dynamics.train import EnsembleTrainer, save_model
+from domain_pipe.dynamics.train import EnsembleTrainer, fit_ensemble, save_model
 from domain_pipe.store.stage import RunContext, StageResult, StageSpec
 
 MODEL_FILE = "model.pt"
@@ -22,44 +22,44 @@ CHECKPOINT = "trainer.pt"
 
 
 @dataclass(frozen=True)
-class FitModelParams(EnsembleConfig):
+class FitModelParams:
+    ensemble: EnsembleConfig = field(default_factory=EnsembleConfig)  # model and its training
     seed: int = 0  # seeds the initialisation, holdout split, bootstrap and minibatch order
-
-
-def ensemble_config(params: FitModelParams) -> EnsembleConfig:
-    """The EnsembleConfig part of the stage parameters."""
-    names = {f.name for f in fields(EnsembleConfig)}
-    return EnsembleConfig(**{k: getattr(params, k) for k in names})
 
 
 def run(ctx: RunContext) -> StageResult:
     params: FitModelParams = ctx.params
+    config = params.ensemble
     dataset = ctx.inputs["dataset"]
     batch = read_d4rl(dataset.file("dataset"))
-    trainer = EnsembleTrainer(batch, ensemble_config(params), torch.Generator().manual_seed(params.seed),
-                              ctx.device)
-    if (ctx.scratch_dir / CHECKPOINT).exists():
-        trainer.load_state_dict(torch.load(ctx.scratch_dir / CHECKPOINT, weights_only=True))
-        ctx.log(f"fit-model: resuming after epoch {trainer.epoch}")
-    while not trainer.done:
-        record = trainer.step_epoch()
+    checkpoint = ctx.scratch_dir / CHECKPOINT
+    resume = torch.load(checkpoint, weights_only=True) if checkpoint.exists() else None
+    if resume is not None:
+        ctx.log(f"fit-model: resuming after epoch {resume['epoch']}")
+
+    def progress(record: dict) -> None:
+        limit = config.max_epochs or (record["epoch"] + config.patience
+                                      - record["epochs_since_update"])
         best = min(record["holdout_mse"])
-        limit = params.max_epochs or record["epoch"] + params.patience - record["epochs_since_update"]
         ctx.progress(f"fit-model holdout-mse {best:.4g}", record["epoch"], limit)
-        atomic_torch_save(trainer.state_dict(), ctx.scratch_dir / CHECKPOINT)
-    result = trainer.finish()
+
+    def save(trainer: EnsembleTrainer) -> None:
+        atomic_torch_save(trainer.state_dict(), checkpoint)
+
+    result = fit_ensemble(batch, config, torch.Generator().manual_seed(params.seed), ctx.device,
+                          progress=progress, checkpoint=save, resume=resume)
     save_model(ctx.out_dir / MODEL_FILE, result.model, result.elites,
                metadata={"holdout_mse": result.holdout_mse, "holdout_nll": result.holdout_nll})
     write_jsonl(result.curves, ctx.out_dir / CURVES_FILE)
-    meta = dataset.manifest.get("dataset") or {}
-    metrics = {"elites": result.elites, "epochs": result.epochs, "stopped_early": result.stopped_early,
-               "holdout_mse": result.holdout_mse, "holdout_nll": result.holdout_nll,
-               "elite_holdout_mse": sum(result.holdout_mse[i] for i in result.elites) / len(result.elites),
+    elite_mse = sum(result.holdout_mse[i] for i in result.elites) / len(result.elites)
+    metrics = {"elites": result.elites, "epochs": result.epochs,
+               "stopped_early": result.stopped_early, "holdout_mse": result.holdout_mse,
+               "holdout_nll": result.holdout_nll, "elite_holdout_mse": elite_mse,
                "transitions": len(batch)}
     ctx.log(f"fit-model: {result.epochs} epochs, elites {result.elites}, elite holdout MSE "
-            f"{metrics['elite_holdout_mse']:.4g}")
+            f"{elite_mse:.4g}")
     return StageResult(outputs={"model": MODEL_FILE, "curves": CURVES_FILE}, metrics=metrics,
-                       extra={"dataset": meta})
+                       extra={"dataset": dataset.manifest.get("dataset") or {}})
 
 
 STAGE = StageSpec(name="fit-model", params_type=FitModelParams, inputs=("dataset",), run=run,

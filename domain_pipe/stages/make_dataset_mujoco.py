@@ -2,7 +2,7 @@
 
 ``medium`` / ``expert`` roll the online SAC run's medium /
 final snapshot with *sampled* actions; ``medium-replay`` is the run's replay buffer up to the
-medium snapshot; ``medium-expert`` is medium followed by expert (SPEC §4.4).
+medium snapshot; ``medium-expert`` is medium followed by expert (docs/design.md §2.4).
 """
 
 from __future__ import annotations
@@ -18,7 +18,8 @@ from domain_pipe.data.batch import TransitionBatch
 from domain_pipe.data.checks import require_choice, require_positive
 from domain_pipe.data.collect import collect_transitions, concatenate
 from domain_pipe.data.d4rl import read_d4rl
-from domain_pipe.envs.make import ENV_IDS, make_env
+from domain_pipe.envs.make import make_env
+from domain_pipe.envs.registry import MUJOCO_ENVS, get_env_spec
 from domain_pipe.errors import UserError
 from domain_pipe.stages.dataset_output import publish_dataset
 from domain_pipe.store.stage import RunContext, StageResult, StageSpec
@@ -35,15 +36,15 @@ class MakeMujocoDatasetParams:
     seed: int = 0  # seeds resets and action noise of the rollouts
 
     def __post_init__(self) -> None:
-        require_choice(self, "env", tuple(ENV_IDS))
+        require_choice(self, "env", MUJOCO_ENVS)
         require_choice(self, "level", POLICY_LEVELS)
         require_positive(self, "transitions")
 
 
 def _load_actor(sac: ArtifactRef, step: int, obs_dim: int, act_dim: int) -> TanhGaussianActor:
     state = torch.load(sac.path / f"actor_{step}.pt", weights_only=True)
-    hidden = int(sac.manifest["params"]["hidden"])
-    actor = TanhGaussianActor(obs_dim, act_dim, (hidden, hidden))
+    hidden = tuple(sac.manifest["params"]["online"]["sac"]["actor_hidden"])
+    actor = TanhGaussianActor(obs_dim, act_dim, hidden)
     actor.load_state_dict(state)
     return actor.eval()
 
@@ -73,8 +74,8 @@ def _policy_dataset(ctx: RunContext) -> TransitionBatch:
     if params.level == "medium-replay":
         replay = read_d4rl(sac.file("replay"))
         return _head(replay, summary["replay_counts"][str(medium)], f"{params.env}-medium-replay")
-    env = make_env(params.env)
-    dims = env.observation_space.shape[0], env.action_space.shape[0]
+    spec = get_env_spec(params.env)
+    dims = spec.obs_dim, spec.act_dim
     # Each part has its own seed, so medium-expert = the medium and expert datasets, in order.
     parts = {"medium": medium, "expert": expert}
     batches = {part: _rollout(ctx, _load_actor(sac, step, *dims), part, params.seed * 1000 + i)

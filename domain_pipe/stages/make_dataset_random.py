@@ -8,7 +8,8 @@ import numpy as np
 
 from domain_pipe.data.checks import require_choice, require_positive
 from domain_pipe.data.collect import collect_transitions
-from domain_pipe.envs.make import ENV_IDS, make_env
+from domain_pipe.envs.make import make_env
+from domain_pipe.envs.registry import MUJOCO_ENVS
 from domain_pipe.stages.dataset_output import publish_dataset
 from domain_pipe.store.stage import RunContext, StageResult, StageSpec
 
@@ -20,7 +21,7 @@ class MakeRandomDatasetParams:
     seed: int = 0  # seeds resets and actions
 
     def __post_init__(self) -> None:
-        require_choice(self, "env", tuple(ENV_IDS))
+        require_choice(self, "env", MUJOCO_ENVS)
         require_positive(self, "transitions")
 
 

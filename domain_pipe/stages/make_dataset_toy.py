@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from domain_pipe.data.toy import ToyDataConfig, generate_toy_dataset
+from domain_pipe.envs.registry import TOY_ENV
 from domain_pipe.stages.dataset_output import publish_dataset
 from domain_pipe.store.stage import RunContext, StageResult, StageSpec
 
@@ -19,7 +20,7 @@ class MakeToyDatasetParams(ToyDataConfig):
 def run(ctx: RunContext) -> StageResult:
     params: MakeToyDatasetParams = ctx.params
     batch = generate_toy_dataset(params, np.random.default_rng(params.seed))
-    return publish_dataset(ctx, batch, "toy", None,
+    return publish_dataset(ctx, batch, TOY_ENV, None,
                            metadata={"behaviour_std": params.behaviour_std, "seed": params.seed})
 
 

@@ -1,61 +1,85 @@
 """Stage ``train-policy``: DOMAIN, COMBO or MOPO on one dataset with its fitted dynamics model.
 
-The three share every line of the engine (``agents/model_based.py``) but where SPEC §6 says:
-ω (kl / ratio / uniform = COMBO) and MOPO's reward penalty. Resumable: the engine checkpoints
-into the key's scratch area; a rerun after a crash continues from the last checkpoint.
+The three share every line of the engine (``agents/model_based*.py``) but ω (kl / ratio /
+uniform = COMBO) and MOPO's reward penalty. Resumable: the engine checkpoints into the key's
+scratch area; a rerun after a crash continues from the last checkpoint.
+
+Per-dataset defaults: the paper's H and λ (§5.1) for the dataset input are a params layer
+derived from that input (``input_defaults``), so a graph node and the equivalent command plan
+the same key; an explicit value (node params, ``--set``, a command option) overrides them.
 """
 
 from __future__ import annotations
 
 import shutil
-from dataclasses import replace
+from dataclasses import dataclass, field
 
 from domain_pipe.agents.checkpoint import write_jsonl
-from domain_pipe.agents.model_based import ModelBasedConfig, train_offline
+from domain_pipe.agents.model_based_config import ModelBasedConfig
+from domain_pipe.agents.model_based_trainer import train_offline
 from domain_pipe.data.d4rl import read_d4rl
+from domain_pipe.data.resolve import paper_hyperparameters
 from domain_pipe.dynamics.model_env import ModelEnv
 from domain_pipe.dynamics.train import load_model
 from domain_pipe.envs.make import make_env
 from domain_pipe.errors import UserError
+from domain_pipe.stages.identity import dataset_identity
+from domain_pipe.stages.progress import throttled_progress
 from domain_pipe.store.stage import RunContext, StageResult, StageSpec
 
 AGENT_FILE = "agent.pt"
 EVAL_FILE = "eval.jsonl"
 
 
+@dataclass(frozen=True)
+class TrainPolicyParams:
+    method: ModelBasedConfig = field(default_factory=ModelBasedConfig)  # the algorithm and budget
+    seed: int = 0  # seeds every RNG of the run
+
+
+def paper_defaults(upstream: dict[str, tuple[str, dict]]) -> dict:
+    """The paper's H and λ for the dataset input (nothing for the toy or an unknown env)."""
+    env, level = dataset_identity(*upstream["dataset"])
+    if env is None or env == "toy":
+        return {}
+    horizon, lam = paper_hyperparameters(env, level)
+    return {"method": {"rollout_length": horizon, "cql_lambda": lam}}
+
+
+def _describe(algo: str):
+    def describe(info: dict) -> str:
+        score = info.get("normalized_score", info.get("return_mean"))
+        return f"{algo} score {score:.1f}" if isinstance(score, float) else algo
+
+    return describe
+
+
 def run(ctx: RunContext) -> StageResult:
-    params: ModelBasedConfig = ctx.params
-    config = replace(params, device=ctx.device)  # the device is not part of the key
+    params: TrainPolicyParams = ctx.params
+    method = params.method
     dataset_ref, model_ref = ctx.inputs["dataset"], ctx.inputs["model"]
     meta = dataset_ref.manifest.get("dataset") or {}
     env_name = meta.get("env")
     if not env_name:
         raise UserError("train-policy needs a dataset whose env is known")
     model, elites = load_model(model_ref.file("model"), ctx.device)
-    last = [0]
-
-    def progress(step: int, total: int, info: dict) -> None:
-        if step - last[0] >= 100 or step == total:
-            last[0] = step
-            score = info.get("normalized_score", info.get("return_mean"))
-            tail = f" score {score:.1f}" if isinstance(score, float) else ""
-            ctx.progress(f"{params.algo}{tail}", step, total)
-
-    result = train_offline(config, read_d4rl(dataset_ref.file("dataset")),
+    result = train_offline(method, read_d4rl(dataset_ref.file("dataset")),
                            ModelEnv(model, elites, env_name), lambda: make_env(env_name),
-                           ctx.scratch_dir / "run", progress, env_name=env_name)
+                           ctx.scratch_dir / "run", params.seed, ctx.device,
+                           throttled_progress(ctx.progress, _describe(method.algo), 100),
+                           env_name=env_name)
     shutil.copyfile(result.agent_path, ctx.out_dir / AGENT_FILE)
     write_jsonl(result.eval_log, ctx.out_dir / EVAL_FILE)
+    score_of = f"mean of the last {min(method.score_last_evals, len(result.eval_log))} evaluations"
     metrics = {"final_score": result.final_score, "final_return": result.final_return,
-               "steps": result.steps, "evaluations": len(result.eval_log),
-               "score_of": f"mean of the last {params.score_last_evals} evaluations"}
+               "steps": result.steps, "evaluations": len(result.eval_log), "score_of": score_of}
     shown = result.final_score if result.final_score is not None else result.final_return
-    ctx.log(f"{params.algo}: final {'score' if result.final_score is not None else 'return'} "
-            f"{shown:.2f} (mean of the last {params.score_last_evals} evaluations)"
-            if shown is not None else f"{params.algo}: finished")
+    what = "score" if result.final_score is not None else "return"
+    ctx.log(f"{method.algo}: final {what} {shown:.2f} ({score_of})" if shown is not None
+            else f"{method.algo}: finished")
     return StageResult(outputs={"agent": AGENT_FILE, "eval_log": EVAL_FILE}, metrics=metrics,
                        extra={"dataset": meta})
 
 
-STAGE = StageSpec(name="train-policy", params_type=ModelBasedConfig, inputs=("dataset", "model"),
-                  run=run, module=__name__)
+STAGE = StageSpec(name="train-policy", params_type=TrainPolicyParams, inputs=("dataset", "model"),
+                  run=run, module=__name__, input_defaults=paper_defaults)

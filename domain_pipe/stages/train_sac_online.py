@@ -1,6 +1,6 @@
 """Stage ``train-sac-online``: the online SAC run whose snapshots every MuJoCo dataset level uses.
 
-D4RL's recipe (SPEC §4.4): one SAC run per env; ``expert`` is its final policy, ``medium`` an
+D4RL's recipe (docs/design.md §2): one SAC run per env; ``expert`` is its final policy, ``medium`` an
 early-stopped snapshot at about a third of the expert's return, ``medium-replay`` its replay
 buffer until that snapshot. The run checkpoints into the key's scratch area, so an interrupted
 ``make-dataset`` resumes it.
@@ -10,16 +10,17 @@ from __future__ import annotations
 
 import json
 import shutil
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from domain_pipe.agents.checkpoint import write_jsonl
-from domain_pipe.agents.online import OnlineSACConfig, online_sac_defaults, train_online
-from domain_pipe.data.checks import require_choice, require_positive
+from domain_pipe.agents.online import OnlineSACConfig, train_online
+from domain_pipe.data.checks import require_choice
 from domain_pipe.data.d4rl import write_d4rl
 from domain_pipe.data.scores import normalized_score
 from domain_pipe.envs.make import ENV_IDS
+from domain_pipe.stages.progress import throttled_progress
 from domain_pipe.store.stage import RunContext, StageResult, StageSpec
 
 REPLAY_FILE = "replay.hdf5"
@@ -29,33 +30,19 @@ MEDIUM_FRACTION = 1 / 3  # medium = earliest snapshot reaching this share of the
 EXPERT_EVALS = 3  # the expert return is the mean of the last evaluations
 
 
+def d4rl_online_config() -> OnlineSACConfig:
+    """D4RL's data recipe: the actor is saved at every evaluation, so levels can pick one."""
+    return OnlineSACConfig(snapshot_at_evals=True)
+
+
 @dataclass(frozen=True)
 class TrainSACOnlineParams:
     env: str = "hopper"  # hopper | halfcheetah | walker2d
-    total_steps: int = 1_000_000  # environment steps (D4RL: 1M)
-    start_steps: int = 10_000  # uniform-random steps before learning starts
-    eval_every: int = 5_000  # steps between evaluations; a snapshot is saved at each
-    eval_episodes: int = 10  # deterministic episodes per evaluation
-    hidden: int = 256  # width of the two hidden layers of actor and critics
-    checkpoint_every: int = 10_000  # steps between resume checkpoints (at episode ends)
+    online: OnlineSACConfig = field(default_factory=d4rl_online_config)  # budget, schedule, SAC
     seed: int = 0  # seeds every RNG of the run
 
     def __post_init__(self) -> None:
         require_choice(self, "env", tuple(ENV_IDS))
-        require_positive(self, "total_steps", "eval_every", "eval_episodes", "hidden",
-                         "checkpoint_every")
-
-
-def online_config(params: TrainSACOnlineParams, device: str) -> OnlineSACConfig:
-    """The trainer's config for these stage parameters (snapshots at every evaluation)."""
-    sac = replace(online_sac_defaults(), actor_hidden=(params.hidden,) * 2,
-                  critic_hidden=(params.hidden,) * 2)
-    snapshots = tuple(range(params.eval_every, params.total_steps + 1, params.eval_every))
-    return OnlineSACConfig(env=params.env, total_steps=params.total_steps,
-                           start_steps=params.start_steps, eval_every=params.eval_every,
-                           eval_episodes=params.eval_episodes, snapshot_steps=snapshots,
-                           checkpoint_every=params.checkpoint_every, seed=params.seed,
-                           device=device, sac=sac)
 
 
 def choose_medium(eval_log: list[dict], snapshot_steps: list[int]) -> tuple[int, float, float]:
@@ -70,19 +57,18 @@ def choose_medium(eval_log: list[dict], snapshot_steps: list[int]) -> tuple[int,
     return candidates[-1], returns[candidates[-1]], expert
 
 
+def _describe(env: str):
+    def describe(info: dict) -> str:
+        score = info.get("eval_return")
+        return f"sac-{env} eval {score:.0f}" if score is not None else f"sac-{env}"
+
+    return describe
+
+
 def run(ctx: RunContext) -> StageResult:
     params: TrainSACOnlineParams = ctx.params
-    config = online_config(params, ctx.device)
-    last = [0]
-
-    def progress(step: int, total: int, info: dict) -> None:
-        if step - last[0] >= 250 or step == total:
-            last[0] = step
-            score = info.get("eval_return")
-            tail = f" eval {score:.0f}" if score is not None else ""
-            ctx.progress(f"sac-{params.env}{tail}", step, total)
-
-    result = train_online(config, ctx.scratch_dir / "sac", progress)
+    result = train_online(params.online, params.env, ctx.scratch_dir / "sac", params.seed,
+                          ctx.device, throttled_progress(ctx.progress, _describe(params.env), 250))
     medium_step, medium_return, expert_return = choose_medium(result.eval_log, list(result.snapshots))
     for step, path in result.snapshots.items():
         shutil.copyfile(path, ctx.out_dir / f"actor_{step}.pt")

@@ -5,11 +5,16 @@ from __future__ import annotations
 import dataclasses
 import types
 import typing
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
-from .store import ArtifactRef
+from .store import ArtifactRef, StageResult
+
+__all__ = ["RunContext", "StageResult", "StageSpec", "UpstreamParams", "json_ready",
+           "make_params", "nest_params", "params_dict"]
+
+UpstreamParams = dict[str, tuple[str, dict]]  # input name -> (upstream stage, its params)
 
 
 @dataclass
@@ -35,15 +40,6 @@ class RunContext:
     log: Callable[[str], None] = lambda msg: None
 
 
-@dataclass
-class StageResult:
-    """What a run function returns: output name -> path relative to out_dir, and metrics."""
-
-    outputs: dict[str, str]
-    metrics: dict = field(default_factory=dict)
-    extra: dict = field(default_factory=dict)  # more manifest fields (e.g. the dataset source)
-
-
 @dataclass(frozen=True)
 class StageSpec:
     """A stage implementation. Each stage module exposes one as ``STAGE``.
@@ -57,6 +53,11 @@ class StageSpec:
             ``?`` is optional (``policy?``).
         run: the computation.
         module: the module whose code (and the project modules it imports) is fingerprinted.
+        input_defaults: optional; called at planning time with {input name: (upstream stage
+            name, upstream params as a plain dict)}, it returns parameter values (nested or
+            dotted names) derived from the inputs. They sit over the stages.yaml profile values
+            and under node-level values, ``--seed``, ``--set`` and a command's values, so a
+            graph node and the equivalent stage command get the same key.
     """
 
     name: str
@@ -64,6 +65,7 @@ class StageSpec:
     inputs: tuple[str, ...]
     run: Callable[[RunContext], StageResult]
     module: str
+    input_defaults: Callable[[UpstreamParams], dict] | None = None
 
 
 def _coerce(value: Any, annotation: Any, where: str) -> Any:
@@ -104,17 +106,31 @@ def _coerce(value: Any, annotation: Any, where: str) -> Any:
 
 
 def nest_params(values: dict[str, Any]) -> dict[str, Any]:
-    """``{"sac.lr_actor": 1}`` -> ``{"sac": {"lr_actor": 1}}`` (dotted names reach nested dataclasses)."""
+    """``{"sac.lr_actor": 1}`` -> ``{"sac": {"lr_actor": 1}}`` (dotted names reach nested
+    dataclasses); mappings and dotted names for the same field merge at every depth, later
+    entries winning. The input is never modified."""
     out: dict[str, Any] = {}
     for key, value in values.items():
         head, dot, rest = key.partition(".")
         if dot:
-            inner = out.setdefault(head, {})
-            if not isinstance(inner, dict):
+            value = {rest: value}
+        if isinstance(value, dict):
+            value = nest_params(value)
+            current = out.get(head)
+            if current is not None and not isinstance(current, dict):
                 raise ValueError(f"{head!r} is given both as a value and with sub-fields")
-            inner.update(nest_params({rest: value}))
-        elif isinstance(value, dict) and isinstance(out.get(head), dict):
-            out[head].update(value)
+            out[head] = _merge(current or {}, value)
+        else:
+            out[head] = value
+    return out
+
+
+def _merge(base: dict, update: dict) -> dict:
+    """``update`` over ``base`` (both nested), as a new dict."""
+    out = dict(base)
+    for key, value in update.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = _merge(out[key], value)
         else:
             out[key] = value
     return out

@@ -30,7 +30,6 @@ from .lock import KeyLock, LockTimeout, holder_info
 
 MANIFEST = "manifest.json"
 SPECIAL = (".tmp", ".scratch", ".locks")
-TEST_HANG_ENV = "DOMAIN_PIPE_TEST_HANG_AT"  # test hook: block at a named point so a test can kill -9
 _counter = itertools.count()
 
 
@@ -53,15 +52,17 @@ class ArtifactRef:
 
 
 @dataclass
-class BuildOutput:
-    """What a builder returns: named outputs (relative paths), metrics, extra manifest fields."""
+class StageResult:
+    """What a stage's run function (or any builder) returns: output name -> path relative to
+    the artifact directory, metrics, and extra manifest fields (e.g. the dataset source)."""
 
     outputs: dict[str, str]
     metrics: dict = field(default_factory=dict)
     extra: dict = field(default_factory=dict)
 
 
-Builder = Callable[[Path, Path], BuildOutput]  # (out_dir, scratch_dir) -> BuildOutput
+Builder = Callable[[Path, Path], StageResult]  # (out_dir, scratch_dir) -> StageResult
+HangHook = Callable[[str], None]  # called with a point's name; may block (a test hook)
 
 
 def _fsync(path: Path) -> None:
@@ -110,19 +111,34 @@ def _pid_alive(pid: int) -> bool:
     return True
 
 
-def hang_if_requested(point: str) -> None:
-    """Test hook: when $DOMAIN_PIPE_TEST_HANG_AT names ``point``, say so on stderr and block."""
-    if os.environ.get(TEST_HANG_ENV) == point:
-        print(f"domain-pipe: test hang at {point}", file=sys.stderr, flush=True)
-        while True:
-            signal.pause()
+def env_hang_hook(env_var: str, label: str) -> HangHook:
+    """A test hook: when ``$env_var`` names the point reached, say so on stderr and block
+    (so a test can ``kill -9`` the process there). ``label`` prefixes the stderr line."""
+
+    def hang(point: str) -> None:
+        if os.environ.get(env_var) == point:
+            print(f"{label}: test hang at {point}", file=sys.stderr, flush=True)
+            while True:
+                signal.pause()
+
+    return hang
 
 
 class Store:
-    """A directory of content-addressed artifacts. Knows nothing of what the stages compute."""
+    """A directory of content-addressed artifacts. Knows nothing of what the stages compute.
 
-    def __init__(self, root: Path):
+    Args:
+        root: the store directory (created on first write).
+        verify_hint: what the error for a corrupt input tells the user to do.
+        hang: test hook, called with the name of each point a build reaches
+            ("before-publish"); see ``env_hang_hook``.
+    """
+
+    def __init__(self, root: Path, *, verify_hint: str = "verify the store",
+                 hang: HangHook | None = None):
         self.root = Path(root).absolute()
+        self.verify_hint = verify_hint
+        self.hang = hang
 
     # -- paths ---------------------------------------------------------------------------
     def artifact_dir(self, stage: str, key: str) -> Path:
@@ -223,7 +239,8 @@ class Store:
                 raise PublishRefused(f"{stage} declared outputs it did not write: {missing}")
             (tmp / MANIFEST).write_text(json.dumps(full, indent=2, sort_keys=True))
             _fsync_tree(tmp)
-            hang_if_requested("before-publish")
+            if self.hang is not None:
+                self.hang("before-publish")
             final = self.artifact_dir(stage, key)
             final.parent.mkdir(parents=True, exist_ok=True)
             os.rename(tmp, final)
@@ -242,8 +259,8 @@ class Store:
             table = _file_table(ref.path)
             expected = ref.manifest.get("files", {})
             if table != expected:
-                raise PublishRefused(f"input {name!r} ({ref.stage}/{ref.key}) does not match its "
-                                     "manifest: run `domain-pipe verify`")
+                raise PublishRefused(f"input {name!r} ({ref.stage}/{ref.key}) does not match "
+                                     f"its manifest: {self.verify_hint}")
             digests[name] = table
         return digests
 

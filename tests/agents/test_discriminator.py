@@ -57,7 +57,7 @@ def test_logits_ranges_and_log_ratio_identity() -> None:
     z_sa, z_sas = disc.logits(obs, act, next_obs)
     assert z_sa.shape == z_sas.shape == (7, 4, 2)
     assert z_sa.abs().max() <= 2 and z_sas.abs().max() <= 4
-    full = (z_sas[..., 1] - z_sas[..., 0]) - (z_sa[..., 1] - z_sa[..., 0])  # SPEC §6 step 3
+    full = (z_sas[..., 1] - z_sas[..., 0]) - (z_sa[..., 1] - z_sa[..., 0])  # docs/design.md §5.2 step 3
     log_ratio = disc.log_ratio(obs, act, next_obs)
     assert log_ratio.shape == (7, 4) and not log_ratio.requires_grad
     assert torch.allclose(log_ratio, full, atol=1e-6)

@@ -11,21 +11,24 @@ import pytest
 import torch
 from model_env_fakes import LinearGymEnv, LinearModelEnv, linear_dataset
 
-from domain_pipe.agents.model_based import (
-    CHECKPOINT_NAME, ModelBasedAgent, ModelBasedConfig, ModelBasedResult, collect_rollouts, final_scores,
-    offline_buffer_from, paper_hyperparameters, train_offline,
+from domain_pipe.agents.model_based import ModelBasedAgent
+from domain_pipe.agents.model_based_config import ModelBasedConfig
+from domain_pipe.agents.model_based_trainer import (
+    CHECKPOINT_NAME, ModelBasedResult, collect_rollouts, final_scores, offline_buffer_from, train_offline,
 )
 from domain_pipe.agents.penalties import uniform_omega, weighted_cql_penalty
 from domain_pipe.agents.replay import ReplayBuffer
 from domain_pipe.agents.sac import SACConfig
 from domain_pipe.data.scores import normalized_score
 from domain_pipe.errors import StageError
+from domain_pipe.store.stage import make_params, params_dict
 
 OBS, ACT, BATCH = 3, 2, 32
 SMALL_SAC = SACConfig(actor_hidden=(16, 16), critic_hidden=(16, 16), batch_size=BATCH)
 SMALL = ModelBasedConfig(disc_hidden=16, disc_batch_size=24, rollout_batch=40, rollout_length=3, sac=SMALL_SAC)
 TINY_RUN = replace(SMALL, total_steps=300, rollout_every=100, eval_every=100, eval_episodes=2, checkpoint_every=100,
-                   score_last_evals=2, td_weight="ratio", seed=11)
+                   score_last_evals=2, td_weight="ratio")
+SEED = 11
 VARIANTS = {
     "domain-kl": SMALL,
     "domain-ratio-h2o": replace(SMALL, omega="ratio", td_weight="ratio"),
@@ -48,9 +51,9 @@ def _setup(config: ModelBasedConfig, seed: int = 0):
     return agent, model_env, offline, model_buffer, g
 
 
-def _run(tmp: Path, config: ModelBasedConfig = TINY_RUN, progress=None) -> ModelBasedResult:
+def _run(tmp: Path, config: ModelBasedConfig = TINY_RUN, progress=None, seed: int = SEED) -> ModelBasedResult:
     return train_offline(config, linear_dataset(400, OBS, ACT), LinearModelEnv(OBS, ACT, offset=0.3),
-                         lambda: LinearGymEnv(OBS, ACT), tmp, progress=progress, env_name="hopper")
+                         lambda: LinearGymEnv(OBS, ACT), tmp, seed, progress=progress, env_name="hopper")
 
 
 @pytest.fixture(scope="module")
@@ -72,20 +75,7 @@ def test_config_resolution_and_validation() -> None:
                 dict(omega="softmax"), dict(real_ratio=1.0)):
         with pytest.raises(ValueError):
             ModelBasedConfig(**bad)
-    assert ModelBasedConfig.from_dict(json.loads(json.dumps(_asdict(TINY_RUN)))) == TINY_RUN
-
-
-def _asdict(config: ModelBasedConfig) -> dict:
-    from dataclasses import asdict
-    return asdict(config)
-
-
-def test_paper_hyperparameters() -> None:
-    assert paper_hyperparameters("walker2d-medium-v2") == (1, 5.0)
-    assert paper_hyperparameters("hopper-medium-replay-v2") == (5, 0.5)
-    assert paper_hyperparameters("halfcheetah-medium-v2") == (5, 0.5)
-    assert paper_hyperparameters("halfcheetah-medium-expert-v2") == (5, 5.0)
-    assert paper_hyperparameters("hopper-medium-expert-v2") == (5, 5.0)
+    assert make_params(ModelBasedConfig, json.loads(json.dumps(params_dict(TINY_RUN))), "c") == TINY_RUN
 
 
 @pytest.mark.parametrize("name", list(VARIANTS))
@@ -215,6 +205,8 @@ def test_resume_refuses_a_different_run(tmp_path: Path) -> None:
     _run(tmp_path, replace(TINY_RUN, total_steps=100))
     with pytest.raises(StageError, match="cql_lambda"):
         _run(tmp_path, replace(TINY_RUN, cql_lambda=0.5))
+    with pytest.raises(StageError, match="seed"):
+        _run(tmp_path, replace(TINY_RUN, total_steps=100), seed=SEED + 1)
 
 
 def test_eval_log_and_final_score(reference: ModelBasedResult) -> None:

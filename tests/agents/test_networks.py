@@ -1,4 +1,4 @@
-"""Shapes and exactness of the batched networks."""
+"""Shapes and exactness of the batched networks and the shared layers (``domain_pipe.layers``)."""
 
 from __future__ import annotations
 
@@ -9,7 +9,9 @@ import torch
 from torch import nn
 from torch.distributions import Normal, TanhTransform, TransformedDistribution
 
-from domain_pipe.agents.networks import EnsembleLinear, StackedMLP, TanhGaussianActor, TwinCritic
+from domain_pipe.agents import networks
+from domain_pipe.agents.networks import TanhGaussianActor, TwinCritic
+from domain_pipe.layers import EnsembleLinear, StackedMLP, linear_init_
 
 
 def _gen(seed: int = 0) -> torch.Generator:
@@ -41,6 +43,31 @@ def test_stacked_mlp_shared_and_per_member_inputs() -> None:
     per_member = mlp(x.expand(4, 10, 6).contiguous())
     assert shared.shape == (4, 10, 2)
     torch.testing.assert_close(shared, per_member)
+
+
+def test_stacked_mlp_members_subset_equals_rows_of_the_full_output() -> None:
+    mlp = StackedMLP(4, 6, 2, (8, 8), activation=nn.SiLU, generator=_gen())
+    x = torch.randn(10, 6, generator=_gen(1))
+    members = torch.tensor([3, 1])
+    torch.testing.assert_close(mlp(x, members), mlp(x)[members], rtol=0, atol=0)
+    per_member = torch.randn(2, 10, 6, generator=_gen(2))
+    torch.testing.assert_close(mlp(per_member, members),
+                               torch.stack([mlp(per_member[i])[m] for i, m in enumerate([3, 1])]))
+
+
+def test_linear_init_is_nn_linear_style_and_generator_driven() -> None:
+    layer, twin = nn.Linear(7, 3), nn.Linear(7, 3)
+    linear_init_(layer, _gen(4))
+    linear_init_(twin, _gen(4))
+    assert torch.equal(layer.weight, twin.weight) and torch.equal(layer.bias, twin.bias)
+    bound = 1 / math.sqrt(7)
+    assert layer.weight.abs().max() <= bound and layer.bias.abs().max() <= bound
+    draws = torch.empty(3 * 7 + 3).uniform_(-bound, bound, generator=_gen(4))
+    assert torch.equal(torch.cat([layer.weight.flatten(), layer.bias]), draws)  # weight, then bias
+
+
+def test_layers_are_reexported_by_networks() -> None:
+    assert networks.EnsembleLinear is EnsembleLinear and networks.StackedMLP is StackedMLP
 
 
 def _separate_critic(critic: TwinCritic, index: int) -> nn.Sequential:

@@ -14,10 +14,15 @@ from domain_pipe.agents.online import CHECKPOINT_NAME, OnlineResult, OnlineSACCo
 from domain_pipe.errors import StageError
 
 TINY = OnlineSACConfig(
-    env="hopper", total_steps=600, start_steps=100, batch_size=32, eval_every=200, eval_episodes=2,
-    snapshot_steps=(300,), checkpoint_every=100, seed=7,
-    sac=replace(online_sac_defaults(), actor_hidden=(16, 16), critic_hidden=(16, 16)),
+    total_steps=600, start_steps=100, eval_every=200, eval_episodes=2, snapshot_steps=(300,),
+    checkpoint_every=100,
+    sac=replace(online_sac_defaults(), actor_hidden=(16, 16), critic_hidden=(16, 16), batch_size=32),
 )
+SEED = 7
+
+
+def _train(config: OnlineSACConfig, workdir: Path, env: str = "hopper", seed: int = SEED, **kwargs) -> OnlineResult:
+    return train_online(config, env, workdir, seed, **kwargs)
 
 
 class _Interrupt(Exception):
@@ -27,7 +32,7 @@ class _Interrupt(Exception):
 @pytest.fixture(scope="module")
 def reference(tmp_path_factory: pytest.TempPathFactory) -> OnlineResult:
     """One uninterrupted run."""
-    return train_online(TINY, tmp_path_factory.mktemp("reference"))
+    return _train(TINY, tmp_path_factory.mktemp("reference"))
 
 
 def _assert_same_run(result: OnlineResult, reference: OnlineResult, assert_states_equal) -> None:
@@ -50,17 +55,17 @@ def test_crash_then_resume_equals_uninterrupted(tmp_path: Path, reference: Onlin
             raise _Interrupt
 
     with pytest.raises(_Interrupt):
-        train_online(TINY, tmp_path, progress=crash)
+        _train(TINY, tmp_path, progress=crash)
     saved = torch.load(tmp_path / CHECKPOINT_NAME, weights_only=True)
     assert 300 <= saved["step"] < 450  # the resume replays the steps since the checkpoint
-    _assert_same_run(train_online(TINY, tmp_path), reference, assert_states_equal)
+    _assert_same_run(_train(TINY, tmp_path), reference, assert_states_equal)
 
 
 def test_shorter_run_then_longer_run_equals_uninterrupted(tmp_path: Path, reference: OnlineResult,
                                                           assert_states_equal) -> None:
-    first = train_online(replace(TINY, total_steps=330), tmp_path)
+    first = _train(replace(TINY, total_steps=330), tmp_path)
     assert first.steps == 330 and sorted(first.snapshots) == [300, 330]
-    _assert_same_run(train_online(TINY, tmp_path), reference, assert_states_equal)
+    _assert_same_run(_train(TINY, tmp_path), reference, assert_states_equal)
 
 
 def test_checkpoints_sit_at_episode_boundaries(reference: OnlineResult) -> None:
@@ -88,20 +93,20 @@ def test_outputs(reference: OnlineResult) -> None:
 
 
 def test_resume_refuses_a_different_run(tmp_path: Path) -> None:
-    train_online(replace(TINY, total_steps=150), tmp_path)
+    _train(replace(TINY, total_steps=150), tmp_path)
     with pytest.raises(StageError, match="seed"):
-        train_online(replace(TINY, total_steps=150, seed=8), tmp_path)
+        _train(replace(TINY, total_steps=150), tmp_path, seed=8)
 
 
 def test_config_round_trips_through_a_dict() -> None:
-    from dataclasses import asdict
+    from domain_pipe.store.stage import make_params, params_dict
 
-    assert OnlineSACConfig.from_dict(json.loads(json.dumps(asdict(TINY)))) == TINY
+    assert make_params(OnlineSACConfig, json.loads(json.dumps(params_dict(TINY))), "c") == TINY
 
 
 def test_runs_on_the_toy_env(tmp_path: Path) -> None:
     pytest.importorskip("domain_pipe.data.toy")
-    config = replace(TINY, env="toy", total_steps=80, start_steps=40, eval_every=40, snapshot_steps=())
-    result = train_online(config, tmp_path)
+    config = replace(TINY, total_steps=80, start_steps=40, eval_every=40, snapshot_steps=())
+    result = _train(config, tmp_path, env="toy")
     assert [record["lengths"] for record in result.eval_log] == [[10, 10], [10, 10]]
     assert len(result.episode_log) == 8 and result.replay.to_transition_batch().num_episodes == 8

@@ -1,4 +1,4 @@
-"""The ``domain-pipe`` console script end to end (SPEC §2-3), each call a real subprocess.
+"""The ``domain-pipe`` console script end to end (docs/design.md §1.2, §3), each call a real subprocess.
 
 Covers: repro caching and selective reruns, status --why, concurrent runs of one key,
 kill -9 mid-publish and of a lock holder, verify, gc, and the exit-code contract.
@@ -47,10 +47,11 @@ TOY = "toy-fig6a"  # the toy target's data branch: toy-dataset -> toy-fig6a (no 
 
 def built_toy(tmp_path: Path, repo_root: Path) -> tuple[Store, dict]:
     """The real `toy` target built in-process (cheaper than a CLI call where the CLI isn't tested)."""
-    from domain_pipe.store.dag import Pipeline, load_pipeline
+    from domain_pipe.store.pipeline import Pipeline, load_pipeline
+    from domain_pipe.ui import PROJECT
 
     store = Store(tmp_path / "S")
-    p = Pipeline(load_pipeline(repo_root / "stages.yaml"), store)
+    p = Pipeline(load_pipeline(repo_root / "stages.yaml"), store, PROJECT)
     return store, {o.node: o.ref for o in p.run(p.plan(TOY, "cpu"), "cpu", device="cpu")}
 
 

@@ -1,4 +1,4 @@
-"""D4RL HDF5 reader/writer (SPEC §4.1): episode structure, s', dtypes, and bad input."""
+"""D4RL HDF5 reader/writer (docs/design.md §2.1): episode structure, s', dtypes, and bad input."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""--dataset resolution (SPEC §4.3): path, Minari id, or name -> D4RL file -> Minari -> generated."""
+"""--dataset resolution (docs/design.md §2.3): path, Minari id, or name -> D4RL file -> Minari -> generated."""
 
 from __future__ import annotations
 
@@ -8,7 +8,12 @@ import pytest
 from domain_pipe.data.batch import TransitionBatch
 from domain_pipe.data.d4rl import write_d4rl
 from domain_pipe.data.minari_io import write_minari
-from domain_pipe.data.resolve import d4rl_filename, parse_name, resolve_dataset
+from domain_pipe.data.resolve import (
+    d4rl_filename,
+    paper_hyperparameters,
+    parse_name,
+    resolve_dataset,
+)
 from domain_pipe.errors import UserError
 
 
@@ -66,3 +71,26 @@ def test_paths_and_minari_ids(dirs, tmp_path):
     with pytest.raises(UserError, match="no local Minari dataset"):
         resolve_dataset("team/absent-v0")
     assert resolve_dataset("toy").env == "toy"
+
+
+@pytest.mark.parametrize(("env", "level", "expected"), [
+    ("halfcheetah", "medium", (5, 0.5)),
+    ("halfcheetah", "medium-replay", (5, 0.5)),
+    ("halfcheetah", "medium-expert", (5, 5.0)),
+    ("hopper", "medium", (5, 5.0)),
+    ("hopper", "medium-replay", (5, 0.5)),
+    ("hopper", "medium-expert", (5, 5.0)),
+    ("walker2d", "medium", (1, 5.0)),
+    ("walker2d", "medium-replay", (1, 0.5)),
+    ("walker2d", "medium-expert", (1, 5.0)),
+])
+def test_paper_hyperparameters_of_the_paper_datasets(env, level, expected):
+    assert paper_hyperparameters(env, level) == expected
+
+
+def test_paper_hyperparameters_elsewhere():
+    assert paper_hyperparameters("toy", None) == (5, 5.0)
+    assert paper_hyperparameters("hopper", None) == (5, 5.0)
+    assert paper_hyperparameters("halfcheetah", "random") == (5, 5.0)
+    assert paper_hyperparameters("walker2d", "expert") == (1, 5.0)  # H depends on the env only
+    assert paper_hyperparameters("ant", "medium") == (5, 5.0)

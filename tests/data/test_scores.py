@@ -1,4 +1,4 @@
-"""Normalised scores (SPEC §4.2) and env names."""
+"""Normalised scores (docs/design.md §2.2) and env names."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The toy MDP of paper §5 / Table 4 (SPEC §4.5): dynamics, gymnasium env, offline dataset."""
+"""The toy MDP of paper §5 / Table 4 (docs/design.md §2.5): dynamics, gymnasium env, offline dataset."""
 
 from __future__ import annotations
 
@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-from domain_pipe.data.toy import ToyDataConfig, ToyEnv, generate_toy_dataset, toy_mean, toy_next_state, toy_std
+from domain_pipe.data.toy import ToyDataConfig, generate_toy_dataset
+from domain_pipe.envs.toy import ToyEnv, toy_mean, toy_next_state, toy_std
 
 # --------------------------------------------------------------------------- Table 4
 

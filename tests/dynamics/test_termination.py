@@ -8,8 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from domain_pipe.dynamics.termination import termination_fn
-from domain_pipe.envs.make import make_env
+from domain_pipe.envs import make_env, termination_fn
 from domain_pipe.errors import UserError
 
 ACTION_KINDS = ("random", "plus", "minus", "small")  # random, biased forward/backward, near-zero

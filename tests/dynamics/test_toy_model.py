@@ -1,4 +1,4 @@
-"""The fitted ensemble on the toy MDP (SPEC §4.5, Fig. 6b): accurate where the behaviour policy
+"""The fitted ensemble on the toy MDP (docs/design.md §2.5, Fig. 6b): accurate where the behaviour policy
 a ~ N(0, 0.35) put data, uncertain (large spread across members) where it did not.
 
 Two fits of the same 1 000-transition dataset (one seed, not tuned):

@@ -2,13 +2,12 @@
 
 from __future__ import annotations
 
-import importlib.util
-
 import mujoco
 import numpy as np
 import pytest
 
 from domain_pipe.envs import ENV_IDS, make_env
+from domain_pipe.envs.toy import ToyEnv
 from domain_pipe.errors import UserError
 
 
@@ -40,10 +39,7 @@ def test_unknown_env_lists_known_names() -> None:
         make_env("ant")
 
 
-def test_toy_env_is_delegated() -> None:
-    if importlib.util.find_spec("domain_pipe.data.toy") is None:
-        with pytest.raises(UserError, match="toy env is not available"):
-            make_env("toy")
-    else:
-        env = make_env("toy", seed=0)
-        assert env.observation_space.shape == (1,) and env.action_space.shape == (1,)
+def test_toy_env() -> None:
+    env = make_env("toy", seed=0)
+    assert env.observation_space.shape == (1,) and env.action_space.shape == (1,)
+    assert isinstance(env, ToyEnv)

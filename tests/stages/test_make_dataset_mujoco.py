@@ -109,8 +109,9 @@ def test_train_policy_short_form_on_smoke_data(medium, store):
     assert result.exit_code == 0, result.stderr
     out = json.loads(result.stdout)
     manifest = json.loads((store / "train-policy" / out["key"] / "manifest.json").read_text())
-    assert manifest["params"]["rollout_length"] == 5 and manifest["params"]["cql_lambda"] == 5.0
-    assert manifest["params"]["algo"] == "domain"
+    method = manifest["params"]["method"]
+    assert method["rollout_length"] == 5 and method["cql_lambda"] == 5.0
+    assert method["algo"] == "domain"
     assert manifest["dataset"]["source"].startswith("generated:hopper-medium")
     log = [json.loads(line) for line in (store / "train-policy" / out["key"] / "eval.jsonl").read_text().splitlines()]
     assert [r["step"] for r in log] == [100, 200, 300]

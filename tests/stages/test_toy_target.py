@@ -11,13 +11,13 @@ import json
 import pandas as pd
 import pytest
 
-from domain_pipe.store.dag import Pipeline, load_pipeline
+from domain_pipe.store.pipeline import Pipeline, load_pipeline
 from domain_pipe.store.store import Store
 from domain_pipe.ui import stages_file
 
 POLICIES = [f"toy-{algo}-s{seed}" for algo in ("domain", "combo") for seed in range(3)]
-SHORT = {"total_steps": 150, "rollout_every": 50, "eval_every": 50, "checkpoint_every": 50,
-         "rollout_batch": 200, "eval_episodes": 2}
+SHORT = {"method.total_steps": 150, "method.rollout_every": 50, "method.eval_every": 50,
+         "method.checkpoint_every": 50, "method.rollout_batch": 200, "method.eval_episodes": 2}
 
 
 @pytest.fixture(scope="module")

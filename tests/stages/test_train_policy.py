@@ -5,13 +5,14 @@ from __future__ import annotations
 import pytest
 import torch
 
-from domain_pipe.store.dag import Hooks, Pipeline, load_pipeline
+from domain_pipe.store.pipeline import Hooks, Pipeline, load_pipeline
 from domain_pipe.store.store import Store
 from domain_pipe.ui import stages_file
 
-TINY = {"total_steps": 300, "rollout_every": 100, "rollout_batch": 200, "rollout_length": 2,
-        "eval_every": 100, "eval_episodes": 2, "checkpoint_every": 100, "disc_hidden": 32,
-        "sac.actor_hidden": [32, 32], "sac.critic_hidden": [32, 32], "seed": 5}
+TINY = {"method": {"total_steps": 300, "rollout_every": 100, "rollout_batch": 200, "rollout_length": 2,
+                   "eval_every": 100, "eval_episodes": 2, "checkpoint_every": 100, "disc_hidden": 32,
+                   "sac": {"actor_hidden": [32, 32], "critic_hidden": [32, 32]}},
+        "seed": 5}
 
 
 class Interrupt(Exception):
@@ -55,7 +56,7 @@ def test_resumed_run_equals_uninterrupted(tmp_path, toy_inputs):
 
 @pytest.mark.parametrize("algo", ["combo", "mopo"])
 def test_baselines_run_on_the_same_engine(tmp_path, toy_inputs, algo):
-    _, planned, go = _train(tmp_path, toy_inputs, {"algo": algo})
+    _, planned, go = _train(tmp_path, toy_inputs, {"method.algo": algo})
     outcome = go()
-    assert outcome.ref.manifest["params"]["algo"] == algo
+    assert outcome.ref.manifest["params"]["method"]["algo"] == algo
     assert outcome.ref.manifest["metrics"]["evaluations"] == 3

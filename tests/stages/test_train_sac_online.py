@@ -8,12 +8,13 @@ import pytest
 import torch
 
 from domain_pipe.stages.train_sac_online import choose_medium
-from domain_pipe.store.dag import Hooks, Pipeline, load_pipeline
+from domain_pipe.store.pipeline import Hooks, Pipeline, load_pipeline
 from domain_pipe.store.store import Store
 from domain_pipe.ui import stages_file
 
-TINY = {"env": "hopper", "total_steps": 1200, "start_steps": 400, "eval_every": 400,
-        "eval_episodes": 1, "hidden": 32, "checkpoint_every": 300, "seed": 3}
+TINY = {"env": "hopper", "seed": 3,
+        "online": {"total_steps": 1200, "start_steps": 400, "eval_every": 400, "eval_episodes": 1,
+                   "checkpoint_every": 300, "sac": {"actor_hidden": [32, 32], "critic_hidden": [32, 32]}}}
 
 
 class Interrupt(Exception):
@@ -47,7 +48,7 @@ def test_interrupted_run_resumes_and_equals_an_uninterrupted_one(tmp_path):
     straight = clean.execute(clean.plan_stage("train-sac-online", "smoke", TINY), {}, "smoke", "cpu", Hooks())
     assert straight.ref.key == resumed.ref.key
     assert resumed.ref.file("eval_log").read_text() == straight.ref.file("eval_log").read_text()
-    final = f"actor_{TINY['total_steps']}.pt"
+    final = f"actor_{TINY['online']['total_steps']}.pt"
     a = torch.load(resumed.ref.path / final, weights_only=True)
     b = torch.load(straight.ref.path / final, weights_only=True)
     assert all(torch.equal(a[k], b[k]) for k in a)

@@ -1,4 +1,4 @@
-"""The DAG runner (SPEC §3): what reruns after a change, status --why, stages.yaml checks.
+"""The DAG runner (docs/design.md §3): what reruns after a change, status --why, stages.yaml checks.
 
 Most tests use a throw-away two-stage pipeline ``na -> nb`` (see conftest.MiniPipeline) whose
 modules live in a temp package, so editing their code never touches the real package. Each
@@ -12,8 +12,10 @@ from pathlib import Path
 
 import pytest
 
-from domain_pipe.store.dag import Pipeline, PipelineError, first_difference, load_pipeline
+from domain_pipe.store.pipeline import (Pipeline, PipelineError, Project, first_difference,
+                                        load_pipeline)
 from domain_pipe.store.store import Store
+from domain_pipe.ui import PROJECT
 
 
 @pytest.fixture
@@ -23,7 +25,7 @@ def store(tmp_path) -> Store:
 
 def pipeline(mini, store: Store) -> Pipeline:
     mini.pkg.purge()
-    return Pipeline(load_pipeline(mini.yaml), store, package=mini.pkg.name, exclude=())
+    return Pipeline(load_pipeline(mini.yaml), store, Project(package=mini.pkg.name))
 
 
 def repro(mini, store: Store, target: str = "t", profile: str = "dev", overrides=None, seed=None):
@@ -187,7 +189,7 @@ def test_load_pipeline_rejects_bad_files(tmp_path: Path, yaml_text: str, message
 
 
 def test_real_pipeline_keys(repo_root, store) -> None:
-    p = Pipeline(load_pipeline(repo_root / "stages.yaml"), store)
+    p = Pipeline(load_pipeline(repo_root / "stages.yaml"), store, PROJECT)
     assert [n.node for n in p.plan("toy", "cpu")] == [
         "toy-dataset", "toy-fig6a", "toy-model", "toy-fig6b", *(f"toy-{algo}-s{seed}"
         for algo in ("domain", "combo") for seed in range(3)), "toy-fig6cd"]

@@ -1,4 +1,4 @@
-"""Key material hashing (SPEC §3): canonical JSON, file digests, AST-normalised code fingerprints."""
+"""Key material hashing (docs/design.md §3): canonical JSON, file digests, AST-normalised code fingerprints."""
 
 from __future__ import annotations
 

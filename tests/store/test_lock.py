@@ -1,4 +1,4 @@
-"""Per-key locks (SPEC §3): a second holder waits and is told who holds it; kill -9 frees it."""
+"""Per-key locks (docs/design.md §3): a second holder waits and is told who holds it; kill -9 frees it."""
 
 from __future__ import annotations
 

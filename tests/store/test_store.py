@@ -1,4 +1,4 @@
-"""The artifact store (SPEC §3): atomic publish, scratch/resume, input checks, manifests, verify."""
+"""The artifact store (docs/design.md §3): atomic publish, scratch/resume, input checks, manifests, verify."""
 
 from __future__ import annotations
 
@@ -16,20 +16,21 @@ import numpy as np
 import pytest
 import torch
 
-from domain_pipe.store.dag import Pipeline, load_pipeline
+from domain_pipe.store.pipeline import Pipeline, load_pipeline
 from domain_pipe.store.hashing import file_sha256
-from domain_pipe.store.store import MANIFEST, BuildOutput, PublishRefused, Store
+from domain_pipe.store.store import MANIFEST, PublishRefused, StageResult, Store
+from domain_pipe.ui import PROJECT
 
 DEAD_PID = 4_194_305  # above the largest possible pid_max (2**22): never a live process
 WAIT = 30.0
 
 
 def writer(name: str = "out.txt", text: str = "hello", calls: list | None = None):
-    def build(out: Path, scratch: Path) -> BuildOutput:
+    def build(out: Path, scratch: Path) -> StageResult:
         if calls is not None:
             calls.append((out, scratch))
         (out / name).write_text(text)
-        return BuildOutput({"out": name}, metrics={"chars": len(text)}, extra={"note": "x"})
+        return StageResult({"out": name}, metrics={"chars": len(text)}, extra={"note": "x"})
     return build
 
 
@@ -73,7 +74,7 @@ def test_publish_then_reuse(store: Store) -> None:
 
 
 def test_builder_that_raises_leaves_no_final_and_no_temp_dir(store: Store) -> None:
-    def broken(out: Path, scratch: Path) -> BuildOutput:
+    def broken(out: Path, scratch: Path) -> StageResult:
         (out / "half.bin").write_bytes(b"partial")
         raise RuntimeError("crash")
 
@@ -88,16 +89,16 @@ def test_builder_that_raises_leaves_no_final_and_no_temp_dir(store: Store) -> No
 def test_scratch_survives_a_failure_and_is_handed_back(store: Store) -> None:
     scratches: list[Path] = []
 
-    def first_try(out: Path, scratch: Path) -> BuildOutput:
+    def first_try(out: Path, scratch: Path) -> StageResult:
         scratches.append(scratch)
         (scratch / "ckpt.json").write_text(json.dumps({"step": 500}))
         raise KeyboardInterrupt  # any abort, even a BaseException
 
-    def second_try(out: Path, scratch: Path) -> BuildOutput:
+    def second_try(out: Path, scratch: Path) -> StageResult:
         scratches.append(scratch)
         step = json.loads((scratch / "ckpt.json").read_text())["step"]
         (out / "result.json").write_text(json.dumps({"resumed_from": step}))
-        return BuildOutput({"result": "result.json"}, metrics={"resumed_from": step})
+        return StageResult({"result": "result.json"}, metrics={"resumed_from": step})
 
     with pytest.raises(KeyboardInterrupt):
         store.build("train", "k1", {}, first_try, {})
@@ -110,9 +111,9 @@ def test_scratch_survives_a_failure_and_is_handed_back(store: Store) -> None:
 
 
 def test_declared_outputs_not_written_are_refused(store: Store) -> None:
-    def liar(out: Path, scratch: Path) -> BuildOutput:
+    def liar(out: Path, scratch: Path) -> StageResult:
         (out / "a.txt").write_text("a")
-        return BuildOutput({"a": "a.txt", "b": "b.txt"})
+        return StageResult({"a": "a.txt", "b": "b.txt"})
 
     with pytest.raises(PublishRefused, match="b"):
         store.build("st", "k1", {}, liar, {})
@@ -145,10 +146,10 @@ def _upstream(store: Store):
 def test_input_modified_during_the_build_refuses_to_publish(store: Store) -> None:
     up = _upstream(store)
 
-    def tamper(out: Path, scratch: Path) -> BuildOutput:
+    def tamper(out: Path, scratch: Path) -> StageResult:
         (out / "y.txt").write_text("y")
         (up.path / "data.bin").write_text("0123456780")  # same size, other bytes
-        return BuildOutput({"y": "y.txt"})
+        return StageResult({"y": "y.txt"})
 
     with pytest.raises(PublishRefused, match="'x'"):
         store.build("down", "d1", {}, tamper, {"x": up})
@@ -179,11 +180,11 @@ def test_second_builder_of_a_key_waits_then_reuses(store: Store) -> None:
     results: dict = {}
     second_calls: list = []
 
-    def slow(out: Path, scratch: Path) -> BuildOutput:
+    def slow(out: Path, scratch: Path) -> StageResult:
         started.set()
         assert release.wait(WAIT)
         (out / "o.txt").write_text("first")
-        return BuildOutput({"o": "o.txt"})
+        return StageResult({"o": "o.txt"})
 
     def on_wait(holder: dict) -> None:
         holders.append(holder)
@@ -220,10 +221,10 @@ def test_verify_reports_corrupt_missing_and_unlisted_files(store: Store) -> None
 
 
 def test_nested_file_named_manifest_is_hashed_and_verified(store: Store) -> None:
-    def nested(out: Path, scratch: Path) -> BuildOutput:
+    def nested(out: Path, scratch: Path) -> StageResult:
         (out / "export").mkdir()
         (out / "export" / MANIFEST).write_text('{"a": 1}')  # e.g. an exported dataset's own file
-        return BuildOutput({"export": "export"})
+        return StageResult({"export": "export"})
 
     ref, _ = store.build("st", "k1", {}, nested, {})
     assert f"export/{MANIFEST}" in ref.manifest["files"]
@@ -248,7 +249,7 @@ def toy_store(tmp_path_factory) -> tuple[Store, dict]:
     """The real toy data branch (toy-dataset -> toy-fig6a) and the toy model, built in-process."""
     repo = Path(__file__).resolve().parents[2]
     store = Store(tmp_path_factory.mktemp("toy") / "S")
-    pipeline = Pipeline(load_pipeline(repo / "stages.yaml"), store)
+    pipeline = Pipeline(load_pipeline(repo / "stages.yaml"), store, PROJECT)
     outcomes = pipeline.run(pipeline.plan("toy-fig6a", "cpu"), "cpu", device="cpu")
     outcomes += pipeline.run(pipeline.plan("toy-model", "cpu"), "cpu", device="cpu")[1:]
     return store, {o.node: o for o in outcomes}
@@ -310,7 +311,7 @@ def test_rerun_in_process_is_a_cache_hit(toy_store, tmp_path) -> None:
     copy = Store(tmp_path / "copy")
     shutil.copytree(store.root, copy.root)
     repo = Path(__file__).resolve().parents[2]
-    pipeline = Pipeline(load_pipeline(repo / "stages.yaml"), copy)
+    pipeline = Pipeline(load_pipeline(repo / "stages.yaml"), copy, PROJECT)
     again = pipeline.run(pipeline.plan("toy-fig6a", "cpu"), "cpu", device="cpu")
     assert [o.cached for o in again] == [True, True]
     assert [o.ref.key for o in again] == [outcomes["toy-dataset"].ref.key, outcomes["toy-fig6a"].ref.key]

@@ -1,0 +1,84 @@
+"""The configuration of one DOMAIN / COMBO / MOPO run (the implementation is ``model_based.py``
+and ``model_based_trainer.py``). Seed and device are arguments of the run, not config fields."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from domain_pipe.agents.sac import SACConfig
+
+ALGOS = ("domain", "combo", "mopo")
+OMEGA_MODES = ("kl", "ratio", "uniform")
+TD_WEIGHT_MODES = ("none", "ratio")
+
+
+@dataclass(frozen=True)
+class ModelBasedConfig:
+    """Method, penalty, rollouts and schedule of one run; ``sac`` holds the agent's SAC part."""
+
+    algo: str = "domain"  # "domain" | "combo" | "mopo"
+    omega: str | None = None  # "kl" | "ratio" | "uniform"; None: kl (domain), uniform (combo)
+    td_weight: str = "none"  # "none" | "ratio": H2O weights clamp(exp(−ℓ), 1e-45, 1) on model TD
+    cql_lambda: float = 5.0  # λ of the conservative critic penalty (domain, combo)
+    num_random_actions: int = 10  # uniform actions per model state in the LSE
+    num_policy_actions: int = 10  # policy actions per model state in the LSE
+    kl_samples: int = 10  # m next states drawn from the ensemble per model pair for g(s, a)
+    disc_hidden: int = 256  # hidden width of D_sa and D_sas (one layer each)
+    disc_lr: float = 3e-4  # Adam learning rate of the discriminators
+    disc_noise: float = 0.1  # std of the Gaussian noise on discriminator inputs in training
+    disc_batch_size: int = 256  # fresh offline rows and as many model rows per disc step
+    mopo_penalty: float = 1.0  # c in MOPO's r − c·max_elites ‖σ‖
+    rollout_length: int = 5  # H, model steps per rollout
+    rollout_every: int = 1000  # gradient steps between rollouts (one at step 0)
+    rollout_batch: int = 50_000  # start states per rollout, drawn from the offline data
+    model_retain_epochs: int = 5  # model buffer holds rollout_batch · H · this many transitions
+    real_ratio: float = 0.5  # fraction of each SAC batch from offline data (1 − f)
+    total_steps: int = 1_000_000  # gradient steps
+    eval_every: int = 1000  # gradient steps between evaluations (one epoch)
+    eval_episodes: int = 10  # deterministic episodes per evaluation
+    score_last_evals: int = 5  # final score = mean normalised score of the last evaluations
+    checkpoint_every: int = 10_000  # gradient steps between resume checkpoints
+    sac: SACConfig = field(default_factory=SACConfig)  # DOMAIN's SAC (deterministic backup)
+
+    def __post_init__(self) -> None:
+        if self.algo not in ALGOS:
+            raise ValueError(f"algo must be one of {ALGOS}, got {self.algo!r}")
+        if self.omega is not None and self.omega not in OMEGA_MODES:
+            raise ValueError(f"omega must be one of {OMEGA_MODES}, got {self.omega!r}")
+        if self.algo == "combo" and self.omega not in (None, "uniform"):
+            raise ValueError("COMBO is ω uniform; use algo='domain' for other ω modes")
+        if self.td_weight not in TD_WEIGHT_MODES:
+            raise ValueError(f"td_weight must be one of {TD_WEIGHT_MODES}, got {self.td_weight!r}")
+        if self.algo == "mopo" and self.td_weight != "none":
+            raise ValueError("MOPO has no discriminator: td_weight must be 'none'")
+        if not 0 < self.num_offline < self.sac.batch_size:
+            raise ValueError(
+                f"real_ratio={self.real_ratio} leaves no offline or no model rows in a batch"
+            )
+
+    @property
+    def omega_mode(self) -> str | None:
+        """The resolved ω mode (None for MOPO)."""
+        if self.algo == "mopo":
+            return None
+        return self.omega or ("uniform" if self.algo == "combo" else "kl")
+
+    @property
+    def uses_critic_penalty(self) -> bool:
+        """DOMAIN and COMBO penalise the critic; MOPO penalises rewards instead."""
+        return self.algo != "mopo"
+
+    @property
+    def uses_discriminator(self) -> bool:
+        """The discriminators are trained when ω or the TD weights need ℓ."""
+        return self.omega_mode in ("kl", "ratio") or self.td_weight == "ratio"
+
+    @property
+    def num_offline(self) -> int:
+        """Offline rows of each SAC batch (the first ones)."""
+        return round(self.real_ratio * self.sac.batch_size)
+
+    @property
+    def model_buffer_capacity(self) -> int:
+        """rollout_batch · H · model_retain_epochs transitions."""
+        return self.rollout_batch * self.rollout_length * self.model_retain_epochs

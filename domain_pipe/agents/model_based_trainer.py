@@ -1,0 +1,275 @@
+"""The offline training loop of DOMAIN / COMBO / MOPO: rollouts, updates, evaluation, resume.
+
+``train_offline`` runs paper Algorithm 1: every ``rollout_every`` steps H-step model rollouts of
+the current policy fill the model buffer; every step trains the discriminators (DOMAIN), weighs
+the model rows and updates SAC with the method's penalty; every ``eval_every`` steps the policy
+is evaluated in the true env. Checkpoints hold the full resume state (agent with optimisers,
+model buffer, every RNG, eval log, metric window). Files in ``workdir``: ``checkpoint.pt``,
+``eval.jsonl``, ``agent.pt``, ``result.json``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import torch
+from torch import Tensor
+
+from domain_pipe.agents.evaluation import evaluate_policy, evaluation_seeds
+from domain_pipe.agents.model_based import ModelBasedAgent, ModelEnvLike
+from domain_pipe.agents.model_based_config import ModelBasedConfig
+from domain_pipe.agents.penalties import mopo_reward
+from domain_pipe.agents.replay import ReplayBuffer
+from domain_pipe.agents.sac import Metrics
+from domain_pipe.agents.trainer import (
+    CHECKPOINT_NAME,
+    EVAL_LOG_NAME,
+    Checkpointer,
+    EvalLog,
+    ProgressCallback,
+    RunRNG,
+    write_result,
+)
+from domain_pipe.data.batch import TransitionBatch
+from domain_pipe.data.scores import normalized_score
+from domain_pipe.errors import StageError
+from domain_pipe.store.stage import params_dict
+
+__all__ = ["CHECKPOINT_NAME", "ModelBasedResult", "collect_rollouts", "final_scores",
+           "offline_buffer_from", "train_offline"]
+
+AGENT_NAME = "agent.pt"
+_CHECKPOINT_FORMAT = 2  # 2: seed beside the config, device not in it
+_RESUME_FREE_FIELDS = frozenset({"total_steps", "checkpoint_every"})
+_MOPO_CHUNK = 50_000  # rows per ensemble forward when penalising a rollout's rewards
+# Update metrics averaged over each evaluation window and logged (None if absent).
+LOGGED_METRICS = ("q_mean", "target_mean", "td_loss", "alpha", "entropy", "actor_loss", "penalty",
+                  "omega_mean", "omega_max", "omega_entropy", "model_error_mean", "td_weight_mean",
+                  "disc_accuracy", "disc_accuracy_sa", "disc_loss_sas")
+
+
+# --------------------------------------------------------------------------------- buffers, rollouts
+def offline_buffer_from(dataset: TransitionBatch, device: torch.device | str) -> ReplayBuffer:
+    """The offline dataset as a (never wrapping) ReplayBuffer on ``device``."""
+    buffer = ReplayBuffer(len(dataset), dataset.obs_dim, dataset.act_dim, device)
+    buffer.add_batch(observations=dataset.observations, actions=dataset.actions,
+                     rewards=dataset.rewards, next_observations=dataset.next_observations,
+                     terminals=dataset.terminals, timeouts=dataset.timeouts)
+    return buffer
+
+
+@torch.no_grad()
+def mopo_penalised_rewards(model_env: ModelEnvLike, obs: Tensor, act: Tensor, rewards: Tensor,
+                           penalty_coef: float) -> Tensor:
+    """MOPO rewards r − c·max_elites ‖σ‖, one ensemble forward per ``_MOPO_CHUNK`` rows.
+
+    Args: obs (N, o), act (N, a), rewards (N,). Returns: penalised rewards (N,).
+    """
+    elites = torch.as_tensor(model_env.elites, dtype=torch.long, device=obs.device)  # (M,)
+    penalised = [rewards[:0]]
+    for start in range(0, obs.shape[0], _MOPO_CHUNK):
+        chunk = slice(start, start + _MOPO_CHUNK)
+        _, logvar = model_env.model(obs[chunk], act[chunk])  # (E, n, o+1)
+        penalised.append(mopo_reward(rewards[chunk], logvar[elites], penalty_coef))  # (n,)
+    return torch.cat(penalised)  # (N,)
+
+
+@torch.no_grad()
+def collect_rollouts(agent: ModelBasedAgent, model_env: ModelEnvLike, offline_buffer: ReplayBuffer,
+                     model_buffer: ReplayBuffer, generator: torch.Generator) -> Metrics:
+    """H-step rollouts of the current policy from random offline states into the model buffer.
+
+    Rows past a termination are dropped (``alive`` mask); MOPO stores penalised rewards.
+
+    Returns: rollout metrics (detached scalars).
+    """
+    method = agent.method
+    starts = torch.randint(0, len(offline_buffer), (method.rollout_batch,), generator=generator,
+                           device=offline_buffer.device)  # (N,)
+    rollout = model_env.rollout(agent.rollout_policy(generator),
+                                offline_buffer.data["observations"][starts],
+                                method.rollout_length, generator)
+    alive = rollout["alive"].reshape(-1)  # (H·N,)
+    rows = {name: rollout[name].flatten(0, 1)[alive]
+            for name in ("observations", "actions", "rewards", "next_observations", "terminals")}
+    metrics: Metrics = {"rollout_reward_mean": rows["rewards"].float().mean(),
+                        "rollout_terminal_rate": rows["terminals"].float().mean()}
+    if method.algo == "mopo":
+        penalised = mopo_penalised_rewards(model_env, rows["observations"], rows["actions"],
+                                           rows["rewards"], method.mopo_penalty)  # (n,)
+        metrics["reward_penalty"] = (rows["rewards"] - penalised).mean()
+        rows["rewards"] = penalised
+    model_buffer.add_batch(**rows, timeouts=torch.zeros_like(rows["terminals"], dtype=torch.bool))
+    return metrics
+
+
+# --------------------------------------------------------------------------------- training loop
+@dataclass
+class ModelBasedResult:
+    """What ``train_offline`` produced (paths inside the workdir)."""
+
+    workdir: Path
+    steps: int  # gradient steps done
+    eval_log: list[dict]  # one record per evaluation (see ``LOGGED_METRICS``)
+    final_score: float | None  # mean normalised score of the last ``score_last_evals`` evals
+    final_return: float | None  # mean return of the same evaluations
+    agent_path: Path  # ``ModelBasedAgent.load`` reads it
+    agent: ModelBasedAgent
+    model_buffer: ReplayBuffer
+
+
+@dataclass
+class _RunState:
+    """Everything a checkpoint holds (offline training has no env state to lose mid-run)."""
+
+    agent: ModelBasedAgent
+    offline_buffer: ReplayBuffer
+    model_buffer: ReplayBuffer
+    rng: RunRNG
+    eval_log: EvalLog
+    step: int = 0
+    metric_sums: dict[str, Tensor] = field(default_factory=dict)  # summed since the last eval
+    metric_count: int = 0
+    rollout_metrics: dict[str, Tensor] = field(default_factory=dict)  # of the latest rollout
+    info: dict = field(default_factory=dict)  # last progress info (floats)
+
+    def checkpoint_state(self) -> dict:
+        """Plain tensors / numbers / lists / dicts (``weights_only``-loadable)."""
+        return {"dataset_size": len(self.offline_buffer), "step": self.step,
+                "agent": self.agent.state_dict(), "model_buffer": self.model_buffer.state_dict(),
+                **self.rng.state_dict(), "eval_log": self.eval_log.records,
+                "metric_sums": self.metric_sums, "metric_count": self.metric_count,
+                "rollout_metrics": self.rollout_metrics}
+
+    def restore(self, saved: dict) -> None:
+        """Load a ``checkpoint_state()`` taken on a dataset of the same size."""
+        if int(saved["dataset_size"]) != len(self.offline_buffer):
+            raise StageError(f"checkpoint was written for {saved['dataset_size']} transitions, "
+                             f"dataset has {len(self.offline_buffer)}")
+        self.agent.load_state_dict(saved["agent"])
+        self.model_buffer.load_state_dict(saved["model_buffer"])
+        self.rng.load_state_dict(saved)
+        self.step = int(saved["step"])
+        self.eval_log.records = list(saved["eval_log"])
+        self.metric_sums, self.metric_count = dict(saved["metric_sums"]), int(saved["metric_count"])
+        self.rollout_metrics = dict(saved["rollout_metrics"])
+
+
+def train_offline(config: ModelBasedConfig, dataset: TransitionBatch, model_env: ModelEnvLike,
+                  eval_env_factory: Callable[[], gym.Env] | None, workdir: Path, seed: int,
+                  device: torch.device | str = "cpu", progress: ProgressCallback | None = None,
+                  env_name: str | None = None) -> ModelBasedResult:
+    """Train DOMAIN / COMBO / MOPO on ``dataset``, resuming from ``workdir`` when possible.
+
+    Args:
+        config: the run.
+        dataset: offline transitions (rollout start states and the offline half of batches).
+        model_env: the learned dynamics (on ``device``).
+        eval_env_factory: builds the true env; None skips the episodes (metrics still logged).
+        workdir: scratch directory for checkpoint, log and final agent (created).
+        seed: seeds every RNG of the run.
+        device: torch device of networks and buffers.
+        progress: called after every step as ``progress(step, total_steps, info)``.
+        env_name: env or dataset name for the normalised score (None or toy: no normalisation).
+
+    Returns: the finished run.
+    """
+    workdir = Path(workdir)
+    workdir.mkdir(parents=True, exist_ok=True)
+    checkpointer = Checkpointer(workdir, {**params_dict(config), "seed": seed},
+                                _CHECKPOINT_FORMAT, _RESUME_FREE_FIELDS)
+    state = _new_state(config, dataset, workdir, seed, torch.device(device))
+    saved = checkpointer.load(config.total_steps, state.agent.device)
+    if saved is not None:
+        state.restore(saved)
+    eval_env = eval_env_factory() if eval_env_factory is not None else None
+    state.eval_log.write()
+    while state.step < config.total_steps:
+        if state.step % config.rollout_every == 0:
+            state.rollout_metrics = collect_rollouts(state.agent, model_env, state.offline_buffer,
+                                                     state.model_buffer, state.rng.torch)
+        metrics = state.agent.train_step(state.offline_buffer, state.model_buffer, model_env,
+                                         state.rng.torch)
+        _accumulate(state, metrics)
+        state.step += 1
+        if state.step % config.eval_every == 0:
+            _evaluate(config, state, eval_env, env_name, seed)
+        if state.step % config.checkpoint_every == 0:
+            checkpointer.save(state.checkpoint_state())
+        if progress is not None:
+            progress(state.step, config.total_steps, state.info)
+    if state.step % config.checkpoint_every != 0:  # so that a longer run can continue
+        checkpointer.save(state.checkpoint_state())
+    return _finish(config, state, workdir, seed)
+
+
+def _new_state(config: ModelBasedConfig, dataset: TransitionBatch, workdir: Path, seed: int,
+               device: torch.device) -> _RunState:
+    """Fresh agent, offline and empty model buffers, RNGs seeded from ``seed``."""
+    rng = RunRNG.seeded(seed, device)
+    agent = ModelBasedAgent(dataset.obs_dim, dataset.act_dim, config, rng.torch, device)
+    model_buffer = ReplayBuffer(config.model_buffer_capacity, dataset.obs_dim, dataset.act_dim,
+                                device)
+    return _RunState(agent=agent, offline_buffer=offline_buffer_from(dataset, device),
+                     model_buffer=model_buffer, rng=rng, eval_log=EvalLog(workdir))
+
+
+def _accumulate(state: _RunState, metrics: Metrics) -> None:
+    """Add this step's logged metrics to the window sums (tensor adds, no host sync)."""
+    for name in LOGGED_METRICS:
+        if name in metrics:
+            previous = state.metric_sums.get(name)
+            state.metric_sums[name] = (metrics[name].detach().clone() if previous is None
+                                       else previous + metrics[name])
+    state.metric_count += 1
+
+
+def _evaluate(config: ModelBasedConfig, state: _RunState, eval_env: gym.Env | None,
+              env_name: str | None, seed: int) -> None:
+    """Deterministic episodes in the true env, one log record, reset of the metric window."""
+    returns: list[float] = []
+    if eval_env is not None:
+        seeds = evaluation_seeds(seed, state.step // config.eval_every, config.eval_episodes)
+        returns, _ = evaluate_policy(state.agent, eval_env, seeds)
+    return_mean = float(np.mean(returns)) if returns else None
+    score = (normalized_score(env_name, return_mean)
+             if env_name and return_mean is not None else None)
+    record = {"step": state.step, "return_mean": return_mean,
+              "return_std": float(np.std(returns)) if returns else None, "returns": returns,
+              "normalized_score": score}
+    count = max(state.metric_count, 1)
+    record.update({name: float(state.metric_sums[name]) / count if name in state.metric_sums
+                   else None for name in LOGGED_METRICS})
+    record.update({name: float(value) for name, value in state.rollout_metrics.items()})
+    state.eval_log.append(record)
+    state.metric_sums, state.metric_count = {}, 0
+    state.info.update({k: v for k, v in record.items() if isinstance(v, float)})
+
+
+def final_scores(eval_log: list[dict], last: int) -> tuple[float | None, float | None]:
+    """Mean normalised score and mean return of the last ``last`` evaluations (never the best).
+
+    Returns: (score or None without normalisation, return or None without episodes).
+    """
+    tail = eval_log[-last:] if last > 0 else []
+    scores = [r["normalized_score"] for r in tail if r.get("normalized_score") is not None]
+    returns = [r["return_mean"] for r in tail if r.get("return_mean") is not None]
+    return (float(np.mean(scores)) if scores else None), (float(np.mean(returns)) if returns
+                                                           else None)
+
+
+def _finish(config: ModelBasedConfig, state: _RunState, workdir: Path, seed: int
+            ) -> ModelBasedResult:
+    """Agent file and ``result.json``."""
+    agent_path = workdir / AGENT_NAME
+    state.agent.save(agent_path)
+    score, mean_return = final_scores(state.eval_log.records, config.score_last_evals)
+    write_result(workdir, {"steps": state.step, "config": params_dict(config), "seed": seed,
+                           "final_score": score, "final_return": mean_return,
+                           "eval_log": EVAL_LOG_NAME, "agent": AGENT_NAME})
+    return ModelBasedResult(workdir, state.step, state.eval_log.records, score, mean_return,
+                            agent_path, state.agent, state.model_buffer)

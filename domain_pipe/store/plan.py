@@ -1,0 +1,256 @@
+"""Planning: resolve each node's parameters and key top-down without running anything.
+
+Parameters of a node, lowest layer first: the params dataclass defaults, the stage's values
+for the profile in stages.yaml, the stage's ``input_defaults`` (derived from its upstream
+artifacts), the node's values, ``--seed``, and ``--set`` overrides (a stage command's values
+take the place of the last three). ``status`` compares a plan with the store, so it is free.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass
+from typing import Any
+
+from .hashing import code_fingerprint, digest_json
+from .project import Project
+from .provenance import major_versions
+from .spec import PipelineError, PipelineSpec, StageRegistry
+from .stage import StageSpec, make_params, nest_params, params_dict
+from .store import ArtifactRef, Store
+
+KEY_SCHEME = 1  # bump when the meaning of a key changes; every artifact then rebuilds
+
+
+@dataclass
+class PlannedNode:
+    """One node of a plan: its resolved parameters, input nodes, key and key material."""
+
+    node: str
+    stage: StageSpec
+    params: Any
+    inputs: dict[str, str]
+    key: str
+    material: dict
+
+
+class Planner:
+    """Resolves parameters and keys of stages.yaml nodes and of single stage runs.
+
+    Args:
+        spec: the parsed stages.yaml.
+        project: package, fingerprint exclusions and keyed package versions.
+        stages: the stage registry (a new one over ``spec`` when None).
+    """
+
+    def __init__(self, spec: PipelineSpec, project: Project,
+                 stages: StageRegistry | None = None):
+        self.spec = spec
+        self.project = project
+        self.stages = stages or StageRegistry(spec)
+
+    def check_profile(self, profile: str) -> str:
+        if profile not in self.spec.profiles:
+            known = ", ".join(self.spec.profiles)
+            raise PipelineError(f"unknown profile {profile!r} (profiles: {known})")
+        return profile
+
+    def resolve_params(self, stage_name: str, profile: str, *layers: dict,
+                       where: str = "") -> Any:
+        """Dataclass defaults <- stages.yaml profile values <- each layer in turn."""
+        stage = self.stages.get(stage_name)
+        decl = self.spec.stages[stage_name]
+        values = nest_params(decl.profile_params.get(self.check_profile(profile), {}))
+        for layer in layers:
+            values = deep_merge(values, nest_params(layer))
+        try:
+            return make_params(stage.params_type, values, where or stage_name)
+        except (TypeError, ValueError) as e:
+            raise PipelineError(str(e)) from None
+
+    def key_material(self, stage: StageSpec, params: Any, input_keys: dict[str, str]) -> dict:
+        """Everything a key is the digest of: stage, params, input keys, code, versions."""
+        code = code_fingerprint(stage.module, self.project.package_of(stage.module),
+                                self.project.exclude)
+        return {"scheme": KEY_SCHEME, "stage": stage.name, "params": params_dict(params),
+                "inputs": dict(sorted(input_keys.items())), "code": code,
+                "versions": major_versions(self.project.keyed_packages)}
+
+    def plan(self, target: str, profile: str, overrides: dict[str, dict] | None = None,
+             seed: int | None = None) -> list[PlannedNode]:
+        """Resolve every node a target needs, upstream first, with keys (nothing runs).
+
+        Args:
+            overrides: node name -> {param: value}, from ``--set node.param=value``.
+            seed: when given, replaces the ``seed`` parameter of every stage that has one.
+        """
+        overrides = overrides or {}
+        for node in overrides:
+            if node not in self.spec.nodes:
+                raise PipelineError(f"--set: unknown node {node!r}")
+        planned: dict[str, PlannedNode] = {}
+        for name in self.spec.order(target):
+            planned[name] = self._plan_node(name, profile, overrides.get(name, {}), seed, planned)
+        outside = sorted(set(overrides) - set(planned))
+        if outside:
+            raise PipelineError(f"--set: node {outside[0]!r} is not part of target {target!r}")
+        return list(planned.values())
+
+    def _plan_node(self, name: str, profile: str, override: dict, seed: int | None,
+                   done: dict[str, PlannedNode]) -> PlannedNode:
+        """Plan one graph node whose upstream nodes are all in ``done``."""
+        decl = self.spec.nodes[name]
+        stage = self.stages.get(decl.stage)
+        check_inputs(stage, decl.inputs, f"node {name}")
+        upstream = {inp: (done[up].stage.name, done[up].material["params"])
+                    for inp, up in decl.inputs.items()}
+        seed_layer = {"seed": seed} if seed is not None and has_field(stage.params_type, "seed") \
+            else {}
+        params = self.resolve_params(decl.stage, profile, self._derived(stage, upstream, name),
+                                     decl.params, seed_layer, override, where=name)
+        input_keys = {inp: done[up].key for inp, up in decl.inputs.items()}
+        material = self.key_material(stage, params, input_keys)
+        return PlannedNode(name, stage, params, dict(decl.inputs), digest_json(material), material)
+
+    def plan_stage(self, stage_name: str, profile: str, values: dict,
+                   inputs: dict[str, ArtifactRef | PlannedNode] | None = None) -> PlannedNode:
+        """Plan one stage run outside the graph (a stage command): profile values <- ``values``.
+
+        The node is named after the stage; with no extra values it gets the same key as a
+        graph node of that stage with no node-level params, so the two share the cache.
+
+        Args:
+            inputs: input name -> an existing artifact, or a planned node not yet made (then
+                the result's ``inputs`` names that node, as a graph node's would).
+        """
+        stage = self.stages.get(stage_name)
+        inputs = inputs or {}
+        check_inputs(stage, inputs, f"stage {stage_name}")
+        upstream = {n: _upstream(x) for n, x in inputs.items()}
+        derived = self._derived(stage, {n: (u[1], u[2]) for n, u in upstream.items()}, stage_name)
+        params = self.resolve_params(stage_name, profile, derived, values)
+        material = self.key_material(stage, params, {n: u[3] for n, u in upstream.items()})
+        return PlannedNode(stage_name, stage, params, {n: u[0] for n, u in upstream.items()},
+                           digest_json(material), material)
+
+    @staticmethod
+    def _derived(stage: StageSpec, upstream: dict[str, tuple[str, dict]], where: str) -> dict:
+        """The stage's ``input_defaults`` layer for these upstream (stage, params) pairs."""
+        if stage.input_defaults is None:
+            return {}
+        layer = stage.input_defaults(copy.deepcopy(upstream))
+        if not isinstance(layer, dict):
+            raise PipelineError(f"{where}: input_defaults of stage {stage.name} returned "
+                                f"{type(layer).__name__}, not a mapping")
+        return layer
+
+
+def _upstream(given: ArtifactRef | PlannedNode) -> tuple[str, str, dict, str]:
+    """(node name or key, stage name, params, key) of a stage command's input."""
+    if isinstance(given, PlannedNode):
+        return given.node, given.stage.name, given.material["params"], given.key
+    return given.key, given.stage, given.manifest.get("params", {}), given.key
+
+
+def check_inputs(stage: StageSpec, given: dict, where: str) -> None:
+    """Every required input is given; ``name?`` inputs are optional; extra ones must match a
+    declared ``prefix*`` pattern (at least one of them)."""
+    fixed = {n for n in stage.inputs if not n.endswith(("*", "?"))}
+    optional = {n[:-1] for n in stage.inputs if n.endswith("?")}
+    patterns = [n[:-1] for n in stage.inputs if n.endswith("*")]
+    missing = fixed - set(given)
+    if missing:
+        raise PipelineError(f"{where}: stage {stage.name} needs input(s) {sorted(missing)}")
+    extra = [n for n in set(given) - fixed - optional
+             if not any(n.startswith(p) for p in patterns)]
+    if extra:
+        raise PipelineError(f"{where}: stage {stage.name} takes no input {sorted(extra)[0]!r}")
+    if patterns and not any(n.startswith(p) for n in given for p in patterns):
+        raise PipelineError(f"{where}: stage {stage.name} needs at least one input {stage.inputs}")
+
+
+def deep_merge(base: dict, update: dict) -> dict:
+    """``update`` over ``base``; mappings (nested dataclass params) merge key by key."""
+    out = dict(base)
+    for key, value in update.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = deep_merge(out[key], value)
+        else:
+            out[key] = value
+    return out
+
+
+def has_field(params_type: type, name: str) -> bool:
+    return name in getattr(params_type, "__dataclass_fields__", {})
+
+
+# -- status ------------------------------------------------------------------------------
+
+
+@dataclass
+class NodeStatus:
+    node: str
+    stage: str
+    key: str
+    state: str  # "cached" | "stale" | "missing"
+    why: str = ""
+
+
+def previous(store: Store, node: str, profile: str, exclude_key: str) -> ArtifactRef | None:
+    """The most recent artifact made for this node and profile under another key."""
+    for event in reversed(store.events()):
+        if event.get("event") == "run" and event.get("node") == node \
+                and event.get("profile") == profile and event.get("key") != exclude_key:
+            ref = store.get(event["stage"], event["key"])
+            if ref is not None:
+                return ref
+    return None
+
+
+def status(store: Store, plan: list[PlannedNode], profile: str) -> list[NodeStatus]:
+    """cached / stale / missing for each planned node, with the first differing field."""
+    out: list[NodeStatus] = []
+    by_node: dict[str, NodeStatus] = {}
+    for planned in plan:
+        if store.get(planned.stage.name, planned.key) is not None:
+            state, why = "cached", ""
+        elif (prev := previous(store, planned.node, profile, planned.key)) is not None:
+            state, why = "stale", _stale_reason(prev, planned, by_node)
+        else:
+            state, why = "missing", "never built in this store"
+        st = NodeStatus(planned.node, planned.stage.name, planned.key, state, why)
+        by_node[planned.node] = st
+        out.append(st)
+    return out
+
+
+def _stale_reason(prev: ArtifactRef, planned: PlannedNode, by_node: dict[str, NodeStatus]) -> str:
+    why = first_difference(prev.manifest.get("material", {}), planned.material)
+    if why.startswith("inputs."):
+        up = planned.inputs.get(why.split(":")[0].removeprefix("inputs."))
+        why += f" (upstream {up} is {by_node[up].state})" if up in by_node else ""
+    return why
+
+
+def first_difference(old: dict, new: dict, prefix: str = "") -> str:
+    """The first field (in key order: stage, params, inputs, code, versions) whose value differs."""
+    order = ["scheme", "stage", "params", "inputs", "code", "versions"]
+    keys = sorted(set(old) | set(new), key=lambda k: (order.index(k) if k in order else 99, k))
+    for k in keys:
+        a, b = old.get(k, "<absent>"), new.get(k, "<absent>")
+        if a == b:
+            continue
+        path = f"{prefix}{k}"
+        if isinstance(a, dict) and isinstance(b, dict):
+            return first_difference(a, b, path + ".")
+        if prefix.startswith("code."):
+            if a != "<absent>" and b != "<absent>":
+                return f"{path}: code changed"
+            return f"{path}: module {'added' if a == '<absent>' else 'removed'}"
+        return f"{path}: {_short(a)} -> {_short(b)}"
+    return "no difference in the key material (the artifact was removed)"
+
+
+def _short(value: Any) -> str:
+    text = repr(value)
+    return text if len(text) <= 40 else text[:37] + "..."

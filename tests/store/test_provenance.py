@@ -1,0 +1,95 @@
+"""Provenance (store/provenance.py): git state, package versions, host."""
+
+from __future__ import annotations
+
+import importlib.metadata
+import os
+import platform
+import shutil
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from domain_pipe.store.provenance import git_state, host_info, major_versions, package_version
+
+needs_git = pytest.mark.skipif(shutil.which("git") is None, reason="git is not installed")
+
+
+def git(repo: Path, *args: str) -> str:
+    res = subprocess.run(["git", "-C", str(repo), "-c", "user.name=t", "-c", "user.email=t@t",
+                          "-c", "commit.gpgsign=false", *args],
+                         capture_output=True, text=True, check=True)
+    return res.stdout.strip()
+
+
+@pytest.fixture
+def isolated(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
+    """tmp_path, with git never looking above it for a repository."""
+    monkeypatch.setenv("GIT_CEILING_DIRECTORIES", str(tmp_path))
+    for var in ("GIT_DIR", "GIT_WORK_TREE"):
+        monkeypatch.delenv(var, raising=False)
+    return tmp_path
+
+
+@needs_git
+def test_git_state_of_a_repo_clean_then_dirty(isolated: Path) -> None:
+    repo = isolated / "repo"
+    (repo / "sub").mkdir(parents=True)
+    (repo / "a.txt").write_text("one")
+    git(repo, "init", "-q")
+    git(repo, "add", "a.txt")
+    git(repo, "commit", "-q", "-m", "first")
+    head = git(repo, "rev-parse", "HEAD")
+    assert len(head) == 40
+    assert git_state(repo) == {"commit": head, "dirty": False}
+    assert git_state(repo / "sub") == {"commit": head, "dirty": False}  # any dir of the checkout
+    (repo / "new.txt").write_text("untracked")
+    assert git_state(repo)["dirty"] is False  # untracked files do not make it dirty
+    (repo / "a.txt").write_text("two")
+    assert git_state(repo) == {"commit": head, "dirty": True}
+    git(repo, "commit", "-q", "-am", "second")
+    second = git_state(repo)
+    assert second["commit"] != head and second["dirty"] is False
+
+
+@needs_git
+def test_git_state_of_a_repo_without_commits(isolated: Path) -> None:
+    repo = isolated / "empty"
+    repo.mkdir()
+    git(repo, "init", "-q")
+    assert git_state(repo)["commit"] is None
+
+
+def test_git_state_outside_a_repo_and_of_a_missing_dir(isolated: Path) -> None:
+    plain = isolated / "plain"
+    plain.mkdir()
+    assert git_state(plain) == {"commit": None, "dirty": None}
+    assert git_state(isolated / "does-not-exist") == {"commit": None, "dirty": None}
+
+
+def test_git_state_without_git(isolated: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("PATH", str(isolated))  # no git executable on PATH
+    assert git_state(isolated) == {"commit": None, "dirty": None}
+
+
+def test_package_versions() -> None:
+    absent = "surely-not-an-installed-distribution-xyz"
+    assert package_version(absent) is None
+    assert package_version("pyyaml") == importlib.metadata.version("pyyaml")
+    versions = major_versions((absent, "pyyaml", "pytest"))
+    assert list(versions) == [absent, "pyyaml", "pytest"]
+    assert versions[absent] == "absent"
+    assert versions["pyyaml"] == importlib.metadata.version("pyyaml").split(".")[0]
+    assert versions["pytest"] == pytest.__version__.split(".")[0]
+    assert major_versions(()) == {}
+
+
+def test_host_info() -> None:
+    info = host_info()
+    assert set(info) == {"host", "pid", "python", "platform", "argv"}
+    assert info["host"] == socket.gethostname() and info["pid"] == os.getpid()
+    assert info["python"].startswith(f"{sys.version_info.major}.{sys.version_info.minor}.")
+    assert info["platform"] == platform.platform() and info["argv"] == sys.argv
