@@ -36,10 +36,12 @@ class _FixedSampleModelEnv:
 
     elites = [0, 1, 2, 3, 4]
 
-    def sample_next_states(self, obs: Tensor, act: Tensor, m: int, generator: torch.Generator) -> Tensor:
+    def sample_next_states(
+        self, obs: Tensor, act: Tensor, m: int, generator: torch.Generator
+    ) -> Tensor:
         noise = torch.randn((m, *obs.shape), generator=generator, device=obs.device)  # (m, N, o)
         shift = torch.zeros_like(obs)
-        shift[:, :act.shape[1]] = act
+        shift[:, : act.shape[1]] = act
         return 0.9 * obs + 0.1 * shift + 0.05 * noise
 
 
@@ -51,35 +53,55 @@ def make_model_env(device: torch.device) -> tuple[object, str]:
         return _FixedSampleModelEnv(), "fixed linear sample function (dynamics package missing)"
     generator = torch.Generator().manual_seed(0)
     ensemble = GaussianEnsemble(OBS_DIM, ACT_DIM, EnsembleConfig(), generator, device)
-    return ModelEnv(ensemble, elites=range(5), env_name="hopper"), "ModelEnv, 7-member 4x200 ensemble"
+    return ModelEnv(
+        ensemble, elites=range(5), env_name="hopper"
+    ), "ModelEnv, 7-member 4x200 ensemble"
 
 
 def random_buffer(rows: int, device: torch.device, seed: int) -> ReplayBuffer:
     """A buffer of ``rows`` random hopper-sized transitions."""
     g = torch.Generator().manual_seed(seed)
     buffer = ReplayBuffer(rows, OBS_DIM, ACT_DIM, device)
-    buffer.add_batch(observations=torch.randn(rows, OBS_DIM, generator=g),
-                     actions=torch.rand(rows, ACT_DIM, generator=g) * 2 - 1,
-                     rewards=torch.randn(rows, generator=g), next_observations=torch.randn(rows, OBS_DIM, generator=g),
-                     terminals=torch.rand(rows, generator=g) < 0.01, timeouts=torch.zeros(rows, dtype=torch.bool))
+    buffer.add_batch(
+        observations=torch.randn(rows, OBS_DIM, generator=g),
+        actions=torch.rand(rows, ACT_DIM, generator=g) * 2 - 1,
+        rewards=torch.randn(rows, generator=g),
+        next_observations=torch.randn(rows, OBS_DIM, generator=g),
+        terminals=torch.rand(rows, generator=g) < 0.01,
+        timeouts=torch.zeros(rows, dtype=torch.bool),
+    )
     return buffer
 
 
 class Runner:
     """One agent of a method with its own generator, sharing the buffers and model env."""
 
-    def __init__(self, algo: str, offline: ReplayBuffer, model_buffer: ReplayBuffer, model_env: object,
-                 device: torch.device) -> None:
+    def __init__(
+        self,
+        algo: str,
+        offline: ReplayBuffer,
+        model_buffer: ReplayBuffer,
+        model_env: object,
+        device: torch.device,
+    ) -> None:
         self.generator = torch.Generator(device=device).manual_seed(0)
-        self.agent = ModelBasedAgent(OBS_DIM, ACT_DIM, ModelBasedConfig(algo=algo),
-                                     self.generator, device)
-        self.offline, self.model_buffer, self.model_env, self.device = offline, model_buffer, model_env, device
+        self.agent = ModelBasedAgent(
+            OBS_DIM, ACT_DIM, ModelBasedConfig(algo=algo), self.generator, device
+        )
+        self.offline, self.model_buffer, self.model_env, self.device = (
+            offline,
+            model_buffer,
+            model_env,
+            device,
+        )
 
     def run(self, updates: int) -> float:
         """``updates`` train steps. Returns: wall seconds (device synchronised)."""
         start = time.perf_counter()
         for _ in range(updates):
-            metrics = self.agent.train_step(self.offline, self.model_buffer, self.model_env, self.generator)
+            metrics = self.agent.train_step(
+                self.offline, self.model_buffer, self.model_env, self.generator
+            )
         if self.device.type == "cuda":
             torch.cuda.synchronize(self.device)
         float(metrics["q_mean"])  # one host sync at the end, so queued work is counted
@@ -112,8 +134,12 @@ def matmul_share(runner: Runner, updates: int) -> tuple[float, float, float]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="few updates (a smoke run, noisy numbers)")
-    parser.add_argument("--threads", type=int, default=None, help="torch intra-op threads (default: torch's)")
+    parser.add_argument(
+        "--quick", action="store_true", help="few updates (a smoke run, noisy numbers)"
+    )
+    parser.add_argument(
+        "--threads", type=int, default=None, help="torch intra-op threads (default: torch's)"
+    )
     parser.add_argument("--device", default="cpu")
     args = parser.parse_args()
     if args.threads:
@@ -123,17 +149,27 @@ def main() -> None:
     model_env, env_description = make_model_env(device)
     offline, model_buffer = random_buffer(20_000, device, 1), random_buffer(50_000, device, 2)
     runners = {algo: Runner(algo, offline, model_buffer, model_env, device) for algo in METHODS}
-    print(f"device {device}, torch {torch.__version__}, threads {torch.get_num_threads()}, model env: {env_description}")
-    print(f"batch 256 (128 offline + 128 model), hopper dims, {rounds} interleaved rounds x {updates} updates")
+    print(
+        f"device {device}, torch {torch.__version__}, threads {torch.get_num_threads()}, "
+        f"model env: {env_description}"
+    )
+    print(
+        "batch 256 (128 offline + 128 model), hopper dims, "
+        f"{rounds} interleaved rounds x {updates} updates"
+    )
     rates = time_methods(runners, updates, rounds)
     for algo in METHODS:
         print(f"  {algo:7s} {rates[algo]:8.1f} updates/s  {1e3 / rates[algo]:7.2f} ms/update")
-    print(f"DOMAIN / COMBO time per update: {rates['combo'] / rates['domain']:.3f}x (paper: 47377.7 / 43908.6 s "
-          f"= 1.079x for whole runs incl. model training)")
+    print(
+        f"DOMAIN / COMBO time per update: {rates['combo'] / rates['domain']:.3f}x "
+        "(paper: 47377.7 / 43908.6 s = 1.079x for whole runs incl. model training)"
+    )
     print(f"MOPO / COMBO time per update:   {rates['combo'] / rates['mopo']:.3f}x")
     of_ops, of_wall, ms = matmul_share(runners["domain"], profiled)
-    print(f"DOMAIN update under the profiler: {ms:.2f} ms; matmuls (addmm/mm/bmm/baddbmm) = "
-          f"{of_ops:.1%} of op self time, {of_wall:.1%} of wall time")
+    print(
+        f"DOMAIN update under the profiler: {ms:.2f} ms; matmuls (addmm/mm/bmm/baddbmm) = "
+        f"{of_ops:.1%} of op self time, {of_wall:.1%} of wall time"
+    )
 
 
 if __name__ == "__main__":

@@ -20,22 +20,50 @@ from .store.pipeline import PipelineError
 app = typer.Typer(
     name="domain-pipe",
     help="DOMAIN (mildly conservative model-based offline RL) as a content-hashed pipeline. "
-         "Every table and figure of the paper is a target of stages.yaml; `repro TARGET` "
-         "rebuilds only what changed.",
-    no_args_is_help=True, add_completion=False, pretty_exceptions_enable=False,
-    rich_markup_mode=None, context_settings={"help_option_names": ["-h", "--help"]})
+    "Every table and figure of the paper is a target of stages.yaml; `repro TARGET` "
+    "rebuilds only what changed.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+    rich_markup_mode=None,
+    context_settings={"help_option_names": ["-h", "--help"]},
+)
 
-StoreOpt = Annotated[Optional[Path], typer.Option(
-    "--store", help="Artifact store directory [default: $DOMAIN_PIPE_STORE or ./artifacts].")]
-ProfileOpt = Annotated[Optional[str], typer.Option(
-    "--profile", help="Budget profile: paper | cpu | smoke [default: stages.yaml's default_profile].")]
-SeedOpt = Annotated[Optional[int], typer.Option(
-    "--seed", help="Seed for every stage that has a seed parameter [default: the profile's].")]
-JsonOpt = Annotated[bool, typer.Option("--json", help="Print one JSON object on stdout; logs go to stderr.")]
+StoreOpt = Annotated[
+    Optional[Path],
+    typer.Option(
+        "--store", help="Artifact store directory [default: $DOMAIN_PIPE_STORE or ./artifacts]."
+    ),
+]
+ProfileOpt = Annotated[
+    Optional[str],
+    typer.Option(
+        "--profile",
+        help="Budget profile: paper | cpu | smoke [default: stages.yaml's default_profile].",
+    ),
+]
+SeedOpt = Annotated[
+    Optional[int],
+    typer.Option(
+        "--seed", help="Seed for every stage that has a seed parameter [default: the profile's]."
+    ),
+]
+JsonOpt = Annotated[
+    bool, typer.Option("--json", help="Print one JSON object on stdout; logs go to stderr.")
+]
 DebugOpt = Annotated[bool, typer.Option("--debug", help="Show tracebacks on errors.")]
 DeviceOpt = Annotated[str, typer.Option("--device", help="auto | cpu | cuda.")]
-SetOpt = Annotated[Optional[list[str]], typer.Option(
-    "--set", help="Override a node parameter: NODE.PARAM=VALUE (repeatable).")]
+DryRunOpt = Annotated[
+    bool,
+    typer.Option(
+        "--dry-run",
+        help="Print the plan (each stage cached / stale / missing, with keys); run nothing.",
+    ),
+]
+SetOpt = Annotated[
+    Optional[list[str]],
+    typer.Option("--set", help="Override a node parameter: NODE.PARAM=VALUE (repeatable)."),
+]
 
 
 def _profile(pipeline: ui.Pipeline, profile: str | None) -> str:
@@ -60,16 +88,39 @@ def _overrides(items: list[str] | None) -> dict[str, dict]:
 
 @app.command("make-dataset")
 def make_dataset(
-    env: Annotated[str, typer.Argument(help="toy (the paper's toy MDP, Table 4), hopper, halfcheetah or walker2d.")],
-    level: Annotated[Optional[str], typer.Argument(
-        help="MuJoCo only: random | medium | medium-replay | expert | medium-expert.")] = None,
-    transitions: Annotated[Optional[int], typer.Option(
-        help="Transitions per rollout [default: the profile's]; medium-replay takes the SAC replay as is.")] = None,
+    env: Annotated[
+        str,
+        typer.Argument(help="toy (the paper's toy MDP, Table 4), hopper, halfcheetah or walker2d."),
+    ],
+    level: Annotated[
+        Optional[str],
+        typer.Argument(
+            help="MuJoCo only: random | medium | medium-replay | expert | medium-expert."
+        ),
+    ] = None,
+    transitions: Annotated[
+        Optional[int],
+        typer.Option(
+            help=(
+                "Transitions per rollout [default: the profile's]; "
+                "medium-replay takes the SAC replay as is."
+            )
+        ),
+    ] = None,
     episode_length: Annotated[Optional[int], typer.Option(help="Toy: steps per episode.")] = None,
-    behaviour_std: Annotated[Optional[float], typer.Option(help="Toy: std of the behaviour policy.")] = None,
-    minari: Annotated[bool, typer.Option("--minari", help="Also write a Minari dataset (its own artifact).")] = False,
-    store: StoreOpt = None, profile: ProfileOpt = None, seed: SeedOpt = None,
-    device: DeviceOpt = "auto", json_out: JsonOpt = False, debug: DebugOpt = False,
+    behaviour_std: Annotated[
+        Optional[float], typer.Option(help="Toy: std of the behaviour policy.")
+    ] = None,
+    minari: Annotated[
+        bool, typer.Option("--minari", help="Also write a Minari dataset (its own artifact).")
+    ] = False,
+    store: StoreOpt = None,
+    profile: ProfileOpt = None,
+    seed: SeedOpt = None,
+    dry_run: DryRunOpt = False,
+    device: DeviceOpt = "auto",
+    json_out: JsonOpt = False,
+    debug: DebugOpt = False,
 ) -> None:
     """Build an offline dataset in D4RL HDF5 layout (cached by its parameters).
 
@@ -85,6 +136,8 @@ def make_dataset(
             raise UserError("--episode-length and --behaviour-std apply to the toy MDP only")
         values = _given({"transitions": transitions, "seed": seed, **toy_only})
         plan = workflows.plan_generated(pipeline, env, level, prof, values)
+        if dry_run:
+            return _show_plan(pipeline, "make-dataset", prof, plan, json_out)
         dev, hooks = ui.resolve_device(device), ui.RichHooks()
         outcome = workflows.run_plan(pipeline, plan, prof, dev, hooks)[-1]
         if minari:
@@ -93,19 +146,35 @@ def make_dataset(
         ui.print_outcome(outcome, json_out)
 
 
-dataset_app = typer.Typer(help="Describe or check a dataset: a file, a Minari id or a name.",
-                          no_args_is_help=True)
+dataset_app = typer.Typer(
+    help="Describe or check a dataset: a file, a Minari id or a name.", no_args_is_help=True
+)
 app.add_typer(dataset_app, name="dataset")
-DatasetArg = Annotated[str, typer.Argument(
-    help="A D4RL .hdf5 path, a Minari dataset dir or id, 'toy', or a name like hopper-medium-v2.")]
-EnvOpt = Annotated[Optional[str], typer.Option(
-    "--env", help="Check dims against this env (hopper, halfcheetah, walker2d, toy) [default: from the name].")]
+DatasetArg = Annotated[
+    str,
+    typer.Argument(
+        help=(
+            "A D4RL .hdf5 path, a Minari dataset dir or id, 'toy', or a name like hopper-medium-v2."
+        )
+    ),
+]
+EnvOpt = Annotated[
+    Optional[str],
+    typer.Option(
+        "--env",
+        help=(
+            "Check dims against this env (hopper, halfcheetah, walker2d, toy) "
+            "[default: from the name]."
+        ),
+    ),
+]
 
 
 def _load(dataset: str, env: str | None, store, profile, device) -> workflows.LoadedDataset:
     pipeline = ui.open_pipeline(store)
-    loaded = workflows.load_dataset(pipeline, dataset, _profile(pipeline, profile),
-                                    ui.resolve_device(device), ui.RichHooks())
+    loaded = workflows.load_dataset(
+        pipeline, dataset, _profile(pipeline, profile), ui.resolve_device(device), ui.RichHooks()
+    )
     env = env or loaded.source.env
     if env is not None:
         check_dims(loaded.batch, env)
@@ -115,8 +184,13 @@ def _load(dataset: str, env: str | None, store, profile, device) -> workflows.Lo
 
 @dataset_app.command("info")
 def dataset_info(
-    dataset: DatasetArg, env: EnvOpt = None, store: StoreOpt = None, profile: ProfileOpt = None,
-    device: DeviceOpt = "auto", json_out: JsonOpt = False, debug: DebugOpt = False,
+    dataset: DatasetArg,
+    env: EnvOpt = None,
+    store: StoreOpt = None,
+    profile: ProfileOpt = None,
+    device: DeviceOpt = "auto",
+    json_out: JsonOpt = False,
+    debug: DebugOpt = False,
 ) -> None:
     """Transitions, episodes, dims, returns of complete episodes, normalised score, source."""
     with ui.exit_codes(debug):
@@ -127,63 +201,106 @@ def dataset_info(
             return
         r = info["returns"]
         print(f"source:      {info['source']}")
-        print(f"transitions: {info['transitions']}   episodes: {info['episodes']}   "
-              f"obs_dim: {info['obs_dim']}   act_dim: {info['act_dim']}")
+        print(
+            f"transitions: {info['transitions']}   episodes: {info['episodes']}   "
+            f"obs_dim: {info['obs_dim']}   act_dim: {info['act_dim']}"
+        )
         if r["mean"] is not None:
-            print(f"returns:     mean {r['mean']:.2f}  std {r['std']:.2f}  "
-                  f"min {r['min']:.2f}  max {r['max']:.2f}")
+            print(
+                f"returns:     mean {r['mean']:.2f}  std {r['std']:.2f}  "
+                f"min {r['min']:.2f}  max {r['max']:.2f}"
+            )
         score = info["normalized_score"]
-        print(f"normalized:  {'n/a (no D4RL reference returns)' if score is None else f'{score:.2f}'}")
+        print(
+            f"normalized:  {'n/a (no D4RL reference returns)' if score is None else f'{score:.2f}'}"
+        )
 
 
 @dataset_app.command("validate")
 def dataset_validate(
-    dataset: DatasetArg, env: EnvOpt = None, store: StoreOpt = None, profile: ProfileOpt = None,
-    device: DeviceOpt = "auto", json_out: JsonOpt = False, debug: DebugOpt = False,
+    dataset: DatasetArg,
+    env: EnvOpt = None,
+    store: StoreOpt = None,
+    profile: ProfileOpt = None,
+    device: DeviceOpt = "auto",
+    json_out: JsonOpt = False,
+    debug: DebugOpt = False,
 ) -> None:
-    """Check a dataset: readable, all keys, equal lengths, finite, non-empty, env dims (exit 2 if not)."""
+    """Check a dataset: readable, all keys, equal lengths, finite, non-empty, env dims (exit 2 if
+    not)."""
     with ui.exit_codes(debug):
         loaded = _load(dataset, env, store, profile, device)
         if json_out:
-            ui.emit_json({"valid": True, "source": loaded.batch.source,
-                          "transitions": len(loaded.batch)})
+            ui.emit_json(
+                {"valid": True, "source": loaded.batch.source, "transitions": len(loaded.batch)}
+            )
         else:
             print(f"ok: {loaded.batch.source} ({len(loaded.batch)} transitions)")
 
 
-DatasetOpt = Annotated[str, typer.Option(
-    "--dataset", help="A D4RL .hdf5 path, a Minari dir or id, 'toy', or a name like hopper-medium-v2 "
-                      "(local D4RL file, else local Minari, else generated on demand).")]
+DatasetOpt = Annotated[
+    str,
+    typer.Option(
+        "--dataset",
+        help="A D4RL .hdf5 path, a Minari dir or id, 'toy', or a name like hopper-medium-v2 "
+        "(local D4RL file, else local Minari, else generated on demand).",
+    ),
+]
 
 
 @app.command("fit-model")
 def fit_model(
     dataset: DatasetOpt,
-    max_epochs: Annotated[Optional[int], typer.Option(help="Epoch cap [default: the profile's; none = early stopping].")] = None,
-    lr: Annotated[Optional[float], typer.Option(help="Adam learning rate [default 1e-4, the paper's].")] = None,
-    store: StoreOpt = None, profile: ProfileOpt = None, seed: SeedOpt = None,
-    device: DeviceOpt = "auto", json_out: JsonOpt = False, debug: DebugOpt = False,
+    max_epochs: Annotated[
+        Optional[int],
+        typer.Option(help="Epoch cap [default: the profile's; none = early stopping]."),
+    ] = None,
+    lr: Annotated[
+        Optional[float], typer.Option(help="Adam learning rate [default 1e-4, the paper's].")
+    ] = None,
+    store: StoreOpt = None,
+    profile: ProfileOpt = None,
+    seed: SeedOpt = None,
+    dry_run: DryRunOpt = False,
+    device: DeviceOpt = "auto",
+    json_out: JsonOpt = False,
+    debug: DebugOpt = False,
 ) -> None:
-    """Train the Gaussian dynamics ensemble (7 members, 5 elites; docs/design.md §4) on a dataset."""
+    """Train the Gaussian dynamics ensemble (7 members, 5 elites; docs/design.md §4) on a
+    dataset."""
     with ui.exit_codes(debug):
         pipeline = ui.open_pipeline(store)
         prof = _profile(pipeline, profile)
         values = _given({"ensemble.max_epochs": max_epochs, "ensemble.lr": lr, "seed": seed})
         plan = workflows.plan_fit_model(pipeline, dataset, prof, values)
-        outcome = workflows.run_plan(pipeline, plan, prof, ui.resolve_device(device),
-                                     ui.RichHooks())[-1]
+        if dry_run:
+            return _show_plan(pipeline, "fit-model", prof, plan, json_out)
+        outcome = workflows.run_plan(
+            pipeline, plan, prof, ui.resolve_device(device), ui.RichHooks()
+        )[-1]
         ui.print_outcome(outcome, json_out)
 
 
 @app.command("eval-model-error")
 def eval_model_error(
     dataset: DatasetOpt,
-    policy: Annotated[Optional[str], typer.Option(help="bc (behaviour cloning) | random [default: bc].")] = None,
-    agent: Annotated[Optional[str], typer.Option(
-        help="Key of a train-policy artifact whose (deterministic) policy picks the actions.")] = None,
+    policy: Annotated[
+        Optional[str], typer.Option(help="bc (behaviour cloning) | random [default: bc].")
+    ] = None,
+    agent: Annotated[
+        Optional[str],
+        typer.Option(
+            help="Key of a train-policy artifact whose (deterministic) policy picks the actions."
+        ),
+    ] = None,
     starts: Annotated[Optional[int], typer.Option(help="Initial states from env.reset().")] = None,
-    store: StoreOpt = None, profile: ProfileOpt = None, seed: SeedOpt = None,
-    device: DeviceOpt = "auto", json_out: JsonOpt = False, debug: DebugOpt = False,
+    store: StoreOpt = None,
+    profile: ProfileOpt = None,
+    seed: SeedOpt = None,
+    dry_run: DryRunOpt = False,
+    device: DeviceOpt = "auto",
+    json_out: JsonOpt = False,
+    debug: DebugOpt = False,
 ) -> None:
     """Cumulative model error vs the true simulator for H = 1, 3, 5, 7 (paper Fig. 4)."""
     with ui.exit_codes(debug):
@@ -196,27 +313,57 @@ def eval_model_error(
         if given:
             values["policy"] = "agent"
         plan = workflows.plan_on_model(pipeline, "eval-model-error", dataset, prof, values, given)
-        outcome = workflows.run_plan(pipeline, plan, prof, ui.resolve_device(device),
-                                     ui.RichHooks(), given)[-1]
+        if dry_run:
+            return _show_plan(pipeline, "eval-model-error", prof, plan, json_out)
+        outcome = workflows.run_plan(
+            pipeline, plan, prof, ui.resolve_device(device), ui.RichHooks(), given
+        )[-1]
         ui.print_outcome(outcome, json_out)
         if not json_out:
             for row in outcome.ref.manifest["metrics"]["rows"]:
-                print(f"  H={row['horizon']}: {row['mean']:.4g} ± {row['std']:.3g} ({row['starts']} starts)")
+                print(
+                    f"  H={row['horizon']}: {row['mean']:.4g} ± {row['std']:.3g} "
+                    f"({row['starts']} starts)"
+                )
 
 
 @app.command("train-policy")
 def train_policy(
-    dataset: Annotated[Optional[str], typer.Option(
-        "--dataset", help="Dataset (as for fit-model) [default: ENV-medium-v2 with --env].")] = None,
-    env: Annotated[Optional[str], typer.Option("--env", help="hopper | halfcheetah | walker2d | toy.")] = None,
-    algo: Annotated[Optional[str], typer.Option("--algo", help="domain | combo | mopo [default: domain].")] = None,
-    lam: Annotated[Optional[float], typer.Option("--lambda", help="λ of the critic penalty [default: paper §5.1 per dataset].")] = None,
-    rollout_length: Annotated[Optional[int], typer.Option(help="H [default: paper §5.1 per dataset].")] = None,
-    omega: Annotated[Optional[str], typer.Option(help="kl | ratio | uniform [default: kl; uniform = COMBO].")] = None,
-    td_weight: Annotated[Optional[str], typer.Option(help="none | ratio (H2O-style TD weights).")] = None,
-    steps: Annotated[Optional[int], typer.Option(help="Gradient steps [default: the profile's].")] = None,
-    store: StoreOpt = None, profile: ProfileOpt = None, seed: SeedOpt = None,
-    device: DeviceOpt = "auto", json_out: JsonOpt = False, debug: DebugOpt = False,
+    dataset: Annotated[
+        Optional[str],
+        typer.Option(
+            "--dataset", help="Dataset (as for fit-model) [default: ENV-medium-v2 with --env]."
+        ),
+    ] = None,
+    env: Annotated[
+        Optional[str], typer.Option("--env", help="hopper | halfcheetah | walker2d | toy.")
+    ] = None,
+    algo: Annotated[
+        Optional[str], typer.Option("--algo", help="domain | combo | mopo [default: domain].")
+    ] = None,
+    lam: Annotated[
+        Optional[float],
+        typer.Option("--lambda", help="λ of the critic penalty [default: paper §5.1 per dataset]."),
+    ] = None,
+    rollout_length: Annotated[
+        Optional[int], typer.Option(help="H [default: paper §5.1 per dataset].")
+    ] = None,
+    omega: Annotated[
+        Optional[str], typer.Option(help="kl | ratio | uniform [default: kl; uniform = COMBO].")
+    ] = None,
+    td_weight: Annotated[
+        Optional[str], typer.Option(help="none | ratio (H2O-style TD weights).")
+    ] = None,
+    steps: Annotated[
+        Optional[int], typer.Option(help="Gradient steps [default: the profile's].")
+    ] = None,
+    store: StoreOpt = None,
+    profile: ProfileOpt = None,
+    seed: SeedOpt = None,
+    dry_run: DryRunOpt = False,
+    device: DeviceOpt = "auto",
+    json_out: JsonOpt = False,
+    debug: DebugOpt = False,
 ) -> None:
     """Train DOMAIN (or COMBO / MOPO) offline; evaluate in the true env every epoch.
 
@@ -228,13 +375,23 @@ def train_policy(
         spec = dataset or ("toy" if env == "toy" else f"{env}-medium-v2")
         pipeline = ui.open_pipeline(store)
         prof = _profile(pipeline, profile)
-        values = _given({"method.algo": algo, "method.cql_lambda": lam,
-                         "method.rollout_length": rollout_length, "method.omega": omega,
-                         "method.td_weight": td_weight, "method.total_steps": steps,
-                         "seed": seed})
+        values = _given(
+            {
+                "method.algo": algo,
+                "method.cql_lambda": lam,
+                "method.rollout_length": rollout_length,
+                "method.omega": omega,
+                "method.td_weight": td_weight,
+                "method.total_steps": steps,
+                "seed": seed,
+            }
+        )
         plan = workflows.plan_on_model(pipeline, "train-policy", spec, prof, values)
-        outcome = workflows.run_plan(pipeline, plan, prof, ui.resolve_device(device),
-                                     ui.RichHooks())[-1]
+        if dry_run:
+            return _show_plan(pipeline, "train-policy", prof, plan, json_out)
+        outcome = workflows.run_plan(
+            pipeline, plan, prof, ui.resolve_device(device), ui.RichHooks()
+        )[-1]
         ui.print_outcome(outcome, json_out)
         if not json_out:
             m = outcome.ref.manifest["metrics"]
@@ -246,9 +403,16 @@ def train_policy(
 @app.command()
 def repro(
     target: Annotated[str, typer.Argument(help="A target or node of stages.yaml (e.g. toy).")],
-    dry_run: Annotated[bool, typer.Option("--dry-run", help="Show what would run; run nothing.")] = False,
-    set_: SetOpt = None, store: StoreOpt = None, profile: ProfileOpt = None, seed: SeedOpt = None,
-    device: DeviceOpt = "auto", json_out: JsonOpt = False, debug: DebugOpt = False,
+    dry_run: Annotated[
+        bool, typer.Option("--dry-run", help="Show what would run; run nothing.")
+    ] = False,
+    set_: SetOpt = None,
+    store: StoreOpt = None,
+    profile: ProfileOpt = None,
+    seed: SeedOpt = None,
+    device: DeviceOpt = "auto",
+    json_out: JsonOpt = False,
+    debug: DebugOpt = False,
 ) -> None:
     """Build a target: run every stale or missing stage upstream first, reuse the rest."""
     with ui.exit_codes(debug):
@@ -262,20 +426,35 @@ def repro(
         outcomes = pipeline.run(plan, prof, ui.resolve_device(device), ui.RichHooks())
         ran = sum(not o.cached for o in outcomes)
         if json_out:
-            ui.emit_json({"target": target, "profile": prof, "ran": ran,
-                          "stages": [o.as_json() for o in outcomes]})
+            ui.emit_json(
+                {
+                    "target": target,
+                    "profile": prof,
+                    "ran": ran,
+                    "stages": [o.as_json() for o in outcomes],
+                }
+            )
             return
         for o in outcomes:
-            print(f"{'cached' if o.cached else 'built ':<6}  {o.node:<24} {o.ref.stage}/{o.ref.key}")
-        verdict = "up to date, nothing ran (all cached)" if ran == 0 else \
-            f"{ran} stage(s) ran, {len(outcomes) - ran} cached"
+            print(
+                f"{'cached' if o.cached else 'built ':<6}  {o.node:<24} {o.ref.stage}/{o.ref.key}"
+            )
+        verdict = (
+            "up to date, nothing ran (all cached)"
+            if ran == 0
+            else f"{ran} stage(s) ran, {len(outcomes) - ran} cached"
+        )
         print(f"{target} [{prof}]: {verdict}")
+
+
+def _show_plan(pipeline: ui.Pipeline, command: str, profile: str, plan, json_out: bool) -> None:
+    """A stage command's --dry-run: its whole chain, upstream first, with states and keys."""
+    _print_status(command, profile, pipeline.status(plan, profile), json_out, why=True)
 
 
 def _print_status(target: str, profile: str, statuses, json_out: bool, why: bool) -> None:
     if json_out:
-        ui.emit_json({"target": target, "profile": profile,
-                      "stages": [vars(s) for s in statuses]})
+        ui.emit_json({"target": target, "profile": profile, "stages": [vars(s) for s in statuses]})
         return
     for s in statuses:
         reason = f"  ({s.why})" if why and s.why else ""
@@ -285,9 +464,15 @@ def _print_status(target: str, profile: str, statuses, json_out: bool, why: bool
 @app.command()
 def status(
     target: Annotated[str, typer.Argument(help="A target or node of stages.yaml.")],
-    why: Annotated[bool, typer.Option("--why", help="Name the first field that differs from the cached run.")] = False,
-    set_: SetOpt = None, store: StoreOpt = None, profile: ProfileOpt = None, seed: SeedOpt = None,
-    json_out: JsonOpt = False, debug: DebugOpt = False,
+    why: Annotated[
+        bool, typer.Option("--why", help="Name the first field that differs from the cached run.")
+    ] = False,
+    set_: SetOpt = None,
+    store: StoreOpt = None,
+    profile: ProfileOpt = None,
+    seed: SeedOpt = None,
+    json_out: JsonOpt = False,
+    debug: DebugOpt = False,
 ) -> None:
     """Each stage of a target: cached, stale or missing (and why, with --why). Runs nothing."""
     with ui.exit_codes(debug):
@@ -300,7 +485,9 @@ def status(
 @app.command()
 def dag(
     target: Annotated[str, typer.Argument(help="A target or node of stages.yaml.")],
-    store: StoreOpt = None, profile: ProfileOpt = None, debug: DebugOpt = False,
+    store: StoreOpt = None,
+    profile: ProfileOpt = None,
+    debug: DebugOpt = False,
 ) -> None:
     """Print a target's graph as a mermaid flowchart, with each node's state."""
     with ui.exit_codes(debug):
@@ -329,8 +516,12 @@ def verify(store: StoreOpt = None, json_out: JsonOpt = False, debug: DebugOpt = 
 
 @app.command()
 def gc(
-    dry_run: Annotated[bool, typer.Option("--dry-run/--delete", help="List (default) or delete.")] = True,
-    store: StoreOpt = None, json_out: JsonOpt = False, debug: DebugOpt = False,
+    dry_run: Annotated[
+        bool, typer.Option("--dry-run/--delete", help="List (default) or delete.")
+    ] = True,
+    store: StoreOpt = None,
+    json_out: JsonOpt = False,
+    debug: DebugOpt = False,
 ) -> None:
     """Remove what no target of stages.yaml reaches (under any profile): artifacts, scratch
     areas of unfinished runs nobody is building, and temp dirs of dead processes."""
@@ -342,15 +533,22 @@ def gc(
             remove_garbage(pipeline.store, garbage)
         verb = "would remove" if dry_run else "removed"
         if json_out:
-            ui.emit_json({"dry_run": dry_run, "artifacts": [f"{r.stage}/{r.key}" for r in doomed],
-                          "stray": [str(p) for p in strays]})
+            ui.emit_json(
+                {
+                    "dry_run": dry_run,
+                    "artifacts": [f"{r.stage}/{r.key}" for r in doomed],
+                    "stray": [str(p) for p in strays],
+                }
+            )
             return
         for ref in doomed:
             print(f"{verb} {ref.stage}/{ref.key}")
         for path in strays:
             print(f"{verb} {path}")
-        print(f"{verb} {len(doomed)} artifact(s) and {len(strays)} leftover dir(s)"
-              + (" (dry run: pass --delete to remove)" if dry_run else ""))
+        print(
+            f"{verb} {len(doomed)} artifact(s) and {len(strays)} leftover dir(s)"
+            + (" (dry run: pass --delete to remove)" if dry_run else "")
+        )
 
 
 def main() -> None:

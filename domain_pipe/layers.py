@@ -35,9 +35,14 @@ class EnsembleLinear(nn.Module):
         generator: RNG for the nn.Linear-style init U(±1/sqrt(in_features)).
     """
 
-    def __init__(self, num_members: int, in_features: int, out_features: int,
-                 generator: torch.Generator | None = None,
-                 device: torch.device | str | None = None) -> None:
+    def __init__(
+        self,
+        num_members: int,
+        in_features: int,
+        out_features: int,
+        generator: torch.Generator | None = None,
+        device: torch.device | str | None = None,
+    ) -> None:
         super().__init__()
         self.num_members = num_members
         self.in_features, self.out_features = in_features, out_features
@@ -75,14 +80,23 @@ class StackedMLP(nn.Module):
         generator: RNG for the initialisation (layers drawn in order, weight then bias).
     """
 
-    def __init__(self, num_members: int, in_dim: int, out_dim: int, hidden_sizes: Sequence[int],
-                 activation: type[nn.Module] = nn.ReLU, generator: torch.Generator | None = None,
-                 device: torch.device | str | None = None) -> None:
+    def __init__(
+        self,
+        num_members: int,
+        in_dim: int,
+        out_dim: int,
+        hidden_sizes: Sequence[int],
+        activation: type[nn.Module] = nn.ReLU,
+        generator: torch.Generator | None = None,
+        device: torch.device | str | None = None,
+    ) -> None:
         super().__init__()
         self.num_members = num_members
         sizes = [in_dim, *hidden_sizes, out_dim]
-        self.layers = nn.ModuleList(EnsembleLinear(num_members, n_in, n_out, generator, device)
-                                    for n_in, n_out in pairwise(sizes))
+        self.layers = nn.ModuleList(
+            EnsembleLinear(num_members, n_in, n_out, generator, device)
+            for n_in, n_out in pairwise(sizes)
+        )
         self.activation = activation()
 
     def forward(self, x: Tensor, members: Tensor | None = None) -> Tensor:

@@ -6,9 +6,9 @@ import json
 import os
 import sys
 import traceback
+from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Iterator
 
 from rich.console import Console
 from rich.markup import escape
@@ -27,8 +27,20 @@ PROJECT = Project(
     package="domain_pipe",
     exclude=("domain_pipe.store", "domain_pipe.cli"),  # plumbing: never part of a stage's key
     keyed_packages=("torch", "mujoco", "gymnasium"),  # major versions enter every key
-    recorded_packages=("torch", "numpy", "mujoco", "gymnasium", "h5py", "minari", "pandas",
-                       "matplotlib", "typer", "rich", "pyyaml", "domain-pipe"),
+    recorded_packages=(
+        "torch",
+        "numpy",
+        "mujoco",
+        "gymnasium",
+        "h5py",
+        "minari",
+        "pandas",
+        "matplotlib",
+        "typer",
+        "rich",
+        "pyyaml",
+        "domain-pipe",
+    ),
     repo_root=PACKAGE_DIR.parent,
     command="domain-pipe",
     verify_hint="run `domain-pipe verify`",
@@ -91,8 +103,10 @@ class RichHooks(Hooks):
     def _done(self, outcome: Outcome) -> None:
         self._stop_bar()
         what = "cached" if outcome.cached else "built"
-        self._log(f"{'[dim]' if outcome.cached else '[green]'}{what}[/] {outcome.node:<22} "
-                  f"{outcome.ref.stage}/{outcome.ref.key}")
+        self._log(
+            f"{'[dim]' if outcome.cached else '[green]'}{what}[/] {outcome.node:<22} "
+            f"{outcome.ref.stage}/{outcome.ref.key}"
+        )
 
     def _wait(self, planned: PlannedNode, holder: dict) -> None:
         who = f"pid {holder.get('pid')} on {holder.get('host')}" if holder else "another process"
@@ -102,16 +116,22 @@ class RichHooks(Hooks):
         if self.quiet:
             return
         if self._progress is None:
-            self._progress = Progress(TextColumn("{task.description}"), BarColumn(),
-                                      TextColumn("{task.completed:.0f}/{task.total:.0f}"),
-                                      TimeElapsedColumn(), TimeRemainingColumn(),
-                                      console=err_console, transient=True)
+            self._progress = Progress(
+                TextColumn("{task.description}"),
+                BarColumn(),
+                TextColumn("{task.completed:.0f}/{task.total:.0f}"),
+                TimeElapsedColumn(),
+                TimeRemainingColumn(),
+                console=err_console,
+                transient=True,
+            )
             self._progress.start()
         key = description.split(" ")[0]
         if key not in self._tasks:
             self._tasks[key] = self._progress.add_task(description, total=total)
-        self._progress.update(self._tasks[key], completed=completed, total=total,
-                              description=description)
+        self._progress.update(
+            self._tasks[key], completed=completed, total=total, description=description
+        )
 
     def _stop_bar(self) -> None:
         if self._progress is not None:

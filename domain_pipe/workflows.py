@@ -43,13 +43,16 @@ def dataset_node(pipeline: Pipeline, env: str, level: str | None) -> str:
         raise UserError(f"make-dataset {env} needs LEVEL, one of {', '.join(LEVELS)}")
     for name, node in pipeline.spec.nodes.items():
         if node.stage in DATASET_STAGES and dataset_identity(node.stage, node.params) == (
-                env, level):
+            env,
+            level,
+        ):
             return name
     raise UserError(f"{pipeline.spec.path} has no node that makes {env} {level or ''} data")
 
 
-def plan_generated(pipeline: Pipeline, env: str, level: str | None, profile: str,
-                   values: dict | None = None) -> Plan:
+def plan_generated(
+    pipeline: Pipeline, env: str, level: str | None, profile: str, values: dict | None = None
+) -> Plan:
     """The graph's plan for the project's own ``env``/``level`` dataset; ``values`` override the
     dataset node's params (``seed`` seeds every stage of the chain, as ``repro --seed``)."""
     values = dict(values or {})
@@ -65,22 +68,31 @@ def plan_dataset(pipeline: Pipeline, spec: str, profile: str) -> tuple[Plan, Dat
     source = resolve_dataset(spec)
     if source.kind == "generated":
         return plan_generated(pipeline, source.env, source.level, profile), source
-    values = {"path": str(source.path.resolve()), "format": source.kind,
-              "sha256": file_sha256(data_file(source.path, source.kind)),
-              "env": source.env or "", "level": source.level or ""}
+    values = {
+        "path": str(source.path.resolve()),
+        "format": source.kind,
+        "sha256": file_sha256(data_file(source.path, source.kind)),
+        "env": source.env or "",
+        "level": source.level or "",
+    }
     return [pipeline.plan_stage("import-dataset", profile, values)], source
 
 
-def plan_fit_model(pipeline: Pipeline, spec: str, profile: str, values: dict | None = None
-                   ) -> Plan:
+def plan_fit_model(pipeline: Pipeline, spec: str, profile: str, values: dict | None = None) -> Plan:
     """Dataset plan, then the ensemble fitted on it."""
     plan, _ = plan_dataset(pipeline, spec, profile)
     inputs = {"dataset": plan[-1]}
     return [*plan, pipeline.plan_stage("fit-model", profile, values or {}, inputs)]
 
 
-def plan_on_model(pipeline: Pipeline, stage: str, spec: str, profile: str, values: dict,
-                  extra: dict[str, ArtifactRef] | None = None) -> Plan:
+def plan_on_model(
+    pipeline: Pipeline,
+    stage: str,
+    spec: str,
+    profile: str,
+    values: dict,
+    extra: dict[str, ArtifactRef] | None = None,
+) -> Plan:
     """Dataset and model plan, then ``stage`` on both (plus ``extra`` existing artifacts)."""
     plan = plan_fit_model(pipeline, spec, profile)
     dataset = next(p for p in plan if p.stage.name in (*DATASET_STAGES, "import-dataset"))
@@ -96,8 +108,14 @@ def agent_input(pipeline: Pipeline, agent_key: str) -> ArtifactRef:
     return agent
 
 
-def run_plan(pipeline: Pipeline, plan: Plan, profile: str, device: str, hooks: Hooks,
-             given: dict[str, ArtifactRef] | None = None) -> list[Outcome]:
+def run_plan(
+    pipeline: Pipeline,
+    plan: Plan,
+    profile: str,
+    device: str,
+    hooks: Hooks,
+    given: dict[str, ArtifactRef] | None = None,
+) -> list[Outcome]:
     """Make every node of a command's plan, upstream first (cached ones are reused).
 
     Args:
@@ -107,16 +125,19 @@ def run_plan(pipeline: Pipeline, plan: Plan, profile: str, device: str, hooks: H
     made: dict[str, ArtifactRef] = {}
     outcomes = []
     for planned in plan:
-        inputs = {name: made.get(up) or refs[planned.material["inputs"][name]]
-                  for name, up in planned.inputs.items()}
+        inputs = {
+            name: made.get(up) or refs[planned.material["inputs"][name]]
+            for name, up in planned.inputs.items()
+        }
         outcome = pipeline.execute(planned, inputs, profile, device, hooks)
         made[planned.node] = outcome.ref
         outcomes.append(outcome)
     return outcomes
 
 
-def load_dataset(pipeline: Pipeline, spec: str, profile: str, device: str,
-                 hooks: Hooks) -> LoadedDataset:
+def load_dataset(
+    pipeline: Pipeline, spec: str, profile: str, device: str, hooks: Hooks
+) -> LoadedDataset:
     """Resolve ``spec`` and read it; generated data is built on demand."""
     source = resolve_dataset(spec)
     if source.kind != "generated":
@@ -128,8 +149,9 @@ def load_dataset(pipeline: Pipeline, spec: str, profile: str, device: str,
     return LoadedDataset(batch, source, outcome)
 
 
-def export_minari(pipeline: Pipeline, dataset: Outcome, profile: str, device: str,
-                  hooks: Hooks) -> Outcome:
+def export_minari(
+    pipeline: Pipeline, dataset: Outcome, profile: str, device: str, hooks: Hooks
+) -> Outcome:
     """Write a dataset artifact as a Minari dataset (its own cached artifact)."""
     meta = dataset.ref.manifest.get("dataset") or {}
     name = "-".join(p for p in (meta.get("env") or "data", meta.get("level")) if p)

@@ -25,6 +25,7 @@ def pytest_configure(config: pytest.Config) -> None:
 
     torch.set_num_threads(int(os.environ["OMP_NUM_THREADS"]))
 
+
 REPO = Path(__file__).resolve().parents[1]
 _SCRIPT = Path(sys.executable).with_name("domain-pipe")
 CLI = [str(_SCRIPT)] if _SCRIPT.exists() else [shutil.which("domain-pipe") or "domain-pipe"]
@@ -40,7 +41,8 @@ def cli_env(extra: dict | None = None) -> dict:
 
 
 class Cli:
-    """Runs ``domain-pipe`` in a subprocess (cwd: a temp dir, so ./stages.yaml is never picked up)."""
+    """Runs ``domain-pipe`` in a subprocess (cwd: a temp dir, so ./stages.yaml is never picked
+    up)."""
 
     def __init__(self, cwd: Path):
         self.cwd = cwd
@@ -50,9 +52,17 @@ class Cli:
         kw.setdefault("stderr", subprocess.PIPE)
         return subprocess.Popen([*CLI, *args], cwd=self.cwd, env=cli_env(env), text=True, **kw)
 
-    def __call__(self, *args: str, env: dict | None = None, timeout: float = 120) -> subprocess.CompletedProcess:
-        return subprocess.run([*CLI, *args], cwd=self.cwd, env=cli_env(env), text=True,
-                              capture_output=True, timeout=timeout)
+    def __call__(
+        self, *args: str, env: dict | None = None, timeout: float = 120
+    ) -> subprocess.CompletedProcess:
+        return subprocess.run(
+            [*CLI, *args],
+            cwd=self.cwd,
+            env=cli_env(env),
+            text=True,
+            capture_output=True,
+            timeout=timeout,
+        )
 
 
 @pytest.fixture(scope="session")
@@ -68,7 +78,9 @@ def dp(tmp_path: Path) -> Cli:
     return Cli(work)
 
 
-def read_until(proc: subprocess.Popen, stream, marker: str, limit_s: float = 60.0) -> tuple[str, list[str]]:
+def read_until(
+    proc: subprocess.Popen, stream, marker: str, limit_s: float = 60.0
+) -> tuple[str, list[str]]:
     """Read ``stream`` line by line until a line containing ``marker``; fail at EOF.
 
     The watchdog only kills a process that never shows the marker (a broken hook), so a
@@ -242,7 +254,7 @@ def run(ctx: RunContext) -> StageResult:
 STAGE = StageSpec(name="boom", params_type=Params, inputs=(), run=run, module=__name__)
 '''
 
-STAGES_YAML = '''\
+STAGES_YAML = """\
 default_profile: dev
 profiles:
   dev: small
@@ -264,7 +276,7 @@ targets:
   t: [nb]
   all: [t]
   fails: [nboom]
-'''
+"""
 
 
 class MiniPipeline:
@@ -291,8 +303,14 @@ class MiniPipeline:
 
     def env(self) -> dict:
         """Environment for a CLI subprocess using this pipeline."""
-        path = os.pathsep.join([str(self.pkg.src), os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep)
-        return {"DOMAIN_PIPE_STAGES": str(self.yaml), "PYTHONPATH": path, "DPT_CALLS": str(self.calls)}
+        path = os.pathsep.join([str(self.pkg.src), os.environ.get("PYTHONPATH", "")]).rstrip(
+            os.pathsep
+        )
+        return {
+            "DOMAIN_PIPE_STAGES": str(self.yaml),
+            "PYTHONPATH": path,
+            "DPT_CALLS": str(self.calls),
+        }
 
 
 @pytest.fixture

@@ -19,8 +19,14 @@ class BCPolicy(nn.Module):
 
     def __init__(self, obs_dim: int, act_dim: int, hidden: int, generator: torch.Generator):
         super().__init__()
-        self.net = nn.Sequential(nn.Linear(obs_dim, hidden), nn.ReLU(), nn.Linear(hidden, hidden),
-                                 nn.ReLU(), nn.Linear(hidden, act_dim), nn.Tanh())
+        self.net = nn.Sequential(
+            nn.Linear(obs_dim, hidden),
+            nn.ReLU(),
+            nn.Linear(hidden, hidden),
+            nn.ReLU(),
+            nn.Linear(hidden, act_dim),
+            nn.Tanh(),
+        )
         for layer in self.net:
             if isinstance(layer, nn.Linear):
                 linear_init_(layer, generator)
@@ -29,8 +35,14 @@ class BCPolicy(nn.Module):
         return self.net(obs)  # (N, act_dim)
 
 
-def fit_bc(batch: TransitionBatch, steps: int, generator: torch.Generator, hidden: int = 256,
-           batch_size: int = 256, lr: float = 1e-3) -> BCPolicy:
+def fit_bc(
+    batch: TransitionBatch,
+    steps: int,
+    generator: torch.Generator,
+    hidden: int = 256,
+    batch_size: int = 256,
+    lr: float = 1e-3,
+) -> BCPolicy:
     """Mean-squared-error behaviour cloning for ``steps`` Adam steps on minibatches from
     ``generator``. Returns the policy in eval mode."""
     obs = torch.as_tensor(batch.observations)

@@ -36,15 +36,20 @@ def write_jsonl(records: list[dict], path: Path) -> None:
     atomic_write_text("".join(json.dumps(record) + "\n" for record in records), path)
 
 
-def check_resumable(saved: dict, current_config: dict, fmt: int, free_fields: frozenset[str],
-                    total_steps: int) -> None:
+def check_resumable(
+    saved: dict, current_config: dict, fmt: int, free_fields: frozenset[str], total_steps: int
+) -> None:
     """A checkpoint must have format ``fmt``, come from the same run up to ``free_fields``
     (budget fields), and not be past ``total_steps``; StageError otherwise."""
     if saved.get("format") != fmt:
         raise StageError(f"unsupported checkpoint format {saved.get('format')!r}")
     previous = saved["config"]
-    differing = [k for k in current_config if k not in free_fields and current_config[k] != previous.get(k)]
+    differing = [
+        k for k in current_config if k not in free_fields and current_config[k] != previous.get(k)
+    ]
     if differing:
-        raise StageError(f"checkpoint was written by a different run (fields differ: {', '.join(differing)})")
+        raise StageError(
+            f"checkpoint was written by a different run (fields differ: {', '.join(differing)})"
+        )
     if int(saved["step"]) > total_steps:
         raise StageError(f"checkpoint is at step {saved['step']}, past total_steps={total_steps}")

@@ -20,7 +20,9 @@ def evaluation_seeds(seed: int, eval_index: int, episodes: int) -> list[int]:
     return [int(s) for s in sequence.generate_state(episodes, dtype=np.uint32) >> 1]
 
 
-def evaluate_policy(agent: SAC, env: gym.Env, seeds: Sequence[int]) -> tuple[list[float], list[int]]:
+def evaluate_policy(
+    agent: SAC, env: gym.Env, seeds: Sequence[int]
+) -> tuple[list[float], list[int]]:
     """Run one deterministic-policy episode per seed.
 
     Args:

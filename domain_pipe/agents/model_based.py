@@ -48,15 +48,22 @@ class ModelEnvLike(Protocol):
 
     elites: Tensor | list[int]  # (M,) indices of the elite members
 
-    def step(self, obs: Tensor, act: Tensor, generator: torch.Generator) -> tuple[Tensor, Tensor, Tensor]:
-        """(N, o), (N, a) → next_obs (N, o), reward (N,), done (N,) bool; one random elite per row."""
+    def step(
+        self, obs: Tensor, act: Tensor, generator: torch.Generator
+    ) -> tuple[Tensor, Tensor, Tensor]:
+        """(N, o), (N, a) → next_obs (N, o), reward (N,), done (N,) bool; one random elite per
+        row."""
 
-    def rollout(self, policy: RolloutPolicy, start_obs: Tensor, horizon: int,
-                generator: torch.Generator) -> dict[str, Tensor]:
-        """H steps from (N, o): observations, actions, rewards, next_observations, terminals (H, N, ·);
-        alive (H, N) bool, True where step t is a real transition (the row had not terminated before)."""
+    def rollout(
+        self, policy: RolloutPolicy, start_obs: Tensor, horizon: int, generator: torch.Generator
+    ) -> dict[str, Tensor]:
+        """H steps from (N, o): observations, actions, rewards, next_observations, terminals
+        (H, N, ·); alive (H, N) bool, True where step t is a real transition (the row had not
+        terminated before)."""
 
-    def sample_next_states(self, obs: Tensor, act: Tensor, num_samples: int, generator: torch.Generator) -> Tensor:
+    def sample_next_states(
+        self, obs: Tensor, act: Tensor, num_samples: int, generator: torch.Generator
+    ) -> Tensor:
         """m next states from the ensemble Gaussian: (N, o), (N, a) → (m, N, o)."""
 
     def model(self, obs: Tensor, act: Tensor) -> tuple[Tensor, Tensor]:
@@ -69,7 +76,8 @@ def _concat_batches(first: dict[str, Tensor], second: dict[str, Tensor]) -> dict
 
 
 class ModelBasedAgent(SAC):
-    """SAC plus the method's penalty (``extra_critic_penalty`` hook) and, for DOMAIN, the discriminators.
+    """SAC plus the method's penalty (``extra_critic_penalty`` hook) and, for DOMAIN, the
+    discriminators.
 
     Args:
         obs_dim, act_dim: sizes of s and a.
@@ -78,18 +86,39 @@ class ModelBasedAgent(SAC):
         device: where the networks live.
     """
 
-    def __init__(self, obs_dim: int, act_dim: int, config: ModelBasedConfig, generator: torch.Generator,
-                 device: torch.device | str = "cpu") -> None:
+    def __init__(
+        self,
+        obs_dim: int,
+        act_dim: int,
+        config: ModelBasedConfig,
+        generator: torch.Generator,
+        device: torch.device | str = "cpu",
+    ) -> None:
         super().__init__(obs_dim, act_dim, config.sac, generator, device)
         self.method = config
         self.num_offline = config.num_offline
-        self.discriminator = (DynamicsDiscriminator(obs_dim, act_dim, config.disc_hidden, config.disc_lr,
-                                                    config.disc_noise, generator, self.device)
-                              if config.uses_discriminator else None)
+        self.discriminator = (
+            DynamicsDiscriminator(
+                obs_dim,
+                act_dim,
+                config.disc_hidden,
+                config.disc_lr,
+                config.disc_noise,
+                generator,
+                self.device,
+            )
+            if config.uses_discriminator
+            else None
+        )
 
     # ----------------------------------------------------------------------------- one step
-    def train_step(self, offline_buffer: ReplayBuffer, model_buffer: ReplayBuffer, model_env: ModelEnvLike,
-                   generator: torch.Generator) -> Metrics:
+    def train_step(
+        self,
+        offline_buffer: ReplayBuffer,
+        model_buffer: ReplayBuffer,
+        model_env: ModelEnvLike,
+        generator: torch.Generator,
+    ) -> Metrics:
         """Discriminator step, ω / TD weights on the model half, then the SAC update (no host sync).
 
         Args:
@@ -103,48 +132,68 @@ class ModelBasedAgent(SAC):
         metrics: Metrics = {}
         if self.discriminator is not None:
             size = self.method.disc_batch_size
-            metrics.update(self.discriminator.update(offline_buffer.sample(size, generator),
-                                                     model_buffer.sample(size, generator), generator))
+            metrics.update(
+                self.discriminator.update(
+                    offline_buffer.sample(size, generator),
+                    model_buffer.sample(size, generator),
+                    generator,
+                )
+            )
         weights, weight_metrics = self.batch_weights(batch, model_env, generator)
         batch.update(weights)
         metrics.update(weight_metrics)
         metrics.update(self.update(batch, generator))
         return metrics
 
-    def sample_batch(self, offline_buffer: ReplayBuffer, model_buffer: ReplayBuffer,
-                     generator: torch.Generator) -> dict[str, Tensor]:
-        """``num_offline`` offline rows, then ``batch_size − num_offline`` model rows. Returns: (B, ·) fields."""
-        return _concat_batches(offline_buffer.sample(self.num_offline, generator),
-                               model_buffer.sample(self.config.batch_size - self.num_offline, generator))
+    def sample_batch(
+        self, offline_buffer: ReplayBuffer, model_buffer: ReplayBuffer, generator: torch.Generator
+    ) -> dict[str, Tensor]:
+        """``num_offline`` offline rows, then ``batch_size − num_offline`` model rows.
+        Returns: (B, ·) fields."""
+        return _concat_batches(
+            offline_buffer.sample(self.num_offline, generator),
+            model_buffer.sample(self.config.batch_size - self.num_offline, generator),
+        )
 
     @torch.no_grad()
-    def batch_weights(self, batch: dict[str, Tensor], model_env: ModelEnvLike,
-                      generator: torch.Generator) -> tuple[dict[str, Tensor], Metrics]:
+    def batch_weights(
+        self, batch: dict[str, Tensor], model_env: ModelEnvLike, generator: torch.Generator
+    ) -> tuple[dict[str, Tensor], Metrics]:
         """ω (B_model,) over the model rows and, with ``td_weight="ratio"``, td_weights (B,).
 
         Returns: extra batch entries, their metrics.
         """
-        model_obs = batch["observations"][self.num_offline:]  # (Bm, o)
-        model_act = batch["actions"][self.num_offline:]  # (Bm, a)
+        model_obs = batch["observations"][self.num_offline :]  # (Bm, o)
+        model_act = batch["actions"][self.num_offline :]  # (Bm, a)
         extra: dict[str, Tensor] = {}
         metrics: Metrics = {}
         if self.method.uses_critic_penalty:
-            omega, g = self.model_error_omega(model_obs, model_act, model_env, generator)  # (Bm,), (Bm,) | None
+            omega, g = self.model_error_omega(
+                model_obs, model_act, model_env, generator
+            )  # (Bm,), (Bm,) | None
             extra["omega"] = omega
-            metrics.update(omega_mean=omega.mean(), omega_max=omega.max(), omega_entropy=omega_entropy(omega))
+            metrics.update(
+                omega_mean=omega.mean(), omega_max=omega.max(), omega_entropy=omega_entropy(omega)
+            )
             if g is not None:
                 metrics["model_error_mean"] = g.mean()
         if self.method.td_weight == "ratio":
-            log_ratio = self.discriminator.log_ratio(model_obs, model_act, batch["next_observations"][self.num_offline:])
+            log_ratio = self.discriminator.log_ratio(
+                model_obs, model_act, batch["next_observations"][self.num_offline :]
+            )
             model_weights = torch.exp(-log_ratio).clamp(*RATIO_CLIP)  # (Bm,)
-            extra["td_weights"] = torch.cat([model_weights.new_ones(self.num_offline), model_weights])  # (B,)
+            extra["td_weights"] = torch.cat(
+                [model_weights.new_ones(self.num_offline), model_weights]
+            )  # (B,)
             metrics["td_weight_mean"] = model_weights.mean()
         return extra, metrics
 
     @torch.no_grad()
-    def model_error_omega(self, obs: Tensor, act: Tensor, model_env: ModelEnvLike,
-                          generator: torch.Generator) -> tuple[Tensor, Tensor | None]:
-        """ω = g / Σ g from m ensemble next states per pair (Eqs. 10–11, docs/design.md §5.2 step 4); uniform.
+    def model_error_omega(
+        self, obs: Tensor, act: Tensor, model_env: ModelEnvLike, generator: torch.Generator
+    ) -> tuple[Tensor, Tensor | None]:
+        """ω = g / Σ g from m ensemble next states per pair (Eqs. 10–11, docs/design.md §5.2
+        step 4); uniform.
 
         Args: obs (Bm, o), act (Bm, a). Returns: ω (Bm,), g (Bm,) or None when uniform.
         """
@@ -152,44 +201,66 @@ class ModelBasedAgent(SAC):
             return uniform_omega(obs.shape[0], obs.device), None
         samples = self.method.kl_samples
         next_obs = model_env.sample_next_states(obs, act, samples, generator)  # (m, Bm, o)
-        log_ratio = self.discriminator.log_ratio(obs.expand(samples, *obs.shape), act.expand(samples, *act.shape),
-                                                 next_obs)  # (m, Bm)
-        g = kl_weights(log_ratio) if self.method.omega_mode == "kl" else ratio_weights(log_ratio)  # (Bm,)
+        log_ratio = self.discriminator.log_ratio(
+            obs.expand(samples, *obs.shape), act.expand(samples, *act.shape), next_obs
+        )  # (m, Bm)
+        g = (
+            kl_weights(log_ratio) if self.method.omega_mode == "kl" else ratio_weights(log_ratio)
+        )  # (Bm,)
         return omega_from_g(g), g
 
     # ----------------------------------------------------------------------------- SAC hook
-    def extra_critic_penalty(self, batch: dict[str, Tensor], q_pred: Tensor,
-                             generator: torch.Generator) -> tuple[Tensor, Metrics]:
-        """λ·(Σ_i ω_i LSE_k[Q(s_i, a_ik) − log μ] − mean offline Q), summed over critics; 0 for MOPO.
+    def extra_critic_penalty(
+        self, batch: dict[str, Tensor], q_pred: Tensor, generator: torch.Generator
+    ) -> tuple[Tensor, Metrics]:
+        """λ·(Σ_i ω_i LSE_k[Q(s_i, a_ik) − log μ] − mean offline Q), summed over critics;
+        0 for MOPO.
 
         Args: batch with ``omega`` (Bm,); q_pred (C, B) on the batch; generator for the CQL actions.
         """
         if not self.method.uses_critic_penalty:
             return super().extra_critic_penalty(batch, q_pred, generator)
-        q_rand, q_pi, log_prob_pi = self.cql_action_values(batch["observations"][self.num_offline:], generator)
-        penalty = weighted_cql_penalty(q_rand, q_pi, log_prob_pi, self.act_dim, batch["omega"],
-                                       q_pred[:, :self.num_offline])
+        q_rand, q_pi, log_prob_pi = self.cql_action_values(
+            batch["observations"][self.num_offline :], generator
+        )
+        penalty = weighted_cql_penalty(
+            q_rand, q_pi, log_prob_pi, self.act_dim, batch["omega"], q_pred[:, : self.num_offline]
+        )
         return self.method.cql_lambda * penalty, {"penalty": penalty.detach()}
 
-    def cql_action_values(self, obs: Tensor, generator: torch.Generator) -> tuple[Tensor, Tensor, Tensor]:
+    def cql_action_values(
+        self, obs: Tensor, generator: torch.Generator
+    ) -> tuple[Tensor, Tensor, Tensor]:
         """Both critics at K1 uniform and K2 policy actions per state, in one critic forward.
 
         Args: obs (Bm, o). Returns: q_rand (C, Bm, K1), q_pi (C, Bm, K2), log_prob_pi (Bm, K2).
         """
         num_random, num_policy = self.method.num_random_actions, self.method.num_policy_actions
-        uniform = torch.rand((obs.shape[0], num_random, self.act_dim), generator=generator,
-                             device=obs.device) * 2.0 - 1.0  # (Bm, K1, a)
+        uniform = (
+            torch.rand(
+                (obs.shape[0], num_random, self.act_dim), generator=generator, device=obs.device
+            )
+            * 2.0
+            - 1.0
+        )  # (Bm, K1, a)
         with torch.no_grad():
-            policy_actions, log_prob_pi = self.actor(obs.unsqueeze(1).expand(-1, num_policy, -1), generator)
-        q = self.critic(obs.unsqueeze(1), torch.cat([uniform, policy_actions], dim=1))  # (C, Bm, K1+K2)
+            policy_actions, log_prob_pi = self.actor(
+                obs.unsqueeze(1).expand(-1, num_policy, -1), generator
+            )
+        q = self.critic(
+            obs.unsqueeze(1), torch.cat([uniform, policy_actions], dim=1)
+        )  # (C, Bm, K1+K2)
         return q[..., :num_random], q[..., num_random:], log_prob_pi
 
     # ----------------------------------------------------------------------------- rollouts
     def rollout_policy(self, generator: torch.Generator) -> RolloutPolicy:
-        """The current stochastic policy for model rollouts, drawing its noise from ``generator``."""
+        """The current stochastic policy for model rollouts, drawing its noise from
+        ``generator``."""
+
         @torch.no_grad()
         def policy(obs: Tensor) -> Tensor:
             return self.actor(obs, generator)[0]  # (N, a)
+
         return policy
 
     # ----------------------------------------------------------------------------- state
@@ -216,7 +287,12 @@ class ModelBasedAgent(SAC):
         """An agent rebuilt from a file written by ``save``."""
         state = torch.load(path, weights_only=True, map_location=device)
         config = make_params(ModelBasedConfig, state["method_config"], "method_config")
-        agent = cls(int(state["obs_dim"]), int(state["act_dim"]), config,
-                    torch.Generator(device=device).manual_seed(0), device)
+        agent = cls(
+            int(state["obs_dim"]),
+            int(state["act_dim"]),
+            config,
+            torch.Generator(device=device).manual_seed(0),
+            device,
+        )
         agent.load_state_dict(state)
         return agent

@@ -39,32 +39,58 @@ from domain_pipe.data.scores import normalized_score
 from domain_pipe.errors import StageError
 from domain_pipe.store.stage import params_dict
 
-__all__ = ["CHECKPOINT_NAME", "ModelBasedResult", "collect_rollouts", "final_scores",
-           "offline_buffer_from", "train_offline"]
+__all__ = [
+    "CHECKPOINT_NAME",
+    "ModelBasedResult",
+    "collect_rollouts",
+    "final_scores",
+    "offline_buffer_from",
+    "train_offline",
+]
 
 AGENT_NAME = "agent.pt"
 _CHECKPOINT_FORMAT = 2  # 2: seed beside the config, device not in it
 _RESUME_FREE_FIELDS = frozenset({"total_steps", "checkpoint_every"})
 _MOPO_CHUNK = 50_000  # rows per ensemble forward when penalising a rollout's rewards
 # Update metrics averaged over each evaluation window and logged (None if absent).
-LOGGED_METRICS = ("q_mean", "target_mean", "td_loss", "alpha", "entropy", "actor_loss", "penalty",
-                  "omega_mean", "omega_max", "omega_entropy", "model_error_mean", "td_weight_mean",
-                  "disc_accuracy", "disc_accuracy_sa", "disc_loss_sas")
+LOGGED_METRICS = (
+    "q_mean",
+    "target_mean",
+    "td_loss",
+    "alpha",
+    "entropy",
+    "actor_loss",
+    "penalty",
+    "omega_mean",
+    "omega_max",
+    "omega_entropy",
+    "model_error_mean",
+    "td_weight_mean",
+    "disc_accuracy",
+    "disc_accuracy_sa",
+    "disc_loss_sas",
+)
 
 
-# --------------------------------------------------------------------------------- buffers, rollouts
+# -------------------------------------------------------------------------------- buffers, rollouts
 def offline_buffer_from(dataset: TransitionBatch, device: torch.device | str) -> ReplayBuffer:
     """The offline dataset as a (never wrapping) ReplayBuffer on ``device``."""
     buffer = ReplayBuffer(len(dataset), dataset.obs_dim, dataset.act_dim, device)
-    buffer.add_batch(observations=dataset.observations, actions=dataset.actions,
-                     rewards=dataset.rewards, next_observations=dataset.next_observations,
-                     terminals=dataset.terminals, timeouts=dataset.timeouts)
+    buffer.add_batch(
+        observations=dataset.observations,
+        actions=dataset.actions,
+        rewards=dataset.rewards,
+        next_observations=dataset.next_observations,
+        terminals=dataset.terminals,
+        timeouts=dataset.timeouts,
+    )
     return buffer
 
 
 @torch.no_grad()
-def mopo_penalised_rewards(model_env: ModelEnvLike, obs: Tensor, act: Tensor, rewards: Tensor,
-                           penalty_coef: float) -> Tensor:
+def mopo_penalised_rewards(
+    model_env: ModelEnvLike, obs: Tensor, act: Tensor, rewards: Tensor, penalty_coef: float
+) -> Tensor:
     """MOPO rewards r − c·max_elites ‖σ‖, one ensemble forward per ``_MOPO_CHUNK`` rows.
 
     Args: obs (N, o), act (N, a), rewards (N,). Returns: penalised rewards (N,).
@@ -79,8 +105,13 @@ def mopo_penalised_rewards(model_env: ModelEnvLike, obs: Tensor, act: Tensor, re
 
 
 @torch.no_grad()
-def collect_rollouts(agent: ModelBasedAgent, model_env: ModelEnvLike, offline_buffer: ReplayBuffer,
-                     model_buffer: ReplayBuffer, generator: torch.Generator) -> Metrics:
+def collect_rollouts(
+    agent: ModelBasedAgent,
+    model_env: ModelEnvLike,
+    offline_buffer: ReplayBuffer,
+    model_buffer: ReplayBuffer,
+    generator: torch.Generator,
+) -> Metrics:
     """H-step rollouts of the current policy from random offline states into the model buffer.
 
     Rows past a termination are dropped (``alive`` mask); MOPO stores penalised rewards.
@@ -88,19 +119,32 @@ def collect_rollouts(agent: ModelBasedAgent, model_env: ModelEnvLike, offline_bu
     Returns: rollout metrics (detached scalars).
     """
     method = agent.method
-    starts = torch.randint(0, len(offline_buffer), (method.rollout_batch,), generator=generator,
-                           device=offline_buffer.device)  # (N,)
-    rollout = model_env.rollout(agent.rollout_policy(generator),
-                                offline_buffer.data["observations"][starts],
-                                method.rollout_length, generator)
+    starts = torch.randint(
+        0,
+        len(offline_buffer),
+        (method.rollout_batch,),
+        generator=generator,
+        device=offline_buffer.device,
+    )  # (N,)
+    rollout = model_env.rollout(
+        agent.rollout_policy(generator),
+        offline_buffer.data["observations"][starts],
+        method.rollout_length,
+        generator,
+    )
     alive = rollout["alive"].reshape(-1)  # (H·N,)
-    rows = {name: rollout[name].flatten(0, 1)[alive]
-            for name in ("observations", "actions", "rewards", "next_observations", "terminals")}
-    metrics: Metrics = {"rollout_reward_mean": rows["rewards"].float().mean(),
-                        "rollout_terminal_rate": rows["terminals"].float().mean()}
+    rows = {
+        name: rollout[name].flatten(0, 1)[alive]
+        for name in ("observations", "actions", "rewards", "next_observations", "terminals")
+    }
+    metrics: Metrics = {
+        "rollout_reward_mean": rows["rewards"].float().mean(),
+        "rollout_terminal_rate": rows["terminals"].float().mean(),
+    }
     if method.algo == "mopo":
-        penalised = mopo_penalised_rewards(model_env, rows["observations"], rows["actions"],
-                                           rows["rewards"], method.mopo_penalty)  # (n,)
+        penalised = mopo_penalised_rewards(
+            model_env, rows["observations"], rows["actions"], rows["rewards"], method.mopo_penalty
+        )  # (n,)
         metrics["reward_penalty"] = (rows["rewards"] - penalised).mean()
         rows["rewards"] = penalised
     model_buffer.add_batch(**rows, timeouts=torch.zeros_like(rows["terminals"], dtype=torch.bool))
@@ -139,17 +183,25 @@ class _RunState:
 
     def checkpoint_state(self) -> dict:
         """Plain tensors / numbers / lists / dicts (``weights_only``-loadable)."""
-        return {"dataset_size": len(self.offline_buffer), "step": self.step,
-                "agent": self.agent.state_dict(), "model_buffer": self.model_buffer.state_dict(),
-                **self.rng.state_dict(), "eval_log": self.eval_log.records,
-                "metric_sums": self.metric_sums, "metric_count": self.metric_count,
-                "rollout_metrics": self.rollout_metrics}
+        return {
+            "dataset_size": len(self.offline_buffer),
+            "step": self.step,
+            "agent": self.agent.state_dict(),
+            "model_buffer": self.model_buffer.state_dict(),
+            **self.rng.state_dict(),
+            "eval_log": self.eval_log.records,
+            "metric_sums": self.metric_sums,
+            "metric_count": self.metric_count,
+            "rollout_metrics": self.rollout_metrics,
+        }
 
     def restore(self, saved: dict) -> None:
         """Load a ``checkpoint_state()`` taken on a dataset of the same size."""
         if int(saved["dataset_size"]) != len(self.offline_buffer):
-            raise StageError(f"checkpoint was written for {saved['dataset_size']} transitions, "
-                             f"dataset has {len(self.offline_buffer)}")
+            raise StageError(
+                f"checkpoint was written for {saved['dataset_size']} transitions, "
+                f"dataset has {len(self.offline_buffer)}"
+            )
         self.agent.load_state_dict(saved["agent"])
         self.model_buffer.load_state_dict(saved["model_buffer"])
         self.rng.load_state_dict(saved)
@@ -159,10 +211,17 @@ class _RunState:
         self.rollout_metrics = dict(saved["rollout_metrics"])
 
 
-def train_offline(config: ModelBasedConfig, dataset: TransitionBatch, model_env: ModelEnvLike,
-                  eval_env_factory: Callable[[], gym.Env] | None, workdir: Path, seed: int,
-                  device: torch.device | str = "cpu", progress: ProgressCallback | None = None,
-                  env_name: str | None = None) -> ModelBasedResult:
+def train_offline(
+    config: ModelBasedConfig,
+    dataset: TransitionBatch,
+    model_env: ModelEnvLike,
+    eval_env_factory: Callable[[], gym.Env] | None,
+    workdir: Path,
+    seed: int,
+    device: torch.device | str = "cpu",
+    progress: ProgressCallback | None = None,
+    env_name: str | None = None,
+) -> ModelBasedResult:
     """Train DOMAIN / COMBO / MOPO on ``dataset``, resuming from ``workdir`` when possible.
 
     Args:
@@ -180,8 +239,9 @@ def train_offline(config: ModelBasedConfig, dataset: TransitionBatch, model_env:
     """
     workdir = Path(workdir)
     workdir.mkdir(parents=True, exist_ok=True)
-    checkpointer = Checkpointer(workdir, {**params_dict(config), "seed": seed},
-                                _CHECKPOINT_FORMAT, _RESUME_FREE_FIELDS)
+    checkpointer = Checkpointer(
+        workdir, {**params_dict(config), "seed": seed}, _CHECKPOINT_FORMAT, _RESUME_FREE_FIELDS
+    )
     state = _new_state(config, dataset, workdir, seed, torch.device(device))
     saved = checkpointer.load(config.total_steps, state.agent.device)
     if saved is not None:
@@ -190,10 +250,12 @@ def train_offline(config: ModelBasedConfig, dataset: TransitionBatch, model_env:
     state.eval_log.write()
     while state.step < config.total_steps:
         if state.step % config.rollout_every == 0:
-            state.rollout_metrics = collect_rollouts(state.agent, model_env, state.offline_buffer,
-                                                     state.model_buffer, state.rng.torch)
-        metrics = state.agent.train_step(state.offline_buffer, state.model_buffer, model_env,
-                                         state.rng.torch)
+            state.rollout_metrics = collect_rollouts(
+                state.agent, model_env, state.offline_buffer, state.model_buffer, state.rng.torch
+            )
+        metrics = state.agent.train_step(
+            state.offline_buffer, state.model_buffer, model_env, state.rng.torch
+        )
         _accumulate(state, metrics)
         state.step += 1
         if state.step % config.eval_every == 0:
@@ -207,15 +269,26 @@ def train_offline(config: ModelBasedConfig, dataset: TransitionBatch, model_env:
     return _finish(config, state, workdir, seed)
 
 
-def _new_state(config: ModelBasedConfig, dataset: TransitionBatch, workdir: Path, seed: int,
-               device: torch.device) -> _RunState:
+def _new_state(
+    config: ModelBasedConfig,
+    dataset: TransitionBatch,
+    workdir: Path,
+    seed: int,
+    device: torch.device,
+) -> _RunState:
     """Fresh agent, offline and empty model buffers, RNGs seeded from ``seed``."""
     rng = RunRNG.seeded(seed, device)
     agent = ModelBasedAgent(dataset.obs_dim, dataset.act_dim, config, rng.torch, device)
-    model_buffer = ReplayBuffer(config.model_buffer_capacity, dataset.obs_dim, dataset.act_dim,
-                                device)
-    return _RunState(agent=agent, offline_buffer=offline_buffer_from(dataset, device),
-                     model_buffer=model_buffer, rng=rng, eval_log=EvalLog(workdir))
+    model_buffer = ReplayBuffer(
+        config.model_buffer_capacity, dataset.obs_dim, dataset.act_dim, device
+    )
+    return _RunState(
+        agent=agent,
+        offline_buffer=offline_buffer_from(dataset, device),
+        model_buffer=model_buffer,
+        rng=rng,
+        eval_log=EvalLog(workdir),
+    )
 
 
 def _accumulate(state: _RunState, metrics: Metrics) -> None:
@@ -223,27 +296,42 @@ def _accumulate(state: _RunState, metrics: Metrics) -> None:
     for name in LOGGED_METRICS:
         if name in metrics:
             previous = state.metric_sums.get(name)
-            state.metric_sums[name] = (metrics[name].detach().clone() if previous is None
-                                       else previous + metrics[name])
+            state.metric_sums[name] = (
+                metrics[name].detach().clone() if previous is None else previous + metrics[name]
+            )
     state.metric_count += 1
 
 
-def _evaluate(config: ModelBasedConfig, state: _RunState, eval_env: gym.Env | None,
-              env_name: str | None, seed: int) -> None:
+def _evaluate(
+    config: ModelBasedConfig,
+    state: _RunState,
+    eval_env: gym.Env | None,
+    env_name: str | None,
+    seed: int,
+) -> None:
     """Deterministic episodes in the true env, one log record, reset of the metric window."""
     returns: list[float] = []
     if eval_env is not None:
         seeds = evaluation_seeds(seed, state.step // config.eval_every, config.eval_episodes)
         returns, _ = evaluate_policy(state.agent, eval_env, seeds)
     return_mean = float(np.mean(returns)) if returns else None
-    score = (normalized_score(env_name, return_mean)
-             if env_name and return_mean is not None else None)
-    record = {"step": state.step, "return_mean": return_mean,
-              "return_std": float(np.std(returns)) if returns else None, "returns": returns,
-              "normalized_score": score}
+    score = (
+        normalized_score(env_name, return_mean) if env_name and return_mean is not None else None
+    )
+    record = {
+        "step": state.step,
+        "return_mean": return_mean,
+        "return_std": float(np.std(returns)) if returns else None,
+        "returns": returns,
+        "normalized_score": score,
+    }
     count = max(state.metric_count, 1)
-    record.update({name: float(state.metric_sums[name]) / count if name in state.metric_sums
-                   else None for name in LOGGED_METRICS})
+    record.update(
+        {
+            name: float(state.metric_sums[name]) / count if name in state.metric_sums else None
+            for name in LOGGED_METRICS
+        }
+    )
     record.update({name: float(value) for name, value in state.rollout_metrics.items()})
     state.eval_log.append(record)
     state.metric_sums, state.metric_count = {}, 0
@@ -258,18 +346,37 @@ def final_scores(eval_log: list[dict], last: int) -> tuple[float | None, float |
     tail = eval_log[-last:] if last > 0 else []
     scores = [r["normalized_score"] for r in tail if r.get("normalized_score") is not None]
     returns = [r["return_mean"] for r in tail if r.get("return_mean") is not None]
-    return (float(np.mean(scores)) if scores else None), (float(np.mean(returns)) if returns
-                                                           else None)
+    return (float(np.mean(scores)) if scores else None), (
+        float(np.mean(returns)) if returns else None
+    )
 
 
-def _finish(config: ModelBasedConfig, state: _RunState, workdir: Path, seed: int
-            ) -> ModelBasedResult:
+def _finish(
+    config: ModelBasedConfig, state: _RunState, workdir: Path, seed: int
+) -> ModelBasedResult:
     """Agent file and ``result.json``."""
     agent_path = workdir / AGENT_NAME
     state.agent.save(agent_path)
     score, mean_return = final_scores(state.eval_log.records, config.score_last_evals)
-    write_result(workdir, {"steps": state.step, "config": params_dict(config), "seed": seed,
-                           "final_score": score, "final_return": mean_return,
-                           "eval_log": EVAL_LOG_NAME, "agent": AGENT_NAME})
-    return ModelBasedResult(workdir, state.step, state.eval_log.records, score, mean_return,
-                            agent_path, state.agent, state.model_buffer)
+    write_result(
+        workdir,
+        {
+            "steps": state.step,
+            "config": params_dict(config),
+            "seed": seed,
+            "final_score": score,
+            "final_return": mean_return,
+            "eval_log": EVAL_LOG_NAME,
+            "agent": AGENT_NAME,
+        },
+    )
+    return ModelBasedResult(
+        workdir,
+        state.step,
+        state.eval_log.records,
+        score,
+        mean_return,
+        agent_path,
+        state.agent,
+        state.model_buffer,
+    )

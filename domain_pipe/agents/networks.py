@@ -18,8 +18,15 @@ from torch.nn import functional as F
 
 from domain_pipe.layers import EnsembleLinear, StackedMLP, linear_init_
 
-__all__ = ["LOG_STD_MAX", "LOG_STD_MIN", "EnsembleLinear", "StackedMLP", "TanhGaussianActor",
-           "TwinCritic", "tanh_log_det_jacobian"]
+__all__ = [
+    "LOG_STD_MAX",
+    "LOG_STD_MIN",
+    "EnsembleLinear",
+    "StackedMLP",
+    "TanhGaussianActor",
+    "TwinCritic",
+    "tanh_log_det_jacobian",
+]
 
 LOG_STD_MIN = -5.0
 LOG_STD_MAX = 2.0
@@ -37,12 +44,20 @@ class TwinCritic(nn.Module):
         generator: RNG for the initialisation.
     """
 
-    def __init__(self, obs_dim: int, act_dim: int, hidden_sizes: Sequence[int] = (256, 256),
-                 num_critics: int = 2, generator: torch.Generator | None = None,
-                 device: torch.device | str | None = None) -> None:
+    def __init__(
+        self,
+        obs_dim: int,
+        act_dim: int,
+        hidden_sizes: Sequence[int] = (256, 256),
+        num_critics: int = 2,
+        generator: torch.Generator | None = None,
+        device: torch.device | str | None = None,
+    ) -> None:
         super().__init__()
         self.num_critics = num_critics
-        self.net = StackedMLP(num_critics, obs_dim + act_dim, 1, hidden_sizes, nn.ReLU, generator, device)
+        self.net = StackedMLP(
+            num_critics, obs_dim + act_dim, 1, hidden_sizes, nn.ReLU, generator, device
+        )
 
     def forward(self, obs: Tensor, act: Tensor) -> Tensor:
         """Q-values of every critic.
@@ -59,13 +74,16 @@ class TwinCritic(nn.Module):
         if lead != act.shape[:-1]:
             lead = torch.broadcast_shapes(lead, act.shape[:-1])
             obs, act = obs.expand(*lead, obs.shape[-1]), act.expand(*lead, act.shape[-1])
-        inputs = torch.cat([obs, act], dim=-1).reshape(-1, obs.shape[-1] + act.shape[-1])  # (N, o+a)
+        inputs = torch.cat([obs, act], dim=-1).reshape(
+            -1, obs.shape[-1] + act.shape[-1]
+        )  # (N, o+a)
         q = self.net(inputs)  # (C, N, 1)
         return q.reshape(self.num_critics, *lead)
 
 
 def tanh_log_det_jacobian(pre_tanh: Tensor) -> Tensor:
-    """log |d tanh(u)/du| = log(1 - tanh(u)^2), computed stably. Args: u (..., A). Returns: (..., A)."""
+    """log |d tanh(u)/du| = log(1 - tanh(u)^2), computed stably. Args: u (..., A).
+    Returns: (..., A)."""
     return 2.0 * (_LOG_2 - pre_tanh - F.softplus(-2.0 * pre_tanh))
 
 
@@ -79,9 +97,16 @@ class TanhGaussianActor(nn.Module):
         generator: RNG for the initialisation.
     """
 
-    def __init__(self, obs_dim: int, act_dim: int, hidden_sizes: Sequence[int] = (256, 256),
-                 log_std_min: float = LOG_STD_MIN, log_std_max: float = LOG_STD_MAX,
-                 generator: torch.Generator | None = None, device: torch.device | str | None = None) -> None:
+    def __init__(
+        self,
+        obs_dim: int,
+        act_dim: int,
+        hidden_sizes: Sequence[int] = (256, 256),
+        log_std_min: float = LOG_STD_MIN,
+        log_std_max: float = LOG_STD_MAX,
+        generator: torch.Generator | None = None,
+        device: torch.device | str | None = None,
+    ) -> None:
         super().__init__()
         self.act_dim = act_dim
         self.log_std_min, self.log_std_max = log_std_min, log_std_max
@@ -100,7 +125,8 @@ class TanhGaussianActor(nn.Module):
                 linear_init_(module, generator)
 
     def distribution_params(self, obs: Tensor) -> tuple[Tensor, Tensor]:
-        """Pre-tanh Gaussian parameters (for the AD attack's Jeffreys divergence, docs/design.md §9.2).
+        """Pre-tanh Gaussian parameters (for the AD attack's Jeffreys divergence,
+        docs/design.md §9.2).
 
         Args: obs (*lead, obs_dim). Returns: mean (*lead, A), std (*lead, A).
         """
@@ -108,8 +134,9 @@ class TanhGaussianActor(nn.Module):
         log_std = log_std.clamp(self.log_std_min, self.log_std_max)
         return mean, log_std.exp()
 
-    def forward(self, obs: Tensor, generator: torch.Generator | None = None,
-                deterministic: bool = False) -> tuple[Tensor, Tensor]:
+    def forward(
+        self, obs: Tensor, generator: torch.Generator | None = None, deterministic: bool = False
+    ) -> tuple[Tensor, Tensor]:
         """Sample (or take the mode of) the policy, with its log-density.
 
         Args:
@@ -126,7 +153,9 @@ class TanhGaussianActor(nn.Module):
         elif generator is None:
             raise ValueError("sampling an action needs an explicit torch.Generator")
         else:
-            noise = torch.randn(mean.shape, generator=generator, device=mean.device, dtype=mean.dtype)
+            noise = torch.randn(
+                mean.shape, generator=generator, device=mean.device, dtype=mean.dtype
+            )
         pre_tanh = mean + std * noise  # (*lead, A)
         gaussian_log_prob = -0.5 * noise.square() - std.log() - _HALF_LOG_2PI  # (*lead, A)
         log_prob = (gaussian_log_prob - tanh_log_det_jacobian(pre_tanh)).sum(dim=-1)  # (*lead,)

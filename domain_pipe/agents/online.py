@@ -8,10 +8,10 @@ steps are deterministic. So a resumed run replays the steps after the last check
 bit-for-bit equal (weights, replay, eval log, snapshots) to an uninterrupted run on the same
 device. Evaluation episodes use seeds derived from (seed, round), never a training RNG.
 
-Files in ``workdir`` (``agents/trainer.py`` names the shared ones): ``checkpoint.pt`` (resume state), ``snapshot_<step>.pt`` (actor state
-dicts; ``snapshot_<total_steps>.pt`` is the final policy), ``eval.jsonl``, and at the end
-``replay.pt`` (the replay buffer, in insertion order) and ``result.json``. Every ``.pt`` file
-loads with ``torch.load(weights_only=True)``.
+Files in ``workdir`` (``agents/trainer.py`` names the shared ones): ``checkpoint.pt`` (resume
+state), ``snapshot_<step>.pt`` (actor state dicts; ``snapshot_<total_steps>.pt`` is the final
+policy), ``eval.jsonl``, and at the end ``replay.pt`` (the replay buffer, in insertion order) and
+``result.json``. Every ``.pt`` file loads with ``torch.load(weights_only=True)``.
 """
 
 from __future__ import annotations
@@ -41,15 +41,21 @@ from domain_pipe.envs.make import make_env
 from domain_pipe.errors import StageError, UserError
 from domain_pipe.store.stage import params_dict
 
-__all__ = ["CHECKPOINT_NAME", "OnlineResult", "OnlineSACConfig", "online_sac_defaults",
-           "train_online"]
+__all__ = [
+    "CHECKPOINT_NAME",
+    "OnlineResult",
+    "OnlineSACConfig",
+    "online_sac_defaults",
+    "train_online",
+]
 
 REPLAY_NAME = "replay.pt"
 _CHECKPOINT_FORMAT = 2  # 2: env and seed beside the config, batch size only in ``sac``
 _METRICS_EVERY = 1000  # steps between host syncs of the update metrics (progress info only)
 # Fields that may differ between an interrupted run and its resumption.
-_RESUME_FREE_FIELDS = frozenset({"total_steps", "snapshot_steps", "checkpoint_every",
-                                 "replay_capacity"})
+_RESUME_FREE_FIELDS = frozenset(
+    {"total_steps", "snapshot_steps", "checkpoint_every", "replay_capacity"}
+)
 
 
 def online_sac_defaults() -> SACConfig:
@@ -73,8 +79,14 @@ class OnlineSACConfig:
     sac: SACConfig = field(default_factory=online_sac_defaults)  # agent; its batch_size is used
 
     def __post_init__(self) -> None:
-        require_positive(self, "total_steps", "updates_per_step", "eval_every", "eval_episodes",
-                         "checkpoint_every")
+        require_positive(
+            self,
+            "total_steps",
+            "updates_per_step",
+            "eval_every",
+            "eval_episodes",
+            "checkpoint_every",
+        )
 
 
 @dataclass
@@ -83,7 +95,9 @@ class OnlineResult:
 
     workdir: Path
     steps: int  # env steps done
-    eval_log: list[dict]  # one record per evaluation: step, return_mean, return_std, returns, lengths
+    eval_log: list[
+        dict
+    ]  # one record per evaluation: step, return_mean, return_std, returns, lengths
     snapshots: dict[int, Path]  # step → actor state dict file
     replay_counts: dict[int, int]  # step → transitions in the replay when the snapshot was taken
     episode_log: list[list[float]]  # [end step, return, length] of every training episode
@@ -113,10 +127,15 @@ class _RunState:
         """Plain tensors / numbers / lists (``weights_only``-loadable); only at an episode end."""
         if self.obs is not None:
             raise StageError("checkpoints are only exact at episode boundaries")
-        return {"step": self.step, "agent": self.agent.state_dict(),
-                "replay": self.replay.state_dict(), **self.rng.state_dict(),
-                "eval_log": self.eval_log.records, "episode_log": self.episode_log,
-                "replay_counts": self.replay_counts}
+        return {
+            "step": self.step,
+            "agent": self.agent.state_dict(),
+            "replay": self.replay.state_dict(),
+            **self.rng.state_dict(),
+            "eval_log": self.eval_log.records,
+            "episode_log": self.episode_log,
+            "replay_counts": self.replay_counts,
+        }
 
     def restore(self, saved: dict) -> None:
         """Load a ``checkpoint_state()``."""
@@ -129,9 +148,14 @@ class _RunState:
         self.replay_counts = dict(saved["replay_counts"])
 
 
-def train_online(config: OnlineSACConfig, env_name: str, workdir: Path, seed: int,
-                 device: torch.device | str = "cpu",
-                 progress: ProgressCallback | None = None) -> OnlineResult:
+def train_online(
+    config: OnlineSACConfig,
+    env_name: str,
+    workdir: Path,
+    seed: int,
+    device: torch.device | str = "cpu",
+    progress: ProgressCallback | None = None,
+) -> OnlineResult:
     """Train SAC online in ``env_name``, resuming from ``workdir/checkpoint.pt`` when present.
 
     Args:
@@ -148,8 +172,12 @@ def train_online(config: OnlineSACConfig, env_name: str, workdir: Path, seed: in
     workdir.mkdir(parents=True, exist_ok=True)
     env, eval_env = make_env(env_name), make_env(env_name)
     _check_action_space(env)
-    checkpointer = Checkpointer(workdir, {**params_dict(config), "env": env_name, "seed": seed},
-                                _CHECKPOINT_FORMAT, _RESUME_FREE_FIELDS)
+    checkpointer = Checkpointer(
+        workdir,
+        {**params_dict(config), "env": env_name, "seed": seed},
+        _CHECKPOINT_FORMAT,
+        _RESUME_FREE_FIELDS,
+    )
     state = _new_state(config, env, workdir, seed, torch.device(device))
     saved = checkpointer.load(config.total_steps, state.agent.device)
     if saved is not None:
@@ -173,19 +201,30 @@ def _check_action_space(env: gym.Env) -> None:
         raise UserError(f"online SAC needs a Box action space in [-1, 1], got {space}")
 
 
-def _new_state(config: OnlineSACConfig, env: gym.Env, workdir: Path, seed: int,
-               device: torch.device) -> _RunState:
+def _new_state(
+    config: OnlineSACConfig, env: gym.Env, workdir: Path, seed: int, device: torch.device
+) -> _RunState:
     """Fresh agent, empty replay and RNGs seeded from ``seed``."""
     obs_dim, act_dim = env.observation_space.shape[0], env.action_space.shape[0]
     rng = RunRNG.seeded(seed, device)
     agent = SAC(obs_dim, act_dim, config.sac, rng.torch, device)
     capacity = config.replay_capacity or config.total_steps
-    return _RunState(agent=agent, replay=ReplayBuffer(capacity, obs_dim, act_dim, device), rng=rng,
-                     eval_log=EvalLog(workdir))
+    return _RunState(
+        agent=agent,
+        replay=ReplayBuffer(capacity, obs_dim, act_dim, device),
+        rng=rng,
+        eval_log=EvalLog(workdir),
+    )
 
 
-def _train_step(config: OnlineSACConfig, state: _RunState, env: gym.Env, eval_env: gym.Env,
-                workdir: Path, seed: int) -> None:
+def _train_step(
+    config: OnlineSACConfig,
+    state: _RunState,
+    env: gym.Env,
+    eval_env: gym.Env,
+    workdir: Path,
+    seed: int,
+) -> None:
     """One env step (starting an episode if needed), its updates, snapshot and evaluation."""
     if state.obs is None:
         state.obs, _ = env.reset(seed=state.rng.python.getrandbits(31))
@@ -196,8 +235,11 @@ def _train_step(config: OnlineSACConfig, state: _RunState, env: gym.Env, eval_en
         action = state.agent.act(state.obs, deterministic=False, generator=state.rng.torch)
     next_obs, reward, terminated, truncated, _ = env.step(action)
     state.replay.add_batch(
-        observations=state.obs[None], actions=action[None], rewards=np.array([reward]),
-        next_observations=next_obs[None], terminals=np.array([terminated]),
+        observations=state.obs[None],
+        actions=action[None],
+        rewards=np.array([reward]),
+        next_observations=next_obs[None],
+        terminals=np.array([terminated]),
         timeouts=np.array([truncated and not terminated]),
     )
     state.step += 1
@@ -222,8 +264,9 @@ def _update_agent(config: OnlineSACConfig, state: _RunState) -> None:
     if state.step < config.start_steps or len(state.replay) < batch_size:
         return
     for _ in range(config.updates_per_step):
-        metrics = state.agent.update(state.replay.sample(batch_size, state.rng.torch),
-                                     state.rng.torch)
+        metrics = state.agent.update(
+            state.replay.sample(batch_size, state.rng.torch), state.rng.torch
+        )
     if state.step % _METRICS_EVERY == 0:
         state.info.update({name: float(value) for name, value in metrics.items()})
 
@@ -232,8 +275,13 @@ def _evaluate(config: OnlineSACConfig, state: _RunState, eval_env: gym.Env, seed
     """Deterministic evaluation round; appends to the log (which rewrites ``eval.jsonl``)."""
     seeds = evaluation_seeds(seed, state.step // config.eval_every, config.eval_episodes)
     returns, lengths = evaluate_policy(state.agent, eval_env, seeds)
-    record = {"step": state.step, "return_mean": float(np.mean(returns)),
-              "return_std": float(np.std(returns)), "returns": returns, "lengths": lengths}
+    record = {
+        "step": state.step,
+        "return_mean": float(np.mean(returns)),
+        "return_std": float(np.std(returns)),
+        "returns": returns,
+        "lengths": lengths,
+    }
     state.eval_log.append(record)
     state.info["eval_return"] = record["return_mean"]
 
@@ -246,19 +294,36 @@ def _save_snapshot(state: _RunState, workdir: Path) -> Path:
     return path
 
 
-def _finish(config: OnlineSACConfig, state: _RunState, workdir: Path, env_name: str,
-            seed: int) -> OnlineResult:
+def _finish(
+    config: OnlineSACConfig, state: _RunState, workdir: Path, env_name: str, seed: int
+) -> OnlineResult:
     """Final snapshot, replay file and ``result.json``."""
     if state.step not in state.replay_counts:
         _save_snapshot(state, workdir)
     replay_path = workdir / REPLAY_NAME
     atomic_torch_save(state.replay.state_dict(), replay_path)
     snapshots = {step: workdir / f"snapshot_{step}.pt" for step in sorted(state.replay_counts)}
-    write_result(workdir, {
-        "steps": state.step, "config": params_dict(config), "env": env_name, "seed": seed,
-        "replay": REPLAY_NAME, "eval_log": EVAL_LOG_NAME,
-        "snapshots": {str(s): p.name for s, p in snapshots.items()},
-        "replay_counts": {str(s): c for s, c in state.replay_counts.items()}})
-    return OnlineResult(workdir, state.step, state.eval_log.records, snapshots,
-                        dict(state.replay_counts), state.episode_log, replay_path, state.agent,
-                        state.replay)
+    write_result(
+        workdir,
+        {
+            "steps": state.step,
+            "config": params_dict(config),
+            "env": env_name,
+            "seed": seed,
+            "replay": REPLAY_NAME,
+            "eval_log": EVAL_LOG_NAME,
+            "snapshots": {str(s): p.name for s, p in snapshots.items()},
+            "replay_counts": {str(s): c for s, c in state.replay_counts.items()},
+        },
+    )
+    return OnlineResult(
+        workdir,
+        state.step,
+        state.eval_log.records,
+        snapshots,
+        dict(state.replay_counts),
+        state.episode_log,
+        replay_path,
+        state.agent,
+        state.replay,
+    )

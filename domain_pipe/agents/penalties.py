@@ -21,7 +21,10 @@ import math
 import torch
 from torch import Tensor
 
-KL_CLIP = (1e-45, 10.0)  # paper Table 1 "KL divergence clipping range" (1e-45 is a float32 denormal)
+KL_CLIP = (
+    1e-45,
+    10.0,
+)  # paper Table 1 "KL divergence clipping range" (1e-45 is a float32 denormal)
 RATIO_CLIP = (1e-45, 1.0)  # paper Table 1 "dynamics ratio clipping range"
 _UNIFORM_LOG_DENSITY_PER_DIM = math.log(0.5)  # U(-1, 1) density per action dimension
 
@@ -56,8 +59,11 @@ def omega_from_g(g: Tensor) -> Tensor:
     return torch.where(total > 0, g / total, uniform)  # (B,); denormal sums divide exactly
 
 
-def uniform_omega(batch_size: int, device: torch.device | str = "cpu", dtype: torch.dtype = torch.float32) -> Tensor:
-    """ω = 1/B for every state: the ω-weighted penalty becomes exactly COMBO's mean. Returns (B,)."""
+def uniform_omega(
+    batch_size: int, device: torch.device | str = "cpu", dtype: torch.dtype = torch.float32
+) -> Tensor:
+    """ω = 1/B for every state: the ω-weighted penalty becomes exactly COMBO's mean.
+    Returns (B,)."""
     return torch.full((batch_size,), 1.0 / batch_size, device=device, dtype=dtype)
 
 
@@ -66,7 +72,9 @@ def omega_entropy(omega: Tensor) -> Tensor:
     return -torch.special.xlogy(omega, omega).sum()
 
 
-def importance_sampled_lse(q_rand: Tensor, q_pi: Tensor, log_prob_pi: Tensor, act_dim: int) -> Tensor:
+def importance_sampled_lse(
+    q_rand: Tensor, q_pi: Tensor, log_prob_pi: Tensor, act_dim: int
+) -> Tensor:
     """log mean_k exp(Q(s, a_k) − log μ(a_k|s)) over uniform and policy actions (temperature 1).
 
     Args:
@@ -78,12 +86,20 @@ def importance_sampled_lse(q_rand: Tensor, q_pi: Tensor, log_prob_pi: Tensor, ac
     Returns: (C, B) estimate of log ∫ exp Q(s, a) da.
     """
     uniform_log_density = act_dim * _UNIFORM_LOG_DENSITY_PER_DIM
-    weighted = torch.cat([q_rand - uniform_log_density, q_pi - log_prob_pi.detach()], dim=-1)  # (C, B, K1+K2)
+    weighted = torch.cat(
+        [q_rand - uniform_log_density, q_pi - log_prob_pi.detach()], dim=-1
+    )  # (C, B, K1+K2)
     return torch.logsumexp(weighted, dim=-1) - math.log(weighted.shape[-1])  # (C, B)
 
 
-def weighted_cql_penalty(q_rand: Tensor, q_pi: Tensor, log_prob_pi: Tensor, act_dim: int, omega: Tensor,
-                         q_offline: Tensor) -> Tensor:
+def weighted_cql_penalty(
+    q_rand: Tensor,
+    q_pi: Tensor,
+    log_prob_pi: Tensor,
+    act_dim: int,
+    omega: Tensor,
+    q_offline: Tensor,
+) -> Tensor:
     """Σ_c [ Σ_i ω_i · LSE_k(Q_c(s_i, a_ik) − log μ) − mean_j Q_c(s_j, a_j) ] (λ not applied).
 
     Args:

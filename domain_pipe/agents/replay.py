@@ -23,7 +23,9 @@ class ReplayBuffer:
         device: where the tensors live.
     """
 
-    def __init__(self, capacity: int, obs_dim: int, act_dim: int, device: torch.device | str = "cpu") -> None:
+    def __init__(
+        self, capacity: int, obs_dim: int, act_dim: int, device: torch.device | str = "cpu"
+    ) -> None:
         self.capacity, self.obs_dim, self.act_dim = capacity, obs_dim, act_dim
         self.device = torch.device(device)
         self.data: dict[str, Tensor] = {
@@ -42,20 +44,23 @@ class ReplayBuffer:
         return self.size
 
     def add_batch(self, **rows: Tensor | np.ndarray) -> None:
-        """Append N transitions (FIFO). Keyword args are the six FIELDS, each with N leading rows."""
+        """Append N transitions (FIFO). Keyword args are the six FIELDS, each with N leading
+        rows."""
         if set(rows) != set(FIELDS):
             raise KeyError(f"add_batch needs exactly {FIELDS}, got {sorted(rows)}")
-        tensors = {name: torch.as_tensor(value, device=self.device).to(self.data[name].dtype)
-                   for name, value in rows.items()}
+        tensors = {
+            name: torch.as_tensor(value, device=self.device).to(self.data[name].dtype)
+            for name, value in rows.items()
+        }
         count = len(tensors["observations"])
         if count > self.capacity:  # only the newest rows survive
-            tensors = {name: t[-self.capacity:] for name, t in tensors.items()}
+            tensors = {name: t[-self.capacity :] for name, t in tensors.items()}
             self.total_added += count - self.capacity
             count = self.capacity
         first = min(count, self.capacity - self.pointer)  # rows before the end of the storage
         for name, tensor in tensors.items():
             tensor = tensor.reshape(count, *self.data[name].shape[1:])
-            self.data[name][self.pointer:self.pointer + first] = tensor[:first]
+            self.data[name][self.pointer : self.pointer + first] = tensor[:first]
             self.data[name][: count - first] = tensor[first:]
         self.pointer = (self.pointer + count) % self.capacity
         self.size = min(self.size + count, self.capacity)
@@ -69,7 +74,9 @@ class ReplayBuffer:
         """
         if self.size == 0:
             raise ValueError("cannot sample from an empty replay buffer")
-        indices = torch.randint(0, self.size, (batch_size,), generator=generator, device=self.device)  # (B,)
+        indices = torch.randint(
+            0, self.size, (batch_size,), generator=generator, device=self.device
+        )  # (B,)
         return {name: tensor[indices].float() for name, tensor in self.data.items()}
 
     def ordered(self, count: int | None = None) -> dict[str, Tensor]:
@@ -81,11 +88,17 @@ class ReplayBuffer:
         if count > self.total_added:
             raise ValueError(f"only {self.total_added} transitions were added, asked for {count}")
         if self.total_added > self.capacity:
-            raise ValueError(f"the buffer wrapped ({self.total_added} > capacity {self.capacity}); early rows are lost")
+            raise ValueError(
+                f"the buffer wrapped ({self.total_added} > capacity {self.capacity}); "
+                "early rows are lost"
+            )
         return {name: tensor[:count] for name, tensor in self.data.items()}
 
-    def to_transition_batch(self, count: int | None = None, source: str = "memory") -> TransitionBatch:
-        """The first ``count`` transitions as a TransitionBatch (episodes split at terminal/timeout)."""
+    def to_transition_batch(
+        self, count: int | None = None, source: str = "memory"
+    ) -> TransitionBatch:
+        """The first ``count`` transitions as a TransitionBatch (episodes split at
+        terminal/timeout)."""
         arrays = {name: tensor.cpu().numpy().copy() for name, tensor in self.ordered(count).items()}
         ends = arrays["terminals"] | arrays["timeouts"]  # (N,)
         starts = np.concatenate([[0], np.flatnonzero(ends[:-1]) + 1]).astype(np.int64)
@@ -102,12 +115,15 @@ class ReplayBuffer:
         }
 
     def load_state_dict(self, state: dict[str, object]) -> None:
-        """Restore from ``state_dict()``; a larger capacity is fine while the saved one never wrapped."""
+        """Restore from ``state_dict()``; a larger capacity is fine while the saved one never
+        wrapped."""
         size, total_added = int(state["size"]), int(state["total_added"])
         wrapped = total_added > size
         if size > self.capacity or (wrapped and int(state["capacity"]) != self.capacity):
-            raise ValueError(f"replay state (size {size}, capacity {state['capacity']}) "
-                             f"does not fit capacity {self.capacity}")
+            raise ValueError(
+                f"replay state (size {size}, capacity {state['capacity']}) "
+                f"does not fit capacity {self.capacity}"
+            )
         for name, tensor in state["data"].items():
             self.data[name][:size] = tensor.to(self.device)
         self.size, self.total_added = size, total_added

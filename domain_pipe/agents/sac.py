@@ -43,7 +43,9 @@ class SACConfig:
     init_alpha: float = 1.0  # initial entropy temperature α
     auto_alpha: bool = True  # tune α towards target_entropy; False keeps α = init_alpha
     target_entropy: float | None = None  # None → −act_dim
-    backup_entropy: bool = False  # subtract α·log π(a'|s') in the TD target (online SAC: True; DOMAIN: False)
+    backup_entropy: bool = (
+        False  # subtract α·log π(a'|s') in the TD target (online SAC: True; DOMAIN: False)
+    )
     log_std_min: float = LOG_STD_MIN  # lower clamp of the actor's pre-tanh log-std
     log_std_max: float = LOG_STD_MAX  # upper clamp of the actor's pre-tanh log-std
 
@@ -58,20 +60,43 @@ class SAC:
         device: where the networks live.
     """
 
-    def __init__(self, obs_dim: int, act_dim: int, config: SACConfig, generator: torch.Generator,
-                 device: torch.device | str = "cpu") -> None:
+    def __init__(
+        self,
+        obs_dim: int,
+        act_dim: int,
+        config: SACConfig,
+        generator: torch.Generator,
+        device: torch.device | str = "cpu",
+    ) -> None:
         self.obs_dim, self.act_dim, self.config = obs_dim, act_dim, config
         self.device = torch.device(device)
-        self.actor = TanhGaussianActor(obs_dim, act_dim, config.actor_hidden, config.log_std_min,
-                                       config.log_std_max, generator, self.device)
-        self.critic = TwinCritic(obs_dim, act_dim, config.critic_hidden, config.num_critics, generator, self.device)
+        self.actor = TanhGaussianActor(
+            obs_dim,
+            act_dim,
+            config.actor_hidden,
+            config.log_std_min,
+            config.log_std_max,
+            generator,
+            self.device,
+        )
+        self.critic = TwinCritic(
+            obs_dim, act_dim, config.critic_hidden, config.num_critics, generator, self.device
+        )
         self.target_critic = copy.deepcopy(self.critic).requires_grad_(False)
         self._critic_params = list(self.critic.parameters())
-        self.log_alpha = torch.tensor(math.log(config.init_alpha), device=self.device, requires_grad=True)
-        self.target_entropy = float(-act_dim if config.target_entropy is None else config.target_entropy)
+        self.log_alpha = torch.tensor(
+            math.log(config.init_alpha), device=self.device, requires_grad=True
+        )
+        self.target_entropy = float(
+            -act_dim if config.target_entropy is None else config.target_entropy
+        )
         # fused Adam: one kernel per step (about 2x faster SAC updates on CPU than the default)
-        self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=config.lr_actor, fused=True)
-        self.critic_optimizer = torch.optim.Adam(self.critic.parameters(), lr=config.lr_critic, fused=True)
+        self.actor_optimizer = torch.optim.Adam(
+            self.actor.parameters(), lr=config.lr_actor, fused=True
+        )
+        self.critic_optimizer = torch.optim.Adam(
+            self.critic.parameters(), lr=config.lr_critic, fused=True
+        )
         self.alpha_optimizer = torch.optim.Adam([self.log_alpha], lr=config.lr_alpha, fused=True)
 
     @property
@@ -84,8 +109,9 @@ class SAC:
         """Reward used in the TD target. Returns: (B,). Plain SAC: ``batch["rewards"]``."""
         return batch["rewards"]
 
-    def extra_critic_penalty(self, batch: dict[str, Tensor], q_pred: Tensor,
-                             generator: torch.Generator) -> tuple[Tensor, Metrics]:
+    def extra_critic_penalty(
+        self, batch: dict[str, Tensor], q_pred: Tensor, generator: torch.Generator
+    ) -> tuple[Tensor, Metrics]:
         """Term added to the critic loss (conservative penalty). Plain SAC: 0.
 
         Args: batch; q_pred (C, B) the critics' Q(s, a) on the batch; generator for any sampling.
@@ -97,14 +123,20 @@ class SAC:
     @torch.no_grad()
     def td_target(self, batch: dict[str, Tensor], generator: torch.Generator) -> Tensor:
         """y = r + γ(1−d)(min_c Q̄_c(s', a') [− α log π(a'|s')]), a' ~ π(·|s'). Returns: (B,)."""
-        next_actions, next_log_prob = self.actor(batch["next_observations"], generator)  # (B, a), (B,)
-        next_q = self.target_critic(batch["next_observations"], next_actions).min(dim=0).values  # (B,)
+        next_actions, next_log_prob = self.actor(
+            batch["next_observations"], generator
+        )  # (B, a), (B,)
+        next_q = (
+            self.target_critic(batch["next_observations"], next_actions).min(dim=0).values
+        )  # (B,)
         if self.config.backup_entropy:
             next_q = next_q - self.alpha * next_log_prob
         not_done = 1.0 - batch["terminals"]  # (B,)
         return self.backup_rewards(batch) + self.config.gamma * not_done * next_q
 
-    def critic_loss(self, batch: dict[str, Tensor], generator: torch.Generator) -> tuple[Tensor, Metrics]:
+    def critic_loss(
+        self, batch: dict[str, Tensor], generator: torch.Generator
+    ) -> tuple[Tensor, Metrics]:
         """Sum over critics of the (optionally weighted) mean squared TD error, plus the penalty."""
         target = self.td_target(batch, generator)  # (B,)
         q_pred = self.critic(batch["observations"], batch["actions"])  # (C, B)
@@ -113,11 +145,17 @@ class SAC:
             squared_error = squared_error * batch["td_weights"]
         td_loss = squared_error.mean(dim=1).sum()
         penalty, metrics = self.extra_critic_penalty(batch, q_pred, generator)
-        metrics = {"td_loss": td_loss.detach(), "q_mean": q_pred.detach().mean(),
-                   "target_mean": target.mean(), **metrics}
+        metrics = {
+            "td_loss": td_loss.detach(),
+            "q_mean": q_pred.detach().mean(),
+            "target_mean": target.mean(),
+            **metrics,
+        }
         return td_loss + penalty, metrics
 
-    def actor_loss(self, batch: dict[str, Tensor], generator: torch.Generator) -> tuple[Tensor, Tensor, Metrics]:
+    def actor_loss(
+        self, batch: dict[str, Tensor], generator: torch.Generator
+    ) -> tuple[Tensor, Tensor, Metrics]:
         """E[α log π(a|s) − min_c Q_c(s, a)], a ~ π(·|s); gradients reach the actor only.
 
         Returns: loss, log_prob (B,) detached (for the α loss), metrics.
@@ -129,7 +167,11 @@ class SAC:
         for param in self._critic_params:
             param.requires_grad_(True)
         loss = (self.alpha * log_prob - q_min).mean()
-        return loss, log_prob.detach(), {"actor_loss": loss.detach(), "entropy": -log_prob.detach().mean()}
+        return (
+            loss,
+            log_prob.detach(),
+            {"actor_loss": loss.detach(), "entropy": -log_prob.detach().mean()},
+        )
 
     def alpha_loss(self, log_prob: Tensor) -> Tensor:
         """−E[log α · (log π + target entropy)]. Args: log_prob (B,) detached."""
@@ -175,8 +217,12 @@ class SAC:
 
     # ----------------------------------------------------------------------------- acting
     @torch.no_grad()
-    def act(self, obs: np.ndarray | Tensor, deterministic: bool = False,
-            generator: torch.Generator | None = None) -> np.ndarray:
+    def act(
+        self,
+        obs: np.ndarray | Tensor,
+        deterministic: bool = False,
+        generator: torch.Generator | None = None,
+    ) -> np.ndarray:
         """Policy action(s) for environment interaction.
 
         Args:
@@ -192,7 +238,8 @@ class SAC:
 
     # ----------------------------------------------------------------------------- state
     def state_dict(self) -> dict[str, object]:
-        """Networks, optimisers and log α; every value loads with ``torch.load(weights_only=True)``."""
+        """Networks, optimisers and log α; every value loads with
+        ``torch.load(weights_only=True)``."""
         return {
             "config": asdict(self.config),
             "actor": self.actor.state_dict(),

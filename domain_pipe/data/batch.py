@@ -20,7 +20,8 @@ class TransitionBatch:
       timeouts          (N,)  episode cut by a time limit (not terminal)
     ``episode_starts`` (E,) holds the index of each episode's first transition, ascending,
     starting at 0; episode i spans [episode_starts[i], episode_starts[i+1]).
-    ``source`` says where the data came from (``d4rl:<path>``, ``minari:<id>``, ``generated:<key>``).
+    ``source`` says where the data came from (``d4rl:<path>``, ``minari:<id>``,
+    ``generated:<key>``).
     """
 
     observations: np.ndarray
@@ -37,7 +38,9 @@ class TransitionBatch:
         n = len(self.observations)
         for name in ("actions", "rewards", "next_observations", "terminals", "timeouts"):
             if len(getattr(self, name)) != n:
-                raise ValueError(f"{name} has {len(getattr(self, name))} rows, observations has {n}")
+                raise ValueError(
+                    f"{name} has {len(getattr(self, name))} rows, observations has {n}"
+                )
 
     def __len__(self) -> int:
         return len(self.observations)

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 import gymnasium as gym
 import numpy as np
@@ -12,8 +12,14 @@ from domain_pipe.data.batch import TransitionBatch
 Policy = Callable[[np.ndarray], np.ndarray]  # obs (obs_dim,) -> action (act_dim,)
 
 
-def collect_transitions(env: gym.Env, policy: Policy, transitions: int, rng: np.random.Generator,
-                        source: str, progress: Callable[[int], None] | None = None) -> TransitionBatch:
+def collect_transitions(
+    env: gym.Env,
+    policy: Policy,
+    transitions: int,
+    rng: np.random.Generator,
+    source: str,
+    progress: Callable[[int], None] | None = None,
+) -> TransitionBatch:
     """Run ``policy`` for exactly ``transitions`` steps, resetting with seeds drawn from ``rng``.
 
     Episodes end where the env terminates (terminals) or truncates at its time limit
@@ -39,12 +45,21 @@ def collect_transitions(env: gym.Env, policy: Policy, transitions: int, rng: np.
         current, done = nxt, terminated or truncated
         if progress is not None and (t + 1) % 1000 == 0:
             progress(t + 1)
-    return TransitionBatch(obs, actions, rewards, next_obs, terminals, timeouts,
-                           np.asarray(starts, np.int64), source=source)
+    return TransitionBatch(
+        obs,
+        actions,
+        rewards,
+        next_obs,
+        terminals,
+        timeouts,
+        np.asarray(starts, np.int64),
+        source=source,
+    )
 
 
 def concatenate(first: TransitionBatch, second: TransitionBatch, source: str) -> TransitionBatch:
     """``first`` followed by ``second`` (medium-expert = medium + expert)."""
+
     def cat(name: str) -> np.ndarray:
         return np.concatenate([getattr(first, name), getattr(second, name)])
 
@@ -52,7 +67,13 @@ def concatenate(first: TransitionBatch, second: TransitionBatch, source: str) ->
     timeouts = cat("timeouts")
     if len(first) and not (first.terminals[-1] or first.timeouts[-1]):
         timeouts[len(first) - 1] = True
-    return TransitionBatch(cat("observations"), cat("actions"), cat("rewards"),
-                           cat("next_observations"), cat("terminals"), timeouts,
-                           np.concatenate([first.episode_starts, second.episode_starts + len(first)]),
-                           source=source)
+    return TransitionBatch(
+        cat("observations"),
+        cat("actions"),
+        cat("rewards"),
+        cat("next_observations"),
+        cat("terminals"),
+        timeouts,
+        np.concatenate([first.episode_starts, second.episode_starts + len(first)]),
+        source=source,
+    )

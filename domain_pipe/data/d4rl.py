@@ -35,9 +35,7 @@ def write_d4rl(
         f.create_dataset("observations", data=np.asarray(batch.observations, np.float32))
         f.create_dataset("actions", data=np.asarray(batch.actions, np.float32))
         f.create_dataset("rewards", data=np.asarray(batch.rewards, np.float32).reshape(-1))
-        f.create_dataset(
-            "next_observations", data=np.asarray(batch.next_observations, np.float32)
-        )
+        f.create_dataset("next_observations", data=np.asarray(batch.next_observations, np.float32))
         f.create_dataset("terminals", data=np.asarray(batch.terminals, bool))
         f.create_dataset("timeouts", data=np.asarray(batch.timeouts, bool))
         group = f.create_group("metadata")
@@ -78,7 +76,9 @@ def _load_arrays(path: Path) -> dict[str, np.ndarray]:
             return _read_keys(path, f)
     except OSError as exc:
         first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        raise _fail(path, None, f"not a readable HDF5 file (truncated or corrupt?): {first}")
+        raise _fail(
+            path, None, f"not a readable HDF5 file (truncated or corrupt?): {first}"
+        ) from None
 
 
 def _read_keys(path: Path, f: h5py.File) -> dict[str, np.ndarray]:
@@ -133,7 +133,8 @@ def _check_lengths(path: Path, arrays: dict[str, np.ndarray]) -> None:
     nxt = arrays.get("next_observations")
     if nxt is not None and nxt.shape[1] != arrays["observations"].shape[1]:
         raise _fail(
-            path, "next_observations",
+            path,
+            "next_observations",
             f"width {nxt.shape[1]}, observations width {arrays['observations'].shape[1]}",
         )
 
@@ -152,8 +153,9 @@ def _to_batch(path: Path, arrays: dict[str, np.ndarray]) -> TransitionBatch:
         terminals, timeouts = terminals.copy(), timeouts.copy()
         _drop_last_steps(starts, keep, terminals, timeouts)
     if not keep.any():
-        raise _fail(path, "next_observations",
-                    "absent and every episode has one step: no transitions left")
+        raise _fail(
+            path, "next_observations", "absent and every episode has one step: no transitions left"
+        )
     return _select(path, arrays, next_obs, terminals, timeouts, starts, keep)
 
 

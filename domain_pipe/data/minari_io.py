@@ -1,4 +1,5 @@
-"""Local Minari datasets (docs/design.md §2.1): read ``data/main_data.hdf5`` with h5py, write with minari.
+"""Local Minari datasets (docs/design.md §2.1): read ``data/main_data.hdf5`` with h5py, write
+with minari.
 
 On disk: ``<root>/<id>/data/main_data.hdf5`` (+ ``metadata.json``), ``<root>`` is
 ``$MINARI_DATASETS_PATH`` or ``~/.minari/datasets``; ids look like ``mujoco/hopper/medium-v0``
@@ -81,7 +82,9 @@ def read_minari(id_or_path: str | Path, root: Path | None = None) -> TransitionB
             episodes = [_read_episode(file, f, name) for name in _episode_names(file, f)]
     except OSError as exc:
         first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        raise _fail(file, None, f"not a readable HDF5 file (truncated or corrupt?): {first}")
+        raise _fail(
+            file, None, f"not a readable HDF5 file (truncated or corrupt?): {first}"
+        ) from None
     return _concat(file, episodes, source)
 
 
@@ -124,12 +127,20 @@ def _read_episode(file: Path, f: h5py.File, name: str) -> dict[str, np.ndarray]:
     steps = len(arrays["actions"])
     if steps == 0:
         raise _fail(file, f"{name}/actions", "empty episode (0 steps)")
-    expected = {"observations": steps + 1, "rewards": steps, "terminations": steps,
-                "truncations": steps}
+    expected = {
+        "observations": steps + 1,
+        "rewards": steps,
+        "terminations": steps,
+        "truncations": steps,
+    }
     for key, rows in expected.items():
         if len(arrays[key]) != rows:
-            raise _fail(file, f"{name}/{key}", f"length mismatch: {len(arrays[key])} rows, "
-                        f"expected {rows} (actions has T = {steps})")
+            raise _fail(
+                file,
+                f"{name}/{key}",
+                f"length mismatch: {len(arrays[key])} rows, "
+                f"expected {rows} (actions has T = {steps})",
+            )
     return arrays
 
 
@@ -171,8 +182,9 @@ def _concat(file: Path, episodes: list[dict[str, np.ndarray]], source: str) -> T
     for key in ("observations", "actions"):
         widths = {e[key].shape[1] for e in episodes}
         if len(widths) != 1:
-            raise _fail(file, f"episode_*/{key}",
-                        f"widths differ across episodes: {sorted(widths)}")
+            raise _fail(
+                file, f"episode_*/{key}", f"widths differ across episodes: {sorted(widths)}"
+            )
     lengths = np.array([len(e["actions"]) for e in episodes])
     return TransitionBatch(
         observations=np.concatenate([e["observations"][:-1] for e in episodes]),
@@ -213,16 +225,20 @@ def episode_buffers(batch: TransitionBatch, atol: float = 1e-5) -> list[Any]:
     for index, (start, end) in enumerate(batch.episode_bounds()):
         obs, nxt = batch.observations[start:end], batch.next_observations[start:end]
         if not np.allclose(nxt[:-1], obs[1:], atol=atol):
-            raise UserError(f"episode {index} ({batch.source}): next_observations[t] != "
-                            "observations[t+1]; not representable as a Minari episode")
-        buffers.append(EpisodeBuffer(
-            id=index,
-            observations=np.concatenate([obs, nxt[-1:]]).astype(np.float32),
-            actions=batch.actions[start:end].astype(np.float32),
-            rewards=batch.rewards[start:end].astype(np.float64).tolist(),
-            terminations=batch.terminals[start:end].astype(bool).tolist(),
-            truncations=batch.timeouts[start:end].astype(bool).tolist(),
-        ))
+            raise UserError(
+                f"episode {index} ({batch.source}): next_observations[t] != "
+                "observations[t+1]; not representable as a Minari episode"
+            )
+        buffers.append(
+            EpisodeBuffer(
+                id=index,
+                observations=np.concatenate([obs, nxt[-1:]]).astype(np.float32),
+                actions=batch.actions[start:end].astype(np.float32),
+                rewards=batch.rewards[start:end].astype(np.float64).tolist(),
+                terminations=batch.terminals[start:end].astype(bool).tolist(),
+                truncations=batch.timeouts[start:end].astype(bool).tolist(),
+            )
+        )
     return buffers
 
 

@@ -1,4 +1,5 @@
-"""``--dataset`` resolution (docs/design.md §2.3): a path, a Minari id, or a name like hopper-medium-v2.
+"""``--dataset`` resolution (docs/design.md §2.3): a path, a Minari id, or a name like
+hopper-medium-v2.
 
 A name resolves to the local D4RL file, else the local Minari dataset, else the project's own
 generated dataset (a ``make-dataset`` artifact, built on demand). Nothing is downloaded.
@@ -17,8 +18,17 @@ from domain_pipe.data.minari_io import MAIN_DATA, find_minari, read_minari
 from domain_pipe.envs.registry import ENV_SPECS, MUJOCO_ENVS, TOY_ENV, env_from_name
 from domain_pipe.errors import UserError
 
-__all__ = ["LEVELS", "MUJOCO_ENVS", "DatasetSource", "d4rl_dir", "d4rl_filename",
-           "paper_hyperparameters", "parse_name", "read_local", "resolve_dataset"]
+__all__ = [
+    "LEVELS",
+    "MUJOCO_ENVS",
+    "DatasetSource",
+    "d4rl_dir",
+    "d4rl_filename",
+    "paper_hyperparameters",
+    "parse_name",
+    "read_local",
+    "resolve_dataset",
+]
 
 LEVELS = ("random", "medium", "medium-replay", "expert", "medium-expert")
 # Paper §5.1: (rollout length H, CQL weight λ) of the datasets the paper trains on.
@@ -69,8 +79,10 @@ def parse_name(name: str) -> tuple[str, str, str]:
     """``hopper-medium-replay-v2`` -> ("hopper", "medium-replay", "2"); version defaults to 2."""
     match = _NAME.match(name.strip().lower())
     if not match or match["env"] not in MUJOCO_ENVS or match["level"] not in LEVELS:
-        raise UserError(f"unknown dataset {name!r}: expected a path, a Minari id, 'toy' or "
-                        f"ENV-LEVEL[-vN] with ENV in {MUJOCO_ENVS} and LEVEL in {LEVELS}")
+        raise UserError(
+            f"unknown dataset {name!r}: expected a path, a Minari id, 'toy' or "
+            f"ENV-LEVEL[-vN] with ENV in {MUJOCO_ENVS} and LEVEL in {LEVELS}"
+        )
     return match["env"], match["level"], match["version"] or "2"
 
 
@@ -93,8 +105,10 @@ def resolve_dataset(spec: str) -> DatasetSource:
     if "/" in spec:
         found = find_minari(spec)
         if found is None:
-            raise UserError(f"{spec}: no such file, and no local Minari dataset with that id "
-                            "(offline: nothing is downloaded)")
+            raise UserError(
+                f"{spec}: no such file, and no local Minari dataset with that id "
+                "(offline: nothing is downloaded)"
+            )
         return DatasetSource("minari", spec, env_from_name(spec), path=found)
     env, level, version = parse_name(spec)
     d4rl_file = d4rl_dir() / d4rl_filename(env, level, version)

@@ -15,8 +15,14 @@ from domain_pipe.envs.toy import TOY_EPISODE_LENGTH, ToyEnv, toy_mean, toy_next_
 from .batch import TransitionBatch
 from .checks import require_positive
 
-__all__ = ["ToyDataConfig", "ToyEnv", "generate_toy_dataset", "toy_mean", "toy_next_state",
-           "toy_std"]
+__all__ = [
+    "ToyDataConfig",
+    "ToyEnv",
+    "generate_toy_dataset",
+    "toy_mean",
+    "toy_next_state",
+    "toy_std",
+]
 
 
 @dataclass(frozen=True)
@@ -43,6 +49,12 @@ def generate_toy_dataset(config: ToyDataConfig, rng: np.random.Generator) -> Tra
     timeouts = (t_in_episode == length - 1) | (np.arange(n) == n - 1)
     f32 = lambda x: x.astype(np.float32).reshape(n, 1)  # noqa: E731
     return TransitionBatch(
-        observations=f32(obs), actions=f32(actions), rewards=obs.astype(np.float32),
-        next_observations=f32(next_obs), terminals=np.zeros(n, dtype=bool), timeouts=timeouts,
-        episode_starts=starts.astype(np.int64), source="generated:toy")
+        observations=f32(obs),
+        actions=f32(actions),
+        rewards=obs.astype(np.float32),
+        next_observations=f32(next_obs),
+        terminals=np.zeros(n, dtype=bool),
+        timeouts=timeouts,
+        episode_starts=starts.astype(np.int64),
+        source="generated:toy",
+    )

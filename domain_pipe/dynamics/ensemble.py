@@ -23,20 +23,32 @@ from torch.nn import functional as F
 
 from domain_pipe.layers import StackedMLP
 
-_ACTIVATIONS: dict[str, type[nn.Module]] = {"silu": nn.SiLU, "swish": nn.SiLU, "relu": nn.ReLU, "tanh": nn.Tanh}
+_ACTIVATIONS: dict[str, type[nn.Module]] = {
+    "silu": nn.SiLU,
+    "swish": nn.SiLU,
+    "relu": nn.ReLU,
+    "tanh": nn.Tanh,
+}
 _LOG_2PI = math.log(2.0 * math.pi)
 _MIN_STD = 1e-12  # scaler: input dims with a smaller std are left unscaled (std := 1)
 
 
 @dataclass(frozen=True)
 class EnsembleConfig:
-    """Hyper-parameters of the dynamics ensemble and its training; defaults as in docs/design.md §4."""
+    """Hyper-parameters of the dynamics ensemble and its training; defaults as in
+    docs/design.md §4."""
 
     num_members: int = 7  # N Gaussian members trained together
     num_elites: int = 5  # M members with the lowest holdout MSE used for rollouts
     hidden: tuple[int, ...] = (200, 200, 200, 200)  # hidden layer widths of every member
     activation: str = "silu"  # hidden activation: "silu" (= Swish), "relu" or "tanh"
-    weight_decay: tuple[float, ...] = (2.5e-5, 5e-5, 7.5e-5, 7.5e-5, 1e-4)  # L2 coefficient per layer (len(hidden)+1)
+    weight_decay: tuple[float, ...] = (
+        2.5e-5,
+        5e-5,
+        7.5e-5,
+        7.5e-5,
+        1e-4,
+    )  # L2 coefficient per layer (len(hidden)+1)
     lr: float = 1e-4  # Adam learning rate (paper; MBPO uses 1e-3)
     batch_size: int = 256  # transitions per member per gradient step
     max_holdout: int = 1000  # holdout size cap: min(holdout_fraction·N, max_holdout)
@@ -47,16 +59,24 @@ class EnsembleConfig:
     logvar_bound_coef: float = 0.01  # coefficient of Σ max_logvar − Σ min_logvar in the loss
     init_max_logvar: float = 0.5  # initial value of the learnable upper log-variance bound
     init_min_logvar: float = -10.0  # initial value of the learnable lower log-variance bound
-    bootstrap: bool = True  # each member trains on its own bootstrap resample (MBPO); False: the full set
+    bootstrap: bool = (
+        True  # each member trains on its own bootstrap resample (MBPO); False: the full set
+    )
 
     def __post_init__(self) -> None:
         if len(self.weight_decay) != len(self.hidden) + 1:
-            raise ValueError(f"weight_decay needs {len(self.hidden) + 1} values (one per layer), "
-                             f"got {len(self.weight_decay)}")
+            raise ValueError(
+                f"weight_decay needs {len(self.hidden) + 1} values (one per layer), "
+                f"got {len(self.weight_decay)}"
+            )
         if not 0 < self.num_elites <= self.num_members:
-            raise ValueError(f"num_elites must be in [1, num_members={self.num_members}], got {self.num_elites}")
+            raise ValueError(
+                f"num_elites must be in [1, num_members={self.num_members}], got {self.num_elites}"
+            )
         if self.activation not in _ACTIVATIONS:
-            raise ValueError(f"unknown activation {self.activation!r}; known: {sorted(_ACTIVATIONS)}")
+            raise ValueError(
+                f"unknown activation {self.activation!r}; known: {sorted(_ACTIVATIONS)}"
+            )
 
     def to_dict(self) -> dict:
         """Plain dict (tuples as lists), loadable with ``torch.load(weights_only=True)``."""
@@ -69,7 +89,8 @@ class EnsembleConfig:
 
 
 def soft_bound_logvar(raw: Tensor, max_logvar: Tensor, min_logvar: Tensor) -> Tensor:
-    """MBPO's soft clamp: max − softplus(max − raw), then min + softplus(· − min). Shapes broadcast."""
+    """MBPO's soft clamp: max − softplus(max − raw), then min + softplus(· − min).
+    Shapes broadcast."""
     logvar = max_logvar - F.softplus(max_logvar - raw)
     return min_logvar + F.softplus(logvar - min_logvar)
 
@@ -85,16 +106,32 @@ class GaussianEnsemble(nn.Module):
         device: where the model lives.
     """
 
-    def __init__(self, obs_dim: int, act_dim: int, config: EnsembleConfig = EnsembleConfig(),
-                 generator: torch.Generator | None = None, device: torch.device | str = "cpu") -> None:
+    def __init__(
+        self,
+        obs_dim: int,
+        act_dim: int,
+        config: EnsembleConfig = EnsembleConfig(),
+        generator: torch.Generator | None = None,
+        device: torch.device | str = "cpu",
+    ) -> None:
         super().__init__()
         self.obs_dim, self.act_dim, self.config = obs_dim, act_dim, config
         self.in_dim, self.out_dim = obs_dim + act_dim, obs_dim + 1
         self.num_members = config.num_members
-        self.net = StackedMLP(config.num_members, self.in_dim, 2 * self.out_dim, config.hidden,
-                              _ACTIVATIONS[config.activation], generator)
-        self.max_logvar = nn.Parameter(torch.full((1, self.out_dim), config.init_max_logvar))  # (1, out)
-        self.min_logvar = nn.Parameter(torch.full((1, self.out_dim), config.init_min_logvar))  # (1, out)
+        self.net = StackedMLP(
+            config.num_members,
+            self.in_dim,
+            2 * self.out_dim,
+            config.hidden,
+            _ACTIVATIONS[config.activation],
+            generator,
+        )
+        self.max_logvar = nn.Parameter(
+            torch.full((1, self.out_dim), config.init_max_logvar)
+        )  # (1, out)
+        self.min_logvar = nn.Parameter(
+            torch.full((1, self.out_dim), config.init_min_logvar)
+        )  # (1, out)
         self.register_buffer("input_mean", torch.zeros(self.in_dim))  # (in,)
         self.register_buffer("input_std", torch.ones(self.in_dim))  # (in,)
         self.to(device)
@@ -106,11 +143,15 @@ class GaussianEnsemble(nn.Module):
     @torch.no_grad()
     def fit_scaler(self, inputs: Tensor) -> None:
         """Set the input standardisation from data. Args: inputs (N, obs_dim + act_dim)."""
-        std = inputs.std(dim=0, correction=0)  # population std, as MBPO's scaler (defined for N = 1)
+        std = inputs.std(
+            dim=0, correction=0
+        )  # population std, as MBPO's scaler (defined for N = 1)
         self.input_mean.copy_(inputs.mean(dim=0))
         self.input_std.copy_(torch.where(std < _MIN_STD, torch.ones_like(std), std))
 
-    def forward(self, obs: Tensor, act: Tensor, members: Tensor | None = None) -> tuple[Tensor, Tensor]:
+    def forward(
+        self, obs: Tensor, act: Tensor, members: Tensor | None = None
+    ) -> tuple[Tensor, Tensor]:
         """Predicted mean and bounded log-variance of [s' − s, r].
 
         Args:
@@ -129,8 +170,10 @@ class GaussianEnsemble(nn.Module):
 
     def weight_decay_loss(self) -> Tensor:
         """Σ_l decay_l · ½‖W_l‖² over the weights (not biases) of every layer and member."""
-        terms = [decay * 0.5 * layer.weight.square().sum()
-                 for decay, layer in zip(self.config.weight_decay, self.net.layers)]
+        terms = [
+            decay * 0.5 * layer.weight.square().sum()
+            for decay, layer in zip(self.config.weight_decay, self.net.layers)
+        ]
         return torch.stack(terms).sum()
 
     def loss(self, obs: Tensor, act: Tensor, target: Tensor) -> tuple[Tensor, Tensor]:
@@ -164,5 +207,6 @@ class GaussianEnsemble(nn.Module):
 
 
 def make_targets(obs: Tensor, rewards: Tensor, next_obs: Tensor) -> Tensor:
-    """Regression targets [s' − s, r]. Args: obs (N, o), rewards (N,), next_obs (N, o). Returns: (N, o + 1)."""
+    """Regression targets [s' − s, r]. Args: obs (N, o), rewards (N,), next_obs (N, o).
+    Returns: (N, o + 1)."""
     return torch.cat([next_obs - obs, rewards.unsqueeze(-1)], dim=-1)

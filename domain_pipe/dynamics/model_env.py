@@ -1,11 +1,13 @@
-"""Rollouts in the learned model (docs/design.md §4.3, §5.2 step 1): one random elite per row, true termination.
+"""Rollouts in the learned model (docs/design.md §4.3, §5.2 step 1): one random elite per row,
+true termination.
 
 Everything is batched on the model's device, with no loop over members or rows. ``step`` (and so
 ``rollout``) draws an elite per row, groups the rows by elite into one (K, ≈N/K, ·) batch and runs
 each row through its own elite only (one forward, K = number of elites); ``sample_next_states``
 runs all K elites once on the N rows and gathers, per sample and row, a random elite's Gaussian.
 Random draws use an explicit ``torch.Generator``; draws are made on the generator's device and
-moved to the model's, so a CPU generator also drives a CUDA model (a CUDA generator avoids the copy).
+moved to the model's, so a CPU generator also drives a CUDA model (a CUDA generator avoids the
+copy).
 """
 
 from __future__ import annotations
@@ -22,9 +24,11 @@ Policy = Callable[[Tensor], Tensor]  # obs (N, o) -> action (N, a)
 
 def uniform_random_policy(act_dim: int, generator: torch.Generator) -> Policy:
     """A policy drawing actions U(−1, 1)^act_dim from ``generator`` (benchmarks, tests)."""
+
     def policy(obs: Tensor) -> Tensor:
         draw = torch.rand(obs.shape[0], act_dim, generator=generator, device=generator.device)
         return (2.0 * draw - 1.0).to(obs.device)  # (N, a)
+
     return policy
 
 
@@ -53,20 +57,26 @@ class ModelEnv:
         self.terminated = get_env_spec(env_name).termination
 
     def _randint(self, high: int, shape: tuple[int, ...], generator: torch.Generator) -> Tensor:
-        return torch.randint(high, shape, generator=generator, device=generator.device).to(self.device)
+        return torch.randint(high, shape, generator=generator, device=generator.device).to(
+            self.device
+        )
 
     def _randn(self, shape: tuple[int, ...], generator: torch.Generator) -> Tensor:
         return torch.randn(shape, generator=generator, device=generator.device).to(self.device)
 
     @torch.no_grad()
-    def _sample(self, obs: Tensor, act: Tensor, num_samples: int, generator: torch.Generator) -> Tensor:
+    def _sample(
+        self, obs: Tensor, act: Tensor, num_samples: int, generator: torch.Generator
+    ) -> Tensor:
         """``num_samples`` draws of [s' − s, r], each from a random elite (all elites run once).
 
         Returns: (m, N, o + 1).
         """
         mean, logvar = self.model(obs, act, members=self.elites)  # (K, N, o + 1) each
         n = obs.shape[0]
-        choice = self._randint(len(self.elites), (num_samples, n), generator)  # (m, N) elite per row
+        choice = self._randint(
+            len(self.elites), (num_samples, n), generator
+        )  # (m, N) elite per row
         rows = torch.arange(n, device=self.device).expand(num_samples, n)  # (m, N)
         mean, std = mean[choice, rows], torch.exp(0.5 * logvar[choice, rows])  # (m, N, o + 1)
         return mean + std * self._randn(tuple(mean.shape), generator)
@@ -77,45 +87,61 @@ class ModelEnv:
         Rows are sorted by elite and padded to the largest group (cap ≈ N/K), so a step costs about
         one member's forward on N rows instead of K members' (measured ~4x faster rollouts).
 
-        Args: obs (N, o), act (N, a), choice (N,) elite slot per row. Returns: mean, logvar (N, o + 1).
+        Args: obs (N, o), act (N, a), choice (N,) elite slot per row.
+        Returns: mean, logvar (N, o + 1).
         """
         k, n = len(self.elites), obs.shape[0]
         counts = torch.bincount(choice, minlength=k)  # (K,)
         cap = int(counts.max())  # the one host sync of a step
         order = torch.argsort(choice, stable=True)  # (N,) rows grouped by elite
         group = choice[order]  # (N,)
-        slot = torch.arange(n, device=self.device) - (torch.cumsum(counts, 0) - counts)[group]  # (N,)
+        slot = (
+            torch.arange(n, device=self.device) - (torch.cumsum(counts, 0) - counts)[group]
+        )  # (N,)
         rows = torch.zeros(k, cap, dtype=torch.long, device=self.device)  # padding repeats row 0
         rows[group, slot] = order
         mean, logvar = self.model(obs[rows], act[rows], members=self.elites)  # (K, cap, o + 1) each
-        out_mean, out_logvar = mean.new_empty(n, mean.shape[-1]), logvar.new_empty(n, logvar.shape[-1])
+        out_mean, out_logvar = (
+            mean.new_empty(n, mean.shape[-1]),
+            logvar.new_empty(n, logvar.shape[-1]),
+        )
         out_mean[order], out_logvar[order] = mean[group, slot], logvar[group, slot]
         return out_mean, out_logvar
 
     @torch.no_grad()
-    def step(self, obs: Tensor, act: Tensor, generator: torch.Generator) -> tuple[Tensor, Tensor, Tensor]:
+    def step(
+        self, obs: Tensor, act: Tensor, generator: torch.Generator
+    ) -> tuple[Tensor, Tensor, Tensor]:
         """One model step; each row from one uniformly random elite (only that elite is evaluated).
 
-        Args: obs (N, o), act (N, a) on the model's device; generator for the elite choice and noise.
+        Args: obs (N, o), act (N, a) on the model's device; generator for the elite choice and
+        noise.
 
         Returns: next_obs (N, o), reward (N,), done (N,) bool (the true termination of next_obs).
         """
         choice = self._randint(len(self.elites), (obs.shape[0],), generator)  # (N,)
         mean, logvar = self._own_elite_forward(obs, act, choice)  # (N, o + 1) each
-        sample = mean + torch.exp(0.5 * logvar) * self._randn(tuple(mean.shape), generator)  # (N, o + 1)
+        sample = mean + torch.exp(0.5 * logvar) * self._randn(
+            tuple(mean.shape), generator
+        )  # (N, o + 1)
         next_obs = obs + sample[:, :-1]  # (N, o)
         return next_obs, sample[:, -1], self.terminated(next_obs)
 
     @torch.no_grad()
-    def sample_next_states(self, obs: Tensor, act: Tensor, m: int, generator: torch.Generator) -> Tensor:
-        """m next-state samples per row (DOMAIN's KL estimate), a fresh random elite per row and sample.
+    def sample_next_states(
+        self, obs: Tensor, act: Tensor, m: int, generator: torch.Generator
+    ) -> Tensor:
+        """m next-state samples per row (DOMAIN's KL estimate), a fresh random elite per row and
+        sample.
 
         Args: obs (N, o), act (N, a); m samples; generator. Returns: (m, N, o).
         """
         return obs + self._sample(obs, act, m, generator)[..., :-1]
 
     @torch.no_grad()
-    def rollout(self, policy: Policy, start_obs: Tensor, horizon: int, generator: torch.Generator) -> dict[str, Tensor]:
+    def rollout(
+        self, policy: Policy, start_obs: Tensor, horizon: int, generator: torch.Generator
+    ) -> dict[str, Tensor]:
         """H-step rollouts from N start states with fixed shapes and an alive mask.
 
         Args:
@@ -131,7 +157,10 @@ class ModelEnv:
             Masked-out entries are finite filler (a dead row keeps stepping from its last valid
             state), never data.
         """
-        obs, alive = start_obs, torch.ones(start_obs.shape[0], dtype=torch.bool, device=start_obs.device)
+        obs, alive = (
+            start_obs,
+            torch.ones(start_obs.shape[0], dtype=torch.bool, device=start_obs.device),
+        )
         keys = ("observations", "actions", "rewards", "next_observations", "terminals", "alive")
         out: dict[str, list[Tensor]] = {k: [] for k in keys}
         for _ in range(horizon):

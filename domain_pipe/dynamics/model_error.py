@@ -10,7 +10,7 @@ drive both; the model samples each step from one random elite, as in training ro
 
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 import gymnasium as gym
 import numpy as np
@@ -19,8 +19,9 @@ import torch
 from domain_pipe.dynamics.model_env import ModelEnv
 
 
-def true_rollouts(env: gym.Env, policy: Callable[[np.ndarray], np.ndarray], seeds: list[int],
-                  horizon: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def true_rollouts(
+    env: gym.Env, policy: Callable[[np.ndarray], np.ndarray], seeds: list[int], horizon: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Roll the true env from each reset seed for ``horizon`` steps.
 
     Returns: states (N, H+1, o), actions (N, H, a), alive (N, H) — step t of start n is real iff
@@ -45,8 +46,9 @@ def true_rollouts(env: gym.Env, policy: Callable[[np.ndarray], np.ndarray], seed
 
 
 @torch.no_grad()
-def cumulative_errors(model_env: ModelEnv, states: np.ndarray, actions: np.ndarray,
-                      generator: torch.Generator) -> np.ndarray:
+def cumulative_errors(
+    model_env: ModelEnv, states: np.ndarray, actions: np.ndarray, generator: torch.Generator
+) -> np.ndarray:
     """Σ_{t<=h} ||ŝ_t − s_t||₂ for every start and h = 1..H (open-loop model rollout).
 
     Args: states (N, H+1, o) true; actions (N, H, a). Returns: (N, H) cumulative errors.
@@ -68,7 +70,12 @@ def error_table(errors: np.ndarray, alive: np.ndarray, horizons: tuple[int, ...]
     for h in horizons:
         keep = alive[:, :h].all(axis=1)
         values = errors[keep, h - 1]
-        rows.append({"horizon": h, "mean": float(values.mean()) if len(values) else float("nan"),
-                     "std": float(values.std()) if len(values) else float("nan"),
-                     "starts": int(keep.sum())})
+        rows.append(
+            {
+                "horizon": h,
+                "mean": float(values.mean()) if len(values) else float("nan"),
+                "std": float(values.std()) if len(values) else float("nan"),
+                "starts": int(keep.sum()),
+            }
+        )
     return rows

@@ -16,6 +16,12 @@ from domain_pipe.envs.termination import (
 TERMINATION_FNS: dict[str, TerminationFn] = {n: s.termination for n, s in ENV_SPECS.items()}
 
 __all__ = [
-    "STATE_BOUND", "TERMINATION_FNS", "TerminationFn", "halfcheetah_termination",
-    "hopper_termination", "never_terminates", "termination_fn", "walker2d_termination",
+    "STATE_BOUND",
+    "TERMINATION_FNS",
+    "TerminationFn",
+    "halfcheetah_termination",
+    "hopper_termination",
+    "never_terminates",
+    "termination_fn",
+    "walker2d_termination",
 ]

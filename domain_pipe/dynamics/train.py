@@ -1,4 +1,5 @@
-"""Fitting the Gaussian ensemble (docs/design.md §4) with early stopping, elites and resumable state.
+"""Fitting the Gaussian ensemble (docs/design.md §4) with early stopping, elites and resumable
+state.
 
 Decisions (MBPO's ``BNN.train``, which docs/design.md §4 follows):
 - holdout: ``min(int(holdout_fraction · N), max_holdout)`` transitions drawn at random (from
@@ -10,7 +11,8 @@ Decisions (MBPO's ``BNN.train``, which docs/design.md §4 follows):
   smaller batch of an epoch is used (MBPO's ``ceil``);
 - early stopping: member i "improves" when its holdout MSE drops below
   ``best_i · (1 − improvement_threshold)``; training stops once ``patience`` epochs in a row had
-  no improving member (mbrl-lib's ``>=``; MBPO's TF code stops one epoch later), or at ``max_epochs``;
+  no improving member (mbrl-lib's ``>=``; MBPO's TF code stops one epoch later), or at
+  ``max_epochs``;
 - best weights: each member's layer weights are snapshotted at its own best epoch (MBPO); the
   shared log-variance bounds at the last epoch in which any member improved;
 - elites: the ``num_elites`` members with the lowest holdout MSE of the restored best weights.
@@ -59,7 +61,10 @@ def _split_sizes(n: int, config: EnsembleConfig) -> tuple[int, int]:
     """(n_train, n_holdout) for n transitions; UserError when either would be empty."""
     n_holdout = min(int(n * config.holdout_fraction), config.max_holdout)
     if n_holdout < 1 or n - n_holdout < 1:
-        raise UserError(f"{n} transitions are too few to hold out {config.holdout_fraction:.0%} for the model fit")
+        raise UserError(
+            f"{n} transitions are too few to hold out {config.holdout_fraction:.0%} "
+            "for the model fit"
+        )
     return n - n_holdout, n_holdout
 
 
@@ -80,19 +85,32 @@ class EnsembleTrainer:
         device: where the model and the data live during training.
     """
 
-    def __init__(self, batch: TransitionBatch, config: EnsembleConfig, generator: torch.Generator,
-                 device: torch.device | str = "cpu") -> None:
+    def __init__(
+        self,
+        batch: TransitionBatch,
+        config: EnsembleConfig,
+        generator: torch.Generator,
+        device: torch.device | str = "cpu",
+    ) -> None:
         if generator.device.type != "cpu":
-            raise ValueError("EnsembleTrainer needs a CPU torch.Generator (indices are drawn on CPU)")
+            raise ValueError(
+                "EnsembleTrainer needs a CPU torch.Generator (indices are drawn on CPU)"
+            )
         self.config, self.generator, self.device = config, generator, torch.device(device)
         self.num_transitions = len(batch)
         n_train, n_holdout = _split_sizes(self.num_transitions, config)
         self.model = GaussianEnsemble(batch.obs_dim, batch.act_dim, config, generator, self.device)
         perm = torch.randperm(self.num_transitions, generator=generator)
-        self.holdout_index, self.train_index = perm[:n_holdout], perm[n_holdout:]  # (H,), (N_train,)
+        self.holdout_index, self.train_index = (
+            perm[:n_holdout],
+            perm[n_holdout:],
+        )  # (H,), (N_train,)
         e = config.num_members
-        self.member_rows = (torch.randint(n_train, (e, n_train), generator=generator) if config.bootstrap
-                            else torch.arange(n_train).expand(e, n_train).contiguous())  # (E, N_train)
+        self.member_rows = (
+            torch.randint(n_train, (e, n_train), generator=generator)
+            if config.bootstrap
+            else torch.arange(n_train).expand(e, n_train).contiguous()
+        )  # (E, N_train)
         self._batch = batch
         self._set_data(batch)
         self.model.fit_scaler(torch.cat([self.train_obs, self.train_act], dim=-1))
@@ -129,14 +147,17 @@ class EnsembleTrainer:
         return self.member_rows.gather(1, keys.argsort(dim=1)).to(self.device)
 
     def _train_one_epoch(self) -> tuple[Tensor, Tensor]:
-        """Gradient steps over one pass. Returns: mean total loss (), mean NLL term per member (E,)."""
+        """Gradient steps over one pass.
+        Returns: mean total loss (), mean NLL term per member (E,)."""
         rows = self._epoch_rows()  # (E, N_train)
         total = torch.zeros((), device=self.device)
         nll_sum = torch.zeros(self.config.num_members, device=self.device)
         starts = range(0, rows.shape[1], self.config.batch_size)
         for start in starts:
-            idx = rows[:, start:start + self.config.batch_size]  # (E, b)
-            loss, nll = self.model.loss(self.train_obs[idx], self.train_act[idx], self.train_targets[idx])
+            idx = rows[:, start : start + self.config.batch_size]  # (E, b)
+            loss, nll = self.model.loss(
+                self.train_obs[idx], self.train_act[idx], self.train_targets[idx]
+            )
             self.optimizer.zero_grad(set_to_none=True)
             loss.backward()
             self.optimizer.step()
@@ -146,7 +167,8 @@ class EnsembleTrainer:
 
     @torch.no_grad()
     def _update_best(self, mse: Tensor) -> Tensor:
-        """Snapshot improving members (per-member rows; shared bounds if any improved). Returns (E,) bool."""
+        """Snapshot improving members (per-member rows; shared bounds if any improved).
+        Returns (E,) bool."""
         improved = mse < self.best_mse * (1.0 - self.config.improvement_threshold)  # (E,)
         any_improved = improved.any()
         for name, param in self.model.named_parameters():
@@ -173,9 +195,16 @@ class EnsembleTrainer:
         improved_list = improved.tolist()  # the one host sync of the epoch
         self.epochs_since_update = 0 if any(improved_list) else self.epochs_since_update + 1
         self.epoch += 1
-        record = {"epoch": self.epoch, "train_loss": float(train_loss), "train_nll": train_nll.tolist(),
-                  "holdout_mse": mse.tolist(), "holdout_nll": nll.tolist(), "improved": improved_list,
-                  "epochs_since_update": self.epochs_since_update, "wall_s": time.perf_counter() - began}
+        record = {
+            "epoch": self.epoch,
+            "train_loss": float(train_loss),
+            "train_nll": train_nll.tolist(),
+            "holdout_mse": mse.tolist(),
+            "holdout_nll": nll.tolist(),
+            "improved": improved_list,
+            "epochs_since_update": self.epochs_since_update,
+            "wall_s": time.perf_counter() - began,
+        }
         self.curves.append(record)
         return record
 
@@ -186,36 +215,60 @@ class EnsembleTrainer:
                 param.copy_(self.best_state[name])
         mse, nll = self.model.evaluate(*self.holdout)
         self.model.eval()
-        return FitResult(model=self.model, elites=select_elites(mse, self.config.num_elites),
-                         curves=list(self.curves), holdout_mse=mse.tolist(), holdout_nll=nll.tolist(),
-                         epochs=self.epoch, stopped_early=self.stopped_early)
+        return FitResult(
+            model=self.model,
+            elites=select_elites(mse, self.config.num_elites),
+            curves=list(self.curves),
+            holdout_mse=mse.tolist(),
+            holdout_nll=nll.tolist(),
+            epochs=self.epoch,
+            stopped_early=self.stopped_early,
+        )
 
     def state_dict(self) -> dict:
-        """Everything needed to resume bit-for-bit; plain tensors / numbers / lists (weights_only-safe)."""
+        """Everything needed to resume bit-for-bit; plain tensors / numbers / lists
+        (weights_only-safe)."""
         cpu = lambda d: {k: v.detach().to("cpu", copy=True) for k, v in d.items()}  # noqa: E731
         return {
-            "config": self.config.to_dict(), "num_transitions": self.num_transitions,
-            "epoch": self.epoch, "epochs_since_update": self.epochs_since_update,
-            "model": cpu(self.model.state_dict()), "optimizer": _clone_nested(self.optimizer.state_dict()),
-            "best_mse": self.best_mse.cpu(), "best_state": cpu(self.best_state),
-            "holdout_index": self.holdout_index.clone(), "train_index": self.train_index.clone(),
-            "member_rows": self.member_rows.clone(), "generator": self.generator.get_state(),
+            "config": self.config.to_dict(),
+            "num_transitions": self.num_transitions,
+            "epoch": self.epoch,
+            "epochs_since_update": self.epochs_since_update,
+            "model": cpu(self.model.state_dict()),
+            "optimizer": _clone_nested(self.optimizer.state_dict()),
+            "best_mse": self.best_mse.cpu(),
+            "best_state": cpu(self.best_state),
+            "holdout_index": self.holdout_index.clone(),
+            "train_index": self.train_index.clone(),
+            "member_rows": self.member_rows.clone(),
+            "generator": self.generator.get_state(),
             "curves": [dict(record) for record in self.curves],
         }
 
     def load_state_dict(self, state: dict) -> None:
         """Restore a ``state_dict()`` taken on the same data and config (checked)."""
-        if state["config"] != self.config.to_dict() or state["num_transitions"] != self.num_transitions:
+        if (
+            state["config"] != self.config.to_dict()
+            or state["num_transitions"] != self.num_transitions
+        ):
             raise StageError("this ensemble checkpoint was made with another config or dataset")
-        if not torch.equal(state["train_index"], self.train_index):  # made with another generator state
-            self.train_index, self.holdout_index = state["train_index"].clone(), state["holdout_index"].clone()
+        if not torch.equal(
+            state["train_index"], self.train_index
+        ):  # made with another generator state
+            self.train_index, self.holdout_index = (
+                state["train_index"].clone(),
+                state["holdout_index"].clone(),
+            )
             self._set_data(self._batch)
         self.member_rows = state["member_rows"].clone()
         self.model.load_state_dict(state["model"])
         self.optimizer.load_state_dict(state["optimizer"])
         self.best_mse = state["best_mse"].to(self.device)
         self.best_state = {k: v.to(self.device) for k, v in state["best_state"].items()}
-        self.epoch, self.epochs_since_update = int(state["epoch"]), int(state["epochs_since_update"])
+        self.epoch, self.epochs_since_update = (
+            int(state["epoch"]),
+            int(state["epochs_since_update"]),
+        )
         self.generator.set_state(state["generator"])
         self.curves = [dict(record) for record in state["curves"]]
 
@@ -236,16 +289,22 @@ def select_elites(holdout_mse: Tensor, num_elites: int) -> list[int]:
     return torch.argsort(holdout_mse, stable=True)[:num_elites].tolist()
 
 
-def fit_ensemble(batch: TransitionBatch, config: EnsembleConfig, generator: torch.Generator,
-                 device: torch.device | str = "cpu", progress: Callable[[dict], None] | None = None,
-                 checkpoint: Callable[[EnsembleTrainer], None] | None = None,
-                 resume: dict | None = None) -> FitResult:
+def fit_ensemble(
+    batch: TransitionBatch,
+    config: EnsembleConfig,
+    generator: torch.Generator,
+    device: torch.device | str = "cpu",
+    progress: Callable[[dict], None] | None = None,
+    checkpoint: Callable[[EnsembleTrainer], None] | None = None,
+    resume: dict | None = None,
+) -> FitResult:
     """Fit the ensemble until early stopping (or ``config.max_epochs``).
 
     Args:
         batch: offline transitions; config: hyper-parameters; generator: CPU RNG of the whole fit;
         device: training device; progress: called with each epoch's record;
-        checkpoint: called with the trainer after each epoch (e.g. ``torch.save(t.state_dict(), p)``);
+        checkpoint: called with the trainer after each epoch
+            (e.g. ``torch.save(t.state_dict(), p)``);
         resume: a trainer ``state_dict()`` to continue from.
 
     Returns: FitResult (model with best weights, elites, curves, holdout scores).
@@ -262,20 +321,33 @@ def fit_ensemble(batch: TransitionBatch, config: EnsembleConfig, generator: torc
     return trainer.finish()
 
 
-def save_model(path: str | Path, model: GaussianEnsemble, elites: list[int], metadata: dict | None = None) -> None:
-    """Write the fitted model (weights, input scaler, log-var bounds, config, elites) with torch.save.
+def save_model(
+    path: str | Path, model: GaussianEnsemble, elites: list[int], metadata: dict | None = None
+) -> None:
+    """Write the fitted model (weights, input scaler, log-var bounds, config, elites) with
+    torch.save.
 
-    ``metadata``: optional plain dict (numbers, strings, lists) stored beside it, e.g. holdout scores.
+    ``metadata``: optional plain dict (numbers, strings, lists) stored beside it, e.g. holdout
+    scores.
     """
-    torch.save({
-        "format": MODEL_FORMAT, "version": MODEL_VERSION, "obs_dim": model.obs_dim, "act_dim": model.act_dim,
-        "config": model.config.to_dict(), "elites": [int(i) for i in elites],
-        "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()},
-        "metadata": dict(metadata or {}),
-    }, Path(path))
+    torch.save(
+        {
+            "format": MODEL_FORMAT,
+            "version": MODEL_VERSION,
+            "obs_dim": model.obs_dim,
+            "act_dim": model.act_dim,
+            "config": model.config.to_dict(),
+            "elites": [int(i) for i in elites],
+            "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()},
+            "metadata": dict(metadata or {}),
+        },
+        Path(path),
+    )
 
 
-def load_model(path: str | Path, device: torch.device | str = "cpu") -> tuple[GaussianEnsemble, list[int]]:
+def load_model(
+    path: str | Path, device: torch.device | str = "cpu"
+) -> tuple[GaussianEnsemble, list[int]]:
     """Read a ``save_model`` file (``weights_only=True``). Returns: (model in eval mode, elites)."""
     payload = torch.load(Path(path), map_location="cpu", weights_only=True)
     if not isinstance(payload, dict) or payload.get("format") != MODEL_FORMAT:
@@ -283,6 +355,8 @@ def load_model(path: str | Path, device: torch.device | str = "cpu") -> tuple[Ga
     if payload["version"] != MODEL_VERSION:
         raise UserError(f"{path}: model format version {payload['version']} is not supported")
     init = torch.Generator().manual_seed(0)  # placeholder init, overwritten by the stored weights
-    model = GaussianEnsemble(payload["obs_dim"], payload["act_dim"], EnsembleConfig.from_dict(payload["config"]), init)
+    model = GaussianEnsemble(
+        payload["obs_dim"], payload["act_dim"], EnsembleConfig.from_dict(payload["config"]), init
+    )
     model.load_state_dict(payload["state_dict"])
     return model.to(device).eval(), list(payload["elites"])

@@ -12,6 +12,14 @@ from domain_pipe.envs.registry import (
 )
 
 __all__ = [
-    "ENV_IDS", "ENV_KWARGS", "ENV_SPECS", "MUJOCO_ENVS", "TOY_ENV", "EnvSpec", "get_env_spec",
-    "known_env_names", "make_env", "termination_fn",
+    "ENV_IDS",
+    "ENV_KWARGS",
+    "ENV_SPECS",
+    "MUJOCO_ENVS",
+    "TOY_ENV",
+    "EnvSpec",
+    "get_env_spec",
+    "known_env_names",
+    "make_env",
+    "termination_fn",
 ]

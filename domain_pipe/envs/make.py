@@ -16,8 +16,9 @@ __all__ = ["ENV_IDS", "ENV_KWARGS", "TOY_ENV", "known_env_names", "make_env"]
 
 # Views of the registry, for modules that only need the MuJoCo ids / kwargs.
 ENV_IDS: dict[str, str] = {n: s.gym_id for n, s in ENV_SPECS.items() if s.gym_id is not None}
-ENV_KWARGS: dict[str, dict[str, Any]] = {n: dict(s.kwargs) for n, s in ENV_SPECS.items()
-                                         if s.kwargs}
+ENV_KWARGS: dict[str, dict[str, Any]] = {
+    n: dict(s.kwargs) for n, s in ENV_SPECS.items() if s.kwargs
+}
 
 
 def make_env(name: str, seed: int | None = None) -> gym.Env:

@@ -65,18 +65,46 @@ class EnvSpec:
 # Reference returns: D4RL's own table (d4rl/infos.py). The DOMAIN paper's text lists the hopper
 # and walker2d values swapped; D4RL's table wins (docs/design.md §2.2).
 # Walker2d uses the old ``walker2d.xml`` asset that ships with gymnasium, whose foot frictions
-# are 0.9 (right) / 1.9 (left) as in D4RL; the v5 default asset sets both feet to 1.9 (docs/design.md §2.4).
-ENV_SPECS: Mapping[str, EnvSpec] = MappingProxyType({spec.name: spec for spec in (
-    EnvSpec("hopper", "Hopper-v5", obs_dim=11, act_dim=3, termination=hopper_termination,
-            ref_random=-20.272305, ref_expert=3234.3),
-    EnvSpec("halfcheetah", "HalfCheetah-v5", obs_dim=17, act_dim=6,
-            termination=halfcheetah_termination, ref_random=-280.178953, ref_expert=12135.0,
-            aliases=("half_cheetah", "cheetah")),
-    EnvSpec("walker2d", "Walker2d-v5", obs_dim=17, act_dim=6, termination=walker2d_termination,
-            ref_random=1.629008, ref_expert=4592.3,
-            kwargs=MappingProxyType({"xml_file": "walker2d.xml"}), aliases=("walker",)),
-    EnvSpec(TOY_ENV, None, obs_dim=1, act_dim=1, termination=never_terminates),
-)})
+# are 0.9 (right) / 1.9 (left) as in D4RL; the v5 default asset sets both feet to 1.9
+# (docs/design.md §2.4).
+ENV_SPECS: Mapping[str, EnvSpec] = MappingProxyType(
+    {
+        spec.name: spec
+        for spec in (
+            EnvSpec(
+                "hopper",
+                "Hopper-v5",
+                obs_dim=11,
+                act_dim=3,
+                termination=hopper_termination,
+                ref_random=-20.272305,
+                ref_expert=3234.3,
+            ),
+            EnvSpec(
+                "halfcheetah",
+                "HalfCheetah-v5",
+                obs_dim=17,
+                act_dim=6,
+                termination=halfcheetah_termination,
+                ref_random=-280.178953,
+                ref_expert=12135.0,
+                aliases=("half_cheetah", "cheetah"),
+            ),
+            EnvSpec(
+                "walker2d",
+                "Walker2d-v5",
+                obs_dim=17,
+                act_dim=6,
+                termination=walker2d_termination,
+                ref_random=1.629008,
+                ref_expert=4592.3,
+                kwargs=MappingProxyType({"xml_file": "walker2d.xml"}),
+                aliases=("walker",),
+            ),
+            EnvSpec(TOY_ENV, None, obs_dim=1, act_dim=1, termination=never_terminates),
+        )
+    }
+)
 MUJOCO_ENVS: tuple[str, ...] = tuple(n for n, s in ENV_SPECS.items() if s.is_mujoco)
 _SEPARATORS = re.compile(r"[-_.]")
 _ALIASES = {alias: spec.name for spec in ENV_SPECS.values() for alias in spec.aliases}
@@ -118,4 +146,3 @@ def env_from_name(name: str) -> str:
             return env
     head = _SEPARATORS.split(base)[0]
     return _ALIASES.get(head, head)
-

@@ -19,8 +19,8 @@ Subtleties, checked against ``gymnasium/envs/mujoco/{hopper,walker2d}_v5.py``:
 - Walker2d-v5 ``is_healthy`` tests only 0.8 < z < 2.0 and −1 < angle < 1. docs/design.md §4.4 adds
   |s'| < 100 for every dim, a guard for diverging model rollouts; on real observations it never
   fires (velocities are clipped to ±10, joint angles are bounded), so it agrees with the env.
-- HalfCheetah never terminates in gymnasium; our guard (docs/design.md §4.4) ends a model row once some
-  |s'| ≥ 100 or a value is not finite.
+- HalfCheetah never terminates in gymnasium; our guard (docs/design.md §4.4) ends a model row
+  once some |s'| ≥ 100 or a value is not finite.
 - The toy MDP never terminates.
 NaN anywhere makes a hopper / walker2d / halfcheetah state terminal (every comparison with NaN
 is false, as in gymnasium).
@@ -45,8 +45,13 @@ def _all_within(values: Tensor, bound: float = STATE_BOUND) -> Tensor:
 def hopper_termination(next_obs: Tensor) -> Tensor:
     """Hopper-v5. Args: next_obs (N, 11). Returns: done (N,) bool."""
     z, angle = next_obs[:, 0], next_obs[:, 1]  # (N,), (N,)
-    alive = (torch.isfinite(next_obs).all(dim=-1) & _all_within(next_obs[:, 1:])
-             & (z > 0.7) & (angle > -0.2) & (angle < 0.2))
+    alive = (
+        torch.isfinite(next_obs).all(dim=-1)
+        & _all_within(next_obs[:, 1:])
+        & (z > 0.7)
+        & (angle > -0.2)
+        & (angle < 0.2)
+    )
     return ~alive
 
 

@@ -26,8 +26,12 @@ def plot_model_error(tables: dict[str, list[dict]], path: Path) -> None:
         h = np.array([r["horizon"] for r in rows])
         mean, std = np.array([r["mean"] for r in rows]), np.array([r["std"] for r in rows])
         ax.errorbar(h, mean, yerr=std, marker="o", capsize=3, label=title)
-    ax.set(xlabel="rollout length H", ylabel="cumulative state error", yscale="log",
-           title="cumulative model error")
+    ax.set(
+        xlabel="rollout length H",
+        ylabel="cumulative state error",
+        yscale="log",
+        title="cumulative model error",
+    )
     ax.set_xticks(sorted({r["horizon"] for rows in tables.values() for r in rows}))
     ax.legend(fontsize=7)
     fig.tight_layout()

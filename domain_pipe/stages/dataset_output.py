@@ -10,16 +10,29 @@ from domain_pipe.store.stage import RunContext, StageResult
 DATASET_FILE = "dataset.hdf5"
 
 
-def publish_dataset(ctx: RunContext, batch: TransitionBatch, env: str, level: str | None,
-                    metadata: dict | None = None) -> StageResult:
+def publish_dataset(
+    ctx: RunContext,
+    batch: TransitionBatch,
+    env: str,
+    level: str | None,
+    metadata: dict | None = None,
+) -> StageResult:
     """Write ``batch`` into the artifact; metrics = ``dataset info``'s summary (behaviour
     returns and normalised score), manifest ``dataset`` = env, level and source."""
     summary = describe(batch, env)
-    write_d4rl(ctx.out_dir / DATASET_FILE, batch,
-               metadata={"env": env, "level": level or "", **(metadata or {})})
+    write_d4rl(
+        ctx.out_dir / DATASET_FILE,
+        batch,
+        metadata={"env": env, "level": level or "", **(metadata or {})},
+    )
     score = summary["normalized_score"]
     scored = f", behaviour score {score:.1f}" if score is not None else ""
-    ctx.log(f"{env}{'-' + level if level else ''}: {summary['transitions']} transitions, "
-            f"{summary['episodes']} episodes{scored}")
-    return StageResult(outputs={"dataset": DATASET_FILE}, metrics=summary,
-                       extra={"dataset": {"env": env, "level": level, "source": batch.source}})
+    ctx.log(
+        f"{env}{'-' + level if level else ''}: {summary['transitions']} transitions, "
+        f"{summary['episodes']} episodes{scored}"
+    )
+    return StageResult(
+        outputs={"dataset": DATASET_FILE},
+        metrics=summary,
+        extra={"dataset": {"env": env, "level": level, "source": batch.source}},
+    )

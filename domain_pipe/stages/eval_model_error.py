@@ -25,7 +25,9 @@ from domain_pipe.store.stage import RunContext, StageResult, StageSpec
 class EvalModelErrorParams:
     horizons: tuple[int, ...] = (1, 3, 5, 7)  # rollout lengths H reported (Fig. 4)
     starts: int = 200  # initial states from env.reset()
-    policy: str = "bc"  # bc (cloned from the dataset) | random (uniform) | agent (the `policy` input)
+    policy: str = (
+        "bc"  # bc (cloned from the dataset) | random (uniform) | agent (the `policy` input)
+    )
     bc_steps: int = 3000  # Adam steps of behaviour cloning
     seed: int = 0  # seeds resets, BC and the model's sampling
 
@@ -61,18 +63,31 @@ def run(ctx: RunContext) -> StageResult:
     env = make_env(env_name)
     model, elites = load_model(ctx.inputs["model"].file("model"), ctx.device)
     seeds = [int(s) for s in np.random.SeedSequence(params.seed).generate_state(params.starts)]
-    states, actions, alive = true_rollouts(env, _policy(params, ctx, env.action_space.shape[0]),
-                                           seeds, max(params.horizons))
-    errors = cumulative_errors(ModelEnv(model, elites, env_name), states, actions,
-                               torch.Generator().manual_seed(params.seed + 1))
+    states, actions, alive = true_rollouts(
+        env, _policy(params, ctx, env.action_space.shape[0]), seeds, max(params.horizons)
+    )
+    errors = cumulative_errors(
+        ModelEnv(model, elites, env_name),
+        states,
+        actions,
+        torch.Generator().manual_seed(params.seed + 1),
+    )
     table = error_table(errors, alive, params.horizons)
     pd.DataFrame(table).to_csv(ctx.out_dir / "model_error.csv", index=False)
     title = f"{env_name}-{meta.get('level') or 'data'} ({params.policy} policy)"
     plot_model_error({title: table}, ctx.out_dir / "fig4.png")
     ctx.log("model error: " + ", ".join(f"H={r['horizon']}: {r['mean']:.3g}" for r in table))
-    return StageResult(outputs={"table": "model_error.csv", "figure": "fig4.png"},
-                       metrics={"rows": table}, extra={"dataset": meta})
+    return StageResult(
+        outputs={"table": "model_error.csv", "figure": "fig4.png"},
+        metrics={"rows": table},
+        extra={"dataset": meta},
+    )
 
 
-STAGE = StageSpec(name="eval-model-error", params_type=EvalModelErrorParams,
-                  inputs=("dataset", "model", "policy?"), run=run, module=__name__)
+STAGE = StageSpec(
+    name="eval-model-error",
+    params_type=EvalModelErrorParams,
+    inputs=("dataset", "model", "policy?"),
+    run=run,
+    module=__name__,
+)

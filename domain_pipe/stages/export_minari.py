@@ -25,12 +25,24 @@ def run(ctx: RunContext) -> StageResult:
     batch = read_d4rl(source.file("dataset"))
     env = (source.manifest.get("dataset") or {}).get("env")
     gym_id = ENV_SPECS[env].gym_id if env in ENV_SPECS else None  # None: the toy, or unknown
-    path = write_minari(batch, params.dataset_id, gym_id, ctx.out_dir / "minari",
-                        author="domain-pipe", description=f"exported from {source.stage}/{source.key}")
+    path = write_minari(
+        batch,
+        params.dataset_id,
+        gym_id,
+        ctx.out_dir / "minari",
+        author="domain-pipe",
+        description=f"exported from {source.stage}/{source.key}",
+    )
     rel = path.relative_to(ctx.out_dir).as_posix()
-    return StageResult(outputs={"minari": rel}, metrics={"episodes": batch.num_episodes,
-                                                         "transitions": len(batch)})
+    return StageResult(
+        outputs={"minari": rel}, metrics={"episodes": batch.num_episodes, "transitions": len(batch)}
+    )
 
 
-STAGE = StageSpec(name="export-minari", params_type=ExportMinariParams, inputs=("dataset",),
-                  run=run, module=__name__)
+STAGE = StageSpec(
+    name="export-minari",
+    params_type=ExportMinariParams,
+    inputs=("dataset",),
+    run=run,
+    module=__name__,
+)

@@ -38,29 +38,52 @@ def run(ctx: RunContext) -> StageResult:
         ctx.log(f"fit-model: resuming after epoch {resume['epoch']}")
 
     def progress(record: dict) -> None:
-        limit = config.max_epochs or (record["epoch"] + config.patience
-                                      - record["epochs_since_update"])
+        limit = config.max_epochs or (
+            record["epoch"] + config.patience - record["epochs_since_update"]
+        )
         best = min(record["holdout_mse"])
         ctx.progress(f"fit-model holdout-mse {best:.4g}", record["epoch"], limit)
 
     def save(trainer: EnsembleTrainer) -> None:
         atomic_torch_save(trainer.state_dict(), checkpoint)
 
-    result = fit_ensemble(batch, config, torch.Generator().manual_seed(params.seed), ctx.device,
-                          progress=progress, checkpoint=save, resume=resume)
-    save_model(ctx.out_dir / MODEL_FILE, result.model, result.elites,
-               metadata={"holdout_mse": result.holdout_mse, "holdout_nll": result.holdout_nll})
+    result = fit_ensemble(
+        batch,
+        config,
+        torch.Generator().manual_seed(params.seed),
+        ctx.device,
+        progress=progress,
+        checkpoint=save,
+        resume=resume,
+    )
+    save_model(
+        ctx.out_dir / MODEL_FILE,
+        result.model,
+        result.elites,
+        metadata={"holdout_mse": result.holdout_mse, "holdout_nll": result.holdout_nll},
+    )
     write_jsonl(result.curves, ctx.out_dir / CURVES_FILE)
     elite_mse = sum(result.holdout_mse[i] for i in result.elites) / len(result.elites)
-    metrics = {"elites": result.elites, "epochs": result.epochs,
-               "stopped_early": result.stopped_early, "holdout_mse": result.holdout_mse,
-               "holdout_nll": result.holdout_nll, "elite_holdout_mse": elite_mse,
-               "transitions": len(batch)}
-    ctx.log(f"fit-model: {result.epochs} epochs, elites {result.elites}, elite holdout MSE "
-            f"{elite_mse:.4g}")
-    return StageResult(outputs={"model": MODEL_FILE, "curves": CURVES_FILE}, metrics=metrics,
-                       extra={"dataset": dataset.manifest.get("dataset") or {}})
+    metrics = {
+        "elites": result.elites,
+        "epochs": result.epochs,
+        "stopped_early": result.stopped_early,
+        "holdout_mse": result.holdout_mse,
+        "holdout_nll": result.holdout_nll,
+        "elite_holdout_mse": elite_mse,
+        "transitions": len(batch),
+    }
+    ctx.log(
+        f"fit-model: {result.epochs} epochs, elites {result.elites}, elite holdout MSE "
+        f"{elite_mse:.4g}"
+    )
+    return StageResult(
+        outputs={"model": MODEL_FILE, "curves": CURVES_FILE},
+        metrics=metrics,
+        extra={"dataset": dataset.manifest.get("dataset") or {}},
+    )
 
 
-STAGE = StageSpec(name="fit-model", params_type=FitModelParams, inputs=("dataset",), run=run,
-                  module=__name__)
+STAGE = StageSpec(
+    name="fit-model", params_type=FitModelParams, inputs=("dataset",), run=run, module=__name__
+)

@@ -45,9 +45,15 @@ def run(ctx: RunContext) -> StageResult:
     batch = read_minari(path) if params.format == "minari" else read_d4rl(path)
     if params.env:
         check_dims(batch, params.env)
-    return publish_dataset(ctx, batch, params.env or None, params.level or None,
-                           metadata={"imported_from": str(path), "sha256": params.sha256})
+    return publish_dataset(
+        ctx,
+        batch,
+        params.env or None,
+        params.level or None,
+        metadata={"imported_from": str(path), "sha256": params.sha256},
+    )
 
 
-STAGE = StageSpec(name="import-dataset", params_type=ImportDatasetParams, inputs=(), run=run,
-                  module=__name__)
+STAGE = StageSpec(
+    name="import-dataset", params_type=ImportDatasetParams, inputs=(), run=run, module=__name__
+)

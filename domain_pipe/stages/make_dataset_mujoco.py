@@ -59,16 +59,23 @@ def _rollout(ctx: RunContext, actor: TanhGaussianActor, part: str, seed: int) ->
         return action.numpy()
 
     env = make_env(params.env)
-    return collect_transitions(env, policy, params.transitions, np.random.default_rng(seed),
-                               source=f"generated:{params.env}-{part}",
-                               progress=lambda t: ctx.progress(f"collect-{part}", t, params.transitions))
+    return collect_transitions(
+        env,
+        policy,
+        params.transitions,
+        np.random.default_rng(seed),
+        source=f"generated:{params.env}-{part}",
+        progress=lambda t: ctx.progress(f"collect-{part}", t, params.transitions),
+    )
 
 
 def _policy_dataset(ctx: RunContext) -> TransitionBatch:
     params: MakeMujocoDatasetParams = ctx.params
     sac = ctx.inputs["sac"]
     if sac.manifest["params"]["env"] != params.env:
-        raise UserError(f"SAC run is for {sac.manifest['params']['env']}, dataset asks {params.env}")
+        raise UserError(
+            f"SAC run is for {sac.manifest['params']['env']}, dataset asks {params.env}"
+        )
     summary = json.loads(sac.file("snapshots").read_text())
     medium, expert = summary["medium_step"], summary["expert_step"]
     if params.level == "medium-replay":
@@ -78,19 +85,31 @@ def _policy_dataset(ctx: RunContext) -> TransitionBatch:
     dims = spec.obs_dim, spec.act_dim
     # Each part has its own seed, so medium-expert = the medium and expert datasets, in order.
     parts = {"medium": medium, "expert": expert}
-    batches = {part: _rollout(ctx, _load_actor(sac, step, *dims), part, params.seed * 1000 + i)
-               for i, (part, step) in enumerate(parts.items()) if part in params.level.split("-")}
+    batches = {
+        part: _rollout(ctx, _load_actor(sac, step, *dims), part, params.seed * 1000 + i)
+        for i, (part, step) in enumerate(parts.items())
+        if part in params.level.split("-")
+    }
     if params.level == "medium-expert":
-        return concatenate(batches["medium"], batches["expert"], f"generated:{params.env}-medium-expert")
+        return concatenate(
+            batches["medium"], batches["expert"], f"generated:{params.env}-medium-expert"
+        )
     return batches[params.level]
 
 
 def _head(batch: TransitionBatch, count: int, name: str) -> TransitionBatch:
     """The first ``count`` transitions of a dataset read from disk."""
     starts = batch.episode_starts[batch.episode_starts < count]
-    return TransitionBatch(batch.observations[:count], batch.actions[:count], batch.rewards[:count],
-                           batch.next_observations[:count], batch.terminals[:count],
-                           batch.timeouts[:count], starts, source=f"generated:{name}")
+    return TransitionBatch(
+        batch.observations[:count],
+        batch.actions[:count],
+        batch.rewards[:count],
+        batch.next_observations[:count],
+        batch.terminals[:count],
+        batch.timeouts[:count],
+        starts,
+        source=f"generated:{name}",
+    )
 
 
 def run_policy(ctx: RunContext) -> StageResult:
@@ -98,5 +117,10 @@ def run_policy(ctx: RunContext) -> StageResult:
     return publish_dataset(ctx, _policy_dataset(ctx), params.env, params.level)
 
 
-STAGE = StageSpec(name="make-dataset-mujoco", params_type=MakeMujocoDatasetParams,
-                  inputs=("sac",), run=run_policy, module=__name__)
+STAGE = StageSpec(
+    name="make-dataset-mujoco",
+    params_type=MakeMujocoDatasetParams,
+    inputs=("sac",),
+    run=run_policy,
+    module=__name__,
+)

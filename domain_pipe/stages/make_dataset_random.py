@@ -30,11 +30,21 @@ def run_random(ctx: RunContext) -> StageResult:
     env = make_env(params.env)
     rng = np.random.default_rng(params.seed)
     shape = env.action_space.shape
-    batch = collect_transitions(env, lambda obs: rng.uniform(-1.0, 1.0, shape), params.transitions,
-                                np.random.default_rng(params.seed + 1), f"generated:{params.env}-random",
-                                progress=lambda t: ctx.progress("collect-random", t, params.transitions))
+    batch = collect_transitions(
+        env,
+        lambda obs: rng.uniform(-1.0, 1.0, shape),
+        params.transitions,
+        np.random.default_rng(params.seed + 1),
+        f"generated:{params.env}-random",
+        progress=lambda t: ctx.progress("collect-random", t, params.transitions),
+    )
     return publish_dataset(ctx, batch, params.env, "random")
 
 
-STAGE = StageSpec(name="make-dataset-random", params_type=MakeRandomDatasetParams, inputs=(),
-                  run=run_random, module=__name__)
+STAGE = StageSpec(
+    name="make-dataset-random",
+    params_type=MakeRandomDatasetParams,
+    inputs=(),
+    run=run_random,
+    module=__name__,
+)

@@ -20,9 +20,15 @@ class MakeToyDatasetParams(ToyDataConfig):
 def run(ctx: RunContext) -> StageResult:
     params: MakeToyDatasetParams = ctx.params
     batch = generate_toy_dataset(params, np.random.default_rng(params.seed))
-    return publish_dataset(ctx, batch, TOY_ENV, None,
-                           metadata={"behaviour_std": params.behaviour_std, "seed": params.seed})
+    return publish_dataset(
+        ctx,
+        batch,
+        TOY_ENV,
+        None,
+        metadata={"behaviour_std": params.behaviour_std, "seed": params.seed},
+    )
 
 
-STAGE = StageSpec(name="make-dataset-toy", params_type=MakeToyDatasetParams, inputs=(),
-                  run=run, module=__name__)
+STAGE = StageSpec(
+    name="make-dataset-toy", params_type=MakeToyDatasetParams, inputs=(), run=run, module=__name__
+)

@@ -22,5 +22,10 @@ def run(ctx: RunContext) -> StageResult:
     return StageResult(outputs={"figure": "fig6a.png"}, metrics=metrics)
 
 
-STAGE = StageSpec(name="plot-toy-data", params_type=PlotToyDataParams, inputs=("dataset",),
-                  run=run, module=__name__)
+STAGE = StageSpec(
+    name="plot-toy-data",
+    params_type=PlotToyDataParams,
+    inputs=("dataset",),
+    run=run,
+    module=__name__,
+)

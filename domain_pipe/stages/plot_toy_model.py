@@ -28,10 +28,14 @@ def toy_model_table(model, elites: list[int], grid: int) -> dict[str, np.ndarray
     members = torch.as_tensor(elites)
     mean, logvar = model(torch.zeros_like(a), a, members)  # (K, G, 2): [s' - s, r]
     next_mean = mean[..., 0]  # (K, G), s = 0 so s' = delta
-    return {"action": a[:, 0].numpy(), "true_mean": np.clip(toy_mean(a[:, 0].numpy()), -1, 1),
-            "true_std": toy_std(a[:, 0].numpy()), "model_mean": next_mean.mean(0).numpy(),
-            "model_spread": next_mean.std(0, correction=0).numpy(),
-            "model_std": logvar[..., 0].mul(0.5).exp().mean(0).numpy()}
+    return {
+        "action": a[:, 0].numpy(),
+        "true_mean": np.clip(toy_mean(a[:, 0].numpy()), -1, 1),
+        "true_std": toy_std(a[:, 0].numpy()),
+        "model_mean": next_mean.mean(0).numpy(),
+        "model_spread": next_mean.std(0, correction=0).numpy(),
+        "model_std": logvar[..., 0].mul(0.5).exp().mean(0).numpy(),
+    }
 
 
 def run(ctx: RunContext) -> StageResult:
@@ -42,11 +46,20 @@ def run(ctx: RunContext) -> StageResult:
     plot_toy_model(table, ctx.out_dir / "fig6b.png", params.dpi)
     a, spread = np.abs(table["action"]), table["model_spread"]
     inside = a < 0.2
-    metrics = {"spread_abs_a_below_0.2": float(spread[inside].mean()),
-               "spread_abs_a_above_0.8": float(spread[a > 0.8].mean()),
-               "mean_abs_error_abs_a_below_0.2": float(np.abs(table["model_mean"] - table["true_mean"])[inside].mean())}
+    metrics = {
+        "spread_abs_a_below_0.2": float(spread[inside].mean()),
+        "spread_abs_a_above_0.8": float(spread[a > 0.8].mean()),
+        "mean_abs_error_abs_a_below_0.2": float(
+            np.abs(table["model_mean"] - table["true_mean"])[inside].mean()
+        ),
+    }
     return StageResult(outputs={"figure": "fig6b.png", "table": "fig6b.csv"}, metrics=metrics)
 
 
-STAGE = StageSpec(name="plot-toy-model", params_type=PlotToyModelParams, inputs=("model",), run=run,
-                  module=__name__)
+STAGE = StageSpec(
+    name="plot-toy-model",
+    params_type=PlotToyModelParams,
+    inputs=("model",),
+    run=run,
+    module=__name__,
+)

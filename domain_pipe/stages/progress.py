@@ -8,8 +8,9 @@ from collections.abc import Callable
 from domain_pipe.agents.trainer import ProgressCallback
 
 
-def throttled_progress(report: Callable[[str, float, float | None], None],
-                       describe: Callable[[dict], str], every: int) -> ProgressCallback:
+def throttled_progress(
+    report: Callable[[str, float, float | None], None], describe: Callable[[dict], str], every: int
+) -> ProgressCallback:
     """A trainer progress callback that reports ``describe(info)`` at most every ``every`` steps.
 
     Args:

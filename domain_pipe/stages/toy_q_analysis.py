@@ -1,7 +1,8 @@
 """Stage ``toy-q-analysis``: paper Fig. 6(c, d) and the paper's two toy claims as numbers.
 
 (c) the error of model data: DOMAIN (first seed) rolls out in the learned model from the
-offline states; each model transition's error is |ŝ' − clip(μ(a), −1, 1)| against the true mean of Table 4.
+offline states; each model transition's error is |ŝ' − clip(μ(a), −1, 1)| against the true
+mean of Table 4.
 (d) Q(0, a) over a ∈ [−1, 1] (min of the twin critics), mean ± std over seeds, per algorithm.
 Claims (paper Theorem 2 and Fig. 6d): DOMAIN's mean Q(0, a) over the accurate in-distribution
 actions exceeds COMBO's (less conservative), and argmax_a Q(0, a) ≈ 0, inside the behaviour
@@ -52,14 +53,19 @@ def _claims(curves: dict, a: np.ndarray, accurate: np.ndarray, halfwidth: float)
     for algo, qs in curves.items():
         means = [float(q[accurate].mean()) for q in qs]
         argmaxes = [float(a[int(np.argmax(q))]) for q in qs]
-        out[algo] = {"mean_q_accurate_in_distribution": means,
-                     "mean_q_accurate_in_distribution_mean": float(np.mean(means)),
-                     "mean_q_accurate_in_distribution_std": float(np.std(means)),
-                     "argmax_a": argmaxes, "argmax_a_mean": float(np.mean(argmaxes)),
-                     "argmax_inside_behaviour_region": [abs(x) < halfwidth for x in argmaxes]}
+        out[algo] = {
+            "mean_q_accurate_in_distribution": means,
+            "mean_q_accurate_in_distribution_mean": float(np.mean(means)),
+            "mean_q_accurate_in_distribution_std": float(np.std(means)),
+            "argmax_a": argmaxes,
+            "argmax_a_mean": float(np.mean(argmaxes)),
+            "argmax_inside_behaviour_region": [abs(x) < halfwidth for x in argmaxes],
+        }
     if "domain" in curves and "combo" in curves:
-        out["domain_less_conservative"] = (out["domain"]["mean_q_accurate_in_distribution_mean"]
-                                           > out["combo"]["mean_q_accurate_in_distribution_mean"])
+        out["domain_less_conservative"] = (
+            out["domain"]["mean_q_accurate_in_distribution_mean"]
+            > out["combo"]["mean_q_accurate_in_distribution_mean"]
+        )
     return out
 
 
@@ -71,12 +77,17 @@ def _model_data(ctx: RunContext, params: ToyQAnalysisParams) -> dict[str, np.nda
     model, elites = load_model(ctx.inputs["model"].file("model"))
     start = torch.as_tensor(read_d4rl(ctx.inputs["dataset"].file("dataset")).observations)
     generator = torch.Generator().manual_seed(params.seed)
-    roll = ModelEnv(model, elites, "toy").rollout(agent.rollout_policy(generator), start,
-                                                  params.rollout_length, generator)
+    roll = ModelEnv(model, elites, "toy").rollout(
+        agent.rollout_policy(generator), start, params.rollout_length, generator
+    )
     alive = roll["alive"].reshape(-1).numpy()
     a = roll["actions"].reshape(-1).numpy()[alive]
     s_next = roll["next_observations"].reshape(-1).numpy()[alive]
-    return {"action": a, "next_state": s_next, "error": np.abs(s_next - np.clip(toy_mean(a), -1, 1))}
+    return {
+        "action": a,
+        "next_state": s_next,
+        "error": np.abs(s_next - np.clip(toy_mean(a), -1, 1)),
+    }
 
 
 def run(ctx: RunContext) -> StageResult:
@@ -85,23 +96,45 @@ def run(ctx: RunContext) -> StageResult:
     a = grid[:, 0].numpy()
     model, elites = load_model(ctx.inputs["model"].file("model"))
     table = toy_model_table(model, elites, params.grid)
-    accurate = (np.abs(a) < params.behaviour_halfwidth) & \
-        (np.abs(table["model_mean"] - table["true_mean"]) < params.accurate_error)
+    accurate = (np.abs(a) < params.behaviour_halfwidth) & (
+        np.abs(table["model_mean"] - table["true_mean"]) < params.accurate_error
+    )
     curves = _q_curves(ctx, grid)
     claims = _claims(curves, a, accurate, params.behaviour_halfwidth)
     data = _model_data(ctx, params)
-    pd.DataFrame({"action": a, **{f"q_{algo}_seed{i}": q for algo, qs in curves.items()
-                                  for i, q in enumerate(qs)}}).to_csv(ctx.out_dir / "fig6d.csv", index=False)
+    pd.DataFrame(
+        {
+            "action": a,
+            **{f"q_{algo}_seed{i}": q for algo, qs in curves.items() for i, q in enumerate(qs)},
+        }
+    ).to_csv(ctx.out_dir / "fig6d.csv", index=False)
     pd.DataFrame(data).to_csv(ctx.out_dir / "fig6c.csv", index=False)
     plot_toy_q(a, curves, params.behaviour_halfwidth, ctx.out_dir / "fig6d.png")
     plot_model_data_error(data, params.behaviour_halfwidth, ctx.out_dir / "fig6c.png")
     inside = np.abs(data["action"]) < params.behaviour_halfwidth
-    claims["model_data_error_inside_mean"] = float(data["error"][inside].mean()) if inside.any() else None
-    claims["model_data_error_outside_mean"] = float(data["error"][~inside].mean()) if (~inside).any() else None
+    claims["model_data_error_inside_mean"] = (
+        float(data["error"][inside].mean()) if inside.any() else None
+    )
+    claims["model_data_error_outside_mean"] = (
+        float(data["error"][~inside].mean()) if (~inside).any() else None
+    )
     (ctx.out_dir / "claims.json").write_text(json.dumps(claims, indent=2))
-    return StageResult(outputs={"fig6c": "fig6c.png", "fig6d": "fig6d.png", "claims": "claims.json",
-                                "q_table": "fig6d.csv", "model_data": "fig6c.csv"}, metrics=claims)
+    return StageResult(
+        outputs={
+            "fig6c": "fig6c.png",
+            "fig6d": "fig6d.png",
+            "claims": "claims.json",
+            "q_table": "fig6d.csv",
+            "model_data": "fig6c.csv",
+        },
+        metrics=claims,
+    )
 
 
-STAGE = StageSpec(name="toy-q-analysis", params_type=ToyQAnalysisParams,
-                  inputs=("dataset", "model", "policy_*"), run=run, module=__name__)
+STAGE = StageSpec(
+    name="toy-q-analysis",
+    params_type=ToyQAnalysisParams,
+    inputs=("dataset", "model", "policy_*"),
+    run=run,
+    module=__name__,
+)

@@ -62,24 +62,51 @@ def run(ctx: RunContext) -> StageResult:
     env_name = meta.get("env")
     if not env_name:
         raise UserError("train-policy needs a dataset whose env is known")
+    ctx.log(
+        f"{method.algo}: λ={method.cql_lambda} H={method.rollout_length} "
+        f"ω={method.omega_mode or 'none (reward penalty)'} on {meta.get('source') or env_name}"
+    )
     model, elites = load_model(model_ref.file("model"), ctx.device)
-    result = train_offline(method, read_d4rl(dataset_ref.file("dataset")),
-                           ModelEnv(model, elites, env_name), lambda: make_env(env_name),
-                           ctx.scratch_dir / "run", params.seed, ctx.device,
-                           throttled_progress(ctx.progress, _describe(method.algo), 100),
-                           env_name=env_name)
+    result = train_offline(
+        method,
+        read_d4rl(dataset_ref.file("dataset")),
+        ModelEnv(model, elites, env_name),
+        lambda: make_env(env_name),
+        ctx.scratch_dir / "run",
+        params.seed,
+        ctx.device,
+        throttled_progress(ctx.progress, _describe(method.algo), 100),
+        env_name=env_name,
+    )
     shutil.copyfile(result.agent_path, ctx.out_dir / AGENT_FILE)
     write_jsonl(result.eval_log, ctx.out_dir / EVAL_FILE)
     score_of = f"mean of the last {min(method.score_last_evals, len(result.eval_log))} evaluations"
-    metrics = {"final_score": result.final_score, "final_return": result.final_return,
-               "steps": result.steps, "evaluations": len(result.eval_log), "score_of": score_of}
+    metrics = {
+        "final_score": result.final_score,
+        "final_return": result.final_return,
+        "steps": result.steps,
+        "evaluations": len(result.eval_log),
+        "score_of": score_of,
+    }
     shown = result.final_score if result.final_score is not None else result.final_return
     what = "score" if result.final_score is not None else "return"
-    ctx.log(f"{method.algo}: final {what} {shown:.2f} ({score_of})" if shown is not None
-            else f"{method.algo}: finished")
-    return StageResult(outputs={"agent": AGENT_FILE, "eval_log": EVAL_FILE}, metrics=metrics,
-                       extra={"dataset": meta})
+    ctx.log(
+        f"{method.algo}: final {what} {shown:.2f} ({score_of})"
+        if shown is not None
+        else f"{method.algo}: finished"
+    )
+    return StageResult(
+        outputs={"agent": AGENT_FILE, "eval_log": EVAL_FILE},
+        metrics=metrics,
+        extra={"dataset": meta},
+    )
 
 
-STAGE = StageSpec(name="train-policy", params_type=TrainPolicyParams, inputs=("dataset", "model"),
-                  run=run, module=__name__, input_defaults=paper_defaults)
+STAGE = StageSpec(
+    name="train-policy",
+    params_type=TrainPolicyParams,
+    inputs=("dataset", "model"),
+    run=run,
+    module=__name__,
+    input_defaults=paper_defaults,
+)

@@ -1,9 +1,9 @@
 """Stage ``train-sac-online``: the online SAC run whose snapshots every MuJoCo dataset level uses.
 
-D4RL's recipe (docs/design.md §2): one SAC run per env; ``expert`` is its final policy, ``medium`` an
-early-stopped snapshot at about a third of the expert's return, ``medium-replay`` its replay
-buffer until that snapshot. The run checkpoints into the key's scratch area, so an interrupted
-``make-dataset`` resumes it.
+D4RL's recipe (docs/design.md §2): one SAC run per env; ``expert`` is its final policy,
+``medium`` an early-stopped snapshot at about a third of the expert's return, ``medium-replay``
+its replay buffer until that snapshot. The run checkpoints into the key's scratch area, so an
+interrupted ``make-dataset`` resumes it.
 """
 
 from __future__ import annotations
@@ -67,27 +67,49 @@ def _describe(env: str):
 
 def run(ctx: RunContext) -> StageResult:
     params: TrainSACOnlineParams = ctx.params
-    result = train_online(params.online, params.env, ctx.scratch_dir / "sac", params.seed,
-                          ctx.device, throttled_progress(ctx.progress, _describe(params.env), 250))
-    medium_step, medium_return, expert_return = choose_medium(result.eval_log, list(result.snapshots))
+    result = train_online(
+        params.online,
+        params.env,
+        ctx.scratch_dir / "sac",
+        params.seed,
+        ctx.device,
+        throttled_progress(ctx.progress, _describe(params.env), 250),
+    )
+    medium_step, medium_return, expert_return = choose_medium(
+        result.eval_log, list(result.snapshots)
+    )
     for step, path in result.snapshots.items():
         shutil.copyfile(path, ctx.out_dir / f"actor_{step}.pt")
-    write_d4rl(ctx.out_dir / REPLAY_FILE, result.replay.to_transition_batch(source="replay"),
-               metadata={"env": params.env})
+    write_d4rl(
+        ctx.out_dir / REPLAY_FILE,
+        result.replay.to_transition_batch(source="replay"),
+        metadata={"env": params.env},
+    )
     write_jsonl(result.eval_log, ctx.out_dir / EVAL_FILE)
-    summary = {"medium_step": medium_step, "expert_step": result.steps,
-               "replay_counts": {str(s): c for s, c in result.replay_counts.items()},
-               "snapshots": {str(s): f"actor_{s}.pt" for s in result.snapshots}}
+    summary = {
+        "medium_step": medium_step,
+        "expert_step": result.steps,
+        "replay_counts": {str(s): c for s, c in result.replay_counts.items()},
+        "snapshots": {str(s): f"actor_{s}.pt" for s in result.snapshots},
+    }
     (ctx.out_dir / SUMMARY_FILE).write_text(json.dumps(summary, indent=2))
-    metrics = {"medium_step": medium_step, "medium_eval_return": medium_return,
-               "expert_eval_return": expert_return,
-               "medium_eval_score": normalized_score(params.env, medium_return),
-               "expert_eval_score": normalized_score(params.env, expert_return)}
-    ctx.log(f"sac {params.env}: expert eval return {expert_return:.1f}, medium = step "
-            f"{medium_step} (eval return {medium_return:.1f})")
-    return StageResult(outputs={"replay": REPLAY_FILE, "eval_log": EVAL_FILE,
-                                "snapshots": SUMMARY_FILE}, metrics=metrics)
+    metrics = {
+        "medium_step": medium_step,
+        "medium_eval_return": medium_return,
+        "expert_eval_return": expert_return,
+        "medium_eval_score": normalized_score(params.env, medium_return),
+        "expert_eval_score": normalized_score(params.env, expert_return),
+    }
+    ctx.log(
+        f"sac {params.env}: expert eval return {expert_return:.1f}, medium = step "
+        f"{medium_step} (eval return {medium_return:.1f})"
+    )
+    return StageResult(
+        outputs={"replay": REPLAY_FILE, "eval_log": EVAL_FILE, "snapshots": SUMMARY_FILE},
+        metrics=metrics,
+    )
 
 
-STAGE = StageSpec(name="train-sac-online", params_type=TrainSACOnlineParams, inputs=(),
-                  run=run, module=__name__)
+STAGE = StageSpec(
+    name="train-sac-online", params_type=TrainSACOnlineParams, inputs=(), run=run, module=__name__
+)

@@ -40,8 +40,11 @@ def reachable_keys(planner: Planner) -> set[str]:
 def find_garbage(store: Store, keep: set[str]) -> Garbage:
     """What gc removes from ``store`` when ``keep`` are the reachable keys (nothing is removed)."""
     artifacts = [ref for ref in store.artifacts() if ref.key not in keep]
-    scratch = [path for _, key, path in store.scratch_areas()
-               if key not in keep and not store.is_locked(key)]
+    scratch = [
+        path
+        for _, key, path in store.scratch_areas()
+        if key not in keep and not store.is_locked(key)
+    ]
     return Garbage(artifacts, store.stray_paths() + scratch)
 
 

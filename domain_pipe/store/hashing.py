@@ -6,7 +6,7 @@ import ast
 import hashlib
 import importlib.util
 import json
-from functools import lru_cache
+from functools import cache
 from pathlib import Path
 from typing import Any
 
@@ -15,7 +15,9 @@ KEY_LENGTH = 20  # hex characters of the sha256 kept in artifact keys (80 bits)
 
 def canonical_json(obj: Any) -> str:
     """JSON with sorted keys and no whitespace: equal values give equal bytes."""
-    return json.dumps(obj, sort_keys=True, separators=(",", ":"), ensure_ascii=True, allow_nan=False)
+    return json.dumps(
+        obj, sort_keys=True, separators=(",", ":"), ensure_ascii=True, allow_nan=False
+    )
 
 
 def digest_json(obj: Any) -> str:
@@ -36,8 +38,12 @@ def _strip_docstrings(tree: ast.AST) -> ast.AST:
     for node in ast.walk(tree):
         if isinstance(node, (ast.Module, ast.ClassDef, ast.FunctionDef, ast.AsyncFunctionDef)):
             body = node.body
-            if body and isinstance(body[0], ast.Expr) and isinstance(body[0].value, ast.Constant) \
-                    and isinstance(body[0].value.value, str):
+            if (
+                body
+                and isinstance(body[0], ast.Expr)
+                and isinstance(body[0].value, ast.Constant)
+                and isinstance(body[0].value.value, str)
+            ):
                 node.body = body[1:] or [ast.Pass()]
     return tree
 
@@ -45,7 +51,9 @@ def _strip_docstrings(tree: ast.AST) -> ast.AST:
 def normalised_source_digest(source: str) -> str:
     """Digest of the code's AST without docstrings, comments or formatting."""
     tree = _strip_docstrings(ast.parse(source))
-    return hashlib.sha256(ast.dump(tree, include_attributes=False).encode()).hexdigest()[:KEY_LENGTH]
+    return hashlib.sha256(ast.dump(tree, include_attributes=False).encode()).hexdigest()[
+        :KEY_LENGTH
+    ]
 
 
 def _module_file(name: str) -> Path | None:
@@ -76,7 +84,7 @@ def _imported_modules(tree: ast.AST, current: str, is_package: bool) -> set[str]
     return found
 
 
-@lru_cache(maxsize=None)
+@cache
 def _module_digest_and_imports(path: Path, mtime_ns: int, name: str) -> tuple[str, frozenset[str]]:
     source = path.read_text()
     tree = ast.parse(source)
@@ -84,7 +92,9 @@ def _module_digest_and_imports(path: Path, mtime_ns: int, name: str) -> tuple[st
     return normalised_source_digest(source), frozenset(imports)
 
 
-def code_fingerprint(root_module: str, package: str, exclude: tuple[str, ...] = ()) -> dict[str, str]:
+def code_fingerprint(
+    root_module: str, package: str, exclude: tuple[str, ...] = ()
+) -> dict[str, str]:
     """Digests of ``root_module`` and every module of ``package`` it imports, transitively.
 
     Args:

@@ -47,7 +47,7 @@ class KeyLock:
         self.on_wait = on_wait
         self._fd: int | None = None
 
-    def __enter__(self) -> "KeyLock":
+    def __enter__(self) -> KeyLock:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
         deadline = time.monotonic() + self.timeout
@@ -56,14 +56,16 @@ class KeyLock:
             try:
                 fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
                 break
-            except BlockingIOError:
+            except BlockingIOError as exc:
                 if not told and self.on_wait is not None:
                     self.on_wait(holder_info(self.path))
                     told = True
                 if time.monotonic() >= deadline:
                     os.close(fd)
-                    raise LockTimeout(f"lock {self.path.name} still held after {self.timeout:.0f}s "
-                                      f"by {holder_info(self.path) or 'an unknown process'}")
+                    raise LockTimeout(
+                        f"lock {self.path.name} still held after {self.timeout:.0f}s "
+                        f"by {holder_info(self.path) or 'an unknown process'}"
+                    ) from exc
                 time.sleep(self.poll)
         record = {"pid": os.getpid(), "host": socket.gethostname(), "start": time.time()}
         os.ftruncate(fd, 0)

@@ -20,9 +20,21 @@ from .spec import PipelineError, PipelineSpec, StageRegistry, load_pipeline
 from .stage import StageSpec
 from .store import ArtifactRef, Store
 
-__all__ = ["Garbage", "Hooks", "NodeStatus", "Outcome", "Pipeline", "PipelineError",
-           "PipelineSpec", "PlannedNode", "Project", "check_inputs", "first_difference",
-           "load_pipeline", "open_pipeline"]
+__all__ = [
+    "Garbage",
+    "Hooks",
+    "NodeStatus",
+    "Outcome",
+    "Pipeline",
+    "PipelineError",
+    "PipelineSpec",
+    "PlannedNode",
+    "Project",
+    "check_inputs",
+    "first_difference",
+    "load_pipeline",
+    "open_pipeline",
+]
 
 
 class Pipeline:
@@ -51,20 +63,29 @@ class Pipeline:
     def check_profile(self, profile: str) -> str:
         return self.planner.check_profile(profile)
 
-    def resolve_params(self, stage_name: str, profile: str, *layers: dict,
-                       where: str = "") -> Any:
+    def resolve_params(self, stage_name: str, profile: str, *layers: dict, where: str = "") -> Any:
         return self.planner.resolve_params(stage_name, profile, *layers, where=where)
 
     def key_material(self, stage: StageSpec, params: Any, input_keys: dict[str, str]) -> dict:
         return self.planner.key_material(stage, params, input_keys)
 
-    def plan(self, target: str, profile: str, overrides: dict[str, dict] | None = None,
-             seed: int | None = None) -> list[PlannedNode]:
+    def plan(
+        self,
+        target: str,
+        profile: str,
+        overrides: dict[str, dict] | None = None,
+        seed: int | None = None,
+    ) -> list[PlannedNode]:
         """See Planner.plan: every node a target needs, upstream first, with keys."""
         return self.planner.plan(target, profile, overrides, seed)
 
-    def plan_stage(self, stage_name: str, profile: str, values: dict,
-                   inputs: dict[str, ArtifactRef] | None = None) -> PlannedNode:
+    def plan_stage(
+        self,
+        stage_name: str,
+        profile: str,
+        values: dict,
+        inputs: dict[str, ArtifactRef] | None = None,
+    ) -> PlannedNode:
         """See Planner.plan_stage: one stage run outside the graph (a stage command)."""
         return self.planner.plan_stage(stage_name, profile, values, inputs)
 
@@ -77,14 +98,26 @@ class Pipeline:
         return plan_status(self.store, plan, profile)
 
     # -- running -------------------------------------------------------------------------
-    def run(self, plan: list[PlannedNode], profile: str, device: str = "cpu",
-            hooks: Hooks | None = None, lock_timeout: float = 3600.0) -> list[Outcome]:
+    def run(
+        self,
+        plan: list[PlannedNode],
+        profile: str,
+        device: str = "cpu",
+        hooks: Hooks | None = None,
+        lock_timeout: float = 3600.0,
+    ) -> list[Outcome]:
         """Make every node of the plan, upstream first, reusing cached artifacts."""
         return self.runner.run(plan, profile, device, hooks, lock_timeout)
 
-    def execute(self, planned: PlannedNode, inputs: dict[str, ArtifactRef], profile: str,
-                device: str = "cpu", hooks: Hooks | None = None,
-                lock_timeout: float = 3600.0) -> Outcome:
+    def execute(
+        self,
+        planned: PlannedNode,
+        inputs: dict[str, ArtifactRef],
+        profile: str,
+        device: str = "cpu",
+        hooks: Hooks | None = None,
+        lock_timeout: float = 3600.0,
+    ) -> Outcome:
         """Make one node from finished inputs (the cache is checked first)."""
         return self.runner.execute(planned, inputs, profile, device, hooks, lock_timeout)
 

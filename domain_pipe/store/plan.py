@@ -43,8 +43,7 @@ class Planner:
         stages: the stage registry (a new one over ``spec`` when None).
     """
 
-    def __init__(self, spec: PipelineSpec, project: Project,
-                 stages: StageRegistry | None = None):
+    def __init__(self, spec: PipelineSpec, project: Project, stages: StageRegistry | None = None):
         self.spec = spec
         self.project = project
         self.stages = stages or StageRegistry(spec)
@@ -55,8 +54,7 @@ class Planner:
             raise PipelineError(f"unknown profile {profile!r} (profiles: {known})")
         return profile
 
-    def resolve_params(self, stage_name: str, profile: str, *layers: dict,
-                       where: str = "") -> Any:
+    def resolve_params(self, stage_name: str, profile: str, *layers: dict, where: str = "") -> Any:
         """Dataclass defaults <- stages.yaml profile values <- each layer in turn."""
         stage = self.stages.get(stage_name)
         decl = self.spec.stages[stage_name]
@@ -70,14 +68,25 @@ class Planner:
 
     def key_material(self, stage: StageSpec, params: Any, input_keys: dict[str, str]) -> dict:
         """Everything a key is the digest of: stage, params, input keys, code, versions."""
-        code = code_fingerprint(stage.module, self.project.package_of(stage.module),
-                                self.project.exclude)
-        return {"scheme": KEY_SCHEME, "stage": stage.name, "params": params_dict(params),
-                "inputs": dict(sorted(input_keys.items())), "code": code,
-                "versions": major_versions(self.project.keyed_packages)}
+        code = code_fingerprint(
+            stage.module, self.project.package_of(stage.module), self.project.exclude
+        )
+        return {
+            "scheme": KEY_SCHEME,
+            "stage": stage.name,
+            "params": params_dict(params),
+            "inputs": dict(sorted(input_keys.items())),
+            "code": code,
+            "versions": major_versions(self.project.keyed_packages),
+        }
 
-    def plan(self, target: str, profile: str, overrides: dict[str, dict] | None = None,
-             seed: int | None = None) -> list[PlannedNode]:
+    def plan(
+        self,
+        target: str,
+        profile: str,
+        overrides: dict[str, dict] | None = None,
+        seed: int | None = None,
+    ) -> list[PlannedNode]:
         """Resolve every node a target needs, upstream first, with keys (nothing runs).
 
         Args:
@@ -96,24 +105,45 @@ class Planner:
             raise PipelineError(f"--set: node {outside[0]!r} is not part of target {target!r}")
         return list(planned.values())
 
-    def _plan_node(self, name: str, profile: str, override: dict, seed: int | None,
-                   done: dict[str, PlannedNode]) -> PlannedNode:
+    def _plan_node(
+        self,
+        name: str,
+        profile: str,
+        override: dict,
+        seed: int | None,
+        done: dict[str, PlannedNode],
+    ) -> PlannedNode:
         """Plan one graph node whose upstream nodes are all in ``done``."""
         decl = self.spec.nodes[name]
         stage = self.stages.get(decl.stage)
         check_inputs(stage, decl.inputs, f"node {name}")
-        upstream = {inp: (done[up].stage.name, done[up].material["params"])
-                    for inp, up in decl.inputs.items()}
-        seed_layer = {"seed": seed} if seed is not None and has_field(stage.params_type, "seed") \
-            else {}
-        params = self.resolve_params(decl.stage, profile, self._derived(stage, upstream, name),
-                                     decl.params, seed_layer, override, where=name)
+        upstream = {
+            inp: (done[up].stage.name, done[up].material["params"])
+            for inp, up in decl.inputs.items()
+        }
+        seed_layer = (
+            {"seed": seed} if seed is not None and has_field(stage.params_type, "seed") else {}
+        )
+        params = self.resolve_params(
+            decl.stage,
+            profile,
+            self._derived(stage, upstream, name),
+            decl.params,
+            seed_layer,
+            override,
+            where=name,
+        )
         input_keys = {inp: done[up].key for inp, up in decl.inputs.items()}
         material = self.key_material(stage, params, input_keys)
         return PlannedNode(name, stage, params, dict(decl.inputs), digest_json(material), material)
 
-    def plan_stage(self, stage_name: str, profile: str, values: dict,
-                   inputs: dict[str, ArtifactRef | PlannedNode] | None = None) -> PlannedNode:
+    def plan_stage(
+        self,
+        stage_name: str,
+        profile: str,
+        values: dict,
+        inputs: dict[str, ArtifactRef | PlannedNode] | None = None,
+    ) -> PlannedNode:
         """Plan one stage run outside the graph (a stage command): profile values <- ``values``.
 
         The node is named after the stage; with no extra values it gets the same key as a
@@ -130,8 +160,14 @@ class Planner:
         derived = self._derived(stage, {n: (u[1], u[2]) for n, u in upstream.items()}, stage_name)
         params = self.resolve_params(stage_name, profile, derived, values)
         material = self.key_material(stage, params, {n: u[3] for n, u in upstream.items()})
-        return PlannedNode(stage_name, stage, params, {n: u[0] for n, u in upstream.items()},
-                           digest_json(material), material)
+        return PlannedNode(
+            stage_name,
+            stage,
+            params,
+            {n: u[0] for n, u in upstream.items()},
+            digest_json(material),
+            material,
+        )
 
     @staticmethod
     def _derived(stage: StageSpec, upstream: dict[str, tuple[str, dict]], where: str) -> dict:
@@ -140,8 +176,10 @@ class Planner:
             return {}
         layer = stage.input_defaults(copy.deepcopy(upstream))
         if not isinstance(layer, dict):
-            raise PipelineError(f"{where}: input_defaults of stage {stage.name} returned "
-                                f"{type(layer).__name__}, not a mapping")
+            raise PipelineError(
+                f"{where}: input_defaults of stage {stage.name} returned "
+                f"{type(layer).__name__}, not a mapping"
+            )
         return layer
 
 
@@ -161,8 +199,7 @@ def check_inputs(stage: StageSpec, given: dict, where: str) -> None:
     missing = fixed - set(given)
     if missing:
         raise PipelineError(f"{where}: stage {stage.name} needs input(s) {sorted(missing)}")
-    extra = [n for n in set(given) - fixed - optional
-             if not any(n.startswith(p) for p in patterns)]
+    extra = [n for n in set(given) - fixed - optional if not any(n.startswith(p) for p in patterns)]
     if extra:
         raise PipelineError(f"{where}: stage {stage.name} takes no input {sorted(extra)[0]!r}")
     if patterns and not any(n.startswith(p) for n in given for p in patterns):
@@ -199,8 +236,12 @@ class NodeStatus:
 def previous(store: Store, node: str, profile: str, exclude_key: str) -> ArtifactRef | None:
     """The most recent artifact made for this node and profile under another key."""
     for event in reversed(store.events()):
-        if event.get("event") == "run" and event.get("node") == node \
-                and event.get("profile") == profile and event.get("key") != exclude_key:
+        if (
+            event.get("event") == "run"
+            and event.get("node") == node
+            and event.get("profile") == profile
+            and event.get("key") != exclude_key
+        ):
             ref = store.get(event["stage"], event["key"])
             if ref is not None:
                 return ref

@@ -29,10 +29,12 @@ def major_versions(names: tuple[str, ...]) -> dict[str, str]:
 
 def git_state(repo: Path) -> dict:
     """{"commit": sha or None, "dirty": bool or None} of the git checkout holding ``repo``."""
+
     def git(*args: str) -> str | None:
         try:
-            res = subprocess.run(["git", "-C", str(repo), *args], capture_output=True, text=True,
-                                 timeout=10)
+            res = subprocess.run(
+                ["git", "-C", str(repo), *args], capture_output=True, text=True, timeout=10
+            )
         except (OSError, subprocess.TimeoutExpired):
             return None
         return res.stdout.strip() if res.returncode == 0 else None
@@ -43,5 +45,10 @@ def git_state(repo: Path) -> dict:
 
 
 def host_info() -> dict:
-    return {"host": socket.gethostname(), "pid": os.getpid(), "python": sys.version.split()[0],
-            "platform": platform.platform(), "argv": sys.argv}
+    return {
+        "host": socket.gethostname(),
+        "pid": os.getpid(),
+        "python": sys.version.split()[0],
+        "platform": platform.platform(),
+        "argv": sys.argv,
+    }

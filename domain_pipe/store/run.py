@@ -23,10 +23,15 @@ class Outcome:
     cached: bool
 
     def as_json(self) -> dict:
-        return {"stage": self.ref.stage, "node": self.node, "key": self.ref.key,
-                "cached": self.cached, "path": str(self.ref.path),
-                "outputs": self.ref.manifest.get("outputs", {}),
-                "metrics": self.ref.manifest.get("metrics", {})}
+        return {
+            "stage": self.ref.stage,
+            "node": self.node,
+            "key": self.ref.key,
+            "cached": self.cached,
+            "path": str(self.ref.path),
+            "outputs": self.ref.manifest.get("outputs", {}),
+            "metrics": self.ref.manifest.get("metrics", {}),
+        }
 
 
 @dataclass
@@ -54,8 +59,14 @@ class Runner:
         self.project = project
         self.stages_file = stages_file
 
-    def run(self, plan: list[PlannedNode], profile: str, device: str = "cpu",
-            hooks: Hooks | None = None, lock_timeout: float = 3600.0) -> list[Outcome]:
+    def run(
+        self,
+        plan: list[PlannedNode],
+        profile: str,
+        device: str = "cpu",
+        hooks: Hooks | None = None,
+        lock_timeout: float = 3600.0,
+    ) -> list[Outcome]:
         """Make every node of the plan, upstream first, reusing cached artifacts."""
         hooks = hooks or Hooks()
         refs: dict[str, ArtifactRef] = {}
@@ -67,39 +78,70 @@ class Runner:
             outcomes.append(outcome)
         return outcomes
 
-    def execute(self, planned: PlannedNode, inputs: dict[str, ArtifactRef], profile: str,
-                device: str = "cpu", hooks: Hooks | None = None,
-                lock_timeout: float = 3600.0) -> Outcome:
+    def execute(
+        self,
+        planned: PlannedNode,
+        inputs: dict[str, ArtifactRef],
+        profile: str,
+        device: str = "cpu",
+        hooks: Hooks | None = None,
+        lock_timeout: float = 3600.0,
+    ) -> Outcome:
         """Make one node from finished inputs (the cache is checked first)."""
         hooks = hooks or Hooks()
         manifest = self.manifest(planned, inputs, profile, device)
 
         def builder(out_dir: Path, scratch_dir: Path) -> StageResult:
             hooks.on_start(planned)
-            ctx = RunContext(planned.params, inputs, out_dir, scratch_dir, device,
-                             hooks.progress, hooks.log)
+            ctx = RunContext(
+                planned.params, inputs, out_dir, scratch_dir, device, hooks.progress, hooks.log
+            )
             return planned.stage.run(ctx)
 
-        ref, cached = self.store.build(planned.stage.name, planned.key, manifest, builder, inputs,
-                                       lock_timeout, on_wait=lambda h: hooks.on_wait(planned, h))
-        self.store.record("run", node=planned.node, profile=profile, stage=planned.stage.name,
-                          key=planned.key, cached=cached)
+        ref, cached = self.store.build(
+            planned.stage.name,
+            planned.key,
+            manifest,
+            builder,
+            inputs,
+            lock_timeout,
+            on_wait=lambda h: hooks.on_wait(planned, h),
+        )
+        self.store.record(
+            "run",
+            node=planned.node,
+            profile=profile,
+            stage=planned.stage.name,
+            key=planned.key,
+            cached=cached,
+        )
         outcome = Outcome(planned.node, ref, cached)
         hooks.on_done(outcome)
         return outcome
 
-    def manifest(self, planned: PlannedNode, inputs: dict[str, ArtifactRef], profile: str,
-                 device: str) -> dict:
+    def manifest(
+        self, planned: PlannedNode, inputs: dict[str, ArtifactRef], profile: str, device: str
+    ) -> dict:
         """The manifest fields of a node's artifact, before the store adds files and timing."""
         params = planned.material["params"]
-        return {"node": planned.node, "profile": profile, "material": planned.material,
-                "params": params, "seed": params.get("seed"),
-                "inputs": {n: {"stage": r.stage, "key": r.key} for n, r in inputs.items()},
-                "provenance": self.provenance(device)}
+        return {
+            "node": planned.node,
+            "profile": profile,
+            "material": planned.material,
+            "params": params,
+            "seed": params.get("seed"),
+            "inputs": {n: {"stage": r.stage, "key": r.key} for n, r in inputs.items()},
+            "provenance": self.provenance(device),
+        }
 
     def provenance(self, device: str) -> dict:
         """Git state, host, device, stages file and package versions of a run."""
         root = self.project.repo_root
         git = git_state(root) if root is not None else {"commit": None, "dirty": None}
-        return {**git, **host_info(), "device": device, "stages_file": str(self.stages_file),
-                "packages": {p: package_version(p) for p in self.project.recorded_packages}}
+        return {
+            **git,
+            **host_info(),
+            "device": device,
+            "stages_file": str(self.stages_file),
+            "packages": {p: package_version(p) for p in self.project.recorded_packages},
+        }

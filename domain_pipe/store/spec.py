@@ -89,8 +89,10 @@ def _load_stages(path: Path, raw: dict, profiles: dict[str, str]) -> dict[str, S
         for prof in per_profile:
             if prof not in profiles:
                 raise PipelineError(f"{path}: stages.{name}.params: unknown profile {prof!r}")
-        stages[name] = StageDecl(decl["module"], {p: _mapping(v, f"stages.{name}.params.{p}")
-                                                  for p, v in per_profile.items()})
+        stages[name] = StageDecl(
+            decl["module"],
+            {p: _mapping(v, f"stages.{name}.params.{p}") for p, v in per_profile.items()},
+        )
     return stages
 
 
@@ -105,8 +107,9 @@ def _load_nodes(path: Path, raw: dict, stages: dict[str, StageDecl]) -> dict[str
     return nodes
 
 
-def _check_references(path: Path, nodes: dict[str, NodeDecl],
-                      targets: dict[str, list[str]]) -> None:
+def _check_references(
+    path: Path, nodes: dict[str, NodeDecl], targets: dict[str, list[str]]
+) -> None:
     for node in nodes.values():
         for up in node.inputs.values():
             if up not in nodes:

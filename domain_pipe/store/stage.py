@@ -5,14 +5,23 @@ from __future__ import annotations
 import dataclasses
 import types
 import typing
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 from .store import ArtifactRef, StageResult
 
-__all__ = ["RunContext", "StageResult", "StageSpec", "UpstreamParams", "json_ready",
-           "make_params", "nest_params", "params_dict"]
+__all__ = [
+    "RunContext",
+    "StageResult",
+    "StageSpec",
+    "UpstreamParams",
+    "json_ready",
+    "make_params",
+    "nest_params",
+    "params_dict",
+]
 
 UpstreamParams = dict[str, tuple[str, dict]]  # input name -> (upstream stage, its params)
 
@@ -93,7 +102,9 @@ def _coerce(value: Any, annotation: Any, where: str) -> Any:
         return tuple(_coerce(v, inner, where) for v in items)
     if origin is typing.Literal:
         if value not in typing.get_args(annotation):
-            raise ValueError(f"{where}: expected one of {typing.get_args(annotation)}, got {value!r}")
+            raise ValueError(
+                f"{where}: expected one of {typing.get_args(annotation)}, got {value!r}"
+            )
         return value
     if origin in (typing.Union, types.UnionType):
         args = typing.get_args(annotation)
@@ -147,7 +158,9 @@ def make_params(params_type: type, values: dict[str, Any], where: str, base: Any
     names = {f.name for f in dataclasses.fields(params_type)}
     unknown = sorted(set(values) - names)
     if unknown:
-        raise ValueError(f"{where}: unknown parameter {unknown[0]!r} (known: {', '.join(sorted(names))})")
+        raise ValueError(
+            f"{where}: unknown parameter {unknown[0]!r} (known: {', '.join(sorted(names))})"
+        )
     coerced = {}
     for key, value in values.items():
         if dataclasses.is_dataclass(hints[key]) and isinstance(value, dict):

@@ -20,9 +20,9 @@ import signal
 import socket
 import sys
 import time
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Iterator
 
 from .errors import RunError
 from .hashing import file_sha256
@@ -81,8 +81,11 @@ def _fsync_tree(root: Path) -> None:
 
 
 def _file_table(root: Path) -> dict[str, dict]:
-    return {p.relative_to(root).as_posix(): {"sha256": file_sha256(p), "bytes": p.stat().st_size}
-            for p in sorted(root.rglob("*")) if p.is_file() and p != root / MANIFEST}
+    return {
+        p.relative_to(root).as_posix(): {"sha256": file_sha256(p), "bytes": p.stat().st_size}
+        for p in sorted(root.rglob("*"))
+        if p.is_file() and p != root / MANIFEST
+    }
 
 
 def _tmp_name(prefix: str) -> str:
@@ -134,8 +137,9 @@ class Store:
             ("before-publish"); see ``env_hang_hook``.
     """
 
-    def __init__(self, root: Path, *, verify_hint: str = "verify the store",
-                 hang: HangHook | None = None):
+    def __init__(
+        self, root: Path, *, verify_hint: str = "verify the store", hang: HangHook | None = None
+    ):
         self.root = Path(root).absolute()
         self.verify_hint = verify_hint
         self.hang = hang
@@ -164,7 +168,9 @@ class Store:
         """Every finished artifact in the store."""
         if not self.root.is_dir():
             return
-        for stage_dir in sorted(p for p in self.root.iterdir() if p.is_dir() and p.name not in SPECIAL):
+        for stage_dir in sorted(
+            p for p in self.root.iterdir() if p.is_dir() and p.name not in SPECIAL
+        ):
             for key_dir in sorted(p for p in stage_dir.iterdir() if p.is_dir()):
                 ref = self.get(stage_dir.name, key_dir.name)
                 if ref is not None:
@@ -194,9 +200,16 @@ class Store:
         return out
 
     # -- building ------------------------------------------------------------------------
-    def build(self, stage: str, key: str, manifest: dict, builder: Builder,
-              inputs: dict[str, ArtifactRef], lock_timeout: float = 3600.0,
-              on_wait: Callable[[dict], None] | None = None) -> tuple[ArtifactRef, bool]:
+    def build(
+        self,
+        stage: str,
+        key: str,
+        manifest: dict,
+        builder: Builder,
+        inputs: dict[str, ArtifactRef],
+        lock_timeout: float = 3600.0,
+        on_wait: Callable[[dict], None] | None = None,
+    ) -> tuple[ArtifactRef, bool]:
         """Return the artifact of (stage, key), building it under the key's lock if missing.
 
         Args:
@@ -215,8 +228,9 @@ class Store:
                 return ref, True  # another process published it while we waited
             return self._build_locked(stage, key, manifest, builder, inputs), False
 
-    def _build_locked(self, stage: str, key: str, manifest: dict, builder: Builder,
-                      inputs: dict[str, ArtifactRef]) -> ArtifactRef:
+    def _build_locked(
+        self, stage: str, key: str, manifest: dict, builder: Builder, inputs: dict[str, ArtifactRef]
+    ) -> ArtifactRef:
         self._remove_orphan_tmp(stage, key)
         before = self._check_inputs(inputs)
         tmp = self.root / ".tmp" / _tmp_name(f"{stage}-{key}")
@@ -229,11 +243,20 @@ class Store:
             finished = time.time()
             if self._check_inputs(inputs) != before:
                 raise PublishRefused(f"an input of {stage} changed while it ran; nothing published")
-            full = {**manifest, **result.extra, "stage": stage, "key": key,
-                    "outputs": result.outputs, "metrics": result.metrics,
-                    "timing": {"started": started, "finished": finished,
-                               "wall_s": round(finished - started, 3)},
-                    "files": _file_table(tmp)}
+            full = {
+                **manifest,
+                **result.extra,
+                "stage": stage,
+                "key": key,
+                "outputs": result.outputs,
+                "metrics": result.metrics,
+                "timing": {
+                    "started": started,
+                    "finished": finished,
+                    "wall_s": round(finished - started, 3),
+                },
+                "files": _file_table(tmp),
+            }
             missing = [n for n, rel in result.outputs.items() if not (tmp / rel).exists()]
             if missing:
                 raise PublishRefused(f"{stage} declared outputs it did not write: {missing}")
@@ -259,8 +282,10 @@ class Store:
             table = _file_table(ref.path)
             expected = ref.manifest.get("files", {})
             if table != expected:
-                raise PublishRefused(f"input {name!r} ({ref.stage}/{ref.key}) does not match "
-                                     f"its manifest: {self.verify_hint}")
+                raise PublishRefused(
+                    f"input {name!r} ({ref.stage}/{ref.key}) does not match "
+                    f"its manifest: {self.verify_hint}"
+                )
             digests[name] = table
         return digests
 
@@ -300,8 +325,7 @@ class Store:
         tmp_root = self.root / ".tmp"
         if not tmp_root.is_dir():
             return []
-        return [path for path in sorted(tmp_root.iterdir())
-                if _orphaned(path.name)]
+        return [path for path in sorted(tmp_root.iterdir()) if _orphaned(path.name)]
 
     def lock_holder(self, key: str) -> dict:
         return holder_info(self.lock_path(key))
@@ -319,5 +343,10 @@ class Store:
         root = self.root / ".scratch"
         if not root.is_dir():
             return []
-        return [(stage.name, key.name, key) for stage in sorted(root.iterdir()) if stage.is_dir()
-                for key in sorted(stage.iterdir()) if key.is_dir()]
+        return [
+            (stage.name, key.name, key)
+            for stage in sorted(root.iterdir())
+            if stage.is_dir()
+            for key in sorted(stage.iterdir())
+            if key.is_dir()
+        ]

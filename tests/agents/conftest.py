@@ -30,7 +30,6 @@ def _assert_states_equal(a: dict, b: dict) -> None:
             assert value == flat_b[key], key
 
 
-
 @pytest.fixture
 def flat_state() -> Callable[[object], dict[str, object]]:
     return _flat

@@ -34,8 +34,16 @@ class LinearModelEnv:
         terminal_bound: terminal once max |s'| exceeds it.
     """
 
-    def __init__(self, obs_dim: int = 3, act_dim: int = 2, noise_std: float = 0.1, offset: float = 0.0,
-                 num_members: int = 3, terminal_bound: float = 3.0, seed: int = 0) -> None:
+    def __init__(
+        self,
+        obs_dim: int = 3,
+        act_dim: int = 2,
+        noise_std: float = 0.1,
+        offset: float = 0.0,
+        num_members: int = 3,
+        terminal_bound: float = 3.0,
+        seed: int = 0,
+    ) -> None:
         self.obs_dim, self.act_dim = obs_dim, act_dim
         self.a_matrix, self.b_matrix = linear_system(obs_dim, act_dim, seed)
         self.noise_std, self.offset, self.terminal_bound = noise_std, offset, terminal_bound
@@ -53,29 +61,47 @@ class LinearModelEnv:
 
     def model(self, obs: Tensor, act: Tensor) -> tuple[Tensor, Tensor]:
         """Means and log-variances of [Δs, r] for every member: each (E, N, o+1)."""
-        mean = torch.cat([self.mean_next(obs, act) - obs, self.reward(obs, act)[..., None]], dim=-1)  # (N, o+1)
+        mean = torch.cat(
+            [self.mean_next(obs, act) - obs, self.reward(obs, act)[..., None]], dim=-1
+        )  # (N, o+1)
         base = 2.0 * math.log(self.noise_std)
-        logvar = torch.stack([torch.full_like(mean, base + 0.1 * e) for e in range(self.num_members)])
+        logvar = torch.stack(
+            [torch.full_like(mean, base + 0.1 * e) for e in range(self.num_members)]
+        )
         return mean.expand(self.num_members, *mean.shape), logvar
 
-    def step(self, obs: Tensor, act: Tensor, generator: torch.Generator) -> tuple[Tensor, Tensor, Tensor]:
+    def step(
+        self, obs: Tensor, act: Tensor, generator: torch.Generator
+    ) -> tuple[Tensor, Tensor, Tensor]:
         """(N, o), (N, a) → next_obs (N, o), reward (N,), done (N,) bool."""
         next_obs = self.sample_next_states(obs, act, 1, generator)[0]
         done = next_obs.abs().amax(dim=-1) > self.terminal_bound
         return next_obs, self.reward(obs, act), done
 
-    def sample_next_states(self, obs: Tensor, act: Tensor, num_samples: int, generator: torch.Generator) -> Tensor:
+    def sample_next_states(
+        self, obs: Tensor, act: Tensor, num_samples: int, generator: torch.Generator
+    ) -> Tensor:
         """m draws of s'. Returns: (m, N, o)."""
         mean = self.mean_next(obs, act)  # (N, o)
         noise = torch.randn((num_samples, *mean.shape), generator=generator)
         return mean + self.noise_std * noise
 
-    def rollout(self, policy, start_obs: Tensor, horizon: int, generator: torch.Generator) -> dict[str, Tensor]:
+    def rollout(
+        self, policy, start_obs: Tensor, horizon: int, generator: torch.Generator
+    ) -> dict[str, Tensor]:
         """Fixed-shape H-step rollout; ``alive`` (H, N) marks steps taken before any termination."""
         obs, alive = start_obs, torch.ones(len(start_obs), dtype=torch.bool)
-        steps: dict[str, list[Tensor]] = {k: [] for k in
-                                          ("observations", "actions", "rewards", "next_observations", "terminals",
-                                           "alive")}
+        steps: dict[str, list[Tensor]] = {
+            k: []
+            for k in (
+                "observations",
+                "actions",
+                "rewards",
+                "next_observations",
+                "terminals",
+                "alive",
+            )
+        }
         for _ in range(horizon):
             act = policy(obs)
             next_obs, reward, done = self.step(obs, act, generator)
@@ -87,9 +113,12 @@ class LinearModelEnv:
 
 
 class LinearGymEnv(gym.Env):
-    """The true linear system as a gymnasium env with ``episode_length`` steps (deterministic given the seed)."""
+    """The true linear system as a gymnasium env with ``episode_length`` steps (deterministic
+    given the seed)."""
 
-    def __init__(self, obs_dim: int = 3, act_dim: int = 2, episode_length: int = 10, seed: int = 0) -> None:
+    def __init__(
+        self, obs_dim: int = 3, act_dim: int = 2, episode_length: int = 10, seed: int = 0
+    ) -> None:
         self.system = LinearModelEnv(obs_dim, act_dim, seed=seed)
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, (obs_dim,), np.float32)
         self.action_space = gym.spaces.Box(-1.0, 1.0, (act_dim,), np.float32)
@@ -103,7 +132,10 @@ class LinearGymEnv(gym.Env):
         return self._obs.copy(), {}
 
     def step(self, action):
-        obs, act = torch.as_tensor(self._obs)[None], torch.as_tensor(action, dtype=torch.float32)[None]
+        obs, act = (
+            torch.as_tensor(self._obs)[None],
+            torch.as_tensor(action, dtype=torch.float32)[None],
+        )
         reward = float(self.system.reward(obs, act)[0])
         mean = self.system.mean_next(obs, act)[0].numpy()
         self._obs = (mean + 0.1 * self.np_random.standard_normal(mean.shape)).astype(np.float32)
@@ -112,7 +144,8 @@ class LinearGymEnv(gym.Env):
 
 
 def linear_dataset(size: int = 2000, obs_dim: int = 3, act_dim: int = 2, seed: int = 0):
-    """Offline transitions of the true system from uniform states and actions (episodes of 10 rows)."""
+    """Offline transitions of the true system from uniform states and actions (episodes of 10
+    rows)."""
     from domain_pipe.data.batch import TransitionBatch
 
     g = torch.Generator().manual_seed(seed + 1)
@@ -122,6 +155,13 @@ def linear_dataset(size: int = 2000, obs_dim: int = 3, act_dim: int = 2, seed: i
     next_obs, reward, _ = system.step(obs, act, g)
     timeouts = np.zeros(size, dtype=bool)
     timeouts[9::10] = True
-    return TransitionBatch(obs.numpy(), act.numpy(), reward.numpy(), next_obs.numpy(), np.zeros(size, dtype=bool),
-                           timeouts, np.arange(0, size, 10, dtype=np.int64), source="memory:linear")
-
+    return TransitionBatch(
+        obs.numpy(),
+        act.numpy(),
+        reward.numpy(),
+        next_obs.numpy(),
+        np.zeros(size, dtype=bool),
+        timeouts,
+        np.arange(0, size, 10, dtype=np.int64),
+        source="memory:linear",
+    )

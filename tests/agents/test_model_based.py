@@ -1,4 +1,5 @@
-"""The DOMAIN / COMBO / MOPO engine: config, one update's shapes, baselines, save/load, exact resume."""
+"""The DOMAIN / COMBO / MOPO engine: config, one update's shapes, baselines, save/load,
+exact resume."""
 
 from __future__ import annotations
 
@@ -14,7 +15,12 @@ from model_env_fakes import LinearGymEnv, LinearModelEnv, linear_dataset
 from domain_pipe.agents.model_based import ModelBasedAgent
 from domain_pipe.agents.model_based_config import ModelBasedConfig
 from domain_pipe.agents.model_based_trainer import (
-    CHECKPOINT_NAME, ModelBasedResult, collect_rollouts, final_scores, offline_buffer_from, train_offline,
+    CHECKPOINT_NAME,
+    ModelBasedResult,
+    collect_rollouts,
+    final_scores,
+    offline_buffer_from,
+    train_offline,
 )
 from domain_pipe.agents.penalties import uniform_omega, weighted_cql_penalty
 from domain_pipe.agents.replay import ReplayBuffer
@@ -25,9 +31,19 @@ from domain_pipe.store.stage import make_params, params_dict
 
 OBS, ACT, BATCH = 3, 2, 32
 SMALL_SAC = SACConfig(actor_hidden=(16, 16), critic_hidden=(16, 16), batch_size=BATCH)
-SMALL = ModelBasedConfig(disc_hidden=16, disc_batch_size=24, rollout_batch=40, rollout_length=3, sac=SMALL_SAC)
-TINY_RUN = replace(SMALL, total_steps=300, rollout_every=100, eval_every=100, eval_episodes=2, checkpoint_every=100,
-                   score_last_evals=2, td_weight="ratio")
+SMALL = ModelBasedConfig(
+    disc_hidden=16, disc_batch_size=24, rollout_batch=40, rollout_length=3, sac=SMALL_SAC
+)
+TINY_RUN = replace(
+    SMALL,
+    total_steps=300,
+    rollout_every=100,
+    eval_every=100,
+    eval_episodes=2,
+    checkpoint_every=100,
+    score_last_evals=2,
+    td_weight="ratio",
+)
 SEED = 11
 VARIANTS = {
     "domain-kl": SMALL,
@@ -51,9 +67,19 @@ def _setup(config: ModelBasedConfig, seed: int = 0):
     return agent, model_env, offline, model_buffer, g
 
 
-def _run(tmp: Path, config: ModelBasedConfig = TINY_RUN, progress=None, seed: int = SEED) -> ModelBasedResult:
-    return train_offline(config, linear_dataset(400, OBS, ACT), LinearModelEnv(OBS, ACT, offset=0.3),
-                         lambda: LinearGymEnv(OBS, ACT), tmp, seed, progress=progress, env_name="hopper")
+def _run(
+    tmp: Path, config: ModelBasedConfig = TINY_RUN, progress=None, seed: int = SEED
+) -> ModelBasedResult:
+    return train_offline(
+        config,
+        linear_dataset(400, OBS, ACT),
+        LinearModelEnv(OBS, ACT, offset=0.3),
+        lambda: LinearGymEnv(OBS, ACT),
+        tmp,
+        seed,
+        progress=progress,
+        env_name="hopper",
+    )
 
 
 @pytest.fixture(scope="module")
@@ -64,18 +90,32 @@ def reference(tmp_path_factory: pytest.TempPathFactory) -> ModelBasedResult:
 def test_config_resolution_and_validation() -> None:
     assert ModelBasedConfig().omega_mode == "kl" and ModelBasedConfig().uses_discriminator
     combo = ModelBasedConfig(algo="combo")
-    assert combo.omega_mode == "uniform" and not combo.uses_discriminator and combo.uses_critic_penalty
+    assert (
+        combo.omega_mode == "uniform" and not combo.uses_discriminator and combo.uses_critic_penalty
+    )
     mopo = ModelBasedConfig(algo="mopo")
     assert mopo.omega_mode is None and not mopo.uses_critic_penalty and not mopo.uses_discriminator
     defaults = ModelBasedConfig()
     assert defaults.num_offline == 128 and defaults.model_buffer_capacity == 50_000 * 5 * 5
-    assert (defaults.sac.lr_actor, defaults.sac.lr_critic, defaults.sac.lr_alpha) == (1e-4, 3e-4, 1e-4)
+    assert (defaults.sac.lr_actor, defaults.sac.lr_critic, defaults.sac.lr_alpha) == (
+        1e-4,
+        3e-4,
+        1e-4,
+    )
     assert not defaults.sac.backup_entropy
-    for bad in (dict(algo="cql"), dict(algo="combo", omega="kl"), dict(algo="mopo", td_weight="ratio"),
-                dict(omega="softmax"), dict(real_ratio=1.0)):
+    for bad in (
+        dict(algo="cql"),
+        dict(algo="combo", omega="kl"),
+        dict(algo="mopo", td_weight="ratio"),
+        dict(omega="softmax"),
+        dict(real_ratio=1.0),
+    ):
         with pytest.raises(ValueError):
             ModelBasedConfig(**bad)
-    assert make_params(ModelBasedConfig, json.loads(json.dumps(params_dict(TINY_RUN))), "c") == TINY_RUN
+    assert (
+        make_params(ModelBasedConfig, json.loads(json.dumps(params_dict(TINY_RUN))), "c")
+        == TINY_RUN
+    )
 
 
 @pytest.mark.parametrize("name", list(VARIANTS))
@@ -85,24 +125,42 @@ def test_shapes_of_one_update(name: str) -> None:
     n_off, n_model = config.num_offline, BATCH - config.num_offline
     assert config.rollout_batch <= len(model_buffer) <= config.rollout_batch * config.rollout_length
     batch = agent.sample_batch(offline, model_buffer, g)
-    for field, shape in {"observations": (BATCH, OBS), "actions": (BATCH, ACT), "rewards": (BATCH,),
-                         "next_observations": (BATCH, OBS), "terminals": (BATCH,)}.items():
+    for field, shape in {
+        "observations": (BATCH, OBS),
+        "actions": (BATCH, ACT),
+        "rewards": (BATCH,),
+        "next_observations": (BATCH, OBS),
+        "terminals": (BATCH,),
+    }.items():
         assert batch[field].shape == shape, field
     weights, _ = agent.batch_weights(batch, model_env, g)
     assert set(weights) == ({"omega"} if config.uses_critic_penalty else set()) | (
-        {"td_weights"} if config.td_weight == "ratio" else set())
+        {"td_weights"} if config.td_weight == "ratio" else set()
+    )
     if "omega" in weights:
-        assert weights["omega"].shape == (n_model,) and torch.allclose(weights["omega"].sum(), torch.tensor(1.0))
+        assert weights["omega"].shape == (n_model,) and torch.allclose(
+            weights["omega"].sum(), torch.tensor(1.0)
+        )
     if "td_weights" in weights:
-        assert weights["td_weights"].shape == (BATCH,) and torch.all(weights["td_weights"][:n_off] == 1)
+        assert weights["td_weights"].shape == (BATCH,) and torch.all(
+            weights["td_weights"][:n_off] == 1
+        )
     q_rand, q_pi, log_prob = agent.cql_action_values(batch["observations"][n_off:], g)
-    assert q_rand.shape == (2, n_model, 10) and q_pi.shape == (2, n_model, 10) and log_prob.shape == (n_model, 10)
+    assert (
+        q_rand.shape == (2, n_model, 10)
+        and q_pi.shape == (2, n_model, 10)
+        and log_prob.shape == (n_model, 10)
+    )
     assert agent.td_target(batch, g).shape == (BATCH,)
     assert agent.critic(batch["observations"], batch["actions"]).shape == (2, BATCH)
     if agent.discriminator is not None:
-        z_sa, z_sas = agent.discriminator.logits(batch["observations"], batch["actions"], batch["next_observations"])
+        z_sa, z_sas = agent.discriminator.logits(
+            batch["observations"], batch["actions"], batch["next_observations"]
+        )
         assert z_sa.shape == z_sas.shape == (BATCH, 2)
-        samples = model_env.sample_next_states(batch["observations"][n_off:], batch["actions"][n_off:], 10, g)
+        samples = model_env.sample_next_states(
+            batch["observations"][n_off:], batch["actions"][n_off:], 10, g
+        )
         assert samples.shape == (10, n_model, OBS)
     metrics = agent.train_step(offline, model_buffer, model_env, g)
     for key, value in metrics.items():
@@ -130,9 +188,13 @@ def test_penalty_hook_is_the_weighted_cql_penalty() -> None:
     state = g.get_state()
     penalty, metrics = agent.extra_critic_penalty(batch, q_pred, g)
     g.set_state(state)
-    q_rand, q_pi, log_prob = agent.cql_action_values(batch["observations"][agent.num_offline:], g)
-    expected = weighted_cql_penalty(q_rand, q_pi, log_prob, ACT, batch["omega"], q_pred[:, :agent.num_offline])
-    assert torch.equal(penalty, SMALL.cql_lambda * expected) and torch.equal(metrics["penalty"], expected.detach())
+    q_rand, q_pi, log_prob = agent.cql_action_values(batch["observations"][agent.num_offline :], g)
+    expected = weighted_cql_penalty(
+        q_rand, q_pi, log_prob, ACT, batch["omega"], q_pred[:, : agent.num_offline]
+    )
+    assert torch.equal(penalty, SMALL.cql_lambda * expected) and torch.equal(
+        metrics["penalty"], expected.detach()
+    )
 
 
 def test_combo_is_domain_with_uniform_omega(assert_states_equal) -> None:
@@ -140,8 +202,12 @@ def test_combo_is_domain_with_uniform_omega(assert_states_equal) -> None:
     for config in (replace(SMALL, algo="combo"), replace(SMALL, algo="domain", omega="uniform")):
         agent, model_env, offline, model_buffer, g = _setup(config)
         assert agent.discriminator is None
-        assert torch.equal(agent.model_error_omega(offline.data["observations"][:8], offline.data["actions"][:8],
-                                                   model_env, g)[0], uniform_omega(8))
+        assert torch.equal(
+            agent.model_error_omega(
+                offline.data["observations"][:8], offline.data["actions"][:8], model_env, g
+            )[0],
+            uniform_omega(8),
+        )
         for _ in range(3):
             agent.train_step(offline, model_buffer, model_env, g)
         runs.append(agent.state_dict())
@@ -155,35 +221,51 @@ def test_mopo_stores_penalised_rewards() -> None:
     data = model_buffer.data
     rows = slice(0, len(model_buffer))
     raw = model_env.reward(data["observations"][rows], data["actions"][rows])
-    worst_elite = max(model_env.elites)  # member e has log-variance log σ² + 0.1·e on all o+1 outputs
+    worst_elite = max(
+        model_env.elites
+    )  # member e has log-variance log σ² + 0.1·e on all o+1 outputs
     uncertainty = math.sqrt(OBS + 1) * model_env.noise_std * math.exp(0.05 * worst_elite)
     assert torch.allclose(data["rewards"][rows], raw - config.mopo_penalty * uncertainty, atol=1e-5)
     assert agent.discriminator is None
 
 
-def test_save_load_predict(reference: ModelBasedResult, tmp_path: Path, assert_states_equal) -> None:
+def test_save_load_predict(
+    reference: ModelBasedResult, tmp_path: Path, assert_states_equal
+) -> None:
     loaded = ModelBasedAgent.load(reference.agent_path)
     assert loaded.method == TINY_RUN
     assert_states_equal(loaded.state_dict(), reference.agent.state_dict())
     obs = torch.randn(16, OBS, generator=torch.Generator().manual_seed(5))
-    assert (loaded.act(obs, deterministic=True) == reference.agent.act(obs, deterministic=True)).all()
-    sampled = [agent.act(obs, generator=torch.Generator().manual_seed(9)) for agent in (loaded, reference.agent)]
+    assert (
+        loaded.act(obs, deterministic=True) == reference.agent.act(obs, deterministic=True)
+    ).all()
+    sampled = [
+        agent.act(obs, generator=torch.Generator().manual_seed(9))
+        for agent in (loaded, reference.agent)
+    ]
     assert (sampled[0] == sampled[1]).all()
     loaded.save(tmp_path / "again.pt")
-    assert_states_equal(torch.load(tmp_path / "again.pt", weights_only=True), reference.agent.state_dict())
+    assert_states_equal(
+        torch.load(tmp_path / "again.pt", weights_only=True), reference.agent.state_dict()
+    )
 
 
-def _assert_same_run(result: ModelBasedResult, reference: ModelBasedResult, assert_states_equal) -> None:
+def _assert_same_run(
+    result: ModelBasedResult, reference: ModelBasedResult, assert_states_equal
+) -> None:
     assert result.steps == reference.steps == TINY_RUN.total_steps
     assert_states_equal(result.agent.state_dict(), reference.agent.state_dict())
     assert_states_equal(result.model_buffer.state_dict(), reference.model_buffer.state_dict())
     assert result.eval_log == reference.eval_log
-    assert (result.workdir / "eval.jsonl").read_text() == (reference.workdir / "eval.jsonl").read_text()
+    assert (result.workdir / "eval.jsonl").read_text() == (
+        reference.workdir / "eval.jsonl"
+    ).read_text()
     assert result.final_score == reference.final_score
 
 
-def test_crash_then_resume_equals_uninterrupted(tmp_path: Path, reference: ModelBasedResult,
-                                                assert_states_equal) -> None:
+def test_crash_then_resume_equals_uninterrupted(
+    tmp_path: Path, reference: ModelBasedResult, assert_states_equal
+) -> None:
     def crash(step: int, total: int, info: dict) -> None:
         if step == 250:
             raise _Interrupt
@@ -194,8 +276,9 @@ def test_crash_then_resume_equals_uninterrupted(tmp_path: Path, reference: Model
     _assert_same_run(_run(tmp_path), reference, assert_states_equal)
 
 
-def test_shorter_run_then_longer_run_equals_uninterrupted(tmp_path: Path, reference: ModelBasedResult,
-                                                          assert_states_equal) -> None:
+def test_shorter_run_then_longer_run_equals_uninterrupted(
+    tmp_path: Path, reference: ModelBasedResult, assert_states_equal
+) -> None:
     first = _run(tmp_path, replace(TINY_RUN, total_steps=150))  # checkpoint mid-window at 150
     assert first.steps == 150 and len(first.eval_log) == 1
     _assert_same_run(_run(tmp_path), reference, assert_states_equal)
@@ -210,21 +293,41 @@ def test_resume_refuses_a_different_run(tmp_path: Path) -> None:
 
 
 def test_eval_log_and_final_score(reference: ModelBasedResult) -> None:
-    lines = [json.loads(line) for line in (reference.workdir / "eval.jsonl").read_text().splitlines()]
+    lines = [
+        json.loads(line) for line in (reference.workdir / "eval.jsonl").read_text().splitlines()
+    ]
     assert lines == reference.eval_log and [r["step"] for r in lines] == [100, 200, 300]
     for record in lines:
-        for key in ("return_mean", "normalized_score", "q_mean", "alpha", "penalty", "omega_mean", "omega_max",
-                    "omega_entropy", "model_error_mean", "disc_accuracy", "td_weight_mean"):
+        for key in (
+            "return_mean",
+            "normalized_score",
+            "q_mean",
+            "alpha",
+            "penalty",
+            "omega_mean",
+            "omega_max",
+            "omega_entropy",
+            "model_error_mean",
+            "disc_accuracy",
+            "td_weight_mean",
+        ):
             assert isinstance(record[key], float), key
         assert len(record["returns"]) == 2
-        assert record["normalized_score"] == pytest.approx(normalized_score("hopper", record["return_mean"]))
-    assert reference.final_score == pytest.approx(sum(r["normalized_score"] for r in lines[-2:]) / 2)
+        assert record["normalized_score"] == pytest.approx(
+            normalized_score("hopper", record["return_mean"])
+        )
+    assert reference.final_score == pytest.approx(
+        sum(r["normalized_score"] for r in lines[-2:]) / 2
+    )
     summary = json.loads((reference.workdir / "result.json").read_text())
     assert summary["final_score"] == reference.final_score
 
 
 def test_final_score_is_the_mean_of_the_last_evaluations_never_the_best() -> None:
-    log = [{"normalized_score": s, "return_mean": 10 * s} for s in (10.0, 90.0, 20.0, 30.0, 40.0, 50.0, 60.0)]
+    log = [
+        {"normalized_score": s, "return_mean": 10 * s}
+        for s in (10.0, 90.0, 20.0, 30.0, 40.0, 50.0, 60.0)
+    ]
     assert final_scores(log, 5) == (40.0, 400.0)
     assert final_scores([{"normalized_score": None, "return_mean": 3.0}], 5) == (None, 3.0)
 
@@ -235,8 +338,12 @@ def test_runs_with_the_real_model_env(algo: str) -> None:
 
     obs_dim, act_dim = 17, 6  # halfcheetah: never terminates, so rollouts keep every row
     g = torch.Generator().manual_seed(0)
-    ensemble = GaussianEnsemble(obs_dim, act_dim, EnsembleConfig(num_members=3, num_elites=2, hidden=(8, 8),
-                                                                 weight_decay=(0.0, 0.0, 0.0)), g)
+    ensemble = GaussianEnsemble(
+        obs_dim,
+        act_dim,
+        EnsembleConfig(num_members=3, num_elites=2, hidden=(8, 8), weight_decay=(0.0, 0.0, 0.0)),
+        g,
+    )
     model_env = ModelEnv(ensemble, elites=[0, 2], env_name="halfcheetah")
     config = replace(SMALL, algo=algo, rollout_length=2)
     agent = ModelBasedAgent(obs_dim, act_dim, config, g)

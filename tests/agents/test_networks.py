@@ -29,7 +29,10 @@ def test_ensemble_linear_equals_per_member_affine() -> None:
 
 
 def test_init_is_deterministic_given_generator() -> None:
-    a, b = StackedMLP(2, 6, 1, (8, 8), generator=_gen(3)), StackedMLP(2, 6, 1, (8, 8), generator=_gen(3))
+    a, b = (
+        StackedMLP(2, 6, 1, (8, 8), generator=_gen(3)),
+        StackedMLP(2, 6, 1, (8, 8), generator=_gen(3)),
+    )
     for pa, pb in zip(a.parameters(), b.parameters()):
         assert torch.equal(pa, pb)
     bound = 1 / math.sqrt(6)
@@ -51,8 +54,9 @@ def test_stacked_mlp_members_subset_equals_rows_of_the_full_output() -> None:
     members = torch.tensor([3, 1])
     torch.testing.assert_close(mlp(x, members), mlp(x)[members], rtol=0, atol=0)
     per_member = torch.randn(2, 10, 6, generator=_gen(2))
-    torch.testing.assert_close(mlp(per_member, members),
-                               torch.stack([mlp(per_member[i])[m] for i, m in enumerate([3, 1])]))
+    torch.testing.assert_close(
+        mlp(per_member, members), torch.stack([mlp(per_member[i])[m] for i, m in enumerate([3, 1])])
+    )
 
 
 def test_linear_init_is_nn_linear_style_and_generator_driven() -> None:

@@ -10,18 +10,32 @@ import pytest
 import torch
 
 from domain_pipe.agents.networks import TanhGaussianActor
-from domain_pipe.agents.online import CHECKPOINT_NAME, OnlineResult, OnlineSACConfig, online_sac_defaults, train_online
+from domain_pipe.agents.online import (
+    CHECKPOINT_NAME,
+    OnlineResult,
+    OnlineSACConfig,
+    online_sac_defaults,
+    train_online,
+)
 from domain_pipe.errors import StageError
 
 TINY = OnlineSACConfig(
-    total_steps=600, start_steps=100, eval_every=200, eval_episodes=2, snapshot_steps=(300,),
+    total_steps=600,
+    start_steps=100,
+    eval_every=200,
+    eval_episodes=2,
+    snapshot_steps=(300,),
     checkpoint_every=100,
-    sac=replace(online_sac_defaults(), actor_hidden=(16, 16), critic_hidden=(16, 16), batch_size=32),
+    sac=replace(
+        online_sac_defaults(), actor_hidden=(16, 16), critic_hidden=(16, 16), batch_size=32
+    ),
 )
 SEED = 7
 
 
-def _train(config: OnlineSACConfig, workdir: Path, env: str = "hopper", seed: int = SEED, **kwargs) -> OnlineResult:
+def _train(
+    config: OnlineSACConfig, workdir: Path, env: str = "hopper", seed: int = SEED, **kwargs
+) -> OnlineResult:
     return train_online(config, env, workdir, seed, **kwargs)
 
 
@@ -43,13 +57,17 @@ def _assert_same_run(result: OnlineResult, reference: OnlineResult, assert_state
     assert result.episode_log == reference.episode_log
     assert result.replay_counts == reference.replay_counts
     for step, path in reference.snapshots.items():
-        assert_states_equal(torch.load(result.snapshots[step], weights_only=True), torch.load(path, weights_only=True))
+        assert_states_equal(
+            torch.load(result.snapshots[step], weights_only=True),
+            torch.load(path, weights_only=True),
+        )
     eval_file = "eval.jsonl"
     assert (result.workdir / eval_file).read_text() == (reference.workdir / eval_file).read_text()
 
 
-def test_crash_then_resume_equals_uninterrupted(tmp_path: Path, reference: OnlineResult,
-                                                assert_states_equal) -> None:
+def test_crash_then_resume_equals_uninterrupted(
+    tmp_path: Path, reference: OnlineResult, assert_states_equal
+) -> None:
     def crash(step: int, total: int, info: dict) -> None:
         if step == 450:
             raise _Interrupt
@@ -61,8 +79,9 @@ def test_crash_then_resume_equals_uninterrupted(tmp_path: Path, reference: Onlin
     _assert_same_run(_train(TINY, tmp_path), reference, assert_states_equal)
 
 
-def test_shorter_run_then_longer_run_equals_uninterrupted(tmp_path: Path, reference: OnlineResult,
-                                                          assert_states_equal) -> None:
+def test_shorter_run_then_longer_run_equals_uninterrupted(
+    tmp_path: Path, reference: OnlineResult, assert_states_equal
+) -> None:
     first = _train(replace(TINY, total_steps=330), tmp_path)
     assert first.steps == 330 and sorted(first.snapshots) == [300, 330]
     _assert_same_run(_train(TINY, tmp_path), reference, assert_states_equal)
@@ -80,12 +99,17 @@ def test_outputs(reference: OnlineResult) -> None:
     assert [record["step"] for record in reference.eval_log] == [200, 400, 600]
     lines = [json.loads(line) for line in (workdir / "eval.jsonl").read_text().splitlines()]
     assert lines == reference.eval_log and len(lines[0]["returns"]) == 2
-    assert sorted(reference.snapshots) == [300, 600] and reference.replay_counts == {300: 300, 600: 600}
+    assert sorted(reference.snapshots) == [300, 600] and reference.replay_counts == {
+        300: 300,
+        600: 600,
+    }
     actor = TanhGaussianActor(11, 3, (16, 16))
     actor.load_state_dict(torch.load(reference.snapshots[300], weights_only=True))
     medium_replay = reference.replay.to_transition_batch(reference.replay_counts[300])
     assert len(medium_replay) == 300 and medium_replay.obs_dim == 11
-    assert medium_replay.episode_returns().size == len([e for e in reference.episode_log if e[0] <= 300])
+    assert medium_replay.episode_returns().size == len(
+        [e for e in reference.episode_log if e[0] <= 300]
+    )
     replay_state = torch.load(reference.replay_path, weights_only=True)
     assert replay_state["total_added"] == 600
     summary = json.loads((workdir / "result.json").read_text())

@@ -8,8 +8,15 @@ import pytest
 import torch
 
 from domain_pipe.agents.penalties import (
-    importance_sampled_lse, kl_weights, mopo_reward, mopo_uncertainty, omega_entropy, omega_from_g,
-    ratio_weights, uniform_omega, weighted_cql_penalty,
+    importance_sampled_lse,
+    kl_weights,
+    mopo_reward,
+    mopo_uncertainty,
+    omega_entropy,
+    omega_from_g,
+    ratio_weights,
+    uniform_omega,
+    weighted_cql_penalty,
 )
 
 C, B, K1, K2, A, B_OFF = 2, 5, 3, 4, 3, 6
@@ -78,14 +85,27 @@ def test_importance_sampled_lse_estimates_the_integral() -> None:
 
 def test_uniform_omega_penalty_is_combo_written_out_by_hand() -> None:
     data = _q_batch(1)
-    penalty = weighted_cql_penalty(data["q_rand"], data["q_pi"], data["log_prob_pi"], A,
-                                   uniform_omega(B, dtype=torch.float64), data["q_offline"])
-    by_hand = 0.0  # COMBO / CQL(H): Σ_critics [mean_states log mean_k exp(Q − log μ) − mean_offline Q]
+    penalty = weighted_cql_penalty(
+        data["q_rand"],
+        data["q_pi"],
+        data["log_prob_pi"],
+        A,
+        uniform_omega(B, dtype=torch.float64),
+        data["q_offline"],
+    )
+    by_hand = (
+        0.0  # COMBO / CQL(H): Σ_critics [mean_states log mean_k exp(Q − log μ) − mean_offline Q]
+    )
     for c in range(C):
         per_state = []
         for i in range(B):
-            terms = [math.exp(data["q_rand"][c, i, k].item() - A * math.log(0.5)) for k in range(K1)]
-            terms += [math.exp(data["q_pi"][c, i, k].item() - data["log_prob_pi"][i, k].item()) for k in range(K2)]
+            terms = [
+                math.exp(data["q_rand"][c, i, k].item() - A * math.log(0.5)) for k in range(K1)
+            ]
+            terms += [
+                math.exp(data["q_pi"][c, i, k].item() - data["log_prob_pi"][i, k].item())
+                for k in range(K2)
+            ]
             per_state.append(math.log(sum(terms) / (K1 + K2)))
         by_hand += sum(per_state) / B - sum(data["q_offline"][c].tolist()) / B_OFF
     assert penalty.item() == pytest.approx(by_hand, abs=1e-12)
@@ -94,14 +114,21 @@ def test_uniform_omega_penalty_is_combo_written_out_by_hand() -> None:
 def test_weighted_penalty_weights_each_state_and_reaches_only_q() -> None:
     data = {k: v.clone().requires_grad_(True) for k, v in _q_batch(2).items()}
     omega = torch.tensor([0.5, 0.0, 0.25, 0.25, 0.0], dtype=torch.float64)
-    penalty = weighted_cql_penalty(data["q_rand"], data["q_pi"], data["log_prob_pi"], A, omega, data["q_offline"])
+    penalty = weighted_cql_penalty(
+        data["q_rand"], data["q_pi"], data["log_prob_pi"], A, omega, data["q_offline"]
+    )
     lse = importance_sampled_lse(data["q_rand"], data["q_pi"], data["log_prob_pi"], A)
-    expected = sum(omega[i] * lse[c, i] for c in range(C) for i in range(B)) - data["q_offline"].mean(dim=1).sum()
+    expected = (
+        sum(omega[i] * lse[c, i] for c in range(C) for i in range(B))
+        - data["q_offline"].mean(dim=1).sum()
+    )
     assert penalty.item() == pytest.approx(expected.item(), abs=1e-12)
     penalty.backward()
     assert data["log_prob_pi"].grad is None  # log π is a constant of the estimate
     assert torch.all(data["q_rand"].grad[:, 1] == 0)  # ω = 0 states get no push-down
-    assert torch.allclose(data["q_offline"].grad, torch.full((C, B_OFF), -1.0 / B_OFF, dtype=torch.float64))
+    assert torch.allclose(
+        data["q_offline"].grad, torch.full((C, B_OFF), -1.0 / B_OFF, dtype=torch.float64)
+    )
 
 
 def test_mopo_reward_known_value() -> None:

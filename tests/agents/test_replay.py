@@ -14,9 +14,12 @@ from domain_pipe.agents.replay import ReplayBuffer
 def _rows(start: int, count: int) -> dict[str, np.ndarray]:
     index = np.arange(start, start + count, dtype=np.float32)
     return {
-        "observations": np.stack([index, -index], 1), "actions": index[:, None],
-        "rewards": index, "next_observations": np.stack([index + 1, -index - 1], 1),
-        "terminals": index % 5 == 4, "timeouts": index % 7 == 6,
+        "observations": np.stack([index, -index], 1),
+        "actions": index[:, None],
+        "rewards": index,
+        "next_observations": np.stack([index + 1, -index - 1], 1),
+        "terminals": index % 5 == 4,
+        "timeouts": index % 7 == 6,
     }
 
 
@@ -64,7 +67,11 @@ def test_state_dict_round_trip(added: int) -> None:
     buffer.seek(0)
     restored = ReplayBuffer(10, 2, 1)
     restored.load_state_dict(torch.load(buffer, weights_only=True))
-    assert (restored.pointer, restored.size, restored.total_added) == (replay.pointer, replay.size, added)
+    assert (restored.pointer, restored.size, restored.total_added) == (
+        replay.pointer,
+        replay.size,
+        added,
+    )
     for key in replay.data:
         assert torch.equal(restored.data[key], replay.data[key])
 

@@ -41,12 +41,27 @@ def _trained(seed: int, updates: int, config: SACConfig = SMALL) -> tuple[SAC, t
 
 def test_update_changes_every_network_and_returns_finite_detached_metrics(flat_state) -> None:
     agent = SAC(OBS_DIM, ACT_DIM, SMALL, _gen())
-    before = {k: v.clone() for k, v in flat_state(agent.state_dict()).items() if isinstance(v, Tensor)}
+    before = {
+        k: v.clone() for k, v in flat_state(agent.state_dict()).items() if isinstance(v, Tensor)
+    }
     metrics = agent.update(_batch(), _gen(1))
     after = flat_state(agent.state_dict())
-    for name in ("actor.head.weight", "critic.net.layers.0.weight", "target_critic.net.layers.0.weight", "log_alpha"):
+    for name in (
+        "actor.head.weight",
+        "critic.net.layers.0.weight",
+        "target_critic.net.layers.0.weight",
+        "log_alpha",
+    ):
         assert not torch.equal(before[name], after[name]), name
-    for name in ("critic_loss", "td_loss", "actor_loss", "alpha_loss", "alpha", "q_mean", "entropy"):
+    for name in (
+        "critic_loss",
+        "td_loss",
+        "actor_loss",
+        "alpha_loss",
+        "alpha",
+        "q_mean",
+        "entropy",
+    ):
         value = metrics[name]
         assert isinstance(value, Tensor) and value.dim() == 0 and not value.requires_grad, name
         assert torch.isfinite(value), name
@@ -95,7 +110,12 @@ def test_td_target_terminal_and_entropy_backup() -> None:
 def test_paper_defaults() -> None:
     config = SACConfig()
     assert (config.lr_actor, config.lr_critic, config.lr_alpha) == (1e-4, 3e-4, 1e-4)
-    assert (config.gamma, config.tau, config.batch_size, config.backup_entropy) == (0.99, 5e-3, 256, False)
+    assert (config.gamma, config.tau, config.batch_size, config.backup_entropy) == (
+        0.99,
+        5e-3,
+        256,
+        False,
+    )
     assert SAC(OBS_DIM, ACT_DIM, SMALL, _gen()).target_entropy == -ACT_DIM
 
 
@@ -126,9 +146,14 @@ def test_fixed_alpha() -> None:
 def test_update_from_replay_sample() -> None:
     rng = np.random.default_rng(0)
     replay = ReplayBuffer(100, OBS_DIM, ACT_DIM)
-    replay.add_batch(observations=rng.normal(size=(50, OBS_DIM)), actions=rng.uniform(-1, 1, (50, ACT_DIM)),
-                     rewards=rng.normal(size=50), next_observations=rng.normal(size=(50, OBS_DIM)),
-                     terminals=rng.random(50) < 0.1, timeouts=np.zeros(50, bool))
+    replay.add_batch(
+        observations=rng.normal(size=(50, OBS_DIM)),
+        actions=rng.uniform(-1, 1, (50, ACT_DIM)),
+        rewards=rng.normal(size=50),
+        next_observations=rng.normal(size=(50, OBS_DIM)),
+        terminals=rng.random(50) < 0.1,
+        timeouts=np.zeros(50, bool),
+    )
     agent, g = SAC(OBS_DIM, ACT_DIM, SMALL, _gen()), _gen(1)
     metrics = agent.update(replay.sample(32, g), g)
     assert torch.isfinite(metrics["critic_loss"])

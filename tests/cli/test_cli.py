@@ -1,4 +1,5 @@
-"""The ``domain-pipe`` console script end to end (docs/design.md §1.2, §3), each call a real subprocess.
+"""The ``domain-pipe`` console script end to end (docs/design.md §1.2, §3), each call a real
+subprocess.
 
 Covers: repro caching and selective reruns, status --why, concurrent runs of one key,
 kill -9 mid-publish and of a lock holder, verify, gc, and the exit-code contract.
@@ -33,7 +34,9 @@ def tmp_dirs(store: Path) -> list[Path]:
 
 
 def ok(res: subprocess.CompletedProcess, code: int = 0) -> subprocess.CompletedProcess:
-    assert res.returncode == code, f"rc={res.returncode}\nstdout:\n{res.stdout}\nstderr:\n{res.stderr}"
+    assert res.returncode == code, (
+        f"rc={res.returncode}\nstdout:\n{res.stdout}\nstderr:\n{res.stderr}"
+    )
     return res
 
 
@@ -46,7 +49,8 @@ TOY = "toy-fig6a"  # the toy target's data branch: toy-dataset -> toy-fig6a (no 
 
 
 def built_toy(tmp_path: Path, repo_root: Path) -> tuple[Store, dict]:
-    """The real `toy` target built in-process (cheaper than a CLI call where the CLI isn't tested)."""
+    """The real `toy` target built in-process (cheaper than a CLI call where the CLI isn't
+    tested)."""
     from domain_pipe.store.pipeline import Pipeline, load_pipeline
     from domain_pipe.ui import PROJECT
 
@@ -69,47 +73,73 @@ def test_repro_caches_and_reruns_only_downstream_of_a_change(dp, tmp_path) -> No
     assert "nothing ran" in second.stdout
     assert "running" not in second.stderr and "built" not in second.stdout
     lines = second.stdout.splitlines()
-    assert lines[0].split()[:3] == ["cached", "toy-dataset", f"make-dataset-toy/{keys['toy-dataset']}"]
+    assert lines[0].split()[:3] == [
+        "cached",
+        "toy-dataset",
+        f"make-dataset-toy/{keys['toy-dataset']}",
+    ]
     assert lines[1].split()[:3] == ["cached", "toy-fig6a", f"plot-toy-data/{keys['toy-fig6a']}"]
     assert [e["event"] for e in Store(Path(s)).events()].count("publish") == 2
 
-    st = status_lines(dp("status", TOY, "--why", "--store", s, "--set", "toy-dataset.transitions=500"))
-    assert st["toy-dataset"].startswith("stale") and "(params.transitions: 1000 -> 500)" in st["toy-dataset"]
+    st = status_lines(
+        dp("status", TOY, "--why", "--store", s, "--set", "toy-dataset.transitions=500")
+    )
+    assert (
+        st["toy-dataset"].startswith("stale")
+        and "(params.transitions: 1000 -> 500)" in st["toy-dataset"]
+    )
     assert st["toy-fig6a"].startswith("stale")
     assert f"inputs.dataset: '{keys['toy-dataset']}' -> '" in st["toy-fig6a"]
     assert st["toy-fig6a"].endswith("(upstream toy-dataset is stale))")
 
-    third = json.loads(ok(dp("repro", TOY, "--store", s, *CPU, "--json",
-                             "--set", "toy-dataset.transitions=500")).stdout)
+    third = json.loads(
+        ok(
+            dp("repro", TOY, "--store", s, *CPU, "--json", "--set", "toy-dataset.transitions=500")
+        ).stdout
+    )
     assert third["ran"] == 2 and [x["cached"] for x in third["stages"]] == [False, False]
     assert third["stages"][0]["metrics"]["transitions"] == 500
 
     st = status_lines(dp("status", TOY, "--why", "--store", s, "--set", "toy-fig6a.bins=20"))
     assert st["toy-dataset"].split()[0] == "cached" and keys["toy-dataset"] in st["toy-dataset"]
-    assert st["toy-fig6a"].startswith("stale") and st["toy-fig6a"].endswith("(params.bins: 40 -> 20)")
+    assert st["toy-fig6a"].startswith("stale") and st["toy-fig6a"].endswith(
+        "(params.bins: 40 -> 20)"
+    )
 
-    fourth = json.loads(ok(dp("repro", TOY, "--store", s, *CPU, "--json",
-                              "--set", "toy-fig6a.bins=20")).stdout)
+    fourth = json.loads(
+        ok(dp("repro", TOY, "--store", s, *CPU, "--json", "--set", "toy-fig6a.bins=20")).stdout
+    )
     assert fourth["ran"] == 1
     by_node = {x["node"]: x for x in fourth["stages"]}
     assert by_node["toy-dataset"]["cached"] and by_node["toy-dataset"]["key"] == keys["toy-dataset"]
     assert not by_node["toy-fig6a"]["cached"] and by_node["toy-fig6a"]["key"] != keys["toy-fig6a"]
-    assert len(stage_keys(Path(s), "make-dataset-toy")) == 2 and len(stage_keys(Path(s), "plot-toy-data")) == 3
+    assert (
+        len(stage_keys(Path(s), "make-dataset-toy")) == 2
+        and len(stage_keys(Path(s), "plot-toy-data")) == 3
+    )
 
 
 def test_comment_edit_is_cached_and_code_edit_is_stale_through_the_cli(dp, mini, tmp_path) -> None:
     s, env = str(tmp_path / "S"), mini.env()
     first = json.loads(ok(dp("repro", "na", "--store", s, *CPU, "--json", env=env)).stdout)
     assert first["ran"] == 1 and mini.take_calls() == ["a"]
-    mini.pkg.edit("stage_a.py", "    value = helper", "    # why: the helper scales\n    value = helper")
+    mini.pkg.edit(
+        "stage_a.py", "    value = helper", "    # why: the helper scales\n    value = helper"
+    )
     mini.pkg.edit("stage_a.py", '"""Stage a: n -> helper.scale(n)."""', '"""Reworded."""')
     again = json.loads(ok(dp("repro", "na", "--store", s, *CPU, "--json", env=env)).stdout)
     assert again["ran"] == 0 and again["stages"][0]["cached"] and mini.take_calls() == []
     mini.pkg.edit("stage_a.py", "helper.scale(ctx.params.n)", "helper.scale(ctx.params.n) + 100")
     st = status_lines(dp("status", "na", "--why", "--store", s, env=env))
-    assert st["na"].startswith("stale") and st["na"].endswith(f"(code.{mini.module('stage_a')}: code changed)")
+    assert st["na"].startswith("stale") and st["na"].endswith(
+        f"(code.{mini.module('stage_a')}: code changed)"
+    )
     rerun = json.loads(ok(dp("repro", "na", "--store", s, *CPU, "--json", env=env)).stdout)
-    assert rerun["ran"] == 1 and rerun["stages"][0]["metrics"]["value"] == 106 and mini.take_calls() == ["a"]
+    assert (
+        rerun["ran"] == 1
+        and rerun["stages"][0]["metrics"]["value"] == 106
+        and mini.take_calls() == ["a"]
+    )
 
 
 # --------------------------------------------------------------------------- concurrency and kills
@@ -120,7 +150,7 @@ def test_two_concurrent_runs_of_one_key_build_it_once(dp, tmp_path) -> None:
     args = ("make-dataset", "toy", "--store", str(s), "--json", *CPU)
     procs = [dp.popen(*args), dp.popen(*args)]  # back to back
     results = [p.communicate(timeout=120) for p in procs]
-    for p, (out, err) in zip(procs, results):
+    for p, (_out, err) in zip(procs, results):
         assert p.returncode == 0, err
     objs = [json.loads(out) for out, _ in results]
     assert objs[0]["key"] == objs[1]["key"] and objs[0]["path"] == objs[1]["path"]
@@ -132,7 +162,9 @@ def test_two_concurrent_runs_of_one_key_build_it_once(dp, tmp_path) -> None:
 
 def test_kill_9_mid_publish_leaves_no_partial_artifact(dp, tmp_path, read_until) -> None:
     s = tmp_path / "S"
-    proc = dp.popen("make-dataset", "toy", "--store", str(s), *CPU, env=HANG, stdout=subprocess.DEVNULL)
+    proc = dp.popen(
+        "make-dataset", "toy", "--store", str(s), *CPU, env=HANG, stdout=subprocess.DEVNULL
+    )
     read_until(proc, proc.stderr, HANG_LINE)
     os.kill(proc.pid, signal.SIGKILL)
     assert proc.wait() == -signal.SIGKILL
@@ -146,7 +178,9 @@ def test_kill_9_mid_publish_leaves_no_partial_artifact(dp, tmp_path, read_until)
 
     rerun = json.loads(ok(dp("make-dataset", "toy", "--store", str(s), *CPU, "--json")).stdout)
     assert rerun["key"] == key and rerun["cached"] is False
-    assert stage_keys(s, "make-dataset-toy") == [key] and Path(rerun["path"], "dataset.hdf5").exists()
+    assert (
+        stage_keys(s, "make-dataset-toy") == [key] and Path(rerun["path"], "dataset.hdf5").exists()
+    )
     assert tmp_dirs(s) == []  # the rerun cleaned the dead run's temp dir
     assert "0 problem(s)" in ok(dp("verify", "--store", str(s))).stdout
 
@@ -188,14 +222,18 @@ def test_verify_detects_a_flipped_byte(dp, tmp_path, repo_root) -> None:
     target.write_bytes(bytes(data))
     bad = ok(dp("verify", "--store", str(store.root)), code=1)
     problems = [line for line in bad.stdout.splitlines() if "problem" not in line]
-    assert problems == [f"make-dataset-toy/{refs['toy-dataset'].key}: dataset.hdf5 is corrupt (sha256 differs)"]
+    assert problems == [
+        f"make-dataset-toy/{refs['toy-dataset'].key}: dataset.hdf5 is corrupt (sha256 differs)"
+    ]
     assert "1 problem(s)" in bad.stdout
 
 
 def test_gc_lists_then_deletes_only_unreachable_artifacts(dp, tmp_path, repo_root) -> None:
     store, refs = built_toy(tmp_path, repo_root)
     s = str(store.root)
-    extra = json.loads(ok(dp("make-dataset", "toy", "--transitions", "300", "--store", s, *CPU, "--json")).stdout)
+    extra = json.loads(
+        ok(dp("make-dataset", "toy", "--transitions", "300", "--store", s, *CPU, "--json")).stdout
+    )
     assert extra["metrics"]["transitions"] == 300
     # a dead pid's leftover temp dir, and the scratch area of an unreachable unfinished run
     stray = store.root / ".tmp" / f"make-dataset-toy-0123@{socket.gethostname()}@4194305@0"
@@ -228,13 +266,22 @@ BAD_INPUT = {
     "unknown-flag": (("repro", "toy", "--bogus"), "--bogus"),
     "bad-set-syntax": (("repro", "toy", "--set", "bins=20"), "expected NODE.PARAM=VALUE"),
     "set-unknown-node": (("repro", "toy", "--set", "ghost.bins=20"), "unknown node 'ghost'"),
-    "set-unknown-param": (("repro", "toy", "--set", "toy-fig6a.nope=1"), "unknown parameter 'nope'"),
+    "set-unknown-param": (
+        ("repro", "toy", "--set", "toy-fig6a.nope=1"),
+        "unknown parameter 'nope'",
+    ),
     "set-wrong-type": (("repro", "toy", "--set", "toy-fig6a.bins=abc"), "expected int"),
     "option-wrong-type": (("make-dataset", "toy", "--transitions", "abc"), "--transitions"),
     "unknown-env": (("make-dataset", "nope", "--device", "cpu"), "unknown env 'nope'"),
-    "set-node-outside-target": (("repro", "toy", "--set", "sac-hopper.seed=3"), "not part of target 'toy'"),
+    "set-node-outside-target": (
+        ("repro", "toy", "--set", "sac-hopper.seed=3"),
+        "not part of target 'toy'",
+    ),
     "zero-transitions": (("make-dataset", "toy", "--transitions", "0"), "transitions must be > 0"),
-    "negative-episode-length": (("make-dataset", "toy", "--episode-length", "-1"), "episode_length must be > 0"),
+    "negative-episode-length": (
+        ("make-dataset", "toy", "--episode-length", "-1"),
+        "episode_length must be > 0",
+    ),
     # user text that looks like rich markup is printed as is (not parsed as markup)
     "markup-in-target": (("repro", "[bold]x"), "unknown target '[bold]x'"),
     "markup-in-set": (("repro", "toy", "--set", "[/x]"), "--set '[/x]': expected NODE.PARAM=VALUE"),
@@ -246,9 +293,14 @@ def bad_input_runs(tmp_path_factory, cli_at) -> dict:
     """Every bad-input case, started at once (they are independent), then collected."""
     root = tmp_path_factory.mktemp("bad")
     cli = cli_at(root)
-    procs = {name: (cli.popen(*args, "--store", str(root / name)), root / name)
-             for name, (args, _) in BAD_INPUT.items()}
-    return {name: (*p.communicate(timeout=120), p.returncode, store) for name, (p, store) in procs.items()}
+    procs = {
+        name: (cli.popen(*args, "--store", str(root / name)), root / name)
+        for name, (args, _) in BAD_INPUT.items()
+    }
+    return {
+        name: (*p.communicate(timeout=120), p.returncode, store)
+        for name, (p, store) in procs.items()
+    }
 
 
 @pytest.mark.parametrize("case", sorted(BAD_INPUT))
@@ -266,9 +318,13 @@ def test_failing_stage_exits_1_with_one_line_and_a_traceback_with_debug(dp, mini
     s, env = tmp_path / "S", mini.env()
     res = ok(dp("repro", "fails", "--store", str(s), *CPU, env=env), code=1)
     errors = [line for line in res.stderr.splitlines() if line.startswith("error:")]
-    assert errors == ["error: RuntimeError: boom: deliberate failure (rerun with --debug for the traceback)"]
+    assert errors == [
+        "error: RuntimeError: boom: deliberate failure (rerun with --debug for the traceback)"
+    ]
     assert "Traceback" not in res.stderr
-    assert [line for line in res.stderr.splitlines() if not line.startswith(("error:", "running "))] == []
+    assert [
+        line for line in res.stderr.splitlines() if not line.startswith(("error:", "running "))
+    ] == []
     assert stage_keys(s, "boom") == [] and tmp_dirs(s) == []
 
     dbg = ok(dp("repro", "fails", "--store", str(s), *CPU, "--debug", env=env), code=1)

@@ -19,11 +19,14 @@ def _arrays() -> dict[str, np.ndarray]:
     rng = np.random.default_rng(0)
     timeouts = np.zeros(N, bool)
     timeouts[5] = timeouts[-1] = True
-    return {"observations": rng.normal(size=(N, 11)).astype(np.float32),
-            "actions": rng.uniform(-1, 1, (N, 3)).astype(np.float32),
-            "rewards": rng.normal(size=N).astype(np.float32),
-            "next_observations": rng.normal(size=(N, 11)).astype(np.float32),
-            "terminals": np.zeros(N, bool), "timeouts": timeouts}
+    return {
+        "observations": rng.normal(size=(N, 11)).astype(np.float32),
+        "actions": rng.uniform(-1, 1, (N, 3)).astype(np.float32),
+        "rewards": rng.normal(size=N).astype(np.float32),
+        "next_observations": rng.normal(size=(N, 11)).astype(np.float32),
+        "terminals": np.zeros(N, bool),
+        "timeouts": timeouts,
+    }
 
 
 def _write(path: Path, arrays: dict) -> Path:
@@ -59,8 +62,13 @@ def _bad_files(tmp: Path) -> dict[str, tuple[Path, str]]:
 
 def _cli(*args: str, store: Path) -> subprocess.CompletedProcess:
     env = {**os.environ, "DOMAIN_PIPE_STORE": str(store)}
-    return subprocess.run([sys.executable, "-m", "domain_pipe.cli", *args], capture_output=True,
-                          text=True, env=env, timeout=120)
+    return subprocess.run(
+        [sys.executable, "-m", "domain_pipe.cli", *args],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=120,
+    )
 
 
 def test_each_bad_input_is_one_line_and_exit_2(tmp_path):
@@ -80,8 +88,15 @@ def test_info_json_of_a_d4rl_file(tmp_path):
     result = _cli("dataset", "info", str(path), "--json", store=tmp_path / "s")
     assert result.returncode == 0, result.stderr
     info = json.loads(result.stdout)
-    assert (info["transitions"], info["episodes"], info["obs_dim"], info["act_dim"]) == (12, 2, 11, 3)
+    assert (info["transitions"], info["episodes"], info["obs_dim"], info["act_dim"]) == (
+        12,
+        2,
+        11,
+        3,
+    )
     returns = [_arrays()["rewards"][:6].sum(), _arrays()["rewards"][6:].sum()]
     assert info["returns"]["mean"] == pytest.approx(np.mean(returns), rel=1e-5)
-    assert info["normalized_score"] == pytest.approx(100 * (np.mean(returns) + 20.272305) / (3234.3 + 20.272305), rel=1e-5)
+    assert info["normalized_score"] == pytest.approx(
+        100 * (np.mean(returns) + 20.272305) / (3234.3 + 20.272305), rel=1e-5
+    )
     assert info["source"].startswith("d4rl:")

@@ -11,8 +11,9 @@ from domain_pipe.envs.toy import ToyEnv
 def _collect(n: int, seed: int = 0):
     env = ToyEnv(episode_length=10)
     rng = np.random.default_rng(seed)
-    return collect_transitions(env, lambda obs: rng.uniform(-1, 1, 1), n,
-                               np.random.default_rng(seed + 1), source="test")
+    return collect_transitions(
+        env, lambda obs: rng.uniform(-1, 1, 1), n, np.random.default_rng(seed + 1), source="test"
+    )
 
 
 def test_budget_flags_and_continuity():

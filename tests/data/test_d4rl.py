@@ -120,16 +120,26 @@ def test_float64_and_column_rewards_and_extra_groups(tmp_path: Path) -> None:
 def test_round_trip(tmp_path: Path) -> None:
     arrays = make_arrays(seed=3)
     original = TransitionBatch(
-        observations=arrays["observations"], actions=arrays["actions"],
-        rewards=arrays["rewards"], next_observations=arrays["next_observations"],
-        terminals=arrays["terminals"], timeouts=arrays["timeouts"],
+        observations=arrays["observations"],
+        actions=arrays["actions"],
+        rewards=arrays["rewards"],
+        next_observations=arrays["next_observations"],
+        terminals=arrays["terminals"],
+        timeouts=arrays["timeouts"],
         episode_starts=np.array([0, 4, 7]),
     )
     path = tmp_path / "rt.hdf5"
     write_d4rl(path, original, {"env": "hopper", "seed": 3, "return_mean": 1.5})
     batch = read_d4rl(path)
-    for key in ("observations", "actions", "rewards", "next_observations",
-                "terminals", "timeouts", "episode_starts"):
+    for key in (
+        "observations",
+        "actions",
+        "rewards",
+        "next_observations",
+        "terminals",
+        "timeouts",
+        "episode_starts",
+    ):
         np.testing.assert_array_equal(getattr(batch, key), getattr(original, key), err_msg=key)
     with h5py.File(path, "r") as f:
         assert f["metadata/env"][()] == b"hopper"
@@ -197,8 +207,13 @@ def test_empty(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize(
     "key, shape",
-    [("observations", (N,)), ("actions", (N, ACT_DIM, 1)), ("rewards", (N, 2)),
-     ("terminals", (N, 2)), ("next_observations", (N, OBS_DIM + 1))],
+    [
+        ("observations", (N,)),
+        ("actions", (N, ACT_DIM, 1)),
+        ("rewards", (N, 2)),
+        ("terminals", (N, 2)),
+        ("next_observations", (N, OBS_DIM + 1)),
+    ],
 )
 def test_wrong_shape(tmp_path: Path, key: str, shape: tuple[int, ...]) -> None:
     arrays = make_arrays()

@@ -35,13 +35,15 @@ def make_episodes(seed: int = 0) -> list[dict[str, np.ndarray]]:
             terminations[-1] = True
         if index == 1:
             truncations[-1] = True
-        episodes.append({
-            "observations": rng.normal(size=(steps + 1, OBS_DIM)).astype(np.float32),
-            "actions": rng.uniform(-1, 1, size=(steps, ACT_DIM)).astype(np.float32),
-            "rewards": rng.normal(size=steps),
-            "terminations": terminations,
-            "truncations": truncations,
-        })
+        episodes.append(
+            {
+                "observations": rng.normal(size=(steps + 1, OBS_DIM)).astype(np.float32),
+                "actions": rng.uniform(-1, 1, size=(steps, ACT_DIM)).astype(np.float32),
+                "rewards": rng.normal(size=steps),
+                "terminations": terminations,
+                "truncations": truncations,
+            }
+        )
     return episodes
 
 
@@ -52,15 +54,21 @@ def create_with_minari(dataset_id: str, episodes: list[dict[str, np.ndarray]]) -
     from minari.data_collector import EpisodeBuffer
 
     buffers = [
-        EpisodeBuffer(id=i, observations=e["observations"], actions=e["actions"],
-                      rewards=list(e["rewards"]), terminations=list(e["terminations"]),
-                      truncations=list(e["truncations"]))
+        EpisodeBuffer(
+            id=i,
+            observations=e["observations"],
+            actions=e["actions"],
+            rewards=list(e["rewards"]),
+            terminations=list(e["terminations"]),
+            truncations=list(e["truncations"]),
+        )
         for i, e in enumerate(episodes)
     ]
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         minari.create_dataset_from_buffers(
-            dataset_id, buffers,
+            dataset_id,
+            buffers,
             observation_space=Box(-np.inf, np.inf, (OBS_DIM,), np.float32),
             action_space=Box(-1, 1, (ACT_DIM,), np.float32),
         )
@@ -113,8 +121,15 @@ def test_write_minari_round_trip(root: Path, tmp_path: Path) -> None:
     path = write_minari(original, "ns/copy-v0", None, out_root, author="tests")
     assert path == out_root / "ns" / "copy-v0"
     copy = read_minari("ns/copy-v0", root=out_root)
-    for key in ("observations", "actions", "rewards", "next_observations",
-                "terminals", "timeouts", "episode_starts"):
+    for key in (
+        "observations",
+        "actions",
+        "rewards",
+        "next_observations",
+        "terminals",
+        "timeouts",
+        "episode_starts",
+    ):
         np.testing.assert_array_equal(getattr(copy, key), getattr(original, key), err_msg=key)
     import minari
 
@@ -130,9 +145,12 @@ def test_write_minari_rejects_inconsistent_next_obs(tmp_path: Path) -> None:
     rng = np.random.default_rng(0)
     batch = TransitionBatch(
         observations=rng.normal(size=(3, 1)).astype(np.float32),
-        actions=np.zeros((3, 1), np.float32), rewards=np.zeros(3, np.float32),
+        actions=np.zeros((3, 1), np.float32),
+        rewards=np.zeros(3, np.float32),
         next_observations=rng.normal(size=(3, 1)).astype(np.float32),
-        terminals=np.zeros(3, bool), timeouts=np.zeros(3, bool), episode_starts=np.array([0]),
+        terminals=np.zeros(3, bool),
+        timeouts=np.zeros(3, bool),
+        episode_starts=np.array([0]),
     )
     with pytest.raises(UserError, match="not representable"):
         write_minari(batch, "ns/bad-v0", None, tmp_path)

@@ -1,4 +1,5 @@
-"""--dataset resolution (docs/design.md §2.3): path, Minari id, or name -> D4RL file -> Minari -> generated."""
+"""--dataset resolution (docs/design.md §2.3): path, Minari id, or name -> D4RL file -> Minari
+-> generated."""
 
 from __future__ import annotations
 
@@ -22,9 +23,15 @@ def _batch(n: int = 20, obs_dim: int = 11, act_dim: int = 3) -> TransitionBatch:
     obs = rng.normal(size=(n + 1, obs_dim)).astype(np.float32)
     timeouts = np.zeros(n, bool)
     timeouts[9] = timeouts[-1] = True
-    return TransitionBatch(obs[:-1], rng.uniform(-1, 1, (n, act_dim)).astype(np.float32),
-                           rng.normal(size=n).astype(np.float32), obs[1:], np.zeros(n, bool),
-                           timeouts, np.array([0, 10]))
+    return TransitionBatch(
+        obs[:-1],
+        rng.uniform(-1, 1, (n, act_dim)).astype(np.float32),
+        rng.normal(size=n).astype(np.float32),
+        obs[1:],
+        np.zeros(n, bool),
+        timeouts,
+        np.array([0, 10]),
+    )
 
 
 @pytest.fixture
@@ -48,7 +55,12 @@ def test_parse_name_and_d4rl_filename():
 
 def test_name_falls_back_to_generated_when_nothing_local(dirs):
     source = resolve_dataset("hopper-medium-v2")
-    assert (source.kind, source.env, source.level, source.path) == ("generated", "hopper", "medium", None)
+    assert (source.kind, source.env, source.level, source.path) == (
+        "generated",
+        "hopper",
+        "medium",
+        None,
+    )
 
 
 def test_name_prefers_the_local_d4rl_file(dirs):
@@ -73,17 +85,20 @@ def test_paths_and_minari_ids(dirs, tmp_path):
     assert resolve_dataset("toy").env == "toy"
 
 
-@pytest.mark.parametrize(("env", "level", "expected"), [
-    ("halfcheetah", "medium", (5, 0.5)),
-    ("halfcheetah", "medium-replay", (5, 0.5)),
-    ("halfcheetah", "medium-expert", (5, 5.0)),
-    ("hopper", "medium", (5, 5.0)),
-    ("hopper", "medium-replay", (5, 0.5)),
-    ("hopper", "medium-expert", (5, 5.0)),
-    ("walker2d", "medium", (1, 5.0)),
-    ("walker2d", "medium-replay", (1, 0.5)),
-    ("walker2d", "medium-expert", (1, 5.0)),
-])
+@pytest.mark.parametrize(
+    ("env", "level", "expected"),
+    [
+        ("halfcheetah", "medium", (5, 0.5)),
+        ("halfcheetah", "medium-replay", (5, 0.5)),
+        ("halfcheetah", "medium-expert", (5, 5.0)),
+        ("hopper", "medium", (5, 5.0)),
+        ("hopper", "medium-replay", (5, 0.5)),
+        ("hopper", "medium-expert", (5, 5.0)),
+        ("walker2d", "medium", (1, 5.0)),
+        ("walker2d", "medium-replay", (1, 0.5)),
+        ("walker2d", "medium-expert", (1, 5.0)),
+    ],
+)
 def test_paper_hyperparameters_of_the_paper_datasets(env, level, expected):
     assert paper_hyperparameters(env, level) == expected
 

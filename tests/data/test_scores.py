@@ -36,10 +36,15 @@ def test_toy_has_no_reference() -> None:
 
 @pytest.mark.parametrize(
     "name, env",
-    [("hopper-medium-v2", "hopper"), ("halfcheetah-medium-expert-v2", "halfcheetah"),
-     ("walker2d_medium_replay-v2.hdf5", "walker2d"), ("Hopper-v5", "hopper"),
-     ("HalfCheetah-v5", "halfcheetah"), ("mujoco/walker2d/expert-v0", "walker2d"),
-     ("toy", "toy")],
+    [
+        ("hopper-medium-v2", "hopper"),
+        ("halfcheetah-medium-expert-v2", "halfcheetah"),
+        ("walker2d_medium_replay-v2.hdf5", "walker2d"),
+        ("Hopper-v5", "hopper"),
+        ("HalfCheetah-v5", "halfcheetah"),
+        ("mujoco/walker2d/expert-v0", "walker2d"),
+        ("toy", "toy"),
+    ],
 )
 def test_env_from_name(name: str, env: str) -> None:
     assert env_from_name(name) == env

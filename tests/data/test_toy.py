@@ -1,4 +1,5 @@
-"""The toy MDP of paper §5 / Table 4 (docs/design.md §2.5): dynamics, gymnasium env, offline dataset."""
+"""The toy MDP of paper §5 / Table 4 (docs/design.md §2.5): dynamics, gymnasium env, offline
+dataset."""
 
 from __future__ import annotations
 
@@ -14,31 +15,44 @@ from domain_pipe.envs.toy import ToyEnv, toy_mean, toy_next_state, toy_std
 # --------------------------------------------------------------------------- Table 4
 
 
-@pytest.mark.parametrize("a, mu", [
-    (-1.0, 1.2),    # -a + 0.2
-    (-0.8, 1.0),
-    (-0.6, 0.8),    # second interval: 5(a+0.4)^2 + 0.6 (continuous with the first)
-    (-0.4, 0.6),    # its minimum
-    (-0.2, 0.8),    # third interval: -5a^2 + 1
-    (0.0, 1.0),
-    (0.2, 0.8),     # fourth interval: 10(a-0.4)^2 + 0.4
-    (0.4, 0.4),     # its minimum
-    (0.6, 0.8),     # fifth interval: a + 0.2
-    (1.0, 1.2),
-    (0.5, 0.5),
-    (-0.9, 1.1),
-])
+@pytest.mark.parametrize(
+    "a, mu",
+    [
+        (-1.0, 1.2),  # -a + 0.2
+        (-0.8, 1.0),
+        (-0.6, 0.8),  # second interval: 5(a+0.4)^2 + 0.6 (continuous with the first)
+        (-0.4, 0.6),  # its minimum
+        (-0.2, 0.8),  # third interval: -5a^2 + 1
+        (0.0, 1.0),
+        (0.2, 0.8),  # fourth interval: 10(a-0.4)^2 + 0.4
+        (0.4, 0.4),  # its minimum
+        (0.6, 0.8),  # fifth interval: a + 0.2
+        (1.0, 1.2),
+        (0.5, 0.5),
+        (-0.9, 1.1),
+    ],
+)
 def test_mean_matches_table_4(a: float, mu: float) -> None:
     assert toy_mean(a) == pytest.approx(mu, abs=1e-12)
 
 
-@pytest.mark.parametrize("a, sigma", [
-    (-1.0, 0.06), (-0.61, 0.06),
-    (-0.6, 0.04), (-0.4, 0.04), (-0.21, 0.04),  # [-0.6, -0.2): the boundary belongs to the right
-    (-0.2, 0.02), (0.0, 0.02), (0.19, 0.02),
-    (0.2, 0.04), (0.59, 0.04),
-    (0.6, 0.06), (1.0, 0.06),                   # [0.6, 1] includes 1
-])
+@pytest.mark.parametrize(
+    "a, sigma",
+    [
+        (-1.0, 0.06),
+        (-0.61, 0.06),
+        (-0.6, 0.04),
+        (-0.4, 0.04),
+        (-0.21, 0.04),  # [-0.6, -0.2): the boundary belongs to the right
+        (-0.2, 0.02),
+        (0.0, 0.02),
+        (0.19, 0.02),
+        (0.2, 0.04),
+        (0.59, 0.04),
+        (0.6, 0.06),
+        (1.0, 0.06),  # [0.6, 1] includes 1
+    ],
+)
 def test_std_matches_table_4_including_boundaries(a: float, sigma: float) -> None:
     assert toy_std(a) == sigma
 
@@ -55,7 +69,9 @@ def test_next_state_follows_mu_sigma_and_is_clipped() -> None:
         s = toy_next_state(np.full(20000, a), rng)
         assert s.min() >= -1.0 and s.max() <= 1.0
         if a != 0.0:  # mu = 1 at a = 0: half the samples are clipped to 1
-            assert s.mean() == pytest.approx(mu, abs=3e-3) and s.std() == pytest.approx(sigma, rel=0.05)
+            assert s.mean() == pytest.approx(mu, abs=3e-3) and s.std() == pytest.approx(
+                sigma, rel=0.05
+            )
         else:
             assert np.mean(s == 1.0) == pytest.approx(0.5, abs=0.02)
 
@@ -107,14 +123,20 @@ def test_dataset_shape_and_episode_structure(data) -> None:
     np.testing.assert_array_equal(np.flatnonzero(data.timeouts), np.arange(length - 1, n, length))
     assert not data.terminals.any()
     for s, e in data.episode_bounds():  # s_{t+1} is the s' of step t within an episode
-        np.testing.assert_array_equal(data.observations[s + 1:e], data.next_observations[s:e - 1])
+        np.testing.assert_array_equal(
+            data.observations[s + 1 : e], data.next_observations[s : e - 1]
+        )
     # ...and not across episode boundaries (a fresh s0 each time)
-    assert not np.array_equal(data.observations[length::length], data.next_observations[length - 1:-1:length])
+    assert not np.array_equal(
+        data.observations[length::length], data.next_observations[length - 1 : -1 : length]
+    )
 
 
 def test_dataset_values(data) -> None:
     assert np.all(np.abs(data.actions) <= 1.0)
-    assert np.all(np.abs(data.observations) <= 1.0) and np.all(np.abs(data.next_observations) <= 1.0)
+    assert np.all(np.abs(data.observations) <= 1.0) and np.all(
+        np.abs(data.next_observations) <= 1.0
+    )
     np.testing.assert_array_equal(data.rewards, data.observations[:, 0])
     assert data.actions.std() == pytest.approx(0.35, abs=0.03)
     assert abs(data.actions.mean()) < 0.05
@@ -137,7 +159,9 @@ def test_behaviour_policy_and_dynamics_on_a_large_sample() -> None:
 
 
 def test_last_partial_episode_ends_with_a_timeout() -> None:
-    d = generate_toy_dataset(ToyDataConfig(transitions=25, episode_length=10), np.random.default_rng(0))
+    d = generate_toy_dataset(
+        ToyDataConfig(transitions=25, episode_length=10), np.random.default_rng(0)
+    )
     np.testing.assert_array_equal(d.episode_starts, [0, 10, 20])
     np.testing.assert_array_equal(np.flatnonzero(d.timeouts), [9, 19, 24])
 
@@ -145,7 +169,14 @@ def test_last_partial_episode_ends_with_a_timeout() -> None:
 def test_same_seed_same_data_other_seed_other_data(data) -> None:
     again = generate_toy_dataset(ToyDataConfig(), np.random.default_rng(0))
     other = generate_toy_dataset(ToyDataConfig(), np.random.default_rng(1))
-    for name in ("observations", "actions", "rewards", "next_observations", "timeouts", "terminals"):
+    for name in (
+        "observations",
+        "actions",
+        "rewards",
+        "next_observations",
+        "timeouts",
+        "terminals",
+    ):
         np.testing.assert_array_equal(getattr(again, name), getattr(data, name))
     assert not np.array_equal(other.actions, data.actions)
     assert not np.array_equal(other.observations, data.observations)

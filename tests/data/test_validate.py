@@ -30,7 +30,10 @@ def make_batch(obs_dim: int, act_dim: int, ends_flagged: bool = True) -> Transit
 def test_describe_uses_complete_episodes_only() -> None:
     summary = describe(make_batch(11, 3), "hopper")
     assert summary == {
-        "transitions": 6, "episodes": 3, "obs_dim": 11, "act_dim": 3,
+        "transitions": 6,
+        "episodes": 3,
+        "obs_dim": 11,
+        "act_dim": 3,
         "returns": {"mean": 2.5, "std": 0.5, "min": 2.0, "max": 3.0},
         "normalized_score": normalized_score("hopper", 2.5),
         "source": "memory:test",

@@ -1,4 +1,5 @@
-"""GaussianEnsemble: batched forward == a loop over members, bounded log-variance, the loss terms."""
+"""GaussianEnsemble: batched forward == a loop over members, bounded log-variance, the loss
+terms."""
 
 from __future__ import annotations
 
@@ -10,7 +11,9 @@ from torch.nn import functional as F
 
 from domain_pipe.dynamics import EnsembleConfig, GaussianEnsemble, soft_bound_logvar
 
-SMALL = EnsembleConfig(num_members=4, num_elites=2, hidden=(16, 12), weight_decay=(1e-3, 2e-3, 3e-3))
+SMALL = EnsembleConfig(
+    num_members=4, num_elites=2, hidden=(16, 12), weight_decay=(1e-3, 2e-3, 3e-3)
+)
 OBS, ACT = 5, 2
 
 
@@ -22,14 +25,15 @@ def _model(config: EnsembleConfig = SMALL, seed: int = 0) -> GaussianEnsemble:
 
 
 def _member_by_hand(model: GaussianEnsemble, e: int, obs: torch.Tensor, act: torch.Tensor):
-    """Member e computed with plain matmuls from the [E, in, out] weights. obs (B, o) -> (B, o+1) x2."""
+    """Member e computed with plain matmuls from the [E, in, out] weights.
+    obs (B, o) -> (B, o+1) x2."""
     x = (torch.cat([obs, act], -1) - model.input_mean) / model.input_std
     layers = model.net.layers
     for i, layer in enumerate(layers):
         x = x @ layer.weight[e] + layer.bias[e, 0]
         if i < len(layers) - 1:
             x = F.silu(x)
-    mean, raw = x[:, : OBS + 1], x[:, OBS + 1:]
+    mean, raw = x[:, : OBS + 1], x[:, OBS + 1 :]
     logvar = model.max_logvar[0] - F.softplus(model.max_logvar[0] - raw)
     logvar = model.min_logvar[0] + F.softplus(logvar - model.min_logvar[0])
     return mean, logvar
@@ -98,7 +102,9 @@ def test_soft_bounds_are_monotone_and_inside():
     out = soft_bound_logvar(raw, torch.tensor(0.5), torch.tensor(-10.0))
     # the outer softplus overshoots the upper bound by softplus(max − min) − (max − min) ≈ 3e-5
     assert (out.diff() >= 0).all() and out.min() >= -10.0 and out.max() <= 0.5 + 1e-4
-    torch.testing.assert_close(out[1000], torch.tensor(0.0), atol=0.5, rtol=0)  # near identity inside
+    torch.testing.assert_close(
+        out[1000], torch.tensor(0.0), atol=0.5, rtol=0
+    )  # near identity inside
 
 
 def test_loss_terms_match_their_definitions():
@@ -109,13 +115,21 @@ def test_loss_terms_match_their_definitions():
     mean, logvar = model(obs, act)
     nll = ((mean - target) ** 2 * torch.exp(-logvar) + logvar).mean(dim=(1, 2)).sum()
     bounds = 0.01 * (model.max_logvar.sum() - model.min_logvar.sum())
-    decay = sum(d * 0.5 * (l.weight ** 2).sum() for d, l in zip(SMALL.weight_decay, model.net.layers))
+    decay = sum(
+        d * 0.5 * (layer.weight**2).sum() for d, layer in zip(SMALL.weight_decay, model.net.layers)
+    )
     torch.testing.assert_close(loss, nll + bounds + decay)
 
 
 def test_config_round_trip_and_validation():
     config = EnsembleConfig()
-    assert config.hidden == (200, 200, 200, 200) and config.weight_decay == (2.5e-5, 5e-5, 7.5e-5, 7.5e-5, 1e-4)
+    assert config.hidden == (200, 200, 200, 200) and config.weight_decay == (
+        2.5e-5,
+        5e-5,
+        7.5e-5,
+        7.5e-5,
+        1e-4,
+    )
     assert EnsembleConfig.from_dict(config.to_dict()) == config
     assert all(not isinstance(v, tuple) for v in config.to_dict().values())
     with pytest.raises(ValueError, match="weight_decay"):

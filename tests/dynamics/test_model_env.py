@@ -10,20 +10,29 @@ from torch import Tensor, nn
 from domain_pipe.agents.networks import TanhGaussianActor
 from domain_pipe.data.toy import ToyDataConfig, generate_toy_dataset
 from domain_pipe.dynamics import (
-    EnsembleConfig, GaussianEnsemble, ModelEnv, fit_ensemble, load_model, save_model, uniform_random_policy,
+    EnsembleConfig,
+    GaussianEnsemble,
+    ModelEnv,
+    fit_ensemble,
+    load_model,
+    save_model,
+    uniform_random_policy,
 )
 from domain_pipe.errors import UserError
 
 
 class ConstantModel(nn.Module):
-    """Deterministic fake ensemble: member e predicts Δ = deltas[e] (o + 1 values), zero variance."""
+    """Deterministic fake ensemble: member e predicts Δ = deltas[e] (o + 1 values), zero
+    variance."""
 
     def __init__(self, deltas: Tensor) -> None:
         super().__init__()
         self.register_buffer("deltas", deltas)  # (E, o + 1)
         self.obs_dim = deltas.shape[1] - 1
 
-    def forward(self, obs: Tensor, act: Tensor, members: Tensor | None = None) -> tuple[Tensor, Tensor]:
+    def forward(
+        self, obs: Tensor, act: Tensor, members: Tensor | None = None
+    ) -> tuple[Tensor, Tensor]:
         deltas = self.deltas if members is None else self.deltas[members]  # (K, o + 1)
         mean = deltas[:, None, :].expand(-1, obs.shape[-2], -1)  # (K, N, o + 1)
         return mean, torch.full_like(mean, -float("inf"))  # std = 0: samples are the mean
@@ -47,20 +56,26 @@ def test_rollout_shapes_and_masks_stop_after_done():
     for key in ("rewards", "terminals", "alive"):
         assert out[key].shape == (5, 4)
     assert out["terminals"].dtype == out["alive"].dtype == torch.bool
-    expected_alive = torch.tensor([[1, 1, 1, 1], [1, 1, 0, 1], [1, 0, 0, 1], [0, 0, 0, 1], [0, 0, 0, 1]]).bool()
+    expected_alive = torch.tensor(
+        [[1, 1, 1, 1], [1, 1, 0, 1], [1, 0, 0, 1], [0, 0, 0, 1], [0, 0, 0, 1]]
+    ).bool()
     assert torch.equal(out["alive"], expected_alive)
     expected_done = torch.zeros(5, 4, dtype=torch.bool)
     expected_done[2, 0] = expected_done[1, 1] = expected_done[0, 2] = True
     assert torch.equal(out["terminals"], expected_done)
     assert torch.equal(out["observations"][0], start)
     alive_next = out["alive"][1:]  # where the row lives on, s'_t is the next s_{t+1}
-    assert torch.equal(out["next_observations"][:-1][alive_next], out["observations"][1:][alive_next])
+    assert torch.equal(
+        out["next_observations"][:-1][alive_next], out["observations"][1:][alive_next]
+    )
     assert torch.isfinite(out["observations"]).all()
     assert (out["rewards"][out["alive"]] == 1.0).all()
 
 
 def test_each_row_uses_one_random_elite():
-    deltas = torch.arange(1.0, 8.0)[:, None].expand(7, 4).clone()  # member e predicts e + 1 everywhere
+    deltas = (
+        torch.arange(1.0, 8.0)[:, None].expand(7, 4).clone()
+    )  # member e predicts e + 1 everywhere
     elites = [1, 3, 4, 6]
     env = ModelEnv(ConstantModel(deltas), elites, env_name="toy")
     obs, act = torch.zeros(2000, 3), torch.zeros(2000, 1)
@@ -76,7 +91,9 @@ def test_each_row_uses_one_random_elite():
     assert samples.shape == (10, 300, 3)
     assert torch.equal(samples, samples[..., :1].expand(-1, -1, 3))
     assert set((samples[..., 0] - 1).long().unique().tolist()) == set(elites)
-    assert (samples[..., 0].std(dim=0) > 0).float().mean() > 0.9  # rows draw a fresh elite per sample
+    assert (
+        samples[..., 0].std(dim=0) > 0
+    ).float().mean() > 0.9  # rows draw a fresh elite per sample
 
 
 def _small_model(seed: int = 0) -> GaussianEnsemble:
@@ -128,12 +145,15 @@ def test_rollout_on_cuda_with_cpu_generator():
 
 
 def test_grouped_step_equals_gather_from_all_elites():
-    """step() evaluates each row's own elite only; it must match sampling from all elites' outputs."""
+    """step() evaluates each row's own elite only; it must match sampling from all elites'
+    outputs."""
     env = ModelEnv(_small_model(seed=4), [4, 0, 2], env_name="hopper")
     obs = torch.randn(257, 11, generator=_gen(5))
     act = torch.rand(257, 3, generator=_gen(6)) * 2 - 1
     next_obs, reward, _ = env.step(obs, act, _gen(8))
-    reference = env.sample_next_states(obs, act, 1, _gen(8))[0]  # same draws: choice (N,), noise (N, o+1)
+    reference = env.sample_next_states(obs, act, 1, _gen(8))[
+        0
+    ]  # same draws: choice (N,), noise (N, o+1)
     torch.testing.assert_close(next_obs, reference, rtol=1e-5, atol=1e-5)
     mean, _ = env.model(obs, act)  # (E, N, o+1)
     assert reward.shape == (257,) and torch.isfinite(reward).all()

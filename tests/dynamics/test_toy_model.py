@@ -1,5 +1,6 @@
-"""The fitted ensemble on the toy MDP (docs/design.md §2.5, Fig. 6b): accurate where the behaviour policy
-a ~ N(0, 0.35) put data, uncertain (large spread across members) where it did not.
+"""The fitted ensemble on the toy MDP (docs/design.md §2.5, Fig. 6b): accurate where the
+behaviour policy a ~ N(0, 0.35) put data, uncertain (large spread across members) where it did
+not.
 
 Two fits of the same 1 000-transition dataset (one seed, not tuned):
 - ``TOY``: the paper's architecture and loss with lr 1e-3 and batch 64 (MBPO's learning rate).
@@ -29,7 +30,8 @@ def _fit(config: EnsembleConfig) -> FitResult:
 
 @torch.no_grad()
 def _in_distribution_error(result: FitResult) -> tuple[float, float]:
-    """(MSE of the elite-mean s' against the noise-free clipped μ(a), mean noise variance) on fresh data."""
+    """(MSE of the elite-mean s' against the noise-free clipped μ(a), mean noise variance) on
+    fresh data."""
     test = generate_toy_dataset(ToyDataConfig(), np.random.default_rng(123))
     obs, act = torch.as_tensor(test.observations), torch.as_tensor(test.actions)
     mean, _ = result.model(obs, act)  # (E, N, 2): [s' − s, r]
@@ -72,8 +74,11 @@ def test_paper_config_spread_grows_outside_data(paper_fit):
     assert outer > inner, (inner, outer)
 
 
-@pytest.mark.xfail(strict=True, reason="paper lr 1e-4 + 5-epoch early stop underfits 1 000 transitions "
-                                       "(stops after ~70-80 epochs = ~300 steps, predicting about E[s'] for every a)")
+@pytest.mark.xfail(
+    strict=True,
+    reason="paper lr 1e-4 + 5-epoch early stop underfits 1 000 transitions "
+    "(stops after ~70-80 epochs = ~300 steps, predicting about E[s'] for every a)",
+)
 def test_paper_config_accurate_in_data(paper_fit):
     error, noise_var = _in_distribution_error(paper_fit)
     assert error < noise_var, (error, noise_var)

@@ -14,8 +14,11 @@ def test_table_contents() -> None:
     assert list(ENV_SPECS) == ["hopper", "halfcheetah", "walker2d", "toy"]
     assert MUJOCO_ENVS == ("hopper", "halfcheetah", "walker2d")
     assert {n: s.gym_id for n, s in ENV_SPECS.items()} == {
-        "hopper": "Hopper-v5", "halfcheetah": "HalfCheetah-v5", "walker2d": "Walker2d-v5",
-        "toy": None}
+        "hopper": "Hopper-v5",
+        "halfcheetah": "HalfCheetah-v5",
+        "walker2d": "Walker2d-v5",
+        "toy": None,
+    }
     assert dict(get_env_spec("walker2d").kwargs) == {"xml_file": "walker2d.xml"}
     assert get_env_spec("toy").ref_returns is None and not get_env_spec("toy").is_mujoco
     assert all(spec.name == name for name, spec in ENV_SPECS.items())

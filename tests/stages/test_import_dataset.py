@@ -27,9 +27,15 @@ def _batch(seed: int = 0, obs_dim: int = 11) -> TransitionBatch:
     obs = rng.normal(size=(n + 1, obs_dim)).astype(np.float32)
     timeouts = np.zeros(n, bool)
     timeouts[[14, 29]] = True
-    return TransitionBatch(obs[:-1], rng.uniform(-1, 1, (n, 3)).astype(np.float32),
-                           rng.normal(size=n).astype(np.float32), obs[1:], np.zeros(n, bool),
-                           timeouts, np.array([0, 15]))
+    return TransitionBatch(
+        obs[:-1],
+        rng.uniform(-1, 1, (n, 3)).astype(np.float32),
+        rng.normal(size=n).astype(np.float32),
+        obs[1:],
+        np.zeros(n, bool),
+        timeouts,
+        np.array([0, 15]),
+    )
 
 
 @pytest.fixture

@@ -29,8 +29,19 @@ def store(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def medium(store):
-    result = invoke("make-dataset", "hopper", "medium", "--profile", "smoke", "--store", str(store),
-                    "--minari", "--json", "--device", "cpu")
+    result = invoke(
+        "make-dataset",
+        "hopper",
+        "medium",
+        "--profile",
+        "smoke",
+        "--store",
+        str(store),
+        "--minari",
+        "--json",
+        "--device",
+        "cpu",
+    )
     assert result.exit_code == 0, result.stderr
     return json.loads(result.stdout)
 
@@ -45,10 +56,18 @@ def test_medium_dataset_is_valid_and_described(medium, store):
     assert np.abs(batch.actions).max() <= 1.0
     info = medium["metrics"]
     assert info["transitions"] == 5000
-    assert info["normalized_score"] == pytest.approx(normalized_score("hopper", info["returns"]["mean"]))
+    assert info["normalized_score"] == pytest.approx(
+        normalized_score("hopper", info["returns"]["mean"])
+    )
     with h5py.File(path) as f:
-        assert {"observations", "actions", "rewards", "terminals", "timeouts",
-                "next_observations"} <= set(f)
+        assert {
+            "observations",
+            "actions",
+            "rewards",
+            "terminals",
+            "timeouts",
+            "next_observations",
+        } <= set(f)
 
 
 def test_minari_copy_reads_the_same_transitions(medium, store):
@@ -61,26 +80,49 @@ def test_minari_copy_reads_the_same_transitions(medium, store):
 
 
 def test_levels_share_one_sac_run(medium, store):
-    result = invoke("make-dataset", "hopper", "medium-replay", "--profile", "smoke",
-                    "--store", str(store), "--json", "--device", "cpu")
+    result = invoke(
+        "make-dataset",
+        "hopper",
+        "medium-replay",
+        "--profile",
+        "smoke",
+        "--store",
+        str(store),
+        "--json",
+        "--device",
+        "cpu",
+    )
     assert result.exit_code == 0, result.stderr
     replay = json.loads(result.stdout)
     assert len(list((store / "train-sac-online").iterdir())) == 1  # the SAC run was reused
     sac_dir = next((store / "train-sac-online").iterdir())
     summary = json.loads((sac_dir / "snapshots.json").read_text())
     assert replay["metrics"]["transitions"] == summary["replay_counts"][str(summary["medium_step"])]
-    again = invoke("make-dataset", "hopper", "medium", "--profile", "smoke", "--store", str(store),
-                   "--json", "--device", "cpu")
+    again = invoke(
+        "make-dataset",
+        "hopper",
+        "medium",
+        "--profile",
+        "smoke",
+        "--store",
+        str(store),
+        "--json",
+        "--device",
+        "cpu",
+    )
     assert json.loads(again.stdout)["cached"] is True
 
 
-@pytest.mark.parametrize("args, message", [
-    (("make-dataset", "ant", "medium"), "unknown env 'ant'"),
-    (("make-dataset", "hopper", "superb"), "needs LEVEL"),
-    (("make-dataset", "hopper"), "needs LEVEL"),
-    (("make-dataset", "toy", "medium"), "no dataset levels"),
-    (("make-dataset", "hopper", "medium", "--behaviour-std", "0.1"), "toy MDP only"),
-])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (("make-dataset", "ant", "medium"), "unknown env 'ant'"),
+        (("make-dataset", "hopper", "superb"), "needs LEVEL"),
+        (("make-dataset", "hopper"), "needs LEVEL"),
+        (("make-dataset", "toy", "medium"), "no dataset levels"),
+        (("make-dataset", "hopper", "medium", "--behaviour-std", "0.1"), "toy MDP only"),
+    ],
+)
 def test_bad_make_dataset_input_is_one_line_exit_2(args, message, tmp_path):
     result = invoke(*args, "--profile", "smoke", "--store", str(tmp_path / "s"))
     assert result.exit_code == 2
@@ -90,8 +132,18 @@ def test_bad_make_dataset_input_is_one_line_exit_2(args, message, tmp_path):
 
 def test_model_error_grows_with_the_rollout_length(medium, store):
     """Fig. 4 on the smoke hopper-medium data: cumulative error grows with H (same starts)."""
-    result = invoke("eval-model-error", "--dataset", "hopper-medium-v2", "--profile", "smoke",
-                    "--store", str(store), "--json", "--device", "cpu")
+    result = invoke(
+        "eval-model-error",
+        "--dataset",
+        "hopper-medium-v2",
+        "--profile",
+        "smoke",
+        "--store",
+        str(store),
+        "--json",
+        "--device",
+        "cpu",
+    )
     assert result.exit_code == 0, result.stderr
     rows = json.loads(result.stdout)["metrics"]["rows"]
     assert [r["horizon"] for r in rows] == [1, 3, 5, 7]
@@ -104,8 +156,18 @@ def test_model_error_grows_with_the_rollout_length(medium, store):
 
 def test_train_policy_short_form_on_smoke_data(medium, store):
     """The card's call `train-policy --env hopper` (dataset hopper-medium, paper H and λ)."""
-    result = invoke("train-policy", "--env", "hopper", "--profile", "smoke", "--store", str(store),
-                    "--json", "--device", "cpu")
+    result = invoke(
+        "train-policy",
+        "--env",
+        "hopper",
+        "--profile",
+        "smoke",
+        "--store",
+        str(store),
+        "--json",
+        "--device",
+        "cpu",
+    )
     assert result.exit_code == 0, result.stderr
     out = json.loads(result.stdout)
     manifest = json.loads((store / "train-policy" / out["key"] / "manifest.json").read_text())
@@ -113,25 +175,71 @@ def test_train_policy_short_form_on_smoke_data(medium, store):
     assert method["rollout_length"] == 5 and method["cql_lambda"] == 5.0
     assert method["algo"] == "domain"
     assert manifest["dataset"]["source"].startswith("generated:hopper-medium")
-    log = [json.loads(line) for line in (store / "train-policy" / out["key"] / "eval.jsonl").read_text().splitlines()]
+    log = [
+        json.loads(line)
+        for line in (store / "train-policy" / out["key"] / "eval.jsonl").read_text().splitlines()
+    ]
     assert [r["step"] for r in log] == [100, 200, 300]
     scores = [r["normalized_score"] for r in log]
-    assert out["metrics"]["final_score"] == pytest.approx(np.mean(scores))  # mean of the last 5 (<= 3 here)
-    for key in ("q_mean", "alpha", "penalty", "omega_mean", "omega_max", "omega_entropy", "disc_accuracy"):
+    assert out["metrics"]["final_score"] == pytest.approx(
+        np.mean(scores)
+    )  # mean of the last 5 (<= 3 here)
+    for key in (
+        "q_mean",
+        "alpha",
+        "penalty",
+        "omega_mean",
+        "omega_max",
+        "omega_entropy",
+        "disc_accuracy",
+    ):
         assert key in log[-1], key
 
 
 def test_model_error_with_a_trained_policy(medium, store):
     """Fig. 4 as the paper draws it: the rollouts follow a learned policy (a train-policy key)."""
-    trained = json.loads(invoke("train-policy", "--env", "hopper", "--profile", "smoke", "--store",
-                                str(store), "--json", "--device", "cpu").stdout)
-    result = invoke("eval-model-error", "--dataset", "hopper-medium-v2", "--agent", trained["key"],
-                    "--profile", "smoke", "--store", str(store), "--json", "--device", "cpu")
+    trained = json.loads(
+        invoke(
+            "train-policy",
+            "--env",
+            "hopper",
+            "--profile",
+            "smoke",
+            "--store",
+            str(store),
+            "--json",
+            "--device",
+            "cpu",
+        ).stdout
+    )
+    result = invoke(
+        "eval-model-error",
+        "--dataset",
+        "hopper-medium-v2",
+        "--agent",
+        trained["key"],
+        "--profile",
+        "smoke",
+        "--store",
+        str(store),
+        "--json",
+        "--device",
+        "cpu",
+    )
     assert result.exit_code == 0, result.stderr
     out = json.loads(result.stdout)
     manifest = json.loads((store / "eval-model-error" / out["key"] / "manifest.json").read_text())
     assert manifest["params"]["policy"] == "agent"
     assert manifest["inputs"]["policy"] == {"stage": "train-policy", "key": trained["key"]}
-    bad = invoke("eval-model-error", "--dataset", "hopper-medium-v2", "--agent", "0000",
-                 "--profile", "smoke", "--store", str(store))
+    bad = invoke(
+        "eval-model-error",
+        "--dataset",
+        "hopper-medium-v2",
+        "--agent",
+        "0000",
+        "--profile",
+        "smoke",
+        "--store",
+        str(store),
+    )
     assert bad.exit_code == 2 and "no train-policy artifact" in bad.stderr

@@ -16,8 +16,14 @@ from domain_pipe.store.store import Store
 from domain_pipe.ui import stages_file
 
 POLICIES = [f"toy-{algo}-s{seed}" for algo in ("domain", "combo") for seed in range(3)]
-SHORT = {"method.total_steps": 150, "method.rollout_every": 50, "method.eval_every": 50,
-         "method.checkpoint_every": 50, "method.rollout_batch": 200, "method.eval_episodes": 2}
+SHORT = {
+    "method.total_steps": 150,
+    "method.rollout_every": 50,
+    "method.eval_every": 50,
+    "method.checkpoint_every": 50,
+    "method.rollout_batch": 200,
+    "method.eval_episodes": 2,
+}
 
 
 @pytest.fixture(scope="module")
@@ -29,10 +35,18 @@ def toy(tmp_path_factory):
 
 def test_toy_target_builds_every_figure_then_is_a_cache_hit(toy):
     pipeline, plan, outcomes = toy
-    assert [p.node for p in plan] == ["toy-dataset", "toy-fig6a", "toy-model", "toy-fig6b",
-                                      *POLICIES, "toy-fig6cd"]
+    assert [p.node for p in plan] == [
+        "toy-dataset",
+        "toy-fig6a",
+        "toy-model",
+        "toy-fig6b",
+        *POLICIES,
+        "toy-fig6cd",
+    ]
     assert not any(o.cached for o in outcomes.values())
-    again = pipeline.run(pipeline.plan("toy", "cpu", {node: dict(SHORT) for node in POLICIES}), "cpu")
+    again = pipeline.run(
+        pipeline.plan("toy", "cpu", {node: dict(SHORT) for node in POLICIES}), "cpu"
+    )
     assert all(o.cached for o in again)
 
 
@@ -45,7 +59,14 @@ def test_toy_model_is_accurate_in_the_data_and_uncertain_outside(toy):
     assert metrics["mean_abs_error_abs_a_below_0.2"] < 0.05
     assert metrics["spread_abs_a_above_0.8"] > 2 * metrics["spread_abs_a_below_0.2"]
     table = pd.read_csv(fig6b.file("table"))
-    assert list(table.columns) == ["action", "true_mean", "true_std", "model_mean", "model_spread", "model_std"]
+    assert list(table.columns) == [
+        "action",
+        "true_mean",
+        "true_std",
+        "model_mean",
+        "model_spread",
+        "model_std",
+    ]
 
 
 def test_claims_are_recorded_as_numbers(toy):
@@ -55,7 +76,9 @@ def test_claims_are_recorded_as_numbers(toy):
     assert claims == {k: v for k, v in ref.manifest["metrics"].items()}
     for algo in ("domain", "combo"):
         assert len(claims[algo]["mean_q_accurate_in_distribution"]) == 3
-        assert len(claims[algo]["argmax_a"]) == 3 and all(-1 <= a <= 1 for a in claims[algo]["argmax_a"])
+        assert len(claims[algo]["argmax_a"]) == 3 and all(
+            -1 <= a <= 1 for a in claims[algo]["argmax_a"]
+        )
     assert isinstance(claims["domain_less_conservative"], bool)
     assert claims["accurate_in_distribution_actions"] > 0
     q = pd.read_csv(ref.file("q_table"))

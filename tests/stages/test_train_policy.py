@@ -9,10 +9,20 @@ from domain_pipe.store.pipeline import Hooks, Pipeline, load_pipeline
 from domain_pipe.store.store import Store
 from domain_pipe.ui import stages_file
 
-TINY = {"method": {"total_steps": 300, "rollout_every": 100, "rollout_batch": 200, "rollout_length": 2,
-                   "eval_every": 100, "eval_episodes": 2, "checkpoint_every": 100, "disc_hidden": 32,
-                   "sac": {"actor_hidden": [32, 32], "critic_hidden": [32, 32]}},
-        "seed": 5}
+TINY = {
+    "method": {
+        "total_steps": 300,
+        "rollout_every": 100,
+        "rollout_batch": 200,
+        "rollout_length": 2,
+        "eval_every": 100,
+        "eval_episodes": 2,
+        "checkpoint_every": 100,
+        "disc_hidden": 32,
+        "sac": {"actor_hidden": [32, 32], "critic_hidden": [32, 32]},
+    },
+    "seed": 5,
+}
 
 
 class Interrupt(Exception):
@@ -30,7 +40,11 @@ def toy_inputs(tmp_path_factory):
 def _train(root, toy_inputs, values, hooks=None):
     pipeline = Pipeline(load_pipeline(stages_file()), Store(root))
     planned = pipeline.plan_stage("train-policy", "smoke", {**TINY, **values}, toy_inputs)
-    return pipeline, planned, lambda: pipeline.execute(planned, toy_inputs, "smoke", "cpu", hooks or Hooks())
+    return (
+        pipeline,
+        planned,
+        lambda: pipeline.execute(planned, toy_inputs, "smoke", "cpu", hooks or Hooks()),
+    )
 
 
 def test_resumed_run_equals_uninterrupted(tmp_path, toy_inputs):

@@ -12,9 +12,18 @@ from domain_pipe.store.pipeline import Hooks, Pipeline, load_pipeline
 from domain_pipe.store.store import Store
 from domain_pipe.ui import stages_file
 
-TINY = {"env": "hopper", "seed": 3,
-        "online": {"total_steps": 1200, "start_steps": 400, "eval_every": 400, "eval_episodes": 1,
-                   "checkpoint_every": 300, "sac": {"actor_hidden": [32, 32], "critic_hidden": [32, 32]}}}
+TINY = {
+    "env": "hopper",
+    "seed": 3,
+    "online": {
+        "total_steps": 1200,
+        "start_steps": 400,
+        "eval_every": 400,
+        "eval_episodes": 1,
+        "checkpoint_every": 300,
+        "sac": {"actor_hidden": [32, 32], "critic_hidden": [32, 32]},
+    },
+}
 
 
 class Interrupt(Exception):
@@ -45,7 +54,9 @@ def test_interrupted_run_resumes_and_equals_an_uninterrupted_one(tmp_path):
     assert not scratch.exists()  # removed once the artifact is published
 
     clean = _pipeline(tmp_path / "b")
-    straight = clean.execute(clean.plan_stage("train-sac-online", "smoke", TINY), {}, "smoke", "cpu", Hooks())
+    straight = clean.execute(
+        clean.plan_stage("train-sac-online", "smoke", TINY), {}, "smoke", "cpu", Hooks()
+    )
     assert straight.ref.key == resumed.ref.key
     assert resumed.ref.file("eval_log").read_text() == straight.ref.file("eval_log").read_text()
     final = f"actor_{TINY['online']['total_steps']}.pt"
@@ -57,6 +68,9 @@ def test_interrupted_run_resumes_and_equals_an_uninterrupted_one(tmp_path):
 
 
 def test_choose_medium_takes_the_earliest_snapshot_at_a_third_of_expert():
-    log = [{"step": s, "return_mean": r} for s, r in [(1, 10), (2, 200), (3, 400), (4, 900), (5, 900), (6, 900)]]
+    log = [
+        {"step": s, "return_mean": r}
+        for s, r in [(1, 10), (2, 200), (3, 400), (4, 900), (5, 900), (6, 900)]
+    ]
     assert choose_medium(log, [1, 2, 3, 4, 5, 6]) == (3, 400.0, 900.0)
     assert choose_medium(log, [1, 2, 4, 5, 6])[0] == 4  # only snapshots count

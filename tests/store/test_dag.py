@@ -12,8 +12,13 @@ from pathlib import Path
 
 import pytest
 
-from domain_pipe.store.pipeline import (Pipeline, PipelineError, Project, first_difference,
-                                        load_pipeline)
+from domain_pipe.store.pipeline import (
+    Pipeline,
+    PipelineError,
+    Project,
+    first_difference,
+    load_pipeline,
+)
 from domain_pipe.store.store import Store
 from domain_pipe.ui import PROJECT
 
@@ -78,11 +83,19 @@ def test_profile_and_seed_enter_the_key(mini, store) -> None:
 
 def test_comment_docstring_and_formatting_edits_do_not_rerun(mini, store) -> None:
     _, _, before = repro(mini, store)
-    mini.pkg.edit("stage_a.py", '"""Stage a: n -> helper.scale(n)."""', '"""Stage a, reworded docstring."""')
-    mini.pkg.edit("stage_a.py", "    value = helper.scale(ctx.params.n)",
-                  "    # a new comment\n    value = helper.scale(\n        ctx.params.n,\n    )")
-    mini.pkg.edit("stage_b.py", "def run(ctx: RunContext) -> StageResult:",
-                  "def run(ctx: RunContext) -> StageResult:\n    \"\"\"A docstring added later.\"\"\"")
+    mini.pkg.edit(
+        "stage_a.py", '"""Stage a: n -> helper.scale(n)."""', '"""Stage a, reworded docstring."""'
+    )
+    mini.pkg.edit(
+        "stage_a.py",
+        "    value = helper.scale(ctx.params.n)",
+        "    # a new comment\n    value = helper.scale(\n        ctx.params.n,\n    )",
+    )
+    mini.pkg.edit(
+        "stage_b.py",
+        "def run(ctx: RunContext) -> StageResult:",
+        'def run(ctx: RunContext) -> StageResult:\n    """A docstring added later."""',
+    )
     mini.pkg.edit("helper.py", "    return x * 2", "    return x*2  # same code")
     cached, ran, after = repro(mini, store)
     assert ran == [] and cached == {"na": True, "nb": True}
@@ -113,8 +126,10 @@ def test_edit_of_an_imported_helper_reruns_the_stage(mini, store) -> None:
 
 
 def test_status_missing_then_cached(mini, store) -> None:
-    assert why(mini, store) == {"na": ("missing", "never built in this store"),
-                                "nb": ("missing", "never built in this store")}
+    assert why(mini, store) == {
+        "na": ("missing", "never built in this store"),
+        "nb": ("missing", "never built in this store"),
+    }
     repro(mini, store)
     assert why(mini, store) == {"na": ("cached", ""), "nb": ("cached", "")}
     assert mini.take_calls() == []  # status runs nothing
@@ -123,7 +138,9 @@ def test_status_missing_then_cached(mini, store) -> None:
 def test_status_why_names_the_param(mini, store) -> None:
     repro(mini, store)
     assert why(mini, store, overrides={"nb": {"k": "5"}}) == {
-        "na": ("cached", ""), "nb": ("stale", "params.k: 1 -> 5")}
+        "na": ("cached", ""),
+        "nb": ("stale", "params.k: 1 -> 5"),
+    }
 
 
 def test_status_why_names_changed_code_and_stale_upstream(mini, store) -> None:
@@ -134,24 +151,40 @@ def test_status_why_names_changed_code_and_stale_upstream(mini, store) -> None:
     assert status["na"] == ("stale", f"code.{mini.module('helper')}: code changed")
     state, reason = status["nb"]
     assert state == "stale"
-    assert reason.startswith(f"inputs.a: '{old_a}' -> '") and reason.endswith("(upstream na is stale)")
+    assert reason.startswith(f"inputs.a: '{old_a}' -> '") and reason.endswith(
+        "(upstream na is stale)"
+    )
     mini.pkg.edit("stage_b.py", "+ ctx.params.k", "- ctx.params.k")
     repro(mini, store)  # rebuild everything with the new code...
     mini.pkg.edit("stage_b.py", "- ctx.params.k", "* ctx.params.k")
     assert why(mini, store) == {  # ...then change b alone
-        "na": ("cached", ""), "nb": ("stale", f"code.{mini.module('stage_b')}: code changed")}
+        "na": ("cached", ""),
+        "nb": ("stale", f"code.{mini.module('stage_b')}: code changed"),
+    }
 
 
 def test_first_difference_order_and_messages() -> None:
-    old = {"scheme": 1, "stage": "s", "params": {"a": 1, "b": 2}, "inputs": {"x": "k1"},
-           "code": {"m.one": "d1", "m.two": "d2"}, "versions": {"torch": "2"}}
-    assert first_difference(old, old) .startswith("no difference")
-    assert first_difference(old, {**old, "params": {"a": 1, "b": 3}, "inputs": {"x": "k2"}}) == \
-        "params.b: 2 -> 3"
-    assert first_difference(old, {**old, "code": {"m.one": "d1", "m.two": "zz"}}) == \
-        "code.m.two: code changed"
+    old = {
+        "scheme": 1,
+        "stage": "s",
+        "params": {"a": 1, "b": 2},
+        "inputs": {"x": "k1"},
+        "code": {"m.one": "d1", "m.two": "d2"},
+        "versions": {"torch": "2"},
+    }
+    assert first_difference(old, old).startswith("no difference")
+    assert (
+        first_difference(old, {**old, "params": {"a": 1, "b": 3}, "inputs": {"x": "k2"}})
+        == "params.b: 2 -> 3"
+    )
+    assert (
+        first_difference(old, {**old, "code": {"m.one": "d1", "m.two": "zz"}})
+        == "code.m.two: code changed"
+    )
     assert first_difference(old, {**old, "code": {"m.one": "d1"}}) == "code.m.two: module removed"
-    assert first_difference(old, {**old, "versions": {"torch": "3"}}) == "versions.torch: '2' -> '3'"
+    assert (
+        first_difference(old, {**old, "versions": {"torch": "3"}}) == "versions.torch: '2' -> '3'"
+    )
 
 
 # --------------------------------------------------------------------------- stages.yaml
@@ -171,16 +204,29 @@ def test_plan_errors_are_pipeline_errors(mini, store) -> None:
         p.plan("t", "dev", {"nb": {"k": "abc"}})
 
 
-@pytest.mark.parametrize("yaml_text, message", [
-    ("stages: {s: {}}", "has no module"),
-    ("stages: {s: {module: m}}\nnodes: {n: {stage: other}}", "unknown stage 'other'"),
-    ("stages: {s: {module: m}}\nnodes: {n: {stage: s, inputs: {x: ghost}}}", "unknown node 'ghost'"),
-    ("stages: {s: {module: m}}\nnodes: {n: {stage: s}}\ntargets: {t: [ghost]}", "unknown node 'ghost'"),
-    ("profiles: {p: x}\nstages: {s: {module: m, params: {q: {}}}}", "unknown profile 'q'"),
-    ("stages: {s: {module: m}}\nnodes:\n  a: {stage: s, inputs: {x: b}}\n  b: {stage: s, inputs: {x: a}}"
-     "\ntargets: {t: [a]}", "cycle"),
-    ("stages: [unclosed", "not valid YAML"),
-])
+@pytest.mark.parametrize(
+    "yaml_text, message",
+    [
+        ("stages: {s: {}}", "has no module"),
+        ("stages: {s: {module: m}}\nnodes: {n: {stage: other}}", "unknown stage 'other'"),
+        (
+            "stages: {s: {module: m}}\nnodes: {n: {stage: s, inputs: {x: ghost}}}",
+            "unknown node 'ghost'",
+        ),
+        (
+            "stages: {s: {module: m}}\nnodes: {n: {stage: s}}\ntargets: {t: [ghost]}",
+            "unknown node 'ghost'",
+        ),
+        ("profiles: {p: x}\nstages: {s: {module: m, params: {q: {}}}}", "unknown profile 'q'"),
+        (
+            "stages: {s: {module: m}}\nnodes:\n  a: {stage: s, inputs: {x: b}}\n"
+            "  b: {stage: s, inputs: {x: a}}"
+            "\ntargets: {t: [a]}",
+            "cycle",
+        ),
+        ("stages: [unclosed", "not valid YAML"),
+    ],
+)
 def test_load_pipeline_rejects_bad_files(tmp_path: Path, yaml_text: str, message: str) -> None:
     path = tmp_path / "stages.yaml"
     path.write_text(yaml_text)
@@ -191,8 +237,13 @@ def test_load_pipeline_rejects_bad_files(tmp_path: Path, yaml_text: str, message
 def test_real_pipeline_keys(repo_root, store) -> None:
     p = Pipeline(load_pipeline(repo_root / "stages.yaml"), store, PROJECT)
     assert [n.node for n in p.plan("toy", "cpu")] == [
-        "toy-dataset", "toy-fig6a", "toy-model", "toy-fig6b", *(f"toy-{algo}-s{seed}"
-        for algo in ("domain", "combo") for seed in range(3)), "toy-fig6cd"]
+        "toy-dataset",
+        "toy-fig6a",
+        "toy-model",
+        "toy-fig6b",
+        *(f"toy-{algo}-s{seed}" for algo in ("domain", "combo") for seed in range(3)),
+        "toy-fig6cd",
+    ]
     plan = p.plan("toy-fig6a", "cpu")
     assert [n.node for n in plan] == ["toy-dataset", "toy-fig6a"]
     assert plan[1].material["inputs"] == {"dataset": plan[0].key}

@@ -14,7 +14,7 @@ import pytest
 from domain_pipe.store.pipeline import Pipeline, PipelineError, Project, load_pipeline
 from domain_pipe.store.store import Store
 
-STAGE_UP = '''\
+STAGE_UP = """\
 from __future__ import annotations
 
 import json
@@ -35,9 +35,9 @@ def run(ctx: RunContext) -> StageResult:
 
 
 STAGE = StageSpec(name="up", params_type=Params, inputs=(), run=run, module=__name__)
-'''
+"""
 
-STAGE_DOWN = '''\
+STAGE_DOWN = """\
 from __future__ import annotations
 
 import json
@@ -79,9 +79,9 @@ def run(ctx: RunContext) -> StageResult:
 
 STAGE = StageSpec(name="down", params_type=Params, inputs=("src",), run=run, module=__name__,
                   input_defaults=derive)
-'''
+"""
 
-STAGES_YAML = '''\
+STAGES_YAML = """\
 default_profile: dev
 profiles: {dev: small}
 stages:
@@ -96,7 +96,7 @@ nodes:
   d-node: {stage: down, params: {k: 7, inner.lr: 0.9}, inputs: {src: u}}
 targets:
   t: [d, d-node]
-'''
+"""
 
 
 @pytest.fixture

@@ -1,4 +1,5 @@
-"""Per-key locks (docs/design.md §3): a second holder waits and is told who holds it; kill -9 frees it."""
+"""Per-key locks (docs/design.md §3): a second holder waits and is told who holds it; kill -9
+frees it."""
 
 from __future__ import annotations
 
@@ -78,14 +79,22 @@ def test_locks_are_per_key(tmp_path) -> None:
 
 def test_holder_killed_with_sigkill_is_taken_over(tmp_path) -> None:
     path = tmp_path / ".locks" / "k.lock"
-    holder = subprocess.Popen([sys.executable, "-c", textwrap.dedent(f"""\
+    holder = subprocess.Popen(
+        [
+            sys.executable,
+            "-c",
+            textwrap.dedent(f"""\
         import signal, sys
         from pathlib import Path
         from domain_pipe.store.lock import KeyLock
         with KeyLock(Path({str(path)!r})):
             print("held", flush=True)
             signal.pause()
-        """)], stdout=subprocess.PIPE, text=True)
+        """),
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
     try:
         assert holder.stdout.readline().strip() == "held"
         waited: list[dict] = []

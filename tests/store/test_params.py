@@ -30,11 +30,22 @@ class Params:
     inner: Inner = field(default_factory=Inner)
 
 
-@pytest.mark.parametrize("text, expected", [
-    ("true", True), ("True", True), ("1", True), ("yes", True), ("YES", True),
-    ("false", False), ("FALSE", False), ("0", False), ("no", False),
-    (True, True), (False, False),
-])
+@pytest.mark.parametrize(
+    "text, expected",
+    [
+        ("true", True),
+        ("True", True),
+        ("1", True),
+        ("yes", True),
+        ("YES", True),
+        ("false", False),
+        ("FALSE", False),
+        ("0", False),
+        ("no", False),
+        (True, True),
+        (False, False),
+    ],
+)
 def test_bool_accepts_words_and_bools(text, expected) -> None:
     assert _coerce(text, bool, "p.flag") is expected
 
@@ -89,7 +100,9 @@ def test_none_for_a_non_optional_field_is_refused() -> None:
 
 def test_nest_params() -> None:
     assert nest_params({"inner.lr": 1, "inner.layers": 3, "steps": 4}) == {
-        "inner": {"lr": 1, "layers": 3}, "steps": 4}
+        "inner": {"lr": 1, "layers": 3},
+        "steps": 4,
+    }
     assert nest_params({"a.b.c": 1}) == {"a": {"b": {"c": 1}}}
     assert nest_params({"inner": {"lr": 1}, "inner.layers": 2}) == {"inner": {"lr": 1, "layers": 2}}
     with pytest.raises(ValueError, match="'inner' is given both as a value and with sub-fields"):
@@ -97,10 +110,22 @@ def test_nest_params() -> None:
 
 
 def test_make_params_coerces_every_field() -> None:
-    p = make_params(Params, {"steps": "20", "flag": "yes", "sizes": "8,16", "tags": "a,b",
-                             "omega": "ratio", "cap": "3", "limit": "null"}, "s")
-    assert p == Params(steps=20, flag=True, sizes=(8, 16), tags=("a", "b"), omega="ratio",
-                       cap=3, limit=None)
+    p = make_params(
+        Params,
+        {
+            "steps": "20",
+            "flag": "yes",
+            "sizes": "8,16",
+            "tags": "a,b",
+            "omega": "ratio",
+            "cap": "3",
+            "limit": "null",
+        },
+        "s",
+    )
+    assert p == Params(
+        steps=20, flag=True, sizes=(8, 16), tags=("a", "b"), omega="ratio", cap=3, limit=None
+    )
     assert make_params(Params, {}, "s") == Params()
 
 
@@ -128,5 +153,13 @@ def test_unknown_names_are_refused() -> None:
 
 def test_params_dict_is_plain_json() -> None:
     assert params_dict(Params(sizes=(3,))) == {
-        "steps": 10, "flag": False, "name": "x", "sizes": [3], "tags": [], "omega": "kl",
-        "cap": None, "limit": 1.5, "inner": {"lr": 0.001, "layers": 2}}
+        "steps": 10,
+        "flag": False,
+        "name": "x",
+        "sizes": [3],
+        "tags": [],
+        "omega": "kl",
+        "cap": None,
+        "limit": 1.5,
+        "inner": {"lr": 0.001, "layers": 2},
+    }

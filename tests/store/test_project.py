@@ -23,16 +23,23 @@ def test_neutral_project_keys_no_versions_and_records_no_git(mini, tmp_path) -> 
 
 
 def test_project_values_enter_keys_and_manifests(mini, tmp_path) -> None:
-    project = Project(package=mini.pkg.name, exclude=(mini.module("helper"),),
-                      keyed_packages=("pytest", "surely-absent-xyz"),
-                      recorded_packages=("pytest",), repo_root=tmp_path)
+    project = Project(
+        package=mini.pkg.name,
+        exclude=(mini.module("helper"),),
+        keyed_packages=("pytest", "surely-absent-xyz"),
+        recorded_packages=("pytest",),
+        repo_root=tmp_path,
+    )
     p = Pipeline(load_pipeline(mini.yaml), Store(tmp_path / "S"), project)
     plan = p.plan("t", "dev")
-    assert plan[0].material["versions"] == {"pytest": pytest.__version__.split(".")[0],
-                                            "surely-absent-xyz": "absent"}
+    assert plan[0].material["versions"] == {
+        "pytest": pytest.__version__.split(".")[0],
+        "surely-absent-xyz": "absent",
+    }
     assert list(plan[0].material["code"]) == [mini.module("stage_a")]  # helper excluded
-    neutral = Pipeline(load_pipeline(mini.yaml), Store(tmp_path / "S"),
-                       Project(package=mini.pkg.name))
+    neutral = Pipeline(
+        load_pipeline(mini.yaml), Store(tmp_path / "S"), Project(package=mini.pkg.name)
+    )
     assert neutral.plan("t", "dev")[0].key != plan[0].key
     prov = p.run(plan, "dev")[0].ref.manifest["provenance"]
     assert prov["packages"] == {"pytest": pytest.__version__}
@@ -62,7 +69,7 @@ def test_open_pipeline_binds_spec_store_and_project(mini, tmp_path) -> None:
     assert open_pipeline(mini.yaml, tmp_path / "S").store.hang is None
 
 
-HANG_CHILD = '''
+HANG_CHILD = """
 import sys
 from domain_pipe.store.store import env_hang_hook
 hook = env_hang_hook("X_TEST_HANG", "mytool")
@@ -70,18 +77,29 @@ hook("elsewhere")
 print("passed elsewhere", flush=True)
 hook(sys.argv[1])
 print("not reached", flush=True)
-'''
+"""
 
 
 def test_env_hang_hook_blocks_only_at_the_named_point(tmp_path) -> None:
     env = {"X_TEST_HANG": "here", "PATH": "/usr/bin:/bin"}
-    proc = subprocess.Popen([sys.executable, "-c", HANG_CHILD, "here"], env=env, text=True,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    proc = subprocess.Popen(
+        [sys.executable, "-c", HANG_CHILD, "here"],
+        env=env,
+        text=True,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
     assert proc.stdout.readline() == "passed elsewhere\n"
     assert proc.stderr.readline() == "mytool: test hang at here\n"
     proc.kill()
     proc.wait(10)
-    done = subprocess.run([sys.executable, "-c", HANG_CHILD, "there"], env=env, text=True,
-                          capture_output=True, timeout=60, check=False)
+    done = subprocess.run(
+        [sys.executable, "-c", HANG_CHILD, "there"],
+        env=env,
+        text=True,
+        capture_output=True,
+        timeout=60,
+        check=False,
+    )
     assert done.stdout.splitlines() == ["passed elsewhere", "not reached"]
     env_hang_hook("X_TEST_HANG", "mytool")("anything")  # unset here: returns at once

@@ -1,4 +1,5 @@
-"""The artifact store (docs/design.md §3): atomic publish, scratch/resume, input checks, manifests, verify."""
+"""The artifact store (docs/design.md §3): atomic publish, scratch/resume, input checks,
+manifests, verify."""
 
 from __future__ import annotations
 
@@ -16,8 +17,8 @@ import numpy as np
 import pytest
 import torch
 
-from domain_pipe.store.pipeline import Pipeline, load_pipeline
 from domain_pipe.store.hashing import file_sha256
+from domain_pipe.store.pipeline import Pipeline, load_pipeline
 from domain_pipe.store.store import MANIFEST, PublishRefused, StageResult, Store
 from domain_pipe.ui import PROJECT
 
@@ -31,6 +32,7 @@ def writer(name: str = "out.txt", text: str = "hello", calls: list | None = None
             calls.append((out, scratch))
         (out / name).write_text(text)
         return StageResult({"out": name}, metrics={"chars": len(text)}, extra={"note": "x"})
+
     return build
 
 
@@ -63,7 +65,9 @@ def test_publish_then_reuse(store: Store) -> None:
     assert manifest == ref.manifest
     assert manifest["stage"] == "st" and manifest["key"] == "k1" and manifest["note"] == "x"
     assert manifest["params"] == {"a": 1} and manifest["outputs"] == {"out": "out.txt"}
-    assert manifest["files"] == {"out.txt": {"sha256": file_sha256(ref.path / "out.txt"), "bytes": 5}}
+    assert manifest["files"] == {
+        "out.txt": {"sha256": file_sha256(ref.path / "out.txt"), "bytes": 5}
+    }
     assert manifest["timing"]["wall_s"] >= 0
     assert manifest["timing"]["finished"] >= manifest["timing"]["started"]
     assert ref.file("out") == ref.path / "out.txt"
@@ -193,8 +197,11 @@ def test_second_builder_of_a_key_waits_then_reuses(store: Store) -> None:
     t1 = threading.Thread(target=lambda: results.update(a=store.build("st", "k", {}, slow, {})))
     t1.start()
     assert started.wait(WAIT)
-    t2 = threading.Thread(target=lambda: results.update(
-        b=store.build("st", "k", {}, writer(calls=second_calls), {}, on_wait=on_wait)))
+    t2 = threading.Thread(
+        target=lambda: results.update(
+            b=store.build("st", "k", {}, writer(calls=second_calls), {}, on_wait=on_wait)
+        )
+    )
     t2.start()
     assert waiting.wait(WAIT)
     assert holders[0]["pid"] == os.getpid() and holders[0]["host"] == socket.gethostname()
@@ -267,12 +274,17 @@ def test_manifest_records_full_provenance(toy_store) -> None:
     assert all(re.fullmatch(r"[0-9a-f]{20}", d) for d in code.values())
     assert set(m["material"]["versions"]) == {"torch", "mujoco", "gymnasium"}
     prov = m["provenance"]
-    git = subprocess.run(["git", "-C", str(Path(__file__).parent), "rev-parse", "HEAD"],
-                         capture_output=True, text=True)
+    git = subprocess.run(
+        ["git", "-C", str(Path(__file__).parent), "rev-parse", "HEAD"],
+        capture_output=True,
+        text=True,
+    )
     assert prov["commit"] == (git.stdout.strip() if git.returncode == 0 else None)
     assert isinstance(prov["dirty"], bool) or prov["commit"] is None
     assert prov["host"] == socket.gethostname() and prov["device"] == "cpu"
-    assert prov["packages"]["numpy"] == np.__version__ and prov["packages"]["h5py"] == h5py.__version__
+    assert (
+        prov["packages"]["numpy"] == np.__version__ and prov["packages"]["h5py"] == h5py.__version__
+    )
     assert data.manifest["seed"] == 0 and data.manifest["profile"] == "cpu"
     assert m["timing"]["wall_s"] >= 0 and m["timing"]["started"] <= m["timing"]["finished"]
     for ref in (data, fig):
@@ -289,7 +301,9 @@ def test_artifacts_need_no_pickle(toy_store) -> None:
         assert f["observations"].shape == (1000, 1)
         assert f["observations"].dtype == np.float32 and f["terminals"].dtype == np.bool_
         datasets: list = []
-        f.visititems(lambda name, obj: datasets.append(obj) if isinstance(obj, h5py.Dataset) else None)
+        f.visititems(
+            lambda name, obj: datasets.append(obj) if isinstance(obj, h5py.Dataset) else None
+        )
         for d in datasets:  # numbers, bools or HDF5 strings: no opaque objects
             assert d.dtype.kind in "fbiu" or h5py.check_string_dtype(d.dtype) is not None, d.name
             d[()]
@@ -314,5 +328,8 @@ def test_rerun_in_process_is_a_cache_hit(toy_store, tmp_path) -> None:
     pipeline = Pipeline(load_pipeline(repo / "stages.yaml"), copy, PROJECT)
     again = pipeline.run(pipeline.plan("toy-fig6a", "cpu"), "cpu", device="cpu")
     assert [o.cached for o in again] == [True, True]
-    assert [o.ref.key for o in again] == [outcomes["toy-dataset"].ref.key, outcomes["toy-fig6a"].ref.key]
+    assert [o.ref.key for o in again] == [
+        outcomes["toy-dataset"].ref.key,
+        outcomes["toy-fig6a"].ref.key,
+    ]
     assert [e["event"] for e in copy.events()].count("publish") == 3  # nothing new published

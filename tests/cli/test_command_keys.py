@@ -1,0 +1,74 @@
+"""A stage command and the equivalent graph node plan the same key, per-dataset defaults
+included: `train-policy --env ENV --dataset D` and a MuJoCo train-policy node of stages.yaml
+(the paper's H and λ of §5.1 come from the dataset input on both paths)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import yaml
+
+from domain_pipe.data.resolve import paper_hyperparameters
+
+CPU = ("--device", "cpu")
+DATASETS = [("walker2d", "medium-replay"), ("hopper", "medium"), ("halfcheetah", "medium")]
+
+
+@pytest.fixture
+def graph(tmp_path, repo_root):
+    """The repo's stages.yaml plus one train-policy node per (env, level) of DATASETS."""
+    spec = yaml.safe_load((repo_root / "stages.yaml").read_text())
+    spec["nodes"]["policy-{env}-{level}"] = {
+        "foreach": {
+            "env": ["hopper", "halfcheetah", "walker2d"],
+            "level": ["medium", "medium-replay", "medium-expert"],
+        },
+        "stage": "train-policy",
+        "inputs": {"dataset": "{env}-{level}", "model": "model-{env}-{level}"},
+    }
+    path = tmp_path / "stages.yaml"
+    path.write_text(yaml.safe_dump(spec, sort_keys=False))
+    return {"DOMAIN_PIPE_STAGES": str(path), "D4RL_DATASET_DIR": str(tmp_path / "no-d4rl")}
+
+
+def _plan(dp, env, *args):
+    res = dp(*args, "--profile", "smoke", "--dry-run", "--json", *CPU, env=env)
+    assert res.returncode == 0, res.stderr
+    return json.loads(res.stdout)["stages"]
+
+
+@pytest.mark.parametrize("env_name,level", DATASETS)
+def test_command_and_graph_node_plan_the_same_chain_of_keys(dp, graph, tmp_path, env_name, level):
+    store = ("--store", str(tmp_path / "store"))
+    node = _plan(dp, graph, "repro", f"policy-{env_name}-{level}", *store)
+    command = _plan(
+        dp, graph, "train-policy", "--env", env_name, "--dataset", f"{env_name}-{level}-v2", *store
+    )
+    assert [s["key"] for s in command] == [s["key"] for s in node]
+    assert [s["stage"] for s in command] == [
+        "train-sac-online",
+        "make-dataset-mujoco",
+        "fit-model",
+        "train-policy",
+    ]
+    assert not (tmp_path / "store").exists() or not any((tmp_path / "store").iterdir())
+
+
+def test_the_shared_key_carries_the_papers_h_and_lambda(graph, tmp_path, monkeypatch):
+    from domain_pipe import ui, workflows
+
+    monkeypatch.setenv("D4RL_DATASET_DIR", graph["D4RL_DATASET_DIR"])
+    pipeline = ui.open_pipeline(tmp_path / "store", stages=graph["DOMAIN_PIPE_STAGES"])
+    for env_name, level in DATASETS:
+        planned = pipeline.plan(f"policy-{env_name}-{level}", "smoke")[-1]
+        method = planned.material["params"]["method"]
+        assert (method["rollout_length"], method["cql_lambda"]) == paper_hyperparameters(
+            env_name, level
+        )
+        explicit = workflows.plan_on_model(
+            pipeline, "train-policy", f"{env_name}-{level}-v2", "smoke", {"method.cql_lambda": 2.0}
+        )[-1]
+        assert explicit.params.method.cql_lambda == 2.0
+        assert explicit.params.method.rollout_length == method["rollout_length"]
+        assert explicit.key != planned.key
