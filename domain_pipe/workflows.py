@@ -39,15 +39,18 @@ def dataset_node(pipeline: Pipeline, env: str, level: str | None) -> str:
         raise UserError("the toy MDP has no dataset levels; drop LEVEL")
     if env != "toy" and env not in MUJOCO_ENVS:
         raise UserError(f"unknown env {env!r} (known: toy, {', '.join(MUJOCO_ENVS)})")
-    if env != "toy" and level not in LEVELS:
+    if env != "toy" and level is None:
         raise UserError(f"make-dataset {env} needs LEVEL, one of {', '.join(LEVELS)}")
+    if env != "toy" and level not in LEVELS:
+        raise UserError(f"unknown level {level!r} for {env}; one of {', '.join(LEVELS)}")
     for name, node in pipeline.spec.nodes.items():
         if node.stage in DATASET_STAGES and dataset_identity(node.stage, node.params) == (
             env,
             level,
         ):
             return name
-    raise UserError(f"{pipeline.spec.path} has no node that makes {env} {level or ''} data")
+    name = "-".join(part for part in (env, level) if part)
+    raise UserError(f"{pipeline.spec.path} has no node that makes {name} data")
 
 
 def plan_generated(

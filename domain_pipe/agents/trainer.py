@@ -84,6 +84,8 @@ class Checkpointer:
 
     def save(self, state: dict) -> None:
         """Write ``state`` (plus format and run config) atomically."""
+        if {"format", "config"} & state.keys():
+            raise ValueError("'format' and 'config' are the checkpoint's header, not state keys")
         atomic_torch_save({"format": self.fmt, "config": self.run_config, **state}, self.path)
 
     def load(self, total_steps: int, map_location: torch.device | str) -> dict | None:

@@ -15,7 +15,7 @@ in MBPO / mbrl-lib); the soft clamp keeps gradients finite at and beyond them.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import torch
 from torch import Tensor, nn
@@ -77,15 +77,6 @@ class EnsembleConfig:
             raise ValueError(
                 f"unknown activation {self.activation!r}; known: {sorted(_ACTIVATIONS)}"
             )
-
-    def to_dict(self) -> dict:
-        """Plain dict (tuples as lists), loadable with ``torch.load(weights_only=True)``."""
-        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
-
-    @classmethod
-    def from_dict(cls, values: dict) -> EnsembleConfig:
-        """Inverse of ``to_dict`` (lists back to tuples; unknown keys are an error)."""
-        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in values.items()})
 
 
 def soft_bound_logvar(raw: Tensor, max_logvar: Tensor, min_logvar: Tensor) -> Tensor:

@@ -34,6 +34,7 @@ from torch import Tensor
 from domain_pipe.data.batch import TransitionBatch
 from domain_pipe.dynamics.ensemble import EnsembleConfig, GaussianEnsemble, make_targets
 from domain_pipe.errors import StageError, UserError
+from domain_pipe.store.stage import make_params, params_dict
 
 MODEL_FORMAT = "domain-pipe/gaussian-ensemble"
 MODEL_VERSION = 1
@@ -230,7 +231,7 @@ class EnsembleTrainer:
         (weights_only-safe)."""
         cpu = lambda d: {k: v.detach().to("cpu", copy=True) for k, v in d.items()}  # noqa: E731
         return {
-            "config": self.config.to_dict(),
+            "config": params_dict(self.config),
             "num_transitions": self.num_transitions,
             "epoch": self.epoch,
             "epochs_since_update": self.epochs_since_update,
@@ -248,7 +249,7 @@ class EnsembleTrainer:
     def load_state_dict(self, state: dict) -> None:
         """Restore a ``state_dict()`` taken on the same data and config (checked)."""
         if (
-            state["config"] != self.config.to_dict()
+            state["config"] != params_dict(self.config)
             or state["num_transitions"] != self.num_transitions
         ):
             raise StageError("this ensemble checkpoint was made with another config or dataset")
@@ -336,7 +337,7 @@ def save_model(
             "version": MODEL_VERSION,
             "obs_dim": model.obs_dim,
             "act_dim": model.act_dim,
-            "config": model.config.to_dict(),
+            "config": params_dict(model.config),
             "elites": [int(i) for i in elites],
             "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()},
             "metadata": dict(metadata or {}),
@@ -355,8 +356,7 @@ def load_model(
     if payload["version"] != MODEL_VERSION:
         raise UserError(f"{path}: model format version {payload['version']} is not supported")
     init = torch.Generator().manual_seed(0)  # placeholder init, overwritten by the stored weights
-    model = GaussianEnsemble(
-        payload["obs_dim"], payload["act_dim"], EnsembleConfig.from_dict(payload["config"]), init
-    )
+    config = make_params(EnsembleConfig, payload["config"], "model config")
+    model = GaussianEnsemble(payload["obs_dim"], payload["act_dim"], config, init)
     model.load_state_dict(payload["state_dict"])
     return model.to(device).eval(), list(payload["elites"])

@@ -10,6 +10,7 @@ import torch
 from torch.nn import functional as F
 
 from domain_pipe.dynamics import EnsembleConfig, GaussianEnsemble, soft_bound_logvar
+from domain_pipe.store.stage import make_params, params_dict
 
 SMALL = EnsembleConfig(
     num_members=4, num_elites=2, hidden=(16, 12), weight_decay=(1e-3, 2e-3, 3e-3)
@@ -130,8 +131,8 @@ def test_config_round_trip_and_validation():
         7.5e-5,
         1e-4,
     )
-    assert EnsembleConfig.from_dict(config.to_dict()) == config
-    assert all(not isinstance(v, tuple) for v in config.to_dict().values())
+    assert make_params(EnsembleConfig, params_dict(config), "config") == config
+    assert all(not isinstance(v, tuple) for v in params_dict(config).values())
     with pytest.raises(ValueError, match="weight_decay"):
         dataclasses.replace(config, hidden=(200, 200))
     with pytest.raises(ValueError, match="num_elites"):
