@@ -394,10 +394,15 @@ def train_policy(
         )[-1]
         ui.print_outcome(outcome, json_out)
         if not json_out:
-            m = outcome.ref.manifest["metrics"]
-            shown = m["final_score"] if m["final_score"] is not None else m["final_return"]
-            what = "normalised score" if m["final_score"] is not None else "return"
-            print(f"  final {what}: {shown:.2f} ({m['score_of']})" if shown is not None else "")
+            _print_final_score(outcome.ref.manifest["metrics"])
+
+
+def _print_final_score(metrics: dict) -> None:
+    """train-policy's result line: the normalised score (or the return without one)."""
+    scored = metrics["final_score"] is not None
+    shown = metrics["final_score"] if scored else metrics["final_return"]
+    what = "normalised score" if scored else "return"
+    print(f"  final {what}: {shown:.2f} ({metrics['score_of']})" if shown is not None else "")
 
 
 @app.command()

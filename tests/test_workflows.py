@@ -77,7 +77,7 @@ def test_dataset_node_names_the_graph_node(pipeline, env, level, node) -> None:
     [
         ("ant", "medium", "unknown env 'ant'"),
         ("hopper", None, "needs LEVEL"),
-        ("hopper", "bogus", "needs LEVEL"),
+        ("hopper", "bogus", "unknown level 'bogus' for hopper"),
         ("toy", "medium", "no dataset levels"),
     ],
 )
@@ -92,7 +92,7 @@ def test_a_graph_without_the_node_is_a_user_error(store, tmp_path) -> None:
     stages.write_text(MINI_YAML)
     mini = open_pipeline(store, stages)
     assert dataset_node(mini, "toy", None) == "my-toy"  # found by its stage, not its name
-    with pytest.raises(UserError, match="has no node that makes hopper medium data"):
+    with pytest.raises(UserError, match="has no node that makes hopper-medium data"):
         dataset_node(mini, "hopper", "medium")
 
 

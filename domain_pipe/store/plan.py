@@ -16,7 +16,7 @@ from .hashing import code_fingerprint, digest_json
 from .project import Project
 from .provenance import major_versions
 from .spec import PipelineError, PipelineSpec, StageRegistry
-from .stage import StageSpec, make_params, nest_params, params_dict
+from .stage import StageSpec, deep_merge, make_params, nest_params, params_dict
 from .store import ArtifactRef, Store
 
 KEY_SCHEME = 1  # bump when the meaning of a key changes; every artifact then rebuilds
@@ -204,17 +204,6 @@ def check_inputs(stage: StageSpec, given: dict, where: str) -> None:
         raise PipelineError(f"{where}: stage {stage.name} takes no input {sorted(extra)[0]!r}")
     if patterns and not any(n.startswith(p) for n in given for p in patterns):
         raise PipelineError(f"{where}: stage {stage.name} needs at least one input {stage.inputs}")
-
-
-def deep_merge(base: dict, update: dict) -> dict:
-    """``update`` over ``base``; mappings (nested dataclass params) merge key by key."""
-    out = dict(base)
-    for key, value in update.items():
-        if isinstance(value, dict) and isinstance(out.get(key), dict):
-            out[key] = deep_merge(out[key], value)
-        else:
-            out[key] = value
-    return out
 
 
 def has_field(params_type: type, name: str) -> bool:

@@ -130,18 +130,18 @@ def nest_params(values: dict[str, Any]) -> dict[str, Any]:
             current = out.get(head)
             if current is not None and not isinstance(current, dict):
                 raise ValueError(f"{head!r} is given both as a value and with sub-fields")
-            out[head] = _merge(current or {}, value)
+            out[head] = deep_merge(current or {}, value)
         else:
             out[head] = value
     return out
 
 
-def _merge(base: dict, update: dict) -> dict:
-    """``update`` over ``base`` (both nested), as a new dict."""
+def deep_merge(base: dict, update: dict) -> dict:
+    """``update`` over ``base``, as a new dict; mappings (nested params) merge key by key."""
     out = dict(base)
     for key, value in update.items():
         if isinstance(value, dict) and isinstance(out.get(key), dict):
-            out[key] = _merge(out[key], value)
+            out[key] = deep_merge(out[key], value)
         else:
             out[key] = value
     return out

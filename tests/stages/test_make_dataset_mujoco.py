@@ -117,7 +117,7 @@ def test_levels_share_one_sac_run(medium, store):
     "args, message",
     [
         (("make-dataset", "ant", "medium"), "unknown env 'ant'"),
-        (("make-dataset", "hopper", "superb"), "needs LEVEL"),
+        (("make-dataset", "hopper", "superb"), "unknown level 'superb' for hopper"),
         (("make-dataset", "hopper"), "needs LEVEL"),
         (("make-dataset", "toy", "medium"), "no dataset levels"),
         (("make-dataset", "hopper", "medium", "--behaviour-std", "0.1"), "toy MDP only"),
