@@ -139,7 +139,7 @@ def make_dataset(
         if dry_run:
             return _show_plan(pipeline, "make-dataset", prof, plan, json_out)
         dev, hooks = ui.resolve_device(device), ui.RichHooks()
-        outcome = workflows.run_plan(pipeline, plan, prof, dev, hooks)[-1]
+        outcome = pipeline.run(plan, prof, dev, hooks)[-1]
         if minari:
             exported = workflows.export_minari(pipeline, outcome, prof, dev, hooks)
             ui.err_console.print(f"minari dataset: {exported.ref.file('minari')}")
@@ -275,9 +275,7 @@ def fit_model(
         plan = workflows.plan_fit_model(pipeline, dataset, prof, values)
         if dry_run:
             return _show_plan(pipeline, "fit-model", prof, plan, json_out)
-        outcome = workflows.run_plan(
-            pipeline, plan, prof, ui.resolve_device(device), ui.RichHooks()
-        )[-1]
+        outcome = pipeline.run(plan, prof, ui.resolve_device(device), ui.RichHooks())[-1]
         ui.print_outcome(outcome, json_out)
 
 
@@ -315,8 +313,8 @@ def eval_model_error(
         plan = workflows.plan_on_model(pipeline, "eval-model-error", dataset, prof, values, given)
         if dry_run:
             return _show_plan(pipeline, "eval-model-error", prof, plan, json_out)
-        outcome = workflows.run_plan(
-            pipeline, plan, prof, ui.resolve_device(device), ui.RichHooks(), given
+        outcome = pipeline.run(
+            plan, prof, ui.resolve_device(device), ui.RichHooks(), given=list(given.values())
         )[-1]
         ui.print_outcome(outcome, json_out)
         if not json_out:
@@ -389,9 +387,7 @@ def train_policy(
         plan = workflows.plan_on_model(pipeline, "train-policy", spec, prof, values)
         if dry_run:
             return _show_plan(pipeline, "train-policy", prof, plan, json_out)
-        outcome = workflows.run_plan(
-            pipeline, plan, prof, ui.resolve_device(device), ui.RichHooks()
-        )[-1]
+        outcome = pipeline.run(plan, prof, ui.resolve_device(device), ui.RichHooks())[-1]
         ui.print_outcome(outcome, json_out)
         if not json_out:
             _print_final_score(outcome.ref.manifest["metrics"])

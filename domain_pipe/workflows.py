@@ -97,9 +97,8 @@ def plan_on_model(
     extra: dict[str, ArtifactRef] | None = None,
 ) -> Plan:
     """Dataset and model plan, then ``stage`` on both (plus ``extra`` existing artifacts)."""
-    plan = plan_fit_model(pipeline, spec, profile)
-    dataset = next(p for p in plan if p.stage.name in (*DATASET_STAGES, "import-dataset"))
-    inputs = {"dataset": dataset, "model": plan[-1], **(extra or {})}
+    plan = plan_fit_model(pipeline, spec, profile)  # [..., dataset, model]
+    inputs = {"dataset": plan[-2], "model": plan[-1], **(extra or {})}
     return [*plan, pipeline.plan_stage(stage, profile, values, inputs)]
 
 
@@ -111,33 +110,6 @@ def agent_input(pipeline: Pipeline, agent_key: str) -> ArtifactRef:
     return agent
 
 
-def run_plan(
-    pipeline: Pipeline,
-    plan: Plan,
-    profile: str,
-    device: str,
-    hooks: Hooks,
-    given: dict[str, ArtifactRef] | None = None,
-) -> list[Outcome]:
-    """Make every node of a command's plan, upstream first (cached ones are reused).
-
-    Args:
-        given: existing artifacts the plan's nodes take as inputs, by the key they planned with.
-    """
-    refs = {ref.key: ref for ref in (given or {}).values()}
-    made: dict[str, ArtifactRef] = {}
-    outcomes = []
-    for planned in plan:
-        inputs = {
-            name: made.get(up) or refs[planned.material["inputs"][name]]
-            for name, up in planned.inputs.items()
-        }
-        outcome = pipeline.execute(planned, inputs, profile, device, hooks)
-        made[planned.node] = outcome.ref
-        outcomes.append(outcome)
-    return outcomes
-
-
 def load_dataset(
     pipeline: Pipeline, spec: str, profile: str, device: str, hooks: Hooks
 ) -> LoadedDataset:
@@ -146,7 +118,7 @@ def load_dataset(
     if source.kind != "generated":
         return LoadedDataset(read_local(source), source, None)
     plan = plan_generated(pipeline, source.env, source.level, profile)
-    outcome = run_plan(pipeline, plan, profile, device, hooks)[-1]
+    outcome = pipeline.run(plan, profile, device, hooks)[-1]
     batch = read_d4rl(outcome.ref.file("dataset"))
     batch.source = f"generated:{outcome.ref.stage}/{outcome.ref.key}"
     return LoadedDataset(batch, source, outcome)

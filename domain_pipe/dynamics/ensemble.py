@@ -42,13 +42,8 @@ class EnsembleConfig:
     num_elites: int = 5  # M members with the lowest holdout MSE used for rollouts
     hidden: tuple[int, ...] = (200, 200, 200, 200)  # hidden layer widths of every member
     activation: str = "silu"  # hidden activation: "silu" (= Swish), "relu" or "tanh"
-    weight_decay: tuple[float, ...] = (
-        2.5e-5,
-        5e-5,
-        7.5e-5,
-        7.5e-5,
-        1e-4,
-    )  # L2 coefficient per layer (len(hidden)+1)
+    # L2 coefficient per layer (len(hidden) + 1 values)
+    weight_decay: tuple[float, ...] = (2.5e-5, 5e-5, 7.5e-5, 7.5e-5, 1e-4)
     lr: float = 1e-4  # Adam learning rate (paper; MBPO uses 1e-3)
     batch_size: int = 256  # transitions per member per gradient step
     max_holdout: int = 1000  # holdout size cap: min(holdout_fraction·N, max_holdout)
@@ -59,9 +54,8 @@ class EnsembleConfig:
     logvar_bound_coef: float = 0.01  # coefficient of Σ max_logvar − Σ min_logvar in the loss
     init_max_logvar: float = 0.5  # initial value of the learnable upper log-variance bound
     init_min_logvar: float = -10.0  # initial value of the learnable lower log-variance bound
-    bootstrap: bool = (
-        True  # each member trains on its own bootstrap resample (MBPO); False: the full set
-    )
+    # each member trains on its own bootstrap resample (MBPO); False: the full set
+    bootstrap: bool = True
 
     def __post_init__(self) -> None:
         if len(self.weight_decay) != len(self.hidden) + 1:

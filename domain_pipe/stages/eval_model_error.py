@@ -25,9 +25,8 @@ from domain_pipe.store.stage import RunContext, StageResult, StageSpec
 class EvalModelErrorParams:
     horizons: tuple[int, ...] = (1, 3, 5, 7)  # rollout lengths H reported (Fig. 4)
     starts: int = 200  # initial states from env.reset()
-    policy: str = (
-        "bc"  # bc (cloned from the dataset) | random (uniform) | agent (the `policy` input)
-    )
+    # bc (cloned from the dataset) | random (uniform) | agent (the `policy` input)
+    policy: str = "bc"
     bc_steps: int = 3000  # Adam steps of behaviour cloning
     seed: int = 0  # seeds resets, BC and the model's sampling
 

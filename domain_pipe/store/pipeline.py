@@ -8,10 +8,9 @@ keys, status), run.py (making artifacts), gc.py (what no target reaches) and ren
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
 
 from .gc import Garbage, find_garbage, reachable_keys
-from .plan import NodeStatus, PlannedNode, Planner, check_inputs, first_difference, previous
+from .plan import NodeStatus, PlannedNode, Planner, check_inputs, first_difference
 from .plan import status as plan_status
 from .project import NEUTRAL, Project
 from .render import mermaid
@@ -63,12 +62,6 @@ class Pipeline:
     def check_profile(self, profile: str) -> str:
         return self.planner.check_profile(profile)
 
-    def resolve_params(self, stage_name: str, profile: str, *layers: dict, where: str = "") -> Any:
-        return self.planner.resolve_params(stage_name, profile, *layers, where=where)
-
-    def key_material(self, stage: StageSpec, params: Any, input_keys: dict[str, str]) -> dict:
-        return self.planner.key_material(stage, params, input_keys)
-
     def plan(
         self,
         target: str,
@@ -84,15 +77,12 @@ class Pipeline:
         stage_name: str,
         profile: str,
         values: dict,
-        inputs: dict[str, ArtifactRef] | None = None,
+        inputs: dict[str, ArtifactRef | PlannedNode] | None = None,
     ) -> PlannedNode:
         """See Planner.plan_stage: one stage run outside the graph (a stage command)."""
         return self.planner.plan_stage(stage_name, profile, values, inputs)
 
     # -- status --------------------------------------------------------------------------
-    def previous(self, node: str, profile: str, exclude_key: str) -> ArtifactRef | None:
-        return previous(self.store, node, profile, exclude_key)
-
     def status(self, plan: list[PlannedNode], profile: str) -> list[NodeStatus]:
         """cached / stale / missing for each planned node, with the first differing field."""
         return plan_status(self.store, plan, profile)
@@ -105,9 +95,10 @@ class Pipeline:
         device: str = "cpu",
         hooks: Hooks | None = None,
         lock_timeout: float = 3600.0,
+        given: list[ArtifactRef] | None = None,
     ) -> list[Outcome]:
-        """Make every node of the plan, upstream first, reusing cached artifacts."""
-        return self.runner.run(plan, profile, device, hooks, lock_timeout)
+        """See Runner.run: every node of the plan, upstream first, reusing cached artifacts."""
+        return self.runner.run(plan, profile, device, hooks, lock_timeout, given)
 
     def execute(
         self,

@@ -117,10 +117,7 @@ class Planner:
         decl = self.spec.nodes[name]
         stage = self.stages.get(decl.stage)
         check_inputs(stage, decl.inputs, f"node {name}")
-        upstream = {
-            inp: (done[up].stage.name, done[up].material["params"])
-            for inp, up in decl.inputs.items()
-        }
+        upstream = {inp: _stage_and_params(done[up]) for inp, up in decl.inputs.items()}
         seed_layer = (
             {"seed": seed} if seed is not None and has_field(stage.params_type, "seed") else {}
         )
@@ -156,18 +153,13 @@ class Planner:
         stage = self.stages.get(stage_name)
         inputs = inputs or {}
         check_inputs(stage, inputs, f"stage {stage_name}")
-        upstream = {n: _upstream(x) for n, x in inputs.items()}
-        derived = self._derived(stage, {n: (u[1], u[2]) for n, u in upstream.items()}, stage_name)
-        params = self.resolve_params(stage_name, profile, derived, values)
-        material = self.key_material(stage, params, {n: u[3] for n, u in upstream.items()})
-        return PlannedNode(
-            stage_name,
-            stage,
-            params,
-            {n: u[0] for n, u in upstream.items()},
-            digest_json(material),
-            material,
+        upstream = {n: _stage_and_params(source) for n, source in inputs.items()}
+        params = self.resolve_params(
+            stage_name, profile, self._derived(stage, upstream, stage_name), values
         )
+        material = self.key_material(stage, params, {n: s.key for n, s in inputs.items()})
+        sources = {n: s.node if isinstance(s, PlannedNode) else s.key for n, s in inputs.items()}
+        return PlannedNode(stage_name, stage, params, sources, digest_json(material), material)
 
     @staticmethod
     def _derived(stage: StageSpec, upstream: dict[str, tuple[str, dict]], where: str) -> dict:
@@ -183,11 +175,11 @@ class Planner:
         return layer
 
 
-def _upstream(given: ArtifactRef | PlannedNode) -> tuple[str, str, dict, str]:
-    """(node name or key, stage name, params, key) of a stage command's input."""
-    if isinstance(given, PlannedNode):
-        return given.node, given.stage.name, given.material["params"], given.key
-    return given.key, given.stage, given.manifest.get("params", {}), given.key
+def _stage_and_params(source: ArtifactRef | PlannedNode) -> tuple[str, dict]:
+    """(stage name, params as a plain dict) of a planned node or a finished artifact."""
+    if isinstance(source, PlannedNode):
+        return source.stage.name, source.material["params"]
+    return source.stage, source.manifest.get("params", {})
 
 
 def check_inputs(stage: StageSpec, given: dict, where: str) -> None:

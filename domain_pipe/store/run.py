@@ -66,10 +66,16 @@ class Runner:
         device: str = "cpu",
         hooks: Hooks | None = None,
         lock_timeout: float = 3600.0,
+        given: list[ArtifactRef] | None = None,
     ) -> list[Outcome]:
-        """Make every node of the plan, upstream first, reusing cached artifacts."""
+        """Make every node of the plan, upstream first, reusing cached artifacts.
+
+        Args:
+            given: finished artifacts that planned nodes take as inputs (a stage command's
+                ``--agent KEY``); such an input names the artifact's key instead of a node.
+        """
         hooks = hooks or Hooks()
-        refs: dict[str, ArtifactRef] = {}
+        refs: dict[str, ArtifactRef] = {ref.key: ref for ref in given or []}
         outcomes = []
         for planned in plan:
             inputs = {inp: refs[up] for inp, up in planned.inputs.items()}

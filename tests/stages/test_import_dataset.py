@@ -12,13 +12,13 @@ from domain_pipe.errors import UserError
 from domain_pipe.store.pipeline import Hooks, Pipeline, load_pipeline
 from domain_pipe.store.store import Store
 from domain_pipe.ui import stages_file
-from domain_pipe.workflows import plan_dataset, run_plan
+from domain_pipe.workflows import plan_dataset
 
 
 def dataset_artifact(pipeline, spec, profile, device, hooks):
     """The dataset artifact of a ``--dataset`` value, built as the commands build it."""
     plan, source = plan_dataset(pipeline, spec, profile)
-    return run_plan(pipeline, plan, profile, device, hooks)[-1], source
+    return pipeline.run(plan, profile, device, hooks)[-1], source
 
 
 def _batch(seed: int = 0, obs_dim: int = 11) -> TransitionBatch:
