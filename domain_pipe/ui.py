@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 import sys
+import time
 import traceback
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -15,13 +16,14 @@ from rich.markup import escape
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
 from .errors import CommandError, UserError
+from .graph_file import find_graph, source_root
 from .store.pipeline import Hooks, Outcome, Pipeline, PlannedNode, Project
 from .store.pipeline import open_pipeline as _open_pipeline
 
-err_console = Console(stderr=True, highlight=False)
+err_console = Console(stderr=True, highlight=False, soft_wrap=True)  # log files: no hard wraps
 STORE_ENV = "DOMAIN_PIPE_STORE"
-STAGES_ENV = "DOMAIN_PIPE_STAGES"
-PACKAGE_DIR = Path(__file__).resolve().parent
+PROGRESS_ENV = "DOMAIN_PIPE_PROGRESS_EVERY"  # seconds between plain progress lines (no TTY)
+PLAIN_PROGRESS_EVERY_S = 30.0
 
 PROJECT = Project(
     package="domain_pipe",
@@ -41,31 +43,44 @@ PROJECT = Project(
         "pyyaml",
         "domain-pipe",
     ),
-    repo_root=PACKAGE_DIR.parent,
+    repo_root=source_root(),  # None in site-packages: no git state to record
     command="domain-pipe",
-    verify_hint="run `domain-pipe verify`",
+    verify_hint="run `domain-pipe verify --repair` to rebuild it",
     hang_env="DOMAIN_PIPE_TEST_HANG_AT",  # test hook: block at a named point so a test can kill -9
 )
 """This project as the store sees it: what enters keys and manifests, and its messages."""
 
 
-def stages_file() -> Path:
-    """stages.yaml: $DOMAIN_PIPE_STAGES, else ./stages.yaml, else the one beside the package."""
-    if os.environ.get(STAGES_ENV):
-        return Path(os.environ[STAGES_ENV])
-    local = Path("stages.yaml")
-    return local if local.exists() else PACKAGE_DIR.parent / "stages.yaml"
+class GlobalOptions:
+    """Options given before the command (``domain-pipe --graph PATH COMMAND``)."""
+
+    graph: Path | None = None  # --graph: the pipeline graph [default: see graph_file.find_graph]
 
 
-def open_pipeline(store: Path | None, stages: Path | None = None) -> Pipeline:
-    """This project's pipeline.
+def store_root(store: Path | None) -> Path:
+    """--store, else $DOMAIN_PIPE_STORE, else ./artifacts."""
+    return store or Path(os.environ.get(STORE_ENV) or "artifacts")
+
+
+def open_pipeline(
+    store: Path | None, *, existing: bool = False, graph: Path | None = None
+) -> Pipeline:
+    """This project's pipeline, on the graph of ``find_graph(--graph)``.
 
     Args:
         store: the store directory [default: $DOMAIN_PIPE_STORE, else ./artifacts].
-        stages: the stages.yaml [default: ``stages_file()``].
+        existing: the command only reads the store (status, verify, gc, list, show), so it must
+            exist already.
+        graph: the pipeline graph [default: ``find_graph(--graph)``].
+    Raises:
+        UserError: the store path is a file, or (``existing``) there is no store there.
     """
-    root = store or Path(os.environ.get(STORE_ENV, "artifacts"))
-    return _open_pipeline(stages or stages_file(), root, PROJECT)
+    root = store_root(store)
+    if root.exists() and not root.is_dir():
+        raise UserError(f"--store {root}: not a directory")
+    if existing and not root.is_dir():
+        raise UserError(f"--store {root}: no store there (nothing was built with this --store)")
+    return _open_pipeline(graph or find_graph(GlobalOptions.graph), root, PROJECT)
 
 
 def resolve_device(device: str) -> str:
@@ -91,6 +106,7 @@ class RichHooks(Hooks):
         self.quiet = quiet
         self._progress: Progress | None = None
         self._tasks: dict[str, int] = {}
+        self._plain = None if err_console.is_terminal else PlainProgress(_plain_every())
         self.on_start = self._start
         self.on_done = self._done
         self.on_wait = self._wait
@@ -115,6 +131,11 @@ class RichHooks(Hooks):
     def _advance(self, description: str, completed: float, total: float | None) -> None:
         if self.quiet:
             return
+        if self._plain is not None:
+            line = self._plain.update(description, completed, total)
+            if line:
+                self._log(line, markup=False)
+            return
         if self._progress is None:
             self._progress = Progress(
                 TextColumn("{task.description}"),
@@ -134,6 +155,8 @@ class RichHooks(Hooks):
         )
 
     def _stop_bar(self) -> None:
+        if self._plain is not None:
+            self._plain.reset()
         if self._progress is not None:
             self._progress.stop()
             self._progress, self._tasks = None, {}
@@ -141,6 +164,53 @@ class RichHooks(Hooks):
     def _log(self, message: str, markup: bool = True) -> None:
         if not self.quiet:
             err_console.print(message, markup=markup, highlight=False)
+
+
+def _plain_every() -> float:
+    try:
+        return float(os.environ.get(PROGRESS_ENV) or PLAIN_PROGRESS_EVERY_S)
+    except ValueError:
+        return PLAIN_PROGRESS_EVERY_S
+
+
+class PlainProgress:
+    """Progress as a plain line every ``every_s`` seconds (stderr is a log file, not a TTY):
+    ``domain 1200/2000 (60%) score 12.3 | 41/s | ETA 00:00:19``.
+
+    Args:
+        every_s: seconds between lines of one task (its first update always prints).
+    """
+
+    def __init__(self, every_s: float, clock=time.monotonic):
+        self.every_s = every_s
+        self.clock = clock
+        self.reset()
+
+    def reset(self) -> None:
+        self._first: dict[str, tuple[float, float]] = {}  # task -> (time, completed)
+        self._last: dict[str, float] = {}  # task -> time of its last line
+
+    def update(self, description: str, completed: float, total: float | None) -> str | None:
+        """The line to print for this update, or None when the last one is too recent."""
+        task, now = description.split(" ")[0], self.clock()
+        start_t, start_done = self._first.setdefault(task, (now, completed))
+        if task in self._last and now - self._last[task] < self.every_s:
+            if total is None or completed < total:
+                return None
+        self._last[task] = now
+        rate = (completed - start_done) / (now - start_t) if now > start_t else None
+        done = f"{completed:.0f}/{total:.0f} ({100 * completed / total:.0f}%)" if total else ""
+        eta = f" | ETA {_hms((total - completed) / rate)}" if rate and total else ""
+        speed = f" | {rate:.3g}/s" if rate else ""
+        rest = description[len(task) :].strip()
+        return " ".join(p for p in (task, done or f"{completed:.0f}", rest) if p) + speed + eta
+
+
+def _hms(seconds: float) -> str:
+    """``27:46:40`` (hours are not wrapped at a day)."""
+    minutes, secs = divmod(max(0, round(seconds)), 60)
+    hours, minutes = divmod(minutes, 60)
+    return f"{hours:02d}:{minutes:02d}:{secs:02d}"
 
 
 def emit_json(obj: dict) -> None:
@@ -161,23 +231,37 @@ def print_outcome(outcome: Outcome, as_json: bool) -> None:
         print(f"  {name}: {outcome.ref.path / rel}")
 
 
-def fail(message: str, code: int) -> None:
+def fail(message: str, code: int, as_json: bool = False) -> None:
+    """One line on stderr (and, with --json, ``{"error", "exit_code"}`` on stdout), then exit."""
     err_console.print(f"[red]error:[/] {escape(message)}", soft_wrap=True)
+    if as_json:
+        emit_json({"error": message, "exit_code": code})
     raise SystemExit(code)
 
 
 @contextmanager
-def exit_codes(debug: bool) -> Iterator[None]:
-    """Map exceptions to the exit-code contract: 2 bad input, 1 a stage failed."""
+def exit_codes(debug: bool, as_json: bool = False) -> Iterator[None]:
+    """Map exceptions to the exit-code contract: 2 bad input, 1 a stage failed (a closed stdout
+    pipe is left to ``quiet_broken_pipe``)."""
     try:
         yield
+    except BrokenPipeError:
+        quiet_broken_pipe()  # here: click would turn it into exit 1
     except CommandError as e:
         if debug:
             traceback.print_exc()
-        fail(str(e), e.exit_code)
+        fail(str(e), e.exit_code, as_json)
     except KeyboardInterrupt:
-        fail("interrupted; rerun the same command to resume", 130)
+        fail("interrupted; rerun the same command to resume", 130, as_json)
     except Exception as e:  # noqa: BLE001 - the contract is one line unless --debug
         if debug:
             traceback.print_exc()
-        fail(f"{type(e).__name__}: {e} (rerun with --debug for the traceback)", 1)
+        fail(f"{type(e).__name__}: {e} (rerun with --debug for the traceback)", 1, as_json)
+
+
+def quiet_broken_pipe() -> None:
+    """``domain-pipe list | head -1``: the reader left; exit 0 without a traceback (stdout is
+    pointed at /dev/null so the interpreter's final flush cannot fail again)."""
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, sys.stdout.fileno())
+    raise SystemExit(0)

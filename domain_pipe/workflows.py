@@ -15,6 +15,8 @@ from dataclasses import dataclass
 from domain_pipe.data.batch import TransitionBatch
 from domain_pipe.data.d4rl import read_d4rl
 from domain_pipe.data.resolve import LEVELS, MUJOCO_ENVS, DatasetSource, read_local, resolve_dataset
+from domain_pipe.data.validate import dataset_env
+from domain_pipe.envs.registry import env_from_name, get_env_spec
 from domain_pipe.errors import UserError
 from domain_pipe.stages.identity import dataset_identity
 from domain_pipe.stages.import_dataset import data_file
@@ -24,13 +26,6 @@ from domain_pipe.store.store import ArtifactRef
 
 Plan = list[PlannedNode]  # upstream first; the command's own node last
 DATASET_STAGES = ("make-dataset-toy", "make-dataset-random", "make-dataset-mujoco")
-
-
-@dataclass
-class LoadedDataset:
-    batch: TransitionBatch
-    source: DatasetSource
-    outcome: Outcome | None  # the make-dataset artifact when the data is generated
 
 
 def dataset_node(pipeline: Pipeline, env: str, level: str | None) -> str:
@@ -64,26 +59,58 @@ def plan_generated(
     return pipeline.plan(node, profile, {node: values} if values else None, seed)
 
 
-def plan_dataset(pipeline: Pipeline, spec: str, profile: str) -> tuple[Plan, DatasetSource]:
+def plan_dataset(
+    pipeline: Pipeline, spec: str, profile: str, env: str | None = None
+) -> tuple[Plan, DatasetSource]:
     """The plan whose last node is the dataset artifact of a ``--dataset`` value: generated
     data (the graph's node) or a local D4RL / Minari dataset imported into the store (its
-    manifest's ``dataset.source`` says where it came from)."""
+    manifest's ``dataset.source`` says where it came from).
+
+    A local dataset is read and checked here, before anything is planned, and its env is
+    ``env`` (``--env``), else the env its name names, else the one env its dims fit.
+
+    Raises:
+        UserError: ``env`` contradicts the dataset, or a local dataset is malformed or of
+            an env nothing tells.
+    """
+    if env is not None:
+        check_env_option(env)  # an unknown --env is refused first
     source = resolve_dataset(spec)
     if source.kind == "generated":
+        if env is not None and env_from_name(env) != source.env:
+            raise UserError(f"--env {env} does not match --dataset {spec} (a {source.env} dataset)")
         return plan_generated(pipeline, source.env, source.level, profile), source
+    resolved = dataset_env(read_local(source), env, source.env)
     values = {
         "path": str(source.path.resolve()),
         "format": source.kind,
         "sha256": file_sha256(data_file(source.path, source.kind)),
-        "env": source.env or "",
+        "env": resolved,
         "level": source.level or "",
     }
     return [pipeline.plan_stage("import-dataset", profile, values)], source
 
 
-def plan_fit_model(pipeline: Pipeline, spec: str, profile: str, values: dict | None = None) -> Plan:
+def check_env_option(env: str) -> str:
+    """The base env of ``--env ENV``; UserError naming the option when it is unknown."""
+    try:
+        return get_env_spec(env_from_name(env)).name
+    except UserError as e:
+        raise UserError(f"--env {env}: {e}") from None
+
+
+def planned_env(dataset: PlannedNode | ArtifactRef) -> str | None:
+    """The env of a planned dataset node, or of a finished artifact (its manifest's dataset)."""
+    if isinstance(dataset, PlannedNode):
+        return dataset_identity(dataset.stage.name, dataset.material["params"])[0]
+    return (dataset.manifest.get("dataset") or {}).get("env")
+
+
+def plan_fit_model(
+    pipeline: Pipeline, spec: str, profile: str, values: dict | None = None, env: str | None = None
+) -> Plan:
     """Dataset plan, then the ensemble fitted on it."""
-    plan, _ = plan_dataset(pipeline, spec, profile)
+    plan, _ = plan_dataset(pipeline, spec, profile, env)
     inputs = {"dataset": plan[-1]}
     return [*plan, pipeline.plan_stage("fit-model", profile, values or {}, inputs)]
 
@@ -94,34 +121,86 @@ def plan_on_model(
     spec: str,
     profile: str,
     values: dict,
-    extra: dict[str, ArtifactRef] | None = None,
+    extra: dict[str, tuple[str, ArtifactRef]] | None = None,
+    env: str | None = None,
+    model: ArtifactRef | None = None,
 ) -> Plan:
-    """Dataset and model plan, then ``stage`` on both (plus ``extra`` existing artifacts)."""
-    plan = plan_fit_model(pipeline, spec, profile)  # [..., dataset, model]
-    inputs = {"dataset": plan[-2], "model": plan[-1], **(extra or {})}
+    """Dataset and model plan, then ``stage`` on both (plus ``extra`` existing artifacts).
+
+    Args:
+        extra: input name -> (the option that named it, an existing artifact), e.g.
+            ``{"policy": ("--agent", ref)}``; it must come from data of the same env.
+        model: an existing fit-model artifact (``--model KEY``) to use instead of fitting one;
+            it must have been fitted on this very dataset.
+    """
+    if model is None:
+        plan = plan_fit_model(pipeline, spec, profile, env=env)  # [..., dataset, model]
+        dataset, fitted = plan[-2], plan[-1]
+    else:
+        plan, _ = plan_dataset(pipeline, spec, profile, env)
+        dataset, fitted = plan[-1], model
+        fitted_on = model.manifest.get("inputs", {}).get("dataset", {}).get("key")
+        if fitted_on != dataset.key:
+            raise UserError(
+                f"--model {model.key} was fitted on dataset {fitted_on}, not on --dataset "
+                f"{spec} ({dataset.key})"
+            )
+    for option, ref in (extra or {}).values():
+        theirs, ours = planned_env(ref), planned_env(dataset)
+        if theirs != ours:
+            raise UserError(f"{option} {ref.key} was trained on {theirs} data, not on {ours}")
+    refs = {name: ref for name, (_, ref) in (extra or {}).items()}
+    inputs = {"dataset": dataset, "model": fitted, **refs}
     return [*plan, pipeline.plan_stage(stage, profile, values, inputs)]
 
 
-def agent_input(pipeline: Pipeline, agent_key: str) -> ArtifactRef:
-    """The train-policy artifact named by ``--agent KEY``."""
-    agent = pipeline.store.get("train-policy", agent_key)
-    if agent is None:
-        raise UserError(f"--agent {agent_key}: no train-policy artifact with that key in the store")
-    return agent
+def stored_artifact(pipeline: Pipeline, stage: str, option: str, key: str) -> ArtifactRef:
+    """The ``stage`` artifact named by ``--option KEY`` (a full key)."""
+    ref = pipeline.store.get(stage, key)
+    if ref is None:
+        raise UserError(f"{option} {key}: no {stage} artifact with that key in the store")
+    return ref
 
 
-def load_dataset(
-    pipeline: Pipeline, spec: str, profile: str, device: str, hooks: Hooks
-) -> LoadedDataset:
-    """Resolve ``spec`` and read it; generated data is built on demand."""
+@dataclass
+class DatasetState:
+    """A ``--dataset`` value as ``dataset info``/``validate`` see it, without building anything.
+
+    Attributes:
+        batch: the data when it is on disk (a local file, or a generated dataset built before).
+        plan: for generated data, the plan that makes it; ``missing`` its nodes not yet built.
+    """
+
+    source: DatasetSource
+    env: str | None
+    batch: TransitionBatch | None
+    plan: Plan
+    missing: list[str]
+
+
+def inspect_dataset(
+    pipeline: Pipeline, spec: str, profile: str, env: str | None = None
+) -> DatasetState:
+    """Read a ``--dataset`` value if it exists; never builds (see DatasetState)."""
     source = resolve_dataset(spec)
     if source.kind != "generated":
-        return LoadedDataset(read_local(source), source, None)
-    plan = plan_generated(pipeline, source.env, source.level, profile)
-    outcome = pipeline.run(plan, profile, device, hooks)[-1]
-    batch = read_d4rl(outcome.ref.file("dataset"))
-    batch.source = f"generated:{outcome.ref.stage}/{outcome.ref.key}"
-    return LoadedDataset(batch, source, outcome)
+        batch = read_local(source)
+        try:
+            resolved = dataset_env(batch, env, source.env)
+        except UserError:
+            if env or source.env:
+                raise  # the dims contradict the env given or named
+            resolved = None  # nothing tells the env: described without a score
+        return DatasetState(source, resolved, batch, [], [])
+    plan, _ = plan_dataset(pipeline, spec, profile, env)
+    statuses = pipeline.status(plan, profile)
+    missing = [s.node for s in statuses if s.state != "cached"]
+    batch = None
+    if not missing:
+        ref = pipeline.store.get(plan[-1].stage.name, plan[-1].key)
+        batch = read_d4rl(ref.file("dataset"))
+        batch.source = f"generated:{ref.stage}/{ref.key}"
+    return DatasetState(source, source.env, batch, plan, missing)
 
 
 def export_minari(

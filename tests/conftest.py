@@ -29,13 +29,18 @@ def pytest_configure(config: pytest.Config) -> None:
 REPO = Path(__file__).resolve().parents[1]
 _SCRIPT = Path(sys.executable).with_name("domain-pipe")
 CLI = [str(_SCRIPT)] if _SCRIPT.exists() else [shutil.which("domain-pipe") or "domain-pipe"]
-CLEARED_ENV = ("DOMAIN_PIPE_STORE", "DOMAIN_PIPE_TEST_HANG_AT", "DOMAIN_PIPE_STAGES")
+CLEARED_ENV = (
+    "DOMAIN_PIPE_STORE",
+    "DOMAIN_PIPE_TEST_HANG_AT",
+    "DOMAIN_PIPE_GRAPH",
+    "DOMAIN_PIPE_STAGES",
+)
 
 
 def cli_env(extra: dict | None = None) -> dict:
     """The caller's environment without our variables, with the repo's stages.yaml."""
     env = {k: v for k, v in os.environ.items() if k not in CLEARED_ENV}
-    env["DOMAIN_PIPE_STAGES"] = str(REPO / "stages.yaml")
+    env["DOMAIN_PIPE_GRAPH"] = str(REPO / "stages.yaml")
     env.update(extra or {})
     return env
 
@@ -307,7 +312,7 @@ class MiniPipeline:
             os.pathsep
         )
         return {
-            "DOMAIN_PIPE_STAGES": str(self.yaml),
+            "DOMAIN_PIPE_GRAPH": str(self.yaml),
             "PYTHONPATH": path,
             "DPT_CALLS": str(self.calls),
         }

@@ -11,9 +11,11 @@ from pathlib import Path
 import pytest
 
 from domain_pipe.errors import UserError
+from domain_pipe.store.store import ArtifactRef
 from domain_pipe.ui import open_pipeline
 from domain_pipe.workflows import (
     dataset_node,
+    inspect_dataset,
     plan_dataset,
     plan_fit_model,
     plan_generated,
@@ -47,7 +49,7 @@ def store(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
 
 @pytest.fixture
 def pipeline(store: Path, repo_root: Path):
-    return open_pipeline(store, repo_root / "stages.yaml")
+    return open_pipeline(store, graph=repo_root / "stages.yaml")
 
 
 def _stored_files(store: Path) -> list[Path]:
@@ -90,7 +92,7 @@ def test_bad_dataset_requests_are_one_line_user_errors(pipeline, env, level, mes
 def test_a_graph_without_the_node_is_a_user_error(store, tmp_path) -> None:
     stages = tmp_path / "mini.yaml"
     stages.write_text(MINI_YAML)
-    mini = open_pipeline(store, stages)
+    mini = open_pipeline(store, graph=stages)
     assert dataset_node(mini, "toy", None) == "my-toy"  # found by its stage, not its name
     with pytest.raises(UserError, match="has no node that makes hopper-medium data"):
         dataset_node(mini, "hopper", "medium")
@@ -200,3 +202,62 @@ def test_an_explicit_lambda_overrides_lambda_only(pipeline) -> None:
     assert custom[-1].params.method == replace(default[-1].params.method, cql_lambda=2.0)
     assert custom[-1].params.method.rollout_length == 1
     assert _keys(custom[:-1]) == _keys(default[:-1]) and custom[-1].key != default[-1].key
+
+
+# -- agreement of --env, --dataset, --agent, --model (checked before planning) -------------
+
+
+def _fake(stage: str, key: str, manifest: dict) -> ArtifactRef:
+    return ArtifactRef(stage, key, Path("/nowhere"), manifest)
+
+
+def test_env_option_must_match_a_generated_dataset(pipeline) -> None:
+    with pytest.raises(UserError, match="--env hopper does not match --dataset walker2d-medium"):
+        plan_dataset(pipeline, "walker2d-medium-v2", "smoke", env="hopper")
+    with pytest.raises(UserError, match="--env hopperr: unknown env"):
+        plan_dataset(pipeline, "hopper-medium-v2", "smoke", env="hopperr")
+    plan, _ = plan_dataset(pipeline, "hopper-medium-v2", "smoke", env="hopper")
+    assert plan[-1].node == "hopper-medium"
+
+
+def test_a_model_fitted_on_another_dataset_is_refused(pipeline) -> None:
+    dataset = plan_dataset(pipeline, "hopper-medium-v2", "smoke")[0][-1]
+    other = _fake("fit-model", "m1", {"inputs": {"dataset": {"stage": "x", "key": "other"}}})
+    with pytest.raises(UserError, match="--model m1 was fitted on dataset other"):
+        plan_on_model(pipeline, "train-policy", "hopper-medium-v2", "smoke", {}, model=other)
+    ours = _fake("fit-model", "m2", {"inputs": {"dataset": {"stage": "x", "key": dataset.key}}})
+    plan = plan_on_model(pipeline, "train-policy", "hopper-medium-v2", "smoke", {}, model=ours)
+    assert [p.node for p in plan][-1] == "train-policy" and plan[-1].inputs["model"] == "m2"
+    assert "fit-model" not in [p.stage.name for p in plan]  # the given model is not refitted
+
+
+def test_an_agent_of_another_env_is_refused(pipeline) -> None:
+    toy_agent = _fake("train-policy", "a1", {"dataset": {"env": "toy"}})
+    with pytest.raises(UserError, match="--agent a1 was trained on toy data, not on hopper"):
+        plan_on_model(
+            pipeline,
+            "eval-model-error",
+            "hopper-medium-v2",
+            "smoke",
+            {"policy": "agent"},
+            {"policy": ("--agent", toy_agent)},
+        )
+
+
+def test_inspect_dataset_never_builds(pipeline, store: Path) -> None:
+    state = inspect_dataset(pipeline, "walker2d-medium-v2", "smoke")
+    assert state.batch is None and state.missing == ["sac-walker2d", "walker2d-medium"]
+    assert _stored_files(store) == []
+
+
+def test_an_agent_of_the_same_env_is_the_policy_input(pipeline) -> None:
+    agent = _fake("train-policy", "a2", {"dataset": {"env": "hopper"}})
+    plan = plan_on_model(
+        pipeline,
+        "eval-model-error",
+        "hopper-medium-v2",
+        "smoke",
+        {"policy": "agent"},
+        {"policy": ("--agent", agent)},
+    )
+    assert plan[-1].inputs["policy"] == "a2" and plan[-1].params.policy == "agent"

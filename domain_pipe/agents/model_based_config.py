@@ -6,6 +6,13 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from domain_pipe.agents.sac import SACConfig
+from domain_pipe.data.checks import (
+    ParamError,
+    require_choice,
+    require_fraction,
+    require_nonnegative,
+    require_positive,
+)
 
 ALGOS = ("domain", "combo", "mopo")
 OMEGA_MODES = ("kl", "ratio", "uniform")
@@ -41,19 +48,39 @@ class ModelBasedConfig:
     sac: SACConfig = field(default_factory=SACConfig)  # DOMAIN's SAC (deterministic backup)
 
     def __post_init__(self) -> None:
-        if self.algo not in ALGOS:
-            raise ValueError(f"algo must be one of {ALGOS}, got {self.algo!r}")
-        if self.omega is not None and self.omega not in OMEGA_MODES:
-            raise ValueError(f"omega must be one of {OMEGA_MODES}, got {self.omega!r}")
+        require_choice(self, "algo", ALGOS)
+        if self.omega is not None:
+            require_choice(self, "omega", OMEGA_MODES)
         if self.algo == "combo" and self.omega not in (None, "uniform"):
-            raise ValueError("COMBO is ω uniform; use algo='domain' for other ω modes")
-        if self.td_weight not in TD_WEIGHT_MODES:
-            raise ValueError(f"td_weight must be one of {TD_WEIGHT_MODES}, got {self.td_weight!r}")
+            raise ParamError("omega", "must be uniform for COMBO; use algo domain for other ω")
+        require_choice(self, "td_weight", TD_WEIGHT_MODES)
         if self.algo == "mopo" and self.td_weight != "none":
-            raise ValueError("MOPO has no discriminator: td_weight must be 'none'")
+            raise ParamError("td_weight", "must be none for MOPO (it has no discriminator)")
+        require_nonnegative(self, "cql_lambda", "disc_noise", "mopo_penalty")
+        require_positive(
+            self,
+            "num_random_actions",
+            "num_policy_actions",
+            "kl_samples",
+            "disc_hidden",
+            "disc_lr",
+            "disc_batch_size",
+            "rollout_length",
+            "rollout_every",
+            "rollout_batch",
+            "model_retain_epochs",
+            "total_steps",
+            "eval_every",
+            "eval_episodes",
+            "score_last_evals",
+            "checkpoint_every",
+        )
+        require_fraction(self, "real_ratio")
         if not 0 < self.num_offline < self.sac.batch_size:
-            raise ValueError(
-                f"real_ratio={self.real_ratio} leaves no offline or no model rows in a batch"
+            raise ParamError(
+                "real_ratio",
+                f"leaves no offline or no model rows in a batch of {self.sac.batch_size}, "
+                f"got {self.real_ratio}",
             )
 
     @property

@@ -36,7 +36,7 @@ from domain_pipe.agents.trainer import (
     RunRNG,
     write_result,
 )
-from domain_pipe.data.checks import require_positive
+from domain_pipe.data.checks import ParamError, require_nonnegative, require_positive
 from domain_pipe.envs.make import make_env
 from domain_pipe.errors import StageError, UserError
 from domain_pipe.store.stage import params_dict
@@ -86,7 +86,11 @@ class OnlineSACConfig:
             "eval_every",
             "eval_episodes",
             "checkpoint_every",
+            "replay_capacity",
         )
+        require_nonnegative(self, "start_steps")
+        if any(s <= 0 for s in self.snapshot_steps):
+            raise ParamError("snapshot_steps", f"must be > 0, got {list(self.snapshot_steps)}")
 
 
 @dataclass

@@ -23,6 +23,12 @@ import torch
 from torch import Tensor
 
 from domain_pipe.agents.networks import LOG_STD_MAX, LOG_STD_MIN, TanhGaussianActor, TwinCritic
+from domain_pipe.data.checks import (
+    ParamError,
+    require_all_positive,
+    require_fraction,
+    require_positive,
+)
 
 Metrics = dict[str, Tensor]
 
@@ -47,6 +53,17 @@ class SACConfig:
     backup_entropy: bool = False
     log_std_min: float = LOG_STD_MIN  # lower clamp of the actor's pre-tanh log-std
     log_std_max: float = LOG_STD_MAX  # upper clamp of the actor's pre-tanh log-std
+
+    def __post_init__(self) -> None:
+        require_all_positive(self, "actor_hidden")
+        require_all_positive(self, "critic_hidden")
+        require_positive(
+            self, "num_critics", "lr_actor", "lr_critic", "lr_alpha", "batch_size", "init_alpha"
+        )
+        require_fraction(self, "gamma", high_open=False)
+        require_fraction(self, "tau", high_open=False)
+        if not self.log_std_min < self.log_std_max:
+            raise ParamError("log_std_min", f"must be < log_std_max={self.log_std_max}")
 
 
 class SAC:

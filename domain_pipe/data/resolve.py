@@ -95,10 +95,10 @@ def resolve_dataset(spec: str) -> DatasetSource:
     """Resolve a ``--dataset`` value (see the module docstring); UserError when nothing fits."""
     path = Path(spec).expanduser()
     if path.is_file():
-        return DatasetSource("d4rl", spec, _env_hint(path.name), path=path)
+        return DatasetSource("d4rl", spec, _env_hint(path.stem), path=path)
     if path.is_dir():
         if (path / MAIN_DATA).is_file():
-            return DatasetSource("minari", spec, _env_hint(str(path)), path=path)
+            return DatasetSource("minari", spec, _env_hint(path.resolve().name), path=path)
         raise UserError(f"{spec}: a directory without {MAIN_DATA} (not a Minari dataset)")
     if spec.strip().lower() == TOY_ENV:
         return DatasetSource("generated", TOY_ENV, TOY_ENV)
@@ -121,11 +121,17 @@ def resolve_dataset(spec: str) -> DatasetSource:
 
 
 def _env_hint(text: str) -> str | None:
+    """The env a file or directory name names: its first word (``hopper_medium-v2``), else the
+    one known env among its words (``ux-hopper-mine``); None when it names none or several."""
     try:
         env = env_from_name(text)
     except ValueError:
         return None
-    return env if env in ENV_SPECS else None
+    if env in ENV_SPECS:
+        return env
+    words = {env_from_name(w) for w in re.split(r"[^a-z0-9]+", text.lower()) if w}
+    named = sorted(words & set(ENV_SPECS))
+    return named[0] if len(named) == 1 else None
 
 
 def paper_hyperparameters(env: str, level: str | None) -> tuple[int, float]:

@@ -55,3 +55,31 @@ def check_dims(batch: TransitionBatch, env: str) -> None:
             f"dataset {batch.source}: obs/action dims {batch.obs_dim}/{batch.act_dim} "
             f"do not match env '{key}' ({obs_dim}/{act_dim})"
         )
+
+
+def dataset_env(batch: TransitionBatch, given: str | None, named: str | None) -> str:
+    """The env a user's dataset is for: ``given`` (``--env``), else the env its name names, else
+    the one env whose dims match; the dims must fit the env chosen.
+
+    Raises:
+        UserError: the dims do not fit, or nothing tells the env (no ``--env``, no env in the
+            name, dims that fit several envs or none).
+    """
+    if given is not None:
+        try:
+            check_dims(batch, given)
+        except UserError as e:
+            raise UserError(f"--env {given}: {e}") from None
+        return env_from_name(given)
+    if named is not None:
+        check_dims(batch, named)
+        return env_from_name(named)
+    dims = (batch.obs_dim, batch.act_dim)
+    fits = [name for name, env_dims in ENV_DIMS.items() if env_dims == dims]
+    if len(fits) == 1:
+        return fits[0]
+    which = f"fit {' and '.join(fits)}" if fits else "fit no known env"
+    raise UserError(
+        f"dataset {batch.source}: cannot tell its env (its name names none, obs/action dims "
+        f"{dims[0]}/{dims[1]} {which}); give --env ({', '.join(known_env_names())})"
+    )

@@ -21,6 +21,14 @@ import torch
 from torch import Tensor, nn
 from torch.nn import functional as F
 
+from domain_pipe.data.checks import (
+    ParamError,
+    require_all_positive,
+    require_choice,
+    require_fraction,
+    require_nonnegative,
+    require_positive,
+)
 from domain_pipe.layers import StackedMLP
 
 _ACTIVATIONS: dict[str, type[nn.Module]] = {
@@ -58,19 +66,27 @@ class EnsembleConfig:
     bootstrap: bool = True
 
     def __post_init__(self) -> None:
+        require_all_positive(self, "hidden")
         if len(self.weight_decay) != len(self.hidden) + 1:
-            raise ValueError(
-                f"weight_decay needs {len(self.hidden) + 1} values (one per layer), "
-                f"got {len(self.weight_decay)}"
+            raise ParamError(
+                "weight_decay",
+                f"needs {len(self.hidden) + 1} values (one per layer), got {self.weight_decay}",
             )
+        if any(w < 0 for w in self.weight_decay):
+            raise ParamError("weight_decay", f"must be >= 0, got {list(self.weight_decay)}")
+        require_positive(
+            self, "num_members", "lr", "batch_size", "max_holdout", "patience", "max_epochs"
+        )
         if not 0 < self.num_elites <= self.num_members:
-            raise ValueError(
-                f"num_elites must be in [1, num_members={self.num_members}], got {self.num_elites}"
+            raise ParamError(
+                "num_elites",
+                f"must be in [1, num_members={self.num_members}], got {self.num_elites}",
             )
-        if self.activation not in _ACTIVATIONS:
-            raise ValueError(
-                f"unknown activation {self.activation!r}; known: {sorted(_ACTIVATIONS)}"
-            )
+        require_choice(self, "activation", tuple(sorted(_ACTIVATIONS)))
+        require_fraction(self, "holdout_fraction")
+        require_nonnegative(self, "improvement_threshold", "logvar_bound_coef")
+        if not self.init_min_logvar < self.init_max_logvar:
+            raise ParamError("init_min_logvar", f"must be < init_max_logvar={self.init_max_logvar}")
 
 
 def soft_bound_logvar(raw: Tensor, max_logvar: Tensor, min_logvar: Tensor) -> Tensor:

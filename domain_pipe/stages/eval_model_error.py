@@ -10,7 +10,12 @@ import torch
 
 from domain_pipe.agents.bc import fit_bc
 from domain_pipe.agents.model_based import ModelBasedAgent
-from domain_pipe.data.checks import require_choice, require_positive
+from domain_pipe.data.checks import (
+    ParamError,
+    require_choice,
+    require_nonnegative,
+    require_positive,
+)
 from domain_pipe.data.d4rl import read_d4rl
 from domain_pipe.dynamics.model_env import ModelEnv
 from domain_pipe.dynamics.model_error import cumulative_errors, error_table, true_rollouts
@@ -33,8 +38,9 @@ class EvalModelErrorParams:
     def __post_init__(self) -> None:
         require_choice(self, "policy", ("bc", "random", "agent"))
         require_positive(self, "starts", "bc_steps")
+        require_nonnegative(self, "seed")
         if not self.horizons or any(h < 1 for h in self.horizons):
-            raise ValueError(f"horizons must be >= 1, got {self.horizons}")
+            raise ParamError("horizons", f"must be one or more values >= 1, got {self.horizons}")
 
 
 def _policy(params: EvalModelErrorParams, ctx: RunContext, act_dim: int):

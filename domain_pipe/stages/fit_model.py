@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 import torch
 
 from domain_pipe.agents.checkpoint import atomic_torch_save, write_jsonl
+from domain_pipe.data.checks import require_nonnegative
 from domain_pipe.data.d4rl import read_d4rl
 from domain_pipe.dynamics.ensemble import EnsembleConfig
 from domain_pipe.dynamics.train import EnsembleTrainer, fit_ensemble, save_model
@@ -25,6 +26,9 @@ CHECKPOINT = "trainer.pt"
 class FitModelParams:
     ensemble: EnsembleConfig = field(default_factory=EnsembleConfig)  # model and its training
     seed: int = 0  # seeds the initialisation, holdout split, bootstrap and minibatch order
+
+    def __post_init__(self) -> None:
+        require_nonnegative(self, "seed")
 
 
 def run(ctx: RunContext) -> StageResult:

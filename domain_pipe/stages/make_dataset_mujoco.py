@@ -15,7 +15,7 @@ import torch
 
 from domain_pipe.agents.networks import TanhGaussianActor
 from domain_pipe.data.batch import TransitionBatch
-from domain_pipe.data.checks import require_choice, require_positive
+from domain_pipe.data.checks import require_choice, require_nonnegative, require_positive
 from domain_pipe.data.collect import collect_transitions, concatenate
 from domain_pipe.data.d4rl import read_d4rl
 from domain_pipe.envs.make import make_env
@@ -39,6 +39,7 @@ class MakeMujocoDatasetParams:
         require_choice(self, "env", MUJOCO_ENVS)
         require_choice(self, "level", POLICY_LEVELS)
         require_positive(self, "transitions")
+        require_nonnegative(self, "seed")
 
 
 def _load_actor(sac: ArtifactRef, step: int, obs_dim: int, act_dim: int) -> TanhGaussianActor:

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from domain_pipe.data.checks import require_choice, require_positive
+from domain_pipe.data.checks import require_choice, require_nonnegative, require_positive
 from domain_pipe.data.collect import collect_transitions
 from domain_pipe.envs.make import make_env
 from domain_pipe.envs.registry import MUJOCO_ENVS
@@ -23,6 +23,7 @@ class MakeRandomDatasetParams:
     def __post_init__(self) -> None:
         require_choice(self, "env", MUJOCO_ENVS)
         require_positive(self, "transitions")
+        require_nonnegative(self, "seed")
 
 
 def run_random(ctx: RunContext) -> StageResult:

@@ -6,6 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from domain_pipe.data.checks import require_nonnegative
 from domain_pipe.data.toy import ToyDataConfig, generate_toy_dataset
 from domain_pipe.envs.registry import TOY_ENV
 from domain_pipe.stages.dataset_output import publish_dataset
@@ -15,6 +16,10 @@ from domain_pipe.store.stage import RunContext, StageResult, StageSpec
 @dataclass(frozen=True)
 class MakeToyDatasetParams(ToyDataConfig):
     seed: int = 0  # seeds the dataset's numpy Generator (s0, actions, transitions)
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        require_nonnegative(self, "seed")
 
 
 def run(ctx: RunContext) -> StageResult:

@@ -19,6 +19,7 @@ import pandas as pd
 import torch
 
 from domain_pipe.agents.model_based import ModelBasedAgent
+from domain_pipe.data.checks import require_nonnegative, require_positive
 from domain_pipe.data.d4rl import read_d4rl
 from domain_pipe.data.toy import toy_mean
 from domain_pipe.dynamics.model_env import ModelEnv
@@ -35,6 +36,10 @@ class ToyQAnalysisParams:
     accurate_error: float = 0.05  # |model mean − true mean| at s=0 below this is "accurate"
     rollout_length: int = 5  # H of the model rollouts shown in (c)
     seed: int = 0  # seeds the model rollouts of (c)
+
+    def __post_init__(self) -> None:
+        require_positive(self, "grid", "behaviour_halfwidth", "accurate_error", "rollout_length")
+        require_nonnegative(self, "seed")
 
 
 def _q_curves(ctx: RunContext, grid: torch.Tensor) -> dict[str, list[np.ndarray]]:

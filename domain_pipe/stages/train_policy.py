@@ -17,24 +17,31 @@ from dataclasses import dataclass, field
 from domain_pipe.agents.checkpoint import write_jsonl
 from domain_pipe.agents.model_based_config import ModelBasedConfig
 from domain_pipe.agents.model_based_trainer import train_offline
+from domain_pipe.data.checks import require_nonnegative
 from domain_pipe.data.d4rl import read_d4rl
 from domain_pipe.data.resolve import paper_hyperparameters
+from domain_pipe.data.scores import normalized_score
 from domain_pipe.dynamics.model_env import ModelEnv
 from domain_pipe.dynamics.train import load_model
 from domain_pipe.envs.make import make_env
 from domain_pipe.errors import UserError
+from domain_pipe.report.figures import plot_learning_curve
 from domain_pipe.stages.identity import dataset_identity
 from domain_pipe.stages.progress import throttled_progress
 from domain_pipe.store.stage import RunContext, StageResult, StageSpec
 
 AGENT_FILE = "agent.pt"
 EVAL_FILE = "eval.jsonl"
+CURVE_FILE = "learning_curve.png"
 
 
 @dataclass(frozen=True)
 class TrainPolicyParams:
     method: ModelBasedConfig = field(default_factory=ModelBasedConfig)  # the algorithm and budget
     seed: int = 0  # seeds every RNG of the run
+
+    def __post_init__(self) -> None:
+        require_nonnegative(self, "seed")
 
 
 def paper_defaults(upstream: dict[str, tuple[str, dict]]) -> dict:
@@ -52,6 +59,21 @@ def _describe(algo: str):
         return f"{algo} score {score:.1f}" if isinstance(score, float) else algo
 
     return describe
+
+
+def curve_records(eval_log: list[dict], env_name: str) -> list[dict]:
+    """The eval records with ``normalized_std`` (the return std on the score's scale: the
+    normalisation is affine) where a record has a score and a return std."""
+    out = []
+    for r in eval_log:
+        mean, std = r.get("return_mean"), r.get("return_std")
+        if r.get("normalized_score") is not None and mean is not None and std is not None:
+            r = {
+                **r,
+                "normalized_std": normalized_score(env_name, mean + std) - r["normalized_score"],
+            }
+        out.append(r)
+    return out
 
 
 def run(ctx: RunContext) -> StageResult:
@@ -80,6 +102,16 @@ def run(ctx: RunContext) -> StageResult:
     )
     shutil.copyfile(result.agent_path, ctx.out_dir / AGENT_FILE)
     write_jsonl(result.eval_log, ctx.out_dir / EVAL_FILE)
+    outputs = {"agent": AGENT_FILE, "eval_log": EVAL_FILE}
+    # the trainer logs nothing when total_steps < eval_every, and no return without episodes
+    if any(r.get("return_mean") is not None for r in result.eval_log):
+        label = f"{env_name}-{meta['level']}" if meta.get("level") else env_name
+        plot_learning_curve(
+            curve_records(result.eval_log, env_name),
+            ctx.out_dir / CURVE_FILE,
+            f"{method.algo} on {label}, seed {params.seed}",
+        )
+        outputs["learning_curve"] = CURVE_FILE
     score_of = f"mean of the last {min(method.score_last_evals, len(result.eval_log))} evaluations"
     metrics = {
         "final_score": result.final_score,
@@ -96,7 +128,7 @@ def run(ctx: RunContext) -> StageResult:
         else f"{method.algo}: finished"
     )
     return StageResult(
-        outputs={"agent": AGENT_FILE, "eval_log": EVAL_FILE},
+        outputs=outputs,
         metrics=metrics,
         extra={"dataset": meta},
     )

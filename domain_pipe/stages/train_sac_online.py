@@ -16,7 +16,7 @@ import numpy as np
 
 from domain_pipe.agents.checkpoint import write_jsonl
 from domain_pipe.agents.online import OnlineSACConfig, train_online
-from domain_pipe.data.checks import require_choice
+from domain_pipe.data.checks import require_choice, require_nonnegative
 from domain_pipe.data.d4rl import write_d4rl
 from domain_pipe.data.scores import normalized_score
 from domain_pipe.envs.make import ENV_IDS
@@ -43,6 +43,7 @@ class TrainSACOnlineParams:
 
     def __post_init__(self) -> None:
         require_choice(self, "env", tuple(ENV_IDS))
+        require_nonnegative(self, "seed")
 
 
 def choose_medium(eval_log: list[dict], snapshot_steps: list[int]) -> tuple[int, float, float]:

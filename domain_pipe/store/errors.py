@@ -23,3 +23,11 @@ class RunError(CommandError):
     """Work started and failed for a reason that is not the caller's input: exit 1."""
 
     exit_code = 1
+
+
+class StoreReadOnly(UsageError):
+    """A command would build into a store it cannot write (a read-only mount): exit 2."""
+
+
+class CorruptArtifact(RunError):
+    """A finished artifact's files no longer match its manifest (checked on every reuse)."""

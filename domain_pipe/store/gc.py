@@ -1,31 +1,56 @@
-"""Garbage collection: what no target reaches, and removing it.
+"""Garbage collection: what no target reaches, and removing it, never a user's work.
 
 Kept: every artifact whose key some target of stages.yaml plans to under some profile, and
-the scratch areas of those keys (their runs may resume). Removed: other artifacts, scratch
-areas of other keys that nobody is building, and temp dirs of dead processes.
+the scratch areas of those keys (their runs may resume). A user run (a key with a "run" or
+"start" event recorded with ``user`` true) is kept too, artifact and scratch, unless gc is
+asked to include runs (and then only those whose latest user event is old enough). A scratch
+area is never removed while its key's lock is held or within ``SCRATCH_GRACE_S`` of its last
+modification, whatever was asked. Removed: the rest of the artifacts and scratch areas, and
+temp dirs of dead processes.
 """
 
 from __future__ import annotations
 
+import os
 import shutil
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from .lock import KeyLock, LockTimeout
 from .plan import Planner
 from .store import ArtifactRef, Store
 
+SCRATCH_GRACE_S = 3600.0  # a scratch area modified this recently (s) may belong to a live run
 
-@dataclass
-class Garbage:
-    """What gc would remove.
+
+@dataclass(frozen=True)
+class GarbageItem:
+    """One thing gc would remove.
 
     Attributes:
-        artifacts: finished artifacts no target reaches.
-        leftovers: temp dirs of dead processes, then scratch areas of unreachable idle keys.
+        kind: "artifact" | "scratch" | "temp".
+        label: "<stage>/<key>" for an artifact, else the path.
+        path: the directory.
+        bytes: total size of the files under it.
+        age_s: seconds since its last modification or user event, whichever is later.
+        ref: the artifact (None for scratch and temp dirs).
     """
 
-    artifacts: list[ArtifactRef]
-    leftovers: list[Path]
+    kind: str
+    label: str
+    path: Path
+    bytes: int
+    age_s: float
+    ref: ArtifactRef | None = None
+
+
+class Garbage(list[GarbageItem]):
+    """What gc would remove: artifacts, then temp dirs, then scratch areas."""
+
+    @property
+    def bytes(self) -> int:
+        return sum(item.bytes for item in self)
 
 
 def reachable_keys(planner: Planner) -> set[str]:
@@ -37,20 +62,84 @@ def reachable_keys(planner: Planner) -> set[str]:
     return keys
 
 
-def find_garbage(store: Store, keep: set[str]) -> Garbage:
-    """What gc removes from ``store`` when ``keep`` are the reachable keys (nothing is removed)."""
-    artifacts = [ref for ref in store.artifacts() if ref.key not in keep]
-    scratch = [
-        path
-        for _, key, path in store.scratch_areas()
-        if key not in keep and not store.is_locked(key)
+def tree_stats(path: Path) -> tuple[int, float]:
+    """(total bytes of the files, newest mtime in s) of a directory tree, the dir included;
+    symlinks are not followed, entries vanishing meanwhile are skipped."""
+    try:
+        total, newest = 0, path.lstat().st_mtime
+    except FileNotFoundError:
+        return 0, 0.0  # removed meanwhile (removing it again is a no-op)
+    for dirpath, dirnames, filenames in os.walk(path):
+        for name in dirnames + filenames:
+            try:
+                st = os.lstat(os.path.join(dirpath, name))
+            except FileNotFoundError:
+                continue
+            newest = max(newest, st.st_mtime)
+            total += st.st_size if name in filenames else 0
+    return total, newest
+
+
+def find_garbage(
+    store: Store,
+    keep: set[str],
+    *,
+    include_runs: bool = False,
+    older_than_s: float | None = None,
+    now: float | None = None,
+) -> Garbage:
+    """What gc removes from ``store`` when ``keep`` are the reachable keys (nothing is removed;
+    nothing is written).
+
+    Args:
+        include_runs: user runs may go too, when not reachable and old enough.
+        older_than_s: with include_runs, only user runs whose latest user event is at least
+            this old (s); None: any age.
+        now: the current time (unix s); the clock by default.
+    """
+    now = time.time() if now is None else now
+    runs = store.user_runs()
+
+    def unprotected(key: str) -> bool:  # not a user run gc must keep
+        if key not in runs:
+            return True
+        return include_runs and (older_than_s is None or now - runs[key] >= older_than_s)
+
+    def item(kind: str, label: str, path: Path, key: str | None, ref=None) -> GarbageItem:
+        size, mtime = tree_stats(path)
+        latest = max(mtime, runs.get(key, 0.0)) if key else mtime
+        return GarbageItem(kind, label, path, size, max(0.0, now - latest), ref)
+
+    items = [
+        item("artifact", f"{ref.stage}/{ref.key}", ref.path, ref.key, ref)
+        for ref in store.artifacts()
+        if ref.key not in keep and unprotected(ref.key)
     ]
-    return Garbage(artifacts, store.stray_paths() + scratch)
+    items += [item("temp", str(path), path, None) for path in store.stray_paths()]
+    for _, key, path in store.scratch_areas():
+        if key in keep or not unprotected(key) or store.is_locked(key):
+            continue
+        if now - tree_stats(path)[1] >= SCRATCH_GRACE_S:  # else it may be a live run's
+            items.append(item("scratch", str(path), path, key))
+    return Garbage(items)
 
 
 def remove_garbage(store: Store, garbage: Garbage) -> None:
-    """Delete what ``find_garbage`` found (artifacts through the store, so it is logged)."""
-    for ref in garbage.artifacts:
-        store.remove(ref)
-    for path in garbage.leftovers:
-        shutil.rmtree(path, ignore_errors=True)
+    """Delete what ``find_garbage`` found (artifacts through the store, so it is logged). A
+    scratch area is removed under its key's lock, and only when still idle and old enough."""
+    for item in garbage:
+        if item.kind == "artifact":
+            store.remove(item.ref)
+        elif item.kind == "scratch":
+            _remove_scratch(store, item.path)
+        else:
+            shutil.rmtree(item.path, ignore_errors=True)
+
+
+def _remove_scratch(store: Store, path: Path) -> None:
+    try:
+        with KeyLock(store.lock_path(path.name), timeout=0):
+            if path.is_dir() and time.time() - tree_stats(path)[1] >= SCRATCH_GRACE_S:
+                shutil.rmtree(path, ignore_errors=True)
+    except LockTimeout:
+        return  # a run of this key started since: its scratch is live again

@@ -1,26 +1,31 @@
 """The pipeline facade: a parsed stages.yaml bound to a store and a project.
 
 The work is done by the parts it composes: spec.py (loading stages.yaml), plan.py (parameters,
-keys, status), run.py (making artifacts), gc.py (what no target reaches) and render.py
-(mermaid). Callers use ``Pipeline`` and the names re-exported here.
+keys, status), run.py (making artifacts), gc.py (what no target reaches), repair.py
+(rebuilding corrupt artifacts) and render.py (mermaid). Callers use ``Pipeline`` and the names
+re-exported here.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
 
-from .gc import Garbage, find_garbage, reachable_keys
+from .errors import CorruptArtifact, StoreReadOnly
+from .gc import Garbage, GarbageItem, find_garbage, reachable_keys
 from .plan import NodeStatus, PlannedNode, Planner, check_inputs, first_difference
 from .plan import status as plan_status
 from .project import NEUTRAL, Project
 from .render import mermaid
+from .repair import repair
 from .run import Hooks, Outcome, Runner
 from .spec import PipelineError, PipelineSpec, StageRegistry, load_pipeline
 from .stage import StageSpec
 from .store import ArtifactRef, Store
 
 __all__ = [
+    "CorruptArtifact",
     "Garbage",
+    "GarbageItem",
     "Hooks",
     "NodeStatus",
     "Outcome",
@@ -29,6 +34,7 @@ __all__ = [
     "PipelineSpec",
     "PlannedNode",
     "Project",
+    "StoreReadOnly",
     "check_inputs",
     "first_difference",
     "load_pipeline",
@@ -96,9 +102,11 @@ class Pipeline:
         hooks: Hooks | None = None,
         lock_timeout: float = 3600.0,
         given: list[ArtifactRef] | None = None,
+        user: bool = False,
     ) -> list[Outcome]:
-        """See Runner.run: every node of the plan, upstream first, reusing cached artifacts."""
-        return self.runner.run(plan, profile, device, hooks, lock_timeout, given)
+        """See Runner.run: every node of the plan, upstream first, reusing cached artifacts
+        (``user``: a user asked for it; gc keeps it)."""
+        return self.runner.run(plan, profile, device, hooks, lock_timeout, given, user)
 
     def execute(
         self,
@@ -108,18 +116,40 @@ class Pipeline:
         device: str = "cpu",
         hooks: Hooks | None = None,
         lock_timeout: float = 3600.0,
+        user: bool = False,
     ) -> Outcome:
         """Make one node from finished inputs (the cache is checked first)."""
-        return self.runner.execute(planned, inputs, profile, device, hooks, lock_timeout)
+        return self.runner.execute(planned, inputs, profile, device, hooks, lock_timeout, user)
 
     # -- graph-wide ----------------------------------------------------------------------
     def reachable_keys(self) -> set[str]:
         """Keys of every node of every target under every profile (what gc keeps)."""
         return reachable_keys(self.planner)
 
-    def garbage(self) -> Garbage:
-        """What gc would remove from the store (nothing is removed here)."""
-        return find_garbage(self.store, self.reachable_keys())
+    def garbage(self, include_runs: bool = False, older_than_s: float | None = None) -> Garbage:
+        """What gc would remove from the store (nothing is removed here).
+
+        Args:
+            include_runs: user runs no target reaches may go too...
+            older_than_s: ...when their latest user event is at least this old (None: any).
+        """
+        return find_garbage(
+            self.store,
+            self.reachable_keys(),
+            include_runs=include_runs,
+            older_than_s=older_than_s,
+        )
+
+    def repair(
+        self,
+        device: str = "cpu",
+        hooks: Hooks | None = None,
+        corrupt: list[ArtifactRef] | None = None,
+    ) -> list[Outcome]:
+        """Quarantine every corrupt artifact (``corrupt``, else a full re-hash finds them) and
+        rebuild each under its own key, upstream first; see repair.py. Returns the rebuilds'
+        outcomes."""
+        return repair(self.store, self.planner, self.runner, device, hooks, corrupt)
 
     def mermaid(self, plan: list[PlannedNode], statuses: list[NodeStatus] | None = None) -> str:
         """The plan as a mermaid flowchart (upstream on top)."""

@@ -16,10 +16,25 @@ from .hashing import code_fingerprint, digest_json
 from .project import Project
 from .provenance import major_versions
 from .spec import PipelineError, PipelineSpec, StageRegistry
-from .stage import StageSpec, deep_merge, make_params, nest_params, params_dict
+from .stage import ParamError, StageSpec, deep_merge, make_params, nest_params, params_dict
 from .store import ArtifactRef, Store
 
 KEY_SCHEME = 1  # bump when the meaning of a key changes; every artifact then rebuilds
+
+
+class BadParam(PipelineError):
+    """A node's or a command's parameter is out of range (exit 2, before anything runs).
+
+    Attributes:
+        field: dotted path from the params root (``method.total_steps``), so a command can name
+            its own option instead.
+        problem: what is wrong (``must be > 0, got 0``).
+    """
+
+    def __init__(self, error: ParamError):
+        super().__init__(str(error))
+        self.field = error.field
+        self.problem = error.problem
 
 
 @dataclass
@@ -63,8 +78,8 @@ class Planner:
             values = deep_merge(values, nest_params(layer))
         try:
             return make_params(stage.params_type, values, where or stage_name)
-        except (TypeError, ValueError) as e:
-            raise PipelineError(str(e)) from None
+        except ParamError as e:
+            raise BadParam(e) from None
 
     def key_material(self, stage: StageSpec, params: Any, input_keys: dict[str, str]) -> dict:
         """Everything a key is the digest of: stage, params, input keys, code, versions."""
@@ -160,6 +175,38 @@ class Planner:
         material = self.key_material(stage, params, {n: s.key for n, s in inputs.items()})
         sources = {n: s.node if isinstance(s, PlannedNode) else s.key for n, s in inputs.items()}
         return PlannedNode(stage_name, stage, params, sources, digest_json(material), material)
+
+    def replan(self, ref_manifest: dict) -> PlannedNode:
+        """Re-plan a finished artifact from its manifest alone (to rebuild it in place).
+
+        Every parameter is taken from the manifest, so profiles and ``input_defaults`` play
+        no part; inputs are named by key (``PlannedNode.inputs``: input name -> key), as a
+        stage command's given artifacts are.
+
+        Raises:
+            PipelineError: the manifest lacks a field, or the key recomputed with today's
+                code and package versions is not the artifact's key.
+        """
+        m = ref_manifest
+        where = f"{m.get('stage')}/{m.get('key')}"
+        absent = [f for f in ("stage", "key", "node", "params", "inputs") if f not in m]
+        if absent:
+            raise PipelineError(f"cannot rebuild {where}: its manifest has no {absent[0]!r}")
+        stage = self.stages.get(m["stage"])
+        try:
+            params = make_params(stage.params_type, m["params"], where)
+        except (TypeError, ValueError) as e:
+            raise PipelineError(f"cannot rebuild {where}: {e}") from None
+        input_keys = {name: source["key"] for name, source in m["inputs"].items()}
+        material = self.key_material(stage, params, input_keys)
+        key = digest_json(material)
+        if key != m["key"]:
+            why = first_difference(m.get("material", {}), material)
+            raise PipelineError(
+                f"cannot rebuild {where} to the same key: the code or package versions changed "
+                f"since it was built ({why}); rebuild it with repro"
+            )
+        return PlannedNode(m["node"], stage, params, dict(input_keys), key, material)
 
     @staticmethod
     def _derived(stage: StageSpec, upstream: dict[str, tuple[str, dict]], where: str) -> dict:

@@ -7,6 +7,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+from .errors import StoreReadOnly
 from .plan import PlannedNode
 from .project import Project
 from .provenance import git_state, host_info, package_version
@@ -67,22 +68,40 @@ class Runner:
         hooks: Hooks | None = None,
         lock_timeout: float = 3600.0,
         given: list[ArtifactRef] | None = None,
+        user: bool = False,
     ) -> list[Outcome]:
         """Make every node of the plan, upstream first, reusing cached artifacts.
 
         Args:
             given: finished artifacts that planned nodes take as inputs (a stage command's
                 ``--agent KEY``); such an input names the artifact's key instead of a node.
+            user: a user asked for this run (a command, not a sweep): recorded with every
+                node's events, so gc keeps its artifacts and scratch unless asked.
+        Raises:
+            StoreReadOnly: some node is not in the store and the store is not writable
+                (checked before anything runs).
+            CorruptArtifact: a cached artifact or an input does not match its manifest.
         """
         hooks = hooks or Hooks()
+        self.check_writable(plan)
         refs: dict[str, ArtifactRef] = {ref.key: ref for ref in given or []}
         outcomes = []
         for planned in plan:
             inputs = {inp: refs[up] for inp, up in planned.inputs.items()}
-            outcome = self.execute(planned, inputs, profile, device, hooks, lock_timeout)
+            outcome = self.execute(planned, inputs, profile, device, hooks, lock_timeout, user)
             refs[planned.node] = outcome.ref
             outcomes.append(outcome)
         return outcomes
+
+    def check_writable(self, plan: list[PlannedNode]) -> None:
+        """Raise StoreReadOnly when some planned node is not in the store and the store is
+        not writable (so a read-only store fails before anything runs)."""
+        todo = [p for p in plan if self.store.get(p.stage.name, p.key) is None]
+        if todo and not self.store.writable():
+            raise StoreReadOnly(
+                f"store is read-only: {self.store.root} ({len(todo)} stage(s) would be built: "
+                f"first {todo[0].node})"
+            )
 
     def execute(
         self,
@@ -92,8 +111,13 @@ class Runner:
         device: str = "cpu",
         hooks: Hooks | None = None,
         lock_timeout: float = 3600.0,
+        user: bool = False,
     ) -> Outcome:
-        """Make one node from finished inputs (the cache is checked first)."""
+        """Make one node from finished inputs (the cache is checked first).
+
+        Args:
+            user: a user asked for this run; recorded in its "start" and "run" events.
+        """
         hooks = hooks or Hooks()
         manifest = self.manifest(planned, inputs, profile, device)
 
@@ -112,6 +136,7 @@ class Runner:
             inputs,
             lock_timeout,
             on_wait=lambda h: hooks.on_wait(planned, h),
+            user=user,
         )
         self.store.record(
             "run",
@@ -120,6 +145,7 @@ class Runner:
             stage=planned.stage.name,
             key=planned.key,
             cached=cached,
+            user=user,
         )
         outcome = Outcome(planned.node, ref, cached)
         hooks.on_done(outcome)

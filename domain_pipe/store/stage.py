@@ -13,6 +13,7 @@ from typing import Any
 from .store import ArtifactRef, StageResult
 
 __all__ = [
+    "ParamError",
     "RunContext",
     "StageResult",
     "StageSpec",
@@ -24,6 +25,22 @@ __all__ = [
 ]
 
 UpstreamParams = dict[str, tuple[str, dict]]  # input name -> (upstream stage, its params)
+
+
+class ParamError(ValueError):
+    """A parameter value out of its range or of the wrong type.
+
+    Attributes:
+        field: the dotted path of the field from the params root (``method.total_steps``);
+            a dataclass's ``__post_init__`` names its own field and ``make_params`` prefixes the
+            path of the nested dataclass it was building.
+        problem: what is wrong, without the field's name (``must be > 0, got 0``).
+    """
+
+    def __init__(self, field: str, problem: str):
+        super().__init__(f"{field}: {problem}" if field else problem)
+        self.field = field
+        self.problem = problem
 
 
 @dataclass
@@ -90,9 +107,9 @@ def _coerce(value: Any, annotation: Any, where: str) -> Any:
         try:
             out = annotation(value)
         except (TypeError, ValueError):
-            raise ValueError(f"{where}: expected {annotation.__name__}, got {value!r}") from None
+            raise ParamError(where, f"expected {annotation.__name__}, got {value!r}") from None
         if annotation is int and isinstance(value, float) and not value.is_integer():
-            raise ValueError(f"{where}: expected an integer, got {value!r}")
+            raise ParamError(where, f"expected an integer, got {value!r}")
         return out
     if annotation is str:
         return str(value)
@@ -102,9 +119,7 @@ def _coerce(value: Any, annotation: Any, where: str) -> Any:
         return tuple(_coerce(v, inner, where) for v in items)
     if origin is typing.Literal:
         if value not in typing.get_args(annotation):
-            raise ValueError(
-                f"{where}: expected one of {typing.get_args(annotation)}, got {value!r}"
-            )
+            raise ParamError(where, f"expected one of {typing.get_args(annotation)}, got {value!r}")
         return value
     if origin in (typing.Union, types.UnionType):
         args = typing.get_args(annotation)
@@ -151,26 +166,50 @@ def make_params(params_type: type, values: dict[str, Any], where: str, base: Any
     """Build the params dataclass from defaults (or ``base``) overridden by ``values``.
 
     A field that is itself a dataclass takes a mapping (or dotted names, ``sac.lr_actor``) of
-    its own fields. Unknown names and values of the wrong type raise ValueError.
+    its own fields.
+
+    Raises:
+        ParamError: an unknown name, a value of the wrong type, or a value its dataclass's
+            ``__post_init__`` refuses; ``field`` is the path from the root, the message names
+            ``where`` (the node or stage) too.
     """
+    try:
+        return _make(params_type, values, "", base)
+    except ParamError as e:
+        raise _located(e, where) from None
+
+
+def _located(error: ParamError, where: str) -> ParamError:
+    located = ParamError(error.field, error.problem)
+    path = f"{where}.{error.field}" if error.field else where
+    located.args = (f"{path}: {error.problem}",)
+    return located
+
+
+def _make(params_type: type, values: dict[str, Any], prefix: str, base: Any) -> Any:
+    """make_params without the location; ``prefix`` is the dotted path of ``params_type``."""
     values = nest_params(values)
     hints = typing.get_type_hints(params_type)
     names = {f.name for f in dataclasses.fields(params_type)}
     unknown = sorted(set(values) - names)
     if unknown:
-        raise ValueError(
-            f"{where}: unknown parameter {unknown[0]!r} (known: {', '.join(sorted(names))})"
-        )
+        known = ", ".join(sorted(names))
+        raise ParamError(prefix.rstrip("."), f"unknown parameter {unknown[0]!r} (known: {known})")
     coerced = {}
     for key, value in values.items():
         if dataclasses.is_dataclass(hints[key]) and isinstance(value, dict):
             current = getattr(base, key) if base is not None else None
-            coerced[key] = make_params(hints[key], value, f"{where}.{key}", current)
+            coerced[key] = _make(hints[key], value, f"{prefix}{key}.", current)
         else:
-            coerced[key] = _coerce(value, hints[key], f"{where}.{key}")
-    if base is not None:
-        return dataclasses.replace(base, **coerced)
-    return params_type(**coerced)
+            coerced[key] = _coerce(value, hints[key], f"{prefix}{key}")
+    try:
+        if base is not None:
+            return dataclasses.replace(base, **coerced)
+        return params_type(**coerced)
+    except ParamError as e:  # from __post_init__: its field is relative to params_type
+        raise ParamError(f"{prefix}{e.field}", e.problem) from None
+    except (TypeError, ValueError) as e:  # a check that names no single field
+        raise ParamError(prefix.rstrip(".") or params_type.__name__, f"is invalid: {e}") from None
 
 
 def params_dict(params: Any) -> dict:

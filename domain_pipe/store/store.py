@@ -6,11 +6,19 @@ Layout::
     <root>/.tmp/<stage>-<key>-<pid>-<n>/ work in progress; renamed into place when complete
     <root>/.scratch/<stage>/<key>/       resumable state (checkpoints) of a key; kept on failure
     <root>/.locks/<key>.lock             per-key flock (see lock.py)
-    <root>/index.jsonl                   one line per publish / run / removal
+    <root>/.digests/<stage>/<key>.json   digest cache of an artifact's files (integrity.py)
+    <root>/.corrupt/<stage>-<key>-<t>/   quarantined artifacts (moved out of place at unix time t)
+    <root>/index.jsonl                   one line per start / publish / run / removal / quarantine
+
+Every reuse of an artifact (a cache hit, an input of a build) checks its files against its
+manifest first. Reading (a cache hit, ``get``, ``artifacts``, ``events``, ``verify``) works on a
+read-only store: nothing there needs to write, and what would (the index line of a run, the
+digest cache) is skipped when the store is not writable.
 """
 
 from __future__ import annotations
 
+import errno
 import fcntl
 import itertools
 import json
@@ -24,17 +32,18 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .errors import RunError
-from .hashing import file_sha256
-from .lock import KeyLock, LockTimeout, holder_info
+from .errors import CorruptArtifact, RunError, StoreReadOnly
+from .integrity import MANIFEST, DigestCache, Mismatch, compare, file_table
+from .lock import KeyLock, holder_info
 
-MANIFEST = "manifest.json"
-SPECIAL = (".tmp", ".scratch", ".locks")
+SPECIAL = (".tmp", ".scratch", ".locks", ".digests", ".corrupt")
+READ_ONLY_ERRNOS = (errno.EROFS, errno.EACCES, errno.EPERM)  # a write refused by the store
 _counter = itertools.count()
 
 
 class PublishRefused(RunError):
-    """An input artifact is corrupt, or changed while the stage ran."""
+    """A build's result is not published: an input changed while the stage ran, or the stage
+    did not write what it declared."""
 
 
 @dataclass(frozen=True)
@@ -80,14 +89,6 @@ def _fsync_tree(root: Path) -> None:
     _fsync(root)
 
 
-def _file_table(root: Path) -> dict[str, dict]:
-    return {
-        p.relative_to(root).as_posix(): {"sha256": file_sha256(p), "bytes": p.stat().st_size}
-        for p in sorted(root.rglob("*"))
-        if p.is_file() and p != root / MANIFEST
-    }
-
-
 def _tmp_name(prefix: str) -> str:
     """A temp dir name ``<prefix>@<host>@<pid>@<n>``: unique, and names its owner."""
     return f"{prefix}@{socket.gethostname()}@{os.getpid()}@{next(_counter)}"
@@ -131,8 +132,8 @@ class Store:
     """A directory of content-addressed artifacts. Knows nothing of what the stages compute.
 
     Args:
-        root: the store directory (created on first write).
-        verify_hint: what the error for a corrupt input tells the user to do.
+        root: the store directory (created on first write; never by reading).
+        verify_hint: what the error for a corrupt artifact tells the user to do.
         hang: test hook, called with the name of each point a build reaches
             ("before-publish"); see ``env_hang_hook``.
     """
@@ -154,9 +155,12 @@ class Store:
     def lock_path(self, key: str) -> Path:
         return self.root / ".locks" / f"{key}.lock"
 
+    def digest_path(self, stage: str, key: str) -> Path:
+        return self.root / ".digests" / stage / f"{key}.json"
+
     # -- reading -------------------------------------------------------------------------
     def get(self, stage: str, key: str) -> ArtifactRef | None:
-        """The finished artifact of (stage, key), or None."""
+        """The finished artifact of (stage, key), or None (its files are not checked)."""
         path = self.artifact_dir(stage, key)
         try:
             manifest = json.loads((path / MANIFEST).read_text())
@@ -176,16 +180,90 @@ class Store:
                 if ref is not None:
                     yield ref
 
+    def writable(self) -> bool:
+        """Whether this process may write the store: the root, or when it does not exist yet
+        the nearest existing directory above it (where it would be created)."""
+        path = self.root
+        while not path.exists():
+            if path.parent == path:
+                return False
+            path = path.parent
+        return path.is_dir() and os.access(path, os.W_OK)
+
+    def require_writable(self, what: str) -> None:
+        """Raise StoreReadOnly, naming ``what`` would have been written, unless writable."""
+        if not self.writable():
+            raise StoreReadOnly(f"store is read-only: {self.root} ({what})")
+
+    # -- integrity -----------------------------------------------------------------------
+    def problems(self, ref: ArtifactRef, full: bool = False) -> list[Mismatch]:
+        """How an artifact's files differ from its manifest (empty when intact).
+
+        Args:
+            full: re-hash every file, ignoring the digest cache (and writing nothing). Else
+                files whose stamp is unchanged reuse their recorded sha256, and the cache is
+                updated when the store is writable (see integrity.py).
+        """
+        own = ref.path == self.artifact_dir(ref.stage, ref.key)
+        cache_path = self.digest_path(ref.stage, ref.key) if own and not full else None
+        cache = DigestCache.load(cache_path)
+        found = compare(ref.path, ref.manifest.get("files", {}), cache)
+        if cache.dirty and self.writable():
+            cache.save()
+        return found
+
+    def corrupt_error(self, ref: ArtifactRef, problems: list[Mismatch]) -> CorruptArtifact:
+        return CorruptArtifact(
+            f"{ref.stage}/{ref.key} is corrupt ({problems[0]}); {self.verify_hint}"
+        )
+
+    def reuse(self, stage: str, key: str) -> ArtifactRef | None:
+        """The finished artifact of (stage, key) once its files match its manifest, or None.
+
+        Raises:
+            CorruptArtifact: it exists but its files do not match.
+        """
+        ref = self.get(stage, key)
+        if ref is not None and (problems := self.problems(ref)):
+            raise self.corrupt_error(ref, problems)
+        return ref
+
+    def corrupt(self, full: bool = True) -> list[tuple[ArtifactRef, list[str]]]:
+        """Every artifact whose files differ from its manifest, with its problems
+        ("dataset.hdf5: sha256 differs"). ``full``: see ``problems``."""
+        return [(ref, [str(m) for m in found]) for ref, found in self._damaged(full)]
+
+    def verify(self, full: bool = True) -> list[str]:
+        """Check every artifact (by default re-hashing every file); one line per problem
+        ("<stage>/<key>: <file> is corrupt (sha256 differs)"), empty when all is well."""
+        return [
+            f"{ref.stage}/{ref.key}: {m.sentence()}"
+            for ref, found in self._damaged(full)
+            for m in found
+        ]
+
+    def _damaged(self, full: bool) -> Iterator[tuple[ArtifactRef, list[Mismatch]]]:
+        for ref in self.artifacts():
+            if found := self.problems(ref, full=full):
+                yield ref, found
+
     # -- index ---------------------------------------------------------------------------
     def record(self, event: str, **fields) -> None:
-        """Append one event line to the index (flock-guarded append)."""
-        self.root.mkdir(parents=True, exist_ok=True)
+        """Append one event line to the index (flock-guarded append); skipped, silently, when
+        the store is read-only (the line is history, never needed to read the store)."""
+        if not self.writable():
+            return
         line = json.dumps({"event": event, "time": time.time(), **fields}, sort_keys=True) + "\n"
-        with open(self.root / "index.jsonl", "a") as f:
-            fcntl.flock(f, fcntl.LOCK_EX)
-            f.write(line)
-            f.flush()
-            fcntl.flock(f, fcntl.LOCK_UN)
+        try:
+            self.root.mkdir(parents=True, exist_ok=True)
+            with open(self.root / "index.jsonl", "a") as f:
+                fcntl.flock(f, fcntl.LOCK_EX)
+                f.write(line)
+                f.flush()
+                fcntl.flock(f, fcntl.LOCK_UN)
+        except OSError as e:
+            if e.errno not in READ_ONLY_ERRNOS:
+                raise
 
     def events(self) -> list[dict]:
         path = self.root / "index.jsonl"
@@ -199,6 +277,16 @@ class Store:
                 continue  # a torn last line after a crash is ignored
         return out
 
+    def user_runs(self) -> dict[str, float]:
+        """Key -> time of its latest "run" or "start" event made for a user (``user``
+        true): what gc keeps unless asked."""
+        out: dict[str, float] = {}
+        for event in self.events():
+            key = event.get("key")
+            if event.get("event") in ("run", "start") and event.get("user") is True and key:
+                out[key] = max(out.get(key, 0.0), float(event.get("time", 0.0)))
+        return out
+
     # -- building ------------------------------------------------------------------------
     def build(
         self,
@@ -209,6 +297,8 @@ class Store:
         inputs: dict[str, ArtifactRef],
         lock_timeout: float = 3600.0,
         on_wait: Callable[[dict], None] | None = None,
+        *,
+        user: bool = False,
     ) -> tuple[ArtifactRef, bool]:
         """Return the artifact of (stage, key), building it under the key's lock if missing.
 
@@ -217,49 +307,45 @@ class Store:
                 are added here.
             builder: writes the outputs into ``out_dir``; may keep resumable state in
                 ``scratch_dir``, which survives a crash and is removed after publishing.
-            inputs: the input artifacts; their files are re-hashed before and after the build.
+            inputs: the input artifacts; their files are checked before and after the build.
+            user: a user asked for this run (recorded in the "start" event; gc keeps it).
         Returns:
             (artifact, cached): cached is True when no build ran in this call.
+        Raises:
+            CorruptArtifact: the cached artifact or an input does not match its manifest.
+            StoreReadOnly: it would have to be built, and the store is not writable.
         """
-        if (ref := self.get(stage, key)) is not None:
+        if (ref := self.reuse(stage, key)) is not None:
             return ref, True
+        self.require_writable(f"{stage}/{key} would be built")
         with KeyLock(self.lock_path(key), timeout=lock_timeout, on_wait=on_wait):
-            if (ref := self.get(stage, key)) is not None:
+            if (ref := self.reuse(stage, key)) is not None:
                 return ref, True  # another process published it while we waited
-            return self._build_locked(stage, key, manifest, builder, inputs), False
+            return self._build_locked(stage, key, manifest, builder, inputs, user), False
 
     def _build_locked(
-        self, stage: str, key: str, manifest: dict, builder: Builder, inputs: dict[str, ArtifactRef]
+        self,
+        stage: str,
+        key: str,
+        manifest: dict,
+        builder: Builder,
+        inputs: dict[str, ArtifactRef],
+        user: bool,
     ) -> ArtifactRef:
         self._remove_orphan_tmp(stage, key)
-        before = self._check_inputs(inputs)
+        self._check_inputs(inputs)
         tmp = self.root / ".tmp" / _tmp_name(f"{stage}-{key}")
         scratch = self.scratch_dir(stage, key)
         tmp.mkdir(parents=True)
         scratch.mkdir(parents=True, exist_ok=True)
+        digests = DigestCache(self.digest_path(stage, key))
         try:
+            self.record("start", stage=stage, key=key, user=user)
             started = time.time()
             result = builder(tmp, scratch)
-            finished = time.time()
-            if self._check_inputs(inputs) != before:
-                raise PublishRefused(f"an input of {stage} changed while it ran; nothing published")
-            full = {
-                **manifest,
-                **result.extra,
-                "stage": stage,
-                "key": key,
-                "outputs": result.outputs,
-                "metrics": result.metrics,
-                "timing": {
-                    "started": started,
-                    "finished": finished,
-                    "wall_s": round(finished - started, 3),
-                },
-                "files": _file_table(tmp),
-            }
-            missing = [n for n, rel in result.outputs.items() if not (tmp / rel).exists()]
-            if missing:
-                raise PublishRefused(f"{stage} declared outputs it did not write: {missing}")
+            timing = {"started": started, "finished": time.time()}
+            self._check_inputs(inputs, ran=stage)
+            full = self._full_manifest(manifest, stage, key, result, timing, tmp, digests)
             (tmp / MANIFEST).write_text(json.dumps(full, indent=2, sort_keys=True))
             _fsync_tree(tmp)
             if self.hang is not None:
@@ -272,22 +358,53 @@ class Store:
             shutil.rmtree(tmp, ignore_errors=True)
             raise
         shutil.rmtree(scratch, ignore_errors=True)
+        if digests.entries:
+            digests.save()  # files old enough to trust (a long build's early outputs)
         self.record("publish", stage=stage, key=key)
         return ArtifactRef(stage, key, final, full)
 
-    def _check_inputs(self, inputs: dict[str, ArtifactRef]) -> dict[str, dict]:
-        """Re-hash every input file; refuse when one no longer matches its manifest."""
-        digests = {}
+    @staticmethod
+    def _full_manifest(
+        manifest: dict,
+        stage: str,
+        key: str,
+        result: StageResult,
+        timing: dict,
+        tmp: Path,
+        digests: DigestCache,
+    ) -> dict:
+        """The manifest written beside the outputs in ``tmp`` (timing: started, finished)."""
+        missing = [n for n, rel in result.outputs.items() if not (tmp / rel).exists()]
+        if missing:
+            raise PublishRefused(f"{stage} declared outputs it did not write: {missing}")
+        wall_s = round(timing["finished"] - timing["started"], 3)
+        return {
+            **manifest,
+            **result.extra,
+            "stage": stage,
+            "key": key,
+            "outputs": result.outputs,
+            "metrics": result.metrics,
+            "timing": {**timing, "wall_s": wall_s},
+            "files": file_table(tmp, digests),
+        }
+
+    def _check_inputs(self, inputs: dict[str, ArtifactRef], ran: str | None = None) -> None:
+        """Check every input's files against its manifest (through the digest cache).
+
+        Raises:
+            CorruptArtifact: before the build (``ran`` None), an input does not match.
+            PublishRefused: after stage ``ran`` ran, an input no longer matches.
+        """
         for name, ref in inputs.items():
-            table = _file_table(ref.path)
-            expected = ref.manifest.get("files", {})
-            if table != expected:
+            problems = self.problems(ref)
+            if problems and ran is None:
+                raise self.corrupt_error(ref, problems)
+            if problems:
                 raise PublishRefused(
-                    f"input {name!r} ({ref.stage}/{ref.key}) does not match "
-                    f"its manifest: {self.verify_hint}"
+                    f"input {name!r} ({ref.stage}/{ref.key}) changed while {ran} ran "
+                    f"({problems[0]}); nothing published"
                 )
-            digests[name] = table
-        return digests
 
     def _remove_orphan_tmp(self, stage: str, key: str) -> None:
         """Drop temp dirs of this key left by dead processes (we hold the key's lock)."""
@@ -296,21 +413,6 @@ class Store:
                 shutil.rmtree(path, ignore_errors=True)
 
     # -- maintenance ---------------------------------------------------------------------
-    def verify(self) -> list[str]:
-        """Re-hash every artifact; return one line per problem (empty when all is well)."""
-        problems = []
-        for ref in self.artifacts():
-            actual = _file_table(ref.path)
-            expected = ref.manifest.get("files", {})
-            for rel in sorted(set(actual) | set(expected)):
-                if rel not in actual:
-                    problems.append(f"{ref.stage}/{ref.key}: {rel} is missing")
-                elif rel not in expected:
-                    problems.append(f"{ref.stage}/{ref.key}: {rel} is not in the manifest")
-                elif actual[rel]["sha256"] != expected[rel]["sha256"]:
-                    problems.append(f"{ref.stage}/{ref.key}: {rel} is corrupt (sha256 differs)")
-        return problems
-
     def remove(self, ref: ArtifactRef) -> None:
         """Delete an artifact: renamed out of place first, so readers never see half of it."""
         trash = self.root / ".tmp" / _tmp_name(f"trash-{ref.key}")
@@ -318,7 +420,30 @@ class Store:
         os.rename(ref.path, trash)
         shutil.rmtree(trash, ignore_errors=True)
         shutil.rmtree(self.scratch_dir(ref.stage, ref.key), ignore_errors=True)
+        self.digest_path(ref.stage, ref.key).unlink(missing_ok=True)
         self.record("remove", stage=ref.stage, key=ref.key)
+
+    def quarantine(self, ref: ArtifactRef, lock_timeout: float = 3600.0) -> Path:
+        """Move an artifact (a corrupt one) to ``.corrupt/<stage>-<key>-<unix time>`` in one
+        rename, under the key's lock, so its key is missing and rebuilds; logged.
+
+        Returns:
+            where the artifact now is.
+        """
+        self.require_writable(f"{ref.stage}/{ref.key} would be quarantined")
+        base = self.root / ".corrupt" / f"{ref.stage}-{ref.key}-{int(time.time())}"
+        base.parent.mkdir(parents=True, exist_ok=True)
+        with KeyLock(self.lock_path(ref.key), timeout=lock_timeout):
+            dest = base
+            for n in itertools.count(1):
+                if not dest.exists():
+                    break
+                dest = base.with_name(f"{base.name}.{n}")
+            os.rename(ref.path, dest)
+            _fsync(ref.path.parent)
+            self.digest_path(ref.stage, ref.key).unlink(missing_ok=True)
+        self.record("quarantine", stage=ref.stage, key=ref.key, path=str(dest))
+        return dest
 
     def stray_paths(self) -> list[Path]:
         """Temp dirs whose owning process is dead (left by a crash or a kill)."""
@@ -331,12 +456,20 @@ class Store:
         return holder_info(self.lock_path(key))
 
     def is_locked(self, key: str) -> bool:
-        """Whether some process holds the key's lock right now (is building it)."""
+        """Whether some process holds the key's lock right now (is building it). Writes
+        nothing: a missing lock file is not held; an existing one is probed with a shared
+        flock on a read-only descriptor."""
         try:
-            with KeyLock(self.lock_path(key), timeout=0):
-                return False
-        except LockTimeout:
+            fd = os.open(self.lock_path(key), os.O_RDONLY)
+        except FileNotFoundError:
+            return False
+        try:
+            fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+        except BlockingIOError:
             return True
+        finally:
+            os.close(fd)  # closing the descriptor drops the probe's lock
+        return False
 
     def scratch_areas(self) -> list[tuple[str, str, Path]]:
         """(stage, key, path) of every scratch area (resumable state of unpublished work)."""

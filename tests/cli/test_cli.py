@@ -12,11 +12,14 @@ import os
 import signal
 import socket
 import subprocess
+import time
 from pathlib import Path
 
 import pytest
 
+from domain_pipe.store.pipeline import Pipeline, load_pipeline
 from domain_pipe.store.store import Store
+from domain_pipe.ui import PROJECT
 
 CPU = ("--device", "cpu")  # skips importing torch for device detection: ~1 s less per call
 HANG = {"DOMAIN_PIPE_TEST_HANG_AT": "before-publish"}
@@ -217,42 +220,72 @@ def test_verify_detects_a_flipped_byte(dp, tmp_path, repo_root) -> None:
     clean = ok(dp("verify", "--store", str(store.root)))
     assert clean.stdout.strip().splitlines()[-1] == "2 artifact(s) checked, 0 problem(s)"
     target = refs["toy-dataset"].file("dataset")
-    data = bytearray(target.read_bytes())
+    original = target.read_bytes()
+    data = bytearray(original)
     data[len(data) // 2] ^= 0x01
     target.write_bytes(bytes(data))
     bad = ok(dp("verify", "--store", str(store.root)), code=1)
     problems = [line for line in bad.stdout.splitlines() if "problem" not in line]
-    assert problems == [
-        f"make-dataset-toy/{refs['toy-dataset'].key}: dataset.hdf5 is corrupt (sha256 differs)"
-    ]
+    key = refs["toy-dataset"].key
+    assert problems == [f"make-dataset-toy/{key}: dataset.hdf5: sha256 differs"]
     assert "1 problem(s)" in bad.stdout
 
+    # the next command that would reuse it refuses it, and names the repair
+    reuse = ok(dp("make-dataset", "toy", "--store", str(store.root), *CPU), code=1)
+    assert reuse.stderr.strip().splitlines() == [
+        f"error: make-dataset-toy/{key} is corrupt (dataset.hdf5: sha256 differs); "
+        "run `domain-pipe verify --repair` to rebuild it"
+    ]
+    repaired = ok(dp("verify", "--repair", "--store", str(store.root), *CPU))
+    assert f"repaired make-dataset-toy/{key} (rebuilt to the same key)" in repaired.stdout
+    assert target.read_bytes() == original  # same key, same bytes
+    assert ok(dp("verify", "--store", str(store.root))).stdout.strip().endswith("0 problem(s)")
+    assert len(list((store.root / ".corrupt").iterdir())) == 1  # the damaged copy, set aside
 
-def test_gc_lists_then_deletes_only_unreachable_artifacts(dp, tmp_path, repo_root) -> None:
-    store, refs = built_toy(tmp_path, repo_root)
+
+def _age(path: Path, seconds: float) -> None:
+    """Make a scratch area look last written ``seconds`` ago."""
+    then = time.time() - seconds
+    for p in [path, *path.rglob("*")]:
+        os.utime(p, (then, then))
+
+
+def test_gc_keeps_user_runs_and_live_scratch(dp, tmp_path, repo_root) -> None:
+    store, refs = built_toy(tmp_path, repo_root)  # target builds (not user runs)
     s = str(store.root)
-    extra = json.loads(
+    run = json.loads(
         ok(dp("make-dataset", "toy", "--transitions", "300", "--store", s, *CPU, "--json")).stdout
-    )
-    assert extra["metrics"]["transitions"] == 300
-    # a dead pid's leftover temp dir, and the scratch area of an unreachable unfinished run
+    )  # a command run: a user run, no target reaches it
+    assert run["metrics"]["transitions"] == 300
+    # an unreachable artifact that is no user run (built in-process, as a sweep would)
+    p = Pipeline(load_pipeline(repo_root / "stages.yaml"), store, PROJECT)
+    orphan = p.run([p.plan_stage("make-dataset-toy", "cpu", {"transitions": 200})], "cpu")[-1]
     stray = store.root / ".tmp" / f"make-dataset-toy-0123@{socket.gethostname()}@4194305@0"
-    stray.mkdir(parents=True)
-    scratch = store.root / ".scratch" / "make-dataset-toy" / "0123"
-    scratch.mkdir(parents=True)
-    kept_scratch = store.root / ".scratch" / "plot-toy-data" / refs["toy-fig6a"].key
-    kept_scratch.mkdir(parents=True)  # a reachable key's scratch stays (its run may resume)
+    stray.mkdir(parents=True)  # a dead pid's temp dir
+    old_scratch = store.root / ".scratch" / "make-dataset-toy" / "0123"
+    (old_scratch / "ckpt").mkdir(parents=True)
+    _age(old_scratch, 2 * 3600)  # idle for two hours, nobody's run: garbage
+    fresh_scratch = store.root / ".scratch" / "make-dataset-toy" / "4567"
+    fresh_scratch.mkdir(parents=True)  # written a minute ago: maybe a run between checkpoints
     reachable = [f"{r.stage}/{r.key}" for r in refs.values()]
 
     dry = ok(dp("gc", "--store", s))
-    assert f"would remove make-dataset-toy/{extra['key']}" in dry.stdout
-    assert f"would remove {stray}" in dry.stdout and f"would remove {scratch}" in dry.stdout
-    assert not any(r in dry.stdout for r in reachable) and str(kept_scratch) not in dry.stdout
-    assert Path(extra["path"]).is_dir() and stray.is_dir()  # dry run by default: nothing removed
+    assert f"make-dataset-toy/{orphan.ref.key}" in dry.stdout
+    assert str(stray) in dry.stdout and str(old_scratch) in dry.stdout
+    assert run["key"] not in dry.stdout and str(fresh_scratch) not in dry.stdout
+    assert not any(r in dry.stdout for r in reachable)
+    assert " old" in dry.stdout and " B" in dry.stdout  # sizes and ages are listed
+    assert orphan.ref.path.is_dir() and stray.is_dir()  # dry run by default: nothing removed
 
     ok(dp("gc", "--delete", "--store", s))
-    assert not Path(extra["path"]).exists() and not stray.exists() and not scratch.exists()
-    assert kept_scratch.exists()
+    assert not orphan.ref.path.exists() and not stray.exists() and not old_scratch.exists()
+    assert Path(run["path"]).is_dir() and fresh_scratch.exists()
+    assert sorted(f"{r.stage}/{r.key}" for r in store.artifacts()) == sorted(
+        [*reachable, f"make-dataset-toy/{run['key']}"]
+    )
+
+    ok(dp("gc", "--delete", "--include-runs", "--older-than", "0s", "--store", s))
+    assert not Path(run["path"]).exists() and fresh_scratch.exists()  # the hour rule holds
     assert sorted(f"{r.stage}/{r.key}" for r in store.artifacts()) == sorted(reachable)
     assert store.verify() == []
 
@@ -277,10 +310,13 @@ BAD_INPUT = {
         ("repro", "toy", "--set", "sac-hopper.seed=3"),
         "not part of target 'toy'",
     ),
-    "zero-transitions": (("make-dataset", "toy", "--transitions", "0"), "transitions must be > 0"),
+    "zero-transitions": (
+        ("make-dataset", "toy", "--transitions", "0"),
+        "--transitions: must be > 0",
+    ),
     "negative-episode-length": (
         ("make-dataset", "toy", "--episode-length", "-1"),
-        "episode_length must be > 0",
+        "--episode-length: must be > 0",
     ),
     # user text that looks like rich markup is printed as is (not parsed as markup)
     "markup-in-target": (("repro", "[bold]x"), "unknown target '[bold]x'"),
@@ -293,6 +329,8 @@ def bad_input_runs(tmp_path_factory, cli_at) -> dict:
     """Every bad-input case, started at once (they are independent), then collected."""
     root = tmp_path_factory.mktemp("bad")
     cli = cli_at(root)
+    for name in BAD_INPUT:
+        (root / name).mkdir()  # an empty store: status needs one to exist
     procs = {
         name: (cli.popen(*args, "--store", str(root / name)), root / name)
         for name, (args, _) in BAD_INPUT.items()

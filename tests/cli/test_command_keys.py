@@ -5,6 +5,7 @@ included: `train-policy --env ENV --dataset D` and a MuJoCo train-policy node of
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import pytest
 import yaml
@@ -29,7 +30,7 @@ def graph(tmp_path, repo_root):
     }
     path = tmp_path / "stages.yaml"
     path.write_text(yaml.safe_dump(spec, sort_keys=False))
-    return {"DOMAIN_PIPE_STAGES": str(path), "D4RL_DATASET_DIR": str(tmp_path / "no-d4rl")}
+    return {"DOMAIN_PIPE_GRAPH": str(path), "D4RL_DATASET_DIR": str(tmp_path / "no-d4rl")}
 
 
 def _plan(dp, env, *args):
@@ -59,7 +60,7 @@ def test_the_shared_key_carries_the_papers_h_and_lambda(graph, tmp_path, monkeyp
     from domain_pipe import ui, workflows
 
     monkeypatch.setenv("D4RL_DATASET_DIR", graph["D4RL_DATASET_DIR"])
-    pipeline = ui.open_pipeline(tmp_path / "store", stages=graph["DOMAIN_PIPE_STAGES"])
+    pipeline = ui.open_pipeline(tmp_path / "store", graph=Path(graph["DOMAIN_PIPE_GRAPH"]))
     for env_name, level in DATASETS:
         planned = pipeline.plan(f"policy-{env_name}-{level}", "smoke")[-1]
         method = planned.material["params"]["method"]

@@ -9,9 +9,9 @@ from domain_pipe.data.batch import TransitionBatch
 from domain_pipe.data.d4rl import read_d4rl, write_d4rl
 from domain_pipe.data.minari_io import write_minari
 from domain_pipe.errors import UserError
+from domain_pipe.graph_file import find_graph
 from domain_pipe.store.pipeline import Hooks, Pipeline, load_pipeline
 from domain_pipe.store.store import Store
-from domain_pipe.ui import stages_file
 from domain_pipe.workflows import plan_dataset
 
 
@@ -43,7 +43,7 @@ def pipeline(tmp_path, monkeypatch):
     monkeypatch.setenv("D4RL_DATASET_DIR", str(tmp_path / "d4rl"))
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
     (tmp_path / "d4rl").mkdir()
-    return Pipeline(load_pipeline(stages_file()), Store(tmp_path / "store"))
+    return Pipeline(load_pipeline(find_graph()), Store(tmp_path / "store"))
 
 
 def test_local_d4rl_name_is_imported_with_its_digest(pipeline, tmp_path):

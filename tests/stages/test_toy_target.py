@@ -11,9 +11,9 @@ import json
 import pandas as pd
 import pytest
 
+from domain_pipe.graph_file import find_graph
 from domain_pipe.store.pipeline import Pipeline, load_pipeline
 from domain_pipe.store.store import Store
-from domain_pipe.ui import stages_file
 
 POLICIES = [f"toy-{algo}-s{seed}" for algo in ("domain", "combo") for seed in range(3)]
 SHORT = {
@@ -28,7 +28,7 @@ SHORT = {
 
 @pytest.fixture(scope="module")
 def toy(tmp_path_factory):
-    pipeline = Pipeline(load_pipeline(stages_file()), Store(tmp_path_factory.mktemp("toy")))
+    pipeline = Pipeline(load_pipeline(find_graph()), Store(tmp_path_factory.mktemp("toy")))
     plan = pipeline.plan("toy", "cpu", {node: dict(SHORT) for node in POLICIES})
     return pipeline, plan, {o.node: o for o in pipeline.run(plan, "cpu")}
 

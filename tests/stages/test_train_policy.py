@@ -5,9 +5,9 @@ from __future__ import annotations
 import pytest
 import torch
 
+from domain_pipe.graph_file import find_graph
 from domain_pipe.store.pipeline import Hooks, Pipeline, load_pipeline
 from domain_pipe.store.store import Store
-from domain_pipe.ui import stages_file
 
 TINY = {
     "method": {
@@ -32,13 +32,13 @@ class Interrupt(Exception):
 @pytest.fixture(scope="module")
 def toy_inputs(tmp_path_factory):
     """The toy dataset and its fitted model, built once (in a store other tests copy from)."""
-    pipeline = Pipeline(load_pipeline(stages_file()), Store(tmp_path_factory.mktemp("toy")))
+    pipeline = Pipeline(load_pipeline(find_graph()), Store(tmp_path_factory.mktemp("toy")))
     refs = {o.node: o.ref for o in pipeline.run(pipeline.plan("toy-model", "smoke"), "smoke")}
     return {"dataset": refs["toy-dataset"], "model": refs["toy-model"]}
 
 
 def _train(root, toy_inputs, values, hooks=None):
-    pipeline = Pipeline(load_pipeline(stages_file()), Store(root))
+    pipeline = Pipeline(load_pipeline(find_graph()), Store(root))
     planned = pipeline.plan_stage("train-policy", "smoke", {**TINY, **values}, toy_inputs)
     return (
         pipeline,
@@ -74,3 +74,37 @@ def test_baselines_run_on_the_same_engine(tmp_path, toy_inputs, algo):
     outcome = go()
     assert outcome.ref.manifest["params"]["method"]["algo"] == algo
     assert outcome.ref.manifest["metrics"]["evaluations"] == 3
+    curve = outcome.ref.file("learning_curve")
+    assert (
+        curve.name == "learning_curve.png" and curve.parent == outcome.ref.file("eval_log").parent
+    )
+    assert curve.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_a_run_without_evaluations_publishes_no_learning_curve(tmp_path, toy_inputs) -> None:
+    """total_steps < eval_every: the trainer logs no evaluation, so there is nothing to plot."""
+    values = {"method.total_steps": 50, "method.rollout_every": 50, "method.checkpoint_every": 50}
+    _, _, go = _train(tmp_path, toy_inputs, values)
+    ref = go().ref
+    assert ref.manifest["metrics"]["evaluations"] == 0
+    assert "learning_curve" not in ref.manifest["outputs"]
+    assert not (ref.path / "learning_curve.png").exists()
+
+
+def test_curve_records_put_the_return_std_on_the_score_scale() -> None:
+    from domain_pipe.data.scores import normalized_score
+    from domain_pipe.stages.train_policy import curve_records
+
+    log = [
+        {
+            "step": 1,
+            "return_mean": 1000.0,
+            "return_std": 100.0,
+            "normalized_score": normalized_score("hopper", 1000.0),
+        },
+        {"step": 2, "return_mean": 5.0, "return_std": 1.0, "normalized_score": None},
+    ]
+    out = curve_records(log, "hopper")
+    width = normalized_score("hopper", 1100.0) - normalized_score("hopper", 1000.0)
+    assert out[0]["normalized_std"] == pytest.approx(width)
+    assert "normalized_std" not in out[1] and "normalized_std" not in log[0]

@@ -7,10 +7,10 @@ import json
 import pytest
 import torch
 
+from domain_pipe.graph_file import find_graph
 from domain_pipe.stages.train_sac_online import choose_medium
 from domain_pipe.store.pipeline import Hooks, Pipeline, load_pipeline
 from domain_pipe.store.store import Store
-from domain_pipe.ui import stages_file
 
 TINY = {
     "env": "hopper",
@@ -31,7 +31,7 @@ class Interrupt(Exception):
 
 
 def _pipeline(root) -> Pipeline:
-    return Pipeline(load_pipeline(stages_file()), Store(root))
+    return Pipeline(load_pipeline(find_graph()), Store(root))
 
 
 def _stop_at(step_limit: int) -> Hooks:

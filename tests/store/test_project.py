@@ -7,8 +7,9 @@ import sys
 
 import pytest
 
+from domain_pipe.store.errors import CorruptArtifact
 from domain_pipe.store.pipeline import Pipeline, Project, load_pipeline, open_pipeline
-from domain_pipe.store.store import PublishRefused, StageResult, Store, env_hang_hook
+from domain_pipe.store.store import StageResult, Store, env_hang_hook
 
 
 def test_neutral_project_keys_no_versions_and_records_no_git(mini, tmp_path) -> None:
@@ -56,9 +57,11 @@ def test_verify_hint_and_open_store(tmp_path) -> None:
     assert store.root == (tmp_path / "S").absolute() and store.verify_hint == "run `tool check`"
     up, _ = store.build("up", "u1", {}, writer, {})
     (up.path / "f.txt").write_text("DATA")
-    with pytest.raises(PublishRefused, match="does not match its manifest: run `tool check`$"):
+    with pytest.raises(
+        CorruptArtifact, match=r"up/u1 is corrupt \(f.txt: sha256 differs\); run `tool check`$"
+    ):
         store.build("down", "d1", {}, writer, {"x": up})
-    with pytest.raises(PublishRefused, match="does not match its manifest: verify the store$"):
+    with pytest.raises(CorruptArtifact, match="; verify the store$"):
         Store(tmp_path / "S").build("down", "d1", {}, writer, {"x": up})
 
 

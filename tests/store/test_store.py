@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 import torch
 
+from domain_pipe.store.errors import CorruptArtifact
 from domain_pipe.store.hashing import file_sha256
 from domain_pipe.store.pipeline import Pipeline, load_pipeline
 from domain_pipe.store.store import MANIFEST, PublishRefused, StageResult, Store
@@ -73,7 +74,7 @@ def test_publish_then_reuse(store: Store) -> None:
     assert ref.file("out") == ref.path / "out.txt"
     ref2, cached2 = store.build("st", "k1", {}, writer(calls=calls), {})
     assert cached2 and ref2.path == ref.path and len(calls) == 1  # the builder ran once
-    assert [e["event"] for e in store.events()] == ["publish"]
+    assert [e["event"] for e in store.events()] == ["start", "publish"]
     assert leftovers(store) == [] and not store.scratch_dir("st", "k1").exists()
 
 
@@ -87,7 +88,7 @@ def test_builder_that_raises_leaves_no_final_and_no_temp_dir(store: Store) -> No
     assert not store.artifact_dir("st", "k1").exists()
     assert leftovers(store) == []
     assert store.get("st", "k1") is None and list(store.artifacts()) == []
-    assert store.events() == []
+    assert [e["event"] for e in store.events()] == ["start"]  # the attempt is attributable
 
 
 def test_scratch_survives_a_failure_and_is_handed_back(store: Store) -> None:
@@ -164,7 +165,9 @@ def test_corrupt_input_is_refused_before_the_build(store: Store) -> None:
     up = _upstream(store)
     flip_byte(up.path / "data.bin")
     calls: list = []
-    with pytest.raises(PublishRefused, match="verify"):
+    with pytest.raises(
+        CorruptArtifact, match=r"^up/u1 is corrupt \(data.bin: sha256 differs\); verify"
+    ):
         store.build("down", "d1", {}, writer(calls=calls), {"x": up})
     assert calls == [] and not store.artifact_dir("down", "d1").exists()
 
@@ -245,7 +248,7 @@ def test_remove_and_index(store: Store) -> None:
     assert not ref.path.exists() and store.get("st", "k1") is None and leftovers(store) == []
     with open(store.root / "index.jsonl", "a") as f:
         f.write('{"event": "torn')  # a crash mid-append
-    assert [e["event"] for e in store.events()] == ["publish", "remove"]
+    assert [e["event"] for e in store.events()] == ["start", "publish", "remove"]
 
 
 # --------------------------------------------------------------------------- real stages

@@ -1,0 +1,119 @@
+"""``dataset info`` and ``dataset validate``: read a dataset, never build one."""
+
+from __future__ import annotations
+
+import shlex
+from typing import Annotated
+
+import typer
+
+from domain_pipe import ui, workflows
+from domain_pipe.cli.options import DebugOpt, EnvOpt, JsonOpt, ProfileOpt, StoreOpt, profile_of
+from domain_pipe.data.validate import describe
+from domain_pipe.errors import UserError
+
+dataset_app = typer.Typer(
+    help="Describe or check a dataset: a file, a Minari id or a name. Never builds anything.",
+    no_args_is_help=True,
+)
+DatasetArg = Annotated[
+    str,
+    typer.Argument(
+        help="A D4RL .hdf5 path, a Minari dataset dir or id, 'toy', or a name like "
+        "hopper-medium-v2."
+    ),
+]
+
+
+def _inspect(dataset: str, env: str | None, store, profile) -> workflows.DatasetState:
+    pipeline = ui.open_pipeline(store)
+    return workflows.inspect_dataset(pipeline, dataset, profile_of(pipeline, profile), env)
+
+
+def _not_built(dataset: str, state: workflows.DatasetState, store, profile) -> str:
+    """What ``make-dataset`` would build for a generated dataset not in the store yet."""
+    env, level = state.source.env, state.source.level
+    where = f" --profile {profile}" if profile else ""
+    where += f" --store {shlex.quote(str(ui.store_root(store)))}"
+    command = f"domain-pipe make-dataset {env}{' ' + level if level else ''}{where}"
+    return (
+        f"{dataset} is generated data not built in this store yet; `{command}` builds it "
+        f"({len(state.missing)} stage(s): {', '.join(state.missing)})"
+    )
+
+
+@dataset_app.command("info")
+def dataset_info(
+    dataset: DatasetArg,
+    env: EnvOpt = None,
+    store: StoreOpt = None,
+    profile: ProfileOpt = None,
+    json_out: JsonOpt = False,
+    debug: DebugOpt = False,
+) -> None:
+    """Transitions, episodes, dims, returns of complete episodes, normalised score, source.
+    For generated data not built yet: what would be built, and the command that builds it.
+
+    \b
+    Examples:
+      domain-pipe dataset info ~/.d4rl/datasets/hopper_medium-v2.hdf5
+      domain-pipe dataset info hopper-medium-v2 --profile smoke
+    """
+    with ui.exit_codes(debug, json_out):
+        state = _inspect(dataset, env, store, profile)
+        if state.batch is None:
+            message = _not_built(dataset, state, store, profile)
+            if json_out:
+                ui.emit_json({"built": False, "would_build": state.missing, "message": message})
+            else:
+                print(message)
+            return
+        info = describe(state.batch, state.env)
+        if json_out:
+            ui.emit_json({"built": True, "env": state.env, **info})
+            return
+        r = info["returns"]
+        print(f"source:      {info['source']}")
+        print(f"env:         {state.env}")
+        print(
+            f"transitions: {info['transitions']}   episodes: {info['episodes']}   "
+            f"obs_dim: {info['obs_dim']}   act_dim: {info['act_dim']}"
+        )
+        if r["mean"] is not None:
+            print(
+                f"returns:     mean {r['mean']:.2f}  std {r['std']:.2f}  "
+                f"min {r['min']:.2f}  max {r['max']:.2f}"
+            )
+        score = info["normalized_score"]
+        print(
+            f"normalized:  {'n/a (no D4RL reference returns)' if score is None else f'{score:.2f}'}"
+        )
+
+
+@dataset_app.command("validate")
+def dataset_validate(
+    dataset: DatasetArg,
+    env: EnvOpt = None,
+    store: StoreOpt = None,
+    profile: ProfileOpt = None,
+    json_out: JsonOpt = False,
+    debug: DebugOpt = False,
+) -> None:
+    """Check a dataset: readable, all keys, equal lengths, finite, non-empty, env dims (exit 2
+    if not, or if it is generated data not built yet).
+
+    \b
+    Example:
+      domain-pipe dataset validate mydata.hdf5 --env hopper
+    """
+    with ui.exit_codes(debug, json_out):
+        state = _inspect(dataset, env, store, profile)
+        if state.batch is None:
+            raise UserError(_not_built(dataset, state, store, profile))
+        batch = state.batch
+        if json_out:
+            ui.emit_json(
+                {"valid": True, "env": state.env, "source": batch.source, "transitions": len(batch)}
+            )
+        else:
+            print(f"ok: {batch.source} ({len(batch)} transitions, env {state.env})")

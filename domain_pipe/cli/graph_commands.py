@@ -1,0 +1,141 @@
+"""Commands on targets of stages.yaml: repro, status, dag."""
+
+from __future__ import annotations
+
+from typing import Annotated, Optional
+
+import typer
+
+from domain_pipe import ui
+from domain_pipe.cli.options import (
+    DebugOpt,
+    DeviceOpt,
+    Given,
+    JsonOpt,
+    ProfileOpt,
+    SeedOpt,
+    SetOpt,
+    StoreOpt,
+    profile_of,
+    set_overrides,
+)
+from domain_pipe.cli.show import final_outputs, print_status, toy_claims
+
+TargetArg = Annotated[
+    str,
+    typer.Argument(help="A target or node of stages.yaml (e.g. toy, fig4)."),
+]
+
+
+def repro(
+    target: TargetArg,
+    dry_run: Annotated[
+        bool, typer.Option("--dry-run", help="Show what would run; run nothing.")
+    ] = False,
+    set_: SetOpt = None,
+    store: StoreOpt = None,
+    profile: ProfileOpt = None,
+    seed: Annotated[
+        Optional[int], typer.Option("--seed", help="Seed (>= 0) of every stage that has one.")
+    ] = None,
+    device: DeviceOpt = "auto",
+    json_out: JsonOpt = False,
+    debug: DebugOpt = False,
+) -> None:
+    """Build a target: run every stale or missing stage upstream first, reuse the rest; then
+    say where its figures and tables are (and, for the toy, whether the paper's claims held).
+
+    \b
+    Examples:
+      domain-pipe repro toy
+      domain-pipe repro fig4 --profile smoke --dry-run
+      domain-pipe repro toy --set toy-domain-s0.method.cql_lambda=1
+    """
+    with ui.exit_codes(debug, json_out):
+        dev = ui.resolve_device(device)
+        pipeline = ui.open_pipeline(store)
+        prof = profile_of(pipeline, profile)
+        overrides = set_overrides(set_)
+        with Given({"seed": ("--seed", seed)}).named():
+            plan = pipeline.plan(target, prof, overrides, seed)
+        if dry_run:
+            print_status(target, prof, pipeline.status(plan, prof), json_out, why=True)
+            return
+        user = bool(overrides) or seed is not None  # a variant no target reaches: keep it
+        outcomes = pipeline.run(plan, prof, dev, ui.RichHooks(), user=user)
+        ran = sum(not o.cached for o in outcomes)
+        outputs, claims = final_outputs(plan, outcomes), toy_claims(outcomes)
+        if json_out:
+            ui.emit_json(
+                {
+                    "target": target,
+                    "profile": prof,
+                    "ran": ran,
+                    "stages": [o.as_json() for o in outcomes],
+                    "outputs": dict(outputs),
+                    "claims": claims,
+                }
+            )
+            return
+        for o in outcomes:
+            print(
+                f"{'cached' if o.cached else 'built ':<6}  {o.node:<24} {o.ref.stage}/{o.ref.key}"
+            )
+        verdict = (
+            "up to date, nothing ran (all cached)"
+            if ran == 0
+            else f"{ran} stage(s) ran, {len(outcomes) - ran} cached"
+        )
+        print(f"{target} [{prof}]: {verdict}")
+        if outputs:
+            print("figures and tables:")
+            for name, path in outputs:
+                print(f"  {name:<32} {path}")
+        for line in claims:
+            print(line)
+
+
+def status(
+    target: TargetArg,
+    why: Annotated[
+        bool, typer.Option("--why", help="Name the first field that differs from the cached run.")
+    ] = False,
+    set_: SetOpt = None,
+    store: StoreOpt = None,
+    profile: ProfileOpt = None,
+    seed: SeedOpt = None,
+    json_out: JsonOpt = False,
+    debug: DebugOpt = False,
+) -> None:
+    """Each stage of a target: cached, stale or missing (and why, with --why). Runs nothing
+    and writes nothing (works on a read-only store).
+
+    \b
+    Example:
+      domain-pipe status toy --why
+    """
+    with ui.exit_codes(debug, json_out):
+        pipeline = ui.open_pipeline(store, existing=True)
+        prof = profile_of(pipeline, profile)
+        with Given({"seed": ("--seed", seed)}).named():
+            plan = pipeline.plan(target, prof, set_overrides(set_), seed)
+        print_status(target, prof, pipeline.status(plan, prof), json_out, why)
+
+
+def dag(
+    target: TargetArg,
+    store: StoreOpt = None,
+    profile: ProfileOpt = None,
+    debug: DebugOpt = False,
+) -> None:
+    """Print a target's graph as a mermaid flowchart, with each node's state.
+
+    \b
+    Example:
+      domain-pipe dag toy > toy.mmd
+    """
+    with ui.exit_codes(debug):
+        pipeline = ui.open_pipeline(store)
+        prof = profile_of(pipeline, profile)
+        plan = pipeline.plan(target, prof)
+        print(pipeline.mermaid(plan, pipeline.status(plan, prof)))

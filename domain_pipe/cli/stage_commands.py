@@ -1,0 +1,340 @@
+"""The stage commands: make-dataset, fit-model, eval-model-error, train-policy.
+
+Each one checks every option, plans its whole chain (upstream from the graph's own nodes), and
+only then runs it; what it builds is recorded as a user run, which ``gc`` keeps.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Optional
+
+import typer
+
+from domain_pipe import ui, workflows
+from domain_pipe.cli.options import (
+    DatasetOpt,
+    DebugOpt,
+    DeviceOpt,
+    DryRunOpt,
+    EnvOpt,
+    Given,
+    JsonOpt,
+    ModelOpt,
+    ProfileOpt,
+    SeedOpt,
+    StoreOpt,
+    profile_of,
+)
+from domain_pipe.cli.show import print_status
+from domain_pipe.errors import UserError
+from domain_pipe.store.pipeline import ArtifactRef, PlannedNode
+
+
+def _build(
+    pipeline: ui.Pipeline,
+    command: str,
+    profile: str,
+    plan: list[PlannedNode],
+    options: tuple[bool, str, bool],
+    given: list[ArtifactRef] | None = None,
+) -> ui.Outcome | None:
+    """Print the plan (--dry-run) or run it as a user run and print its result.
+
+    Args:
+        options: (dry_run, device, json_out) of the command.
+    """
+    dry_run, device, json_out = options
+    if dry_run:
+        print_status(command, profile, pipeline.status(plan, profile), json_out, why=True)
+        return None
+    outcome = pipeline.run(plan, profile, device, ui.RichHooks(), given=given, user=True)[-1]
+    ui.print_outcome(outcome, json_out)
+    return outcome
+
+
+def make_dataset(
+    env: Annotated[
+        str,
+        typer.Argument(help="toy (the paper's toy MDP, Table 4), hopper, halfcheetah or walker2d."),
+    ],
+    level: Annotated[
+        Optional[str],
+        typer.Argument(
+            help="MuJoCo only: random | medium | medium-replay | expert | medium-expert."
+        ),
+    ] = None,
+    transitions: Annotated[
+        Optional[int],
+        typer.Option(
+            help="Transitions (> 0) [default: toy 1000; MuJoCo smoke 5000, cpu 100000, paper "
+            "1000000, per rollout]; medium-replay takes the SAC replay as is."
+        ),
+    ] = None,
+    episode_length: Annotated[
+        Optional[int], typer.Option(help="Toy: steps per episode [default: 10].")
+    ] = None,
+    behaviour_std: Annotated[
+        Optional[float], typer.Option(help="Toy: std of the behaviour policy [default: 0.35].")
+    ] = None,
+    minari: Annotated[
+        bool, typer.Option("--minari", help="Also write a Minari dataset (its own artifact).")
+    ] = False,
+    store: StoreOpt = None,
+    profile: ProfileOpt = None,
+    seed: Annotated[
+        Optional[int], typer.Option("--seed", help="Seed (>= 0) of every stage of the chain.")
+    ] = None,
+    dry_run: DryRunOpt = False,
+    device: DeviceOpt = "auto",
+    json_out: JsonOpt = False,
+    debug: DebugOpt = False,
+) -> None:
+    """Build an offline dataset in D4RL HDF5 layout (cached by its parameters).
+
+    MuJoCo levels follow D4RL: one online SAC run per env (itself a cached, resumable stage)
+    gives the medium snapshot (first evaluation at >= 1/3 of the final return), the expert
+    (final) policy and the replay buffer; behaviour actions are sampled, not the mean.
+
+    \b
+    Examples:
+      domain-pipe make-dataset toy
+      domain-pipe make-dataset hopper medium --profile smoke --dry-run
+    """
+    with ui.exit_codes(debug, json_out):
+        dev = ui.resolve_device(device)
+        pipeline = ui.open_pipeline(store)
+        prof = profile_of(pipeline, profile)
+        toy_only = {"episode_length": episode_length, "behaviour_std": behaviour_std}
+        if env != "toy" and any(v is not None for v in toy_only.values()):
+            raise UserError("--episode-length and --behaviour-std apply to the toy MDP only")
+        given = Given(
+            {
+                "transitions": ("--transitions", transitions),
+                "seed": ("--seed", seed),
+                "episode_length": ("--episode-length", episode_length),
+                "behaviour_std": ("--behaviour-std", behaviour_std),
+            }
+        )
+        with given.named():
+            plan = workflows.plan_generated(pipeline, env, level, prof, given.values)
+        outcome = _build(pipeline, "make-dataset", prof, plan, (dry_run, dev, json_out))
+        if outcome is not None and minari:
+            exported = workflows.export_minari(pipeline, outcome, prof, dev, ui.RichHooks())
+            ui.err_console.print(f"minari dataset: {exported.ref.file('minari')}")
+
+
+def fit_model(
+    dataset: DatasetOpt,
+    env: EnvOpt = None,
+    max_epochs: Annotated[
+        Optional[int],
+        typer.Option(
+            help="Epoch cap (> 0) [default: smoke 3, cpu 60, paper none = early stopping]."
+        ),
+    ] = None,
+    lr: Annotated[
+        Optional[float], typer.Option(help="Adam learning rate (> 0) [default: 1e-4, the paper's].")
+    ] = None,
+    store: StoreOpt = None,
+    profile: ProfileOpt = None,
+    seed: SeedOpt = None,
+    dry_run: DryRunOpt = False,
+    device: DeviceOpt = "auto",
+    json_out: JsonOpt = False,
+    debug: DebugOpt = False,
+) -> None:
+    """Train the Gaussian dynamics ensemble (7 members, 5 elites; docs/design.md §4) on a
+    dataset.
+
+    \b
+    Examples:
+      domain-pipe fit-model --dataset toy
+      domain-pipe fit-model --dataset ~/data/mydata.hdf5 --env hopper --profile smoke
+    """
+    with ui.exit_codes(debug, json_out):
+        dev = ui.resolve_device(device)
+        pipeline = ui.open_pipeline(store)
+        prof = profile_of(pipeline, profile)
+        given = Given(
+            {
+                "ensemble.max_epochs": ("--max-epochs", max_epochs),
+                "ensemble.lr": ("--lr", lr),
+                "seed": ("--seed", seed),
+            }
+        )
+        with given.named():
+            plan = workflows.plan_fit_model(pipeline, dataset, prof, given.values, env)
+        _build(pipeline, "fit-model", prof, plan, (dry_run, dev, json_out))
+
+
+def eval_model_error(
+    dataset: DatasetOpt,
+    env: EnvOpt = None,
+    policy: Annotated[
+        Optional[str], typer.Option(help="bc (behaviour cloning) | random [default: bc].")
+    ] = None,
+    agent: Annotated[
+        Optional[str],
+        typer.Option(
+            help="Key of a train-policy artifact (of the same env) whose deterministic policy "
+            "picks the actions."
+        ),
+    ] = None,
+    model: ModelOpt = None,
+    starts: Annotated[
+        Optional[int], typer.Option(help="Initial states from env.reset() (> 0) [default: 200].")
+    ] = None,
+    store: StoreOpt = None,
+    profile: ProfileOpt = None,
+    seed: SeedOpt = None,
+    dry_run: DryRunOpt = False,
+    device: DeviceOpt = "auto",
+    json_out: JsonOpt = False,
+    debug: DebugOpt = False,
+) -> None:
+    """Cumulative model error vs the true simulator for H = 1, 3, 5, 7 (paper Fig. 4).
+
+    \b
+    Examples:
+      domain-pipe eval-model-error --dataset hopper-medium-v2 --profile smoke
+      domain-pipe eval-model-error --dataset hopper-medium-v2 --agent KEY
+    """
+    with ui.exit_codes(debug, json_out):
+        dev = ui.resolve_device(device)
+        if agent is not None and policy is not None:
+            raise UserError("give --policy or --agent, not both")
+        pipeline = ui.open_pipeline(store)
+        prof = profile_of(pipeline, profile)
+        given = Given(
+            {
+                "policy": ("--policy", policy),
+                "starts": ("--starts", starts),
+                "seed": ("--seed", seed),
+            }
+        )
+        extra = {}
+        if agent is not None:
+            trained = workflows.stored_artifact(pipeline, "train-policy", "--agent", agent)
+            extra["policy"] = ("--agent", trained)
+            given.values["policy"] = "agent"
+        fitted = model and workflows.stored_artifact(pipeline, "fit-model", "--model", model)
+        with given.named():
+            plan = workflows.plan_on_model(
+                pipeline, "eval-model-error", dataset, prof, given.values, extra, env, fitted
+            )
+        refs = [ref for _, ref in extra.values()] + ([fitted] if fitted else [])
+        outcome = _build(pipeline, "eval-model-error", prof, plan, (dry_run, dev, json_out), refs)
+        if outcome is not None and not json_out:
+            for row in outcome.ref.manifest["metrics"]["rows"]:
+                print(
+                    f"  H={row['horizon']}: {row['mean']:.4g} ± {row['std']:.3g} "
+                    f"({row['starts']} starts)"
+                )
+
+
+def train_policy(
+    dataset: Annotated[
+        Optional[str],
+        typer.Option(
+            "--dataset", help="Dataset (as for fit-model) [default: ENV-medium-v2 with --env]."
+        ),
+    ] = None,
+    env: EnvOpt = None,
+    algo: Annotated[
+        Optional[str], typer.Option("--algo", help="domain | combo | mopo [default: domain].")
+    ] = None,
+    lam: Annotated[
+        Optional[float],
+        typer.Option(
+            "--lambda", help="λ (>= 0) of the critic penalty [default: paper §5.1 per dataset]."
+        ),
+    ] = None,
+    rollout_length: Annotated[
+        Optional[int], typer.Option(help="H (> 0) [default: paper §5.1 per dataset].")
+    ] = None,
+    omega: Annotated[
+        Optional[str],
+        typer.Option(help="kl | ratio | uniform [default: kl; uniform = COMBO; MOPO: none]."),
+    ] = None,
+    td_weight: Annotated[
+        Optional[str], typer.Option(help="none | ratio (H2O-style TD weights) [default: none].")
+    ] = None,
+    steps: Annotated[
+        Optional[int],
+        typer.Option(help="Gradient steps (> 0) [default: smoke 300, cpu 20000, paper 1000000]."),
+    ] = None,
+    model: ModelOpt = None,
+    store: StoreOpt = None,
+    profile: ProfileOpt = None,
+    seed: SeedOpt = None,
+    dry_run: DryRunOpt = False,
+    device: DeviceOpt = "auto",
+    json_out: JsonOpt = False,
+    debug: DebugOpt = False,
+) -> None:
+    """Train DOMAIN (or COMBO / MOPO) offline; evaluate in the true env every epoch.
+
+    The score is the mean normalised score of the last 5 evaluations (never the best); the
+    learning curve is written beside eval.jsonl.
+
+    \b
+    Examples:
+      domain-pipe train-policy --env toy
+      domain-pipe train-policy --dataset hopper-medium-replay-v2 --profile smoke
+      domain-pipe train-policy --dataset ~/data/mydata.hdf5 --env hopper --algo combo
+    """
+    with ui.exit_codes(debug, json_out):
+        dev = ui.resolve_device(device)
+        if dataset is None and env is None:
+            raise UserError("give --dataset or --env")
+        spec = dataset or ("toy" if env == "toy" else f"{env}-medium-v2")
+        pipeline = ui.open_pipeline(store)
+        prof = profile_of(pipeline, profile)
+        given = Given(
+            {
+                "method.algo": ("--algo", algo),
+                "method.cql_lambda": ("--lambda", lam),
+                "method.rollout_length": ("--rollout-length", rollout_length),
+                "method.omega": ("--omega", omega),
+                "method.td_weight": ("--td-weight", td_weight),
+                "method.total_steps": ("--steps", steps),
+                "seed": ("--seed", seed),
+            }
+        )
+        fitted = model and workflows.stored_artifact(pipeline, "fit-model", "--model", model)
+        with given.named():
+            plan = workflows.plan_on_model(
+                pipeline, "train-policy", spec, prof, given.values, env=env, model=fitted
+            )
+        if not dry_run:
+            ui.err_console.print(describe_training(plan, spec), markup=False, highlight=False)
+        refs = [fitted] if fitted else None
+        outcome = _build(pipeline, "train-policy", prof, plan, (dry_run, dev, json_out), refs)
+        if outcome is not None and not json_out:
+            print_final_score(outcome.ref.manifest["metrics"])
+
+
+def describe_training(plan: list[PlannedNode], spec: str) -> str:
+    """What train-policy will run, before anything runs: the resolved λ, H, ω, budget and data."""
+    method = plan[-1].params.method
+    dataset = next(p for p in plan if p.node == plan[-1].inputs["dataset"]) if plan else None
+    where = f"node {dataset.node}" if dataset and dataset.stage.name != "import-dataset" else ""
+    if dataset is not None and dataset.stage.name == "import-dataset":
+        where = f"imported from {dataset.params.path}"
+    penalty = (
+        f"λ={method.cql_lambda} ω={method.omega_mode}"
+        if method.uses_critic_penalty
+        else f"reward penalty c={method.mopo_penalty}"
+    )
+    return (
+        f"train-policy: {method.algo} {penalty} H={method.rollout_length} "
+        f"steps={method.total_steps} seed={plan[-1].params.seed} on {spec} ({where})"
+    )
+
+
+def print_final_score(metrics: dict) -> None:
+    """train-policy's result line: the normalised score (or the return without one)."""
+    scored = metrics["final_score"] is not None
+    shown = metrics["final_score"] if scored else metrics["final_return"]
+    what = "normalised score" if scored else "return"
+    print(f"  final {what}: {shown:.2f} ({metrics['score_of']})" if shown is not None else "")

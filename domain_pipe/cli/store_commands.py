@@ -1,0 +1,185 @@
+"""Commands on the store itself: list, show, verify, gc. None of them plans or builds anything
+except ``verify --repair``; all of them work on a read-only store (but ``--repair`` and
+``gc --delete``)."""
+
+from __future__ import annotations
+
+from typing import Annotated, Optional
+
+import typer
+
+from domain_pipe import catalog, ui
+from domain_pipe.cli.options import DebugOpt, DeviceOpt, JsonOpt, StoreOpt, parse_age
+from domain_pipe.errors import UserError
+from domain_pipe.store.gc import remove_garbage
+
+
+def list_artifacts(
+    stage: Annotated[
+        Optional[str], typer.Argument(help="Only this stage (e.g. train-policy, fit-model).")
+    ] = None,
+    store: StoreOpt = None,
+    json_out: JsonOpt = False,
+    debug: DebugOpt = False,
+) -> None:
+    """Every artifact of the store, oldest first: key, node or command, main params,
+    score or metrics, date, size, and whether it is a user run (kept by gc).
+
+    \b
+    Examples:
+      domain-pipe list
+      domain-pipe list train-policy --json
+    """
+    with ui.exit_codes(debug, json_out):
+        pipeline = ui.open_pipeline(store, existing=True)
+        found = catalog.rows(pipeline.store, stage, known_stages=pipeline.spec.stages)
+        if json_out:
+            ui.emit_json(
+                {"store": str(pipeline.store.root), "artifacts": [r.as_json() for r in found]}
+            )
+            return
+        for line in catalog.format_rows(found):
+            print(line)
+        print(f"{len(found)} artifact(s) in {pipeline.store.root}")
+
+
+def show(
+    key: Annotated[str, typer.Argument(help="A key, a unique key prefix (>= 4), or STAGE/KEY.")],
+    store: StoreOpt = None,
+    json_out: JsonOpt = False,
+    debug: DebugOpt = False,
+) -> None:
+    """One artifact: manifest summary, inputs, files, metrics, and the command that rebuilds it.
+
+    \b
+    Example:
+      domain-pipe show 3c7602
+    """
+    with ui.exit_codes(debug, json_out):
+        pipeline = ui.open_pipeline(store, existing=True)
+        ref = catalog.find(pipeline.store, key)
+        info = catalog.describe(ref, pipeline.store, pipeline.spec.nodes)
+        if json_out:
+            ui.emit_json(info)
+            return
+        for line in catalog.format_show(info):
+            print(line)
+
+
+def verify(
+    repair: Annotated[
+        bool,
+        typer.Option(
+            "--repair",
+            help="Move each corrupt artifact aside (to .corrupt/) and rebuild it from its own "
+            "manifest, to the same key.",
+        ),
+    ] = False,
+    store: StoreOpt = None,
+    device: DeviceOpt = "auto",
+    json_out: JsonOpt = False,
+    debug: DebugOpt = False,
+) -> None:
+    """Re-hash every artifact against its manifest; exit 1 if any file is corrupt or missing
+    (with --repair: exit 0 once every corrupt artifact was rebuilt).
+
+    \b
+    Examples:
+      domain-pipe verify
+      domain-pipe verify --repair
+    """
+    with ui.exit_codes(debug, json_out):
+        pipeline = ui.open_pipeline(store, existing=True)
+        dev = ui.resolve_device(device)
+        count = sum(1 for _ in pipeline.store.artifacts())
+        damaged = pipeline.store.corrupt()  # every file re-hashed
+        problems = [f"{ref.stage}/{ref.key}: {line}" for ref, lines in damaged for line in lines]
+        repaired = []
+        if repair and damaged:
+            outcomes = pipeline.repair(dev, ui.RichHooks(), [ref for ref, _ in damaged])
+            repaired = [o.ref for o in outcomes]
+        if json_out:
+            ui.emit_json(
+                {
+                    "artifacts": count,
+                    "problems": problems,
+                    "repaired": [f"{r.stage}/{r.key}" for r in repaired],
+                }
+            )
+        else:
+            for line in problems:
+                print(line)
+            for ref in repaired:
+                print(f"repaired {ref.stage}/{ref.key} (rebuilt to the same key)")
+            fixed = f", {len(repaired)} artifact(s) repaired" if repair else ""
+            print(f"{count} artifact(s) checked, {len(problems)} problem(s){fixed}")
+        if problems and not repair:
+            raise SystemExit(1)
+
+
+def gc(
+    dry_run: Annotated[
+        bool, typer.Option("--dry-run/--delete", help="List (default) or delete.")
+    ] = True,
+    include_runs: Annotated[
+        bool,
+        typer.Option(
+            "--include-runs", help="Also remove user runs (artifacts built by stage commands)."
+        ),
+    ] = False,
+    older_than: Annotated[
+        Optional[str],
+        typer.Option(
+            "--older-than", help="With --include-runs: only runs at least this old (7d, 12h, 0s)."
+        ),
+    ] = None,
+    store: StoreOpt = None,
+    json_out: JsonOpt = False,
+    debug: DebugOpt = False,
+) -> None:
+    """Remove what no target of stages.yaml reaches (under any profile), except user runs:
+    artifacts, idle scratch of unfinished runs (never one that is locked or was written in the
+    last hour), and temp dirs of dead processes. Lists sizes and ages first.
+
+    \b
+    Examples:
+      domain-pipe gc
+      domain-pipe gc --delete
+      domain-pipe gc --delete --include-runs --older-than 30d
+    """
+    with ui.exit_codes(debug, json_out):
+        if older_than is not None and not include_runs:
+            raise UserError("--older-than applies with --include-runs only")
+        age = parse_age(older_than, "--older-than") if older_than is not None else None
+        pipeline = ui.open_pipeline(store, existing=True)
+        garbage = pipeline.garbage(include_runs=include_runs, older_than_s=age)
+        if not dry_run:
+            remove_garbage(pipeline.store, garbage)
+        verb = "would remove" if dry_run else "removed"
+        if json_out:
+            ui.emit_json(
+                {
+                    "dry_run": dry_run,
+                    "items": [
+                        {
+                            "kind": i.kind,
+                            "label": i.label,
+                            "path": str(i.path),
+                            "bytes": i.bytes,
+                            "age_s": i.age_s,
+                        }
+                        for i in garbage
+                    ],
+                    "bytes": garbage.bytes,
+                }
+            )
+            return
+        for i in garbage:
+            print(
+                f"{verb} {i.kind:<8} {i.label:<44} {catalog.human_size(i.bytes):>9}  "
+                f"{catalog.human_duration(i.age_s)} old"
+            )
+        print(
+            f"{verb} {len(garbage)} item(s), {catalog.human_size(garbage.bytes)}"
+            + (" (dry run: pass --delete to remove)" if dry_run else "")
+        )

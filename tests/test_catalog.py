@@ -1,0 +1,341 @@
+"""The catalog behind ``list`` and ``show``: rows, key lookup, details and their plain text."""
+
+from __future__ import annotations
+
+import re
+import shutil
+from datetime import datetime
+
+import pytest
+
+from domain_pipe import catalog
+from domain_pipe.errors import UserError
+from domain_pipe.store.store import StageResult, Store
+
+DATA_KEY = "aaaa1111deadbeef0001"
+MODEL_KEY = "aaaa2222deadbeef0002"
+POLICY_KEY = "bbbb3333deadbeef0003"
+PLOT_KEY = "cccc4444deadbeef0004"
+ERROR_KEY = "dddd5555deadbeef0005"
+GRAPH = {"hopper-medium", "model-hopper-medium", "toy-fig6a", "model-error-hopper-medium"}
+ARGV = ["/x/.venv/bin/domain-pipe", "train-policy", "--dataset", "aaaa1111", "--algo", "combo"]
+
+
+def _make(store, stage, key, *, node, params, files, metrics, inputs=(), extra=None, argv=None):
+    """Publish an artifact through Store.build with a builder that only writes ``files``."""
+    prov = {"commit": "0123456789abcdef", "dirty": False, "host": "box", "device": "cpu"}
+    prov["packages"] = {"torch": "2.13.0+cpu"}
+    if argv is not None:
+        prov["argv"] = argv
+    refs = dict(inputs)
+    manifest = {
+        "node": node,
+        "profile": "cpu",
+        "params": params,
+        "seed": params.get("seed"),
+        "inputs": {n: {"stage": r.stage, "key": r.key} for n, r in refs.items()},
+        "provenance": prov,
+    }
+
+    def builder(out_dir, scratch_dir):
+        for name, size in files.items():
+            (out_dir / name).write_bytes(b"x" * size)
+        outputs = {name.split(".")[0]: name for name in files}
+        return StageResult(outputs=outputs, metrics=metrics, extra=extra or {})
+
+    ref, cached = store.build(stage, key, manifest, builder, refs)
+    assert not cached
+    return ref
+
+
+@pytest.fixture
+def store(tmp_path):
+    """Five artifacts, built in an order that is not the alphabetical order of their stages."""
+    store = Store(tmp_path / "S")
+    hopper = {"env": "hopper", "level": "medium", "source": "generated:hopper-medium"}
+    data = _make(
+        store,
+        "make-dataset-mujoco",
+        DATA_KEY,
+        node="hopper-medium",
+        params={"env": "hopper", "level": "medium", "transitions": 5000, "seed": 0},
+        files={"dataset.hdf5": 1500},
+        metrics={"transitions": 5000, "episodes": 5, "normalized_score": 30.0},
+        extra={"dataset": hopper},
+    )
+    model = _make(
+        store,
+        "fit-model",
+        MODEL_KEY,
+        node="model-hopper-medium",
+        params={"ensemble": {"max_epochs": None, "lr": 0.001, "hidden": [200, 200]}, "seed": 1},
+        files={"model.pt": 1_200_000, "curves.jsonl": 300},
+        metrics={"elite_holdout_mse": 0.012345, "holdout_mse": [0.01, 0.02], "epochs": 12},
+        inputs={"dataset": data},
+        extra={"dataset": hopper},
+    )
+    _make(
+        store,
+        "train-policy",
+        POLICY_KEY,
+        node="train-policy",  # a stage-command run
+        params={
+            "method": {
+                "algo": "combo",
+                "omega": None,
+                "cql_lambda": 5.0,
+                "rollout_length": 5,
+                "total_steps": 300,
+            },
+            "seed": 2,
+        },
+        files={"agent.pt": 2000, "eval.jsonl": 100},
+        metrics={
+            "final_score": None,
+            "final_return": 6.5,
+            "steps": 300,
+            "evaluations": 3,
+            "score_of": "mean of the last 3 evaluations",
+        },
+        inputs={"dataset": data, "model": model},
+        extra={"dataset": hopper},
+        argv=ARGV,
+    )
+    _make(
+        store,
+        "plot-toy-data",
+        PLOT_KEY,
+        node="toy-fig6a",
+        params={"bins": 20, "dpi": 120},  # dpi is the default: not shown
+        files={"fig6a.png": 10},
+        metrics={"action_std": 0.3},
+    )
+    _make(
+        store,
+        "eval-model-error",
+        ERROR_KEY,
+        node="model-error-hopper-medium",
+        params={"horizons": [1, 3], "starts": 20, "policy": "bc", "bc_steps": 300, "seed": 0},
+        files={"fig4.png": 10, "model_error.csv": 10},
+        metrics={
+            "rows": [{"horizon": 1, "mean": 0.0123, "std": 0.001}, {"horizon": 3, "mean": 0.25}]
+        },
+        inputs={"dataset": data, "model": model},
+        extra={"dataset": hopper},
+    )
+    store.record("run", stage="train-policy", key=POLICY_KEY, node="train-policy", user=True)
+    store.record("run", stage="fit-model", key=MODEL_KEY, node="model-hopper-medium")
+    return store
+
+
+def _by_stage(rows):
+    return {r.stage: r for r in rows}
+
+
+def test_rows_are_oldest_first_with_their_fields(store) -> None:
+    rows = catalog.rows(store)
+    assert [r.stage for r in rows] == [
+        "make-dataset-mujoco",
+        "fit-model",
+        "train-policy",
+        "plot-toy-data",
+        "eval-model-error",
+    ]
+    by = _by_stage(rows)
+    data, model, policy = by["make-dataset-mujoco"], by["fit-model"], by["train-policy"]
+    assert (data.key, data.node, data.profile) == (DATA_KEY, "hopper-medium", "cpu")
+    assert data.params == "env=hopper level=medium transitions=5000 seed=0"
+    assert data.dataset == "hopper-medium"
+    assert data.score == "5000 transitions, 5 episodes"
+    assert data.bytes == 1500
+    assert model.params == "epochs=none lr=0.001 seed=1"
+    assert model.score == "elite MSE 0.0123"
+    assert model.bytes == 1_200_300
+    assert policy.node == "train-policy"
+    assert policy.params == "algo=combo λ=5.0 H=5 ω=uniform seed=2 steps=300"
+    assert policy.score == "return 6.50 (last 3 evals)"
+    assert by["plot-toy-data"].params == "bins=20"
+    assert by["plot-toy-data"].dataset == "" and by["plot-toy-data"].score == ""
+    assert by["eval-model-error"].params == "policy=bc starts=20 seed=0"
+    assert by["eval-model-error"].score == "error H1 0.0123 H3 0.25"
+    assert [r.user for r in rows] == [False, False, True, False, False]
+
+
+def test_created_is_the_iso_time_the_build_finished(store) -> None:
+    for row in catalog.rows(store):
+        finished = store.get(row.stage, row.key).manifest["timing"]["finished"]
+        assert datetime.fromisoformat(row.created).timestamp() == pytest.approx(finished, abs=1)
+    assert set(catalog.rows(store)[0].as_json()) == {
+        "stage",
+        "key",
+        "node",
+        "profile",
+        "params",
+        "dataset",
+        "score",
+        "created",
+        "bytes",
+        "user",
+    }
+
+
+def test_train_policy_score_and_omega_variants() -> None:
+    scored = {
+        "final_score": 72.345,
+        "final_return": 3000.0,
+        "score_of": "mean of the last 5 evaluations",
+    }
+    assert catalog.score_summary("train-policy", scored) == "score 72.3 (last 5 evals)"
+    assert catalog.score_summary("train-policy", {"final_score": None, "evaluations": 0}) == (
+        "no evaluations"
+    )
+    mopo = {"method": {"algo": "mopo", "cql_lambda": 5.0}, "seed": 0}
+    assert "ω=none" in catalog.params_summary("train-policy", mopo)
+    domain = {"method": {"algo": "domain", "omega": "ratio"}, "seed": 0}
+    assert catalog.params_summary("train-policy", domain) == "algo=domain ω=ratio seed=0"
+
+
+def test_unknown_stage_falls_back_to_the_seed(store) -> None:
+    assert catalog.params_summary("not-a-stage", {"seed": 3, "x": 1, "y": [1, 2]}) == "seed=3"
+
+
+def test_stage_filter(store) -> None:
+    rows = catalog.rows(store, "fit-model")
+    assert [(r.stage, r.key) for r in rows] == [("fit-model", MODEL_KEY)]
+    assert catalog.rows(store, "train-sac-online", known_stages={"train-sac-online"}) == []
+
+
+def test_unknown_stage_lists_the_stages_present(store) -> None:
+    with pytest.raises(UserError, match="no stage 'fit-modle'") as err:
+        catalog.rows(store, "fit-modle")
+    assert "fit-model, make-dataset-mujoco, plot-toy-data, train-policy" in str(err.value)
+    with pytest.raises(UserError, match="holds no artifacts"):
+        catalog.rows(Store(store.root.parent / "empty"), "fit-model")
+
+
+def test_find_by_key_prefix_and_stage(store) -> None:
+    assert catalog.find(store, POLICY_KEY).key == POLICY_KEY
+    assert catalog.find(store, "bbbb").key == POLICY_KEY
+    assert catalog.find(store, " bbbb3333 ").key == POLICY_KEY
+    assert catalog.find(store, f"fit-model/{MODEL_KEY}").stage == "fit-model"
+    assert catalog.find(store, "fit-model/aaaa").key == MODEL_KEY  # the stage disambiguates
+
+
+def test_find_ambiguous_lists_the_candidates(store) -> None:
+    with pytest.raises(UserError, match="ambiguous") as err:
+        catalog.find(store, "aaaa")
+    assert f"make-dataset-mujoco/{DATA_KEY} (hopper-medium)" in str(err.value)
+    assert f"fit-model/{MODEL_KEY} (model-hopper-medium)" in str(err.value)
+
+
+def test_find_missing_or_too_short(store) -> None:
+    with pytest.raises(UserError, match="no artifact with key 'ffff'") as err:
+        catalog.find(store, "ffff")
+    assert str(store.root) in str(err.value)
+    with pytest.raises(UserError, match="no artifact"):
+        catalog.find(store, f"train-policy/{MODEL_KEY}")
+    with pytest.raises(UserError, match="at least 4 characters"):
+        catalog.find(store, "aaa")
+
+
+def test_describe_a_graph_node(store) -> None:
+    ref = catalog.find(store, MODEL_KEY)
+    info = catalog.describe(ref, store, GRAPH)
+    assert info["rebuild"] == (
+        f"domain-pipe repro model-hopper-medium --profile cpu --store {store.root}"
+    )
+    assert info["inputs"] == {
+        "dataset": {
+            "stage": "make-dataset-mujoco",
+            "key": DATA_KEY,
+            "ref": f"make-dataset-mujoco/{DATA_KEY}",
+            "exists": True,
+        }
+    }
+    assert info["outputs"] == {
+        "curves": str(ref.path / "curves.jsonl"),
+        "model": str(ref.path / "model.pt"),
+    }
+    assert info["files"][1]["path"] == "model.pt" and info["files"][1]["bytes"] == 1_200_000
+    assert re.fullmatch(r"[0-9a-f]{12}", info["files"][1]["sha256"])
+    assert info["params"]["ensemble"]["hidden"] == [200, 200]
+    assert info["provenance"] == {
+        "commit": "0123456789abcdef",
+        "dirty": False,
+        "host": "box",
+        "device": "cpu",
+        "torch": "2.13.0+cpu",
+    }
+    assert info["metrics"]["epochs"] == 12 and info["user"] is False
+
+
+def test_describe_a_command_run(store) -> None:
+    ref = catalog.find(store, POLICY_KEY)
+    info = catalog.describe(ref, store, GRAPH)
+    assert info["rebuild"] == "domain-pipe train-policy --dataset aaaa1111 --algo combo"
+    assert info["node"] == "train-policy" and info["user"] is True
+    no_argv = dict(ref.manifest, provenance={})
+    bare = catalog.describe(type(ref)(ref.stage, ref.key, ref.path, no_argv), store, GRAPH)
+    assert bare["rebuild"] == f"domain-pipe verify --repair --store {store.root}"
+
+
+def test_describe_marks_a_removed_input(store) -> None:
+    shutil.rmtree(store.artifact_dir("fit-model", MODEL_KEY))
+    info = catalog.describe(catalog.find(store, POLICY_KEY), store, GRAPH)
+    assert info["inputs"]["model"]["exists"] is False
+    assert info["inputs"]["dataset"]["exists"] is True
+    assert any("(missing from the store)" in line for line in catalog.format_show(info))
+
+
+@pytest.mark.parametrize(
+    "n, text",
+    [
+        (0, "0 B"),
+        (999, "999 B"),
+        (1000, "1.0 kB"),
+        (28_288, "28.3 kB"),
+        (999_960, "1.0 MB"),
+        (1_234_567, "1.2 MB"),
+        (5_000_000_000, "5.0 GB"),
+        (3 * 10**15, "3000.0 TB"),
+    ],
+)
+def test_human_size(n, text) -> None:
+    assert catalog.human_size(n) == text
+
+
+def test_human_duration() -> None:
+    assert catalog.human_duration(None) == ""
+    assert catalog.human_duration(4.24) == "4.2 s"
+    assert catalog.human_duration(725) == "12m 05s"
+    assert catalog.human_duration(3 * 3600 + 130) == "3h 02m"
+
+
+def test_format_row_and_table(store) -> None:
+    rows = catalog.rows(store)
+    line = catalog.format_row(rows[1])
+    assert re.match(r"\d{4}-\d{2}-\d{2} \d{2}:\d{2}  fit-model ", line)
+    for text in (MODEL_KEY, "model-hopper-medium", "hopper-medium", "1.2 MB", "lr=0.001"):
+        assert text in line
+    table = catalog.format_rows(rows)
+    assert len(table) == 1 + len(rows)
+    header = table[0]
+    for col in ("key", "node", "params"):
+        at = header.index(col)
+        assert all(line[at:].startswith(getattr(r, col)) for line, r in zip(table[1:], rows))
+    assert "user" in table[3] and "user" not in table[2].split(MODEL_KEY)[1]
+    assert catalog.format_rows(rows, header=False) == table[1:]
+
+
+def test_format_show(store) -> None:
+    lines = catalog.format_show(catalog.describe(catalog.find(store, "aaaa2"), store, GRAPH))
+    assert lines[0] == f"fit-model/{MODEL_KEY}"
+    text = "\n".join(lines)
+    assert re.search(r"^  rebuild +domain-pipe repro model-hopper-medium --profile cpu", text, re.M)
+    assert re.search(r"^  provenance +git 0123456789ab \(clean\), host box", text, re.M)
+    assert re.search(r"^  ensemble\.hidden +200,200$", text, re.M)
+    assert re.search(r"^  model\.pt +1\.2 MB  [0-9a-f]{12}$", text, re.M)
+    assert re.search(r"^  dataset +make-dataset-mujoco/" + DATA_KEY + "$", text, re.M)
+    assert re.search(r"^  holdout_mse +\[0\.01, 0\.02\]$", text, re.M)
+    for section in ("params", "inputs", "outputs", "files", "metrics"):
+        assert section in lines
