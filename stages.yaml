@@ -25,6 +25,8 @@ stages:
     module: domain_pipe.stages.plot_toy_model
   toy-q-analysis:
     module: domain_pipe.stages.toy_q_analysis
+  toy-ablation:
+    module: domain_pipe.stages.toy_ablation
   train-sac-online:
     module: domain_pipe.stages.train_sac_online
     params:
@@ -89,7 +91,7 @@ nodes:
     stage: train-policy
     inputs: {dataset: toy-dataset, model: toy-model}
     params: {seed: "{seed}",
-             method: {algo: "{algo}", total_steps: 3000, rollout_every: 1000,
+             method: &toy_method {algo: "{algo}", total_steps: 3000, rollout_every: 1000,
                       rollout_batch: 1000, rollout_length: 5, cql_lambda: 5.0, eval_every: 1000,
                       eval_episodes: 10, checkpoint_every: 1000, disc_hidden: 64,
                       sac: {actor_hidden: [64, 64], critic_hidden: [64, 64]}}}
@@ -98,6 +100,69 @@ nodes:
     inputs: {dataset: toy-dataset, model: toy-model,
              policy_domain_s0: toy-domain-s0, policy_domain_s1: toy-domain-s1, policy_domain_s2: toy-domain-s2,
              policy_combo_s0: toy-combo-s0, policy_combo_s1: toy-combo-s1, policy_combo_s2: toy-combo-s2}
+
+  # Which reading of the paper reproduces its toy claims (docs/design.md §6.4): 5 seeds per
+  # variant, the toy runs' settings (&toy_method) with one thing changed per variant. The
+  # variant is the node name between toy-abl- and -s{seed}; toy-ablation reads the config from
+  # each agent. domain-state-kl is today's default; combo (and combo-det for the deterministic
+  # backup) the baseline; domain-lambda0 the control without any penalty.
+  toy-abl-domain-state-kl-s{seed}:
+    foreach: {seed: [0, 1, 2, 3, 4]}
+    stage: train-policy
+    inputs: {dataset: toy-dataset, model: toy-model}
+    params: {seed: "{seed}", method: {<<: *toy_method, algo: domain}}
+  toy-abl-domain-action-kl-s{seed}:
+    foreach: {seed: [0, 1, 2, 3, 4]}
+    stage: train-policy
+    inputs: {dataset: toy-dataset, model: toy-model}
+    params: {seed: "{seed}", method: {<<: *toy_method, algo: domain, omega_at: action}}
+  toy-abl-domain-batch-kl-s{seed}:
+    foreach: {seed: [0, 1, 2, 3, 4]}
+    stage: train-policy
+    inputs: {dataset: toy-dataset, model: toy-model}
+    params: {seed: "{seed}", method: {<<: *toy_method, algo: domain, omega_at: batch}}
+  toy-abl-domain-state-kl3-s{seed}:
+    foreach: {seed: [0, 1, 2, 3, 4]}
+    stage: train-policy
+    inputs: {dataset: toy-dataset, model: toy-model}
+    params: {seed: "{seed}", method: {<<: *toy_method, algo: domain, omega: kl3}}
+  toy-abl-domain-state-ratio-s{seed}:
+    foreach: {seed: [0, 1, 2, 3, 4]}
+    stage: train-policy
+    inputs: {dataset: toy-dataset, model: toy-model}
+    params: {seed: "{seed}", method: {<<: *toy_method, algo: domain, omega: ratio}}
+  toy-abl-domain-state-kl-norm-s{seed}:
+    foreach: {seed: [0, 1, 2, 3, 4]}
+    stage: train-policy
+    inputs: {dataset: toy-dataset, model: toy-model}
+    params: {seed: "{seed}", method: {<<: *toy_method, algo: domain, disc_normalize: true}}
+  toy-abl-domain-state-kl-det-s{seed}:
+    foreach: {seed: [0, 1, 2, 3, 4]}
+    stage: train-policy
+    inputs: {dataset: toy-dataset, model: toy-model}
+    params: {seed: "{seed}", method: {<<: *toy_method, algo: domain,
+                                      sac: {actor_hidden: [64, 64], critic_hidden: [64, 64],
+                                            backup_entropy: false}}}
+  toy-abl-domain-lambda0-s{seed}:
+    foreach: {seed: [0, 1, 2, 3, 4]}
+    stage: train-policy
+    inputs: {dataset: toy-dataset, model: toy-model}
+    params: {seed: "{seed}", method: {<<: *toy_method, algo: domain, cql_lambda: 0.0}}
+  toy-abl-combo-s{seed}:
+    foreach: {seed: [0, 1, 2, 3, 4]}
+    stage: train-policy
+    inputs: {dataset: toy-dataset, model: toy-model}
+    params: {seed: "{seed}", method: {<<: *toy_method, algo: combo}}
+  toy-abl-combo-det-s{seed}:
+    foreach: {seed: [0, 1, 2, 3, 4]}
+    stage: train-policy
+    inputs: {dataset: toy-dataset, model: toy-model}
+    params: {seed: "{seed}", method: {<<: *toy_method, algo: combo,
+                                      sac: {actor_hidden: [64, 64], critic_hidden: [64, 64],
+                                            backup_entropy: false}}}
+  toy-ablation:
+    stage: toy-ablation
+    inputs: {dataset: toy-dataset, model: toy-model, "run_*": "toy-abl-*"}
 
   # D4RL-style MuJoCo datasets: one online SAC run per env feeds every level
   sac-{env}:
@@ -126,6 +191,7 @@ nodes:
 
 targets:
   toy: [toy-fig6a, toy-fig6b, toy-fig6cd]
+  toy-ablation: [toy-ablation]
   fig6: [toy]
   datasets-hopper: [hopper-random, hopper-medium, hopper-medium-replay, hopper-expert, hopper-medium-expert]
   datasets-halfcheetah: [halfcheetah-random, halfcheetah-medium, halfcheetah-medium-replay, halfcheetah-expert, halfcheetah-medium-expert]

@@ -13,10 +13,18 @@ so ℓ ∈ [−4, 4] and only ``f_sas`` is needed to evaluate it (``log_ratio`` 
 Training: cross-entropy of each classifier on the same noisy inputs (N(0, noise_std²) added to s, a
 and s'). The residual's ``z_sa`` is detached inside the ``D_sas`` loss, so each network minimises
 exactly its own Eq. 13 term and ``D_sa`` is a plain (s, a) classifier.
+
+Optional input standardisation (``input_mean`` / ``input_std``, e.g. from
+``discriminator_input_stats`` on the offline data): every input is mapped to (x − mean) / std
+before the networks, and the training noise becomes ``noise_std · std`` per dimension in raw units,
+i.e. ``noise_std`` is measured in standardised units. The stats use the (s, a, s') layout — shape
+(2·obs_dim + act_dim,), s then a then s' — and are buffers, saved with ``full_state_dict``. Without
+them the discriminator is exactly the un-normalised one (same outputs, same generator draws).
 """
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 from torch import Tensor, nn
 from torch.nn import functional as F
@@ -24,6 +32,27 @@ from torch.nn import functional as F
 from domain_pipe.layers import linear_init_
 
 OFFLINE, MODEL = 0, 1  # class indices of the logits
+STD_FLOOR = 1e-6  # input stds below this are raised to it (constant dimensions)
+_STATS_KEYS = ("input_mean", "input_std")
+
+
+def discriminator_input_stats(
+    observations: Tensor | np.ndarray,
+    actions: Tensor | np.ndarray,
+    next_observations: Tensor | np.ndarray,
+) -> tuple[Tensor, Tensor]:
+    """Per-dimension mean and (population) std of the discriminator inputs over a dataset.
+
+    Args: observations (N, o), actions (N, a), next_observations (N, o) — the offline data.
+    Returns: mean, std, each float32 (2·o + a,) in the (s, a, s') layout of
+    ``DynamicsDiscriminator``; std is not floored here (the discriminator floors it at
+    ``STD_FLOOR``). Computed in float64, returned on the inputs' device (CPU for arrays).
+    """
+    parts = [torch.as_tensor(x) for x in (observations, actions, next_observations)]
+    joint = torch.cat([x.reshape(x.shape[0], -1).to(torch.float64) for x in parts], dim=-1)
+    mean = joint.mean(dim=0)  # (2o + a,)
+    std = joint.std(dim=0, correction=0)  # (2o + a,)
+    return mean.to(torch.float32), std.to(torch.float32)
 
 
 def _one_hidden_mlp(
@@ -45,9 +74,14 @@ class DynamicsDiscriminator(nn.Module):
         obs_dim, act_dim: sizes of s and a.
         hidden: width of the single hidden layer (paper: 256).
         lr: Adam learning rate (paper: 3e-4).
-        noise_std: std of the Gaussian input noise during training (0.1).
+        noise_std: std of the Gaussian input noise during training (0.1); in standardised
+            units (noise ``noise_std · input_std`` per raw dimension) when the stats are given.
         generator: RNG for the initialisation.
         device: where the networks live.
+        input_mean, input_std: optional (2·obs_dim + act_dim,) per-dimension stats of the inputs
+            in the layout (s, a, s') (``discriminator_input_stats``); both or neither. Given, every
+            input is standardised, (x − mean) / max(std, 1e-6), before the networks. None: raw
+            inputs and absolute noise (the original behaviour, bit for bit).
     """
 
     def __init__(
@@ -59,13 +93,64 @@ class DynamicsDiscriminator(nn.Module):
         noise_std: float = 0.1,
         generator: torch.Generator | None = None,
         device: torch.device | str = "cpu",
+        input_mean: Tensor | None = None,
+        input_std: Tensor | None = None,
     ) -> None:
         super().__init__()
         device = torch.device(device)
+        self.obs_dim, self.act_dim = obs_dim, act_dim
         self.noise_std = noise_std
         self.sa_net = _one_hidden_mlp(obs_dim + act_dim, hidden, device, generator)
         self.sas_net = _one_hidden_mlp(2 * obs_dim + act_dim, hidden, device, generator)
         self.optimizer = torch.optim.Adam(self.parameters(), lr=lr, fused=True)
+        self.input_mean: Tensor | None
+        self.input_std: Tensor | None
+        self.register_buffer("input_mean", None)
+        self.register_buffer("input_std", None)
+        self.set_input_stats(input_mean, input_std)
+
+    @property
+    def normalizes_inputs(self) -> bool:
+        """True when inputs are standardised by ``input_mean`` / ``input_std``."""
+        return self.input_mean is not None
+
+    def set_input_stats(self, mean: Tensor | None, std: Tensor | None) -> None:
+        """Install (or, with None, remove) the per-dimension input stats, shape (2·o + a,).
+
+        ``std`` is floored at ``STD_FLOOR``; both are stored float32 on the networks' device.
+        """
+        if (mean is None) != (std is None):
+            raise ValueError("input_mean and input_std must be given together")
+        if mean is None:
+            self.input_mean = self.input_std = None
+            return
+        size = 2 * self.obs_dim + self.act_dim
+        device = self.sas_net[0].weight.device
+        mean, std = (
+            torch.as_tensor(x, dtype=torch.float32).to(device).detach().clone() for x in (mean, std)
+        )
+        if mean.shape != (size,) or std.shape != (size,):
+            raise ValueError(
+                f"input_mean and input_std must have shape ({size},) = (2·obs_dim + act_dim,), "
+                f"got {tuple(mean.shape)} and {tuple(std.shape)}"
+            )
+        if not (torch.isfinite(mean).all() and torch.isfinite(std).all()):
+            raise ValueError("input_mean and input_std must be finite")
+        self.input_mean, self.input_std = mean, std.clamp_min(STD_FLOOR)
+
+    def _standardise(self, x: Tensor) -> Tensor:
+        """(x − mean) / std over the leading ``x.shape[-1]`` dims of the (s, a, s') layout;
+        ``x`` itself without stats. Args: x (*lead, o+a) or (*lead, 2o+a)."""
+        if self.input_mean is None:
+            return x
+        width = x.shape[-1]
+        return (x - self.input_mean[:width]) / self.input_std[:width]
+
+    def _sa_input(self, obs: Tensor, act: Tensor) -> Tensor:
+        return self._standardise(torch.cat([obs, act], dim=-1))  # (*lead, o+a)
+
+    def _sas_input(self, obs: Tensor, act: Tensor, next_obs: Tensor) -> Tensor:
+        return self._standardise(torch.cat([obs, act, next_obs], dim=-1))  # (*lead, 2o+a)
 
     def logits(self, obs: Tensor, act: Tensor, next_obs: Tensor) -> tuple[Tensor, Tensor]:
         """Class logits over {offline, model}.
@@ -73,10 +158,8 @@ class DynamicsDiscriminator(nn.Module):
         Args: obs (*lead, o), act (*lead, a), next_obs (*lead, o).
         Returns: z_sa (*lead, 2) in [−2, 2]; z_sas (*lead, 2) = 2·tanh(f_sas) + z_sa.
         """
-        z_sa = 2.0 * torch.tanh(self.sa_net(torch.cat([obs, act], dim=-1)))  # (*lead, 2)
-        residual = 2.0 * torch.tanh(
-            self.sas_net(torch.cat([obs, act, next_obs], dim=-1))
-        )  # (*lead, 2)
+        z_sa = 2.0 * torch.tanh(self.sa_net(self._sa_input(obs, act)))  # (*lead, 2)
+        residual = 2.0 * torch.tanh(self.sas_net(self._sas_input(obs, act, next_obs)))  # (*lead, 2)
         return z_sa, residual + z_sa
 
     @torch.no_grad()
@@ -86,25 +169,34 @@ class DynamicsDiscriminator(nn.Module):
         Args: obs (*lead, o), act (*lead, a), next_obs (*lead, o).
         Returns: (*lead,) in [−4, 4].
         """
-        residual = 2.0 * torch.tanh(
-            self.sas_net(torch.cat([obs, act, next_obs], dim=-1))
-        )  # (*lead, 2)
+        residual = 2.0 * torch.tanh(self.sas_net(self._sas_input(obs, act, next_obs)))  # (*lead, 2)
         return residual[..., MODEL] - residual[..., OFFLINE]
 
     def _noisy(
         self, batch: dict[str, Tensor], generator: torch.Generator
     ) -> tuple[Tensor, Tensor, Tensor]:
-        """(s, a, s') of ``batch`` plus independent N(0, noise_std²) noise. Returns three (B, ·)."""
+        """(s, a, s') of ``batch`` plus independent N(0, noise_std²) noise — per dimension
+        N(0, (noise_std·std)²) in raw units with input stats. Draws s, a, s' noise in that order.
+        Returns three (B, ·), raw units."""
+        o, a = self.obs_dim, self.act_dim
+        scales: tuple[Tensor | float, ...] = (
+            (self.noise_std,) * 3
+            if self.input_std is None
+            else tuple(
+                self.noise_std * self.input_std[lo:hi]
+                for lo, hi in ((0, o), (o, o + a), (o + a, None))
+            )
+        )
 
-        def jitter(x: Tensor) -> Tensor:
-            return x + self.noise_std * torch.randn(
+        def jitter(x: Tensor, scale: Tensor | float) -> Tensor:
+            return x + scale * torch.randn(
                 x.shape, generator=generator, device=x.device, dtype=x.dtype
             )
 
         return (
-            jitter(batch["observations"]),
-            jitter(batch["actions"]),
-            jitter(batch["next_observations"]),
+            jitter(batch["observations"], scales[0]),
+            jitter(batch["actions"], scales[1]),
+            jitter(batch["next_observations"], scales[2]),
         )
 
     def loss(
@@ -129,10 +221,8 @@ class DynamicsDiscriminator(nn.Module):
                 torch.full((len(model["observations"]),), MODEL, device=obs.device),
             ]
         )  # (B0+B1,)
-        z_sa = 2.0 * torch.tanh(self.sa_net(torch.cat([obs, act], dim=-1)))  # (B0+B1, 2)
-        z_sas = (
-            2.0 * torch.tanh(self.sas_net(torch.cat([obs, act, next_obs], dim=-1))) + z_sa.detach()
-        )
+        z_sa = 2.0 * torch.tanh(self.sa_net(self._sa_input(obs, act)))  # (B0+B1, 2)
+        z_sas = 2.0 * torch.tanh(self.sas_net(self._sas_input(obs, act, next_obs))) + z_sa.detach()
         loss_sa, loss_sas = F.cross_entropy(z_sa, labels), F.cross_entropy(z_sas, labels)
         metrics = {
             "disc_loss_sa": loss_sa.detach(),
@@ -153,10 +243,15 @@ class DynamicsDiscriminator(nn.Module):
         return metrics
 
     def full_state_dict(self) -> dict[str, object]:
-        """Networks and optimiser (``torch.load(weights_only=True)``-safe)."""
+        """Networks, input stats (buffers ``input_mean`` / ``input_std`` inside ``networks``, only
+        when set) and optimiser (``torch.load(weights_only=True)``-safe)."""
         return {"networks": self.state_dict(), "optimizer": self.optimizer.state_dict()}
 
     def load_full_state_dict(self, state: dict[str, object]) -> None:
-        """Inverse of ``full_state_dict``."""
-        self.load_state_dict(state["networks"])
+        """Inverse of ``full_state_dict``. The input stats are the saved ones: a discriminator
+        built without stats adopts them (so ``ModelBasedAgent.load`` needs no dataset), and one
+        saved without stats (also every checkpoint from before normalisation) loads as raw."""
+        networks = state["networks"]
+        self.set_input_stats(*(networks.get(key) for key in _STATS_KEYS))  # sets the buffers
+        self.load_state_dict(networks)
         self.optimizer.load_state_dict(state["optimizer"])

@@ -29,10 +29,12 @@ from domain_pipe.agents.discriminator import DynamicsDiscriminator
 from domain_pipe.agents.model_based_config import ModelBasedConfig
 from domain_pipe.agents.penalties import (
     RATIO_CLIP,
-    kl_weights,
+    g_from_log_ratio,
+    normalized_log_g,
     omega_entropy,
     omega_from_g,
-    ratio_weights,
+    pairwise_weighted_penalty,
+    proposal_log_density,
     uniform_omega,
     weighted_cql_penalty,
 )
@@ -84,6 +86,9 @@ class ModelBasedAgent(SAC):
         config: the method; ``config.sac`` the SAC part.
         generator: RNG for every initialisation.
         device: where the networks live.
+        disc_input_stats: per-dimension (s, a, s') mean and std of the offline data
+            (``discriminator_input_stats``), used when ``config.disc_normalize``; ``load``
+            passes none (``load_state_dict`` restores them).
     """
 
     def __init__(
@@ -93,10 +98,12 @@ class ModelBasedAgent(SAC):
         config: ModelBasedConfig,
         generator: torch.Generator,
         device: torch.device | str = "cpu",
+        disc_input_stats: tuple[Tensor, Tensor] | None = None,
     ) -> None:
         super().__init__(obs_dim, act_dim, config.sac, generator, device)
         self.method = config
         self.num_offline = config.num_offline
+        mean, std = disc_input_stats if config.disc_normalize and disc_input_stats else (None, None)
         self.discriminator = (
             DynamicsDiscriminator(
                 obs_dim,
@@ -106,6 +113,8 @@ class ModelBasedAgent(SAC):
                 config.disc_noise,
                 generator,
                 self.device,
+                input_mean=mean,
+                input_std=std,
             )
             if config.uses_discriminator
             else None
@@ -159,25 +168,36 @@ class ModelBasedAgent(SAC):
     def batch_weights(
         self, batch: dict[str, Tensor], model_env: ModelEnvLike, generator: torch.Generator
     ) -> tuple[dict[str, Tensor], Metrics]:
-        """ω (B_model,) over the model rows and, with ``td_weight="ratio"``, td_weights (B,).
+        """The penalty's weights over its states (``penalty_rows``) and, with
+        ``td_weight="ratio"``, td_weights (B,).
+
+        ``omega_at="state"``: ``omega`` (Bp,), g at each stored pair. ``"action"``/``"batch"``:
+        the penalty actions are drawn here (the actor is the one the critic step uses) and
+        g is evaluated at each of them: ``penalty_actions`` (Bp, K, a), ``penalty_log_prob``
+        (Bp, K2), ``penalty_log_g`` (Bp, K).
 
         Returns: extra batch entries, their metrics.
         """
-        model_obs = batch["observations"][self.num_offline :]  # (Bm, o)
-        model_act = batch["actions"][self.num_offline :]  # (Bm, a)
+        start = self.penalty_start
         extra: dict[str, Tensor] = {}
         metrics: Metrics = {}
-        if self.method.uses_critic_penalty:
+        if self.method.uses_critic_penalty and self.method.omega_at == "state":
             omega, g = self.model_error_omega(
-                model_obs, model_act, model_env, generator
-            )  # (Bm,), (Bm,) | None
+                batch["observations"][start:], batch["actions"][start:], model_env, generator
+            )  # (Bp,), (Bp,) | None
             extra["omega"] = omega
             metrics.update(
                 omega_mean=omega.mean(), omega_max=omega.max(), omega_entropy=omega_entropy(omega)
             )
             if g is not None:
                 metrics["model_error_mean"] = g.mean()
+        elif self.method.uses_critic_penalty:
+            extra.update(self.pairwise_weights(batch["observations"][start:], model_env, generator))
+            g_hat = extra["penalty_log_g"].exp()  # (Bp, K), mean 1
+            metrics.update(omega_max=g_hat.max() / g_hat.numel(), omega_spread=g_hat.std())
         if self.method.td_weight == "ratio":
+            model_obs = batch["observations"][self.num_offline :]  # (Bm, o)
+            model_act = batch["actions"][self.num_offline :]  # (Bm, a)
             log_ratio = self.discriminator.log_ratio(
                 model_obs, model_act, batch["next_observations"][self.num_offline :]
             )
@@ -199,15 +219,49 @@ class ModelBasedAgent(SAC):
         """
         if self.method.omega_mode == "uniform":
             return uniform_omega(obs.shape[0], obs.device), None
+        g = self.model_error_g(obs, act, model_env, generator)  # (Bm,)
+        return omega_from_g(g), g
+
+    @torch.no_grad()
+    def model_error_g(
+        self, obs: Tensor, act: Tensor, model_env: ModelEnvLike, generator: torch.Generator
+    ) -> Tensor:
+        """g(s, a) of the ω mode from m ensemble next states per pair (Eq. 10).
+
+        Args: obs (N, o), act (N, a). Returns: g (N,) > 0.
+        """
         samples = self.method.kl_samples
-        next_obs = model_env.sample_next_states(obs, act, samples, generator)  # (m, Bm, o)
+        next_obs = model_env.sample_next_states(obs, act, samples, generator)  # (m, N, o)
         log_ratio = self.discriminator.log_ratio(
             obs.expand(samples, *obs.shape), act.expand(samples, *act.shape), next_obs
-        )  # (m, Bm)
-        g = (
-            kl_weights(log_ratio) if self.method.omega_mode == "kl" else ratio_weights(log_ratio)
-        )  # (Bm,)
-        return omega_from_g(g), g
+        )  # (m, N)
+        return g_from_log_ratio(self.method.omega_mode, log_ratio)  # (N,)
+
+    @torch.no_grad()
+    def pairwise_weights(
+        self, obs: Tensor, model_env: ModelEnvLike, generator: torch.Generator
+    ) -> dict[str, Tensor]:
+        """The penalty actions of each state and log ĝ at every (state, action) pair.
+
+        Args: obs (Bp, o). Returns: penalty_actions (Bp, K, a), penalty_log_prob (Bp, K2),
+            penalty_log_g (Bp, K) with ĝ = g / mean g over the batch's pairs.
+        """
+        actions, log_prob_pi = self.penalty_actions(obs, generator)  # (Bp, K, a), (Bp, K2)
+        num_states, num_actions = actions.shape[:2]
+        flat_obs = obs.unsqueeze(1).expand(-1, num_actions, -1).reshape(-1, self.obs_dim)
+        g = self.model_error_g(flat_obs, actions.reshape(-1, self.act_dim), model_env, generator)
+        log_g = normalized_log_g(g.view(num_states, num_actions))  # (Bp, K)
+        return {
+            "penalty_actions": actions,
+            "penalty_log_prob": log_prob_pi,
+            "penalty_log_g": log_g,
+        }
+
+    @property
+    def penalty_start(self) -> int:
+        """First batch row whose state enters the penalty's LSE: the model rows, or every row
+        with ``penalty_states="mix"`` (published COMBO's ρ, real and model states)."""
+        return 0 if self.method.penalty_states == "mix" else self.num_offline
 
     # ----------------------------------------------------------------------------- SAC hook
     def extra_critic_penalty(
@@ -220,20 +274,27 @@ class ModelBasedAgent(SAC):
         """
         if not self.method.uses_critic_penalty:
             return super().extra_critic_penalty(batch, q_pred, generator)
-        q_rand, q_pi, log_prob_pi = self.cql_action_values(
-            batch["observations"][self.num_offline :], generator
-        )
-        penalty = weighted_cql_penalty(
-            q_rand, q_pi, log_prob_pi, self.act_dim, batch["omega"], q_pred[:, : self.num_offline]
-        )
+        obs = batch["observations"][self.penalty_start :]  # (Bp, o)
+        q_offline = q_pred[:, : self.num_offline]
+        if self.method.omega_at == "state":
+            q_rand, q_pi, log_prob_pi = self.cql_action_values(obs, generator)
+            penalty = weighted_cql_penalty(
+                q_rand, q_pi, log_prob_pi, self.act_dim, batch["omega"], q_offline
+            )
+        else:
+            q_actions = self.critic(obs.unsqueeze(1), batch["penalty_actions"])  # (C, Bp, K)
+            log_mu = proposal_log_density(
+                self.method.num_random_actions, batch["penalty_log_prob"], self.act_dim
+            )  # (Bp, K)
+            penalty = pairwise_weighted_penalty(
+                q_actions, log_mu, batch["penalty_log_g"], q_offline, self.method.omega_at
+            )
         return self.method.cql_lambda * penalty, {"penalty": penalty.detach()}
 
-    def cql_action_values(
-        self, obs: Tensor, generator: torch.Generator
-    ) -> tuple[Tensor, Tensor, Tensor]:
-        """Both critics at K1 uniform and K2 policy actions per state, in one critic forward.
+    def penalty_actions(self, obs: Tensor, generator: torch.Generator) -> tuple[Tensor, Tensor]:
+        """K1 uniform then K2 policy actions per state (no gradient).
 
-        Args: obs (Bm, o). Returns: q_rand (C, Bm, K1), q_pi (C, Bm, K2), log_prob_pi (Bm, K2).
+        Args: obs (Bp, o). Returns: actions (Bp, K1+K2, a), log_prob_pi (Bp, K2).
         """
         num_random, num_policy = self.method.num_random_actions, self.method.num_policy_actions
         uniform = (
@@ -242,14 +303,23 @@ class ModelBasedAgent(SAC):
             )
             * 2.0
             - 1.0
-        )  # (Bm, K1, a)
+        )  # (Bp, K1, a)
         with torch.no_grad():
             policy_actions, log_prob_pi = self.actor(
                 obs.unsqueeze(1).expand(-1, num_policy, -1), generator
             )
-        q = self.critic(
-            obs.unsqueeze(1), torch.cat([uniform, policy_actions], dim=1)
-        )  # (C, Bm, K1+K2)
+        return torch.cat([uniform, policy_actions], dim=1), log_prob_pi
+
+    def cql_action_values(
+        self, obs: Tensor, generator: torch.Generator
+    ) -> tuple[Tensor, Tensor, Tensor]:
+        """Both critics at K1 uniform and K2 policy actions per state, in one critic forward.
+
+        Args: obs (Bp, o). Returns: q_rand (C, Bp, K1), q_pi (C, Bp, K2), log_prob_pi (Bp, K2).
+        """
+        actions, log_prob_pi = self.penalty_actions(obs, generator)
+        q = self.critic(obs.unsqueeze(1), actions)  # (C, Bp, K1+K2)
+        num_random = self.method.num_random_actions
         return q[..., :num_random], q[..., num_random:], log_prob_pi
 
     # ----------------------------------------------------------------------------- rollouts

@@ -15,7 +15,9 @@ from domain_pipe.data.checks import (
 )
 
 ALGOS = ("domain", "combo", "mopo")
-OMEGA_MODES = ("kl", "ratio", "uniform")
+OMEGA_MODES = ("kl", "kl3", "ratio", "uniform")
+OMEGA_AT = ("state", "action", "batch")
+PENALTY_STATES = ("model", "mix")
 TD_WEIGHT_MODES = ("none", "ratio")
 
 
@@ -24,7 +26,11 @@ class ModelBasedConfig:
     """Method, penalty, rollouts and schedule of one run; ``sac`` holds the agent's SAC part."""
 
     algo: str = "domain"  # "domain" | "combo" | "mopo"
-    omega: str | None = None  # "kl" | "ratio" | "uniform"; None: kl (domain), uniform (combo)
+    omega: str | None = None  # kl | kl3 | ratio | uniform; None: kl (domain), uniform (combo)
+    # where ω weighs the penalty: "state" (g at the stored pair scales its state's LSE), "action"
+    # (g at every penalty action inside each state's LSE) or "batch" (one LSE over all pairs)
+    omega_at: str = "state"
+    penalty_states: str = "model"  # states of the LSE term: model rows, or "mix" (every row)
     td_weight: str = "none"  # "none" | "ratio": H2O weights clamp(exp(−ℓ), 1e-45, 1) on model TD
     cql_lambda: float = 5.0  # λ of the conservative critic penalty (domain, combo)
     num_random_actions: int = 10  # uniform actions per model state in the LSE
@@ -33,6 +39,9 @@ class ModelBasedConfig:
     disc_hidden: int = 256  # hidden width of D_sa and D_sas (one layer each)
     disc_lr: float = 3e-4  # Adam learning rate of the discriminators
     disc_noise: float = 0.1  # std of the Gaussian noise on discriminator inputs in training
+    # discriminator inputs standardised by the offline data's per-dimension mean and std, and
+    # disc_noise relative to each dimension's std (False: raw inputs, absolute noise)
+    disc_normalize: bool = False
     disc_batch_size: int = 256  # fresh offline rows and as many model rows per disc step
     mopo_penalty: float = 1.0  # c in MOPO's r − c·max_elites ‖σ‖
     rollout_length: int = 5  # H, model steps per rollout
@@ -45,7 +54,7 @@ class ModelBasedConfig:
     eval_episodes: int = 10  # deterministic episodes per evaluation
     score_last_evals: int = 5  # final score = mean normalised score of the last evaluations
     checkpoint_every: int = 10_000  # gradient steps between resume checkpoints
-    sac: SACConfig = field(default_factory=SACConfig)  # DOMAIN's SAC (deterministic backup)
+    sac: SACConfig = field(default_factory=SACConfig)  # DOMAIN's SAC (entropy backup, Eq. 6)
 
     def __post_init__(self) -> None:
         require_choice(self, "algo", ALGOS)
@@ -53,6 +62,12 @@ class ModelBasedConfig:
             require_choice(self, "omega", OMEGA_MODES)
         if self.algo == "combo" and self.omega not in (None, "uniform"):
             raise ParamError("omega", "must be uniform for COMBO; use algo domain for other ω")
+        require_choice(self, "omega_at", OMEGA_AT)
+        require_choice(self, "penalty_states", PENALTY_STATES)
+        if self.omega_at != "state" and self.omega_mode in ("uniform", None):
+            raise ParamError(
+                "omega_at", f"must be state with ω uniform or none, got {self.omega_at!r}"
+            )
         require_choice(self, "td_weight", TD_WEIGHT_MODES)
         if self.algo == "mopo" and self.td_weight != "none":
             raise ParamError("td_weight", "must be none for MOPO (it has no discriminator)")
@@ -98,7 +113,7 @@ class ModelBasedConfig:
     @property
     def uses_discriminator(self) -> bool:
         """The discriminators are trained when ω or the TD weights need ℓ."""
-        return self.omega_mode in ("kl", "ratio") or self.td_weight == "ratio"
+        return self.omega_mode in ("kl", "kl3", "ratio") or self.td_weight == "ratio"
 
     @property
     def num_offline(self) -> int:

@@ -19,6 +19,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from domain_pipe.agents.discriminator import discriminator_input_stats
 from domain_pipe.agents.evaluation import evaluate_policy, evaluation_seeds
 from domain_pipe.agents.model_based import ModelBasedAgent, ModelEnvLike
 from domain_pipe.agents.model_based_config import ModelBasedConfig
@@ -278,7 +279,14 @@ def _new_state(
 ) -> _RunState:
     """Fresh agent, offline and empty model buffers, RNGs seeded from ``seed``."""
     rng = RunRNG.seeded(seed, device)
-    agent = ModelBasedAgent(dataset.obs_dim, dataset.act_dim, config, rng.torch, device)
+    stats = (
+        discriminator_input_stats(dataset.observations, dataset.actions, dataset.next_observations)
+        if config.disc_normalize
+        else None
+    )
+    agent = ModelBasedAgent(
+        dataset.obs_dim, dataset.act_dim, config, rng.torch, device, disc_input_stats=stats
+    )
     model_buffer = ReplayBuffer(
         config.model_buffer_capacity, dataset.obs_dim, dataset.act_dim, device
     )

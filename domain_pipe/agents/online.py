@@ -60,7 +60,7 @@ _RESUME_FREE_FIELDS = frozenset(
 
 def online_sac_defaults() -> SACConfig:
     """SAC as conventionally run online: lr 3e-4 everywhere and the soft (entropy) backup."""
-    return SACConfig(lr_actor=3e-4, lr_critic=3e-4, lr_alpha=3e-4, backup_entropy=True)
+    return SACConfig(lr_actor=3e-4, lr_critic=3e-4, lr_alpha=3e-4)
 
 
 @dataclass(frozen=True)

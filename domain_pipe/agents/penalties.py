@@ -38,6 +38,37 @@ def kl_weights(log_ratio_samples: Tensor) -> Tensor:
     return log_ratio_samples.mean(dim=0).clamp(*KL_CLIP)  # (B,)
 
 
+def kl3_terms(log_ratio_samples: Tensor) -> Tensor:
+    """Schulman's k3 estimator terms of KL(T̂‖T): exp(−ℓ) − 1 + ℓ, each ≥ 0.
+
+    With s' ~ T̂ and r = T/T̂ = exp(−ℓ), E[r] = 1, so E[r − 1 − log r] = KL(T̂‖T): unbiased,
+    like mean ℓ, but no single sample is negative (x − 1 − log x ≥ 0), so noise cannot push a
+    pair's estimate below 0 and onto the lower clip.
+
+    Args: log_ratio_samples (m, B). Returns: (m, B) ≥ 0.
+    """
+    return torch.expm1(-log_ratio_samples) + log_ratio_samples  # (m, B)
+
+
+def kl3_weights(log_ratio_samples: Tensor) -> Tensor:
+    """g = clamp(mean_k k3(ℓ_k), 1e-45, 10) ("kl3" mode; the paper's upper clip kept).
+
+    Args: log_ratio_samples (m, B). Returns: g (B,) > 0.
+    """
+    return kl3_terms(log_ratio_samples).mean(dim=0).clamp(*KL_CLIP)  # (B,)
+
+
+def g_from_log_ratio(mode: str, log_ratio_samples: Tensor) -> Tensor:
+    """g per pair for an ω mode: "kl", "kl3" or "ratio". Args: (m, B). Returns: (B,)."""
+    if mode == "kl":
+        return kl_weights(log_ratio_samples)
+    if mode == "kl3":
+        return kl3_weights(log_ratio_samples)
+    if mode == "ratio":
+        return ratio_weights(log_ratio_samples)
+    raise ValueError(f"no g for ω mode {mode!r}")
+
+
 def ratio_weights(log_ratio_samples: Tensor) -> Tensor:
     """The paper's literal Eq. 10 reading: g = mean_k clamp(exp ℓ_k, 1e-45, 1) ("ratio" mode).
 
@@ -72,6 +103,18 @@ def omega_entropy(omega: Tensor) -> Tensor:
     return -torch.special.xlogy(omega, omega).sum()
 
 
+def proposal_log_density(num_uniform: int, log_prob_pi: Tensor, act_dim: int) -> Tensor:
+    """log μ(a_k|s) of the penalty actions: K1 uniform in [-1, 1]^A, then K2 policy actions.
+
+    Args: log_prob_pi (B, K2) log π of the policy actions (treated as constants).
+    Returns: (B, K1+K2).
+    """
+    uniform = log_prob_pi.new_full(
+        (log_prob_pi.shape[0], num_uniform), act_dim * _UNIFORM_LOG_DENSITY_PER_DIM
+    )
+    return torch.cat([uniform, log_prob_pi.detach()], dim=-1)  # (B, K)
+
+
 def importance_sampled_lse(
     q_rand: Tensor, q_pi: Tensor, log_prob_pi: Tensor, act_dim: int
 ) -> Tensor:
@@ -85,11 +128,47 @@ def importance_sampled_lse(
 
     Returns: (C, B) estimate of log ∫ exp Q(s, a) da.
     """
-    uniform_log_density = act_dim * _UNIFORM_LOG_DENSITY_PER_DIM
-    weighted = torch.cat(
-        [q_rand - uniform_log_density, q_pi - log_prob_pi.detach()], dim=-1
-    )  # (C, B, K1+K2)
+    log_mu = proposal_log_density(q_rand.shape[-1], log_prob_pi, act_dim)  # (B, K)
+    weighted = torch.cat([q_rand, q_pi], dim=-1) - log_mu  # (C, B, K1+K2)
     return torch.logsumexp(weighted, dim=-1) - math.log(weighted.shape[-1])  # (C, B)
+
+
+def normalized_log_g(g: Tensor) -> Tensor:
+    """log ĝ with ĝ = g / mean g over every (state, action) pair of the batch (each state has
+    the same number of actions, so states weigh equally). Args: g (B, K) > 0. Returns (B, K)."""
+    g = g.detach()
+    return g.log() - g.mean().log()
+
+
+def pairwise_weighted_penalty(
+    q_actions: Tensor, log_mu: Tensor, log_g: Tensor, q_offline: Tensor, omega_at: str
+) -> Tensor:
+    """The ω-weighted CQL penalty with g evaluated at every penalty action (λ not applied).
+
+    "action": (1/B) Σ_i LSE_k[Q(s_i, a_ik) − log μ(a_ik|s_i) + log ĝ_ik] − log K: per state,
+    log ∫ ω·exp Q da by importance sampling (ρ* = ω·exp Q / Z of Eq. 8, state by state).
+    "batch": one LSE over every (i, k) pair, log (1/BK) Σ_ik ĝ_ik exp(Q_ik − log μ_ik): Eq. 9's
+    log E_{(s,a)~ω} exp Q read literally. Minus mean offline Q; summed over critics.
+
+    Args:
+        q_actions: (C, B, K) critics at the K penalty actions of each of the B states.
+        log_mu: (B, K) proposal log density of those actions.
+        log_g: (B, K) log ĝ of those pairs (``normalized_log_g``); zeros give COMBO's penalty
+            ("action") or a batch-wide LSE ("batch").
+        q_offline: (C, B') critics at the offline pairs.
+        omega_at: "action" or "batch".
+
+    Returns: scalar.
+    """
+    weighted = q_actions - log_mu + log_g.detach()  # (C, B, K)
+    if omega_at == "action":
+        pushed_down = (torch.logsumexp(weighted, dim=-1) - math.log(weighted.shape[-1])).mean(-1)
+    elif omega_at == "batch":
+        flat = weighted.flatten(start_dim=1)  # (C, B·K)
+        pushed_down = torch.logsumexp(flat, dim=-1) - math.log(flat.shape[-1])  # (C,)
+    else:
+        raise ValueError(f"omega_at must be action or batch here, got {omega_at!r}")
+    return (pushed_down - q_offline.mean(dim=-1)).sum()
 
 
 def weighted_cql_penalty(

@@ -49,8 +49,8 @@ class SACConfig:
     init_alpha: float = 1.0  # initial entropy temperature α
     auto_alpha: bool = True  # tune α towards target_entropy; False keeps α = init_alpha
     target_entropy: float | None = None  # None → −act_dim
-    # subtract α·log π(a'|s') in the TD target (online SAC: True; DOMAIN: False)
-    backup_entropy: bool = False
+    # subtract α·log π(a'|s') in the TD target (the paper's Eq. 6; False: deterministic backup)
+    backup_entropy: bool = True
     log_std_min: float = LOG_STD_MIN  # lower clamp of the actor's pre-tanh log-std
     log_std_max: float = LOG_STD_MAX  # upper clamp of the actor's pre-tanh log-std
 

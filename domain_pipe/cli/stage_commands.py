@@ -254,7 +254,31 @@ def train_policy(
     ] = None,
     omega: Annotated[
         Optional[str],
-        typer.Option(help="kl | ratio | uniform [default: kl; uniform = COMBO; MOPO: none]."),
+        typer.Option(
+            help="kl | kl3 | ratio | uniform: g from mean ℓ, from the k3 KL estimator, or the "
+            "clipped ratio [default: kl; uniform = COMBO; MOPO: none]."
+        ),
+    ] = None,
+    omega_at: Annotated[
+        Optional[str],
+        typer.Option(
+            help="state | action | batch: where ω weighs the penalty: the stored pair's state, "
+            "every penalty action, or one LSE over the batch (Eq. 9) [default: state]."
+        ),
+    ] = None,
+    penalty_states: Annotated[
+        Optional[str],
+        typer.Option(
+            help="model | mix: states of the penalty's LSE, model rows or every row (published "
+            "COMBO's ρ) [default: model]."
+        ),
+    ] = None,
+    backup: Annotated[
+        Optional[str],
+        typer.Option(
+            help="entropy | deterministic: subtract α·log π in the TD target (Eq. 6) or not "
+            "[default: entropy]."
+        ),
     ] = None,
     td_weight: Annotated[
         Optional[str], typer.Option(help="none | ratio (H2O-style TD weights) [default: none].")
@@ -296,6 +320,9 @@ def train_policy(
                 "method.cql_lambda": ("--lambda", lam),
                 "method.rollout_length": ("--rollout-length", rollout_length),
                 "method.omega": ("--omega", omega),
+                "method.omega_at": ("--omega-at", omega_at),
+                "method.penalty_states": ("--penalty-states", penalty_states),
+                "method.sac.backup_entropy": ("--backup", _backup_entropy(backup)),
                 "method.td_weight": ("--td-weight", td_weight),
                 "method.total_steps": ("--steps", steps),
                 "seed": ("--seed", seed),
@@ -314,6 +341,15 @@ def train_policy(
             print_final_score(outcome.ref.manifest["metrics"])
 
 
+def _backup_entropy(backup: str | None) -> bool | None:
+    """--backup entropy|deterministic as SACConfig.backup_entropy (None: not given)."""
+    if backup is None:
+        return None
+    if backup not in ("entropy", "deterministic"):
+        raise UserError(f"--backup: must be one of entropy, deterministic, got {backup!r}")
+    return backup == "entropy"
+
+
 def describe_training(plan: list[PlannedNode], spec: str) -> str:
     """What train-policy will run, before anything runs: the resolved λ, H, ω, budget and data."""
     method = plan[-1].params.method
@@ -322,12 +358,14 @@ def describe_training(plan: list[PlannedNode], spec: str) -> str:
     if dataset is not None and dataset.stage.name == "import-dataset":
         where = f"imported from {dataset.params.path}"
     penalty = (
-        f"λ={method.cql_lambda} ω={method.omega_mode}"
+        f"λ={method.cql_lambda} ω={method.omega_mode} at {method.omega_at}"
+        f" on {method.penalty_states} states"
         if method.uses_critic_penalty
         else f"reward penalty c={method.mopo_penalty}"
     )
+    backup = "entropy" if method.sac.backup_entropy else "deterministic"
     return (
-        f"train-policy: {method.algo} {penalty} H={method.rollout_length} "
+        f"train-policy: {method.algo} {penalty} H={method.rollout_length} {backup} backup "
         f"steps={method.total_steps} seed={plan[-1].params.seed} on {spec} ({where})"
     )
 

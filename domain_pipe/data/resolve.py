@@ -20,10 +20,12 @@ from domain_pipe.errors import UserError
 
 __all__ = [
     "LEVELS",
+    "MOPO_HYPERPARAMETERS",
     "MUJOCO_ENVS",
     "DatasetSource",
     "d4rl_dir",
     "d4rl_filename",
+    "mopo_hyperparameters",
     "paper_hyperparameters",
     "parse_name",
     "read_local",
@@ -43,6 +45,25 @@ _PAPER_HYPERPARAMETERS: dict[tuple[str, str], tuple[int, float]] = {
     ("walker2d", "medium"): (1, 5.0),
     ("walker2d", "medium-replay"): (1, 0.5),
     ("walker2d", "medium-expert"): (1, 5.0),
+}
+# MOPO's own per-dataset (rollout length H, penalty coefficient c) of r - c·max‖σ‖: Yu et al.,
+# "MOPO: Model-based Offline Policy Optimization", NeurIPS 2020, Appendix (hyperparameter
+# table), as run by the official code, github.com/tianheyu927/mopo (commit 3d632fc):
+# examples/config/d4rl/{env}_{level}.py, keys 'rollout_length' and 'penalty_coeff' (the
+# medium-replay configs are the *_mixed.py files: D4RL's "mixed" is medium-replay).
+MOPO_HYPERPARAMETERS: dict[tuple[str, str], tuple[int, float]] = {
+    ("halfcheetah", "random"): (5, 0.5),  # halfcheetah_random.py
+    ("halfcheetah", "medium"): (1, 1.0),  # halfcheetah_medium.py
+    ("halfcheetah", "medium-replay"): (5, 1.0),  # halfcheetah_mixed.py
+    ("halfcheetah", "medium-expert"): (5, 5.0),  # halfcheetah_medium_expert.py
+    ("hopper", "random"): (5, 1.0),  # hopper_random.py
+    ("hopper", "medium"): (5, 5.0),  # hopper_medium.py
+    ("hopper", "medium-replay"): (5, 1.0),  # hopper_mixed.py
+    ("hopper", "medium-expert"): (5, 1.0),  # hopper_medium_expert.py
+    ("walker2d", "random"): (1, 1.0),  # walker2d_random.py
+    ("walker2d", "medium"): (5, 5.0),  # walker2d_medium.py
+    ("walker2d", "medium-replay"): (1, 1.0),  # walker2d_mixed.py
+    ("walker2d", "medium-expert"): (1, 2.0),  # walker2d_medium_expert.py
 }
 _NAME = re.compile(r"^(?P<env>[a-z0-9]+)-(?P<level>[a-z-]+?)(?:-v(?P<version>\d+))?$")
 
@@ -145,6 +166,22 @@ def paper_hyperparameters(env: str, level: str | None) -> tuple[int, float]:
         return _PAPER_HYPERPARAMETERS[key, level]
     horizon, _ = _PAPER_HYPERPARAMETERS.get((key, "medium"), (5, 5.0))
     return horizon, 5.0
+
+
+def mopo_hyperparameters(env: str, level: str | None) -> tuple[int, float] | None:
+    """MOPO's own (rollout_length H, mopo_penalty c) for the dataset ``env``-``level``
+    (``MOPO_HYPERPARAMETERS``, from the MOPO paper's appendix and its official configs).
+
+    MOPO tuned no expert dataset: ``expert`` takes the env's medium-expert entry (the tuned
+    dataset nearest to it, half of it being expert data); a level MOPO names nowhere (None, a
+    user's own data) takes the env's medium entry. None for the toy MDP and envs MOPO did not
+    run (nothing is derived then: the config's defaults stand).
+    """
+    key = env_from_name(env)
+    if (key, level) in MOPO_HYPERPARAMETERS:
+        return MOPO_HYPERPARAMETERS[key, level]
+    nearest = "medium-expert" if level == "expert" else "medium"
+    return MOPO_HYPERPARAMETERS.get((key, nearest))
 
 
 def read_local(source: DatasetSource) -> TransitionBatch:

@@ -19,7 +19,7 @@ from domain_pipe.agents.model_based_config import ModelBasedConfig
 from domain_pipe.agents.model_based_trainer import train_offline
 from domain_pipe.data.checks import require_nonnegative
 from domain_pipe.data.d4rl import read_d4rl
-from domain_pipe.data.resolve import paper_hyperparameters
+from domain_pipe.data.resolve import mopo_hyperparameters, paper_hyperparameters
 from domain_pipe.data.scores import normalized_score
 from domain_pipe.dynamics.model_env import ModelEnv
 from domain_pipe.dynamics.train import load_model
@@ -44,11 +44,23 @@ class TrainPolicyParams:
         require_nonnegative(self, "seed")
 
 
-def paper_defaults(upstream: dict[str, tuple[str, dict]]) -> dict:
-    """The paper's H and λ for the dataset input (nothing for the toy or an unknown env)."""
+def paper_defaults(upstream: dict[str, tuple[str, dict]], requested: dict) -> dict:
+    """Per-dataset H and the run's own penalty weight for the dataset input: for ``algo`` mopo
+    MOPO's own H and c (``mopo_hyperparameters``: the MOPO paper's appendix / official
+    configs; MOPO has no λ), else the DOMAIN paper's H and λ (§5.1). Nothing for the toy or an
+    unknown env. ``requested`` is what the other layers ask for (their values win over these).
+    """
     env, level = dataset_identity(*upstream["dataset"])
     if env is None or env == "toy":
         return {}
+    method = requested.get("method")
+    algo = method.get("algo") if isinstance(method, dict) else None
+    if algo == "mopo":
+        mopo = mopo_hyperparameters(env, level)
+        if mopo is None:
+            return {}
+        horizon, penalty = mopo
+        return {"method": {"rollout_length": horizon, "mopo_penalty": penalty}}
     horizon, lam = paper_hyperparameters(env, level)
     return {"method": {"rollout_length": horizon, "cql_lambda": lam}}
 

@@ -136,13 +136,12 @@ class Planner:
         seed_layer = (
             {"seed": seed} if seed is not None and has_field(stage.params_type, "seed") else {}
         )
+        requested = (decl.params, seed_layer, override)
         params = self.resolve_params(
             decl.stage,
             profile,
-            self._derived(stage, upstream, name),
-            decl.params,
-            seed_layer,
-            override,
+            self._derived(stage, decl.stage, profile, upstream, requested, name),
+            *requested,
             where=name,
         )
         input_keys = {inp: done[up].key for inp, up in decl.inputs.items()}
@@ -169,9 +168,8 @@ class Planner:
         inputs = inputs or {}
         check_inputs(stage, inputs, f"stage {stage_name}")
         upstream = {n: _stage_and_params(source) for n, source in inputs.items()}
-        params = self.resolve_params(
-            stage_name, profile, self._derived(stage, upstream, stage_name), values
-        )
+        derived = self._derived(stage, stage_name, profile, upstream, (values,), stage_name)
+        params = self.resolve_params(stage_name, profile, derived, values)
         material = self.key_material(stage, params, {n: s.key for n, s in inputs.items()})
         sources = {n: s.node if isinstance(s, PlannedNode) else s.key for n, s in inputs.items()}
         return PlannedNode(stage_name, stage, params, sources, digest_json(material), material)
@@ -208,12 +206,30 @@ class Planner:
             )
         return PlannedNode(m["node"], stage, params, dict(input_keys), key, material)
 
-    @staticmethod
-    def _derived(stage: StageSpec, upstream: dict[str, tuple[str, dict]], where: str) -> dict:
-        """The stage's ``input_defaults`` layer for these upstream (stage, params) pairs."""
+    def _derived(
+        self,
+        stage: StageSpec,
+        stage_name: str,
+        profile: str,
+        upstream: dict[str, tuple[str, dict]],
+        requested: tuple[dict, ...],
+        where: str,
+    ) -> dict:
+        """The stage's ``input_defaults`` layer for these upstream (stage, params) pairs.
+
+        The hook also sees what the other layers ask for: the stages.yaml profile values, then
+        ``requested`` (node values, ``--seed``, ``--set``; or a command's values) merged over
+        them as ``resolve_params`` merges them (nested, uncoerced: ``--set`` values are the
+        strings given). Both arguments are copies. The layer it returns still sits under
+        ``requested``, so an explicit value wins over a derived one.
+        """
         if stage.input_defaults is None:
             return {}
-        layer = stage.input_defaults(copy.deepcopy(upstream))
+        decl = self.spec.stages[stage_name]
+        asked = nest_params(decl.profile_params.get(self.check_profile(profile), {}))
+        for layer in requested:
+            asked = deep_merge(asked, nest_params(layer))
+        layer = stage.input_defaults(copy.deepcopy(upstream), copy.deepcopy(asked))
         if not isinstance(layer, dict):
             raise PipelineError(
                 f"{where}: input_defaults of stage {stage.name} returned "

@@ -97,14 +97,33 @@ def _load_stages(path: Path, raw: dict, profiles: dict[str, str]) -> dict[str, S
 
 
 def _load_nodes(path: Path, raw: dict, stages: dict[str, StageDecl]) -> dict[str, NodeDecl]:
+    expanded = _expand_foreach(_mapping(raw.get("nodes"), "nodes"))
     nodes = {}
-    for name, decl in _expand_foreach(_mapping(raw.get("nodes"), "nodes")).items():
+    for name, decl in expanded.items():
         if decl.get("stage") not in stages:
             raise PipelineError(f"{path}: nodes.{name}: unknown stage {decl.get('stage')!r}")
         params = _mapping(decl.get("params"), f"nodes.{name}.params")
-        inputs = {str(k): str(v) for k, v in _mapping(decl.get("inputs"), name).items()}
+        inputs: dict[str, str] = {}
+        for key, value in _mapping(decl.get("inputs"), name).items():
+            inputs.update(_expand_input(str(key), str(value), expanded, f"{path}: nodes.{name}"))
         nodes[name] = NodeDecl(name, decl["stage"], params, inputs)
     return nodes
+
+
+def _expand_input(key: str, value: str, nodes: dict, where: str) -> dict[str, str]:
+    """An input, or a pattern of inputs: ``run_*: toy-abl-*`` wires one input per node whose
+    name matches (``run_domain-s0: toy-abl-domain-s0``, ...), the ``*`` part carried over."""
+    if "*" not in key and "*" not in value:
+        return {key: value}
+    if key.count("*") != 1 or value.count("*") != 1:
+        raise PipelineError(f"{where}: input pattern {key}: {value} needs one * on each side")
+    head, tail = value.split("*")
+    matched = sorted(
+        n for n in nodes if n.startswith(head) and n.endswith(tail) and len(n) > len(value) - 1
+    )
+    if not matched:
+        raise PipelineError(f"{where}: input pattern {value!r} matches no node")
+    return {key.replace("*", n[len(head) : len(n) - len(tail)]): n for n in matched}
 
 
 def _check_references(

@@ -79,11 +79,17 @@ class StageSpec:
             ``?`` is optional (``policy?``).
         run: the computation.
         module: the module whose code (and the project modules it imports) is fingerprinted.
-        input_defaults: optional; called at planning time with {input name: (upstream stage
-            name, upstream params as a plain dict)}, it returns parameter values (nested or
-            dotted names) derived from the inputs. They sit over the stages.yaml profile values
-            and under node-level values, ``--seed``, ``--set`` and a command's values, so a
-            graph node and the equivalent stage command get the same key.
+        input_defaults: optional; called at planning time as ``input_defaults(upstream,
+            requested)``: ``upstream`` is {input name: (upstream stage name, upstream params
+            as a plain dict)}; ``requested`` is the nested dict of the values the other layers
+            ask for (the stages.yaml profile values with node-level values, ``--seed`` and
+            ``--set`` over them, or with a command's values over them; merged as the params
+            are, not yet coerced), so a hook can read e.g.
+            ``requested.get("method", {}).get("algo")``. Both are copies. It returns parameter
+            values (nested or dotted names) derived from them. They sit over the stages.yaml
+            profile values and under node-level values, ``--seed``, ``--set`` and a command's
+            values (an explicit value always wins), so a graph node and the equivalent stage
+            command with the same values get the same key.
     """
 
     name: str
@@ -91,7 +97,7 @@ class StageSpec:
     inputs: tuple[str, ...]
     run: Callable[[RunContext], StageResult]
     module: str
-    input_defaults: Callable[[UpstreamParams], dict] | None = None
+    input_defaults: Callable[[UpstreamParams, dict], dict] | None = None
 
 
 def _coerce(value: Any, annotation: Any, where: str) -> Any:

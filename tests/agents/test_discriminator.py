@@ -3,13 +3,20 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 from model_env_fakes import LinearModelEnv
 
-from domain_pipe.agents.discriminator import DynamicsDiscriminator
+from domain_pipe.agents.discriminator import (
+    STD_FLOOR,
+    DynamicsDiscriminator,
+    discriminator_input_stats,
+)
 from domain_pipe.agents.penalties import kl_weights, omega_entropy, omega_from_g
+from domain_pipe.data.toy import ToyDataConfig, generate_toy_dataset, toy_mean, toy_std
 
 OBS, ACT = 2, 1
 SIGMA, OFFSET = 0.2, 0.3  # KL(model‖true) = o·offset²/(2σ²) = 2.25 where s_0 > 0, 0 elsewhere
@@ -139,3 +146,204 @@ def test_omega_when_the_dynamics_agree_everywhere() -> None:
         f"max·B {omega.max() * size:.1f}, g at the 1e-45 floor {(g < 1e-30).float().mean():.0%}, "
         f"mean g {g.mean():.4f}"
     )
+
+
+# ----------------------------------------------------------------------------- input stats
+REFERENCE = Path(__file__).parent / "reference" / "discriminator_reference.pt"
+
+
+def _stats(obs_dim: int = OBS, act_dim: int = ACT) -> tuple[torch.Tensor, torch.Tensor]:
+    size = 2 * obs_dim + act_dim
+    return torch.linspace(-1.0, 2.0, size), torch.linspace(0.5, 3.0, size)
+
+
+def test_without_stats_reproduces_the_pre_normalisation_outputs() -> None:
+    """``reference/discriminator_reference.pt`` holds the outputs of the discriminator as it was
+    before input normalisation existed (written by that code: obs 2, act 1, hidden 8, lr 1e-3,
+    noise 0.1, init seed 11; loss with noise seed 5; three updates with seed 7, then 4 more draws
+    from that generator). Without stats every value and every generator draw must be identical."""
+    ref = torch.load(REFERENCE, weights_only=True)
+    probe, offline, model = (ref["inputs"][k] for k in ("probe", "offline", "model"))
+    probe_args = (probe["observations"], probe["actions"], probe["next_observations"])
+    disc = DynamicsDiscriminator(2, 1, 8, 1e-3, 0.1, torch.Generator().manual_seed(11))
+    assert not disc.normalizes_inputs and disc.state_dict().keys() == ref["init"].keys()
+    assert all(torch.equal(v, ref["init"][k]) for k, v in disc.state_dict().items())
+    z_sa, z_sas = disc.logits(*probe_args)
+    assert torch.equal(z_sa, ref["logits_sa"]) and torch.equal(z_sas, ref["logits_sas"])
+    assert torch.equal(disc.log_ratio(*probe_args), ref["log_ratio"])
+    loss, metrics = disc.loss(offline, model, torch.Generator().manual_seed(5))
+    assert torch.equal(loss.detach(), ref["loss"])
+    assert all(torch.equal(metrics[k], ref["loss_metrics"][k]) for k in ref["loss_metrics"])
+    g = torch.Generator().manual_seed(7)
+    for expected in ref["update_metrics"]:
+        got = disc.update(offline, model, g)
+        assert all(torch.equal(got[k], expected[k]) for k in expected)
+    assert torch.equal(torch.randn(4, generator=g), ref["after_generator_draw"])
+    state = disc.full_state_dict()
+    assert state["networks"].keys() == ref["trained_full_state"]["networks"].keys()
+    assert all(
+        torch.equal(v, ref["trained_full_state"]["networks"][k])
+        for k, v in state["networks"].items()
+    )
+    assert torch.equal(disc.log_ratio(*probe_args), ref["trained_log_ratio"])
+
+
+def test_input_stats_from_the_offline_arrays() -> None:
+    rng = np.random.default_rng(0)
+    obs = rng.normal(3.0, 2.0, (500, OBS)).astype(np.float32)
+    act = rng.uniform(-1, 1, (500, ACT)).astype(np.float32)
+    next_obs = rng.normal(-1.0, 0.1, (500, OBS)).astype(np.float32)
+    mean, std = discriminator_input_stats(obs, act, next_obs)
+    assert mean.shape == std.shape == (2 * OBS + ACT,)
+    assert mean.dtype == std.dtype == torch.float32
+    joint = np.concatenate([obs, act, next_obs], axis=1).astype(np.float64)  # (s, a, s') layout
+    np.testing.assert_allclose(mean.numpy(), joint.mean(0), rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(std.numpy(), joint.std(0), rtol=1e-6)
+    from_tensors = discriminator_input_stats(*(torch.as_tensor(x) for x in (obs, act, next_obs)))
+    assert all(torch.equal(a, b) for a, b in zip(from_tensors, (mean, std)))
+    # a 1-D toy dataset: (N, 1) columns or flat (N,) arrays give the same three-entry stats
+    flat = discriminator_input_stats(obs[:, 0], act[:, 0], next_obs[:, 0])
+    assert flat[0].shape == (3,)
+
+
+def test_stats_are_validated_and_the_std_floored() -> None:
+    g = torch.Generator().manual_seed(0)
+    mean, std = _stats()
+    with pytest.raises(ValueError, match="together"):
+        DynamicsDiscriminator(OBS, ACT, 8, generator=g, input_mean=mean)
+    with pytest.raises(ValueError, match=r"shape \(5,\)"):
+        DynamicsDiscriminator(OBS, ACT, 8, generator=g, input_mean=mean[:4], input_std=std[:4])
+    std = std.clone()
+    std[1] = 0.0
+    disc = DynamicsDiscriminator(OBS, ACT, 8, generator=g, input_mean=mean, input_std=std)
+    assert disc.input_std[1] == STD_FLOOR and torch.equal(disc.input_mean, mean)
+    assert disc.normalizes_inputs
+
+
+def test_standardised_inputs_are_the_raw_networks_on_z_scores() -> None:
+    """With stats, every output is the un-normalised discriminator (same weights) evaluated at
+    (x − mean) / std — for D_sa on the (s, a) part of the stats, for D_sas on all of them."""
+    mean, std = _stats()
+    raw = DynamicsDiscriminator(OBS, ACT, 16, generator=torch.Generator().manual_seed(0))
+    normed = DynamicsDiscriminator(
+        OBS, ACT, 16, generator=torch.Generator().manual_seed(0), input_mean=mean, input_std=std
+    )
+    assert all(torch.equal(p, q) for p, q in zip(raw.parameters(), normed.parameters()))
+    g = torch.Generator().manual_seed(1)
+    obs, act, next_obs = (torch.randn(5, 3, d, generator=g) for d in (OBS, ACT, OBS))
+    z = lambda x, lo, hi: (x - mean[lo:hi]) / std[lo:hi]  # noqa: E731
+    z_args = (z(obs, 0, OBS), z(act, OBS, OBS + ACT), z(next_obs, OBS + ACT, None))
+    for got, expected in zip(normed.logits(obs, act, next_obs), raw.logits(*z_args)):
+        torch.testing.assert_close(got, expected, rtol=0, atol=1e-6)
+    torch.testing.assert_close(
+        normed.log_ratio(obs, act, next_obs), raw.log_ratio(*z_args), rtol=0, atol=1e-6
+    )
+
+
+def test_noise_is_relative_to_each_dimensions_std() -> None:
+    """The noise of ``_noisy`` is noise_std·std per raw dimension, drawn in the same order from the
+    same generator as without stats (so it is the raw noise times std)."""
+    mean, std = _stats()
+    kwargs = dict(noise_std=0.1, generator=torch.Generator().manual_seed(0))
+    raw = DynamicsDiscriminator(OBS, ACT, 8, **kwargs)
+    normed = DynamicsDiscriminator(OBS, ACT, 8, **kwargs, input_mean=mean, input_std=std)
+    zeros = {
+        "observations": torch.zeros(20000, OBS),
+        "actions": torch.zeros(20000, ACT),
+        "next_observations": torch.zeros(20000, OBS),
+    }
+    raw_noise = torch.cat(raw._noisy(zeros, torch.Generator().manual_seed(3)), dim=-1)
+    normed_noise = torch.cat(normed._noisy(zeros, torch.Generator().manual_seed(3)), dim=-1)
+    torch.testing.assert_close(normed_noise, raw_noise * std, rtol=1e-6, atol=0)
+    torch.testing.assert_close(normed_noise.std(dim=0), 0.1 * std, rtol=0.03, atol=0)
+
+
+def test_saved_stats_make_a_loaded_discriminator_evaluate_the_same_log_ratio(tmp_path) -> None:
+    mean, std = _stats()
+    g = torch.Generator().manual_seed(0)
+    disc = DynamicsDiscriminator(OBS, ACT, 16, generator=g, input_mean=mean, input_std=std)
+    system = LinearModelEnv(OBS, ACT)
+    for _ in range(3):
+        disc.update(_batch(system, 32, g), _batch(system, 32, g), g)
+    path = tmp_path / "disc.pt"
+    torch.save(disc.full_state_dict(), path)
+    state = torch.load(path, weights_only=True)
+    assert torch.equal(state["networks"]["input_mean"], mean)
+    probe = _batch(system, 64, torch.Generator().manual_seed(9))
+    args = (probe["observations"], probe["actions"], probe["next_observations"])
+    # built without stats (as ModelBasedAgent.load does): it adopts the saved ones
+    loaded = DynamicsDiscriminator(OBS, ACT, 16, generator=torch.Generator().manual_seed(5))
+    loaded.load_full_state_dict(state)
+    assert loaded.normalizes_inputs and torch.equal(loaded.input_std, disc.input_std)
+    assert torch.equal(loaded.log_ratio(*args), disc.log_ratio(*args))
+    assert torch.equal(
+        loaded.loss(probe, probe, torch.Generator().manual_seed(2))[0],
+        disc.loss(probe, probe, torch.Generator().manual_seed(2))[0],
+    )
+    # a checkpoint without stats (every one from before normalisation) loads as raw
+    raw = DynamicsDiscriminator(OBS, ACT, 16, generator=torch.Generator().manual_seed(6))
+    loaded.load_full_state_dict(raw.full_state_dict())
+    assert not loaded.normalizes_inputs
+    assert torch.equal(loaded.log_ratio(*args), raw.log_ratio(*args))
+
+
+def test_a_loaded_model_based_agent_keeps_the_discriminator_stats(tmp_path) -> None:
+    """Through ``ModelBasedAgent.save`` / ``.load`` (which builds the agent without data)."""
+    from domain_pipe.agents.model_based import ModelBasedAgent
+    from domain_pipe.agents.model_based_config import ModelBasedConfig
+    from domain_pipe.agents.sac import SACConfig
+
+    sac = SACConfig(actor_hidden=(8,), critic_hidden=(8,), batch_size=16)
+    config = ModelBasedConfig(disc_hidden=8, disc_normalize=True, sac=sac)
+    agent = ModelBasedAgent(OBS, ACT, config, torch.Generator().manual_seed(0))
+    agent.discriminator.set_input_stats(*_stats())  # what the construction site will do
+    agent.save(tmp_path / "agent.pt")
+    loaded = ModelBasedAgent.load(tmp_path / "agent.pt")
+    probe = _batch(LinearModelEnv(OBS, ACT), 32, torch.Generator().manual_seed(1))
+    args = (probe["observations"], probe["actions"], probe["next_observations"])
+    assert loaded.discriminator.normalizes_inputs
+    assert torch.equal(loaded.discriminator.log_ratio(*args), agent.discriminator.log_ratio(*args))
+
+
+def test_normalised_training_on_a_toy_like_problem() -> None:
+    """Toy MDP offline data (s' ~ N(μ(a), σ(a)), a ~ N(0, 0.35)) vs a "model" whose next state is
+    shifted by +0.3 where |a| > 0.5: normalised training runs with finite losses, and ℓ is larger
+    on the shifted pairs (printed)."""
+    rng = np.random.default_rng(0)
+    data = generate_toy_dataset(ToyDataConfig(transitions=2000), rng)
+    mean, std = discriminator_input_stats(data.observations, data.actions, data.next_observations)
+    assert mean.shape == (3,)
+    obs, act = torch.as_tensor(data.observations), torch.as_tensor(data.actions)
+    offline_next = torch.as_tensor(data.next_observations)
+
+    def model_next(a: torch.Tensor, g: torch.Generator) -> torch.Tensor:
+        mu = torch.as_tensor(toy_mean(a.numpy()), dtype=torch.float32).clamp(-1, 1)
+        sigma = torch.as_tensor(toy_std(a.numpy()), dtype=torch.float32)
+        return mu + 0.3 * (a.abs() > 0.5) + sigma * torch.randn(a.shape, generator=g)
+
+    g = torch.Generator().manual_seed(0)
+    disc = DynamicsDiscriminator(1, 1, 32, 1e-3, 0.1, g, input_mean=mean, input_std=std)
+    for _ in range(300):
+        rows = torch.randint(len(obs), (128,), generator=g)
+        offline = {
+            "observations": obs[rows],
+            "actions": act[rows],
+            "next_observations": offline_next[rows],
+        }
+        model = dict(offline, next_observations=model_next(act[rows], g))
+        metrics = disc.update(offline, model, g)
+        assert all(torch.isfinite(v) for v in metrics.values())
+    a = torch.linspace(-1, 1, 201)[:, None]
+    s = torch.zeros_like(a)
+    ell = disc.log_ratio(
+        s.expand(8, -1, -1), a.expand(8, -1, -1), model_next(a.expand(8, -1, -1), g)
+    )
+    ell = ell.mean(dim=0)  # (201,)
+    shifted = a[:, 0].abs() > 0.5
+    assert torch.isfinite(ell).all()
+    print(
+        f"\nnormalised toy: mean ℓ shifted {ell[shifted].mean():.3f}, "
+        f"unshifted {ell[~shifted].mean():.3f}, accuracy sas {metrics['disc_accuracy']:.3f}, "
+        f"sa {metrics['disc_accuracy_sa']:.3f}"
+    )
+    assert ell[shifted].mean() > ell[~shifted].mean()

@@ -50,6 +50,11 @@ VARIANTS = {
     "domain-ratio-h2o": replace(SMALL, omega="ratio", td_weight="ratio"),
     "combo": replace(SMALL, algo="combo"),
     "mopo": replace(SMALL, algo="mopo"),
+    "domain-kl3": replace(SMALL, omega="kl3"),
+    "domain-at-action": replace(SMALL, omega_at="action"),
+    "domain-at-batch-kl3": replace(SMALL, omega="kl3", omega_at="batch"),
+    "combo-mix": replace(SMALL, algo="combo", penalty_states="mix"),
+    "domain-at-action-mix": replace(SMALL, omega_at="action", penalty_states="mix"),
 }
 
 
@@ -102,13 +107,16 @@ def test_config_resolution_and_validation() -> None:
         3e-4,
         1e-4,
     )
-    assert not defaults.sac.backup_entropy
+    assert defaults.sac.backup_entropy  # the paper's Eq. 6
     for bad in (
         dict(algo="cql"),
         dict(algo="combo", omega="kl"),
         dict(algo="mopo", td_weight="ratio"),
         dict(omega="softmax"),
         dict(real_ratio=1.0),
+        dict(algo="combo", omega_at="action"),  # ω uniform: nothing to weigh per action
+        dict(omega_at="pair"),
+        dict(penalty_states="real"),
     ):
         with pytest.raises(ValueError):
             ModelBasedConfig(**bad)
@@ -134,13 +142,23 @@ def test_shapes_of_one_update(name: str) -> None:
     }.items():
         assert batch[field].shape == shape, field
     weights, _ = agent.batch_weights(batch, model_env, g)
-    assert set(weights) == ({"omega"} if config.uses_critic_penalty else set()) | (
-        {"td_weights"} if config.td_weight == "ratio" else set()
+    pairwise = {"penalty_actions", "penalty_log_prob", "penalty_log_g"}
+    penalty = (
+        ({"omega"} if config.omega_at == "state" else pairwise)
+        if config.uses_critic_penalty
+        else set()
     )
+    assert set(weights) == penalty | ({"td_weights"} if config.td_weight == "ratio" else set())
+    n_penalty = BATCH if config.penalty_states == "mix" else n_model  # states of the LSE
     if "omega" in weights:
-        assert weights["omega"].shape == (n_model,) and torch.allclose(
+        assert weights["omega"].shape == (n_penalty,) and torch.allclose(
             weights["omega"].sum(), torch.tensor(1.0)
         )
+    if "penalty_log_g" in weights:
+        assert weights["penalty_actions"].shape == (n_penalty, 20, ACT)
+        assert weights["penalty_log_prob"].shape == (n_penalty, 10)
+        assert weights["penalty_log_g"].shape == (n_penalty, 20)
+        assert torch.allclose(weights["penalty_log_g"].exp().mean(), torch.tensor(1.0))
     if "td_weights" in weights:
         assert weights["td_weights"].shape == (BATCH,) and torch.all(
             weights["td_weights"][:n_off] == 1

@@ -114,7 +114,7 @@ def test_paper_defaults() -> None:
         0.99,
         5e-3,
         256,
-        False,
+        True,
     )
     assert SAC(OBS_DIM, ACT_DIM, SMALL, _gen()).target_entropy == -ACT_DIM
 

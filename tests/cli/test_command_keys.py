@@ -1,6 +1,7 @@
 """A stage command and the equivalent graph node plan the same key, per-dataset defaults
 included: `train-policy --env ENV --dataset D` and a MuJoCo train-policy node of stages.yaml
-(the paper's H and λ of §5.1 come from the dataset input on both paths)."""
+(the paper's H and λ of §5.1 come from the dataset input on both paths; for `--algo mopo`
+MOPO's own H and penalty coefficient, from the run's algo and the dataset input)."""
 
 from __future__ import annotations
 
@@ -10,7 +11,8 @@ from pathlib import Path
 import pytest
 import yaml
 
-from domain_pipe.data.resolve import paper_hyperparameters
+from domain_pipe.agents.model_based_config import ModelBasedConfig
+from domain_pipe.data.resolve import MOPO_HYPERPARAMETERS, paper_hyperparameters
 
 CPU = ("--device", "cpu")
 DATASETS = [("walker2d", "medium-replay"), ("hopper", "medium"), ("halfcheetah", "medium")]
@@ -28,6 +30,12 @@ def graph(tmp_path, repo_root):
         "stage": "train-policy",
         "inputs": {"dataset": "{env}-{level}", "model": "model-{env}-{level}"},
     }
+    for algo in ("mopo", "combo"):  # baselines on hopper-medium, named in their node params
+        spec["nodes"][f"{algo}-hopper-medium"] = {
+            "stage": "train-policy",
+            "params": {"method": {"algo": algo}},
+            "inputs": {"dataset": "hopper-medium", "model": "model-hopper-medium"},
+        }
     path = tmp_path / "stages.yaml"
     path.write_text(yaml.safe_dump(spec, sort_keys=False))
     return {"DOMAIN_PIPE_GRAPH": str(path), "D4RL_DATASET_DIR": str(tmp_path / "no-d4rl")}
@@ -73,3 +81,68 @@ def test_the_shared_key_carries_the_papers_h_and_lambda(graph, tmp_path, monkeyp
         assert explicit.params.method.cql_lambda == 2.0
         assert explicit.params.method.rollout_length == method["rollout_length"]
         assert explicit.key != planned.key
+
+
+def test_mopo_command_and_graph_node_plan_the_same_key(dp, graph, tmp_path):
+    store = ("--store", str(tmp_path / "store"))
+    node = _plan(dp, graph, "repro", "mopo-hopper-medium", *store)
+    command = _plan(
+        dp, graph, "train-policy", "--algo", "mopo", "--dataset", "hopper-medium-v2", *store
+    )
+    assert [s["key"] for s in command] == [s["key"] for s in node]
+    domain = _plan(dp, graph, "train-policy", "--dataset", "hopper-medium-v2", *store)
+    assert domain[:-1] == command[:-1] and domain[-1]["key"] != command[-1]["key"]
+    explicit = _plan(
+        dp, graph, "train-policy", "--algo", "mopo", "--rollout-length", "2",
+        "--dataset", "hopper-medium-v2", *store,
+    )  # fmt: skip
+    assert explicit[:-1] == command[:-1] and explicit[-1]["key"] != command[-1]["key"]
+    assert not (tmp_path / "store").exists() or not any((tmp_path / "store").iterdir())
+
+
+def test_mopo_gets_mopos_own_h_and_penalty(graph, tmp_path, monkeypatch):
+    """algo mopo: H and c from MOPO's table (no λ derived); an explicit option still wins;
+    domain and combo keep the paper's H and λ."""
+    from domain_pipe import ui, workflows
+
+    monkeypatch.setenv("D4RL_DATASET_DIR", graph["D4RL_DATASET_DIR"])
+    pipeline = ui.open_pipeline(tmp_path / "store", graph=Path(graph["DOMAIN_PIPE_GRAPH"]))
+    node = pipeline.plan("mopo-hopper-medium", "smoke")[-1]
+    command = workflows.plan_on_model(
+        pipeline, "train-policy", "hopper-medium-v2", "smoke", {"method.algo": "mopo"}
+    )[-1]
+    method = command.params.method
+    assert (method.algo, method.rollout_length, method.mopo_penalty) == (
+        "mopo",
+        *MOPO_HYPERPARAMETERS["hopper", "medium"],
+    )
+    assert method.cql_lambda == ModelBasedConfig().cql_lambda  # MOPO has no λ: not derived
+    assert command.key == node.key and command.params == node.params
+    shorter = workflows.plan_on_model(
+        pipeline,
+        "train-policy",
+        "hopper-medium-v2",
+        "smoke",
+        {"method.algo": "mopo", "method.rollout_length": 2},
+    )[-1]
+    assert shorter.params.method.rollout_length == 2
+    assert shorter.params.method.mopo_penalty == MOPO_HYPERPARAMETERS["hopper", "medium"][1]
+    assert shorter.key != command.key
+    by_set = pipeline.plan(
+        "mopo-hopper-medium", "smoke", {"mopo-hopper-medium": {"method.rollout_length": "2"}}
+    )[-1]
+    assert by_set.key == shorter.key
+    # walker2d-medium-replay: MOPO's H = 1, c = 1.0 vs the paper's H = 1, λ = 0.5
+    walker = workflows.plan_on_model(
+        pipeline, "train-policy", "walker2d-medium-replay-v2", "smoke", {"method.algo": "mopo"}
+    )[-1].params.method
+    assert (walker.rollout_length, walker.mopo_penalty) == (1, 1.0)
+    for algo in ("domain", "combo"):
+        planned = workflows.plan_on_model(
+            pipeline, "train-policy", "hopper-medium-v2", "smoke", {"method.algo": algo}
+        )[-1]
+        m = planned.params.method
+        assert (m.rollout_length, m.cql_lambda) == paper_hyperparameters("hopper", "medium")
+        assert m.mopo_penalty == ModelBasedConfig().mopo_penalty
+    combo_node = pipeline.plan("combo-hopper-medium", "smoke")[-1]
+    assert combo_node.key == planned.key

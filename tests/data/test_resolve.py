@@ -10,7 +10,9 @@ from domain_pipe.data.batch import TransitionBatch
 from domain_pipe.data.d4rl import write_d4rl
 from domain_pipe.data.minari_io import write_minari
 from domain_pipe.data.resolve import (
+    MOPO_HYPERPARAMETERS,
     d4rl_filename,
+    mopo_hyperparameters,
     paper_hyperparameters,
     parse_name,
     resolve_dataset,
@@ -109,3 +111,39 @@ def test_paper_hyperparameters_elsewhere():
     assert paper_hyperparameters("halfcheetah", "random") == (5, 5.0)
     assert paper_hyperparameters("walker2d", "expert") == (1, 5.0)  # H depends on the env only
     assert paper_hyperparameters("ant", "medium") == (5, 5.0)
+
+
+# MOPO's (H, c) as read from the official code, tianheyu927/mopo, examples/config/d4rl/
+# {env}_{level}.py ('rollout_length', 'penalty_coeff'; medium-replay = *_mixed.py)
+MOPO_TABLE = {
+    ("halfcheetah", "random"): (5, 0.5),
+    ("halfcheetah", "medium"): (1, 1.0),
+    ("halfcheetah", "medium-replay"): (5, 1.0),
+    ("halfcheetah", "medium-expert"): (5, 5.0),
+    ("hopper", "random"): (5, 1.0),
+    ("hopper", "medium"): (5, 5.0),
+    ("hopper", "medium-replay"): (5, 1.0),
+    ("hopper", "medium-expert"): (5, 1.0),
+    ("walker2d", "random"): (1, 1.0),
+    ("walker2d", "medium"): (5, 5.0),
+    ("walker2d", "medium-replay"): (1, 1.0),
+    ("walker2d", "medium-expert"): (1, 2.0),
+}
+
+
+def test_mopo_table_is_the_official_configs():
+    assert MOPO_HYPERPARAMETERS == MOPO_TABLE and len(MOPO_HYPERPARAMETERS) == 12
+    for (env, level), expected in MOPO_TABLE.items():
+        assert mopo_hyperparameters(env, level) == expected
+        assert isinstance(expected[0], int) and isinstance(expected[1], float)
+
+
+def test_mopo_hyperparameters_elsewhere():
+    # expert: the env's medium-expert entry; an unnamed level: the env's medium entry
+    assert mopo_hyperparameters("walker2d", "expert") == (1, 2.0)
+    assert mopo_hyperparameters("hopper", "expert") == (5, 1.0)
+    assert mopo_hyperparameters("halfcheetah", None) == (1, 1.0)
+    assert mopo_hyperparameters("Walker2d-v5", "medium") == (5, 5.0)  # env names normalised
+    # the toy MDP and envs MOPO never ran: nothing
+    assert mopo_hyperparameters("toy", None) is None
+    assert mopo_hyperparameters("ant", "medium") is None

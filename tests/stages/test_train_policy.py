@@ -5,7 +5,9 @@ from __future__ import annotations
 import pytest
 import torch
 
+from domain_pipe.data.resolve import MOPO_HYPERPARAMETERS, paper_hyperparameters
 from domain_pipe.graph_file import find_graph
+from domain_pipe.stages.train_policy import paper_defaults
 from domain_pipe.store.pipeline import Hooks, Pipeline, load_pipeline
 from domain_pipe.store.store import Store
 
@@ -108,3 +110,23 @@ def test_curve_records_put_the_return_std_on_the_score_scale() -> None:
     width = normalized_score("hopper", 1100.0) - normalized_score("hopper", 1000.0)
     assert out[0]["normalized_std"] == pytest.approx(width)
     assert "normalized_std" not in out[1] and "normalized_std" not in log[0]
+
+
+def test_paper_defaults_pick_the_runs_own_baseline_settings() -> None:
+    """input_defaults of train-policy: MOPO's own (H, c) for algo mopo, the DOMAIN paper's
+    (H, λ) otherwise; nothing for the toy."""
+    hopper = {"dataset": ("make-dataset-mujoco", {"env": "hopper", "level": "medium-replay"})}
+    mopo_h, mopo_c = MOPO_HYPERPARAMETERS["hopper", "medium-replay"]
+    assert paper_defaults(hopper, {"method": {"algo": "mopo"}}) == {
+        "method": {"rollout_length": mopo_h, "mopo_penalty": mopo_c}
+    }
+    paper_h, paper_lam = paper_hyperparameters("hopper", "medium-replay")
+    for requested in ({}, {"method": {"algo": "domain"}}, {"method": {"algo": "combo"}}):
+        assert paper_defaults(hopper, requested) == {
+            "method": {"rollout_length": paper_h, "cql_lambda": paper_lam}
+        }
+    toy = {"dataset": ("make-dataset-toy", {})}
+    assert paper_defaults(toy, {"method": {"algo": "mopo"}}) == {}
+    assert paper_defaults(toy, {}) == {}
+    ant = {"dataset": ("import-dataset", {"env": "ant", "level": "medium"})}
+    assert paper_defaults(ant, {"method": {"algo": "mopo"}}) == {}  # MOPO never ran ant

@@ -1,8 +1,10 @@
-"""StageSpec.input_defaults: parameter values derived from the upstream artifacts at planning.
+"""StageSpec.input_defaults: parameter values derived at planning from the upstream artifacts
+and from the values the other layers request (``input_defaults(upstream, requested)``).
 
 The derived layer sits over the stages.yaml profile values and under node-level values,
 ``--seed``, ``--set`` and a stage command's values; a graph node and the equivalent stage
-command (its inputs given as artifacts or as planned nodes) get the same key.
+command with the same values (its inputs given as artifacts or as planned nodes) get the same
+key.
 """
 
 from __future__ import annotations
@@ -45,8 +47,9 @@ from dataclasses import dataclass, field
 
 from domain_pipe.store.stage import RunContext, StageResult, StageSpec
 
-CALLS = []  # the arguments input_defaults was called with
+CALLS = []  # the (upstream, requested) arguments input_defaults was called with
 RETURN = {}  # when set, input_defaults returns this instead
+MUTATE = []  # when set, input_defaults scribbles over its arguments
 
 
 @dataclass(frozen=True)
@@ -63,13 +66,17 @@ class Params:
     inner: Inner = field(default_factory=Inner)
 
 
-def derive(upstream):
-    CALLS.append(upstream)
+def derive(upstream, requested):
+    CALLS.append((upstream, requested))
     if RETURN:
         return RETURN["value"]
     stage, params = upstream["src"]
-    return {"k": params["n"] * 10, "seed": params["n"] + 100, "tag": stage,
-            "inner.lr": params["scale"] / 10}
+    if MUTATE:
+        requested["inner"]["depth"] = -1
+        params["n"] = -1
+    # a requested tag "wide" (node value, --set or command value) widens the derived lr
+    lr = params["scale"] if requested.get("tag") == "wide" else params["scale"] / 10
+    return {"k": params["n"] * 10, "seed": params["n"] + 100, "tag": stage, "inner.lr": lr}
 
 
 def run(ctx: RunContext) -> StageResult:
@@ -94,8 +101,10 @@ nodes:
   u: {stage: up, params: {n: 4, scale: 2.0}}
   d: {stage: down, inputs: {src: u}}
   d-node: {stage: down, params: {k: 7, inner.lr: 0.9}, inputs: {src: u}}
+  d-wide: {stage: down, params: {tag: wide}, inputs: {src: u}}
 targets:
   t: [d, d-node]
+  wide: [d-wide]
 """
 
 
@@ -132,7 +141,33 @@ def test_derived_values_beat_the_profile_and_lose_to_node_values(pipe) -> None:
 def test_hook_gets_upstream_stage_and_plain_params(pipe) -> None:
     pipe.plan("t", "dev")
     calls = down_module(pipe).CALLS
-    assert calls == [{"src": ("up", {"n": 4, "scale": 2.0})}] * 2  # once per down node
+    assert [up for up, _ in calls] == [{"src": ("up", {"n": 4, "scale": 2.0})}] * 2  # per node
+
+
+def test_hook_gets_the_requested_values_nested(pipe) -> None:
+    """requested: profile values <- node values <- --seed <- --set, merged and nested (dotted
+    names too), not yet coerced; without the derived layer."""
+    pipe.plan("t", "dev", {"d-node": {"inner.depth": "6", "tag": "x"}}, seed=3)
+    (_, for_d), (_, for_d_node) = down_module(pipe).CALLS
+    assert for_d == {"k": 99, "tag": "from-profile", "inner": {"depth": 4}, "seed": 3}
+    assert for_d_node == {"k": 7, "tag": "x", "inner": {"depth": "6", "lr": 0.9}, "seed": 3}
+
+
+def test_derived_values_may_depend_on_node_and_set_values(pipe) -> None:
+    """The hook reads a node-level value and a --set value; the derived layer follows them,
+    still loses to explicit values, and equal values give equal keys on every path."""
+    base = by_node(pipe.plan("t", "dev"))
+    wide = by_node(pipe.plan("wide", "dev"))["d-wide"]  # node-level tag: wide
+    assert (wide.params.tag, wide.params.inner.lr, wide.params.k) == ("wide", 2.0, 40)
+    assert base["d"].params.inner.lr == 0.2 and wide.key != base["d"].key
+    by_set = by_node(pipe.plan("t", "dev", {"d": {"tag": "wide"}}))["d"]  # --set d.tag=wide
+    assert by_set.params == wide.params and by_set.key == wide.key
+    explicit = by_node(pipe.plan("wide", "dev", {"d-wide": {"inner.lr": "0.3"}}))["d-wide"]
+    assert explicit.params.inner.lr == 0.3  # --set still beats the derived value
+    # a stage command with the same values plans the same key as the graph node
+    command = pipe.plan_stage("down", "dev", {"tag": "wide"}, {"src": base["u"]})
+    assert command.params == wide.params and command.key == wide.key
+    assert down_module(pipe).CALLS[-1][1] == {"k": 99, "tag": "wide", "inner": {"depth": 4}}
 
 
 def test_seed_and_set_beat_derived_values(pipe) -> None:
@@ -160,14 +195,25 @@ def test_graph_node_and_stage_command_share_the_key(pipe) -> None:
     # a command's values sit where node-level values do
     with_values = pipe.plan_stage("down", "dev", {"k": 7, "inner.lr": 0.9}, {"src": up_ref})
     assert with_values.key == plan["d-node"].key
-    assert down_module(pipe).CALLS[-1] == {"src": ("up", {"n": 4, "scale": 2.0})}
+    assert down_module(pipe).CALLS[-1][0] == {"src": ("up", {"n": 4, "scale": 2.0})}
 
 
 def test_hook_cannot_change_the_planned_upstream(pipe) -> None:
     mod = down_module(pipe)
     plan = by_node(pipe.plan("t", "dev"))
-    mod.CALLS[0]["src"][1]["n"] = 1000  # the hook was given a copy
+    mod.CALLS[0][0]["src"][1]["n"] = 1000  # the hook was given a copy
     assert plan["u"].material["params"]["n"] == 4
+
+
+def test_hook_cannot_change_the_requested_values(pipe) -> None:
+    mod = down_module(pipe)
+    mod.MUTATE.append(True)  # the hook scribbles over both of its arguments
+    plan = by_node(pipe.plan("t", "dev"))
+    mod.MUTATE.clear()
+    assert plan["u"].material["params"]["n"] == 4
+    assert plan["d"].params.inner.depth == 4 and plan["d-node"].params.inner.depth == 4
+    again = by_node(pipe.plan("t", "dev"))  # the profile values in the spec are intact
+    assert again["d"].params.inner.depth == 4
 
 
 def test_bad_return_values_are_pipeline_errors(pipe) -> None:

@@ -1,0 +1,141 @@
+"""Where ω weighs the penalty (``omega_at``) and the k3 KL estimator (``omega="kl3"``).
+
+The synthetic system: 1-D state and action, a model whose error depends on the action only
+(|a|), as in the paper's toy MDP. At a fixed state, the penalty's weight on an action is the
+gradient of the penalty with respect to Q(s, a) when Q is flat.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+from domain_pipe.agents.model_based import ModelBasedAgent
+from domain_pipe.agents.model_based_config import ModelBasedConfig
+from domain_pipe.agents.penalties import (
+    kl3_terms,
+    kl3_weights,
+    kl_weights,
+    normalized_log_g,
+    pairwise_weighted_penalty,
+    proposal_log_density,
+    weighted_cql_penalty,
+)
+from domain_pipe.agents.sac import SACConfig
+
+# --------------------------------------------------------------------------- kl3
+
+
+def _gaussian_log_density(x: torch.Tensor, mean: float, std: float) -> torch.Tensor:
+    return -0.5 * ((x - mean) / std) ** 2 - math.log(std) - 0.5 * math.log(2 * math.pi)
+
+
+def test_kl3_matches_the_closed_form_kl_of_two_gaussians() -> None:
+    mu_q, sd_q, mu_p, sd_p = 0.3, 0.8, 0.0, 1.0  # T̂ = q (samples come from it), T = p
+    closed = math.log(sd_p / sd_q) + (sd_q**2 + (mu_q - mu_p) ** 2) / (2 * sd_p**2) - 0.5
+    g = torch.Generator().manual_seed(0)
+    x = mu_q + sd_q * torch.randn(200_000, 1, generator=g, dtype=torch.float64)  # (m, B=1)
+    log_ratio = _gaussian_log_density(x, mu_q, sd_q) - _gaussian_log_density(x, mu_p, sd_p)
+    terms = kl3_terms(log_ratio)
+    assert torch.all(terms >= 0)
+    estimate, stderr = terms.mean().item(), terms.std().item() / math.sqrt(terms.numel())
+    assert abs(estimate - closed) < 3 * stderr, (estimate, closed, stderr)
+    plain = log_ratio.mean().item()  # the "kl" estimator is unbiased too, but not term-wise >= 0
+    assert abs(plain - closed) < 0.01 and (log_ratio < 0).any()
+
+
+def test_kl3_rarely_hits_the_floor_where_kl_does() -> None:
+    g = torch.Generator().manual_seed(1)
+    log_ratio = 0.05 + 0.3 * torch.randn(10, 4096, generator=g)  # small KL, noisy ℓ: (m, B)
+    floor = 1.5e-45
+    kl_share = (kl_weights(log_ratio) <= floor).float().mean().item()
+    kl3_share = (kl3_weights(log_ratio) <= floor).float().mean().item()
+    assert kl_share > 0.2 and kl3_share == 0.0
+    assert kl3_weights(torch.full((3, 2), 50.0)).max() == 10.0  # the paper's upper clip
+
+
+# --------------------------------------------------------------------------- penalty weights
+
+
+def _weights_on_actions(penalty: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
+    """d penalty / d Q(s, a_k), per action (summed over the critics)."""
+    (grad,) = torch.autograd.grad(penalty, q)
+    return grad.sum(dim=0)  # (B, K)
+
+
+def _flat_q(num_states: int, num_actions: int) -> torch.Tensor:
+    return torch.zeros(2, num_states, num_actions, dtype=torch.float64, requires_grad=True)
+
+
+def test_action_mode_weighs_high_error_actions_more_within_a_state() -> None:
+    actions = torch.linspace(-1, 1, 21, dtype=torch.float64)  # uniform penalty actions
+    g = (actions.abs() + 0.01).expand(4, -1)  # (B=4, K): model error grows with |a|
+    log_mu = torch.full((4, 21), math.log(0.5), dtype=torch.float64)
+    q_offline = torch.zeros(2, 3, dtype=torch.float64)
+    for mode in ("action", "batch"):
+        q = _flat_q(4, 21)
+        penalty = pairwise_weighted_penalty(q, log_mu, normalized_log_g(g), q_offline, mode)
+        w = _weights_on_actions(penalty, q)  # (B, K)
+        assert torch.allclose(w / w.sum(dim=1, keepdim=True), g / g.sum(dim=1, keepdim=True))
+        assert w[0, 0] > 10 * w[0, 10]  # |a| = 1 vs a = 0
+    # "state": the stored pair's g scales the whole LSE of its state: equal within a state
+    q = _flat_q(4, 21)
+    omega = torch.tensor([0.1, 0.2, 0.3, 0.4], dtype=torch.float64)
+    penalty = weighted_cql_penalty(
+        q, q[..., :0], torch.zeros(4, 0, dtype=torch.float64), 1, omega, q_offline
+    )
+    w = _weights_on_actions(penalty, q)
+    assert torch.allclose(w, w[:, :1].expand_as(w))  # one value per state
+    assert torch.allclose(w.sum(dim=1), 2 * omega)  # ... proportional to ω (2 critics)
+
+
+def test_zero_log_g_in_action_mode_is_combos_penalty() -> None:
+    gen = torch.Generator().manual_seed(0)
+    q_rand = torch.randn(2, 5, 3, generator=gen, dtype=torch.float64)
+    q_pi = torch.randn(2, 5, 4, generator=gen, dtype=torch.float64)
+    log_prob = torch.randn(5, 4, generator=gen, dtype=torch.float64)
+    q_off = torch.randn(2, 6, generator=gen, dtype=torch.float64)
+    combo = weighted_cql_penalty(q_rand, q_pi, log_prob, 2, torch.full((5,), 0.2), q_off)
+    log_mu = proposal_log_density(3, log_prob, 2)
+    action = pairwise_weighted_penalty(
+        torch.cat([q_rand, q_pi], -1), log_mu, torch.zeros(5, 7), q_off, "action"
+    )
+    assert torch.allclose(combo, action)
+
+
+class _ActionErrorModel:
+    """s' = μ(a) + noise whose bias grows with |a|: the model is wrong only away from a = 0."""
+
+    elites = [0]
+
+    def sample_next_states(self, obs, act, num_samples, generator):
+        noise = 0.05 * torch.randn(num_samples, *obs.shape, generator=generator)
+        return act.abs().expand(num_samples, *act.shape) + noise  # (m, N, 1)
+
+
+class _ErrorReadingDiscriminator:
+    """ℓ = log T̂/T that reads the error off s' (a trained discriminator's ideal)."""
+
+    def log_ratio(self, obs, act, next_obs):
+        return 2.0 * next_obs.squeeze(-1)  # (m, N): larger where the model is wrong
+
+
+def test_the_agent_puts_action_mode_weight_where_the_model_errs() -> None:
+    config = ModelBasedConfig(
+        omega_at="action",
+        num_random_actions=64,
+        num_policy_actions=1,
+        sac=SACConfig(actor_hidden=(8,), critic_hidden=(8,), batch_size=32),
+    )
+    gen = torch.Generator().manual_seed(0)
+    agent = ModelBasedAgent(1, 1, config, gen)
+    agent.discriminator = _ErrorReadingDiscriminator()
+    obs = torch.zeros(4, 1)  # one fixed state, four copies
+    weights = agent.pairwise_weights(obs, _ActionErrorModel(), gen)
+    actions = weights["penalty_actions"][0, :64, 0]  # the uniform ones of the first state
+    log_g = weights["penalty_log_g"][0, :64]
+    far, near = actions.abs() > 0.7, actions.abs() < 0.3
+    assert log_g[far].mean() > log_g[near].mean() + 0.5
+    state = agent.model_error_omega(obs, torch.zeros(4, 1), _ActionErrorModel(), gen)[0]
+    assert torch.allclose(state, torch.full((4,), 0.25), atol=0.02)  # same state, same ω
