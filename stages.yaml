@@ -101,8 +101,11 @@ nodes:
              policy_domain_s0: toy-domain-s0, policy_domain_s1: toy-domain-s1, policy_domain_s2: toy-domain-s2,
              policy_combo_s0: toy-combo-s0, policy_combo_s1: toy-combo-s1, policy_combo_s2: toy-combo-s2}
 
-  # Which reading of the paper reproduces its toy claims (docs/design.md §6.4): 5 seeds per
-  # variant, the toy runs' settings (&toy_method) with one thing changed per variant. The
+  # Which reading of the paper reproduces its toy claims (docs/design.md §6.4): 5 seeds for
+  # COMBO and the ω variants (state / action, kl / kl3 / ratio), 3 for batch, the normalised
+  # discriminators, the deterministic backup and λ = 0 (what the 2-core machine's budget
+  # allowed: an action or batch run takes 4-10 min there; raise the seeds on a GPU),
+  # the toy runs' settings (&toy_method) with one thing changed per variant. The
   # variant is the node name between toy-abl- and -s{seed}; toy-ablation reads the config from
   # each agent. domain-state-kl is today's default; combo (and combo-det for the deterministic
   # backup) the baseline; domain-lambda0 the control without any penalty.
@@ -117,7 +120,7 @@ nodes:
     inputs: {dataset: toy-dataset, model: toy-model}
     params: {seed: "{seed}", method: {<<: *toy_method, algo: domain, omega_at: action}}
   toy-abl-domain-batch-kl-s{seed}:
-    foreach: {seed: [0, 1, 2, 3, 4]}
+    foreach: {seed: [0, 1, 2]}
     stage: train-policy
     inputs: {dataset: toy-dataset, model: toy-model}
     params: {seed: "{seed}", method: {<<: *toy_method, algo: domain, omega_at: batch}}
@@ -132,19 +135,19 @@ nodes:
     inputs: {dataset: toy-dataset, model: toy-model}
     params: {seed: "{seed}", method: {<<: *toy_method, algo: domain, omega: ratio}}
   toy-abl-domain-state-kl-norm-s{seed}:
-    foreach: {seed: [0, 1, 2, 3, 4]}
+    foreach: {seed: [0, 1, 2]}
     stage: train-policy
     inputs: {dataset: toy-dataset, model: toy-model}
     params: {seed: "{seed}", method: {<<: *toy_method, algo: domain, disc_normalize: true}}
   toy-abl-domain-state-kl-det-s{seed}:
-    foreach: {seed: [0, 1, 2, 3, 4]}
+    foreach: {seed: [0, 1, 2]}
     stage: train-policy
     inputs: {dataset: toy-dataset, model: toy-model}
     params: {seed: "{seed}", method: {<<: *toy_method, algo: domain,
                                       sac: {actor_hidden: [64, 64], critic_hidden: [64, 64],
                                             backup_entropy: false}}}
   toy-abl-domain-lambda0-s{seed}:
-    foreach: {seed: [0, 1, 2, 3, 4]}
+    foreach: {seed: [0, 1, 2]}
     stage: train-policy
     inputs: {dataset: toy-dataset, model: toy-model}
     params: {seed: "{seed}", method: {<<: *toy_method, algo: domain, cql_lambda: 0.0}}
@@ -154,7 +157,7 @@ nodes:
     inputs: {dataset: toy-dataset, model: toy-model}
     params: {seed: "{seed}", method: {<<: *toy_method, algo: combo}}
   toy-abl-combo-det-s{seed}:
-    foreach: {seed: [0, 1, 2, 3, 4]}
+    foreach: {seed: [0, 1, 2]}
     stage: train-policy
     inputs: {dataset: toy-dataset, model: toy-model}
     params: {seed: "{seed}", method: {<<: *toy_method, algo: combo,

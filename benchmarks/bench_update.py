@@ -1,4 +1,4 @@
-"""Updates/s of DOMAIN vs COMBO vs MOPO on the same batches, side by side in one run.
+"""Updates/s of DOMAIN (each ``omega_at``) vs COMBO vs MOPO on the same batches, side by side.
 
 Paper networks (critics / actor 2×256, discriminators 1×256), batch 256 = 128 offline + 128 model,
 hopper dims (o=11, a=3). The model env is the real ``domain_pipe.dynamics.ModelEnv`` around an
@@ -7,8 +7,11 @@ step); without the dynamics package it falls back to a fixed linear sample funct
 not timed (they happen once per 1000 steps); the buffers are filled with random transitions.
 
 Methods are timed in interleaved rounds (D, C, M, D, C, M, …) and each reports its median round,
-so load from other processes hits all three alike. Also prints the share of a DOMAIN update spent
-in matrix multiplications (aten::addmm / mm / bmm / baddbmm), from torch.profiler.
+so load from other processes hits all of them alike. ``domain`` is ω at the stored pair's state
+(the default); ``domain-action`` / ``domain-batch`` evaluate g at every penalty action (Bm × 20
+pairs, m = 10 next states each), so they cost one more ensemble forward on 20× the rows. Also
+prints the share of a DOMAIN update spent in matrix multiplications (aten::addmm / mm / bmm /
+baddbmm), from torch.profiler.
 
 Usage: python benchmarks/bench_update.py [--quick] [--threads N] [--device cpu|cuda]
 """
@@ -27,7 +30,13 @@ from domain_pipe.agents.model_based_config import ModelBasedConfig
 from domain_pipe.agents.replay import ReplayBuffer
 
 OBS_DIM, ACT_DIM = 11, 3  # hopper
-METHODS = ("domain", "combo", "mopo")
+METHODS: dict[str, dict] = {  # name -> ModelBasedConfig fields
+    "domain": {"algo": "domain"},
+    "domain-action": {"algo": "domain", "omega_at": "action"},
+    "domain-batch": {"algo": "domain", "omega_at": "batch"},
+    "combo": {"algo": "combo"},
+    "mopo": {"algo": "mopo"},
+}
 MATMUL_OPS = ("aten::addmm", "aten::mm", "aten::bmm", "aten::baddbmm")
 
 
@@ -78,7 +87,7 @@ class Runner:
 
     def __init__(
         self,
-        algo: str,
+        method: dict,
         offline: ReplayBuffer,
         model_buffer: ReplayBuffer,
         model_env: object,
@@ -86,7 +95,7 @@ class Runner:
     ) -> None:
         self.generator = torch.Generator(device=device).manual_seed(0)
         self.agent = ModelBasedAgent(
-            OBS_DIM, ACT_DIM, ModelBasedConfig(algo=algo), self.generator, device
+            OBS_DIM, ACT_DIM, ModelBasedConfig(**method), self.generator, device
         )
         self.offline, self.model_buffer, self.model_env, self.device = (
             offline,
@@ -148,7 +157,10 @@ def main() -> None:
     device = torch.device(args.device)
     model_env, env_description = make_model_env(device)
     offline, model_buffer = random_buffer(20_000, device, 1), random_buffer(50_000, device, 2)
-    runners = {algo: Runner(algo, offline, model_buffer, model_env, device) for algo in METHODS}
+    runners = {
+        name: Runner(method, offline, model_buffer, model_env, device)
+        for name, method in METHODS.items()
+    }
     print(
         f"device {device}, torch {torch.__version__}, threads {torch.get_num_threads()}, "
         f"model env: {env_description}"
@@ -158,12 +170,14 @@ def main() -> None:
         f"{rounds} interleaved rounds x {updates} updates"
     )
     rates = time_methods(runners, updates, rounds)
-    for algo in METHODS:
-        print(f"  {algo:7s} {rates[algo]:8.1f} updates/s  {1e3 / rates[algo]:7.2f} ms/update")
+    for name in METHODS:
+        print(f"  {name:13s} {rates[name]:8.1f} updates/s  {1e3 / rates[name]:7.2f} ms/update")
     print(
         f"DOMAIN / COMBO time per update: {rates['combo'] / rates['domain']:.3f}x "
         "(paper: 47377.7 / 43908.6 s = 1.079x for whole runs incl. model training)"
     )
+    for name in ("domain-action", "domain-batch"):
+        print(f"{name} / COMBO time per update: {rates['combo'] / rates[name]:.3f}x")
     print(f"MOPO / COMBO time per update:   {rates['combo'] / rates['mopo']:.3f}x")
     of_ops, of_wall, ms = matmul_share(runners["domain"], profiled)
     print(

@@ -66,6 +66,13 @@ LABELS: dict[str, str] = {
     "online.total_steps": "steps",
 }
 FALLBACK_PARAMS = 3
+# What each ``algo`` is: the baselines are ablations on DOMAIN's engine, not the published
+# codes (published COMBO also penalises real states with 3 x 10 actions; see docs/design.md §5.3)
+ALGO_NAMES = {
+    "domain": "DOMAIN",
+    "combo": "combo (DOMAIN's engine with ω uniform)",
+    "mopo": "mopo (DOMAIN's engine with MOPO's reward penalty)",
+}
 
 
 @dataclass

@@ -31,23 +31,46 @@ def final_outputs(plan: list[PlannedNode], outcomes: list[Outcome]) -> list[tupl
 
 
 def toy_claims(outcomes: list[Outcome]) -> list[str]:
-    """Whether the paper's two toy claims held, from the toy-q-analysis metrics of a run."""
+    """The paper's toy claims as a run measured them: toy-q-analysis (3 seeds, means only) and
+    toy-ablation (5 seeds per variant, bootstrap intervals, a verdict per claim)."""
     lines = []
     for o in outcomes:
-        if o.ref.stage != "toy-q-analysis":
-            continue
-        m = o.ref.manifest.get("metrics", {})
-        domain, combo = m["domain"], m["combo"]
-        held = "held" if m["domain_less_conservative"] else "did NOT hold"
+        metrics = o.ref.manifest.get("metrics", {})
+        if o.ref.stage == "toy-q-analysis":
+            lines += _q_analysis_claims(metrics)
+        elif o.ref.stage == "toy-ablation":
+            lines += _ablation_claims(metrics)
+    return lines
+
+
+def _q_analysis_claims(m: dict) -> list[str]:
+    domain, combo = m["domain"], m["combo"]
+    higher = "higher" if m["domain_less_conservative"] else "NOT higher"
+    inside, outside = m["model_data_error_inside_mean"], m["model_data_error_outside_mean"]
+    return [
+        f"claim 1 (means of {len(domain['argmax_a'])} seeds, no interval; `repro toy-ablation` "
+        f"tests it): DOMAIN's mean Q on accurate in-distribution actions is {higher} than "
+        f"COMBO's ({domain['mean_q_accurate_in_distribution_mean']:.2f} vs "
+        f"{combo['mean_q_accurate_in_distribution_mean']:.2f})",
+        f"claim 2, model error lower inside the behaviour region: "
+        f"{'held' if inside < outside else 'did NOT hold'} ({inside:.3g} vs {outside:.3g})",
+    ]
+
+
+def _ablation_claims(m: dict) -> list[str]:
+    model = m["model"]
+    lines = [
+        f"model more accurate inside the behaviour region: {model['verdict']} "
+        f"({model['error_inside']:.3g} vs {model['error_outside']:.3g})"
+    ]
+    for variant, found in m["variants"].items():
+        parts = [
+            f"{found[k]['verdict']} ({found[k]['difference']:+.2f}, 95% "
+            f"[{found[k]['ci95'][0]:+.2f}, {found[k]['ci95'][1]:+.2f}])"
+            for k in ("q_accurate", "selective")
+        ]
         lines.append(
-            f"claim 1, DOMAIN less conservative than COMBO on accurate in-distribution actions: "
-            f"{held} (mean Q {domain['mean_q_accurate_in_distribution_mean']:.2f} vs "
-            f"{combo['mean_q_accurate_in_distribution_mean']:.2f})"
-        )
-        inside, outside = m["model_data_error_inside_mean"], m["model_data_error_outside_mean"]
-        held = "held" if inside < outside else "did NOT hold"
-        lines.append(
-            f"claim 2, model error lower inside the behaviour region: {held} "
-            f"({inside:.3g} inside vs {outside:.3g} outside)"
+            f"{variant} vs {found['baseline']}: less conservative on accurate actions "
+            f"{parts[0]}; more selective {parts[1]}; argmax inside {found['argmax_a']['verdict']}"
         )
     return lines

@@ -11,6 +11,7 @@ from typing import Annotated, Optional
 import typer
 
 from domain_pipe import ui, workflows
+from domain_pipe.catalog import ALGO_NAMES
 from domain_pipe.cli.options import (
     DatasetOpt,
     DebugOpt,
@@ -241,7 +242,13 @@ def train_policy(
     ] = None,
     env: EnvOpt = None,
     algo: Annotated[
-        Optional[str], typer.Option("--algo", help="domain | combo | mopo [default: domain].")
+        Optional[str],
+        typer.Option(
+            "--algo",
+            help="domain | combo | mopo [default: domain]; combo and mopo are DOMAIN's engine "
+            "with ω uniform / with MOPO's reward penalty (and MOPO's per-dataset H and c), "
+            "not the published codes.",
+        ),
     ] = None,
     lam: Annotated[
         Optional[float],
@@ -365,7 +372,8 @@ def describe_training(plan: list[PlannedNode], spec: str) -> str:
     )
     backup = "entropy" if method.sac.backup_entropy else "deterministic"
     return (
-        f"train-policy: {method.algo} {penalty} H={method.rollout_length} {backup} backup "
+        f"train-policy: {ALGO_NAMES[method.algo]} {penalty} H={method.rollout_length} "
+        f"{backup} backup "
         f"steps={method.total_steps} seed={plan[-1].params.seed} on {spec} ({where})"
     )
 

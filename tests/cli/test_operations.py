@@ -363,7 +363,8 @@ def test_dataset_info_of_data_not_built_says_what_would_be_built(
 PROGRESS_SEED = "12345"  # a new seed: only train-policy runs (data and model are cached)
 PROGRESS_LINE = re.compile(r"^(?P<task>\S+) (?P<n>\d+)/(?P<m>\d+) \((?P<p>\d+)%\)(?P<rest>.*)$")
 DESCRIBE = re.compile(
-    r"^train-policy: domain λ=\S+ (?:\S+ )*H=\d+ steps=\d+ seed=(?P<seed>\d+) on toy \(.+\)$"
+    r"^train-policy: DOMAIN λ=\S+ (?:\S+ )*H=\d+ (?:\S+ )*steps=\d+ seed=(?P<seed>\d+) "
+    r"on toy \(.+\)$"
 )
 
 
@@ -398,10 +399,11 @@ def test_non_tty_train_policy_describes_the_run_before_it(progress_run) -> None:
     err = progress_run.stderr
     flat = normalised(err)
     assert re.search(
-        rf"train-policy: domain λ=\S+ (?:\S+ )*H=\d+ steps=300 seed={PROGRESS_SEED} on toy \(",
+        rf"train-policy: DOMAIN λ=\S+ (?:\S+ )*H=\d+ (?:\S+ )*steps=300 seed={PROGRESS_SEED} "
+        r"on toy \(",
         flat,
     ), err
-    assert flat.index("train-policy: domain") < flat.index("running train-policy")
+    assert flat.index("train-policy: DOMAIN") < flat.index("running train-policy")
 
 
 def test_non_tty_log_lines_are_not_wrapped(progress_run) -> None:

@@ -85,3 +85,27 @@ def test_claims_are_recorded_as_numbers(toy):
     assert q.shape == (201, 7)  # action + 2 algorithms x 3 seeds
     for name in ("fig6c", "fig6d"):
         assert ref.file(name).stat().st_size > 10_000
+
+
+def test_toy_ablation_reads_the_runs_and_gives_a_verdict_per_claim(toy):
+    pipeline, _, outcomes = toy
+    inputs = {"dataset": outcomes["toy-dataset"].ref, "model": outcomes["toy-model"].ref}
+    inputs.update({f"run_{n.removeprefix('toy-')}": outcomes[n].ref for n in POLICIES})
+    values = {"bootstrap": 500, "disc_states": 20, "disc_actions": 7}
+    planned = pipeline.plan_stage("toy-ablation", "cpu", values, inputs)
+    result = pipeline.execute(planned, inputs, "cpu").ref
+    claims = json.loads(result.file("claims").read_text())
+    assert set(claims["variants"]) == {"domain"}  # combo is the baseline
+    domain = claims["variants"]["domain"]
+    assert domain["baseline"] == "combo"
+    for metric in ("q_accurate", "selective"):
+        low, high = domain[metric]["ci95"]
+        assert low <= domain[metric]["difference"] <= high
+        assert domain[metric]["verdict"] in ("holds", "does not hold", "inconclusive")
+    summary = pd.read_csv(result.file("summary")).set_index("variant")
+    assert summary.loc["domain", "seeds"] == 3 and summary.loc["combo", "seeds"] == 3
+    assert -1 <= summary.loc["domain", "spearman_in_support_mean"] <= 1  # DOMAIN's discriminator
+    assert pd.isna(summary.loc["combo"].get("spearman_mean"))  # COMBO has none
+    runs = pd.read_csv(result.file("runs"))
+    assert len(runs) == 6 and set(runs["backup"]) == {"entropy"}
+    assert "| domain | 3 |" in result.file("table").read_text()

@@ -225,6 +225,14 @@ def test_plan_errors_are_pipeline_errors(mini, store) -> None:
             "cycle",
         ),
         ("stages: [unclosed", "not valid YAML"),
+        (
+            "stages: {s: {module: m}}\nnodes: {n: {stage: s, inputs: {'x_*': 'ghost-*'}}}",
+            "matches no node",
+        ),
+        (
+            "stages: {s: {module: m}}\nnodes: {n: {stage: s, inputs: {'x_*': 'a-*-*'}}}",
+            "needs one \\* on each side",
+        ),
     ],
 )
 def test_load_pipeline_rejects_bad_files(tmp_path: Path, yaml_text: str, message: str) -> None:
@@ -232,6 +240,25 @@ def test_load_pipeline_rejects_bad_files(tmp_path: Path, yaml_text: str, message
     path.write_text(yaml_text)
     with pytest.raises(PipelineError, match=message):
         load_pipeline(path)
+
+
+def test_input_patterns_wire_one_input_per_matching_node(tmp_path: Path) -> None:
+    path = tmp_path / "stages.yaml"
+    path.write_text(
+        "stages: {s: {module: m}}\n"
+        "nodes:\n"
+        "  run-{v}-s{seed}: {foreach: {v: [a, b], seed: [0, 1]}, stage: s}\n"
+        "  other: {stage: s}\n"
+        "  all: {stage: s, inputs: {base: other, 'r_*': 'run-*'}}\n"
+    )
+    inputs = load_pipeline(path).nodes["all"].inputs
+    assert inputs == {
+        "base": "other",
+        "r_a-s0": "run-a-s0",
+        "r_a-s1": "run-a-s1",
+        "r_b-s0": "run-b-s0",
+        "r_b-s1": "run-b-s1",
+    }
 
 
 def test_real_pipeline_keys(repo_root, store) -> None:

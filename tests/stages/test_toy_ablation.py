@@ -1,0 +1,86 @@
+"""toy-ablation's statistics: per-variant summaries, bootstrap intervals and the verdicts."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from domain_pipe.stages.toy_ablation import (
+    ToyAblationParams,
+    bootstrap_difference,
+    markdown,
+    summarise,
+    verdict,
+)
+
+
+def _rows(variant: str, algo: str, q: list[float], selective: list[float], **extra) -> list[dict]:
+    return [
+        {
+            "variant": variant,
+            "seed": i,
+            "algo": algo,
+            "omega": "kl" if algo == "domain" else "uniform",
+            "omega_at": "state",
+            "cql_lambda": 5.0,
+            "backup": extra.get("backup", "entropy"),
+            "disc_normalize": False,
+            "q_accurate": qa,
+            "q_inaccurate": qa - s,
+            "selective": s,
+            "q_in_support": qa,
+            "argmax_a": extra.get("argmax", 0.0),
+            "argmax_inside": abs(extra.get("argmax", 0.0)) < 0.35,
+        }
+        for i, (qa, s) in enumerate(zip(q, selective))
+    ]
+
+
+def test_verdicts_follow_the_interval() -> None:
+    assert verdict(0.1, 0.5) == "holds"
+    assert verdict(-0.5, -0.1) == "does not hold"
+    assert verdict(-0.1, 0.5) == "inconclusive"
+
+
+def test_bootstrap_interval_covers_the_difference_of_means() -> None:
+    rng = np.random.default_rng(0)
+    a, b = np.array([3.0, 3.2, 2.9, 3.1, 3.0]), np.array([1.0, 1.1, 0.9, 1.0, 1.2])
+    low, high = bootstrap_difference(a, b, 5000, rng)
+    assert low < a.mean() - b.mean() < high and low > 1.5
+    low, high = bootstrap_difference(a, a + 0.01, 5000, rng)
+    assert low < 0 < high  # no difference: the interval straddles 0
+
+
+def test_summary_uses_ddof_1_and_claims_against_the_same_backup_combo() -> None:
+    rows = pd.DataFrame(
+        _rows("combo", "combo", [1.0, 1.2, 0.8], [0.1, 0.0, 0.2])
+        + _rows("combo-det", "combo", [5.0, 5.0, 5.0], [0.0, 0.0, 0.0], backup="deterministic")
+        + _rows("domain-a", "domain", [3.0, 3.1, 2.9], [0.1, 0.1, 0.1])  # above, same selectivity
+        + _rows("domain-b", "domain", [0.1, 0.2, 0.0], [1.0, 1.1, 0.9], argmax=0.6)
+        + _rows("domain-det", "domain", [1.0, 9.0, 1.0], [0.0, 0.0, 0.0], backup="deterministic")
+    )
+    summary, claims = summarise(rows, ToyAblationParams(bootstrap=4000))
+    combo = summary.set_index("variant").loc["combo"]
+    assert combo["q_accurate_mean"] == pytest.approx(1.0)
+    assert combo["q_accurate_std"] == pytest.approx(0.2)  # ddof = 1 (ddof 0 gives 0.163)
+    assert set(claims) == {"domain-a", "domain-b", "domain-det"}
+    assert claims["domain-a"]["baseline"] == "combo"
+    assert claims["domain-a"]["q_accurate"]["verdict"] == "holds"
+    assert claims["domain-a"]["selective"]["verdict"] == "inconclusive"
+    assert claims["domain-b"]["q_accurate"]["verdict"] == "does not hold"
+    assert claims["domain-b"]["selective"]["verdict"] == "holds"
+    assert claims["domain-b"]["argmax_a"]["verdict"] == "does not hold"
+    assert claims["domain-det"]["baseline"] == "combo-det"
+    assert claims["domain-det"]["q_accurate"]["verdict"] == "inconclusive"  # one wild seed
+    text = markdown(
+        summary,
+        claims,
+        {
+            "error_inside": 0.01,
+            "error_outside": 0.05,
+            "verdict": "holds",
+            "accurate_actions_in_support": 0.8,
+        },
+    )
+    assert "| domain-a | 3 | 3.00 ± 0.10 |" in text and "holds (+2.00" in text
