@@ -10,6 +10,8 @@ import sys
 import textwrap
 import threading
 import uuid
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
@@ -170,6 +172,70 @@ def _read_until_fixture():
 @pytest.fixture
 def repo_root() -> Path:
     return REPO
+
+
+def _sh(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(args, capture_output=True, text=True)
+
+
+@contextmanager
+def read_only_mount(src: Path, dst: Path) -> Iterator[Path]:
+    """``src`` bind-mounted read-only at ``dst`` (created), unmounted on exit. As root, chmod
+    stops no write, so a read-only store needs a mount; the test is skipped, saying why, where
+    mounting is not permitted."""
+    dst.mkdir()
+    try:
+        res = _sh("mount", "--bind", str(src), str(dst))
+    except OSError as e:
+        pytest.skip(f"read-only store tests need `mount` (bind mounts): {e}")
+    if res.returncode != 0:
+        pytest.skip(f"read-only store tests need permission to bind-mount: {res.stderr.strip()}")
+    try:
+        res = _sh("mount", "-o", "remount,ro,bind", str(dst))
+        if res.returncode != 0:
+            pytest.skip(f"cannot remount a bind mount read-only: {res.stderr.strip()}")
+        with pytest.raises(OSError):  # the mount really refuses writes
+            (dst / "probe").write_text("x")
+        yield dst
+    finally:
+        if _sh("umount", str(dst)).returncode != 0:
+            _sh("umount", "-l", str(dst))
+
+
+@pytest.fixture(name="read_only_mount", scope="session")
+def _read_only_mount_fixture():
+    return read_only_mount
+
+
+def write_random_d4rl(
+    path: Path, obs_dim: int, act_dim: int, n: int = 1000, episode: int = 100
+) -> Path:
+    """A valid D4RL file of ``n`` random transitions, episodes of ``episode`` steps ending by
+    time limit (the last one too); its name says nothing of the env unless ``path`` does."""
+    import h5py
+    import numpy as np
+
+    rng = np.random.default_rng(0)
+    timeouts = (np.arange(n) % episode) == episode - 1
+    timeouts[-1] = True
+    arrays = {
+        "observations": rng.normal(size=(n, obs_dim)).astype(np.float32),
+        "actions": rng.uniform(-1, 1, (n, act_dim)).astype(np.float32),
+        "rewards": rng.normal(size=n).astype(np.float32),
+        "next_observations": rng.normal(size=(n, obs_dim)).astype(np.float32),
+        "terminals": np.zeros(n, bool),
+        "timeouts": timeouts,
+    }
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with h5py.File(path, "w") as f:
+        for key, value in arrays.items():
+            f.create_dataset(key, data=value)
+    return path
+
+
+@pytest.fixture(name="write_random_d4rl", scope="session")
+def _write_random_d4rl_fixture():
+    return write_random_d4rl
 
 
 STAGE_A = '''\

@@ -17,8 +17,6 @@ import subprocess
 from dataclasses import dataclass
 from pathlib import Path
 
-import h5py
-import numpy as np
 import pytest
 
 STORE, FILE, MISSING = "{store}", "{file}", "/does/not/exist"
@@ -146,28 +144,6 @@ JSON_CASES = [CASES[0], *(group[-1] for group in (WRONG_CHOICE, MISMATCHED, BAD_
 # --------------------------------------------------------------------------- helpers
 
 
-def transitions(obs_dim: int, act_dim: int, n: int = 12, episode: int = 6) -> dict:
-    """D4RL arrays of ``n`` transitions, every ``episode`` steps ending by time limit."""
-    rng = np.random.default_rng(0)
-    timeouts = (np.arange(n) % episode) == episode - 1
-    timeouts[-1] = True
-    return {
-        "observations": rng.normal(size=(n, obs_dim)).astype(np.float32),
-        "actions": rng.uniform(-1, 1, (n, act_dim)).astype(np.float32),
-        "rewards": rng.normal(size=n).astype(np.float32),
-        "next_observations": rng.normal(size=(n, obs_dim)).astype(np.float32),
-        "terminals": np.zeros(n, bool),
-        "timeouts": timeouts,
-    }
-
-
-def write_d4rl(path: Path, arrays: dict) -> Path:
-    with h5py.File(path, "w") as f:
-        for key, value in arrays.items():
-            f.create_dataset(key, data=value)
-    return path
-
-
 def tree(root: Path) -> list[str]:
     """Every path under ``root`` (files and directories), relative and sorted; [] when there is
     no directory there."""
@@ -203,7 +179,7 @@ class World:
 
 
 @pytest.fixture(scope="module")
-def world(tmp_path_factory, cli_at) -> World:
+def world(tmp_path_factory, cli_at, write_random_d4rl) -> World:
     root = tmp_path_factory.mktemp("invalid_inputs")
     (root / "empty").mkdir()
     env = {"D4RL_DATASET_DIR": str(root / "empty"), "MINARI_DATASETS_PATH": str(root / "empty")}
@@ -213,13 +189,11 @@ def world(tmp_path_factory, cli_at) -> World:
     assert any(p.name == "manifest.json" for p in store.rglob("*")), tree(store)
     file = root / "not-a-store"
     file.write_text("a regular file, not a store\n")
-    (root / "hopper").mkdir()
-    (root / "walker").mkdir()
     return World(
         store=store,
         file=file,
-        hopper=write_d4rl(root / "hopper" / "mydata.hdf5", transitions(11, 3)),
-        walker=write_d4rl(root / "walker" / "data.hdf5", transitions(17, 6)),
+        hopper=write_random_d4rl(root / "hopper" / "mydata.hdf5", 11, 3, n=12, episode=6),
+        walker=write_random_d4rl(root / "walker" / "data.hdf5", 17, 6, n=12, episode=6),
         env=env,
     )
 

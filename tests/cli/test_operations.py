@@ -103,31 +103,11 @@ def built(tmp_path_factory, cli_at) -> Built:
     return Built(cli, root, store, keys)
 
 
-def _sh(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run(args, capture_output=True, text=True)
-
-
 @pytest.fixture(scope="module")
-def ro(built):
+def ro(built, read_only_mount):
     """The built store, bind-mounted read-only at another path; unmounted at teardown."""
-    dst = built.root / "ro"
-    dst.mkdir()
-    try:
-        res = _sh("mount", "--bind", str(built.store), str(dst))
-    except OSError as e:
-        pytest.skip(f"read-only store tests need `mount` (bind mounts): {e}")
-    if res.returncode != 0:
-        pytest.skip(f"read-only store tests need permission to bind-mount: {res.stderr.strip()}")
-    try:
-        res = _sh("mount", "-o", "remount,ro,bind", str(dst))
-        if res.returncode != 0:
-            pytest.skip(f"cannot remount a bind mount read-only: {res.stderr.strip()}")
-        with pytest.raises(OSError):  # the mount really refuses writes
-            (dst / "probe").write_text("x")
+    with read_only_mount(built.store, built.root / "ro") as dst:
         yield dst
-    finally:
-        if _sh("umount", str(dst)).returncode != 0:
-            _sh("umount", "-l", str(dst))
 
 
 READ_ONLY_READS = ("status", "list", "list-json", "show", "verify", "gc", "dataset-info")

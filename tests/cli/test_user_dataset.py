@@ -8,30 +8,10 @@ import json
 import subprocess
 from pathlib import Path
 
-import h5py
-import numpy as np
 import pytest
 
 CPU = ("--device", "cpu")
 PLAN = ["import-dataset", "fit-model", "train-policy"]
-
-
-def write_d4rl(path: Path, obs_dim: int, act_dim: int, n: int = 1000, episode: int = 100) -> Path:
-    """A D4RL file of ``n`` random transitions, episodes of ``episode`` steps (time limits)."""
-    rng = np.random.default_rng(0)
-    timeouts = (np.arange(n) % episode) == episode - 1
-    arrays = {
-        "observations": rng.normal(size=(n, obs_dim)).astype(np.float32),
-        "actions": rng.uniform(-1, 1, (n, act_dim)).astype(np.float32),
-        "rewards": rng.normal(size=n).astype(np.float32),
-        "next_observations": rng.normal(size=(n, obs_dim)).astype(np.float32),
-        "terminals": np.zeros(n, bool),
-        "timeouts": timeouts,
-    }
-    with h5py.File(path, "w") as f:
-        for key, value in arrays.items():
-            f.create_dataset(key, data=value)
-    return path
 
 
 def ok(res: subprocess.CompletedProcess, code: int = 0) -> subprocess.CompletedProcess:
@@ -86,25 +66,27 @@ def dry_plan(dp, store: Path, env: dict, dataset: str, *extra: str) -> list[dict
 
 
 def test_neutral_name_with_env_plans_import_fit_train_and_builds_nothing(
-    dp, store, isolated
+    write_random_d4rl, dp, store, isolated
 ) -> None:
-    write_d4rl(dp.cwd / "mydata.hdf5", 11, 3)
+    write_random_d4rl(dp.cwd / "mydata.hdf5", 11, 3)
     stages = dry_plan(dp, store, isolated, "mydata.hdf5", "--env", "hopper")
     assert [s["stage"] for s in stages] == PLAN, stages
     assert [s["state"] for s in stages] == ["missing"] * 3, stages
     assert manifests(store) == []
 
 
-def test_env_inferred_from_dims_gives_the_same_keys(dp, store, isolated) -> None:
-    write_d4rl(dp.cwd / "mydata.hdf5", 11, 3)  # only hopper has obs 11 / act 3
+def test_env_inferred_from_dims_gives_the_same_keys(write_random_d4rl, dp, store, isolated) -> None:
+    write_random_d4rl(dp.cwd / "mydata.hdf5", 11, 3)  # only hopper has obs 11 / act 3
     given = dry_plan(dp, store, isolated, "mydata.hdf5", "--env", "hopper")
     inferred = dry_plan(dp, store, isolated, "mydata.hdf5")
     assert [(s["stage"], s["key"]) for s in inferred] == [(s["stage"], s["key"]) for s in given]
     assert manifests(store) == []
 
 
-def test_env_named_inside_the_file_name_needs_no_env(dp, store, isolated) -> None:
-    write_d4rl(dp.cwd / "ux-hopper-mine.hdf5", 11, 3)
+def test_env_named_inside_the_file_name_needs_no_env(
+    write_random_d4rl, dp, store, isolated
+) -> None:
+    write_random_d4rl(dp.cwd / "ux-hopper-mine.hdf5", 11, 3)
     named = dry_plan(dp, store, isolated, "ux-hopper-mine.hdf5")
     assert [s["stage"] for s in named] == PLAN, named
     given = dry_plan(dp, store, isolated, "ux-hopper-mine.hdf5", "--env", "hopper")
@@ -112,8 +94,10 @@ def test_env_named_inside_the_file_name_needs_no_env(dp, store, isolated) -> Non
     assert manifests(store) == []
 
 
-def test_dims_of_two_envs_without_env_exit_2_naming_env(dp, store, isolated) -> None:
-    write_d4rl(dp.cwd / "data.hdf5", 17, 6)  # halfcheetah and walker2d both have 17 / 6
+def test_dims_of_two_envs_without_env_exit_2_naming_env(
+    write_random_d4rl, dp, store, isolated
+) -> None:
+    write_random_d4rl(dp.cwd / "data.hdf5", 17, 6)  # halfcheetah and walker2d both have 17 / 6
     res = dp(
         "train-policy",
         "--dataset",
@@ -134,8 +118,10 @@ def test_dims_of_two_envs_without_env_exit_2_naming_env(dp, store, isolated) -> 
     assert [s["stage"] for s in stages] == PLAN, stages
 
 
-def test_fit_model_on_a_user_file_imports_it_with_its_env(dp, store, isolated) -> None:
-    write_d4rl(dp.cwd / "mydata.hdf5", 11, 3)
+def test_fit_model_on_a_user_file_imports_it_with_its_env(
+    write_random_d4rl, dp, store, isolated
+) -> None:
+    write_random_d4rl(dp.cwd / "mydata.hdf5", 11, 3)
     args = ("--dataset", "mydata.hdf5", "--env", "hopper", "--profile", "smoke")
     res = ok(dp("fit-model", *args, "--store", str(store), "--json", *CPU, env=isolated))
     fitted = json.loads(res.stdout)

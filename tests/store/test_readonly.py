@@ -7,7 +7,8 @@ We run as root, so chmod does not stop writes: the store is a read-only bind mou
 from __future__ import annotations
 
 import hashlib
-import subprocess
+import itertools
+from contextlib import ExitStack
 from pathlib import Path
 
 import pytest
@@ -19,36 +20,14 @@ from domain_pipe.store.pipeline import Pipeline, Project, load_pipeline
 from domain_pipe.store.store import StageResult, Store
 
 
-def _sh(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run(args, capture_output=True, text=True)
-
-
 @pytest.fixture
-def read_only(tmp_path):
+def read_only(tmp_path, read_only_mount):
     """read_only(src) -> a read-only bind mount of ``src``; unmounted at teardown."""
-    mounted: list[Path] = []
-
-    def mount(src: Path) -> Path:
-        dst = tmp_path / f"ro{len(mounted)}"
-        dst.mkdir()
-        try:
-            res = _sh("mount", "--bind", str(src), str(dst))
-        except OSError as e:
-            pytest.skip(f"read-only store tests need `mount` (bind mounts): {e}")
-        if res.returncode != 0:
-            pytest.skip(f"read-only store tests need permission to bind-mount: {res.stderr}")
-        mounted.append(dst)
-        res = _sh("mount", "-o", "remount,ro,bind", str(dst))
-        if res.returncode != 0:
-            pytest.skip(f"cannot remount a bind mount read-only: {res.stderr}")
-        with pytest.raises(OSError):  # the mount really refuses writes
-            (dst / "probe").write_text("x")
-        return dst
-
-    yield mount
-    for dst in reversed(mounted):
-        if _sh("umount", str(dst)).returncode != 0:
-            _sh("umount", "-l", str(dst))
+    numbers = itertools.count()
+    with ExitStack() as mounts:
+        yield lambda src: mounts.enter_context(
+            read_only_mount(src, tmp_path / f"ro{next(numbers)}")
+        )
 
 
 def snapshot(root: Path) -> dict[str, tuple]:
