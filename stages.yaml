@@ -101,15 +101,16 @@ nodes:
              policy_domain_s0: toy-domain-s0, policy_domain_s1: toy-domain-s1, policy_domain_s2: toy-domain-s2,
              policy_combo_s0: toy-combo-s0, policy_combo_s1: toy-combo-s1, policy_combo_s2: toy-combo-s2}
 
-  # Which reading of the paper reproduces its toy claims (docs/design.md §6.4): 5 seeds for
-  # COMBO and the ω variants (state / action, kl / kl3 / ratio), 3 for batch, the normalised
-  # discriminators, the deterministic backup and λ = 0 (what the 2-core machine's budget
-  # allowed: an action or batch run takes 4-10 min there; raise the seeds on a GPU),
-  # the toy runs' settings (&toy_method) with one thing changed per variant. The
+  # Which reading of the paper reproduces its toy claims (docs/design.md §6.4): 5 seeds per
+  # variant, the toy runs' settings (&toy_method) with one thing changed per variant. The
   # variant is the node name between toy-abl- and -s{seed}; toy-ablation reads the config from
-  # each agent. domain-state-kl is today's default; combo (and combo-det for the deterministic
-  # backup) the baseline; domain-lambda0 the control without any penalty.
-  toy-abl-domain-state-kl-s{seed}:
+  # each agent. domain-batch-kl is the default (ω over the batch's pairs, Eq. 9), so its seeds
+  # 0-2 are the toy target's DOMAIN runs (same key); the ω estimators (kl3, ratio), the
+  # normalised discriminators and the deterministic backup are measured against domain-state-kl,
+  # the state reading, because a state run takes ~1 min on 2 cores and a batch run ~5; combo
+  # (combo-det for the deterministic backup) is the baseline and domain-lambda0 the control
+  # without any penalty.
+  toy-abl-domain-batch-kl-s{seed}:
     foreach: {seed: [0, 1, 2, 3, 4]}
     stage: train-policy
     inputs: {dataset: toy-dataset, model: toy-model}
@@ -119,45 +120,47 @@ nodes:
     stage: train-policy
     inputs: {dataset: toy-dataset, model: toy-model}
     params: {seed: "{seed}", method: {<<: *toy_method, algo: domain, omega_at: action}}
-  toy-abl-domain-batch-kl-s{seed}:
-    foreach: {seed: [0, 1, 2]}
+  toy-abl-domain-state-kl-s{seed}:
+    foreach: {seed: [0, 1, 2, 3, 4]}
     stage: train-policy
     inputs: {dataset: toy-dataset, model: toy-model}
-    params: {seed: "{seed}", method: {<<: *toy_method, algo: domain, omega_at: batch}}
+    params: {seed: "{seed}", method: {<<: *toy_method, algo: domain, omega_at: state}}
   toy-abl-domain-state-kl3-s{seed}:
     foreach: {seed: [0, 1, 2, 3, 4]}
     stage: train-policy
     inputs: {dataset: toy-dataset, model: toy-model}
-    params: {seed: "{seed}", method: {<<: *toy_method, algo: domain, omega: kl3}}
+    params: {seed: "{seed}", method: {<<: *toy_method, algo: domain, omega_at: state, omega: kl3}}
   toy-abl-domain-state-ratio-s{seed}:
     foreach: {seed: [0, 1, 2, 3, 4]}
     stage: train-policy
     inputs: {dataset: toy-dataset, model: toy-model}
-    params: {seed: "{seed}", method: {<<: *toy_method, algo: domain, omega: ratio}}
+    params: {seed: "{seed}", method: {<<: *toy_method, algo: domain, omega_at: state, omega: ratio}}
   toy-abl-domain-state-kl-norm-s{seed}:
-    foreach: {seed: [0, 1, 2]}
+    foreach: {seed: [0, 1, 2, 3, 4]}
     stage: train-policy
     inputs: {dataset: toy-dataset, model: toy-model}
-    params: {seed: "{seed}", method: {<<: *toy_method, algo: domain, disc_normalize: true}}
+    params: {seed: "{seed}", method: {<<: *toy_method, algo: domain, omega_at: state,
+                                      disc_normalize: true}}
   toy-abl-domain-state-kl-det-s{seed}:
-    foreach: {seed: [0, 1, 2]}
+    foreach: {seed: [0, 1, 2, 3, 4]}
     stage: train-policy
     inputs: {dataset: toy-dataset, model: toy-model}
-    params: {seed: "{seed}", method: {<<: *toy_method, algo: domain,
+    params: {seed: "{seed}", method: {<<: *toy_method, algo: domain, omega_at: state,
                                       sac: {actor_hidden: [64, 64], critic_hidden: [64, 64],
                                             backup_entropy: false}}}
   toy-abl-domain-lambda0-s{seed}:
-    foreach: {seed: [0, 1, 2]}
+    foreach: {seed: [0, 1, 2, 3, 4]}
     stage: train-policy
     inputs: {dataset: toy-dataset, model: toy-model}
-    params: {seed: "{seed}", method: {<<: *toy_method, algo: domain, cql_lambda: 0.0}}
+    params: {seed: "{seed}", method: {<<: *toy_method, algo: domain, omega_at: state,
+                                      cql_lambda: 0.0}}
   toy-abl-combo-s{seed}:
     foreach: {seed: [0, 1, 2, 3, 4]}
     stage: train-policy
     inputs: {dataset: toy-dataset, model: toy-model}
     params: {seed: "{seed}", method: {<<: *toy_method, algo: combo}}
   toy-abl-combo-det-s{seed}:
-    foreach: {seed: [0, 1, 2]}
+    foreach: {seed: [0, 1, 2, 3, 4]}
     stage: train-policy
     inputs: {dataset: toy-dataset, model: toy-model}
     params: {seed: "{seed}", method: {<<: *toy_method, algo: combo,

@@ -7,11 +7,11 @@ step); without the dynamics package it falls back to a fixed linear sample funct
 not timed (they happen once per 1000 steps); the buffers are filled with random transitions.
 
 Methods are timed in interleaved rounds (D, C, M, D, C, M, …) and each reports its median round,
-so load from other processes hits all of them alike. ``domain`` is ω at the stored pair's state
-(the default); ``domain-action`` / ``domain-batch`` evaluate g at every penalty action (Bm × 20
-pairs, m = 10 next states each), so they cost one more ensemble forward on 20× the rows. Also
-prints the share of a DOMAIN update spent in matrix multiplications (aten::addmm / mm / bmm /
-baddbmm), from torch.profiler.
+so load from other processes hits all of them alike. ``domain`` is the default, one LSE over the
+batch's pairs (``omega_at`` batch); it and ``domain-action`` evaluate g at every penalty action
+(Bm × 20 pairs, m = 10 next states each), so they cost one more ensemble forward on 20× the rows
+than ``domain-state`` (g at the stored pair only). Also prints the share of a DOMAIN update
+spent in matrix multiplications (aten::addmm / mm / bmm / baddbmm), from torch.profiler.
 
 Usage: python benchmarks/bench_update.py [--quick] [--threads N] [--device cpu|cuda]
 """
@@ -31,9 +31,9 @@ from domain_pipe.agents.replay import ReplayBuffer
 
 OBS_DIM, ACT_DIM = 11, 3  # hopper
 METHODS: dict[str, dict] = {  # name -> ModelBasedConfig fields
-    "domain": {"algo": "domain"},
+    "domain": {"algo": "domain"},  # omega_at batch, the default
+    "domain-state": {"algo": "domain", "omega_at": "state"},
     "domain-action": {"algo": "domain", "omega_at": "action"},
-    "domain-batch": {"algo": "domain", "omega_at": "batch"},
     "combo": {"algo": "combo"},
     "mopo": {"algo": "mopo"},
 }
@@ -176,7 +176,7 @@ def main() -> None:
         f"DOMAIN / COMBO time per update: {rates['combo'] / rates['domain']:.3f}x "
         "(paper: 47377.7 / 43908.6 s = 1.079x for whole runs incl. model training)"
     )
-    for name in ("domain-action", "domain-batch"):
+    for name in ("domain-state", "domain-action"):
         print(f"{name} / COMBO time per update: {rates['combo'] / rates[name]:.3f}x")
     print(f"MOPO / COMBO time per update:   {rates['combo'] / rates['mopo']:.3f}x")
     of_ops, of_wall, ms = matmul_share(runners["domain"], profiled)

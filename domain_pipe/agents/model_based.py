@@ -181,7 +181,7 @@ class ModelBasedAgent(SAC):
         start = self.penalty_start
         extra: dict[str, Tensor] = {}
         metrics: Metrics = {}
-        if self.method.uses_critic_penalty and self.method.omega_at == "state":
+        if self.method.uses_critic_penalty and self.method.omega_at_mode == "state":
             omega, g = self.model_error_omega(
                 batch["observations"][start:], batch["actions"][start:], model_env, generator
             )  # (Bp,), (Bp,) | None
@@ -192,9 +192,16 @@ class ModelBasedAgent(SAC):
             if g is not None:
                 metrics["model_error_mean"] = g.mean()
         elif self.method.uses_critic_penalty:
-            extra.update(self.pairwise_weights(batch["observations"][start:], model_env, generator))
-            g_hat = extra["penalty_log_g"].exp()  # (Bp, K), mean 1
-            metrics.update(omega_max=g_hat.max() / g_hat.numel(), omega_spread=g_hat.std())
+            weights, g = self.pairwise_weights(batch["observations"][start:], model_env, generator)
+            extra.update(weights)
+            # ω per pair: ĝ over all of the batch's pairs, summing to 1
+            omega = weights["penalty_log_g"].exp().flatten() / g.numel()  # (Bp·K,)
+            metrics.update(
+                omega_mean=omega.mean(),
+                omega_max=omega.max(),
+                omega_entropy=omega_entropy(omega),
+                model_error_mean=g.mean(),
+            )
         if self.method.td_weight == "ratio":
             model_obs = batch["observations"][self.num_offline :]  # (Bm, o)
             model_act = batch["actions"][self.num_offline :]  # (Bm, a)
@@ -240,22 +247,23 @@ class ModelBasedAgent(SAC):
     @torch.no_grad()
     def pairwise_weights(
         self, obs: Tensor, model_env: ModelEnvLike, generator: torch.Generator
-    ) -> dict[str, Tensor]:
+    ) -> tuple[dict[str, Tensor], Tensor]:
         """The penalty actions of each state and log ĝ at every (state, action) pair.
 
-        Args: obs (Bp, o). Returns: penalty_actions (Bp, K, a), penalty_log_prob (Bp, K2),
-            penalty_log_g (Bp, K) with ĝ = g / mean g over the batch's pairs.
+        Args: obs (Bp, o). Returns: {penalty_actions (Bp, K, a), penalty_log_prob (Bp, K2),
+            penalty_log_g (Bp, K) with ĝ = g / mean g over the batch's pairs}, g (Bp·K,).
         """
         actions, log_prob_pi = self.penalty_actions(obs, generator)  # (Bp, K, a), (Bp, K2)
         num_states, num_actions = actions.shape[:2]
         flat_obs = obs.unsqueeze(1).expand(-1, num_actions, -1).reshape(-1, self.obs_dim)
         g = self.model_error_g(flat_obs, actions.reshape(-1, self.act_dim), model_env, generator)
         log_g = normalized_log_g(g.view(num_states, num_actions))  # (Bp, K)
-        return {
+        weights = {
             "penalty_actions": actions,
             "penalty_log_prob": log_prob_pi,
             "penalty_log_g": log_g,
         }
+        return weights, g
 
     @property
     def penalty_start(self) -> int:
@@ -276,7 +284,7 @@ class ModelBasedAgent(SAC):
             return super().extra_critic_penalty(batch, q_pred, generator)
         obs = batch["observations"][self.penalty_start :]  # (Bp, o)
         q_offline = q_pred[:, : self.num_offline]
-        if self.method.omega_at == "state":
+        if self.method.omega_at_mode == "state":
             q_rand, q_pi, log_prob_pi = self.cql_action_values(obs, generator)
             penalty = weighted_cql_penalty(
                 q_rand, q_pi, log_prob_pi, self.act_dim, batch["omega"], q_offline
@@ -287,7 +295,7 @@ class ModelBasedAgent(SAC):
                 self.method.num_random_actions, batch["penalty_log_prob"], self.act_dim
             )  # (Bp, K)
             penalty = pairwise_weighted_penalty(
-                q_actions, log_mu, batch["penalty_log_g"], q_offline, self.method.omega_at
+                q_actions, log_mu, batch["penalty_log_g"], q_offline, self.method.omega_at_mode
             )
         return self.method.cql_lambda * penalty, {"penalty": penalty.detach()}
 

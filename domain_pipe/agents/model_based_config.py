@@ -27,9 +27,11 @@ class ModelBasedConfig:
 
     algo: str = "domain"  # "domain" | "combo" | "mopo"
     omega: str | None = None  # kl | kl3 | ratio | uniform; None: kl (domain), uniform (combo)
-    # where ω weighs the penalty: "state" (g at the stored pair scales its state's LSE), "action"
-    # (g at every penalty action inside each state's LSE) or "batch" (one LSE over all pairs)
-    omega_at: str = "state"
+    # where ω weighs the penalty: "state" (g at the stored pair scales its state's LSE),
+    # "action" (g at every penalty action inside each state's LSE) or "batch" (one LSE over all
+    # pairs, Eq. 9); None: batch where ω comes from the discriminators, state where ω is
+    # uniform (COMBO) or MOPO
+    omega_at: str | None = None
     penalty_states: str = "model"  # states of the LSE term: model rows, or "mix" (every row)
     td_weight: str = "none"  # "none" | "ratio": H2O weights clamp(exp(−ℓ), 1e-45, 1) on model TD
     cql_lambda: float = 5.0  # λ of the conservative critic penalty (domain, combo)
@@ -62,9 +64,10 @@ class ModelBasedConfig:
             require_choice(self, "omega", OMEGA_MODES)
         if self.algo == "combo" and self.omega not in (None, "uniform"):
             raise ParamError("omega", "must be uniform for COMBO; use algo domain for other ω")
-        require_choice(self, "omega_at", OMEGA_AT)
+        if self.omega_at is not None:
+            require_choice(self, "omega_at", OMEGA_AT)
         require_choice(self, "penalty_states", PENALTY_STATES)
-        if self.omega_at != "state" and self.omega_mode in ("uniform", None):
+        if self.omega_at not in (None, "state") and self.omega_mode in ("uniform", None):
             raise ParamError(
                 "omega_at", f"must be state with ω uniform or none, got {self.omega_at!r}"
             )
@@ -104,6 +107,13 @@ class ModelBasedConfig:
         if self.algo == "mopo":
             return None
         return self.omega or ("uniform" if self.algo == "combo" else "kl")
+
+    @property
+    def omega_at_mode(self) -> str:
+        """The resolved ``omega_at``: batch with a discriminator ω, state with uniform ω or MOPO."""
+        if self.omega_at is not None:
+            return self.omega_at
+        return "state" if self.omega_mode in ("uniform", None) else "batch"
 
     @property
     def uses_critic_penalty(self) -> bool:

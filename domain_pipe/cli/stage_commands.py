@@ -270,7 +270,8 @@ def train_policy(
         Optional[str],
         typer.Option(
             help="state | action | batch: where ω weighs the penalty: the stored pair's state, "
-            "every penalty action, or one LSE over the batch (Eq. 9) [default: state]."
+            "every penalty action, or one LSE over the batch (Eq. 9) [default: batch; COMBO and "
+            "MOPO: state]."
         ),
     ] = None,
     penalty_states: Annotated[
@@ -365,7 +366,7 @@ def describe_training(plan: list[PlannedNode], spec: str) -> str:
     if dataset is not None and dataset.stage.name == "import-dataset":
         where = f"imported from {dataset.params.path}"
     penalty = (
-        f"λ={method.cql_lambda} ω={method.omega_mode} at {method.omega_at}"
+        f"λ={method.cql_lambda} ω={method.omega_mode} at {method.omega_at_mode}"
         f" on {method.penalty_states} states"
         if method.uses_critic_penalty
         else f"reward penalty c={method.mopo_penalty}"

@@ -80,7 +80,7 @@ def _run_row(agent: ModelBasedAgent, grid: torch.Tensor, masks: dict, halfwidth:
     return {
         "algo": method.algo,
         "omega": method.omega_mode or "none",
-        "omega_at": method.omega_at,
+        "omega_at": method.omega_at_mode,
         "cql_lambda": method.cql_lambda,
         "backup": "entropy" if method.sac.backup_entropy else "deterministic",
         "disc_normalize": method.disc_normalize,

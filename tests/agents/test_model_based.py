@@ -51,6 +51,7 @@ VARIANTS = {
     "combo": replace(SMALL, algo="combo"),
     "mopo": replace(SMALL, algo="mopo"),
     "domain-kl3": replace(SMALL, omega="kl3"),
+    "domain-at-state": replace(SMALL, omega_at="state"),
     "domain-at-action": replace(SMALL, omega_at="action"),
     "domain-at-batch-kl3": replace(SMALL, omega="kl3", omega_at="batch"),
     "combo-mix": replace(SMALL, algo="combo", penalty_states="mix"),
@@ -108,6 +109,12 @@ def test_config_resolution_and_validation() -> None:
         1e-4,
     )
     assert defaults.sac.backup_entropy  # the paper's Eq. 6
+    # ω over the batch's pairs (Eq. 9) where the discriminators give it; COMBO and MOPO per state
+    assert defaults.omega_at_mode == "batch"
+    assert ModelBasedConfig(omega="ratio").omega_at_mode == "batch"
+    assert ModelBasedConfig(algo="combo").omega_at_mode == "state"
+    assert ModelBasedConfig(algo="mopo").omega_at_mode == "state"
+    assert ModelBasedConfig(omega_at="state").omega_at_mode == "state"
     for bad in (
         dict(algo="cql"),
         dict(algo="combo", omega="kl"),
@@ -144,7 +151,7 @@ def test_shapes_of_one_update(name: str) -> None:
     weights, _ = agent.batch_weights(batch, model_env, g)
     pairwise = {"penalty_actions", "penalty_log_prob", "penalty_log_g"}
     penalty = (
-        ({"omega"} if config.omega_at == "state" else pairwise)
+        ({"omega"} if config.omega_at_mode == "state" else pairwise)
         if config.uses_critic_penalty
         else set()
     )
@@ -198,8 +205,8 @@ def test_update_never_syncs_with_the_host(monkeypatch: pytest.MonkeyPatch) -> No
     agent.train_step(offline, model_buffer, model_env, g)
 
 
-def test_penalty_hook_is_the_weighted_cql_penalty() -> None:
-    agent, model_env, offline, model_buffer, g = _setup(VARIANTS["domain-kl"])
+def test_penalty_hook_at_state_is_the_weighted_cql_penalty() -> None:
+    agent, model_env, offline, model_buffer, g = _setup(VARIANTS["domain-at-state"])
     batch = agent.sample_batch(offline, model_buffer, g)
     batch.update(agent.batch_weights(batch, model_env, g)[0])
     q_pred = agent.critic(batch["observations"], batch["actions"])

@@ -132,7 +132,7 @@ def test_the_agent_puts_action_mode_weight_where_the_model_errs() -> None:
     agent = ModelBasedAgent(1, 1, config, gen)
     agent.discriminator = _ErrorReadingDiscriminator()
     obs = torch.zeros(4, 1)  # one fixed state, four copies
-    weights = agent.pairwise_weights(obs, _ActionErrorModel(), gen)
+    weights, _ = agent.pairwise_weights(obs, _ActionErrorModel(), gen)
     actions = weights["penalty_actions"][0, :64, 0]  # the uniform ones of the first state
     log_g = weights["penalty_log_g"][0, :64]
     far, near = actions.abs() > 0.7, actions.abs() < 0.3
