@@ -13,12 +13,13 @@ batch's pairs (``omega_at`` batch); it and ``domain-action`` evaluate g at every
 than ``domain-state`` (g at the stored pair only). Also prints the share of a DOMAIN update
 spent in matrix multiplications (aten::addmm / mm / bmm / baddbmm), from torch.profiler.
 
-Usage: python benchmarks/bench_update.py [--quick] [--threads N] [--device cpu|cuda]
+Usage: python benchmarks/bench_update.py [--quick] [--threads N] [--device cpu|cuda] [--json]
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import statistics
 import time
 
@@ -120,7 +121,7 @@ class Runner:
 def time_methods(runners: dict[str, Runner], updates: int, rounds: int) -> dict[str, float]:
     """Interleaved rounds of ``updates`` steps per method. Returns: median updates/s per method."""
     for runner in runners.values():
-        runner.run(max(updates // 5, 5))  # warm-up (allocator, fused Adam state, caches)
+        runner.run(max(updates // 5, 1))  # warm-up (allocator, fused Adam state, caches)
     rates: dict[str, list[float]] = {name: [] for name in runners}
     for _ in range(rounds):
         for name, runner in runners.items():
@@ -141,6 +142,33 @@ def matmul_share(runner: Runner, updates: int) -> tuple[float, float, float]:
     return matmul_self / total_self, matmul_self / (wall * 1e6), 1e3 * wall / updates
 
 
+def bare_matmul_gflops(device: torch.device, repeats: int) -> float:
+    """GFLOP/s of one 8064×256 @ 256×256 matmul on ``device`` (median of ``repeats`` batches)."""
+    g = torch.Generator(device=device).manual_seed(0)
+    a = torch.randn(8064, 256, generator=g, device=device)
+    b = torch.randn(256, 256, generator=g, device=device)
+    flop, inner = 2 * 8064 * 256 * 256, 20
+    times = []
+    for _ in range(repeats + 1):  # the first batch warms up
+        start = time.perf_counter()
+        for _ in range(inner):
+            out = a @ b
+        if device.type == "cuda":
+            torch.cuda.synchronize(device)
+        float(out[0, 0])
+        times.append((time.perf_counter() - start) / inner)
+    return flop / statistics.median(times[1:]) / 1e9
+
+
+def gflop_per_update(runner: Runner) -> float:
+    """Matmul GFLOP of one train step, forward and backward (torch's FlopCounterMode)."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    with FlopCounterMode(display=False) as counter:
+        runner.run(1)
+    return counter.get_total_flops() / 1e9
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument(
@@ -150,10 +178,16 @@ def main() -> None:
         "--threads", type=int, default=None, help="torch intra-op threads (default: torch's)"
     )
     parser.add_argument("--device", default="cpu")
+    parser.add_argument(
+        "--json", action="store_true", help="print one JSON object instead of the text report"
+    )
+    parser.add_argument("--updates", type=int, default=None, help="updates per timed round")
+    parser.add_argument("--rounds", type=int, default=None, help="interleaved timed rounds")
     args = parser.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
     updates, rounds, profiled = (20, 3, 20) if args.quick else (200, 7, 100)
+    updates, rounds = args.updates or updates, args.rounds or rounds
     device = torch.device(args.device)
     model_env, env_description = make_model_env(device)
     offline, model_buffer = random_buffer(20_000, device, 1), random_buffer(50_000, device, 2)
@@ -161,17 +195,28 @@ def main() -> None:
         name: Runner(method, offline, model_buffer, model_env, device)
         for name, method in METHODS.items()
     }
+    rates = time_methods(runners, updates, rounds)
+    gflop = {name: gflop_per_update(runner) for name, runner in runners.items()}
+    matmul = bare_matmul_gflops(device, rounds)
+    if args.json:
+        print(json.dumps(json_report(device, rates, gflop, matmul), indent=2))
+        return
     print(
-        f"device {device}, torch {torch.__version__}, threads {torch.get_num_threads()}, "
-        f"model env: {env_description}"
+        f"device {device_name(device)}, torch {torch.__version__}, "
+        f"threads {torch.get_num_threads()}, model env: {env_description}"
     )
     print(
         "batch 256 (128 offline + 128 model), hopper dims, "
         f"{rounds} interleaved rounds x {updates} updates"
     )
-    rates = time_methods(runners, updates, rounds)
+    print(f"  bare matmul 8064x256x256: {matmul:8.1f} GFLOP/s")
     for name in METHODS:
-        print(f"  {name:13s} {rates[name]:8.1f} updates/s  {1e3 / rates[name]:7.2f} ms/update")
+        achieved = gflop[name] * rates[name]
+        print(
+            f"  {name:13s} {rates[name]:8.1f} updates/s  {1e3 / rates[name]:7.2f} ms/update  "
+            f"{gflop[name]:6.2f} GFLOP/update  {achieved:6.1f} GFLOP/s "
+            f"({achieved / matmul:.0%} of bare matmul)"
+        )
     print(
         f"DOMAIN / COMBO time per update: {rates['combo'] / rates['domain']:.3f}x "
         "(paper: 47377.7 / 43908.6 s = 1.079x for whole runs incl. model training)"
@@ -184,6 +229,30 @@ def main() -> None:
         f"DOMAIN update under the profiler: {ms:.2f} ms; matmuls (addmm/mm/bmm/baddbmm) = "
         f"{of_ops:.1%} of op self time, {of_wall:.1%} of wall time"
     )
+
+
+def device_name(device: torch.device) -> str:
+    """``cpu`` or the GPU's name."""
+    return torch.cuda.get_device_name(device) if device.type == "cuda" else str(device)
+
+
+def json_report(
+    device: torch.device, rates: dict[str, float], gflop: dict[str, float], matmul: float
+) -> dict:
+    """``{"device", "threads", "matmul_gflops", "methods": {name: {...}}}``, names with ``_``."""
+    return {
+        "device": device_name(device),
+        "threads": torch.get_num_threads(),
+        "matmul_gflops": matmul,
+        "methods": {
+            name.replace("-", "_"): {
+                "updates_per_s": rates[name],
+                "gflop_per_update": gflop[name],
+                "gflops": gflop[name] * rates[name],
+            }
+            for name in rates
+        },
+    }
 
 
 if __name__ == "__main__":

@@ -17,6 +17,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, Ti
 
 from .errors import CommandError, UserError
 from .graph_file import find_graph, source_root
+from .runtime import runtime_info, set_threads
 from .store.pipeline import Hooks, Outcome, Pipeline, PlannedNode, Project
 from .store.pipeline import open_pipeline as _open_pipeline
 
@@ -47,6 +48,7 @@ PROJECT = Project(
     command="domain-pipe",
     verify_hint="run `domain-pipe verify --repair` to rebuild it",
     hang_env="DOMAIN_PIPE_TEST_HANG_AT",  # test hook: block at a named point so a test can kill -9
+    runtime=runtime_info,  # torch's thread count in every manifest
 )
 """This project as the store sees it: what enters keys and manifests, and its messages."""
 
@@ -83,10 +85,14 @@ def open_pipeline(
     return _open_pipeline(graph or find_graph(GlobalOptions.graph), root, PROJECT)
 
 
-def resolve_device(device: str) -> str:
-    """'auto' -> cuda when available, else cpu; 'cuda' without a GPU is a usage error."""
+def resolve_device(device: str, threads: int | None = None) -> str:
+    """'auto' -> cuda when available, else cpu; 'cuda' without a GPU is a usage error. Sets
+    torch's intra-op threads (``--threads``, else ``runtime.default_threads()``)."""
     if device not in ("auto", "cpu", "cuda"):
         raise UserError(f"--device must be auto, cpu or cuda, not {device!r}")
+    if threads is not None and threads < 1:
+        raise UserError(f"--threads: must be > 0, got {threads}")
+    set_threads(threads)
     if device == "cpu":
         return "cpu"
     import torch

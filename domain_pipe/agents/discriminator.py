@@ -60,7 +60,9 @@ def _one_hidden_mlp(
 ) -> nn.Sequential:
     """Linear(in, hidden) → ReLU → Linear(hidden, 2), nn.Linear-style init from ``generator``."""
     net = nn.Sequential(
-        nn.Linear(in_dim, hidden, device=device), nn.ReLU(), nn.Linear(hidden, 2, device=device)
+        nn.Linear(in_dim, hidden, device=device),
+        nn.ReLU(inplace=True),  # over Linear's fresh output: one allocation less
+        nn.Linear(hidden, 2, device=device),
     )
     for layer in (net[0], net[2]):
         linear_init_(layer, generator)

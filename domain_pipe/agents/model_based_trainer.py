@@ -88,7 +88,7 @@ def offline_buffer_from(dataset: TransitionBatch, device: torch.device | str) ->
     return buffer
 
 
-@torch.no_grad()
+@torch.inference_mode()
 def mopo_penalised_rewards(
     model_env: ModelEnvLike, obs: Tensor, act: Tensor, rewards: Tensor, penalty_coef: float
 ) -> Tensor:
@@ -105,7 +105,7 @@ def mopo_penalised_rewards(
     return torch.cat(penalised)  # (N,)
 
 
-@torch.no_grad()
+@torch.inference_mode()  # no autograd bookkeeping at all: rollouts only fill the model buffer
 def collect_rollouts(
     agent: ModelBasedAgent,
     model_env: ModelEnvLike,

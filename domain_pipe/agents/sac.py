@@ -232,7 +232,7 @@ class SAC:
             target.lerp_(source, self.config.tau)
 
     # ----------------------------------------------------------------------------- acting
-    @torch.no_grad()
+    @torch.inference_mode()
     def act(
         self,
         obs: np.ndarray | Tensor,

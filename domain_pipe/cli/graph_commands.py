@@ -16,6 +16,7 @@ from domain_pipe.cli.options import (
     SeedOpt,
     SetOpt,
     StoreOpt,
+    ThreadsOpt,
     profile_of,
     set_overrides,
 )
@@ -39,6 +40,7 @@ def repro(
         Optional[int], typer.Option("--seed", help="Seed (>= 0) of every stage that has one.")
     ] = None,
     device: DeviceOpt = "auto",
+    threads: ThreadsOpt = None,
     json_out: JsonOpt = False,
     debug: DebugOpt = False,
 ) -> None:
@@ -52,7 +54,7 @@ def repro(
       domain-pipe repro toy --set toy-domain-s0.method.cql_lambda=1
     """
     with ui.exit_codes(debug, json_out):
-        dev = ui.resolve_device(device)
+        dev = ui.resolve_device(device, threads)
         pipeline = ui.open_pipeline(store)
         prof = profile_of(pipeline, profile)
         overrides = set_overrides(set_)

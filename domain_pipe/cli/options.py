@@ -43,6 +43,14 @@ DebugOpt = Annotated[bool, typer.Option("--debug", help="Show tracebacks on erro
 DeviceOpt = Annotated[
     str, typer.Option("--device", help="auto (cuda when available) | cpu | cuda.")
 ]
+ThreadsOpt = Annotated[
+    Optional[int],
+    typer.Option(
+        "--threads",
+        help="torch intra-op threads [default: $DOMAIN_PIPE_THREADS, else $OMP_NUM_THREADS, "
+        "else the cores this process may use].",
+    ),
+]
 DryRunOpt = Annotated[
     bool,
     typer.Option(

@@ -9,7 +9,7 @@ from typing import Annotated, Optional
 import typer
 
 from domain_pipe import catalog, ui
-from domain_pipe.cli.options import DebugOpt, DeviceOpt, JsonOpt, StoreOpt, parse_age
+from domain_pipe.cli.options import DebugOpt, DeviceOpt, JsonOpt, StoreOpt, ThreadsOpt, parse_age
 from domain_pipe.errors import UserError
 from domain_pipe.store.gc import remove_garbage
 
@@ -77,6 +77,7 @@ def verify(
     ] = False,
     store: StoreOpt = None,
     device: DeviceOpt = "auto",
+    threads: ThreadsOpt = None,
     json_out: JsonOpt = False,
     debug: DebugOpt = False,
 ) -> None:
@@ -90,7 +91,7 @@ def verify(
     """
     with ui.exit_codes(debug, json_out):
         pipeline = ui.open_pipeline(store, existing=True)
-        dev = ui.resolve_device(device)
+        dev = ui.resolve_device(device, threads)
         count = sum(1 for _ in pipeline.store.artifacts())
         damaged = pipeline.store.corrupt()  # every file re-hashed
         problems = [f"{ref.stage}/{ref.key}: {line}" for ref, lines in damaged for line in lines]

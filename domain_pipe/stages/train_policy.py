@@ -98,7 +98,9 @@ def run(ctx: RunContext) -> StageResult:
         raise UserError("train-policy needs a dataset whose env is known")
     ctx.log(
         f"{method.algo}: λ={method.cql_lambda} H={method.rollout_length} "
-        f"ω={method.omega_mode or 'none (reward penalty)'} on {meta.get('source') or env_name}"
+        f"ω={method.omega_mode or 'none (reward penalty)'}"
+        f"{f' at {method.omega_at_mode}' if method.uses_critic_penalty else ''} "
+        f"on {meta.get('source') or env_name}"
     )
     model, elites = load_model(model_ref.file("model"), ctx.device)
     result = train_offline(

@@ -6,6 +6,7 @@ where its git checkout is and what to tell a user all come from a ``Project``.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -28,6 +29,8 @@ class Project:
         verify_hint: what a user is told to do when an input artifact is corrupt.
         hang_env: test hook: an environment variable naming a point where a build blocks
             (so a test can kill it there); None disables the hook.
+        runtime: returns the process's compute settings for each manifest's provenance
+            (e.g. thread counts); None records none.
     """
 
     package: str | None = None
@@ -38,6 +41,7 @@ class Project:
     command: str = "pipeline"
     verify_hint: str = "verify the store"
     hang_env: str | None = None
+    runtime: Callable[[], dict] | None = None
 
     def package_of(self, module: str) -> str:
         """The package fingerprinted for a stage implemented in ``module``."""

@@ -174,6 +174,7 @@ class Runner:
             **git,
             **host_info(),
             "device": device,
+            **(self.project.runtime() if self.project.runtime else {}),
             "stages_file": str(self.stages_file),
             "packages": {p: package_version(p) for p in self.project.recorded_packages},
         }

@@ -368,3 +368,28 @@ def test_failing_stage_exits_1_with_one_line_and_a_traceback_with_debug(dp, mini
     dbg = ok(dp("repro", "fails", "--store", str(s), *CPU, "--debug", env=env), code=1)
     assert "Traceback (most recent call last)" in dbg.stderr and "RuntimeError: boom" in dbg.stderr
     assert stage_keys(s, "boom") == [] and tmp_dirs(s) == []
+
+
+def test_threads_are_set_and_recorded_in_the_manifest(dp, tmp_path) -> None:
+    store = tmp_path / "store"
+    for threads, extra, env in (
+        (1, ("--threads", "1"), None),
+        (2, (), {"DOMAIN_PIPE_THREADS": "2"}),
+    ):
+        out = ok(
+            dp(
+                "make-dataset",
+                "toy",
+                "--transitions",
+                str(100 + threads),
+                "--store",
+                str(store),
+                "--json",
+                *CPU,
+                *extra,
+                env=env,
+            )
+        )
+        key = json.loads(out.stdout)["key"]
+        manifest = json.loads((store / "make-dataset-toy" / key / "manifest.json").read_text())
+        assert manifest["provenance"]["torch_threads"] == threads

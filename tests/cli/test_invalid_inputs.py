@@ -64,6 +64,8 @@ NEGATIVE_OR_ZERO = [
         "total_steps",
     ),
     case("repro-seed-negative", "repro toy --seed -1", "--seed"),
+    case("train-threads-0", "train-policy --env toy --threads 0", "--threads"),
+    case("repro-threads-negative", "repro toy --threads -2", "--threads"),
 ]
 
 WRONG_CHOICE = [

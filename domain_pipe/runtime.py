@@ -1,0 +1,55 @@
+"""Process-wide compute settings: how many intra-op threads torch uses.
+
+Every building command sets them explicitly (``--threads``), because torch's own default (all
+cores) is wrong as soon as two processes share a machine: their OpenMP threads spin-wait on the
+same cores and an update runs 10-40x slower (measured on 2 cores).
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+
+THREADS_ENV = "DOMAIN_PIPE_THREADS"
+
+
+def available_cores() -> int:
+    """The CPUs this process may run on (its affinity mask, else the machine's count)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
+def default_threads(workers: int = 1) -> int:
+    """Threads per worker so that ``workers`` × threads ≤ cores (at least 1): $DOMAIN_PIPE_THREADS,
+    else $OMP_NUM_THREADS, else available cores // workers."""
+    for name in (THREADS_ENV, "OMP_NUM_THREADS"):
+        value = os.environ.get(name, "").strip()
+        if value.isdigit() and int(value) > 0:
+            return int(value)
+    return max(1, available_cores() // max(1, workers))
+
+
+def set_threads(threads: int | None = None, workers: int = 1) -> int:
+    """Set torch's intra-op threads to ``threads`` (None: ``default_threads(workers)``).
+
+    Where torch is not imported yet this only sets $OMP_NUM_THREADS, which torch reads when it
+    starts, so a command that never needs torch does not pay for importing it.
+
+    Returns: the number set.
+    """
+    count = threads if threads is not None else default_threads(workers)
+    if count < 1:
+        raise ValueError(f"threads must be >= 1, got {count}")
+    os.environ["OMP_NUM_THREADS"] = str(count)
+    torch = sys.modules.get("torch")
+    if torch is not None:
+        torch.set_num_threads(count)
+    return count
+
+
+def runtime_info() -> dict:
+    """What a manifest records of this process's compute settings (torch already imported)."""
+    torch = sys.modules.get("torch")
+    return {"torch_threads": torch.get_num_threads()} if torch is not None else {}

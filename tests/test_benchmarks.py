@@ -1,0 +1,51 @@
+"""The benchmarks run and report what they promise (their numbers are read by people, not
+asserted: speed is never a unit test). The work per update is not a speed, so it is checked."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def test_bench_update_json_has_every_method_and_the_papers_work_per_update() -> None:
+    out = subprocess.run(
+        [
+            sys.executable,
+            str(REPO / "benchmarks" / "bench_update.py"),
+            "--json",
+            "--threads",
+            "1",
+            "--updates",
+            "1",
+            "--rounds",
+            "1",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=True,
+        env={**os.environ, "OMP_NUM_THREADS": "1"},
+    )
+    report = json.loads(out.stdout)
+    assert report["device"] == "cpu" and report["threads"] == 1 and report["matmul_gflops"] > 0
+    methods = report["methods"]
+    assert {"domain", "domain_state", "domain_action", "combo", "mopo"} <= set(methods)
+    for name, row in methods.items():
+        assert row["updates_per_s"] > 0, name
+        assert row["gflops"] == row["gflop_per_update"] * row["updates_per_s"], name
+    # matmul GFLOP per update (FlopCounterMode, forward + backward) at the paper's sizes: the
+    # batch reading evaluates g at 20 actions per state, so it adds a 5-elite ensemble forward
+    # on 2560 pairs to the state reading's work
+    gflop = {name: round(row["gflop_per_update"], 2) for name, row in methods.items()}
+    assert gflop == {
+        "domain": 6.48,
+        "domain_state": 3.04,
+        "domain_action": 6.48,
+        "combo": 2.84,
+        "mopo": 0.56,
+    }
