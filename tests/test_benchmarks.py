@@ -49,3 +49,24 @@ def test_bench_update_json_has_every_method_and_the_papers_work_per_update() -> 
         "combo": 2.84,
         "mopo": 0.56,
     }
+
+
+def test_bench_stacking_times_one_three_and_five_seeds() -> None:
+    out = subprocess.run(
+        [
+            sys.executable,
+            str(REPO / "benchmarks" / "bench_stacking.py"),
+            "--threads",
+            "1",
+            "--rounds",
+            "1",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=True,
+        env={**os.environ, "OMP_NUM_THREADS": "1"},
+    )
+    rows = [line.split() for line in out.stdout.splitlines() if line.startswith("  S=")]
+    assert [row[0] for row in rows] == ["S=1", "S=3", "S=5"]
+    assert all(float(row[1]) > 0 for row in rows) and rows[0][3] == "1.00x"
