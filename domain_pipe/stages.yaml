@@ -107,7 +107,7 @@ nodes:
   # each agent. domain-batch-kl is the default (ω over the batch's pairs, Eq. 9), so its seeds
   # 0-2 are the toy target's DOMAIN runs (same key); the ω estimators (kl3, ratio), the
   # normalised discriminators and the deterministic backup are measured against domain-state-kl,
-  # the state reading, because a state run takes ~1 min on 2 cores and a batch run ~5; combo
+  # the state reading, because a state run takes ~1 min on 2 cores and a batch run ~3.5; combo
   # (combo-det for the deterministic backup) is the baseline and domain-lambda0 the control
   # without any penalty.
   toy-abl-domain-batch-kl-s{seed}:

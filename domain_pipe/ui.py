@@ -85,9 +85,10 @@ def open_pipeline(
     return _open_pipeline(graph or find_graph(GlobalOptions.graph), root, PROJECT)
 
 
-def resolve_device(device: str, threads: int | None = None) -> str:
-    """'auto' -> cuda when available, else cpu; 'cuda' without a GPU is a usage error. Sets
-    torch's intra-op threads (``--threads``, else ``runtime.default_threads()``)."""
+def setup_compute(device: str, threads: int | None = None) -> str:
+    """Set torch's intra-op threads (``--threads``, else ``runtime.default_threads()``) and
+    resolve ``--device``: 'auto' -> cuda when available, else cpu; 'cuda' without a GPU is a
+    usage error. Returns: "cpu" or "cuda"."""
     if device not in ("auto", "cpu", "cuda"):
         raise UserError(f"--device must be auto, cpu or cuda, not {device!r}")
     if threads is not None and threads < 1:

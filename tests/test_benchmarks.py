@@ -12,26 +12,20 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 
 
-def test_bench_update_json_has_every_method_and_the_papers_work_per_update() -> None:
-    out = subprocess.run(
-        [
-            sys.executable,
-            str(REPO / "benchmarks" / "bench_update.py"),
-            "--json",
-            "--threads",
-            "1",
-            "--updates",
-            "1",
-            "--rounds",
-            "1",
-        ],
+def _bench(script: str, *args: str) -> str:
+    """stdout of ``benchmarks/SCRIPT ARGS`` on one thread (fails on a non-zero exit)."""
+    return subprocess.run(
+        [sys.executable, str(REPO / "benchmarks" / script), "--threads", "1", *args],
         capture_output=True,
         text=True,
         timeout=300,
         check=True,
         env={**os.environ, "OMP_NUM_THREADS": "1"},
-    )
-    report = json.loads(out.stdout)
+    ).stdout
+
+
+def test_bench_update_json_has_every_method_and_the_papers_work_per_update() -> None:
+    report = json.loads(_bench("bench_update.py", "--json", "--updates", "1", "--rounds", "1"))
     assert report["device"] == "cpu" and report["threads"] == 1 and report["matmul_gflops"] > 0
     methods = report["methods"]
     assert {"domain", "domain_state", "domain_action", "combo", "mopo"} <= set(methods)
@@ -52,21 +46,7 @@ def test_bench_update_json_has_every_method_and_the_papers_work_per_update() -> 
 
 
 def test_bench_stacking_times_one_three_and_five_seeds() -> None:
-    out = subprocess.run(
-        [
-            sys.executable,
-            str(REPO / "benchmarks" / "bench_stacking.py"),
-            "--threads",
-            "1",
-            "--rounds",
-            "1",
-        ],
-        capture_output=True,
-        text=True,
-        timeout=300,
-        check=True,
-        env={**os.environ, "OMP_NUM_THREADS": "1"},
-    )
-    rows = [line.split() for line in out.stdout.splitlines() if line.startswith("  S=")]
+    out = _bench("bench_stacking.py", "--rounds", "1")
+    rows = [line.split() for line in out.splitlines() if line.startswith("  S=")]
     assert [row[0] for row in rows] == ["S=1", "S=3", "S=5"]
     assert all(float(row[1]) > 0 for row in rows) and rows[0][3] == "1.00x"

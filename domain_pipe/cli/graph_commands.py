@@ -54,7 +54,7 @@ def repro(
       domain-pipe repro toy --set toy-domain-s0.method.cql_lambda=1
     """
     with ui.exit_codes(debug, json_out):
-        dev = ui.resolve_device(device, threads)
+        dev = ui.setup_compute(device, threads)
         pipeline = ui.open_pipeline(store)
         prof = profile_of(pipeline, profile)
         overrides = set_overrides(set_)

@@ -104,7 +104,7 @@ def make_dataset(
       domain-pipe make-dataset hopper medium --profile smoke --dry-run
     """
     with ui.exit_codes(debug, json_out):
-        dev = ui.resolve_device(device, threads)
+        dev = ui.setup_compute(device, threads)
         pipeline = ui.open_pipeline(store)
         prof = profile_of(pipeline, profile)
         toy_only = {"episode_length": episode_length, "behaviour_std": behaviour_std}
@@ -156,7 +156,7 @@ def fit_model(
       domain-pipe fit-model --dataset ~/data/mydata.hdf5 --env hopper --profile smoke
     """
     with ui.exit_codes(debug, json_out):
-        dev = ui.resolve_device(device, threads)
+        dev = ui.setup_compute(device, threads)
         pipeline = ui.open_pipeline(store)
         prof = profile_of(pipeline, profile)
         given = Given(
@@ -205,7 +205,7 @@ def eval_model_error(
       domain-pipe eval-model-error --dataset hopper-medium-v2 --agent KEY
     """
     with ui.exit_codes(debug, json_out):
-        dev = ui.resolve_device(device, threads)
+        dev = ui.setup_compute(device, threads)
         if agent is not None and policy is not None:
             raise UserError("give --policy or --agent, not both")
         pipeline = ui.open_pipeline(store)
@@ -321,7 +321,7 @@ def train_policy(
       domain-pipe train-policy --dataset ~/data/mydata.hdf5 --env hopper --algo combo
     """
     with ui.exit_codes(debug, json_out):
-        dev = ui.resolve_device(device, threads)
+        dev = ui.setup_compute(device, threads)
         if dataset is None and env is None:
             raise UserError("give --dataset or --env")
         spec = dataset or ("toy" if env == "toy" else f"{env}-medium-v2")

@@ -91,7 +91,7 @@ def verify(
     """
     with ui.exit_codes(debug, json_out):
         pipeline = ui.open_pipeline(store, existing=True)
-        dev = ui.resolve_device(device, threads)
+        dev = ui.setup_compute(device, threads)
         count = sum(1 for _ in pipeline.store.artifacts())
         damaged = pipeline.store.corrupt()  # every file re-hashed
         problems = [f"{ref.stage}/{ref.key}: {line}" for ref, lines in damaged for line in lines]
