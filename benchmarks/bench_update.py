@@ -11,9 +11,12 @@ so load from other processes hits all of them alike. ``domain`` is the default, 
 batch's pairs (``omega_at`` batch); it and ``domain-action`` evaluate g at every penalty action
 (Bm × 20 pairs, m = 10 next states each), so they cost one more ensemble forward on 20× the rows
 than ``domain-state`` (g at the stored pair only). Also prints the share of a DOMAIN update
-spent in matrix multiplications (aten::addmm / mm / bmm / baddbmm), from torch.profiler.
+spent in matrix multiplications (aten::addmm / mm / bmm / baddbmm), from torch.profiler. With
+``--compile`` also ``domain-compiled``: the default DOMAIN with ``torch.compile``d updates (CUDA
+graphs on a GPU).
 
 Usage: python benchmarks/bench_update.py [--quick] [--threads N] [--device cpu|cuda] [--json]
+       [--compile]
 """
 
 from __future__ import annotations
@@ -181,6 +184,9 @@ def main() -> None:
     parser.add_argument(
         "--json", action="store_true", help="print one JSON object instead of the text report"
     )
+    parser.add_argument(
+        "--compile", action="store_true", help="also time the default DOMAIN's compiled update"
+    )
     parser.add_argument("--updates", type=int, default=None, help="updates per timed round")
     parser.add_argument("--rounds", type=int, default=None, help="interleaved timed rounds")
     args = parser.parse_args()
@@ -195,8 +201,17 @@ def main() -> None:
         name: Runner(method, offline, model_buffer, model_env, device)
         for name, method in METHODS.items()
     }
-    rates = time_methods(runners, updates, rounds)
     gflop = {name: gflop_per_update(runner) for name, runner in runners.items()}
+    if args.compile:
+        runners["domain-compiled"] = Runner(
+            METHODS["domain"], offline, model_buffer, model_env, device
+        )
+        runners["domain-compiled"].agent.compile_update()
+        start = time.perf_counter()
+        runners["domain-compiled"].run(2)  # compiles (and, on CUDA, records the graphs)
+        compile_s = time.perf_counter() - start
+        gflop["domain-compiled"] = gflop["domain"]  # the same work, in fused kernels
+    rates = time_methods(runners, updates, rounds)
     matmul = bare_matmul_gflops(device, rounds)
     if args.json:
         print(json.dumps(json_report(device, rates, gflop, matmul), indent=2))
@@ -210,10 +225,12 @@ def main() -> None:
         f"{rounds} interleaved rounds x {updates} updates"
     )
     print(f"  bare matmul 8064x256x256: {matmul:8.1f} GFLOP/s")
-    for name in METHODS:
+    if args.compile:
+        print(f"  domain-compiled: first two updates (compiling) {compile_s:.1f} s")
+    for name in runners:
         achieved = gflop[name] * rates[name]
         print(
-            f"  {name:13s} {rates[name]:8.1f} updates/s  {1e3 / rates[name]:7.2f} ms/update  "
+            f"  {name:15s} {rates[name]:8.1f} updates/s  {1e3 / rates[name]:7.2f} ms/update  "
             f"{gflop[name]:6.2f} GFLOP/update  {achieved:6.1f} GFLOP/s "
             f"({achieved / matmul:.0%} of bare matmul)"
         )
@@ -221,7 +238,7 @@ def main() -> None:
         f"DOMAIN / COMBO time per update: {rates['combo'] / rates['domain']:.3f}x "
         "(paper: 47377.7 / 43908.6 s = 1.079x for whole runs incl. model training)"
     )
-    for name in ("domain-state", "domain-action"):
+    for name in ("domain-state", "domain-action", "domain-compiled")[: 3 if args.compile else 2]:
         print(f"{name} / COMBO time per update: {rates['combo'] / rates[name]:.3f}x")
     print(f"MOPO / COMBO time per update:   {rates['combo'] / rates['mopo']:.3f}x")
     of_ops, of_wall, ms = matmul_share(runners["domain"], profiled)

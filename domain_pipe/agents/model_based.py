@@ -253,7 +253,8 @@ class ModelBasedAgent(SAC):
         Args: obs (Bp, o). Returns: {penalty_actions (Bp, K, a), penalty_log_prob (Bp, K2),
             penalty_log_g (Bp, K) with ĝ = g / mean g over the batch's pairs}, g (Bp·K,).
         """
-        actions, log_prob_pi = self.penalty_actions(obs, generator)  # (Bp, K, a), (Bp, K2)
+        noise = self.penalty_action_noise(obs.shape[0], generator, obs.device)
+        actions, log_prob_pi = self.penalty_actions(obs, noise)  # (Bp, K, a), (Bp, K2)
         num_states, num_actions = actions.shape[:2]
         flat_obs = obs.unsqueeze(1).expand(-1, num_actions, -1).reshape(-1, self.obs_dim)
         g = self.model_error_g(flat_obs, actions.reshape(-1, self.act_dim), model_env, generator)
@@ -265,6 +266,16 @@ class ModelBasedAgent(SAC):
         }
         return weights, g
 
+    def draw_noise(self, batch: dict[str, Tensor], generator: torch.Generator) -> dict[str, Tensor]:
+        """SAC's draws, then the penalty actions' where they are drawn inside the update
+        (``omega_at="state"``; the pairwise readings draw theirs with the weights)."""
+        noise = super().draw_noise(batch, generator)
+        if self.method.uses_critic_penalty and self.method.omega_at_mode == "state":
+            num_states = batch["observations"].shape[0] - self.penalty_start
+            device = batch["observations"].device
+            noise.update(self.penalty_action_noise(num_states, generator, device))
+        return noise
+
     @property
     def penalty_start(self) -> int:
         """First batch row whose state enters the penalty's LSE: the model rows, or every row
@@ -273,19 +284,20 @@ class ModelBasedAgent(SAC):
 
     # ----------------------------------------------------------------------------- SAC hook
     def extra_critic_penalty(
-        self, batch: dict[str, Tensor], q_pred: Tensor, generator: torch.Generator
+        self, batch: dict[str, Tensor], q_pred: Tensor, noise: dict[str, Tensor]
     ) -> tuple[Tensor, Metrics]:
         """λ·(Σ_i ω_i LSE_k[Q(s_i, a_ik) − log μ] − mean offline Q), summed over critics;
         0 for MOPO.
 
-        Args: batch with ``omega`` (Bm,); q_pred (C, B) on the batch; generator for the CQL actions.
+        Args: batch with ``omega`` (Bp,) or the pairwise weights; q_pred (C, B) on the batch;
+            noise of ``draw_noise`` (the penalty actions' with ``omega_at="state"``).
         """
         if not self.method.uses_critic_penalty:
-            return super().extra_critic_penalty(batch, q_pred, generator)
+            return super().extra_critic_penalty(batch, q_pred, noise)
         obs = batch["observations"][self.penalty_start :]  # (Bp, o)
         q_offline = q_pred[:, : self.num_offline]
         if self.method.omega_at_mode == "state":
-            q_rand, q_pi, log_prob_pi = self.cql_action_values(obs, generator)
+            q_rand, q_pi, log_prob_pi = self.cql_action_values(obs, noise)
             penalty = weighted_cql_penalty(
                 q_rand, q_pi, log_prob_pi, self.act_dim, batch["omega"], q_offline
             )
@@ -299,33 +311,43 @@ class ModelBasedAgent(SAC):
             )
         return self.method.cql_lambda * penalty, {"penalty": penalty.detach()}
 
-    def penalty_actions(self, obs: Tensor, generator: torch.Generator) -> tuple[Tensor, Tensor]:
+    def penalty_action_noise(
+        self, num_states: int, generator: torch.Generator, device: torch.device
+    ) -> dict[str, Tensor]:
+        """The draws behind ``penalty_actions``: ``penalty_uniform`` (Bp, K1, a) in [0, 1) and
+        ``penalty_policy_noise`` (Bp, K2, a) standard normal, in that order."""
+        method = self.method
+        shape = (num_states, method.num_random_actions, self.act_dim)
+        uniform = torch.rand(shape, generator=generator, device=device)
+        shape = (num_states, method.num_policy_actions, self.act_dim)
+        return {
+            "penalty_uniform": uniform,
+            "penalty_policy_noise": torch.randn(shape, generator=generator, device=device),
+        }
+
+    def penalty_actions(self, obs: Tensor, noise: dict[str, Tensor]) -> tuple[Tensor, Tensor]:
         """K1 uniform then K2 policy actions per state (no gradient).
 
-        Args: obs (Bp, o). Returns: actions (Bp, K1+K2, a), log_prob_pi (Bp, K2).
+        Args: obs (Bp, o); noise of ``penalty_action_noise``.
+        Returns: actions (Bp, K1+K2, a), log_prob_pi (Bp, K2).
         """
-        num_random, num_policy = self.method.num_random_actions, self.method.num_policy_actions
-        uniform = (
-            torch.rand(
-                (obs.shape[0], num_random, self.act_dim), generator=generator, device=obs.device
-            )
-            * 2.0
-            - 1.0
-        )  # (Bp, K1, a)
+        uniform = noise["penalty_uniform"] * 2.0 - 1.0  # (Bp, K1, a)
+        policy_noise = noise["penalty_policy_noise"]  # (Bp, K2, a)
         with torch.no_grad():
             policy_actions, log_prob_pi = self.actor(
-                obs.unsqueeze(1).expand(-1, num_policy, -1), generator
+                obs.unsqueeze(1).expand(-1, policy_noise.shape[1], -1), noise=policy_noise
             )
         return torch.cat([uniform, policy_actions], dim=1), log_prob_pi
 
     def cql_action_values(
-        self, obs: Tensor, generator: torch.Generator
+        self, obs: Tensor, noise: dict[str, Tensor]
     ) -> tuple[Tensor, Tensor, Tensor]:
         """Both critics at K1 uniform and K2 policy actions per state, in one critic forward.
 
-        Args: obs (Bp, o). Returns: q_rand (C, Bp, K1), q_pi (C, Bp, K2), log_prob_pi (Bp, K2).
+        Args: obs (Bp, o); noise of ``penalty_action_noise``.
+        Returns: q_rand (C, Bp, K1), q_pi (C, Bp, K2), log_prob_pi (Bp, K2).
         """
-        actions, log_prob_pi = self.penalty_actions(obs, generator)
+        actions, log_prob_pi = self.penalty_actions(obs, noise)
         q = self.critic(obs.unsqueeze(1), actions)  # (C, Bp, K1+K2)
         num_random = self.method.num_random_actions
         return q[..., :num_random], q[..., num_random:], log_prob_pi

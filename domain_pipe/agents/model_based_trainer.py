@@ -222,6 +222,7 @@ def train_offline(
     device: torch.device | str = "cpu",
     progress: ProgressCallback | None = None,
     env_name: str | None = None,
+    compile_update: bool = False,
 ) -> ModelBasedResult:
     """Train DOMAIN / COMBO / MOPO on ``dataset``, resuming from ``workdir`` when possible.
 
@@ -235,6 +236,7 @@ def train_offline(
         device: torch device of networks and buffers.
         progress: called after every step as ``progress(step, total_steps, info)``.
         env_name: env or dataset name for the normalised score (None or toy: no normalisation).
+        compile_update: ``torch.compile`` the agent's update (``SAC.compile_update``).
 
     Returns: the finished run.
     """
@@ -247,6 +249,8 @@ def train_offline(
     saved = checkpointer.load(config.total_steps, state.agent.device)
     if saved is not None:
         state.restore(saved)
+    if compile_update:
+        state.agent.compile_update()
     eval_env = eval_env_factory() if eval_env_factory is not None else None
     state.eval_log.write()
     while state.step < config.total_steps:

@@ -145,14 +145,20 @@ class TanhGaussianActor(nn.Module):
         return mean, log_std.exp()
 
     def forward(
-        self, obs: Tensor, generator: torch.Generator | None = None, deterministic: bool = False
+        self,
+        obs: Tensor,
+        generator: torch.Generator | None = None,
+        deterministic: bool = False,
+        noise: Tensor | None = None,
     ) -> tuple[Tensor, Tensor]:
         """Sample (or take the mode of) the policy, with its log-density.
 
         Args:
             obs: (*lead, obs_dim).
-            generator: RNG of the action noise; required unless ``deterministic``.
+            generator: RNG of the action noise; required unless ``deterministic`` or ``noise``.
             deterministic: return tanh(μ) (log-prob evaluated at u = μ).
+            noise: (*lead, A) standard normal draws to use instead of the generator (an update
+                whose random numbers were drawn before it).
 
         Returns:
             action (*lead, A) in (-1, 1); log_prob (*lead,) of the action under π.
@@ -160,9 +166,9 @@ class TanhGaussianActor(nn.Module):
         mean, std = self.distribution_params(obs)  # (*lead, A) each
         if deterministic:
             noise = torch.zeros_like(mean)
-        elif generator is None:
-            raise ValueError("sampling an action needs an explicit torch.Generator")
-        else:
+        elif noise is None and generator is None:
+            raise ValueError("sampling an action needs an explicit torch.Generator or noise")
+        elif noise is None:
             noise = torch.randn(
                 mean.shape, generator=generator, device=mean.device, dtype=mean.dtype
             )

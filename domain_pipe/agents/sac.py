@@ -3,8 +3,11 @@
 DOMAIN and COMBO differ from plain SAC in one small overridable method of ``SAC``, so a
 subclass changes one line of behaviour, not the update:
 
-- ``extra_critic_penalty(batch, q_pred, generator)``: a term added to the critic loss
-  (DOMAIN / COMBO: λ·(ω-weighted LSE_k Q − mean offline Q); plain SAC: 0).
+- ``extra_critic_penalty(batch, q_pred, noise)``: a term added to the critic loss
+  (DOMAIN / COMBO: λ·(ω-weighted LSE_k Q − mean offline Q); plain SAC: 0);
+- ``draw_noise(batch, generator)``: every random number of one update, drawn before it (plain
+  SAC: the two action samples), so ``apply_update`` is a function of its inputs alone — what
+  ``torch.compile`` and CUDA graphs need (a generator argument breaks a compiled graph).
 
 MOPO overrides nothing here: its penalised reward r − c·uncertainty is computed when the model
 rollouts are generated and stored, so the TD target reads it from ``batch["rewards"]``.
@@ -126,21 +129,32 @@ class SAC:
         return batch["rewards"]
 
     def extra_critic_penalty(
-        self, batch: dict[str, Tensor], q_pred: Tensor, generator: torch.Generator
+        self, batch: dict[str, Tensor], q_pred: Tensor, noise: dict[str, Tensor]
     ) -> tuple[Tensor, Metrics]:
         """Term added to the critic loss (conservative penalty). Plain SAC: 0.
 
-        Args: batch; q_pred (C, B) the critics' Q(s, a) on the batch; generator for any sampling.
+        Args: batch; q_pred (C, B) the critics' Q(s, a) on the batch; noise of ``draw_noise``.
         Returns: scalar penalty, metrics.
         """
         return q_pred.new_zeros(()), {}
 
+    def draw_noise(self, batch: dict[str, Tensor], generator: torch.Generator) -> dict[str, Tensor]:
+        """The random numbers of one update on ``batch``, in a fixed order: standard normal
+        ``next_action_noise`` (B, a) for a' ~ π(·|s') and ``action_noise`` (B, a) for the actor
+        loss's a ~ π(·|s)."""
+        shape = (batch["observations"].shape[0], self.act_dim)
+        device = batch["observations"].device
+        return {
+            name: torch.randn(shape, generator=generator, device=device)
+            for name in ("next_action_noise", "action_noise")
+        }
+
     # ----------------------------------------------------------------------------- losses
     @torch.no_grad()
-    def td_target(self, batch: dict[str, Tensor], generator: torch.Generator) -> Tensor:
+    def td_target(self, batch: dict[str, Tensor], noise: dict[str, Tensor]) -> Tensor:
         """y = r + γ(1−d)(min_c Q̄_c(s', a') [− α log π(a'|s')]), a' ~ π(·|s'). Returns: (B,)."""
         next_actions, next_log_prob = self.actor(
-            batch["next_observations"], generator
+            batch["next_observations"], noise=noise["next_action_noise"]
         )  # (B, a), (B,)
         next_q = (
             self.target_critic(batch["next_observations"], next_actions).min(dim=0).values
@@ -151,16 +165,16 @@ class SAC:
         return self.backup_rewards(batch) + self.config.gamma * not_done * next_q
 
     def critic_loss(
-        self, batch: dict[str, Tensor], generator: torch.Generator
+        self, batch: dict[str, Tensor], noise: dict[str, Tensor]
     ) -> tuple[Tensor, Metrics]:
         """Sum over critics of the (optionally weighted) mean squared TD error, plus the penalty."""
-        target = self.td_target(batch, generator)  # (B,)
+        target = self.td_target(batch, noise)  # (B,)
         q_pred = self.critic(batch["observations"], batch["actions"])  # (C, B)
         squared_error = (q_pred - target).square()  # (C, B)
         if "td_weights" in batch:
             squared_error = squared_error * batch["td_weights"]
         td_loss = squared_error.mean(dim=1).sum()
-        penalty, metrics = self.extra_critic_penalty(batch, q_pred, generator)
+        penalty, metrics = self.extra_critic_penalty(batch, q_pred, noise)
         metrics = {
             "td_loss": td_loss.detach(),
             "q_mean": q_pred.detach().mean(),
@@ -170,13 +184,15 @@ class SAC:
         return td_loss + penalty, metrics
 
     def actor_loss(
-        self, batch: dict[str, Tensor], generator: torch.Generator
+        self, batch: dict[str, Tensor], noise: dict[str, Tensor]
     ) -> tuple[Tensor, Tensor, Metrics]:
         """E[α log π(a|s) − min_c Q_c(s, a)], a ~ π(·|s); gradients reach the actor only.
 
         Returns: loss, log_prob (B,) detached (for the α loss), metrics.
         """
-        actions, log_prob = self.actor(batch["observations"], generator)  # (B, a), (B,)
+        actions, log_prob = self.actor(
+            batch["observations"], noise=noise["action_noise"]
+        )  # (B, a), (B,)
         for param in self._critic_params:  # no critic weight gradients from the actor loss
             param.requires_grad_(False)
         q_min = self.critic(batch["observations"], actions).min(dim=0).values  # (B,)
@@ -200,16 +216,20 @@ class SAC:
         Args:
             batch: observations (B, o), actions (B, a), rewards (B,), next_observations (B, o),
                 terminals (B,) float; optional td_weights (B,).
-            generator: RNG for every action sample in the step.
+            generator: RNG for every action sample in the step (drawn first, ``draw_noise``).
 
         Returns: detached scalar tensors (no host sync inside).
         """
-        critic_loss, metrics = self.critic_loss(batch, generator)
+        return self.apply_update(batch, self.draw_noise(batch, generator))
+
+    def apply_update(self, batch: dict[str, Tensor], noise: dict[str, Tensor]) -> Metrics:
+        """``update`` with its random numbers given (``draw_noise``): draws nothing itself."""
+        critic_loss, metrics = self.critic_loss(batch, noise)
         self.critic_optimizer.zero_grad(set_to_none=True)
         critic_loss.backward()
         self.critic_optimizer.step()
 
-        actor_loss, log_prob, actor_metrics = self.actor_loss(batch, generator)
+        actor_loss, log_prob, actor_metrics = self.actor_loss(batch, noise)
         self.actor_optimizer.zero_grad(set_to_none=True)
         actor_loss.backward()
         self.actor_optimizer.step()
@@ -224,6 +244,13 @@ class SAC:
         metrics["alpha"] = self.alpha
         self.soft_update_target()
         return metrics
+
+    def compile_update(self) -> None:
+        """Replace ``apply_update`` by its ``torch.compile`` (on CUDA with CUDA graphs,
+        ``mode="reduce-overhead"``). Results equal eager's within float tolerance; the first
+        update compiles (tens of seconds)."""
+        mode = "reduce-overhead" if self.device.type == "cuda" else "default"
+        self.apply_update = torch.compile(self.apply_update, mode=mode)
 
     @torch.no_grad()
     def soft_update_target(self) -> None:

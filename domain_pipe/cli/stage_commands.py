@@ -299,6 +299,14 @@ def train_policy(
         Optional[int],
         typer.Option(help="Gradient steps (> 0) [default: smoke 300, cpu 20000, paper 1000000]."),
     ] = None,
+    compile_update: Annotated[
+        Optional[bool],
+        typer.Option(
+            "--compile/--eager",
+            help="torch.compile each update (CUDA graphs on a GPU; float-level differences "
+            "from eager, so a separate artifact) [default: eager].",
+        ),
+    ] = None,
     model: ModelOpt = None,
     store: StoreOpt = None,
     profile: ProfileOpt = None,
@@ -338,6 +346,7 @@ def train_policy(
                 "method.sac.backup_entropy": ("--backup", _backup_entropy(backup)),
                 "method.td_weight": ("--td-weight", td_weight),
                 "method.total_steps": ("--steps", steps),
+                "compile": ("--compile", compile_update),
                 "seed": ("--seed", seed),
             }
         )

@@ -39,6 +39,8 @@ CURVE_FILE = "learning_curve.png"
 class TrainPolicyParams:
     method: ModelBasedConfig = field(default_factory=ModelBasedConfig)  # the algorithm and budget
     seed: int = 0  # seeds every RNG of the run
+    # torch.compile each update (CUDA graphs on a GPU); equal to eager within float tolerance
+    compile: bool = False
 
     def __post_init__(self) -> None:
         require_nonnegative(self, "seed")
@@ -113,6 +115,7 @@ def run(ctx: RunContext) -> StageResult:
         ctx.device,
         throttled_progress(ctx.progress, _describe(method.algo), 100),
         env_name=env_name,
+        compile_update=params.compile,
     )
     shutil.copyfile(result.agent_path, ctx.out_dir / AGENT_FILE)
     write_jsonl(result.eval_log, ctx.out_dir / EVAL_FILE)

@@ -170,13 +170,14 @@ def test_shapes_of_one_update(name: str) -> None:
         assert weights["td_weights"].shape == (BATCH,) and torch.all(
             weights["td_weights"][:n_off] == 1
         )
-    q_rand, q_pi, log_prob = agent.cql_action_values(batch["observations"][n_off:], g)
+    noise = agent.penalty_action_noise(n_model, g, torch.device("cpu"))
+    q_rand, q_pi, log_prob = agent.cql_action_values(batch["observations"][n_off:], noise)
     assert (
         q_rand.shape == (2, n_model, 10)
         and q_pi.shape == (2, n_model, 10)
         and log_prob.shape == (n_model, 10)
     )
-    assert agent.td_target(batch, g).shape == (BATCH,)
+    assert agent.td_target(batch, agent.draw_noise(batch, g)).shape == (BATCH,)
     assert agent.critic(batch["observations"], batch["actions"]).shape == (2, BATCH)
     if agent.discriminator is not None:
         z_sa, z_sas = agent.discriminator.logits(
@@ -210,10 +211,11 @@ def test_penalty_hook_at_state_is_the_weighted_cql_penalty() -> None:
     batch = agent.sample_batch(offline, model_buffer, g)
     batch.update(agent.batch_weights(batch, model_env, g)[0])
     q_pred = agent.critic(batch["observations"], batch["actions"])
-    state = g.get_state()
-    penalty, metrics = agent.extra_critic_penalty(batch, q_pred, g)
-    g.set_state(state)
-    q_rand, q_pi, log_prob = agent.cql_action_values(batch["observations"][agent.num_offline :], g)
+    noise = agent.draw_noise(batch, g)
+    assert {"penalty_uniform", "penalty_policy_noise"} <= set(noise)  # drawn before the update
+    penalty, metrics = agent.extra_critic_penalty(batch, q_pred, noise)
+    model_obs = batch["observations"][agent.num_offline :]
+    q_rand, q_pi, log_prob = agent.cql_action_values(model_obs, noise)
     expected = weighted_cql_penalty(
         q_rand, q_pi, log_prob, ACT, batch["omega"], q_pred[:, : agent.num_offline]
     )
@@ -379,3 +381,39 @@ def test_runs_with_the_real_model_env(algo: str) -> None:
     assert ("reward_penalty" in metrics) == (algo == "mopo")
     metrics = agent.train_step(offline, model_buffer, model_env, g)
     assert all(torch.isfinite(value) for value in metrics.values())
+
+
+@pytest.mark.parametrize("name", ["domain-kl", "domain-at-state", "combo", "mopo"])
+def test_the_update_draws_nothing_once_its_noise_is_drawn(
+    name: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    agent, model_env, offline, model_buffer, g = _setup(VARIANTS[name])
+    batch = agent.sample_batch(offline, model_buffer, g)
+    batch.update(agent.batch_weights(batch, model_env, g)[0])
+    noise = agent.draw_noise(batch, g)
+
+    def forbidden(*args, **kwargs):
+        raise AssertionError("a random draw inside apply_update")
+
+    with monkeypatch.context() as patched:
+        for draw in ("randn", "rand", "randint", "normal", "multinomial", "bernoulli"):
+            patched.setattr(torch, draw, forbidden)
+        agent.apply_update(batch, noise)
+
+
+def test_compiled_update_equals_eager_within_float_tolerance() -> None:
+    """torch.compile (inductor on CPU) of the update: 3 train steps from one state agree."""
+    runs = []
+    for compiled in (False, True):
+        agent, model_env, offline, model_buffer, g = _setup(VARIANTS["domain-at-state"])
+        if compiled:
+            agent.compile_update()
+        for _ in range(3):
+            metrics = agent.train_step(offline, model_buffer, model_env, g)
+        runs.append((agent.state_dict(), metrics))
+    (eager, eager_metrics), (compiled, compiled_metrics) = runs
+    for key in ("q_mean", "td_loss", "penalty", "actor_loss"):
+        torch.testing.assert_close(compiled_metrics[key], eager_metrics[key], rtol=1e-4, atol=1e-5)
+    for part in ("actor", "critic", "target_critic"):
+        for name, value in eager[part].items():
+            torch.testing.assert_close(compiled[part][name], value, rtol=1e-4, atol=1e-5)

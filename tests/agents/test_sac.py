@@ -98,11 +98,12 @@ def test_td_target_terminal_and_entropy_backup() -> None:
     batch = _batch()
     batch["terminals"] = torch.ones(32)
     agent = SAC(OBS_DIM, ACT_DIM, SMALL, _gen())
-    assert torch.equal(agent.td_target(batch, _gen(1)), batch["rewards"])
+    noise = agent.draw_noise(batch, _gen(1))
+    assert torch.equal(agent.td_target(batch, noise), batch["rewards"])
     batch["terminals"] = torch.zeros(32)
-    soft = agent.td_target(batch, _gen(1))
+    soft = agent.td_target(batch, noise)
     agent.config = replace(SMALL, backup_entropy=False)
-    hard = agent.td_target(batch, _gen(1))
+    hard = agent.td_target(batch, noise)
     _, log_prob = agent.actor(batch["next_observations"], _gen(1))
     torch.testing.assert_close(soft, hard - 0.99 * agent.alpha * log_prob)
 
@@ -120,7 +121,7 @@ def test_paper_defaults() -> None:
 
 
 class _PenalisedSAC(SAC):
-    def extra_critic_penalty(self, batch, q_pred, generator):
+    def extra_critic_penalty(self, batch, q_pred, noise):
         penalty = 10.0 * q_pred.mean()
         return penalty, {"penalty": penalty.detach()}
 
@@ -129,11 +130,12 @@ def test_penalty_hook_and_td_weights() -> None:
     batch = _batch()
     plain = SAC(OBS_DIM, ACT_DIM, SMALL, _gen())
     penalised = _PenalisedSAC(OBS_DIM, ACT_DIM, SMALL, _gen())
-    loss_plain, _ = plain.critic_loss(batch, _gen(1))
-    loss_pen, metrics = penalised.critic_loss(batch, _gen(1))
+    noise = plain.draw_noise(batch, _gen(1))
+    loss_plain, _ = plain.critic_loss(batch, noise)
+    loss_pen, metrics = penalised.critic_loss(batch, noise)
     torch.testing.assert_close(loss_pen - loss_plain, metrics["penalty"])
     batch["td_weights"] = torch.zeros(32)
-    loss_zero, metrics = plain.critic_loss(batch, _gen(1))
+    loss_zero, metrics = plain.critic_loss(batch, noise)
     assert loss_zero == 0 and metrics["td_loss"] == 0
 
 

@@ -146,3 +146,19 @@ def test_mopo_gets_mopos_own_h_and_penalty(graph, tmp_path, monkeypatch):
         assert m.mopo_penalty == ModelBasedConfig().mopo_penalty
     combo_node = pipeline.plan("combo-hopper-medium", "smoke")[-1]
     assert combo_node.key == planned.key
+
+
+def test_compile_is_a_parameter_of_its_own_artifact(dp, tmp_path) -> None:
+    """``--compile`` changes floats (not the method), so a compiled run is a separate key;
+    ``--eager`` is the default's key; a graph node compiles with ``--set NODE.compile=true``."""
+    store = ("--store", str(tmp_path / "store"))
+    keys = {
+        flag: _plan(dp, None, "train-policy", "--env", "toy", *store, *flag)[-1]["key"]
+        for flag in ((), ("--compile",), ("--eager",))
+    }
+    assert keys[()] == keys[("--eager",)] != keys[("--compile",)]
+    node = [
+        _plan(dp, None, "repro", "toy-domain-s0", *store, *extra)[-1]["key"]
+        for extra in ((), ("--set", "toy-domain-s0.compile=true"))
+    ]
+    assert node[0] != node[1]
