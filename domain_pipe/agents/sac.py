@@ -1,7 +1,7 @@
 """The one SAC engine shared by online SAC (dataset generation) and DOMAIN / COMBO / MOPO.
 
-DOMAIN and COMBO differ from plain SAC in one small overridable method of ``SAC``, so a
-subclass changes one line of behaviour, not the update:
+DOMAIN and COMBO differ from plain SAC in small overridable methods of ``SAC``, so a subclass
+changes a line of behaviour, not the update:
 
 - ``extra_critic_penalty(batch, q_pred, noise)``: a term added to the critic loss
   (DOMAIN / COMBO: λ·(ω-weighted LSE_k Q − mean offline Q); plain SAC: 0);
