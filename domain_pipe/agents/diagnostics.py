@@ -23,6 +23,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from domain_pipe.agents.discriminator import sampled_log_ratio
 from domain_pipe.agents.penalties import KL_CLIP, kl3_weights, kl_weights
 from domain_pipe.data.toy import toy_mean
 
@@ -159,10 +160,8 @@ def toy_pair_table(
     1e-45, 10) ("kl" mode) and ``g_k3`` (N,) from the same samples, both in ℓ's dtype;
     ``model_error`` (N,) = ‖model mean s' − true mean s'‖₂ (|·| in 1-D).
     """
-    m = num_samples
-    next_obs = model_env.sample_next_states(states, actions, m, generator)  # (m, N, o)
-    log_ratio = agent.discriminator.log_ratio(
-        states.expand(m, *states.shape), actions.expand(m, *actions.shape), next_obs
+    log_ratio = sampled_log_ratio(
+        agent.discriminator, model_env, states, actions, num_samples, generator
     )  # (m, N)
     model_mean = _model_mean_next_state(model_env, states, actions).double().cpu()  # (N, o)
     reference = torch.as_tensor(

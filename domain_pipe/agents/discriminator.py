@@ -257,3 +257,19 @@ class DynamicsDiscriminator(nn.Module):
         self.set_input_stats(*(networks.get(key) for key in _STATS_KEYS))  # sets the buffers
         self.load_state_dict(networks)
         self.optimizer.load_state_dict(state["optimizer"])
+
+
+@torch.no_grad()
+def sampled_log_ratio(
+    discriminator, model_env, obs: Tensor, act: Tensor, num_samples: int, generator
+) -> Tensor:
+    """ℓ(s, a, s'_k) at m next states s'_k drawn from the model for every pair (Eq. 10's
+    samples): ``model_env.sample_next_states``, then ``discriminator.log_ratio``.
+
+    Args: obs (N, o), act (N, a); num_samples m; generator of the model's draws.
+    Returns: (m, N).
+    """
+    next_obs = model_env.sample_next_states(obs, act, num_samples, generator)  # (m, N, o)
+    return discriminator.log_ratio(
+        obs.expand(num_samples, *obs.shape), act.expand(num_samples, *act.shape), next_obs
+    )

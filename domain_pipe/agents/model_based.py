@@ -25,7 +25,7 @@ import torch
 from torch import Tensor
 
 from domain_pipe.agents.checkpoint import atomic_torch_save
-from domain_pipe.agents.discriminator import DynamicsDiscriminator
+from domain_pipe.agents.discriminator import DynamicsDiscriminator, sampled_log_ratio
 from domain_pipe.agents.model_based_config import ModelBasedConfig
 from domain_pipe.agents.penalties import (
     RATIO_CLIP,
@@ -237,10 +237,8 @@ class ModelBasedAgent(SAC):
 
         Args: obs (N, o), act (N, a). Returns: g (N,) > 0.
         """
-        samples = self.method.kl_samples
-        next_obs = model_env.sample_next_states(obs, act, samples, generator)  # (m, N, o)
-        log_ratio = self.discriminator.log_ratio(
-            obs.expand(samples, *obs.shape), act.expand(samples, *act.shape), next_obs
+        log_ratio = sampled_log_ratio(
+            self.discriminator, model_env, obs, act, self.method.kl_samples, generator
         )  # (m, N)
         return g_from_log_ratio(self.method.omega_mode, log_ratio)  # (N,)
 
