@@ -144,3 +144,26 @@ def parse_age(text: str, option: str) -> float:
     if unit not in _UNITS or value < 0:
         raise UserError(f"{option} {text!r}: expected a number >= 0 and a unit s|m|h|d|w (7d)")
     return value * _UNITS[unit]
+
+
+def parse_seeds(text: str, option: str) -> list[int]:
+    """``--seeds 0-4`` / ``0,2,5`` / ``0-2,7`` -> [0, 1, 2, 3, 4] (distinct seeds >= 0, in order).
+
+    Raises:
+        UserError: not a list of seeds and ranges, a seed < 0, an empty range or a repeat.
+    """
+    seeds: list[int] = []
+    for part in text.split(","):
+        lo, dash, hi = part.strip().partition("-")
+        try:
+            first, last = int(lo), int(hi if dash else lo)
+        except ValueError:
+            raise UserError(
+                f"{option} {text!r}: expected seeds and ranges like 0-4 or 0,2,5"
+            ) from None
+        if first < 0 or last < first:
+            raise UserError(f"{option} {text!r}: {part.strip()} is not a range of seeds >= 0")
+        seeds.extend(range(first, last + 1))
+    if len(set(seeds)) != len(seeds):
+        raise UserError(f"{option} {text!r}: a seed is given twice")
+    return seeds

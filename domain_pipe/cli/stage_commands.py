@@ -25,6 +25,7 @@ from domain_pipe.cli.options import (
     SeedOpt,
     StoreOpt,
     ThreadsOpt,
+    parse_seeds,
     profile_of,
 )
 from domain_pipe.cli.show import print_status
@@ -311,6 +312,14 @@ def train_policy(
     store: StoreOpt = None,
     profile: ProfileOpt = None,
     seed: SeedOpt = None,
+    seeds: Annotated[
+        Optional[str],
+        typer.Option(
+            "--seeds",
+            help="Several seeds (0-4, 0,2,5) in one process, one after another on one dataset "
+            "and model: one artifact per seed, the same as that seed's --seed run.",
+        ),
+    ] = None,
     dry_run: DryRunOpt = False,
     device: DeviceOpt = "auto",
     threads: ThreadsOpt = None,
@@ -327,40 +336,54 @@ def train_policy(
       domain-pipe train-policy --env toy
       domain-pipe train-policy --dataset hopper-medium-replay-v2 --profile smoke
       domain-pipe train-policy --dataset ~/data/mydata.hdf5 --env hopper --algo combo
+      domain-pipe train-policy --env toy --algo combo --seeds 0-4
     """
     with ui.exit_codes(debug, json_out):
         dev = ui.setup_compute(device, threads)
         if dataset is None and env is None:
             raise UserError("give --dataset or --env")
+        if seeds is not None and seed is not None:
+            raise UserError("give --seed or --seeds, not both")
+        seed_list = parse_seeds(seeds, "--seeds") if seeds is not None else [seed]
+        seed_option = "--seeds" if seeds is not None else "--seed"
         spec = dataset or ("toy" if env == "toy" else f"{env}-medium-v2")
         pipeline = ui.open_pipeline(store)
         prof = profile_of(pipeline, profile)
-        given = Given(
-            {
-                "method.algo": ("--algo", algo),
-                "method.cql_lambda": ("--lambda", lam),
-                "method.rollout_length": ("--rollout-length", rollout_length),
-                "method.omega": ("--omega", omega),
-                "method.omega_at": ("--omega-at", omega_at),
-                "method.penalty_states": ("--penalty-states", penalty_states),
-                "method.sac.backup_entropy": ("--backup", _backup_entropy(backup)),
-                "method.td_weight": ("--td-weight", td_weight),
-                "method.total_steps": ("--steps", steps),
-                "compile": ("--compile", compile_update),
-                "seed": ("--seed", seed),
-            }
-        )
+        options = {
+            "method.algo": ("--algo", algo),
+            "method.cql_lambda": ("--lambda", lam),
+            "method.rollout_length": ("--rollout-length", rollout_length),
+            "method.omega": ("--omega", omega),
+            "method.omega_at": ("--omega-at", omega_at),
+            "method.penalty_states": ("--penalty-states", penalty_states),
+            "method.sac.backup_entropy": ("--backup", _backup_entropy(backup)),
+            "method.td_weight": ("--td-weight", td_weight),
+            "method.total_steps": ("--steps", steps),
+            "compile": ("--compile", compile_update),
+        }
         fitted = model and workflows.stored_artifact(pipeline, "fit-model", "--model", model)
-        with given.named():
-            plan = workflows.plan_on_model(
-                pipeline, "train-policy", spec, prof, given.values, env=env, model=fitted
-            )
+        plan: list[PlannedNode] = []
+        for s in seed_list:  # each seed planned as its own --seed command: the same key
+            given = Given({**options, "seed": (seed_option, s)})
+            with given.named():
+                seed_plan = workflows.plan_on_model(
+                    pipeline, "train-policy", spec, prof, given.values, env=env, model=fitted
+                )
+            plan = plan or seed_plan[:-1]  # the shared upstream (dataset, model), once
+            plan.append(seed_plan[-1])
         if not dry_run:
             ui.err_console.print(describe_training(plan, spec), markup=False, highlight=False)
         refs = [fitted] if fitted else None
-        outcome = _build(pipeline, "train-policy", prof, plan, (dry_run, dev, json_out), refs)
-        if outcome is not None and not json_out:
-            print_final_score(outcome.ref.manifest["metrics"])
+        if len(seed_list) == 1:
+            outcome = _build(pipeline, "train-policy", prof, plan, (dry_run, dev, json_out), refs)
+            if outcome is not None and not json_out:
+                print_final_score(outcome.ref.manifest["metrics"])
+            return
+        if dry_run:
+            print_status("train-policy", prof, pipeline.status(plan, prof), json_out, why=True)
+            return
+        outcomes = pipeline.run(plan, prof, dev, ui.RichHooks(), given=refs, user=True)
+        print_seed_runs(outcomes[-len(seed_list) :], seed_list, json_out)
 
 
 def _backup_entropy(backup: str | None) -> bool | None:
@@ -375,6 +398,8 @@ def _backup_entropy(backup: str | None) -> bool | None:
 def describe_training(plan: list[PlannedNode], spec: str) -> str:
     """What train-policy will run, before anything runs: the resolved λ, H, ω, budget and data."""
     method = plan[-1].params.method
+    runs = [p for p in plan if p.stage.name == plan[-1].stage.name]
+    seeds = "seed" + ("s " if len(runs) > 1 else "=") + ",".join(str(p.params.seed) for p in runs)
     dataset = next(p for p in plan if p.node == plan[-1].inputs["dataset"]) if plan else None
     where = f"node {dataset.node}" if dataset and dataset.stage.name != "import-dataset" else ""
     if dataset is not None and dataset.stage.name == "import-dataset":
@@ -389,7 +414,7 @@ def describe_training(plan: list[PlannedNode], spec: str) -> str:
     return (
         f"train-policy: {ALGO_NAMES[method.algo]} {penalty} H={method.rollout_length} "
         f"{backup} backup "
-        f"steps={method.total_steps} seed={plan[-1].params.seed} on {spec} ({where})"
+        f"steps={method.total_steps} {seeds} on {spec} ({where})"
     )
 
 
@@ -399,3 +424,24 @@ def print_final_score(metrics: dict) -> None:
     shown = metrics["final_score"] if scored else metrics["final_return"]
     what = "normalised score" if scored else "return"
     print(f"  final {what}: {shown:.2f} ({metrics['score_of']})" if shown is not None else "")
+
+
+def print_seed_runs(outcomes: list[ui.Outcome], seeds: list[int], json_out: bool) -> None:
+    """train-policy --seeds: each seed's key and final score, then their mean ± std (ddof 0)."""
+    if json_out:
+        ui.emit_json({"runs": [{"seed": s, **o.as_json()} for s, o in zip(seeds, outcomes)]})
+        return
+    finals = []
+    for s, o in zip(seeds, outcomes):
+        metrics = o.ref.manifest["metrics"]
+        scored = metrics["final_score"] is not None
+        final = metrics["final_score"] if scored else metrics["final_return"]
+        finals.append(final)
+        what = "reused cached artifact" if o.cached else "built"
+        shown = "n/a" if final is None else f"{final:.2f}"
+        print(f"seed {s}: {o.ref.stage} {o.ref.key} ({what})  final {shown}")
+    if None not in finals:
+        mean = sum(finals) / len(finals)
+        std = (sum((v - mean) ** 2 for v in finals) / len(finals)) ** 0.5
+        what = "normalised score" if scored else "return"
+        print(f"  final {what} over {len(finals)} seeds: {mean:.2f} ± {std:.2f} (mean ± std)")

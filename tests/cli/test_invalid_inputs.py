@@ -65,6 +65,8 @@ NEGATIVE_OR_ZERO = [
     ),
     case("repro-seed-negative", "repro toy --seed -1", "--seed"),
     case("train-threads-0", "train-policy --env toy --threads 0", "--threads"),
+    case("train-seeds-backwards", "train-policy --env toy --seeds 4-1", "--seeds"),
+    case("train-seeds-text", "train-policy --env toy --seeds all", "--seeds"),
     case("repro-threads-negative", "repro toy --threads -2", "--threads"),
 ]
 

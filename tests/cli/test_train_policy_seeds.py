@@ -1,0 +1,63 @@
+"""`train-policy --seeds`: several seeds in one process, each seed's artifact the same (key and
+bytes) as the equivalent `--seed` run's, so reports and sweeps cannot tell them apart."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+
+import pytest
+
+from domain_pipe.cli.options import parse_seeds
+from domain_pipe.errors import UserError
+
+SMOKE = ("--env", "toy", "--algo", "combo", "--profile", "smoke", "--device", "cpu")
+
+
+@pytest.mark.parametrize(
+    "text,seeds",
+    [("3", [3]), ("0-4", [0, 1, 2, 3, 4]), ("0,2,5", [0, 2, 5]), ("0-1, 7", [0, 1, 7])],
+)
+def test_seed_lists_and_ranges(text, seeds):
+    assert parse_seeds(text, "--seeds") == seeds
+
+
+@pytest.mark.parametrize("text", ["", "a", "1-", "-1", "3-1", "0-2,2", "1.5"])
+def test_bad_seed_lists_are_refused(text):
+    with pytest.raises(UserError, match="--seeds"):
+        parse_seeds(text, "--seeds")
+
+
+def _files(artifact: Path) -> dict[str, str]:
+    """sha256 of every file of an artifact but its manifest (which records timing)."""
+    return {
+        str(p.relative_to(artifact)): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(artifact.rglob("*"))
+        if p.is_file() and p.name != "manifest.json"
+    }
+
+
+def test_a_seed_of_a_seeds_run_equals_its_single_seed_run(dp, tmp_path):
+    many = dp("train-policy", *SMOKE, "--seeds", "0-2", "--json", "--store", str(tmp_path / "a"))
+    assert many.returncode == 0, many.stderr
+    runs = json.loads(many.stdout)["runs"]
+    assert [r["seed"] for r in runs] == [0, 1, 2]
+    assert len({r["key"] for r in runs}) == 3 and not any(r["cached"] for r in runs)
+
+    one = dp("train-policy", *SMOKE, "--seed", "2", "--json", "--store", str(tmp_path / "b"))
+    assert one.returncode == 0, one.stderr
+    single = json.loads(one.stdout)
+    assert single["key"] == runs[2]["key"]
+    assert _files(Path(single["path"])) == _files(Path(runs[2]["path"]))  # bit-equal on CPU
+    assert single["metrics"]["final_return"] == runs[2]["metrics"]["final_return"]
+
+    again = dp("train-policy", *SMOKE, "--seeds", "1,2", "--json", "--store", str(tmp_path / "a"))
+    assert [r["cached"] for r in json.loads(again.stdout)["runs"]] == [True, True]
+
+
+def test_seed_and_seeds_together_are_refused(dp, tmp_path):
+    res = dp("train-policy", *SMOKE, "--seed", "1", "--seeds", "0-2", "--store", str(tmp_path))
+    assert res.returncode == 2
+    assert res.stderr.strip() == "error: give --seed or --seeds, not both"
+    assert not (tmp_path / "train-policy").exists()
