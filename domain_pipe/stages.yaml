@@ -61,6 +61,15 @@ stages:
       smoke: {method: {total_steps: 300, rollout_every: 100, rollout_batch: 500, eval_every: 100,
                        eval_episodes: 1, checkpoint_every: 100, disc_hidden: 64,
                        sac: {actor_hidden: [64, 64], critic_hidden: [64, 64]}}}
+  sweep-table:
+    module: domain_pipe.stages.sweep_table
+  eval-robustness:
+    module: domain_pipe.stages.eval_robustness
+    params:
+      cpu: {episodes: 5}
+      smoke: {episodes: 1, ad_steps: 3}
+  robustness:
+    module: domain_pipe.stages.robustness
   eval-model-error:
     module: domain_pipe.stages.eval_model_error
     params:
@@ -195,6 +204,76 @@ nodes:
     stage: eval-model-error
     inputs: {dataset: "{env}-{level}", model: "model-{env}-{level}"}
 
+  # Table 5: λ ∈ {0.5, 5} × H ∈ {1, 5} on the nine datasets; Table 44: λ ∈ {0.1, 0.5, 1, 5} at
+  # the dataset's H, and H ∈ {1, 3, 5, 7} at the dataset's λ (paper §5.1, the stage's defaults).
+  # Cells are ordinary train-policy nodes (`domain-pipe sweep table5` runs them in parallel);
+  # cells of the two tables with the same parameters have the same key and are built once.
+  # Per profile: paper 5 seeds, cpu 3 (seeds 0-2), smoke hopper-medium-replay with seed 0.
+  t5-{env}-{level}-l{lam}-h{h}-s{seed}:
+    foreach: {env: [hopper, halfcheetah, walker2d], level: [medium, medium-replay, medium-expert],
+              lam: [0.5, 5], h: [1, 5], seed: [0, 1, 2, 3, 4]}
+    stage: train-policy
+    inputs: {dataset: "{env}-{level}", model: "model-{env}-{level}"}
+    params: {seed: "{seed}", method: {cql_lambda: "{lam}", rollout_length: "{h}"}}
+  t44lam-{env}-{level}-l{lam}-s{seed}:
+    foreach: {env: [hopper, halfcheetah, walker2d], level: [medium, medium-replay, medium-expert],
+              lam: [0.1, 0.5, 1, 5], seed: [0, 1, 2, 3, 4]}
+    stage: train-policy
+    inputs: {dataset: "{env}-{level}", model: "model-{env}-{level}"}
+    params: {seed: "{seed}", method: {cql_lambda: "{lam}"}}
+  t44h-{env}-{level}-h{h}-s{seed}:
+    foreach: {env: [hopper, halfcheetah, walker2d], level: [medium, medium-replay, medium-expert],
+              h: [1, 3, 5, 7], seed: [0, 1, 2, 3, 4]}
+    stage: train-policy
+    inputs: {dataset: "{env}-{level}", model: "model-{env}-{level}"}
+    params: {seed: "{seed}", method: {rollout_length: "{h}"}}
+  # the tables, one sweep-table node per profile's cells (a list of patterns wires one input
+  # per matched node, named cell_<node>)
+  table5-paper:
+    stage: sweep-table
+    inputs: {"cell_*": "t5-*"}
+  table5-cpu:
+    stage: sweep-table
+    inputs: {"cell_*": ["t5-*-s0", "t5-*-s1", "t5-*-s2"]}
+  table5-smoke:
+    stage: sweep-table
+    inputs: {"cell_*": "t5-hopper-medium-replay-*-s0"}
+  table44-paper:
+    stage: sweep-table
+    inputs: {"cell_*": ["t44lam-*", "t44h-*"]}
+  table44-cpu:
+    stage: sweep-table
+    inputs: {"cell_*": ["t44lam-*-s0", "t44lam-*-s1", "t44lam-*-s2", "t44h-*-s0", "t44h-*-s1",
+                        "t44h-*-s2"]}
+  table44-smoke:
+    stage: sweep-table
+    inputs: {"cell_*": ["t44lam-hopper-medium-replay-*-s0", "t44h-hopper-medium-replay-*-s0"]}
+
+  # Fig. 8: DOMAIN on each env's medium data (seed 0), evaluated under physics changes
+  # (halfcheetah and hopper, gravity 0.5-5× × friction 0.5-1.5×) and observation attacks (RA,
+  # AD, ε 0-0.2, all three envs). Smoke: hopper, gravity 1-2×, every attack scale.
+  fig8-policy-{env}:
+    foreach: {env: [hopper, halfcheetah, walker2d]}
+    stage: train-policy
+    inputs: {dataset: "{env}-medium", model: "model-{env}-medium"}
+  rob-physics-{env}-g{g}-f{f}:
+    foreach: {env: [halfcheetah, hopper], g: [0.5, 1, 2, 3, 4, 5], f: [0.5, 0.75, 1, 1.25, 1.5]}
+    stage: eval-robustness
+    inputs: {policy: "fig8-policy-{env}", dataset: "{env}-medium"}
+    params: {gravity: "{g}", friction: "{f}"}
+  rob-{attack}-{env}-e{eps}:
+    foreach: {attack: [ra, ad], env: [hopper, halfcheetah, walker2d], eps: [0, 0.05, 0.1, 0.15, 0.2]}
+    stage: eval-robustness
+    inputs: {policy: "fig8-policy-{env}", dataset: "{env}-medium"}
+    params: {attack: "{attack}", epsilon: "{eps}"}
+  fig8-all:
+    stage: robustness
+    inputs: {"cell_*": ["rob-physics-*", "rob-ra-*", "rob-ad-*"]}
+  fig8-smoke:
+    stage: robustness
+    inputs: {"cell_*": ["rob-physics-hopper-g1-*", "rob-physics-hopper-g2-*", "rob-ra-hopper-*",
+                        "rob-ad-hopper-*"]}
+
 targets:
   toy: [toy-fig6a, toy-fig6b, toy-fig6cd]
   toy-ablation: [toy-ablation]
@@ -207,4 +286,7 @@ targets:
   fig4-halfcheetah: [model-error-halfcheetah-medium, model-error-halfcheetah-medium-replay, model-error-halfcheetah-medium-expert]
   fig4-walker2d: [model-error-walker2d-medium, model-error-walker2d-medium-replay, model-error-walker2d-medium-expert]
   fig4: [fig4-hopper, fig4-halfcheetah, fig4-walker2d]
+  table5: {paper: [table5-paper], cpu: [table5-cpu], smoke: [table5-smoke]}
+  table44: {paper: [table44-paper], cpu: [table44-cpu], smoke: [table44-smoke]}
+  fig8: {smoke: [fig8-smoke], default: [fig8-all]}
   paper: [toy, datasets, fig4]

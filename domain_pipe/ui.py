@@ -38,6 +38,7 @@ PROJECT = Project(
         "h5py",
         "minari",
         "pandas",
+        "pyarrow",
         "matplotlib",
         "typer",
         "rich",

@@ -10,7 +10,10 @@ and the equivalent command plan the same key.
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
+from typing import Any
 
 from domain_pipe.data.batch import TransitionBatch
 from domain_pipe.data.d4rl import read_d4rl
@@ -22,10 +25,35 @@ from domain_pipe.stages.identity import dataset_identity
 from domain_pipe.stages.import_dataset import data_file
 from domain_pipe.store.hashing import file_sha256
 from domain_pipe.store.pipeline import Hooks, Outcome, Pipeline, PlannedNode
+from domain_pipe.store.plan import BadParam
 from domain_pipe.store.store import ArtifactRef
 
 Plan = list[PlannedNode]  # upstream first; the command's own node last
 DATASET_STAGES = ("make-dataset-toy", "make-dataset-random", "make-dataset-mujoco")
+
+
+class Given:
+    """The options a user gave, as parameter values, remembering which option set each one.
+
+    Args:
+        options: parameter path (``method.total_steps``) -> (option name, value); a value of
+            None was not given (the params' own default applies).
+    """
+
+    def __init__(self, options: dict[str, tuple[str, Any]]):
+        self.values = {path: v for path, (_, v) in options.items() if v is not None}
+        self.names = {path: name for path, (name, _) in options.items()}
+
+    @contextmanager
+    def named(self) -> Iterator[None]:
+        """Report a parameter error as the option that set it (``--steps: must be > 0``)."""
+        try:
+            yield
+        except BadParam as e:
+            option = self.names.get(e.field)
+            if option is None:
+                raise
+            raise UserError(f"{option}: {e.problem}") from None
 
 
 def dataset_node(pipeline: Pipeline, env: str, level: str | None) -> str:

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import gymnasium as gym
 import numpy as np
@@ -21,7 +21,10 @@ def evaluation_seeds(seed: int, eval_index: int, episodes: int) -> list[int]:
 
 
 def evaluate_policy(
-    agent: SAC, env: gym.Env, seeds: Sequence[int]
+    agent: SAC,
+    env: gym.Env,
+    seeds: Sequence[int],
+    observe: Callable[[np.ndarray], np.ndarray] | None = None,
 ) -> tuple[list[float], list[int]]:
     """Run one deterministic-policy episode per seed.
 
@@ -29,6 +32,7 @@ def evaluate_policy(
         agent: acts with ``deterministic=True`` (no noise, no RNG).
         env: the true environment (its state is reset for every episode).
         seeds: one reset seed per episode.
+        observe: what the policy sees of each observation (an attack); None: the observation.
 
     Returns: undiscounted returns and episode lengths, one per seed.
     """
@@ -37,7 +41,8 @@ def evaluate_policy(
         obs, _ = env.reset(seed=int(seed))
         total, length, done = 0.0, 0, False
         while not done:
-            obs, reward, terminated, truncated, _ = env.step(agent.act(obs, deterministic=True))
+            seen = observe(obs) if observe is not None else obs
+            obs, reward, terminated, truncated, _ = env.step(agent.act(seen, deterministic=True))
             total, length = total + float(reward), length + 1
             done = terminated or truncated
         returns.append(total)

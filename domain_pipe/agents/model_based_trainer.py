@@ -11,7 +11,7 @@ model buffer, every RNG, eval log, metric window). Files in ``workdir``: ``check
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import gymnasium as gym
@@ -165,6 +165,7 @@ class ModelBasedResult:
     agent_path: Path  # ``ModelBasedAgent.load`` reads it
     agent: ModelBasedAgent
     model_buffer: ReplayBuffer
+    resumed_at: int = 0  # the step this process resumed from (0: it started fresh)
 
 
 @dataclass
@@ -249,6 +250,7 @@ def train_offline(
     saved = checkpointer.load(config.total_steps, state.agent.device)
     if saved is not None:
         state.restore(saved)
+    resumed_at = state.step
     if compile_update:
         state.agent.compile_update()
     eval_env = eval_env_factory() if eval_env_factory is not None else None
@@ -271,7 +273,7 @@ def train_offline(
             progress(state.step, config.total_steps, state.info)
     if state.step % config.checkpoint_every != 0:  # so that a longer run can continue
         checkpointer.save(state.checkpoint_state())
-    return _finish(config, state, workdir, seed)
+    return replace(_finish(config, state, workdir, seed), resumed_at=resumed_at)
 
 
 def _new_state(

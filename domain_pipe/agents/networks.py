@@ -136,7 +136,7 @@ class TanhGaussianActor(nn.Module):
 
     def distribution_params(self, obs: Tensor) -> tuple[Tensor, Tensor]:
         """Pre-tanh Gaussian parameters (for the AD attack's Jeffreys divergence,
-        docs/design.md §9.2).
+        docs/design.md §9.3).
 
         Args: obs (*lead, obs_dim). Returns: mean (*lead, A), std (*lead, A).
         """

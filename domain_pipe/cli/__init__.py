@@ -15,7 +15,13 @@ from typing import Annotated, Optional
 import typer
 
 from domain_pipe import ui
-from domain_pipe.cli import dataset_commands, graph_commands, stage_commands, store_commands
+from domain_pipe.cli import (
+    dataset_commands,
+    graph_commands,
+    stage_commands,
+    store_commands,
+    sweep_commands,
+)
 
 __all__ = ["app", "main"]
 
@@ -71,6 +77,8 @@ for _name, _command in {
     "fit-model": stage_commands.fit_model,
     "eval-model-error": stage_commands.eval_model_error,
     "train-policy": stage_commands.train_policy,
+    "sweep": sweep_commands.sweep_command,
+    "robustness": sweep_commands.robustness_command,
     "repro": graph_commands.repro,
     "status": graph_commands.status,
     "dag": graph_commands.dag,

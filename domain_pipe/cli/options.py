@@ -3,16 +3,16 @@ name of the option that set it."""
 
 from __future__ import annotations
 
-from collections.abc import Iterator
-from contextlib import contextmanager
 from pathlib import Path
-from typing import Annotated, Any, Optional
+from typing import Annotated, Optional
 
 import typer
 
 from domain_pipe import ui
 from domain_pipe.errors import UserError
-from domain_pipe.store.plan import BadParam
+from domain_pipe.workflows import Given
+
+__all__ = ["Given", "parse_age", "parse_seeds", "profile_of", "set_overrides"]
 
 StoreOpt = Annotated[
     Optional[Path],
@@ -85,30 +85,6 @@ ModelOpt = Annotated[
         help="Key of a fit-model artifact fitted on this dataset, used instead of fitting one.",
     ),
 ]
-
-
-class Given:
-    """The options a user gave, as parameter values, remembering which option set each one.
-
-    Args:
-        options: parameter path (``method.total_steps``) -> (option name, value); a value of
-            None was not given (the params' own default applies).
-    """
-
-    def __init__(self, options: dict[str, tuple[str, Any]]):
-        self.values = {path: v for path, (_, v) in options.items() if v is not None}
-        self.names = {path: name for path, (name, _) in options.items()}
-
-    @contextmanager
-    def named(self) -> Iterator[None]:
-        """Report a parameter error as the option that set it (``--steps: must be > 0``)."""
-        try:
-            yield
-        except BadParam as e:
-            option = self.names.get(e.field)
-            if option is None:
-                raise
-            raise UserError(f"{option}: {e.problem}") from None
 
 
 def profile_of(pipeline: ui.Pipeline, profile: str | None) -> str:

@@ -134,6 +134,7 @@ def run(ctx: RunContext) -> StageResult:
         "final_score": result.final_score,
         "final_return": result.final_return,
         "steps": result.steps,
+        "resumed_at": result.resumed_at,
         "evaluations": len(result.eval_log),
         "score_of": score_of,
     }
@@ -144,10 +145,12 @@ def run(ctx: RunContext) -> StageResult:
         if shown is not None
         else f"{method.algo}: finished"
     )
+    omega_at = method.omega_at_mode if method.uses_critic_penalty else None
     return StageResult(
         outputs=outputs,
         metrics=metrics,
-        extra={"dataset": meta},
+        # what the defaults resolved to (params keep None for "the default")
+        extra={"dataset": meta, "resolved": {"omega": method.omega_mode, "omega_at": omega_at}},
     )
 
 

@@ -113,7 +113,7 @@ class Planner:
             if node not in self.spec.nodes:
                 raise PipelineError(f"--set: unknown node {node!r}")
         planned: dict[str, PlannedNode] = {}
-        for name in self.spec.order(target):
+        for name in self.spec.order(target, profile):
             planned[name] = self._plan_node(name, profile, overrides.get(name, {}), seed, planned)
         outside = sorted(set(overrides) - set(planned))
         if outside:

@@ -44,11 +44,19 @@ class PipelineSpec:
     profiles: dict[str, str]
     stages: dict[str, StageDecl]
     nodes: dict[str, NodeDecl]
-    targets: dict[str, list[str]]
+    targets: dict[str, dict[str, list[str]]]  # target -> profile (or "default") -> members
 
-    def order(self, target: str) -> list[str]:
-        """Every node a target (or a node) needs, upstream first."""
-        return topological(self, target_nodes(self, target))
+    def order(self, target: str, profile: str | None = None) -> list[str]:
+        """Every node a target (or a node) needs under ``profile``, upstream first."""
+        return topological(self, target_nodes(self, target, profile))
+
+    def members(self, target: str, profile: str | None = None) -> list[str]:
+        """A target's members under ``profile`` (its own list, else its ``default`` list);
+        None: the members under any profile."""
+        lists = self.targets[target]
+        if profile is None:
+            return list(dict.fromkeys(m for members in lists.values() for m in members))
+        return lists.get(profile, lists.get(DEFAULT_MEMBERS, []))
 
 
 def _mapping(obj: Any, where: str) -> dict:
@@ -70,13 +78,32 @@ def load_pipeline(path: Path) -> PipelineSpec:
     profiles = {str(k): str(v) for k, v in _mapping(raw.get("profiles"), "profiles").items()}
     stages = _load_stages(path, raw, profiles)
     nodes = _load_nodes(path, raw, stages)
-    targets = {str(t): list(v) for t, v in _mapping(raw.get("targets"), "targets").items()}
+    targets = _load_targets(path, raw, profiles)
     _check_references(path, nodes, targets)
     default = str(raw.get("default_profile", next(iter(profiles), "default")))
     spec = PipelineSpec(Path(path), default, profiles, stages, nodes, targets)
     for target in targets:
         spec.order(target)  # raises on a cycle
     return spec
+
+
+DEFAULT_MEMBERS = "default"  # a per-profile target's members under the profiles it does not name
+
+
+def _load_targets(path: Path, raw: dict, profiles: dict[str, str]) -> dict:
+    """Targets: a list of members (every profile), or a mapping profile -> list, with
+    ``default`` for the profiles not named (``table5: {smoke: [t5-smoke], default: [t5]}``)."""
+    targets = {}
+    for name, value in _mapping(raw.get("targets"), "targets").items():
+        if isinstance(value, list):
+            targets[str(name)] = {DEFAULT_MEMBERS: [str(m) for m in value]}
+            continue
+        lists = _mapping(value, f"targets.{name}")
+        for prof in lists:
+            if prof not in profiles and prof != DEFAULT_MEMBERS:
+                raise PipelineError(f"{path}: targets.{name}: unknown profile {prof!r}")
+        targets[str(name)] = {str(p): [str(m) for m in v] for p, v in lists.items()}
+    return targets
 
 
 def _load_stages(path: Path, raw: dict, profiles: dict[str, str]) -> dict[str, StageDecl]:
@@ -105,14 +132,25 @@ def _load_nodes(path: Path, raw: dict, stages: dict[str, StageDecl]) -> dict[str
         params = _mapping(decl.get("params"), f"nodes.{name}.params")
         inputs: dict[str, str] = {}
         for key, value in _mapping(decl.get("inputs"), name).items():
-            inputs.update(_expand_input(str(key), str(value), expanded, f"{path}: nodes.{name}"))
+            value = value if isinstance(value, list) else str(value)
+            inputs.update(_expand_input(str(key), value, expanded, f"{path}: nodes.{name}"))
         nodes[name] = NodeDecl(name, decl["stage"], params, inputs)
     return nodes
 
 
-def _expand_input(key: str, value: str, nodes: dict, where: str) -> dict[str, str]:
+def _expand_input(key: str, value: str | list, nodes: dict, where: str) -> dict[str, str]:
     """An input, or a pattern of inputs: ``run_*: toy-abl-*`` wires one input per node whose
-    name matches (``run_domain-s0: toy-abl-domain-s0``, ...), the ``*`` part carried over."""
+    name matches (``run_domain-s0: toy-abl-domain-s0``, ...), the ``*`` part carried over; a
+    list of patterns (``cell_*: [t5-*-s0, t5-*-s1]``) wires every node any of them matches,
+    the input named after the whole node (``cell_t5-hopper-medium-l0.5-h1-s0``)."""
+    if isinstance(value, list):
+        if key.count("*") != 1:
+            raise PipelineError(f"{where}: input pattern {key} needs one *")
+        out: dict[str, str] = {}
+        for pattern in value:
+            for node in _expand_input(key, str(pattern), nodes, where).values():
+                out[key.replace("*", node)] = node
+        return out
     if "*" not in key and "*" not in value:
         return {key: value}
     if key.count("*") != 1 or value.count("*") != 1:
@@ -127,14 +165,14 @@ def _expand_input(key: str, value: str, nodes: dict, where: str) -> dict[str, st
 
 
 def _check_references(
-    path: Path, nodes: dict[str, NodeDecl], targets: dict[str, list[str]]
+    path: Path, nodes: dict[str, NodeDecl], targets: dict[str, dict[str, list[str]]]
 ) -> None:
     for node in nodes.values():
         for up in node.inputs.values():
             if up not in nodes:
                 raise PipelineError(f"{path}: nodes.{node.name}: input from unknown node {up!r}")
-    for target, members in targets.items():
-        for member in members:
+    for target, lists in targets.items():
+        for member in (m for members in lists.values() for m in members):
             if member not in nodes and member not in targets:
                 raise PipelineError(f"{path}: targets.{target}: unknown node {member!r}")
 
@@ -170,8 +208,11 @@ def _expand_foreach(raw_nodes: dict) -> dict[str, dict]:
     return out
 
 
-def target_nodes(spec: PipelineSpec, target: str, _seen: frozenset = frozenset()) -> list[str]:
-    """The nodes a target names (targets may include targets); a node names itself."""
+def target_nodes(
+    spec: PipelineSpec, target: str, profile: str | None = None, _seen: frozenset = frozenset()
+) -> list[str]:
+    """The nodes a target names under ``profile`` (targets may include targets); a node names
+    itself."""
     if target in spec.nodes:
         return [target]
     if target not in spec.targets:
@@ -180,8 +221,8 @@ def target_nodes(spec: PipelineSpec, target: str, _seen: frozenset = frozenset()
     if target in _seen:
         raise PipelineError(f"target {target!r} includes itself")
     out: list[str] = []
-    for member in spec.targets[target]:
-        out += [n for n in target_nodes(spec, member, _seen | {target}) if n not in out]
+    for member in spec.members(target, profile):
+        out += [n for n in target_nodes(spec, member, profile, _seen | {target}) if n not in out]
     return out
 
 

@@ -261,6 +261,38 @@ def test_input_patterns_wire_one_input_per_matching_node(tmp_path: Path) -> None
     }
 
 
+def test_a_list_of_patterns_wires_every_match_named_after_its_node(tmp_path: Path) -> None:
+    path = tmp_path / "stages.yaml"
+    path.write_text(
+        "stages: {s: {module: m}}\n"
+        "nodes:\n"
+        "  run-{v}-s{seed}: {foreach: {v: [a, b], seed: [0, 1, 2]}, stage: s}\n"
+        "  some: {stage: s, inputs: {'r_*': ['run-*-s0', 'run-a-*']}}\n"
+    )
+    inputs = load_pipeline(path).nodes["some"].inputs
+    names = ["run-a-s0", "run-b-s0", "run-a-s1", "run-a-s2"]
+    assert inputs == {f"r_{n}": n for n in names}
+
+
+def test_a_target_may_name_other_members_per_profile(tmp_path: Path) -> None:
+    path = tmp_path / "stages.yaml"
+    path.write_text(
+        "profiles: {big: b, small: s, mid: m}\n"
+        "stages: {s: {module: m}}\n"
+        "nodes: {full: {stage: s}, tiny: {stage: s}}\n"
+        "targets:\n"
+        "  t: {small: [tiny], default: [full]}\n"
+        "  u: [t]\n"
+    )
+    spec = load_pipeline(path)
+    assert spec.order("t", "small") == ["tiny"]
+    assert spec.order("t", "big") == spec.order("u", "mid") == ["full"]
+    assert spec.order("u", "small") == ["tiny"]
+    path.write_text(path.read_text().replace("small: [tiny]", "nope: [tiny]"))
+    with pytest.raises(PipelineError, match="targets.t: unknown profile 'nope'"):
+        load_pipeline(path)
+
+
 def test_real_pipeline_keys(repo_root, store) -> None:
     p = Pipeline(load_pipeline(repo_root / "stages.yaml"), store, PROJECT)
     assert [n.node for n in p.plan("toy", "cpu")] == [

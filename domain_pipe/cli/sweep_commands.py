@@ -1,0 +1,457 @@
+"""The grid commands, on local processes or a Ray cluster, with a live table of the cells:
+``sweep`` (train-policy cells; a tidy table, CSV and Parquet, as its own artifact) and
+``robustness`` (eval-robustness cells of one policy; Fig. 8's tables and figure)."""
+
+from __future__ import annotations
+
+import re
+import time
+from typing import Annotated, Optional
+
+import typer
+from rich.live import Live
+from rich.table import Table
+
+from domain_pipe import executors, sweep, ui, workflows
+from domain_pipe.cli.options import (
+    DebugOpt,
+    DeviceOpt,
+    EnvOpt,
+    Given,
+    JsonOpt,
+    ProfileOpt,
+    SetOpt,
+    StoreOpt,
+    ThreadsOpt,
+    parse_seeds,
+    profile_of,
+    set_overrides,
+)
+from domain_pipe.cli.show import print_status
+from domain_pipe.errors import UserError
+from domain_pipe.executors import CellResult, Event
+from domain_pipe.runtime import available_cores, default_threads
+
+EXECUTORS = ("local", "ray")
+ExecutorOpt = Annotated[
+    str, typer.Option(help="local (processes on this machine) | ray (a Ray cluster).")
+]
+WorkersOpt = Annotated[
+    Optional[int],
+    typer.Option(help="local: cells at a time [default: cores // threads, at most the cells]."),
+]
+AddressOpt = Annotated[
+    Optional[str],
+    typer.Option(help="ray: the cluster (auto | HOST:PORT) [default: start a local Ray instance]."),
+]
+CpusPerCellOpt = Annotated[float, typer.Option(help="ray: CPUs each cell's task holds.")]
+GpusPerCellOpt = Annotated[float, typer.Option(help="ray: GPUs each cell's task holds.")]
+_SCORE = re.compile(r"score (\S+)")
+
+
+def parse_list(text: str | None, option: str, kind: type) -> tuple:
+    """``--lambda 0.1,0.5`` -> (0.1, 0.5); None -> (None,) (the default applies)."""
+    if text is None:
+        return (None,)
+    try:
+        values = tuple(kind(part.strip()) for part in text.split(","))
+    except ValueError:
+        raise UserError(
+            f"{option} {text!r}: expected a comma-separated list of {kind.__name__} values"
+        ) from None
+    if len(set(values)) != len(values):
+        raise UserError(f"{option} {text!r}: a value is given twice")
+    return values
+
+
+def sweep_command(
+    grid: Annotated[
+        Optional[str],
+        typer.Argument(help="A named grid of stages.yaml (table5, table44); or give --dataset."),
+    ] = None,
+    dataset: Annotated[
+        Optional[str],
+        typer.Option("--dataset", help="Datasets, comma-separated (as train-policy's --dataset)."),
+    ] = None,
+    env: EnvOpt = None,
+    algo: Annotated[
+        Optional[str], typer.Option("--algo", help="domain,combo,mopo [default: domain].")
+    ] = None,
+    lam: Annotated[
+        Optional[str],
+        typer.Option("--lambda", help="λ values, e.g. 0.1,0.5,1,5 [default: paper per dataset]."),
+    ] = None,
+    rollout_length: Annotated[
+        Optional[str],
+        typer.Option(help="H values, e.g. 1,3,5,7 [default: paper per dataset]."),
+    ] = None,
+    seeds: Annotated[
+        Optional[str], typer.Option("--seeds", help="Seeds: 0-4 or 0,2,5 [default: 0].")
+    ] = None,
+    steps: Annotated[
+        Optional[int], typer.Option(help="Gradient steps of every cell [default: the profile's].")
+    ] = None,
+    executor: ExecutorOpt = "local",
+    workers: WorkersOpt = None,
+    address: AddressOpt = None,
+    cpus_per_cell: CpusPerCellOpt = 1.0,
+    gpus_per_cell: GpusPerCellOpt = 0.0,
+    set_: SetOpt = None,
+    store: StoreOpt = None,
+    profile: ProfileOpt = None,
+    dry_run: Annotated[
+        bool, typer.Option("--dry-run", help="Show every cell (cached / missing); run nothing.")
+    ] = False,
+    device: DeviceOpt = "auto",
+    threads: ThreadsOpt = None,
+    json_out: JsonOpt = False,
+    debug: DebugOpt = False,
+) -> None:
+    """Train a grid of cells (datasets × algo × λ × H × seeds), each an ordinary train-policy
+    artifact with the key of the equivalent train-policy command: a rerun skips finished
+    cells and resumes interrupted ones; a failing cell is reported and the others go on
+    (exit 1). The sweep's table (one row per cell) is its own artifact: cells.csv,
+    cells.parquet, summary.md.
+
+    \b
+    Examples:
+      domain-pipe sweep --dataset toy --algo domain,combo --seeds 0-2
+      domain-pipe sweep --dataset hopper-medium-replay-v2 --lambda 0.1,0.5,1,5 \\
+          --rollout-length 1,3,5,7 --seeds 0-4 --workers 4
+      domain-pipe sweep table5 --profile smoke
+      domain-pipe sweep table44 --executor ray --address auto --store /shared/artifacts
+    """
+    with ui.exit_codes(debug, json_out):
+        where = (executor, workers, address, cpus_per_cell, gpus_per_cell)
+        _check_executor(*where)
+        dev = ui.setup_compute(device, threads)
+        pipeline = ui.open_pipeline(store)
+        prof = profile_of(pipeline, profile)
+        if set_ and grid is None:
+            raise UserError("--set applies to a named grid; give the cells' options instead")
+        cell_options = (dataset, env, algo, lam, rollout_length, seeds, steps)
+        plan = _plan(pipeline, prof, grid, set_overrides(set_), cell_options)
+        flags = (dry_run, json_out, debug)
+        _run_grid(pipeline, prof, plan, grid or "sweep", dev, threads, where, flags)
+
+
+def _check_executor(executor, workers, address, cpus_per_cell, gpus_per_cell) -> None:
+    if executor not in EXECUTORS:
+        raise UserError(f"--executor: must be one of {', '.join(EXECUTORS)}, got {executor!r}")
+    if workers is not None and workers < 1:
+        raise UserError(f"--workers: must be > 0, got {workers}")
+    if cpus_per_cell <= 0 or gpus_per_cell < 0:
+        raise UserError("--cpus-per-cell must be > 0 and --gpus-per-cell >= 0")
+
+
+def _run_grid(pipeline, prof, plan, name, dev, threads, where, flags) -> None:
+    """Print the plan (--dry-run), or run the cells with a live view and print the result.
+
+    Args:
+        where: (executor, workers, address, cpus_per_cell, gpus_per_cell).
+        flags: (dry_run, json_out, debug).
+    """
+    dry_run, json_out, debug = flags
+    if dry_run:
+        nodes = [p for chain in plan.chains for p in chain]
+        nodes += [c.planned for c in plan.cells] + [plan.table]
+        print_status(name, prof, pipeline.status(nodes, prof), json_out, why=True)
+        return
+    executor, workers, address, cpus_per_cell, gpus_per_cell = where
+    cell_threads, run = _executor(
+        executor, workers, threads, len(plan.cells), address, cpus_per_cell, gpus_per_cell
+    )
+    view = SweepView([c.label for c in plan.cells], quiet=json_out)
+    ui.err_console.print(
+        f"{name}: {len(plan.cells)} cells, {executor} executor, {cell_threads} torch "
+        "thread(s) per cell",
+        markup=False,
+        highlight=False,
+    )
+    hooks = sweep.SweepHooks(ui.RichHooks(), view.event, view.result)
+    with view:
+        outcome = sweep.run_sweep(pipeline, plan, prof, dev, run, cell_threads, hooks)
+    _finish(plan, outcome, json_out, debug)
+
+
+def _plan(pipeline, prof, grid, overrides, cell_options) -> sweep.SweepPlan:
+    """The sweep's plan from a named grid or from the grid options (not both)."""
+    dataset, env, algo, lam, rollout_length, seeds, steps = cell_options
+    if grid is not None:
+        if any(v is not None for v in cell_options):
+            raise UserError(
+                f"{grid} is a named grid: its cells come from stages.yaml; drop --dataset, "
+                "--env, --algo, --lambda, --rollout-length, --seeds, --steps (or use --set)"
+            )
+        return sweep.plan_target(pipeline, grid, prof, overrides)
+    if dataset is None:
+        raise UserError("give a named grid (table5, table44) or --dataset")
+    cells = sweep.Grid(
+        datasets=parse_list(dataset, "--dataset", str),
+        algos=parse_list(algo, "--algo", str),
+        lambdas=parse_list(lam, "--lambda", float),
+        rollout_lengths=parse_list(rollout_length, "--rollout-length", int),
+        seeds=tuple(parse_seeds(seeds or "0", "--seeds")),
+        env=env,
+        options={"method.total_steps": ("--steps", steps)},
+    )
+    return sweep.plan_grid(pipeline, cells, prof)
+
+
+def _executor(kind, workers, threads, cells, address, cpus_per_cell, gpus_per_cell):
+    """(threads per cell, the executor) so that local workers × threads ≤ cores."""
+    if kind == "ray":
+        cell_threads = threads or max(1, int(cpus_per_cell))
+
+        def run(jobs):
+            return executors.run_ray(jobs, address, cpus_per_cell, gpus_per_cell)
+
+        return cell_threads, run
+    cores = available_cores()
+    if workers is None:
+        per_cell = threads or 1
+        workers = max(1, min(cells, cores // per_cell))
+    cell_threads = threads or default_threads(workers)
+    if workers * cell_threads > cores:
+        ui.err_console.print(
+            f"warning: {workers} workers × {cell_threads} threads > {cores} cores: OpenMP "
+            "threads will spin-wait on shared cores (10-40x slower)",
+            markup=False,
+            highlight=False,
+        )
+    return cell_threads, lambda jobs: executors.run_local(jobs, workers)
+
+
+def _finish(
+    plan: sweep.SweepPlan, outcome: sweep.SweepOutcome, json_out: bool, debug: bool
+) -> None:
+    """Print the result (or the failed cells, with tracebacks under --debug) and exit 1 when
+    a cell failed."""
+    labels = [c.label for c in plan.cells]
+    failed = outcome.failed
+    if json_out:
+        ui.emit_json(
+            {
+                "cells": [
+                    {
+                        "label": labels[r.index],
+                        "key": r.key,
+                        "ok": r.ok,
+                        "error": r.error,
+                        "cached": r.cached,
+                        "metrics": r.metrics,
+                    }
+                    for r in outcome.results
+                ],
+                "table": outcome.table.as_json() if outcome.table else None,
+            }
+        )
+    else:
+        built = sum(r.ok and not r.cached for r in outcome.results)
+        cached = sum(r.cached for r in outcome.results)
+        print(f"{built} cell(s) built, {cached} cached, {len(failed)} failed")
+        for r in failed:
+            stage = plan.cells[r.index].planned.stage.name
+            print(f"  failed: {labels[r.index]} ({stage}/{r.key}): {r.error}")
+        if outcome.table is not None:
+            ui.print_outcome(outcome.table, False)
+    if debug:
+        for r in failed:
+            ui.err_console.print(r.traceback or "", markup=False, highlight=False)
+    if failed:
+        raise typer.Exit(1)
+
+
+def headline(metrics: dict) -> float | None:
+    """A cell's one number: its normalised score, else its return (train-policy's final
+    ones, eval-robustness's means)."""
+    for name in ("final_score", "final_return", "score_mean", "return_mean"):
+        if metrics.get(name) is not None:
+            return metrics[name]
+    return None
+
+
+class SweepView:
+    """The live table of cells on stderr (state, step, last score, wall time); plain lines
+    (start, finish) without a terminal."""
+
+    STATES = {
+        "queued": "dim",
+        "running": "yellow",
+        "done": "green",
+        "cached": "cyan",
+        "failed": "red",
+    }
+
+    def __init__(self, labels: list[str], quiet: bool = False):
+        self.labels = labels
+        self.state = ["queued"] * len(labels)
+        self.step = [""] * len(labels)
+        self.score = [""] * len(labels)
+        self.started: list[float | None] = [None] * len(labels)
+        self.wall = [""] * len(labels)
+        self.quiet = quiet
+        self.live = (
+            Live(self._table(), console=ui.err_console, refresh_per_second=2, transient=False)
+            if ui.err_console.is_terminal and not quiet
+            else None
+        )
+
+    def __enter__(self) -> SweepView:
+        if self.live is not None:
+            self.live.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self.live is not None:
+            self.live.update(self._table())
+            self.live.stop()
+
+    def event(self, event: Event) -> None:
+        index, kind, payload = event
+        if kind == "start":
+            self.state[index], self.started[index] = "running", time.monotonic()
+            self._line(f"cell {index + 1}/{len(self.labels)} running: {self.labels[index]}")
+        elif kind == "progress":
+            description, completed, total = payload
+            self.step[index] = f"{completed:.0f}/{total:.0f}" if total else f"{completed:.0f}"
+            match = _SCORE.search(description)
+            self.score[index] = match.group(1) if match else self.score[index]
+        self._refresh()
+
+    def result(self, result: CellResult) -> None:
+        i = result.index
+        self.state[i] = "failed" if not result.ok else "cached" if result.cached else "done"
+        self.wall[i] = f"{result.wall_s:.0f}s"
+        if result.ok:
+            final = headline(result.metrics or {})
+            self.score[i] = "" if final is None else f"{final:.2f}"
+            self.step[i] = str((result.metrics or {}).get("steps", self.step[i]))
+            what = f"{self.state[i]}: {self.labels[i]} final {self.score[i]}"
+        else:
+            what = f"failed: {self.labels[i]}: {result.error}"
+        self._line(f"cell {i + 1}/{len(self.labels)} {what}")
+        self._refresh()
+
+    def _line(self, text: str) -> None:
+        if self.live is None and not self.quiet:
+            ui.err_console.print(text, markup=False, highlight=False)
+
+    def _refresh(self) -> None:
+        if self.live is not None:
+            self.live.update(self._table())
+
+    def _table(self) -> Table:
+        table = Table(title="sweep", expand=False)
+        for column in ("cell", "state", "step", "score", "wall"):
+            table.add_column(column)
+        for i, label in enumerate(self.labels):
+            style = self.STATES[self.state[i]]
+            table.add_row(
+                label, f"[{style}]{self.state[i]}[/]", self.step[i], self.score[i], self.wall[i]
+            )
+        return table
+
+
+PAPER_GRAVITY = "0.5,1,2,3,4,5"
+PAPER_FRICTION = "0.5,0.75,1,1.25,1.5"
+PAPER_EPSILON = "0,0.05,0.1,0.15,0.2"
+
+
+def robustness_command(
+    policy: Annotated[
+        str, typer.Option("--policy", help="Key of a train-policy artifact (MuJoCo data).")
+    ],
+    gravity: Annotated[
+        str, typer.Option(help="Gravity scales of the physics grid (× the env's own).")
+    ] = PAPER_GRAVITY,
+    friction: Annotated[
+        str, typer.Option(help="Friction scales of the physics grid (× every geom's own).")
+    ] = PAPER_FRICTION,
+    attacks: Annotated[
+        str, typer.Option(help="Observation attacks: ra,ad (none: physics grid only).")
+    ] = "ra,ad",
+    epsilon: Annotated[
+        str, typer.Option(help="Attack scales ε, in per-dimension observation stds.")
+    ] = PAPER_EPSILON,
+    episodes: Annotated[
+        Optional[int],
+        typer.Option(help="Episodes per cell [default: the profile's: paper 10, cpu 5, smoke 1]."),
+    ] = None,
+    seed: Annotated[
+        Optional[int], typer.Option("--seed", help="Seeds every cell's resets and δ [default: 0].")
+    ] = None,
+    executor: ExecutorOpt = "local",
+    workers: WorkersOpt = None,
+    address: AddressOpt = None,
+    cpus_per_cell: CpusPerCellOpt = 1.0,
+    gpus_per_cell: GpusPerCellOpt = 0.0,
+    store: StoreOpt = None,
+    profile: ProfileOpt = None,
+    dry_run: Annotated[
+        bool, typer.Option("--dry-run", help="Show every cell (cached / missing); run nothing.")
+    ] = False,
+    device: DeviceOpt = "auto",
+    threads: ThreadsOpt = None,
+    json_out: JsonOpt = False,
+    debug: DebugOpt = False,
+) -> None:
+    """Fig. 8 for one policy: its normalised score under a gravity × friction grid, and under
+    RA and AD observation attacks over ε. Each cell is its own cached artifact
+    (eval-robustness); the tables and the figure are the robustness artifact.
+
+    \b
+    Examples:
+      domain-pipe robustness --policy 3f2a... --profile smoke
+      domain-pipe robustness --policy 3f2a... --gravity 1,2 --friction 1 --attacks none
+    """
+    with ui.exit_codes(debug, json_out):
+        where = (executor, workers, address, cpus_per_cell, gpus_per_cell)
+        _check_executor(*where)
+        dev = ui.setup_compute(device, threads)
+        pipeline = ui.open_pipeline(store)
+        prof = profile_of(pipeline, profile)
+        trained = workflows.stored_artifact(pipeline, "train-policy", "--policy", policy)
+        env_name = (trained.manifest.get("dataset") or {}).get("env")
+        if env_name in (None, "toy"):
+            raise UserError(f"--policy {policy}: trained on {env_name} data; Fig. 8 needs MuJoCo")
+        used = trained.manifest["inputs"]["dataset"]
+        data = pipeline.store.get(used["stage"], used["key"])
+        if data is None:
+            raise UserError(f"--policy {policy}: its dataset {used['key']} is not in the store")
+        kinds = parse_list(attacks, "--attacks", str)
+        if any(k not in ("ra", "ad", "none") for k in kinds):
+            raise UserError(f"--attacks {attacks!r}: expected ra, ad or none")
+        common = {"episodes": ("--episodes", episodes), "seed": ("--seed", seed)}
+        physics = [
+            (f"gravity×{g:g} friction×{f:g}", {"gravity": g, "friction": f})
+            for g in parse_list(gravity, "--gravity", float)
+            for f in parse_list(friction, "--friction", float)
+        ]
+        attacked = [
+            (f"{k.upper()} ε={e:g}", {"attack": k, "epsilon": e})
+            for k in kinds
+            if k != "none"
+            for e in parse_list(epsilon, "--epsilon", float)
+        ]
+        shared = Given(common).values
+        names = Given(
+            {
+                **common,
+                "gravity": ("--gravity", None),
+                "friction": ("--friction", None),
+                "epsilon": ("--epsilon", None),
+            }
+        )
+        with names.named():
+            plan = sweep.plan_given(
+                pipeline,
+                prof,
+                "eval-robustness",
+                [(label, {**shared, **v}) for label, v in physics + attacked],
+                {"policy": trained, "dataset": data},
+                "robustness",
+            )
+        name = f"robustness of {trained.key}"
+        flags = (dry_run, json_out, debug)
+        _run_grid(pipeline, prof, plan, name, dev, threads, where, flags)

@@ -1,0 +1,212 @@
+"""Where a sweep's cells run: local worker processes, or Ray tasks on a cluster.
+
+A cell is one planned node whose inputs are already built. The driver plans every cell (so
+each key is fixed before anything runs) and ships each one as a ``CellJob``; a worker opens the
+same store, executes the node through the ordinary runner (cache check, per-key lock, atomic
+publish, resume from the key's scratch checkpoints) and returns a ``CellResult``. A failure
+inside a cell is caught and returned, so the other cells go on. Both executors run the same
+``run_cell``, so their artifacts are the same.
+
+Progress goes back to the driver as ``(index, event, payload)`` tuples on a queue: ``start``,
+``progress`` ``(description, completed, total)``.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import queue
+import signal
+import sys
+import time
+import traceback
+from collections.abc import Callable, Iterator
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import dataclass
+from pathlib import Path
+
+from domain_pipe.errors import UserError
+from domain_pipe.runtime import set_threads
+from domain_pipe.store.pipeline import Hooks, PlannedNode, Project, open_pipeline
+
+Event = tuple[int, str, object]  # (cell index, "start" | "progress", payload)
+
+
+@dataclass
+class CellJob:
+    """Everything a worker needs to make one cell (picklable)."""
+
+    index: int  # the cell's position in the sweep
+    planned: PlannedNode  # the cell's node, key fixed by the driver
+    inputs: dict[str, tuple[str, str]]  # input name -> (stage, key) of a finished artifact
+    graph: Path  # the stages.yaml the plan came from (recorded in the manifest)
+    store_root: Path  # a path every worker sees
+    project: Project  # what manifests record (the driver's, so every worker records the same)
+    profile: str
+    device: str  # "cpu" | "cuda"
+    threads: int  # torch intra-op threads of the worker
+
+
+@dataclass
+class CellResult:
+    """What became of one cell."""
+
+    index: int
+    key: str
+    error: str | None = None  # "ExceptionType: message" when the cell failed
+    cached: bool = False  # the artifact existed already
+    metrics: dict | None = None  # the artifact's metrics (final_score, steps, resumed_at...)
+    wall_s: float = 0.0  # time the worker spent on the cell
+    traceback: str | None = None  # the failure's traceback (shown with --debug)
+
+    @property
+    def ok(self) -> bool:
+        return self.error is None
+
+
+def run_cell(job: CellJob, report: Callable[[Event], None]) -> CellResult:
+    """Make one cell in this process; a failure becomes the result's ``error``."""
+    started = time.monotonic()
+    try:
+        set_threads(job.threads)
+        pipeline = open_pipeline(job.graph, job.store_root, job.project)
+        inputs = {}
+        for name, (stage, key) in job.inputs.items():
+            ref = pipeline.store.get(stage, key)
+            if ref is None:
+                raise UserError(f"input {name} ({stage}/{key}) is not in {job.store_root}")
+            inputs[name] = ref
+        hooks = Hooks(
+            on_start=lambda planned: report((job.index, "start", None)),
+            progress=lambda d, c, t: report((job.index, "progress", (d, c, t))),
+        )
+        outcome = pipeline.execute(job.planned, inputs, job.profile, job.device, hooks)
+    except Exception as e:  # noqa: BLE001 - one cell's failure must not stop the sweep
+        message = str(e).strip().splitlines()[0] if str(e).strip() else ""
+        return CellResult(
+            job.index,
+            job.planned.key,
+            error=f"{type(e).__name__}: {message}",
+            wall_s=time.monotonic() - started,
+            traceback=traceback.format_exc(),
+        )
+    return CellResult(
+        job.index,
+        outcome.ref.key,
+        cached=outcome.cached,
+        metrics=outcome.ref.manifest.get("metrics", {}),
+        wall_s=time.monotonic() - started,
+    )
+
+
+# -- local processes ------------------------------------------------------------------------
+_EVENTS: multiprocessing.Queue | None = None  # the worker's end of the driver's queue
+
+
+def _init_worker(events: multiprocessing.Queue) -> None:
+    """Worker start: remember the queue; die with the driver (Linux), so a killed sweep leaves
+    no orphan training (its cells resume from their checkpoints on the rerun)."""
+    global _EVENTS
+    _EVENTS = events
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the driver's to handle
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        PR_SET_PDEATHSIG = 1
+        ctypes.CDLL(None).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
+
+
+def _run_in_worker(job: CellJob) -> CellResult:
+    assert _EVENTS is not None
+    return run_cell(job, _EVENTS.put)
+
+
+def run_local(jobs: list[CellJob], workers: int) -> Iterator[Event | CellResult]:
+    """Run ``jobs`` in ``workers`` spawned processes; yield progress events and results as
+    they come (a result once per job)."""
+    context = multiprocessing.get_context("spawn")
+    events = context.Queue()
+    with ProcessPoolExecutor(
+        workers, mp_context=context, initializer=_init_worker, initargs=(events,)
+    ) as pool:
+        pending = {pool.submit(_run_in_worker, job): job for job in jobs}
+        while pending:
+            done, _ = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
+            yield from _drain(events)
+            for future in done:
+                job = pending.pop(future)
+                error = future.exception()
+                if error is not None:  # the worker process itself died
+                    yield CellResult(job.index, job.planned.key, error=f"worker died: {error}")
+                else:
+                    yield future.result()
+        yield from _drain(events)
+
+
+def _drain(events) -> Iterator[Event]:
+    while True:
+        try:
+            yield events.get_nowait()
+        except (queue.Empty, OSError, EOFError):
+            return
+
+
+# -- Ray ------------------------------------------------------------------------------------
+def _ray():
+    try:
+        import ray
+    except ImportError:
+        raise UserError(
+            "--executor ray needs Ray: pip install 'domain-pipe[ray]' (or pip install ray)"
+        ) from None
+    return ray
+
+
+def run_ray(
+    jobs: list[CellJob],
+    address: str | None,
+    cpus_per_cell: float,
+    gpus_per_cell: float,
+    local_cpus: int | None = None,
+) -> Iterator[Event | CellResult]:
+    """Run each job as a Ray task with the declared resources; yield events and results.
+
+    Args:
+        address: a running cluster ("auto", "HOST:PORT"); None starts a local Ray instance
+            with ``local_cpus`` CPUs.
+    """
+    ray = _ray()
+    from ray.util.queue import Queue
+
+    started_here = not ray.is_initialized()
+    if started_here:
+        kwargs = {"address": address} if address else {"num_cpus": local_cpus}
+        try:
+            ray.init(include_dashboard=False, log_to_driver=False, **kwargs)
+        except ConnectionError as e:
+            raise UserError(f"--address {address}: no Ray cluster there ({e})") from None
+    try:
+        events = Queue()
+        task = ray.remote(num_cpus=cpus_per_cell, num_gpus=gpus_per_cell)(_run_ray_task)
+        pending = {task.remote(job, events): job for job in jobs}
+        while pending:
+            done, _ = ray.wait(list(pending), num_returns=1, timeout=0.2)
+            yield from _drain_ray(events)
+            for ref in done:
+                job = pending.pop(ref)
+                try:
+                    yield ray.get(ref)
+                except Exception as e:  # noqa: BLE001 - the task's worker died
+                    yield CellResult(job.index, job.planned.key, error=f"ray task failed: {e}")
+        yield from _drain_ray(events)
+    finally:
+        if started_here:
+            ray.shutdown()
+
+
+def _run_ray_task(job: CellJob, events) -> CellResult:
+    return run_cell(job, events.put)
+
+
+def _drain_ray(events) -> Iterator[Event]:
+    while not events.empty():
+        yield events.get()

@@ -1,0 +1,248 @@
+"""A grid of cells, planned in full, run on an executor, then collected into a table.
+
+Three sources of cells, one shape of plan (``SweepPlan``):
+
+- a train-policy grid from the command line (``plan_grid``): datasets × algo × λ × H × seeds,
+  each cell planned exactly as the equivalent ``train-policy`` command (same key), collected
+  by ``sweep-table``;
+- cells of one stage over finished artifacts (``plan_given``): ``robustness --policy KEY``'s
+  eval-robustness cells, collected by ``robustness``;
+- a named grid of stages.yaml (``plan_target``): a target whose collector node (``sweep-table``
+  or ``robustness``) takes the cells as inputs (``table5``, ``table44``, ``fig8``).
+
+``run_sweep`` builds the cells' upstream (datasets, models, policies) in the driver, hands the
+cells to an executor (``executors.py``), and, when every cell succeeded, builds the collector.
+No Typer and no printing here; what happens is reported through ``SweepHooks``.
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+
+from domain_pipe import workflows
+from domain_pipe.errors import UserError
+from domain_pipe.executors import CellJob, CellResult, Event
+from domain_pipe.store.pipeline import Hooks, Outcome, Pipeline, PlannedNode
+from domain_pipe.store.store import ArtifactRef
+from domain_pipe.workflows import Given
+
+CELL_STAGE = "train-policy"  # the cells of plan_grid
+TABLE_STAGE = "sweep-table"  # their collector
+COLLECTORS = ("sweep-table", "robustness")  # what a named grid's collector node may be
+
+
+@dataclass(frozen=True)
+class Grid:
+    """A grid from the command line; None in a list means "the default" (paper §5.1 per
+    dataset for λ and H, domain for the algo)."""
+
+    datasets: tuple[str, ...]  # --dataset values (names, paths, 'toy')
+    algos: tuple[str | None, ...] = (None,)
+    lambdas: tuple[float | None, ...] = (None,)
+    rollout_lengths: tuple[int | None, ...] = (None,)
+    seeds: tuple[int, ...] = (0,)
+    env: str | None = None  # --env, for local datasets whose env their name does not tell
+    options: dict = field(
+        default_factory=dict
+    )  # other params of every cell: path -> (option, value)
+
+
+@dataclass
+class Cell:
+    """One cell: its planned node and the upstream chain it reads (an index into chains)."""
+
+    label: str
+    planned: PlannedNode
+    chain: int
+
+
+@dataclass
+class SweepPlan:
+    """Everything a sweep builds, keys fixed before anything runs.
+
+    Attributes:
+        chains: upstream plans (dataset, model, ...), each runnable on its own, built first.
+        cells: the train-policy cells, built by the executor.
+        table: the sweep-table node over the cells; ``table_inputs`` names each cell's input.
+    """
+
+    chains: list[list[PlannedNode]]
+    cells: list[Cell]
+    table: PlannedNode
+    table_inputs: dict[str, int]  # table input name -> cell index
+    given: list[ArtifactRef] = field(default_factory=list)  # finished inputs, named by key
+
+
+@dataclass
+class SweepHooks:
+    """What the driver reports while a sweep runs."""
+
+    upstream: Hooks = field(default_factory=Hooks)  # the upstream chains' runner hooks
+    on_event: Callable[[Event], None] = lambda event: None  # a cell started / progressed
+    on_result: Callable[[CellResult], None] = lambda result: None  # a cell finished
+
+
+@dataclass
+class SweepOutcome:
+    results: list[CellResult]  # one per cell, in cell order
+    table: Outcome | None  # None when some cell failed
+
+    @property
+    def failed(self) -> list[CellResult]:
+        return [r for r in self.results if not r.ok]
+
+
+def plan_grid(pipeline: Pipeline, grid: Grid, profile: str) -> SweepPlan:
+    """Plan every cell of ``grid`` as its train-policy command would, upstream deduplicated.
+
+    Raises:
+        UserError: a bad value in any cell, named by its option (before anything runs).
+    """
+    chains: list[list[PlannedNode]] = []
+    chain_of: dict[tuple[str, ...], int] = {}
+    cells: list[Cell] = []
+    for spec in grid.datasets:
+        for algo, lam, length, seed in itertools.product(
+            grid.algos, grid.lambdas, grid.rollout_lengths, grid.seeds
+        ):
+            given = Given(
+                {
+                    **grid.options,
+                    "method.algo": ("--algo", algo),
+                    "method.cql_lambda": ("--lambda", lam),
+                    "method.rollout_length": ("--rollout-length", length),
+                    "seed": ("--seeds", seed),
+                }
+            )
+            with given.named():
+                plan = workflows.plan_on_model(
+                    pipeline, CELL_STAGE, spec, profile, given.values, env=grid.env
+                )
+            upstream, planned = plan[:-1], plan[-1]
+            keys = tuple(p.key for p in upstream)
+            if keys not in chain_of:
+                chain_of[keys] = len(chains)
+                chains.append(upstream)
+            cells.append(Cell(cell_label(spec, planned), planned, chain_of[keys]))
+    _refuse_repeats(cells)
+    table_inputs = {f"cell_{i:04d}": i for i in range(len(cells))}
+    table = pipeline.plan_stage(
+        TABLE_STAGE, profile, {}, {name: cells[i].planned for name, i in table_inputs.items()}
+    )
+    return SweepPlan(chains, cells, table, table_inputs)
+
+
+def plan_given(
+    pipeline: Pipeline,
+    profile: str,
+    stage: str,
+    cells: list[tuple[str, dict]],
+    inputs: dict[str, ArtifactRef],
+    collector: str,
+) -> SweepPlan:
+    """Cells of ``stage`` (label, values) over finished ``inputs``, collected by ``collector``."""
+    planned = [
+        Cell(label, pipeline.plan_stage(stage, profile, values, inputs), 0)
+        for label, values in cells
+    ]
+    _refuse_repeats(planned)
+    table_inputs = {f"cell_{i:04d}": i for i in range(len(planned))}
+    table = pipeline.plan_stage(
+        collector, profile, {}, {name: planned[i].planned for name, i in table_inputs.items()}
+    )
+    return SweepPlan([[]], planned, table, table_inputs, list(inputs.values()))
+
+
+def plan_target(
+    pipeline: Pipeline, target: str, profile: str, overrides: dict | None = None
+) -> SweepPlan:
+    """A named grid: the nodes its collector node takes are the cells, everything else the
+    (one) upstream chain; cells with the same key are built once.
+
+    Raises:
+        UserError: the target has no collector node (sweep-table, robustness), or several.
+    """
+    plan = pipeline.plan(target, profile, overrides)
+    tables = [p for p in plan if p.stage.name in COLLECTORS]
+    if len(tables) != 1:
+        raise UserError(
+            f"{target} is not a named grid: it needs one {' or '.join(COLLECTORS)} node"
+        )
+    table = tables[0]
+    index = {p.node: i for i, p in enumerate(plan)}
+    cell_nodes = [plan[index[node]] for node in table.inputs.values()]
+    in_cells = {p.node for p in cell_nodes}
+    chain = [p for p in plan if p.node not in in_cells and p is not table]
+    cells: list[Cell] = []
+    position: dict[str, int] = {}  # cell node -> index of the cell with its key (built once)
+    by_key: dict[str, int] = {}
+    for p in cell_nodes:
+        if p.key not in by_key:
+            by_key[p.key] = len(cells)
+            cells.append(Cell(p.node, p, 0))
+        position[p.node] = by_key[p.key]
+    table_inputs = {name: position[node] for name, node in table.inputs.items()}
+    return SweepPlan([chain], cells, table, table_inputs)
+
+
+def cell_label(spec: str, planned: PlannedNode) -> str:
+    """``hopper-medium-replay-v2 domain λ=0.5 H=5 s0``: what a person reads in the table."""
+    method = planned.params.method
+    return (
+        f"{spec} {method.algo} λ={method.cql_lambda:g} H={method.rollout_length} "
+        f"s{planned.params.seed}"
+    )
+
+
+def _refuse_repeats(cells: list[Cell]) -> None:
+    seen: dict[str, str] = {}
+    for cell in cells:
+        if cell.planned.key in seen:
+            raise UserError(
+                f"cells {seen[cell.planned.key]!r} and {cell.label!r} are the same run "
+                f"(key {cell.planned.key}); drop the repeated value"
+            )
+        seen[cell.planned.key] = cell.label
+
+
+def run_sweep(
+    pipeline: Pipeline,
+    sweep: SweepPlan,
+    profile: str,
+    device: str,
+    executor: Callable[[list[CellJob]], Iterator[Event | CellResult]],
+    threads: int,
+    hooks: SweepHooks | None = None,
+) -> SweepOutcome:
+    """Build the upstream chains here, the cells on ``executor``, then the table (only when
+    every cell succeeded). A failed cell is reported and the others go on."""
+    hooks = hooks or SweepHooks()
+    given = {ref.key: ref for ref in sweep.given}  # inputs named by key
+    chain_refs: list[dict[str, ArtifactRef]] = []
+    for chain in sweep.chains:
+        outcomes = pipeline.run(chain, profile, device, hooks.upstream)
+        chain_refs.append({**given, **{o.node: o.ref for o in outcomes}})
+    jobs = []
+    for i, cell in enumerate(sweep.cells):
+        refs = chain_refs[cell.chain]
+        inputs = {inp: (refs[n].stage, refs[n].key) for inp, n in cell.planned.inputs.items()}
+        where = (pipeline.spec.path, pipeline.store.root, pipeline.project)
+        jobs.append(CellJob(i, cell.planned, inputs, *where, profile, device, threads))
+    results: list[CellResult | None] = [None] * len(jobs)
+    for item in executor(jobs):
+        if isinstance(item, CellResult):
+            results[item.index] = item
+            hooks.on_result(item)
+        else:
+            hooks.on_event(item)
+    done = [r for r in results if r is not None]
+    if len(done) != len(jobs) or any(not r.ok for r in done):
+        return SweepOutcome(done, None)
+    inputs = {}
+    for name, i in sweep.table_inputs.items():
+        cell = sweep.cells[i].planned
+        inputs[name] = pipeline.store.get(cell.stage.name, cell.key)
+    table = pipeline.execute(sweep.table, inputs, profile, device, hooks.upstream)
+    return SweepOutcome(done, table)

@@ -1,0 +1,195 @@
+"""`domain-pipe sweep`: cells with train-policy's keys, a failing cell that stops nothing, a
+killed sweep that resumes, the Ray executor against the local one, and the named grids."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from domain_pipe.store.store import Store
+
+CPU = ("--device", "cpu")
+SMOKE = ("--profile", "smoke", *CPU)
+TOY_GRID = ("--dataset", "toy", "--algo", "combo", "--steps", "200", *SMOKE)
+HANG = {"DOMAIN_PIPE_TEST_HANG_AT": "before-publish"}
+
+
+def _json(res) -> dict:
+    assert res.returncode == 0, res.stderr
+    return json.loads(res.stdout)
+
+
+def _dry_keys(dp, *args) -> list[str]:
+    return [s["key"] for s in _json(dp(*args, "--dry-run", "--json"))["stages"]]
+
+
+def test_every_cell_has_the_key_of_its_train_policy_command(dp, tmp_path):
+    store = ("--store", str(tmp_path / "s"))
+    grid = _dry_keys(
+        dp,
+        "sweep",
+        *TOY_GRID,
+        "--lambda",
+        "0.5,5",
+        "--rollout-length",
+        "1,3",
+        "--seeds",
+        "0-1",
+        *store,
+    )
+    cells = grid[2:-1]  # dataset, model, 8 cells, the table
+    assert len(cells) == 8 and len(set(cells)) == 8
+    commands = [
+        _dry_keys(
+            dp,
+            "train-policy",
+            *TOY_GRID,
+            "--lambda",
+            lam,
+            "--rollout-length",
+            h,
+            "--seed",
+            s,
+            *store,
+        )[-1]
+        for lam in ("0.5", "5")
+        for h in ("1", "3")
+        for s in ("0", "1")
+    ]
+    assert cells == commands
+
+
+def _scratch_checkpoint(store: Path, key: str) -> Path:
+    return Store(store).scratch_dir("train-policy", key) / "run" / "checkpoint.pt"
+
+
+def test_a_failing_cell_is_reported_and_the_others_finish(dp, tmp_path):
+    store = tmp_path / "s"
+    args = ("sweep", *TOY_GRID, "--lambda", "1,5", "--seeds", "0-1", "--store", str(store))
+    keys = _dry_keys(dp, *args)[2:-1]
+    bad = _scratch_checkpoint(store, keys[2])  # a run-time failure: an unreadable checkpoint
+    bad.parent.mkdir(parents=True)
+    bad.write_bytes(b"not a checkpoint")
+
+    res = dp(*args, "--workers", "2")
+    assert res.returncode == 1, res.stderr
+    assert "1 failed" in res.stdout
+    (failed,) = [line for line in res.stdout.splitlines() if "failed:" in line]
+    assert "toy combo λ=5 H=5 s0" in failed and keys[2] in failed
+    built = {p.name for p in (store / "train-policy").iterdir()}
+    assert built == {keys[0], keys[1], keys[3]}  # the other three finished
+    assert not (store / "sweep-table").exists()  # no table from a partial sweep
+
+    bad.unlink()  # fixed: the rerun trains only that cell
+    rerun = _json(dp(*args, "--workers", "2", "--json"))
+    assert [c["cached"] for c in rerun["cells"]] == [True, True, False, True]
+    assert rerun["table"] is not None
+    rows = list(csv.DictReader(open(Path(rerun["table"]["path"]) / "cells.csv")))
+    assert [r["key"] for r in rows] == keys
+
+
+def test_a_killed_sweep_resumes_and_trains_no_cell_twice(dp, tmp_path, read_until):
+    store = tmp_path / "s"
+    args = ("sweep", *TOY_GRID, "--seeds", "0-2", "--store", str(store), "--workers", "2")
+    _json(dp("fit-model", "--dataset", "toy", *SMOKE, "--store", str(store), "--json"))
+    proc = dp.popen(*args, env=HANG, stdout=None)  # so that a cell is the first to hang
+    read_until(proc, proc.stderr, "test hang at before-publish")  # a cell trained, unpublished
+    os.kill(proc.pid, signal.SIGKILL)
+    assert proc.wait() == -signal.SIGKILL
+    proc.stderr.close()
+    assert not (store / "train-policy").exists() or not any((store / "train-policy").iterdir())
+    keys = _dry_keys(dp, *args)[2:-1]
+    checkpointed = {k for k in keys if _scratch_checkpoint(store, k).exists()}
+    assert checkpointed  # at least the cell that hung
+
+    rerun = _json(dp(*args, "--json"))  # the workers died with the driver: no lock is held
+    steps_run = {}
+    for cell in rerun["cells"]:
+        metrics = cell["metrics"]
+        assert metrics["steps"] == 200
+        if cell["key"] in checkpointed:
+            assert metrics["resumed_at"] > 0  # resumed from its checkpoint
+        steps_run[cell["key"]] = metrics["steps"] - metrics["resumed_at"]
+    assert all(steps_run[k] < 200 for k in checkpointed)
+    assert all(steps_run[k] == 200 for k in set(keys) - checkpointed)  # never started before
+
+
+def _table(res) -> pd.DataFrame:
+    path = Path(_json(res)["table"]["path"])
+    return pd.read_parquet(path / "cells.parquet").drop(columns=["wall_s"])
+
+
+def test_the_ray_executor_makes_the_same_table_as_the_local_one(dp, tmp_path):
+    pytest.importorskip("ray", reason="the test extra installs ray; CI runs this test")
+    args = ("sweep", *TOY_GRID, "--lambda", "1,5", "--json")
+    local = _table(dp(*args, "--store", str(tmp_path / "local"), timeout=300))
+    ray = _table(dp(*args, "--executor", "ray", "--store", str(tmp_path / "ray"), timeout=300))
+    pd.testing.assert_frame_equal(local, ray)  # same keys, same scores on CPU
+    assert len(local) == 2
+
+
+def test_repro_table5_builds_the_grid_and_sweep_finds_it_done(dp, tmp_path):
+    store = ("--store", str(tmp_path / "s"))
+    built = _json(dp("repro", "table5", *SMOKE, *store, "--json", timeout=600))
+    (table,) = [s for s in built["stages"] if s["stage"] == "sweep-table"]
+    cells = pd.read_csv(Path(table["path"]) / "cells.csv")
+    assert sorted(zip(cells.cql_lambda, cells.rollout_length)) == [
+        (0.5, 1),
+        (0.5, 5),
+        (5.0, 1),
+        (5.0, 5),
+    ]
+    assert set(cells.dataset) == {"hopper-medium-replay"} and set(cells.seed) == {0}
+    assert cells.final_score.notna().all()
+    swept = _json(dp("sweep", "table5", *SMOKE, *store, "--json"))
+    assert all(c["cached"] for c in swept["cells"])  # the same nodes, the same keys
+    assert swept["table"]["key"] == table["key"] and swept["table"]["cached"]
+
+
+@pytest.mark.parametrize(
+    "args,message",
+    [
+        (("--lambda", "-1"), "error: --lambda: must be >= 0, got -1.0"),
+        (("--lambda", "x"), "error: --lambda 'x': expected a comma-separated list of float values"),
+        (("--seeds", "2-1"), "error: --seeds '2-1': 2-1 is not a range of seeds >= 0"),
+        (("--executor", "slurm"), "error: --executor: must be one of local, ray, got 'slurm'"),
+        (("--workers", "0"), "error: --workers: must be > 0, got 0"),
+        (("--lambda", "1,1"), "error: --lambda '1,1': a value is given twice"),
+    ],
+)
+def test_bad_grids_are_refused_before_any_cell_runs(dp, tmp_path, args, message):
+    res = dp("sweep", *TOY_GRID, *args, "--store", str(tmp_path / "s"))
+    assert res.returncode == 2 and res.stderr.strip() == message
+    assert not (tmp_path / "s" / "train-policy").exists()
+
+
+def test_a_named_grid_takes_no_cell_options(dp, tmp_path):
+    res = dp("sweep", "table5", "--lambda", "1", *SMOKE, "--store", str(tmp_path / "s"))
+    assert res.returncode == 2 and "table5 is a named grid" in res.stderr
+    res = dp("sweep", "toy", *SMOKE, "--store", str(tmp_path / "s"))
+    assert res.returncode == 2 and "toy is not a named grid" in res.stderr
+
+
+def test_the_plain_view_prints_one_line_per_start_and_end(capsys):
+    from domain_pipe.cli.sweep_commands import SweepView
+    from domain_pipe.executors import CellResult
+
+    view = SweepView(["a λ=1", "b λ=5"])
+    with view:
+        view.event((0, "start", None))
+        view.event((0, "progress", ("combo score 9.7", 100, 300)))
+        view.result(CellResult(0, "k0", metrics={"final_score": None, "final_return": 8.5}))
+        view.result(CellResult(1, "k1", error="StageError: boom"))
+    assert view.state == ["done", "failed"] and view.score[0] == "8.50"
+    lines = capsys.readouterr().err.splitlines()
+    assert lines == [
+        "cell 1/2 running: a λ=1",
+        "cell 1/2 done: a λ=1 final 8.50",
+        "cell 2/2 failed: b λ=5: StageError: boom",
+    ]
