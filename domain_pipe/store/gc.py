@@ -57,8 +57,7 @@ def reachable_keys(planner: Planner) -> set[str]:
     """Keys of every node of every target under every profile (what gc keeps)."""
     keys = set()
     for profile in planner.spec.profiles:
-        for target in planner.spec.targets:
-            keys.update(p.key for p in planner.plan(target, profile))
+        keys.update(p.key for p in planner.plan_targets(list(planner.spec.targets), profile))
     return keys
 
 

@@ -9,6 +9,8 @@ take the place of the last three). ``status`` compares a plan with the store, so
 from __future__ import annotations
 
 import copy
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any
 
@@ -62,6 +64,7 @@ class Planner:
         self.spec = spec
         self.project = project
         self.stages = stages or StageRegistry(spec)
+        self._code_memo: dict[str, dict[str, str]] | None = None  # see _one_pass
 
     def check_profile(self, profile: str) -> str:
         if profile not in self.spec.profiles:
@@ -81,11 +84,30 @@ class Planner:
         except ParamError as e:
             raise BadParam(e) from None
 
+    @contextmanager
+    def _one_pass(self) -> Iterator[None]:
+        """Within one planning pass the code does not change: fingerprint each stage module
+        once (a graph has hundreds of nodes and a dozen stages)."""
+        outer = self._code_memo is None
+        if outer:
+            self._code_memo = {}
+        try:
+            yield
+        finally:
+            if outer:
+                self._code_memo = None
+
+    def _code(self, module: str) -> dict[str, str]:
+        if self._code_memo is not None and module in self._code_memo:
+            return self._code_memo[module]
+        code = code_fingerprint(module, self.project.package_of(module), self.project.exclude)
+        if self._code_memo is not None:
+            self._code_memo[module] = code
+        return code
+
     def key_material(self, stage: StageSpec, params: Any, input_keys: dict[str, str]) -> dict:
         """Everything a key is the digest of: stage, params, input keys, code, versions."""
-        code = code_fingerprint(
-            stage.module, self.project.package_of(stage.module), self.project.exclude
-        )
+        code = self._code(stage.module)
         return {
             "scheme": KEY_SCHEME,
             "stage": stage.name,
@@ -113,11 +135,24 @@ class Planner:
             if node not in self.spec.nodes:
                 raise PipelineError(f"--set: unknown node {node!r}")
         planned: dict[str, PlannedNode] = {}
-        for name in self.spec.order(target, profile):
-            planned[name] = self._plan_node(name, profile, overrides.get(name, {}), seed, planned)
+        with self._one_pass():
+            for name in self.spec.order(target, profile):
+                override = overrides.get(name, {})
+                planned[name] = self._plan_node(name, profile, override, seed, planned)
         outside = sorted(set(overrides) - set(planned))
         if outside:
             raise PipelineError(f"--set: node {outside[0]!r} is not part of target {target!r}")
+        return list(planned.values())
+
+    def plan_targets(self, targets: list[str], profile: str) -> list[PlannedNode]:
+        """Every node any of ``targets`` needs under ``profile``, each planned once (a node
+        shared by several targets is not re-planned)."""
+        planned: dict[str, PlannedNode] = {}
+        with self._one_pass():
+            for target in targets:
+                for name in self.spec.order(target, profile):
+                    if name not in planned:
+                        planned[name] = self._plan_node(name, profile, {}, None, planned)
         return list(planned.values())
 
     def _plan_node(

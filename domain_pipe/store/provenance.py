@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import importlib.metadata
 import os
 import platform
@@ -11,7 +12,10 @@ import sys
 from pathlib import Path
 
 
+@functools.cache
 def package_version(name: str) -> str | None:
+    """The installed version of a distribution (read once per process: planning a graph asks
+    for it at every node, and each read parses the package's metadata file)."""
     try:
         return importlib.metadata.version(name)
     except importlib.metadata.PackageNotFoundError:
