@@ -70,6 +70,8 @@ stages:
       smoke: {episodes: 1, ad_steps: 3}
   robustness:
     module: domain_pipe.stages.robustness
+  report:
+    module: domain_pipe.stages.report
   eval-model-error:
     module: domain_pipe.stages.eval_model_error
     params:
@@ -89,7 +91,10 @@ nodes:
     # 5-epoch patience ends the fit long before it fits (measured: elite holdout MSE 0.016,
     # |error| 0.13 at s=0 in the data region); lr 1e-3 (MBPO's) with batch 32 fits (MSE 8e-4,
     # |error| 0.016). Trained to early stopping under every profile.
-    params: {ensemble: {lr: 0.001, batch_size: 32, max_epochs: null}}
+    # The hidden sizes are pinned (to the default) so that the toy target is the same under
+    # every profile, as its policy nodes are: the smoke profile's small model is not used here.
+    params: {ensemble: {lr: 0.001, batch_size: 32, max_epochs: null,
+                        hidden: [200, 200, 200, 200]}}
   toy-fig6b:
     stage: plot-toy-model
     inputs: {model: toy-model}
@@ -249,22 +254,28 @@ nodes:
     stage: sweep-table
     inputs: {"cell_*": ["t44lam-hopper-medium-replay-*-s0", "t44h-hopper-medium-replay-*-s0"]}
 
-  # Fig. 8: DOMAIN on each env's medium data (seed 0), evaluated under physics changes
-  # (halfcheetah and hopper, gravity 0.5-5× × friction 0.5-1.5×) and observation attacks (RA,
-  # AD, ε 0-0.2, all three envs). Smoke: hopper, gravity 1-2×, every attack scale.
-  fig8-policy-{env}:
-    foreach: {env: [hopper, halfcheetah, walker2d]}
+  # Table 2 (and Fig. 7, the cost table): DOMAIN, COMBO and MOPO on the nine datasets with the
+  # paper's per-dataset H and λ (MOPO: its own H and c), 5 seeds; per profile: paper 5 seeds,
+  # cpu seeds 0-2, smoke seed 0.
+  t2-{algo}-{env}-{level}-s{seed}:
+    foreach: {algo: [domain, combo, mopo], env: [hopper, halfcheetah, walker2d],
+              level: [medium, medium-replay, medium-expert], seed: [0, 1, 2, 3, 4]}
     stage: train-policy
-    inputs: {dataset: "{env}-medium", model: "model-{env}-medium"}
+    inputs: {dataset: "{env}-{level}", model: "model-{env}-{level}"}
+    params: {seed: "{seed}", method: {algo: "{algo}"}}
+
+  # Fig. 8: Table 2's DOMAIN policy on each env's medium data (seed 0), evaluated under physics
+  # changes (halfcheetah and hopper, gravity 0.5-5× × friction 0.5-1.5×) and observation
+  # attacks (RA, AD, ε 0-0.2, all three envs). Smoke: hopper, gravity 1-2×, every attack scale.
   rob-physics-{env}-g{g}-f{f}:
     foreach: {env: [halfcheetah, hopper], g: [0.5, 1, 2, 3, 4, 5], f: [0.5, 0.75, 1, 1.25, 1.5]}
     stage: eval-robustness
-    inputs: {policy: "fig8-policy-{env}", dataset: "{env}-medium"}
+    inputs: {policy: "t2-domain-{env}-medium-s0", dataset: "{env}-medium"}
     params: {gravity: "{g}", friction: "{f}"}
   rob-{attack}-{env}-e{eps}:
     foreach: {attack: [ra, ad], env: [hopper, halfcheetah, walker2d], eps: [0, 0.05, 0.1, 0.15, 0.2]}
     stage: eval-robustness
-    inputs: {policy: "fig8-policy-{env}", dataset: "{env}-medium"}
+    inputs: {policy: "t2-domain-{env}-medium-s0", dataset: "{env}-medium"}
     params: {attack: "{attack}", epsilon: "{eps}"}
   fig8-all:
     stage: robustness
@@ -286,7 +297,10 @@ targets:
   fig4-halfcheetah: [model-error-halfcheetah-medium, model-error-halfcheetah-medium-replay, model-error-halfcheetah-medium-expert]
   fig4-walker2d: [model-error-walker2d-medium, model-error-walker2d-medium-replay, model-error-walker2d-medium-expert]
   fig4: [fig4-hopper, fig4-halfcheetah, fig4-walker2d]
+  table2: {paper: ["t2-*"], cpu: ["t2-*-s0", "t2-*-s1", "t2-*-s2"], smoke: ["t2-*-s0"]}
+  fig7: [table2]
+  cost: [table2]
   table5: {paper: [table5-paper], cpu: [table5-cpu], smoke: [table5-smoke]}
   table44: {paper: [table44-paper], cpu: [table44-cpu], smoke: [table44-smoke]}
   fig8: {smoke: [fig8-smoke], default: [fig8-all]}
-  paper: [toy, datasets, fig4]
+  paper: [toy, datasets, fig4, table2, table5, table44, fig8]

@@ -240,3 +240,43 @@ def export_minari(
     values = {"dataset_id": f"domain-pipe/{name}-v0"}
     planned = pipeline.plan_stage("export-minari", profile, values, {"dataset": dataset.ref})
     return pipeline.execute(planned, {"dataset": dataset.ref}, profile, device, hooks)
+
+
+# The report's targets, and the stages of each target's nodes it reads.
+REPORT_TARGETS = {
+    "table2": ("train-policy",),
+    "table5": ("sweep-table",),
+    "table44": ("sweep-table",),
+    "cost": ("train-policy", "fit-model"),
+    "fig4": ("eval-model-error",),
+    "fig6": ("plot-toy-data", "plot-toy-model", "toy-q-analysis"),
+    "fig7": ("train-policy",),
+    "fig8": ("robustness",),
+}
+
+
+def plan_report(pipeline: Pipeline, profile: str) -> tuple[PlannedNode, dict[str, ArtifactRef]]:
+    """The report node over what the store holds of the report's targets under ``profile``:
+    each existing artifact an input (``in_<target>/<node>``), each missing one named in its
+    params. Returns the planned node and its inputs (input name -> artifact)."""
+    from domain_pipe.stages.report import input_name
+
+    inputs: dict[str, ArtifactRef] = {}
+    missing: list[str] = []
+    for target, stages in REPORT_TARGETS.items():
+        plan = pipeline.plan(target, profile)
+        for planned, state in zip(plan, pipeline.status(plan, profile)):
+            if planned.stage.name not in stages:
+                continue
+            ref = (
+                pipeline.store.get(planned.stage.name, planned.key)
+                if state.state == "cached"
+                else None
+            )
+            if ref is None:
+                missing.append(f"{target}/{planned.node}")
+            else:
+                inputs[input_name(target, planned.node)] = ref
+    values = {"profile": profile, "missing": missing}
+    planned = pipeline.plan_stage("report", profile, values, inputs)
+    return planned, inputs

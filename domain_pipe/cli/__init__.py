@@ -82,6 +82,7 @@ for _name, _command in {
     "repro": graph_commands.repro,
     "status": graph_commands.status,
     "dag": graph_commands.dag,
+    "report": graph_commands.report,
     "list": store_commands.list_artifacts,
     "show": store_commands.show,
     "verify": store_commands.verify,

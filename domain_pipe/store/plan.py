@@ -282,14 +282,16 @@ def _stage_and_params(source: ArtifactRef | PlannedNode) -> tuple[str, dict]:
 
 def check_inputs(stage: StageSpec, given: dict, where: str) -> None:
     """Every required input is given; ``name?`` inputs are optional; extra ones must match a
-    declared ``prefix*`` pattern (at least one of them)."""
+    declared ``prefix*`` pattern (at least one of them) or ``prefix*?`` (any number, none too)."""
     fixed = {n for n in stage.inputs if not n.endswith(("*", "?"))}
-    optional = {n[:-1] for n in stage.inputs if n.endswith("?")}
+    optional = {n[:-1] for n in stage.inputs if n.endswith("?") and not n.endswith("*?")}
     patterns = [n[:-1] for n in stage.inputs if n.endswith("*")]
+    any_number = [n[:-2] for n in stage.inputs if n.endswith("*?")]
     missing = fixed - set(given)
     if missing:
         raise PipelineError(f"{where}: stage {stage.name} needs input(s) {sorted(missing)}")
-    extra = [n for n in set(given) - fixed - optional if not any(n.startswith(p) for p in patterns)]
+    prefixes = patterns + any_number
+    extra = [n for n in set(given) - fixed - optional if not any(n.startswith(p) for p in prefixes)]
     if extra:
         raise PipelineError(f"{where}: stage {stage.name} takes no input {sorted(extra)[0]!r}")
     if patterns and not any(n.startswith(p) for n in given for p in patterns):

@@ -7,6 +7,7 @@ needs. This module only loads and checks the file; planning is in plan.py.
 
 from __future__ import annotations
 
+import fnmatch
 import importlib
 import itertools
 from dataclasses import dataclass
@@ -78,7 +79,7 @@ def load_pipeline(path: Path) -> PipelineSpec:
     profiles = {str(k): str(v) for k, v in _mapping(raw.get("profiles"), "profiles").items()}
     stages = _load_stages(path, raw, profiles)
     nodes = _load_nodes(path, raw, stages)
-    targets = _load_targets(path, raw, profiles)
+    targets = _load_targets(path, raw, profiles, nodes)
     _check_references(path, nodes, targets)
     default = str(raw.get("default_profile", next(iter(profiles), "default")))
     spec = PipelineSpec(Path(path), default, profiles, stages, nodes, targets)
@@ -90,20 +91,34 @@ def load_pipeline(path: Path) -> PipelineSpec:
 DEFAULT_MEMBERS = "default"  # a per-profile target's members under the profiles it does not name
 
 
-def _load_targets(path: Path, raw: dict, profiles: dict[str, str]) -> dict:
+def _load_targets(path: Path, raw: dict, profiles: dict[str, str], nodes: dict) -> dict:
     """Targets: a list of members (every profile), or a mapping profile -> list, with
-    ``default`` for the profiles not named (``table5: {smoke: [t5-smoke], default: [t5]}``)."""
+    ``default`` for the profiles not named (``table5: {smoke: [t5-smoke], default: [t5]}``).
+    A member with ``*`` stands for every node its glob matches (``t2-*-s0``), in graph order."""
     targets = {}
     for name, value in _mapping(raw.get("targets"), "targets").items():
-        if isinstance(value, list):
-            targets[str(name)] = {DEFAULT_MEMBERS: [str(m) for m in value]}
-            continue
-        lists = _mapping(value, f"targets.{name}")
+        lists = {DEFAULT_MEMBERS: value} if isinstance(value, list) else _mapping(value, name)
         for prof in lists:
             if prof not in profiles and prof != DEFAULT_MEMBERS:
                 raise PipelineError(f"{path}: targets.{name}: unknown profile {prof!r}")
-        targets[str(name)] = {str(p): [str(m) for m in v] for p, v in lists.items()}
+        where = f"{path}: targets.{name}"
+        targets[str(name)] = {
+            str(p): _expand_members([str(m) for m in v], nodes, where) for p, v in lists.items()
+        }
     return targets
+
+
+def _expand_members(members: list[str], nodes: dict, where: str) -> list[str]:
+    out: list[str] = []
+    for member in members:
+        if "*" not in member:
+            out.append(member)
+            continue
+        matched = [n for n in nodes if fnmatch.fnmatchcase(n, member)]
+        if not matched:
+            raise PipelineError(f"{where}: {member!r} matches no node")
+        out += [n for n in matched if n not in out]
+    return out
 
 
 def _load_stages(path: Path, raw: dict, profiles: dict[str, str]) -> dict[str, StageDecl]:

@@ -75,7 +75,8 @@ class StageSpec:
         params_type: a dataclass whose fields are the stage's declared parameters (all of them
             enter the artifact key; nothing else the run reads may change its result).
         inputs: names of the input artifacts the run expects; a name ending in ``*`` is a prefix
-            that any number (at least one) of inputs may match (``policy_*``); a name ending in
+            that any number (at least one) of inputs may match (``policy_*``), in ``*?`` a
+            prefix that any number, none included, may match (``in_*?``); a name ending in
             ``?`` is optional (``policy?``).
         run: the computation.
         module: the module whose code (and the project modules it imports) is fingerprinted.

@@ -1,0 +1,72 @@
+"""Stage ``report``: the paper's tables and figures from whatever the store holds.
+
+Inputs ``in_<target>/<node>`` (any number, none included): the artifacts of the report's
+targets that exist, each under the target it serves (``workflows.report_inputs`` picks them).
+``missing`` names the nodes that do not exist yet, so the key changes when one is built and a
+rerun with nothing new is a cache hit. ``report/paper_report.py`` writes the files.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from domain_pipe.data.checks import require_nonnegative, require_positive
+from domain_pipe.report.paper_report import ReportContext, build_report
+from domain_pipe.store.stage import RunContext, StageResult, StageSpec
+
+INPUT_PREFIX = "in_"
+
+
+@dataclass(frozen=True)
+class ReportParams:
+    profile: str = "cpu"  # the profile whose targets the report shows (named in the report)
+    missing: tuple[str, ...] = ()  # "<target>/<node>" of every node not in the store
+    bootstrap: int = 2000  # rliable's stratified-bootstrap resamples per interval
+    seed: int = 0  # seeds rliable's bootstrap
+
+    def __post_init__(self) -> None:
+        require_positive(self, "bootstrap")
+        require_nonnegative(self, "seed")
+
+
+def input_name(target: str, node: str) -> str:
+    return f"{INPUT_PREFIX}{target}/{node}"
+
+
+def run(ctx: RunContext) -> StageResult:
+    params: ReportParams = ctx.params
+    found: dict[str, dict] = {}
+    for name, ref in ctx.inputs.items():
+        target, _, node = name[len(INPUT_PREFIX) :].partition("/")
+        found.setdefault(target, {})[node] = ref
+    missing: dict[str, list[str]] = {}
+    for item in params.missing:
+        target, _, node = item.partition("/")
+        missing.setdefault(target, []).append(node)
+    report = ReportContext(
+        params.profile, ctx.out_dir, found, missing, params.bootstrap, params.seed
+    )
+    results = build_report(report)
+    outputs = {
+        p.relative_to(ctx.out_dir).as_posix(): p.relative_to(ctx.out_dir).as_posix()
+        for p in sorted(ctx.out_dir.rglob("*"))
+        if p.is_file()
+    }
+    ctx.log(f"report: {len(ctx.inputs)} artifacts, {len(params.missing)} missing")
+    return StageResult(
+        outputs=outputs,
+        metrics={
+            "artifacts": len(ctx.inputs),
+            "missing": len(params.missing),
+            "sections": sorted(results["tables"]),
+        },
+    )
+
+
+STAGE = StageSpec(
+    name="report",
+    params_type=ReportParams,
+    inputs=("in_*?",),
+    run=run,
+    module=__name__,
+)

@@ -1,0 +1,210 @@
+"""The report from small synthetic artifacts: the paper's numbers exactly as printed, every
+figure rendered, every shown number identical in Markdown, LaTeX and results.json, and the
+aggregates equal to a direct rliable call."""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from domain_pipe.report import paper_numbers as paper
+from domain_pipe.report.figures import save_png
+from domain_pipe.report.paper_report import ReportContext, build_report, score_matrices
+from matplotlib.figure import Figure
+
+REPS = 500
+
+
+class FakeStore:
+    """Artifacts as the report reads them: stage, key, manifest, file(output), path."""
+
+    def __init__(self, root: Path):
+        self.root = root
+        self.count = 0
+
+    def artifact(self, stage: str, manifest: dict, files: dict[str, tuple[str, bytes | str]]):
+        self.count += 1
+        key = f"{self.count:020d}"
+        path = self.root / stage / key
+        path.mkdir(parents=True)
+        outputs = {}
+        for name, (rel, data) in files.items():
+            (path / rel).write_bytes(data if isinstance(data, bytes) else data.encode())
+            outputs[name] = rel
+        manifest = {"outputs": outputs, "timing": {"wall_s": 10.0 * self.count}, **manifest}
+        return SimpleNamespace(
+            stage=stage, key=key, manifest=manifest, path=path, file=lambda n: path / outputs[n]
+        )
+
+
+def _png(path: Path) -> bytes:
+    fig = Figure(figsize=(2, 2))
+    fig.subplots().plot([0, 1], [0, 1])
+    save_png(fig, path)
+    return path.read_bytes()
+
+
+def policy(store: FakeStore, algo: str, dataset: str, seed: int, score: float, model_key: str):
+    env, level = dataset.split("-", 1)
+    log = "\n".join(
+        json.dumps({"step": s, "normalized_score": score * s / 300, "return_mean": 1.0})
+        for s in (100, 200, 300)
+    )
+    manifest = {
+        "params": {"seed": seed, "method": {"algo": algo}},
+        "dataset": {"env": env, "level": level, "source": "generated:make-dataset-mujoco/x"},
+        "metrics": {"final_score": score, "steps": 300},
+        "inputs": {"model": {"stage": "fit-model", "key": model_key}},
+    }
+    return store.artifact("train-policy", manifest, {"eval_log": ("eval.jsonl", log)})
+
+
+@pytest.fixture
+def synthetic(tmp_path) -> tuple[dict, dict]:
+    """found (target -> node -> artifact) with every section's artifacts, and what is missing."""
+    store = FakeStore(tmp_path / "store")
+    rng = np.random.default_rng(0)
+    found: dict[str, dict] = {t: {} for t in ("table2", "cost", "fig7", "table5", "table44",
+                                              "fig4", "fig6", "fig8")}
+    for dataset in ("hopper-medium-replay", "walker2d-medium"):
+        model = store.artifact("fit-model", {"dataset": {}}, {})
+        found["cost"][f"model-{dataset}"] = model
+        for algo, shift in (("domain", 10.0), ("combo", 0.0), ("mopo", -5.0)):
+            for seed in range(3):
+                ref = policy(store, algo, dataset, seed, 50 + shift + rng.normal(), model.key)
+                node = f"t2-{algo}-{dataset}-s{seed}"
+                for target in ("table2", "cost", "fig7"):
+                    found[target][node] = ref
+    cells = pd.DataFrame(
+        [
+            {"dataset": "hopper-medium-replay", "cql_lambda": lam, "rollout_length": h,
+             "final_score": 10 * lam + h + 0.25, "key": f"k{lam}{h}"}
+            for lam in (0.1, 0.5, 1.0, 5.0) for h in (1, 3, 5, 7)
+        ]
+    )
+    for target in ("table5", "table44"):
+        found[target][f"{target}-smoke"] = store.artifact(
+            "sweep-table", {}, {"cells_csv": ("cells.csv", cells.to_csv(index=False))}
+        )
+    errors = "horizon,mean,std,starts\n1,0.01,0.002,20\n3,0.05,0.01,20\n5,0.1,0.02,20\n7,0.2,0.03,20\n"
+    found["fig4"]["model-error-hopper-medium"] = store.artifact(
+        "eval-model-error", {"dataset": {"env": "hopper", "level": "medium"}},
+        {"table": ("model_error.csv", errors)},
+    )
+    png = _png(tmp_path / "p.png")
+    claims = {a: {"mean_q_accurate_in_distribution_mean": q, "mean_q_accurate_in_distribution_std": 0.5}
+              for a, q in (("domain", 19.9), ("combo", 17.2))}
+    found["fig6"]["toy-fig6a"] = store.artifact("plot-toy-data", {}, {"figure": ("a.png", png)})
+    found["fig6"]["toy-fig6b"] = store.artifact("plot-toy-model", {}, {"figure": ("b.png", png)})
+    found["fig6"]["toy-fig6cd"] = store.artifact(
+        "toy-q-analysis", {},
+        {"fig6c": ("c.png", png), "fig6d": ("d.png", png), "claims": ("claims.json", json.dumps(claims))},
+    )
+    found["fig8"]["fig8-smoke"] = store.artifact(
+        "robustness", {},
+        {"figure_png": ("fig8.png", png), "figure_svg": ("fig8.svg", "<svg/>"),
+         "table": ("robustness.md", "### hopper\n")},
+    )
+    missing = {"table2": ["t2-domain-hopper-medium-s0"], "fig8": []}
+    return found, missing
+
+
+def _report(tmp_path, found, missing, profile="smoke") -> tuple[Path, dict]:
+    out = tmp_path / "out"
+    out.mkdir()
+    return out, build_report(ReportContext(profile, out, found, missing, REPS, 0))
+
+
+def _numbers(tree) -> list[float]:
+    if isinstance(tree, dict):
+        return [x for v in tree.values() for x in _numbers(v)]
+    if isinstance(tree, (list, tuple)):
+        return [x for v in tree for x in _numbers(v)]
+    return [tree] if isinstance(tree, float) else []
+
+
+def test_results_hold_the_papers_table2_exactly_as_printed(tmp_path):
+    _, results = _report(tmp_path, {}, {})
+    t2 = results["tables"]["table2"]
+    assert t2["paper"]["hopper-medium-replay"]["DOMAIN"] == 102.7
+    assert t2["paper"]["walker2d-medium-expert"]["ARMOR"] == 112.2
+    assert t2["paper"] == {d: dict(paper.TABLE2[d]) for d in paper.DATASETS}
+    assert len(t2["paper"]) == 9 and all(len(row) == 9 for row in t2["paper"].values())
+    assert t2["paper_printed_average"] == {
+        "DOMAIN": 89.2, "ARMOR": 87.6, "RAMBO": 83.7, "COMBO": 82.0, "MOReL": 72.9,
+        "MAPLE": 60.4, "MOAC": 84.8, "IQL": 77.0, "GORL": 76.3,
+    }
+    for method in paper.TABLE2_METHODS:  # recomputed from the printed cells
+        expected = np.mean([paper.TABLE2[d][method] for d in paper.DATASETS])
+        assert t2["paper_recomputed_average"][method] == pytest.approx(expected, abs=0.005)
+    assert results["tables"]["cost"]["paper_recomputed_average"]["COMBO"] == 45057.2
+    assert results["tables"]["cost"]["paper_printed_average"]["COMBO"] == 43908.6
+
+
+def test_an_empty_store_gives_a_report_of_missing_cells(tmp_path):
+    missing = {"table2": ["t2-domain-hopper-medium-s0"], "fig4": ["model-error-hopper-medium"]}
+    out, results = _report(tmp_path, {}, missing, profile="cpu")
+    text = (out / "README.md").read_text()
+    assert "`domain-pipe repro table2 --profile cpu`" in text
+    assert "`domain-pipe repro fig4 --profile cpu`" in text
+    assert results["tables"]["table2"]["ours"]["hopper-medium"]["DOMAIN"]["mean"] is None
+    assert "| hopper-medium | missing | missing | missing | 70.3 ± 8.9 |" in text
+
+
+def test_every_figure_renders_and_every_number_is_in_both_tables(tmp_path, synthetic):
+    found, missing = synthetic
+    out, results = _report(tmp_path, found, missing)
+    for name in ("fig4", "fig7"):
+        assert (out / f"{name}.png").stat().st_size > 5000 and (out / f"{name}.svg").exists()
+    for name in ("fig6a", "fig6b", "fig6c", "fig6d", "fig8"):
+        assert (out / f"{name}.png").exists()
+    markdown = (out / "README.md").read_text()
+    latex = {p.stem: p.read_text() for p in (out / "tables").glob("*.tex")}
+    assert set(latex) == {"table2", "rliable", "table5", "table44", "cost"}
+    for section in latex:
+        tables = results["tables"][section]
+        for value in _numbers(tables):
+            digits = len(repr(value).split(".")[1]) if "." in repr(value) else 1
+            shown = f"{value:.{max(1, digits)}f}"
+            assert re.search(rf"(?<![\d.]){re.escape(shown)}(?!\d)", markdown), (section, shown)
+            assert re.search(rf"(?<![\d.]){re.escape(shown)}(?!\d)", latex[section]), (section, shown)
+    assert "Generated data is not D4RL data" in markdown
+    assert results["tables"]["table2"]["ours"]["hopper-medium-replay"]["DOMAIN"]["seeds"] == 3
+
+
+def test_the_aggregates_equal_a_direct_rliable_call(tmp_path, synthetic):
+    from rliable import library, metrics
+
+    found, missing = synthetic
+    _, results = _report(tmp_path, found, missing)
+    runs = pd.DataFrame(
+        [{"dataset": f"{r.manifest['dataset']['env']}-{r.manifest['dataset']['level']}",
+          "algo": r.manifest["params"]["method"]["algo"], "seed": r.manifest["params"]["seed"],
+          "score": r.manifest["metrics"]["final_score"]} for r in found["table2"].values()]
+    )
+    matrices, tasks = score_matrices(runs)
+    assert tasks == ["hopper-medium-replay", "walker2d-medium"] or set(tasks) == {
+        "hopper-medium-replay", "walker2d-medium"}
+    point, interval = library.get_interval_estimates(
+        matrices, lambda x: np.array([metrics.aggregate_iqm(x)]), reps=REPS,
+        random_state=np.random.RandomState(0),
+    )
+    iqm = results["tables"]["rliable"]["iqm"]
+    for method in ("DOMAIN", "COMBO", "MOPO"):
+        assert iqm[method]["iqm"] == round(float(point[method][0]), 1)
+        assert iqm[method]["low"] == round(float(interval[method][0, 0]), 1)
+        assert iqm[method]["high"] == round(float(interval[method][1, 0]), 1)
+    p_point, p_interval = library.get_interval_estimates(
+        {"pair": (matrices["DOMAIN"], matrices["COMBO"])}, metrics.probability_of_improvement,
+        reps=REPS, random_state=np.random.RandomState(0),
+    )
+    poi = results["tables"]["rliable"]["p_domain_over_combo"]
+    assert poi["p"] == round(float(np.ravel(p_point["pair"])[0]), 2) == 1.0  # shifted by 10
+    assert poi["low"] == round(float(np.ravel(p_interval["pair"][0])[0]), 2)
+    assert iqm["DOMAIN"]["low"] > iqm["COMBO"]["high"]  # the known answer: DOMAIN ≈ COMBO + 10
