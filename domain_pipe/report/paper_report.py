@@ -452,74 +452,71 @@ def cost_section(ctx: ReportContext) -> Section:
     runs["model_wall_s"] = runs.model_key.map(model_wall)
     runs["env"] = runs.dataset.str.split("-").str[0]
     tables: dict = {"ours": {}, "paper": {m: dict(v) for m, v in paper.COST.items()}}
-    lines = [
-        "| method | " + " | ".join(paper.COST_ENVS) + " | average | source |",
-        "|---|---|---|---|---|---|",
-    ]
+    recomputed = {m: rounded(np.mean(list(v.values())), 1) for m, v in paper.COST.items()}
+    rows = []  # [method, walker2d, hopper, halfcheetah, average, average recomputed, source]
     for algo in ALGOS:
-        row, values = [], []
+        values = []
         for env in paper.COST_ENVS:
             sel = runs[(runs.algo == algo) & (runs.env == env)].dropna(subset=["wall_s"])
             total = (sel.wall_s + sel.model_wall_s.fillna(0)).to_numpy(float)
-            mean = rounded(total.mean()) if len(total) else None
-            tables["ours"].setdefault(ALGO_NAMES[algo], {})[env] = mean
-            row.append(fmt(mean))
-            values.append(mean)
+            values.append(rounded(total.mean()) if len(total) else None)
         avg = rounded(np.mean(values)) if None not in values else None
-        tables["ours"][ALGO_NAMES[algo]]["average"] = avg
-        lines.append(f"| {ALGO_NAMES[algo]} | " + " | ".join(row) + f" | {fmt(avg)} | ours |")
+        tables["ours"][ALGO_NAMES[algo]] = {**dict(zip(paper.COST_ENVS, values)), "average": avg}
+        rows.append([ALGO_NAMES[algo], *map(fmt, values), fmt(avg), "", "ours"])
     for method, by_env in paper.COST.items():
-        printed = paper.COST_PRINTED_AVERAGE[method]
-        lines.append(
-            f"| {method} | "
-            + " | ".join(fmt(by_env[e]) for e in paper.COST_ENVS)
-            + f" | {fmt(printed)} | paper |"
+        rows.append(
+            [
+                method,
+                *(fmt(by_env[e]) for e in paper.COST_ENVS),
+                fmt(paper.COST_PRINTED_AVERAGE[method]),
+                fmt(recomputed[method]),
+                "paper",
+            ]
         )
-    recomputed = {m: rounded(np.mean(list(v.values())), 1) for m, v in paper.COST.items()}
     tables["paper_printed_average"] = dict(paper.COST_PRINTED_AVERAGE)
     tables["paper_recomputed_average"] = recomputed
     ours_d, ours_c = tables["ours"]["DOMAIN"]["average"], tables["ours"]["COMBO"]["average"]
-    ratio = rounded(ours_d / ours_c, 2) if ours_d and ours_c else None
+    printed = paper.COST_PRINTED_AVERAGE
     tables["ratio_domain_combo"] = {
-        "ours": ratio,
-        "paper_printed": rounded(
-            paper.COST_PRINTED_AVERAGE["DOMAIN"] / paper.COST_PRINTED_AVERAGE["COMBO"], 2
-        ),
+        "ours": rounded(ours_d / ours_c, 2) if ours_d and ours_c else None,
+        "paper_printed": rounded(printed["DOMAIN"] / printed["COMBO"], 2),
         "paper_recomputed": rounded(recomputed["DOMAIN"] / recomputed["COMBO"], 2),
     }
     r = tables["ratio_domain_combo"]
-    differs = [m for m in paper.COST if recomputed[m] != paper.COST_PRINTED_AVERAGE[m]]
+    ratio = [fmt(r["ours"], 2), fmt(r["paper_printed"], 2), fmt(r["paper_recomputed"], 2)]
+    rows.append(["DOMAIN / COMBO", "", "", "", *ratio[:2], "ours / paper"])
+    rows.append(["DOMAIN / COMBO (paper, recomputed)", "", "", "", ratio[2], "", "paper"])
+    head = ["method", *paper.COST_ENVS, "average (printed)", "average (recomputed)", "source"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    lines += ["| " + " | ".join(row) + " |" for row in rows]
+    differs = [m for m in paper.COST if recomputed[m] != printed[m]]
     md = [
         "Seconds per run: model training (fit-model) + policy learning (train-policy), mean "
         "over the env's datasets and seeds, from each artifact's manifest (this machine and "
         "its load, one thread per run unless the manifests say otherwise; a resumed run "
-        "counts only its last segment). The paper's numbers are from its own hardware.",
+        "counts only its last segment). The paper's numbers are from its own hardware. For "
+        "ours, 'average' is the mean over envs; the ratio row compares averages.",
         "",
         *lines,
         "",
-        f"DOMAIN / COMBO: ours {fmt(r['ours'], 2)}; paper {fmt(r['paper_printed'], 2)} from "
-        f"its printed averages, {fmt(r['paper_recomputed'], 2)} from its cells.",
     ]
     if differs:
         md.append(
             "The paper's printed averages differ from the means of its cells for "
-            + ", ".join(
-                f"{m} (printed {paper.COST_PRINTED_AVERAGE[m]}, recomputed {recomputed[m]})"
-                for m in differs
-            )
+            + ", ".join(f"{m} (printed {printed[m]}, recomputed {recomputed[m]})" for m in differs)
             + "."
         )
     md.append(ctx.missing_note("cost"))
     latex = [
-        r"\begin{tabular}{lcccc}",
+        r"\begin{tabular}{l" + "c" * (len(head) - 1) + "}",
         r"\toprule",
-        "method & " + " & ".join(paper.COST_ENVS) + r" & average \\",
+        " & ".join(head) + r" \\",
         r"\midrule",
+        *(" & ".join(row) + r" \\" for row in rows),
+        r"\bottomrule",
+        r"\end{tabular}",
+        "",
     ]
-    for line in lines[2:]:
-        cells = [c.strip() for c in line.strip("|").split("|")][:-1]
-        latex.append(" & ".join(cells) + r" \\")
-    latex += [r"\bottomrule", r"\end{tabular}", ""]
     return Section("Cost table: wall time", "\n".join(md), {"cost": "\n".join(latex)}, tables)
 
 

@@ -9,6 +9,8 @@ bootstrap resamples runs within each task (rliable's stratified bootstrap) with
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 
 
@@ -18,17 +20,33 @@ def _rliable():
     return library, metrics
 
 
+def _estimates(scores: dict, aggregate, reps: int, seed: int):
+    """rliable's interval estimates, reproducible.
+
+    rliable 1.2's stratified bootstraps draw their indices from numpy's *global* RNG
+    (``np.random.choice`` in ``update_indices``), ignoring the ``random_state`` they hand to
+    arch; so the global state is seeded for the call and restored after it, and nothing else
+    sees it. arch's notice that ``random_state`` is deprecated is silenced.
+    """
+    library, _ = _rliable()
+    saved = np.random.get_state()
+    np.random.seed(seed)
+    try:
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", "random_state is deprecated", FutureWarning)
+            return library.get_interval_estimates(
+                scores, aggregate, reps=reps, random_state=np.random.RandomState(seed)
+            )
+    finally:
+        np.random.set_state(saved)
+
+
 def iqm_intervals(
     scores: dict[str, np.ndarray], reps: int, seed: int
 ) -> dict[str, dict[str, float]]:
     """{method: {"iqm", "low", "high"}} for each (runs, tasks) matrix of ``scores``."""
-    library, metrics = _rliable()
-    point, interval = library.get_interval_estimates(
-        scores,
-        lambda x: np.array([metrics.aggregate_iqm(x)]),
-        reps=reps,
-        random_state=np.random.RandomState(seed),
-    )
+    _, metrics = _rliable()
+    point, interval = _estimates(scores, lambda x: np.array([metrics.aggregate_iqm(x)]), reps, seed)
     return {
         m: {
             "iqm": float(point[m][0]),
@@ -44,13 +62,8 @@ def probability_of_improvement(
 ) -> dict[str, float]:
     """P(X > Y) over tasks (Mann-Whitney per task, averaged) with its 95% interval:
     {"p", "low", "high"}; ``x`` and ``y`` are (runs, tasks) with the same tasks."""
-    library, metrics = _rliable()
-    point, interval = library.get_interval_estimates(
-        {"pair": (x, y)},
-        metrics.probability_of_improvement,
-        reps=reps,
-        random_state=np.random.RandomState(seed),
-    )
+    _, metrics = _rliable()
+    point, interval = _estimates({"pair": (x, y)}, metrics.probability_of_improvement, reps, seed)
     return {
         "p": float(np.asarray(point["pair"]).ravel()[0]),
         "low": float(np.asarray(interval["pair"])[0].ravel()[0]),

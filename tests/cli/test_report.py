@@ -15,8 +15,15 @@ def _json(res) -> dict:
 
 
 def test_an_empty_store_reports_missing_cells_and_a_rerun_is_cached(dp, tmp_path):
-    args = ("report", *SMOKE, "--store", str(tmp_path / "s"), "--out", str(tmp_path / "r"),
-            "--json")
+    args = (
+        "report",
+        *SMOKE,
+        "--store",
+        str(tmp_path / "s"),
+        "--out",
+        str(tmp_path / "r"),
+        "--json",
+    )
     first = _json(dp(*args))
     assert first["cached"] is False and first["metrics"]["artifacts"] == 0
     text = (tmp_path / "r" / "README.md").read_text()

@@ -12,11 +12,11 @@ from types import SimpleNamespace
 import numpy as np
 import pandas as pd
 import pytest
+from matplotlib.figure import Figure
 
 from domain_pipe.report import paper_numbers as paper
 from domain_pipe.report.figures import save_png
 from domain_pipe.report.paper_report import ReportContext, build_report, score_matrices
-from matplotlib.figure import Figure
 
 REPS = 500
 
@@ -70,8 +70,9 @@ def synthetic(tmp_path) -> tuple[dict, dict]:
     """found (target -> node -> artifact) with every section's artifacts, and what is missing."""
     store = FakeStore(tmp_path / "store")
     rng = np.random.default_rng(0)
-    found: dict[str, dict] = {t: {} for t in ("table2", "cost", "fig7", "table5", "table44",
-                                              "fig4", "fig6", "fig8")}
+    found: dict[str, dict] = {
+        t: {} for t in ("table2", "cost", "fig7", "table5", "table44", "fig4", "fig6", "fig8")
+    }
     for dataset in ("hopper-medium-replay", "walker2d-medium"):
         model = store.artifact("fit-model", {"dataset": {}}, {})
         found["cost"][f"model-{dataset}"] = model
@@ -83,33 +84,53 @@ def synthetic(tmp_path) -> tuple[dict, dict]:
                     found[target][node] = ref
     cells = pd.DataFrame(
         [
-            {"dataset": "hopper-medium-replay", "cql_lambda": lam, "rollout_length": h,
-             "final_score": 10 * lam + h + 0.25, "key": f"k{lam}{h}"}
-            for lam in (0.1, 0.5, 1.0, 5.0) for h in (1, 3, 5, 7)
+            {
+                "dataset": "hopper-medium-replay",
+                "cql_lambda": lam,
+                "rollout_length": h,
+                "final_score": 10 * lam + h + 0.25,
+                "key": f"k{lam}{h}",
+            }
+            for lam in (0.1, 0.5, 1.0, 5.0)
+            for h in (1, 3, 5, 7)
         ]
     )
     for target in ("table5", "table44"):
         found[target][f"{target}-smoke"] = store.artifact(
             "sweep-table", {}, {"cells_csv": ("cells.csv", cells.to_csv(index=False))}
         )
-    errors = "horizon,mean,std,starts\n1,0.01,0.002,20\n3,0.05,0.01,20\n5,0.1,0.02,20\n7,0.2,0.03,20\n"
+    errors = (
+        "horizon,mean,std,starts\n1,0.01,0.002,20\n3,0.05,0.01,20\n5,0.1,0.02,20\n7,0.2,0.03,20\n"
+    )
     found["fig4"]["model-error-hopper-medium"] = store.artifact(
-        "eval-model-error", {"dataset": {"env": "hopper", "level": "medium"}},
+        "eval-model-error",
+        {"dataset": {"env": "hopper", "level": "medium"}},
         {"table": ("model_error.csv", errors)},
     )
     png = _png(tmp_path / "p.png")
-    claims = {a: {"mean_q_accurate_in_distribution_mean": q, "mean_q_accurate_in_distribution_std": 0.5}
-              for a, q in (("domain", 19.9), ("combo", 17.2))}
+    claims = {
+        a: {"mean_q_accurate_in_distribution_mean": q, "mean_q_accurate_in_distribution_std": 0.5}
+        for a, q in (("domain", 19.9), ("combo", 17.2))
+    }
     found["fig6"]["toy-fig6a"] = store.artifact("plot-toy-data", {}, {"figure": ("a.png", png)})
     found["fig6"]["toy-fig6b"] = store.artifact("plot-toy-model", {}, {"figure": ("b.png", png)})
     found["fig6"]["toy-fig6cd"] = store.artifact(
-        "toy-q-analysis", {},
-        {"fig6c": ("c.png", png), "fig6d": ("d.png", png), "claims": ("claims.json", json.dumps(claims))},
+        "toy-q-analysis",
+        {},
+        {
+            "fig6c": ("c.png", png),
+            "fig6d": ("d.png", png),
+            "claims": ("claims.json", json.dumps(claims)),
+        },
     )
     found["fig8"]["fig8-smoke"] = store.artifact(
-        "robustness", {},
-        {"figure_png": ("fig8.png", png), "figure_svg": ("fig8.svg", "<svg/>"),
-         "table": ("robustness.md", "### hopper\n")},
+        "robustness",
+        {},
+        {
+            "figure_png": ("fig8.png", png),
+            "figure_svg": ("fig8.svg", "<svg/>"),
+            "table": ("robustness.md", "### hopper\n"),
+        },
     )
     missing = {"table2": ["t2-domain-hopper-medium-s0"], "fig8": []}
     return found, missing
@@ -137,8 +158,15 @@ def test_results_hold_the_papers_table2_exactly_as_printed(tmp_path):
     assert t2["paper"] == {d: dict(paper.TABLE2[d]) for d in paper.DATASETS}
     assert len(t2["paper"]) == 9 and all(len(row) == 9 for row in t2["paper"].values())
     assert t2["paper_printed_average"] == {
-        "DOMAIN": 89.2, "ARMOR": 87.6, "RAMBO": 83.7, "COMBO": 82.0, "MOReL": 72.9,
-        "MAPLE": 60.4, "MOAC": 84.8, "IQL": 77.0, "GORL": 76.3,
+        "DOMAIN": 89.2,
+        "ARMOR": 87.6,
+        "RAMBO": 83.7,
+        "COMBO": 82.0,
+        "MOReL": 72.9,
+        "MAPLE": 60.4,
+        "MOAC": 84.8,
+        "IQL": 77.0,
+        "GORL": 76.3,
     }
     for method in paper.TABLE2_METHODS:  # recomputed from the printed cells
         expected = np.mean([paper.TABLE2[d][method] for d in paper.DATASETS])
@@ -167,44 +195,65 @@ def test_every_figure_renders_and_every_number_is_in_both_tables(tmp_path, synth
     markdown = (out / "README.md").read_text()
     latex = {p.stem: p.read_text() for p in (out / "tables").glob("*.tex")}
     assert set(latex) == {"table2", "rliable", "table5", "table44", "cost"}
-    for section in latex:
-        tables = results["tables"][section]
-        for value in _numbers(tables):
-            digits = len(repr(value).split(".")[1]) if "." in repr(value) else 1
-            shown = f"{value:.{max(1, digits)}f}"
-            assert re.search(rf"(?<![\d.]){re.escape(shown)}(?!\d)", markdown), (section, shown)
-            assert re.search(rf"(?<![\d.]){re.escape(shown)}(?!\d)", latex[section]), (section, shown)
+    shown_md = {float(x) for x in re.findall(r"-?\d+\.\d+", markdown)}
+    for section, text in latex.items():
+        shown_tex = {float(x) for x in re.findall(r"-?\d+\.\d+", text)}
+        for value in _numbers(results["tables"][section]):
+            assert value in shown_md, (section, value)
+            assert value in shown_tex, (section, value)
     assert "Generated data is not D4RL data" in markdown
     assert results["tables"]["table2"]["ours"]["hopper-medium-replay"]["DOMAIN"]["seeds"] == 3
 
 
+def _direct(scores: dict, aggregate):
+    """rliable's own call, seeded as its bootstraps need (numpy's global RNG, see stats.py)."""
+    from rliable import library
+
+    np.random.seed(0)
+    return library.get_interval_estimates(
+        scores, aggregate, reps=REPS, random_state=np.random.RandomState(0)
+    )
+
+
 def test_the_aggregates_equal_a_direct_rliable_call(tmp_path, synthetic):
-    from rliable import library, metrics
+    from rliable import metrics
 
     found, missing = synthetic
     _, results = _report(tmp_path, found, missing)
     runs = pd.DataFrame(
-        [{"dataset": f"{r.manifest['dataset']['env']}-{r.manifest['dataset']['level']}",
-          "algo": r.manifest["params"]["method"]["algo"], "seed": r.manifest["params"]["seed"],
-          "score": r.manifest["metrics"]["final_score"]} for r in found["table2"].values()]
+        [
+            {
+                "dataset": f"{r.manifest['dataset']['env']}-{r.manifest['dataset']['level']}",
+                "algo": r.manifest["params"]["method"]["algo"],
+                "seed": r.manifest["params"]["seed"],
+                "score": r.manifest["metrics"]["final_score"],
+            }
+            for r in found["table2"].values()
+        ]
     )
     matrices, tasks = score_matrices(runs)
-    assert tasks == ["hopper-medium-replay", "walker2d-medium"] or set(tasks) == {
-        "hopper-medium-replay", "walker2d-medium"}
-    point, interval = library.get_interval_estimates(
-        matrices, lambda x: np.array([metrics.aggregate_iqm(x)]), reps=REPS,
-        random_state=np.random.RandomState(0),
-    )
+    assert set(tasks) == {"hopper-medium-replay", "walker2d-medium"}
+    assert matrices["DOMAIN"].shape == (3, 2)
+    point, interval = _direct(matrices, lambda x: np.array([metrics.aggregate_iqm(x)]))
     iqm = results["tables"]["rliable"]["iqm"]
     for method in ("DOMAIN", "COMBO", "MOPO"):
         assert iqm[method]["iqm"] == round(float(point[method][0]), 1)
         assert iqm[method]["low"] == round(float(interval[method][0, 0]), 1)
         assert iqm[method]["high"] == round(float(interval[method][1, 0]), 1)
-    p_point, p_interval = library.get_interval_estimates(
-        {"pair": (matrices["DOMAIN"], matrices["COMBO"])}, metrics.probability_of_improvement,
-        reps=REPS, random_state=np.random.RandomState(0),
-    )
+    pair = {"pair": (matrices["DOMAIN"], matrices["COMBO"])}
+    p_point, p_interval = _direct(pair, metrics.probability_of_improvement)
     poi = results["tables"]["rliable"]["p_domain_over_combo"]
     assert poi["p"] == round(float(np.ravel(p_point["pair"])[0]), 2) == 1.0  # shifted by 10
     assert poi["low"] == round(float(np.ravel(p_interval["pair"][0])[0]), 2)
     assert iqm["DOMAIN"]["low"] > iqm["COMBO"]["high"]  # the known answer: DOMAIN ≈ COMBO + 10
+
+
+def test_the_intervals_are_reproducible_and_leave_numpys_global_rng_alone():
+    from domain_pipe.report.stats import iqm_intervals
+
+    scores = {"A": np.arange(12.0).reshape(4, 3), "B": np.arange(12.0).reshape(4, 3) ** 1.5}
+    np.random.seed(123)
+    before = np.random.get_state()[1].copy()
+    first, second = iqm_intervals(scores, 200, 7), iqm_intervals(scores, 200, 7)
+    assert first == second
+    assert (np.random.get_state()[1] == before).all()
