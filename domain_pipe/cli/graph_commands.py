@@ -23,6 +23,7 @@ from domain_pipe.cli.options import (
     set_overrides,
 )
 from domain_pipe.cli.show import final_outputs, print_status, toy_claims
+from domain_pipe.errors import UserError
 
 TargetArg = Annotated[
     str,
@@ -180,9 +181,20 @@ def report(
         print(f"  {out / 'README.md'}")
 
 
+REPORT_INDEX = ".report-files"  # in --out: what the last report wrote there
+
+
 def publish_report(ref, out: Path, profile: str) -> list[str]:
-    """Copy the report artifact's files to ``out``, README.md headed by where it came from."""
+    """Copy the report artifact's files to ``out``, README.md headed by where it came from;
+    files the previous report wrote there and this one does not are removed, nothing else."""
+    if out.exists() and not out.is_dir():
+        raise UserError(f"--out {out}: not a directory")
     out.mkdir(parents=True, exist_ok=True)
+    index = out / REPORT_INDEX
+    previous = index.read_text().split("\n") if index.exists() else []
+    for rel in previous:
+        if rel and rel not in ref.manifest["outputs"].values():
+            (out / rel).unlink(missing_ok=True)
     written = []
     for name, rel in ref.manifest["outputs"].items():
         target = out / rel
@@ -202,4 +214,5 @@ def publish_report(ref, out: Path, profile: str) -> list[str]:
         else:
             shutil.copyfile(ref.path / rel, target)
         written.append(str(target))
+    index.write_text("\n".join(ref.manifest["outputs"].values()) + "\n")
     return written

@@ -44,6 +44,9 @@ AddressOpt = Annotated[
     Optional[str],
     typer.Option(help="ray: the cluster (auto | HOST:PORT) [default: start a local Ray instance]."),
 ]
+CellsDryRunOpt = Annotated[
+    bool, typer.Option("--dry-run", help="Show every cell (cached / missing); run nothing.")
+]
 CpusPerCellOpt = Annotated[float, typer.Option(help="ray: CPUs each cell's task holds.")]
 GpusPerCellOpt = Annotated[float, typer.Option(help="ray: GPUs each cell's task holds.")]
 _SCORE = re.compile(r"score (\S+)")
@@ -67,7 +70,9 @@ def parse_list(text: str | None, option: str, kind: type) -> tuple:
 def sweep_command(
     grid: Annotated[
         Optional[str],
-        typer.Argument(help="A named grid of stages.yaml (table5, table44); or give --dataset."),
+        typer.Argument(
+            help="A named grid of stages.yaml (table5, table44, fig8); or give --dataset."
+        ),
     ] = None,
     dataset: Annotated[
         Optional[str],
@@ -89,7 +94,10 @@ def sweep_command(
         Optional[str], typer.Option("--seeds", help="Seeds: 0-4 or 0,2,5 [default: 0].")
     ] = None,
     steps: Annotated[
-        Optional[int], typer.Option(help="Gradient steps of every cell [default: the profile's].")
+        Optional[int],
+        typer.Option(
+            help="Gradient steps of every cell [default: smoke 300, cpu 20000, paper 1000000]."
+        ),
     ] = None,
     executor: ExecutorOpt = "local",
     workers: WorkersOpt = None,
@@ -99,9 +107,7 @@ def sweep_command(
     set_: SetOpt = None,
     store: StoreOpt = None,
     profile: ProfileOpt = None,
-    dry_run: Annotated[
-        bool, typer.Option("--dry-run", help="Show every cell (cached / missing); run nothing.")
-    ] = False,
+    dry_run: CellsDryRunOpt = False,
     device: DeviceOpt = "auto",
     threads: ThreadsOpt = None,
     json_out: JsonOpt = False,
@@ -376,7 +382,7 @@ def robustness_command(
     ] = PAPER_EPSILON,
     episodes: Annotated[
         Optional[int],
-        typer.Option(help="Episodes per cell [default: the profile's: paper 10, cpu 5, smoke 1]."),
+        typer.Option(help="Episodes per cell (> 0) [default: paper 10, cpu 5, smoke 1]."),
     ] = None,
     seed: Annotated[
         Optional[int], typer.Option("--seed", help="Seeds every cell's resets and δ [default: 0].")
@@ -388,9 +394,7 @@ def robustness_command(
     gpus_per_cell: GpusPerCellOpt = 0.0,
     store: StoreOpt = None,
     profile: ProfileOpt = None,
-    dry_run: Annotated[
-        bool, typer.Option("--dry-run", help="Show every cell (cached / missing); run nothing.")
-    ] = False,
+    dry_run: CellsDryRunOpt = False,
     device: DeviceOpt = "auto",
     threads: ThreadsOpt = None,
     json_out: JsonOpt = False,

@@ -117,7 +117,12 @@ def source_kind(source: str) -> str:
 def table2_section(ctx: ReportContext) -> Section:
     runs = policy_rows(ctx.found.get("table2", {}))
     ours: dict = {}
+    provenance = {}  # dataset -> "generated, 300 steps" for the rows we have
     for dataset in paper.DATASETS:
+        rows = runs[runs.dataset == dataset]
+        if len(rows):
+            steps = "/".join(str(int(s)) for s in sorted(set(rows.steps.dropna())))
+            provenance[dataset] = f"{'/'.join(sorted(set(rows.source)))}, {steps} steps"
         for algo in ALGOS:
             cell = runs[(runs.dataset == dataset) & (runs.algo == algo)].dropna(subset=["score"])
             scores = cell.score.to_numpy(float)
@@ -160,7 +165,7 @@ def table2_section(ctx: ReportContext) -> Section:
             "**Generated data is not D4RL data**: our rows come from this project's own "
             "generated datasets and are not comparable with the paper's D4RL numbers."
         )
-    md += ["", _table2_markdown(tables), ""]
+    md += ["", _table2_markdown(tables, provenance), ""]
     md.append(
         "Paper averages recomputed from its own cells: "
         + (
@@ -173,6 +178,7 @@ def table2_section(ctx: ReportContext) -> Section:
         )
     )
     md.append(ctx.missing_note("table2"))
+    md.append(artifact_list(ctx.found.get("table2", {}).values()))
     per_seed = {
         f"{r.dataset}/{r.algo}/s{r.seed}": {"score": r.score, "key": r.key, "node": r.node}
         for r in runs.itertuples()
@@ -192,10 +198,11 @@ def _ours_cell(cell: dict) -> str:
     return f"{fmt(cell['mean'])} ± {fmt(cell['std'])} ({cell['seeds']})"
 
 
-def _table2_markdown(t: dict) -> str:
+def _table2_markdown(t: dict, provenance: dict[str, str]) -> str:
     ours_cols = list(ALGO_NAMES.values())
     head = [
         "dataset",
+        "our data, budget",
         *(f"ours {m}" for m in ours_cols),
         *(f"paper {m}" for m in paper.TABLE2_METHODS),
     ]
@@ -208,12 +215,13 @@ def _table2_markdown(t: dict) -> str:
             else fmt(t["paper"][d][m])
             for m in paper.TABLE2_METHODS
         ]
-        lines.append("| " + " | ".join([d, *ours, *published]) + " |")
+        data = provenance.get(d, MISSING)
+        lines.append("| " + " | ".join([d, data, *ours, *published]) + " |")
     avg_ours = [fmt(t["ours_average"][m]) for m in ours_cols]
     printed = [fmt(t["paper_printed_average"][m]) for m in paper.TABLE2_METHODS]
     recomputed = [fmt(t["paper_recomputed_average"][m], 2) for m in paper.TABLE2_METHODS]
-    lines.append("| average (printed) | " + " | ".join([*avg_ours, *printed]) + " |")
-    lines.append("| average (recomputed) | " + " | ".join(["", "", "", *recomputed]) + " |")
+    lines.append("| average (printed) | | " + " | ".join([*avg_ours, *printed]) + " |")
+    lines.append("| average (recomputed) | | " + " | ".join(["", "", "", *recomputed]) + " |")
     lines.append("")
     lines.append("Ours: mean ± std (seeds). The paper's DOMAIN column carries its printed ± std.")
     return "\n".join(lines)
@@ -391,6 +399,7 @@ def table5_section(ctx: ReportContext) -> Section:
         + "\n".join(lines)
         + "\n"
         + ctx.missing_note("table5")
+        + artifact_list(ctx.found.get("table5", {}).values())
     )
     keys = sorted(cells.key) if len(cells) else []
     return Section("Table 5: λ × H", md, {"table5": "\n".join(latex)}, tables, {"keys": keys})
@@ -433,7 +442,11 @@ def table44_section(ctx: ReportContext) -> Section:
     latex += [r"\bottomrule", r"\end{tabular}", ""]
     md = (
         "λ at the dataset's H, and H at the dataset's λ (paper §5.1). Each cell: ours (mean "
-        "over seeds) / the paper's.\n\n" + "\n".join(lines) + "\n" + ctx.missing_note("table44")
+        "over seeds) / the paper's.\n\n"
+        + "\n".join(lines)
+        + "\n"
+        + ctx.missing_note("table44")
+        + artifact_list(ctx.found.get("table44", {}).values())
     )
     return Section("Table 44: λ and H analyses", md, {"table44": "\n".join(latex)}, tables)
 
@@ -507,6 +520,7 @@ def cost_section(ctx: ReportContext) -> Section:
             + "."
         )
     md.append(ctx.missing_note("cost"))
+    md.append(artifact_list(found.values()))
     latex = [
         r"\begin{tabular}{l" + "c" * (len(head) - 1) + "}",
         r"\toprule",
@@ -663,6 +677,15 @@ def fig8_section(ctx: ReportContext) -> Section:
         + ctx.missing_note("fig8")
     )
     return Section("Fig. 8: robustness", md, {}, {}, {"files": ["fig8.png", "fig8.svg"]})
+
+
+def artifact_list(refs) -> str:
+    """A collapsed Markdown list of the artifacts a section came from."""
+    refs = sorted({(r.stage, r.key) for r in refs})
+    if not refs:
+        return ""
+    items = "\n".join(f"- `{stage}/{key}`" for stage, key in refs)
+    return f"\n<details><summary>{len(refs)} artifact(s)</summary>\n\n{items}\n\n</details>\n"
 
 
 def _save(fig: Figure, stem: Path) -> list[str]:

@@ -403,7 +403,10 @@ HELP = {
         ("fit-model",),
         ("eval-model-error",),
         ("train-policy",),
+        ("sweep",),
+        ("robustness",),
         ("repro",),
+        ("report",),
         ("status",),
         ("dag",),
         ("list",),
@@ -462,6 +465,7 @@ def quoted_defaults(help_text: str, option: str) -> dict[str, str]:
 def test_profile_defaults_in_help_match_stages_yaml(helps, graph) -> None:
     from domain_pipe.agents.model_based_config import ModelBasedConfig
     from domain_pipe.dynamics.ensemble import EnsembleConfig
+    from domain_pipe.stages.eval_robustness import RobustnessCellParams
 
     mujoco = importlib.import_module(graph["stages"]["make-dataset-mujoco"]["module"])
     cases = {
@@ -479,6 +483,16 @@ def test_profile_defaults_in_help_match_stages_yaml(helps, graph) -> None:
             "make-dataset-mujoco",
             "transitions",
             mujoco.STAGE.params_type().transitions,
+        ),
+        ("sweep", "--steps"): (
+            "train-policy",
+            "method.total_steps",
+            ModelBasedConfig().total_steps,
+        ),
+        ("robustness", "--episodes"): (
+            "eval-robustness",
+            "episodes",
+            RobustnessCellParams().episodes,
         ),
     }
     for (command, option), (stage, path, paper) in cases.items():

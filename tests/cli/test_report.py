@@ -50,3 +50,14 @@ def test_a_smoke_store_fills_what_exists(dp, tmp_path):
         t for t, nodes in results["missing"].items() if nodes
     }
     assert Path(out / "tables" / "table5.tex").exists()
+
+
+def test_report_refuses_an_out_that_is_a_file_and_a_bad_profile(dp, tmp_path):
+    (tmp_path / "f").write_text("x")
+    res = dp("report", *SMOKE, "--store", str(tmp_path / "s"), "--out", str(tmp_path / "f"))
+    assert (
+        res.returncode == 2
+        and res.stderr.strip() == f"error: --out {tmp_path / 'f'}: not a directory"
+    )
+    res = dp("report", "--profile", "huge", "--store", str(tmp_path / "s"))
+    assert res.returncode == 2 and "--profile: unknown profile 'huge'" in res.stderr

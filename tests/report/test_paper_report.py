@@ -182,7 +182,7 @@ def test_an_empty_store_gives_a_report_of_missing_cells(tmp_path):
     assert "`domain-pipe repro table2 --profile cpu`" in text
     assert "`domain-pipe repro fig4 --profile cpu`" in text
     assert results["tables"]["table2"]["ours"]["hopper-medium"]["DOMAIN"]["mean"] is None
-    assert "| hopper-medium | missing | missing | missing | 70.3 ± 8.9 |" in text
+    assert "| hopper-medium | missing | missing | missing | missing | 70.3 ± 8.9 |" in text
 
 
 def test_every_figure_renders_and_every_number_is_in_both_tables(tmp_path, synthetic):
