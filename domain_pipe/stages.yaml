@@ -303,4 +303,4 @@ targets:
   table5: {paper: [table5-paper], cpu: [table5-cpu], smoke: [table5-smoke]}
   table44: {paper: [table44-paper], cpu: [table44-cpu], smoke: [table44-smoke]}
   fig8: {smoke: [fig8-smoke], default: [fig8-all]}
-  paper: [toy, datasets, fig4, table2, table5, table44, fig8]
+  paper: [toy, toy-ablation, datasets, fig4, table2, table5, table44, fig8]

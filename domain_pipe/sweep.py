@@ -30,7 +30,7 @@ from domain_pipe.workflows import Given
 
 CELL_STAGE = "train-policy"  # the cells of plan_grid
 TABLE_STAGE = "sweep-table"  # their collector
-COLLECTORS = ("sweep-table", "robustness")  # what a named grid's collector node may be
+COLLECTORS = ("sweep-table", "robustness", "toy-ablation")  # a named grid's collector stage
 
 
 @dataclass(frozen=True)
@@ -73,6 +73,7 @@ class SweepPlan:
     table: PlannedNode
     table_inputs: dict[str, int]  # table input name -> cell index
     given: list[ArtifactRef] = field(default_factory=list)  # finished inputs, named by key
+    table_upstream: dict[str, str] = field(default_factory=dict)  # other inputs -> chain node
 
 
 @dataclass
@@ -158,11 +159,12 @@ def plan_given(
 def plan_target(
     pipeline: Pipeline, target: str, profile: str, overrides: dict | None = None
 ) -> SweepPlan:
-    """A named grid: the nodes its collector node takes are the cells, everything else the
-    (one) upstream chain; cells with the same key are built once.
+    """A named grid: the nodes its collector node takes are the cells (but those other cells
+    read, like toy-ablation's dataset and model), everything else the (one) upstream chain;
+    cells with the same key are built once.
 
     Raises:
-        UserError: the target has no collector node (sweep-table, robustness), or several.
+        UserError: the target has no collector node (COLLECTORS), or several.
     """
     plan = pipeline.plan(target, profile, overrides)
     tables = [p for p in plan if p.stage.name in COLLECTORS]
@@ -172,7 +174,9 @@ def plan_target(
         )
     table = tables[0]
     index = {p.node: i for i, p in enumerate(plan)}
-    cell_nodes = [plan[index[node]] for node in table.inputs.values()]
+    taken = [plan[index[node]] for node in table.inputs.values()]
+    upstream = {up for p in taken for up in p.inputs.values()}  # e.g. the cells' dataset
+    cell_nodes = [p for p in taken if p.node not in upstream]
     in_cells = {p.node for p in cell_nodes}
     chain = [p for p in plan if p.node not in in_cells and p is not table]
     cells: list[Cell] = []
@@ -183,8 +187,9 @@ def plan_target(
             by_key[p.key] = len(cells)
             cells.append(Cell(p.node, p, 0))
         position[p.node] = by_key[p.key]
-    table_inputs = {name: position[node] for name, node in table.inputs.items()}
-    return SweepPlan([chain], cells, table, table_inputs)
+    table_inputs = {n: position[node] for n, node in table.inputs.items() if node in in_cells}
+    from_chain = {n: node for n, node in table.inputs.items() if node not in in_cells}
+    return SweepPlan([chain], cells, table, table_inputs, table_upstream=from_chain)
 
 
 def cell_label(spec: str, planned: PlannedNode) -> str:
@@ -240,7 +245,7 @@ def run_sweep(
     done = [r for r in results if r is not None]
     if len(done) != len(jobs) or any(not r.ok for r in done):
         return SweepOutcome(done, None)
-    inputs = {}
+    inputs = {name: chain_refs[0][node] for name, node in sweep.table_upstream.items()}
     for name, i in sweep.table_inputs.items():
         cell = sweep.cells[i].planned
         inputs[name] = pipeline.store.get(cell.stage.name, cell.key)

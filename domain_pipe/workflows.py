@@ -250,6 +250,7 @@ REPORT_TARGETS = {
     "cost": ("train-policy", "fit-model"),
     "fig4": ("eval-model-error",),
     "fig6": ("plot-toy-data", "plot-toy-model", "toy-q-analysis"),
+    "toy-ablation": ("toy-ablation",),
     "fig7": ("train-policy",),
     "fig8": ("robustness",),
 }

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib
+import json
 import os
 import shutil
 import subprocess
@@ -77,6 +78,31 @@ class Cli:
 def cli_at():
     """Cli(cwd) for fixtures wider than one test."""
     return Cli
+
+
+@pytest.fixture(scope="session")
+def table5_smoke(tmp_path_factory) -> tuple[Cli, Path, dict]:
+    """`repro table5 --profile smoke --json` run once from a clean store (the smoke grid:
+    hopper-medium-replay, λ × H, seed 0): (Cli, store, its JSON). Tests may add artifacts to
+    this store (a sweep, a report), never remove any."""
+    root = tmp_path_factory.mktemp("table5")
+    (root / "cwd").mkdir()
+    dp = Cli(root / "cwd")
+    store = root / "store"
+    res = dp(
+        "repro",
+        "table5",
+        "--profile",
+        "smoke",
+        "--device",
+        "cpu",
+        "--store",
+        str(store),
+        "--json",
+        timeout=600,
+    )
+    assert res.returncode == 0, res.stderr
+    return dp, store, json.loads(res.stdout)
 
 
 @pytest.fixture

@@ -166,6 +166,8 @@ def report(
       domain-pipe repro paper --profile cpu && domain-pipe report --profile cpu
     """
     with ui.exit_codes(debug, json_out):
+        if out.exists() and not out.is_dir():
+            raise UserError(f"--out {out}: not a directory")
         ui.setup_compute("cpu", None)
         pipeline = ui.open_pipeline(store)
         prof = profile_of(pipeline, profile)
@@ -187,8 +189,6 @@ REPORT_INDEX = ".report-files"  # in --out: what the last report wrote there
 def publish_report(ref, out: Path, profile: str) -> list[str]:
     """Copy the report artifact's files to ``out``, README.md headed by where it came from;
     files the previous report wrote there and this one does not are removed, nothing else."""
-    if out.exists() and not out.is_dir():
-        raise UserError(f"--out {out}: not a directory")
     out.mkdir(parents=True, exist_ok=True)
     index = out / REPORT_INDEX
     previous = index.read_text().split("\n") if index.exists() else []

@@ -220,8 +220,14 @@ def _table2_markdown(t: dict, provenance: dict[str, str]) -> str:
     avg_ours = [fmt(t["ours_average"][m]) for m in ours_cols]
     printed = [fmt(t["paper_printed_average"][m]) for m in paper.TABLE2_METHODS]
     recomputed = [fmt(t["paper_recomputed_average"][m], 2) for m in paper.TABLE2_METHODS]
-    lines.append("| average (printed) | | " + " | ".join([*avg_ours, *printed]) + " |")
-    lines.append("| average (recomputed) | | " + " | ".join(["", "", "", *recomputed]) + " |")
+    lines.append(
+        "| average (ours: over datasets; paper: as printed) | | "
+        + " | ".join([*avg_ours, *printed])
+        + " |"
+    )
+    lines.append(
+        "| paper: average of its printed cells | | " + " | ".join(["", "", "", *recomputed]) + " |"
+    )
     lines.append("")
     lines.append("Ours: mean ± std (seeds). The paper's DOMAIN column carries its printed ± std.")
     return "\n".join(lines)
@@ -250,7 +256,7 @@ def _table2_latex(t: dict) -> str:
     lines.append(
         " & ".join(
             [
-                "average (printed)",
+                "average (ours; paper as printed)",
                 *avg_ours,
                 *(fmt(t["paper_printed_average"][m]) for m in paper.TABLE2_METHODS),
             ]
@@ -260,7 +266,7 @@ def _table2_latex(t: dict) -> str:
     lines.append(
         " & ".join(
             [
-                "average (recomputed)",
+                "paper: average of its cells",
                 "",
                 "",
                 "",
@@ -499,7 +505,7 @@ def cost_section(ctx: ReportContext) -> Section:
     ratio = [fmt(r["ours"], 2), fmt(r["paper_printed"], 2), fmt(r["paper_recomputed"], 2)]
     rows.append(["DOMAIN / COMBO", "", "", "", *ratio[:2], "ours / paper"])
     rows.append(["DOMAIN / COMBO (paper, recomputed)", "", "", "", ratio[2], "", "paper"])
-    head = ["method", *paper.COST_ENVS, "average (printed)", "average (recomputed)", "source"]
+    head = ["method", *paper.COST_ENVS, "average", "paper: average of its cells", "source"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     lines += ["| " + " | ".join(row) + " |" for row in rows]
     differs = [m for m in paper.COST if recomputed[m] != printed[m]]
@@ -606,6 +612,21 @@ def fig6_section(ctx: ReportContext) -> Section:
                 f"{fmt(tables[algo]['q_accurate_std'], 2)} |"
             )
     md = "\n\n".join(parts)
+    if analysis is not None:
+        inside = claims["model_data_error_inside_mean"]
+        outside = claims["model_data_error_outside_mean"]
+        tables["domain_less_conservative"] = bool(claims["domain_less_conservative"])
+        tables["model_error_inside"] = rounded(inside, 4)
+        tables["model_error_outside"] = rounded(outside, 4)
+        held = "holds" if claims["domain_less_conservative"] else "does NOT hold"
+        md += (
+            f"\n\nThe paper's toy claims, as these runs measured them (means of seeds, no "
+            f"interval; `domain-pipe repro toy-ablation` tests them with 5 seeds per variant):"
+            f"\n\n- DOMAIN's Q on accurate in-distribution actions is higher than COMBO's: "
+            f"{held};\n- the model is more accurate inside the behaviour region: "
+            f"{'holds' if inside < outside else 'does NOT hold'} (mean error "
+            f"{fmt(inside, 4)} inside, {fmt(outside, 4)} outside)."
+        )
     if lines:
         md += (
             "\n\nMean Q(0, a) over the actions the model gets most right (seeds: mean ± std):"
@@ -688,6 +709,37 @@ def artifact_list(refs) -> str:
     return f"\n<details><summary>{len(refs)} artifact(s)</summary>\n\n{items}\n\n</details>\n"
 
 
+def toy_ablation_section(ctx: ReportContext) -> Section:
+    """The toy claims tested (5 seeds per variant, bootstrap intervals, verdicts): the
+    toy-ablation artifact's table, its files copied under ``ablation/``."""
+    tables = [r for r in ctx.found.get("toy-ablation", {}).values() if r.stage == "toy-ablation"]
+    if not tables:
+        return Section(
+            "The toy claims tested (ablation)", MISSING + ctx.missing_note("toy-ablation")
+        )
+    ref = tables[0]
+    (ctx.out / "ablation").mkdir(exist_ok=True)
+    names = {
+        "runs": "ablation_runs.csv",
+        "summary": "ablation.csv",
+        "claims": "claims.json",
+        "table": "ablation.md",
+    }
+    for output, name in names.items():
+        shutil.copyfile(ref.file(output), ctx.out / "ablation" / name)
+    md = (
+        f"From `toy-ablation/{ref.key}` (files in `ablation/`; docs/design.md §6.4 says what "
+        "each variant changes).\n\n" + ref.file("table").read_text()
+    )
+    return Section(
+        "The toy claims tested (ablation)",
+        md,
+        {},
+        {},
+        {"files": [f"ablation/{n}" for n in names.values()]},
+    )
+
+
 def _save(fig: Figure, stem: Path) -> list[str]:
     save_png(fig, stem.with_suffix(".png"))
     fig.savefig(stem.with_suffix(".svg"), metadata={"Date": None})
@@ -703,6 +755,7 @@ SECTIONS = (
     ("cost", cost_section),
     ("fig4", fig4_section),
     ("fig6", fig6_section),
+    ("toy-ablation", toy_ablation_section),
     ("fig7", fig7_section),
     ("fig8", fig8_section),
 )

@@ -4,7 +4,6 @@ missing cells with the commands that build them; on a smoke store it fills what 
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 SMOKE = ("--profile", "smoke")
 
@@ -36,20 +35,17 @@ def test_an_empty_store_reports_missing_cells_and_a_rerun_is_cached(dp, tmp_path
     assert second["cached"] is True and second["key"] == first["key"]
 
 
-def test_a_smoke_store_fills_what_exists(dp, tmp_path):
-    store = ("--store", str(tmp_path / "s"))
-    _json(dp("repro", "table5", *SMOKE, "--device", "cpu", *store, "--json", timeout=600))
+def test_a_smoke_store_fills_what_exists(table5_smoke, tmp_path):
+    dp, store, _ = table5_smoke  # repro table5 --profile smoke ran there
     out = tmp_path / "r"
-    res = _json(dp("report", *SMOKE, *store, "--out", str(out), "--json"))
-    assert res["metrics"]["artifacts"] >= 1 and res["cached"] is False
+    res = _json(dp("report", *SMOKE, "--store", str(store), "--out", str(out), "--json"))
+    assert res["metrics"]["artifacts"] >= 1
     results = json.loads((out / "results.json").read_text())
     ours = results["tables"]["table5"]["ours"]["hopper-medium-replay"]
     assert all(ours[cell] is not None for cell in ("0.5,1", "0.5,5", "5,1", "5,5"))
     assert results["tables"]["table5"]["ours"]["hopper-medium"]["0.5,1"] is None
-    assert "table2" in results["missing"] and "table5" not in {
-        t for t, nodes in results["missing"].items() if nodes
-    }
-    assert Path(out / "tables" / "table5.tex").exists()
+    assert results["missing"]["table2"] and not results["missing"].get("table5")
+    assert (out / "tables" / "table5.tex").exists()
 
 
 def test_report_refuses_an_out_that_is_a_file_and_a_bad_profile(dp, tmp_path):

@@ -134,9 +134,9 @@ def test_the_ray_executor_makes_the_same_table_as_the_local_one(dp, tmp_path):
     assert len(local) == 2
 
 
-def test_repro_table5_builds_the_grid_and_sweep_finds_it_done(dp, tmp_path):
-    store = ("--store", str(tmp_path / "s"))
-    built = _json(dp("repro", "table5", *SMOKE, *store, "--json", timeout=600))
+def test_repro_table5_builds_the_grid_and_sweep_finds_it_done(table5_smoke):
+    dp, store, built = table5_smoke  # repro table5 --profile smoke from a clean store
+    assert built["ran"] == len(built["stages"])
     (table,) = [s for s in built["stages"] if s["stage"] == "sweep-table"]
     cells = pd.read_csv(Path(table["path"]) / "cells.csv")
     assert sorted(zip(cells.cql_lambda, cells.rollout_length)) == [
@@ -147,7 +147,7 @@ def test_repro_table5_builds_the_grid_and_sweep_finds_it_done(dp, tmp_path):
     ]
     assert set(cells.dataset) == {"hopper-medium-replay"} and set(cells.seed) == {0}
     assert cells.final_score.notna().all()
-    swept = _json(dp("sweep", "table5", *SMOKE, *store, "--json"))
+    swept = _json(dp("sweep", "table5", *SMOKE, "--store", str(store), "--json"))
     assert all(c["cached"] for c in swept["cells"])  # the same nodes, the same keys
     assert swept["table"]["key"] == table["key"] and swept["table"]["cached"]
 

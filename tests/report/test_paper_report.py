@@ -112,6 +112,11 @@ def synthetic(tmp_path) -> tuple[dict, dict]:
         a: {"mean_q_accurate_in_distribution_mean": q, "mean_q_accurate_in_distribution_std": 0.5}
         for a, q in (("domain", 19.9), ("combo", 17.2))
     }
+    claims.update(
+        domain_less_conservative=True,
+        model_data_error_inside_mean=0.014,
+        model_data_error_outside_mean=0.028,
+    )
     found["fig6"]["toy-fig6a"] = store.artifact("plot-toy-data", {}, {"figure": ("a.png", png)})
     found["fig6"]["toy-fig6b"] = store.artifact("plot-toy-model", {}, {"figure": ("b.png", png)})
     found["fig6"]["toy-fig6cd"] = store.artifact(
@@ -132,6 +137,18 @@ def synthetic(tmp_path) -> tuple[dict, dict]:
             "table": ("robustness.md", "### hopper\n"),
         },
     )
+    found["toy-ablation"] = {
+        "toy-ablation": store.artifact(
+            "toy-ablation",
+            {},
+            {
+                "runs": ("ablation_runs.csv", "variant,seed\n"),
+                "summary": ("ablation.csv", "variant\n"),
+                "claims": ("claims.json", "{}"),
+                "table": ("ablation.md", "| variant | seeds |\n|---|---|\n| combo | 5 |\n"),
+            },
+        )
+    }
     missing = {"table2": ["t2-domain-hopper-medium-s0"], "fig8": []}
     return found, missing
 
@@ -192,6 +209,7 @@ def test_every_figure_renders_and_every_number_is_in_both_tables(tmp_path, synth
         assert (out / f"{name}.png").stat().st_size > 5000 and (out / f"{name}.svg").exists()
     for name in ("fig6a", "fig6b", "fig6c", "fig6d", "fig8"):
         assert (out / f"{name}.png").exists()
+    assert (out / "ablation" / "ablation.md").exists()
     markdown = (out / "README.md").read_text()
     latex = {p.stem: p.read_text() for p in (out / "tables").glob("*.tex")}
     assert set(latex) == {"table2", "rliable", "table5", "table44", "cost"}
@@ -202,6 +220,7 @@ def test_every_figure_renders_and_every_number_is_in_both_tables(tmp_path, synth
             assert value in shown_md, (section, value)
             assert value in shown_tex, (section, value)
     assert "Generated data is not D4RL data" in markdown
+    assert "higher than COMBO's: holds" in markdown and "0.0140 inside, 0.0280 outside" in markdown
     assert results["tables"]["table2"]["ours"]["hopper-medium-replay"]["DOMAIN"]["seeds"] == 3
 
 
