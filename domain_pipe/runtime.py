@@ -21,14 +21,20 @@ def available_cores() -> int:
         return os.cpu_count() or 1
 
 
-def default_threads(workers: int = 1) -> int:
-    """Threads per worker so that ``workers`` × threads ≤ cores (at least 1): $DOMAIN_PIPE_THREADS,
-    else $OMP_NUM_THREADS, else available cores // workers."""
+def requested_threads() -> int | None:
+    """The thread count the environment asks for: $DOMAIN_PIPE_THREADS, else $OMP_NUM_THREADS
+    (a positive integer), else None."""
     for name in (THREADS_ENV, "OMP_NUM_THREADS"):
         value = os.environ.get(name, "").strip()
         if value.isdigit() and int(value) > 0:
             return int(value)
-    return max(1, available_cores() // max(1, workers))
+    return None
+
+
+def default_threads(workers: int = 1) -> int:
+    """Threads per worker so that ``workers`` × threads ≤ cores (at least 1): $DOMAIN_PIPE_THREADS,
+    else $OMP_NUM_THREADS, else available cores // workers."""
+    return requested_threads() or max(1, available_cores() // max(1, workers))
 
 
 def set_threads(threads: int | None = None, workers: int = 1) -> int:

@@ -30,7 +30,7 @@ from domain_pipe.cli.options import (
 from domain_pipe.cli.show import print_status
 from domain_pipe.errors import UserError
 from domain_pipe.executors import CellResult, Event
-from domain_pipe.runtime import available_cores, default_threads
+from domain_pipe.runtime import available_cores, requested_threads
 
 EXECUTORS = ("local", "ray")
 ExecutorOpt = Annotated[
@@ -130,6 +130,7 @@ def sweep_command(
     with ui.exit_codes(debug, json_out):
         where = (executor, workers, address, cpus_per_cell, gpus_per_cell)
         _check_executor(*where)
+        threads = threads or requested_threads()  # before setup_compute sets $OMP_NUM_THREADS
         dev = ui.setup_compute(device, threads)
         pipeline = ui.open_pipeline(store)
         prof = profile_of(pipeline, profile)
@@ -215,9 +216,8 @@ def _executor(kind, workers, threads, cells, address, cpus_per_cell, gpus_per_ce
         return cell_threads, run
     cores = available_cores()
     if workers is None:
-        per_cell = threads or 1
-        workers = max(1, min(cells, cores // per_cell))
-    cell_threads = threads or default_threads(workers)
+        workers = max(1, min(cells, cores // (threads or 1)))
+    cell_threads = threads or max(1, cores // workers)
     if workers * cell_threads > cores:
         ui.err_console.print(
             f"warning: {workers} workers × {cell_threads} threads > {cores} cores: OpenMP "
@@ -412,6 +412,7 @@ def robustness_command(
     with ui.exit_codes(debug, json_out):
         where = (executor, workers, address, cpus_per_cell, gpus_per_cell)
         _check_executor(*where)
+        threads = threads or requested_threads()  # before setup_compute sets $OMP_NUM_THREADS
         dev = ui.setup_compute(device, threads)
         pipeline = ui.open_pipeline(store)
         prof = profile_of(pipeline, profile)

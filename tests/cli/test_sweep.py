@@ -193,3 +193,27 @@ def test_the_plain_view_prints_one_line_per_start_and_end(capsys):
         "cell 1/2 done: a λ=1 final 8.50",
         "cell 2/2 failed: b λ=5: StageError: boom",
     ]
+
+
+@pytest.mark.parametrize(
+    "cores,cells,workers,threads,expected",
+    [
+        (2, 8, None, None, (2, 1)),  # default: a worker per core, one thread each
+        (2, 1, None, None, (1, 2)),  # one cell: it gets both cores
+        (16, 8, None, 2, (8, 2)),  # --threads 2: as many workers as fit
+        (2, 8, 1, None, (1, 2)),  # --workers 1: all cores to it
+    ],
+)
+def test_local_workers_times_threads_fit_the_cores(
+    monkeypatch, cores, cells, workers, threads, expected
+):
+    from domain_pipe.cli import sweep_commands
+
+    monkeypatch.setattr(sweep_commands, "available_cores", lambda: cores)
+    seen = {}
+    monkeypatch.setattr(
+        sweep_commands.executors, "run_local", lambda jobs, n: seen.setdefault("workers", n)
+    )
+    cell_threads, run = sweep_commands._executor("local", workers, threads, cells, None, 1, 0)
+    run([])
+    assert (seen["workers"], cell_threads) == expected
