@@ -166,23 +166,21 @@ def run_ray(
     address: str | None,
     cpus_per_cell: float,
     gpus_per_cell: float,
-    local_cpus: int | None = None,
 ) -> Iterator[Event | CellResult]:
     """Run each job as a Ray task with the declared resources; yield events and results.
 
     Args:
         address: a running cluster ("auto", "HOST:PORT"); None starts a local Ray instance
-            with ``local_cpus`` CPUs.
+            on this machine's cores.
     """
     ray = _ray()
     from ray.util.queue import Queue
 
     started_here = not ray.is_initialized()
     if started_here:
-        kwargs = {"address": address} if address else {"num_cpus": local_cpus}
         try:
-            ray.init(include_dashboard=False, log_to_driver=False, **kwargs)
-        except ConnectionError as e:
+            ray.init(address=address, include_dashboard=False, log_to_driver=False)
+        except (ConnectionError, ValueError, RuntimeError) as e:
             raise UserError(f"--address {address}: no Ray cluster there ({e})") from None
     try:
         events = Queue()

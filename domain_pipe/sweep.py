@@ -44,9 +44,8 @@ class Grid:
     rollout_lengths: tuple[int | None, ...] = (None,)
     seeds: tuple[int, ...] = (0,)
     env: str | None = None  # --env, for local datasets whose env their name does not tell
-    options: dict = field(
-        default_factory=dict
-    )  # other params of every cell: path -> (option, value)
+    # other params of every cell: param path -> (the option that set it, value)
+    options: dict = field(default_factory=dict)
 
 
 @dataclass
@@ -64,8 +63,9 @@ class SweepPlan:
 
     Attributes:
         chains: upstream plans (dataset, model, ...), each runnable on its own, built first.
-        cells: the train-policy cells, built by the executor.
-        table: the sweep-table node over the cells; ``table_inputs`` names each cell's input.
+        cells: the cells (train-policy, eval-robustness, ...), built by the executor.
+        table: the collector over the cells; ``table_inputs`` names each cell's input,
+            ``table_upstream`` its other inputs (chain nodes).
     """
 
     chains: list[list[PlannedNode]]
