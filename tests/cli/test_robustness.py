@@ -58,7 +58,7 @@ def test_attacks_at_epsilon_zero_equal_the_clean_score(fig8):
 
 def test_the_command_reuses_the_graphs_cells_and_a_named_grid_sweep_is_cached(fig8):
     dp, store, built = fig8
-    policy = next(s for s in built["stages"] if s["node"] == "fig8-policy-hopper")["key"]
+    policy = next(s for s in built["stages"] if s["node"] == "t2-domain-hopper-medium-s0")["key"]
     res = _json(
         dp(
             "robustness",
@@ -92,7 +92,7 @@ def test_the_command_reuses_the_graphs_cells_and_a_named_grid_sweep_is_cached(fi
 )
 def test_bad_grids_are_refused(fig8, args, message):
     dp, store, built = fig8
-    policy = next(s for s in built["stages"] if s["node"] == "fig8-policy-hopper")["key"]
+    policy = next(s for s in built["stages"] if s["node"] == "t2-domain-hopper-medium-s0")["key"]
     res = dp("robustness", "--policy", policy, *args, *SMOKE, "--store", str(store))
     assert res.returncode == 2 and res.stderr.strip() == message
 
