@@ -14,7 +14,7 @@ default_profile: cpu
 profiles:
   paper: the paper's budgets (1M gradient steps, 1M-sample datasets, 5 seeds); needs a GPU
   cpu: a reduced but meaningful budget that a 2-core machine finishes in hours
-  smoke: minutes; what CI runs end to end
+  smoke: minutes; what CI runs end to end (its numbers show that the pipeline runs, not how the methods compare)
 
 stages:
   make-dataset-toy:

@@ -503,8 +503,8 @@ def cost_section(ctx: ReportContext) -> Section:
     }
     r = tables["ratio_domain_combo"]
     ratio = [fmt(r["ours"], 2), fmt(r["paper_printed"], 2), fmt(r["paper_recomputed"], 2)]
-    rows.append(["DOMAIN / COMBO", "", "", "", *ratio[:2], "ours / paper"])
-    rows.append(["DOMAIN / COMBO (paper, recomputed)", "", "", "", ratio[2], "", "paper"])
+    rows.append(["DOMAIN / COMBO", "", "", "", ratio[0], "", "ours"])
+    rows.append(["DOMAIN / COMBO", "", "", "", ratio[1], ratio[2], "paper"])
     head = ["method", *paper.COST_ENVS, "average", "paper: average of its cells", "source"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     lines += ["| " + " | ".join(row) + " |" for row in rows]
