@@ -96,19 +96,18 @@ class SweepOutcome:
 
 
 def plan_grid(pipeline: Pipeline, grid: Grid, profile: str) -> SweepPlan:
-    """Plan every cell of ``grid`` as its train-policy command would, upstream deduplicated.
+    """Plan every cell of ``grid`` as its train-policy command would, each dataset's upstream
+    (dataset, model) once.
 
     Raises:
         UserError: a bad value in any cell, named by its option (before anything runs).
     """
     chains: list[list[PlannedNode]] = []
-    chain_of: dict[tuple[str, ...], int] = {}
     cells: list[Cell] = []
+    combos = list(itertools.product(grid.algos, grid.lambdas, grid.rollout_lengths, grid.seeds))
     for spec in grid.datasets:
-        for algo, lam, length, seed in itertools.product(
-            grid.algos, grid.lambdas, grid.rollout_lengths, grid.seeds
-        ):
-            given = Given(
+        givens = [
+            Given(
                 {
                     **grid.options,
                     "method.algo": ("--algo", algo),
@@ -117,16 +116,14 @@ def plan_grid(pipeline: Pipeline, grid: Grid, profile: str) -> SweepPlan:
                     "seed": ("--seeds", seed),
                 }
             )
-            with given.named():
-                plan = workflows.plan_on_model(
-                    pipeline, CELL_STAGE, spec, profile, given.values, env=grid.env
-                )
-            upstream, planned = plan[:-1], plan[-1]
-            keys = tuple(p.key for p in upstream)
-            if keys not in chain_of:
-                chain_of[keys] = len(chains)
-                chains.append(upstream)
-            cells.append(Cell(cell_label(spec, planned), planned, chain_of[keys]))
+            for algo, lam, length, seed in combos
+        ]
+        with givens[0].named():  # every cell's values come from the same options
+            plan = workflows.plan_many_on_model(
+                pipeline, CELL_STAGE, spec, profile, [g.values for g in givens], env=grid.env
+            )
+        chains.append(plan[: -len(combos)])  # this dataset's upstream, planned once
+        cells += [Cell(cell_label(spec, p), p, len(chains) - 1) for p in plan[-len(combos) :]]
     _refuse_repeats(cells)
     table_inputs = {f"cell_{i:04d}": i for i in range(len(cells))}
     table = pipeline.plan_stage(

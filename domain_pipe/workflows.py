@@ -153,7 +153,23 @@ def plan_on_model(
     env: str | None = None,
     model: ArtifactRef | None = None,
 ) -> Plan:
-    """Dataset and model plan, then ``stage`` on both (plus ``extra`` existing artifacts).
+    """Dataset and model plan, then ``stage`` on both (plus ``extra`` existing artifacts);
+    see ``plan_many_on_model``."""
+    return plan_many_on_model(pipeline, stage, spec, profile, [values], extra, env, model)
+
+
+def plan_many_on_model(
+    pipeline: Pipeline,
+    stage: str,
+    spec: str,
+    profile: str,
+    values: list[dict],
+    extra: dict[str, tuple[str, ArtifactRef]] | None = None,
+    env: str | None = None,
+    model: ArtifactRef | None = None,
+) -> Plan:
+    """Dataset and model plan (resolved once: a local dataset is read and hashed once), then
+    one ``stage`` node per entry of ``values`` on both, in order, after the upstream.
 
     Args:
         extra: input name -> (the option that named it, an existing artifact), e.g.
@@ -179,7 +195,7 @@ def plan_on_model(
             raise UserError(f"{option} {ref.key} was trained on {theirs} data, not on {ours}")
     refs = {name: ref for name, (_, ref) in (extra or {}).items()}
     inputs = {"dataset": dataset, "model": fitted, **refs}
-    return [*plan, pipeline.plan_stage(stage, profile, values, inputs)]
+    return [*plan, *(pipeline.plan_stage(stage, profile, v, inputs) for v in values)]
 
 
 def stored_artifact(pipeline: Pipeline, stage: str, option: str, key: str) -> ArtifactRef:
@@ -260,7 +276,7 @@ def plan_report(pipeline: Pipeline, profile: str) -> tuple[PlannedNode, dict[str
     """The report node over what the store holds of the report's targets under ``profile``:
     each existing artifact an input (``in_<target>/<node>``), each missing one named in its
     params. Returns the planned node and its inputs (input name -> artifact)."""
-    from domain_pipe.stages.report import input_name
+    from domain_pipe.stages.report import input_name  # matplotlib and the report: when used
 
     inputs: dict[str, ArtifactRef] = {}
     missing: list[str] = []

@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
+EXTERNAL_SPEC = "SP" + "EC §"  # spelled so that this guard does not name it itself
 CHECKED = ["domain_pipe", "tests", "benchmarks", "docs", "README.md", "stages.yaml"]
 
 
@@ -16,7 +17,7 @@ def test_no_references_to_an_external_spec() -> None:
             if path.suffix not in (".py", ".md", ".yaml") or path == Path(__file__).resolve():
                 continue
             for number, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1):
-                if "SPEC §" in line:
+                if EXTERNAL_SPEC in line:
                     offenders.append(f"{path.relative_to(REPO)}:{number}: {line.strip()}")
     assert not offenders, "point these at docs/design.md or the paper:\n" + "\n".join(offenders)
 

@@ -74,3 +74,12 @@ def _ablation_claims(m: dict) -> list[str]:
             f"{parts[0]}; more selective {parts[1]}; argmax inside {found['argmax_a']['verdict']}"
         )
     return lines
+
+
+def headline(metrics: dict) -> float | None:
+    """A cell's one number: its normalised score, else its return (train-policy's final
+    ones, eval-robustness's means)."""
+    for name in ("final_score", "final_return", "score_mean", "return_mean"):
+        if metrics.get(name) is not None:
+            return metrics[name]
+    return None

@@ -28,7 +28,7 @@ from domain_pipe.cli.options import (
     parse_seeds,
     profile_of,
 )
-from domain_pipe.cli.show import print_status
+from domain_pipe.cli.show import headline, print_status
 from domain_pipe.errors import UserError
 from domain_pipe.store.pipeline import ArtifactRef, PlannedNode
 
@@ -362,15 +362,18 @@ def train_policy(
             "compile": ("--compile", compile_update),
         }
         fitted = model and workflows.stored_artifact(pipeline, "fit-model", "--model", model)
-        plan: list[PlannedNode] = []
-        for s in seed_list:  # each seed planned as its own --seed command: the same key
-            given = Given({**options, "seed": (seed_option, s)})
-            with given.named():
-                seed_plan = workflows.plan_on_model(
-                    pipeline, "train-policy", spec, prof, given.values, env=env, model=fitted
-                )
-            plan = plan or seed_plan[:-1]  # the shared upstream (dataset, model), once
-            plan.append(seed_plan[-1])
+        # each seed planned as its own --seed command would be (the same key), on one upstream
+        givens = [Given({**options, "seed": (seed_option, s)}) for s in seed_list]
+        with givens[0].named():
+            plan = workflows.plan_many_on_model(
+                pipeline,
+                "train-policy",
+                spec,
+                prof,
+                [g.values for g in givens],
+                env=env,
+                model=fitted,
+            )
         if not dry_run:
             ui.err_console.print(describe_training(plan, spec), markup=False, highlight=False)
         refs = [fitted] if fitted else None
@@ -433,9 +436,8 @@ def print_seed_runs(outcomes: list[ui.Outcome], seeds: list[int], json_out: bool
         return
     finals = []
     for s, o in zip(seeds, outcomes):
-        metrics = o.ref.manifest["metrics"]
-        scored = metrics["final_score"] is not None
-        final = metrics["final_score"] if scored else metrics["final_return"]
+        final = headline(o.ref.manifest["metrics"])
+        scored = o.ref.manifest["metrics"]["final_score"] is not None
         finals.append(final)
         what = "reused cached artifact" if o.cached else "built"
         shown = "n/a" if final is None else f"{final:.2f}"

@@ -27,7 +27,7 @@ from domain_pipe.cli.options import (
     profile_of,
     set_overrides,
 )
-from domain_pipe.cli.show import print_status
+from domain_pipe.cli.show import headline, print_status
 from domain_pipe.errors import UserError
 from domain_pipe.executors import CellResult, Event
 from domain_pipe.runtime import available_cores, requested_threads
@@ -266,15 +266,6 @@ def _finish(
             ui.err_console.print(r.traceback or "", markup=False, highlight=False)
     if failed:
         raise typer.Exit(1)
-
-
-def headline(metrics: dict) -> float | None:
-    """A cell's one number: its normalised score, else its return (train-policy's final
-    ones, eval-robustness's means)."""
-    for name in ("final_score", "final_return", "score_mean", "return_mean"):
-        if metrics.get(name) is not None:
-            return metrics[name]
-    return None
 
 
 class SweepView:

@@ -15,6 +15,13 @@ def save_png(fig: Figure, path: Path, dpi: int = 120) -> None:
     fig.savefig(path, dpi=dpi, metadata={"Software": None})
 
 
+def save_png_svg(fig: Figure, stem: Path) -> list[str]:
+    """``stem``.png (as ``save_png``) and ``stem``.svg without a date; returns the file names."""
+    save_png(fig, stem.with_suffix(".png"))
+    fig.savefig(stem.with_suffix(".svg"), metadata={"Date": None})
+    return [stem.with_suffix(".png").name, stem.with_suffix(".svg").name]
+
+
 def plot_model_error(tables: dict[str, list[dict]], path: Path) -> None:
     """Fig. 4: cumulative model error (log scale) over rollout length, one line per dataset.
 

@@ -22,7 +22,7 @@ import pandas as pd
 from matplotlib.figure import Figure
 
 from domain_pipe.report import paper_numbers as paper
-from domain_pipe.report.figures import save_png
+from domain_pipe.report.figures import save_png_svg
 from domain_pipe.report.stats import iqm_intervals, probability_of_improvement
 from domain_pipe.store.store import ArtifactRef
 
@@ -572,7 +572,7 @@ def fig4_section(ctx: ReportContext) -> Section:
         if ax.get_legend_handles_labels()[0]:
             ax.legend(fontsize=7, title="± std over starts", title_fontsize=6)
     fig.tight_layout()
-    files = _save(fig, ctx.out / "fig4")
+    files = save_png_svg(fig, ctx.out / "fig4")
     keys = ", ".join(f"`{r.key}`" for r in found.values())
     md = f"![Fig. 4](fig4.png)\n\nFrom eval-model-error artifacts {keys}.\n" + ctx.missing_note(
         "fig4"
@@ -661,7 +661,7 @@ def fig7_section(ctx: ReportContext) -> Section:
         if ax.get_legend_handles_labels()[0]:
             ax.legend(fontsize=7, title="mean ± std (seeds)", title_fontsize=6)
     fig.tight_layout()
-    files = _save(fig, ctx.out / "fig7")
+    files = save_png_svg(fig, ctx.out / "fig7")
     md = (
         "![Fig. 7](fig7.png)\n\nFrom the `eval.jsonl` of Table 2's train-policy artifacts; "
         "the shaded band is ± std over seeds.\n" + ctx.missing_note("fig7")
@@ -738,12 +738,6 @@ def toy_ablation_section(ctx: ReportContext) -> Section:
         {},
         {"files": [f"ablation/{n}" for n in names.values()]},
     )
-
-
-def _save(fig: Figure, stem: Path) -> list[str]:
-    save_png(fig, stem.with_suffix(".png"))
-    fig.savefig(stem.with_suffix(".svg"), metadata={"Date": None})
-    return [stem.with_suffix(".png").name, stem.with_suffix(".svg").name]
 
 
 # -- the whole report -----------------------------------------------------------------------

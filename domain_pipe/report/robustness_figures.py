@@ -8,7 +8,7 @@ import numpy as np
 import pandas as pd
 from matplotlib.figure import Figure
 
-from domain_pipe.report.figures import save_png
+from domain_pipe.report.figures import save_png_svg
 
 ATTACK_TITLES = {"ra": "RA (random δ)", "ad": "AD (max Jeffreys divergence)"}
 
@@ -53,6 +53,4 @@ def plot_robustness(physics: pd.DataFrame, attacks: pd.DataFrame, stem: Path) ->
         ax.set_title(f"({next(letter)}) {ATTACK_TITLES[kind]}", fontsize=9)
         ax.legend(fontsize=7, title="± std over episodes", title_fontsize=6)
     fig.tight_layout()
-    save_png(fig, stem.with_suffix(".png"))
-    fig.savefig(stem.with_suffix(".svg"), metadata={"Date": None})
-    return [stem.with_suffix(".png").name, stem.with_suffix(".svg").name]
+    return save_png_svg(fig, stem)
