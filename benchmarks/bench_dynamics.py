@@ -27,13 +27,9 @@ from torch import Tensor
 from torch.nn import functional as F
 
 from domain_pipe.data.batch import TransitionBatch
-from domain_pipe.dynamics import (
-    EnsembleConfig,
-    EnsembleTrainer,
-    GaussianEnsemble,
-    ModelEnv,
-    uniform_random_policy,
-)
+from domain_pipe.dynamics.ensemble import EnsembleConfig, GaussianEnsemble
+from domain_pipe.dynamics.model_env import ModelEnv, uniform_random_policy
+from domain_pipe.dynamics.train import EnsembleTrainer
 
 OBS_DIM, ACT_DIM = 11, 3  # hopper
 

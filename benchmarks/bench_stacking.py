@@ -3,7 +3,7 @@
 A probe, measured before the engine is built either way: a COMBO-shaped SAC update (twin
 critics and actor 2×256, batch 256 = 128 offline + 128 model rows, 10 uniform + 10 policy
 penalty actions per model state, fused Adam, hopper dims) written once with a leading seed
-dimension, every network a ``domain_pipe.layers.StackedMLP`` (S·2 critics, S actors), every
+dimension, every network a ``domain_pipe.core.layers.StackedMLP`` (S·2 critics, S actors), every
 random number drawn before the update. It reports ms per update for S = 1, 3, 5 seeds in one
 process, timed in interleaved rounds (medians), and the cost of S seeds against one; with
 ``--compile``, also ``torch.compile`` of the whole update at S = 1 (and its first-call compile
@@ -26,7 +26,7 @@ import torch
 from torch import Tensor
 from torch.nn import functional as F
 
-from domain_pipe.layers import StackedMLP
+from domain_pipe.core.layers import StackedMLP
 
 OBS_DIM, ACT_DIM, BATCH, MODEL_ROWS, ACTIONS = 11, 3, 256, 128, 10  # hopper; 10 + 10 actions
 LOG_UNIFORM = ACT_DIM * math.log(0.5)  # log μ of a uniform action in [-1, 1]^A

@@ -23,8 +23,8 @@ from pathlib import Path
 
 import pytest
 
-from domain_pipe import graph_file
-from domain_pipe.errors import UserError
+from domain_pipe.core import graph_file
+from domain_pipe.core.errors import UserError
 
 REPO = Path(__file__).resolve().parents[1]
 TOP_LEVEL_SKIPPED = {".git", ".venv", "artifacts", "build", "dist", "MUJOCO_LOG.TXT"}
@@ -44,10 +44,10 @@ def test_shipped_graph_matches_top_level() -> None:
     top, shipped = REPO / "stages.yaml", REPO / "domain_pipe" / "stages.yaml"
     assert graph_file.top_level_graph() == top
     assert graph_file.SHIPPED.resolve() == shipped
-    assert shipped.is_file(), f"{shipped} is missing: run `python -m domain_pipe.graph_file`"
+    assert shipped.is_file(), f"{shipped} is missing: run `python -m domain_pipe.core.graph_file`"
     assert shipped.read_bytes() == top.read_bytes(), (
         f"{shipped} (shipped in the wheel) differs from {top} (the one you edit): "
-        "run `python -m domain_pipe.graph_file` to copy it over"
+        "run `python -m domain_pipe.core.graph_file` to copy it over"
     )
     assert graph_file.in_sync()
     assert graph_file.source_root() == REPO
@@ -237,7 +237,9 @@ def test_wheel_install_runs_from_empty_dir(wheel: Path, tmp_path: Path) -> None:
 
     empty, store = tmp_path / "empty", tmp_path / "store"
     empty.mkdir()
-    probe = "import torch, domain_pipe.graph_file as g; print(g.__file__); print(g.source_root())"
+    probe = (
+        "import torch, domain_pipe.core.graph_file as g; print(g.__file__); print(g.source_root())"
+    )
     where = _run([python, "-c", probe], cwd=empty).stdout.split()
     installed = Path(where[0]).resolve()
     assert where[1] == "None"  # installed: no source checkout, so no git state to record

@@ -9,8 +9,8 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
+from domain_pipe.core.layers import linear_init_
 from domain_pipe.data.batch import TransitionBatch
-from domain_pipe.layers import linear_init_
 
 
 class BCPolicy(nn.Module):

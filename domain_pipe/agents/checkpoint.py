@@ -8,7 +8,7 @@ from pathlib import Path
 
 import torch
 
-from domain_pipe.errors import StageError
+from domain_pipe.core.errors import StageError
 
 
 def atomic_torch_save(obj: object, path: Path) -> None:

@@ -25,7 +25,7 @@ from torch import Tensor
 
 from domain_pipe.agents.discriminator import sampled_log_ratio
 from domain_pipe.agents.penalties import KL_CLIP, kl3_weights, kl_weights
-from domain_pipe.data.toy import toy_mean
+from domain_pipe.envs.toy import toy_mean
 
 __all__ = [
     "discriminator_accuracies",

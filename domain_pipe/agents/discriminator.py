@@ -29,7 +29,7 @@ import torch
 from torch import Tensor, nn
 from torch.nn import functional as F
 
-from domain_pipe.layers import linear_init_
+from domain_pipe.core.layers import linear_init_
 
 OFFLINE, MODEL = 0, 1  # class indices of the logits
 STD_FLOOR = 1e-6  # input stds below this are raised to it (constant dimensions)

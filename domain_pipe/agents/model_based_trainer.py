@@ -35,9 +35,9 @@ from domain_pipe.agents.trainer import (
     RunRNG,
     write_result,
 )
+from domain_pipe.core.errors import StageError
 from domain_pipe.data.batch import TransitionBatch
 from domain_pipe.data.scores import normalized_score
-from domain_pipe.errors import StageError
 from domain_pipe.store.stage import params_dict
 
 __all__ = [

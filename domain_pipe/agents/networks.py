@@ -1,6 +1,6 @@
 """The agents' networks: the stacked twin critic and the tanh-Gaussian actor.
 
-The stacked layers (``EnsembleLinear``, ``StackedMLP``) live in ``domain_pipe.layers``, shared
+The stacked layers (``EnsembleLinear``, ``StackedMLP``) live in ``domain_pipe.core.layers``, shared
 with the dynamics ensemble; they are re-exported here.
 
 Every random draw takes an explicit ``torch.Generator``: parameter initialisation (optional,
@@ -16,13 +16,11 @@ import torch
 from torch import Tensor, nn
 from torch.nn import functional as F
 
-from domain_pipe.layers import EnsembleLinear, StackedMLP, linear_init_
+from domain_pipe.core.layers import StackedMLP, linear_init_
 
 __all__ = [
     "LOG_STD_MAX",
     "LOG_STD_MIN",
-    "EnsembleLinear",
-    "StackedMLP",
     "TanhGaussianActor",
     "TwinCritic",
     "tanh_log_det_jacobian",

@@ -36,9 +36,9 @@ from domain_pipe.agents.trainer import (
     RunRNG,
     write_result,
 )
+from domain_pipe.core.errors import StageError, UserError
 from domain_pipe.data.checks import ParamError, require_nonnegative, require_positive
 from domain_pipe.envs.make import make_env
-from domain_pipe.errors import StageError, UserError
 from domain_pipe.store.stage import params_dict
 
 __all__ = [

@@ -14,13 +14,13 @@ from typing import Annotated, Optional
 
 import typer
 
-from domain_pipe import ui
 from domain_pipe.cli import (
     dataset_commands,
     graph_commands,
     stage_commands,
     store_commands,
     sweep_commands,
+    ui,
 )
 
 __all__ = ["app", "main"]
@@ -92,16 +92,26 @@ for _name, _command in {
 app.add_typer(dataset_commands.dataset_app, name="dataset")
 
 
-def main() -> None:
-    """Console entry point: usage errors become one line and exit code 2 (with --json, also a
-    JSON object on stdout); a closed stdout pipe exits quietly."""
+def main(argv: list[str] | None = None) -> int:
+    """Run one command line, in this process: the console script and in-process tests.
+
+    Usage errors become one line and exit code 2 (with --json, also a JSON object on stdout); a
+    closed stdout pipe exits quietly.
+
+    Args:
+        argv: the arguments after ``domain-pipe`` [default: ``sys.argv[1:]``].
+    Raises:
+        SystemExit: always, with the exit code (0, 1 a stage failed, 2 usage, 130 interrupted).
+    """
+    args = sys.argv[1:] if argv is None else list(argv)
     usage_error = typer.BadParameter.__mro__[1]  # click's UsageError (vendored by new typers)
+    ui.GlobalOptions.graph = None  # a second in-process call starts from the defaults
     try:
-        code = app(standalone_mode=False)
+        code = app(args=args, prog_name="domain-pipe", standalone_mode=False)
         sys.stdout.flush()  # a closed pipe shows here, inside the try, not at exit
     except usage_error as e:
         cmd = e.ctx.command_path if e.ctx else "domain-pipe"
-        ui.fail(f"{e.format_message()} (see '{cmd} --help')", 2, "--json" in sys.argv[1:])
+        ui.fail(f"{e.format_message()} (see '{cmd} --help')", 2, "--json" in args)
     except typer.Abort:
         raise SystemExit(130) from None
     except BrokenPipeError:

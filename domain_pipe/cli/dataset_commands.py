@@ -7,10 +7,11 @@ from typing import Annotated
 
 import typer
 
-from domain_pipe import ui, workflows
+from domain_pipe.cli import ui
 from domain_pipe.cli.options import DebugOpt, EnvOpt, JsonOpt, ProfileOpt, StoreOpt, profile_of
+from domain_pipe.core.errors import UserError
 from domain_pipe.data.validate import describe
-from domain_pipe.errors import UserError
+from domain_pipe.orchestration import workflows
 
 dataset_app = typer.Typer(
     help="Describe or check a dataset: a file, a Minari id or a name. Never builds anything.",

@@ -8,7 +8,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from domain_pipe import ui, workflows
+from domain_pipe.cli import ui
 from domain_pipe.cli.options import (
     DebugOpt,
     DeviceOpt,
@@ -23,7 +23,8 @@ from domain_pipe.cli.options import (
     set_overrides,
 )
 from domain_pipe.cli.show import final_outputs, print_status, toy_claims
-from domain_pipe.errors import UserError
+from domain_pipe.core.errors import UserError
+from domain_pipe.orchestration import workflows
 
 TargetArg = Annotated[
     str,

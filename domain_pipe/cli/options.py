@@ -8,9 +8,9 @@ from typing import Annotated, Optional
 
 import typer
 
-from domain_pipe import ui
-from domain_pipe.errors import UserError
-from domain_pipe.workflows import Given
+from domain_pipe.cli import ui
+from domain_pipe.core.errors import UserError
+from domain_pipe.orchestration.workflows import Given
 
 __all__ = ["Given", "parse_age", "parse_seeds", "profile_of", "set_overrides"]
 

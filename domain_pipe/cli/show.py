@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from domain_pipe import ui
+from domain_pipe.cli import ui
 from domain_pipe.store.pipeline import NodeStatus, Outcome, PlannedNode
 
 

@@ -10,8 +10,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from domain_pipe import ui, workflows
-from domain_pipe.catalog import ALGO_NAMES
+from domain_pipe.cli import ui
 from domain_pipe.cli.options import (
     DatasetOpt,
     DebugOpt,
@@ -29,7 +28,9 @@ from domain_pipe.cli.options import (
     profile_of,
 )
 from domain_pipe.cli.show import headline, print_status
-from domain_pipe.errors import UserError
+from domain_pipe.core.errors import UserError
+from domain_pipe.orchestration import workflows
+from domain_pipe.orchestration.catalog import ALGO_NAMES
 from domain_pipe.store.pipeline import ArtifactRef, PlannedNode
 
 

@@ -8,9 +8,10 @@ from typing import Annotated, Optional
 
 import typer
 
-from domain_pipe import catalog, ui
+from domain_pipe.cli import ui
 from domain_pipe.cli.options import DebugOpt, DeviceOpt, JsonOpt, StoreOpt, ThreadsOpt, parse_age
-from domain_pipe.errors import UserError
+from domain_pipe.core.errors import UserError
+from domain_pipe.orchestration import catalog
 from domain_pipe.store.gc import remove_garbage
 
 

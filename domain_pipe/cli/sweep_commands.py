@@ -12,7 +12,7 @@ import typer
 from rich.live import Live
 from rich.table import Table
 
-from domain_pipe import executors, sweep, ui, workflows
+from domain_pipe.cli import ui
 from domain_pipe.cli.options import (
     DebugOpt,
     DeviceOpt,
@@ -28,9 +28,10 @@ from domain_pipe.cli.options import (
     set_overrides,
 )
 from domain_pipe.cli.show import headline, print_status
-from domain_pipe.errors import UserError
-from domain_pipe.executors import CellResult, Event
-from domain_pipe.runtime import available_cores, requested_threads
+from domain_pipe.core.errors import UserError
+from domain_pipe.core.runtime import available_cores, requested_threads
+from domain_pipe.orchestration import executors, sweep, workflows
+from domain_pipe.orchestration.executors import CellResult, Event
 
 EXECUTORS = ("local", "ray")
 ExecutorOpt = Annotated[

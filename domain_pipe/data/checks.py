@@ -11,7 +11,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from domain_pipe.errors import UserError
+from domain_pipe.core.errors import UserError
 from domain_pipe.store.stage import ParamError
 
 

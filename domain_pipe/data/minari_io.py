@@ -22,9 +22,9 @@ from typing import Any
 import h5py
 import numpy as np
 
+from domain_pipe.core.errors import UserError
 from domain_pipe.data.batch import TransitionBatch
 from domain_pipe.data.checks import dataset_error
-from domain_pipe.errors import UserError
 
 MAIN_DATA = Path("data") / "main_data.hdf5"
 EPISODE_KEYS = ("observations", "actions", "rewards", "terminations", "truncations")

@@ -12,11 +12,11 @@ import re
 from dataclasses import dataclass
 from pathlib import Path
 
+from domain_pipe.core.errors import UserError
 from domain_pipe.data.batch import TransitionBatch
 from domain_pipe.data.d4rl import read_d4rl
 from domain_pipe.data.minari_io import MAIN_DATA, find_minari, read_minari
 from domain_pipe.envs.registry import ENV_SPECS, MUJOCO_ENVS, TOY_ENV, env_from_name
-from domain_pipe.errors import UserError
 
 __all__ = [
     "LEVELS",

@@ -1,7 +1,7 @@
 """The offline dataset of the paper's toy MDP (§5, Table 4).
 
-The MDP itself (dynamics, reward, gymnasium env) is ``domain_pipe.envs.toy``; its names are
-re-exported here. The behaviour policy is a ~ N(0, 0.35) clipped to [-1, 1].
+The MDP itself (dynamics, reward, gymnasium env) is ``domain_pipe.envs.toy``. The behaviour
+policy is a ~ N(0, 0.35) clipped to [-1, 1].
 """
 
 from __future__ import annotations
@@ -10,19 +10,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from domain_pipe.envs.toy import TOY_EPISODE_LENGTH, ToyEnv, toy_mean, toy_next_state, toy_std
+from domain_pipe.envs.toy import TOY_EPISODE_LENGTH, toy_next_state
 
 from .batch import TransitionBatch
 from .checks import require_positive
 
-__all__ = [
-    "ToyDataConfig",
-    "ToyEnv",
-    "generate_toy_dataset",
-    "toy_mean",
-    "toy_next_state",
-    "toy_std",
-]
+__all__ = ["ToyDataConfig", "generate_toy_dataset"]
 
 
 @dataclass(frozen=True)

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 from typing import Any
 
+from domain_pipe.core.errors import UserError
 from domain_pipe.data.batch import TransitionBatch
 from domain_pipe.data.scores import normalized_score
 from domain_pipe.envs.registry import ENV_SPECS, env_from_name, known_env_names
-from domain_pipe.errors import UserError
 
 # (obs_dim, act_dim) of each env: a view of the registry.
 ENV_DIMS: dict[str, tuple[int, int]] = {n: (s.obs_dim, s.act_dim) for n, s in ENV_SPECS.items()}

@@ -1,7 +1,7 @@
 """The Gaussian dynamics ensemble of docs/design.md §4: E members in one batched network.
 
 Each member maps standardised [s, a] to a diagonal Gaussian over y = [s' − s, r] (reward in the
-last column). All members run in one ``torch.baddbmm`` per layer (``domain_pipe.layers``'
+last column). All members run in one ``torch.baddbmm`` per layer (``domain_pipe.core.layers``'
 ``EnsembleLinear`` weights [E, in, out]); there is no Python loop over members anywhere.
 
 Loss (MBPO's form, so the weight-decay and bound coefficients keep the scale they were tuned at):
@@ -21,6 +21,7 @@ import torch
 from torch import Tensor, nn
 from torch.nn import functional as F
 
+from domain_pipe.core.layers import StackedMLP
 from domain_pipe.data.checks import (
     ParamError,
     require_all_positive,
@@ -29,7 +30,6 @@ from domain_pipe.data.checks import (
     require_nonnegative,
     require_positive,
 )
-from domain_pipe.layers import StackedMLP
 
 _ACTIVATIONS: dict[str, type[nn.Module]] = {
     "silu": nn.SiLU,

@@ -31,9 +31,9 @@ from pathlib import Path
 import torch
 from torch import Tensor
 
+from domain_pipe.core.errors import StageError, UserError
 from domain_pipe.data.batch import TransitionBatch
 from domain_pipe.dynamics.ensemble import EnsembleConfig, GaussianEnsemble, make_targets
-from domain_pipe.errors import StageError, UserError
 from domain_pipe.store.stage import make_params, params_dict
 
 MODEL_FORMAT = "domain-pipe/gaussian-ensemble"

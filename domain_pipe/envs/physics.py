@@ -10,7 +10,7 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 
-from domain_pipe.errors import UserError
+from domain_pipe.core.errors import UserError
 
 
 def scale_physics(env: gym.Env, gravity: float = 1.0, friction: float = 1.0) -> gym.Env:

@@ -11,16 +11,12 @@ import re
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from domain_pipe.envs.termination import (
-    TerminationFn,
-    halfcheetah_termination,
-    hopper_termination,
-    never_terminates,
-    walker2d_termination,
-)
-from domain_pipe.errors import UserError
+from domain_pipe.core.errors import UserError
+
+if TYPE_CHECKING:
+    from domain_pipe.envs.termination import TerminationFn
 
 TOY_ENV = "toy"
 
@@ -35,7 +31,8 @@ class EnvSpec:
         kwargs: extra ``gym.make`` keyword arguments (read-only).
         obs_dim, act_dim: observation and action widths (gymnasium v5 and D4RL v2 agree).
         ref_random, ref_expert: D4RL reference returns of the normalised score; None for the toy.
-        termination: the true done(s') on batched next observations.
+        termination_name: the name of its true done(s') in ``domain_pipe.envs.termination``
+            (looked up by ``termination``, so reading env facts does not import torch).
         aliases: other spellings found in dataset and gym names (``cheetah``, ``walker``).
     """
 
@@ -43,11 +40,18 @@ class EnvSpec:
     gym_id: str | None
     obs_dim: int
     act_dim: int
-    termination: TerminationFn
+    termination_name: str
     ref_random: float | None = None
     ref_expert: float | None = None
     kwargs: Mapping[str, Any] = field(default_factory=lambda: MappingProxyType({}))
     aliases: tuple[str, ...] = ()
+
+    @property
+    def termination(self) -> TerminationFn:
+        """The true done(s') on batched next observations, (N, obs_dim) -> (N,) bool."""
+        from domain_pipe.envs import termination
+
+        return getattr(termination, self.termination_name)
 
     @property
     def is_mujoco(self) -> bool:
@@ -76,7 +80,7 @@ ENV_SPECS: Mapping[str, EnvSpec] = MappingProxyType(
                 "Hopper-v5",
                 obs_dim=11,
                 act_dim=3,
-                termination=hopper_termination,
+                termination_name="hopper_termination",
                 ref_random=-20.272305,
                 ref_expert=3234.3,
             ),
@@ -85,7 +89,7 @@ ENV_SPECS: Mapping[str, EnvSpec] = MappingProxyType(
                 "HalfCheetah-v5",
                 obs_dim=17,
                 act_dim=6,
-                termination=halfcheetah_termination,
+                termination_name="halfcheetah_termination",
                 ref_random=-280.178953,
                 ref_expert=12135.0,
                 aliases=("half_cheetah", "cheetah"),
@@ -95,13 +99,13 @@ ENV_SPECS: Mapping[str, EnvSpec] = MappingProxyType(
                 "Walker2d-v5",
                 obs_dim=17,
                 act_dim=6,
-                termination=walker2d_termination,
+                termination_name="walker2d_termination",
                 ref_random=1.629008,
                 ref_expert=4592.3,
                 kwargs=MappingProxyType({"xml_file": "walker2d.xml"}),
                 aliases=("walker",),
             ),
-            EnvSpec(TOY_ENV, None, obs_dim=1, act_dim=1, termination=never_terminates),
+            EnvSpec(TOY_ENV, None, obs_dim=1, act_dim=1, termination_name="never_terminates"),
         )
     }
 )

@@ -8,7 +8,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from domain_pipe.data.batch import TransitionBatch
-from domain_pipe.data.toy import toy_mean, toy_std
+from domain_pipe.envs.toy import toy_mean, toy_std
 from domain_pipe.report.figures import save_png
 
 

@@ -10,6 +10,7 @@ import torch
 
 from domain_pipe.agents.bc import fit_bc
 from domain_pipe.agents.model_based import ModelBasedAgent
+from domain_pipe.core.errors import UserError
 from domain_pipe.data.checks import (
     ParamError,
     require_choice,
@@ -21,7 +22,6 @@ from domain_pipe.dynamics.model_env import ModelEnv
 from domain_pipe.dynamics.model_error import cumulative_errors, error_table, true_rollouts
 from domain_pipe.dynamics.train import load_model
 from domain_pipe.envs.make import make_env
-from domain_pipe.errors import UserError
 from domain_pipe.report.figures import plot_model_error
 from domain_pipe.store.stage import RunContext, StageResult, StageSpec
 

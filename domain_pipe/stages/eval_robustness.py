@@ -19,12 +19,12 @@ import torch
 from domain_pipe.agents.attacks import ATTACKS, ObservationAttack
 from domain_pipe.agents.evaluation import evaluate_policy
 from domain_pipe.agents.model_based import ModelBasedAgent
+from domain_pipe.core.errors import UserError
 from domain_pipe.data.checks import require_choice, require_nonnegative, require_positive
 from domain_pipe.data.d4rl import read_d4rl
 from domain_pipe.data.scores import normalized_score
 from domain_pipe.envs.make import make_env
 from domain_pipe.envs.physics import scale_physics
-from domain_pipe.errors import UserError
 from domain_pipe.store.stage import RunContext, StageResult, StageSpec
 
 RETURNS_FILE = "returns.json"

@@ -10,11 +10,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+from domain_pipe.core.errors import UserError
 from domain_pipe.data.checks import require_choice
 from domain_pipe.data.d4rl import read_d4rl
 from domain_pipe.data.minari_io import MAIN_DATA, read_minari
 from domain_pipe.data.validate import check_dims
-from domain_pipe.errors import UserError
 from domain_pipe.stages.dataset_output import publish_dataset
 from domain_pipe.store.hashing import file_sha256
 from domain_pipe.store.stage import RunContext, StageResult, StageSpec

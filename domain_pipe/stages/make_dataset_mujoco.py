@@ -14,13 +14,13 @@ import numpy as np
 import torch
 
 from domain_pipe.agents.networks import TanhGaussianActor
+from domain_pipe.core.errors import UserError
 from domain_pipe.data.batch import TransitionBatch
 from domain_pipe.data.checks import require_choice, require_nonnegative, require_positive
 from domain_pipe.data.collect import collect_transitions, concatenate
 from domain_pipe.data.d4rl import read_d4rl
 from domain_pipe.envs.make import make_env
 from domain_pipe.envs.registry import MUJOCO_ENVS, get_env_spec
-from domain_pipe.errors import UserError
 from domain_pipe.stages.dataset_output import publish_dataset
 from domain_pipe.store.stage import RunContext, StageResult, StageSpec
 from domain_pipe.store.store import ArtifactRef

@@ -8,8 +8,8 @@ import numpy as np
 import pandas as pd
 import torch
 
-from domain_pipe.data.toy import toy_mean, toy_std
 from domain_pipe.dynamics.train import load_model
+from domain_pipe.envs.toy import toy_mean, toy_std
 from domain_pipe.report.toy_figures import plot_toy_model
 from domain_pipe.store.stage import RunContext, StageResult, StageSpec
 

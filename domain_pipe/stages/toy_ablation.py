@@ -31,11 +31,11 @@ import torch
 
 from domain_pipe.agents.diagnostics import toy_discriminator_report
 from domain_pipe.agents.model_based import ModelBasedAgent
+from domain_pipe.core.errors import UserError
 from domain_pipe.data.checks import require_fraction, require_nonnegative, require_positive
 from domain_pipe.data.d4rl import read_d4rl
 from domain_pipe.dynamics.model_env import ModelEnv
 from domain_pipe.dynamics.train import load_model
-from domain_pipe.errors import UserError
 from domain_pipe.stages.plot_toy_model import toy_model_table
 from domain_pipe.store.stage import RunContext, StageResult, StageSpec
 

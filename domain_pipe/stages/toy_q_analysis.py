@@ -21,9 +21,9 @@ import torch
 from domain_pipe.agents.model_based import ModelBasedAgent
 from domain_pipe.data.checks import require_nonnegative, require_positive
 from domain_pipe.data.d4rl import read_d4rl
-from domain_pipe.data.toy import toy_mean
 from domain_pipe.dynamics.model_env import ModelEnv
 from domain_pipe.dynamics.train import load_model
+from domain_pipe.envs.toy import toy_mean
 from domain_pipe.report.toy_figures import plot_model_data_error, plot_toy_q
 from domain_pipe.stages.plot_toy_model import toy_model_table
 from domain_pipe.store.stage import RunContext, StageResult, StageSpec

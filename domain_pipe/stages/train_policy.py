@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 from domain_pipe.agents.checkpoint import write_jsonl
 from domain_pipe.agents.model_based_config import ModelBasedConfig
 from domain_pipe.agents.model_based_trainer import train_offline
+from domain_pipe.core.errors import UserError
 from domain_pipe.data.checks import require_nonnegative
 from domain_pipe.data.d4rl import read_d4rl
 from domain_pipe.data.resolve import mopo_hyperparameters, paper_hyperparameters
@@ -24,7 +25,6 @@ from domain_pipe.data.scores import normalized_score
 from domain_pipe.dynamics.model_env import ModelEnv
 from domain_pipe.dynamics.train import load_model
 from domain_pipe.envs.make import make_env
-from domain_pipe.errors import UserError
 from domain_pipe.report.figures import plot_learning_curve
 from domain_pipe.stages.identity import dataset_identity
 from domain_pipe.stages.progress import throttled_progress

@@ -16,7 +16,8 @@ from domain_pipe.agents.discriminator import (
     discriminator_input_stats,
 )
 from domain_pipe.agents.penalties import kl_weights, omega_entropy, omega_from_g
-from domain_pipe.data.toy import ToyDataConfig, generate_toy_dataset, toy_mean, toy_std
+from domain_pipe.data.toy import ToyDataConfig, generate_toy_dataset
+from domain_pipe.envs.toy import toy_mean, toy_std
 
 OBS, ACT = 2, 1
 SIGMA, OFFSET = 0.2, 0.3  # KL(model‖true) = o·offset²/(2σ²) = 2.25 where s_0 > 0, 0 elsewhere

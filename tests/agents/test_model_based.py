@@ -25,8 +25,8 @@ from domain_pipe.agents.model_based_trainer import (
 from domain_pipe.agents.penalties import uniform_omega, weighted_cql_penalty
 from domain_pipe.agents.replay import ReplayBuffer
 from domain_pipe.agents.sac import SACConfig
+from domain_pipe.core.errors import StageError
 from domain_pipe.data.scores import normalized_score
-from domain_pipe.errors import StageError
 from domain_pipe.store.stage import make_params, params_dict
 
 OBS, ACT, BATCH = 3, 2, 32
@@ -361,7 +361,8 @@ def test_final_score_is_the_mean_of_the_last_evaluations_never_the_best() -> Non
 
 @pytest.mark.parametrize("algo", ["domain", "mopo"])
 def test_runs_with_the_real_model_env(algo: str) -> None:
-    from domain_pipe.dynamics import EnsembleConfig, GaussianEnsemble, ModelEnv
+    from domain_pipe.dynamics.ensemble import EnsembleConfig, GaussianEnsemble
+    from domain_pipe.dynamics.model_env import ModelEnv
 
     obs_dim, act_dim = 17, 6  # halfcheetah: never terminates, so rollouts keep every row
     g = torch.Generator().manual_seed(0)

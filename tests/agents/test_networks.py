@@ -1,4 +1,5 @@
-"""Shapes and exactness of the batched networks and the shared layers (``domain_pipe.layers``)."""
+"""Shapes and exactness of the batched networks and the shared layers
+(``domain_pipe.core.layers``)."""
 
 from __future__ import annotations
 
@@ -9,9 +10,8 @@ import torch
 from torch import nn
 from torch.distributions import Normal, TanhTransform, TransformedDistribution
 
-from domain_pipe.agents import networks
 from domain_pipe.agents.networks import TanhGaussianActor, TwinCritic
-from domain_pipe.layers import EnsembleLinear, StackedMLP, linear_init_
+from domain_pipe.core.layers import EnsembleLinear, StackedMLP, linear_init_
 
 
 def _gen(seed: int = 0) -> torch.Generator:
@@ -68,10 +68,6 @@ def test_linear_init_is_nn_linear_style_and_generator_driven() -> None:
     assert layer.weight.abs().max() <= bound and layer.bias.abs().max() <= bound
     draws = torch.empty(3 * 7 + 3).uniform_(-bound, bound, generator=_gen(4))
     assert torch.equal(torch.cat([layer.weight.flatten(), layer.bias]), draws)  # weight, then bias
-
-
-def test_layers_are_reexported_by_networks() -> None:
-    assert networks.EnsembleLinear is EnsembleLinear and networks.StackedMLP is StackedMLP
 
 
 def _separate_critic(critic: TwinCritic, index: int) -> nn.Sequential:

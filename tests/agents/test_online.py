@@ -17,7 +17,7 @@ from domain_pipe.agents.online import (
     online_sac_defaults,
     train_online,
 )
-from domain_pipe.errors import StageError
+from domain_pipe.core.errors import StageError
 
 TINY = OnlineSACConfig(
     total_steps=600,

@@ -25,7 +25,7 @@ from domain_pipe.agents.trainer import (
     RunRNG,
     write_result,
 )
-from domain_pipe.errors import StageError
+from domain_pipe.core.errors import StageError
 
 CONFIG = {"algo": "domain", "lr": 0.0003, "hidden": [64, 64], "seed": 0, "total_steps": 100}
 FMT = 3

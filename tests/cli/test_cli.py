@@ -17,9 +17,9 @@ from pathlib import Path
 
 import pytest
 
+from domain_pipe.core.project import PROJECT
 from domain_pipe.store.pipeline import Pipeline, load_pipeline
 from domain_pipe.store.store import Store
-from domain_pipe.ui import PROJECT
 
 CPU = ("--device", "cpu")  # skips importing torch for device detection: ~1 s less per call
 HANG = {"DOMAIN_PIPE_TEST_HANG_AT": "before-publish"}
@@ -54,8 +54,8 @@ TOY = "toy-fig6a"  # the toy target's data branch: toy-dataset -> toy-fig6a (no 
 def built_toy(tmp_path: Path, repo_root: Path) -> tuple[Store, dict]:
     """The real `toy` target built in-process (cheaper than a CLI call where the CLI isn't
     tested)."""
+    from domain_pipe.core.project import PROJECT
     from domain_pipe.store.pipeline import Pipeline, load_pipeline
-    from domain_pipe.ui import PROJECT
 
     store = Store(tmp_path / "S")
     p = Pipeline(load_pipeline(repo_root / "stages.yaml"), store, PROJECT)

@@ -65,7 +65,8 @@ def test_command_and_graph_node_plan_the_same_chain_of_keys(dp, graph, tmp_path,
 
 
 def test_the_shared_key_carries_the_papers_h_and_lambda(graph, tmp_path, monkeypatch):
-    from domain_pipe import ui, workflows
+    from domain_pipe.cli import ui
+    from domain_pipe.orchestration import workflows
 
     monkeypatch.setenv("D4RL_DATASET_DIR", graph["D4RL_DATASET_DIR"])
     pipeline = ui.open_pipeline(tmp_path / "store", graph=Path(graph["DOMAIN_PIPE_GRAPH"]))
@@ -103,7 +104,8 @@ def test_mopo_command_and_graph_node_plan_the_same_key(dp, graph, tmp_path):
 def test_mopo_gets_mopos_own_h_and_penalty(graph, tmp_path, monkeypatch):
     """algo mopo: H and c from MOPO's table (no λ derived); an explicit option still wins;
     domain and combo keep the paper's H and λ."""
-    from domain_pipe import ui, workflows
+    from domain_pipe.cli import ui
+    from domain_pipe.orchestration import workflows
 
     monkeypatch.setenv("D4RL_DATASET_DIR", graph["D4RL_DATASET_DIR"])
     pipeline = ui.open_pipeline(tmp_path / "store", graph=Path(graph["DOMAIN_PIPE_GRAPH"]))

@@ -178,7 +178,7 @@ def test_a_named_grid_takes_no_cell_options(dp, tmp_path):
 
 def test_the_plain_view_prints_one_line_per_start_and_end(capsys):
     from domain_pipe.cli.sweep_commands import SweepView
-    from domain_pipe.executors import CellResult
+    from domain_pipe.orchestration.executors import CellResult
 
     view = SweepView(["a λ=1", "b λ=5"])
     with view:

@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from domain_pipe.cli.options import parse_seeds
-from domain_pipe.errors import UserError
+from domain_pipe.core.errors import UserError
 
 SMOKE = ("--env", "toy", "--algo", "combo", "--profile", "smoke", "--device", "cpu")
 

@@ -8,9 +8,9 @@ import h5py
 import numpy as np
 import pytest
 
+from domain_pipe.core.errors import UserError
 from domain_pipe.data.batch import TransitionBatch
 from domain_pipe.data.d4rl import read_d4rl, write_d4rl
-from domain_pipe.errors import UserError
 
 N, OBS_DIM, ACT_DIM = 10, 3, 2
 # Episodes: rows 0-3 (terminal at 3), 4-6 (timeout at 6), 7-9 (no flag: cut by the file end).

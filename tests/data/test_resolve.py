@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from domain_pipe.core.errors import UserError
 from domain_pipe.data.batch import TransitionBatch
 from domain_pipe.data.d4rl import write_d4rl
 from domain_pipe.data.minari_io import write_minari
@@ -17,7 +18,6 @@ from domain_pipe.data.resolve import (
     parse_name,
     resolve_dataset,
 )
-from domain_pipe.errors import UserError
 
 
 def _batch(n: int = 20, obs_dim: int = 11, act_dim: int = 3) -> TransitionBatch:

@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from domain_pipe.core.errors import UserError
 from domain_pipe.data.batch import TransitionBatch
 from domain_pipe.data.scores import normalized_score
 from domain_pipe.data.validate import ENV_DIMS, check_dims, describe
-from domain_pipe.errors import UserError
 
 
 def make_batch(obs_dim: int, act_dim: int, ends_flagged: bool = True) -> TransitionBatch:

@@ -9,7 +9,7 @@ import pytest
 import torch
 from torch.nn import functional as F
 
-from domain_pipe.dynamics import EnsembleConfig, GaussianEnsemble, soft_bound_logvar
+from domain_pipe.dynamics.ensemble import EnsembleConfig, GaussianEnsemble, soft_bound_logvar
 from domain_pipe.store.stage import make_params, params_dict
 
 SMALL = EnsembleConfig(

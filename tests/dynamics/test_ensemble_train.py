@@ -9,9 +9,10 @@ import numpy as np
 import pytest
 import torch
 
+from domain_pipe.core.errors import StageError, UserError
 from domain_pipe.data.batch import TransitionBatch
-from domain_pipe.dynamics import EnsembleConfig, EnsembleTrainer, fit_ensemble, select_elites
-from domain_pipe.errors import StageError, UserError
+from domain_pipe.dynamics.ensemble import EnsembleConfig
+from domain_pipe.dynamics.train import EnsembleTrainer, fit_ensemble, select_elites
 
 NOISE_STD = 0.05
 # A small, fast config for a linear problem (the paper's 4 × 200 / lr 1e-4 needs far more steps

@@ -8,17 +8,11 @@ import torch
 from torch import Tensor, nn
 
 from domain_pipe.agents.networks import TanhGaussianActor
+from domain_pipe.core.errors import UserError
 from domain_pipe.data.toy import ToyDataConfig, generate_toy_dataset
-from domain_pipe.dynamics import (
-    EnsembleConfig,
-    GaussianEnsemble,
-    ModelEnv,
-    fit_ensemble,
-    load_model,
-    save_model,
-    uniform_random_policy,
-)
-from domain_pipe.errors import UserError
+from domain_pipe.dynamics.ensemble import EnsembleConfig, GaussianEnsemble
+from domain_pipe.dynamics.model_env import ModelEnv, uniform_random_policy
+from domain_pipe.dynamics.train import fit_ensemble, load_model, save_model
 
 
 class ConstantModel(nn.Module):

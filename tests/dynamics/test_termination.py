@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 import torch
 
-from domain_pipe.envs import make_env, termination_fn
-from domain_pipe.errors import UserError
+from domain_pipe.core.errors import UserError
+from domain_pipe.envs.make import make_env
+from domain_pipe.envs.registry import termination_fn
 
 ACTION_KINDS = ("random", "plus", "minus", "small")  # random, biased forward/backward, near-zero
 

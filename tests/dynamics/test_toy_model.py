@@ -16,8 +16,10 @@ import numpy as np
 import pytest
 import torch
 
-from domain_pipe.data.toy import ToyDataConfig, generate_toy_dataset, toy_mean, toy_std
-from domain_pipe.dynamics import EnsembleConfig, FitResult, fit_ensemble
+from domain_pipe.data.toy import ToyDataConfig, generate_toy_dataset
+from domain_pipe.dynamics.ensemble import EnsembleConfig
+from domain_pipe.dynamics.train import FitResult, fit_ensemble
+from domain_pipe.envs.toy import toy_mean, toy_std
 
 TOY = EnsembleConfig(lr=1e-3, batch_size=64)
 A_GRID = torch.linspace(-1, 1, 41)[:, None]  # (41, 1) actions at s = 0

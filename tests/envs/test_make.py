@@ -6,9 +6,9 @@ import mujoco
 import numpy as np
 import pytest
 
-from domain_pipe.envs import ENV_IDS, make_env
+from domain_pipe.core.errors import UserError
+from domain_pipe.envs.make import ENV_IDS, make_env
 from domain_pipe.envs.toy import ToyEnv
-from domain_pipe.errors import UserError
 
 
 @pytest.mark.parametrize(

@@ -6,9 +6,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from domain_pipe.core.errors import UserError
 from domain_pipe.envs.make import make_env
 from domain_pipe.envs.physics import scale_physics
-from domain_pipe.errors import UserError
 
 
 def rollout(env, actions: np.ndarray, seed: int = 0) -> np.ndarray:

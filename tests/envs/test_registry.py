@@ -5,9 +5,15 @@ from __future__ import annotations
 import pytest
 import torch
 
-from domain_pipe.envs import ENV_SPECS, MUJOCO_ENVS, EnvSpec, get_env_spec, make_env
-from domain_pipe.envs.registry import env_from_name, termination_fn
-from domain_pipe.errors import UserError
+from domain_pipe.core.errors import UserError
+from domain_pipe.envs.make import make_env
+from domain_pipe.envs.registry import (
+    ENV_SPECS,
+    MUJOCO_ENVS,
+    EnvSpec,
+    env_from_name,
+    get_env_spec,
+)
 
 
 def test_table_contents() -> None:
@@ -57,13 +63,10 @@ def test_aliases_and_old_modules_read_the_registry() -> None:
     from domain_pipe.data.scores import REF_RETURNS
     from domain_pipe.data.scores import env_from_name as scores_env_from_name
     from domain_pipe.data.validate import ENV_DIMS
-    from domain_pipe.dynamics import termination as old_termination
 
     assert env_from_name("half_cheetah_medium-v0") == "halfcheetah"
     assert env_from_name("cheetah-run") == "halfcheetah" and env_from_name("walker") == "walker2d"
     assert env_from_name("ant-medium-v2") == "ant"
     assert scores_env_from_name is env_from_name
-    assert old_termination.termination_fn is termination_fn
-    assert old_termination.TERMINATION_FNS == {n: s.termination for n, s in ENV_SPECS.items()}
     assert REF_RETURNS == {n: s.ref_returns for n, s in ENV_SPECS.items() if s.is_mujoco}
     assert ENV_DIMS == {n: (s.obs_dim, s.act_dim) for n, s in ENV_SPECS.items()}

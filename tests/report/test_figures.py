@@ -10,7 +10,7 @@ import pytest
 from matplotlib.figure import Figure
 
 from domain_pipe.data.batch import TransitionBatch
-from domain_pipe.data.toy import toy_mean, toy_std
+from domain_pipe.envs.toy import toy_mean, toy_std
 from domain_pipe.report.figures import plot_model_error, save_png
 from domain_pipe.report.toy_figures import (
     plot_model_data_error,

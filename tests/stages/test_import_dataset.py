@@ -5,14 +5,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from domain_pipe.core.errors import UserError
+from domain_pipe.core.graph_file import find_graph
 from domain_pipe.data.batch import TransitionBatch
 from domain_pipe.data.d4rl import read_d4rl, write_d4rl
 from domain_pipe.data.minari_io import write_minari
-from domain_pipe.errors import UserError
-from domain_pipe.graph_file import find_graph
+from domain_pipe.orchestration.workflows import plan_dataset
 from domain_pipe.store.pipeline import Hooks, Pipeline, load_pipeline
 from domain_pipe.store.store import Store
-from domain_pipe.workflows import plan_dataset
 
 
 def dataset_artifact(pipeline, spec, profile, device, hooks):

@@ -11,7 +11,7 @@ import json
 import pandas as pd
 import pytest
 
-from domain_pipe.graph_file import find_graph
+from domain_pipe.core.graph_file import find_graph
 from domain_pipe.store.pipeline import Pipeline, load_pipeline
 from domain_pipe.store.store import Store
 

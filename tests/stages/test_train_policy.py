@@ -5,8 +5,8 @@ from __future__ import annotations
 import pytest
 import torch
 
+from domain_pipe.core.graph_file import find_graph
 from domain_pipe.data.resolve import MOPO_HYPERPARAMETERS, paper_hyperparameters
-from domain_pipe.graph_file import find_graph
 from domain_pipe.stages.train_policy import paper_defaults
 from domain_pipe.store.pipeline import Hooks, Pipeline, load_pipeline
 from domain_pipe.store.store import Store

@@ -7,7 +7,7 @@ import json
 import pytest
 import torch
 
-from domain_pipe.graph_file import find_graph
+from domain_pipe.core.graph_file import find_graph
 from domain_pipe.stages.train_sac_online import choose_medium
 from domain_pipe.store.pipeline import Hooks, Pipeline, load_pipeline
 from domain_pipe.store.store import Store

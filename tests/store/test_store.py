@@ -17,11 +17,11 @@ import numpy as np
 import pytest
 import torch
 
+from domain_pipe.core.project import PROJECT
 from domain_pipe.store.errors import CorruptArtifact
 from domain_pipe.store.hashing import file_sha256
 from domain_pipe.store.pipeline import Pipeline, load_pipeline
 from domain_pipe.store.store import MANIFEST, PublishRefused, StageResult, Store
-from domain_pipe.ui import PROJECT
 
 DEAD_PID = 4_194_305  # above the largest possible pid_max (2**22): never a live process
 WAIT = 30.0

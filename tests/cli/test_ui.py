@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import re
 
-from domain_pipe.ui import PlainProgress
+from domain_pipe.cli.ui import PlainProgress
 
 
 class Fake:

@@ -10,10 +10,9 @@ from pathlib import Path
 
 import pytest
 
-from domain_pipe.errors import UserError
-from domain_pipe.store.store import ArtifactRef
-from domain_pipe.ui import open_pipeline
-from domain_pipe.workflows import (
+from domain_pipe.cli.ui import open_pipeline
+from domain_pipe.core.errors import UserError
+from domain_pipe.orchestration.workflows import (
     dataset_node,
     inspect_dataset,
     plan_dataset,
@@ -21,6 +20,7 @@ from domain_pipe.workflows import (
     plan_generated,
     plan_on_model,
 )
+from domain_pipe.store.store import ArtifactRef
 
 MINI_YAML = """\
 default_profile: smoke

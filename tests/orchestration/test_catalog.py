@@ -8,8 +8,8 @@ from datetime import datetime
 
 import pytest
 
-from domain_pipe import catalog
-from domain_pipe.errors import UserError
+from domain_pipe.core.errors import UserError
+from domain_pipe.orchestration import catalog
 from domain_pipe.store.store import StageResult, Store
 
 DATA_KEY = "aaaa1111deadbeef0001"

@@ -15,12 +15,12 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any
 
+from domain_pipe.core.errors import UserError
 from domain_pipe.data.batch import TransitionBatch
 from domain_pipe.data.d4rl import read_d4rl
 from domain_pipe.data.resolve import LEVELS, MUJOCO_ENVS, DatasetSource, read_local, resolve_dataset
 from domain_pipe.data.validate import dataset_env
 from domain_pipe.envs.registry import env_from_name, get_env_spec
-from domain_pipe.errors import UserError
 from domain_pipe.stages.identity import dataset_identity
 from domain_pipe.stages.import_dataset import data_file
 from domain_pipe.store.hashing import file_sha256

@@ -10,7 +10,7 @@ The graph lives in two places, byte for byte the same:
 
 The copy is a file, not a symlink, so that every build backend and platform ships it as is.
 It must not drift from the top-level file: ``tests/test_packaging.py`` compares the two, and
-``python -m domain_pipe.graph_file`` copies the top-level file over the shipped one
+``python -m domain_pipe.core.graph_file`` copies the top-level file over the shipped one
 (``--check`` only reports, exit 1 when they differ).
 
 :func:`find_graph` picks the graph a command uses, the first of:
@@ -49,7 +49,7 @@ __all__ = [
 GRAPH_ENV = "DOMAIN_PIPE_GRAPH"
 LEGACY_ENV = "DOMAIN_PIPE_STAGES"  # the variable's earlier name; read after GRAPH_ENV
 LOCAL = "stages.yaml"  # looked for in the current directory
-SHIPPED = Path(__file__).with_name("stages.yaml")
+SHIPPED = Path(__file__).resolve().parent.parent / "stages.yaml"  # domain_pipe/stages.yaml
 """The graph shipped as package data (a copy of :func:`top_level_graph`)."""
 
 
@@ -92,7 +92,7 @@ def top_level_graph() -> Path:
 
     It exists only in a source checkout; in site-packages this path names nothing.
     """
-    return Path(__file__).resolve().parent.parent / "stages.yaml"
+    return Path(__file__).resolve().parents[2] / "stages.yaml"
 
 
 def source_root() -> Path | None:
@@ -129,9 +129,9 @@ def sync() -> bool:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m domain_pipe.graph_file [--check]``: for maintainers after editing the graph."""
+    """``python -m domain_pipe.core.graph_file [--check]``: run after editing the graph."""
     parser = argparse.ArgumentParser(
-        prog="python -m domain_pipe.graph_file",
+        prog="python -m domain_pipe.core.graph_file",
         description=f"Copy {top_level_graph()} over the shipped copy {SHIPPED}.",
     )
     parser.add_argument(
@@ -144,7 +144,8 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"{SHIPPED} matches {top_level_graph()}")
                 return 0
             print(
-                f"{SHIPPED} differs from {top_level_graph()}: run python -m domain_pipe.graph_file",
+                f"{SHIPPED} differs from {top_level_graph()}: "
+                "run python -m domain_pipe.core.graph_file",
                 file=sys.stderr,
             )
             return 1

@@ -20,7 +20,7 @@ from functools import cache
 from pathlib import Path
 from typing import Any
 
-from domain_pipe.errors import UserError
+from domain_pipe.core.errors import UserError
 from domain_pipe.store.store import SPECIAL, ArtifactRef, Store
 
 __all__ = [

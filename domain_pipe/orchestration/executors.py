@@ -24,8 +24,8 @@ from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass
 from pathlib import Path
 
-from domain_pipe.errors import UserError
-from domain_pipe.runtime import set_threads
+from domain_pipe.core.errors import UserError
+from domain_pipe.core.runtime import set_threads
 from domain_pipe.store.pipeline import Hooks, PlannedNode, Project, open_pipeline
 
 Event = tuple[int, str, object]  # (cell index, "start" | "progress", payload)

@@ -21,12 +21,12 @@ import itertools
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 
-from domain_pipe import workflows
-from domain_pipe.errors import UserError
-from domain_pipe.executors import CellJob, CellResult, Event
+from domain_pipe.core.errors import UserError
+from domain_pipe.orchestration import workflows
+from domain_pipe.orchestration.executors import CellJob, CellResult, Event
+from domain_pipe.orchestration.workflows import Given
 from domain_pipe.store.pipeline import Hooks, Outcome, Pipeline, PlannedNode
 from domain_pipe.store.store import ArtifactRef
-from domain_pipe.workflows import Given
 
 CELL_STAGE = "train-policy"  # the cells of plan_grid
 TABLE_STAGE = "sweep-table"  # their collector

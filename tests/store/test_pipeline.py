@@ -12,6 +12,7 @@ from pathlib import Path
 
 import pytest
 
+from domain_pipe.core.project import PROJECT
 from domain_pipe.store.pipeline import (
     Pipeline,
     PipelineError,
@@ -20,7 +21,6 @@ from domain_pipe.store.pipeline import (
     load_pipeline,
 )
 from domain_pipe.store.store import Store
-from domain_pipe.ui import PROJECT
 
 
 @pytest.fixture

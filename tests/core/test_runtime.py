@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from domain_pipe import runtime
+from domain_pipe.core import runtime
 
 
 @pytest.fixture

@@ -15,43 +15,17 @@ from rich.console import Console
 from rich.markup import escape
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
-from .errors import CommandError, UserError
-from .graph_file import find_graph, source_root
-from .runtime import runtime_info, set_threads
-from .store.pipeline import Hooks, Outcome, Pipeline, PlannedNode, Project
-from .store.pipeline import open_pipeline as _open_pipeline
+from domain_pipe.core.errors import CommandError, UserError
+from domain_pipe.core.graph_file import find_graph
+from domain_pipe.core.project import PROJECT
+from domain_pipe.core.runtime import set_threads
+from domain_pipe.store.pipeline import Hooks, Outcome, Pipeline, PlannedNode
+from domain_pipe.store.pipeline import open_pipeline as _open_pipeline
 
 err_console = Console(stderr=True, highlight=False, soft_wrap=True)  # log files: no hard wraps
 STORE_ENV = "DOMAIN_PIPE_STORE"
 PROGRESS_ENV = "DOMAIN_PIPE_PROGRESS_EVERY"  # seconds between plain progress lines (no TTY)
 PLAIN_PROGRESS_EVERY_S = 30.0
-
-PROJECT = Project(
-    package="domain_pipe",
-    exclude=("domain_pipe.store", "domain_pipe.cli"),  # plumbing: never part of a stage's key
-    keyed_packages=("torch", "mujoco", "gymnasium"),  # major versions enter every key
-    recorded_packages=(
-        "torch",
-        "numpy",
-        "mujoco",
-        "gymnasium",
-        "h5py",
-        "minari",
-        "pandas",
-        "pyarrow",
-        "matplotlib",
-        "typer",
-        "rich",
-        "pyyaml",
-        "domain-pipe",
-    ),
-    repo_root=source_root(),  # None in site-packages: no git state to record
-    command="domain-pipe",
-    verify_hint="run `domain-pipe verify --repair` to rebuild it",
-    hang_env="DOMAIN_PIPE_TEST_HANG_AT",  # test hook: block at a named point so a test can kill -9
-    runtime=runtime_info,  # torch's thread count in every manifest
-)
-"""This project as the store sees it: what enters keys and manifests, and its messages."""
 
 
 class GlobalOptions:
