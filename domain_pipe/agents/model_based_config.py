@@ -15,6 +15,9 @@ from domain_pipe.data.checks import (
 )
 
 ALGOS = ("domain", "combo", "mopo")
+# How tables and logs name each algo. COMBO and MOPO are their penalties on DOMAIN's engine, not
+# the published codes (docs/design.md §5.3).
+ALGO_NAMES = {"domain": "DOMAIN", "combo": "COMBO", "mopo": "MOPO"}
 OMEGA_MODES = ("kl", "kl3", "ratio", "uniform")
 OMEGA_AT = ("state", "action", "batch")
 PENALTY_STATES = ("model", "mix")
