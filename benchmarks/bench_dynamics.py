@@ -27,7 +27,8 @@ from torch import Tensor
 from torch.nn import functional as F
 
 from domain_pipe.data.batch import TransitionBatch
-from domain_pipe.dynamics.ensemble import EnsembleConfig, GaussianEnsemble
+from domain_pipe.dynamics.ensemble import GaussianEnsemble
+from domain_pipe.dynamics.ensemble_config import EnsembleConfig
 from domain_pipe.dynamics.model_env import ModelEnv, uniform_random_policy
 from domain_pipe.dynamics.train import EnsembleTrainer
 

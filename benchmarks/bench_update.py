@@ -61,7 +61,8 @@ class _FixedSampleModelEnv:
 def make_model_env(device: torch.device) -> tuple[object, str]:
     """The real ModelEnv with a paper-sized ensemble, or the fallback. Returns: env, description."""
     try:
-        from domain_pipe.dynamics.ensemble import EnsembleConfig, GaussianEnsemble
+        from domain_pipe.dynamics.ensemble import GaussianEnsemble
+        from domain_pipe.dynamics.ensemble_config import EnsembleConfig
         from domain_pipe.dynamics.model_env import ModelEnv
     except ImportError:
         return _FixedSampleModelEnv(), "fixed linear sample function (dynamics package missing)"

@@ -83,7 +83,7 @@ class DynamicsDiscriminator(nn.Module):
         input_mean, input_std: optional (2·obs_dim + act_dim,) per-dimension stats of the inputs
             in the layout (s, a, s') (``discriminator_input_stats``); both or neither. Given, every
             input is standardised, (x − mean) / max(std, 1e-6), before the networks. None: raw
-            inputs and absolute noise (the original behaviour, bit for bit).
+            inputs and absolute noise.
     """
 
     def __init__(
@@ -252,7 +252,7 @@ class DynamicsDiscriminator(nn.Module):
     def load_full_state_dict(self, state: dict[str, object]) -> None:
         """Inverse of ``full_state_dict``. The input stats are the saved ones: a discriminator
         built without stats adopts them (so ``ModelBasedAgent.load`` needs no dataset), and one
-        saved without stats (also every checkpoint from before normalisation) loads as raw."""
+        saved without stats loads as raw."""
         networks = state["networks"]
         self.set_input_stats(*(networks.get(key) for key in _STATS_KEYS))  # sets the buffers
         self.load_state_dict(networks)

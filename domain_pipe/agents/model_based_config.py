@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from domain_pipe.agents.sac import SACConfig
+from domain_pipe.agents.sac_config import SACConfig
 from domain_pipe.data.checks import (
     ParamError,
     require_choice,

@@ -16,24 +16,17 @@ import torch
 from torch import Tensor, nn
 from torch.nn import functional as F
 
+from domain_pipe.agents.sac_config import LOG_STD_MAX, LOG_STD_MIN
 from domain_pipe.core.layers import StackedMLP, linear_init_
 
-__all__ = [
-    "LOG_STD_MAX",
-    "LOG_STD_MIN",
-    "TanhGaussianActor",
-    "TwinCritic",
-    "tanh_log_det_jacobian",
-]
+__all__ = ["TanhGaussianActor", "TwinCritic", "tanh_log_det_jacobian"]
 
-LOG_STD_MIN = -5.0
-LOG_STD_MAX = 2.0
 _LOG_2 = math.log(2.0)
 
 
 class _InplaceReLU(nn.ReLU):
     """ReLU writing over the fresh output of the layer before it (whose backward does not read
-    it): one allocation less per layer; measured ~10% faster critic forward + backward on CPU."""
+    it): one allocation less per layer."""
 
     def __init__(self) -> None:
         super().__init__(inplace=True)

@@ -25,8 +25,9 @@ import torch
 
 from domain_pipe.agents.checkpoint import atomic_torch_save
 from domain_pipe.agents.evaluation import evaluate_policy, evaluation_seeds
+from domain_pipe.agents.online_config import OnlineSACConfig
 from domain_pipe.agents.replay import ReplayBuffer
-from domain_pipe.agents.sac import SAC, SACConfig
+from domain_pipe.agents.sac import SAC
 from domain_pipe.agents.trainer import (
     CHECKPOINT_NAME,
     EVAL_LOG_NAME,
@@ -37,15 +38,12 @@ from domain_pipe.agents.trainer import (
     write_result,
 )
 from domain_pipe.core.errors import StageError, UserError
-from domain_pipe.data.checks import ParamError, require_nonnegative, require_positive
 from domain_pipe.envs.make import make_env
 from domain_pipe.store.stage import params_dict
 
 __all__ = [
     "CHECKPOINT_NAME",
     "OnlineResult",
-    "OnlineSACConfig",
-    "online_sac_defaults",
     "train_online",
 ]
 
@@ -56,41 +54,6 @@ _METRICS_EVERY = 1000  # steps between host syncs of the update metrics (progres
 _RESUME_FREE_FIELDS = frozenset(
     {"total_steps", "snapshot_steps", "checkpoint_every", "replay_capacity"}
 )
-
-
-def online_sac_defaults() -> SACConfig:
-    """SAC as conventionally run online: lr 3e-4 everywhere and the soft (entropy) backup."""
-    return SACConfig(lr_actor=3e-4, lr_critic=3e-4, lr_alpha=3e-4)
-
-
-@dataclass(frozen=True)
-class OnlineSACConfig:
-    """Budget and schedule of one online SAC run (env, seed and device are run arguments)."""
-
-    total_steps: int = 1_000_000  # environment steps
-    start_steps: int = 10_000  # initial steps with uniform random actions (updates start after)
-    updates_per_step: int = 1  # gradient steps per env step once updates started
-    eval_every: int = 5_000  # env steps between deterministic evaluations
-    eval_episodes: int = 10  # episodes per evaluation
-    snapshot_steps: tuple[int, ...] = ()  # steps at which to save the actor (and at the end)
-    snapshot_at_evals: bool = False  # also save the actor at every evaluation
-    checkpoint_every: int = 10_000  # env steps between checkpoints (at the next episode end)
-    replay_capacity: int | None = None  # None: total_steps (never wraps: medium-replay exact)
-    sac: SACConfig = field(default_factory=online_sac_defaults)  # agent; its batch_size is used
-
-    def __post_init__(self) -> None:
-        require_positive(
-            self,
-            "total_steps",
-            "updates_per_step",
-            "eval_every",
-            "eval_episodes",
-            "checkpoint_every",
-            "replay_capacity",
-        )
-        require_nonnegative(self, "start_steps")
-        if any(s <= 0 for s in self.snapshot_steps):
-            raise ParamError("snapshot_steps", f"must be > 0, got {list(self.snapshot_steps)}")
 
 
 @dataclass

@@ -8,7 +8,7 @@ from typing import Annotated
 import typer
 
 from domain_pipe.cli import ui
-from domain_pipe.cli.options import DebugOpt, EnvOpt, JsonOpt, ProfileOpt, StoreOpt, profile_of
+from domain_pipe.cli.options import Common, EnvOpt, command
 from domain_pipe.core.errors import UserError
 from domain_pipe.data.validate import describe
 from domain_pipe.orchestration import workflows
@@ -26,16 +26,16 @@ DatasetArg = Annotated[
 ]
 
 
-def _inspect(dataset: str, env: str | None, store, profile) -> workflows.DatasetState:
-    pipeline = ui.open_pipeline(store)
-    return workflows.inspect_dataset(pipeline, dataset, profile_of(pipeline, profile), env)
+def _inspect(dataset: str, env: str | None, common: Common) -> workflows.DatasetState:
+    pipeline, profile = common.open()
+    return workflows.inspect_dataset(pipeline, dataset, profile, env)
 
 
-def _not_built(dataset: str, state: workflows.DatasetState, store, profile) -> str:
+def _not_built(dataset: str, state: workflows.DatasetState, common: Common) -> str:
     """What ``make-dataset`` would build for a generated dataset not in the store yet."""
     env, level = state.source.env, state.source.level
-    where = f" --profile {profile}" if profile else ""
-    where += f" --store {shlex.quote(str(ui.store_root(store)))}"
+    where = f" --profile {common.profile}" if common.profile else ""
+    where += f" --store {shlex.quote(str(ui.store_root(common.store)))}"
     command = f"domain-pipe make-dataset {env}{' ' + level if level else ''}{where}"
     return (
         f"{dataset} is generated data not built in this store yet; `{command}` builds it "
@@ -44,13 +44,12 @@ def _not_built(dataset: str, state: workflows.DatasetState, store, profile) -> s
 
 
 @dataset_app.command("info")
+@command(omit=("dry_run", "device", "threads"))
 def dataset_info(
     dataset: DatasetArg,
     env: EnvOpt = None,
-    store: StoreOpt = None,
-    profile: ProfileOpt = None,
-    json_out: JsonOpt = False,
-    debug: DebugOpt = False,
+    *,
+    common: Common,
 ) -> None:
     """Transitions, episodes, dims, returns of complete episodes, normalised score, source.
     For generated data not built yet: what would be built, and the command that builds it.
@@ -60,45 +59,41 @@ def dataset_info(
       domain-pipe dataset info ~/.d4rl/datasets/hopper_medium-v2.hdf5
       domain-pipe dataset info hopper-medium-v2 --profile smoke
     """
-    with ui.exit_codes(debug, json_out):
-        state = _inspect(dataset, env, store, profile)
-        if state.batch is None:
-            message = _not_built(dataset, state, store, profile)
-            if json_out:
-                ui.emit_json({"built": False, "would_build": state.missing, "message": message})
-            else:
-                print(message)
-            return
-        info = describe(state.batch, state.env)
-        if json_out:
-            ui.emit_json({"built": True, "env": state.env, **info})
-            return
-        r = info["returns"]
-        print(f"source:      {info['source']}")
-        print(f"env:         {state.env}")
+    state = _inspect(dataset, env, common)
+    if state.batch is None:
+        message = _not_built(dataset, state, common)
+        if common.json_out:
+            ui.emit_json({"built": False, "would_build": state.missing, "message": message})
+        else:
+            print(message)
+        return
+    info = describe(state.batch, state.env)
+    if common.json_out:
+        ui.emit_json({"built": True, "env": state.env, **info})
+        return
+    r = info["returns"]
+    print(f"source:      {info['source']}")
+    print(f"env:         {state.env}")
+    print(
+        f"transitions: {info['transitions']}   episodes: {info['episodes']}   "
+        f"obs_dim: {info['obs_dim']}   act_dim: {info['act_dim']}"
+    )
+    if r["mean"] is not None:
         print(
-            f"transitions: {info['transitions']}   episodes: {info['episodes']}   "
-            f"obs_dim: {info['obs_dim']}   act_dim: {info['act_dim']}"
+            f"returns:     mean {r['mean']:.2f}  std {r['std']:.2f}  "
+            f"min {r['min']:.2f}  max {r['max']:.2f}"
         )
-        if r["mean"] is not None:
-            print(
-                f"returns:     mean {r['mean']:.2f}  std {r['std']:.2f}  "
-                f"min {r['min']:.2f}  max {r['max']:.2f}"
-            )
-        score = info["normalized_score"]
-        print(
-            f"normalized:  {'n/a (no D4RL reference returns)' if score is None else f'{score:.2f}'}"
-        )
+    score = info["normalized_score"]
+    print(f"normalized:  {'n/a (no D4RL reference returns)' if score is None else f'{score:.2f}'}")
 
 
 @dataset_app.command("validate")
+@command(omit=("dry_run", "device", "threads"))
 def dataset_validate(
     dataset: DatasetArg,
     env: EnvOpt = None,
-    store: StoreOpt = None,
-    profile: ProfileOpt = None,
-    json_out: JsonOpt = False,
-    debug: DebugOpt = False,
+    *,
+    common: Common,
 ) -> None:
     """Check a dataset: readable, all keys, equal lengths, finite, non-empty, env dims (exit 2
     if not, or if it is generated data not built yet).
@@ -107,14 +102,13 @@ def dataset_validate(
     Example:
       domain-pipe dataset validate mydata.hdf5 --env hopper
     """
-    with ui.exit_codes(debug, json_out):
-        state = _inspect(dataset, env, store, profile)
-        if state.batch is None:
-            raise UserError(_not_built(dataset, state, store, profile))
-        batch = state.batch
-        if json_out:
-            ui.emit_json(
-                {"valid": True, "env": state.env, "source": batch.source, "transitions": len(batch)}
-            )
-        else:
-            print(f"ok: {batch.source} ({len(batch)} transitions, env {state.env})")
+    state = _inspect(dataset, env, common)
+    if state.batch is None:
+        raise UserError(_not_built(dataset, state, common))
+    batch = state.batch
+    if common.json_out:
+        ui.emit_json(
+            {"valid": True, "env": state.env, "source": batch.source, "transitions": len(batch)}
+        )
+    else:
+        print(f"ok: {batch.source} ({len(batch)} transitions, env {state.env})")

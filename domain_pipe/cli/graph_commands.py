@@ -9,19 +9,7 @@ from typing import Annotated, Optional
 import typer
 
 from domain_pipe.cli import ui
-from domain_pipe.cli.options import (
-    DebugOpt,
-    DeviceOpt,
-    Given,
-    JsonOpt,
-    ProfileOpt,
-    SeedOpt,
-    SetOpt,
-    StoreOpt,
-    ThreadsOpt,
-    profile_of,
-    set_overrides,
-)
+from domain_pipe.cli.options import Common, Given, SeedOpt, SetOpt, command, set_overrides
 from domain_pipe.cli.show import final_outputs, print_status, toy_claims
 from domain_pipe.core.errors import UserError
 from domain_pipe.orchestration import workflows
@@ -32,21 +20,17 @@ TargetArg = Annotated[
 ]
 
 
+@command(
+    dry_run=Annotated[bool, typer.Option("--dry-run", help="Show what would run; run nothing.")]
+)
 def repro(
     target: TargetArg,
-    dry_run: Annotated[
-        bool, typer.Option("--dry-run", help="Show what would run; run nothing.")
-    ] = False,
     set_: SetOpt = None,
-    store: StoreOpt = None,
-    profile: ProfileOpt = None,
     seed: Annotated[
         Optional[int], typer.Option("--seed", help="Seed (>= 0) of every stage that has one.")
     ] = None,
-    device: DeviceOpt = "auto",
-    threads: ThreadsOpt = None,
-    json_out: JsonOpt = False,
-    debug: DebugOpt = False,
+    *,
+    common: Common,
 ) -> None:
     """Build a target: run every stale or missing stage upstream first, reuse the rest; then
     say where its figures and tables are (and, for the toy, whether the paper's claims held).
@@ -57,61 +41,55 @@ def repro(
       domain-pipe repro fig4 --profile smoke --dry-run
       domain-pipe repro toy --set toy-domain-s0.method.cql_lambda=1
     """
-    with ui.exit_codes(debug, json_out):
-        dev = ui.setup_compute(device, threads)
-        pipeline = ui.open_pipeline(store)
-        prof = profile_of(pipeline, profile)
-        overrides = set_overrides(set_)
-        with Given({"seed": ("--seed", seed)}).named():
-            plan = pipeline.plan(target, prof, overrides, seed)
-        if dry_run:
-            print_status(target, prof, pipeline.status(plan, prof), json_out, why=True)
-            return
-        user = bool(overrides) or seed is not None  # a variant no target reaches: keep it
-        outcomes = pipeline.run(plan, prof, dev, ui.RichHooks(), user=user)
-        ran = sum(not o.cached for o in outcomes)
-        outputs, claims = final_outputs(plan, outcomes), toy_claims(outcomes)
-        if json_out:
-            ui.emit_json(
-                {
-                    "target": target,
-                    "profile": prof,
-                    "ran": ran,
-                    "stages": [o.as_json() for o in outcomes],
-                    "outputs": dict(outputs),
-                    "claims": claims,
-                }
-            )
-            return
-        for o in outcomes:
-            print(
-                f"{'cached' if o.cached else 'built ':<6}  {o.node:<24} {o.ref.stage}/{o.ref.key}"
-            )
-        verdict = (
-            "up to date, nothing ran (all cached)"
-            if ran == 0
-            else f"{ran} stage(s) ran, {len(outcomes) - ran} cached"
+    pipeline, prof = common.open()
+    overrides = set_overrides(set_)
+    with Given({"seed": ("--seed", seed)}).named():
+        plan = pipeline.plan(target, prof, overrides, seed)
+    if common.dry_run:
+        print_status(target, prof, pipeline.status(plan, prof), common.json_out, why=True)
+        return
+    user = bool(overrides) or seed is not None  # a variant no target reaches: keep it
+    outcomes = pipeline.run(plan, prof, common.compute(), ui.RichHooks(), user=user)
+    ran = sum(not o.cached for o in outcomes)
+    outputs, claims = final_outputs(plan, outcomes), toy_claims(outcomes)
+    if common.json_out:
+        ui.emit_json(
+            {
+                "target": target,
+                "profile": prof,
+                "ran": ran,
+                "stages": [o.as_json() for o in outcomes],
+                "outputs": dict(outputs),
+                "claims": claims,
+            }
         )
-        print(f"{target} [{prof}]: {verdict}")
-        if outputs:
-            print("figures and tables:")
-            for name, path in outputs:
-                print(f"  {name:<32} {path}")
-        for line in claims:
-            print(line)
+        return
+    for o in outcomes:
+        print(f"{'cached' if o.cached else 'built ':<6}  {o.node:<24} {o.ref.stage}/{o.ref.key}")
+    verdict = (
+        "up to date, nothing ran (all cached)"
+        if ran == 0
+        else f"{ran} stage(s) ran, {len(outcomes) - ran} cached"
+    )
+    print(f"{target} [{prof}]: {verdict}")
+    if outputs:
+        print("figures and tables:")
+        for name, path in outputs:
+            print(f"  {name:<32} {path}")
+    for line in claims:
+        print(line)
 
 
+@command(omit=("dry_run", "device", "threads"))
 def status(
     target: TargetArg,
     why: Annotated[
         bool, typer.Option("--why", help="Name the first field that differs from the cached run.")
     ] = False,
     set_: SetOpt = None,
-    store: StoreOpt = None,
-    profile: ProfileOpt = None,
     seed: SeedOpt = None,
-    json_out: JsonOpt = False,
-    debug: DebugOpt = False,
+    *,
+    common: Common,
 ) -> None:
     """Each stage of a target: cached, stale or missing (and why, with --why). Runs nothing
     and writes nothing (works on a read-only store).
@@ -120,41 +98,32 @@ def status(
     Example:
       domain-pipe status toy --why
     """
-    with ui.exit_codes(debug, json_out):
-        pipeline = ui.open_pipeline(store, existing=True)
-        prof = profile_of(pipeline, profile)
-        with Given({"seed": ("--seed", seed)}).named():
-            plan = pipeline.plan(target, prof, set_overrides(set_), seed)
-        print_status(target, prof, pipeline.status(plan, prof), json_out, why)
+    pipeline, prof = common.open(existing=True)
+    with Given({"seed": ("--seed", seed)}).named():
+        plan = pipeline.plan(target, prof, set_overrides(set_), seed)
+    print_status(target, prof, pipeline.status(plan, prof), common.json_out, why)
 
 
-def dag(
-    target: TargetArg,
-    store: StoreOpt = None,
-    profile: ProfileOpt = None,
-    debug: DebugOpt = False,
-) -> None:
+@command(omit=("dry_run", "device", "threads", "json_out"))
+def dag(target: TargetArg, *, common: Common) -> None:
     """Print a target's graph as a mermaid flowchart, with each node's state.
 
     \b
     Example:
       domain-pipe dag toy > toy.mmd
     """
-    with ui.exit_codes(debug):
-        pipeline = ui.open_pipeline(store)
-        prof = profile_of(pipeline, profile)
-        plan = pipeline.plan(target, prof)
-        print(pipeline.mermaid(plan, pipeline.status(plan, prof)))
+    pipeline, prof = common.open()
+    plan = pipeline.plan(target, prof)
+    print(pipeline.mermaid(plan, pipeline.status(plan, prof)))
 
 
+@command(omit=("dry_run", "device", "threads"))
 def report(
     out: Annotated[
         Path, typer.Option("--out", help="Where the report's files are copied [default: reports].")
     ] = Path("reports"),
-    store: StoreOpt = None,
-    profile: ProfileOpt = None,
-    json_out: JsonOpt = False,
-    debug: DebugOpt = False,
+    *,
+    common: Common,
 ) -> None:
     """Rebuild the paper's tables and figures (Tables 2, 5, 44, cost; Figs. 4, 6, 7, 8) from
     whatever the store holds, beside the paper's own numbers; missing cells are marked with
@@ -166,22 +135,20 @@ def report(
       domain-pipe report --profile smoke
       domain-pipe repro paper --profile cpu && domain-pipe report --profile cpu
     """
-    with ui.exit_codes(debug, json_out):
-        if out.exists() and not out.is_dir():
-            raise UserError(f"--out {out}: not a directory")
-        ui.setup_compute("cpu", None)
-        pipeline = ui.open_pipeline(store)
-        prof = profile_of(pipeline, profile)
-        planned, inputs = workflows.plan_report(pipeline, prof)
-        outcome = pipeline.execute(planned, inputs, prof, "cpu", ui.RichHooks(), user=True)
-        written = publish_report(outcome.ref, out, prof, pipeline.spec.profiles[prof])
-        if json_out:
-            ui.emit_json({**outcome.as_json(), "out": str(out), "files": written})
-            return
-        what = "reused cached report" if outcome.cached else "built report"
-        missing = outcome.ref.manifest["metrics"]["missing"]
-        print(f"{what} {outcome.ref.key}: {len(inputs)} artifacts, {missing} missing")
-        print(f"  {out / 'README.md'}")
+    if out.exists() and not out.is_dir():
+        raise UserError(f"--out {out}: not a directory")
+    pipeline, prof = common.open()
+    planned, inputs = workflows.plan_report(pipeline, prof)
+    ui.setup_compute("cpu", None)
+    outcome = pipeline.execute(planned, inputs, prof, "cpu", ui.RichHooks(), user=True)
+    written = publish_report(outcome.ref, out, prof, pipeline.spec.profiles[prof])
+    if common.json_out:
+        ui.emit_json({**outcome.as_json(), "out": str(out), "files": written})
+        return
+    what = "reused cached report" if outcome.cached else "built report"
+    missing = outcome.ref.manifest["metrics"]["missing"]
+    print(f"{what} {outcome.ref.key}: {len(inputs)} artifacts, {missing} missing")
+    print(f"  {out / 'README.md'}")
 
 
 REPORT_INDEX = ".report-files"  # in --out: what the last report wrote there

@@ -1,18 +1,36 @@
-"""Option types shared by the commands, and the rule that turns a parameter error into the
-name of the option that set it."""
+"""The option block every command shares (``Common``, declared once by ``command``), the other
+shared option types, and the parsers of list-like option values."""
 
 from __future__ import annotations
 
+import functools
+import inspect
+from collections.abc import Callable
+from dataclasses import dataclass, fields
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated, Any, Optional
 
 import typer
 
 from domain_pipe.cli import ui
 from domain_pipe.core.errors import UserError
+from domain_pipe.core.graph_file import find_graph
+from domain_pipe.core.project import PROJECT
 from domain_pipe.orchestration.workflows import Given
+from domain_pipe.store.plan import Planner
+from domain_pipe.store.spec import load_pipeline
 
-__all__ = ["Given", "parse_age", "parse_seeds", "profile_of", "set_overrides"]
+__all__ = [
+    "Common",
+    "Given",
+    "command",
+    "parse_age",
+    "parse_list",
+    "parse_seeds",
+    "profile_defaults",
+    "profile_of",
+    "set_overrides",
+]
 
 StoreOpt = Annotated[
     Optional[Path],
@@ -87,12 +105,132 @@ ModelOpt = Annotated[
 ]
 
 
+@dataclass(frozen=True)
+class Common:
+    """The options that most commands share, parsed once by ``command``."""
+
+    store: Path | None = None  # --store: the artifact store [default: $DOMAIN_PIPE_STORE, ...]
+    profile: str | None = None  # --profile: budget profile [default: the graph's default]
+    dry_run: bool = False  # --dry-run: print the plan, run nothing
+    device: str = "auto"  # --device: auto | cpu | cuda
+    threads: int | None = None  # --threads: torch intra-op threads [default: see ThreadsOpt]
+    json_out: bool = False  # --json: one JSON object on stdout
+    debug: bool = False  # --debug: tracebacks on errors
+
+    def open(self, *, existing: bool = False) -> tuple[ui.Pipeline, str]:
+        """The pipeline on --store and the checked --profile (``existing``: the store must be
+        there already, for commands that only read it)."""
+        pipeline = ui.open_pipeline(self.store, existing=existing)
+        return pipeline, profile_of(pipeline, self.profile)
+
+    def compute(self) -> str:
+        """Set torch's threads and resolve --device ("cpu" or "cuda"); imports torch, so call it
+        only when a stage is about to run."""
+        return ui.setup_compute(self.device, self.threads)
+
+
+_COMMON_TYPES: dict[str, Any] = {}  # Common field -> its option type; filled below the types
+
+
+def command(
+    *, omit: tuple[str, ...] = (), defaults: dict[str, Any] | None = None, **types: Any
+) -> Callable:
+    """Declare a command that takes the shared option block as ``common: Common``.
+
+    The decorated function lists only its own options, plus a keyword ``common``. The wrapper
+    adds the block's options to the signature Typer reads, checks --device and --threads (no
+    torch), and runs the body under ``ui.exit_codes`` (one line and exit code 2 on bad input).
+
+    Args:
+        omit: fields of ``Common`` the command does not take (e.g. ``("dry_run", "device")``).
+        defaults: a default other than ``Common``'s (``{"dry_run": True}``).
+        types: an option type to use instead of the shared one (``dry_run=CellsDryRunOpt``).
+    """
+    names = [f.name for f in fields(Common) if f.name not in omit]
+
+    def decorate(body: Callable) -> Callable:
+        own = inspect.signature(body, eval_str=True)
+        params = [p for p in own.parameters.values() if p.name != "common"]
+        default = {f.name: f.default for f in fields(Common)} | (defaults or {})
+        params += [
+            inspect.Parameter(
+                name,
+                inspect.Parameter.KEYWORD_ONLY,
+                default=default[name],
+                annotation=types.get(name, _COMMON_TYPES[name]),
+            )
+            for name in names
+        ]
+
+        @functools.wraps(body)
+        def run(**kwargs: Any) -> Any:
+            common = Common(**{name: kwargs.pop(name) for name in names})
+            with ui.exit_codes(common.debug, common.json_out):
+                ui.check_compute(common.device, common.threads)
+                return body(**kwargs, common=common)
+
+        run.__signature__ = own.replace(parameters=params)  # type: ignore[attr-defined]
+        run.__annotations__ = {p.name: p.annotation for p in params}
+        return run
+
+    return decorate
+
+
+@functools.cache
+def _default_planner() -> Planner:
+    """A planner over the graph a command uses without --graph (loaded once per process)."""
+    return Planner(load_pipeline(find_graph(None)), PROJECT)
+
+
+def profile_defaults(stage: str, field: str) -> str:
+    """``smoke 300, cpu 20000, paper 1000000``: a stage parameter's value under each profile of
+    the default graph (``find_graph()``; its profile values over the params' own defaults), for
+    an option's help. A graph that does not load gives a pointer to stages.yaml instead."""
+    try:
+        planner = _default_planner()
+        shown = []
+        for profile in planner.spec.profiles:
+            value = planner.resolve_params(stage, profile)
+            for name in field.split("."):
+                value = getattr(value, name)
+            shown.append(f"{profile} {'none' if value is None else value}")
+    except Exception:  # noqa: BLE001 - help must show even when the graph is broken
+        return f"per profile: {stage} {field} in stages.yaml"
+    return ", ".join(reversed(shown))  # smallest budget first
+
+
 def profile_of(pipeline: ui.Pipeline, profile: str | None) -> str:
     """--profile, checked, else the graph's default profile."""
     if profile is not None and profile not in pipeline.spec.profiles:
         known = ", ".join(pipeline.spec.profiles)
         raise UserError(f"--profile: unknown profile {profile!r} (profiles: {known})")
     return pipeline.check_profile(profile or pipeline.spec.default_profile)
+
+
+_COMMON_TYPES.update(
+    store=StoreOpt,
+    profile=ProfileOpt,
+    dry_run=DryRunOpt,
+    device=DeviceOpt,
+    threads=ThreadsOpt,
+    json_out=JsonOpt,
+    debug=DebugOpt,
+)
+
+
+def parse_list(text: str | None, option: str, kind: type) -> tuple:
+    """``--lambda 0.1,0.5`` -> (0.1, 0.5); None -> (None,) (the default applies)."""
+    if text is None:
+        return (None,)
+    try:
+        values = tuple(kind(part.strip()) for part in text.split(","))
+    except ValueError:
+        raise UserError(
+            f"{option} {text!r}: expected a comma-separated list of {kind.__name__} values"
+        ) from None
+    if len(set(values)) != len(values):
+        raise UserError(f"{option} {text!r}: a value is given twice")
+    return values
 
 
 def set_overrides(items: list[str] | None) -> dict[str, dict]:

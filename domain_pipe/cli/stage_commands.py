@@ -10,52 +10,57 @@ from typing import Annotated, Optional
 
 import typer
 
+from domain_pipe.agents.model_based_config import ALGO_NAMES
 from domain_pipe.cli import ui
 from domain_pipe.cli.options import (
+    Common,
     DatasetOpt,
-    DebugOpt,
-    DeviceOpt,
-    DryRunOpt,
     EnvOpt,
     Given,
-    JsonOpt,
     ModelOpt,
-    ProfileOpt,
     SeedOpt,
-    StoreOpt,
-    ThreadsOpt,
+    command,
     parse_seeds,
-    profile_of,
+    profile_defaults,
 )
 from domain_pipe.cli.show import headline, print_status
 from domain_pipe.core.errors import UserError
 from domain_pipe.orchestration import workflows
-from domain_pipe.orchestration.catalog import ALGO_NAMES
 from domain_pipe.store.pipeline import ArtifactRef, PlannedNode
 
 
-def _build(
+def build(
+    common: Common,
     pipeline: ui.Pipeline,
-    command: str,
+    name: str,
     profile: str,
     plan: list[PlannedNode],
-    options: tuple[bool, str, bool],
     given: list[ArtifactRef] | None = None,
-) -> ui.Outcome | None:
-    """Print the plan (--dry-run) or run it as a user run and print its result.
+) -> list[ui.Outcome] | None:
+    """Print the plan (--dry-run), or run it as a user run (torch set up only now).
 
     Args:
-        options: (dry_run, device, json_out) of the command.
+        name: the command, for the plan's heading.
+        given: stored artifacts the plan uses as they are (--model, --agent).
+    Returns:
+        the outcome of every node of the plan, or None for --dry-run.
     """
-    dry_run, device, json_out = options
-    if dry_run:
-        print_status(command, profile, pipeline.status(plan, profile), json_out, why=True)
+    if common.dry_run:
+        print_status(name, profile, pipeline.status(plan, profile), common.json_out, why=True)
         return None
-    outcome = pipeline.run(plan, profile, device, ui.RichHooks(), given=given, user=True)[-1]
-    ui.print_outcome(outcome, json_out)
-    return outcome
+    return pipeline.run(plan, profile, common.compute(), ui.RichHooks(), given=given, user=True)
 
 
+def build_one(common: Common, pipeline: ui.Pipeline, name: str, profile: str, plan, given=None):
+    """``build``, then print the last node's result; returns that outcome (None: --dry-run)."""
+    outcomes = build(common, pipeline, name, profile, plan, given)
+    if outcomes is None:
+        return None
+    ui.print_outcome(outcomes[-1], common.json_out)
+    return outcomes[-1]
+
+
+@command()
 def make_dataset(
     env: Annotated[
         str,
@@ -70,8 +75,9 @@ def make_dataset(
     transitions: Annotated[
         Optional[int],
         typer.Option(
-            help="Transitions (> 0) [default: toy 1000; MuJoCo smoke 5000, cpu 100000, paper "
-            "1000000, per rollout]; medium-replay takes the SAC replay as is."
+            help="Transitions (> 0) [default: toy 1000; MuJoCo "
+            f"{profile_defaults('make-dataset-mujoco', 'transitions')}, per rollout]; "
+            "medium-replay takes the SAC replay as is."
         ),
     ] = None,
     episode_length: Annotated[
@@ -83,16 +89,11 @@ def make_dataset(
     minari: Annotated[
         bool, typer.Option("--minari", help="Also write a Minari dataset (its own artifact).")
     ] = False,
-    store: StoreOpt = None,
-    profile: ProfileOpt = None,
     seed: Annotated[
         Optional[int], typer.Option("--seed", help="Seed (>= 0) of every stage of the chain.")
     ] = None,
-    dry_run: DryRunOpt = False,
-    device: DeviceOpt = "auto",
-    threads: ThreadsOpt = None,
-    json_out: JsonOpt = False,
-    debug: DebugOpt = False,
+    *,
+    common: Common,
 ) -> None:
     """Build an offline dataset in D4RL HDF5 layout (cached by its parameters).
 
@@ -105,49 +106,46 @@ def make_dataset(
       domain-pipe make-dataset toy
       domain-pipe make-dataset hopper medium --profile smoke --dry-run
     """
-    with ui.exit_codes(debug, json_out):
-        dev = ui.setup_compute(device, threads)
-        pipeline = ui.open_pipeline(store)
-        prof = profile_of(pipeline, profile)
-        toy_only = {"episode_length": episode_length, "behaviour_std": behaviour_std}
-        if env != "toy" and any(v is not None for v in toy_only.values()):
-            raise UserError("--episode-length and --behaviour-std apply to the toy MDP only")
-        given = Given(
-            {
-                "transitions": ("--transitions", transitions),
-                "seed": ("--seed", seed),
-                "episode_length": ("--episode-length", episode_length),
-                "behaviour_std": ("--behaviour-std", behaviour_std),
-            }
+    pipeline, prof = common.open()
+    toy_only = {"episode_length": episode_length, "behaviour_std": behaviour_std}
+    if env != "toy" and any(v is not None for v in toy_only.values()):
+        raise UserError("--episode-length and --behaviour-std apply to the toy MDP only")
+    given = Given(
+        {
+            "transitions": ("--transitions", transitions),
+            "seed": ("--seed", seed),
+            "episode_length": ("--episode-length", episode_length),
+            "behaviour_std": ("--behaviour-std", behaviour_std),
+        }
+    )
+    with given.named():
+        plan = workflows.plan_generated(pipeline, env, level, prof, given.values)
+    outcome = build_one(common, pipeline, "make-dataset", prof, plan)
+    if outcome is not None and minari:
+        exported = workflows.export_minari(
+            pipeline, outcome, prof, common.compute(), ui.RichHooks()
         )
-        with given.named():
-            plan = workflows.plan_generated(pipeline, env, level, prof, given.values)
-        outcome = _build(pipeline, "make-dataset", prof, plan, (dry_run, dev, json_out))
-        if outcome is not None and minari:
-            exported = workflows.export_minari(pipeline, outcome, prof, dev, ui.RichHooks())
-            ui.err_console.print(f"minari dataset: {exported.ref.file('minari')}")
+        ui.err_console.print(f"minari dataset: {exported.ref.file('minari')}")
 
 
+@command()
 def fit_model(
     dataset: DatasetOpt,
     env: EnvOpt = None,
     max_epochs: Annotated[
         Optional[int],
         typer.Option(
-            help="Epoch cap (> 0) [default: smoke 3, cpu 60, paper none = early stopping]."
+            help="Epoch cap (> 0) "
+            f"[default: {profile_defaults('fit-model', 'ensemble.max_epochs')}; none = early "
+            "stopping]."
         ),
     ] = None,
     lr: Annotated[
         Optional[float], typer.Option(help="Adam learning rate (> 0) [default: 1e-4, the paper's].")
     ] = None,
-    store: StoreOpt = None,
-    profile: ProfileOpt = None,
     seed: SeedOpt = None,
-    dry_run: DryRunOpt = False,
-    device: DeviceOpt = "auto",
-    threads: ThreadsOpt = None,
-    json_out: JsonOpt = False,
-    debug: DebugOpt = False,
+    *,
+    common: Common,
 ) -> None:
     """Train the Gaussian dynamics ensemble (7 members, 5 elites; docs/design.md §4) on a
     dataset.
@@ -157,22 +155,20 @@ def fit_model(
       domain-pipe fit-model --dataset toy
       domain-pipe fit-model --dataset ~/data/mydata.hdf5 --env hopper --profile smoke
     """
-    with ui.exit_codes(debug, json_out):
-        dev = ui.setup_compute(device, threads)
-        pipeline = ui.open_pipeline(store)
-        prof = profile_of(pipeline, profile)
-        given = Given(
-            {
-                "ensemble.max_epochs": ("--max-epochs", max_epochs),
-                "ensemble.lr": ("--lr", lr),
-                "seed": ("--seed", seed),
-            }
-        )
-        with given.named():
-            plan = workflows.plan_fit_model(pipeline, dataset, prof, given.values, env)
-        _build(pipeline, "fit-model", prof, plan, (dry_run, dev, json_out))
+    pipeline, prof = common.open()
+    given = Given(
+        {
+            "ensemble.max_epochs": ("--max-epochs", max_epochs),
+            "ensemble.lr": ("--lr", lr),
+            "seed": ("--seed", seed),
+        }
+    )
+    with given.named():
+        plan = workflows.plan_fit_model(pipeline, dataset, prof, given.values, env)
+    build_one(common, pipeline, "fit-model", prof, plan)
 
 
+@command()
 def eval_model_error(
     dataset: DatasetOpt,
     env: EnvOpt = None,
@@ -190,14 +186,9 @@ def eval_model_error(
     starts: Annotated[
         Optional[int], typer.Option(help="Initial states from env.reset() (> 0) [default: 200].")
     ] = None,
-    store: StoreOpt = None,
-    profile: ProfileOpt = None,
     seed: SeedOpt = None,
-    dry_run: DryRunOpt = False,
-    device: DeviceOpt = "auto",
-    threads: ThreadsOpt = None,
-    json_out: JsonOpt = False,
-    debug: DebugOpt = False,
+    *,
+    common: Common,
 ) -> None:
     """Cumulative model error vs the true simulator for H = 1, 3, 5, 7 (paper Fig. 4).
 
@@ -206,39 +197,37 @@ def eval_model_error(
       domain-pipe eval-model-error --dataset hopper-medium-v2 --profile smoke
       domain-pipe eval-model-error --dataset hopper-medium-v2 --agent KEY
     """
-    with ui.exit_codes(debug, json_out):
-        dev = ui.setup_compute(device, threads)
-        if agent is not None and policy is not None:
-            raise UserError("give --policy or --agent, not both")
-        pipeline = ui.open_pipeline(store)
-        prof = profile_of(pipeline, profile)
-        given = Given(
-            {
-                "policy": ("--policy", policy),
-                "starts": ("--starts", starts),
-                "seed": ("--seed", seed),
-            }
+    if agent is not None and policy is not None:
+        raise UserError("give --policy or --agent, not both")
+    pipeline, prof = common.open()
+    given = Given(
+        {
+            "policy": ("--policy", policy),
+            "starts": ("--starts", starts),
+            "seed": ("--seed", seed),
+        }
+    )
+    extra = {}
+    if agent is not None:
+        trained = workflows.stored_artifact(pipeline, "train-policy", "--agent", agent)
+        extra["policy"] = ("--agent", trained)
+        given.values["policy"] = "agent"
+    fitted = model and workflows.stored_artifact(pipeline, "fit-model", "--model", model)
+    with given.named():
+        plan = workflows.plan_on_model(
+            pipeline, "eval-model-error", dataset, prof, given.values, extra, env, fitted
         )
-        extra = {}
-        if agent is not None:
-            trained = workflows.stored_artifact(pipeline, "train-policy", "--agent", agent)
-            extra["policy"] = ("--agent", trained)
-            given.values["policy"] = "agent"
-        fitted = model and workflows.stored_artifact(pipeline, "fit-model", "--model", model)
-        with given.named():
-            plan = workflows.plan_on_model(
-                pipeline, "eval-model-error", dataset, prof, given.values, extra, env, fitted
+    refs = [ref for _, ref in extra.values()] + ([fitted] if fitted else [])
+    outcome = build_one(common, pipeline, "eval-model-error", prof, plan, refs)
+    if outcome is not None and not common.json_out:
+        for row in outcome.ref.manifest["metrics"]["rows"]:
+            print(
+                f"  H={row['horizon']}: {row['mean']:.4g} ± {row['std']:.3g} "
+                f"({row['starts']} starts)"
             )
-        refs = [ref for _, ref in extra.values()] + ([fitted] if fitted else [])
-        outcome = _build(pipeline, "eval-model-error", prof, plan, (dry_run, dev, json_out), refs)
-        if outcome is not None and not json_out:
-            for row in outcome.ref.manifest["metrics"]["rows"]:
-                print(
-                    f"  H={row['horizon']}: {row['mean']:.4g} ± {row['std']:.3g} "
-                    f"({row['starts']} starts)"
-                )
 
 
+@command()
 def train_policy(
     dataset: Annotated[
         Optional[str],
@@ -299,7 +288,10 @@ def train_policy(
     ] = None,
     steps: Annotated[
         Optional[int],
-        typer.Option(help="Gradient steps (> 0) [default: smoke 300, cpu 20000, paper 1000000]."),
+        typer.Option(
+            help="Gradient steps (> 0) "
+            f"[default: {profile_defaults('train-policy', 'method.total_steps')}]."
+        ),
     ] = None,
     compile_update: Annotated[
         Optional[bool],
@@ -310,8 +302,6 @@ def train_policy(
         ),
     ] = None,
     model: ModelOpt = None,
-    store: StoreOpt = None,
-    profile: ProfileOpt = None,
     seed: SeedOpt = None,
     seeds: Annotated[
         Optional[str],
@@ -321,11 +311,8 @@ def train_policy(
             "and model: one artifact per seed, the same as that seed's --seed run.",
         ),
     ] = None,
-    dry_run: DryRunOpt = False,
-    device: DeviceOpt = "auto",
-    threads: ThreadsOpt = None,
-    json_out: JsonOpt = False,
-    debug: DebugOpt = False,
+    *,
+    common: Common,
 ) -> None:
     """Train DOMAIN (or COMBO / MOPO) offline; evaluate in the true env every epoch.
 
@@ -339,55 +326,50 @@ def train_policy(
       domain-pipe train-policy --dataset ~/data/mydata.hdf5 --env hopper --algo combo
       domain-pipe train-policy --env toy --algo combo --seeds 0-4
     """
-    with ui.exit_codes(debug, json_out):
-        dev = ui.setup_compute(device, threads)
-        if dataset is None and env is None:
-            raise UserError("give --dataset or --env")
-        if seeds is not None and seed is not None:
-            raise UserError("give --seed or --seeds, not both")
-        seed_list = parse_seeds(seeds, "--seeds") if seeds is not None else [seed]
-        seed_option = "--seeds" if seeds is not None else "--seed"
-        spec = dataset or ("toy" if env == "toy" else f"{env}-medium-v2")
-        pipeline = ui.open_pipeline(store)
-        prof = profile_of(pipeline, profile)
-        options = {
-            "method.algo": ("--algo", algo),
-            "method.cql_lambda": ("--lambda", lam),
-            "method.rollout_length": ("--rollout-length", rollout_length),
-            "method.omega": ("--omega", omega),
-            "method.omega_at": ("--omega-at", omega_at),
-            "method.penalty_states": ("--penalty-states", penalty_states),
-            "method.sac.backup_entropy": ("--backup", _backup_entropy(backup)),
-            "method.td_weight": ("--td-weight", td_weight),
-            "method.total_steps": ("--steps", steps),
-            "compile": ("--compile", compile_update),
-        }
-        fitted = model and workflows.stored_artifact(pipeline, "fit-model", "--model", model)
-        # each seed planned as its own --seed command would be (the same key), on one upstream
-        givens = [Given({**options, "seed": (seed_option, s)}) for s in seed_list]
-        with givens[0].named():
-            plan = workflows.plan_many_on_model(
-                pipeline,
-                "train-policy",
-                spec,
-                prof,
-                [g.values for g in givens],
-                env=env,
-                model=fitted,
-            )
-        if not dry_run:
-            ui.err_console.print(describe_training(plan, spec), markup=False, highlight=False)
-        refs = [fitted] if fitted else None
-        if len(seed_list) == 1:
-            outcome = _build(pipeline, "train-policy", prof, plan, (dry_run, dev, json_out), refs)
-            if outcome is not None and not json_out:
-                print_final_score(outcome.ref.manifest["metrics"])
-            return
-        if dry_run:
-            print_status("train-policy", prof, pipeline.status(plan, prof), json_out, why=True)
-            return
-        outcomes = pipeline.run(plan, prof, dev, ui.RichHooks(), given=refs, user=True)
-        print_seed_runs(outcomes[-len(seed_list) :], seed_list, json_out)
+    if dataset is None and env is None:
+        raise UserError("give --dataset or --env")
+    if seeds is not None and seed is not None:
+        raise UserError("give --seed or --seeds, not both")
+    seed_list = parse_seeds(seeds, "--seeds") if seeds is not None else [seed]
+    seed_option = "--seeds" if seeds is not None else "--seed"
+    spec = dataset or ("toy" if env == "toy" else f"{env}-medium-v2")
+    pipeline, prof = common.open()
+    options = {
+        "method.algo": ("--algo", algo),
+        "method.cql_lambda": ("--lambda", lam),
+        "method.rollout_length": ("--rollout-length", rollout_length),
+        "method.omega": ("--omega", omega),
+        "method.omega_at": ("--omega-at", omega_at),
+        "method.penalty_states": ("--penalty-states", penalty_states),
+        "method.sac.backup_entropy": ("--backup", _backup_entropy(backup)),
+        "method.td_weight": ("--td-weight", td_weight),
+        "method.total_steps": ("--steps", steps),
+        "compile": ("--compile", compile_update),
+    }
+    fitted = model and workflows.stored_artifact(pipeline, "fit-model", "--model", model)
+    # each seed planned as its own --seed command would be (the same key), on one upstream
+    givens = [Given({**options, "seed": (seed_option, s)}) for s in seed_list]
+    with givens[0].named():
+        plan = workflows.plan_many_on_model(
+            pipeline,
+            "train-policy",
+            spec,
+            prof,
+            [g.values for g in givens],
+            env=env,
+            model=fitted,
+        )
+    if not common.dry_run:
+        ui.err_console.print(describe_training(plan, spec), markup=False, highlight=False)
+    refs = [fitted] if fitted else None
+    if len(seed_list) == 1:
+        outcome = build_one(common, pipeline, "train-policy", prof, plan, refs)
+        if outcome is not None and not common.json_out:
+            print_final_score(outcome.ref.manifest["metrics"])
+        return
+    outcomes = build(common, pipeline, "train-policy", prof, plan, refs)
+    if outcomes is not None:
+        print_seed_runs(outcomes[-len(seed_list) :], seed_list, common.json_out)
 
 
 def _backup_entropy(backup: str | None) -> bool | None:

@@ -9,19 +9,19 @@ from typing import Annotated, Optional
 import typer
 
 from domain_pipe.cli import ui
-from domain_pipe.cli.options import DebugOpt, DeviceOpt, JsonOpt, StoreOpt, ThreadsOpt, parse_age
+from domain_pipe.cli.options import Common, command, parse_age
 from domain_pipe.core.errors import UserError
 from domain_pipe.orchestration import catalog
 from domain_pipe.store.gc import remove_garbage
 
 
+@command(omit=("profile", "dry_run", "device", "threads"))
 def list_artifacts(
     stage: Annotated[
         Optional[str], typer.Argument(help="Only this stage (e.g. train-policy, fit-model).")
     ] = None,
-    store: StoreOpt = None,
-    json_out: JsonOpt = False,
-    debug: DebugOpt = False,
+    *,
+    common: Common,
 ) -> None:
     """Every artifact of the store, oldest first: key, node or command, main params,
     score or metrics, date, size, and whether it is a user run (kept by gc).
@@ -31,24 +31,23 @@ def list_artifacts(
       domain-pipe list
       domain-pipe list train-policy --json
     """
-    with ui.exit_codes(debug, json_out):
-        pipeline = ui.open_pipeline(store, existing=True)
-        found = catalog.rows(pipeline.store, stage, known_stages=pipeline.spec.stages)
-        if json_out:
-            ui.emit_json(
-                {"store": str(pipeline.store.root), "artifacts": [r.as_json() for r in found]}
-            )
-            return
-        for line in catalog.format_rows(found):
-            print(line)
-        print(f"{len(found)} artifact(s) in {pipeline.store.root}")
+    pipeline, _ = common.open(existing=True)
+    found = catalog.rows(
+        pipeline.store, stage, known_stages=pipeline.spec.stages, stages=pipeline.stages
+    )
+    if common.json_out:
+        ui.emit_json({"store": str(pipeline.store.root), "artifacts": [r.as_json() for r in found]})
+        return
+    for line in catalog.format_rows(found):
+        print(line)
+    print(f"{len(found)} artifact(s) in {pipeline.store.root}")
 
 
+@command(omit=("profile", "dry_run", "device", "threads"))
 def show(
     key: Annotated[str, typer.Argument(help="A key, a unique key prefix (>= 4), or STAGE/KEY.")],
-    store: StoreOpt = None,
-    json_out: JsonOpt = False,
-    debug: DebugOpt = False,
+    *,
+    common: Common,
 ) -> None:
     """One artifact: manifest summary, inputs, files, metrics, and the command that rebuilds it.
 
@@ -56,17 +55,17 @@ def show(
     Example:
       domain-pipe show 3c7602
     """
-    with ui.exit_codes(debug, json_out):
-        pipeline = ui.open_pipeline(store, existing=True)
-        ref = catalog.find(pipeline.store, key)
-        info = catalog.describe(ref, pipeline.store, pipeline.spec.nodes)
-        if json_out:
-            ui.emit_json(info)
-            return
-        for line in catalog.format_show(info):
-            print(line)
+    pipeline, _ = common.open(existing=True)
+    ref = catalog.find(pipeline.store, key)
+    info = catalog.describe(ref, pipeline.store, pipeline.spec.nodes, stages=pipeline.stages)
+    if common.json_out:
+        ui.emit_json(info)
+        return
+    for line in catalog.format_show(info):
+        print(line)
 
 
+@command(omit=("profile", "dry_run"))
 def verify(
     repair: Annotated[
         bool,
@@ -76,11 +75,8 @@ def verify(
             "manifest, to the same key.",
         ),
     ] = False,
-    store: StoreOpt = None,
-    device: DeviceOpt = "auto",
-    threads: ThreadsOpt = None,
-    json_out: JsonOpt = False,
-    debug: DebugOpt = False,
+    *,
+    common: Common,
 ) -> None:
     """Re-hash every artifact against its manifest; exit 1 if any file is corrupt or missing
     (with --repair: exit 0 once every corrupt artifact was rebuilt).
@@ -90,39 +86,39 @@ def verify(
       domain-pipe verify
       domain-pipe verify --repair
     """
-    with ui.exit_codes(debug, json_out):
-        pipeline = ui.open_pipeline(store, existing=True)
-        dev = ui.setup_compute(device, threads)
-        count = sum(1 for _ in pipeline.store.artifacts())
-        damaged = pipeline.store.corrupt()  # every file re-hashed
-        problems = [f"{ref.stage}/{ref.key}: {line}" for ref, lines in damaged for line in lines]
-        repaired = []
-        if repair and damaged:
-            outcomes = pipeline.repair(dev, ui.RichHooks(), [ref for ref, _ in damaged])
-            repaired = [o.ref for o in outcomes]
-        if json_out:
-            ui.emit_json(
-                {
-                    "artifacts": count,
-                    "problems": problems,
-                    "repaired": [f"{r.stage}/{r.key}" for r in repaired],
-                }
-            )
-        else:
-            for line in problems:
-                print(line)
-            for ref in repaired:
-                print(f"repaired {ref.stage}/{ref.key} (rebuilt to the same key)")
-            fixed = f", {len(repaired)} artifact(s) repaired" if repair else ""
-            print(f"{count} artifact(s) checked, {len(problems)} problem(s){fixed}")
-        if problems and not repair:
-            raise SystemExit(1)
+    pipeline, _ = common.open(existing=True)
+    count = sum(1 for _ in pipeline.store.artifacts())
+    damaged = pipeline.store.corrupt()  # every file re-hashed
+    problems = [f"{ref.stage}/{ref.key}: {line}" for ref, lines in damaged for line in lines]
+    repaired = []
+    if repair and damaged:
+        outcomes = pipeline.repair(common.compute(), ui.RichHooks(), [ref for ref, _ in damaged])
+        repaired = [o.ref for o in outcomes]
+    if common.json_out:
+        ui.emit_json(
+            {
+                "artifacts": count,
+                "problems": problems,
+                "repaired": [f"{r.stage}/{r.key}" for r in repaired],
+            }
+        )
+    else:
+        for line in problems:
+            print(line)
+        for ref in repaired:
+            print(f"repaired {ref.stage}/{ref.key} (rebuilt to the same key)")
+        fixed = f", {len(repaired)} artifact(s) repaired" if repair else ""
+        print(f"{count} artifact(s) checked, {len(problems)} problem(s){fixed}")
+    if problems and not repair:
+        raise SystemExit(1)
 
 
+@command(
+    omit=("profile", "device", "threads"),
+    dry_run=Annotated[bool, typer.Option("--dry-run/--delete", help="List (default) or delete.")],
+    defaults={"dry_run": True},
+)
 def gc(
-    dry_run: Annotated[
-        bool, typer.Option("--dry-run/--delete", help="List (default) or delete.")
-    ] = True,
     include_runs: Annotated[
         bool,
         typer.Option(
@@ -135,9 +131,8 @@ def gc(
             "--older-than", help="With --include-runs: only runs at least this old (7d, 12h, 0s)."
         ),
     ] = None,
-    store: StoreOpt = None,
-    json_out: JsonOpt = False,
-    debug: DebugOpt = False,
+    *,
+    common: Common,
 ) -> None:
     """Remove what no target of stages.yaml reaches (under any profile), except user runs:
     artifacts, idle scratch of unfinished runs (never one that is locked or was written in the
@@ -149,39 +144,38 @@ def gc(
       domain-pipe gc --delete
       domain-pipe gc --delete --include-runs --older-than 30d
     """
-    with ui.exit_codes(debug, json_out):
-        if older_than is not None and not include_runs:
-            raise UserError("--older-than applies with --include-runs only")
-        age = parse_age(older_than, "--older-than") if older_than is not None else None
-        pipeline = ui.open_pipeline(store, existing=True)
-        garbage = pipeline.garbage(include_runs=include_runs, older_than_s=age)
-        if not dry_run:
-            remove_garbage(pipeline.store, garbage)
-        verb = "would remove" if dry_run else "removed"
-        if json_out:
-            ui.emit_json(
-                {
-                    "dry_run": dry_run,
-                    "items": [
-                        {
-                            "kind": i.kind,
-                            "label": i.label,
-                            "path": str(i.path),
-                            "bytes": i.bytes,
-                            "age_s": i.age_s,
-                        }
-                        for i in garbage
-                    ],
-                    "bytes": garbage.bytes,
-                }
-            )
-            return
-        for i in garbage:
-            print(
-                f"{verb} {i.kind:<8} {i.label:<44} {catalog.human_size(i.bytes):>9}  "
-                f"{catalog.human_duration(i.age_s)} old"
-            )
-        print(
-            f"{verb} {len(garbage)} item(s), {catalog.human_size(garbage.bytes)}"
-            + (" (dry run: pass --delete to remove)" if dry_run else "")
+    if older_than is not None and not include_runs:
+        raise UserError("--older-than applies with --include-runs only")
+    age = parse_age(older_than, "--older-than") if older_than is not None else None
+    pipeline, _ = common.open(existing=True)
+    garbage = pipeline.garbage(include_runs=include_runs, older_than_s=age)
+    if not common.dry_run:
+        remove_garbage(pipeline.store, garbage)
+    verb = "would remove" if common.dry_run else "removed"
+    if common.json_out:
+        ui.emit_json(
+            {
+                "dry_run": common.dry_run,
+                "items": [
+                    {
+                        "kind": i.kind,
+                        "label": i.label,
+                        "path": str(i.path),
+                        "bytes": i.bytes,
+                        "age_s": i.age_s,
+                    }
+                    for i in garbage
+                ],
+                "bytes": garbage.bytes,
+            }
         )
+        return
+    for i in garbage:
+        print(
+            f"{verb} {i.kind:<8} {i.label:<44} {catalog.human_size(i.bytes):>9}  "
+            f"{catalog.human_duration(i.age_s)} old"
+        )
+    print(
+        f"{verb} {len(garbage)} item(s), {catalog.human_size(garbage.bytes)}"
+        + (" (dry run: pass --delete to remove)" if common.dry_run else "")
+    )

@@ -14,26 +14,21 @@ from rich.table import Table
 
 from domain_pipe.cli import ui
 from domain_pipe.cli.options import (
-    DebugOpt,
-    DeviceOpt,
+    Common,
     EnvOpt,
     Given,
-    JsonOpt,
-    ProfileOpt,
     SetOpt,
-    StoreOpt,
-    ThreadsOpt,
+    command,
+    parse_list,
     parse_seeds,
-    profile_of,
+    profile_defaults,
     set_overrides,
 )
 from domain_pipe.cli.show import headline, print_status
 from domain_pipe.core.errors import UserError
-from domain_pipe.core.runtime import available_cores, requested_threads
-from domain_pipe.orchestration import executors, sweep, workflows
-from domain_pipe.orchestration.executors import CellResult, Event
+from domain_pipe.orchestration import sweep, workflows
+from domain_pipe.orchestration.executors import CellResult, Event, ExecutorChoice
 
-EXECUTORS = ("local", "ray")
 ExecutorOpt = Annotated[
     str, typer.Option(help="local (processes on this machine) | ray (a Ray cluster).")
 ]
@@ -53,21 +48,7 @@ GpusPerCellOpt = Annotated[float, typer.Option(help="ray: GPUs each cell's task 
 _SCORE = re.compile(r"score (\S+)")
 
 
-def parse_list(text: str | None, option: str, kind: type) -> tuple:
-    """``--lambda 0.1,0.5`` -> (0.1, 0.5); None -> (None,) (the default applies)."""
-    if text is None:
-        return (None,)
-    try:
-        values = tuple(kind(part.strip()) for part in text.split(","))
-    except ValueError:
-        raise UserError(
-            f"{option} {text!r}: expected a comma-separated list of {kind.__name__} values"
-        ) from None
-    if len(set(values)) != len(values):
-        raise UserError(f"{option} {text!r}: a value is given twice")
-    return values
-
-
+@command(dry_run=CellsDryRunOpt)
 def sweep_command(
     grid: Annotated[
         Optional[str],
@@ -97,7 +78,8 @@ def sweep_command(
     steps: Annotated[
         Optional[int],
         typer.Option(
-            help="Gradient steps of every cell [default: smoke 300, cpu 20000, paper 1000000]."
+            help="Gradient steps of every cell "
+            f"[default: {profile_defaults('train-policy', 'method.total_steps')}]."
         ),
     ] = None,
     executor: ExecutorOpt = "local",
@@ -106,13 +88,8 @@ def sweep_command(
     cpus_per_cell: CpusPerCellOpt = 1.0,
     gpus_per_cell: GpusPerCellOpt = 0.0,
     set_: SetOpt = None,
-    store: StoreOpt = None,
-    profile: ProfileOpt = None,
-    dry_run: CellsDryRunOpt = False,
-    device: DeviceOpt = "auto",
-    threads: ThreadsOpt = None,
-    json_out: JsonOpt = False,
-    debug: DebugOpt = False,
+    *,
+    common: Common,
 ) -> None:
     """Train a grid of cells (datasets × algo × λ × H × seeds), each an ordinary train-policy
     artifact with the key of the equivalent train-policy command: a rerun skips finished
@@ -128,105 +105,69 @@ def sweep_command(
       domain-pipe sweep table5 --profile smoke
       domain-pipe sweep table44 --executor ray --address auto --store /shared/artifacts
     """
-    with ui.exit_codes(debug, json_out):
-        where = (executor, workers, address, cpus_per_cell, gpus_per_cell)
-        _check_executor(*where)
-        threads = threads or requested_threads()  # before setup_compute sets $OMP_NUM_THREADS
-        dev = ui.setup_compute(device, threads)
-        pipeline = ui.open_pipeline(store)
-        prof = profile_of(pipeline, profile)
-        if set_ and grid is None:
-            raise UserError("--set applies to a named grid; give the cells' options instead")
-        cell_options = (dataset, env, algo, lam, rollout_length, seeds, steps)
-        plan = _plan(pipeline, prof, grid, set_overrides(set_), cell_options)
-        flags = (dry_run, json_out, debug)
-        _run_grid(pipeline, prof, plan, grid or "sweep", dev, threads, where, flags)
+    where = ExecutorChoice.from_options(
+        executor,
+        common.threads,
+        workers=workers,
+        address=address,
+        cpus_per_cell=cpus_per_cell,
+        gpus_per_cell=gpus_per_cell,
+    )
+    pipeline, prof = common.open()
+    if grid is not None:
+        if any(v is not None for v in (dataset, env, algo, lam, rollout_length, seeds, steps)):
+            raise UserError(
+                f"{grid} is a named grid: its cells come from stages.yaml; drop --dataset, "
+                "--env, --algo, --lambda, --rollout-length, --seeds, --steps (or use --set)"
+            )
+        plan = sweep.plan_target(pipeline, grid, prof, set_overrides(set_))
+    elif set_:
+        raise UserError("--set applies to a named grid; give the cells' options instead")
+    elif dataset is None:
+        raise UserError("give a named grid (table5, table44) or --dataset")
+    else:
+        cells = sweep.Grid(
+            datasets=parse_list(dataset, "--dataset", str),
+            algos=parse_list(algo, "--algo", str),
+            lambdas=parse_list(lam, "--lambda", float),
+            rollout_lengths=parse_list(rollout_length, "--rollout-length", int),
+            seeds=tuple(parse_seeds(seeds or "0", "--seeds")),
+            env=env,
+            options={"method.total_steps": ("--steps", steps)},
+        )
+        plan = sweep.plan_grid(pipeline, cells, prof)
+    run_grid(common, pipeline, prof, plan, grid or "sweep", where)
 
 
-def _check_executor(executor, workers, address, cpus_per_cell, gpus_per_cell) -> None:
-    if executor not in EXECUTORS:
-        raise UserError(f"--executor: must be one of {', '.join(EXECUTORS)}, got {executor!r}")
-    if workers is not None and workers < 1:
-        raise UserError(f"--workers: must be > 0, got {workers}")
-    if cpus_per_cell <= 0 or gpus_per_cell < 0:
-        raise UserError("--cpus-per-cell must be > 0 and --gpus-per-cell >= 0")
-
-
-def _run_grid(pipeline, prof, plan, name, dev, threads, where, flags) -> None:
-    """Print the plan (--dry-run), or run the cells with a live view and print the result.
-
-    Args:
-        where: (executor, workers, address, cpus_per_cell, gpus_per_cell).
-        flags: (dry_run, json_out, debug).
-    """
-    dry_run, json_out, debug = flags
-    if dry_run:
+def run_grid(
+    common: Common,
+    pipeline: ui.Pipeline,
+    prof: str,
+    plan: sweep.SweepPlan,
+    name: str,
+    where: ExecutorChoice,
+) -> None:
+    """Print the plan (--dry-run), or run the cells with a live view and print the result."""
+    if common.dry_run:
         nodes = [p for chain in plan.chains for p in chain]
         nodes += [c.planned for c in plan.cells] + [plan.table]
-        print_status(name, prof, pipeline.status(nodes, prof), json_out, why=True)
+        print_status(name, prof, pipeline.status(nodes, prof), common.json_out, why=True)
         return
-    executor, workers, address, cpus_per_cell, gpus_per_cell = where
-    cell_threads, run = _executor(
-        executor, workers, threads, len(plan.cells), address, cpus_per_cell, gpus_per_cell
-    )
-    view = SweepView([c.label for c in plan.cells], quiet=json_out)
+    cell_threads, run, warning = where.resolve(len(plan.cells))
+    if warning:
+        ui.err_console.print(warning, markup=False, highlight=False)
+    view = SweepView([c.label for c in plan.cells], quiet=common.json_out)
     ui.err_console.print(
-        f"{name}: {len(plan.cells)} cells, {executor} executor, {cell_threads} torch "
+        f"{name}: {len(plan.cells)} cells, {where.kind} executor, {cell_threads} torch "
         "thread(s) per cell",
         markup=False,
         highlight=False,
     )
     hooks = sweep.SweepHooks(ui.RichHooks(), view.event, view.result)
+    device = common.compute()
     with view:
-        outcome = sweep.run_sweep(pipeline, plan, prof, dev, run, cell_threads, hooks)
-    _finish(plan, outcome, json_out, debug)
-
-
-def _plan(pipeline, prof, grid, overrides, cell_options) -> sweep.SweepPlan:
-    """The sweep's plan from a named grid or from the grid options (not both)."""
-    dataset, env, algo, lam, rollout_length, seeds, steps = cell_options
-    if grid is not None:
-        if any(v is not None for v in cell_options):
-            raise UserError(
-                f"{grid} is a named grid: its cells come from stages.yaml; drop --dataset, "
-                "--env, --algo, --lambda, --rollout-length, --seeds, --steps (or use --set)"
-            )
-        return sweep.plan_target(pipeline, grid, prof, overrides)
-    if dataset is None:
-        raise UserError("give a named grid (table5, table44) or --dataset")
-    cells = sweep.Grid(
-        datasets=parse_list(dataset, "--dataset", str),
-        algos=parse_list(algo, "--algo", str),
-        lambdas=parse_list(lam, "--lambda", float),
-        rollout_lengths=parse_list(rollout_length, "--rollout-length", int),
-        seeds=tuple(parse_seeds(seeds or "0", "--seeds")),
-        env=env,
-        options={"method.total_steps": ("--steps", steps)},
-    )
-    return sweep.plan_grid(pipeline, cells, prof)
-
-
-def _executor(kind, workers, threads, cells, address, cpus_per_cell, gpus_per_cell):
-    """(threads per cell, the executor) so that local workers × threads ≤ cores."""
-    if kind == "ray":
-        cell_threads = threads or max(1, int(cpus_per_cell))
-
-        def run(jobs):
-            return executors.run_ray(jobs, address, cpus_per_cell, gpus_per_cell)
-
-        return cell_threads, run
-    cores = available_cores()
-    if workers is None:
-        workers = max(1, min(cells, cores // (threads or 1)))
-    cell_threads = threads or max(1, cores // workers)
-    if workers * cell_threads > cores:
-        ui.err_console.print(
-            f"warning: {workers} workers × {cell_threads} threads > {cores} cores: OpenMP "
-            "threads will spin-wait on shared cores (10-40x slower)",
-            markup=False,
-            highlight=False,
-        )
-    return cell_threads, lambda jobs: executors.run_local(jobs, workers)
+        outcome = sweep.run_sweep(pipeline, plan, prof, device, run, cell_threads, hooks)
+    _finish(plan, outcome, common.json_out, common.debug)
 
 
 def _finish(
@@ -266,7 +207,7 @@ def _finish(
         for r in failed:
             ui.err_console.print(r.traceback or "", markup=False, highlight=False)
     if failed:
-        raise typer.Exit(1)
+        raise SystemExit(1)
 
 
 class SweepView:
@@ -356,6 +297,7 @@ PAPER_FRICTION = "0.5,0.75,1,1.25,1.5"
 PAPER_EPSILON = "0,0.05,0.1,0.15,0.2"
 
 
+@command(dry_run=CellsDryRunOpt)
 def robustness_command(
     policy: Annotated[
         str, typer.Option("--policy", help="Key of a train-policy artifact (MuJoCo data).")
@@ -374,7 +316,10 @@ def robustness_command(
     ] = PAPER_EPSILON,
     episodes: Annotated[
         Optional[int],
-        typer.Option(help="Episodes per cell (> 0) [default: paper 10, cpu 5, smoke 1]."),
+        typer.Option(
+            help="Episodes per cell (> 0) "
+            f"[default: {profile_defaults('eval-robustness', 'episodes')}]."
+        ),
     ] = None,
     seed: Annotated[
         Optional[int], typer.Option("--seed", help="Seeds every cell's resets and δ [default: 0].")
@@ -384,13 +329,8 @@ def robustness_command(
     address: AddressOpt = None,
     cpus_per_cell: CpusPerCellOpt = 1.0,
     gpus_per_cell: GpusPerCellOpt = 0.0,
-    store: StoreOpt = None,
-    profile: ProfileOpt = None,
-    dry_run: CellsDryRunOpt = False,
-    device: DeviceOpt = "auto",
-    threads: ThreadsOpt = None,
-    json_out: JsonOpt = False,
-    debug: DebugOpt = False,
+    *,
+    common: Common,
 ) -> None:
     """Fig. 8 for one policy: its normalised score under a gravity × friction grid, and under
     RA and AD observation attacks over ε. Each cell is its own cached artifact
@@ -401,54 +341,54 @@ def robustness_command(
       domain-pipe robustness --policy 3f2a... --profile smoke
       domain-pipe robustness --policy 3f2a... --gravity 1,2 --friction 1 --attacks none
     """
-    with ui.exit_codes(debug, json_out):
-        where = (executor, workers, address, cpus_per_cell, gpus_per_cell)
-        _check_executor(*where)
-        threads = threads or requested_threads()  # before setup_compute sets $OMP_NUM_THREADS
-        dev = ui.setup_compute(device, threads)
-        pipeline = ui.open_pipeline(store)
-        prof = profile_of(pipeline, profile)
-        trained = workflows.stored_artifact(pipeline, "train-policy", "--policy", policy)
-        env_name = (trained.manifest.get("dataset") or {}).get("env")
-        if env_name in (None, "toy"):
-            raise UserError(f"--policy {policy}: trained on {env_name} data; Fig. 8 needs MuJoCo")
-        used = trained.manifest["inputs"]["dataset"]
-        data = pipeline.store.get(used["stage"], used["key"])
-        if data is None:
-            raise UserError(f"--policy {policy}: its dataset {used['key']} is not in the store")
-        kinds = parse_list(attacks, "--attacks", str)
-        if any(k not in ("ra", "ad", "none") for k in kinds):
-            raise UserError(f"--attacks {attacks!r}: expected ra, ad or none")
-        common = {"episodes": ("--episodes", episodes), "seed": ("--seed", seed)}
-        physics = [
-            (f"gravity×{g:g} friction×{f:g}", {"gravity": g, "friction": f})
-            for g in parse_list(gravity, "--gravity", float)
-            for f in parse_list(friction, "--friction", float)
-        ]
-        attacked = [
-            (f"{k.upper()} ε={e:g}", {"attack": k, "epsilon": e})
-            for k in kinds
-            if k != "none"
-            for e in parse_list(epsilon, "--epsilon", float)
-        ]
-        shared = Given(common).values
-        names = Given(
-            {
-                **common,
-                "gravity": ("--gravity", None),
-                "friction": ("--friction", None),
-                "epsilon": ("--epsilon", None),
-            }
+    where = ExecutorChoice.from_options(
+        executor,
+        common.threads,
+        workers=workers,
+        address=address,
+        cpus_per_cell=cpus_per_cell,
+        gpus_per_cell=gpus_per_cell,
+    )
+    pipeline, prof = common.open()
+    trained = workflows.stored_artifact(pipeline, "train-policy", "--policy", policy)
+    env_name = (trained.manifest.get("dataset") or {}).get("env")
+    if env_name in (None, "toy"):
+        raise UserError(f"--policy {policy}: trained on {env_name} data; Fig. 8 needs MuJoCo")
+    used = trained.manifest["inputs"]["dataset"]
+    data = pipeline.store.get(used["stage"], used["key"])
+    if data is None:
+        raise UserError(f"--policy {policy}: its dataset {used['key']} is not in the store")
+    kinds = parse_list(attacks, "--attacks", str)
+    if any(k not in ("ra", "ad", "none") for k in kinds):
+        raise UserError(f"--attacks {attacks!r}: expected ra, ad or none")
+    per_cell = {"episodes": ("--episodes", episodes), "seed": ("--seed", seed)}
+    physics = [
+        (f"gravity×{g:g} friction×{f:g}", {"gravity": g, "friction": f})
+        for g in parse_list(gravity, "--gravity", float)
+        for f in parse_list(friction, "--friction", float)
+    ]
+    attacked = [
+        (f"{k.upper()} ε={e:g}", {"attack": k, "epsilon": e})
+        for k in kinds
+        if k != "none"
+        for e in parse_list(epsilon, "--epsilon", float)
+    ]
+    shared = Given(per_cell).values
+    names = Given(
+        {
+            **per_cell,
+            "gravity": ("--gravity", None),
+            "friction": ("--friction", None),
+            "epsilon": ("--epsilon", None),
+        }
+    )
+    with names.named():
+        plan = sweep.plan_given(
+            pipeline,
+            prof,
+            "eval-robustness",
+            [(label, {**shared, **v}) for label, v in physics + attacked],
+            {"policy": trained, "dataset": data},
+            "robustness",
         )
-        with names.named():
-            plan = sweep.plan_given(
-                pipeline,
-                prof,
-                "eval-robustness",
-                [(label, {**shared, **v}) for label, v in physics + attacked],
-                {"policy": trained, "dataset": data},
-                "robustness",
-            )
-        name = f"robustness of {trained.key}"
-        flags = (dry_run, json_out, debug)
-        _run_grid(pipeline, prof, plan, name, dev, threads, where, flags)
+    run_grid(common, pipeline, prof, plan, f"robustness of {trained.key}", where)

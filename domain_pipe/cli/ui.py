@@ -60,14 +60,23 @@ def open_pipeline(
     return _open_pipeline(graph or find_graph(GlobalOptions.graph), root, PROJECT)
 
 
-def setup_compute(device: str, threads: int | None = None) -> str:
-    """Set torch's intra-op threads (``--threads``, else ``runtime.default_threads()``) and
-    resolve ``--device``: 'auto' -> cuda when available, else cpu; 'cuda' without a GPU is a
-    usage error. Returns: "cpu" or "cuda"."""
+def check_compute(device: str, threads: int | None) -> None:
+    """Refuse a bad ``--device`` or ``--threads`` before anything is planned (imports no torch)."""
     if device not in ("auto", "cpu", "cuda"):
         raise UserError(f"--device must be auto, cpu or cuda, not {device!r}")
     if threads is not None and threads < 1:
         raise UserError(f"--threads: must be > 0, got {threads}")
+
+
+def setup_compute(device: str, threads: int | None = None) -> str:
+    """Set torch's intra-op threads (``--threads``, else ``runtime.default_threads()``) and
+    resolve ``--device``: 'auto' -> cuda when available, else cpu; 'cuda' without a GPU is a
+    usage error. Imports torch unless the device is 'cpu', so commands call it only when they
+    are about to run a stage.
+
+    Returns: "cpu" or "cuda".
+    """
+    check_compute(device, threads)
     set_threads(threads)
     if device == "cpu":
         return "cpu"

@@ -2,7 +2,7 @@
 
 Every building command sets them explicitly (``--threads``), because torch's own default (all
 cores) is wrong as soon as two processes share a machine: their OpenMP threads spin-wait on the
-same cores and an update runs 10-40x slower (measured on 2 cores).
+same cores and an update runs 10-40x slower (docs/design.md §9.2).
 """
 
 from __future__ import annotations

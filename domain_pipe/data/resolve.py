@@ -11,12 +11,14 @@ import os
 import re
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from domain_pipe.core.errors import UserError
-from domain_pipe.data.batch import TransitionBatch
-from domain_pipe.data.d4rl import read_d4rl
-from domain_pipe.data.minari_io import MAIN_DATA, find_minari, read_minari
+from domain_pipe.data.minari_paths import MAIN_DATA, find_minari
 from domain_pipe.envs.registry import ENV_SPECS, MUJOCO_ENVS, TOY_ENV, env_from_name
+
+if TYPE_CHECKING:
+    from domain_pipe.data.batch import TransitionBatch
 
 __all__ = [
     "LEVELS",
@@ -186,6 +188,9 @@ def mopo_hyperparameters(env: str, level: str | None) -> tuple[int, float] | Non
 
 def read_local(source: DatasetSource) -> TransitionBatch:
     """Read a d4rl/minari source from disk (generated sources are read from their artifact)."""
+    from domain_pipe.data.d4rl import read_d4rl
+    from domain_pipe.data.minari_io import read_minari
+
     if source.kind == "d4rl":
         return read_d4rl(source.path)
     if source.kind == "minari":

@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from domain_pipe.core.errors import UserError
-from domain_pipe.data.batch import TransitionBatch
-from domain_pipe.data.scores import normalized_score
 from domain_pipe.envs.registry import ENV_SPECS, env_from_name, known_env_names
+
+if TYPE_CHECKING:
+    from domain_pipe.data.batch import TransitionBatch
 
 # (obs_dim, act_dim) of each env: a view of the registry.
 ENV_DIMS: dict[str, tuple[int, int]] = {n: (s.obs_dim, s.act_dim) for n, s in ENV_SPECS.items()}
@@ -31,6 +32,8 @@ def describe(batch: TransitionBatch, env: str | None) -> dict[str, Any]:
         stats = {"mean": None, "std": None, "min": None, "max": None}
     score = None
     if env is not None and stats["mean"] is not None:
+        from domain_pipe.data.scores import normalized_score
+
         score = normalized_score(env, stats["mean"])
     return {
         "transitions": len(batch),

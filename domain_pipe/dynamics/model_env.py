@@ -85,7 +85,8 @@ class ModelEnv:
         """Each row through its own elite only, in one forward over a (K, cap, ·) grouped batch.
 
         Rows are sorted by elite and padded to the largest group (cap ≈ N/K), so a step costs about
-        one member's forward on N rows instead of K members' (measured ~4x faster rollouts).
+        one member's forward on N rows instead of K members' (``benchmarks/bench_dynamics.py``,
+        its "model step" part, measures it against gathering from every elite).
 
         Args: obs (N, o), act (N, a), choice (N,) elite slot per row.
         Returns: mean, logvar (N, o + 1).

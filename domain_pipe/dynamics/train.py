@@ -33,7 +33,8 @@ from torch import Tensor
 
 from domain_pipe.core.errors import StageError, UserError
 from domain_pipe.data.batch import TransitionBatch
-from domain_pipe.dynamics.ensemble import EnsembleConfig, GaussianEnsemble, make_targets
+from domain_pipe.dynamics.ensemble import GaussianEnsemble, make_targets
+from domain_pipe.dynamics.ensemble_config import EnsembleConfig
 from domain_pipe.store.stage import make_params, params_dict
 
 MODEL_FORMAT = "domain-pipe/gaussian-ensemble"

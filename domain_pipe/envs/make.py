@@ -10,7 +10,7 @@ from typing import Any
 import gymnasium as gym
 
 from domain_pipe.envs.registry import ENV_SPECS, TOY_ENV, get_env_spec, known_env_names
-from domain_pipe.envs.toy import ToyEnv
+from domain_pipe.envs.toy_env import ToyEnv
 
 __all__ = ["ENV_IDS", "ENV_KWARGS", "TOY_ENV", "known_env_names", "make_env"]
 

@@ -1,4 +1,5 @@
-"""The paper's one-dimensional toy MDP (§5, Table 4): its dynamics, reward and gymnasium env.
+"""The paper's one-dimensional toy MDP (§5, Table 4): its dynamics and reward (numpy only; the
+gymnasium env is ``domain_pipe.envs.toy_env``).
 
 State and action live in [-1, 1]; the reward is the current state, R(s, a) = s; the next state
 is s' ~ N(mu(a), sigma(a)) with the piecewise mu, sigma of Table 4, independent of s, clipped to
@@ -9,7 +10,6 @@ s0 ~ Uniform[-1, 1]. The offline dataset is made in ``domain_pipe.data.toy``.
 
 from __future__ import annotations
 
-import gymnasium as gym
 import numpy as np
 
 TOY_EPISODE_LENGTH = 10  # steps per episode, all ending by time limit
@@ -34,30 +34,3 @@ def toy_std(a: np.ndarray) -> np.ndarray:
 def toy_next_state(a: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """s' ~ N(mu(a), sigma(a)), clipped to [-1, 1]; ``a`` of any shape."""
     return np.clip(toy_mean(a) + toy_std(a) * rng.standard_normal(np.shape(a)), -1.0, 1.0)
-
-
-class ToyEnv(gym.Env):
-    """Gymnasium env of the toy MDP: Box(-1, 1, (1,)) observations and actions."""
-
-    metadata = {"render_modes": []}
-
-    def __init__(self, episode_length: int = TOY_EPISODE_LENGTH):
-        self.observation_space = gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
-        self.action_space = gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
-        self.episode_length = episode_length
-        self._state = np.zeros(1)
-        self._t = 0
-
-    def reset(self, *, seed: int | None = None, options: dict | None = None):
-        super().reset(seed=seed)
-        self._state = self.np_random.uniform(-1.0, 1.0, size=1)
-        self._t = 0
-        return self._state.astype(np.float32), {}
-
-    def step(self, action):
-        a = np.clip(np.asarray(action, dtype=np.float64).reshape(1), -1.0, 1.0)
-        reward = float(self._state[0])
-        self._state = toy_next_state(a, self.np_random)
-        self._t += 1
-        truncated = self._t >= self.episode_length
-        return self._state.astype(np.float32), reward, False, truncated, {}

@@ -4,13 +4,16 @@ Pure functions over a :class:`Store` (no printing, no CLI): ``rows`` summarises 
 artifact, ``find`` resolves a key or a unique key prefix, ``describe`` gathers one artifact's
 manifest into a JSON-able dict, and ``format_row`` / ``format_rows`` / ``format_show`` turn them
 into aligned plain text.
+
+What a row says of an artifact is its stage's to declare, on its ``StageSpec`` (``main_params``,
+``param_labels``, ``resolved_params``, ``summarise``), found through the pipeline's stage
+registry; a stage that declares nothing (or is not in the registry) gets the generic summary:
+its seed and the few params that differ from their defaults, and no score.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import importlib
-import re
 import shlex
 from collections.abc import Iterable, Iterator, Mapping
 from collections.abc import Set as AbstractSet
@@ -18,14 +21,18 @@ from dataclasses import dataclass
 from datetime import datetime
 from functools import cache
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 from domain_pipe.core.errors import UserError
+from domain_pipe.core.graph_file import find_graph
+from domain_pipe.store.spec import StageRegistry, load_pipeline
+from domain_pipe.store.stage import StageSpec, params_dict
 from domain_pipe.store.store import SPECIAL, ArtifactRef, Store
 
 __all__ = [
-    "MAIN_PARAMS",
     "ArtifactRow",
+    "StageLookup",
+    "default_stages",
     "describe",
     "find",
     "format_row",
@@ -33,46 +40,21 @@ __all__ = [
     "format_show",
     "human_duration",
     "human_size",
+    "params_summary",
     "rows",
+    "score_summary",
+    "stage_spec",
 ]
 
 MIN_PREFIX = 4  # characters of a key prefix ``find`` accepts
+FALLBACK_PARAMS = 3  # params that differ from their defaults a row shows without main_params
 
-# The parameters a row shows per stage (dotted names into the manifest's params); stages not
-# listed show their seed and up to ``FALLBACK_PARAMS`` scalars that differ from their defaults.
-MAIN_PARAMS: dict[str, tuple[str, ...]] = {
-    "train-policy": (
-        "method.algo",
-        "method.cql_lambda",
-        "method.rollout_length",
-        "method.omega",
-        "seed",
-        "method.total_steps",
-    ),
-    "fit-model": ("ensemble.max_epochs", "ensemble.lr", "seed"),
-    "make-dataset-toy": ("transitions", "seed"),
-    "make-dataset-random": ("env", "transitions", "seed"),
-    "make-dataset-mujoco": ("env", "level", "transitions", "seed"),
-    "import-dataset": ("format", "env", "level"),
-    "eval-model-error": ("policy", "starts", "seed"),
-    "train-sac-online": ("env", "online.total_steps", "seed"),
-}
-LABELS: dict[str, str] = {
-    "method.cql_lambda": "λ",
-    "method.rollout_length": "H",
-    "method.omega": "ω",
-    "method.total_steps": "steps",
-    "ensemble.max_epochs": "epochs",
-    "online.total_steps": "steps",
-}
-FALLBACK_PARAMS = 3
-# What each ``algo`` is: the baselines are ablations on DOMAIN's engine, not the published
-# codes (published COMBO also penalises real states with 3 x 10 actions; see docs/design.md §5.3)
-ALGO_NAMES = {
-    "domain": "DOMAIN",
-    "combo": "combo (DOMAIN's engine with ω uniform)",
-    "mopo": "mopo (DOMAIN's engine with MOPO's reward penalty)",
-}
+
+class StageLookup(Protocol):
+    """Where the catalog finds a stage's StageSpec: the pipeline's ``StageRegistry``
+    (``Pipeline.stages``), or a mapping {stage name: StageSpec}."""
+
+    def get(self, name: str, /) -> Any: ...
 
 
 @dataclass
@@ -176,43 +158,72 @@ def _dataset(manifest: dict) -> str:
     return f"{meta['env']}-{level}" if level else str(meta["env"])
 
 
-@cache
-def _stage_defaults(stage: str) -> dict | None:
-    """Flattened defaults of a project stage's params dataclass, by the module naming convention
-    (``fit-model`` -> ``domain_pipe.stages.fit_model``); None when that does not resolve."""
+def stage_spec(stages: StageLookup | None, name: str) -> StageSpec | None:
+    """The StageSpec of ``name`` in ``stages``; None when it is not there or does not load (a
+    store may hold artifacts of stages the graph no longer declares)."""
+    if stages is None:
+        return None
     try:
-        module = importlib.import_module(f"domain_pipe.stages.{stage.replace('-', '_')}")
-        params_type = module.STAGE.params_type
-        from domain_pipe.store.stage import params_dict
+        spec = stages.get(name)
+    except Exception:  # unknown stage, or its module fails to import: the generic summary
+        return None
+    return spec if isinstance(spec, StageSpec) else None
 
-        return _flatten(params_dict(params_type()))
-    except Exception:  # any failure only drops the "differs from default" filter
+
+@cache
+def _registry(graph: str, _mtime_ns: int) -> StageRegistry | None:
+    try:
+        return StageRegistry(load_pipeline(Path(graph)))
+    except Exception:  # an unreadable graph: every row gets the generic summary
         return None
 
 
-def _omega(params: Mapping) -> str:
-    method = params.get("method") or {}
-    algo = method.get("algo", "domain")
-    if algo == "mopo":
-        return "none"
-    return method.get("omega") or ("uniform" if algo == "combo" else "kl")
+def default_stages() -> StageRegistry | None:
+    """The stage registry of the graph a command uses when ``--graph`` is not given
+    (``find_graph()``); None when there is none."""
+    try:
+        graph = find_graph().resolve()
+        return _registry(str(graph), graph.stat().st_mtime_ns)
+    except (UserError, OSError):
+        return None
 
 
-def params_summary(stage: str, params: Mapping) -> str:
-    """The main params of a row: ``MAIN_PARAMS[stage]``, or the generic fallback."""
-    names = MAIN_PARAMS.get(stage)
-    if names is not None:
+@cache
+def _defaults(params_type: type) -> dict:
+    """Flattened defaults of a params dataclass ({} when it has no defaults to build)."""
+    try:
+        return _flatten(params_dict(params_type()))
+    except Exception:  # any failure only drops the "differs from default" filter
+        return {}
+
+
+def _hook(hook: Any, manifest: Mapping, empty: Any) -> Any:
+    """A StageSpec hook's answer on ``manifest``; ``empty`` when there is none, or it fails
+    (a manifest it cannot read must not break a listing of the whole store)."""
+    try:
+        return empty if hook is None else hook(dict(manifest)) or empty
+    except Exception:
+        return empty
+
+
+def params_summary(spec: StageSpec | None, manifest: Mapping) -> str:
+    """The main params of a row: the stage's ``main_params`` under its ``param_labels``, with
+    the values its ``resolved_params`` reads from the manifest in place of the params' values;
+    without main params, the seed and up to ``FALLBACK_PARAMS`` scalars that differ from the
+    defaults."""
+    params = manifest.get("params") or {}
+    if spec is not None and spec.main_params:
+        resolved = _hook(spec.resolved_params, manifest, {})
         parts = []
-        for name in names:
-            found, value = _dig(params, name)
-            if stage == "train-policy" and name == "method.omega":
-                found, value = True, _omega(params)
+        for name in spec.main_params:
+            found, value = (True, resolved[name]) if name in resolved else _dig(params, name)
             if not found or value == "":
                 continue
-            parts.append(f"{LABELS.get(name, name.rsplit('.', 1)[-1])}={_value(value)}")
+            label = spec.param_labels.get(name, name.rsplit(".", 1)[-1])
+            parts.append(f"{label}={_value(value)}")
         return " ".join(parts)
     flat = _flatten(params)
-    defaults = _stage_defaults(stage) or {}
+    defaults = _defaults(spec.params_type) if spec is not None else {}
     parts = [f"seed={_value(flat['seed'])}"] if "seed" in flat else []
     changed = [
         name
@@ -226,41 +237,9 @@ def params_summary(stage: str, params: Mapping) -> str:
     return " ".join(parts)
 
 
-def _g(value: Any, spec: str = ".3g") -> str:
-    return format(value, spec) if isinstance(value, (int, float)) else str(value)
-
-
-def score_summary(stage: str, metrics: Mapping) -> str:
-    """A short summary of an artifact's metrics ("" when the stage has none)."""
-    if stage == "train-policy":
-        if metrics.get("final_score") is not None:
-            text = f"score {_g(metrics['final_score'], '.1f')}"
-        elif metrics.get("final_return") is not None:
-            text = f"return {_g(metrics['final_return'], '.2f')}"
-        else:
-            return "no evaluations" if metrics.get("evaluations") == 0 else ""
-        of = str(metrics.get("score_of") or "")
-        last = re.search(r"last (\d+)", of)
-        return (
-            f"{text} (last {last.group(1)} evals)" if last else (f"{text} ({of})" if of else text)
-        )
-    if stage == "fit-model" and metrics.get("elite_holdout_mse") is not None:
-        return f"elite MSE {_g(metrics['elite_holdout_mse'])}"
-    if stage == "eval-model-error" and isinstance(metrics.get("rows"), list):
-        cells = [
-            f"H{r['horizon']} {_g(r['mean'])}"
-            for r in metrics["rows"]
-            if isinstance(r, Mapping) and "horizon" in r and "mean" in r
-        ]
-        return "error " + " ".join(cells) if cells else ""
-    if stage == "train-sac-online" and metrics.get("expert_eval_return") is not None:
-        text = f"expert return {_g(metrics['expert_eval_return'], '.1f')}"
-        if metrics.get("expert_eval_score") is not None:
-            text += f" (score {_g(metrics['expert_eval_score'], '.1f')})"
-        return text
-    if "transitions" in metrics and "episodes" in metrics:
-        return f"{metrics['transitions']} transitions, {metrics['episodes']} episodes"
-    return ""
+def score_summary(spec: StageSpec | None, manifest: Mapping) -> str:
+    """The stage's ``summarise`` of the manifest ("" when it declares none, or fails on it)."""
+    return "" if spec is None else str(_hook(spec.summarise, manifest, ""))
 
 
 def _bytes(manifest: dict) -> int:
@@ -278,16 +257,19 @@ def user_keys(store: Store) -> set[str]:
     return set(store.user_runs())
 
 
-def row_of(ref: ArtifactRef, users: AbstractSet[str] = frozenset()) -> ArtifactRow:
+def row_of(
+    ref: ArtifactRef, users: AbstractSet[str] = frozenset(), spec: StageSpec | None = None
+) -> ArtifactRow:
+    """The row of one artifact; ``spec``: its stage's StageSpec (None: the generic summary)."""
     m = ref.manifest
     return ArtifactRow(
         stage=ref.stage,
         key=ref.key,
         node=str(m.get("node") or ref.stage),
         profile=str(m.get("profile") or ""),
-        params=params_summary(ref.stage, m.get("params") or {}),
+        params=params_summary(spec, m),
         dataset=_dataset(m),
-        score=score_summary(ref.stage, m.get("metrics") or {}),
+        score=score_summary(spec, m),
         created=_iso((m.get("timing") or {}).get("finished")),
         bytes=_bytes(m),
         user=ref.key in users,
@@ -296,13 +278,19 @@ def row_of(ref: ArtifactRef, users: AbstractSet[str] = frozenset()) -> ArtifactR
 
 # --------------------------------------------------------------------------------- queries
 def rows(
-    store: Store, stage: str | None = None, *, known_stages: Iterable[str] | None = None
+    store: Store,
+    stage: str | None = None,
+    *,
+    known_stages: Iterable[str] | None = None,
+    stages: StageLookup | None = None,
 ) -> list[ArtifactRow]:
     """Every finished artifact (of ``stage`` when given), oldest first.
 
     Args:
         known_stages: stage names that are valid even with no artifact in the store (they give
             an empty list); any other ``stage`` not in the store is a UserError.
+        stages: where each row's StageSpec comes from (``Pipeline.stages``) [default:
+            ``default_stages()``].
     """
     refs = list(store.artifacts())
     if stage is not None:
@@ -313,7 +301,9 @@ def rows(
         refs = [r for r in refs if r.stage == stage]
     users = user_keys(store)
     refs.sort(key=lambda r: (_finished(r.manifest), r.stage, r.key))
-    return [row_of(r, users) for r in refs]
+    lookup = stages if stages is not None else default_stages()
+    specs = {name: stage_spec(lookup, name) for name in {r.stage for r in refs}}
+    return [row_of(r, users, specs[r.stage]) for r in refs]
 
 
 def _stage_keys(store: Store) -> Iterator[tuple[str, str]]:
@@ -380,13 +370,21 @@ def rebuild_command(ref: ArtifactRef, store: Store, graph_nodes: Iterable[str]) 
     return f"domain-pipe verify --repair --store {root}"
 
 
-def describe(ref: ArtifactRef, store: Store, graph_nodes: Iterable[str] = ()) -> dict:
+def describe(
+    ref: ArtifactRef,
+    store: Store,
+    graph_nodes: Iterable[str] = (),
+    stages: StageLookup | None = None,
+) -> dict:
     """Everything ``show`` prints about one artifact, JSON-able.
 
     Args:
         graph_nodes: the node names of the pipeline graph (decides the ``rebuild`` line).
+        stages: where the artifact's StageSpec comes from (``Pipeline.stages``), for the
+            ``summary`` (its row's params and score) [default: ``default_stages()``].
     """
     m = ref.manifest
+    spec = stage_spec(stages if stages is not None else default_stages(), ref.stage)
     prov = m.get("provenance") or {}
     inputs = {}
     for name, source in sorted((m.get("inputs") or {}).items()):
@@ -412,6 +410,7 @@ def describe(ref: ArtifactRef, store: Store, graph_nodes: Iterable[str] = ()) ->
         "path": str(ref.path),
         "bytes": _bytes(m),
         "user": ref.key in user_keys(store),
+        "summary": {"params": params_summary(spec, m), "score": score_summary(spec, m)},
         "params": m.get("params") or {},
         "inputs": inputs,
         "outputs": {n: str(ref.path / rel) for n, rel in sorted((m.get("outputs") or {}).items())},
@@ -542,10 +541,16 @@ def format_show(info: dict) -> list[str]:
     files and metrics, each aligned."""
     created = short_date(info.get("created") or "")
     wall = human_duration(info.get("wall_s"))
+    stage_summary = info.get("summary") or {}
     summary = [
         ("node", str(info.get("node", ""))),
         ("profile", str(info.get("profile") or "")),
         ("dataset", info.get("dataset") or "-"),
+        *[
+            (label, str(stage_summary[name]))
+            for label, name in (("main params", "params"), ("score", "score"))
+            if stage_summary.get(name)
+        ],
         ("created", f"{created} (took {wall})" if wall else created),
         ("size", human_size(int(info.get("bytes", 0)))),
         ("user run", "yes" if info.get("user") else "no"),

@@ -25,10 +25,62 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from domain_pipe.core.errors import UserError
-from domain_pipe.core.runtime import set_threads
+from domain_pipe.core.runtime import available_cores, requested_threads, set_threads
 from domain_pipe.store.pipeline import Hooks, PlannedNode, Project, open_pipeline
 
 Event = tuple[int, str, object]  # (cell index, "start" | "progress", payload)
+EXECUTORS = ("local", "ray")
+Executor = Callable[[list["CellJob"]], Iterator["Event | CellResult"]]
+
+
+@dataclass(frozen=True)
+class ExecutorChoice:
+    """Where a grid's cells run and with how many torch threads each (checked when made)."""
+
+    kind: str = "local"  # local (processes on this machine) | ray (a Ray cluster)
+    workers: int | None = None  # local: cells at a time [default: cores // threads, <= cells]
+    address: str | None = None  # ray: the cluster, auto | HOST:PORT [default: start one here]
+    cpus_per_cell: float = 1.0  # ray: CPUs each cell's task holds
+    gpus_per_cell: float = 0.0  # ray: GPUs each cell's task holds
+    threads: int | None = None  # threads per cell [default: $DOMAIN_PIPE_THREADS, else
+    # $OMP_NUM_THREADS as the user set it, else local: cores // workers, ray: cpus_per_cell]
+
+    def __post_init__(self) -> None:
+        if self.kind not in EXECUTORS:
+            raise UserError(f"--executor: must be one of {', '.join(EXECUTORS)}, got {self.kind!r}")
+        if self.workers is not None and self.workers < 1:
+            raise UserError(f"--workers: must be > 0, got {self.workers}")
+        if self.threads is not None and self.threads < 1:
+            raise UserError(f"--threads: must be > 0, got {self.threads}")
+        if self.cpus_per_cell <= 0 or self.gpus_per_cell < 0:
+            raise UserError("--cpus-per-cell must be > 0 and --gpus-per-cell >= 0")
+
+    @classmethod
+    def from_options(cls, kind: str, threads: int | None, **options) -> ExecutorChoice:
+        """The choice for a command's options; threads default to the environment's as the
+        user set it (read now, before the driver sets $OMP_NUM_THREADS for itself)."""
+        return cls(kind, threads=threads or requested_threads(), **options)
+
+    def resolve(self, cells: int) -> tuple[int, Executor, str | None]:
+        """(threads per cell, the executor, a warning or None) for ``cells`` cells: local
+        workers x threads stay within the cores, or the warning says they do not."""
+        if self.kind == "ray":
+            cell_threads = self.threads or max(1, int(self.cpus_per_cell))
+
+            def run(jobs: list[CellJob]) -> Iterator[Event | CellResult]:
+                return run_ray(jobs, self.address, self.cpus_per_cell, self.gpus_per_cell)
+
+            return cell_threads, run, None
+        cores = available_cores()
+        workers = self.workers or max(1, min(cells, cores // (self.threads or 1)))
+        cell_threads = self.threads or max(1, cores // workers)
+        warning = None
+        if workers * cell_threads > cores:
+            warning = (
+                f"warning: {workers} workers × {cell_threads} threads > {cores} cores: OpenMP "
+                "threads will spin-wait on shared cores (10-40x slower)"
+            )
+        return cell_threads, lambda jobs: run_local(jobs, workers), warning
 
 
 @dataclass

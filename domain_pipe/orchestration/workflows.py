@@ -13,11 +13,9 @@ from __future__ import annotations
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from domain_pipe.core.errors import UserError
-from domain_pipe.data.batch import TransitionBatch
-from domain_pipe.data.d4rl import read_d4rl
 from domain_pipe.data.resolve import LEVELS, MUJOCO_ENVS, DatasetSource, read_local, resolve_dataset
 from domain_pipe.data.validate import dataset_env
 from domain_pipe.envs.registry import env_from_name, get_env_spec
@@ -27,6 +25,9 @@ from domain_pipe.store.hashing import file_sha256
 from domain_pipe.store.pipeline import Hooks, Outcome, Pipeline, PlannedNode
 from domain_pipe.store.plan import BadParam
 from domain_pipe.store.store import ArtifactRef
+
+if TYPE_CHECKING:
+    from domain_pipe.data.batch import TransitionBatch
 
 Plan = list[PlannedNode]  # upstream first; the command's own node last
 DATASET_STAGES = ("make-dataset-toy", "make-dataset-random", "make-dataset-mujoco")
@@ -134,10 +135,20 @@ def planned_env(dataset: PlannedNode | ArtifactRef) -> str | None:
     return (dataset.manifest.get("dataset") or {}).get("env")
 
 
+def check_values(pipeline: Pipeline, stage: str, profile: str, values: list[dict]) -> None:
+    """Refuse a bad option value before the upstream is planned (which reads and fingerprints
+    code): each entry of ``values`` over the profile's params. The dataset's ``input_defaults``
+    (H, λ) are left at their dataclass defaults here; the stage's checks pass on those, so what
+    this refuses the full plan refuses too."""
+    for entry in values:
+        pipeline.planner.resolve_params(stage, profile, entry)
+
+
 def plan_fit_model(
     pipeline: Pipeline, spec: str, profile: str, values: dict | None = None, env: str | None = None
 ) -> Plan:
     """Dataset plan, then the ensemble fitted on it."""
+    check_values(pipeline, "fit-model", profile, [values or {}])
     plan, _ = plan_dataset(pipeline, spec, profile, env)
     inputs = {"dataset": plan[-1]}
     return [*plan, pipeline.plan_stage("fit-model", profile, values or {}, inputs)]
@@ -177,6 +188,7 @@ def plan_many_on_model(
         model: an existing fit-model artifact (``--model KEY``) to use instead of fitting one;
             it must have been fitted on this very dataset.
     """
+    check_values(pipeline, stage, profile, values)
     if model is None:
         plan = plan_fit_model(pipeline, spec, profile, env=env)  # [..., dataset, model]
         dataset, fitted = plan[-2], plan[-1]
@@ -242,6 +254,8 @@ def inspect_dataset(
     batch = None
     if not missing:
         ref = pipeline.store.get(plan[-1].stage.name, plan[-1].key)
+        from domain_pipe.data.d4rl import read_d4rl
+
         batch = read_d4rl(ref.file("dataset"))
         batch.source = f"generated:{ref.stage}/{ref.key}"
     return DatasetState(source, source.env, batch, plan, missing)
@@ -276,7 +290,7 @@ def plan_report(pipeline: Pipeline, profile: str) -> tuple[PlannedNode, dict[str
     """The report node over what the store holds of the report's targets under ``profile``:
     each existing artifact an input (``in_<target>/<node>``), each missing one named in its
     params. Returns the planned node and its inputs (input name -> artifact)."""
-    from domain_pipe.stages.report import input_name  # matplotlib and the report: when used
+    from domain_pipe.stages.report import input_name
 
     inputs: dict[str, ArtifactRef] = {}
     missing: list[str] = []

@@ -5,11 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import pandas as pd
-import torch
 
-from domain_pipe.agents.bc import fit_bc
-from domain_pipe.agents.model_based import ModelBasedAgent
 from domain_pipe.core.errors import UserError
 from domain_pipe.data.checks import (
     ParamError,
@@ -18,11 +14,7 @@ from domain_pipe.data.checks import (
     require_positive,
 )
 from domain_pipe.data.d4rl import read_d4rl
-from domain_pipe.dynamics.model_env import ModelEnv
-from domain_pipe.dynamics.model_error import cumulative_errors, error_table, true_rollouts
-from domain_pipe.dynamics.train import load_model
-from domain_pipe.envs.make import make_env
-from domain_pipe.report.figures import plot_model_error
+from domain_pipe.stages.summaries import metrics_of, number
 from domain_pipe.store.stage import RunContext, StageResult, StageSpec
 
 
@@ -46,6 +38,11 @@ class EvalModelErrorParams:
 def _policy(params: EvalModelErrorParams, ctx: RunContext, act_dim: int):
     """obs -> action for the true rollouts: a trained agent (deterministic, as evaluated), random
     actions, or behaviour cloning of the dataset."""
+    import torch
+
+    from domain_pipe.agents.bc import fit_bc
+    from domain_pipe.agents.model_based import ModelBasedAgent
+
     if ("policy" in ctx.inputs) != (params.policy == "agent"):
         raise UserError("eval-model-error: policy 'agent' and a policy input go together")
     if params.policy == "agent":
@@ -60,6 +57,15 @@ def _policy(params: EvalModelErrorParams, ctx: RunContext, act_dim: int):
 
 
 def run(ctx: RunContext) -> StageResult:
+    import pandas as pd
+    import torch
+
+    from domain_pipe.dynamics.model_env import ModelEnv
+    from domain_pipe.dynamics.model_error import cumulative_errors, error_table, true_rollouts
+    from domain_pipe.dynamics.train import load_model
+    from domain_pipe.envs.make import make_env
+    from domain_pipe.report.figures import plot_model_error
+
     params: EvalModelErrorParams = ctx.params
     meta = ctx.inputs["dataset"].manifest.get("dataset") or {}
     env_name = meta.get("env")
@@ -89,10 +95,25 @@ def run(ctx: RunContext) -> StageResult:
     )
 
 
+def summarise(manifest: dict) -> str:
+    """``error H1 0.0123 H5 0.25``: the mean error at each horizon ("" when not recorded)."""
+    table = metrics_of(manifest).get("rows")
+    if not isinstance(table, list):
+        return ""
+    cells = [
+        f"H{r['horizon']} {number(r['mean'])}"
+        for r in table
+        if isinstance(r, dict) and "horizon" in r and "mean" in r
+    ]
+    return "error " + " ".join(cells) if cells else ""
+
+
 STAGE = StageSpec(
     name="eval-model-error",
     params_type=EvalModelErrorParams,
     inputs=("dataset", "model", "policy?"),
     run=run,
     module=__name__,
+    main_params=("policy", "starts", "seed"),
+    summarise=summarise,
 )

@@ -14,17 +14,12 @@ import json
 from dataclasses import dataclass
 
 import numpy as np
-import torch
 
-from domain_pipe.agents.attacks import ATTACKS, ObservationAttack
-from domain_pipe.agents.evaluation import evaluate_policy
-from domain_pipe.agents.model_based import ModelBasedAgent
+from domain_pipe.agents.attack_config import ATTACKS
 from domain_pipe.core.errors import UserError
 from domain_pipe.data.checks import require_choice, require_nonnegative, require_positive
 from domain_pipe.data.d4rl import read_d4rl
 from domain_pipe.data.scores import normalized_score
-from domain_pipe.envs.make import make_env
-from domain_pipe.envs.physics import scale_physics
 from domain_pipe.store.stage import RunContext, StageResult, StageSpec
 
 RETURNS_FILE = "returns.json"
@@ -53,6 +48,14 @@ def episode_seeds(seed: int, episodes: int) -> list[int]:
 
 
 def run(ctx: RunContext) -> StageResult:
+    import torch
+
+    from domain_pipe.agents.attacks import ObservationAttack
+    from domain_pipe.agents.evaluation import evaluate_policy
+    from domain_pipe.agents.model_based import ModelBasedAgent
+    from domain_pipe.envs.make import make_env
+    from domain_pipe.envs.physics import scale_physics
+
     params: RobustnessCellParams = ctx.params
     policy, dataset = ctx.inputs["policy"], ctx.inputs["dataset"]
     env_name = (policy.manifest.get("dataset") or {}).get("env")

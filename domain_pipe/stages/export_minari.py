@@ -11,6 +11,7 @@ from dataclasses import dataclass
 from domain_pipe.data.d4rl import read_d4rl
 from domain_pipe.data.minari_io import write_minari
 from domain_pipe.envs.registry import ENV_SPECS
+from domain_pipe.stages.summaries import dataset_summary
 from domain_pipe.store.stage import RunContext, StageResult, StageSpec
 
 
@@ -45,4 +46,5 @@ STAGE = StageSpec(
     inputs=("dataset",),
     run=run,
     module=__name__,
+    summarise=dataset_summary,
 )

@@ -8,13 +8,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-import torch
-
-from domain_pipe.agents.checkpoint import atomic_torch_save, write_jsonl
 from domain_pipe.data.checks import require_nonnegative
 from domain_pipe.data.d4rl import read_d4rl
-from domain_pipe.dynamics.ensemble import EnsembleConfig
-from domain_pipe.dynamics.train import EnsembleTrainer, fit_ensemble, save_model
+from domain_pipe.dynamics.ensemble_config import EnsembleConfig
+from domain_pipe.stages.summaries import metrics_of, number
 from domain_pipe.store.stage import RunContext, StageResult, StageSpec
 
 MODEL_FILE = "model.pt"
@@ -32,6 +29,11 @@ class FitModelParams:
 
 
 def run(ctx: RunContext) -> StageResult:
+    import torch
+
+    from domain_pipe.agents.checkpoint import atomic_torch_save, write_jsonl
+    from domain_pipe.dynamics.train import EnsembleTrainer, fit_ensemble, save_model
+
     params: FitModelParams = ctx.params
     config = params.ensemble
     dataset = ctx.inputs["dataset"]
@@ -88,6 +90,19 @@ def run(ctx: RunContext) -> StageResult:
     )
 
 
+def summarise(manifest: dict) -> str:
+    """``elite MSE 0.0123``: the mean holdout MSE of the elites ("" when not recorded)."""
+    mse = metrics_of(manifest).get("elite_holdout_mse")
+    return f"elite MSE {number(mse)}" if mse is not None else ""
+
+
 STAGE = StageSpec(
-    name="fit-model", params_type=FitModelParams, inputs=("dataset",), run=run, module=__name__
+    name="fit-model",
+    params_type=FitModelParams,
+    inputs=("dataset",),
+    run=run,
+    module=__name__,
+    main_params=("ensemble.max_epochs", "ensemble.lr", "seed"),
+    param_labels={"ensemble.max_epochs": "epochs"},
+    summarise=summarise,
 )

@@ -12,10 +12,9 @@ from pathlib import Path
 
 from domain_pipe.core.errors import UserError
 from domain_pipe.data.checks import require_choice
-from domain_pipe.data.d4rl import read_d4rl
-from domain_pipe.data.minari_io import MAIN_DATA, read_minari
+from domain_pipe.data.minari_paths import MAIN_DATA
 from domain_pipe.data.validate import check_dims
-from domain_pipe.stages.dataset_output import publish_dataset
+from domain_pipe.stages.summaries import dataset_summary
 from domain_pipe.store.hashing import file_sha256
 from domain_pipe.store.stage import RunContext, StageResult, StageSpec
 
@@ -38,6 +37,10 @@ def data_file(path: Path, fmt: str) -> Path:
 
 
 def run(ctx: RunContext) -> StageResult:
+    from domain_pipe.data.d4rl import read_d4rl
+    from domain_pipe.data.minari_io import read_minari
+    from domain_pipe.stages.dataset_output import publish_dataset
+
     params: ImportDatasetParams = ctx.params
     path = Path(params.path)
     if file_sha256(data_file(path, params.format)) != params.sha256:
@@ -55,5 +58,11 @@ def run(ctx: RunContext) -> StageResult:
 
 
 STAGE = StageSpec(
-    name="import-dataset", params_type=ImportDatasetParams, inputs=(), run=run, module=__name__
+    name="import-dataset",
+    params_type=ImportDatasetParams,
+    inputs=(),
+    run=run,
+    module=__name__,
+    main_params=("format", "env", "level"),
+    summarise=dataset_summary,
 )

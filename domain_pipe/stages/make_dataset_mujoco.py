@@ -9,21 +9,22 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
-import torch
 
-from domain_pipe.agents.networks import TanhGaussianActor
 from domain_pipe.core.errors import UserError
 from domain_pipe.data.batch import TransitionBatch
 from domain_pipe.data.checks import require_choice, require_nonnegative, require_positive
-from domain_pipe.data.collect import collect_transitions, concatenate
 from domain_pipe.data.d4rl import read_d4rl
-from domain_pipe.envs.make import make_env
 from domain_pipe.envs.registry import MUJOCO_ENVS, get_env_spec
 from domain_pipe.stages.dataset_output import publish_dataset
+from domain_pipe.stages.summaries import dataset_summary
 from domain_pipe.store.stage import RunContext, StageResult, StageSpec
 from domain_pipe.store.store import ArtifactRef
+
+if TYPE_CHECKING:  # torch: imported where a rollout runs
+    from domain_pipe.agents.networks import TanhGaussianActor
 
 POLICY_LEVELS = ("medium", "medium-replay", "expert", "medium-expert")
 
@@ -43,6 +44,10 @@ class MakeMujocoDatasetParams:
 
 
 def _load_actor(sac: ArtifactRef, step: int, obs_dim: int, act_dim: int) -> TanhGaussianActor:
+    import torch
+
+    from domain_pipe.agents.networks import TanhGaussianActor
+
     state = torch.load(sac.path / f"actor_{step}.pt", weights_only=True)
     hidden = tuple(sac.manifest["params"]["online"]["sac"]["actor_hidden"])
     actor = TanhGaussianActor(obs_dim, act_dim, hidden)
@@ -51,6 +56,11 @@ def _load_actor(sac: ArtifactRef, step: int, obs_dim: int, act_dim: int) -> Tanh
 
 
 def _rollout(ctx: RunContext, actor: TanhGaussianActor, part: str, seed: int) -> TransitionBatch:
+    import torch
+
+    from domain_pipe.data.collect import collect_transitions
+    from domain_pipe.envs.make import make_env
+
     params: MakeMujocoDatasetParams = ctx.params
     generator = torch.Generator().manual_seed(seed)
 
@@ -71,6 +81,8 @@ def _rollout(ctx: RunContext, actor: TanhGaussianActor, part: str, seed: int) ->
 
 
 def _policy_dataset(ctx: RunContext) -> TransitionBatch:
+    from domain_pipe.data.collect import concatenate
+
     params: MakeMujocoDatasetParams = ctx.params
     sac = ctx.inputs["sac"]
     if sac.manifest["params"]["env"] != params.env:
@@ -124,4 +136,6 @@ STAGE = StageSpec(
     inputs=("sac",),
     run=run_policy,
     module=__name__,
+    main_params=("env", "level", "transitions", "seed"),
+    summarise=dataset_summary,
 )

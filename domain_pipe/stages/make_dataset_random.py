@@ -7,10 +7,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from domain_pipe.data.checks import require_choice, require_nonnegative, require_positive
-from domain_pipe.data.collect import collect_transitions
-from domain_pipe.envs.make import make_env
 from domain_pipe.envs.registry import MUJOCO_ENVS
 from domain_pipe.stages.dataset_output import publish_dataset
+from domain_pipe.stages.summaries import dataset_summary
 from domain_pipe.store.stage import RunContext, StageResult, StageSpec
 
 
@@ -27,6 +26,9 @@ class MakeRandomDatasetParams:
 
 
 def run_random(ctx: RunContext) -> StageResult:
+    from domain_pipe.data.collect import collect_transitions
+    from domain_pipe.envs.make import make_env
+
     params: MakeRandomDatasetParams = ctx.params
     env = make_env(params.env)
     rng = np.random.default_rng(params.seed)
@@ -48,4 +50,6 @@ STAGE = StageSpec(
     inputs=(),
     run=run_random,
     module=__name__,
+    main_params=("env", "transitions", "seed"),
+    summarise=dataset_summary,
 )

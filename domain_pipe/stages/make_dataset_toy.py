@@ -10,6 +10,7 @@ from domain_pipe.data.checks import require_nonnegative
 from domain_pipe.data.toy import ToyDataConfig, generate_toy_dataset
 from domain_pipe.envs.registry import TOY_ENV
 from domain_pipe.stages.dataset_output import publish_dataset
+from domain_pipe.stages.summaries import dataset_summary
 from domain_pipe.store.stage import RunContext, StageResult, StageSpec
 
 
@@ -35,5 +36,11 @@ def run(ctx: RunContext) -> StageResult:
 
 
 STAGE = StageSpec(
-    name="make-dataset-toy", params_type=MakeToyDatasetParams, inputs=(), run=run, module=__name__
+    name="make-dataset-toy",
+    params_type=MakeToyDatasetParams,
+    inputs=(),
+    run=run,
+    module=__name__,
+    main_params=("transitions", "seed"),
+    summarise=dataset_summary,
 )

@@ -5,7 +5,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from domain_pipe.data.d4rl import read_d4rl
-from domain_pipe.report.toy_figures import plot_toy_data
 from domain_pipe.store.stage import RunContext, StageResult, StageSpec
 
 
@@ -16,6 +15,8 @@ class PlotToyDataParams:
 
 
 def run(ctx: RunContext) -> StageResult:
+    from domain_pipe.report.toy_figures import plot_toy_data
+
     params: PlotToyDataParams = ctx.params
     batch = read_d4rl(ctx.inputs["dataset"].file("dataset"))
     metrics = plot_toy_data(batch, ctx.out_dir / "fig6a.png", params.bins, params.dpi)

@@ -5,12 +5,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import pandas as pd
-import torch
 
-from domain_pipe.dynamics.train import load_model
 from domain_pipe.envs.toy import toy_mean, toy_std
-from domain_pipe.report.toy_figures import plot_toy_model
 from domain_pipe.store.stage import RunContext, StageResult, StageSpec
 
 
@@ -20,13 +16,15 @@ class PlotToyModelParams:
     dpi: int = 120  # resolution of the PNG
 
 
-@torch.no_grad()
 def toy_model_table(model, elites: list[int], grid: int) -> dict[str, np.ndarray]:
     """Per action at s = 0: true mean/std, the elites' mean of s' and its spread across elites
     (epistemic), and the mean predicted std (aleatoric)."""
+    import torch
+
     a = torch.linspace(-1, 1, grid).unsqueeze(-1)  # (G, 1)
     members = torch.as_tensor(elites)
-    mean, logvar = model(torch.zeros_like(a), a, members)  # (K, G, 2): [s' - s, r]
+    with torch.no_grad():
+        mean, logvar = model(torch.zeros_like(a), a, members)  # (K, G, 2): [s' - s, r]
     next_mean = mean[..., 0]  # (K, G), s = 0 so s' = delta
     return {
         "action": a[:, 0].numpy(),
@@ -39,6 +37,11 @@ def toy_model_table(model, elites: list[int], grid: int) -> dict[str, np.ndarray
 
 
 def run(ctx: RunContext) -> StageResult:
+    import pandas as pd
+
+    from domain_pipe.dynamics.train import load_model
+    from domain_pipe.report.toy_figures import plot_toy_model
+
     params: PlotToyModelParams = ctx.params
     model, elites = load_model(ctx.inputs["model"].file("model"))
     table = toy_model_table(model, elites, params.grid)

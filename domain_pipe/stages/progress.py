@@ -4,8 +4,10 @@ the stage forwards one update every ``every`` steps (and the last) to ``RunConte
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import TYPE_CHECKING
 
-from domain_pipe.agents.trainer import ProgressCallback
+if TYPE_CHECKING:  # the trainers' scaffold imports torch
+    from domain_pipe.agents.trainer import ProgressCallback
 
 
 def throttled_progress(

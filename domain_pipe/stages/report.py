@@ -11,7 +11,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from domain_pipe.data.checks import require_nonnegative, require_positive
-from domain_pipe.report.paper_report import ReportContext, build_report
 from domain_pipe.store.stage import RunContext, StageResult, StageSpec
 
 INPUT_PREFIX = "in_"
@@ -34,6 +33,8 @@ def input_name(target: str, node: str) -> str:
 
 
 def run(ctx: RunContext) -> StageResult:
+    from domain_pipe.report.paper_report import ReportContext, build_report
+
     params: ReportParams = ctx.params
     found: dict[str, dict] = {}
     for name, ref in ctx.inputs.items():

@@ -9,12 +9,13 @@ form the physics table (env × gravity × friction); cells with one form the att
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
-import pandas as pd
-
-from domain_pipe.report.robustness_figures import plot_robustness
 from domain_pipe.store.stage import RunContext, StageResult, StageSpec
 from domain_pipe.store.store import ArtifactRef
+
+if TYPE_CHECKING:  # pandas: imported where a table is built
+    import pandas as pd
 
 COLUMNS = [
     "env",
@@ -39,6 +40,8 @@ class RobustnessParams:
 
 def cells_table(inputs: dict[str, ArtifactRef]) -> pd.DataFrame:
     """One row per cell (columns: COLUMNS), from each cell's params and metrics."""
+    import pandas as pd
+
     rows = []
     for _, ref in sorted(inputs.items()):
         params, metrics = ref.manifest["params"], ref.manifest["metrics"]
@@ -87,6 +90,8 @@ def markdown(physics: pd.DataFrame, attacks: pd.DataFrame, decimals: int) -> str
 
 
 def run(ctx: RunContext) -> StageResult:
+    from domain_pipe.report.robustness_figures import plot_robustness
+
     cells = cells_table(ctx.inputs)
     physics = cells[cells.attack == "none"]
     attacks = cells[cells.attack != "none"]

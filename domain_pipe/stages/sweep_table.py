@@ -12,11 +12,13 @@ the dataset's own λ and H, counts once).
 from __future__ import annotations
 
 from dataclasses import dataclass
-
-import pandas as pd
+from typing import TYPE_CHECKING
 
 from domain_pipe.store.stage import RunContext, StageResult, StageSpec
 from domain_pipe.store.store import ArtifactRef
+
+if TYPE_CHECKING:  # pandas: imported where a table is built
+    import pandas as pd
 
 PARAMS = ["dataset", "algo", "cql_lambda", "rollout_length", "omega", "omega_at"]
 COLUMNS = [
@@ -63,6 +65,8 @@ def cell_row(name: str, ref: ArtifactRef) -> dict:
 
 def cells_table(inputs: dict[str, ArtifactRef]) -> pd.DataFrame:
     """One row per ``cell_*`` input, in input-name order (columns: COLUMNS)."""
+    import pandas as pd
+
     rows = [cell_row(name, ref) for name, ref in sorted(inputs.items())]
     return pd.DataFrame(rows, columns=COLUMNS)
 
@@ -80,15 +84,23 @@ def summary_table(cells: pd.DataFrame) -> pd.DataFrame:
 
 def markdown(summary: pd.DataFrame, decimals: int) -> str:
     """summary.md: one row per parameter combination, mean ± std over seeds."""
-    head = "| dataset | algo | λ | H | ω | ω at | score (mean ± std) | seeds |"
-    lines = [head, "|---|---|---|---|---|---|---|---|"]
-    for row in summary.itertuples(index=False):
-        score = f"{row.mean:.{decimals}f} ± {row.std:.{decimals}f}"
-        lines.append(
-            f"| {row.dataset} | {row.algo} | {row.cql_lambda} | {row.rollout_length} | "
-            f"{row.omega} | {row.omega_at} | {score} | {row.seeds} |"
-        )
-    return "\n".join(lines) + "\n"
+    from domain_pipe.report.tables import Table, to_markdown
+
+    header = ["dataset", "algo", "λ", "H", "ω", "ω at", "score (mean ± std)", "seeds"]
+    rows = [
+        [
+            str(row.dataset),
+            str(row.algo),
+            str(row.cql_lambda),
+            str(row.rollout_length),
+            str(row.omega),
+            str(row.omega_at),
+            f"{row.mean:.{decimals}f} ± {row.std:.{decimals}f}",
+            int(row.seeds),
+        ]
+        for row in summary.itertuples(index=False)
+    ]
+    return to_markdown(Table("sweep-summary", header, rows)) + "\n"
 
 
 def run(ctx: RunContext) -> StageResult:

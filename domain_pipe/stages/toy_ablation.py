@@ -24,20 +24,21 @@ from __future__ import annotations
 import json
 import re
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
-import pandas as pd
-import torch
 
-from domain_pipe.agents.diagnostics import toy_discriminator_report
-from domain_pipe.agents.model_based import ModelBasedAgent
 from domain_pipe.core.errors import UserError
 from domain_pipe.data.checks import require_fraction, require_nonnegative, require_positive
 from domain_pipe.data.d4rl import read_d4rl
-from domain_pipe.dynamics.model_env import ModelEnv
-from domain_pipe.dynamics.train import load_model
 from domain_pipe.stages.plot_toy_model import toy_model_table
 from domain_pipe.store.stage import RunContext, StageResult, StageSpec
+
+if TYPE_CHECKING:  # torch and pandas: imported where the ablation runs
+    import pandas as pd
+    import torch
+
+    from domain_pipe.agents.model_based import ModelBasedAgent
 
 RUN = re.compile(r"^run_(?P<variant>.+)-s(?P<seed>\d+)$")
 
@@ -62,6 +63,8 @@ class ToyAblationParams:
 
 def _runs(ctx: RunContext) -> list[tuple[str, int, ModelBasedAgent]]:
     """(variant, seed, agent) per ``run_*`` input."""
+    from domain_pipe.agents.model_based import ModelBasedAgent
+
     out = []
     for name in sorted(n for n in ctx.inputs if n.startswith("run_")):
         match = RUN.match(name)
@@ -73,6 +76,8 @@ def _runs(ctx: RunContext) -> list[tuple[str, int, ModelBasedAgent]]:
 
 
 def _run_row(agent: ModelBasedAgent, grid: torch.Tensor, masks: dict, halfwidth: float) -> dict:
+    import torch
+
     with torch.no_grad():
         q = agent.critic(torch.zeros_like(grid), grid).min(dim=0).values.numpy()  # (G,)
     argmax = float(grid[int(np.argmax(q)), 0])
@@ -94,6 +99,10 @@ def _run_row(agent: ModelBasedAgent, grid: torch.Tensor, masks: dict, halfwidth:
 
 
 def _disc_report(agent, model_env, states, params, generator) -> dict:
+    import torch
+
+    from domain_pipe.agents.diagnostics import toy_discriminator_report
+
     if agent.discriminator is None:
         return {}
     actions = torch.linspace(-1, 1, params.disc_actions).unsqueeze(-1)  # (A, 1)
@@ -127,6 +136,8 @@ DISC_METRICS = ("spearman", "spearman_in_support", "spearman_out_of_support")
 
 def summarise(rows: pd.DataFrame, params: ToyAblationParams) -> tuple[pd.DataFrame, dict]:
     """Per-variant mean / std (ddof 1) and, against the same-backup COMBO, the claims."""
+    import pandas as pd
+
     rng = np.random.default_rng(params.seed)
     summary, claims = [], {}
     for variant, runs in rows.groupby("variant", sort=False):
@@ -198,6 +209,12 @@ def _error_masks(model, elites, params) -> tuple[dict, dict]:
 
 
 def run(ctx: RunContext) -> StageResult:
+    import pandas as pd
+    import torch
+
+    from domain_pipe.dynamics.model_env import ModelEnv
+    from domain_pipe.dynamics.train import load_model
+
     params: ToyAblationParams = ctx.params
     grid = torch.linspace(-1, 1, params.grid).unsqueeze(-1)  # (G, 1)
     model, elites = load_model(ctx.inputs["model"].file("model"))
@@ -241,6 +258,8 @@ def run(ctx: RunContext) -> StageResult:
 
 
 def _pm(entry: dict, metric: str, fmt: str = ".2f") -> str:
+    import pandas as pd
+
     mean = entry.get(f"{metric}_mean")
     if mean is None or pd.isna(mean):
         return "–"
@@ -249,11 +268,23 @@ def _pm(entry: dict, metric: str, fmt: str = ".2f") -> str:
 
 def markdown(summary: pd.DataFrame, claims: dict, model_claim: dict) -> str:
     """The ablation as a markdown table (mean ± std over seeds, ddof 1) and the verdicts."""
-    lines = [
-        "| variant | seeds | Q accurate | selective | argmax a | inside | ρ(ℓ, err) in / out "
-        "| floor kl / kl3 | vs COMBO: less conservative | more selective |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+    import pandas as pd
+
+    from domain_pipe.report.tables import Table, to_markdown
+
+    header = [
+        "variant",
+        "seeds",
+        "Q accurate",
+        "selective",
+        "argmax a",
+        "inside",
+        "ρ(ℓ, err) in / out",
+        "floor kl / kl3",
+        "vs COMBO: less conservative",
+        "more selective",
     ]
+    rows = []
     for entry in summary.to_dict("records"):
         found = claims.get(entry["variant"])
         verdicts = ["–", "–"]
@@ -268,20 +299,26 @@ def markdown(summary: pd.DataFrame, claims: dict, model_claim: dict) -> str:
             if not pd.isna(entry.get("floor_share_kl_mean", np.nan))
             else "–"
         )
-        lines.append(
-            f"| {entry['variant']} | {entry['seeds']} | {_pm(entry, 'q_accurate')} "
-            f"| {_pm(entry, 'selective')} | {_pm(entry, 'argmax_a')} "
-            f"| {entry['argmax_inside_share']:.0%} "
-            f"| {_pm(entry, 'spearman_in_support')} / {_pm(entry, 'spearman_out_of_support')} "
-            f"| {floors} | {verdicts[0]} | {verdicts[1]} |"
+        rows.append(
+            [
+                str(entry["variant"]),
+                int(entry["seeds"]),
+                _pm(entry, "q_accurate"),
+                _pm(entry, "selective"),
+                _pm(entry, "argmax_a"),
+                f"{entry['argmax_inside_share']:.0%}",
+                f"{_pm(entry, 'spearman_in_support')} / {_pm(entry, 'spearman_out_of_support')}",
+                floors,
+                verdicts[0],
+                verdicts[1],
+            ]
         )
-    lines += [
-        "",
+    model = (
         f"Model: error inside the behaviour region {model_claim['error_inside']:.3g}, outside "
         f"{model_claim['error_outside']:.3g}: {model_claim['verdict']}; "
-        f"{model_claim['accurate_actions_in_support']:.0%} of the accurate actions are in it.",
-    ]
-    return "\n".join(lines) + "\n"
+        f"{model_claim['accurate_actions_in_support']:.0%} of the accurate actions are in it."
+    )
+    return to_markdown(Table("toy-ablation", header, rows, notes=[model])) + "\n"
 
 
 STAGE = StageSpec(

@@ -13,20 +13,18 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
-import pandas as pd
-import torch
 
-from domain_pipe.agents.model_based import ModelBasedAgent
 from domain_pipe.data.checks import require_nonnegative, require_positive
 from domain_pipe.data.d4rl import read_d4rl
-from domain_pipe.dynamics.model_env import ModelEnv
-from domain_pipe.dynamics.train import load_model
 from domain_pipe.envs.toy import toy_mean
-from domain_pipe.report.toy_figures import plot_model_data_error, plot_toy_q
 from domain_pipe.stages.plot_toy_model import toy_model_table
 from domain_pipe.store.stage import RunContext, StageResult, StageSpec
+
+if TYPE_CHECKING:  # torch: imported where the analysis runs
+    import torch
 
 
 @dataclass(frozen=True)
@@ -44,6 +42,10 @@ class ToyQAnalysisParams:
 
 def _q_curves(ctx: RunContext, grid: torch.Tensor) -> dict[str, list[np.ndarray]]:
     """{algo: [Q(0, a) over the grid, one array per seed]} from the ``policy_*`` inputs."""
+    import torch
+
+    from domain_pipe.agents.model_based import ModelBasedAgent
+
     curves: dict[str, list[np.ndarray]] = {}
     for name in sorted(n for n in ctx.inputs if n.startswith("policy_")):
         agent = ModelBasedAgent.load(ctx.inputs[name].file("agent"))
@@ -76,6 +78,12 @@ def _claims(curves: dict, a: np.ndarray, accurate: np.ndarray, halfwidth: float)
 
 def _model_data(ctx: RunContext, params: ToyQAnalysisParams) -> dict[str, np.ndarray]:
     """DOMAIN's (first seed) model rollouts from the offline states and their true error."""
+    import torch
+
+    from domain_pipe.agents.model_based import ModelBasedAgent
+    from domain_pipe.dynamics.model_env import ModelEnv
+    from domain_pipe.dynamics.train import load_model
+
     names = sorted(n for n in ctx.inputs if n.startswith("policy_"))
     first = next((n for n in names if n.startswith("policy_domain")), names[0])
     agent = ModelBasedAgent.load(ctx.inputs[first].file("agent"))
@@ -96,6 +104,12 @@ def _model_data(ctx: RunContext, params: ToyQAnalysisParams) -> dict[str, np.nda
 
 
 def run(ctx: RunContext) -> StageResult:
+    import pandas as pd
+    import torch
+
+    from domain_pipe.dynamics.train import load_model
+    from domain_pipe.report.toy_figures import plot_model_data_error, plot_toy_q
+
     params: ToyQAnalysisParams = ctx.params
     grid = torch.linspace(-1, 1, params.grid).unsqueeze(-1)  # (G, 1)
     a = grid[:, 0].numpy()

@@ -11,23 +11,18 @@ the same key; an explicit value (node params, ``--set``, a command option) overr
 
 from __future__ import annotations
 
+import re
 import shutil
 from dataclasses import dataclass, field
 
-from domain_pipe.agents.checkpoint import write_jsonl
 from domain_pipe.agents.model_based_config import ModelBasedConfig
-from domain_pipe.agents.model_based_trainer import train_offline
 from domain_pipe.core.errors import UserError
 from domain_pipe.data.checks import require_nonnegative
-from domain_pipe.data.d4rl import read_d4rl
 from domain_pipe.data.resolve import mopo_hyperparameters, paper_hyperparameters
 from domain_pipe.data.scores import normalized_score
-from domain_pipe.dynamics.model_env import ModelEnv
-from domain_pipe.dynamics.train import load_model
-from domain_pipe.envs.make import make_env
-from domain_pipe.report.figures import plot_learning_curve
 from domain_pipe.stages.identity import dataset_identity
 from domain_pipe.stages.progress import throttled_progress
+from domain_pipe.stages.summaries import metrics_of, number
 from domain_pipe.store.stage import RunContext, StageResult, StageSpec
 
 AGENT_FILE = "agent.pt"
@@ -91,6 +86,14 @@ def curve_records(eval_log: list[dict], env_name: str) -> list[dict]:
 
 
 def run(ctx: RunContext) -> StageResult:
+    from domain_pipe.agents.checkpoint import write_jsonl
+    from domain_pipe.agents.model_based_trainer import train_offline
+    from domain_pipe.data.d4rl import read_d4rl
+    from domain_pipe.dynamics.model_env import ModelEnv
+    from domain_pipe.dynamics.train import load_model
+    from domain_pipe.envs.make import make_env
+    from domain_pipe.report.figures import plot_learning_curve
+
     params: TrainPolicyParams = ctx.params
     method = params.method
     dataset_ref, model_ref = ctx.inputs["dataset"], ctx.inputs["model"]
@@ -154,6 +157,40 @@ def run(ctx: RunContext) -> StageResult:
     )
 
 
+def resolved_omega(manifest: dict) -> dict:
+    """ω and where it weighs as the run resolved them (``kl@batch``, ``uniform@state``; ``none``
+    for MOPO), from the manifest's ``resolved``. A manifest from before that was recorded: ω
+    resolved from its params, with the placement only where the params name it."""
+    resolved = manifest.get("resolved")
+    if isinstance(resolved, dict) and "omega" in resolved:
+        omega, at = resolved.get("omega") or "none", resolved.get("omega_at")
+        return {"method.omega": f"{omega}@{at}" if at else omega}
+    method = (manifest.get("params") or {}).get("method")
+    if not isinstance(method, dict):
+        return {}
+    try:
+        config = ModelBasedConfig(algo=method.get("algo", "domain"), omega=method.get("omega"))
+    except (TypeError, ValueError):  # not a valid pair today: show the params as they are
+        return {}
+    omega, at = config.omega_mode or "none", method.get("omega_at")
+    return {"method.omega": f"{omega}@{at}" if at and config.uses_critic_penalty else omega}
+
+
+def summarise(manifest: dict) -> str:
+    """``score 72.3 (last 5 evals)``, ``return 6.50 (...)`` without a normalised score, or
+    ``no evaluations``."""
+    metrics = metrics_of(manifest)
+    if metrics.get("final_score") is not None:
+        text = f"score {number(metrics['final_score'], '.1f')}"
+    elif metrics.get("final_return") is not None:
+        text = f"return {number(metrics['final_return'], '.2f')}"
+    else:
+        return "no evaluations" if metrics.get("evaluations") == 0 else ""
+    of = str(metrics.get("score_of") or "")
+    last = re.search(r"last (\d+)", of)
+    return f"{text} (last {last.group(1)} evals)" if last else (f"{text} ({of})" if of else text)
+
+
 STAGE = StageSpec(
     name="train-policy",
     params_type=TrainPolicyParams,
@@ -161,4 +198,20 @@ STAGE = StageSpec(
     run=run,
     module=__name__,
     input_defaults=paper_defaults,
+    main_params=(
+        "method.algo",
+        "method.cql_lambda",
+        "method.rollout_length",
+        "method.omega",
+        "seed",
+        "method.total_steps",
+    ),
+    param_labels={
+        "method.cql_lambda": "λ",
+        "method.rollout_length": "H",
+        "method.omega": "ω",
+        "method.total_steps": "steps",
+    },
+    resolved_params=resolved_omega,
+    summarise=summarise,
 )

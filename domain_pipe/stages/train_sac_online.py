@@ -14,13 +14,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from domain_pipe.agents.checkpoint import write_jsonl
-from domain_pipe.agents.online import OnlineSACConfig, train_online
+from domain_pipe.agents.online_config import OnlineSACConfig
 from domain_pipe.data.checks import require_choice, require_nonnegative
 from domain_pipe.data.d4rl import write_d4rl
 from domain_pipe.data.scores import normalized_score
-from domain_pipe.envs.make import ENV_IDS
+from domain_pipe.envs.registry import MUJOCO_ENVS
 from domain_pipe.stages.progress import throttled_progress
+from domain_pipe.stages.summaries import metrics_of, number
 from domain_pipe.store.stage import RunContext, StageResult, StageSpec
 
 REPLAY_FILE = "replay.hdf5"
@@ -42,7 +42,7 @@ class TrainSACOnlineParams:
     seed: int = 0  # seeds every RNG of the run
 
     def __post_init__(self) -> None:
-        require_choice(self, "env", tuple(ENV_IDS))
+        require_choice(self, "env", MUJOCO_ENVS)
         require_nonnegative(self, "seed")
 
 
@@ -67,6 +67,9 @@ def _describe(env: str):
 
 
 def run(ctx: RunContext) -> StageResult:
+    from domain_pipe.agents.checkpoint import write_jsonl
+    from domain_pipe.agents.online import train_online
+
     params: TrainSACOnlineParams = ctx.params
     result = train_online(
         params.online,
@@ -111,6 +114,24 @@ def run(ctx: RunContext) -> StageResult:
     )
 
 
+def summarise(manifest: dict) -> str:
+    """``expert return 3210.5 (score 98.7)``: the final policy's evaluation."""
+    metrics = metrics_of(manifest)
+    if metrics.get("expert_eval_return") is None:
+        return ""
+    text = f"expert return {number(metrics['expert_eval_return'], '.1f')}"
+    if metrics.get("expert_eval_score") is not None:
+        text += f" (score {number(metrics['expert_eval_score'], '.1f')})"
+    return text
+
+
 STAGE = StageSpec(
-    name="train-sac-online", params_type=TrainSACOnlineParams, inputs=(), run=run, module=__name__
+    name="train-sac-online",
+    params_type=TrainSACOnlineParams,
+    inputs=(),
+    run=run,
+    module=__name__,
+    main_params=("env", "online.total_steps", "seed"),
+    param_labels={"online.total_steps": "steps"},
+    summarise=summarise,
 )

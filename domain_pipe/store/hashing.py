@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import ast
 import hashlib
+import importlib.machinery
 import importlib.util
 import json
 from functools import cache
@@ -57,8 +58,18 @@ def normalised_source_digest(source: str) -> str:
 
 
 def _module_file(name: str) -> Path | None:
+    """The source file of module ``name``, found without importing anything: the finders walk
+    down the packages' search paths (``find_spec("a.b.c")`` would import ``a.b``, running its
+    top-level code). None for an attribute of a module, a built-in or a compiled module."""
+    parts = name.split(".")
     try:
-        spec = importlib.util.find_spec(name)
+        spec = importlib.util.find_spec(parts[0])
+        for i in range(1, len(parts)):
+            if spec is None or spec.submodule_search_locations is None:
+                return None  # ``name`` is an attribute of a module, not a submodule
+            spec = importlib.machinery.PathFinder.find_spec(
+                ".".join(parts[: i + 1]), spec.submodule_search_locations
+            )
     except (ImportError, ValueError):
         return None
     if spec is None or not spec.origin or not spec.origin.endswith(".py"):

@@ -59,67 +59,21 @@ class Pipeline:
         self.stages = StageRegistry(spec)
         self.planner = Planner(spec, project, self.stages)
         self.runner = Runner(store, project, spec.path)
+        # planning and running are the planner's and the runner's own methods, not wrappers
+        self.check_profile = self.planner.check_profile
+        self.plan = self.planner.plan  # every node a target needs, upstream first, with keys
+        self.plan_stage = self.planner.plan_stage  # one stage run outside the graph
+        self.run = self.runner.run  # a plan's nodes, upstream first, reusing cached artifacts
+        self.execute = self.runner.execute  # one node from finished inputs
 
-    # -- planning ------------------------------------------------------------------------
     def stage(self, name: str) -> StageSpec:
         """The StageSpec of a declared stage (imports its module on first use)."""
         return self.stages.get(name)
-
-    def check_profile(self, profile: str) -> str:
-        return self.planner.check_profile(profile)
-
-    def plan(
-        self,
-        target: str,
-        profile: str,
-        overrides: dict[str, dict] | None = None,
-        seed: int | None = None,
-    ) -> list[PlannedNode]:
-        """See Planner.plan: every node a target needs, upstream first, with keys."""
-        return self.planner.plan(target, profile, overrides, seed)
-
-    def plan_stage(
-        self,
-        stage_name: str,
-        profile: str,
-        values: dict,
-        inputs: dict[str, ArtifactRef | PlannedNode] | None = None,
-    ) -> PlannedNode:
-        """See Planner.plan_stage: one stage run outside the graph (a stage command)."""
-        return self.planner.plan_stage(stage_name, profile, values, inputs)
 
     # -- status --------------------------------------------------------------------------
     def status(self, plan: list[PlannedNode], profile: str) -> list[NodeStatus]:
         """cached / stale / missing for each planned node, with the first differing field."""
         return plan_status(self.store, plan, profile)
-
-    # -- running -------------------------------------------------------------------------
-    def run(
-        self,
-        plan: list[PlannedNode],
-        profile: str,
-        device: str = "cpu",
-        hooks: Hooks | None = None,
-        lock_timeout: float = 3600.0,
-        given: list[ArtifactRef] | None = None,
-        user: bool = False,
-    ) -> list[Outcome]:
-        """See Runner.run: every node of the plan, upstream first, reusing cached artifacts
-        (``user``: a user asked for it; gc keeps it)."""
-        return self.runner.run(plan, profile, device, hooks, lock_timeout, given, user)
-
-    def execute(
-        self,
-        planned: PlannedNode,
-        inputs: dict[str, ArtifactRef],
-        profile: str,
-        device: str = "cpu",
-        hooks: Hooks | None = None,
-        lock_timeout: float = 3600.0,
-        user: bool = False,
-    ) -> Outcome:
-        """Make one node from finished inputs (the cache is checked first)."""
-        return self.runner.execute(planned, inputs, profile, device, hooks, lock_timeout, user)
 
     # -- graph-wide ----------------------------------------------------------------------
     def reachable_keys(self) -> set[str]:

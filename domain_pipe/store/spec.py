@@ -19,6 +19,8 @@ import yaml
 from .errors import UsageError
 from .stage import StageSpec
 
+_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)  # libyaml's parser where installed
+
 
 class PipelineError(UsageError, ValueError):
     """stages.yaml, a target or an override is invalid (a usage error: exit 2)."""
@@ -71,7 +73,7 @@ def _mapping(obj: Any, where: str) -> dict:
 def load_pipeline(path: Path) -> PipelineSpec:
     """Parse and check stages.yaml (names resolve, no cycles); PipelineError on any problem."""
     try:
-        raw = _mapping(yaml.safe_load(Path(path).read_text()), str(path))
+        raw = _mapping(yaml.load(Path(path).read_text(), Loader=_LOADER), str(path))
     except OSError as e:
         raise PipelineError(f"cannot read {path}: {e.strerror}") from None
     except yaml.YAMLError as e:

@@ -5,8 +5,8 @@ from __future__ import annotations
 import dataclasses
 import types
 import typing
-from collections.abc import Callable
-from dataclasses import dataclass
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -91,6 +91,20 @@ class StageSpec:
             profile values and under node-level values, ``--seed``, ``--set`` and a command's
             values (an explicit value always wins), so a graph node and the equivalent stage
             command with the same values get the same key.
+        main_params, param_labels, resolved_params, summarise: optional; how an artifact of
+            the stage reads in a listing of the store (none of them enters a key, but their
+            code is the module's, which is fingerprinted).
+        main_params: dotted names into the manifest's params shown for an artifact, in order
+            (``("method.lr", "seed")``); empty: a listing picks them (the seed and a few values
+            that differ from the defaults).
+        param_labels: dotted name -> the short label it is shown under (``{"method.lr":
+            "lr"}``); a name without one shows its last part.
+        resolved_params: called with an artifact's manifest (a dict) as
+            ``resolved_params(manifest)``; returns {dotted name: value} shown in place of the
+            params' values, e.g. what a parameter left to its default (None) resolved to in
+            that run, as the run recorded it in the manifest.
+        summarise: called as ``summarise(manifest)``; the short text of the artifact's result
+            (a score, its metrics); "" when there is nothing to say. None: no summary.
     """
 
     name: str
@@ -99,6 +113,10 @@ class StageSpec:
     run: Callable[[RunContext], StageResult]
     module: str
     input_defaults: Callable[[UpstreamParams, dict], dict] | None = None
+    main_params: tuple[str, ...] = ()
+    param_labels: Mapping[str, str] = field(default_factory=dict, hash=False)
+    resolved_params: Callable[[dict], Mapping[str, Any]] | None = None
+    summarise: Callable[[dict], str] | None = None
 
 
 def _coerce(value: Any, annotation: Any, where: str) -> Any:

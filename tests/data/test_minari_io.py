@@ -11,7 +11,8 @@ import pytest
 
 from domain_pipe.core.errors import UserError
 from domain_pipe.data.batch import TransitionBatch
-from domain_pipe.data.minari_io import find_minari, minari_root, read_minari, write_minari
+from domain_pipe.data.minari_io import read_minari, write_minari
+from domain_pipe.data.minari_paths import find_minari, minari_root
 
 OBS_DIM, ACT_DIM = 3, 2
 LENGTHS = (4, 1, 5)  # steps per episode

@@ -4,12 +4,18 @@ from __future__ import annotations
 
 import re
 import shutil
+from dataclasses import dataclass
 from datetime import datetime
+from pathlib import Path
 
 import pytest
 
 from domain_pipe.core.errors import UserError
+from domain_pipe.core.graph_file import GRAPH_ENV, SHIPPED
 from domain_pipe.orchestration import catalog
+from domain_pipe.stages import train_policy
+from domain_pipe.store.spec import StageRegistry, load_pipeline
+from domain_pipe.store.stage import StageSpec, params_dict
 from domain_pipe.store.store import StageResult, Store
 
 DATA_KEY = "aaaa1111deadbeef0001"
@@ -19,6 +25,12 @@ PLOT_KEY = "cccc4444deadbeef0004"
 ERROR_KEY = "dddd5555deadbeef0005"
 GRAPH = {"hopper-medium", "model-hopper-medium", "toy-fig6a", "model-error-hopper-medium"}
 ARGV = ["/x/.venv/bin/domain-pipe", "train-policy", "--dataset", "aaaa1111", "--algo", "combo"]
+
+
+@pytest.fixture(autouse=True)
+def _shipped_graph(monkeypatch):
+    """``rows`` / ``describe`` without ``stages`` use the graph's registry: the shipped one."""
+    monkeypatch.setenv(GRAPH_ENV, str(SHIPPED))
 
 
 def _make(store, stage, key, *, node, params, files, metrics, inputs=(), extra=None, argv=None):
@@ -179,24 +191,135 @@ def test_created_is_the_iso_time_the_build_finished(store) -> None:
     }
 
 
-def test_train_policy_score_and_omega_variants() -> None:
+def _policy(params=None, metrics=None, **manifest):
+    """A train-policy manifest with ``params["method"]`` and ``metrics``."""
+    return {"params": {"method": params or {}, "seed": 0}, "metrics": metrics or {}, **manifest}
+
+
+def test_train_policy_score_variants() -> None:
+    spec = train_policy.STAGE
     scored = {
         "final_score": 72.345,
         "final_return": 3000.0,
         "score_of": "mean of the last 5 evaluations",
     }
-    assert catalog.score_summary("train-policy", scored) == "score 72.3 (last 5 evals)"
-    assert catalog.score_summary("train-policy", {"final_score": None, "evaluations": 0}) == (
-        "no evaluations"
+    assert catalog.score_summary(spec, _policy(metrics=scored)) == "score 72.3 (last 5 evals)"
+    no_evals = _policy(metrics={"final_score": None, "evaluations": 0})
+    assert catalog.score_summary(spec, no_evals) == "no evaluations"
+
+
+def test_train_policy_row_prints_the_resolved_omega_and_its_placement() -> None:
+    def shown(manifest):
+        return catalog.params_summary(train_policy.STAGE, manifest)
+
+    domain = {"algo": "domain", "omega": None}
+    resolved = {"omega": "kl", "omega_at": "batch"}
+    assert shown(_policy(domain, resolved=resolved)) == "algo=domain ω=kl@batch seed=0"
+    # the manifest's record wins over what the params would resolve to today
+    ratio = _policy(domain, resolved={"omega": "ratio", "omega_at": "state"})
+    assert "ω=ratio@state" in shown(ratio)
+    mopo = _policy({"algo": "mopo", "cql_lambda": 5.0}, resolved={"omega": None, "omega_at": None})
+    assert "ω=none " in shown(mopo)
+    # manifests from before ``resolved`` was recorded: ω from the params, placement if named
+    assert "ω=none " in shown(_policy({"algo": "mopo", "cql_lambda": 5.0}))
+    old = {"algo": "domain", "omega": "ratio"}
+    assert shown(_policy(old)) == "algo=domain ω=ratio seed=0"
+    assert "ω=kl@action " in shown(_policy({"algo": "domain", "omega_at": "action"}))
+    assert "ω=uniform " in shown(_policy({"algo": "combo"}))
+    assert "ω=kl " in shown(_policy({"algo": "combo", "omega": "kl"}))  # refused today: as is
+
+
+def test_list_and_show_print_the_resolved_omega(store) -> None:
+    data, model = store.get("make-dataset-mujoco", DATA_KEY), store.get("fit-model", MODEL_KEY)
+    _make(
+        store,
+        "train-policy",
+        "eeee6666deadbeef0006",
+        node="t-domain",
+        params={"method": {"algo": "domain", "omega": None, "rollout_length": 5}, "seed": 0},
+        files={"agent.pt": 10},
+        metrics={"final_score": 41.0, "score_of": "mean of the last 2 evaluations"},
+        inputs={"dataset": data, "model": model},
+        extra={"resolved": {"omega": "kl", "omega_at": "batch"}},
     )
-    mopo = {"method": {"algo": "mopo", "cql_lambda": 5.0}, "seed": 0}
-    assert "ω=none" in catalog.params_summary("train-policy", mopo)
-    domain = {"method": {"algo": "domain", "omega": "ratio"}, "seed": 0}
-    assert catalog.params_summary("train-policy", domain) == "algo=domain ω=ratio seed=0"
+    row = catalog.rows(store, "train-policy")[-1]
+    assert (row.params, row.score) == (
+        "algo=domain H=5 ω=kl@batch seed=0",
+        "score 41.0 (last 2 evals)",
+    )
+    info = catalog.describe(catalog.find(store, "eeee"), store, GRAPH)
+    assert info["summary"] == {"params": row.params, "score": row.score}
+    text = "\n".join(catalog.format_show(info))
+    assert re.search(r"^  main params +algo=domain H=5 ω=kl@batch seed=0$", text, re.M)
+    assert re.search(r"^  score +score 41\.0 \(last 2 evals\)$", text, re.M)
 
 
-def test_unknown_stage_falls_back_to_the_seed(store) -> None:
-    assert catalog.params_summary("not-a-stage", {"seed": 3, "x": 1, "y": [1, 2]}) == "seed=3"
+@dataclass(frozen=True)
+class FakeParams:
+    seed: int = 0
+    width: int = 3
+    name: str = "a"
+
+
+def _fake(name: str, **display) -> StageSpec:
+    return StageSpec(name, FakeParams, (), lambda ctx: None, __name__, **display)
+
+
+def test_a_row_shows_what_its_stage_declares(store) -> None:
+    _make(
+        store,
+        "fake-stage",
+        "ffff7777deadbeef0007",
+        node="fake",
+        params={"seed": 4, "width": 8, "name": "a"},
+        files={"out.txt": 1},
+        metrics={"loss": 0.5},
+        extra={"noted": "wide"},
+    )
+    fake = _fake(
+        "fake-stage",
+        main_params=("width", "name", "missing"),
+        param_labels={"width": "W"},
+        resolved_params=lambda m: {"name": m["noted"]},
+        summarise=lambda m: f"loss {m['metrics']['loss']}",
+    )
+    row = catalog.rows(store, "fake-stage", stages={"fake-stage": fake})[0]
+    assert (row.params, row.score) == ("W=8 name=wide", "loss 0.5")
+    # declaring nothing: the seed and the params that differ from the defaults, no score
+    bare = catalog.rows(store, "fake-stage", stages={"fake-stage": _fake("fake-stage")})[0]
+    assert (bare.params, bare.score) == ("seed=4 width=8", "")
+    # not in the registry: the seed only (no defaults to compare with)
+    unknown = catalog.rows(store, "fake-stage", stages={})[0]
+    assert (unknown.params, unknown.score) == ("seed=4", "")
+    # a hook that fails on a manifest only loses its part of the row
+    broken = _fake("fake-stage", main_params=("seed",), summarise=lambda m: m["nothing"])
+    assert catalog.rows(store, "fake-stage", stages={"fake-stage": broken})[0].score == ""
+
+
+def test_the_catalog_asks_the_stage_not_its_name(store) -> None:
+    """A stage named train-policy that declares another summary gets that one: the catalog
+    has no rules of its own for any stage name."""
+    other = _fake(
+        "train-policy", main_params=("seed",), summarise=lambda m: f"{m['metrics']['steps']} steps"
+    )
+    row = catalog.rows(store, "train-policy", stages={"train-policy": other})[0]
+    assert (row.params, row.score) == ("seed=2", "300 steps")
+    plain = catalog.rows(store, "train-policy", stages={})[0]
+    assert (plain.params, plain.score) == ("seed=2", "")
+    source = Path(catalog.__file__).read_text()
+    for name in load_pipeline(SHIPPED).stages:
+        assert f'"{name}"' not in source and f"'{name}'" not in source, name
+
+
+def test_the_pipeline_registry_gives_the_default_rows(store) -> None:
+    registry = StageRegistry(load_pipeline(SHIPPED))
+    assert catalog.rows(store, stages=registry) == catalog.rows(store)
+
+
+def test_unknown_stage_falls_back_to_the_seed() -> None:
+    manifest = {"params": {"seed": 3, "x": 1, "y": [1, 2]}}
+    assert catalog.params_summary(None, manifest) == "seed=3"
+    assert catalog.score_summary(None, manifest) == ""
 
 
 def test_stage_filter(store) -> None:
@@ -339,3 +462,19 @@ def test_format_show(store) -> None:
     assert re.search(r"^  holdout_mse +\[0\.01, 0\.02\]$", text, re.M)
     for section in ("params", "inputs", "outputs", "files", "metrics"):
         assert section in lines
+
+
+def test_every_declared_main_param_is_a_param_of_its_stage() -> None:
+    registry = StageRegistry(load_pipeline(SHIPPED))
+    declaring = 0
+    for name in registry.spec.stages:
+        spec = registry.get(name)
+        defaults = params_dict(spec.params_type())
+        for dotted in spec.main_params:
+            node = defaults
+            for part in dotted.split("."):
+                assert isinstance(node, dict) and part in node, (name, dotted)
+                node = node[part]
+        assert set(spec.param_labels) <= set(spec.main_params), name
+        declaring += bool(spec.main_params)
+    assert declaring >= 8

@@ -16,7 +16,9 @@ from matplotlib.figure import Figure
 
 from domain_pipe.report import paper_numbers as paper
 from domain_pipe.report.figures import save_png
-from domain_pipe.report.paper_report import ReportContext, build_report, score_matrices
+from domain_pipe.report.paper_report import ReportContext, build_report
+from domain_pipe.report.table_sections import score_matrices
+from domain_pipe.report.tables import from_json, to_latex, to_markdown
 
 REPS = 500
 
@@ -222,6 +224,22 @@ def test_every_figure_renders_and_every_number_is_in_both_tables(tmp_path, synth
     assert "Generated data is not D4RL data" in markdown
     assert "higher than COMBO's: holds" in markdown and "0.0140 inside, 0.0280 outside" in markdown
     assert results["tables"]["table2"]["ours"]["hopper-medium-replay"]["DOMAIN"]["seeds"] == 3
+
+
+def test_results_print_each_table_as_the_readme_and_its_tex_file_show_it(tmp_path, synthetic):
+    found, missing = synthetic
+    out, results = _report(tmp_path, found, missing)
+    markdown = (out / "README.md").read_text()
+    printed = results["printed"]
+    assert set(printed) == {"table2", "rliable", "table5", "table44", "cost", "fig6_q"}
+    for key, data in printed.items():
+        table = from_json(data)
+        assert to_markdown(table) in markdown, key
+        tex = out / "tables" / f"{key}.tex"
+        assert tex.exists() == table.tex, key
+        if table.tex:
+            assert tex.read_text() == to_latex(table), key
+    assert printed["table2"]["rows"][4][:2] == ["hopper-medium-replay", "generated, 300 steps"]
 
 
 def _direct(scores: dict, aggregate):

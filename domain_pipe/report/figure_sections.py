@@ -1,0 +1,222 @@
+"""The report's figure sections: Figs. 4, 6, 7 and 8 and the toy ablation.
+
+Figs. 4 and 7 are drawn here from artifact tables; Figs. 6 and 8 and the ablation's files are
+copied from the artifacts that drew them.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pandas as pd
+from matplotlib.figure import Figure
+
+from domain_pipe.agents.model_based_config import ALGO_NAMES, ALGOS
+from domain_pipe.report import paper_numbers as paper
+from domain_pipe.report.figures import save_png_svg
+from domain_pipe.report.section import ReportContext, Section, policy_rows
+from domain_pipe.report.tables import MISSING, Table, fmt, rounded, to_markdown
+from domain_pipe.store.store import ArtifactRef
+
+
+def fig4_section(ctx: ReportContext) -> Section:
+    """Cumulative model error over H per env, one line per data level; ``extra["mean"]`` is
+    ``{env-level: {H: mean error}}``."""
+    title = "Fig. 4: cumulative model error"
+    found = {n: r for n, r in ctx.found.get("fig4", {}).items() if r.stage == "eval-model-error"}
+    if not found:
+        return Section(title, MISSING + ctx.missing_note("fig4"))
+    fig = Figure(figsize=(12, 3.4))
+    axes = fig.subplots(1, 3)
+    means = {}
+    for ax, env in zip(axes, paper.ENVS):
+        for _, ref in sorted(found.items()):
+            data = ref.manifest.get("dataset") or {}
+            if data.get("env") != env:
+                continue
+            rows = pd.read_csv(ref.file("table"))
+            ax.errorbar(
+                rows.horizon,
+                rows["mean"],
+                yerr=rows["std"],
+                marker="o",
+                capsize=3,
+                label=data.get("level"),
+            )
+            means[f"{env}-{data.get('level')}"] = {
+                str(int(h)): rounded(m, 4) for h, m in zip(rows.horizon, rows["mean"])
+            }
+        ax.set(
+            xlabel="rollout length H", ylabel="cumulative state error (L2)", yscale="log", title=env
+        )
+        ax.set_xticks([1, 3, 5, 7])
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=7, title="± std over starts", title_fontsize=6)
+    fig.tight_layout()
+    files = save_png_svg(fig, ctx.out / "fig4")
+    keys = ", ".join(f"`{r.key}`" for r in found.values())
+    md = f"![Fig. 4](fig4.png)\n\nFrom eval-model-error artifacts {keys}.\n" + ctx.missing_note(
+        "fig4"
+    )
+    return Section(title, md, extra={"files": files, "mean": means})
+
+
+FIG6_PANELS = (  # (stage, output, copied as)
+    ("plot-toy-data", "figure", "fig6a.png"),
+    ("plot-toy-model", "figure", "fig6b.png"),
+    ("toy-q-analysis", "fig6c", "fig6c.png"),
+    ("toy-q-analysis", "fig6d", "fig6d.png"),
+)
+
+
+def fig6_section(ctx: ReportContext) -> Section:
+    """The toy MDP's four panels (copied), and the toy claims as toy-q-analysis measured them."""
+    by_stage = {r.stage: r for r in ctx.found.get("fig6", {}).values()}
+    parts, copied = [], []
+    for stage, output, name in FIG6_PANELS:
+        ref = by_stage.get(stage)
+        if ref is None:
+            parts.append(f"- {name}: {MISSING}")
+            continue
+        shutil.copyfile(ref.file(output), ctx.out / name)
+        copied.append(name)
+        parts.append(f"![{name}]({name}) (from `{ref.stage}/{ref.key}`)")
+    md, tables, numbers = "\n\n".join(parts), [], {}
+    analysis = by_stage.get("toy-q-analysis")
+    if analysis is not None:
+        text, table, numbers = _toy_claims(json.loads(analysis.file("claims").read_text()))
+        md += text
+        tables.append(table)
+    md += "\n" + ctx.missing_note("fig6")
+    return Section("Fig. 6: the toy MDP", md, tables, numbers, {"files": copied})
+
+
+def _toy_claims(claims: dict) -> tuple[str, Table, dict]:
+    """The claims' Markdown (the two verdicts, then the Q table), that table and its numbers."""
+    numbers: dict = {}
+    rows = []
+    for algo in ("domain", "combo"):
+        c = claims[algo]
+        numbers[algo] = {
+            "q_accurate_mean": rounded(c["mean_q_accurate_in_distribution_mean"], 2),
+            "q_accurate_std": rounded(c["mean_q_accurate_in_distribution_std"], 2),
+        }
+        q = numbers[algo]
+        rows.append(
+            [ALGO_NAMES[algo], f"{fmt(q['q_accurate_mean'], 2)} ± {fmt(q['q_accurate_std'], 2)}"]
+        )
+    inside = claims["model_data_error_inside_mean"]
+    outside = claims["model_data_error_outside_mean"]
+    numbers["domain_less_conservative"] = bool(claims["domain_less_conservative"])
+    numbers["model_error_inside"] = rounded(inside, 4)
+    numbers["model_error_outside"] = rounded(outside, 4)
+    held = "holds" if claims["domain_less_conservative"] else "does NOT hold"
+    table = Table(
+        "fig6_q", ["method", "Q accurate"], rows, title="Fig. 6: Q on accurate actions", tex=False
+    )
+    text = (
+        f"\n\nThe paper's toy claims, as these runs measured them (means of seeds, no "
+        f"interval; `domain-pipe repro toy-ablation` tests them with 5 seeds per variant):"
+        f"\n\n- DOMAIN's Q on accurate in-distribution actions is higher than COMBO's: "
+        f"{held};\n- the model is more accurate inside the behaviour region: "
+        f"{'holds' if inside < outside else 'does NOT hold'} (mean error "
+        f"{fmt(inside, 4)} inside, {fmt(outside, 4)} outside)."
+        "\n\nMean Q(0, a) over the actions the model gets most right (seeds: mean ± std):"
+        "\n\n" + to_markdown(table)
+    )
+    return text, table, numbers
+
+
+def fig7_section(ctx: ReportContext) -> Section:
+    """Learning curves: one panel per dataset, one line per method, mean ± std over seeds."""
+    title = "Fig. 7: learning curves"
+    found = {n: r for n, r in ctx.found.get("fig7", {}).items() if r.stage == "train-policy"}
+    runs = policy_rows(found)
+    if runs.empty:
+        return Section(title, MISSING + ctx.missing_note("fig7"))
+    fig = Figure(figsize=(12, 9))
+    axes = fig.subplots(3, 3)
+    for ax, dataset in zip(axes.ravel(), paper.DATASETS):
+        for algo in ALGOS:
+            sel = runs[(runs.dataset == dataset) & (runs.algo == algo)]
+            curves = [_curve(found[n]) for n in sel.node]
+            curves = [c for c in curves if len(c)]
+            if not curves:
+                continue
+            steps, mean, std = _mean_curve(curves)
+            ax.plot(steps, mean, label=f"{ALGO_NAMES[algo]} ({len(curves)})")
+            ax.fill_between(steps, mean - std, mean + std, alpha=0.2, linewidth=0)
+        ax.set_title(dataset, fontsize=9)
+        ax.set(xlabel="gradient step", ylabel="normalised score")
+        ax.ticklabel_format(axis="x", style="sci", scilimits=(-3, 4))
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=7, title="mean ± std (seeds)", title_fontsize=6)
+    fig.tight_layout()
+    files = save_png_svg(fig, ctx.out / "fig7")
+    md = (
+        "![Fig. 7](fig7.png)\n\nFrom the `eval.jsonl` of Table 2's train-policy artifacts; "
+        "the shaded band is ± std over seeds.\n" + ctx.missing_note("fig7")
+    )
+    return Section(title, md, extra={"files": files})
+
+
+def _curve(ref: ArtifactRef) -> pd.DataFrame:
+    """The run's (step, normalized_score) evaluations; empty when its log has none."""
+    records = [json.loads(line) for line in ref.file("eval_log").read_text().splitlines() if line]
+    frame = pd.DataFrame(records)
+    if frame.empty or "normalized_score" not in frame:
+        return pd.DataFrame()
+    return frame[["step", "normalized_score"]].dropna()
+
+
+def _mean_curve(curves: list[pd.DataFrame]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Steps, mean and std over seeds at the steps every curve has (each of shape (steps,))."""
+    steps = sorted(set.intersection(*(set(c.step) for c in curves)))
+    values = np.array([[c.set_index("step").normalized_score[s] for s in steps] for c in curves])
+    return np.array(steps, float), values.mean(axis=0), values.std(axis=0)
+
+
+def fig8_section(ctx: ReportContext) -> Section:
+    """The robustness artifact's figure (copied) and its Markdown table."""
+    title = "Fig. 8: robustness"
+    tables = [r for r in ctx.found.get("fig8", {}).values() if r.stage == "robustness"]
+    if not tables:
+        return Section(title, MISSING + ctx.missing_note("fig8"))
+    ref = tables[0]
+    for output, name in (("figure_png", "fig8.png"), ("figure_svg", "fig8.svg")):
+        shutil.copyfile(ref.file(output), ctx.out / name)
+    md = (
+        f"![Fig. 8](fig8.png)\n\nFrom `robustness/{ref.key}` (normalised scores; each cell "
+        f"its own eval-robustness artifact).\n\n"
+        + ref.file("table").read_text()
+        + ctx.missing_note("fig8")
+    )
+    return Section(title, md, extra={"files": ["fig8.png", "fig8.svg"]})
+
+
+ABLATION_FILES = {  # toy-ablation output -> its name under ablation/
+    "runs": "ablation_runs.csv",
+    "summary": "ablation.csv",
+    "claims": "claims.json",
+    "table": "ablation.md",
+}
+
+
+def toy_ablation_section(ctx: ReportContext) -> Section:
+    """The toy claims tested (5 seeds per variant, bootstrap intervals, verdicts): the
+    toy-ablation artifact's table, its files copied under ``ablation/``."""
+    title = "The toy claims tested (ablation)"
+    found = [r for r in ctx.found.get("toy-ablation", {}).values() if r.stage == "toy-ablation"]
+    if not found:
+        return Section(title, MISSING + ctx.missing_note("toy-ablation"))
+    ref = found[0]
+    (ctx.out / "ablation").mkdir(exist_ok=True)
+    for output, name in ABLATION_FILES.items():
+        shutil.copyfile(ref.file(output), ctx.out / "ablation" / name)
+    md = (
+        f"From `toy-ablation/{ref.key}` (files in `ablation/`; docs/design.md §6.4 says what "
+        "each variant changes).\n\n" + ref.file("table").read_text()
+    )
+    return Section(title, md, extra={"files": [f"ablation/{n}" for n in ABLATION_FILES.values()]})

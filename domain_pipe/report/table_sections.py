@@ -1,0 +1,403 @@
+"""The report's table sections: Table 2, its rliable aggregates, Tables 5 and 44, the cost table.
+
+Each computes its numbers once (``Section.numbers``, the rounded values it prints) and one
+``Table`` from them, which ``tables.py`` prints as Markdown, LaTeX and JSON.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+from domain_pipe.agents.model_based_config import ALGO_NAMES, ALGOS
+from domain_pipe.report import paper_numbers as paper
+from domain_pipe.report.section import ReportContext, Section, artifact_list, policy_rows
+from domain_pipe.report.stats import iqm_intervals, probability_of_improvement
+from domain_pipe.report.tables import MISSING, Table, fmt, rounded, to_markdown
+from domain_pipe.store.store import ArtifactRef
+
+OURS = [ALGO_NAMES[a] for a in ALGOS]  # the "ours" columns, in ALGOS order
+
+
+# -- Table 2 --------------------------------------------------------------------------------
+def table2_section(ctx: ReportContext) -> Section:
+    """Our scores per dataset and method beside the paper's Table 2, with both averages."""
+    found = ctx.found.get("table2", {})
+    runs = policy_rows(found)
+    numbers = _table2_numbers(runs)
+    recomputed = numbers["paper_recomputed_average"]
+    differences = {
+        m: {"printed": paper.TABLE2_PRINTED_AVERAGE[m], "recomputed": recomputed[m]}
+        for m in paper.TABLE2_METHODS
+        if round(recomputed[m], 1) != paper.TABLE2_PRINTED_AVERAGE[m]
+    }
+    sources = sorted(set(runs.source)) or [MISSING]
+    budgets = sorted({int(s) for s in runs.steps.dropna()}) or [MISSING]
+    table = _table2_table(numbers, _provenance(runs))
+    md = [
+        "Normalised scores: ours (mean ± std over seeds of the mean of each run's last 5 "
+        "evaluations; never the best) beside the paper's published Table 2.",
+        f"Our data: **{', '.join(sources)}**; budget: {', '.join(map(str, budgets))} gradient "
+        f"steps per run; profile `{ctx.profile}`.",
+    ]
+    if "generated" in sources:
+        md.append(
+            "**Generated data is not D4RL data**: our rows come from this project's own "
+            "generated datasets and are not comparable with the paper's D4RL numbers."
+        )
+    compared = "; ".join(
+        f"{m}: printed {v['printed']}, recomputed {v['recomputed']:.2f}"
+        for m, v in differences.items()
+    )
+    md += [
+        "",
+        to_markdown(table),
+        "",
+        "Paper averages recomputed from its own cells: "
+        + (compared or "every printed average matches (to the printed digit)."),
+        ctx.missing_note("table2"),
+        artifact_list(found.values()),
+    ]
+    per_seed = {
+        f"{r.dataset}/{r.algo}/s{r.seed}": {"score": r.score, "key": r.key, "node": r.node}
+        for r in runs.itertuples()
+    }
+    extra = {"average_differences": differences, "runs": per_seed, "sources": sources}
+    return Section(table.title, "\n".join(md), [table], numbers, extra)
+
+
+def _table2_numbers(runs: pd.DataFrame) -> dict:
+    """ours (dataset -> method -> mean, std, seeds), ours_average, and the paper's cells with
+    its printed and recomputed averages."""
+    ours: dict = {}
+    for dataset in paper.DATASETS:
+        for algo in ALGOS:
+            cell = runs[(runs.dataset == dataset) & (runs.algo == algo)].dropna(subset=["score"])
+            scores = cell.score.to_numpy(float)
+            ours.setdefault(dataset, {})[ALGO_NAMES[algo]] = {
+                "mean": rounded(scores.mean()) if len(scores) else None,
+                "std": rounded(scores.std()) if len(scores) else None,
+                "seeds": len(scores),
+            }
+    ours_average = {}
+    for name in OURS:
+        means = [ours[d][name]["mean"] for d in paper.DATASETS]
+        ours_average[name] = rounded(np.mean(means)) if None not in means else None
+    return {
+        "ours": ours,
+        "ours_average": ours_average,
+        "paper": {d: dict(paper.TABLE2[d]) for d in paper.DATASETS},
+        "paper_domain_std": dict(paper.TABLE2_DOMAIN_STD),
+        "paper_printed_average": dict(paper.TABLE2_PRINTED_AVERAGE),
+        "paper_recomputed_average": {
+            m: rounded(np.mean([paper.TABLE2[d][m] for d in paper.DATASETS]), 2)
+            for m in paper.TABLE2_METHODS
+        },
+    }
+
+
+def _provenance(runs: pd.DataFrame) -> dict[str, str]:
+    """dataset -> "generated, 300 steps" for the datasets with runs."""
+    provenance = {}
+    for dataset in paper.DATASETS:
+        rows = runs[runs.dataset == dataset]
+        if len(rows):
+            steps = "/".join(str(int(s)) for s in sorted(set(rows.steps.dropna())))
+            provenance[dataset] = f"{'/'.join(sorted(set(rows.source)))}, {steps} steps"
+    return provenance
+
+
+def _table2_table(t: dict, provenance: dict[str, str]) -> Table:
+    rows = []
+    for d in paper.DATASETS:
+        ours = [_ours_cell(t["ours"][d][m]) for m in OURS]
+        published = [
+            f"{fmt(t['paper'][d][m])} ± {fmt(t['paper_domain_std'][d])}"
+            if m == "DOMAIN"
+            else t["paper"][d][m]
+            for m in paper.TABLE2_METHODS
+        ]
+        rows.append([d, provenance.get(d), *ours, *published])
+    rows.append(
+        [
+            "average (ours: over datasets; paper: as printed)",
+            "",
+            *(t["ours_average"][m] for m in OURS),
+            *(t["paper_printed_average"][m] for m in paper.TABLE2_METHODS),
+        ]
+    )
+    rows.append(
+        [
+            "paper: average of its printed cells",
+            "",
+            *[""] * len(OURS),
+            *(fmt(t["paper_recomputed_average"][m], 2) for m in paper.TABLE2_METHODS),
+        ]
+    )
+    header = [
+        "dataset",
+        "our data, budget",
+        *(f"ours {m}" for m in OURS),
+        *(f"paper {m}" for m in paper.TABLE2_METHODS),
+    ]
+    note = "Ours: mean ± std (seeds). The paper's DOMAIN column carries its printed ± std."
+    return Table(
+        "table2",
+        header,
+        rows,
+        [note],
+        title="Table 2: D4RL-style scores",
+        breaks=[len(paper.DATASETS)],
+    )
+
+
+def _ours_cell(cell: dict) -> str | None:
+    """ "mean ± std (seeds)", or None when the cell has no runs."""
+    if cell["mean"] is None:
+        return None
+    return f"{fmt(cell['mean'])} ± {fmt(cell['std'])} ({cell['seeds']})"
+
+
+# -- rliable --------------------------------------------------------------------------------
+def rliable_section(ctx: ReportContext) -> Section:
+    """IQM with stratified-bootstrap 95% intervals per method, and P(DOMAIN > COMBO), over the
+    datasets where every method has the same number of seeds (at least 1)."""
+    title = "Aggregates (rliable)"
+    runs = policy_rows(ctx.found.get("table2", {})).dropna(subset=["score"])
+    matrices, tasks = score_matrices(runs)
+    if not tasks:
+        return Section(
+            title, "No dataset has runs of every method yet." + ctx.missing_note("table2")
+        )
+    iqm = iqm_intervals(matrices, ctx.reps, ctx.seed)
+    poi = probability_of_improvement(matrices["DOMAIN"], matrices["COMBO"], ctx.reps, ctx.seed)
+    numbers = {
+        "iqm": {m: {k: rounded(v) for k, v in row.items()} for m, row in iqm.items()},
+        "p_domain_over_combo": {k: rounded(v, 2) for k, v in poi.items()},
+    }
+    rows: list[list] = [
+        [m, r["iqm"], f"[{fmt(r['low'])}, {fmt(r['high'])}]"] for m, r in numbers["iqm"].items()
+    ]
+    p = numbers["p_domain_over_combo"]
+    rows.append(["P(DOMAIN > COMBO)", fmt(p["p"], 2), f"[{fmt(p['low'], 2)}, {fmt(p['high'], 2)}]"])
+    table = Table(
+        "rliable", ["method", "IQM", "95% interval"], rows, title=title, breaks=[len(iqm)]
+    )
+    md = [
+        f"Over {len(tasks)} dataset(s) ({', '.join(tasks)}) × {matrices['DOMAIN'].shape[0]} "
+        f"seed(s); stratified bootstrap with {ctx.reps} resamples (rliable). With few seeds the "
+        "intervals are wide; they are shown anyway.",
+        "",
+        to_markdown(table),
+        ctx.missing_note("table2"),
+    ]
+    return Section(title, "\n".join(md), [table], numbers, {"tasks": tasks})
+
+
+def score_matrices(runs: pd.DataFrame) -> tuple[dict[str, np.ndarray], list[str]]:
+    """{method: (seeds, tasks)} over the datasets where every method has runs, each cut to the
+    fewest seeds any method has there (in seed order)."""
+    tasks, counts = [], []
+    for d in paper.DATASETS:
+        n = [len(runs[(runs.dataset == d) & (runs.algo == a)]) for a in ALGOS]
+        if min(n) > 0:
+            tasks.append(d)
+            counts.append(min(n))
+    if not tasks:
+        return {}, []
+    seeds = min(counts)
+    matrices = {}
+    for algo in ALGOS:
+        columns = []
+        for d in tasks:
+            cell = runs[(runs.dataset == d) & (runs.algo == algo)].sort_values("seed")
+            columns.append(cell.score.to_numpy(float)[:seeds])
+        matrices[ALGO_NAMES[algo]] = np.stack(columns, axis=1)
+    return matrices, tasks
+
+
+# -- Tables 5 and 44 ------------------------------------------------------------------------
+def sweep_cells(ctx: ReportContext, target: str) -> pd.DataFrame:
+    """The cells.csv of the target's sweep-table artifact (empty when it is missing)."""
+    tables = [r for r in ctx.found.get(target, {}).values() if r.stage == "sweep-table"]
+    if not tables:
+        return pd.DataFrame(
+            columns=["dataset", "cql_lambda", "rollout_length", "final_score", "key"]
+        )
+    return pd.read_csv(tables[0].file("cells_csv")).drop_duplicates("key")
+
+
+def _mean_score(cells: pd.DataFrame, dataset: str, lam: float, h: int) -> float | None:
+    """The rounded mean final score of the dataset's (λ, H) cell, or None without runs."""
+    sel = cells[cells.dataset == dataset]
+    sel = sel[np.isclose(sel.cql_lambda.astype(float), lam)]
+    scores = sel[sel.rollout_length.astype(int) == h].final_score.dropna().to_numpy(float)
+    return rounded(scores.mean()) if len(scores) else None
+
+
+def table5_section(ctx: ReportContext) -> Section:
+    """DOMAIN's score over λ × H per dataset, ours / the paper's."""
+    cells = sweep_cells(ctx, "table5")
+    numbers: dict = {"ours": {}, "paper": {}}
+    rows = []
+    for d in paper.DATASETS:
+        row: list = [d]
+        for lam, h in paper.TABLE5_CELLS:
+            mean, published = _mean_score(cells, d, lam, h), paper.TABLE5[d][(lam, h)]
+            numbers["ours"].setdefault(d, {})[f"{lam:g},{h}"] = mean
+            numbers["paper"].setdefault(d, {})[f"{lam:g},{h}"] = published
+            row.append(f"{fmt(mean)} / {fmt(published, 2)}")
+        rows.append(row)
+    header = ["dataset", *(f"λ={lam:g} H={h}" for lam, h in paper.TABLE5_CELLS)]
+    note = "Each cell: ours (mean over seeds) / the paper's (printed with two decimals)."
+    table = Table("table5", header, rows, [note], title="Table 5: λ × H")
+    md = (
+        to_markdown(table)
+        + "\n"
+        + ctx.missing_note("table5")
+        + artifact_list(ctx.found.get("table5", {}).values())
+    )
+    keys = sorted(cells.key) if len(cells) else []
+    return Section(table.title, md, [table], numbers, {"keys": keys})
+
+
+def table44_section(ctx: ReportContext) -> Section:
+    """λ at the dataset's H and H at the dataset's λ, ours / the paper's."""
+    cells = sweep_cells(ctx, "table44")
+    numbers: dict = {"ours_lambda": {}, "ours_horizon": {}, "paper_lambda": {}, "paper_horizon": {}}
+    rows = [_table44_row(cells, d, numbers) for d in paper.DATASETS]
+    header = [
+        "dataset",
+        "H",
+        *(f"λ={x:g}" for x in paper.TABLE44_LAMBDAS),
+        "λ",
+        *(f"H={h}" for h in paper.TABLE44_HORIZONS),
+    ]
+    note = "Each cell: ours (mean over seeds) / the paper's."
+    table = Table("table44", header, rows, [note], title="Table 44: λ and H analyses")
+    md = (
+        "λ at the dataset's H, and H at the dataset's λ (paper §5.1).\n\n"
+        + to_markdown(table)
+        + "\n"
+        + ctx.missing_note("table44")
+        + artifact_list(ctx.found.get("table44", {}).values())
+    )
+    return Section(table.title, md, [table], numbers)
+
+
+def _table44_row(cells: pd.DataFrame, d: str, numbers: dict) -> list:
+    """The dataset's row: its H, "ours / paper" over λ, its λ, "ours / paper" over H; fills
+    ``numbers`` (ours_lambda, paper_lambda, ours_horizon, paper_horizon) on the way."""
+    h_fixed, by_lam = paper.TABLE44_LAMBDA[d]
+    lam_fixed, by_h = paper.TABLE44_HORIZON[d]
+    row: list = [d, h_fixed]
+    for lam in paper.TABLE44_LAMBDAS:
+        mean = _mean_score(cells, d, lam, h_fixed)
+        numbers["ours_lambda"].setdefault(d, {})[f"{lam:g}"] = mean
+        numbers["paper_lambda"].setdefault(d, {})[f"{lam:g}"] = by_lam[lam]
+        row.append(f"{fmt(mean)} / {fmt(by_lam[lam])}")
+    row.append(f"{lam_fixed:g}")
+    for h in paper.TABLE44_HORIZONS:
+        mean = _mean_score(cells, d, lam_fixed, h)
+        numbers["ours_horizon"].setdefault(d, {})[str(h)] = mean
+        numbers["paper_horizon"].setdefault(d, {})[str(h)] = by_h[h]
+        row.append(f"{fmt(mean)} / {fmt(by_h[h])}")
+    return row
+
+
+# -- cost -----------------------------------------------------------------------------------
+def cost_section(ctx: ReportContext) -> Section:
+    """Wall time of model training and of policy learning per method and env, from the
+    manifests (the last build segment of each artifact)."""
+    found = ctx.found.get("cost", {})
+    numbers = _cost_numbers(found)
+    table = _cost_table(numbers)
+    printed, recomputed = paper.COST_PRINTED_AVERAGE, numbers["paper_recomputed_average"]
+    differs = [m for m in paper.COST if recomputed[m] != printed[m]]
+    md = [
+        "Seconds per run: model training (fit-model) + policy learning (train-policy), mean "
+        "over the env's datasets and seeds, from each artifact's manifest (this machine and "
+        "its load, one thread per run unless the manifests say otherwise; a resumed run "
+        "counts only its last segment). The paper's numbers are from its own hardware. For "
+        "ours, 'average' is the mean over envs; the ratio row compares averages.",
+        "",
+        to_markdown(table),
+        "",
+    ]
+    if differs:
+        md.append(
+            "The paper's printed averages differ from the means of its cells for "
+            + ", ".join(f"{m} (printed {printed[m]}, recomputed {recomputed[m]})" for m in differs)
+            + "."
+        )
+    md += [ctx.missing_note("cost"), artifact_list(found.values())]
+    return Section(table.title, "\n".join(md), [table], numbers)
+
+
+def _cost_numbers(found: dict[str, ArtifactRef]) -> dict:
+    """ours (method -> env -> seconds, and average), the paper's cells with its printed and
+    recomputed averages, and the DOMAIN / COMBO ratio of the averages."""
+    runs = policy_rows(found)
+    model_wall = {
+        ref.key: ref.manifest.get("timing", {}).get("wall_s")
+        for ref in found.values()
+        if ref.stage == "fit-model"
+    }
+    runs["model_wall_s"] = runs.model_key.map(model_wall)
+    runs["env"] = runs.dataset.str.split("-").str[0]
+    ours = {}
+    for algo in ALGOS:
+        values = []
+        for env in paper.COST_ENVS:
+            sel = runs[(runs.algo == algo) & (runs.env == env)].dropna(subset=["wall_s"])
+            total = (sel.wall_s + sel.model_wall_s.fillna(0)).to_numpy(float)
+            values.append(rounded(total.mean()) if len(total) else None)
+        average = rounded(np.mean(values)) if None not in values else None
+        ours[ALGO_NAMES[algo]] = {**dict(zip(paper.COST_ENVS, values)), "average": average}
+    printed = paper.COST_PRINTED_AVERAGE
+    recomputed = {m: rounded(np.mean(list(v.values())), 1) for m, v in paper.COST.items()}
+    ours_d, ours_c = ours["DOMAIN"]["average"], ours["COMBO"]["average"]
+    return {
+        "ours": ours,
+        "paper": {m: dict(v) for m, v in paper.COST.items()},
+        "paper_printed_average": dict(printed),
+        "paper_recomputed_average": recomputed,
+        "ratio_domain_combo": {
+            "ours": rounded(ours_d / ours_c, 2) if ours_d and ours_c else None,
+            "paper_printed": rounded(printed["DOMAIN"] / printed["COMBO"], 2),
+            "paper_recomputed": rounded(recomputed["DOMAIN"] / recomputed["COMBO"], 2),
+        },
+    }
+
+
+def _cost_table(t: dict) -> Table:
+    """Our rows, the paper's rows, then the DOMAIN / COMBO ratio of each."""
+    blank = [""] * len(paper.COST_ENVS)
+    rows: list[list] = [
+        [
+            name,
+            *(t["ours"][name][e] for e in paper.COST_ENVS),
+            t["ours"][name]["average"],
+            "",
+            "ours",
+        ]
+        for name in OURS
+    ]
+    for method, by_env in t["paper"].items():
+        average = t["paper_printed_average"][method]
+        recomputed = t["paper_recomputed_average"][method]
+        rows.append([method, *(by_env[e] for e in paper.COST_ENVS), average, recomputed, "paper"])
+    r = t["ratio_domain_combo"]
+    rows.append(["DOMAIN / COMBO", *blank, fmt(r["ours"], 2), "", "ours"])
+    rows.append(
+        [
+            "DOMAIN / COMBO",
+            *blank,
+            fmt(r["paper_printed"], 2),
+            fmt(r["paper_recomputed"], 2),
+            "paper",
+        ]
+    )
+    header = ["method", *paper.COST_ENVS, "average", "paper: average of its cells", "source"]
+    breaks = [len(OURS), len(OURS) + len(t["paper"])]
+    return Table("cost", header, rows, title="Cost table: wall time", breaks=breaks)

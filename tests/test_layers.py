@@ -1,0 +1,117 @@
+"""The layering rule of docs/architecture.md, checked by reading every import of the package.
+
+Imports point down: a module imports from its own layer or a lower one, never a higher one;
+``agents`` and ``dynamics`` share a layer but do not import each other (agents take a
+``ModelEnvLike`` protocol); ``store`` imports nothing of the project outside itself.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+PACKAGE = Path(__file__).resolve().parents[1] / "domain_pipe"
+
+# bottom first; a package's rank is its layer
+LAYERS: tuple[tuple[str, ...], ...] = (
+    ("store",),
+    ("core",),
+    ("envs",),
+    ("data",),
+    ("agents", "dynamics"),
+    ("report",),
+    ("stages",),
+    ("orchestration",),
+    ("cli",),
+)
+RANK = {package: rank for rank, packages in enumerate(LAYERS) for package in packages}
+SIBLINGS_APART = {("agents", "dynamics"), ("dynamics", "agents")}
+
+
+def _module_name(path: Path, root: Path) -> str:
+    parts = path.relative_to(root.parent).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def _imports(path: Path, root: Path) -> set[str]:
+    """Absolute names of the project modules a file imports, at any depth (function bodies and
+    TYPE_CHECKING blocks included)."""
+    module = _module_name(path, root)
+    package = module if path.name == "__init__.py" else module.rpartition(".")[0]
+    found = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            found.update(alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = package.split(".")[: len(package.split(".")) - node.level + 1]
+                name = ".".join(base + ([node.module] if node.module else []))
+            else:
+                name = node.module or ""
+            found.add(name)
+            if name == "domain_pipe":  # from domain_pipe import cli
+                found.update(f"domain_pipe.{alias.name}" for alias in node.names)
+    return {n for n in found if n.startswith("domain_pipe.")}
+
+
+def _layer_of(module: str) -> str:
+    return module.split(".")[1]
+
+
+def layer_violations(root: Path = PACKAGE) -> list[str]:
+    """Every import that breaks the rule, as ``importer -> imported (why)``."""
+    problems = []
+    for path in sorted(root.rglob("*.py")):
+        importer = _module_name(path, root)
+        if importer == "domain_pipe":
+            continue
+        own = _layer_of(importer)
+        if own not in RANK:
+            problems.append(f"{importer}: not in any layer of LAYERS")
+            continue
+        for imported in sorted(_imports(path, root)):
+            other = _layer_of(imported)
+            if other not in RANK:
+                problems.append(f"{importer} -> {imported} (not in any layer)")
+            elif RANK[other] > RANK[own]:
+                problems.append(f"{importer} -> {imported} (imports a higher layer)")
+            elif (own, other) in SIBLINGS_APART:
+                problems.append(f"{importer} -> {imported} (agents and dynamics stay apart)")
+    return problems
+
+
+def test_every_import_points_down() -> None:
+    assert layer_violations() == []
+
+
+def test_every_package_has_a_layer() -> None:
+    packages = {p.name for p in PACKAGE.iterdir() if (p / "__init__.py").is_file()}
+    assert packages == set(RANK)
+    top_level = sorted(p.name for p in PACKAGE.glob("*.py") if p.name != "__init__.py")
+    assert top_level == [], f"top-level modules hide their layer: {top_level}"
+
+
+@pytest.mark.parametrize(
+    ("importer", "source", "why"),
+    [
+        ("store/x.py", "from domain_pipe.core.errors import UserError\n", "higher layer"),
+        ("data/x.py", "def f():\n    from domain_pipe.stages import fit_model\n", "higher layer"),
+        ("agents/x.py", "from domain_pipe.dynamics.ensemble import X\n", "stay apart"),
+        ("stages/x.py", "from ..cli import ui\n", "higher layer"),
+        ("agents/x.py", "from domain_pipe.data.batch import TransitionBatch\n", None),
+    ],
+)
+def test_a_planted_import_is_caught(tmp_path: Path, importer: str, source: str, why) -> None:
+    root = tmp_path / "domain_pipe"
+    for package in RANK:
+        (root / package).mkdir(parents=True)
+        (root / package / "__init__.py").write_text("")
+    (root / "__init__.py").write_text("")
+    (root / importer).write_text(source)
+    problems = layer_violations(root)
+    if why is None:
+        assert problems == []
+    else:
+        assert len(problems) == 1 and why in problems[0], problems
