@@ -1,8 +1,11 @@
-"""Shared fixtures: run the real ``domain-pipe`` console script, and throw-away stage packages."""
+"""Shared fixtures: run ``domain-pipe`` in this process (``run_cli``) or as the real console
+script (``dp``, for what crosses the process boundary: signals, closed pipes, exit statuses), the
+smoke store every read-only CLI test shares, and throw-away stage packages."""
 
 from __future__ import annotations
 
 import importlib
+import io
 import json
 import os
 import shutil
@@ -13,6 +16,7 @@ import threading
 import uuid
 from collections.abc import Iterator
 from contextlib import contextmanager
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import pytest
@@ -74,42 +78,168 @@ class Cli:
         )
 
 
+@dataclass
+class Result:
+    """What one in-process command did: its exit code and everything it printed."""
+
+    code: int
+    stdout: str
+    stderr: str
+
+    @property
+    def returncode(self) -> int:
+        """As subprocess.CompletedProcess names it, so one assertion helper reads both."""
+        return self.code
+
+
+class InProcessCli:
+    """Runs ``domain-pipe ARGS`` in this process through ``domain_pipe.cli.main(argv)``.
+
+    The command sees what ``Cli`` gives a subprocess: our variables cleared, the repo's
+    stages.yaml, ``env`` on top, ``cwd`` a temp dir; stdout and stderr are captured (the stderr
+    console prints to whatever ``sys.stderr`` is at print time). What a command changes of this
+    process (environment, cwd, torch's thread count) is put back afterwards.
+    """
+
+    def __init__(self, cwd: Path):
+        self.cwd = cwd
+
+    def __call__(self, *args: str, env: dict | None = None) -> Result:
+        from domain_pipe.cli import main, ui
+
+        out, err = io.StringIO(), io.StringIO()
+        threads = _torch_threads()
+        code: int | None = None
+        with pytest.MonkeyPatch.context() as mp:
+            for name in CLEARED_ENV:
+                mp.delenv(name, raising=False)
+            mp.setenv("DOMAIN_PIPE_GRAPH", str(REPO / "stages.yaml"))
+            mp.setenv("OMP_NUM_THREADS", os.environ["OMP_NUM_THREADS"])  # set_threads writes it
+            for name, value in (env or {}).items():
+                mp.setenv(name, value)
+            mp.chdir(self.cwd)
+            mp.setattr(sys, "stdout", out)
+            mp.setattr(sys, "stderr", err)
+            # as on a pipe: no colour codes, even if the console was made on a terminal (-s)
+            mp.setattr(ui.err_console, "_color_system", None)
+            try:
+                main(list(args))
+            except SystemExit as e:
+                code = e.code if isinstance(e.code, int) else (0 if e.code is None else 1)
+            finally:
+                _set_torch_threads(threads)
+        assert code is not None, "main() returned instead of raising SystemExit"
+        return Result(code, out.getvalue(), err.getvalue())
+
+
+def _torch_threads() -> int | None:
+    torch = sys.modules.get("torch")
+    return torch.get_num_threads() if torch is not None else None
+
+
+def _set_torch_threads(threads: int | None) -> None:
+    torch = sys.modules.get("torch")
+    if torch is not None:
+        torch.set_num_threads(threads or int(os.environ["OMP_NUM_THREADS"]))
+
+
 @pytest.fixture(scope="session")
 def cli_at():
-    """Cli(cwd) for fixtures wider than one test."""
+    """Cli(cwd) (console-script subprocesses) for fixtures wider than one test."""
     return Cli
 
 
 @pytest.fixture(scope="session")
-def table5_smoke(tmp_path_factory) -> tuple[Cli, Path, dict]:
-    """`repro table5 --profile smoke --json` run once from a clean store (the smoke grid:
-    hopper-medium-replay, λ × H, seed 0): (Cli, store, its JSON). Tests may add artifacts to
-    this store (a sweep, a report), never remove any."""
-    root = tmp_path_factory.mktemp("table5")
-    (root / "cwd").mkdir()
-    dp = Cli(root / "cwd")
-    store = root / "store"
-    res = dp(
-        "repro",
-        "table5",
-        "--profile",
-        "smoke",
-        "--device",
-        "cpu",
-        "--store",
-        str(store),
-        "--json",
-        timeout=600,
-    )
-    assert res.returncode == 0, res.stderr
-    return dp, store, json.loads(res.stdout)
+def in_process_at():
+    """InProcessCli(cwd) for fixtures wider than one test."""
+    return InProcessCli
 
 
 @pytest.fixture
 def dp(tmp_path: Path) -> Cli:
+    """The real console script in a subprocess (cwd: tmp_path/cwd)."""
     work = tmp_path / "cwd"
-    work.mkdir()
+    work.mkdir(exist_ok=True)
     return Cli(work)
+
+
+@pytest.fixture
+def run_cli(tmp_path: Path) -> InProcessCli:
+    """``run_cli(*argv, env=...) -> Result(code, stdout, stderr)``: one command, in this
+    process (cwd: tmp_path/cwd, the same as ``dp``'s)."""
+    work = tmp_path / "cwd"
+    work.mkdir(exist_ok=True)
+    return InProcessCli(work)
+
+
+# --------------------------------------------------------------------------- the smoke store
+
+SMOKE_ARGS = ("--profile", "smoke", "--device", "cpu")
+TOY_COMMANDS = {  # the four stage commands on the toy, in order (each reuses the previous ones)
+    "make-dataset": ("make-dataset", "toy"),
+    "fit-model": ("fit-model", "--dataset", "toy"),
+    "train-policy": ("train-policy", "--env", "toy", "--algo", "combo"),  # DOMAIN: 17 s, not 7
+    "eval-model-error": ("eval-model-error", "--dataset", "toy"),
+}
+
+
+@dataclass
+class SmokeStore:
+    """A store where ``repro table5``, ``repro fig8`` (smoke profile) and the four toy stage
+    commands (smoke profile) ran from clean, in that order, in one session."""
+
+    root: Path  # tmp dir of the fixture (the store is root/store)
+    store: Path
+    cli: InProcessCli  # cwd: root/cwd
+    table5: dict  # `repro table5 --json`
+    fig8: dict  # `repro fig8 --json`
+    toy_keys: dict[str, str] = field(default_factory=dict)  # toy stage command -> key it built
+    toy_commands: dict[str, tuple] = field(default_factory=lambda: dict(TOY_COMMANDS))
+
+    def copy(self, dst: Path) -> Path:
+        """A private copy of the store at ``dst`` (for a test that builds or records into it:
+        the shared one stays as built)."""
+        shutil.copytree(self.store, dst, symlinks=True)
+        return dst
+
+
+def _published(store: Path) -> tuple:
+    """What a write would change: the artifacts' manifests and the event index."""
+    index = store / "index.jsonl"
+    manifests = sorted(p.relative_to(store).as_posix() for p in store.glob("*/*/manifest.json"))
+    return manifests, index.read_bytes() if index.exists() else b""
+
+
+@pytest.fixture(scope="session")
+def smoke_store(tmp_path_factory) -> Iterator[SmokeStore]:
+    """Built once per test run, in process. Tests only read it (status, list, show, verify, gc
+    dry runs, dataset info, a read-only mount of it); a test that runs a command which may
+    write (repro, sweep, robustness, report, a stage command) works on ``smoke_store.copy()``.
+    At the end of the session the store must hold what it held when it was built."""
+    root = tmp_path_factory.mktemp("smoke")
+    (root / "cwd").mkdir()
+    cli, store = InProcessCli(root / "cwd"), root / "store"
+
+    def run(*args: str) -> dict:
+        res = cli(*args, *SMOKE_ARGS, "--store", str(store), "--json")
+        assert res.code == 0, f"{args}: rc={res.code}\n{res.stderr}"
+        return json.loads(res.stdout)
+
+    built = SmokeStore(root, store, cli, run("repro", "table5"), run("repro", "fig8"))
+    for name, args in TOY_COMMANDS.items():
+        out = run(*args)
+        assert out["cached"] is False, (name, out)
+        built.toy_keys[name] = out["key"]
+    published = _published(store)
+    yield built
+    assert _published(store) == published, "a test wrote into the shared smoke store"
+
+
+@pytest.fixture(scope="session")
+def table5_smoke(smoke_store) -> tuple[InProcessCli, Path, dict]:
+    """(in-process cli, shared smoke store, `repro table5 --profile smoke --json` from clean):
+    the smoke grid is hopper-medium-replay, λ × H, seed 0. Read only: copy the store to write."""
+    return smoke_store.cli, smoke_store.store, smoke_store.table5
 
 
 def read_until(

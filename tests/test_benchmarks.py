@@ -1,13 +1,19 @@
 """The benchmarks run and report what they promise (their numbers are read by people, not
-asserted: speed is never a unit test). The work per update is not a speed, so it is checked."""
+asserted: speed is never a unit test). The work per update is not a speed, so it is checked.
+
+``bench_update`` runs in process (as ``__main__``, its argv patched); ``bench_stacking`` times
+three models at the paper's sizes (~15 s on 2 cores) and is marked slow."""
 
 from __future__ import annotations
 
 import json
 import os
+import runpy
 import subprocess
 import sys
 from pathlib import Path
+
+import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -24,8 +30,34 @@ def _bench(script: str, *args: str) -> str:
     ).stdout
 
 
-def test_bench_update_json_has_every_method_and_the_papers_work_per_update() -> None:
-    report = json.loads(_bench("bench_update.py", "--json", "--updates", "1", "--rounds", "1"))
+def _bench_in_process(script: str, *args: str, monkeypatch, capsys) -> str:
+    """What ``_bench`` prints, from ``benchmarks/SCRIPT`` run as ``__main__`` in this process."""
+    import torch
+
+    monkeypatch.setattr(sys, "argv", [script, "--threads", "1", *args])
+    threads = torch.get_num_threads()
+    capsys.readouterr()
+    try:
+        runpy.run_path(str(REPO / "benchmarks" / script), run_name="__main__")
+    finally:
+        torch.set_num_threads(threads)
+    return capsys.readouterr().out
+
+
+def test_bench_update_json_has_every_method_and_the_papers_work_per_update(
+    monkeypatch, capsys
+) -> None:
+    out = _bench_in_process(
+        "bench_update.py",
+        "--json",
+        "--updates",
+        "1",
+        "--rounds",
+        "1",
+        monkeypatch=monkeypatch,
+        capsys=capsys,
+    )
+    report = json.loads(out)
     assert report["device"] == "cpu" and report["threads"] == 1 and report["matmul_gflops"] > 0
     methods = report["methods"]
     assert {"domain", "domain_state", "domain_action", "combo", "mopo"} <= set(methods)
@@ -45,6 +77,7 @@ def test_bench_update_json_has_every_method_and_the_papers_work_per_update() -> 
     }
 
 
+@pytest.mark.slow
 def test_bench_stacking_times_one_three_and_five_seeds() -> None:
     out = _bench("bench_stacking.py", "--rounds", "1")
     rows = [line.split() for line in out.splitlines() if line.startswith("  S=")]

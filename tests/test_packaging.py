@@ -223,13 +223,14 @@ def wheel(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def test_wheel_contains_graph(wheel: Path) -> None:
     names = zipfile.ZipFile(wheel).namelist()
     assert "domain_pipe/stages.yaml" in names
-    assert "domain_pipe/graph_file.py" in names
+    assert "domain_pipe/core/graph_file.py" in names
     assert not [n for n in names if n.startswith("tests/")], names
     assert "stages.yaml" not in names  # only the package's copy: nothing at site-packages/
     shipped = zipfile.ZipFile(wheel).read("domain_pipe/stages.yaml")
     assert shipped == (REPO / "domain_pipe" / "stages.yaml").read_bytes()
 
 
+@pytest.mark.slow  # a fresh venv, and the installed console script run three times
 def test_wheel_install_runs_from_empty_dir(wheel: Path, tmp_path: Path) -> None:
     venv = fresh_venv(tmp_path / "fresh", wheel)
     python, cli = venv / "bin" / "python", venv / "bin" / "domain-pipe"

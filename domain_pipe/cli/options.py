@@ -129,7 +129,15 @@ class Common:
         return ui.setup_compute(self.device, self.threads)
 
 
-_COMMON_TYPES: dict[str, Any] = {}  # Common field -> its option type; filled below the types
+_COMMON_TYPES: dict[str, Any] = {  # Common field -> its option type
+    "store": StoreOpt,
+    "profile": ProfileOpt,
+    "dry_run": DryRunOpt,
+    "device": DeviceOpt,
+    "threads": ThreadsOpt,
+    "json_out": JsonOpt,
+    "debug": DebugOpt,
+}
 
 
 def command(
@@ -205,17 +213,6 @@ def profile_of(pipeline: ui.Pipeline, profile: str | None) -> str:
         known = ", ".join(pipeline.spec.profiles)
         raise UserError(f"--profile: unknown profile {profile!r} (profiles: {known})")
     return pipeline.check_profile(profile or pipeline.spec.default_profile)
-
-
-_COMMON_TYPES.update(
-    store=StoreOpt,
-    profile=ProfileOpt,
-    dry_run=DryRunOpt,
-    device=DeviceOpt,
-    threads=ThreadsOpt,
-    json_out=JsonOpt,
-    debug=DebugOpt,
-)
 
 
 def parse_list(text: str | None, option: str, kind: type) -> tuple:

@@ -51,7 +51,14 @@ def build(
     return pipeline.run(plan, profile, common.compute(), ui.RichHooks(), given=given, user=True)
 
 
-def build_one(common: Common, pipeline: ui.Pipeline, name: str, profile: str, plan, given=None):
+def build_one(
+    common: Common,
+    pipeline: ui.Pipeline,
+    name: str,
+    profile: str,
+    plan: list[PlannedNode],
+    given: list[ArtifactRef] | None = None,
+) -> ui.Outcome | None:
     """``build``, then print the last node's result; returns that outcome (None: --dry-run)."""
     outcomes = build(common, pipeline, name, profile, plan, given)
     if outcomes is None:

@@ -235,7 +235,8 @@ def test_report_runs_on_the_real_model_env_and_discriminator() -> None:
     ``model`` is the module: every member's mean) and a normalised ``DynamicsDiscriminator``."""
     from domain_pipe.agents.discriminator import discriminator_input_stats
     from domain_pipe.data.toy import ToyDataConfig, generate_toy_dataset
-    from domain_pipe.dynamics.ensemble import EnsembleConfig, GaussianEnsemble
+    from domain_pipe.dynamics.ensemble import GaussianEnsemble
+    from domain_pipe.dynamics.ensemble_config import EnsembleConfig
     from domain_pipe.dynamics.model_env import ModelEnv
 
     g = torch.Generator().manual_seed(0)

@@ -292,7 +292,7 @@ def test_a_loaded_model_based_agent_keeps_the_discriminator_stats(tmp_path) -> N
     """Through ``ModelBasedAgent.save`` / ``.load`` (which builds the agent without data)."""
     from domain_pipe.agents.model_based import ModelBasedAgent
     from domain_pipe.agents.model_based_config import ModelBasedConfig
-    from domain_pipe.agents.sac import SACConfig
+    from domain_pipe.agents.sac_config import SACConfig
 
     sac = SACConfig(actor_hidden=(8,), critic_hidden=(8,), batch_size=16)
     config = ModelBasedConfig(disc_hidden=8, disc_normalize=True, sac=sac)

@@ -11,7 +11,8 @@ import torch
 from model_env_fakes import LinearGymEnv
 
 from domain_pipe.agents.evaluation import evaluate_policy, evaluation_seeds
-from domain_pipe.agents.sac import SAC, SACConfig
+from domain_pipe.agents.sac import SAC
+from domain_pipe.agents.sac_config import SACConfig
 from domain_pipe.envs.make import make_env
 
 

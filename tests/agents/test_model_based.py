@@ -1,5 +1,6 @@
 """The DOMAIN / COMBO / MOPO engine: config, one update's shapes, baselines, save/load,
-exact resume."""
+exact resume (one short end-to-end run and its crash/resume; the loop's schedule, a shorter then
+longer run and refused resumes are tested with a fake update in test_training_loops.py)."""
 
 from __future__ import annotations
 
@@ -24,8 +25,7 @@ from domain_pipe.agents.model_based_trainer import (
 )
 from domain_pipe.agents.penalties import uniform_omega, weighted_cql_penalty
 from domain_pipe.agents.replay import ReplayBuffer
-from domain_pipe.agents.sac import SACConfig
-from domain_pipe.core.errors import StageError
+from domain_pipe.agents.sac_config import SACConfig
 from domain_pipe.data.scores import normalized_score
 from domain_pipe.store.stage import make_params, params_dict
 
@@ -303,22 +303,6 @@ def test_crash_then_resume_equals_uninterrupted(
     _assert_same_run(_run(tmp_path), reference, assert_states_equal)
 
 
-def test_shorter_run_then_longer_run_equals_uninterrupted(
-    tmp_path: Path, reference: ModelBasedResult, assert_states_equal
-) -> None:
-    first = _run(tmp_path, replace(TINY_RUN, total_steps=150))  # checkpoint mid-window at 150
-    assert first.steps == 150 and len(first.eval_log) == 1
-    _assert_same_run(_run(tmp_path), reference, assert_states_equal)
-
-
-def test_resume_refuses_a_different_run(tmp_path: Path) -> None:
-    _run(tmp_path, replace(TINY_RUN, total_steps=100))
-    with pytest.raises(StageError, match="cql_lambda"):
-        _run(tmp_path, replace(TINY_RUN, cql_lambda=0.5))
-    with pytest.raises(StageError, match="seed"):
-        _run(tmp_path, replace(TINY_RUN, total_steps=100), seed=SEED + 1)
-
-
 def test_eval_log_and_final_score(reference: ModelBasedResult) -> None:
     lines = [
         json.loads(line) for line in (reference.workdir / "eval.jsonl").read_text().splitlines()
@@ -361,7 +345,8 @@ def test_final_score_is_the_mean_of_the_last_evaluations_never_the_best() -> Non
 
 @pytest.mark.parametrize("algo", ["domain", "mopo"])
 def test_runs_with_the_real_model_env(algo: str) -> None:
-    from domain_pipe.dynamics.ensemble import EnsembleConfig, GaussianEnsemble
+    from domain_pipe.dynamics.ensemble import GaussianEnsemble
+    from domain_pipe.dynamics.ensemble_config import EnsembleConfig
     from domain_pipe.dynamics.model_env import ModelEnv
 
     obs_dim, act_dim = 17, 6  # halfcheetah: never terminates, so rollouts keep every row
@@ -402,6 +387,7 @@ def test_the_update_draws_nothing_once_its_noise_is_drawn(
         agent.apply_update(batch, noise)
 
 
+@pytest.mark.slow  # torch.compile (inductor) compiles the update: ~12 s on 2 cores
 def test_compiled_update_equals_eager_within_float_tolerance() -> None:
     """torch.compile (inductor on CPU) of the update: 3 train steps from one state agree."""
     runs = []

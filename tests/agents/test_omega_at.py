@@ -22,7 +22,7 @@ from domain_pipe.agents.penalties import (
     proposal_log_density,
     weighted_cql_penalty,
 )
-from domain_pipe.agents.sac import SACConfig
+from domain_pipe.agents.sac_config import SACConfig
 
 # --------------------------------------------------------------------------- kl3
 

@@ -1,4 +1,6 @@
-"""Online SAC trainer: outputs, and exact resume after an interruption."""
+"""Online SAC trainer: outputs, and exact resume after an interruption (one short run and its
+crash/resume; the loop's schedule, a shorter then longer run and refused resumes are tested with
+a fake update in test_training_loops.py)."""
 
 from __future__ import annotations
 
@@ -10,14 +12,8 @@ import pytest
 import torch
 
 from domain_pipe.agents.networks import TanhGaussianActor
-from domain_pipe.agents.online import (
-    CHECKPOINT_NAME,
-    OnlineResult,
-    OnlineSACConfig,
-    online_sac_defaults,
-    train_online,
-)
-from domain_pipe.core.errors import StageError
+from domain_pipe.agents.online import CHECKPOINT_NAME, OnlineResult, train_online
+from domain_pipe.agents.online_config import OnlineSACConfig, online_sac_defaults
 
 TINY = OnlineSACConfig(
     total_steps=600,
@@ -79,14 +75,6 @@ def test_crash_then_resume_equals_uninterrupted(
     _assert_same_run(_train(TINY, tmp_path), reference, assert_states_equal)
 
 
-def test_shorter_run_then_longer_run_equals_uninterrupted(
-    tmp_path: Path, reference: OnlineResult, assert_states_equal
-) -> None:
-    first = _train(replace(TINY, total_steps=330), tmp_path)
-    assert first.steps == 330 and sorted(first.snapshots) == [300, 330]
-    _assert_same_run(_train(TINY, tmp_path), reference, assert_states_equal)
-
-
 def test_checkpoints_sit_at_episode_boundaries(reference: OnlineResult) -> None:
     saved = torch.load(reference.workdir / CHECKPOINT_NAME, weights_only=True)
     last = saved["replay"]["size"] - 1
@@ -114,12 +102,6 @@ def test_outputs(reference: OnlineResult) -> None:
     assert replay_state["total_added"] == 600
     summary = json.loads((workdir / "result.json").read_text())
     assert summary["snapshots"] == {"300": "snapshot_300.pt", "600": "snapshot_600.pt"}
-
-
-def test_resume_refuses_a_different_run(tmp_path: Path) -> None:
-    _train(replace(TINY, total_steps=150), tmp_path)
-    with pytest.raises(StageError, match="seed"):
-        _train(replace(TINY, total_steps=150), tmp_path, seed=8)
 
 
 def test_config_round_trips_through_a_dict() -> None:

@@ -10,7 +10,8 @@ import torch
 from torch import Tensor
 
 from domain_pipe.agents.replay import ReplayBuffer
-from domain_pipe.agents.sac import SAC, SACConfig
+from domain_pipe.agents.sac import SAC
+from domain_pipe.agents.sac_config import SACConfig
 
 OBS_DIM, ACT_DIM = 5, 2
 SMALL = SACConfig(actor_hidden=(16, 16), critic_hidden=(16, 16), batch_size=32, backup_entropy=True)

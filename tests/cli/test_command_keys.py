@@ -1,7 +1,8 @@
 """A stage command and the equivalent graph node plan the same key, per-dataset defaults
 included: `train-policy --env ENV --dataset D` and a MuJoCo train-policy node of stages.yaml
 (the paper's H and λ of §5.1 come from the dataset input on both paths; for `--algo mopo`
-MOPO's own H and penalty coefficient, from the run's algo and the dataset input)."""
+MOPO's own H and penalty coefficient, from the run's algo and the dataset input). Commands run in
+process (``run_cli``)."""
 
 from __future__ import annotations
 
@@ -41,18 +42,27 @@ def graph(tmp_path, repo_root):
     return {"DOMAIN_PIPE_GRAPH": str(path), "D4RL_DATASET_DIR": str(tmp_path / "no-d4rl")}
 
 
-def _plan(dp, env, *args):
-    res = dp(*args, "--profile", "smoke", "--dry-run", "--json", *CPU, env=env)
+def _plan(run_cli, env, *args):
+    res = run_cli(*args, "--profile", "smoke", "--dry-run", "--json", *CPU, env=env)
     assert res.returncode == 0, res.stderr
     return json.loads(res.stdout)["stages"]
 
 
 @pytest.mark.parametrize("env_name,level", DATASETS)
-def test_command_and_graph_node_plan_the_same_chain_of_keys(dp, graph, tmp_path, env_name, level):
+def test_command_and_graph_node_plan_the_same_chain_of_keys(
+    run_cli, graph, tmp_path, env_name, level
+):
     store = ("--store", str(tmp_path / "store"))
-    node = _plan(dp, graph, "repro", f"policy-{env_name}-{level}", *store)
+    node = _plan(run_cli, graph, "repro", f"policy-{env_name}-{level}", *store)
     command = _plan(
-        dp, graph, "train-policy", "--env", env_name, "--dataset", f"{env_name}-{level}-v2", *store
+        run_cli,
+        graph,
+        "train-policy",
+        "--env",
+        env_name,
+        "--dataset",
+        f"{env_name}-{level}-v2",
+        *store,
     )
     assert [s["key"] for s in command] == [s["key"] for s in node]
     assert [s["stage"] for s in command] == [
@@ -84,17 +94,17 @@ def test_the_shared_key_carries_the_papers_h_and_lambda(graph, tmp_path, monkeyp
         assert explicit.key != planned.key
 
 
-def test_mopo_command_and_graph_node_plan_the_same_key(dp, graph, tmp_path):
+def test_mopo_command_and_graph_node_plan_the_same_key(run_cli, graph, tmp_path):
     store = ("--store", str(tmp_path / "store"))
-    node = _plan(dp, graph, "repro", "mopo-hopper-medium", *store)
+    node = _plan(run_cli, graph, "repro", "mopo-hopper-medium", *store)
     command = _plan(
-        dp, graph, "train-policy", "--algo", "mopo", "--dataset", "hopper-medium-v2", *store
+        run_cli, graph, "train-policy", "--algo", "mopo", "--dataset", "hopper-medium-v2", *store
     )
     assert [s["key"] for s in command] == [s["key"] for s in node]
-    domain = _plan(dp, graph, "train-policy", "--dataset", "hopper-medium-v2", *store)
+    domain = _plan(run_cli, graph, "train-policy", "--dataset", "hopper-medium-v2", *store)
     assert domain[:-1] == command[:-1] and domain[-1]["key"] != command[-1]["key"]
     explicit = _plan(
-        dp, graph, "train-policy", "--algo", "mopo", "--rollout-length", "2",
+        run_cli, graph, "train-policy", "--algo", "mopo", "--rollout-length", "2",
         "--dataset", "hopper-medium-v2", *store,
     )  # fmt: skip
     assert explicit[:-1] == command[:-1] and explicit[-1]["key"] != command[-1]["key"]
@@ -150,17 +160,17 @@ def test_mopo_gets_mopos_own_h_and_penalty(graph, tmp_path, monkeypatch):
     assert combo_node.key == planned.key
 
 
-def test_compile_is_a_parameter_of_its_own_artifact(dp, tmp_path) -> None:
+def test_compile_is_a_parameter_of_its_own_artifact(run_cli, tmp_path) -> None:
     """``--compile`` changes floats (not the method), so a compiled run is a separate key;
     ``--eager`` is the default's key; a graph node compiles with ``--set NODE.compile=true``."""
     store = ("--store", str(tmp_path / "store"))
     keys = {
-        flag: _plan(dp, None, "train-policy", "--env", "toy", *store, *flag)[-1]["key"]
+        flag: _plan(run_cli, None, "train-policy", "--env", "toy", *store, *flag)[-1]["key"]
         for flag in ((), ("--compile",), ("--eager",))
     }
     assert keys[()] == keys[("--eager",)] != keys[("--compile",)]
     node = [
-        _plan(dp, None, "repro", "toy-domain-s0", *store, *extra)[-1]["key"]
+        _plan(run_cli, None, "repro", "toy-domain-s0", *store, *extra)[-1]["key"]
         for extra in ((), ("--set", "toy-domain-s0.compile=true"))
     ]
     assert node[0] != node[1]

@@ -1,11 +1,8 @@
-"""`domain-pipe dataset validate|info` on bad and good files, through the console script."""
+"""`domain-pipe dataset validate|info` on bad and good files (in process, ``run_cli``)."""
 
 from __future__ import annotations
 
 import json
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import h5py
@@ -60,22 +57,13 @@ def _bad_files(tmp: Path) -> dict[str, tuple[Path, str]]:
     }
 
 
-def _cli(*args: str, store: Path) -> subprocess.CompletedProcess:
-    env = {**os.environ, "DOMAIN_PIPE_STORE": str(store)}
-    return subprocess.run(
-        [sys.executable, "-m", "domain_pipe.cli", *args],
-        capture_output=True,
-        text=True,
-        env=env,
-        timeout=120,
-    )
-
-
-def test_each_bad_input_is_one_line_and_exit_2(tmp_path):
+def test_each_bad_input_is_one_line_and_exit_2(run_cli, tmp_path):
     store = tmp_path / "store"
     for case, (path, needle) in _bad_files(tmp_path).items():
         env = ["--env", "walker2d"] if case == "dims" else []
-        result = _cli("dataset", "validate", str(path), *env, store=store)
+        result = run_cli(
+            "dataset", "validate", str(path), *env, env={"DOMAIN_PIPE_STORE": str(store)}
+        )
         assert result.returncode == 2, (case, result.stderr)
         lines = result.stderr.strip().splitlines()
         assert len(lines) == 1 and needle in lines[0] and str(path.name) in lines[0], (case, lines)
@@ -83,9 +71,11 @@ def test_each_bad_input_is_one_line_and_exit_2(tmp_path):
     assert not store.exists() or not any(p for p in store.iterdir() if not p.name.startswith("."))
 
 
-def test_info_json_of_a_d4rl_file(tmp_path):
+def test_info_json_of_a_d4rl_file(run_cli, tmp_path):
     path = _write(tmp_path / "hopper_medium-v2.hdf5", _arrays())
-    result = _cli("dataset", "info", str(path), "--json", store=tmp_path / "s")
+    result = run_cli(
+        "dataset", "info", str(path), "--json", env={"DOMAIN_PIPE_STORE": str(tmp_path / "s")}
+    )
     assert result.returncode == 0, result.stderr
     info = json.loads(result.stdout)
     assert (info["transitions"], info["episodes"], info["obs_dim"], info["act_dim"]) == (

@@ -1,6 +1,9 @@
-"""Every command refuses every class of invalid input the same way, through the console script:
-exit 2, one ``error:`` line on stderr naming the offending option, nothing run (the store's file
-list is unchanged), and with ``--json`` one ``{"error", "exit_code"}`` object on stdout.
+"""Every command refuses every class of invalid input the same way: exit 2, one ``error:`` line
+on stderr naming the offending option, nothing run (no build starts, the store's file list is
+unchanged), and with ``--json`` one ``{"error", "exit_code"}`` object on stdout.
+
+The cases run in process through ``domain_pipe.cli.main(argv)`` (``run_cli``); that the console
+script turns the same exit code and lines into its process's is tested in tests/cli/test_cli.py.
 
 The cases are a table: (id, command line, what the error line must contain, --store). Command
 lines may use ``{hopper}`` (a hopper-shaped D4RL file, obs 11 / act 3, with a neutral name),
@@ -13,7 +16,6 @@ from __future__ import annotations
 
 import json
 import shlex
-import subprocess
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -21,7 +23,6 @@ import pytest
 
 STORE, FILE, MISSING = "{store}", "{file}", "/does/not/exist"
 NO_KEY = "0123456789abcdef0123"  # a well-formed key that no artifact has
-TIMEOUT_S = 90  # every case should fail within seconds: a timeout means a stage is running
 
 
 def case(case_id: str, command: str, *needles: str, store: str = STORE):
@@ -183,13 +184,15 @@ class World:
 
 
 @pytest.fixture(scope="module")
-def world(tmp_path_factory, cli_at, write_random_d4rl) -> World:
+def world(tmp_path_factory, in_process_at, write_random_d4rl) -> World:
     root = tmp_path_factory.mktemp("invalid_inputs")
     (root / "empty").mkdir()
     env = {"D4RL_DATASET_DIR": str(root / "empty"), "MINARI_DATASETS_PATH": str(root / "empty")}
     store = root / "S"
-    built = cli_at(root)("make-dataset", "toy", "--store", str(store), "--device", "cpu", env=env)
-    assert built.returncode == 0, built.stderr
+    built = in_process_at(root)(
+        "make-dataset", "toy", "--store", str(store), "--device", "cpu", env=env
+    )
+    assert built.code == 0, built.stderr
     assert any(p.name == "manifest.json" for p in store.rglob("*")), tree(store)
     file = root / "not-a-store"
     file.write_text("a regular file, not a store\n")
@@ -202,11 +205,11 @@ def world(tmp_path_factory, cli_at, write_random_d4rl) -> World:
     )
 
 
-def describe(res: subprocess.CompletedProcess, before: dict, after: dict) -> str:
+def describe(res, before: dict, after: dict) -> str:
     added = sorted(set(after["store"]) - set(before["store"]))
     changed = [k for k in before if before[k] != after[k]]
     return (
-        f"rc={res.returncode}\nstderr:\n{res.stderr}\nstdout:\n{res.stdout}\n"
+        f"rc={res.code}\nstderr:\n{res.stderr}\nstdout:\n{res.stdout}\n"
         f"changed: {changed or 'nothing'}; added to the store: {added}"
     )
 
@@ -214,34 +217,43 @@ def describe(res: subprocess.CompletedProcess, before: dict, after: dict) -> str
 # --------------------------------------------------------------------------- the test
 
 
+@pytest.fixture
+def no_build(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Any build the command starts fails loudly (exit 1 naming it): a refused command must
+    stop before the store is asked for any artifact to be made."""
+    from domain_pipe.store.store import Store
+
+    def build(self, stage: str, key: str, *args, **kwargs):
+        raise AssertionError(f"a refused command started building {stage}/{key}")
+
+    monkeypatch.setattr(Store, "build", build)
+
+
 @pytest.mark.parametrize(("command", "needles", "store"), CASES)
 def test_invalid_input_exits_2_with_one_line_and_runs_nothing(
-    dp, world: World, command: str, needles: tuple[str, ...], store: str
+    run_cli, no_build, world: World, command: str, needles: tuple[str, ...], store: str
 ) -> None:
-    check_refused(dp, world, command, needles, store, "text")
+    check_refused(run_cli, world, command, needles, store, "text")
 
 
 @pytest.mark.parametrize(("command", "needles", "store"), JSON_CASES)
 def test_invalid_input_with_json_prints_the_error_object(
-    dp, world: World, command: str, needles: tuple[str, ...], store: str
+    run_cli, no_build, world: World, command: str, needles: tuple[str, ...], store: str
 ) -> None:
-    check_refused(dp, world, command, needles, store, "json")
+    check_refused(run_cli, world, command, needles, store, "json")
 
 
 def check_refused(
-    dp, world: World, command: str, needles: tuple[str, ...], store: str, output: str
+    run_cli, world: World, command: str, needles: tuple[str, ...], store: str, output: str
 ) -> None:
     """Exit 2, one error line naming ``needles``, nothing changed; ``output`` text or json."""
     argv = world.argv(command, store) + (["--json"] if output == "json" else [])
-    before = world.snapshot(dp.cwd)
-    try:
-        res = dp(*argv, env=world.env, timeout=TIMEOUT_S)
-    except subprocess.TimeoutExpired:
-        pytest.fail(f"{shlex.join(argv)} ran past {TIMEOUT_S} s: it is running stages")
-    after = world.snapshot(dp.cwd)
-    why = describe(res, before, after)
+    before = world.snapshot(run_cli.cwd)
+    res = run_cli(*argv, env=world.env)
+    after = world.snapshot(run_cli.cwd)
+    why = f"{shlex.join(argv)}\n{describe(res, before, after)}"
 
-    assert res.returncode == 2, why
+    assert res.code == 2, why
     lines = res.stderr.splitlines()
     assert len(lines) == 1, why
     line = lines[0]

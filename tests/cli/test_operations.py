@@ -1,10 +1,12 @@
-"""Operating the ``domain-pipe`` console script: a read-only store end to end, ``--json``
-failures, a closed stdout pipe, missing stores, ``--version``, ``dataset info`` of data not
-built yet, plain progress lines in a log file, help texts (and their defaults against
-stages.yaml), and where ``repro`` says its results are.
+"""Operating ``domain-pipe``: a read-only store end to end, ``--json`` failures, a closed stdout
+pipe, missing stores, ``--version``, ``dataset info`` of data not built yet, plain progress lines
+in a log file, help texts (and their defaults against stages.yaml), and where ``repro`` says its
+results are.
 
-Every call is a real subprocess. We run as root, so chmod does not stop writes: the read-only
-store is a read-only bind mount (skipped where mounting is not permitted).
+Commands run in process through ``main(argv)``, on the session's shared smoke store
+(``smoke_store``: its four toy stage commands) or a copy of it; only the closed-pipe cases run
+the real console script (a closed pipe is the process's). We run as root, so chmod does not stop
+writes: the read-only store is a read-only bind mount (skipped where mounting is not permitted).
 """
 
 from __future__ import annotations
@@ -13,8 +15,6 @@ import hashlib
 import importlib
 import json
 import re
-import subprocess
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from importlib.metadata import version
 from pathlib import Path
@@ -24,15 +24,15 @@ import pytest
 import yaml
 
 REPO = Path(__file__).resolve().parents[2]
-Cli = Any  # conftest.Cli: runs the console script in a temp cwd
+Cli = Any  # conftest.InProcessCli: runs one command in this process, in a temp cwd
 
 SMOKE = ("--profile", "smoke", "--device", "cpu")
 BUILDS = {  # the four stage commands, in order (each reuses the previous ones' artifacts)
     "make-dataset": ("make-dataset", "toy"),
     "fit-model": ("fit-model", "--dataset", "toy"),
-    "train-policy": ("train-policy", "--env", "toy"),
+    "train-policy": ("train-policy", "--env", "toy", "--algo", "combo"),
     "eval-model-error": ("eval-model-error", "--dataset", "toy"),
-}
+}  # the smoke store ran these (conftest.TOY_COMMANDS) with SMOKE
 STAGE_OF = {
     "make-dataset": "make-dataset-toy",
     "fit-model": "fit-model",
@@ -41,14 +41,15 @@ STAGE_OF = {
 }
 
 
-def ok(res: subprocess.CompletedProcess, code: int = 0) -> subprocess.CompletedProcess:
+def ok(res, code: int = 0):
+    """``res`` (a Result or a CompletedProcess) after checking its exit code."""
     assert res.returncode == code, (
         f"rc={res.returncode} (expected {code})\nstdout:\n{res.stdout}\nstderr:\n{res.stderr}"
     )
     return res
 
 
-def one_error_line(res: subprocess.CompletedProcess) -> str:
+def one_error_line(res) -> str:
     """The one stderr line of a failed command (no traceback, nothing else)."""
     lines = res.stderr.splitlines()
     assert len(lines) == 1, f"expected one stderr line, got:\n{res.stderr}"
@@ -56,11 +57,9 @@ def one_error_line(res: subprocess.CompletedProcess) -> str:
     return lines[0]
 
 
-def run_all(cli: Cli, cases: dict[str, tuple], workers: int = 2, **kw) -> dict:
-    """Each case's CompletedProcess, at most ``workers`` at a time (2 shared cores)."""
-    with ThreadPoolExecutor(workers) as pool:
-        futures = {name: pool.submit(cli, *args, **kw) for name, args in cases.items()}
-        return {name: f.result() for name, f in futures.items()}
+def run_all(cli: Cli, cases: dict, **kw) -> dict:
+    """Each case's Result, one after the other (in process: one command at a time)."""
+    return {name: cli(*args, **kw) for name, args in cases.items()}
 
 
 def snapshot(root: Path) -> dict[str, tuple]:
@@ -83,24 +82,20 @@ def normalised(text: str) -> str:
 @dataclass
 class Built:
     cli: Cli
-    root: Path
+    root: Path  # this module's temp dir (the store is elsewhere: shared, never written here)
     store: Path
     keys: dict[str, str]  # command -> key it built
 
 
 @pytest.fixture(scope="module")
-def built(tmp_path_factory, cli_at) -> Built:
-    """make-dataset, fit-model, train-policy, eval-model-error of the toy, smoke profile."""
+def built(tmp_path_factory, smoke_store) -> Built:
+    """make-dataset, fit-model, train-policy, eval-model-error of the toy, smoke profile (built
+    from clean by the shared smoke store: each of them built its artifact, none was cached)."""
+    assert smoke_store.toy_commands == BUILDS and list(smoke_store.toy_keys) == list(BUILDS)
+    for name, key in smoke_store.toy_keys.items():
+        assert (smoke_store.store / STAGE_OF[name] / key / "manifest.json").is_file(), name
     root = tmp_path_factory.mktemp("ops")
-    (root / "cwd").mkdir()
-    cli, store = cli_at(root / "cwd"), root / "S"
-    keys = {}
-    for name, args in BUILDS.items():
-        res = ok(cli(*args, *SMOKE, "--store", str(store), "--json", timeout=600))
-        out = json.loads(res.stdout)
-        assert out["stage"] == STAGE_OF[name] and out["cached"] is False, out
-        keys[name] = out["key"]
-    return Built(cli, root, store, keys)
+    return Built(smoke_store.cli, root, smoke_store.store, dict(smoke_store.toy_keys))
 
 
 @pytest.fixture(scope="module")
@@ -187,7 +182,7 @@ def test_read_only_commands_change_nothing_in_the_store(ro_runs) -> None:
 # --------------------------------------------------------------------------- --json failures
 
 
-def assert_json_failure(res: subprocess.CompletedProcess, code: int) -> dict:
+def assert_json_failure(res, code: int) -> dict:
     """stdout is exactly one JSON object {"error": str, "exit_code": code}; stderr one line."""
     assert res.returncode == code, (res.returncode, res.stdout, res.stderr)
     lines = res.stdout.splitlines()
@@ -200,30 +195,32 @@ def assert_json_failure(res: subprocess.CompletedProcess, code: int) -> dict:
     return obj
 
 
-def test_json_usage_error_found_by_click(dp, tmp_path) -> None:
+def test_json_usage_error_found_by_click(run_cli, tmp_path) -> None:
     s = tmp_path / "S"
-    res = dp("train-policy", "--env", "toy", "--steps", "abc", "--json", "--store", str(s))
+    res = run_cli("train-policy", "--env", "toy", "--steps", "abc", "--json", "--store", str(s))
     obj = assert_json_failure(res, 2)
     assert "--steps" in obj["error"]
     assert not s.exists()
 
 
-def test_json_usage_error_found_by_the_code(dp, tmp_path) -> None:
+def test_json_usage_error_found_by_the_code(run_cli, tmp_path) -> None:
     s = tmp_path / "S"
-    res = dp("train-policy", "--env", "toy", "--steps", "0", "--json", "--store", str(s), *SMOKE)
+    res = run_cli(
+        "train-policy", "--env", "toy", "--steps", "0", "--json", "--store", str(s), *SMOKE
+    )
     obj = assert_json_failure(res, 2)
     assert obj["error"].startswith("--steps: must be > 0")
     assert not (s / "train-policy").exists()
 
 
-def test_json_stage_failure_of_a_corrupt_artifact(dp, tmp_path) -> None:
+def test_json_stage_failure_of_a_corrupt_artifact(run_cli, tmp_path) -> None:
     s = str(tmp_path / "S")
-    out = json.loads(ok(dp("make-dataset", "toy", *SMOKE, "--store", s, "--json")).stdout)
+    out = json.loads(ok(run_cli("make-dataset", "toy", *SMOKE, "--store", s, "--json")).stdout)
     target = Path(out["path"]) / out["outputs"]["dataset"]
     data = bytearray(target.read_bytes())
     data[len(data) // 2] ^= 0x01
     target.write_bytes(bytes(data))
-    obj = assert_json_failure(dp("make-dataset", "toy", *SMOKE, "--store", s, "--json"), 1)
+    obj = assert_json_failure(run_cli("make-dataset", "toy", *SMOKE, "--store", s, "--json"), 1)
     assert f"{out['stage']}/{out['key']} is corrupt" in obj["error"]
     assert "domain-pipe verify --repair" in obj["error"]
 
@@ -242,9 +239,10 @@ CLOSED_PIPE = {
 
 
 @pytest.mark.parametrize("case", list(CLOSED_PIPE))
-def test_closed_stdout_exits_0_quietly(built, case) -> None:
+def test_closed_stdout_exits_0_quietly(dp, built, case) -> None:
+    """The real console script: the pipe is the process's stdout."""
     args, read, unbuffered = CLOSED_PIPE[case]
-    proc = built.cli.popen(*args, "--store", str(built.store), env={"PYTHONUNBUFFERED": unbuffered})
+    proc = dp.popen(*args, "--store", str(built.store), env={"PYTHONUNBUFFERED": unbuffered})
     for _ in range(read):
         assert proc.stdout.readline()
     proc.stdout.close()
@@ -267,7 +265,7 @@ MISSING = Path("/does/not/exist")
 
 
 @pytest.fixture(scope="module")
-def bad_store_runs(tmp_path_factory, cli_at) -> dict:
+def bad_store_runs(tmp_path_factory, in_process_at) -> dict:
     root = tmp_path_factory.mktemp("badstore")
     (root / "cwd").mkdir()
     afile = root / "a-file"
@@ -276,7 +274,7 @@ def bad_store_runs(tmp_path_factory, cli_at) -> dict:
     for name, args in READ_COMMANDS.items():
         cases[(name, "missing")] = (*args, "--store", str(MISSING))
         cases[(name, "file")] = (*args, "--store", str(afile))
-    runs = run_all(cli_at(root / "cwd"), cases)
+    runs = run_all(in_process_at(root / "cwd"), cases)
     return {**runs, "file": afile, "cwd": root / "cwd"}
 
 
@@ -298,8 +296,8 @@ def test_read_commands_on_a_bad_store_exit_2(bad_store_runs, command, kind) -> N
 # --------------------------------------------------------------------------- --version
 
 
-def test_version_is_the_installed_dist(dp) -> None:
-    res = ok(dp("--version"))
+def test_version_is_the_installed_dist(run_cli) -> None:
+    res = ok(run_cli("--version"))
     assert res.stdout == f"domain-pipe {version('domain-pipe')}\n"
 
 
@@ -319,41 +317,48 @@ WALKER = ("walker2d-medium-v2", "--profile", "smoke")
 
 @pytest.mark.parametrize("store_exists", [True, False], ids=["empty-store", "no-store"])
 def test_dataset_info_of_data_not_built_says_what_would_be_built(
-    dp, tmp_path, no_local_data, store_exists
+    run_cli, tmp_path, no_local_data, store_exists
 ) -> None:
     s = tmp_path / "S"
     if store_exists:
         s.mkdir()
-    res = ok(dp("dataset", "info", *WALKER, "--store", str(s), env=no_local_data))
+    res = ok(run_cli("dataset", "info", *WALKER, "--store", str(s), env=no_local_data))
     assert "sac-walker2d" in res.stdout and "walker2d-medium" in res.stdout, res.stdout
     assert "domain-pipe make-dataset walker2d medium" in res.stdout
     as_json = json.loads(
-        ok(dp("dataset", "info", *WALKER, "--store", str(s), "--json", env=no_local_data)).stdout
+        ok(
+            run_cli("dataset", "info", *WALKER, "--store", str(s), "--json", env=no_local_data)
+        ).stdout
     )
     assert as_json["built"] is False
     assert as_json["would_build"] == ["sac-walker2d", "walker2d-medium"]
-    bad = ok(dp("dataset", "validate", *WALKER, "--store", str(s), env=no_local_data), code=2)
+    bad = ok(run_cli("dataset", "validate", *WALKER, "--store", str(s), env=no_local_data), code=2)
     assert "make-dataset walker2d medium" in one_error_line(bad)
     assert (list(s.iterdir()) == []) if store_exists else not s.exists()
-    assert list(dp.cwd.iterdir()) == []  # no ./artifacts
+    assert list(run_cli.cwd.iterdir()) == []  # no ./artifacts
 
 
 # --------------------------------------------------------------------------- plain progress
 
 PROGRESS_SEED = "12345"  # a new seed: only train-policy runs (data and model are cached)
+# COMBO: the smoke budget's 300 steps (3 progress lines) in ~7 s; DOMAIN's take ~17 s
+PROGRESS_ALGO, PROGRESS_NAME = "combo", "COMBO"
 PROGRESS_LINE = re.compile(r"^(?P<task>\S+) (?P<n>\d+)/(?P<m>\d+) \((?P<p>\d+)%\)(?P<rest>.*)$")
 DESCRIBE = re.compile(
-    r"^train-policy: DOMAIN λ=\S+ (?:\S+ )*H=\d+ (?:\S+ )*steps=\d+ seed=(?P<seed>\d+) "
+    rf"^train-policy: {PROGRESS_NAME} λ=\S+ (?:\S+ )*H=\d+ (?:\S+ )*steps=\d+ seed=(?P<seed>\d+) "
     r"on toy \(.+\)$"
 )
 
 
 @pytest.fixture(scope="module")
-def progress_run(built) -> subprocess.CompletedProcess:
-    """train-policy with stderr a pipe (not a TTY) and a plain line for every update."""
-    args = ("train-policy", "--env", "toy", "--seed", PROGRESS_SEED, *SMOKE)
+def progress_run(built, smoke_store):
+    """train-policy with stderr not a TTY and a plain line for every update (on a copy of the
+    smoke store: it builds)."""
+    store = smoke_store.copy(built.root / "progress-store")
+    args = ("train-policy", "--env", "toy", "--algo", PROGRESS_ALGO, "--seed", PROGRESS_SEED)
+    args += SMOKE
     env = {"DOMAIN_PIPE_PROGRESS_EVERY": "0"}
-    return ok(built.cli(*args, "--store", str(built.store), env=env, timeout=600))
+    return ok(built.cli(*args, "--store", str(store), env=env))
 
 
 def test_non_tty_progress_is_plain_lines_with_rate_and_eta(progress_run) -> None:
@@ -363,8 +368,8 @@ def test_non_tty_progress_is_plain_lines_with_rate_and_eta(progress_run) -> None
     for line in err.splitlines():
         if m := PROGRESS_LINE.match(line):
             by_task.setdefault(m["task"], []).append(m)
-    assert "domain" in by_task, err
-    lines = by_task["domain"]
+    assert PROGRESS_ALGO in by_task, err
+    lines = by_task[PROGRESS_ALGO]
     assert len(lines) >= 3, err
     done = [int(m["n"]) for m in lines]
     assert done == sorted(set(done)), f"N does not increase: {done}"
@@ -379,11 +384,12 @@ def test_non_tty_train_policy_describes_the_run_before_it(progress_run) -> None:
     err = progress_run.stderr
     flat = normalised(err)
     assert re.search(
-        rf"train-policy: DOMAIN λ=\S+ (?:\S+ )*H=\d+ (?:\S+ )*steps=300 seed={PROGRESS_SEED} "
+        rf"train-policy: {PROGRESS_NAME} λ=\S+ (?:\S+ )*H=\d+ (?:\S+ )*steps=300 "
+        rf"seed={PROGRESS_SEED} "
         r"on toy \(",
         flat,
     ), err
-    assert flat.index("train-policy: DOMAIN") < flat.index("running train-policy")
+    assert flat.index(f"train-policy: {PROGRESS_NAME}") < flat.index("running train-policy")
 
 
 def test_non_tty_log_lines_are_not_wrapped(progress_run) -> None:
@@ -420,9 +426,9 @@ HELP = {
 
 
 @pytest.fixture(scope="module")
-def helps(tmp_path_factory, cli_at) -> dict[str, subprocess.CompletedProcess]:
+def helps(tmp_path_factory, in_process_at) -> dict:
     cwd = tmp_path_factory.mktemp("help")
-    return run_all(cli_at(cwd), {name: (*c, "--help") for name, c in HELP.items()})
+    return run_all(in_process_at(cwd), {name: (*c, "--help") for name, c in HELP.items()})
 
 
 @pytest.mark.parametrize("command", list(HELP))
@@ -464,7 +470,7 @@ def quoted_defaults(help_text: str, option: str) -> dict[str, str]:
 
 def test_profile_defaults_in_help_match_stages_yaml(helps, graph) -> None:
     from domain_pipe.agents.model_based_config import ModelBasedConfig
-    from domain_pipe.dynamics.ensemble import EnsembleConfig
+    from domain_pipe.dynamics.ensemble_config import EnsembleConfig
     from domain_pipe.stages.eval_robustness import RobustnessCellParams
 
     mujoco = importlib.import_module(graph["stages"]["make-dataset-mujoco"]["module"])
@@ -521,9 +527,9 @@ def test_profile_help_names_the_default_profile_of_stages_yaml(helps, graph) -> 
 # --------------------------------------------------------------------------- repro
 
 
-def test_repro_says_where_the_figures_are(dp, tmp_path) -> None:
+def test_repro_says_where_the_figures_are(run_cli, tmp_path) -> None:
     s = tmp_path / "S"
-    res = ok(dp("repro", "toy-fig6a", *SMOKE, "--store", str(s)))
+    res = ok(run_cli("repro", "toy-fig6a", *SMOKE, "--store", str(s)))
     lines = res.stdout.splitlines()
     assert "figures and tables:" in lines, res.stdout
     after = lines[lines.index("figures and tables:") + 1 :]

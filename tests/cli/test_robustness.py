@@ -1,5 +1,8 @@
 """`repro fig8` and `robustness --policy KEY` (Fig. 8): cells are cached artifacts shared by the
-graph and the command, the attacks at ε = 0 equal the clean score, bad grids exit 2."""
+graph and the command, the attacks at ε = 0 equal the clean score, bad grids exit 2.
+
+`repro fig8 --profile smoke` ran from clean in the session's shared smoke store (after `repro
+table5`, whose online SAC run it shares); commands run in process."""
 
 from __future__ import annotations
 
@@ -18,14 +21,10 @@ def _json(res) -> dict:
 
 
 @pytest.fixture(scope="module")
-def fig8(tmp_path_factory, cli_at):
-    """A store where `repro fig8 --profile smoke` ran from clean: (Cli, store, repro JSON)."""
-    root = tmp_path_factory.mktemp("fig8")
-    (root / "cwd").mkdir()
-    dp = cli_at(root / "cwd")
-    store = root / "store"
-    built = _json(dp("repro", "fig8", *SMOKE, "--store", str(store), "--json", timeout=600))
-    return dp, store, built
+def fig8(smoke_store):
+    """The shared smoke store, where `repro fig8 --profile smoke` ran: (cli, store, repro JSON).
+    Read only: a test that runs commands which may write copies the store."""
+    return smoke_store.cli, smoke_store.store, smoke_store.fig8
 
 
 def _robustness_dir(built: dict) -> Path:
@@ -56,8 +55,11 @@ def test_attacks_at_epsilon_zero_equal_the_clean_score(fig8):
     assert len(at_zero) == 2 and (at_zero == clean).all()
 
 
-def test_the_command_reuses_the_graphs_cells_and_a_named_grid_sweep_is_cached(fig8):
-    dp, store, built = fig8
+def test_the_command_reuses_the_graphs_cells_and_a_named_grid_sweep_is_cached(
+    fig8, smoke_store, tmp_path
+):
+    dp, _, built = fig8
+    store = smoke_store.copy(tmp_path / "store")  # the command records its run there
     policy = next(s for s in built["stages"] if s["node"] == "t2-domain-hopper-medium-s0")["key"]
     res = _json(
         dp(
@@ -74,7 +76,6 @@ def test_the_command_reuses_the_graphs_cells_and_a_named_grid_sweep_is_cached(fi
             "--store",
             str(store),
             "--json",
-            timeout=300,
         )
     )
     assert [c["cached"] for c in res["cells"]] == [True] * 6  # same params, same keys
@@ -97,7 +98,7 @@ def test_bad_grids_are_refused(fig8, args, message):
     assert res.returncode == 2 and res.stderr.strip() == message
 
 
-def test_an_unknown_policy_is_refused(dp, tmp_path):
-    res = dp("robustness", "--policy", "0" * 20, *SMOKE, "--store", str(tmp_path))
+def test_an_unknown_policy_is_refused(run_cli, tmp_path):
+    res = run_cli("robustness", "--policy", "0" * 20, *SMOKE, "--store", str(tmp_path))
     assert res.returncode == 2
     assert "no train-policy artifact with that key" in res.stderr

@@ -1,5 +1,8 @@
 """`domain-pipe sweep`: cells with train-policy's keys, a failing cell that stops nothing, a
-killed sweep that resumes, the Ray executor against the local one, and the named grids."""
+killed sweep that resumes, the Ray executor against the local one, and the named grids.
+
+The sweep driver runs in process (``run_cli``; its cells still run in spawned worker processes),
+except the sweep that is killed (kill -9 of the real console script)."""
 
 from __future__ import annotations
 
@@ -16,7 +19,8 @@ from domain_pipe.store.store import Store
 
 CPU = ("--device", "cpu")
 SMOKE = ("--profile", "smoke", *CPU)
-TOY_GRID = ("--dataset", "toy", "--algo", "combo", "--steps", "200", *SMOKE)
+STEPS = 100  # per cell: one checkpoint (the smoke profile's checkpoint_every) and evaluation
+TOY_GRID = ("--dataset", "toy", "--algo", "combo", "--steps", str(STEPS), *SMOKE)
 HANG = {"DOMAIN_PIPE_TEST_HANG_AT": "before-publish"}
 
 
@@ -25,14 +29,14 @@ def _json(res) -> dict:
     return json.loads(res.stdout)
 
 
-def _dry_keys(dp, *args) -> list[str]:
-    return [s["key"] for s in _json(dp(*args, "--dry-run", "--json"))["stages"]]
+def _dry_keys(run_cli, *args) -> list[str]:
+    return [s["key"] for s in _json(run_cli(*args, "--dry-run", "--json"))["stages"]]
 
 
-def test_every_cell_has_the_key_of_its_train_policy_command(dp, tmp_path):
+def test_every_cell_has_the_key_of_its_train_policy_command(run_cli, tmp_path):
     store = ("--store", str(tmp_path / "s"))
     grid = _dry_keys(
-        dp,
+        run_cli,
         "sweep",
         *TOY_GRID,
         "--lambda",
@@ -47,7 +51,7 @@ def test_every_cell_has_the_key_of_its_train_policy_command(dp, tmp_path):
     assert len(cells) == 8 and len(set(cells)) == 8
     commands = [
         _dry_keys(
-            dp,
+            run_cli,
             "train-policy",
             *TOY_GRID,
             "--lambda",
@@ -69,15 +73,42 @@ def _scratch_checkpoint(store: Path, key: str) -> Path:
     return Store(store).scratch_dir("train-policy", key) / "run" / "checkpoint.pt"
 
 
-def test_a_failing_cell_is_reported_and_the_others_finish(dp, tmp_path):
+@pytest.fixture
+def cells_in_process(monkeypatch):
+    """The local executor without its process pool: each cell made in this process, in turn, by
+    ``run_cell`` (what every worker process runs), its events then its result."""
+    from domain_pipe.orchestration import executors
+
+    def run_local(jobs, workers):
+        assert workers >= 1
+        for job in jobs:
+            events = []
+            result = executors.run_cell(job, events.append)
+            yield from events
+            yield result
+
+    monkeypatch.setattr(executors, "run_local", run_local)
+
+
+@pytest.mark.parametrize(
+    "executor",
+    [
+        "cells-in-process",
+        pytest.param("worker-processes", marks=pytest.mark.slow),  # 2 spawned workers, twice
+    ],
+)
+def test_a_failing_cell_is_reported_and_the_others_finish(run_cli, tmp_path, request, executor):
+    if executor == "cells-in-process":
+        request.getfixturevalue("cells_in_process")
     store = tmp_path / "s"
-    args = ("sweep", *TOY_GRID, "--lambda", "1,5", "--seeds", "0-1", "--store", str(store))
-    keys = _dry_keys(dp, *args)[2:-1]
+    grid = ("--dataset", "toy", "--algo", "combo", "--steps", "20", *SMOKE)  # no evaluation
+    args = ("sweep", *grid, "--lambda", "1,5", "--seeds", "0-1", "--store", str(store))
+    keys = _dry_keys(run_cli, *args)[2:-1]
     bad = _scratch_checkpoint(store, keys[2])  # a run-time failure: an unreadable checkpoint
     bad.parent.mkdir(parents=True)
     bad.write_bytes(b"not a checkpoint")
 
-    res = dp(*args, "--workers", "2")
+    res = run_cli(*args, "--workers", "2")
     assert res.returncode == 1, res.stderr
     assert "1 failed" in res.stdout
     (failed,) = [line for line in res.stdout.splitlines() if "failed:" in line]
@@ -87,37 +118,38 @@ def test_a_failing_cell_is_reported_and_the_others_finish(dp, tmp_path):
     assert not (store / "sweep-table").exists()  # no table from a partial sweep
 
     bad.unlink()  # fixed: the rerun trains only that cell
-    rerun = _json(dp(*args, "--workers", "2", "--json"))
+    rerun = _json(run_cli(*args, "--workers", "2", "--json"))
     assert [c["cached"] for c in rerun["cells"]] == [True, True, False, True]
     assert rerun["table"] is not None
     rows = list(csv.DictReader(open(Path(rerun["table"]["path"]) / "cells.csv")))
     assert [r["key"] for r in rows] == keys
 
 
-def test_a_killed_sweep_resumes_and_trains_no_cell_twice(dp, tmp_path, read_until):
+@pytest.mark.slow  # a sweep driver killed with its 2 spawned workers, then rerun: ~45 s
+def test_a_killed_sweep_resumes_and_trains_no_cell_twice(dp, run_cli, tmp_path, read_until):
     store = tmp_path / "s"
     args = ("sweep", *TOY_GRID, "--seeds", "0-2", "--store", str(store), "--workers", "2")
-    _json(dp("fit-model", "--dataset", "toy", *SMOKE, "--store", str(store), "--json"))
+    _json(run_cli("fit-model", "--dataset", "toy", *SMOKE, "--store", str(store), "--json"))
     proc = dp.popen(*args, env=HANG, stdout=None)  # so that a cell is the first to hang
     read_until(proc, proc.stderr, "test hang at before-publish")  # a cell trained, unpublished
     os.kill(proc.pid, signal.SIGKILL)
     assert proc.wait() == -signal.SIGKILL
     proc.stderr.close()
     assert not (store / "train-policy").exists() or not any((store / "train-policy").iterdir())
-    keys = _dry_keys(dp, *args)[2:-1]
+    keys = _dry_keys(run_cli, *args)[2:-1]
     checkpointed = {k for k in keys if _scratch_checkpoint(store, k).exists()}
     assert checkpointed  # at least the cell that hung
 
-    rerun = _json(dp(*args, "--json"))  # the workers died with the driver: no lock is held
+    rerun = _json(run_cli(*args, "--json"))  # the workers died with the driver: no lock is held
     steps_run = {}
     for cell in rerun["cells"]:
         metrics = cell["metrics"]
-        assert metrics["steps"] == 200
+        assert metrics["steps"] == STEPS
         if cell["key"] in checkpointed:
             assert metrics["resumed_at"] > 0  # resumed from its checkpoint
         steps_run[cell["key"]] = metrics["steps"] - metrics["resumed_at"]
-    assert all(steps_run[k] < 200 for k in checkpointed)
-    assert all(steps_run[k] == 200 for k in set(keys) - checkpointed)  # never started before
+    assert all(steps_run[k] < STEPS for k in checkpointed)
+    assert all(steps_run[k] == STEPS for k in set(keys) - checkpointed)  # not checkpointed
 
 
 def _table(res) -> pd.DataFrame:
@@ -125,17 +157,20 @@ def _table(res) -> pd.DataFrame:
     return pd.read_parquet(path / "cells.parquet").drop(columns=["wall_s"])
 
 
-def test_the_ray_executor_makes_the_same_table_as_the_local_one(dp, tmp_path):
+@pytest.mark.slow  # a local Ray instance starts: ~60 s on 2 cores (`pytest -m slow` runs it)
+def test_the_ray_executor_makes_the_same_table_as_the_local_one(dp, run_cli, tmp_path):
     pytest.importorskip("ray", reason="the test extra installs ray; CI runs this test")
     args = ("sweep", *TOY_GRID, "--lambda", "1,5", "--json")
-    local = _table(dp(*args, "--store", str(tmp_path / "local"), timeout=300))
+    local = _table(run_cli(*args, "--store", str(tmp_path / "local")))
+    # the Ray driver in its own process: Ray's start-up and shutdown stay out of pytest's
     ray = _table(dp(*args, "--executor", "ray", "--store", str(tmp_path / "ray"), timeout=300))
     pd.testing.assert_frame_equal(local, ray)  # same keys, same scores on CPU
     assert len(local) == 2
 
 
-def test_repro_table5_builds_the_grid_and_sweep_finds_it_done(table5_smoke):
-    dp, store, built = table5_smoke  # repro table5 --profile smoke from a clean store
+def test_repro_table5_builds_the_grid_and_sweep_finds_it_done(table5_smoke, smoke_store, tmp_path):
+    dp, _, built = table5_smoke  # repro table5 --profile smoke from a clean store
+    store = smoke_store.copy(tmp_path / "store")  # the sweep records its run there
     assert built["ran"] == len(built["stages"])
     (table,) = [s for s in built["stages"] if s["stage"] == "sweep-table"]
     cells = pd.read_csv(Path(table["path"]) / "cells.csv")
@@ -163,16 +198,16 @@ def test_repro_table5_builds_the_grid_and_sweep_finds_it_done(table5_smoke):
         (("--lambda", "1,1"), "error: --lambda '1,1': a value is given twice"),
     ],
 )
-def test_bad_grids_are_refused_before_any_cell_runs(dp, tmp_path, args, message):
-    res = dp("sweep", *TOY_GRID, *args, "--store", str(tmp_path / "s"))
+def test_bad_grids_are_refused_before_any_cell_runs(run_cli, tmp_path, args, message):
+    res = run_cli("sweep", *TOY_GRID, *args, "--store", str(tmp_path / "s"))
     assert res.returncode == 2 and res.stderr.strip() == message
     assert not (tmp_path / "s" / "train-policy").exists()
 
 
-def test_a_named_grid_takes_no_cell_options(dp, tmp_path):
-    res = dp("sweep", "table5", "--lambda", "1", *SMOKE, "--store", str(tmp_path / "s"))
+def test_a_named_grid_takes_no_cell_options(run_cli, tmp_path):
+    res = run_cli("sweep", "table5", "--lambda", "1", *SMOKE, "--store", str(tmp_path / "s"))
     assert res.returncode == 2 and "table5 is a named grid" in res.stderr
-    res = dp("sweep", "toy", *SMOKE, "--store", str(tmp_path / "s"))
+    res = run_cli("sweep", "toy", *SMOKE, "--store", str(tmp_path / "s"))
     assert res.returncode == 2 and "toy is not a named grid" in res.stderr
 
 
@@ -193,27 +228,3 @@ def test_the_plain_view_prints_one_line_per_start_and_end(capsys):
         "cell 1/2 done: a λ=1 final 8.50",
         "cell 2/2 failed: b λ=5: StageError: boom",
     ]
-
-
-@pytest.mark.parametrize(
-    "cores,cells,workers,threads,expected",
-    [
-        (2, 8, None, None, (2, 1)),  # default: a worker per core, one thread each
-        (2, 1, None, None, (1, 2)),  # one cell: it gets both cores
-        (16, 8, None, 2, (8, 2)),  # --threads 2: as many workers as fit
-        (2, 8, 1, None, (1, 2)),  # --workers 1: all cores to it
-    ],
-)
-def test_local_workers_times_threads_fit_the_cores(
-    monkeypatch, cores, cells, workers, threads, expected
-):
-    from domain_pipe.cli import sweep_commands
-
-    monkeypatch.setattr(sweep_commands, "available_cores", lambda: cores)
-    seen = {}
-    monkeypatch.setattr(
-        sweep_commands.executors, "run_local", lambda jobs, n: seen.setdefault("workers", n)
-    )
-    cell_threads, run = sweep_commands._executor("local", workers, threads, cells, None, 1, 0)
-    run([])
-    assert (seen["workers"], cell_threads) == expected

@@ -1,10 +1,12 @@
 """`train-policy --seeds`: several seeds in one process, each seed's artifact the same (key and
-bytes) as the equivalent `--seed` run's, so reports and sweeps cannot tell them apart."""
+bytes) as the equivalent `--seed` run's, so reports and sweeps cannot tell them apart. Commands
+run in process (``run_cli``)."""
 
 from __future__ import annotations
 
 import hashlib
 import json
+import shutil
 from pathlib import Path
 
 import pytest
@@ -13,6 +15,8 @@ from domain_pipe.cli.options import parse_seeds
 from domain_pipe.core.errors import UserError
 
 SMOKE = ("--env", "toy", "--algo", "combo", "--profile", "smoke", "--device", "cpu")
+SHORT = ("--steps", "100")  # one evaluation: the smoke profile evaluates every 100 steps
+FIT = ("fit-model", "--dataset", "toy", "--profile", "smoke", "--device", "cpu")  # its upstream
 
 
 @pytest.mark.parametrize(
@@ -38,26 +42,37 @@ def _files(artifact: Path) -> dict[str, str]:
     }
 
 
-def test_a_seed_of_a_seeds_run_equals_its_single_seed_run(dp, tmp_path):
-    many = dp("train-policy", *SMOKE, "--seeds", "0-2", "--json", "--store", str(tmp_path / "a"))
+def test_a_seed_of_a_seeds_run_equals_its_single_seed_run(run_cli, tmp_path):
+    # the dataset and model once; then each store trains its own policies on them
+    fit = run_cli(*FIT, "--json", "--store", str(tmp_path / "a"))
+    assert fit.returncode == 0, fit.stderr
+    shutil.copytree(tmp_path / "a", tmp_path / "b")
+
+    many = run_cli(
+        "train-policy", *SMOKE, *SHORT, "--seeds", "0-1", "--json", "--store", str(tmp_path / "a")
+    )
     assert many.returncode == 0, many.stderr
     runs = json.loads(many.stdout)["runs"]
-    assert [r["seed"] for r in runs] == [0, 1, 2]
-    assert len({r["key"] for r in runs}) == 3 and not any(r["cached"] for r in runs)
+    assert [r["seed"] for r in runs] == [0, 1]
+    assert len({r["key"] for r in runs}) == 2 and not any(r["cached"] for r in runs)
 
-    one = dp("train-policy", *SMOKE, "--seed", "2", "--json", "--store", str(tmp_path / "b"))
+    one = run_cli(
+        "train-policy", *SMOKE, *SHORT, "--seed", "1", "--json", "--store", str(tmp_path / "b")
+    )
     assert one.returncode == 0, one.stderr
     single = json.loads(one.stdout)
-    assert single["key"] == runs[2]["key"]
-    assert _files(Path(single["path"])) == _files(Path(runs[2]["path"]))  # bit-equal on CPU
-    assert single["metrics"]["final_return"] == runs[2]["metrics"]["final_return"]
+    assert single["key"] == runs[1]["key"] and not single["cached"]
+    assert _files(Path(single["path"])) == _files(Path(runs[1]["path"]))  # bit-equal on CPU
+    assert single["metrics"]["final_return"] == runs[1]["metrics"]["final_return"] is not None
 
-    again = dp("train-policy", *SMOKE, "--seeds", "1,2", "--json", "--store", str(tmp_path / "a"))
+    again = run_cli(
+        "train-policy", *SMOKE, *SHORT, "--seeds", "0,1", "--json", "--store", str(tmp_path / "a")
+    )
     assert [r["cached"] for r in json.loads(again.stdout)["runs"]] == [True, True]
 
 
-def test_seed_and_seeds_together_are_refused(dp, tmp_path):
-    res = dp("train-policy", *SMOKE, "--seed", "1", "--seeds", "0-2", "--store", str(tmp_path))
+def test_seed_and_seeds_together_are_refused(run_cli, tmp_path):
+    res = run_cli("train-policy", *SMOKE, "--seed", "1", "--seeds", "0-2", "--store", str(tmp_path))
     assert res.returncode == 2
     assert res.stderr.strip() == "error: give --seed or --seeds, not both"
     assert not (tmp_path / "train-policy").exists()

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from domain_pipe.data.collect import collect_transitions, concatenate
-from domain_pipe.envs.toy import ToyEnv
+from domain_pipe.envs.toy_env import ToyEnv
 
 
 def _collect(n: int, seed: int = 0):

@@ -10,7 +10,8 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 from domain_pipe.data.toy import ToyDataConfig, generate_toy_dataset
-from domain_pipe.envs.toy import ToyEnv, toy_mean, toy_next_state, toy_std
+from domain_pipe.envs.toy import toy_mean, toy_next_state, toy_std
+from domain_pipe.envs.toy_env import ToyEnv
 
 # --------------------------------------------------------------------------- Table 4
 

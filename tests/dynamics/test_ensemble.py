@@ -9,7 +9,8 @@ import pytest
 import torch
 from torch.nn import functional as F
 
-from domain_pipe.dynamics.ensemble import EnsembleConfig, GaussianEnsemble, soft_bound_logvar
+from domain_pipe.dynamics.ensemble import GaussianEnsemble, soft_bound_logvar
+from domain_pipe.dynamics.ensemble_config import EnsembleConfig
 from domain_pipe.store.stage import make_params, params_dict
 
 SMALL = EnsembleConfig(

@@ -11,7 +11,7 @@ import torch
 
 from domain_pipe.core.errors import StageError, UserError
 from domain_pipe.data.batch import TransitionBatch
-from domain_pipe.dynamics.ensemble import EnsembleConfig
+from domain_pipe.dynamics.ensemble_config import EnsembleConfig
 from domain_pipe.dynamics.train import EnsembleTrainer, fit_ensemble, select_elites
 
 NOISE_STD = 0.05

@@ -10,7 +10,8 @@ from torch import Tensor, nn
 from domain_pipe.agents.networks import TanhGaussianActor
 from domain_pipe.core.errors import UserError
 from domain_pipe.data.toy import ToyDataConfig, generate_toy_dataset
-from domain_pipe.dynamics.ensemble import EnsembleConfig, GaussianEnsemble
+from domain_pipe.dynamics.ensemble import GaussianEnsemble
+from domain_pipe.dynamics.ensemble_config import EnsembleConfig
 from domain_pipe.dynamics.model_env import ModelEnv, uniform_random_policy
 from domain_pipe.dynamics.train import fit_ensemble, load_model, save_model
 

@@ -17,9 +17,12 @@ import pytest
 import torch
 
 from domain_pipe.data.toy import ToyDataConfig, generate_toy_dataset
-from domain_pipe.dynamics.ensemble import EnsembleConfig
+from domain_pipe.dynamics.ensemble_config import EnsembleConfig
 from domain_pipe.dynamics.train import FitResult, fit_ensemble
 from domain_pipe.envs.toy import toy_mean, toy_std
+
+# two fits to early stopping (200 x 4 units): ~17 s and ~9 s on 2 cores
+pytestmark = pytest.mark.slow
 
 TOY = EnsembleConfig(lr=1e-3, batch_size=64)
 A_GRID = torch.linspace(-1, 1, 41)[:, None]  # (41, 1) actions at s = 0

@@ -8,7 +8,7 @@ import pytest
 
 from domain_pipe.core.errors import UserError
 from domain_pipe.envs.make import ENV_IDS, make_env
-from domain_pipe.envs.toy import ToyEnv
+from domain_pipe.envs.toy_env import ToyEnv
 
 
 @pytest.mark.parametrize(

@@ -1,6 +1,8 @@
-"""`make-dataset hopper medium --profile smoke` from a clean store, end to end (issue: datasets).
+"""`make-dataset hopper medium --profile smoke`, end to end (issue: datasets).
 
-One SAC smoke run (~20 s on 2 cores) serves every test of this module.
+The session's smoke store built hopper-medium from clean (`repro fig8`, on the one SAC smoke
+run that `repro table5` made); this module works on a copy of that store, where the command
+reuses the graph node's artifact, and builds the rest (Minari export, model error, ...).
 """
 
 from __future__ import annotations
@@ -23,12 +25,14 @@ def invoke(*args: str):
 
 
 @pytest.fixture(scope="module")
-def store(tmp_path_factory):
-    return tmp_path_factory.mktemp("store")
+def store(tmp_path_factory, smoke_store):
+    return smoke_store.copy(tmp_path_factory.mktemp("mujoco") / "store")
 
 
 @pytest.fixture(scope="module")
-def medium(store):
+def medium(store, smoke_store):
+    (graph,) = [s for s in smoke_store.fig8["stages"] if s["node"] == "hopper-medium"]
+    assert graph["stage"] == "make-dataset-mujoco" and not graph["cached"]  # built from clean
     result = invoke(
         "make-dataset",
         "hopper",
@@ -43,11 +47,13 @@ def medium(store):
         "cpu",
     )
     assert result.exit_code == 0, result.stderr
-    return json.loads(result.stdout)
+    out = json.loads(result.stdout)
+    assert out["key"] == graph["key"]  # the command plans the graph node's key
+    return out
 
 
 def test_medium_dataset_is_valid_and_described(medium, store):
-    assert medium["stage"] == "make-dataset-mujoco" and not medium["cached"]
+    assert medium["stage"] == "make-dataset-mujoco" and medium["cached"]
     path = store / "make-dataset-mujoco" / medium["key"] / "dataset.hdf5"
     result = invoke("dataset", "validate", str(path), "--env", "hopper", "--store", str(store))
     assert result.exit_code == 0, result.stderr

@@ -15,6 +15,9 @@ from domain_pipe.core.graph_file import find_graph
 from domain_pipe.store.pipeline import Pipeline, load_pipeline
 from domain_pipe.store.store import Store
 
+# The target's toy model (fit to early stopping) and six policies: ~2 min on 2 cores.
+pytestmark = pytest.mark.slow
+
 POLICIES = [f"toy-{algo}-s{seed}" for algo in ("domain", "combo") for seed in range(3)]
 SHORT = {
     "method.total_steps": 150,

@@ -33,10 +33,14 @@ class Interrupt(Exception):
 
 @pytest.fixture(scope="module")
 def toy_inputs(tmp_path_factory):
-    """The toy dataset and its fitted model, built once (in a store other tests copy from)."""
+    """The toy dataset and a model fitted on it at the smoke profile's budget (what
+    `fit-model --dataset toy --profile smoke` makes: this module tests the stage, not the
+    model's fit), built once (in a store other tests copy from)."""
     pipeline = Pipeline(load_pipeline(find_graph()), Store(tmp_path_factory.mktemp("toy")))
-    refs = {o.node: o.ref for o in pipeline.run(pipeline.plan("toy-model", "smoke"), "smoke")}
-    return {"dataset": refs["toy-dataset"], "model": refs["toy-model"]}
+    (data,) = pipeline.run(pipeline.plan("toy-dataset", "smoke"), "smoke")
+    planned = pipeline.plan_stage("fit-model", "smoke", {}, {"dataset": data.ref})
+    model = pipeline.execute(planned, {"dataset": data.ref}, "smoke", "cpu")
+    return {"dataset": data.ref, "model": model.ref}
 
 
 def _train(root, toy_inputs, values, hooks=None):
@@ -49,20 +53,37 @@ def _train(root, toy_inputs, values, hooks=None):
     )
 
 
-def test_resumed_run_equals_uninterrupted(tmp_path, toy_inputs):
-    def stop(description, completed, total):
-        if completed >= 200:
+# DOMAIN (discriminators and all) for 60 steps: a checkpoint, rollouts and an eval every 20
+SHORT = {
+    "method.total_steps": 60,
+    "method.rollout_every": 20,
+    "method.eval_every": 20,
+    "method.checkpoint_every": 20,
+}
+
+
+def test_resumed_run_equals_uninterrupted(tmp_path, toy_inputs, monkeypatch):
+    from domain_pipe.agents.trainer import Checkpointer
+
+    save = Checkpointer.save
+
+    def save_then_crash(self, state: dict) -> None:  # the process dies after a checkpoint
+        save(self, state)
+        if state["step"] == 40:
             raise Interrupt
 
-    pipeline, planned, go = _train(tmp_path / "a", toy_inputs, {}, Hooks(progress=stop))
-    with pytest.raises(Interrupt):
-        go()
+    pipeline, planned, go = _train(tmp_path / "a", toy_inputs, SHORT)
+    with monkeypatch.context() as crashing:
+        crashing.setattr(Checkpointer, "save", save_then_crash)
+        with pytest.raises(Interrupt):
+            go()
     assert pipeline.store.get("train-policy", planned.key) is None
     assert (pipeline.store.scratch_dir("train-policy", planned.key) / "run").is_dir()
     resumed = pipeline.execute(planned, toy_inputs, "smoke", "cpu", Hooks())
-    _, _, straight_go = _train(tmp_path / "b", toy_inputs, {})
+    _, _, straight_go = _train(tmp_path / "b", toy_inputs, SHORT)
     straight = straight_go()
     assert resumed.ref.key == straight.ref.key
+    assert resumed.ref.manifest["metrics"]["resumed_at"] == 40
     assert resumed.ref.file("eval_log").read_text() == straight.ref.file("eval_log").read_text()
     a = torch.load(resumed.ref.file("agent"), weights_only=True)
     b = torch.load(straight.ref.file("agent"), weights_only=True)

@@ -16,11 +16,11 @@ TINY = {
     "env": "hopper",
     "seed": 3,
     "online": {
-        "total_steps": 1200,
-        "start_steps": 400,
-        "eval_every": 400,
+        "total_steps": 600,
+        "start_steps": 200,
+        "eval_every": 200,
         "eval_episodes": 1,
-        "checkpoint_every": 300,
+        "checkpoint_every": 150,
         "sac": {"actor_hidden": [32, 32], "critic_hidden": [32, 32]},
     },
 }
@@ -46,7 +46,7 @@ def test_interrupted_run_resumes_and_equals_an_uninterrupted_one(tmp_path):
     crashed = _pipeline(tmp_path / "a")
     planned = crashed.plan_stage("train-sac-online", "smoke", TINY)
     with pytest.raises(Interrupt):
-        crashed.execute(planned, {}, "smoke", "cpu", _stop_at(1000))
+        crashed.execute(planned, {}, "smoke", "cpu", _stop_at(500))  # progress every 250
     scratch = crashed.store.scratch_dir("train-sac-online", planned.key)
     assert (scratch / "sac" / "checkpoint.pt").exists()  # resumable state survived the crash
     assert crashed.store.get("train-sac-online", planned.key) is None  # nothing published
@@ -64,7 +64,7 @@ def test_interrupted_run_resumes_and_equals_an_uninterrupted_one(tmp_path):
     b = torch.load(straight.ref.path / final, weights_only=True)
     assert all(torch.equal(a[k], b[k]) for k in a)
     summary = json.loads(resumed.ref.file("snapshots").read_text())
-    assert summary["expert_step"] == 1200 and str(summary["medium_step"]) in summary["snapshots"]
+    assert summary["expert_step"] == 600 and str(summary["medium_step"]) in summary["snapshots"]
 
 
 def test_choose_medium_takes_the_earliest_snapshot_at_a_third_of_expert():

@@ -256,12 +256,14 @@ def test_remove_and_index(store: Store) -> None:
 
 @pytest.fixture(scope="module")
 def toy_store(tmp_path_factory) -> tuple[Store, dict]:
-    """The real toy data branch (toy-dataset -> toy-fig6a) and the toy model, built in-process."""
+    """The real toy data branch (toy-dataset -> toy-fig6a) and the toy model (2 epochs instead
+    of its fit to early stopping, ~45 s: its files are what the tests read), built in-process."""
     repo = Path(__file__).resolve().parents[2]
     store = Store(tmp_path_factory.mktemp("toy") / "S")
     pipeline = Pipeline(load_pipeline(repo / "stages.yaml"), store, PROJECT)
     outcomes = pipeline.run(pipeline.plan("toy-fig6a", "cpu"), "cpu", device="cpu")
-    outcomes += pipeline.run(pipeline.plan("toy-model", "cpu"), "cpu", device="cpu")[1:]
+    short = {"toy-model": {"ensemble.max_epochs": 2}}
+    outcomes += pipeline.run(pipeline.plan("toy-model", "cpu", short), "cpu", device="cpu")[1:]
     return store, {o.node: o for o in outcomes}
 
 
