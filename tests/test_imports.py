@@ -11,10 +11,7 @@ import pkgutil
 import subprocess
 import sys
 import textwrap
-from functools import cache
 from pathlib import Path
-
-import pytest
 
 import domain_pipe.orchestration
 import domain_pipe.stages
@@ -52,21 +49,6 @@ def _heavy_after(code: str, cwd: Path = REPO) -> dict:
     lines = [line for line in done.stdout.splitlines() if line.startswith("RESULT ")]
     assert done.returncode == 0 and lines, f"rc {done.returncode}\n{done.stdout}\n{done.stderr}"
     return json.loads(lines[-1][len("RESULT ") :])
-
-
-@cache
-def _fingerprint_imports_heavy() -> list[str]:
-    """The heavy modules that fingerprinting the stages' code alone loads (empty when the
-    fingerprint reads the sources without importing them)."""
-    found = _heavy_after(
-        f"""
-        from domain_pipe.store.hashing import code_fingerprint
-        for name in {_modules(domain_pipe.stages)!r}:
-            code_fingerprint(name, "domain_pipe")
-        out = {{}}
-        """
-    )
-    return found["heavy"]
 
 
 def test_cli_stages_and_orchestration_import_no_heavy_library() -> None:
@@ -109,21 +91,45 @@ def test_planning_commands_and_refused_input_import_no_torch(tmp_path: Path) -> 
         cwd=tmp_path,
     )
     assert found["codes"] == {"status": 0, "dag": 0, "repro": 0, "train-policy": 2}, found
-    if found["heavy"] and _fingerprint_imports_heavy():
-        pytest.xfail(
-            "store.hashing: code_fingerprint's find_spec('pkg.module.name') imports "
-            "pkg.module to look for a submodule; see the issue-19 report"
-        )
-    planning = {cmd: found["heavy_after"][cmd] for cmd in ("status", "dag", "repro")}
-    assert planning == {"status": [], "dag": [], "repro": []}, f"planning loaded {planning}"
-    if found["heavy_after"]["train-policy"]:
-        pytest.xfail("cli setup_compute imports torch before a refused input is reported")
-    assert found["heavy"] == []
+    assert found["heavy"] == [], f"loaded {found['heavy_after']}"
 
 
 def test_code_fingerprint_imports_no_stage_implementation() -> None:
-    heavy = _fingerprint_imports_heavy()
-    if heavy:
-        pytest.xfail(
-            f"store.hashing: code_fingerprint imports modules to find their files ({heavy})"
-        )
+    found = _heavy_after(
+        f"""
+        from domain_pipe.store.hashing import code_fingerprint
+        for name in {_modules(domain_pipe.stages)!r}:
+            code_fingerprint(name, "domain_pipe")
+        out = {{}}
+        """
+    )
+    assert found["heavy"] == []
+
+
+def test_help_loads_no_stage_module_until_a_command_asks_for_its_defaults() -> None:
+    """``--help`` reads no graph and no stage (numpy, h5py stay unloaded); a command's own help
+    fills its per-profile defaults from the graph."""
+    found = _heavy_after(
+        """
+        import contextlib, io, sys
+        from domain_pipe.cli import main
+
+        out = {}
+        for argv in (["--help"], ["train-policy", "--help"]):
+            text = io.StringIO()
+            with contextlib.redirect_stdout(text):
+                try:
+                    main(argv)
+                except SystemExit as e:
+                    out[" ".join(argv) + " code"] = e.code
+            out[" ".join(argv)] = text.getvalue()
+            out[" ".join(argv) + " loaded"] = [
+                m for m in ("numpy", "h5py", "domain_pipe.stages.train_policy") if m in sys.modules
+            ]
+        """
+    )
+    assert found["--help code"] == 0 and found["train-policy --help code"] == 0
+    assert found["--help loaded"] == []
+    assert "<per-profile" not in found["train-policy --help"]
+    assert "smoke 300, cpu 20000" in " ".join(found["train-policy --help"].split())
+    assert "domain_pipe.stages.train_policy" in found["train-policy --help loaded"]

@@ -8,7 +8,6 @@ before anything runs). The commands live in one module per group; this module na
 from __future__ import annotations
 
 import sys
-from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Annotated, Optional
 
@@ -22,6 +21,8 @@ from domain_pipe.cli import (
     sweep_commands,
     ui,
 )
+from domain_pipe.cli.options import fill_profile_defaults
+from domain_pipe.store.provenance import package_version
 
 __all__ = ["app", "main"]
 
@@ -38,16 +39,9 @@ app = typer.Typer(
 )
 
 
-def _version() -> str:
-    try:
-        return version("domain-pipe")
-    except PackageNotFoundError:
-        return "unknown (not installed)"
-
-
 def _print_version(value: bool) -> None:
     if value:
-        print(f"domain-pipe {_version()}")
+        print(f"domain-pipe {package_version('domain-pipe') or 'unknown (not installed)'}")
         raise typer.Exit()
 
 
@@ -107,7 +101,10 @@ def main(argv: list[str] | None = None) -> int:
     usage_error = typer.BadParameter.__mro__[1]  # click's UsageError (vendored by new typers)
     ui.GlobalOptions.graph = None  # a second in-process call starts from the defaults
     try:
-        code = app(args=args, prog_name="domain-pipe", standalone_mode=False)
+        command = typer.main.get_command(app)
+        if "-h" in args or "--help" in args:
+            fill_profile_defaults(command, args)
+        code = command.main(args=args, prog_name="domain-pipe", standalone_mode=False)
         sys.stdout.flush()  # a closed pipe shows here, inside the try, not at exit
     except usage_error as e:
         cmd = e.ctx.command_path if e.ctx else "domain-pipe"

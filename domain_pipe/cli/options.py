@@ -5,10 +5,11 @@ from __future__ import annotations
 
 import functools
 import inspect
+import re
 from collections.abc import Callable
 from dataclasses import dataclass, fields
 from pathlib import Path
-from typing import Annotated, Any, Optional
+from typing import TYPE_CHECKING, Annotated, Any, Optional
 
 import typer
 
@@ -20,10 +21,14 @@ from domain_pipe.orchestration.workflows import Given
 from domain_pipe.store.plan import Planner
 from domain_pipe.store.spec import load_pipeline
 
+if TYPE_CHECKING:
+    import click  # typer's own copy at run time
+
 __all__ = [
     "Common",
     "Given",
     "command",
+    "fill_profile_defaults",
     "parse_age",
     "parse_list",
     "parse_seeds",
@@ -190,10 +195,33 @@ def _default_planner() -> Planner:
     return Planner(load_pipeline(find_graph(None)), PROJECT)
 
 
+_PROFILE_MARK = re.compile(r"<per-profile ([\w-]+) ([\w.]+)>")
+
+
 def profile_defaults(stage: str, field: str) -> str:
-    """``smoke 300, cpu 20000, paper 1000000``: a stage parameter's value under each profile of
-    the default graph (``find_graph()``; its profile values over the params' own defaults), for
-    an option's help. A graph that does not load gives a pointer to stages.yaml instead."""
+    """A placeholder in an option's help for a stage parameter's value under each profile;
+    ``fill_profile_defaults`` writes the values in when help is shown (reading them loads the
+    graph and imports the stage's module, which a command that is not asking for help skips)."""
+    return f"<per-profile {stage} {field}>"
+
+
+def fill_profile_defaults(command: click.Command, args: list[str]) -> None:
+    """Replace the ``profile_defaults`` placeholders in the help of ``command``'s options, and of
+    the subcommands ``args`` names, by ``smoke 300, cpu 20000, paper 1000000``: the value under
+    each profile of the default graph (its profile values over the params' own defaults). A
+    graph that does not load gives a pointer to stages.yaml instead."""
+    for param in command.params:
+        if param.help and "<per-profile" in param.help:  # type: ignore[attr-defined]
+            param.help = _PROFILE_MARK.sub(  # type: ignore[attr-defined]
+                lambda m: _per_profile(m[1], m[2]),
+                param.help,  # type: ignore[attr-defined]
+            )
+    for name, sub in getattr(command, "commands", {}).items():
+        if name in args:
+            fill_profile_defaults(sub, args)
+
+
+def _per_profile(stage: str, field: str) -> str:
     try:
         planner = _default_planner()
         shown = []

@@ -6,11 +6,9 @@ from __future__ import annotations
 
 import re
 import time
-from typing import Annotated, Optional
+from typing import TYPE_CHECKING, Annotated, Optional
 
 import typer
-from rich.live import Live
-from rich.table import Table
 
 from domain_pipe.cli import ui
 from domain_pipe.cli.options import (
@@ -28,6 +26,9 @@ from domain_pipe.cli.show import headline, print_status
 from domain_pipe.core.errors import UserError
 from domain_pipe.orchestration import sweep, workflows
 from domain_pipe.orchestration.executors import CellResult, Event, ExecutorChoice
+
+if TYPE_CHECKING:
+    from rich.table import Table
 
 ExecutorOpt = Annotated[
     str, typer.Option(help="local (processes on this machine) | ray (a Ray cluster).")
@@ -230,6 +231,8 @@ class SweepView:
         self.started: list[float | None] = [None] * len(labels)
         self.wall = [""] * len(labels)
         self.quiet = quiet
+        from rich.live import Live  # a terminal table: not loaded by commands that refuse
+
         self.live = (
             Live(self._table(), console=ui.err_console, refresh_per_second=2, transient=False)
             if ui.err_console.is_terminal and not quiet
@@ -281,6 +284,8 @@ class SweepView:
             self.live.update(self._table())
 
     def _table(self) -> Table:
+        from rich.table import Table
+
         table = Table(title="sweep", expand=False)
         for column in ("cell", "state", "step", "score", "wall"):
             table.add_column(column)

@@ -10,10 +10,10 @@ import traceback
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from rich.console import Console
 from rich.markup import escape
-from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
 from domain_pipe.core.errors import CommandError, UserError
 from domain_pipe.core.graph_file import find_graph
@@ -21,6 +21,9 @@ from domain_pipe.core.project import PROJECT
 from domain_pipe.core.runtime import set_threads
 from domain_pipe.store.pipeline import Hooks, Outcome, Pipeline, PlannedNode
 from domain_pipe.store.pipeline import open_pipeline as _open_pipeline
+
+if TYPE_CHECKING:
+    from rich.progress import Progress
 
 err_console = Console(stderr=True, highlight=False, soft_wrap=True)  # log files: no hard wraps
 STORE_ENV = "DOMAIN_PIPE_STORE"
@@ -128,6 +131,14 @@ class RichHooks(Hooks):
                 self._log(line, markup=False)
             return
         if self._progress is None:
+            from rich.progress import (  # a terminal bar: not loaded by commands that refuse
+                BarColumn,
+                Progress,
+                TextColumn,
+                TimeElapsedColumn,
+                TimeRemainingColumn,
+            )
+
             self._progress = Progress(
                 TextColumn("{task.description}"),
                 BarColumn(),

@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
-import numpy as np
+from typing import TYPE_CHECKING
 
 from domain_pipe.envs.registry import ENV_SPECS, env_from_name
+
+if TYPE_CHECKING:
+    import numpy as np
 
 __all__ = ["REF_RETURNS", "env_from_name", "normalized_score"]
 
@@ -21,6 +24,8 @@ def normalized_score(env: str, ret: float | np.ndarray) -> float | np.ndarray | 
     spec = ENV_SPECS.get(env_from_name(env))
     if spec is None or spec.ref_returns is None:
         return None
+    import numpy as np  # not at import: the stage module that reads this loads for --help
+
     random_ret, expert_ret = spec.ref_returns
     score = 100.0 * (np.asarray(ret, dtype=np.float64) - random_ret) / (expert_ret - random_ret)
     return float(score) if np.ndim(score) == 0 else score

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import functools
-import importlib.metadata
 import os
 import platform
 import socket
@@ -16,6 +15,8 @@ from pathlib import Path
 def package_version(name: str) -> str | None:
     """The installed version of a distribution (read once per process: planning a graph asks
     for it at every node, and each read parses the package's metadata file)."""
+    import importlib.metadata  # 50 ms: only when a key or --version needs it
+
     try:
         return importlib.metadata.version(name)
     except importlib.metadata.PackageNotFoundError:

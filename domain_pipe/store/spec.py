@@ -196,7 +196,7 @@ def _check_references(
 
 def _substitute(value: Any, env: dict[str, str]) -> Any:
     if isinstance(value, str):
-        return value.format(**env)
+        return value.format(**env) if "{" in value or "}" in value else value
     if isinstance(value, dict):
         return {_substitute(k, env): _substitute(v, env) for k, v in value.items()}
     if isinstance(value, list):
