@@ -11,6 +11,7 @@ import os
 import shutil
 import subprocess
 import sys
+import tempfile
 import textwrap
 import threading
 import uuid
@@ -210,14 +211,11 @@ def _published(store: Path) -> tuple:
     return manifests, index.read_bytes() if index.exists() else b""
 
 
-@pytest.fixture(scope="session")
-def smoke_store(tmp_path_factory) -> Iterator[SmokeStore]:
-    """Built once per test run, in process. Tests only read it (status, list, show, verify, gc
-    dry runs, dataset info, a read-only mount of it); a test that runs a command which may
-    write (repro, sweep, robustness, report, a stage command) works on ``smoke_store.copy()``.
-    At the end of the session the store must hold what it held when it was built."""
-    root = tmp_path_factory.mktemp("smoke")
-    (root / "cwd").mkdir()
+def build_smoke_store(root: Path) -> dict:
+    """Build the smoke store at ``root/store`` from clean, in this process (cwd ``root/cwd``):
+    ``{"table5", "fig8"}`` (the repro JSONs) and ``{"toy_keys"}``, also written to
+    ``root/built.json``."""
+    (root / "cwd").mkdir(parents=True, exist_ok=True)
     cli, store = InProcessCli(root / "cwd"), root / "store"
 
     def run(*args: str) -> dict:
@@ -225,13 +223,83 @@ def smoke_store(tmp_path_factory) -> Iterator[SmokeStore]:
         assert res.code == 0, f"{args}: rc={res.code}\n{res.stderr}"
         return json.loads(res.stdout)
 
-    built = SmokeStore(root, store, cli, run("repro", "table5"), run("repro", "fig8"))
+    built = {"table5": run("repro", "table5"), "fig8": run("repro", "fig8"), "toy_keys": {}}
     for name, args in TOY_COMMANDS.items():
         out = run(*args)
         assert out["cached"] is False, (name, out)
-        built.toy_keys[name] = out["key"]
+        built["toy_keys"][name] = out["key"]
+    (root / "built.json").write_text(json.dumps(built))
+    return built
+
+
+# A child process that builds the smoke store while this one runs the tests that need none: the
+# suite runs on one core (one torch thread), the build (~2-3 min) on the other.
+_BUILD_IN_CHILD = """
+import sys
+from pathlib import Path
+sys.path.insert(0, sys.argv[1])
+import conftest
+conftest.build_smoke_store(Path(sys.argv[2]))
+"""
+_BACKGROUND: dict = {}  # "build": (Popen, root) while the child runs
+
+
+@pytest.hookimpl(trylast=True)  # after -m / -k deselected what will not run
+def pytest_collection_modifyitems(session, config, items) -> None:
+    """When a selected test needs the smoke store: start building it in a child process, and run
+    the modules that need it last (so that the build overlaps every other module)."""
+    needs = {i.nodeid.split("::")[0] for i in items if "smoke_store" in i.fixturenames}
+    if not needs or "build" in _BACKGROUND or config.option.collectonly:
+        return
+    items[:] = [i for i in items if i.nodeid.split("::")[0] not in needs] + [
+        i for i in items if i.nodeid.split("::")[0] in needs
+    ]
+    root = Path(tempfile.mkdtemp(prefix="domain-pipe-smoke-"))
+    with open(root / "build.log", "w") as log:
+        proc = subprocess.Popen(
+            [sys.executable, "-c", _BUILD_IN_CHILD, str(Path(__file__).parent), str(root)],
+            cwd=root,
+            env=cli_env({"OMP_NUM_THREADS": os.environ["OMP_NUM_THREADS"]}),
+            stdout=log,
+            stderr=subprocess.STDOUT,
+        )
+    _BACKGROUND["build"] = (proc, root)
+
+
+def pytest_unconfigure(config) -> None:
+    """A build nobody waited for (the session stopped early) is stopped; its files go."""
+    if "build" in _BACKGROUND:
+        proc, root = _BACKGROUND.pop("build")
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        shutil.rmtree(root, ignore_errors=True)
+
+
+@pytest.fixture(scope="session")
+def smoke_store(tmp_path_factory) -> Iterator[SmokeStore]:
+    """Built once per test run, from clean (in the background child started at collection, else
+    here). Tests only read it (status, list, show, verify, gc dry runs, dataset info, a
+    read-only mount of it); a test that runs a command which may write (repro, sweep,
+    robustness, report, a stage command) works on ``smoke_store.copy()``. At the end of the
+    session the store must hold what it held when it was built."""
+    if "build" in _BACKGROUND:
+        proc, root = _BACKGROUND["build"]
+        code = proc.wait()
+        assert code == 0, (
+            f"building the smoke store failed (rc={code}):\n"
+            + ((root / "build.log").read_text()[-6000:])
+        )
+        built = json.loads((root / "built.json").read_text())
+    else:
+        root = tmp_path_factory.mktemp("smoke")
+        built = build_smoke_store(root)
+    store = root / "store"
+    smoke = SmokeStore(
+        root, store, InProcessCli(root / "cwd"), built["table5"], built["fig8"], built["toy_keys"]
+    )
     published = _published(store)
-    yield built
+    yield smoke
     assert _published(store) == published, "a test wrote into the shared smoke store"
 
 
