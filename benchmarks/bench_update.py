@@ -13,7 +13,9 @@ batch's pairs (``omega_at`` batch); it and ``domain-action`` evaluate g at every
 than ``domain-state`` (g at the stored pair only). Also prints the share of a DOMAIN update
 spent in matrix multiplications (aten::addmm / mm / bmm / baddbmm), from torch.profiler. With
 ``--compile`` also ``domain-compiled``: the default DOMAIN with ``torch.compile``d updates (CUDA
-graphs on a GPU).
+graphs on a GPU). ``domain-bf16``, ``combo-bf16`` and ``mopo-bf16`` are the same updates with
+``--precision bf16`` (``core/precision.py``), beside a bare bf16 matmul: on a CPU without bf16
+matmul units (no AMX / AVX512-BF16) torch emulates them and bf16 is slower than fp32.
 
 Usage: python benchmarks/bench_update.py [--quick] [--threads N] [--device cpu|cuda] [--json]
        [--compile]
@@ -41,6 +43,7 @@ METHODS: dict[str, dict] = {  # name -> ModelBasedConfig fields
     "combo": {"algo": "combo"},
     "mopo": {"algo": "mopo"},
 }
+BF16 = ("domain", "combo", "mopo")  # also timed with --precision bf16, as NAME-bf16
 MATMUL_OPS = ("aten::addmm", "aten::mm", "aten::bmm", "aten::baddbmm")
 
 
@@ -98,10 +101,16 @@ class Runner:
         model_buffer: ReplayBuffer,
         model_env: object,
         device: torch.device,
+        precision: str = "fp32",
     ) -> None:
         self.generator = torch.Generator(device=device).manual_seed(0)
         self.agent = ModelBasedAgent(
-            OBS_DIM, ACT_DIM, ModelBasedConfig(**method), self.generator, device
+            OBS_DIM,
+            ACT_DIM,
+            ModelBasedConfig(**method),
+            self.generator,
+            device,
+            precision=precision,
         )
         self.offline, self.model_buffer, self.model_env, self.device = (
             offline,
@@ -147,11 +156,14 @@ def matmul_share(runner: Runner, updates: int) -> tuple[float, float, float]:
     return matmul_self / total_self, matmul_self / (wall * 1e6), 1e3 * wall / updates
 
 
-def bare_matmul_gflops(device: torch.device, repeats: int) -> float:
-    """GFLOP/s of one 8064×256 @ 256×256 matmul on ``device`` (median of ``repeats`` batches)."""
+def bare_matmul_gflops(
+    device: torch.device, repeats: int, dtype: torch.dtype = torch.float32
+) -> float:
+    """GFLOP/s of one 8064×256 @ 256×256 matmul in ``dtype`` on ``device`` (median of
+    ``repeats`` batches)."""
     g = torch.Generator(device=device).manual_seed(0)
-    a = torch.randn(8064, 256, generator=g, device=device)
-    b = torch.randn(256, 256, generator=g, device=device)
+    a = torch.randn(8064, 256, generator=g, device=device).to(dtype)
+    b = torch.randn(256, 256, generator=g, device=device).to(dtype)
     flop, inner = 2 * 8064 * 256 * 256, 20
     times = []
     for _ in range(repeats + 1):  # the first batch warms up
@@ -203,6 +215,10 @@ def main() -> None:
         name: Runner(method, offline, model_buffer, model_env, device)
         for name, method in METHODS.items()
     }
+    for name in BF16:
+        runners[f"{name}-bf16"] = Runner(
+            METHODS[name], offline, model_buffer, model_env, device, "bf16"
+        )
     gflop = {name: gflop_per_update(runner) for name, runner in runners.items()}
     if args.compile:
         runners["domain-compiled"] = Runner(
@@ -215,8 +231,9 @@ def main() -> None:
         gflop["domain-compiled"] = gflop["domain"]  # the same work, in fused kernels
     rates = time_methods(runners, updates, rounds)
     matmul = bare_matmul_gflops(device, rounds)
+    matmul_bf16 = bare_matmul_gflops(device, rounds, torch.bfloat16)
     if args.json:
-        print(json.dumps(json_report(device, rates, gflop, matmul), indent=2))
+        print(json.dumps(json_report(device, rates, gflop, matmul, matmul_bf16), indent=2))
         return
     print(
         f"device {device_name(device)}, torch {torch.__version__}, "
@@ -226,7 +243,10 @@ def main() -> None:
         "batch 256 (128 offline + 128 model), hopper dims, "
         f"{rounds} interleaved rounds x {updates} updates"
     )
-    print(f"  bare matmul 8064x256x256: {matmul:8.1f} GFLOP/s")
+    print(
+        f"  bare matmul 8064x256x256: {matmul:8.1f} GFLOP/s fp32, {matmul_bf16:8.1f} GFLOP/s "
+        f"bf16 ({matmul_bf16 / matmul:.2f}x)"
+    )
     if args.compile:
         print(f"  domain-compiled: first two updates (compiling) {compile_s:.1f} s")
     for name in runners:
@@ -243,6 +263,8 @@ def main() -> None:
     for name in ("domain-state", "domain-action", "domain-compiled")[: 3 if args.compile else 2]:
         print(f"{name} / COMBO time per update: {rates['combo'] / rates[name]:.3f}x")
     print(f"MOPO / COMBO time per update:   {rates['combo'] / rates['mopo']:.3f}x")
+    for name in BF16:
+        print(f"{name} bf16 / fp32 updates per second: {rates[name + '-bf16'] / rates[name]:.2f}x")
     of_ops, of_wall, ms = matmul_share(runners["domain"], profiled)
     print(
         f"DOMAIN update under the profiler: {ms:.2f} ms; matmuls (addmm/mm/bmm/baddbmm) = "
@@ -256,13 +278,19 @@ def device_name(device: torch.device) -> str:
 
 
 def json_report(
-    device: torch.device, rates: dict[str, float], gflop: dict[str, float], matmul: float
+    device: torch.device,
+    rates: dict[str, float],
+    gflop: dict[str, float],
+    matmul: float,
+    matmul_bf16: float,
 ) -> dict:
-    """``{"device", "threads", "matmul_gflops", "methods": {name: {...}}}``, names with ``_``."""
+    """``{"device", "threads", "matmul_gflops", "matmul_gflops_bf16", "methods": {name: {...}}}``,
+    names with ``_`` (``domain_bf16``: the default DOMAIN with ``--precision bf16``)."""
     return {
         "device": device_name(device),
         "threads": torch.get_num_threads(),
         "matmul_gflops": matmul,
+        "matmul_gflops_bf16": matmul_bf16,
         "methods": {
             name.replace("-", "_"): {
                 "updates_per_s": rates[name],

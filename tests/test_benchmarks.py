@@ -61,6 +61,8 @@ def test_bench_update_json_has_every_method_and_the_papers_work_per_update(
     assert report["device"] == "cpu" and report["threads"] == 1 and report["matmul_gflops"] > 0
     methods = report["methods"]
     assert {"domain", "domain_state", "domain_action", "combo", "mopo"} <= set(methods)
+    assert {"domain_bf16", "combo_bf16", "mopo_bf16"} <= set(methods)
+    assert report["matmul_gflops_bf16"] > 0
     for name, row in methods.items():
         assert row["updates_per_s"] > 0, name
         assert row["gflops"] == row["gflop_per_update"] * row["updates_per_s"], name
@@ -74,6 +76,9 @@ def test_bench_update_json_has_every_method_and_the_papers_work_per_update(
         "domain_action": 6.48,
         "combo": 2.84,
         "mopo": 0.56,
+        "domain_bf16": 6.48,  # the same matmuls, in bf16
+        "combo_bf16": 2.84,
+        "mopo_bf16": 0.56,
     }
 
 

@@ -30,6 +30,7 @@ from torch import Tensor, nn
 from torch.nn import functional as F
 
 from domain_pipe.core.layers import linear_init_
+from domain_pipe.core.precision import autocast
 
 OFFLINE, MODEL = 0, 1  # class indices of the logits
 STD_FLOOR = 1e-6  # input stds below this are raised to it (constant dimensions)
@@ -84,6 +85,7 @@ class DynamicsDiscriminator(nn.Module):
             in the layout (s, a, s') (``discriminator_input_stats``); both or neither. Given, every
             input is standardised, (x − mean) / max(std, 1e-6), before the networks. None: raw
             inputs and absolute noise.
+        precision: "fp32" or "bf16", the forward pass of ``update`` (``core/precision.py``).
     """
 
     def __init__(
@@ -97,9 +99,11 @@ class DynamicsDiscriminator(nn.Module):
         device: torch.device | str = "cpu",
         input_mean: Tensor | None = None,
         input_std: Tensor | None = None,
+        precision: str = "fp32",
     ) -> None:
         super().__init__()
         device = torch.device(device)
+        self.precision, self._device = precision, device
         self.obs_dim, self.act_dim = obs_dim, act_dim
         self.noise_std = noise_std
         self.sa_net = _one_hidden_mlp(obs_dim + act_dim, hidden, device, generator)
@@ -160,8 +164,8 @@ class DynamicsDiscriminator(nn.Module):
         Args: obs (*lead, o), act (*lead, a), next_obs (*lead, o).
         Returns: z_sa (*lead, 2) in [−2, 2]; z_sas (*lead, 2) = 2·tanh(f_sas) + z_sa.
         """
-        z_sa = 2.0 * torch.tanh(self.sa_net(self._sa_input(obs, act)))  # (*lead, 2)
-        residual = 2.0 * torch.tanh(self.sas_net(self._sas_input(obs, act, next_obs)))  # (*lead, 2)
+        z_sa = 2.0 * torch.tanh(self.sa_net(self._sa_input(obs, act)).float())  # (*lead, 2)
+        residual = 2.0 * torch.tanh(self.sas_net(self._sas_input(obs, act, next_obs)).float())
         return z_sa, residual + z_sa
 
     @torch.no_grad()
@@ -171,7 +175,7 @@ class DynamicsDiscriminator(nn.Module):
         Args: obs (*lead, o), act (*lead, a), next_obs (*lead, o).
         Returns: (*lead,) in [−4, 4].
         """
-        residual = 2.0 * torch.tanh(self.sas_net(self._sas_input(obs, act, next_obs)))  # (*lead, 2)
+        residual = 2.0 * torch.tanh(self.sas_net(self._sas_input(obs, act, next_obs)).float())
         return residual[..., MODEL] - residual[..., OFFLINE]
 
     def _noisy(
@@ -238,7 +242,8 @@ class DynamicsDiscriminator(nn.Module):
         self, offline: dict[str, Tensor], model: dict[str, Tensor], generator: torch.Generator
     ) -> dict[str, Tensor]:
         """One Adam step on ``loss(offline, model, generator)``. Returns: its detached metrics."""
-        loss, metrics = self.loss(offline, model, generator)
+        with autocast(self.precision, self._device):
+            loss, metrics = self.loss(offline, model, generator)
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         self.optimizer.step()

@@ -40,6 +40,7 @@ from domain_pipe.agents.penalties import (
 )
 from domain_pipe.agents.replay import ReplayBuffer
 from domain_pipe.agents.sac import SAC, Metrics
+from domain_pipe.core.precision import autocast
 from domain_pipe.store.stage import make_params
 
 RolloutPolicy = Callable[[Tensor], Tensor]  # obs (N, o) -> action (N, a); brings its generator
@@ -86,6 +87,7 @@ class ModelBasedAgent(SAC):
         config: the method; ``config.sac`` the SAC part.
         generator: RNG for every initialisation.
         device: where the networks live.
+        precision: "fp32" or "bf16", the forward passes of every update (``core/precision.py``).
         disc_input_stats: per-dimension (s, a, s') mean and std of the offline data
             (``discriminator_input_stats``), used when ``config.disc_normalize``; ``load``
             passes none (``load_state_dict`` restores them).
@@ -99,8 +101,9 @@ class ModelBasedAgent(SAC):
         generator: torch.Generator,
         device: torch.device | str = "cpu",
         disc_input_stats: tuple[Tensor, Tensor] | None = None,
+        precision: str = "fp32",
     ) -> None:
-        super().__init__(obs_dim, act_dim, config.sac, generator, device)
+        super().__init__(obs_dim, act_dim, config.sac, generator, device, precision)
         self.method = config
         self.num_offline = config.num_offline
         mean, std = disc_input_stats if config.disc_normalize and disc_input_stats else (None, None)
@@ -115,6 +118,7 @@ class ModelBasedAgent(SAC):
                 self.device,
                 input_mean=mean,
                 input_std=std,
+                precision=precision,
             )
             if config.uses_discriminator
             else None
@@ -148,7 +152,8 @@ class ModelBasedAgent(SAC):
                     generator,
                 )
             )
-        weights, weight_metrics = self.batch_weights(batch, model_env, generator)
+        with autocast(self.precision, self.device):
+            weights, weight_metrics = self.batch_weights(batch, model_env, generator)
         batch.update(weights)
         metrics.update(weight_metrics)
         metrics.update(self.update(batch, generator))

@@ -224,6 +224,7 @@ def train_offline(
     progress: ProgressCallback | None = None,
     env_name: str | None = None,
     compile_update: bool = False,
+    precision: str = "fp32",
 ) -> ModelBasedResult:
     """Train DOMAIN / COMBO / MOPO on ``dataset``, resuming from ``workdir`` when possible.
 
@@ -238,15 +239,19 @@ def train_offline(
         progress: called after every step as ``progress(step, total_steps, info)``.
         env_name: env or dataset name for the normalised score (None or toy: no normalisation).
         compile_update: ``torch.compile`` the agent's update (``SAC.compile_update``).
+        precision: "fp32" or "bf16", the forward passes of every update (``core/precision.py``).
 
     Returns: the finished run.
     """
     workdir = Path(workdir)
     workdir.mkdir(parents=True, exist_ok=True)
     checkpointer = Checkpointer(
-        workdir, {**params_dict(config), "seed": seed}, _CHECKPOINT_FORMAT, _RESUME_FREE_FIELDS
+        workdir,
+        {**params_dict(config), "seed": seed, "precision": precision},
+        _CHECKPOINT_FORMAT,
+        _RESUME_FREE_FIELDS,
     )
-    state = _new_state(config, dataset, workdir, seed, torch.device(device))
+    state = _new_state(config, dataset, workdir, seed, torch.device(device), precision)
     saved = checkpointer.load(config.total_steps, state.agent.device)
     if saved is not None:
         state.restore(saved)
@@ -282,6 +287,7 @@ def _new_state(
     workdir: Path,
     seed: int,
     device: torch.device,
+    precision: str,
 ) -> _RunState:
     """Fresh agent, offline and empty model buffers, RNGs seeded from ``seed``."""
     rng = RunRNG.seeded(seed, device)
@@ -291,7 +297,13 @@ def _new_state(
         else None
     )
     agent = ModelBasedAgent(
-        dataset.obs_dim, dataset.act_dim, config, rng.torch, device, disc_input_stats=stats
+        dataset.obs_dim,
+        dataset.act_dim,
+        config,
+        rng.torch,
+        device,
+        disc_input_stats=stats,
+        precision=precision,
     )
     model_buffer = ReplayBuffer(
         config.model_buffer_capacity, dataset.obs_dim, dataset.act_dim, device

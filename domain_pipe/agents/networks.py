@@ -131,7 +131,7 @@ class TanhGaussianActor(nn.Module):
 
         Args: obs (*lead, obs_dim). Returns: mean (*lead, A), std (*lead, A).
         """
-        mean, log_std = self.head(self.trunk(obs)).chunk(2, dim=-1)
+        mean, log_std = self.head(self.trunk(obs)).float().chunk(2, dim=-1)  # fp32 under autocast
         log_std = log_std.clamp(self.log_std_min, self.log_std_max)
         return mean, log_std.exp()
 

@@ -122,6 +122,7 @@ def train_online(
     seed: int,
     device: torch.device | str = "cpu",
     progress: ProgressCallback | None = None,
+    precision: str = "fp32",
 ) -> OnlineResult:
     """Train SAC online in ``env_name``, resuming from ``workdir/checkpoint.pt`` when present.
 
@@ -132,6 +133,7 @@ def train_online(
         seed: seeds every RNG of the run.
         device: torch device of networks and replay buffer.
         progress: called after every env step as ``progress(step, total_steps, info)``.
+        precision: "fp32" or "bf16", the forward passes of every update (``core/precision.py``).
 
     Returns: the finished run (agent and replay in memory, files in ``workdir``).
     """
@@ -141,11 +143,11 @@ def train_online(
     _check_action_space(env)
     checkpointer = Checkpointer(
         workdir,
-        {**params_dict(config), "env": env_name, "seed": seed},
+        {**params_dict(config), "env": env_name, "seed": seed, "precision": precision},
         _CHECKPOINT_FORMAT,
         _RESUME_FREE_FIELDS,
     )
-    state = _new_state(config, env, workdir, seed, torch.device(device))
+    state = _new_state(config, env, workdir, seed, torch.device(device), precision)
     saved = checkpointer.load(config.total_steps, state.agent.device)
     if saved is not None:
         state.restore(saved)
@@ -169,12 +171,17 @@ def _check_action_space(env: gym.Env) -> None:
 
 
 def _new_state(
-    config: OnlineSACConfig, env: gym.Env, workdir: Path, seed: int, device: torch.device
+    config: OnlineSACConfig,
+    env: gym.Env,
+    workdir: Path,
+    seed: int,
+    device: torch.device,
+    precision: str,
 ) -> _RunState:
     """Fresh agent, empty replay and RNGs seeded from ``seed``."""
     obs_dim, act_dim = env.observation_space.shape[0], env.action_space.shape[0]
     rng = RunRNG.seeded(seed, device)
-    agent = SAC(obs_dim, act_dim, config.sac, rng.torch, device)
+    agent = SAC(obs_dim, act_dim, config.sac, rng.torch, device, precision)
     capacity = config.replay_capacity or config.total_steps
     return _RunState(
         agent=agent,

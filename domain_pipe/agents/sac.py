@@ -27,6 +27,7 @@ from torch import Tensor
 
 from domain_pipe.agents.networks import TanhGaussianActor, TwinCritic
 from domain_pipe.agents.sac_config import SACConfig
+from domain_pipe.core.precision import autocast
 
 Metrics = dict[str, Tensor]
 
@@ -39,6 +40,7 @@ class SAC:
         config: hyper-parameters.
         generator: RNG for the parameter initialisation (on ``device``).
         device: where the networks live.
+        precision: "fp32" or "bf16", the update's forward passes (``core/precision.py``).
     """
 
     def __init__(
@@ -48,9 +50,12 @@ class SAC:
         config: SACConfig,
         generator: torch.Generator,
         device: torch.device | str = "cpu",
+        precision: str = "fp32",
     ) -> None:
         self.obs_dim, self.act_dim, self.config = obs_dim, act_dim, config
         self.device = torch.device(device)
+        self.precision = precision
+        autocast(precision, self.device)  # an unknown precision fails here, not mid-run
         self.actor = TanhGaussianActor(
             obs_dim,
             act_dim,
@@ -185,13 +190,16 @@ class SAC:
         return self.apply_update(batch, self.draw_noise(batch, generator))
 
     def apply_update(self, batch: dict[str, Tensor], noise: dict[str, Tensor]) -> Metrics:
-        """``update`` with its random numbers given (``draw_noise``): draws nothing itself."""
-        critic_loss, metrics = self.critic_loss(batch, noise)
+        """``update`` with its random numbers given (``draw_noise``): draws nothing itself.
+        The losses' forward passes run under the agent's precision, the backward passes not."""
+        with autocast(self.precision, self.device):
+            critic_loss, metrics = self.critic_loss(batch, noise)
         self.critic_optimizer.zero_grad(set_to_none=True)
         critic_loss.backward()
         self.critic_optimizer.step()
 
-        actor_loss, log_prob, actor_metrics = self.actor_loss(batch, noise)
+        with autocast(self.precision, self.device):
+            actor_loss, log_prob, actor_metrics = self.actor_loss(batch, noise)
         self.actor_optimizer.zero_grad(set_to_none=True)
         actor_loss.backward()
         self.actor_optimizer.step()

@@ -101,6 +101,15 @@ DatasetOpt = Annotated[
         "(local D4RL file, else local Minari, else generated on demand).",
     ),
 ]
+PrecisionOpt = Annotated[
+    Optional[str],
+    typer.Option(
+        "--precision",
+        help="fp32 | bf16: the training matmuls in bfloat16 under autocast (weights, Adam state, "
+        "losses stay fp32), its own artifact. Faster only where the hardware has bf16 matmul "
+        "units (AMX CPUs, GPUs; benchmarks/bench_update.py measures it) [default: fp32].",
+    ),
+]
 ModelOpt = Annotated[
     Optional[str],
     typer.Option(

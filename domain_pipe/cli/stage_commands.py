@@ -18,6 +18,7 @@ from domain_pipe.cli.options import (
     EnvOpt,
     Given,
     ModelOpt,
+    PrecisionOpt,
     SeedOpt,
     command,
     parse_seeds,
@@ -150,6 +151,7 @@ def fit_model(
     lr: Annotated[
         Optional[float], typer.Option(help="Adam learning rate (> 0) [default: 1e-4, the paper's].")
     ] = None,
+    precision: PrecisionOpt = None,
     seed: SeedOpt = None,
     *,
     common: Common,
@@ -167,6 +169,7 @@ def fit_model(
         {
             "ensemble.max_epochs": ("--max-epochs", max_epochs),
             "ensemble.lr": ("--lr", lr),
+            "precision": ("--precision", precision),
             "seed": ("--seed", seed),
         }
     )
@@ -308,6 +311,7 @@ def train_policy(
             "from eager, so a separate artifact) [default: eager].",
         ),
     ] = None,
+    precision: PrecisionOpt = None,
     model: ModelOpt = None,
     seed: SeedOpt = None,
     seeds: Annotated[
@@ -352,6 +356,7 @@ def train_policy(
         "method.td_weight": ("--td-weight", td_weight),
         "method.total_steps": ("--steps", steps),
         "compile": ("--compile", compile_update),
+        "precision": ("--precision", precision),
     }
     fitted = model and workflows.stored_artifact(pipeline, "fit-model", "--model", model)
     # each seed planned as its own --seed command would be (the same key), on one upstream

@@ -15,6 +15,7 @@ from domain_pipe.cli.options import (
     Common,
     EnvOpt,
     Given,
+    PrecisionOpt,
     SetOpt,
     command,
     parse_list,
@@ -83,6 +84,7 @@ def sweep_command(
             f"[default: {profile_defaults('train-policy', 'method.total_steps')}]."
         ),
     ] = None,
+    precision: PrecisionOpt = None,
     executor: ExecutorOpt = "local",
     workers: WorkersOpt = None,
     address: AddressOpt = None,
@@ -116,10 +118,12 @@ def sweep_command(
     )
     pipeline, prof = common.open()
     if grid is not None:
-        if any(v is not None for v in (dataset, env, algo, lam, rollout_length, seeds, steps)):
+        cell_options = (dataset, env, algo, lam, rollout_length, seeds, steps, precision)
+        if any(v is not None for v in cell_options):
             raise UserError(
                 f"{grid} is a named grid: its cells come from stages.yaml; drop --dataset, "
-                "--env, --algo, --lambda, --rollout-length, --seeds, --steps (or use --set)"
+                "--env, --algo, --lambda, --rollout-length, --seeds, --steps, --precision (or "
+                "use --set)"
             )
         plan = sweep.plan_target(pipeline, grid, prof, set_overrides(set_))
     elif set_:
@@ -134,7 +138,10 @@ def sweep_command(
             rollout_lengths=parse_list(rollout_length, "--rollout-length", int),
             seeds=tuple(parse_seeds(seeds or "0", "--seeds")),
             env=env,
-            options={"method.total_steps": ("--steps", steps)},
+            options={
+                "method.total_steps": ("--steps", steps),
+                "precision": ("--precision", precision),
+            },
         )
         plan = sweep.plan_grid(pipeline, cells, prof)
     run_grid(common, pipeline, prof, plan, grid or "sweep", where)

@@ -115,4 +115,4 @@ class StackedMLP(nn.Module):
             x = layer(x, members)
             if index < len(self.layers) - 1:
                 x = self.activation(x)
-        return x
+        return x.float()  # float32 even under bf16 autocast (core/precision.py)

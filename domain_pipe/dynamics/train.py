@@ -32,6 +32,7 @@ import torch
 from torch import Tensor
 
 from domain_pipe.core.errors import StageError, UserError
+from domain_pipe.core.precision import autocast
 from domain_pipe.data.batch import TransitionBatch
 from domain_pipe.dynamics.ensemble import GaussianEnsemble, make_targets
 from domain_pipe.dynamics.ensemble_config import EnsembleConfig
@@ -93,12 +94,15 @@ class EnsembleTrainer:
         config: EnsembleConfig,
         generator: torch.Generator,
         device: torch.device | str = "cpu",
+        precision: str = "fp32",
     ) -> None:
         if generator.device.type != "cpu":
             raise ValueError(
                 "EnsembleTrainer needs a CPU torch.Generator (indices are drawn on CPU)"
             )
         self.config, self.generator, self.device = config, generator, torch.device(device)
+        self.precision = precision
+        autocast(precision, self.device)  # an unknown precision fails here, not mid-fit
         self.num_transitions = len(batch)
         n_train, n_holdout = _split_sizes(self.num_transitions, config)
         self.model = GaussianEnsemble(batch.obs_dim, batch.act_dim, config, generator, self.device)
@@ -157,9 +161,10 @@ class EnsembleTrainer:
         starts = range(0, rows.shape[1], self.config.batch_size)
         for start in starts:
             idx = rows[:, start : start + self.config.batch_size]  # (E, b)
-            loss, nll = self.model.loss(
-                self.train_obs[idx], self.train_act[idx], self.train_targets[idx]
-            )
+            with autocast(self.precision, self.device):
+                loss, nll = self.model.loss(
+                    self.train_obs[idx], self.train_act[idx], self.train_targets[idx]
+                )
             self.optimizer.zero_grad(set_to_none=True)
             loss.backward()
             self.optimizer.step()
@@ -299,6 +304,7 @@ def fit_ensemble(
     progress: Callable[[dict], None] | None = None,
     checkpoint: Callable[[EnsembleTrainer], None] | None = None,
     resume: dict | None = None,
+    precision: str = "fp32",
 ) -> FitResult:
     """Fit the ensemble until early stopping (or ``config.max_epochs``).
 
@@ -308,10 +314,11 @@ def fit_ensemble(
         checkpoint: called with the trainer after each epoch
             (e.g. ``torch.save(t.state_dict(), p)``);
         resume: a trainer ``state_dict()`` to continue from.
+        precision: "fp32" or "bf16", the training steps' forward passes (``core/precision.py``).
 
     Returns: FitResult (model with best weights, elites, curves, holdout scores).
     """
-    trainer = EnsembleTrainer(batch, config, generator, device)
+    trainer = EnsembleTrainer(batch, config, generator, device, precision)
     if resume is not None:
         trainer.load_state_dict(resume)
     while not trainer.done:

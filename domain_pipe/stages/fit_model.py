@@ -8,7 +8,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from domain_pipe.data.checks import require_nonnegative
+from domain_pipe.core.precision import PRECISIONS
+from domain_pipe.data.checks import require_choice, require_nonnegative
 from domain_pipe.data.d4rl import read_d4rl
 from domain_pipe.dynamics.ensemble_config import EnsembleConfig
 from domain_pipe.stages.summaries import metrics_of, number
@@ -23,9 +24,11 @@ CHECKPOINT = "trainer.pt"
 class FitModelParams:
     ensemble: EnsembleConfig = field(default_factory=EnsembleConfig)  # model and its training
     seed: int = 0  # seeds the initialisation, holdout split, bootstrap and minibatch order
+    precision: str = "fp32"  # fp32 | bf16: the training steps' matmuls (core/precision.py)
 
     def __post_init__(self) -> None:
         require_nonnegative(self, "seed")
+        require_choice(self, "precision", PRECISIONS)
 
 
 def run(ctx: RunContext) -> StageResult:
@@ -61,6 +64,7 @@ def run(ctx: RunContext) -> StageResult:
         progress=progress,
         checkpoint=save,
         resume=resume,
+        precision=params.precision,
     )
     save_model(
         ctx.out_dir / MODEL_FILE,

@@ -17,7 +17,8 @@ from dataclasses import dataclass, field
 
 from domain_pipe.agents.model_based_config import ModelBasedConfig
 from domain_pipe.core.errors import UserError
-from domain_pipe.data.checks import require_nonnegative
+from domain_pipe.core.precision import PRECISIONS
+from domain_pipe.data.checks import require_choice, require_nonnegative
 from domain_pipe.data.resolve import mopo_hyperparameters, paper_hyperparameters
 from domain_pipe.data.scores import normalized_score
 from domain_pipe.stages.identity import dataset_identity
@@ -36,9 +37,13 @@ class TrainPolicyParams:
     seed: int = 0  # seeds every RNG of the run
     # torch.compile each update (CUDA graphs on a GPU); equal to eager within float tolerance
     compile: bool = False
+    # fp32 | bf16: the updates' matmuls in bfloat16 under autocast (weights, Adam state, losses
+    # and the LSE stay fp32; core/precision.py); slower than fp32 on a CPU without AMX
+    precision: str = "fp32"
 
     def __post_init__(self) -> None:
         require_nonnegative(self, "seed")
+        require_choice(self, "precision", PRECISIONS)
 
 
 def paper_defaults(upstream: dict[str, tuple[str, dict]], requested: dict) -> dict:
@@ -119,6 +124,7 @@ def run(ctx: RunContext) -> StageResult:
         throttled_progress(ctx.progress, _describe(method.algo), 100),
         env_name=env_name,
         compile_update=params.compile,
+        precision=params.precision,
     )
     shutil.copyfile(result.agent_path, ctx.out_dir / AGENT_FILE)
     write_jsonl(result.eval_log, ctx.out_dir / EVAL_FILE)

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from domain_pipe.agents.online_config import OnlineSACConfig
+from domain_pipe.core.precision import PRECISIONS
 from domain_pipe.data.checks import require_choice, require_nonnegative
 from domain_pipe.data.d4rl import write_d4rl
 from domain_pipe.data.scores import normalized_score
@@ -40,10 +41,12 @@ class TrainSACOnlineParams:
     env: str = "hopper"  # hopper | halfcheetah | walker2d
     online: OnlineSACConfig = field(default_factory=d4rl_online_config)  # budget, schedule, SAC
     seed: int = 0  # seeds every RNG of the run
+    precision: str = "fp32"  # fp32 | bf16: the SAC updates' matmuls (core/precision.py)
 
     def __post_init__(self) -> None:
         require_choice(self, "env", MUJOCO_ENVS)
         require_nonnegative(self, "seed")
+        require_choice(self, "precision", PRECISIONS)
 
 
 def choose_medium(eval_log: list[dict], snapshot_steps: list[int]) -> tuple[int, float, float]:
@@ -78,6 +81,7 @@ def run(ctx: RunContext) -> StageResult:
         params.seed,
         ctx.device,
         throttled_progress(ctx.progress, _describe(params.env), 250),
+        precision=params.precision,
     )
     medium_step, medium_return, expert_return = choose_medium(
         result.eval_log, list(result.snapshots)

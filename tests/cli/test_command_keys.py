@@ -174,3 +174,21 @@ def test_compile_is_a_parameter_of_its_own_artifact(run_cli, tmp_path) -> None:
         for extra in ((), ("--set", "toy-domain-s0.compile=true"))
     ]
     assert node[0] != node[1]
+
+
+def test_precision_is_a_parameter_of_its_own_artifact(run_cli, tmp_path) -> None:
+    """``--precision bf16`` changes floats, so it is its own key on train-policy, fit-model and
+    a sweep's cells; ``--precision fp32`` is the default's key; another value is refused."""
+    store = ("--store", str(tmp_path / "store"))
+    for command in (("train-policy", "--env", "toy"), ("fit-model", "--dataset", "toy")):
+        keys = {
+            flag: _plan(run_cli, None, *command, *store, *flag)[-1]["key"]
+            for flag in ((), ("--precision", "fp32"), ("--precision", "bf16"))
+        }
+        assert keys[()] == keys[("--precision", "fp32")] != keys[("--precision", "bf16")]
+        res = run_cli(*command, *store, "--precision", "fp16", "--dry-run")
+        assert res.returncode == 2
+        assert "--precision: must be one of fp32, bf16, got 'fp16'" in res.stderr
+    single = _plan(run_cli, None, "train-policy", "--env", "toy", "--precision", "bf16", *store)
+    cells = _plan(run_cli, None, "sweep", "--dataset", "toy", "--precision", "bf16", *store)
+    assert single[-1]["key"] in [c["key"] for c in cells]
