@@ -2,16 +2,17 @@
 
 They share every line but these (configured by ``ModelBasedConfig``):
 
-- **DOMAIN** (``algo="domain"``): discriminators D_sa / D_sas give ℓ = log T̂/T (paper Eqs. 12–13);
-  ω over the model half of the batch from the Monte-Carlo KL g (``omega="kl"``, Eqs. 10–11) or the
-  literal ratio (``omega="ratio"``); critic penalty λ·(Σ_i ω_i LSE_k Q(s_i, a_ik) − mean offline
-  Q) (Eq. 9 estimated by importance sampling; docs/design.md §5).
+- **DOMAIN** (``algo="domain"``): discriminators D_sa / D_sas give ℓ = log T̂/T (paper Eqs. 12–13)
+  and g(s, a) from m model next states (``omega="kl"``: the Monte-Carlo KL, Eq. 10); the critic
+  penalty is λ·(log E_{(s,a)~ω} exp Q − mean offline Q) (Eq. 9, by importance sampling), read
+  as one of the ``penalty_readings`` (where ω weighs: ``omega_at``; docs/design.md §5, §6.4).
 - **COMBO** (``algo="combo"``): the same penalty with ω = 1/B (no discriminator).
 - **MOPO** (``algo="mopo"``): rewards of model transitions are penalised at rollout time
   (``model_based_trainer.collect_rollouts``); no critic penalty, no discriminator.
 
-Batch layout of every gradient step: rows ``[0, num_offline)`` are offline, the rest model data.
-The training loop lives in ``model_based_trainer.py``.
+The reading and the TD weighting are chosen once, when the agent is built; ``train_step`` reads
+one step top to bottom. Batch layout of every gradient step: rows ``[0, num_offline)`` are
+offline, the rest model data. The training loop lives in ``model_based_trainer.py``.
 """
 
 from __future__ import annotations
@@ -27,17 +28,8 @@ from torch import Tensor
 from domain_pipe.agents.checkpoint import atomic_torch_save
 from domain_pipe.agents.discriminator import DynamicsDiscriminator, sampled_log_ratio
 from domain_pipe.agents.model_based_config import ModelBasedConfig
-from domain_pipe.agents.penalties import (
-    RATIO_CLIP,
-    g_from_log_ratio,
-    normalized_log_g,
-    omega_entropy,
-    omega_from_g,
-    pairwise_weighted_penalty,
-    proposal_log_density,
-    uniform_omega,
-    weighted_cql_penalty,
-)
+from domain_pipe.agents.penalties import RATIO_CLIP, g_from_log_ratio
+from domain_pipe.agents.penalty_readings import make_reading
 from domain_pipe.agents.replay import ReplayBuffer
 from domain_pipe.agents.sac import SAC, Metrics
 from domain_pipe.core.precision import autocast
@@ -123,6 +115,10 @@ class ModelBasedAgent(SAC):
             if config.uses_discriminator
             else None
         )
+        self.reading = make_reading(config)  # where and how the penalty weighs
+        self.td_weights = (
+            self._ratio_td_weights if config.td_weight == "ratio" else self._no_td_weights
+        )
 
     # ----------------------------------------------------------------------------- one step
     def train_step(
@@ -132,7 +128,13 @@ class ModelBasedAgent(SAC):
         model_env: ModelEnvLike,
         generator: torch.Generator,
     ) -> Metrics:
-        """Discriminator step, ω / TD weights on the model half, then the SAC update (no host sync).
+        """One gradient step of docs/design.md §5.2, in its order (no host sync):
+
+        1. sample B rows: ``num_offline`` offline, then model rows;
+        2. discriminator step on fresh offline and model rows (DOMAIN's ℓ; none for COMBO, MOPO);
+        3. the reading's weights on the penalty's states (ω, g at its pairs) and the TD weights;
+        4. the SAC update: critic loss = TD + λ·the reading's penalty, then actor, α, targets
+           (``SAC.apply_update``), its random numbers drawn first (``draw_noise``).
 
         Args:
             offline_buffer, model_buffer: sources of the offline and model rows.
@@ -173,66 +175,31 @@ class ModelBasedAgent(SAC):
     def batch_weights(
         self, batch: dict[str, Tensor], model_env: ModelEnvLike, generator: torch.Generator
     ) -> tuple[dict[str, Tensor], Metrics]:
-        """The penalty's weights over its states (``penalty_rows``) and, with
-        ``td_weight="ratio"``, td_weights (B,).
-
-        ``omega_at="state"``: ``omega`` (Bp,), g at each stored pair. ``"action"``/``"batch"``:
-        the penalty actions are drawn here (the actor is the one the critic step uses) and
-        g is evaluated at each of them: ``penalty_actions`` (Bp, K, a), ``penalty_log_prob``
-        (Bp, K2), ``penalty_log_g`` (Bp, K).
+        """The reading's weights on the penalty's states (``penalty_start`` on), then the TD
+        weights (``td_weights`` (B,) with ``td_weight="ratio"``).
 
         Returns: extra batch entries, their metrics.
         """
         start = self.penalty_start
-        extra: dict[str, Tensor] = {}
-        metrics: Metrics = {}
-        if self.method.uses_critic_penalty and self.method.omega_at_mode == "state":
-            omega, g = self.model_error_omega(
-                batch["observations"][start:], batch["actions"][start:], model_env, generator
-            )  # (Bp,), (Bp,) | None
-            extra["omega"] = omega
-            metrics.update(
-                omega_mean=omega.mean(), omega_max=omega.max(), omega_entropy=omega_entropy(omega)
-            )
-            if g is not None:
-                metrics["model_error_mean"] = g.mean()
-        elif self.method.uses_critic_penalty:
-            weights, g = self.pairwise_weights(batch["observations"][start:], model_env, generator)
-            extra.update(weights)
-            # ω per pair: ĝ over all of the batch's pairs, summing to 1
-            omega = weights["penalty_log_g"].exp().flatten() / g.numel()  # (Bp·K,)
-            metrics.update(
-                omega_mean=omega.mean(),
-                omega_max=omega.max(),
-                omega_entropy=omega_entropy(omega),
-                model_error_mean=g.mean(),
-            )
-        if self.method.td_weight == "ratio":
-            model_obs = batch["observations"][self.num_offline :]  # (Bm, o)
-            model_act = batch["actions"][self.num_offline :]  # (Bm, a)
-            log_ratio = self.discriminator.log_ratio(
-                model_obs, model_act, batch["next_observations"][self.num_offline :]
-            )
-            model_weights = torch.exp(-log_ratio).clamp(*RATIO_CLIP)  # (Bm,)
-            extra["td_weights"] = torch.cat(
-                [model_weights.new_ones(self.num_offline), model_weights]
-            )  # (B,)
-            metrics["td_weight_mean"] = model_weights.mean()
-        return extra, metrics
+        weights, metrics = self.reading.weights(
+            self, batch["observations"][start:], batch["actions"][start:], model_env, generator
+        )
+        td_weights, td_metrics = self.td_weights(batch)
+        return {**weights, **td_weights}, {**metrics, **td_metrics}
 
-    @torch.no_grad()
-    def model_error_omega(
-        self, obs: Tensor, act: Tensor, model_env: ModelEnvLike, generator: torch.Generator
-    ) -> tuple[Tensor, Tensor | None]:
-        """ω = g / Σ g from m ensemble next states per pair (Eqs. 10–11, docs/design.md §5.2
-        step 4); uniform.
+    def _no_td_weights(self, batch: dict[str, Tensor]) -> tuple[dict[str, Tensor], Metrics]:
+        return {}, {}
 
-        Args: obs (Bm, o), act (Bm, a). Returns: ω (Bm,), g (Bm,) or None when uniform.
-        """
-        if self.method.omega_mode == "uniform":
-            return uniform_omega(obs.shape[0], obs.device), None
-        g = self.model_error_g(obs, act, model_env, generator)  # (Bm,)
-        return omega_from_g(g), g
+    def _ratio_td_weights(self, batch: dict[str, Tensor]) -> tuple[dict[str, Tensor], Metrics]:
+        """H2O's weights clamp(exp(−ℓ), 1e-45, 1) on the model rows' TD errors, 1 offline.
+        Returns: {td_weights (B,)}, {td_weight_mean}."""
+        model = slice(self.num_offline, None)
+        log_ratio = self.discriminator.log_ratio(
+            batch["observations"][model], batch["actions"][model], batch["next_observations"][model]
+        )  # (Bm,)
+        model_weights = torch.exp(-log_ratio).clamp(*RATIO_CLIP)  # (Bm,)
+        td_weights = torch.cat([model_weights.new_ones(self.num_offline), model_weights])  # (B,)
+        return {"td_weights": td_weights}, {"td_weight_mean": model_weights.mean()}
 
     @torch.no_grad()
     def model_error_g(
@@ -247,36 +214,12 @@ class ModelBasedAgent(SAC):
         )  # (m, N)
         return g_from_log_ratio(self.method.omega_mode, log_ratio)  # (N,)
 
-    @torch.no_grad()
-    def pairwise_weights(
-        self, obs: Tensor, model_env: ModelEnvLike, generator: torch.Generator
-    ) -> tuple[dict[str, Tensor], Tensor]:
-        """The penalty actions of each state and log ĝ at every (state, action) pair.
-
-        Args: obs (Bp, o). Returns: {penalty_actions (Bp, K, a), penalty_log_prob (Bp, K2),
-            penalty_log_g (Bp, K) with ĝ = g / mean g over the batch's pairs}, g (Bp·K,).
-        """
-        noise = self.penalty_action_noise(obs.shape[0], generator, obs.device)
-        actions, log_prob_pi = self.penalty_actions(obs, noise)  # (Bp, K, a), (Bp, K2)
-        num_states, num_actions = actions.shape[:2]
-        flat_obs = obs.unsqueeze(1).expand(-1, num_actions, -1).reshape(-1, self.obs_dim)
-        g = self.model_error_g(flat_obs, actions.reshape(-1, self.act_dim), model_env, generator)
-        log_g = normalized_log_g(g.view(num_states, num_actions))  # (Bp, K)
-        weights = {
-            "penalty_actions": actions,
-            "penalty_log_prob": log_prob_pi,
-            "penalty_log_g": log_g,
-        }
-        return weights, g
-
     def draw_noise(self, batch: dict[str, Tensor], generator: torch.Generator) -> dict[str, Tensor]:
-        """SAC's draws, then the penalty actions' where they are drawn inside the update
-        (``omega_at="state"``; the pairwise readings draw theirs with the weights)."""
+        """SAC's draws, then the reading's (the penalty actions of ``omega_at="state"`` and
+        COMBO; the pairwise readings drew theirs with the weights)."""
         noise = super().draw_noise(batch, generator)
-        if self.method.uses_critic_penalty and self.method.omega_at_mode == "state":
-            num_states = batch["observations"].shape[0] - self.penalty_start
-            device = batch["observations"].device
-            noise.update(self.penalty_action_noise(num_states, generator, device))
+        num_states = batch["observations"].shape[0] - self.penalty_start
+        noise.update(self.reading.noise(self, num_states, generator, batch["observations"].device))
         return noise
 
     @property
@@ -289,30 +232,19 @@ class ModelBasedAgent(SAC):
     def extra_critic_penalty(
         self, batch: dict[str, Tensor], q_pred: Tensor, noise: dict[str, Tensor]
     ) -> tuple[Tensor, Metrics]:
-        """λ·(Σ_i ω_i LSE_k[Q(s_i, a_ik) − log μ] − mean offline Q), summed over critics;
-        0 for MOPO.
+        """λ times the reading's penalty (``penalty_readings``), summed over critics; 0 for MOPO.
 
-        Args: batch with ``omega`` (Bp,) or the pairwise weights; q_pred (C, B) on the batch;
-            noise of ``draw_noise`` (the penalty actions' with ``omega_at="state"``).
+        Args: batch with the reading's weights; q_pred (C, B) on the batch; noise of
+            ``draw_noise``.
         """
-        if not self.method.uses_critic_penalty:
-            return super().extra_critic_penalty(batch, q_pred, noise)
-        obs = batch["observations"][self.penalty_start :]  # (Bp, o)
-        q_offline = q_pred[:, : self.num_offline]
-        if self.method.omega_at_mode == "state":
-            q_rand, q_pi, log_prob_pi = self.cql_action_values(obs, noise)
-            penalty = weighted_cql_penalty(
-                q_rand, q_pi, log_prob_pi, self.act_dim, batch["omega"], q_offline
-            )
-        else:
-            q_actions = self.critic(obs.unsqueeze(1), batch["penalty_actions"])  # (C, Bp, K)
-            log_mu = proposal_log_density(
-                self.method.num_random_actions, batch["penalty_log_prob"], self.act_dim
-            )  # (Bp, K)
-            penalty = pairwise_weighted_penalty(
-                q_actions, log_mu, batch["penalty_log_g"], q_offline, self.method.omega_at_mode
-            )
-        return self.method.cql_lambda * penalty, {"penalty": penalty.detach()}
+        penalty, metrics = self.reading.penalty(
+            self,
+            batch["observations"][self.penalty_start :],  # (Bp, o)
+            batch,
+            q_pred[:, : self.num_offline],
+            noise,
+        )
+        return self.method.cql_lambda * penalty, metrics
 
     def penalty_action_noise(
         self, num_states: int, generator: torch.Generator, device: torch.device

@@ -230,8 +230,8 @@ def test_combo_is_domain_with_uniform_omega(assert_states_equal) -> None:
         agent, model_env, offline, model_buffer, g = _setup(config)
         assert agent.discriminator is None
         assert torch.equal(
-            agent.model_error_omega(
-                offline.data["observations"][:8], offline.data["actions"][:8], model_env, g
+            agent.reading.omega(
+                agent, offline.data["observations"][:8], offline.data["actions"][:8], model_env, g
             )[0],
             uniform_omega(8),
         )

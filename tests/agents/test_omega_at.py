@@ -22,6 +22,7 @@ from domain_pipe.agents.penalties import (
     proposal_log_density,
     weighted_cql_penalty,
 )
+from domain_pipe.agents.penalty_readings import OmegaAtPairs, OmegaAtState
 from domain_pipe.agents.sac_config import SACConfig
 
 # --------------------------------------------------------------------------- kl3
@@ -132,10 +133,10 @@ def test_the_agent_puts_action_mode_weight_where_the_model_errs() -> None:
     agent = ModelBasedAgent(1, 1, config, gen)
     agent.discriminator = _ErrorReadingDiscriminator()
     obs = torch.zeros(4, 1)  # one fixed state, four copies
-    weights, _ = agent.pairwise_weights(obs, _ActionErrorModel(), gen)
+    weights, _ = OmegaAtPairs("action").weights(agent, obs, None, _ActionErrorModel(), gen)
     actions = weights["penalty_actions"][0, :64, 0]  # the uniform ones of the first state
     log_g = weights["penalty_log_g"][0, :64]
     far, near = actions.abs() > 0.7, actions.abs() < 0.3
     assert log_g[far].mean() > log_g[near].mean() + 0.5
-    state = agent.model_error_omega(obs, torch.zeros(4, 1), _ActionErrorModel(), gen)[0]
+    state = OmegaAtState().omega(agent, obs, torch.zeros(4, 1), _ActionErrorModel(), gen)[0]
     assert torch.allclose(state, torch.full((4,), 0.25), atol=0.02)  # same state, same ω

@@ -1,0 +1,179 @@
+"""The readings of the conservative penalty, one small object each, chosen once when the agent is
+built (``make_reading``), so that the update itself has no mode branches (docs/design.md §5.2
+step 5, §6.4):
+
+- ``RewardPenalty`` (MOPO): no critic term; its penalty is on the model rewards, at rollout time.
+- ``UniformAtState`` (COMBO, or DOMAIN with ``omega="uniform"``): Σ_i ω_i LSE_k Q(s_i, a_ik)
+  with ω = 1/B, minus the mean offline Q.
+- ``OmegaAtState``: the same sum with ω_i = g_i / Σ g from the stored pair (s_i, a_i).
+- ``OmegaAtPairs``: g at every penalty action, inside each state's LSE (``at="action"``) or in
+  one LSE over all of the batch's pairs (``at="batch"``, Eq. 9 read literally).
+
+Each reading has three methods, which the agent calls in this order in one step: ``weights``
+(no gradient: ω and whatever the penalty needs from the model and the discriminator, with the
+draws they take), ``noise`` (the penalty actions' draws that the update itself uses, drawn with
+SAC's before it) and ``penalty`` (the term, λ not applied, and its diagnostics).
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import torch
+from torch import Tensor
+
+from domain_pipe.agents.penalties import (
+    normalized_log_g,
+    omega_entropy,
+    omega_from_g,
+    pairwise_weighted_penalty,
+    proposal_log_density,
+    uniform_omega,
+    weighted_cql_penalty,
+)
+
+if TYPE_CHECKING:
+    from domain_pipe.agents.model_based import ModelBasedAgent, ModelEnvLike
+    from domain_pipe.agents.model_based_config import ModelBasedConfig
+
+Metrics = dict[str, Tensor]
+
+
+class RewardPenalty:
+    """MOPO: the critic loss is SAC's; r − c·max ‖σ‖ is stored with each model transition."""
+
+    def weights(
+        self,
+        agent: ModelBasedAgent,
+        states: Tensor,
+        actions: Tensor,
+        model_env: ModelEnvLike,
+        generator: torch.Generator,
+    ) -> tuple[dict[str, Tensor], Metrics]:
+        """Nothing to weigh. Returns: {}, {}."""
+        return {}, {}
+
+    def noise(
+        self, agent: ModelBasedAgent, num_states: int, generator: torch.Generator, device
+    ) -> dict[str, Tensor]:
+        """No penalty actions. Returns: {}."""
+        return {}
+
+    def penalty(
+        self,
+        agent: ModelBasedAgent,
+        states: Tensor,
+        batch: dict[str, Tensor],
+        q_offline: Tensor,
+        noise: dict[str, Tensor],
+    ) -> tuple[Tensor, Metrics]:
+        """0, and no diagnostics."""
+        return q_offline.new_zeros(()), {}
+
+
+class UniformAtState(RewardPenalty):
+    """COMBO's penalty: ω = 1/B over the penalty's states, K1 uniform + K2 policy actions each,
+    drawn before the update with SAC's draws."""
+
+    def omega(
+        self,
+        agent: ModelBasedAgent,
+        states: Tensor,
+        actions: Tensor,
+        model_env: ModelEnvLike,
+        generator: torch.Generator,
+    ) -> tuple[Tensor, Tensor | None]:
+        """ω over the states. Args: states (Bp, o), actions (Bp, a). Returns: ω (Bp,), g None."""
+        return uniform_omega(states.shape[0], states.device), None
+
+    @torch.no_grad()
+    def weights(self, agent, states, actions, model_env, generator):
+        """``omega`` (Bp,) and its diagnostics (mean, max, entropy; g's mean where there is g)."""
+        omega, g = self.omega(agent, states, actions, model_env, generator)
+        metrics = {
+            "omega_mean": omega.mean(),
+            "omega_max": omega.max(),
+            "omega_entropy": omega_entropy(omega),
+        }
+        if g is not None:
+            metrics["model_error_mean"] = g.mean()
+        return {"omega": omega}, metrics
+
+    def noise(self, agent, num_states, generator, device):
+        """``penalty_uniform`` (Bp, K1, a) and ``penalty_policy_noise`` (Bp, K2, a)."""
+        return agent.penalty_action_noise(num_states, generator, device)
+
+    def penalty(self, agent, states, batch, q_offline, noise):
+        """Σ_c [Σ_i ω_i LSE_k(Q_c(s_i, a_ik) − log μ) − mean offline Q_c]
+        (``weighted_cql_penalty``)."""
+        q_rand, q_pi, log_prob_pi = agent.cql_action_values(states, noise)
+        value = weighted_cql_penalty(
+            q_rand, q_pi, log_prob_pi, agent.act_dim, batch["omega"], q_offline
+        )
+        return value, {"penalty": value.detach()}
+
+
+class OmegaAtState(UniformAtState):
+    """ω_i = g(s_i, a_i) / Σ g from the stored pairs (Eqs. 10–11); the rest is COMBO's."""
+
+    def omega(self, agent, states, actions, model_env, generator):
+        """Returns: ω (Bp,), g (Bp,) from ``kl_samples`` model next states per pair."""
+        g = agent.model_error_g(states, actions, model_env, generator)  # (Bp,)
+        return omega_from_g(g), g
+
+
+class OmegaAtPairs(RewardPenalty):
+    """g at every penalty action (K per state, drawn here, where g needs them), normalised over
+    the batch's pairs; ``at`` is "action" (per-state LSE) or "batch" (one LSE over all pairs)."""
+
+    def __init__(self, at: str) -> None:
+        if at not in ("action", "batch"):
+            raise ValueError(f"OmegaAtPairs weighs at action or batch, got {at!r}")
+        self.at = at
+
+    @torch.no_grad()
+    def weights(self, agent, states, actions, model_env, generator):
+        """``penalty_actions`` (Bp, K, a), ``penalty_log_prob`` (Bp, K2), ``penalty_log_g``
+        (Bp, K), and ω's diagnostics over the pairs (ĝ / #pairs, summing to 1)."""
+        noise = agent.penalty_action_noise(states.shape[0], generator, states.device)
+        penalty_actions, log_prob_pi = agent.penalty_actions(states, noise)  # (Bp,K,a), (Bp,K2)
+        num_states, num_actions = penalty_actions.shape[:2]
+        flat_states = states.unsqueeze(1).expand(-1, num_actions, -1).reshape(-1, agent.obs_dim)
+        flat_actions = penalty_actions.reshape(-1, agent.act_dim)
+        g = agent.model_error_g(flat_states, flat_actions, model_env, generator)  # (Bp·K,)
+        log_g = normalized_log_g(g.view(num_states, num_actions))  # (Bp, K)
+        omega = log_g.exp().flatten() / g.numel()  # (Bp·K,)
+        weights = {
+            "penalty_actions": penalty_actions,
+            "penalty_log_prob": log_prob_pi,
+            "penalty_log_g": log_g,
+        }
+        metrics = {
+            "omega_mean": omega.mean(),
+            "omega_max": omega.max(),
+            "omega_entropy": omega_entropy(omega),
+            "model_error_mean": g.mean(),
+        }
+        return weights, metrics
+
+    def penalty(self, agent, states, batch, q_offline, noise):
+        """``pairwise_weighted_penalty`` at the actions ``weights`` drew."""
+        q_actions = agent.critic(states.unsqueeze(1), batch["penalty_actions"])  # (C, Bp, K)
+        log_mu = proposal_log_density(
+            agent.method.num_random_actions, batch["penalty_log_prob"], agent.act_dim
+        )  # (Bp, K)
+        value = pairwise_weighted_penalty(
+            q_actions, log_mu, batch["penalty_log_g"], q_offline, self.at
+        )
+        return value, {"penalty": value.detach()}
+
+
+def make_reading(config: ModelBasedConfig) -> RewardPenalty:
+    """The reading a config asks for (its resolved ``omega_mode`` and ``omega_at_mode``)."""
+    if not config.uses_critic_penalty:
+        return RewardPenalty()
+    if config.omega_mode == "uniform":
+        return UniformAtState()
+    if config.omega_at_mode == "state":
+        return OmegaAtState()
+    return OmegaAtPairs(config.omega_at_mode)
