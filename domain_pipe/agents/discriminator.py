@@ -227,8 +227,9 @@ class DynamicsDiscriminator(nn.Module):
                 torch.full((len(model["observations"]),), MODEL, device=obs.device),
             ]
         )  # (B0+B1,)
-        z_sa = 2.0 * torch.tanh(self.sa_net(self._sa_input(obs, act)))  # (B0+B1, 2)
-        z_sas = 2.0 * torch.tanh(self.sas_net(self._sas_input(obs, act, next_obs))) + z_sa.detach()
+        z_sa = 2.0 * torch.tanh(self.sa_net(self._sa_input(obs, act)).float())  # (B0+B1, 2)
+        f_sas = self.sas_net(self._sas_input(obs, act, next_obs)).float()  # (B0+B1, 2)
+        z_sas = 2.0 * torch.tanh(f_sas) + z_sa.detach()
         loss_sa, loss_sas = F.cross_entropy(z_sa, labels), F.cross_entropy(z_sas, labels)
         metrics = {
             "disc_loss_sa": loss_sa.detach(),

@@ -411,8 +411,8 @@ def describe_training(plan: list[PlannedNode], spec: str) -> str:
     backup = "entropy" if method.sac.backup_entropy else "deterministic"
     return (
         f"train-policy: {ALGO_NAMES[method.algo]} {penalty} H={method.rollout_length} "
-        f"{backup} backup "
-        f"steps={method.total_steps} {seeds} on {spec} ({where})"
+        f"{backup} backup steps={method.total_steps} {plan[-1].params.precision} "
+        f"{seeds} on {spec} ({where})"
     )
 
 

@@ -76,3 +76,16 @@ def test_seed_and_seeds_together_are_refused(run_cli, tmp_path):
     assert res.returncode == 2
     assert res.stderr.strip() == "error: give --seed or --seeds, not both"
     assert not (tmp_path / "train-policy").exists()
+
+
+def test_a_bf16_run_says_so_before_it_starts_and_records_it(run_cli, tmp_path):
+    """The line train-policy prints before it starts names the precision; the artifact's
+    manifest records it (a bf16 run is its own artifact, ``test_command_keys``)."""
+    store = ("--store", str(tmp_path / "s"))
+    res = run_cli("train-policy", *SMOKE, "--steps", "20", "--precision", "bf16", "--json", *store)
+    assert res.returncode == 0, res.stderr
+    line = next(x for x in res.stderr.splitlines() if x.startswith("train-policy: COMBO"))
+    assert " steps=20 bf16 seed=0 on toy " in line, line
+    built = json.loads(res.stdout)
+    manifest = json.loads((Path(built["path"]) / "manifest.json").read_text())
+    assert manifest["params"]["precision"] == "bf16"
