@@ -90,14 +90,7 @@ class UniformAtState(RewardPenalty):
     def weights(self, agent, states, actions, model_env, generator):
         """``omega`` (Bp,) and its diagnostics (mean, max, entropy; g's mean where there is g)."""
         omega, g = self.omega(agent, states, actions, model_env, generator)
-        metrics = {
-            "omega_mean": omega.mean(),
-            "omega_max": omega.max(),
-            "omega_entropy": omega_entropy(omega),
-        }
-        if g is not None:
-            metrics["model_error_mean"] = g.mean()
-        return {"omega": omega}, metrics
+        return {"omega": omega}, omega_metrics(omega, g)
 
     def noise(self, agent, num_states, generator, device):
         """``penalty_uniform`` (Bp, K1, a) and ``penalty_policy_noise`` (Bp, K2, a)."""
@@ -148,13 +141,7 @@ class OmegaAtPairs(RewardPenalty):
             "penalty_log_prob": log_prob_pi,
             "penalty_log_g": log_g,
         }
-        metrics = {
-            "omega_mean": omega.mean(),
-            "omega_max": omega.max(),
-            "omega_entropy": omega_entropy(omega),
-            "model_error_mean": g.mean(),
-        }
-        return weights, metrics
+        return weights, omega_metrics(omega, g)
 
     def penalty(self, agent, states, batch, q_offline, noise):
         """``pairwise_weighted_penalty`` at the actions ``weights`` drew."""
@@ -166,6 +153,18 @@ class OmegaAtPairs(RewardPenalty):
             q_actions, log_mu, batch["penalty_log_g"], q_offline, self.at
         )
         return value, {"penalty": value.detach()}
+
+
+def omega_metrics(omega: Tensor, g: Tensor | None) -> Metrics:
+    """ω's mean, max and entropy (nats), and g's mean where there is a g."""
+    metrics = {
+        "omega_mean": omega.mean(),
+        "omega_max": omega.max(),
+        "omega_entropy": omega_entropy(omega),
+    }
+    if g is not None:
+        metrics["model_error_mean"] = g.mean()
+    return metrics
 
 
 def make_reading(config: ModelBasedConfig) -> RewardPenalty:
