@@ -39,8 +39,8 @@ if TYPE_CHECKING:
 Metrics = dict[str, Tensor]
 
 
-class RewardPenalty:
-    """MOPO: the critic loss is SAC's; r − c·max ‖σ‖ is stored with each model transition."""
+class PenaltyReading:
+    """What every reading answers; this base adds no critic term (the subclasses override)."""
 
     def weights(
         self,
@@ -71,7 +71,11 @@ class RewardPenalty:
         return q_offline.new_zeros(()), {}
 
 
-class UniformAtState(RewardPenalty):
+class RewardPenalty(PenaltyReading):
+    """MOPO: the critic loss is SAC's; r − c·max ‖σ‖ is stored with each model transition."""
+
+
+class UniformAtState(PenaltyReading):
     """COMBO's penalty: ω = 1/B over the penalty's states, K1 uniform + K2 policy actions each,
     drawn before the update with SAC's draws."""
 
@@ -115,7 +119,7 @@ class OmegaAtState(UniformAtState):
         return omega_from_g(g), g
 
 
-class OmegaAtPairs(RewardPenalty):
+class OmegaAtPairs(PenaltyReading):
     """g at every penalty action (K per state, drawn here, where g needs them), normalised over
     the batch's pairs; ``at`` is "action" (per-state LSE) or "batch" (one LSE over all pairs)."""
 
@@ -167,7 +171,7 @@ def omega_metrics(omega: Tensor, g: Tensor | None) -> Metrics:
     return metrics
 
 
-def make_reading(config: ModelBasedConfig) -> RewardPenalty:
+def make_reading(config: ModelBasedConfig) -> PenaltyReading:
     """The reading a config asks for (its resolved ``omega_mode`` and ``omega_at_mode``)."""
     if not config.uses_critic_penalty:
         return RewardPenalty()
