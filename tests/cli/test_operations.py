@@ -345,7 +345,8 @@ PROGRESS_SEED = "12345"  # a new seed: only train-policy runs (data and model ar
 PROGRESS_ALGO, PROGRESS_NAME = "combo", "COMBO"
 PROGRESS_LINE = re.compile(r"^(?P<task>\S+) (?P<n>\d+)/(?P<m>\d+) \((?P<p>\d+)%\)(?P<rest>.*)$")
 DESCRIBE = re.compile(
-    rf"^train-policy: {PROGRESS_NAME} λ=\S+ (?:\S+ )*H=\d+ (?:\S+ )*steps=\d+ seed=(?P<seed>\d+) "
+    rf"^train-policy: {PROGRESS_NAME} λ=\S+ (?:\S+ )*H=\d+ (?:\S+ )*steps=\d+ fp32 "
+    r"seed=(?P<seed>\d+) "
     r"on toy \(.+\)$"
 )
 
@@ -384,7 +385,7 @@ def test_non_tty_train_policy_describes_the_run_before_it(progress_run) -> None:
     err = progress_run.stderr
     flat = normalised(err)
     assert re.search(
-        rf"train-policy: {PROGRESS_NAME} λ=\S+ (?:\S+ )*H=\d+ (?:\S+ )*steps=300 "
+        rf"train-policy: {PROGRESS_NAME} λ=\S+ (?:\S+ )*H=\d+ (?:\S+ )*steps=300 fp32 "
         rf"seed={PROGRESS_SEED} "
         r"on toy \(",
         flat,
