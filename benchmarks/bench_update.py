@@ -219,7 +219,9 @@ def main() -> None:
         runners[f"{name}-bf16"] = Runner(
             METHODS[name], offline, model_buffer, model_env, device, "bf16"
         )
-    gflop = {name: gflop_per_update(runner) for name, runner in runners.items()}
+    gflop = {name: gflop_per_update(runners[name]) for name in METHODS}
+    for name in BF16:  # the same matmuls in another precision: counted once, in fp32
+        gflop[f"{name}-bf16"] = gflop[name]
     if args.compile:
         runners["domain-compiled"] = Runner(
             METHODS["domain"], offline, model_buffer, model_env, device

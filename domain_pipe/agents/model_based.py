@@ -79,10 +79,10 @@ class ModelBasedAgent(SAC):
         config: the method; ``config.sac`` the SAC part.
         generator: RNG for every initialisation.
         device: where the networks live.
-        precision: "fp32" or "bf16", the forward passes of every update (``core/precision.py``).
         disc_input_stats: per-dimension (s, a, s') mean and std of the offline data
             (``discriminator_input_stats``), used when ``config.disc_normalize``; ``load``
             passes none (``load_state_dict`` restores them).
+        precision: "fp32" or "bf16", the forward passes of every update (``core/precision.py``).
     """
 
     def __init__(
