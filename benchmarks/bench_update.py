@@ -15,7 +15,9 @@ spent in matrix multiplications (aten::addmm / mm / bmm / baddbmm), from torch.p
 ``--compile`` also ``domain-compiled``: the default DOMAIN with ``torch.compile``d updates (CUDA
 graphs on a GPU). ``domain-bf16``, ``combo-bf16`` and ``mopo-bf16`` are the same updates with
 ``--precision bf16`` (``core/precision.py``), beside a bare bf16 matmul: on a CPU without bf16
-matmul units (no AMX / AVX512-BF16) torch emulates them and bf16 is slower than fp32.
+matmul units (no AMX / AVX512-BF16) torch emulates them and bf16 is slower than fp32. The
+``*-seeds5`` rows train 5 seeds as one ``SeedStack`` (their ``updates_per_s`` counts stack steps,
+so a seed's throughput is 5× it; the printed ratios compare that with one seed's).
 
 Usage: python benchmarks/bench_update.py [--quick] [--threads N] [--device cpu|cuda] [--json]
        [--compile]
@@ -34,6 +36,7 @@ from torch import Tensor
 from domain_pipe.agents.model_based import ModelBasedAgent
 from domain_pipe.agents.model_based_config import ModelBasedConfig
 from domain_pipe.agents.replay import ReplayBuffer
+from domain_pipe.agents.seed_stack import SeedStack
 
 OBS_DIM, ACT_DIM = 11, 3  # hopper
 METHODS: dict[str, dict] = {  # name -> ModelBasedConfig fields
@@ -44,6 +47,13 @@ METHODS: dict[str, dict] = {  # name -> ModelBasedConfig fields
     "mopo": {"algo": "mopo"},
 }
 BF16 = ("domain", "combo", "mopo")  # also timed with --precision bf16, as NAME-bf16
+STACKED = {  # name -> (method, precision): 5 seeds trained as one SeedStack, as NAME
+    "domain-seeds5": ("domain", "fp32"),
+    "domain-seeds5-bf16": ("domain", "bf16"),
+    "combo-seeds5": ("combo", "fp32"),
+    "mopo-seeds5": ("mopo", "fp32"),
+}
+STACK_SEEDS = 5
 MATMUL_OPS = ("aten::addmm", "aten::mm", "aten::bmm", "aten::baddbmm")
 
 
@@ -52,13 +62,13 @@ class _FixedSampleModelEnv:
 
     elites = [0, 1, 2, 3, 4]
 
-    def sample_next_states(
-        self, obs: Tensor, act: Tensor, m: int, generator: torch.Generator
-    ) -> Tensor:
-        noise = torch.randn((m, *obs.shape), generator=generator, device=obs.device)  # (m, N, o)
+    def next_state_noise(self, num_pairs: int, m: int, generator: torch.Generator) -> dict:
+        return {"normal": torch.randn((m, num_pairs, OBS_DIM), generator=generator)}  # (m, N, o)
+
+    def next_states(self, obs: Tensor, act: Tensor, noise: dict) -> Tensor:
         shift = torch.zeros_like(obs)
         shift[:, : act.shape[1]] = act
-        return 0.9 * obs + 0.1 * shift + 0.05 * noise
+        return 0.9 * obs + 0.1 * shift + 0.05 * noise["normal"]
 
 
 def make_model_env(device: torch.device) -> tuple[object, str]:
@@ -92,7 +102,8 @@ def random_buffer(rows: int, device: torch.device, seed: int) -> ReplayBuffer:
 
 
 class Runner:
-    """One agent of a method with its own generator, sharing the buffers and model env."""
+    """S agents of a method (S = 1: one), each seed with its own generator, trained as one
+    ``SeedStack``; the buffers and model env are shared."""
 
     def __init__(
         self,
@@ -102,33 +113,34 @@ class Runner:
         model_env: object,
         device: torch.device,
         precision: str = "fp32",
+        seeds: int = 1,
     ) -> None:
-        self.generator = torch.Generator(device=device).manual_seed(0)
-        self.agent = ModelBasedAgent(
-            OBS_DIM,
-            ACT_DIM,
-            ModelBasedConfig(**method),
-            self.generator,
-            device,
-            precision=precision,
-        )
-        self.offline, self.model_buffer, self.model_env, self.device = (
+        self.generators = [torch.Generator(device=device).manual_seed(s) for s in range(seeds)]
+        self.agents = [
+            ModelBasedAgent(
+                OBS_DIM, ACT_DIM, ModelBasedConfig(**method), generator, device, precision=precision
+            )
+            for generator in self.generators
+        ]
+        self.agent = self.agents[0]
+        self.stack = SeedStack(self.agents) if seeds > 1 else self.agent.stack
+        self.offline, self.model_buffers, self.model_env, self.device = (
             offline,
-            model_buffer,
+            [model_buffer] * seeds,
             model_env,
             device,
         )
 
     def run(self, updates: int) -> float:
-        """``updates`` train steps. Returns: wall seconds (device synchronised)."""
+        """``updates`` (stacked) train steps. Returns: wall seconds (device synchronised)."""
         start = time.perf_counter()
         for _ in range(updates):
-            metrics = self.agent.train_step(
-                self.offline, self.model_buffer, self.model_env, self.generator
+            metrics = self.stack.train_step(
+                self.offline, self.model_buffers, self.model_env, self.generators
             )
         if self.device.type == "cuda":
             torch.cuda.synchronize(self.device)
-        float(metrics["q_mean"])  # one host sync at the end, so queued work is counted
+        float(metrics["q_mean"][0])  # one host sync at the end, so queued work is counted
         return time.perf_counter() - start
 
 
@@ -219,9 +231,17 @@ def main() -> None:
         runners[f"{name}-bf16"] = Runner(
             METHODS[name], offline, model_buffer, model_env, device, "bf16"
         )
-    gflop = {name: gflop_per_update(runners[name]) for name in METHODS}
+    for name, (method, precision) in STACKED.items():
+        runners[name] = Runner(
+            METHODS[method], offline, model_buffer, model_env, device, precision, STACK_SEEDS
+        )
+    counted = [*METHODS, *(name for name, (_, precision) in STACKED.items() if precision == "fp32")]
+    gflop = {name: gflop_per_update(runners[name]) for name in counted}
     for name in BF16:  # the same matmuls in another precision: counted once, in fp32
         gflop[f"{name}-bf16"] = gflop[name]
+    for name, (method, precision) in STACKED.items():
+        if precision != "fp32":
+            gflop[name] = gflop[f"{method}-seeds{STACK_SEEDS}"]
     if args.compile:
         runners["domain-compiled"] = Runner(
             METHODS["domain"], offline, model_buffer, model_env, device
@@ -267,6 +287,13 @@ def main() -> None:
     print(f"MOPO / COMBO time per update:   {rates['combo'] / rates['mopo']:.3f}x")
     for name in BF16:
         print(f"{name} bf16 / fp32 updates per second: {rates[name + '-bf16'] / rates[name]:.2f}x")
+    for name, (method, precision) in STACKED.items():
+        single = method if precision == "fp32" else f"{method}-{precision}"
+        print(
+            f"{name}: per-seed updates/s {STACK_SEEDS * rates[name]:.1f} = "
+            f"{STACK_SEEDS * rates[name] / rates[single]:.2f}x {single}, "
+            f"{STACK_SEEDS * rates[name] / rates[method]:.2f}x {method} (fp32, one seed)"
+        )
     of_ops, of_wall, ms = matmul_share(runners["domain"], profiled)
     print(
         f"DOMAIN update under the profiler: {ms:.2f} ms; matmuls (addmm/mm/bmm/baddbmm) = "

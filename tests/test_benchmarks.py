@@ -1,37 +1,20 @@
 """The benchmarks run and report what they promise (their numbers are read by people, not
 asserted: speed is never a unit test). The work per update is not a speed, so it is checked.
 
-``bench_update`` runs in process (as ``__main__``, its argv patched); ``bench_stacking`` times
-three models at the paper's sizes (~15 s on 2 cores) and is marked slow."""
+``bench_update`` runs in process (as ``__main__``, its argv patched)."""
 
 from __future__ import annotations
 
 import json
-import os
 import runpy
-import subprocess
 import sys
 from pathlib import Path
-
-import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 
 
-def _bench(script: str, *args: str) -> str:
-    """stdout of ``benchmarks/SCRIPT ARGS`` on one thread (fails on a non-zero exit)."""
-    return subprocess.run(
-        [sys.executable, str(REPO / "benchmarks" / script), "--threads", "1", *args],
-        capture_output=True,
-        text=True,
-        timeout=300,
-        check=True,
-        env={**os.environ, "OMP_NUM_THREADS": "1"},
-    ).stdout
-
-
 def _bench_in_process(script: str, *args: str, monkeypatch, capsys) -> str:
-    """What ``_bench`` prints, from ``benchmarks/SCRIPT`` run as ``__main__`` in this process."""
+    """stdout of ``benchmarks/SCRIPT --threads 1 ARGS`` run as ``__main__`` in this process."""
     import torch
 
     monkeypatch.setattr(sys, "argv", [script, "--threads", "1", *args])
@@ -61,7 +44,7 @@ def test_bench_update_json_has_every_method_and_the_papers_work_per_update(
     assert report["device"] == "cpu" and report["threads"] == 1 and report["matmul_gflops"] > 0
     methods = report["methods"]
     assert {"domain", "domain_state", "domain_action", "combo", "mopo"} <= set(methods)
-    assert {"domain_bf16", "combo_bf16", "mopo_bf16"} <= set(methods)
+    assert {"domain_bf16", "combo_bf16", "mopo_bf16", "domain_seeds5_bf16"} <= set(methods)
     assert report["matmul_gflops_bf16"] > 0
     for name, row in methods.items():
         assert row["updates_per_s"] > 0, name
@@ -79,12 +62,9 @@ def test_bench_update_json_has_every_method_and_the_papers_work_per_update(
         "domain_bf16": 6.48,  # the same matmuls, in bf16
         "combo_bf16": 2.84,
         "mopo_bf16": 0.56,
+        # 5 seeds as one stack: 5 seeds' matmuls, counted (vmap adds no matmul work)
+        "domain_seeds5": 32.41,
+        "domain_seeds5_bf16": 32.41,
+        "combo_seeds5": 14.19,
+        "mopo_seeds5": 2.82,
     }
-
-
-@pytest.mark.slow
-def test_bench_stacking_times_one_three_and_five_seeds() -> None:
-    out = _bench("bench_stacking.py", "--rounds", "1")
-    rows = [line.split() for line in out.splitlines() if line.startswith("  S=")]
-    assert [row[0] for row in rows] == ["S=1", "S=3", "S=5"]
-    assert all(float(row[1]) > 0 for row in rows) and rows[0][3] == "1.00x"

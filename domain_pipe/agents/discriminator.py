@@ -35,6 +35,7 @@ from domain_pipe.core.precision import autocast
 OFFLINE, MODEL = 0, 1  # class indices of the logits
 STD_FLOOR = 1e-6  # input stds below this are raised to it (constant dimensions)
 _STATS_KEYS = ("input_mean", "input_std")
+_NOISY_FIELDS = (("observations", "obs"), ("actions", "act"), ("next_observations", "next_obs"))
 
 
 def discriminator_input_stats(
@@ -178,12 +179,26 @@ class DynamicsDiscriminator(nn.Module):
         residual = 2.0 * torch.tanh(self.sas_net(self._sas_input(obs, act, next_obs)).float())
         return residual[..., MODEL] - residual[..., OFFLINE]
 
+    def draw_noise(
+        self, offline: dict[str, Tensor], model: dict[str, Tensor], generator: torch.Generator
+    ) -> dict[str, Tensor]:
+        """The standard normals of ``loss``'s input noise, in a fixed order: the offline rows' s,
+        a, s', then the model rows'. Returns: ``offline_{obs,act,next_obs}_noise`` and
+        ``model_…`` shaped like the rows' fields."""
+        noise = {}
+        for rows_name, rows in (("offline", offline), ("model", model)):
+            for field, short in _NOISY_FIELDS:
+                x = rows[field]
+                noise[f"{rows_name}_{short}_noise"] = torch.randn(
+                    x.shape, generator=generator, device=x.device, dtype=x.dtype
+                )
+        return noise
+
     def _noisy(
-        self, batch: dict[str, Tensor], generator: torch.Generator
-    ) -> tuple[Tensor, Tensor, Tensor]:
-        """(s, a, s') of ``batch`` plus independent N(0, noise_std²) noise — per dimension
-        N(0, (noise_std·std)²) in raw units with input stats. Draws s, a, s' noise in that order.
-        Returns three (B, ·), raw units."""
+        self, rows: dict[str, Tensor], noise: dict[str, Tensor], rows_name: str
+    ) -> tuple[Tensor, ...]:
+        """(s, a, s') of ``rows`` plus the noise scaled to N(0, noise_std²) — per dimension
+        N(0, (noise_std·std)²) in raw units with input stats. Returns three (B, ·), raw units."""
         o, a = self.obs_dim, self.act_dim
         scales: tuple[Tensor | float, ...] = (
             (self.noise_std,) * 3
@@ -193,33 +208,28 @@ class DynamicsDiscriminator(nn.Module):
                 for lo, hi in ((0, o), (o, o + a), (o + a, None))
             )
         )
-
-        def jitter(x: Tensor, scale: Tensor | float) -> Tensor:
-            return x + scale * torch.randn(
-                x.shape, generator=generator, device=x.device, dtype=x.dtype
-            )
-
-        return (
-            jitter(batch["observations"], scales[0]),
-            jitter(batch["actions"], scales[1]),
-            jitter(batch["next_observations"], scales[2]),
+        return tuple(
+            rows[field] + scale * noise[f"{rows_name}_{short}_noise"]
+            for (field, short), scale in zip(_NOISY_FIELDS, scales)
         )
 
     def loss(
-        self, offline: dict[str, Tensor], model: dict[str, Tensor], generator: torch.Generator
+        self, offline: dict[str, Tensor], model: dict[str, Tensor], noise: dict[str, Tensor]
     ) -> tuple[Tensor, dict[str, Tensor]]:
-        """Eq. 13 for both classifiers on noisy inputs (no optimiser step).
+        """Eq. 13 for both classifiers on noisy inputs (no optimiser step; draws nothing).
 
         Args:
             offline, model: batches with observations (B, o), actions (B, a),
                 next_observations (B, o).
-            generator: RNG of the input noise.
+            noise: the input noise's draws (``draw_noise``).
 
         Returns: loss = CE_sa + CE_sas (scalar), metrics (detached scalars: losses, accuracies).
         """
         obs, act, next_obs = (
             torch.cat(pair)
-            for pair in zip(self._noisy(offline, generator), self._noisy(model, generator))
+            for pair in zip(
+                self._noisy(offline, noise, "offline"), self._noisy(model, noise, "model")
+            )
         )  # (B0+B1, ·)
         labels = torch.cat(
             [
@@ -242,9 +252,12 @@ class DynamicsDiscriminator(nn.Module):
     def update(
         self, offline: dict[str, Tensor], model: dict[str, Tensor], generator: torch.Generator
     ) -> dict[str, Tensor]:
-        """One Adam step on ``loss(offline, model, generator)``. Returns: its detached metrics."""
+        """One Adam step on ``loss`` with noise drawn from ``generator`` (a discriminator trained
+        on its own, as the diagnostics do; the agent's step goes through ``SeedStack``).
+        Returns: the loss's detached metrics."""
+        noise = self.draw_noise(offline, model, generator)
         with autocast(self.precision, self._device):
-            loss, metrics = self.loss(offline, model, generator)
+            loss, metrics = self.loss(offline, model, noise)
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         self.optimizer.step()

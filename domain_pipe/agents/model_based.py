@@ -26,13 +26,14 @@ import torch
 from torch import Tensor
 
 from domain_pipe.agents.checkpoint import atomic_torch_save
-from domain_pipe.agents.discriminator import DynamicsDiscriminator, sampled_log_ratio
+from domain_pipe.agents.discriminator import DynamicsDiscriminator
 from domain_pipe.agents.model_based_config import ModelBasedConfig
 from domain_pipe.agents.penalties import RATIO_CLIP, g_from_log_ratio
 from domain_pipe.agents.penalty_readings import make_reading
 from domain_pipe.agents.replay import ReplayBuffer
 from domain_pipe.agents.sac import SAC, Metrics
-from domain_pipe.core.precision import autocast
+from domain_pipe.agents.sac_config import SACConfig
+from domain_pipe.agents.seed_stack import seed_slice
 from domain_pipe.store.stage import make_params
 
 RolloutPolicy = Callable[[Tensor], Tensor]  # obs (N, o) -> action (N, a); brings its generator
@@ -56,10 +57,14 @@ class ModelEnvLike(Protocol):
         (H, N, ·); alive (H, N) bool, True where step t is a real transition (the row had not
         terminated before)."""
 
-    def sample_next_states(
-        self, obs: Tensor, act: Tensor, num_samples: int, generator: torch.Generator
-    ) -> Tensor:
-        """m next states from the ensemble Gaussian: (N, o), (N, a) → (m, N, o)."""
+    def next_state_noise(
+        self, num_pairs: int, num_samples: int, generator: torch.Generator
+    ) -> dict[str, Tensor]:
+        """The draws of ``next_states`` for m samples at N pairs."""
+
+    def next_states(self, obs: Tensor, act: Tensor, noise: dict[str, Tensor]) -> Tensor:
+        """m next states from the ensemble Gaussian at given draws: (N, o), (N, a) → (m, N, o);
+        draws nothing (a stacked update runs it under ``vmap``)."""
 
     def model(self, obs: Tensor, act: Tensor) -> tuple[Tensor, Tensor]:
         """Every member's mean and log-variance of [Δs, r]: each (E, N, o+1)."""
@@ -96,7 +101,7 @@ class ModelBasedAgent(SAC):
         precision: str = "fp32",
     ) -> None:
         super().__init__(obs_dim, act_dim, config.sac, generator, device, precision)
-        self.method = config
+        self.config = config  # the run's one config (SAC's part: config.sac, sac_config)
         self.num_offline = config.num_offline
         mean, std = disc_input_stats if config.disc_normalize and disc_input_stats else (None, None)
         self.discriminator = (
@@ -115,10 +120,16 @@ class ModelBasedAgent(SAC):
             if config.uses_discriminator
             else None
         )
+        self.nets.discriminator = self.discriminator  # stacked with the seed's other networks
         self.reading = make_reading(config)  # where and how the penalty weighs
         self.td_weights = (
             self._ratio_td_weights if config.td_weight == "ratio" else self._no_td_weights
         )
+
+    @property
+    def sac_config(self) -> SACConfig:
+        """The SAC part of the run's config."""
+        return self.config.sac
 
     # ----------------------------------------------------------------------------- one step
     def train_step(
@@ -128,13 +139,7 @@ class ModelBasedAgent(SAC):
         model_env: ModelEnvLike,
         generator: torch.Generator,
     ) -> Metrics:
-        """One gradient step of docs/design.md §5.2, in its order (no host sync):
-
-        1. sample B rows: ``num_offline`` offline, then model rows;
-        2. discriminator step on fresh offline and model rows (DOMAIN's ℓ; none for COMBO, MOPO);
-        3. the reading's weights on the penalty's states (ω, g at its pairs) and the TD weights;
-        4. the SAC update: critic loss = TD + λ·the reading's penalty, then actor, α, targets
-           (``SAC.apply_update``), its random numbers drawn first (``draw_noise``).
+        """One gradient step of docs/design.md §5.2: this seed's ``SeedStack.train_step``.
 
         Args:
             offline_buffer, model_buffer: sources of the offline and model rows.
@@ -143,23 +148,40 @@ class ModelBasedAgent(SAC):
 
         Returns: detached scalar metrics.
         """
+        return seed_slice(
+            self.stack.train_step(offline_buffer, [model_buffer], model_env, [generator]), 0
+        )
+
+    def draw_step(
+        self,
+        offline_buffer: ReplayBuffer,
+        model_buffer: ReplayBuffer,
+        model_env: ModelEnvLike,
+        generator: torch.Generator,
+    ) -> dict[str, dict[str, Tensor]]:
+        """Every random number of one step, in this order: the batch's rows (``sample_batch``);
+        the discriminator's offline and model rows and input noise (DOMAIN); the reading's
+        weight draws; SAC's and the penalty's draws (``draw_noise``).
+
+        Returns: {batch, [disc_offline, disc_model, disc_noise,] weight_noise, noise}.
+        """
         batch = self.sample_batch(offline_buffer, model_buffer, generator)  # (B, ·)
-        metrics: Metrics = {}
+        draws = {"batch": batch}
         if self.discriminator is not None:
-            size = self.method.disc_batch_size
-            metrics.update(
-                self.discriminator.update(
-                    offline_buffer.sample(size, generator),
-                    model_buffer.sample(size, generator),
-                    generator,
-                )
+            size = self.config.disc_batch_size
+            offline = offline_buffer.sample(size, generator)
+            model = model_buffer.sample(size, generator)
+            draws.update(
+                disc_offline=offline,
+                disc_model=model,
+                disc_noise=self.discriminator.draw_noise(offline, model, generator),
             )
-        with autocast(self.precision, self.device):
-            weights, weight_metrics = self.batch_weights(batch, model_env, generator)
-        batch.update(weights)
-        metrics.update(weight_metrics)
-        metrics.update(self.update(batch, generator))
-        return metrics
+        num_states = self.sac_config.batch_size - self.penalty_start
+        draws["weight_noise"] = self.reading.weight_noise(
+            self, num_states, model_env, generator, batch["observations"].device
+        )
+        draws["noise"] = self.draw_noise(batch, generator)
+        return draws
 
     def sample_batch(
         self, offline_buffer: ReplayBuffer, model_buffer: ReplayBuffer, generator: torch.Generator
@@ -168,21 +190,27 @@ class ModelBasedAgent(SAC):
         Returns: (B, ·) fields."""
         return _concat_batches(
             offline_buffer.sample(self.num_offline, generator),
-            model_buffer.sample(self.config.batch_size - self.num_offline, generator),
+            model_buffer.sample(self.sac_config.batch_size - self.num_offline, generator),
         )
+
+    @property
+    def disc_optimizer(self) -> torch.optim.Optimizer:
+        """The discriminators' Adam (``SeedStack.step`` steps it by this name)."""
+        return self.discriminator.optimizer
 
     @torch.no_grad()
     def batch_weights(
-        self, batch: dict[str, Tensor], model_env: ModelEnvLike, generator: torch.Generator
+        self, batch: dict[str, Tensor], model_env: ModelEnvLike, noise: dict[str, Tensor]
     ) -> tuple[dict[str, Tensor], Metrics]:
         """The reading's weights on the penalty's states (``penalty_start`` on), then the TD
         weights (``td_weights`` (B,) with ``td_weight="ratio"``).
 
+        Args: batch (B, ·); noise: the reading's ``weight_noise``.
         Returns: extra batch entries, their metrics.
         """
         start = self.penalty_start
         weights, metrics = self.reading.weights(
-            self, batch["observations"][start:], batch["actions"][start:], model_env, generator
+            self, batch["observations"][start:], batch["actions"][start:], model_env, noise
         )
         td_weights, td_metrics = self.td_weights(batch)
         return {**weights, **td_weights}, {**metrics, **td_metrics}
@@ -203,20 +231,23 @@ class ModelBasedAgent(SAC):
 
     @torch.no_grad()
     def model_error_g(
-        self, obs: Tensor, act: Tensor, model_env: ModelEnvLike, generator: torch.Generator
+        self, obs: Tensor, act: Tensor, model_env: ModelEnvLike, noise: dict[str, Tensor]
     ) -> Tensor:
         """g(s, a) of the ω mode from m ensemble next states per pair (Eq. 10).
 
-        Args: obs (N, o), act (N, a). Returns: g (N,) > 0.
+        Args: obs (N, o), act (N, a); noise: the m next states' draws
+            (``model_env.next_state_noise``). Returns: g (N,) > 0.
         """
-        log_ratio = sampled_log_ratio(
-            self.discriminator, model_env, obs, act, self.method.kl_samples, generator
+        m = self.config.kl_samples
+        next_obs = model_env.next_states(obs, act, noise)  # (m, N, o)
+        log_ratio = self.discriminator.log_ratio(
+            obs.expand(m, *obs.shape), act.expand(m, *act.shape), next_obs
         )  # (m, N)
-        return g_from_log_ratio(self.method.omega_mode, log_ratio)  # (N,)
+        return g_from_log_ratio(self.config.omega_mode, log_ratio)  # (N,)
 
     def draw_noise(self, batch: dict[str, Tensor], generator: torch.Generator) -> dict[str, Tensor]:
         """SAC's draws, then the reading's (the penalty actions of ``omega_at="state"`` and
-        COMBO; the pairwise readings drew theirs with the weights)."""
+        COMBO; the pairwise readings draw theirs in ``weight_noise``)."""
         noise = super().draw_noise(batch, generator)
         num_states = batch["observations"].shape[0] - self.penalty_start
         noise.update(self.reading.noise(self, num_states, generator, batch["observations"].device))
@@ -226,7 +257,7 @@ class ModelBasedAgent(SAC):
     def penalty_start(self) -> int:
         """First batch row whose state enters the penalty's LSE: the model rows, or every row
         with ``penalty_states="mix"`` (published COMBO's ρ, real and model states)."""
-        return 0 if self.method.penalty_states == "mix" else self.num_offline
+        return 0 if self.config.penalty_states == "mix" else self.num_offline
 
     # ----------------------------------------------------------------------------- SAC hook
     def extra_critic_penalty(
@@ -244,17 +275,16 @@ class ModelBasedAgent(SAC):
             q_pred[:, : self.num_offline],
             noise,
         )
-        return self.method.cql_lambda * penalty, metrics
+        return self.config.cql_lambda * penalty, metrics
 
     def penalty_action_noise(
         self, num_states: int, generator: torch.Generator, device: torch.device
     ) -> dict[str, Tensor]:
         """The draws behind ``penalty_actions``: ``penalty_uniform`` (Bp, K1, a) in [0, 1) and
         ``penalty_policy_noise`` (Bp, K2, a) standard normal, in that order."""
-        method = self.method
-        shape = (num_states, method.num_random_actions, self.act_dim)
+        shape = (num_states, self.config.num_random_actions, self.act_dim)
         uniform = torch.rand(shape, generator=generator, device=device)
-        shape = (num_states, method.num_policy_actions, self.act_dim)
+        shape = (num_states, self.config.num_policy_actions, self.act_dim)
         return {
             "penalty_uniform": uniform,
             "penalty_policy_noise": torch.randn(shape, generator=generator, device=device),
@@ -284,7 +314,7 @@ class ModelBasedAgent(SAC):
         """
         actions, log_prob_pi = self.penalty_actions(obs, noise)
         q = self.critic(obs.unsqueeze(1), actions)  # (C, Bp, K1+K2)
-        num_random = self.method.num_random_actions
+        num_random = self.config.num_random_actions
         return q[..., :num_random], q[..., num_random:], log_prob_pi
 
     # ----------------------------------------------------------------------------- rollouts
@@ -302,7 +332,7 @@ class ModelBasedAgent(SAC):
     def state_dict(self) -> dict[str, object]:
         """SAC state plus dims, the method config and the discriminators (weights_only-safe)."""
         state = super().state_dict()
-        state.update(obs_dim=self.obs_dim, act_dim=self.act_dim, method_config=asdict(self.method))
+        state.update(obs_dim=self.obs_dim, act_dim=self.act_dim, method_config=asdict(self.config))
         if self.discriminator is not None:
             state["discriminator"] = self.discriminator.full_state_dict()
         return state

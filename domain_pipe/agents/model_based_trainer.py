@@ -10,7 +10,7 @@ model buffer, every RNG, eval log, metric window). Files in ``workdir``: ``check
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -26,6 +26,7 @@ from domain_pipe.agents.model_based_config import ModelBasedConfig
 from domain_pipe.agents.penalties import mopo_reward
 from domain_pipe.agents.replay import ReplayBuffer
 from domain_pipe.agents.sac import Metrics
+from domain_pipe.agents.seed_stack import SeedStack, seed_slice
 from domain_pipe.agents.trainer import (
     CHECKPOINT_NAME,
     EVAL_LOG_NAME,
@@ -47,6 +48,7 @@ __all__ = [
     "final_scores",
     "offline_buffer_from",
     "train_offline",
+    "train_offline_seeds",
 ]
 
 AGENT_NAME = "agent.pt"
@@ -119,7 +121,7 @@ def collect_rollouts(
 
     Returns: rollout metrics (detached scalars).
     """
-    method = agent.method
+    method = agent.config
     starts = torch.randint(
         0,
         len(offline_buffer),
@@ -226,24 +228,112 @@ def train_offline(
     compile_update: bool = False,
     precision: str = "fp32",
 ) -> ModelBasedResult:
-    """Train DOMAIN / COMBO / MOPO on ``dataset``, resuming from ``workdir`` when possible.
+    """Train DOMAIN / COMBO / MOPO on ``dataset``, resuming from ``workdir`` when possible: the
+    one-seed case of ``train_offline_seeds`` (same arguments, one workdir and seed)."""
+    return train_offline_seeds(
+        config,
+        dataset,
+        model_env,
+        eval_env_factory,
+        [workdir],
+        [seed],
+        device,
+        progress,
+        env_name,
+        compile_update,
+        precision,
+    )[0]
+
+
+@dataclass
+class _SeedRun:
+    """One seed of a stacked run: its state, its resume file, where it resumed."""
+
+    seed: int
+    state: _RunState
+    checkpointer: Checkpointer
+    resumed_at: int
+
+
+def train_offline_seeds(
+    config: ModelBasedConfig,
+    dataset: TransitionBatch,
+    model_env: ModelEnvLike,
+    eval_env_factory: Callable[[], gym.Env] | None,
+    workdirs: Sequence[Path],
+    seeds: Sequence[int],
+    device: torch.device | str = "cpu",
+    progress: ProgressCallback | None = None,
+    env_name: str | None = None,
+    compile_update: bool = False,
+    precision: str = "fp32",
+) -> list[ModelBasedResult]:
+    """Train S seeds of one run as one stack (``SeedStack``), each resuming from its workdir.
+
+    Every seed has its own agent, generators, model buffer, rollouts, evaluations and
+    checkpoint, so each seed's files are those of its run alone (its numbers equal a lone run's
+    within float tolerance, ``tests/agents/test_seed_stack.py``). Seeds that resume from
+    different steps catch up one group at a time: the seeds furthest behind step together
+    until they reach the next ones.
 
     Args:
-        config: the run.
-        dataset: offline transitions (rollout start states and the offline half of batches).
-        model_env: the learned dynamics (on ``device``).
+        config: the run (all seeds).
+        dataset: offline transitions (rollout start states and the offline half of batches),
+            one buffer shared by the seeds.
+        model_env: the learned dynamics (on ``device``), shared by the seeds.
         eval_env_factory: builds the true env; None skips the episodes (metrics still logged).
-        workdir: scratch directory for checkpoint, log and final agent (created).
-        seed: seeds every RNG of the run.
+        workdirs: seed s's scratch directory (checkpoint, log, final agent) at index s.
+        seeds: distinct seeds; each seeds every RNG of its run.
         device: torch device of networks and buffers.
-        progress: called after every step as ``progress(step, total_steps, info)``.
+        progress: called after every step as ``progress(step, total_steps, info)``: the step
+            of the seeds furthest behind, the first seed's latest evaluation.
         env_name: env or dataset name for the normalised score (None or toy: no normalisation).
-        compile_update: ``torch.compile`` the agent's update (``SAC.compile_update``).
+        compile_update: ``torch.compile`` the stacked update (``SeedStack.compile_update``).
         precision: "fp32" or "bf16", the forward passes of every update (``core/precision.py``).
 
-    Returns: the finished run.
+    Returns: each seed's finished run, in the order of ``seeds``.
     """
-    workdir = Path(workdir)
+    if len(set(seeds)) != len(seeds) or len(workdirs) != len(seeds) or not seeds:
+        raise ValueError(f"need distinct seeds, one workdir each: {list(seeds)}, {list(workdirs)}")
+    device = torch.device(device)
+    offline_buffer = offline_buffer_from(dataset, device)
+    runs = [
+        _start_seed(config, dataset, offline_buffer, Path(workdir), seed, device, precision)
+        for workdir, seed in zip(workdirs, seeds)
+    ]
+    eval_env = eval_env_factory() if eval_env_factory is not None else None
+    stacks: dict[tuple[int, ...], SeedStack] = {}
+    while behind := [run for run in runs if run.state.step < config.total_steps]:
+        step = min(run.state.step for run in behind)
+        group = tuple(i for i, run in enumerate(runs) if run.state.step == step)
+        if group not in stacks:
+            stacks[group] = SeedStack([runs[i].state.agent for i in group])
+            if compile_update:
+                stacks[group].compile_update()
+        _step_together(config, [runs[i] for i in group], stacks[group], model_env)
+        for i in group:
+            _after_step(config, runs[i], eval_env, env_name)
+        if progress is not None:
+            progress(min(run.state.step for run in runs), config.total_steps, runs[0].state.info)
+    results = []
+    for run in runs:
+        if run.state.step % config.checkpoint_every != 0:  # so that a longer run can continue
+            run.checkpointer.save(run.state.checkpoint_state())
+        result = _finish(config, run.state, run.state.eval_log.workdir, run.seed)
+        results.append(replace(result, resumed_at=run.resumed_at))
+    return results
+
+
+def _start_seed(
+    config: ModelBasedConfig,
+    dataset: TransitionBatch,
+    offline_buffer: ReplayBuffer,
+    workdir: Path,
+    seed: int,
+    device: torch.device,
+    precision: str,
+) -> _SeedRun:
+    """A seed's fresh state, restored from its checkpoint where there is one."""
     workdir.mkdir(parents=True, exist_ok=True)
     checkpointer = Checkpointer(
         workdir,
@@ -251,45 +341,57 @@ def train_offline(
         _CHECKPOINT_FORMAT,
         _RESUME_FREE_FIELDS,
     )
-    state = _new_state(config, dataset, workdir, seed, torch.device(device), precision)
+    state = _new_state(config, dataset, offline_buffer, workdir, seed, device, precision)
     saved = checkpointer.load(config.total_steps, state.agent.device)
     if saved is not None:
         state.restore(saved)
-    resumed_at = state.step
-    if compile_update:
-        state.agent.compile_update()
-    eval_env = eval_env_factory() if eval_env_factory is not None else None
     state.eval_log.write()
-    while state.step < config.total_steps:
+    return _SeedRun(seed, state, checkpointer, state.step)
+
+
+def _step_together(
+    config: ModelBasedConfig, runs: list[_SeedRun], stack: SeedStack, model_env: ModelEnvLike
+) -> None:
+    """One gradient step of seeds at the same step: rollouts where due, then the stacked
+    step; each seed's metrics into its window."""
+    for run in runs:
+        state = run.state
         if state.step % config.rollout_every == 0:
             state.rollout_metrics = collect_rollouts(
                 state.agent, model_env, state.offline_buffer, state.model_buffer, state.rng.torch
             )
-        metrics = state.agent.train_step(
-            state.offline_buffer, state.model_buffer, model_env, state.rng.torch
-        )
-        _accumulate(state, metrics)
-        state.step += 1
-        if state.step % config.eval_every == 0:
-            _evaluate(config, state, eval_env, env_name, seed)
-        if state.step % config.checkpoint_every == 0:
-            checkpointer.save(state.checkpoint_state())
-        if progress is not None:
-            progress(state.step, config.total_steps, state.info)
-    if state.step % config.checkpoint_every != 0:  # so that a longer run can continue
-        checkpointer.save(state.checkpoint_state())
-    return replace(_finish(config, state, workdir, seed), resumed_at=resumed_at)
+    metrics = stack.train_step(
+        runs[0].state.offline_buffer,
+        [run.state.model_buffer for run in runs],
+        model_env,
+        [run.state.rng.torch for run in runs],
+    )
+    for index, run in enumerate(runs):
+        _accumulate(run.state, seed_slice(metrics, index))
+        run.state.step += 1
+
+
+def _after_step(
+    config: ModelBasedConfig, run: _SeedRun, eval_env: gym.Env | None, env_name: str | None
+) -> None:
+    """Evaluation and checkpoint of a seed, where its step calls for them."""
+    if run.state.step % config.eval_every == 0:
+        _evaluate(config, run.state, eval_env, env_name, run.seed)
+    if run.state.step % config.checkpoint_every == 0:
+        run.checkpointer.save(run.state.checkpoint_state())
 
 
 def _new_state(
     config: ModelBasedConfig,
     dataset: TransitionBatch,
+    offline_buffer: ReplayBuffer,
     workdir: Path,
     seed: int,
     device: torch.device,
     precision: str,
 ) -> _RunState:
-    """Fresh agent, offline and empty model buffers, RNGs seeded from ``seed``."""
+    """Fresh agent, empty model buffer, RNGs seeded from ``seed``, on the shared offline
+    buffer."""
     rng = RunRNG.seeded(seed, device)
     stats = (
         discriminator_input_stats(dataset.observations, dataset.actions, dataset.next_observations)
@@ -310,7 +412,7 @@ def _new_state(
     )
     return _RunState(
         agent=agent,
-        offline_buffer=offline_buffer_from(dataset, device),
+        offline_buffer=offline_buffer,
         model_buffer=model_buffer,
         rng=rng,
         eval_log=EvalLog(workdir),

@@ -9,10 +9,12 @@ step 5, §6.4):
 - ``OmegaAtPairs``: g at every penalty action, inside each state's LSE (``at="action"``) or in
   one LSE over all of the batch's pairs (``at="batch"``, Eq. 9 read literally).
 
-Each reading has three methods, which the agent calls in this order in one step: ``weights``
-(no gradient: ω and whatever the penalty needs from the model and the discriminator, with the
-draws they take), ``noise`` (the penalty actions' draws that the update itself uses, drawn with
-SAC's before it) and ``penalty`` (the term, λ not applied, and its diagnostics).
+Each reading has four methods. Two draw, before the step, in this order around SAC's draws
+(the order pinned by ``tests/agents/test_update_reference.py``): ``weight_noise`` (before SAC's:
+the draws of ``weights``) and ``noise`` (after SAC's: the penalty actions' draws of
+``penalty``). Two compute, from those draws alone: ``weights`` (no gradient: ω and whatever the
+penalty needs from the model and the discriminator) and ``penalty`` (the term, λ not applied, and
+its diagnostics).
 """
 
 from __future__ import annotations
@@ -42,13 +44,24 @@ Metrics = dict[str, Tensor]
 class PenaltyReading:
     """What every reading answers; this base adds no critic term (the subclasses override)."""
 
+    def weight_noise(
+        self,
+        agent: ModelBasedAgent,
+        num_states: int,
+        model_env: ModelEnvLike,
+        generator: torch.Generator,
+        device: torch.device,
+    ) -> dict[str, Tensor]:
+        """The draws ``weights`` uses (none here). Returns: {}."""
+        return {}
+
     def weights(
         self,
         agent: ModelBasedAgent,
         states: Tensor,
         actions: Tensor,
         model_env: ModelEnvLike,
-        generator: torch.Generator,
+        noise: dict[str, Tensor],
     ) -> tuple[dict[str, Tensor], Metrics]:
         """Nothing to weigh. Returns: {}, {}."""
         return {}, {}
@@ -85,15 +98,15 @@ class UniformAtState(PenaltyReading):
         states: Tensor,
         actions: Tensor,
         model_env: ModelEnvLike,
-        generator: torch.Generator,
+        noise: dict[str, Tensor],
     ) -> tuple[Tensor, Tensor | None]:
         """ω over the states. Args: states (Bp, o), actions (Bp, a). Returns: ω (Bp,), g None."""
         return uniform_omega(states.shape[0], states.device), None
 
     @torch.no_grad()
-    def weights(self, agent, states, actions, model_env, generator):
+    def weights(self, agent, states, actions, model_env, noise):
         """``omega`` (Bp,) and its diagnostics (mean, max, entropy; g's mean where there is g)."""
-        omega, g = self.omega(agent, states, actions, model_env, generator)
+        omega, g = self.omega(agent, states, actions, model_env, noise)
         return {"omega": omega}, omega_metrics(omega, g)
 
     def noise(self, agent, num_states, generator, device):
@@ -113,9 +126,13 @@ class UniformAtState(PenaltyReading):
 class OmegaAtState(UniformAtState):
     """ω_i = g(s_i, a_i) / Σ g from the stored pairs (Eqs. 10–11); the rest is COMBO's."""
 
-    def omega(self, agent, states, actions, model_env, generator):
+    def weight_noise(self, agent, num_states, model_env, generator, device):
+        """The draws of g's ``kl_samples`` next states at the Bp stored pairs."""
+        return model_env.next_state_noise(num_states, agent.config.kl_samples, generator)
+
+    def omega(self, agent, states, actions, model_env, noise):
         """Returns: ω (Bp,), g (Bp,) from ``kl_samples`` model next states per pair."""
-        g = agent.model_error_g(states, actions, model_env, generator)  # (Bp,)
+        g = agent.model_error_g(states, actions, model_env, noise)  # (Bp,)
         return omega_from_g(g), g
 
 
@@ -128,16 +145,25 @@ class OmegaAtPairs(PenaltyReading):
             raise ValueError(f"OmegaAtPairs weighs at action or batch, got {at!r}")
         self.at = at
 
+    def weight_noise(self, agent, num_states, model_env, generator, device):
+        """The penalty actions' draws (``penalty_action_noise``), then those of g's
+        ``kl_samples`` next states at the Bp·K pairs."""
+        noise = agent.penalty_action_noise(num_states, generator, device)
+        num_pairs = num_states * (agent.config.num_random_actions + agent.config.num_policy_actions)
+        return {
+            **noise,
+            **model_env.next_state_noise(num_pairs, agent.config.kl_samples, generator),
+        }
+
     @torch.no_grad()
-    def weights(self, agent, states, actions, model_env, generator):
+    def weights(self, agent, states, actions, model_env, noise):
         """``penalty_actions`` (Bp, K, a), ``penalty_log_prob`` (Bp, K2), ``penalty_log_g``
         (Bp, K), and ω's diagnostics over the pairs (ĝ / #pairs, summing to 1)."""
-        noise = agent.penalty_action_noise(states.shape[0], generator, states.device)
         penalty_actions, log_prob_pi = agent.penalty_actions(states, noise)  # (Bp,K,a), (Bp,K2)
         num_states, num_actions = penalty_actions.shape[:2]
         flat_states = states.unsqueeze(1).expand(-1, num_actions, -1).reshape(-1, agent.obs_dim)
         flat_actions = penalty_actions.reshape(-1, agent.act_dim)
-        g = agent.model_error_g(flat_states, flat_actions, model_env, generator)  # (Bp·K,)
+        g = agent.model_error_g(flat_states, flat_actions, model_env, noise)  # (Bp·K,)
         log_g = normalized_log_g(g.view(num_states, num_actions))  # (Bp, K)
         omega = log_g.exp().flatten() / g.numel()  # (Bp·K,)
         weights = {
@@ -151,7 +177,7 @@ class OmegaAtPairs(PenaltyReading):
         """``pairwise_weighted_penalty`` at the actions ``weights`` drew."""
         q_actions = agent.critic(states.unsqueeze(1), batch["penalty_actions"])  # (C, Bp, K)
         log_mu = proposal_log_density(
-            agent.method.num_random_actions, batch["penalty_log_prob"], agent.act_dim
+            agent.config.num_random_actions, batch["penalty_log_prob"], agent.act_dim
         )  # (Bp, K)
         value = pairwise_weighted_penalty(
             q_actions, log_mu, batch["penalty_log_g"], q_offline, self.at

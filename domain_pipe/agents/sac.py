@@ -7,7 +7,11 @@ changes a line of behaviour, not the update:
   (DOMAIN / COMBO: λ·(ω-weighted LSE_k Q − mean offline Q); plain SAC: 0);
 - ``draw_noise(batch, generator)``: every random number of one update, drawn before it (plain
   SAC: the two action samples), so ``apply_update`` is a function of its inputs alone — what
-  ``torch.compile`` and CUDA graphs need (a generator argument breaks a compiled graph).
+  ``torch.compile``, CUDA graphs and ``torch.func.vmap`` over stacked seeds need.
+
+``SAC`` holds the losses of one seed; the update that applies them (critic, actor, α, targets)
+is ``SeedStack.update`` (``seed_stack.py``), which runs them for one seed or for a stack of
+seeds, so a seed alone and a seed in a stack run the same code.
 
 MOPO overrides nothing here: its penalised reward r − c·uncertainty is computed when the model
 rollouts are generated and stored, so the TD target reads it from ``batch["rewards"]``.
@@ -23,13 +27,24 @@ from dataclasses import asdict
 
 import numpy as np
 import torch
-from torch import Tensor
+from torch import Tensor, nn
 
 from domain_pipe.agents.networks import TanhGaussianActor, TwinCritic
 from domain_pipe.agents.sac_config import SACConfig
+from domain_pipe.agents.seed_stack import SeedStack, add_seed_dim, seed_slice
 from domain_pipe.core.precision import autocast
 
 Metrics = dict[str, Tensor]
+
+
+class Networks(nn.Module):
+    """One seed's networks under one module (actor, critic, target_critic, log_alpha; the
+    model-based agent adds its discriminator), so that ``SeedStack`` can run the agent's methods
+    on a stack of seeds' parameters (``torch.func.functional_call``)."""
+
+    def __init__(self, actor: nn.Module, critic: nn.Module, target_critic: nn.Module) -> None:
+        super().__init__()
+        self.actor, self.critic, self.target_critic = actor, critic, target_critic
 
 
 class SAC:
@@ -69,9 +84,9 @@ class SAC:
             obs_dim, act_dim, config.critic_hidden, config.num_critics, generator, self.device
         )
         self.target_critic = copy.deepcopy(self.critic).requires_grad_(False)
-        self._critic_params = list(self.critic.parameters())
-        self.log_alpha = torch.tensor(
-            math.log(config.init_alpha), device=self.device, requires_grad=True
+        self.nets = Networks(self.actor, self.critic, self.target_critic)
+        self.nets.log_alpha = nn.Parameter(
+            torch.tensor(math.log(config.init_alpha), device=self.device)
         )
         self.target_entropy = float(
             -act_dim if config.target_entropy is None else config.target_entropy
@@ -84,6 +99,17 @@ class SAC:
             self.critic.parameters(), lr=config.lr_critic, fused=True
         )
         self.alpha_optimizer = torch.optim.Adam([self.log_alpha], lr=config.lr_alpha, fused=True)
+        self.stack = SeedStack([self])  # this seed alone: S = 1 of the stacked update
+
+    @property
+    def sac_config(self) -> SACConfig:
+        """The SAC part of the run's config (``config`` itself for plain SAC)."""
+        return self.config
+
+    @property
+    def log_alpha(self) -> nn.Parameter:
+        """log α, a parameter of ``nets`` (so that a stacked update reads each seed's)."""
+        return self.nets.log_alpha
 
     @property
     def alpha(self) -> Tensor:
@@ -126,10 +152,10 @@ class SAC:
         next_q = (
             self.target_critic(batch["next_observations"], next_actions).min(dim=0).values
         )  # (B,)
-        if self.config.backup_entropy:
+        if self.sac_config.backup_entropy:
             next_q = next_q - self.alpha * next_log_prob
         not_done = 1.0 - batch["terminals"]  # (B,)
-        return self.backup_rewards(batch) + self.config.gamma * not_done * next_q
+        return self.backup_rewards(batch) + self.sac_config.gamma * not_done * next_q
 
     def critic_loss(
         self, batch: dict[str, Tensor], noise: dict[str, Tensor]
@@ -153,18 +179,15 @@ class SAC:
     def actor_loss(
         self, batch: dict[str, Tensor], noise: dict[str, Tensor]
     ) -> tuple[Tensor, Tensor, Metrics]:
-        """E[α log π(a|s) − min_c Q_c(s, a)], a ~ π(·|s); gradients reach the actor only.
+        """E[α log π(a|s) − min_c Q_c(s, a)], a ~ π(·|s); the update runs it with the critic's
+        parameters frozen (``SeedStack.update``), so gradients reach the actor only.
 
         Returns: loss, log_prob (B,) detached (for the α loss), metrics.
         """
         actions, log_prob = self.actor(
             batch["observations"], noise=noise["action_noise"]
         )  # (B, a), (B,)
-        for param in self._critic_params:  # no critic weight gradients from the actor loss
-            param.requires_grad_(False)
         q_min = self.critic(batch["observations"], actions).min(dim=0).values  # (B,)
-        for param in self._critic_params:
-            param.requires_grad_(True)
         loss = (self.alpha * log_prob - q_min).mean()
         return (
             loss,
@@ -190,43 +213,20 @@ class SAC:
         return self.apply_update(batch, self.draw_noise(batch, generator))
 
     def apply_update(self, batch: dict[str, Tensor], noise: dict[str, Tensor]) -> Metrics:
-        """``update`` with its random numbers given (``draw_noise``): draws nothing itself.
-        The losses' forward passes run under the agent's precision, the backward passes not."""
-        with autocast(self.precision, self.device):
-            critic_loss, metrics = self.critic_loss(batch, noise)
-        self.critic_optimizer.zero_grad(set_to_none=True)
-        critic_loss.backward()
-        self.critic_optimizer.step()
-
-        with autocast(self.precision, self.device):
-            actor_loss, log_prob, actor_metrics = self.actor_loss(batch, noise)
-        self.actor_optimizer.zero_grad(set_to_none=True)
-        actor_loss.backward()
-        self.actor_optimizer.step()
-        metrics.update(actor_metrics, critic_loss=critic_loss.detach())
-
-        if self.config.auto_alpha:
-            alpha_loss = self.alpha_loss(log_prob)
-            self.alpha_optimizer.zero_grad(set_to_none=True)
-            alpha_loss.backward()
-            self.alpha_optimizer.step()
-            metrics["alpha_loss"] = alpha_loss.detach()
-        metrics["alpha"] = self.alpha
-        self.soft_update_target()
-        return metrics
+        """``update`` with its random numbers given (``draw_noise``): draws nothing itself. The
+        stacked update of this one seed (``SeedStack.update``); the losses' forward passes run
+        under the agent's precision, the backward passes not."""
+        return seed_slice(self.stack.update(add_seed_dim(batch), add_seed_dim(noise)), 0)
 
     def compile_update(self) -> None:
-        """Replace ``apply_update`` by its ``torch.compile`` (on CUDA with CUDA graphs,
-        ``mode="reduce-overhead"``). Results equal eager's within float tolerance; the first
-        update compiles (tens of seconds)."""
-        mode = "reduce-overhead" if self.device.type == "cuda" else "default"
-        self.apply_update = torch.compile(self.apply_update, mode=mode)
+        """``torch.compile`` this seed's update (``SeedStack.compile_update``)."""
+        self.stack.compile_update()
 
     @torch.no_grad()
     def soft_update_target(self) -> None:
         """Q̄ ← (1 − τ) Q̄ + τ Q, parameter tensor by parameter tensor (critics are stacked)."""
         for target, source in zip(self.target_critic.parameters(), self.critic.parameters()):
-            target.lerp_(source, self.config.tau)
+            target.lerp_(source, self.sac_config.tau)
 
     # ----------------------------------------------------------------------------- acting
     @torch.inference_mode()
@@ -254,7 +254,7 @@ class SAC:
         """Networks, optimisers and log α; every value loads with
         ``torch.load(weights_only=True)``."""
         return {
-            "config": asdict(self.config),
+            "config": asdict(self.sac_config),
             "actor": self.actor.state_dict(),
             "critic": self.critic.state_dict(),
             "target_critic": self.target_critic.state_dict(),

@@ -3,8 +3,9 @@ true termination.
 
 Everything is batched on the model's device, with no loop over members or rows. ``step`` (and so
 ``rollout``) draws an elite per row, groups the rows by elite into one (K, ≈N/K, ·) batch and runs
-each row through its own elite only (one forward, K = number of elites); ``sample_next_states``
-runs all K elites once on the N rows and gathers, per sample and row, a random elite's Gaussian.
+each row through its own elite only (one forward, K = number of elites); ``next_states``
+(DOMAIN's m samples) runs all K elites once on the N rows and gathers, per sample and row, a
+random elite's Gaussian, from draws made beforehand (``next_state_noise``).
 Random draws use an explicit ``torch.Generator``; draws are made on the generator's device and
 moved to the model's, so a CPU generator also drives a CUDA model (a CUDA generator avoids the
 copy).
@@ -64,22 +65,30 @@ class ModelEnv:
     def _randn(self, shape: tuple[int, ...], generator: torch.Generator) -> Tensor:
         return torch.randn(shape, generator=generator, device=generator.device).to(self.device)
 
-    @torch.no_grad()
-    def _sample(
-        self, obs: Tensor, act: Tensor, num_samples: int, generator: torch.Generator
-    ) -> Tensor:
-        """``num_samples`` draws of [s' − s, r], each from a random elite (all elites run once).
+    def next_state_noise(
+        self, num_pairs: int, num_samples: int, generator: torch.Generator
+    ) -> dict[str, Tensor]:
+        """The draws of ``next_states``: ``elite_choice`` (m, N) long, an elite slot per sample
+        and pair, then ``normal`` (m, N, o + 1) standard normal, in that order."""
+        choice = self._randint(len(self.elites), (num_samples, num_pairs), generator)  # (m, N)
+        out_dim = self.model.obs_dim + 1
+        return {
+            "elite_choice": choice,
+            "normal": self._randn((num_samples, num_pairs, out_dim), generator),
+        }
 
-        Returns: (m, N, o + 1).
+    @torch.no_grad()
+    def next_states(self, obs: Tensor, act: Tensor, noise: dict[str, Tensor]) -> Tensor:
+        """m next states per pair from given draws (``next_state_noise``), each from its sample's
+        elite (all elites run once on the N pairs, then gathered); draws nothing itself.
+
+        Args: obs (N, o), act (N, a). Returns: (m, N, o).
         """
         mean, logvar = self.model(obs, act, members=self.elites)  # (K, N, o + 1) each
-        n = obs.shape[0]
-        choice = self._randint(
-            len(self.elites), (num_samples, n), generator
-        )  # (m, N) elite per row
-        rows = torch.arange(n, device=self.device).expand(num_samples, n)  # (m, N)
+        choice = noise["elite_choice"]  # (m, N)
+        rows = torch.arange(obs.shape[0], device=self.device).expand_as(choice)  # (m, N)
         mean, std = mean[choice, rows], torch.exp(0.5 * logvar[choice, rows])  # (m, N, o + 1)
-        return mean + std * self._randn(tuple(mean.shape), generator)
+        return obs + (mean + std * noise["normal"])[..., :-1]
 
     def _own_elite_forward(self, obs: Tensor, act: Tensor, choice: Tensor) -> tuple[Tensor, Tensor]:
         """Each row through its own elite only, in one forward over a (K, cap, ·) grouped batch.
@@ -128,16 +137,15 @@ class ModelEnv:
         next_obs = obs + sample[:, :-1]  # (N, o)
         return next_obs, sample[:, -1], self.terminated(next_obs)
 
-    @torch.no_grad()
     def sample_next_states(
         self, obs: Tensor, act: Tensor, m: int, generator: torch.Generator
     ) -> Tensor:
         """m next-state samples per row (DOMAIN's KL estimate), a fresh random elite per row and
-        sample.
+        sample: ``next_states`` on draws of ``next_state_noise``.
 
         Args: obs (N, o), act (N, a); m samples; generator. Returns: (m, N, o).
         """
-        return obs + self._sample(obs, act, m, generator)[..., :-1]
+        return self.next_states(obs, act, self.next_state_noise(obs.shape[0], m, generator))
 
     @torch.no_grad()
     def rollout(

@@ -81,7 +81,7 @@ def _run_row(agent: ModelBasedAgent, grid: torch.Tensor, masks: dict, halfwidth:
     with torch.no_grad():
         q = agent.critic(torch.zeros_like(grid), grid).min(dim=0).values.numpy()  # (G,)
     argmax = float(grid[int(np.argmax(q)), 0])
-    method = agent.method
+    method = agent.config
     return {
         "algo": method.algo,
         "omega": method.omega_mode or "none",

@@ -51,7 +51,7 @@ def _q_curves(ctx: RunContext, grid: torch.Tensor) -> dict[str, list[np.ndarray]
         agent = ModelBasedAgent.load(ctx.inputs[name].file("agent"))
         with torch.no_grad():
             q = agent.critic(torch.zeros_like(grid), grid).min(dim=0).values  # (G,)
-        curves.setdefault(agent.method.algo, []).append(q.numpy())
+        curves.setdefault(agent.config.algo, []).append(q.numpy())
     return curves
 
 

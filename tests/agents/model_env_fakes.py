@@ -78,13 +78,21 @@ class LinearModelEnv:
         done = next_obs.abs().amax(dim=-1) > self.terminal_bound
         return next_obs, self.reward(obs, act), done
 
+    def next_state_noise(
+        self, num_pairs: int, num_samples: int, generator: torch.Generator
+    ) -> dict[str, Tensor]:
+        """The draws of ``next_states``: ``normal`` (m, N, o)."""
+        return {"normal": torch.randn((num_samples, num_pairs, self.obs_dim), generator=generator)}
+
+    def next_states(self, obs: Tensor, act: Tensor, noise: dict[str, Tensor]) -> Tensor:
+        """m draws of s' from given noise. Returns: (m, N, o)."""
+        return self.mean_next(obs, act) + self.noise_std * noise["normal"]
+
     def sample_next_states(
         self, obs: Tensor, act: Tensor, num_samples: int, generator: torch.Generator
     ) -> Tensor:
         """m draws of s'. Returns: (m, N, o)."""
-        mean = self.mean_next(obs, act)  # (N, o)
-        noise = torch.randn((num_samples, *mean.shape), generator=generator)
-        return mean + self.noise_std * noise
+        return self.next_states(obs, act, self.next_state_noise(len(obs), num_samples, generator))
 
     def rollout(
         self, policy, start_obs: Tensor, horizon: int, generator: torch.Generator

@@ -82,7 +82,7 @@ def test_accuracies_are_the_noise_free_training_metrics() -> None:
     offline, model = rows(0.0), rows(0.5)
     for _ in range(20):
         disc.update(offline, model, g)
-    _, metrics = disc.loss(offline, model, g)
+    _, metrics = disc.loss(offline, model, disc.draw_noise(offline, model, g))
     got = discriminator_accuracies(disc, offline, model)
     assert got["accuracy_sa"] == pytest.approx(float(metrics["disc_accuracy_sa"]))
     assert got["accuracy_sas"] == pytest.approx(float(metrics["disc_accuracy"]))

@@ -28,6 +28,18 @@ TRAIN_STEPS, HIDDEN, LR = (
 )  # smaller / faster than the paper's 256 and 3e-4 (test budget)
 
 
+def _noise(disc: DynamicsDiscriminator, rows: dict, seed: int) -> dict:
+    """The input noise of one loss on ``rows`` (as offline and as model rows), from ``seed``."""
+    return disc.draw_noise(rows, rows, torch.Generator().manual_seed(seed))
+
+
+def _loss(disc: DynamicsDiscriminator, offline: dict, model: dict, seed: int):
+    """``disc.loss`` with its input noise drawn from ``seed``."""
+    return disc.loss(
+        offline, model, disc.draw_noise(offline, model, torch.Generator().manual_seed(seed))
+    )
+
+
 def _batch(system: LinearModelEnv, size: int, g: torch.Generator) -> dict[str, torch.Tensor]:
     obs = torch.rand(size, OBS, generator=g) * 2 - 1
     act = torch.rand(size, ACT, generator=g) * 2 - 1
@@ -102,16 +114,13 @@ def test_update_is_one_adam_step_and_deterministic() -> None:
         assert value.dim() == 0 and not value.requires_grad and torch.isfinite(value)
 
 
-def test_input_noise_comes_from_the_generator() -> None:
+def test_input_noise_comes_from_the_draws() -> None:
     disc = DynamicsDiscriminator(OBS, ACT, 16, generator=torch.Generator().manual_seed(0))
     batch = _batch(LinearModelEnv(OBS, ACT), 32, torch.Generator().manual_seed(1))
-    losses = [disc.loss(batch, batch, torch.Generator().manual_seed(s))[0] for s in (5, 5, 6)]
+    losses = [_loss(disc, batch, batch, s)[0] for s in (5, 5, 6)]
     assert losses[0] == losses[1] and losses[0] != losses[2]
     disc.noise_std = 0.0
-    assert (
-        disc.loss(batch, batch, torch.Generator().manual_seed(5))[0]
-        == disc.loss(batch, batch, torch.Generator().manual_seed(6))[0]
-    )
+    assert _loss(disc, batch, batch, 5)[0] == _loss(disc, batch, batch, 6)[0]
 
 
 def test_kl_estimate_separates_the_perturbed_region(perturbed) -> None:
@@ -172,7 +181,7 @@ def test_without_stats_reproduces_the_pre_normalisation_outputs() -> None:
     z_sa, z_sas = disc.logits(*probe_args)
     assert torch.equal(z_sa, ref["logits_sa"]) and torch.equal(z_sas, ref["logits_sas"])
     assert torch.equal(disc.log_ratio(*probe_args), ref["log_ratio"])
-    loss, metrics = disc.loss(offline, model, torch.Generator().manual_seed(5))
+    loss, metrics = _loss(disc, offline, model, 5)
     assert torch.equal(loss.detach(), ref["loss"])
     assert all(torch.equal(metrics[k], ref["loss_metrics"][k]) for k in ref["loss_metrics"])
     g = torch.Generator().manual_seed(7)
@@ -253,8 +262,8 @@ def test_noise_is_relative_to_each_dimensions_std() -> None:
         "actions": torch.zeros(20000, ACT),
         "next_observations": torch.zeros(20000, OBS),
     }
-    raw_noise = torch.cat(raw._noisy(zeros, torch.Generator().manual_seed(3)), dim=-1)
-    normed_noise = torch.cat(normed._noisy(zeros, torch.Generator().manual_seed(3)), dim=-1)
+    raw_noise = torch.cat(raw._noisy(zeros, _noise(raw, zeros, 3), "offline"), dim=-1)
+    normed_noise = torch.cat(normed._noisy(zeros, _noise(normed, zeros, 3), "offline"), dim=-1)
     torch.testing.assert_close(normed_noise, raw_noise * std, rtol=1e-6, atol=0)
     torch.testing.assert_close(normed_noise.std(dim=0), 0.1 * std, rtol=0.03, atol=0)
 
@@ -278,8 +287,8 @@ def test_saved_stats_make_a_loaded_discriminator_evaluate_the_same_log_ratio(tmp
     assert loaded.normalizes_inputs and torch.equal(loaded.input_std, disc.input_std)
     assert torch.equal(loaded.log_ratio(*args), disc.log_ratio(*args))
     assert torch.equal(
-        loaded.loss(probe, probe, torch.Generator().manual_seed(2))[0],
-        disc.loss(probe, probe, torch.Generator().manual_seed(2))[0],
+        _loss(loaded, probe, probe, 2)[0],
+        _loss(disc, probe, probe, 2)[0],
     )
     # a checkpoint without stats (every one from before normalisation) loads as raw
     raw = DynamicsDiscriminator(OBS, ACT, 16, generator=torch.Generator().manual_seed(6))

@@ -26,6 +26,7 @@ from domain_pipe.agents.model_based_trainer import (
 from domain_pipe.agents.penalties import uniform_omega, weighted_cql_penalty
 from domain_pipe.agents.replay import ReplayBuffer
 from domain_pipe.agents.sac_config import SACConfig
+from domain_pipe.agents.seed_stack import add_seed_dim
 from domain_pipe.data.scores import normalized_score
 from domain_pipe.store.stage import make_params, params_dict
 
@@ -148,7 +149,8 @@ def test_shapes_of_one_update(name: str) -> None:
         "terminals": (BATCH,),
     }.items():
         assert batch[field].shape == shape, field
-    weights, _ = agent.batch_weights(batch, model_env, g)
+    weight_noise = agent.draw_step(offline, model_buffer, model_env, g)["weight_noise"]
+    weights, _ = agent.batch_weights(batch, model_env, weight_noise)
     pairwise = {"penalty_actions", "penalty_log_prob", "penalty_log_g"}
     penalty = (
         ({"omega"} if config.omega_at_mode == "state" else pairwise)
@@ -208,10 +210,10 @@ def test_update_never_syncs_with_the_host(monkeypatch: pytest.MonkeyPatch) -> No
 
 def test_penalty_hook_at_state_is_the_weighted_cql_penalty() -> None:
     agent, model_env, offline, model_buffer, g = _setup(VARIANTS["domain-at-state"])
-    batch = agent.sample_batch(offline, model_buffer, g)
-    batch.update(agent.batch_weights(batch, model_env, g)[0])
+    draws = agent.draw_step(offline, model_buffer, model_env, g)
+    batch, noise = draws["batch"], draws["noise"]
+    batch.update(agent.batch_weights(batch, model_env, draws["weight_noise"])[0])
     q_pred = agent.critic(batch["observations"], batch["actions"])
-    noise = agent.draw_noise(batch, g)
     assert {"penalty_uniform", "penalty_policy_noise"} <= set(noise)  # drawn before the update
     penalty, metrics = agent.extra_critic_penalty(batch, q_pred, noise)
     model_obs = batch["observations"][agent.num_offline :]
@@ -260,7 +262,7 @@ def test_save_load_predict(
     reference: ModelBasedResult, tmp_path: Path, assert_states_equal
 ) -> None:
     loaded = ModelBasedAgent.load(reference.agent_path)
-    assert loaded.method == TINY_RUN
+    assert loaded.config == TINY_RUN
     assert_states_equal(loaded.state_dict(), reference.agent.state_dict())
     obs = torch.randn(16, OBS, generator=torch.Generator().manual_seed(5))
     assert (
@@ -373,18 +375,18 @@ def test_runs_with_the_real_model_env(algo: str) -> None:
 def test_the_update_draws_nothing_once_its_noise_is_drawn(
     name: str, monkeypatch: pytest.MonkeyPatch
 ) -> None:
+    """Every draw of a step is made by ``draw_step``; the step itself (discriminator, weights,
+    SAC's update) draws nothing."""
     agent, model_env, offline, model_buffer, g = _setup(VARIANTS[name])
-    batch = agent.sample_batch(offline, model_buffer, g)
-    batch.update(agent.batch_weights(batch, model_env, g)[0])
-    noise = agent.draw_noise(batch, g)
+    draws = add_seed_dim(agent.draw_step(offline, model_buffer, model_env, g))
 
     def forbidden(*args, **kwargs):
-        raise AssertionError("a random draw inside apply_update")
+        raise AssertionError("a random draw inside the step")
 
     with monkeypatch.context() as patched:
         for draw in ("randn", "rand", "randint", "normal", "multinomial", "bernoulli"):
             patched.setattr(torch, draw, forbidden)
-        agent.apply_update(batch, noise)
+        agent.stack.apply_step(draws, model_env)
 
 
 @pytest.mark.slow  # torch.compile (inductor) compiles the update: ~12 s on 2 cores

@@ -110,9 +110,11 @@ class _ActionErrorModel:
 
     elites = [0]
 
-    def sample_next_states(self, obs, act, num_samples, generator):
-        noise = 0.05 * torch.randn(num_samples, *obs.shape, generator=generator)
-        return act.abs().expand(num_samples, *act.shape) + noise  # (m, N, 1)
+    def next_state_noise(self, num_pairs, num_samples, generator):
+        return {"normal": torch.randn(num_samples, num_pairs, 1, generator=generator)}
+
+    def next_states(self, obs, act, noise):
+        return act.abs() + 0.05 * noise["normal"]  # (m, N, 1)
 
 
 class _ErrorReadingDiscriminator:
@@ -133,10 +135,13 @@ def test_the_agent_puts_action_mode_weight_where_the_model_errs() -> None:
     agent = ModelBasedAgent(1, 1, config, gen)
     agent.discriminator = _ErrorReadingDiscriminator()
     obs = torch.zeros(4, 1)  # one fixed state, four copies
-    weights, _ = OmegaAtPairs("action").weights(agent, obs, None, _ActionErrorModel(), gen)
+    model_env, reading = _ActionErrorModel(), OmegaAtPairs("action")
+    noise = reading.weight_noise(agent, len(obs), model_env, gen, obs.device)
+    weights, _ = reading.weights(agent, obs, None, model_env, noise)
     actions = weights["penalty_actions"][0, :64, 0]  # the uniform ones of the first state
     log_g = weights["penalty_log_g"][0, :64]
     far, near = actions.abs() > 0.7, actions.abs() < 0.3
     assert log_g[far].mean() > log_g[near].mean() + 0.5
-    state = OmegaAtState().omega(agent, obs, torch.zeros(4, 1), _ActionErrorModel(), gen)[0]
+    noise = OmegaAtState().weight_noise(agent, len(obs), model_env, gen, obs.device)
+    state = OmegaAtState().omega(agent, obs, torch.zeros(4, 1), model_env, noise)[0]
     assert torch.allclose(state, torch.full((4,), 0.25), atol=0.02)  # same state, same ω

@@ -22,11 +22,11 @@ from model_env_fakes import LinearGymEnv, LinearModelEnv, linear_dataset
 
 from domain_pipe.agents import model_based_trainer, online
 from domain_pipe.agents.evaluation import evaluation_seeds
-from domain_pipe.agents.model_based import ModelBasedAgent
 from domain_pipe.agents.model_based_config import ModelBasedConfig
 from domain_pipe.agents.online_config import OnlineSACConfig, online_sac_defaults
 from domain_pipe.agents.sac import SAC
 from domain_pipe.agents.sac_config import SACConfig
+from domain_pipe.agents.seed_stack import SeedStack
 from domain_pipe.agents.trainer import CHECKPOINT_NAME, Checkpointer
 from domain_pipe.core.errors import StageError
 
@@ -111,14 +111,15 @@ OFFLINE = replace(
 
 @pytest.fixture
 def offline_fakes(monkeypatch: pytest.MonkeyPatch):
-    """Replace the agent's update by a draw from the run's generator; record every update,
+    """Replace the (stacked) update by a draw from each seed's generator; record every update,
     rollout and evaluation (the real ones run: rollouts fill the model buffer, episodes run in
     the linear env)."""
-    state = {"recorder": None}
+    state = {"recorder": None, "stack_sizes": []}
 
-    def train_step(self, offline_buffer, model_buffer, model_env, generator):
-        value = torch.rand((), generator=generator)
-        state["recorder"].events.append(("update", float(value)))
+    def train_step(self, offline_buffer, model_buffers, model_env, generators):
+        state["stack_sizes"].append(len(generators))
+        value = torch.stack([torch.rand((), generator=g) for g in generators])  # (S,)
+        state["recorder"].events.extend(("update", float(v)) for v in value)
         return {"q_mean": value, "td_loss": 2 * value, "not_logged": value}
 
     real_collect = model_based_trainer.collect_rollouts
@@ -132,7 +133,7 @@ def offline_fakes(monkeypatch: pytest.MonkeyPatch):
         state["recorder"].events.append(("eval", list(seeds)))
         return real_evaluate(agent, env, seeds, *args, **kwargs)
 
-    monkeypatch.setattr(ModelBasedAgent, "train_step", train_step)
+    monkeypatch.setattr(SeedStack, "train_step", train_step)
     monkeypatch.setattr(model_based_trainer, "collect_rollouts", collect_rollouts)
     monkeypatch.setattr(model_based_trainer, "evaluate_policy", evaluate_policy)
 
@@ -149,6 +150,22 @@ def offline_fakes(monkeypatch: pytest.MonkeyPatch):
             env_name="hopper",
         )
 
+    def run_seeds(workdirs: list[Path], seeds: list[int], rec: Recorder):
+        """``train_offline_seeds``. Returns: the results, the seeds per stacked step."""
+        state["recorder"], state["stack_sizes"] = rec, []
+        results = model_based_trainer.train_offline_seeds(
+            OFFLINE,
+            linear_dataset(400, OBS, ACT),
+            LinearModelEnv(OBS, ACT, offset=0.3),
+            lambda: LinearGymEnv(OBS, ACT),
+            workdirs,
+            seeds,
+            progress=rec.progress,
+            env_name="hopper",
+        )
+        return results, state["stack_sizes"]
+
+    run.seeds = run_seeds
     return run
 
 
@@ -233,6 +250,41 @@ def test_offline_shorter_run_then_longer_run_and_a_finished_run(
     again = offline_fakes(tmp_path / "run", rec)  # already finished: nothing runs
     assert again.resumed_at == 12 and again.steps == 12 and rec.per_step() == {}
     assert again.eval_log == reference.eval_log
+
+
+def _same_run(got, want) -> None:
+    """Two results of one seed: the same steps and evaluation log (the fake's metrics and the
+    real episodes)."""
+    assert got.steps == want.steps
+    assert got.eval_log == want.eval_log
+
+
+def test_offline_seeds_step_together_and_each_is_its_lone_run(
+    tmp_path, recorder, offline_fakes
+) -> None:
+    results, sizes = offline_fakes.seeds([tmp_path / "s3", tmp_path / "s11"], [3, SEED], recorder())
+    assert sizes == [2] * OFFLINE.total_steps  # both seeds in every stacked step
+    for seed, result in zip((3, SEED), results):
+        assert json.loads((result.workdir / "result.json").read_text())["seed"] == seed
+        lone = offline_fakes(tmp_path / f"lone{seed}", recorder(), seed=seed)
+        _same_run(result, lone)
+    assert results[0].eval_log != results[1].eval_log  # each seed draws from its own generator
+
+
+def test_offline_seeds_resumed_at_different_steps_catch_up_then_stack(
+    tmp_path, recorder, offline_fakes
+) -> None:
+    with pytest.raises(_Interrupt):
+        offline_fakes(tmp_path / "s11", recorder(crash_at=7))  # checkpoint at step 5
+    results, sizes = offline_fakes.seeds([tmp_path / "s3", tmp_path / "s11"], [3, SEED], recorder())
+    assert sizes == [1] * 5 + [2] * 7  # seed 3 alone up to seed 11's step, then both
+    assert [r.resumed_at for r in results] == [0, 5]
+    _same_run(results[1], offline_fakes(tmp_path / "lone", recorder()))
+
+
+def test_offline_seeds_must_be_distinct(tmp_path, recorder, offline_fakes) -> None:
+    with pytest.raises(ValueError, match="distinct seeds"):
+        offline_fakes.seeds([tmp_path / "a", tmp_path / "b"], [1, 1], recorder())
 
 
 def test_offline_resume_refuses_a_different_run(tmp_path, recorder, offline_fakes) -> None:
