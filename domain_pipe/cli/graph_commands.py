@@ -9,7 +9,16 @@ from typing import Annotated, Optional
 import typer
 
 from domain_pipe.cli import ui
-from domain_pipe.cli.options import Common, Given, SeedOpt, SetOpt, command, set_overrides
+from domain_pipe.cli.options import (
+    Common,
+    Given,
+    SeedOpt,
+    SetOpt,
+    StackOpt,
+    command,
+    set_overrides,
+    stack_seeds,
+)
 from domain_pipe.cli.show import final_outputs, print_status, toy_claims
 from domain_pipe.core.errors import UserError
 from domain_pipe.orchestration import workflows
@@ -29,6 +38,7 @@ def repro(
     seed: Annotated[
         Optional[int], typer.Option("--seed", help="Seed (>= 0) of every stage that has one.")
     ] = None,
+    stack: StackOpt = None,
     *,
     common: Common,
 ) -> None:
@@ -49,7 +59,10 @@ def repro(
         print_status(target, prof, pipeline.status(plan, prof), common.json_out, why=True)
         return
     user = bool(overrides) or seed is not None  # a variant no target reaches: keep it
-    outcomes = pipeline.run(plan, prof, common.compute(), ui.RichHooks(), user=user)
+    device = common.compute()
+    outcomes = pipeline.run(
+        plan, prof, device, ui.RichHooks(), user=user, stack=stack_seeds(stack, device)
+    )
     ran = sum(not o.cached for o in outcomes)
     outputs, claims = final_outputs(plan, outcomes), toy_claims(outcomes)
     if common.json_out:

@@ -110,6 +110,16 @@ PrecisionOpt = Annotated[
         "units (AMX CPUs, GPUs; benchmarks/bench_update.py measures it) [default: fp32].",
     ),
 ]
+StackOpt = Annotated[
+    Optional[bool],
+    typer.Option(
+        "--stack/--no-stack",
+        help="Train runs that differ only in the seed as one stack (one batched update for all "
+        "of them; each seed keeps its own artifact and key, its numbers within float tolerance "
+        "of a lone run's), or one after another [default: stack on CUDA; one after another on "
+        "CPU, where a stack measured slower per seed].",
+    ),
+]
 ModelOpt = Annotated[
     Optional[str],
     typer.Option(
@@ -315,3 +325,10 @@ def parse_seeds(text: str, option: str) -> list[int]:
     if len(set(seeds)) != len(seeds):
         raise UserError(f"{option} {text!r}: a seed is given twice")
     return seeds
+
+
+def stack_seeds(stack: bool | None, device: str) -> bool:
+    """--stack/--no-stack as given, else stack on CUDA only: on this project's 2-core CPU a stack
+    of 5 default-DOMAIN seeds trains each seed at about half one seed's rate (docs/design.md
+    §5.5)."""
+    return stack if stack is not None else device == "cuda"

@@ -20,9 +20,11 @@ from domain_pipe.cli.options import (
     ModelOpt,
     PrecisionOpt,
     SeedOpt,
+    StackOpt,
     command,
     parse_seeds,
     profile_defaults,
+    stack_seeds,
 )
 from domain_pipe.cli.show import headline, print_status
 from domain_pipe.core.errors import UserError
@@ -37,19 +39,31 @@ def build(
     profile: str,
     plan: list[PlannedNode],
     given: list[ArtifactRef] | None = None,
+    stack: bool | None = False,
 ) -> list[ui.Outcome] | None:
     """Print the plan (--dry-run), or run it as a user run (torch set up only now).
 
     Args:
         name: the command, for the plan's heading.
         given: stored artifacts the plan uses as they are (--model, --agent).
+        stack: train runs that differ only in the seed as one stack (``stack_seeds``; None:
+            on CUDA only).
     Returns:
         the outcome of every node of the plan, or None for --dry-run.
     """
     if common.dry_run:
         print_status(name, profile, pipeline.status(plan, profile), common.json_out, why=True)
         return None
-    return pipeline.run(plan, profile, common.compute(), ui.RichHooks(), given=given, user=True)
+    device = common.compute()
+    return pipeline.run(
+        plan,
+        profile,
+        device,
+        ui.RichHooks(),
+        given=given,
+        user=True,
+        stack=stack_seeds(stack, device),
+    )
 
 
 def build_one(
@@ -318,10 +332,12 @@ def train_policy(
         Optional[str],
         typer.Option(
             "--seeds",
-            help="Several seeds (0-4, 0,2,5) in one process, one after another on one dataset "
-            "and model: one artifact per seed, the same as that seed's --seed run.",
+            help="Several seeds (0-4, 0,2,5) in one process on one dataset and model: one "
+            "artifact per seed, the same as that seed's --seed run (equal within float "
+            "tolerance when stacked).",
         ),
     ] = None,
+    stack: StackOpt = None,
     *,
     common: Common,
 ) -> None:
@@ -379,7 +395,7 @@ def train_policy(
         if outcome is not None and not common.json_out:
             print_final_score(outcome.ref.manifest["metrics"])
         return
-    outcomes = build(common, pipeline, "train-policy", prof, plan, refs)
+    outcomes = build(common, pipeline, "train-policy", prof, plan, refs, stack)
     if outcomes is not None:
         print_seed_runs(outcomes[-len(seed_list) :], seed_list, common.json_out)
 

@@ -17,11 +17,13 @@ from domain_pipe.cli.options import (
     Given,
     PrecisionOpt,
     SetOpt,
+    StackOpt,
     command,
     parse_list,
     parse_seeds,
     profile_defaults,
     set_overrides,
+    stack_seeds,
 )
 from domain_pipe.cli.show import headline, print_status
 from domain_pipe.core.errors import UserError
@@ -85,6 +87,7 @@ def sweep_command(
         ),
     ] = None,
     precision: PrecisionOpt = None,
+    stack: StackOpt = None,
     executor: ExecutorOpt = "local",
     workers: WorkersOpt = None,
     address: AddressOpt = None,
@@ -144,7 +147,7 @@ def sweep_command(
             },
         )
         plan = sweep.plan_grid(pipeline, cells, prof)
-    run_grid(common, pipeline, prof, plan, grid or "sweep", where)
+    run_grid(common, pipeline, prof, plan, grid or "sweep", where, stack)
 
 
 def run_grid(
@@ -154,8 +157,14 @@ def run_grid(
     plan: sweep.SweepPlan,
     name: str,
     where: ExecutorChoice,
+    stack: bool | None = False,
 ) -> None:
-    """Print the plan (--dry-run), or run the cells with a live view and print the result."""
+    """Print the plan (--dry-run), or run the cells with a live view and print the result.
+
+    Args:
+        stack: cells that differ only in the seed as one job each (``stack_seeds``; None: on
+            CUDA only).
+    """
     if common.dry_run:
         nodes = [p for chain in plan.chains for p in chain]
         nodes += [c.planned for c in plan.cells] + [plan.table]
@@ -174,7 +183,9 @@ def run_grid(
     hooks = sweep.SweepHooks(ui.RichHooks(), view.event, view.result)
     device = common.compute()
     with view:
-        outcome = sweep.run_sweep(pipeline, plan, prof, device, run, cell_threads, hooks)
+        outcome = sweep.run_sweep(
+            pipeline, plan, prof, device, run, cell_threads, hooks, stack_seeds(stack, device)
+        )
     _finish(plan, outcome, common.json_out, common.debug)
 
 

@@ -96,6 +96,14 @@ class CellJob:
     profile: str
     device: str  # "cpu" | "cuda"
     threads: int  # torch intra-op threads of the worker
+    # cells made in the same run as this one (a stack of seeds, StageSpec.stack_param):
+    # (position in the sweep, planned node), the same inputs
+    mates: tuple[tuple[int, PlannedNode], ...] = ()
+
+    @property
+    def cells(self) -> list[tuple[int, PlannedNode]]:
+        """(position, planned node) of every cell of the job, this one first."""
+        return [(self.index, self.planned), *self.mates]
 
 
 @dataclass
@@ -115,9 +123,11 @@ class CellResult:
         return self.error is None
 
 
-def run_cell(job: CellJob, report: Callable[[Event], None]) -> CellResult:
-    """Make one cell in this process; a failure becomes the result's ``error``."""
+def run_cell(job: CellJob, report: Callable[[Event], None]) -> list[CellResult]:
+    """Make a job's cells in this process (its mates in one stacked run); a failure becomes
+    each cell's ``error``. Returns: one result per cell, in ``job.cells`` order."""
     started = time.monotonic()
+    position = {id(planned): index for index, planned in job.cells}
     try:
         set_threads(job.threads)
         pipeline = open_pipeline(job.graph, job.store_root, job.project)
@@ -128,26 +138,42 @@ def run_cell(job: CellJob, report: Callable[[Event], None]) -> CellResult:
                 raise UserError(f"input {name} ({stage}/{key}) is not in {job.store_root}")
             inputs[name] = ref
         hooks = Hooks(
-            on_start=lambda planned: report((job.index, "start", None)),
+            on_start=lambda planned: report((position[id(planned)], "start", None)),
             progress=lambda d, c, t: report((job.index, "progress", (d, c, t))),
         )
-        outcome = pipeline.execute(job.planned, inputs, job.profile, job.device, hooks)
+        if job.mates:
+            nodes = [planned for _, planned in job.cells]
+            outcomes = pipeline.runner.execute_stacked(
+                nodes, inputs, job.profile, job.device, hooks
+            )
+        else:
+            outcomes = [pipeline.execute(job.planned, inputs, job.profile, job.device, hooks)]
     except Exception as e:  # noqa: BLE001 - one cell's failure must not stop the sweep
-        message = str(e).strip().splitlines()[0] if str(e).strip() else ""
-        return CellResult(
-            job.index,
-            job.planned.key,
-            error=f"{type(e).__name__}: {message}",
-            wall_s=time.monotonic() - started,
-            traceback=traceback.format_exc(),
+        return failed_cells(job, e, time.monotonic() - started, traceback.format_exc())
+    wall_s = time.monotonic() - started
+    return [
+        CellResult(
+            index,
+            outcome.ref.key,
+            cached=outcome.cached,
+            metrics=outcome.ref.manifest.get("metrics", {}),
+            wall_s=wall_s,
         )
-    return CellResult(
-        job.index,
-        outcome.ref.key,
-        cached=outcome.cached,
-        metrics=outcome.ref.manifest.get("metrics", {}),
-        wall_s=time.monotonic() - started,
-    )
+        for (index, _), outcome in zip(job.cells, outcomes, strict=True)
+    ]
+
+
+def failed_cells(
+    job: CellJob, error: BaseException | str, wall_s: float = 0.0, trace: str | None = None
+) -> list[CellResult]:
+    """The results of a job that failed as a whole: ``error`` for each of its cells."""
+    if isinstance(error, BaseException):
+        message = str(error).strip().splitlines()[0] if str(error).strip() else ""
+        error = f"{type(error).__name__}: {message}"
+    return [
+        CellResult(index, planned.key, error=error, wall_s=wall_s, traceback=trace)
+        for index, planned in job.cells
+    ]
 
 
 # -- local processes ------------------------------------------------------------------------
@@ -167,14 +193,14 @@ def _init_worker(events: multiprocessing.Queue) -> None:
         ctypes.CDLL(None).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
 
 
-def _run_in_worker(job: CellJob) -> CellResult:
+def _run_in_worker(job: CellJob) -> list[CellResult]:
     assert _EVENTS is not None
     return run_cell(job, _EVENTS.put)
 
 
 def run_local(jobs: list[CellJob], workers: int) -> Iterator[Event | CellResult]:
     """Run ``jobs`` in ``workers`` spawned processes; yield progress events and results as
-    they come (a result once per job)."""
+    they come (a result once per cell)."""
     context = multiprocessing.get_context("spawn")
     events = context.Queue()
     with ProcessPoolExecutor(
@@ -188,9 +214,9 @@ def run_local(jobs: list[CellJob], workers: int) -> Iterator[Event | CellResult]
                 job = pending.pop(future)
                 error = future.exception()
                 if error is not None:  # the worker process itself died
-                    yield CellResult(job.index, job.planned.key, error=f"worker died: {error}")
+                    yield from failed_cells(job, f"worker died: {error}")
                 else:
-                    yield future.result()
+                    yield from future.result()
         yield from _drain(events)
 
 
@@ -244,16 +270,17 @@ def run_ray(
             for ref in done:
                 job = pending.pop(ref)
                 try:
-                    yield ray.get(ref)
+                    results = ray.get(ref)
                 except Exception as e:  # noqa: BLE001 - the task's worker died
-                    yield CellResult(job.index, job.planned.key, error=f"ray task failed: {e}")
+                    results = failed_cells(job, f"ray task failed: {e}")
+                yield from results
         yield from _drain_ray(events)
     finally:
         if started_here:
             ray.shutdown()
 
 
-def _run_ray_task(job: CellJob, events) -> CellResult:
+def _run_ray_task(job: CellJob, events) -> list[CellResult]:
     return run_cell(job, events.put)
 
 

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import itertools
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 from domain_pipe.core.errors import UserError
 from domain_pipe.orchestration import workflows
@@ -217,9 +217,15 @@ def run_sweep(
     executor: Callable[[list[CellJob]], Iterator[Event | CellResult]],
     threads: int,
     hooks: SweepHooks | None = None,
+    stack: bool = False,
 ) -> SweepOutcome:
     """Build the upstream chains here, the cells on ``executor``, then the table (only when
-    every cell succeeded). A failed cell is reported and the others go on."""
+    every cell succeeded). A failed cell is reported and the others go on.
+
+    Args:
+        stack: cells that differ only in their seed (``StageSpec.stack_param``) and read the
+            same inputs run as one job, trained as one stack (``stack_jobs``).
+    """
     hooks = hooks or SweepHooks()
     given = {ref.key: ref for ref in sweep.given}  # inputs named by key
     chain_refs: list[dict[str, ArtifactRef]] = []
@@ -232,7 +238,9 @@ def run_sweep(
         inputs = {inp: (refs[n].stage, refs[n].key) for inp, n in cell.planned.inputs.items()}
         where = (pipeline.spec.path, pipeline.store.root, pipeline.project)
         jobs.append(CellJob(i, cell.planned, inputs, *where, profile, device, threads))
-    results: list[CellResult | None] = [None] * len(jobs)
+    if stack:
+        jobs = stack_jobs(jobs)
+    results: list[CellResult | None] = [None] * len(sweep.cells)
     for item in executor(jobs):
         if isinstance(item, CellResult):
             results[item.index] = item
@@ -240,7 +248,7 @@ def run_sweep(
         else:
             hooks.on_event(item)
     done = [r for r in results if r is not None]
-    if len(done) != len(jobs) or any(not r.ok for r in done):
+    if len(done) != len(results) or any(not r.ok for r in done):
         return SweepOutcome(done, None)
     inputs = {name: chain_refs[0][node] for name, node in sweep.table_upstream.items()}
     for name, i in sweep.table_inputs.items():
@@ -248,3 +256,25 @@ def run_sweep(
         inputs[name] = pipeline.store.get(cell.stage.name, cell.key)
     table = pipeline.execute(sweep.table, inputs, profile, device, hooks.upstream)
     return SweepOutcome(done, table)
+
+
+def stack_jobs(jobs: list[CellJob]) -> list[CellJob]:
+    """Jobs merged where their cells may be made together: the same stage (one with a
+    ``stack_param``), the same input artifacts, params equal but the stack param. A merged
+    job is its first cell's, the others its ``mates``, in sweep order."""
+    position: dict[str, int] = {}  # a group's description -> its job's place in merged
+    merged: list[CellJob] = []
+    for job in jobs:
+        field = job.planned.stage.stack_param
+        if field is None:
+            merged.append(job)
+            continue
+        params = {k: v for k, v in job.planned.material["params"].items() if k != field}
+        group = repr((job.planned.stage.name, sorted(job.inputs.items()), params))
+        if group in position:
+            first = merged[position[group]]
+            merged[position[group]] = replace(first, mates=(*first.mates, (job.index, job.planned)))
+        else:
+            position[group] = len(merged)
+            merged.append(job)
+    return merged

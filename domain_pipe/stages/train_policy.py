@@ -14,6 +14,7 @@ from __future__ import annotations
 import re
 import shutil
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 from domain_pipe.agents.model_based_config import ModelBasedConfig
 from domain_pipe.core.errors import UserError
@@ -25,6 +26,9 @@ from domain_pipe.stages.identity import dataset_identity
 from domain_pipe.stages.progress import throttled_progress
 from domain_pipe.stages.summaries import metrics_of, number
 from domain_pipe.store.stage import RunContext, StageResult, StageSpec
+
+if TYPE_CHECKING:
+    from domain_pipe.agents.model_based_trainer import ModelBasedResult
 
 AGENT_FILE = "agent.pt"
 EVAL_FILE = "eval.jsonl"
@@ -91,41 +95,59 @@ def curve_records(eval_log: list[dict], env_name: str) -> list[dict]:
 
 
 def run(ctx: RunContext) -> StageResult:
-    from domain_pipe.agents.checkpoint import write_jsonl
-    from domain_pipe.agents.model_based_trainer import train_offline
+    """One seed: ``run_seeds`` of one run."""
+    return run_seeds([ctx])[0]
+
+
+def run_seeds(ctxs: list[RunContext]) -> list[StageResult]:
+    """Runs that differ only in their seed, trained as one stack (``train_offline_seeds``) on
+    one dataset and model; each writes its own artifact, as its lone run would."""
+    from domain_pipe.agents.model_based_trainer import train_offline_seeds
     from domain_pipe.data.d4rl import read_d4rl
     from domain_pipe.dynamics.model_env import ModelEnv
     from domain_pipe.dynamics.train import load_model
     from domain_pipe.envs.make import make_env
-    from domain_pipe.report.figures import plot_learning_curve
 
-    params: TrainPolicyParams = ctx.params
+    first = ctxs[0]
+    params: TrainPolicyParams = first.params
     method = params.method
-    dataset_ref, model_ref = ctx.inputs["dataset"], ctx.inputs["model"]
+    dataset_ref, model_ref = first.inputs["dataset"], first.inputs["model"]
     meta = dataset_ref.manifest.get("dataset") or {}
     env_name = meta.get("env")
     if not env_name:
         raise UserError("train-policy needs a dataset whose env is known")
-    ctx.log(
+    seeds = [ctx.params.seed for ctx in ctxs]
+    first.log(
         f"{method.algo}: λ={method.cql_lambda} H={method.rollout_length} "
         f"ω={method.omega_mode or 'none (reward penalty)'}"
         f"{f' at {method.omega_at_mode}' if method.uses_critic_penalty else ''} "
         f"on {meta.get('source') or env_name}"
+        + (f", seeds {','.join(map(str, seeds))} as one stack" if len(ctxs) > 1 else "")
     )
-    model, elites = load_model(model_ref.file("model"), ctx.device)
-    result = train_offline(
+    model, elites = load_model(model_ref.file("model"), first.device)
+    results = train_offline_seeds(
         method,
         read_d4rl(dataset_ref.file("dataset")),
         ModelEnv(model, elites, env_name),
         lambda: make_env(env_name),
-        ctx.scratch_dir / "run",
-        params.seed,
-        ctx.device,
-        throttled_progress(ctx.progress, _describe(method.algo), 100),
+        [ctx.scratch_dir / "run" for ctx in ctxs],
+        seeds,
+        first.device,
+        throttled_progress(first.progress, _describe(method.algo), 100),
         env_name=env_name,
         compile_update=params.compile,
         precision=params.precision,
     )
+    return [_publish(ctx, result, meta, env_name) for ctx, result in zip(ctxs, results)]
+
+
+def _publish(ctx: RunContext, result: ModelBasedResult, meta: dict, env_name: str) -> StageResult:
+    """One seed's outputs (agent, eval log, learning curve) and metrics from its finished run."""
+    from domain_pipe.agents.checkpoint import write_jsonl
+    from domain_pipe.report.figures import plot_learning_curve
+
+    params: TrainPolicyParams = ctx.params
+    method = params.method
     shutil.copyfile(result.agent_path, ctx.out_dir / AGENT_FILE)
     write_jsonl(result.eval_log, ctx.out_dir / EVAL_FILE)
     outputs = {"agent": AGENT_FILE, "eval_log": EVAL_FILE}
@@ -220,4 +242,6 @@ STAGE = StageSpec(
     },
     resolved_params=resolved_omega,
     summarise=summarise,
+    stack_param="seed",
+    run_stacked=run_seeds,
 )

@@ -46,6 +46,27 @@ class Hooks:
     log: Callable[[str], None] = lambda msg: None
 
 
+def stack_mates(planned: PlannedNode, plan: list[PlannedNode]) -> list[PlannedNode]:
+    """``planned`` and the nodes of ``plan`` that may be made with it: the same stage (one
+    with a ``stack_param``), the same inputs, params equal but the stack param. Returns: them
+    in plan order, ``planned`` first (only ``planned`` when its stage does not stack)."""
+    field = planned.stage.stack_param
+    if field is None:
+        return [planned]
+
+    def rest(node: PlannedNode) -> dict:
+        return {k: v for k, v in node.material["params"].items() if k != field}
+
+    start = next(i for i, node in enumerate(plan) if node is planned) + 1
+    return [planned] + [
+        other
+        for other in plan[start:]
+        if other.stage.name == planned.stage.name
+        and other.inputs == planned.inputs
+        and rest(other) == rest(planned)
+    ]
+
+
 class Runner:
     """Makes planned nodes in a store.
 
@@ -69,10 +90,14 @@ class Runner:
         lock_timeout: float = 3600.0,
         given: list[ArtifactRef] | None = None,
         user: bool = False,
+        stack: bool = False,
     ) -> list[Outcome]:
         """Make every node of the plan, upstream first, reusing cached artifacts.
 
         Args:
+            stack: make the nodes that may be stacked (``StageSpec.stack_param``: the same
+                stage and inputs, params equal but that one) together, where the first of them
+                comes in the plan.
             given: finished artifacts that planned nodes take as inputs (a stage command's
                 ``--agent KEY``); such an input names the artifact's key instead of a node.
             user: a user asked for this run (a command, not a sweep): recorded with every
@@ -85,13 +110,22 @@ class Runner:
         hooks = hooks or Hooks()
         self.check_writable(plan)
         refs: dict[str, ArtifactRef] = {ref.key: ref for ref in given or []}
-        outcomes = []
+        done: dict[int, Outcome] = {}  # id of a planned node -> its outcome
         for planned in plan:
+            if id(planned) in done:  # made with an earlier node's stack
+                continue
             inputs = {inp: refs[up] for inp, up in planned.inputs.items()}
-            outcome = self.execute(planned, inputs, profile, device, hooks, lock_timeout, user)
-            refs[planned.node] = outcome.ref
-            outcomes.append(outcome)
-        return outcomes
+            mates = stack_mates(planned, plan) if stack else [planned]
+            if len(mates) == 1:
+                group = [self.execute(planned, inputs, profile, device, hooks, lock_timeout, user)]
+            else:
+                group = self.execute_stacked(
+                    mates, inputs, profile, device, hooks, lock_timeout, user
+                )
+            for mate, outcome in zip(mates, group, strict=True):
+                refs[mate.node] = outcome.ref
+                done[id(mate)] = outcome
+        return [done[id(planned)] for planned in plan]
 
     def check_writable(self, plan: list[PlannedNode]) -> None:
         """Raise StoreReadOnly when some planned node is not in the store and the store is
@@ -150,6 +184,81 @@ class Runner:
         outcome = Outcome(planned.node, ref, cached)
         hooks.on_done(outcome)
         return outcome
+
+    def execute_stacked(
+        self,
+        mates: list[PlannedNode],
+        inputs: dict[str, ArtifactRef],
+        profile: str,
+        device: str = "cpu",
+        hooks: Hooks | None = None,
+        lock_timeout: float = 3600.0,
+        user: bool = False,
+    ) -> list[Outcome]:
+        """Make stack mates (``stack_mates``) in one ``run_stacked`` call; the cached ones are
+        reused and left out of it.
+
+        Each node is built under its own key's lock, one build inside the other's builder, so
+        that the stacked run starts when every key it makes is held, and a failure removes
+        every unpublished output (each key's scratch, so its resume state, is kept).
+        """
+        hooks = hooks or Hooks()
+        stage = mates[0].stage
+        claimed: list[tuple[int, RunContext]] = []  # (index in mates, its context)
+        results: dict[int, StageResult] = {}
+        outcomes: list[Outcome] = []
+
+        def run_claimed() -> None:
+            if claimed:
+                for index, _ in claimed:
+                    hooks.on_start(mates[index])
+                stacked = stage.run_stacked([ctx for _, ctx in claimed])
+                results.update((i, r) for (i, _), r in zip(claimed, stacked, strict=True))
+
+        def build_from(index: int) -> None:
+            """Build mates[index:], each inside the previous one's builder."""
+            if index == len(mates):
+                run_claimed()
+                return
+            planned = mates[index]
+
+            def builder(out_dir: Path, scratch_dir: Path) -> StageResult:
+                ctx = RunContext(
+                    planned.params, inputs, out_dir, scratch_dir, device, hooks.progress, hooks.log
+                )
+                claimed.append((index, ctx))
+                build_from(index + 1)  # the next key's build runs inside this one
+                return results[index]
+
+            manifest = self.manifest(planned, inputs, profile, device)
+            ref, cached = self.store.build(
+                stage.name,
+                planned.key,
+                manifest,
+                builder,
+                inputs,
+                lock_timeout,
+                on_wait=lambda h: hooks.on_wait(planned, h),
+                user=user,
+            )
+            if cached:  # its builder did not run: the rest are still to be made
+                build_from(index + 1)
+            outcomes.append(Outcome(planned.node, ref, cached))
+
+        build_from(0)
+        outcomes.reverse()  # the innermost build finished first
+        for planned, outcome in zip(mates, outcomes, strict=True):
+            self.store.record(
+                "run",
+                node=planned.node,
+                profile=profile,
+                stage=stage.name,
+                key=planned.key,
+                cached=outcome.cached,
+                user=user,
+            )
+            hooks.on_done(outcome)
+        return outcomes
 
     def manifest(
         self, planned: PlannedNode, inputs: dict[str, ArtifactRef], profile: str, device: str

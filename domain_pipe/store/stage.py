@@ -105,6 +105,12 @@ class StageSpec:
             that run, as the run recorded it in the manifest.
         summarise: called as ``summarise(manifest)``; the short text of the artifact's result
             (a score, its metrics); "" when there is nothing to say. None: no summary.
+        stack_param, run_stacked: optional, both or neither; runs of the stage whose params
+            differ only in ``stack_param`` (e.g. "seed") and whose inputs are the same may be
+            made together, in one call ``run_stacked(ctxs)`` returning one StageResult per
+            context, in order (``Runner.run(stack=True)``). Each run keeps its own key, out and
+            scratch directories, and its result must not depend on the runs beside it beyond
+            float tolerance.
     """
 
     name: str
@@ -117,6 +123,12 @@ class StageSpec:
     param_labels: Mapping[str, str] = field(default_factory=dict, hash=False)
     resolved_params: Callable[[dict], Mapping[str, Any]] | None = None
     summarise: Callable[[dict], str] | None = None
+    stack_param: str | None = None
+    run_stacked: Callable[[list[RunContext]], list[StageResult]] | None = None
+
+    def __post_init__(self) -> None:
+        if (self.stack_param is None) != (self.run_stacked is None):
+            raise ValueError(f"stage {self.name}: stack_param and run_stacked go together")
 
 
 def _coerce(value: Any, annotation: Any, where: str) -> Any:

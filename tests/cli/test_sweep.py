@@ -76,16 +76,16 @@ def _scratch_checkpoint(store: Path, key: str) -> Path:
 @pytest.fixture
 def cells_in_process(monkeypatch):
     """The local executor without its process pool: each cell made in this process, in turn, by
-    ``run_cell`` (what every worker process runs), its events then its result."""
+    ``run_cell`` (what every worker process runs), its events then its results."""
     from domain_pipe.orchestration import executors
 
     def run_local(jobs, workers):
         assert workers >= 1
         for job in jobs:
             events = []
-            result = executors.run_cell(job, events.append)
+            results = executors.run_cell(job, events.append)
             yield from events
-            yield result
+            yield from results
 
     monkeypatch.setattr(executors, "run_local", run_local)
 
@@ -123,6 +123,33 @@ def test_a_failing_cell_is_reported_and_the_others_finish(run_cli, tmp_path, req
     assert rerun["table"] is not None
     rows = list(csv.DictReader(open(Path(rerun["table"]["path"]) / "cells.csv")))
     assert [r["key"] for r in rows] == keys
+
+
+def test_stacked_cells_are_one_job_with_the_keys_of_lone_cells(
+    run_cli, tmp_path, cells_in_process, monkeypatch
+):
+    """--stack: the cells that differ only in the seed train as one job (one stack), each
+    published under its lone cell's key, its numbers within float tolerance of the lone run."""
+    from domain_pipe.orchestration import executors
+
+    jobs = []
+    real_run_cell = executors.run_cell
+    monkeypatch.setattr(
+        executors, "run_cell", lambda job, report: jobs.append(job) or real_run_cell(job, report)
+    )
+    grid = ("--dataset", "toy", "--algo", "combo", "--steps", str(STEPS), *SMOKE)
+    args = ("sweep", *grid, "--lambda", "1,5", "--seeds", "0-1", "--json")
+    stacked = _json(run_cli(*args, "--stack", "--store", str(tmp_path / "a")))
+    assert [len(job.cells) for job in jobs] == [2, 2]  # λ = 1 and λ = 5, two seeds each
+    lone = _json(run_cli(*args, "--no-stack", "--store", str(tmp_path / "b")))
+    assert [len(job.cells) for job in jobs[2:]] == [1, 1, 1, 1]
+    assert [c["key"] for c in stacked["cells"]] == [c["key"] for c in lone["cells"]]
+    for got, want in zip(stacked["cells"], lone["cells"]):
+        assert got["ok"] and not got["cached"]
+        assert got["metrics"]["final_return"] == pytest.approx(
+            want["metrics"]["final_return"], rel=1e-3
+        )
+    assert stacked["table"] is not None
 
 
 @pytest.mark.slow  # a sweep driver killed with its 2 spawned workers, then rerun: ~45 s

@@ -1,6 +1,7 @@
 """`train-policy --seeds`: several seeds in one process, each seed's artifact the same (key and
-bytes) as the equivalent `--seed` run's, so reports and sweeps cannot tell them apart. Commands
-run in process (``run_cli``)."""
+bytes) as the equivalent `--seed` run's, so reports and sweeps cannot tell them apart; with
+``--stack`` (one batched update for all seeds) the same keys and numbers within float tolerance.
+Commands run in process (``run_cli``)."""
 
 from __future__ import annotations
 
@@ -47,6 +48,7 @@ def test_a_seed_of_a_seeds_run_equals_its_single_seed_run(run_cli, tmp_path):
     fit = run_cli(*FIT, "--json", "--store", str(tmp_path / "a"))
     assert fit.returncode == 0, fit.stderr
     shutil.copytree(tmp_path / "a", tmp_path / "b")
+    shutil.copytree(tmp_path / "a", tmp_path / "c")
 
     many = run_cli(
         "train-policy", *SMOKE, *SHORT, "--seeds", "0-1", "--json", "--store", str(tmp_path / "a")
@@ -69,6 +71,27 @@ def test_a_seed_of_a_seeds_run_equals_its_single_seed_run(run_cli, tmp_path):
         "train-policy", *SMOKE, *SHORT, "--seeds", "0,1", "--json", "--store", str(tmp_path / "a")
     )
     assert [r["cached"] for r in json.loads(again.stdout)["runs"]] == [True, True]
+
+    # trained as one stack: the same keys, and numbers equal within float tolerance
+    stacked = run_cli(
+        "train-policy",
+        *SMOKE,
+        *SHORT,
+        "--seeds",
+        "0-1",
+        "--stack",
+        "--json",
+        "--store",
+        str(tmp_path / "c"),
+    )
+    assert stacked.returncode == 0, stacked.stderr
+    assert "seeds 0,1 as one stack" in stacked.stderr
+    stacked_runs = json.loads(stacked.stdout)["runs"]
+    assert [r["key"] for r in stacked_runs] == [r["key"] for r in runs]
+    for got, want in zip(stacked_runs, runs):
+        assert got["metrics"]["final_return"] == pytest.approx(
+            want["metrics"]["final_return"], rel=1e-3
+        )
 
 
 def test_seed_and_seeds_together_are_refused(run_cli, tmp_path):
