@@ -16,13 +16,13 @@ seed's numbers do not depend on the seeds stacked beside it.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from typing import TYPE_CHECKING, Any
 
 import torch
 from torch import Tensor, nn
 from torch.func import functional_call, vmap
-from torch.utils._pytree import tree_map
 
 from domain_pipe.core.precision import autocast
 
@@ -58,19 +58,31 @@ def stack_trees(trees: Sequence[Tree]) -> Tree:
     return type(first)(stack_trees(list(parts)) for parts in zip(*trees))
 
 
+def _map_tensors(fn: Callable[[Tensor], Tensor], tree: Tree) -> Tree:
+    """``tree`` with ``fn`` applied to every tensor (dicts, tuples and lists rebuilt; a plain
+    recursion: torch's generic pytree costs ~3 % of a small update)."""
+    if isinstance(tree, Tensor):
+        return fn(tree)
+    if isinstance(tree, dict):
+        return {key: _map_tensors(fn, value) for key, value in tree.items()}
+    if isinstance(tree, (tuple, list)):
+        return type(tree)(_map_tensors(fn, value) for value in tree)
+    return tree
+
+
 def add_seed_dim(tree: Tree) -> Tree:
     """A one-seed tree as a stack of one: every tensor (1, …)."""
-    return tree_map(lambda x: x.unsqueeze(0) if isinstance(x, Tensor) else x, tree)
+    return _map_tensors(lambda x: x.unsqueeze(0), tree)
 
 
 def drop_seed_dim(tree: Tree) -> Tree:
     """The inverse of ``add_seed_dim``."""
-    return tree_map(lambda x: x.squeeze(0) if isinstance(x, Tensor) else x, tree)
+    return _map_tensors(lambda x: x.squeeze(0), tree)
 
 
 def seed_slice(tree: Tree, seed: int) -> Tree:
     """Seed ``seed``'s part of a stacked tree (its (S, …) tensors indexed at ``seed``)."""
-    return tree_map(lambda x: x[seed] if isinstance(x, Tensor) else x, tree)
+    return _map_tensors(lambda x: x[seed], tree)
 
 
 class SeedStack:
@@ -86,6 +98,7 @@ class SeedStack:
             raise ValueError("a SeedStack needs at least one agent")
         self.agents = list(agents)
         self.lead = self.agents[0]  # whose methods define the per-seed stages
+        self._frozen_params: dict[str, list[nn.Parameter]] = {}  # prefix -> the lead's
         for agent in self.agents[1:]:
             same = (agent.obs_dim, agent.act_dim, agent.config, agent.precision, agent.device)
             lead = self.lead
@@ -113,31 +126,42 @@ class SeedStack:
             frozen: a parameter-name prefix (e.g. "critic.") whose parameters get no gradient.
             shared: a module the stage reads that all seeds share (the dynamics ensemble, no
                 gradient). Under vmap its tensors are expanded along the seed dimension (no
-                copy), so that its matmuls batch over seeds like the seeds' own networks do,
-                one (S·K)-batched kernel, instead of each seed's rows being moved into one
-                member's batch (a transposing copy per layer, measured 2× slower here).
+                copy), so that its matmuls batch over seeds as the seeds' own networks do, one
+                (S·K)-batched kernel, rather than each seed's rows being moved into its member's
+                batch by a transposing copy (measured about 3 % faster for a 5-seed DOMAIN
+                stack on this CPU). A model per seed would be passed stacked the same way.
 
         Returns: the stage's outputs, (S, …) per tensor.
         """
-        modules = _StageModules(self.lead.nets, shared)
         if self.num_seeds == 1:
-            if not frozen:
+            with self._frozen(frozen):
                 return add_seed_dim(stage(*drop_seed_dim(inputs)))
-            detached = {
-                f"nets.{name}": param.detach()
-                for name, param in self.lead.nets.named_parameters()
-                if name.startswith(frozen)
-            }
-            return add_seed_dim(functional_call(modules, detached, (stage, *drop_seed_dim(inputs))))
+        modules = _StageModules(self.lead.nets, shared)
         state = {f"nets.{name}": value for name, value in self._stacked_state(frozen).items()}
         if shared is not None:
             for name, value in (*shared.named_parameters(), *shared.named_buffers()):
                 state[f"shared.{name}"] = value.detach().expand(self.num_seeds, *value.shape)
 
         def one_seed(seed_state: dict[str, Tensor], *args: Tree) -> Tree:
-            return functional_call(modules, seed_state, (stage, *args))
+            return functional_call(modules, seed_state, (stage, *args), tie_weights=False)
 
         return vmap(one_seed)(state, *inputs)
+
+    @contextmanager
+    def _frozen(self, prefix: str) -> Iterator[None]:
+        """One seed's parameters under ``prefix`` without gradient for the duration (none for
+        "")."""
+        if prefix not in self._frozen_params:
+            named = self.lead.nets.named_parameters()
+            self._frozen_params[prefix] = [p for n, p in named if prefix and n.startswith(prefix)]
+        params = self._frozen_params[prefix]
+        for param in params:
+            param.requires_grad_(False)
+        try:
+            yield
+        finally:
+            for param in params:
+                param.requires_grad_(True)
 
     def _stacked_state(self, frozen: str) -> dict[str, Tensor]:
         """Every parameter and buffer of the seeds' networks, stacked (S, …); parameters under

@@ -2,10 +2,7 @@
 
 - ``linear_init_``: nn.Linear-style init U(±1/sqrt(fan_in)) from an explicit generator;
 - ``EnsembleLinear`` / ``StackedMLP``: E independent layers / MLPs with stacked [E, in, out]
-  weights, one ``torch.bmm`` and an in-place bias add per layer (critic ensembles, the dynamics
-  ensemble). ``baddbmm`` does the same in one call but measured 1.5× slower for the ensemble's
-  5 × 2560 × 200 × 200 layers on the 2-core CPU of issue 20, and under ``vmap`` (stacked seeds) it
-  decomposes into a bmm and an out-of-place add anyway.
+  weights, one ``torch.baddbmm`` per layer (critic ensembles, the dynamics ensemble).
 """
 
 from __future__ import annotations
@@ -30,7 +27,7 @@ def linear_init_(layer: nn.Module, generator: torch.Generator | None = None) -> 
 
 
 class EnsembleLinear(nn.Module):
-    """E independent affine maps applied in one ``torch.bmm`` (bias added in place).
+    """E independent affine maps applied in one ``torch.baddbmm``.
 
     Args:
         num_members: E.
@@ -66,14 +63,14 @@ class EnsembleLinear(nn.Module):
         weight, bias = self.weight, self.bias  # (E, in, out), (E, 1, out)
         if members is not None:
             weight, bias = weight[members], bias[members]  # (K, in, out), (K, 1, out)
-        return torch.bmm(x, weight).add_(bias)
+        return torch.baddbmm(bias, x, weight)
 
     def extra_repr(self) -> str:
         return f"num_members={self.num_members}, in={self.in_features}, out={self.out_features}"
 
 
 class StackedMLP(nn.Module):
-    """E MLPs with identical shapes, evaluated together (one bmm per layer).
+    """E MLPs with identical shapes, evaluated together (one baddbmm per layer).
 
     Args:
         num_members: E.
