@@ -228,7 +228,17 @@ def test_ctrl_c_mid_build_exits_130_with_one_line_and_a_rerun_builds_it(
     dp, run_cli, tmp_path, read_until
 ) -> None:
     s = tmp_path / "S"
-    proc = dp.popen("make-dataset", "toy", "--store", str(s), *CPU, env=HANG)
+    # a terminal's Ctrl-C reaches a process whose SIGINT is the default; a suite run as a
+    # background job (where POSIX shells ignore SIGINT) would otherwise pass that on
+    proc = dp.popen(
+        "make-dataset",
+        "toy",
+        "--store",
+        str(s),
+        *CPU,
+        env=HANG,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
     read_until(proc, proc.stderr, HANG_LINE)
     proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=60)
