@@ -164,11 +164,12 @@ def test_the_actor_step_leaves_the_critics_untouched() -> None:
 
 @pytest.mark.slow  # torch.compile (inductor) compiles the stacked update: ~1-2 min on 2 cores
 def test_the_compiled_stacked_update_equals_the_eager_one() -> None:
-    """Two COMBO seeds (the penalty's LSE inside the vmapped critic loss), compiled and eager."""
+    """Two seeds of the state reading (the penalty inside the vmapped critic loss), compiled and
+    eager."""
     runs = []
     for compiled in (False, True):
         offline, model_env = _buffer(1), _model_env()
-        agents, generators = zip(*(_agent(CASES["combo"], s, offline) for s in (0, 1)))
+        agents, generators = zip(*(_agent(CASES["domain-state"], s, offline) for s in (0, 1)))
         stack = SeedStack(agents)
         if compiled:
             stack.compile_update()
