@@ -226,7 +226,10 @@ class SeedStack:
         ``mode="reduce-overhead"``). Results equal eager's within float tolerance; the first
         update compiles (tens of seconds)."""
         mode = "reduce-overhead" if self.lead.device.type == "cuda" else "default"
-        self.update = torch.compile(self.update, mode=mode)
+        # static shapes: a second stack compiled in one process (another S, or one seed then
+        # a stack as seeds catch up) would otherwise be traced with dynamic shapes, which
+        # dynamo cannot run through vmap's batched tensors
+        self.update = torch.compile(self.update, mode=mode, dynamic=False)
 
     # ----------------------------------------------------------------------------- DOMAIN
     def train_step(

@@ -163,11 +163,6 @@ def test_the_actor_step_leaves_the_critics_untouched() -> None:
 
 
 @pytest.mark.slow  # torch.compile (inductor) compiles the stacked update: ~1-2 min on 2 cores
-@pytest.mark.xfail(
-    reason="known, issue 20: passes alone, but after another compiled update in the same "
-    "process dynamo fails on linear with vmap's BatchedTensor",
-    strict=False,
-)
 def test_the_compiled_stacked_update_equals_the_eager_one() -> None:
     """Two seeds of the state reading (the penalty inside the vmapped critic loss), compiled and
     eager."""
