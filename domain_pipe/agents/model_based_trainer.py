@@ -341,7 +341,16 @@ def _start_seed(
         _CHECKPOINT_FORMAT,
         _RESUME_FREE_FIELDS,
     )
-    state = _new_state(config, dataset, offline_buffer, workdir, seed, device, precision)
+    rng = RunRNG.seeded(seed, device)
+    state = _RunState(
+        agent=_new_agent(config, dataset, rng.torch, device, precision),
+        offline_buffer=offline_buffer,
+        model_buffer=ReplayBuffer(
+            config.model_buffer_capacity, dataset.obs_dim, dataset.act_dim, device
+        ),
+        rng=rng,
+        eval_log=EvalLog(workdir),
+    )
     saved = checkpointer.load(config.total_steps, state.agent.device)
     if saved is not None:
         state.restore(saved)
@@ -381,41 +390,28 @@ def _after_step(
         run.checkpointer.save(run.state.checkpoint_state())
 
 
-def _new_state(
+def _new_agent(
     config: ModelBasedConfig,
     dataset: TransitionBatch,
-    offline_buffer: ReplayBuffer,
-    workdir: Path,
-    seed: int,
+    generator: torch.Generator,
     device: torch.device,
     precision: str,
-) -> _RunState:
-    """Fresh agent, empty model buffer, RNGs seeded from ``seed``, on the shared offline
-    buffer."""
-    rng = RunRNG.seeded(seed, device)
+) -> ModelBasedAgent:
+    """A fresh agent initialised from ``generator`` (discriminator stats from the dataset where
+    the config normalises its inputs)."""
     stats = (
         discriminator_input_stats(dataset.observations, dataset.actions, dataset.next_observations)
         if config.disc_normalize
         else None
     )
-    agent = ModelBasedAgent(
+    return ModelBasedAgent(
         dataset.obs_dim,
         dataset.act_dim,
         config,
-        rng.torch,
+        generator,
         device,
         disc_input_stats=stats,
         precision=precision,
-    )
-    model_buffer = ReplayBuffer(
-        config.model_buffer_capacity, dataset.obs_dim, dataset.act_dim, device
-    )
-    return _RunState(
-        agent=agent,
-        offline_buffer=offline_buffer,
-        model_buffer=model_buffer,
-        rng=rng,
-        eval_log=EvalLog(workdir),
     )
 
 

@@ -49,8 +49,10 @@ class _StageModules(nn.Module):
 
 
 def stack_trees(trees: Sequence[Tree]) -> Tree:
-    """S trees of the same structure → one tree of (S, …) tensors."""
-    first, *rest = trees
+    """S trees of the same structure → one tree of (S, …) tensors (views for S = 1)."""
+    if len(trees) == 1:
+        return add_seed_dim(trees[0])
+    first = trees[0]
     if isinstance(first, Tensor):
         return torch.stack(list(trees))
     if isinstance(first, dict):

@@ -26,6 +26,7 @@ from domain_pipe.orchestration import workflows
 from domain_pipe.orchestration.executors import CellJob, CellResult, Event
 from domain_pipe.orchestration.workflows import Given
 from domain_pipe.store.pipeline import Hooks, Outcome, Pipeline, PlannedNode
+from domain_pipe.store.run import stack_group
 from domain_pipe.store.store import ArtifactRef
 
 CELL_STAGE = "train-policy"  # the cells of plan_grid
@@ -265,12 +266,11 @@ def stack_jobs(jobs: list[CellJob]) -> list[CellJob]:
     position: dict[str, int] = {}  # a group's description -> its job's place in merged
     merged: list[CellJob] = []
     for job in jobs:
-        field = job.planned.stage.stack_param
-        if field is None:
+        stacks_with = stack_group(job.planned)
+        if stacks_with is None:
             merged.append(job)
             continue
-        params = {k: v for k, v in job.planned.material["params"].items() if k != field}
-        group = repr((job.planned.stage.name, sorted(job.inputs.items()), params))
+        group = repr((stacks_with, sorted(job.inputs.items())))
         if group in position:
             first = merged[position[group]]
             merged[position[group]] = replace(first, mates=(*first.mates, (job.index, job.planned)))

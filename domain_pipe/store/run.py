@@ -46,24 +46,28 @@ class Hooks:
     log: Callable[[str], None] = lambda msg: None
 
 
-def stack_mates(planned: PlannedNode, plan: list[PlannedNode]) -> list[PlannedNode]:
-    """``planned`` and the nodes of ``plan`` that may be made with it: the same stage (one
-    with a ``stack_param``), the same inputs, params equal but the stack param. Returns: them
-    in plan order, ``planned`` first (only ``planned`` when its stage does not stack)."""
+def stack_group(planned: PlannedNode) -> str | None:
+    """What a node shares with the nodes it may be made with: its stage and its params but the
+    stage's ``stack_param`` (None: the stage does not stack). Inputs are compared apart."""
     field = planned.stage.stack_param
     if field is None:
+        return None
+    params = {k: v for k, v in planned.material["params"].items() if k != field}
+    return repr((planned.stage.name, params))
+
+
+def stack_mates(planned: PlannedNode, plan: list[PlannedNode]) -> list[PlannedNode]:
+    """``planned`` and the later nodes of ``plan`` that may be made with it: the same
+    ``stack_group`` and the same inputs. Returns: them in plan order, ``planned`` first (only
+    ``planned`` when its stage does not stack)."""
+    group = stack_group(planned)
+    if group is None:
         return [planned]
-
-    def rest(node: PlannedNode) -> dict:
-        return {k: v for k, v in node.material["params"].items() if k != field}
-
     start = next(i for i, node in enumerate(plan) if node is planned) + 1
     return [planned] + [
         other
         for other in plan[start:]
-        if other.stage.name == planned.stage.name
-        and other.inputs == planned.inputs
-        and rest(other) == rest(planned)
+        if other.inputs == planned.inputs and stack_group(other) == group
     ]
 
 
@@ -152,38 +156,9 @@ class Runner:
         Args:
             user: a user asked for this run; recorded in its "start" and "run" events.
         """
-        hooks = hooks or Hooks()
-        manifest = self.manifest(planned, inputs, profile, device)
-
-        def builder(out_dir: Path, scratch_dir: Path) -> StageResult:
-            hooks.on_start(planned)
-            ctx = RunContext(
-                planned.params, inputs, out_dir, scratch_dir, device, hooks.progress, hooks.log
-            )
-            return planned.stage.run(ctx)
-
-        ref, cached = self.store.build(
-            planned.stage.name,
-            planned.key,
-            manifest,
-            builder,
-            inputs,
-            lock_timeout,
-            on_wait=lambda h: hooks.on_wait(planned, h),
-            user=user,
-        )
-        self.store.record(
-            "run",
-            node=planned.node,
-            profile=profile,
-            stage=planned.stage.name,
-            key=planned.key,
-            cached=cached,
-            user=user,
-        )
-        outcome = Outcome(planned.node, ref, cached)
-        hooks.on_done(outcome)
-        return outcome
+        return self.execute_stacked([planned], inputs, profile, device, hooks, lock_timeout, user)[
+            0
+        ]
 
     def execute_stacked(
         self,
@@ -195,8 +170,8 @@ class Runner:
         lock_timeout: float = 3600.0,
         user: bool = False,
     ) -> list[Outcome]:
-        """Make stack mates (``stack_mates``) in one ``run_stacked`` call; the cached ones are
-        reused and left out of it.
+        """Make stack mates (``stack_mates``) in one ``run_stacked`` call (one node alone:
+        ``stage.run``); the cached ones are reused and left out of it.
 
         Each node is built under its own key's lock, one build inside the other's builder, so
         that the stacked run starts when every key it makes is held, and a failure removes
@@ -212,7 +187,10 @@ class Runner:
             if claimed:
                 for index, _ in claimed:
                     hooks.on_start(mates[index])
-                stacked = stage.run_stacked([ctx for _, ctx in claimed])
+                contexts = [ctx for _, ctx in claimed]
+                stacked = (
+                    stage.run_stacked(contexts) if len(mates) > 1 else [stage.run(contexts[0])]
+                )
                 results.update((i, r) for (i, _), r in zip(claimed, stacked, strict=True))
 
         def build_from(index: int) -> None:
