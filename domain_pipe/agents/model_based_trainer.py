@@ -267,6 +267,7 @@ def train_offline_seeds(
     env_name: str | None = None,
     compile_update: bool = False,
     precision: str = "fp32",
+    log: Callable[[str], None] | None = None,
 ) -> list[ModelBasedResult]:
     """Train S seeds of one run as one stack (``SeedStack``), each resuming from its workdir.
 
@@ -290,6 +291,8 @@ def train_offline_seeds(
         env_name: env or dataset name for the normalised score (None or toy: no normalisation).
         compile_update: ``torch.compile`` the stacked update (``SeedStack.compile_update``).
         precision: "fp32" or "bf16", the forward passes of every update (``core/precision.py``).
+        log: called with a line for the user: a seed resumed (and from which step), a compile
+            started.
 
     Returns: each seed's finished run, in the order of ``seeds``.
     """
@@ -301,6 +304,11 @@ def train_offline_seeds(
         _start_seed(config, dataset, offline_buffer, Path(workdir), seed, device, precision)
         for workdir, seed in zip(workdirs, seeds)
     ]
+    say = log or (lambda line: None)
+    for run in runs:
+        if run.resumed_at:
+            say(f"seed {run.seed}: resumed from its checkpoint at step {run.resumed_at} of "
+                f"{config.total_steps}")  # fmt: skip
     eval_env = eval_env_factory() if eval_env_factory is not None else None
     stacks: dict[tuple[int, ...], SeedStack] = {}
     while behind := [run for run in runs if run.state.step < config.total_steps]:
@@ -309,6 +317,8 @@ def train_offline_seeds(
         if group not in stacks:
             stacks[group] = SeedStack([runs[i].state.agent for i in group])
             if compile_update:
+                say(f"compiling the update of {len(group)} seed(s) with torch.compile (once "
+                    "per stack; minutes on a CPU, before the first step)")  # fmt: skip
                 stacks[group].compile_update()
         _step_together(config, [runs[i] for i in group], stacks[group], model_env)
         for i in group:

@@ -23,8 +23,10 @@ from domain_pipe.agents.checkpoint import (
     check_resumable,
     write_jsonl,
 )
+from domain_pipe.store.store import PROGRESS_FILE
 
 CHECKPOINT_NAME = "checkpoint.pt"
+# PROGRESS_FILE (the store's): {"done": step, "total": total_steps, "unit": "step"}
 EVAL_LOG_NAME = "eval.jsonl"
 RESULT_NAME = "result.json"
 ProgressCallback = Callable[[int, int, dict], None]  # (step, total_steps, latest info)
@@ -83,10 +85,16 @@ class Checkpointer:
         return Path(self.workdir) / CHECKPOINT_NAME
 
     def save(self, state: dict) -> None:
-        """Write ``state`` (plus format and run config) atomically."""
+        """Write ``state`` (plus format and run config) atomically, then the store's progress
+        note beside it (``PROGRESS_FILE``: the step of a state that has one, of total_steps),
+        which ``status`` reads without loading the checkpoint."""
         if {"format", "config"} & state.keys():
             raise ValueError("'format' and 'config' are the checkpoint's header, not state keys")
         atomic_torch_save({"format": self.fmt, "config": self.run_config, **state}, self.path)
+        if "step" in state:
+            note = {"done": int(state["step"]), "total": self.run_config.get("total_steps"),
+                    "unit": "step"}  # fmt: skip
+            atomic_write_text(json.dumps(note), Path(self.workdir) / PROGRESS_FILE)
 
     def load(self, total_steps: int, map_location: torch.device | str) -> dict | None:
         """The saved state, or None without a checkpoint; StageError if it is another run's

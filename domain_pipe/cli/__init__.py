@@ -79,6 +79,7 @@ for _name, _command in {
     "report": graph_commands.report,
     "list": store_commands.list_artifacts,
     "show": store_commands.show,
+    "compare": store_commands.compare,
     "verify": store_commands.verify,
     "gc": store_commands.gc,
 }.items():

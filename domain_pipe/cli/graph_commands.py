@@ -58,7 +58,8 @@ def repro(
     if common.dry_run:
         print_status(target, prof, pipeline.status(plan, prof), common.json_out, why=True)
         return
-    user = bool(overrides) or seed is not None  # a variant no target reaches: keep it
+    # a variant no target reaches is the user's: keep it
+    user = "repro" if overrides or seed is not None else None
     device = common.compute()
     outcomes = pipeline.run(
         plan, prof, device, ui.RichHooks(), user=user, stack=stack_seeds(stack, device)
@@ -133,7 +134,12 @@ def dag(target: TargetArg, *, common: Common) -> None:
 @command(omit=("dry_run", "device", "threads"))
 def report(
     out: Annotated[
-        Path, typer.Option("--out", help="Where the report's files are copied [default: reports].")
+        Path,
+        typer.Option(
+            "--out",
+            help="Where the report's files are copied [default: reports].",
+            show_default=False,
+        ),
     ] = Path("reports"),
     *,
     common: Common,
@@ -153,7 +159,7 @@ def report(
     pipeline, prof = common.open()
     planned, inputs = workflows.plan_report(pipeline, prof)
     ui.setup_compute("cpu", None)
-    outcome = pipeline.execute(planned, inputs, prof, "cpu", ui.RichHooks(), user=True)
+    outcome = pipeline.execute(planned, inputs, prof, "cpu", ui.RichHooks(), user="report")
     written = publish_report(outcome.ref, out, prof, pipeline.spec.profiles[prof])
     if common.json_out:
         ui.emit_json({**outcome.as_json(), "out": str(out), "files": written})

@@ -28,13 +28,16 @@ __all__ = [
     "Common",
     "Given",
     "command",
+    "field_options",
     "fill_profile_defaults",
+    "parse_grid_fields",
     "parse_age",
     "parse_list",
     "parse_seeds",
     "profile_defaults",
     "profile_of",
     "set_overrides",
+    "with_fields",
 ]
 
 StoreOpt = Annotated[
@@ -84,6 +87,23 @@ DryRunOpt = Annotated[
 SetOpt = Annotated[
     Optional[list[str]],
     typer.Option("--set", help="Override a node parameter: NODE.PARAM=VALUE (repeatable)."),
+]
+FieldSetOpt = Annotated[
+    Optional[list[str]],
+    typer.Option(
+        "--set",
+        help="Set any parameter of the run: FIELD=VALUE, dotted as `show` prints them "
+        "(method.disc_normalize=true, method.sac.lr_actor=3e-4); repeatable; checked before "
+        "anything runs.",
+    ),
+]
+ConfigOpt = Annotated[
+    Optional[Path],
+    typer.Option(
+        "--config",
+        help="A YAML file of parameters for a run with many changes: the same FIELDs, nested "
+        "(method: {omega_at: state}) or dotted; --set and the command's options win over it.",
+    ),
 ]
 EnvOpt = Annotated[
     Optional[str],
@@ -275,6 +295,86 @@ def parse_list(text: str | None, option: str, kind: type) -> tuple:
     if len(set(values)) != len(values):
         raise UserError(f"{option} {text!r}: a value is given twice")
     return values
+
+
+def field_options(set_: list[str] | None, config: Path | None = None) -> dict[str, tuple]:
+    """``--config FILE`` then ``--set FIELD=VALUE`` as ``Given`` options: field path ->
+    (the option that set it, value); a --set wins over the file. Values stay as given (the
+    params' own checks coerce and check them, as for the graph's parameters)."""
+    out: dict[str, tuple] = {}
+    if config is not None:
+        out.update(
+            (path, (f"--config {config}: {path}", value))
+            for path, value in read_run_config(config).items()
+        )
+    for item in set_ or []:
+        path, sep, value = item.partition("=")
+        if not (sep and path.strip() and " " not in path.strip()):
+            raise UserError(f"--set {item!r}: expected FIELD=VALUE (e.g. method.omega_at=state)")
+        out[path.strip()] = (f"--set {path.strip()}", value)
+    return out
+
+
+def read_run_config(path: Path) -> dict[str, Any]:
+    """A ``--config`` YAML file as {dotted field path: value} (nested mappings flattened)."""
+    import yaml
+
+    try:
+        data = yaml.safe_load(path.read_text())
+    except OSError as e:
+        raise UserError(f"--config {path}: cannot read it ({e.strerror or e})") from None
+    except yaml.YAMLError as e:
+        raise UserError(f"--config {path}: not valid YAML ({str(e).splitlines()[0]})") from None
+    if not isinstance(data, dict):
+        raise UserError(f"--config {path}: expected a mapping of FIELD: VALUE")
+
+    def flat(mapping: dict, prefix: str) -> dict[str, Any]:
+        out: dict[str, Any] = {}
+        for key, value in mapping.items():
+            name = f"{prefix}{key}"
+            if isinstance(value, dict):
+                out.update(flat(value, f"{name}."))
+            else:  # YAML's null is the params' none (a missing value would mean "not given")
+                out[name] = "none" if value is None else value
+        return out
+
+    return flat(data, "")
+
+
+def parse_grid_fields(items: list[str] | None) -> tuple[tuple[str, tuple[str, ...]], ...]:
+    """``--grid FIELD=V1,V2`` items as ((field, (V1, V2)), ...), in the order given."""
+    out: dict[str, tuple[str, ...]] = {}
+    for item in items or []:
+        path, sep, values = item.partition("=")
+        path = path.strip()
+        choices = tuple(v.strip() for v in values.split(","))
+        if not (sep and path and " " not in path and all(choices)):
+            raise UserError(
+                f"--grid {item!r}: expected FIELD=V1,V2 (e.g. method.omega_at=state,batch)"
+            )
+        if path in out:
+            raise UserError(f"--grid {path}: given twice; list every value in one --grid")
+        if len(set(choices)) != len(choices):
+            raise UserError(f"--grid {item!r}: a value is given twice")
+        out[path] = choices
+    return tuple(out.items())
+
+
+def with_fields(options: dict[str, tuple], fields_given: dict[str, tuple]) -> dict[str, tuple]:
+    """A command's own options over the ``field_options`` (--config, --set).
+
+    Raises:
+        UserError: an option and --set both set one field (which one is meant is unclear).
+    """
+    merged = dict(fields_given)
+    for path, (name, value) in options.items():
+        if value is None:
+            merged.setdefault(path, (name, value))
+            continue
+        if merged.get(path, ("",))[0].startswith("--set"):
+            raise UserError(f"{name} and --set {path} both set {path}: give one of them")
+        merged[path] = (name, value)
+    return merged
 
 
 def set_overrides(items: list[str] | None) -> dict[str, dict]:

@@ -14,17 +14,21 @@ from domain_pipe.agents.model_based_config import ALGO_NAMES
 from domain_pipe.cli import ui
 from domain_pipe.cli.options import (
     Common,
+    ConfigOpt,
     DatasetOpt,
     EnvOpt,
+    FieldSetOpt,
     Given,
     ModelOpt,
     PrecisionOpt,
     SeedOpt,
     StackOpt,
     command,
+    field_options,
     parse_seeds,
     profile_defaults,
     stack_seeds,
+    with_fields,
 )
 from domain_pipe.cli.show import headline, print_status
 from domain_pipe.core.errors import UserError
@@ -61,7 +65,7 @@ def build(
         device,
         ui.RichHooks(),
         given=given,
-        user=True,
+        user=name,
         stack=stack_seeds(stack, device),
     )
 
@@ -114,6 +118,8 @@ def make_dataset(
     seed: Annotated[
         Optional[int], typer.Option("--seed", help="Seed (>= 0) of every stage of the chain.")
     ] = None,
+    set_: FieldSetOpt = None,
+    config: ConfigOpt = None,
     *,
     common: Common,
 ) -> None:
@@ -133,12 +139,15 @@ def make_dataset(
     if env != "toy" and any(v is not None for v in toy_only.values()):
         raise UserError("--episode-length and --behaviour-std apply to the toy MDP only")
     given = Given(
-        {
-            "transitions": ("--transitions", transitions),
-            "seed": ("--seed", seed),
-            "episode_length": ("--episode-length", episode_length),
-            "behaviour_std": ("--behaviour-std", behaviour_std),
-        }
+        with_fields(
+            {
+                "transitions": ("--transitions", transitions),
+                "seed": ("--seed", seed),
+                "episode_length": ("--episode-length", episode_length),
+                "behaviour_std": ("--behaviour-std", behaviour_std),
+            },
+            field_options(set_, config),
+        )
     )
     with given.named():
         plan = workflows.plan_generated(pipeline, env, level, prof, given.values)
@@ -167,6 +176,8 @@ def fit_model(
     ] = None,
     precision: PrecisionOpt = None,
     seed: SeedOpt = None,
+    set_: FieldSetOpt = None,
+    config: ConfigOpt = None,
     *,
     common: Common,
 ) -> None:
@@ -180,12 +191,15 @@ def fit_model(
     """
     pipeline, prof = common.open()
     given = Given(
-        {
-            "ensemble.max_epochs": ("--max-epochs", max_epochs),
-            "ensemble.lr": ("--lr", lr),
-            "precision": ("--precision", precision),
-            "seed": ("--seed", seed),
-        }
+        with_fields(
+            {
+                "ensemble.max_epochs": ("--max-epochs", max_epochs),
+                "ensemble.lr": ("--lr", lr),
+                "precision": ("--precision", precision),
+                "seed": ("--seed", seed),
+            },
+            field_options(set_, config),
+        )
     )
     with given.named():
         plan = workflows.plan_fit_model(pipeline, dataset, prof, given.values, env)
@@ -211,6 +225,8 @@ def eval_model_error(
         Optional[int], typer.Option(help="Initial states from env.reset() (> 0) [default: 200].")
     ] = None,
     seed: SeedOpt = None,
+    set_: FieldSetOpt = None,
+    config: ConfigOpt = None,
     *,
     common: Common,
 ) -> None:
@@ -225,11 +241,14 @@ def eval_model_error(
         raise UserError("give --policy or --agent, not both")
     pipeline, prof = common.open()
     given = Given(
-        {
-            "policy": ("--policy", policy),
-            "starts": ("--starts", starts),
-            "seed": ("--seed", seed),
-        }
+        with_fields(
+            {
+                "policy": ("--policy", policy),
+                "starts": ("--starts", starts),
+                "seed": ("--seed", seed),
+            },
+            field_options(set_, config),
+        )
     )
     extra = {}
     if agent is not None:
@@ -338,6 +357,8 @@ def train_policy(
         ),
     ] = None,
     stack: StackOpt = None,
+    set_: FieldSetOpt = None,
+    config: ConfigOpt = None,
     *,
     common: Common,
 ) -> None:
@@ -352,6 +373,7 @@ def train_policy(
       domain-pipe train-policy --dataset hopper-medium-replay-v2 --profile smoke
       domain-pipe train-policy --dataset ~/data/mydata.hdf5 --env hopper --algo combo
       domain-pipe train-policy --env toy --algo combo --seeds 0-4
+      domain-pipe train-policy --env toy --set method.disc_normalize=true
     """
     if dataset is None and env is None:
         raise UserError("give --dataset or --env")
@@ -361,22 +383,25 @@ def train_policy(
     seed_option = "--seeds" if seeds is not None else "--seed"
     spec = dataset or ("toy" if env == "toy" else f"{env}-medium-v2")
     pipeline, prof = common.open()
-    options = {
-        "method.algo": ("--algo", algo),
-        "method.cql_lambda": ("--lambda", lam),
-        "method.rollout_length": ("--rollout-length", rollout_length),
-        "method.omega": ("--omega", omega),
-        "method.omega_at": ("--omega-at", omega_at),
-        "method.penalty_states": ("--penalty-states", penalty_states),
-        "method.sac.backup_entropy": ("--backup", _backup_entropy(backup)),
-        "method.td_weight": ("--td-weight", td_weight),
-        "method.total_steps": ("--steps", steps),
-        "compile": ("--compile", compile_update),
-        "precision": ("--precision", precision),
-    }
+    options = with_fields(
+        {
+            "method.algo": ("--algo", algo),
+            "method.cql_lambda": ("--lambda", lam),
+            "method.rollout_length": ("--rollout-length", rollout_length),
+            "method.omega": ("--omega", omega),
+            "method.omega_at": ("--omega-at", omega_at),
+            "method.penalty_states": ("--penalty-states", penalty_states),
+            "method.sac.backup_entropy": ("--backup", _backup_entropy(backup)),
+            "method.td_weight": ("--td-weight", td_weight),
+            "method.total_steps": ("--steps", steps),
+            "compile": ("--compile", compile_update),
+            "precision": ("--precision", precision),
+        },
+        field_options(set_, config),
+    )
     fitted = model and workflows.stored_artifact(pipeline, "fit-model", "--model", model)
     # each seed planned as its own --seed command would be (the same key), on one upstream
-    givens = [Given({**options, "seed": (seed_option, s)}) for s in seed_list]
+    givens = [Given(with_fields({"seed": (seed_option, s)}, options)) for s in seed_list]
     with givens[0].named():
         plan = workflows.plan_many_on_model(
             pipeline,
@@ -441,7 +466,8 @@ def print_final_score(metrics: dict) -> None:
 
 
 def print_seed_runs(outcomes: list[ui.Outcome], seeds: list[int], json_out: bool) -> None:
-    """train-policy --seeds: each seed's key and final score, then their mean ± std (ddof 0)."""
+    """train-policy --seeds: each seed's key and final score, then their mean ± the sample
+    std (ddof 1: a spread over seeds estimates the population's; none for one seed)."""
     if json_out:
         ui.emit_json({"runs": [{"seed": s, **o.as_json()} for s, o in zip(seeds, outcomes)]})
         return
@@ -454,7 +480,9 @@ def print_seed_runs(outcomes: list[ui.Outcome], seeds: list[int], json_out: bool
         shown = "n/a" if final is None else f"{final:.2f}"
         print(f"seed {s}: {o.ref.stage} {o.ref.key} ({what})  final {shown}")
     if None not in finals:
-        mean = sum(finals) / len(finals)
-        std = (sum((v - mean) ** 2 for v in finals) / len(finals)) ** 0.5
+        import statistics
+
         what = "normalised score" if scored else "return"
-        print(f"  final {what} over {len(finals)} seeds: {mean:.2f} ± {std:.2f} (mean ± std)")
+        n, mean = len(finals), statistics.fmean(finals)
+        spread = f" ± {statistics.stdev(finals):.2f} (mean ± sample std, n − 1)" if n > 1 else ""
+        print(f"  final {what} over {n} seeds: {mean:.2f}{spread}")

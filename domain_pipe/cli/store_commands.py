@@ -4,6 +4,7 @@ except ``verify --repair``; all of them work on a read-only store (but ``--repai
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Annotated, Optional
 
 import typer
@@ -63,6 +64,70 @@ def show(
         return
     for line in catalog.format_show(info):
         print(line)
+
+
+@command(omit=("profile", "dry_run", "device", "threads"))
+def compare(
+    keys: Annotated[
+        Optional[list[str]],
+        typer.Argument(help="train-policy runs: keys, unique key prefixes (>= 4) or STAGE/KEY."),
+    ] = None,
+    sweep: Annotated[
+        Optional[str], typer.Option("--sweep", help="A sweep-table's key: compare its cells.")
+    ] = None,
+    sort: Annotated[
+        Optional[str],
+        typer.Option("--sort", help="Sort by this column, high first (e.g. final_score)."),
+    ] = None,
+    plot: Annotated[
+        Optional[str],
+        typer.Option(
+            "--plot",
+            help="Also overlay this eval.jsonl metric over training (normalized_score, "
+            "return_mean, q_mean, penalty, omega_entropy, ...): mean ± std over each "
+            "variant's seeds.",
+        ),
+    ] = None,
+    out: Annotated[
+        Optional[Path],
+        typer.Option(
+            "--out", help="The --plot figure, .png or .svg [default: compare-METRIC.png]."
+        ),
+    ] = None,
+    *,
+    common: Common,
+) -> None:
+    """Runs side by side: the parameters that differ between them and their final metrics
+    (the mean of the last evaluations, never the best); with --plot, a metric over training.
+
+    \b
+    Examples:
+      domain-pipe compare 3c76 9f2a
+      domain-pipe compare --sweep 6e5b --sort final_score
+      domain-pipe compare 3c76 9f2a --plot penalty --out penalty.svg
+    """
+    from domain_pipe.orchestration import compare as comparing
+
+    pipeline, _ = common.open(existing=True)
+    comparison = comparing.resolve_runs(pipeline.store, keys or [], sweep)
+    rows = comparing.sort_rows(comparison.rows(), sort)
+    drawn = None
+    if plot is not None:
+        out = out or Path(f"compare-{plot}.png")
+        variants = comparing.plot(comparison, plot, out)
+        drawn = {"path": str(out.resolve()), "metric": plot, "variants": variants}
+    if common.json_out:
+        ui.emit_json({"differing": comparison.differing, "runs": rows, "plot": drawn})
+        return
+    header = list(rows[0])
+    cells = [[catalog.short_value(row[c]) for c in header] for row in rows]
+    widths = [max(len(x) for x in column) for column in zip(header, *cells)]
+    for line in [header, *cells]:
+        print("  ".join(x.ljust(w) for x, w in zip(line, widths)).rstrip())
+    if not comparison.differing:
+        print("(the runs have the same params)")
+    if drawn is not None:
+        print(f"{plot} over training: {drawn['path']}")
 
 
 @command(omit=("profile", "dry_run"))

@@ -13,17 +13,20 @@ import typer
 from domain_pipe.cli import ui
 from domain_pipe.cli.options import (
     Common,
+    ConfigOpt,
     EnvOpt,
     Given,
     PrecisionOpt,
-    SetOpt,
     StackOpt,
     command,
+    field_options,
+    parse_grid_fields,
     parse_list,
     parse_seeds,
     profile_defaults,
     set_overrides,
     stack_seeds,
+    with_fields,
 )
 from domain_pipe.cli.show import headline, print_status
 from domain_pipe.core.errors import UserError
@@ -93,19 +96,37 @@ def sweep_command(
     address: AddressOpt = None,
     cpus_per_cell: CpusPerCellOpt = 1.0,
     gpus_per_cell: GpusPerCellOpt = 0.0,
-    set_: SetOpt = None,
+    grid_fields: Annotated[
+        Optional[list[str]],
+        typer.Option(
+            "--grid",
+            help="Sweep any parameter too: FIELD=V1,V2 (method.omega_at=state,batch), dotted "
+            "as for --set; repeatable (the cells are the product of every list).",
+        ),
+    ] = None,
+    set_: Annotated[
+        Optional[list[str]],
+        typer.Option(
+            "--set",
+            help="With --dataset: FIELD=VALUE of every cell (as train-policy's --set). With a "
+            "named grid: NODE.PARAM=VALUE of its nodes (as repro's).",
+        ),
+    ] = None,
+    config: ConfigOpt = None,
     *,
     common: Common,
 ) -> None:
-    """Train a grid of cells (datasets × algo × λ × H × seeds), each an ordinary train-policy
-    artifact with the key of the equivalent train-policy command: a rerun skips finished
-    cells and resumes interrupted ones; a failing cell is reported and the others go on
-    (exit 1). The sweep's table (one row per cell) is its own artifact: cells.csv,
-    cells.parquet, summary.md.
+    """Train a grid of cells (datasets × algo × λ × H × seeds × --grid fields), each an
+    ordinary train-policy artifact with the key of the equivalent train-policy command (its
+    --set for a --grid field): a rerun skips finished cells and resumes interrupted ones; a
+    failing cell is reported and the others go on (exit 1). The sweep's table (one row per
+    cell) is its own artifact: cells.csv, cells.parquet, summary.md.
 
     \b
     Examples:
       domain-pipe sweep --dataset toy --algo domain,combo --seeds 0-2
+      domain-pipe sweep --dataset toy --grid method.omega_at=state,batch \\
+          --grid method.cql_lambda=0.5,5 --seeds 0-1
       domain-pipe sweep --dataset hopper-medium-replay-v2 --lambda 0.1,0.5,1,5 \\
           --rollout-length 1,3,5,7 --seeds 0-4 --workers 4
       domain-pipe sweep table5 --profile smoke
@@ -122,15 +143,13 @@ def sweep_command(
     pipeline, prof = common.open()
     if grid is not None:
         cell_options = (dataset, env, algo, lam, rollout_length, seeds, steps, precision)
-        if any(v is not None for v in cell_options):
+        if any(v is not None for v in cell_options) or grid_fields or config:
             raise UserError(
                 f"{grid} is a named grid: its cells come from stages.yaml; drop --dataset, "
-                "--env, --algo, --lambda, --rollout-length, --seeds, --steps, --precision (or "
-                "use --set)"
+                "--env, --algo, --lambda, --rollout-length, --seeds, --steps, --precision, "
+                "--grid and --config (or use --set NODE.PARAM=VALUE)"
             )
         plan = sweep.plan_target(pipeline, grid, prof, set_overrides(set_))
-    elif set_:
-        raise UserError("--set applies to a named grid; give the cells' options instead")
     elif dataset is None:
         raise UserError("give a named grid (table5, table44) or --dataset")
     else:
@@ -141,13 +160,17 @@ def sweep_command(
             rollout_lengths=parse_list(rollout_length, "--rollout-length", int),
             seeds=tuple(parse_seeds(seeds or "0", "--seeds")),
             env=env,
-            options={
-                "method.total_steps": ("--steps", steps),
-                "precision": ("--precision", precision),
-            },
+            options=with_fields(
+                {
+                    "method.total_steps": ("--steps", steps),
+                    "precision": ("--precision", precision),
+                },
+                field_options(set_, config),
+            ),
+            fields=parse_grid_fields(grid_fields),
         )
         plan = sweep.plan_grid(pipeline, cells, prof)
-    run_grid(common, pipeline, prof, plan, grid or "sweep", where, stack)
+    run_grid(common, pipeline, prof, plan, "sweep", grid or "sweep", where, stack)
 
 
 def run_grid(
@@ -155,6 +178,7 @@ def run_grid(
     pipeline: ui.Pipeline,
     prof: str,
     plan: sweep.SweepPlan,
+    command: str,
     name: str,
     where: ExecutorChoice,
     stack: bool | None = False,
@@ -162,6 +186,9 @@ def run_grid(
     """Print the plan (--dry-run), or run the cells with a live view and print the result.
 
     Args:
+        command: the command (``sweep``, ``robustness``): what the store records as the user
+            run of every artifact the grid makes.
+        name: the grid's name in the plan's heading and the view.
         stack: cells that differ only in the seed as one job each (``stack_seeds``; None: on
             CUDA only).
     """
@@ -184,7 +211,15 @@ def run_grid(
     device = common.compute()
     with view:
         outcome = sweep.run_sweep(
-            pipeline, plan, prof, device, run, cell_threads, hooks, stack_seeds(stack, device)
+            pipeline,
+            plan,
+            prof,
+            device,
+            run,
+            cell_threads,
+            hooks,
+            stack_seeds(stack, device),
+            user=command,
         )
     _finish(plan, outcome, common.json_out, common.debug)
 
@@ -303,16 +338,32 @@ class SweepView:
 
     def _table(self) -> Table:
         from rich.table import Table
+        from rich.text import Text
 
         table = Table(title="sweep", expand=False)
-        for column in ("cell", "state", "step", "score", "wall"):
+        for column in ("cell", "state", "step", "score", "wall", "eta"):
             table.add_column(column)
+        now = time.monotonic()
         for i, label in enumerate(self.labels):
-            style = self.STATES[self.state[i]]
-            table.add_row(
-                label, f"[{style}]{self.state[i]}[/]", self.step[i], self.score[i], self.wall[i]
-            )
+            wall, eta = self.wall[i], ""
+            if self.state[i] == "running" and self.started[i] is not None:
+                elapsed = now - self.started[i]
+                wall, eta = f"{elapsed:.0f}s", self._eta(i, elapsed)
+            cells = (label, self.state[i], self.step[i], self.score[i], wall, eta)
+            style = self.STATES[self.state[i]]  # Text, not markup: a label may hold brackets
+            table.add_row(*(Text(c, style=style if n == 1 else "") for n, c in enumerate(cells)))
         return table
+
+    def _eta(self, i: int, elapsed: float) -> str:
+        """Time left of a running cell at its rate so far ("" before its first progress)."""
+        done, _, total = self.step[i].partition("/")
+        try:
+            completed, total_steps = float(done), float(total)
+        except ValueError:
+            return ""
+        if completed <= 0 or total_steps <= completed:
+            return ""
+        return f"{elapsed * (total_steps - completed) / completed:.0f}s"
 
 
 PAPER_GRAVITY = "0.5,1,2,3,4,5"
@@ -414,4 +465,4 @@ def robustness_command(
             {"policy": trained, "dataset": data},
             "robustness",
         )
-    run_grid(common, pipeline, prof, plan, f"robustness of {trained.key}", where)
+    run_grid(common, pipeline, prof, plan, "robustness", f"robustness of {trained.key}", where)

@@ -53,11 +53,15 @@ def open_pipeline(
             exist already.
         graph: the pipeline graph [default: ``find_graph(--graph)``].
     Raises:
-        UserError: the store path is a file, or (``existing``) there is no store there.
+        UserError: the store path, or the nearest existing path above it, is a file, or
+            (``existing``) there is no store there.
     """
     root = store_root(store)
     if root.exists() and not root.is_dir():
         raise UserError(f"--store {root}: not a directory")
+    above = next((p for p in root.parents if p.exists()), None)  # where it would be created
+    if above is not None and not above.is_dir():
+        raise UserError(f"--store {root}: {above} is a file, not a directory")
     if existing and not root.is_dir():
         raise UserError(f"--store {root}: no store there (nothing was built with this --store)")
     return _open_pipeline(graph or find_graph(GlobalOptions.graph), root, PROJECT)

@@ -71,6 +71,7 @@ class ArtifactRow:
     created: str  # ISO 8601 local time of timing.finished ("" when unknown)
     bytes: int  # the artifact's files, manifest excluded
     user: bool  # the index records a user run of this key
+    made_by: str = ""  # the user's command that made it (train-policy, sweep, ...; "" if none)
 
     def as_json(self) -> dict:
         return dataclasses.asdict(self)
@@ -258,9 +259,14 @@ def user_keys(store: Store) -> set[str]:
 
 
 def row_of(
-    ref: ArtifactRef, users: AbstractSet[str] = frozenset(), spec: StageSpec | None = None
+    ref: ArtifactRef,
+    users: Mapping[str, str] | AbstractSet[str] = frozenset(),
+    spec: StageSpec | None = None,
 ) -> ArtifactRow:
-    """The row of one artifact; ``spec``: its stage's StageSpec (None: the generic summary)."""
+    """The row of one artifact; ``users``: the user runs' keys, or key -> the command that
+    made it (``Store.user_commands``); ``spec``: its stage's StageSpec (None: the generic
+    summary)."""
+    made_by = users.get(ref.key, "") if isinstance(users, Mapping) else ""
     m = ref.manifest
     return ArtifactRow(
         stage=ref.stage,
@@ -273,6 +279,7 @@ def row_of(
         created=_iso((m.get("timing") or {}).get("finished")),
         bytes=_bytes(m),
         user=ref.key in users,
+        made_by=made_by,
     )
 
 
@@ -299,7 +306,7 @@ def rows(
             held = f"stages in it: {', '.join(present)}" if present else "it holds no artifacts"
             raise UserError(f"no stage {stage!r} in the store {store.root} ({held})")
         refs = [r for r in refs if r.stage == stage]
-    users = user_keys(store)
+    users = store.user_commands()
     refs.sort(key=lambda r: (_finished(r.manifest), r.stage, r.key))
     lookup = stages if stages is not None else default_stages()
     specs = {name: stage_spec(lookup, name) for name in {r.stage for r in refs}}
@@ -316,13 +323,18 @@ def _stage_keys(store: Store) -> Iterator[tuple[str, str]]:
             yield stage_dir.name, key_dir.name
 
 
+class NoSuchArtifact(UserError):
+    """No artifact has that key (or key prefix)."""
+
+
 def find(store: Store, key_or_prefix: str) -> ArtifactRef:
     """The artifact of a full key, a unique key prefix (at least MIN_PREFIX characters), or
-    ``stage/key`` (the key part may be a prefix too). UserError when none or several match."""
+    ``stage/key`` (the key part may be a prefix too). UserError when none (``NoSuchArtifact``)
+    or several match."""
     query = key_or_prefix.strip()
     stage, _, key = query.rpartition("/")
     if not key:
-        raise UserError(f"no artifact with key {query!r} in {store.root}")
+        raise NoSuchArtifact(f"no artifact with key {query!r} in {store.root}")
     candidates = [(s, k) for s, k in _stage_keys(store) if (not stage or s == stage)]
     exact = [(s, k) for s, k in candidates if k == key]
     if exact:
@@ -335,7 +347,7 @@ def find(store: Store, key_or_prefix: str) -> ArtifactRef:
         matches = [(s, k) for s, k in candidates if k.startswith(key)]
     refs = [ref for s, k in matches if (ref := store.get(s, k)) is not None]
     if not refs:
-        raise UserError(f"no artifact with key {query!r} in {store.root}")
+        raise NoSuchArtifact(f"no artifact with key {query!r} in {store.root}")
     if len(refs) > 1:
         listed = ", ".join(
             f"{r.stage}/{r.key} ({r.manifest.get('node') or r.stage})" for r in refs[:10]
@@ -409,7 +421,8 @@ def describe(
         "wall_s": (m.get("timing") or {}).get("wall_s"),
         "path": str(ref.path),
         "bytes": _bytes(m),
-        "user": ref.key in user_keys(store),
+        "user": ref.key in (made_by := store.user_commands()),
+        "made_by": made_by.get(ref.key),
         "summary": {"params": params_summary(spec, m), "score": score_summary(spec, m)},
         "params": m.get("params") or {},
         "inputs": inputs,
@@ -464,7 +477,7 @@ def _cells(row: ArtifactRow) -> dict[str, str]:
         "profile": row.profile,
         "dataset": row.dataset or "-",
         "size": human_size(row.bytes),
-        "user": "user" if row.user else "",
+        "user": (row.made_by or "user") if row.user else "",
         "params": row.params,
         "score": row.score,
     }
@@ -476,6 +489,13 @@ def _join(cells: Mapping[str, str], widths: Mapping[str, int]) -> str:
         width = widths.get(col, 0)
         parts.append(cells[col].rjust(width) if col in RIGHT else cells[col].ljust(width))
     return "  ".join(parts).rstrip()
+
+
+def _made_by(info: Mapping[str, Any]) -> str:
+    """``show``'s "user run" line: yes, and which command made it (gc keeps it), or no."""
+    if not info.get("user"):
+        return "no"
+    return f"yes, made by {info['made_by']}" if info.get("made_by") else "yes"
 
 
 def format_row(row: ArtifactRow, widths: Mapping[str, int] | None = None) -> str:
@@ -494,6 +514,15 @@ def format_rows(rows: list[ArtifactRow], header: bool = True) -> list[str]:
     }
     lines = [_join(c, widths) for c in cells]
     return [_join(titles, widths), *lines] if header else lines
+
+
+def short_value(value: Any) -> str:
+    """A table cell: floats to 4 significant digits, None as "-", the rest as text."""
+    if value is None:
+        return "-"
+    if isinstance(value, float):
+        return f"{value:.4g}"
+    return str(value)
 
 
 def _metric(value: Any) -> str:
@@ -553,7 +582,7 @@ def format_show(info: dict) -> list[str]:
         ],
         ("created", f"{created} (took {wall})" if wall else created),
         ("size", human_size(int(info.get("bytes", 0)))),
-        ("user run", "yes" if info.get("user") else "no"),
+        ("user run", _made_by(info)),
         ("path", str(info.get("path", ""))),
         ("provenance", _provenance(info.get("provenance") or {})),
         ("rebuild", str(info.get("rebuild", ""))),

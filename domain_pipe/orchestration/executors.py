@@ -14,6 +14,7 @@ Progress goes back to the driver as ``(index, event, payload)`` tuples on a queu
 from __future__ import annotations
 
 import multiprocessing
+import os
 import queue
 import signal
 import sys
@@ -99,6 +100,7 @@ class CellJob:
     # cells made in the same run as this one (a stack of seeds, StageSpec.stack_param):
     # (position in the sweep, planned node), the same inputs
     mates: tuple[tuple[int, PlannedNode], ...] = ()
+    user: str | None = None  # the user's command that made the cells (Runner.run's ``user``)
 
     @property
     def cells(self) -> list[tuple[int, PlannedNode]]:
@@ -144,10 +146,12 @@ def run_cell(job: CellJob, report: Callable[[Event], None]) -> list[CellResult]:
         if job.mates:
             nodes = [planned for _, planned in job.cells]
             outcomes = pipeline.runner.execute_stacked(
-                nodes, inputs, job.profile, job.device, hooks
+                nodes, inputs, job.profile, job.device, hooks, user=job.user
             )
         else:
-            outcomes = [pipeline.execute(job.planned, inputs, job.profile, job.device, hooks)]
+            outcomes = [
+                pipeline.execute(job.planned, inputs, job.profile, job.device, hooks, user=job.user)
+            ]
     except Exception as e:  # noqa: BLE001 - one cell's failure must not stop the sweep
         return failed_cells(job, e, time.monotonic() - started, traceback.format_exc())
     wall_s = time.monotonic() - started
@@ -178,14 +182,19 @@ def failed_cells(
 
 # -- local processes ------------------------------------------------------------------------
 _EVENTS: multiprocessing.Queue | None = None  # the worker's end of the driver's queue
+_IN_CELL = False  # the worker is making a cell (a stop request interrupts it, else exits)
+STOP_GRACE_S = 8.0  # after a stop request, how long running cells get to leave cleanly
 
 
 def _init_worker(events: multiprocessing.Queue) -> None:
-    """Worker start: remember the queue; die with the driver (Linux), so a killed sweep leaves
-    no orphan training (its cells resume from their checkpoints on the rerun)."""
+    """Worker start: remember the queue; leave Ctrl-C to the driver (it arrives at the whole
+    process group) and take the driver's stop request (SIGTERM) instead; die with the driver
+    (Linux), so a killed sweep leaves no orphan training (its cells resume from their
+    checkpoints on the rerun)."""
     global _EVENTS
     _EVENTS = events
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the driver's to handle
+    signal.signal(signal.SIGTERM, _on_stop)
     if sys.platform.startswith("linux"):
         import ctypes
 
@@ -193,19 +202,41 @@ def _init_worker(events: multiprocessing.Queue) -> None:
         ctypes.CDLL(None).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
 
 
+def _on_stop(signum, frame) -> None:
+    """The driver's stop request: a cell in progress is interrupted like a Ctrl-C'd command
+    (its unpublished output removed, its lock released, its checkpoints kept); an idle worker
+    exits at once, taking no further cell."""
+    if _IN_CELL:
+        raise KeyboardInterrupt
+    os._exit(130)
+
+
 def _run_in_worker(job: CellJob) -> list[CellResult]:
+    global _IN_CELL
     assert _EVENTS is not None
-    return run_cell(job, _EVENTS.put)
+    _IN_CELL = True
+    try:
+        return run_cell(job, _EVENTS.put)
+    except KeyboardInterrupt:
+        os._exit(130)  # the cell has cleaned up on its way out; take no further cell
+    finally:
+        _IN_CELL = False
 
 
 def run_local(jobs: list[CellJob], workers: int) -> Iterator[Event | CellResult]:
     """Run ``jobs`` in ``workers`` spawned processes; yield progress events and results as
-    they come (a result once per cell)."""
+    they come (a result once per cell).
+
+    Interrupted (Ctrl-C, or the consumer closing the generator), it stops the sweep: queued
+    cells are cancelled, running ones get the stop request and up to ``STOP_GRACE_S`` to
+    leave (a second Ctrl-C kills them at once), then the interrupt goes on.
+    """
     context = multiprocessing.get_context("spawn")
     events = context.Queue()
-    with ProcessPoolExecutor(
+    pool = ProcessPoolExecutor(
         workers, mp_context=context, initializer=_init_worker, initargs=(events,)
-    ) as pool:
+    )
+    try:
         pending = {pool.submit(_run_in_worker, job): job for job in jobs}
         while pending:
             done, _ = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
@@ -218,6 +249,37 @@ def run_local(jobs: list[CellJob], workers: int) -> Iterator[Event | CellResult]
                 else:
                     yield from future.result()
         yield from _drain(events)
+    except BaseException:
+        _stop_workers(pool)
+        raise
+    pool.shutdown(wait=True)
+
+
+def _stop_workers(pool: ProcessPoolExecutor) -> None:
+    """Cancel what has not started and ask every worker to stop (SIGTERM: ``_on_stop``); wait
+    up to ``STOP_GRACE_S`` for them, then, or at a second Ctrl-C, kill what is left."""
+    workers = multiprocessing.active_children()  # the pool's processes (the driver has no other)
+    pool.shutdown(wait=False, cancel_futures=True)
+    for process in workers:
+        _signal(process.pid, signal.SIGTERM)
+    deadline = time.monotonic() + STOP_GRACE_S
+    try:
+        for process in workers:
+            process.join(max(0.0, deadline - time.monotonic()))
+    except KeyboardInterrupt:
+        pass  # a second Ctrl-C: no more waiting
+    for process in workers:
+        if process.is_alive():
+            _signal(process.pid, signal.SIGKILL)
+
+
+def _signal(pid: int | None, signum: int) -> None:
+    if pid is None:
+        return
+    try:
+        os.kill(pid, signum)
+    except ProcessLookupError:
+        pass  # it has exited already
 
 
 def _drain(events) -> Iterator[Event]:
@@ -246,6 +308,7 @@ def run_ray(
     gpus_per_cell: float,
 ) -> Iterator[Event | CellResult]:
     """Run each job as a Ray task with the declared resources; yield events and results.
+    Interrupted, it cancels the tasks (``_cancel_ray_tasks``), then the interrupt goes on.
 
     Args:
         address: a running cluster ("auto", "HOST:PORT"); None starts a local Ray instance
@@ -260,6 +323,7 @@ def run_ray(
             ray.init(address=address, include_dashboard=False, log_to_driver=False)
         except (ConnectionError, ValueError, RuntimeError) as e:
             raise UserError(f"--address {address}: no Ray cluster there ({e})") from None
+    pending: dict = {}  # task ref -> its job, while not finished
     try:
         events = Queue()
         task = ray.remote(num_cpus=cpus_per_cell, num_gpus=gpus_per_cell)(_run_ray_task)
@@ -275,9 +339,27 @@ def run_ray(
                     results = failed_cells(job, f"ray task failed: {e}")
                 yield from results
         yield from _drain_ray(events)
+    except BaseException:
+        _cancel_ray_tasks(ray, list(pending))
+        raise
     finally:
         if started_here:
             ray.shutdown()
+
+
+def _cancel_ray_tasks(ray, refs: list) -> None:
+    """Stop a sweep's tasks: queued ones are cancelled, running ones interrupted (Ray raises
+    KeyboardInterrupt in them, so a cell leaves as a Ctrl-C'd command does); wait up to
+    ``STOP_GRACE_S`` for them to leave (a second Ctrl-C stops the wait)."""
+    for ref in reversed(refs):  # the queued ones first (the last submitted), so that no
+        try:  # queued task starts in a place a cancelled one frees
+            ray.cancel(ref)
+        except Exception:  # noqa: BLE001 - finished or unknown meanwhile: nothing to cancel
+            pass
+    try:
+        ray.wait(refs, num_returns=len(refs), timeout=STOP_GRACE_S)
+    except KeyboardInterrupt:
+        pass
 
 
 def _run_ray_task(job: CellJob, events) -> list[CellResult]:

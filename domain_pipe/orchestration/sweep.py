@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import itertools
 from collections.abc import Callable, Iterator
+from contextlib import closing
 from dataclasses import dataclass, field, replace
 
 from domain_pipe.core.errors import UserError
@@ -47,6 +48,8 @@ class Grid:
     env: str | None = None  # --env, for local datasets whose env their name does not tell
     # other params of every cell: param path -> (the option that set it, value)
     options: dict = field(default_factory=dict)
+    # any other swept params (--grid FIELD=V1,V2): (param path, its values), in order
+    fields: tuple[tuple[str, tuple], ...] = ()
 
 
 @dataclass
@@ -105,26 +108,28 @@ def plan_grid(pipeline: Pipeline, grid: Grid, profile: str) -> SweepPlan:
     """
     chains: list[list[PlannedNode]] = []
     cells: list[Cell] = []
-    combos = list(itertools.product(grid.algos, grid.lambdas, grid.rollout_lengths, grid.seeds))
+    swept = [path for path, _ in grid.fields]
+    combos = list(
+        itertools.product(
+            grid.algos,
+            grid.lambdas,
+            grid.rollout_lengths,
+            grid.seeds,
+            *(values for _, values in grid.fields),
+        )
+    )
     for spec in grid.datasets:
-        givens = [
-            Given(
-                {
-                    **grid.options,
-                    "method.algo": ("--algo", algo),
-                    "method.cql_lambda": ("--lambda", lam),
-                    "method.rollout_length": ("--rollout-length", length),
-                    "seed": ("--seeds", seed),
-                }
-            )
-            for algo, lam, length, seed in combos
-        ]
-        with givens[0].named():  # every cell's values come from the same options
-            plan = workflows.plan_many_on_model(
-                pipeline, CELL_STAGE, spec, profile, [g.values for g in givens], env=grid.env
-            )
+        givens = [cell_given(grid, combo) for combo in combos]
+        for given in givens:
+            with given.named():  # each value reported as the option that gave it
+                workflows.check_values(pipeline, CELL_STAGE, profile, [given.values])
+        plan = workflows.plan_many_on_model(
+            pipeline, CELL_STAGE, spec, profile, [g.values for g in givens], env=grid.env
+        )
         chains.append(plan[: -len(combos)])  # this dataset's upstream, planned once
-        cells += [Cell(cell_label(spec, p), p, len(chains) - 1) for p in plan[-len(combos) :]]
+        cells += [
+            Cell(cell_label(spec, p, swept), p, len(chains) - 1) for p in plan[-len(combos) :]
+        ]
     _refuse_repeats(cells)
     table_inputs = {f"cell_{i:04d}": i for i in range(len(cells))}
     table = pipeline.plan_stage(
@@ -190,13 +195,43 @@ def plan_target(
     return SweepPlan([chain], cells, table, table_inputs, table_upstream=from_chain)
 
 
-def cell_label(spec: str, planned: PlannedNode) -> str:
-    """``hopper-medium-replay-v2 domain λ=0.5 H=5 s0``: what a person reads in the table."""
+def cell_given(grid: Grid, combo: tuple) -> Given:
+    """One cell's options: the grid's fixed ones, then its algo, λ, H, seed and --grid values
+    (an option given twice for one field, e.g. --lambda and --grid method.cql_lambda, is
+    refused)."""
+    algo, lam, length, seed, *swept = combo
+    options = {
+        "method.algo": ("--algo", algo),
+        "method.cql_lambda": ("--lambda", lam),
+        "method.rollout_length": ("--rollout-length", length),
+        "seed": ("--seeds", seed),
+    }
+    for (path, _), value in zip(grid.fields, swept, strict=True):
+        taken = options.get(path) or grid.options.get(path)
+        if taken is not None and taken[1] is not None:
+            raise UserError(f"--grid {path} and {taken[0]} both set {path}: give one of them")
+        options[path] = (f"--grid {path}", value)
+    return Given({**grid.options, **options})
+
+
+def cell_label(spec: str, planned: PlannedNode, swept: list[str] | tuple[str, ...] = ()) -> str:
+    """``hopper-medium-replay-v2 domain λ=0.5 H=5 s0`` (then ``omega_at=state`` for each
+    --grid field): what a person reads in the table."""
     method = planned.params.method
-    return (
+    label = (
         f"{spec} {method.algo} λ={method.cql_lambda:g} H={method.rollout_length} "
         f"s{planned.params.seed}"
     )
+    swept_values = [
+        f"{path.rsplit('.', 1)[-1]}={_value_at(planned.params, path)}" for path in swept
+    ]
+    return " ".join([label, *swept_values])
+
+
+def _value_at(params: object, path: str) -> object:
+    for name in path.split("."):
+        params = getattr(params, name)
+    return params
 
 
 def _refuse_repeats(cells: list[Cell]) -> None:
@@ -219,6 +254,7 @@ def run_sweep(
     threads: int,
     hooks: SweepHooks | None = None,
     stack: bool = False,
+    user: str | None = None,
 ) -> SweepOutcome:
     """Build the upstream chains here, the cells on ``executor``, then the table (only when
     every cell succeeded). A failed cell is reported and the others go on.
@@ -226,28 +262,31 @@ def run_sweep(
     Args:
         stack: cells that differ only in their seed (``StageSpec.stack_param``) and read the
             same inputs run as one job, trained as one stack (``stack_jobs``).
+        user: the user's command that runs the sweep (``Runner.run``): the upstream, every
+            cell and the table are that command's runs, which gc keeps.
     """
     hooks = hooks or SweepHooks()
     given = {ref.key: ref for ref in sweep.given}  # inputs named by key
     chain_refs: list[dict[str, ArtifactRef]] = []
     for chain in sweep.chains:
-        outcomes = pipeline.run(chain, profile, device, hooks.upstream)
+        outcomes = pipeline.run(chain, profile, device, hooks.upstream, user=user)
         chain_refs.append({**given, **{o.node: o.ref for o in outcomes}})
     jobs = []
     for i, cell in enumerate(sweep.cells):
         refs = chain_refs[cell.chain]
         inputs = {inp: (refs[n].stage, refs[n].key) for inp, n in cell.planned.inputs.items()}
         where = (pipeline.spec.path, pipeline.store.root, pipeline.project)
-        jobs.append(CellJob(i, cell.planned, inputs, *where, profile, device, threads))
+        jobs.append(CellJob(i, cell.planned, inputs, *where, profile, device, threads, user=user))
     if stack:
         jobs = stack_jobs(jobs)
     results: list[CellResult | None] = [None] * len(sweep.cells)
-    for item in executor(jobs):
-        if isinstance(item, CellResult):
-            results[item.index] = item
-            hooks.on_result(item)
-        else:
-            hooks.on_event(item)
+    with closing(executor(jobs)) as made:  # an interrupt here stops the executor's cells too
+        for item in made:
+            if isinstance(item, CellResult):
+                results[item.index] = item
+                hooks.on_result(item)
+            else:
+                hooks.on_event(item)
     done = [r for r in results if r is not None]
     if len(done) != len(results) or any(not r.ok for r in done):
         return SweepOutcome(done, None)
@@ -255,7 +294,7 @@ def run_sweep(
     for name, i in sweep.table_inputs.items():
         cell = sweep.cells[i].planned
         inputs[name] = pipeline.store.get(cell.stage.name, cell.key)
-    table = pipeline.execute(sweep.table, inputs, profile, device, hooks.upstream)
+    table = pipeline.execute(sweep.table, inputs, profile, device, hooks.upstream, user=user)
     return SweepOutcome(done, table)
 
 

@@ -211,11 +211,19 @@ def plan_many_on_model(
 
 
 def stored_artifact(pipeline: Pipeline, stage: str, option: str, key: str) -> ArtifactRef:
-    """The ``stage`` artifact named by ``--option KEY`` (a full key)."""
-    ref = pipeline.store.get(stage, key)
-    if ref is None:
-        raise UserError(f"{option} {key}: no {stage} artifact with that key in the store")
-    return ref
+    """The ``stage`` artifact named by ``--option KEY``: a full key, a unique prefix or
+    ``STAGE/KEY``, as ``show`` takes them (``catalog.find``)."""
+    from domain_pipe.orchestration.catalog import NoSuchArtifact, find
+
+    named, _, bare = key.strip().rpartition("/")
+    if named and named != stage:
+        raise UserError(f"{option} {key}: that names a {named} artifact; give a {stage} one")
+    try:
+        return find(pipeline.store, f"{stage}/{bare}")
+    except NoSuchArtifact:
+        raise UserError(f"{option} {key}: no {stage} artifact with that key in the store") from None
+    except UserError as e:
+        raise UserError(f"{option} {key}: {e}") from None
 
 
 @dataclass
@@ -264,12 +272,15 @@ def inspect_dataset(
 def export_minari(
     pipeline: Pipeline, dataset: Outcome, profile: str, device: str, hooks: Hooks
 ) -> Outcome:
-    """Write a dataset artifact as a Minari dataset (its own cached artifact)."""
+    """Write a dataset artifact as a Minari dataset (its own cached artifact, a user run of
+    make-dataset)."""
     meta = dataset.ref.manifest.get("dataset") or {}
     name = "-".join(p for p in (meta.get("env") or "data", meta.get("level")) if p)
     values = {"dataset_id": f"domain-pipe/{name}-v0"}
     planned = pipeline.plan_stage("export-minari", profile, values, {"dataset": dataset.ref})
-    return pipeline.execute(planned, {"dataset": dataset.ref}, profile, device, hooks)
+    return pipeline.execute(
+        planned, {"dataset": dataset.ref}, profile, device, hooks, user="make-dataset"
+    )
 
 
 # The report's targets, and the stages of each target's nodes it reads.

@@ -2,11 +2,13 @@
 
 Inputs ``cell_*``: finished train-policy artifacts (a grid's cells, from ``domain-pipe sweep``
 or a named grid of stages.yaml). Each row holds the cell's parameters (dataset, algo, λ, H, ω,
-seed), its final score and return (the mean of its last evaluations, never the best), its
-steps, the wall time of its last build segment and its key. Written as ``cells.csv`` and
-``cells.parquet``, with ``summary.csv`` / ``summary.md``: mean ± std (ddof 0) over the seeds of
-each parameter combination (a run that two cells share, e.g. Table 44's λ and H analyses at
-the dataset's own λ and H, counts once).
+seed, then every other parameter that differs between the cells, e.g. a ``--grid`` field, as
+a column named by its dotted path), its final score and return (the mean of its last
+evaluations, never the best), its steps, the wall time of its last build segment and its key.
+Written as ``cells.csv`` and ``cells.parquet``, with ``summary.csv`` / ``summary.md``: mean ±
+the sample std (ddof 1; none for one seed) over the seeds of each parameter combination (a run
+that two cells share, e.g. Table 44's λ and H analyses at the dataset's own λ and H, counts
+once).
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
+from domain_pipe.report.runs import differing_params, param_value
 from domain_pipe.store.stage import RunContext, StageResult, StageSpec
 from domain_pipe.store.store import ArtifactRef
 
@@ -21,6 +24,9 @@ if TYPE_CHECKING:  # pandas: imported where a table is built
     import pandas as pd
 
 PARAMS = ["dataset", "algo", "cql_lambda", "rollout_length", "omega", "omega_at"]
+# the params paths PARAMS and the seed come from (never an extra column)
+NAMED = {"seed", "method.algo", "method.cql_lambda", "method.rollout_length", "method.omega",
+         "method.omega_at"}  # fmt: skip
 COLUMNS = [
     "cell",
     *PARAMS,
@@ -64,42 +70,51 @@ def cell_row(name: str, ref: ArtifactRef) -> dict:
 
 
 def cells_table(inputs: dict[str, ArtifactRef]) -> pd.DataFrame:
-    """One row per ``cell_*`` input, in input-name order (columns: COLUMNS)."""
+    """One row per ``cell_*`` input, in input-name order (columns: COLUMNS, with every
+    ``differing_params`` path after ``omega_at``)."""
     import pandas as pd
 
-    rows = [cell_row(name, ref) for name, ref in sorted(inputs.items())]
-    return pd.DataFrame(rows, columns=COLUMNS)
+    named = sorted(inputs.items())
+    params = [ref.manifest["params"] for _, ref in named]
+    extra = differing_params(params, skip=NAMED)
+    rows = [
+        {**cell_row(name, ref), **{path: param_value(p, path) for path in extra}}
+        for (name, ref), p in zip(named, params, strict=True)
+    ]
+    at = COLUMNS.index("omega_at") + 1
+    return pd.DataFrame(rows, columns=[*COLUMNS[:at], *extra, *COLUMNS[at:]])
 
 
 def summary_table(cells: pd.DataFrame) -> pd.DataFrame:
-    """Mean, std (ddof 0) and count over seeds of each parameter combination (score, else
-    return where a cell has no normalised score); a run two cells share counts once."""
+    """Mean, the sample std (ddof 1; NaN for one seed) and count over seeds of each parameter
+    combination (PARAMS and any differing param; the score, else the return where a cell has
+    no normalised score); a run two cells share counts once."""
     cells = cells.drop_duplicates("key")
+    groups = [*PARAMS, *(c for c in cells.columns if c not in COLUMNS)]  # + differing params
     value = cells["final_score"].where(cells["final_score"].notna(), cells["final_return"])
-    frame = cells[PARAMS].fillna("-").assign(value=value.astype(float))
-    grouped = frame.groupby(PARAMS, sort=False)["value"]
-    out = grouped.agg(mean="mean", std=lambda v: v.std(ddof=0), seeds="count").reset_index()
-    return out
+    frame = cells[groups].astype(object)
+    frame = frame.where(frame.notna(), "-").assign(value=value.astype(float))  # "-": no ω
+    grouped = frame.groupby(groups, sort=False)["value"]
+    return grouped.agg(mean="mean", std=lambda v: v.std(ddof=1), seeds="count").reset_index()
 
 
 def markdown(summary: pd.DataFrame, decimals: int) -> str:
-    """summary.md: one row per parameter combination, mean ± std over seeds."""
+    """summary.md: one row per parameter combination, mean ± the sample std over its seeds
+    (the mean alone where there is one seed)."""
     from domain_pipe.report.tables import Table, to_markdown
 
-    header = ["dataset", "algo", "λ", "H", "ω", "ω at", "score (mean ± std)", "seeds"]
-    rows = [
-        [
-            str(row.dataset),
-            str(row.algo),
-            str(row.cql_lambda),
-            str(row.rollout_length),
-            str(row.omega),
-            str(row.omega_at),
-            f"{row.mean:.{decimals}f} ± {row.std:.{decimals}f}",
-            int(row.seeds),
-        ]
-        for row in summary.itertuples(index=False)
-    ]
+    extra = [c for c in summary.columns if c not in (*PARAMS, "mean", "std", "seeds")]
+    header = ["dataset", "algo", "λ", "H", "ω", "ω at", *extra, "score (mean ± std)", "seeds"]
+    rows = []
+    for row in summary.to_dict("records"):
+        spread = "" if row["seeds"] < 2 else f" ± {row['std']:.{decimals}f}"  # n = 1: no std
+        rows.append(
+            [
+                *(str(row[c]) for c in (*PARAMS, *extra)),
+                f"{row['mean']:.{decimals}f}{spread}",
+                int(row["seeds"]),
+            ]
+        )
     return to_markdown(Table("sweep-summary", header, rows)) + "\n"
 
 

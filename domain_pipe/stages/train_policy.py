@@ -124,6 +124,9 @@ def run_seeds(ctxs: list[RunContext]) -> list[StageResult]:
         f"on {meta.get('source') or env_name}"
         + (f", seeds {','.join(map(str, seeds))} as one stack" if len(ctxs) > 1 else "")
     )
+    for ctx in ctxs:  # readable while the run goes on (compare --plot reads published runs)
+        first.log(f"seed {ctx.params.seed}: eval log, rewritten after every evaluation: "
+                  f"{ctx.scratch_dir / 'run' / 'eval.jsonl'}")  # fmt: skip
     model, elites = load_model(model_ref.file("model"), first.device)
     results = train_offline_seeds(
         method,
@@ -137,6 +140,7 @@ def run_seeds(ctxs: list[RunContext]) -> list[StageResult]:
         env_name=env_name,
         compile_update=params.compile,
         precision=params.precision,
+        log=first.log,
     )
     return [_publish(ctx, result, meta, env_name) for ctx, result in zip(ctxs, results)]
 

@@ -310,7 +310,7 @@ class NodeStatus:
     node: str
     stage: str
     key: str
-    state: str  # "cached" | "stale" | "missing"
+    state: str  # "cached" | "partial" (a build left a checkpoint) | "stale" | "missing"
     why: str = ""
 
 
@@ -330,13 +330,25 @@ def previous(store: Store, node: str, profile: str, exclude_key: str) -> Artifac
 
 
 def status(store: Store, plan: list[PlannedNode], profile: str) -> list[NodeStatus]:
-    """cached / stale / missing for each planned node, with the first differing field."""
+    """For each planned node: cached; partial (an interrupted build of this very key left its
+    progress: it will resume); stale (a graph node whose earlier artifact, under this profile,
+    has another key: the first differing field says why); or missing (never built). A stage
+    command's node (named after its stage) is compared with nothing: another run of the same
+    command is not an earlier version of this one."""
     out: list[NodeStatus] = []
     by_node: dict[str, NodeStatus] = {}
     for planned in plan:
-        if store.get(planned.stage.name, planned.key) is not None:
+        stage = planned.stage.name
+        if store.get(stage, planned.key) is not None:
             state, why = "cached", ""
-        elif (prev := previous(store, planned.node, profile, planned.key)) is not None:
+        elif (progress := store.progress(stage, planned.key)) is not None:
+            total = f" of {progress['total']}" if progress.get("total") is not None else ""
+            state = "partial"
+            why = f"{progress.get('unit', 'step')} {progress['done']}{total}, will resume"
+        elif (
+            planned.node != stage
+            and (prev := previous(store, planned.node, profile, planned.key)) is not None
+        ):
             state, why = "stale", _stale_reason(prev, planned, by_node)
         else:
             state, why = "missing", "never built in this store"

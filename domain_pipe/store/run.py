@@ -93,7 +93,7 @@ class Runner:
         hooks: Hooks | None = None,
         lock_timeout: float = 3600.0,
         given: list[ArtifactRef] | None = None,
-        user: bool = False,
+        user: str | None = None,
         stack: bool = False,
     ) -> list[Outcome]:
         """Make every node of the plan, upstream first, reusing cached artifacts.
@@ -104,8 +104,10 @@ class Runner:
                 comes in the plan.
             given: finished artifacts that planned nodes take as inputs (a stage command's
                 ``--agent KEY``); such an input names the artifact's key instead of a node.
-            user: a user asked for this run (a command, not a sweep): recorded with every
-                node's events, so gc keeps its artifacts and scratch unless asked.
+            user: the command a user ran for this (``train-policy``, ``sweep``, ...; None: a
+                build of the graph's targets): recorded with every node's events, so gc keeps
+                its artifacts and scratch unless asked, and ``show`` says which command made
+                it.
         Raises:
             StoreReadOnly: some node is not in the store and the store is not writable
                 (checked before anything runs).
@@ -149,12 +151,12 @@ class Runner:
         device: str = "cpu",
         hooks: Hooks | None = None,
         lock_timeout: float = 3600.0,
-        user: bool = False,
+        user: str | None = None,
     ) -> Outcome:
         """Make one node from finished inputs (the cache is checked first).
 
         Args:
-            user: a user asked for this run; recorded in its "start" and "run" events.
+            user: the user's command that asked for this run (as in ``run``).
         """
         return self.execute_stacked([planned], inputs, profile, device, hooks, lock_timeout, user)[
             0
@@ -168,7 +170,7 @@ class Runner:
         device: str = "cpu",
         hooks: Hooks | None = None,
         lock_timeout: float = 3600.0,
-        user: bool = False,
+        user: str | None = None,
     ) -> list[Outcome]:
         """Make stack mates (``stack_mates``) in one ``run_stacked`` call (one node alone:
         ``stage.run``); the cached ones are reused and left out of it.
@@ -233,7 +235,8 @@ class Runner:
                 stage=stage.name,
                 key=planned.key,
                 cached=outcome.cached,
-                user=user,
+                user=user is not None,
+                command=user,
             )
             hooks.on_done(outcome)
         return outcomes

@@ -132,14 +132,14 @@ class StageSpec:
 
 
 def _coerce(value: Any, annotation: Any, where: str) -> Any:
-    """Convert a YAML / command-line value to a parameter's declared type, or raise ValueError."""
+    """Convert a YAML / command-line value to a parameter's declared type, or raise ParamError."""
     origin = typing.get_origin(annotation)
     if annotation is bool:
         if isinstance(value, str) and value.lower() in ("true", "false", "1", "0", "yes", "no"):
             return value.lower() in ("true", "1", "yes")
         if isinstance(value, bool):
             return value
-        raise ValueError(f"{where}: expected true/false, got {value!r}")
+        raise ParamError(where, f"expected true/false, got {value!r}")
     if annotation in (int, float):
         try:
             out = annotation(value)

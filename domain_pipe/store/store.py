@@ -41,6 +41,10 @@ READ_ONLY_ERRNOS = (errno.EROFS, errno.EACCES, errno.EPERM)  # a write refused b
 _counter = itertools.count()
 
 
+PROGRESS_FILE = "progress.json"  # a stage's word, in its scratch tree, on how far it got:
+# {"done": N, "total": M, "unit": "step"}, rewritten with each checkpoint (``Store.progress``)
+
+
 class PublishRefused(RunError):
     """A build's result is not published: an input changed while the stage ran, or the stage
     did not write what it declared."""
@@ -190,6 +194,21 @@ class Store:
             path = path.parent
         return path.is_dir() and os.access(path, os.W_OK)
 
+    def progress(self, stage: str, key: str) -> dict | None:
+        """What an unfinished build of (stage, key) left in its scratch about how far it got
+        (``PROGRESS_FILE``: done, total, unit), or None: no scratch, or nothing said there."""
+        scratch = self.scratch_dir(stage, key)
+        if not scratch.is_dir():
+            return None
+        for path in sorted(scratch.rglob(PROGRESS_FILE)):
+            try:
+                said = json.loads(path.read_text())
+            except (OSError, ValueError):
+                continue  # unreadable: the build will say at its next checkpoint
+            if isinstance(said, dict) and isinstance(said.get("done"), int):
+                return said
+        return None
+
     def require_writable(self, what: str) -> None:
         """Raise StoreReadOnly, naming ``what`` would have been written, unless writable."""
         if not self.writable():
@@ -280,11 +299,20 @@ class Store:
     def user_runs(self) -> dict[str, float]:
         """Key -> time of its latest "run" or "start" event made for a user (``user``
         true): what gc keeps unless asked."""
-        out: dict[str, float] = {}
+        return {key: when for key, (when, _) in self._user_events().items()}
+
+    def user_commands(self) -> dict[str, str]:
+        """Key -> the command of its latest user event ("" where the event names none)."""
+        return {key: command for key, (_, command) in self._user_events().items()}
+
+    def _user_events(self) -> dict[str, tuple[float, str]]:
+        out: dict[str, tuple[float, str]] = {}
         for event in self.events():
             key = event.get("key")
             if event.get("event") in ("run", "start") and event.get("user") is True and key:
-                out[key] = max(out.get(key, 0.0), float(event.get("time", 0.0)))
+                when = float(event.get("time", 0.0))
+                if key not in out or when >= out[key][0]:
+                    out[key] = (when, str(event.get("command") or ""))
         return out
 
     # -- building ------------------------------------------------------------------------
@@ -298,7 +326,7 @@ class Store:
         lock_timeout: float = 3600.0,
         on_wait: Callable[[dict], None] | None = None,
         *,
-        user: bool = False,
+        user: str | None = None,
     ) -> tuple[ArtifactRef, bool]:
         """Return the artifact of (stage, key), building it under the key's lock if missing.
 
@@ -308,7 +336,8 @@ class Store:
             builder: writes the outputs into ``out_dir``; may keep resumable state in
                 ``scratch_dir``, which survives a crash and is removed after publishing.
             inputs: the input artifacts; their files are checked before and after the build.
-            user: a user asked for this run (recorded in the "start" event; gc keeps it).
+            user: the command a user ran for this build, None for none (recorded in the
+                "start" event; gc keeps a user's builds).
         Returns:
             (artifact, cached): cached is True when no build ran in this call.
         Raises:
@@ -330,7 +359,7 @@ class Store:
         manifest: dict,
         builder: Builder,
         inputs: dict[str, ArtifactRef],
-        user: bool,
+        user: str | None,
     ) -> ArtifactRef:
         self._remove_orphan_tmp(stage, key)
         self._check_inputs(inputs)
@@ -340,7 +369,7 @@ class Store:
         scratch.mkdir(parents=True, exist_ok=True)
         digests = DigestCache(self.digest_path(stage, key))
         try:
-            self.record("start", stage=stage, key=key, user=user)
+            self.record("start", stage=stage, key=key, user=user is not None, command=user)
             started = time.time()
             result = builder(tmp, scratch)
             timing = {"started": started, "finished": time.time()}

@@ -108,6 +108,16 @@ def test_save_overwrites_the_previous_checkpoint(tmp_path) -> None:
     assert ckpt.load(100, "cpu")["step"] == 20
 
 
+def test_a_checkpoint_leaves_the_stores_progress_note(tmp_path) -> None:
+    """Beside each checkpoint: how far the run got (``status`` shows it without torch)."""
+    from domain_pipe.store.store import PROGRESS_FILE
+
+    _checkpointer(tmp_path).save({"step": 40})
+    note = json.loads((tmp_path / PROGRESS_FILE).read_text())
+    assert note == {"done": 40, "total": 100, "unit": "step"}
+    assert _leftovers(tmp_path) == []
+
+
 @pytest.mark.parametrize("field, value", [("lr", 0.001), ("hidden", [32, 32]), ("seed", 1)])
 def test_another_runs_checkpoint_is_refused_naming_the_field(tmp_path, field, value) -> None:
     _checkpointer(tmp_path).save({"step": 10})

@@ -150,7 +150,7 @@ def offline_fakes(monkeypatch: pytest.MonkeyPatch):
             env_name="hopper",
         )
 
-    def run_seeds(workdirs: list[Path], seeds: list[int], rec: Recorder):
+    def run_seeds(workdirs: list[Path], seeds: list[int], rec: Recorder, log=None):
         """``train_offline_seeds``. Returns: the results, the seeds per stacked step."""
         state["recorder"], state["stack_sizes"] = rec, []
         results = model_based_trainer.train_offline_seeds(
@@ -162,6 +162,7 @@ def offline_fakes(monkeypatch: pytest.MonkeyPatch):
             seeds,
             progress=rec.progress,
             env_name="hopper",
+            log=log,
         )
         return results, state["stack_sizes"]
 
@@ -276,9 +277,13 @@ def test_offline_seeds_resumed_at_different_steps_catch_up_then_stack(
 ) -> None:
     with pytest.raises(_Interrupt):
         offline_fakes(tmp_path / "s11", recorder(crash_at=7))  # checkpoint at step 5
-    results, sizes = offline_fakes.seeds([tmp_path / "s3", tmp_path / "s11"], [3, SEED], recorder())
+    said: list[str] = []
+    results, sizes = offline_fakes.seeds(
+        [tmp_path / "s3", tmp_path / "s11"], [3, SEED], recorder(), log=said.append
+    )
     assert sizes == [1] * 5 + [2] * 7  # seed 3 alone up to seed 11's step, then both
     assert [r.resumed_at for r in results] == [0, 5]
+    assert said == [f"seed {SEED}: resumed from its checkpoint at step 5 of 12"]  # the user is told
     _same_run(results[1], offline_fakes(tmp_path / "lone", recorder()))
 
 

@@ -192,3 +192,54 @@ def test_precision_is_a_parameter_of_its_own_artifact(run_cli, tmp_path) -> None
     single = _plan(run_cli, None, "train-policy", "--env", "toy", "--precision", "bf16", *store)
     cells = _plan(run_cli, None, "sweep", "--dataset", "toy", "--precision", "bf16", *store)
     assert single[-1]["key"] in [c["key"] for c in cells]
+
+
+def _key(run_cli, store, *args) -> str:
+    return _plan(run_cli, None, *args, *store)[-1]["key"]
+
+
+def test_set_and_config_reach_any_field_with_the_keys_of_the_options(run_cli, tmp_path) -> None:
+    """``--set FIELD=VALUE`` sets any parameter, dotted as the graph's (nested dataclasses
+    included); a ``--config`` file of the same fields (nested or dotted) plans the same key;
+    a command's own option for the field is that same key; an option and --set for one field,
+    an unknown field or a bad value is one line and exit 2."""
+    store = ("--store", str(tmp_path / "store"))
+    toy = ("train-policy", "--env", "toy")
+    by_option = _key(run_cli, store, *toy, "--omega-at", "state")
+    assert _key(run_cli, store, *toy, "--set", "method.omega_at=state") == by_option
+    default = _key(run_cli, store, *toy)
+    lr = _key(run_cli, store, *toy, "--set", "method.sac.lr_actor=3e-4")
+    normalize = _key(run_cli, store, *toy, "--set", "method.disc_normalize=true")
+    assert len({default, lr, normalize, by_option}) == 4
+    config = tmp_path / "run.yaml"
+    config.write_text("method:\n  sac: {lr_actor: 3.0e-4}\n  disc_normalize: true\n")
+    both = _key(
+        run_cli, store, *toy, "--set", "method.sac.lr_actor=3e-4", "--set",
+        "method.disc_normalize=true",
+    )  # fmt: skip
+    assert _key(run_cli, store, *toy, "--config", str(config)) == both not in (lr, normalize)
+    dotted = tmp_path / "dotted.yaml"
+    dotted.write_text("method.sac.lr_actor: 3.0e-4\n")
+    assert _key(run_cli, store, *toy, "--config", str(dotted)) == lr
+    # --set wins over the file; the command's option too
+    assert _key(run_cli, store, *toy, "--config", str(dotted), "--set",
+                "method.sac.lr_actor=0.0001") == default  # fmt: skip
+    fit = ("fit-model", "--dataset", "toy")
+    assert _key(run_cli, store, *fit, "--set", "ensemble.lr=0.001") == _key(
+        run_cli, store, *fit, "--lr", "0.001"
+    )
+    for args, message in [
+        (("--steps", "5", "--set", "method.total_steps=6"),
+         "error: --steps and --set method.total_steps both set method.total_steps: give one of "
+         "them"),
+        (("--set", "method.nope=1"), "error: train-policy.method: unknown parameter 'nope'"),
+        (("--set", "method.disc_normalize=maybe"),
+         "error: --set method.disc_normalize: expected true/false, got 'maybe'"),
+        (("--set", "method.omega_at"),
+         "error: --set 'method.omega_at': expected FIELD=VALUE (e.g. method.omega_at=state)"),
+        (("--config", str(tmp_path / "missing.yaml")),
+         f"error: --config {tmp_path / 'missing.yaml'}: cannot read it"),
+    ]:  # fmt: skip
+        res = run_cli(*toy, *args, *store, "--dry-run")
+        assert res.returncode == 2, (args, res.stderr)
+        assert res.stderr.startswith(message) and len(res.stderr.splitlines()) == 1, res.stderr

@@ -130,6 +130,16 @@ BAD_STORE = [
             ("dataset-validate", "dataset validate toy"),
         ]
     ),
+    *(  # a store under a file: the file is named (not "read-only")
+        case(
+            f"under-a-file-store-{name}",
+            command,
+            "--store",
+            "is a file, not a directory",
+            store=FILE + "/sub",
+        )  # fmt: skip
+        for name, command in [("make-dataset", "make-dataset toy"), ("repro", "repro toy")]
+    ),
 ]
 
 UNKNOWN = [

@@ -440,6 +440,8 @@ def test_help_has_an_example_and_real_defaults(helps, command) -> None:
     assert "Example" in text
     assert "the profile's" not in text
     assert res.stderr == ""
+    for option in re.split(r"\s(?=--[a-z])", text.split("Options:", 1)[-1]):
+        assert option.count("[default:") <= 1, f"{command}: a default shown twice: {option}"
 
 
 @pytest.fixture(scope="module")

@@ -10,6 +10,8 @@ import csv
 import json
 import os
 import signal
+import subprocess
+import time
 from pathlib import Path
 
 import pandas as pd
@@ -67,6 +69,34 @@ def test_every_cell_has_the_key_of_its_train_policy_command(run_cli, tmp_path):
         for s in ("0", "1")
     ]
     assert cells == commands
+
+
+def test_grid_fields_sweep_any_parameter_with_the_keys_of_train_policy_set(
+    run_cli, tmp_path, cells_in_process
+):
+    """`--grid FIELD=V1,V2` sweeps any parameter: each cell is the `train-policy --set
+    FIELD=V` run (same key); `--set` on a grid sets every cell."""
+    store = ("--store", str(tmp_path / "s"))
+    grid = ("--dataset", "toy", "--steps", "20", *SMOKE, "--set", "method.disc_hidden=32")
+    res = _json(
+        run_cli("sweep", *grid, "--grid", "method.omega_at=state,batch", "--seeds", "0-1",
+                *store, "--json")
+    )  # fmt: skip
+    assert all(c["ok"] and not c["cached"] for c in res["cells"])
+    labels = [c["label"] for c in res["cells"]]
+    assert labels == [
+        f"toy domain λ=5 H=5 s{seed} omega_at={at}" for seed in (0, 1) for at in ("state", "batch")
+    ]
+    commands = [
+        _dry_keys(run_cli, "train-policy", "--env", "toy", "--steps", "20", *SMOKE, "--set",
+                  f"method.omega_at={at}", "--set", "method.disc_hidden=32", "--seed", seed,
+                  *store)[-1]
+        for seed in ("0", "1")
+        for at in ("state", "batch")
+    ]  # fmt: skip
+    assert [c["key"] for c in res["cells"]] == commands
+    rows = pd.read_csv(Path(res["table"]["path"]) / "cells.csv")
+    assert list(rows.key) == commands
 
 
 def _scratch_checkpoint(store: Path, key: str) -> Path:
@@ -179,6 +209,77 @@ def test_a_killed_sweep_resumes_and_trains_no_cell_twice(dp, run_cli, tmp_path, 
     assert all(steps_run[k] == STEPS for k in set(keys) - checkpointed)  # not checkpointed
 
 
+def _ctrl_c_then_rerun(dp, run_cli, tmp_path, read_until, *executor: str) -> None:
+    """A 4-cell sweep, Ctrl-C'd (SIGINT to its process group, as a terminal sends it) 10 s
+    after its first cell started (later if no cell has checkpointed yet): it exits 130 within
+    10 s, no cell is published after the
+    signal, and the rerun resumes the interrupted cells from their checkpoints, reuses the
+    finished ones and trains the rest from step 0 (no cell trained twice)."""
+    store = tmp_path / "s"
+    steps = 600  # ~15 s a cell on 2 cores: two cells run, two wait when the signal comes
+    grid = ("--dataset", "toy", "--algo", "combo", "--steps", str(steps), *SMOKE)
+    args = ("sweep", *grid, "--seeds", "0-3", "--workers", "2", "--store", str(store), *executor)
+    _json(run_cli("fit-model", "--dataset", "toy", *SMOKE, "--store", str(store), "--json"))
+
+    def as_a_terminal_would() -> None:  # its own process group, Ctrl-C not ignored
+        os.setpgrp()
+        signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+    proc = dp.popen(*args, stdout=subprocess.DEVNULL, preexec_fn=as_a_terminal_would)
+    read_until(proc, proc.stderr, "running:", limit_s=180)
+    started = time.monotonic()
+    while time.monotonic() - started < 10 or not any(
+        (store / ".scratch" / "train-policy").glob("*/run/checkpoint.pt")
+    ):  # 10 s in, and a cell has checkpointed (so that the rerun has one to resume from)
+        assert time.monotonic() - started < 120, "no cell checkpointed in 2 min"
+        time.sleep(0.5)
+    signalled = time.time()
+    os.killpg(proc.pid, signal.SIGINT)
+    try:
+        code = proc.wait(timeout=60)
+    finally:
+        proc.kill()
+    took = time.time() - signalled
+    err = proc.stderr.read()
+    proc.stderr.close()
+    assert code == 130, err
+    assert took < 10, f"exited {took:.1f} s after the signal"
+    assert "interrupted; rerun the same command to resume" in err
+    published = {m.parent.name: json.loads(m.read_text())["timing"]["finished"]
+                 for m in (store / "train-policy").glob("*/manifest.json")}  # fmt: skip
+    assert all(finished < signalled for finished in published.values())
+    keys = _dry_keys(run_cli, *args)[2:-1]
+    checkpointed = {k for k in keys if _scratch_checkpoint(store, k).exists()}
+    assert checkpointed - set(published)  # the interrupted cells kept their checkpoints
+
+    rerun = _json(run_cli(*args, "--json"))
+    for cell in rerun["cells"]:
+        metrics = cell["metrics"]
+        assert metrics["steps"] == steps
+        if cell["key"] in published:
+            assert cell["cached"]
+        elif cell["key"] in checkpointed:
+            assert 0 < metrics["resumed_at"] < steps  # went on from its checkpoint
+        else:
+            assert metrics["resumed_at"] == 0  # had not started
+    assert rerun["table"] is not None
+
+
+@pytest.mark.slow  # a sweep on 2 spawned workers, Ctrl-C'd 10 s in, then rerun: ~50 s
+def test_ctrl_c_stops_a_local_sweep_within_seconds_and_the_rerun_resumes(
+    dp, run_cli, tmp_path, read_until
+):
+    _ctrl_c_then_rerun(dp, run_cli, tmp_path, read_until)
+
+
+@pytest.mark.slow  # the same on a local Ray instance: ~2 min on 2 cores
+def test_ctrl_c_stops_a_ray_sweep_within_seconds_and_the_rerun_resumes(
+    dp, run_cli, tmp_path, read_until
+):
+    pytest.importorskip("ray", reason="the test extra installs ray; CI runs this test")
+    _ctrl_c_then_rerun(dp, run_cli, tmp_path, read_until, "--executor", "ray")
+
+
 def _table(res) -> pd.DataFrame:
     path = Path(_json(res)["table"]["path"])
     return pd.read_parquet(path / "cells.parquet").drop(columns=["wall_s"])
@@ -223,6 +324,24 @@ def test_repro_table5_builds_the_grid_and_sweep_finds_it_done(table5_smoke, smok
         (("--executor", "slurm"), "error: --executor: must be one of local, ray, got 'slurm'"),
         (("--workers", "0"), "error: --workers: must be > 0, got 0"),
         (("--lambda", "1,1"), "error: --lambda '1,1': a value is given twice"),
+        (
+            ("--grid", "method.omega_at=state,nope"),
+            "error: --grid method.omega_at: must be one of state, action, batch, got 'nope'",
+        ),
+        (
+            ("--grid", "method.cql_lambda=1,2", "--lambda", "3"),
+            "error: --grid method.cql_lambda and --lambda both set method.cql_lambda: give one "
+            "of them",
+        ),
+        (
+            ("--grid", "method.omega_at"),
+            "error: --grid 'method.omega_at': expected FIELD=V1,V2 (e.g. "
+            "method.omega_at=state,batch)",
+        ),
+        (
+            ("--set", "method.disc_normalize=maybe"),
+            "error: --set method.disc_normalize: expected true/false, got 'maybe'",
+        ),
     ],
 )
 def test_bad_grids_are_refused_before_any_cell_runs(run_cli, tmp_path, args, message):
@@ -255,3 +374,27 @@ def test_the_plain_view_prints_one_line_per_start_and_end(capsys):
         "cell 1/2 done: a λ=1 final 8.50",
         "cell 2/2 failed: b λ=5: StageError: boom",
     ]
+
+
+def test_the_live_table_shows_states_as_text_and_a_running_cells_wall_and_eta(monkeypatch):
+    """The terminal table: states are plain styled text (no markup left in a cell), a running
+    cell's wall time and ETA come from its elapsed time and step rate."""
+    from rich.console import Console
+
+    from domain_pipe.cli import sweep_commands
+    from domain_pipe.orchestration.executors import CellResult
+
+    clock = iter([100.0, 160.0])  # the start, then the table drawn 60 s later
+    monkeypatch.setattr(sweep_commands.time, "monotonic", lambda: next(clock))
+    view = sweep_commands.SweepView(["a [λ=1]", "b λ=5"], quiet=True)
+    view.event((0, "start", None))
+    view.step[0] = "100/400"  # a progress event, without a redraw
+    view.result(CellResult(1, "k1", metrics={"final_score": 61.5}, wall_s=12.0))
+    console = Console(width=120, record=True)
+    console.print(view._table())
+    text = console.export_text()
+    assert "[green]" not in text and "[/]" not in text
+    (running,) = [line for line in text.splitlines() if "a [λ=1]" in line]
+    assert "running" in running and "60s" in running and "180s" in running  # 300 steps left
+    (done,) = [line for line in text.splitlines() if "b λ=5" in line]
+    assert "done" in done and "61.50" in done and "12s" in done

@@ -112,3 +112,21 @@ def test_a_bf16_run_says_so_before_it_starts_and_records_it(run_cli, tmp_path):
     built = json.loads(res.stdout)
     manifest = json.loads((Path(built["path"]) / "manifest.json").read_text())
     assert manifest["params"]["precision"] == "bf16"
+
+
+def test_the_seeds_summary_is_the_mean_and_the_sample_std(capsys):
+    """Over seeds the spread is the sample std (n − 1), and none is printed for one seed."""
+    from types import SimpleNamespace
+
+    from domain_pipe.cli.stage_commands import print_seed_runs
+
+    def outcome(score: float, key: str) -> SimpleNamespace:
+        manifest = {"metrics": {"final_score": score, "final_return": 10 * score}}
+        ref = SimpleNamespace(stage="train-policy", key=key, manifest=manifest)
+        return SimpleNamespace(ref=ref, cached=False)
+
+    print_seed_runs([outcome(1.0, "k1"), outcome(3.0, "k2")], [0, 1], json_out=False)
+    last = capsys.readouterr().out.splitlines()[-1]
+    assert last == "  final normalised score over 2 seeds: 2.00 ± 1.41 (mean ± sample std, n − 1)"
+    print_seed_runs([outcome(1.0, "k1")], [0], json_out=False)
+    assert capsys.readouterr().out.splitlines()[-1] == "  final normalised score over 1 seeds: 1.00"

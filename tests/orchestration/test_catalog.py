@@ -135,7 +135,14 @@ def store(tmp_path):
         inputs={"dataset": data, "model": model},
         extra={"dataset": hopper},
     )
-    store.record("run", stage="train-policy", key=POLICY_KEY, node="train-policy", user=True)
+    store.record(
+        "run",
+        stage="train-policy",
+        key=POLICY_KEY,
+        node="train-policy",
+        user=True,
+        command="train-policy",
+    )
     store.record("run", stage="fit-model", key=MODEL_KEY, node="model-hopper-medium")
     return store
 
@@ -171,6 +178,7 @@ def test_rows_are_oldest_first_with_their_fields(store) -> None:
     assert by["eval-model-error"].params == "policy=bc starts=20 seed=0"
     assert by["eval-model-error"].score == "error H1 0.0123 H3 0.25"
     assert [r.user for r in rows] == [False, False, True, False, False]
+    assert [r.made_by for r in rows] == ["", "", "train-policy", "", ""]
 
 
 def test_created_is_the_iso_time_the_build_finished(store) -> None:
@@ -188,6 +196,7 @@ def test_created_is_the_iso_time_the_build_finished(store) -> None:
         "created",
         "bytes",
         "user",
+        "made_by",
     }
 
 
@@ -351,6 +360,26 @@ def test_find_ambiguous_lists_the_candidates(store) -> None:
     assert f"fit-model/{MODEL_KEY} (model-hopper-medium)" in str(err.value)
 
 
+def test_every_key_option_resolves_as_show_does(store) -> None:
+    """``--model`` / ``--agent`` / ``--policy`` (``workflows.stored_artifact``): a full key, a
+    unique prefix or STAGE/KEY; another stage's artifact, an unknown or an ambiguous key is a
+    one-line UserError naming the option."""
+    from types import SimpleNamespace
+
+    from domain_pipe.orchestration.workflows import stored_artifact
+
+    pipeline = SimpleNamespace(store=store)
+    for given in (MODEL_KEY, "aaaa2222", f"fit-model/{MODEL_KEY}", "fit-model/aaaa22"):
+        assert stored_artifact(pipeline, "fit-model", "--model", given).key == MODEL_KEY
+    for given, message in [
+        ("bbbb3333", "--model bbbb3333: no fit-model artifact with that key in the store"),
+        (f"train-policy/{POLICY_KEY}", "that names a train-policy artifact; give a fit-model"),
+        ("aa", "key prefix 'aa' is too short"),
+    ]:
+        with pytest.raises(UserError, match=re.escape(message)):
+            stored_artifact(pipeline, "fit-model", "--model", given)
+
+
 def test_find_missing_or_too_short(store) -> None:
     with pytest.raises(UserError, match="no artifact with key 'ffff'") as err:
         catalog.find(store, "ffff")
@@ -397,6 +426,8 @@ def test_describe_a_command_run(store) -> None:
     info = catalog.describe(ref, store, GRAPH)
     assert info["rebuild"] == "domain-pipe train-policy --dataset aaaa1111 --algo combo"
     assert info["node"] == "train-policy" and info["user"] is True
+    assert info["made_by"] == "train-policy"
+    assert "  user run     yes, made by train-policy" in catalog.format_show(info)
     no_argv = dict(ref.manifest, provenance={})
     bare = catalog.describe(type(ref)(ref.stage, ref.key, ref.path, no_argv), store, GRAPH)
     assert bare["rebuild"] == f"domain-pipe verify --repair --store {store.root}"
@@ -446,7 +477,8 @@ def test_format_row_and_table(store) -> None:
     for col in ("key", "node", "params"):
         at = header.index(col)
         assert all(line[at:].startswith(getattr(r, col)) for line, r in zip(table[1:], rows))
-    assert "user" in table[3] and "user" not in table[2].split(MODEL_KEY)[1]
+    made_by = header.index("user")  # the user-run column names the command that made it
+    assert table[3][made_by:].startswith("train-policy") and table[2][made_by:].startswith(" ")
     assert catalog.format_rows(rows, header=False) == table[1:]
 
 

@@ -1,5 +1,6 @@
-"""sweep-table: one row per cell from the cells' manifests; mean ± std (ddof 0) over seeds per
-parameter combination, a run two cells share counted once."""
+"""sweep-table: one row per cell from the cells' manifests (with a column for every other
+parameter that differs between the cells); mean ± the sample std (ddof 1) over seeds per
+parameter combination, a run two cells share counted once, no std for one seed."""
 
 from __future__ import annotations
 
@@ -39,10 +40,30 @@ def test_rows_and_summary():
     summary = summary_table(cells)
     assert list(summary.cql_lambda) == [0.5, 5.0]
     assert summary["mean"].tolist() == [20.0, 50.0]
-    assert summary["std"].tolist() == pytest.approx([np.std([10.0, 30.0]), 0.0])
+    assert summary["std"].tolist()[0] == pytest.approx(np.std([10.0, 30.0], ddof=1))
+    assert np.isnan(summary["std"].tolist()[1])  # one seed: no spread
     assert summary.seeds.tolist() == [2, 1]
     text = markdown(summary, 2)
-    assert "| hopper-medium-replay | domain | 0.5 | 5 | kl | batch | 20.00 ± 10.00 | 2 |" in text
+    assert "| hopper-medium-replay | domain | 0.5 | 5 | kl | batch | 20.00 ± 14.14 | 2 |" in text
+    assert "| hopper-medium-replay | domain | 5.0 | 5 | kl | batch | 50.00 | 1 |" in text
+
+
+def test_a_swept_field_is_a_column_and_splits_the_summary():
+    """Cells that differ in a field the fixed columns do not show (a ``--grid`` field) get a
+    column for it, named by its path, and are never averaged together."""
+    inputs = {}
+    for i, (hidden, seed, score) in enumerate([(32, 0, 1.0), (32, 1, 3.0), (64, 0, 10.0)]):
+        c = cell(f"k{i}", 5.0, seed, score)
+        c.manifest["params"]["method"]["disc_hidden"] = hidden
+        c.manifest["params"]["method"]["sac"] = {"critic_hidden": [64, 64]}  # the same in all
+        inputs[f"cell_{i}"] = c
+    cells = cells_table(inputs)
+    assert list(cells.columns) == [*COLUMNS[:7], "method.disc_hidden", *COLUMNS[7:]]
+    assert cells["method.disc_hidden"].tolist() == [32, 32, 64]
+    summary = summary_table(cells)
+    assert summary["method.disc_hidden"].tolist() == [32, 64]
+    assert summary["mean"].tolist() == [2.0, 10.0] and summary.seeds.tolist() == [2, 1]
+    assert "| method.disc_hidden |" in markdown(summary, 2).splitlines()[0]
 
 
 def test_a_cell_without_a_normalised_score_is_summarised_by_its_return():

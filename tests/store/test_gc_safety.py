@@ -26,7 +26,7 @@ def writer(name: str = "out.txt", text: str = "hello"):
     return build
 
 
-def interrupted(store: Store, stage: str, key: str, *, user: bool) -> Path:
+def interrupted(store: Store, stage: str, key: str, *, user: str | None) -> Path:
     """A build killed after writing a checkpoint: its scratch area stays."""
 
     def crash(out: Path, scratch: Path) -> StageResult:
@@ -62,26 +62,28 @@ def test_build_records_start_with_the_user_flag_inside_the_lock(store: Store) ->
         return StageResult({"o": "o.txt"})
 
     before = time.time()
-    store.build("st", "k1", {}, build, {}, user=True)
+    store.build("st", "k1", {}, build, {}, user="make-dataset")
     ((start, locked),) = seen
     assert locked  # recorded under the key's lock, right before the builder ran
-    assert {k: start[k] for k in ("event", "stage", "key", "user")} == {
+    assert {k: start[k] for k in ("event", "stage", "key", "user", "command")} == {
         "event": "start",
         "stage": "st",
         "key": "k1",
         "user": True,
+        "command": "make-dataset",
     }
     assert [e["event"] for e in store.events()] == ["start", "publish"]
     store.build("st", "k2", {}, writer(), {})  # not a user run
     runs = store.user_runs()
     assert list(runs) == ["k1"] and before <= runs["k1"] <= time.time()
+    assert store.user_commands() == {"k1": "make-dataset"}
 
 
 def test_interrupted_user_run_is_attributable(store: Store) -> None:
-    scratch = interrupted(store, "train", "k1", user=True)
+    scratch = interrupted(store, "train", "k1", user="train-policy")
     assert (scratch / "ckpt.bin").exists() and store.get("train", "k1") is None
     assert list(store.user_runs()) == ["k1"]
-    interrupted(store, "train", "k2", user=False)
+    interrupted(store, "train", "k2", user=None)
     assert list(store.user_runs()) == ["k1"]
 
 
@@ -94,8 +96,8 @@ def test_runner_records_user_in_run_events(mini, tmp_path) -> None:
     assert [(e["node"], e["user"]) for e in runs] == [("na", False), ("nb", False)]
     assert p.store.user_runs() == {}
     t0 = time.time()
-    p.run(plan, "dev", user=True)  # cache hits, asked for by a user
-    p.execute(plan[0], {}, "dev", user=True)  # the pass-through of execute
+    p.run(plan, "dev", user="repro")  # cache hits, asked for by a user
+    p.execute(plan[0], {}, "dev", user="sweep")  # the pass-through of execute
     runs = [e for e in p.store.events() if e["event"] == "run"][2:]
     assert [(e["node"], e["user"], e["cached"]) for e in runs] == [
         ("na", True, True),
@@ -105,6 +107,7 @@ def test_runner_records_user_in_run_events(mini, tmp_path) -> None:
     user = p.store.user_runs()
     assert set(user) == {plan[0].key, plan[1].key} and min(user.values()) >= t0
     assert user[plan[0].key] == runs[-1]["time"]  # the latest user event
+    assert p.store.user_commands() == {plan[0].key: "sweep", plan[1].key: "repro"}
 
 
 # --------------------------------------------------------------------------- gc
@@ -114,15 +117,15 @@ def _mixed_store(store: Store) -> dict:
     """Reachable, user-run and plain unreachable artifacts; scratch areas of every kind."""
     made = {
         "reachable": store.build("st", "keep1", {}, writer(), {})[0],
-        "user": store.build("st", "user1", {}, writer(text="mine"), {}, user=True)[0],
+        "user": store.build("st", "user1", {}, writer(text="mine"), {}, user="train-policy")[0],
         "junk": store.build("st", "junk1", {}, writer(text="junk!"), {})[0],
-        "locked": interrupted(store, "train", "lock1", user=False),
-        "fresh": interrupted(store, "train", "fresh1", user=False),
-        "user_fresh": interrupted(store, "train", "ufresh1", user=True),
-        "old": interrupted(store, "train", "old1", user=False),
-        "user_old": interrupted(store, "train", "uold1", user=True),
-        "reachable_old": interrupted(store, "train", "keep2", user=False),
-        "nested_fresh": interrupted(store, "train", "nest1", user=False),
+        "locked": interrupted(store, "train", "lock1", user=None),
+        "fresh": interrupted(store, "train", "fresh1", user=None),
+        "user_fresh": interrupted(store, "train", "ufresh1", user="train-policy"),
+        "old": interrupted(store, "train", "old1", user=None),
+        "user_old": interrupted(store, "train", "uold1", user="train-policy"),
+        "reachable_old": interrupted(store, "train", "keep2", user=None),
+        "nested_fresh": interrupted(store, "train", "nest1", user=None),
     }
     for name in ("locked", "old", "user_old", "reachable_old", "nested_fresh"):
         age_tree(made[name], 2 * HOUR)
@@ -195,7 +198,7 @@ def test_gc_include_runs_takes_old_user_runs_but_never_live_or_fresh_scratch(sto
 
 
 def test_scratch_locked_after_listing_is_not_removed(store: Store) -> None:
-    old = interrupted(store, "train", "old1", user=False)
+    old = interrupted(store, "train", "old1", user=None)
     age_tree(old, 2 * HOUR)
     garbage = find_garbage(store, set())
     assert _labels(garbage) == {("scratch", str(old))}
@@ -214,7 +217,7 @@ def test_pipeline_garbage_keeps_user_runs_unless_asked(mini, tmp_path) -> None:
     mini.pkg.purge()
     p = Pipeline(load_pipeline(mini.yaml), Store(tmp_path / "S"), Project(package=mini.pkg.name))
     p.run(p.plan("t", "dev"), "dev")
-    mine = p.run(p.plan("t", "dev", {"nb": {"k": "10"}}), "dev", user=True)[-1]
+    mine = p.run(p.plan("t", "dev", {"nb": {"k": "10"}}), "dev", user="train-policy")[-1]
     sweep = p.run(p.plan("t", "dev", {"nb": {"k": "11"}}), "dev")[-1]
     assert [i.label for i in p.garbage()] == [f"b/{sweep.ref.key}"]
     assert [i.label for i in p.garbage(include_runs=True)] == [

@@ -8,7 +8,7 @@ from typing import Literal, Optional
 
 import pytest
 
-from domain_pipe.store.stage import _coerce, make_params, nest_params, params_dict
+from domain_pipe.store.stage import ParamError, _coerce, make_params, nest_params, params_dict
 
 
 @dataclass(frozen=True)
@@ -52,7 +52,7 @@ def test_bool_accepts_words_and_bools(text, expected) -> None:
 
 @pytest.mark.parametrize("bad", ["maybe", "", "2", 1, 0, None])
 def test_bool_rejects_anything_else(bad) -> None:
-    with pytest.raises(ValueError, match="p.flag: expected true/false"):
+    with pytest.raises(ParamError, match="p.flag: expected true/false"):
         _coerce(bad, bool, "p.flag")
 
 

@@ -163,6 +163,26 @@ def test_status_why_names_changed_code_and_stale_upstream(mini, store) -> None:
     }
 
 
+def test_a_command_node_is_compared_with_nothing_and_an_interrupted_one_is_partial(
+    mini, store
+) -> None:
+    """A stage command's node (named after the stage) is no later version of another run of
+    that command: never built, not stale. An interrupted build of the very key is partial,
+    with how far it got (the stage's progress note in its scratch)."""
+    from domain_pipe.store.store import PROGRESS_FILE
+
+    p = pipeline(mini, store)
+    p.run([p.plan_stage("a", "dev", {"n": 3})], "dev", user="make-a")
+    other = p.plan_stage("a", "dev", {"n": 4})
+    states = [(s.state, s.why) for s in p.status([other], "dev")]
+    assert states == [("missing", "never built in this store")]
+    scratch = store.scratch_dir("a", other.key) / "run"
+    scratch.mkdir(parents=True)
+    (scratch / PROGRESS_FILE).write_text(json.dumps({"done": 200, "total": 600, "unit": "step"}))
+    states = [(s.state, s.why) for s in p.status([other], "dev")]
+    assert states == [("partial", "step 200 of 600, will resume")]
+
+
 def test_first_difference_order_and_messages() -> None:
     old = {
         "scheme": 1,

@@ -52,7 +52,7 @@ def built(mini, tmp_path, monkeypatch) -> Path:
     would be written on a cache hit, were the store writable)."""
     root = tmp_path / "S"
     p = pipeline(mini, root)
-    p.run(p.plan("t", "dev"), "dev", user=True)
+    p.run(p.plan("t", "dev"), "dev", user="repro")
     mini.take_calls()
     real = integrity._now_ns
     monkeypatch.setattr(integrity, "_now_ns", lambda: real() + 10 * integrity.RACY_NS)
