@@ -134,29 +134,54 @@ def dag(target: TargetArg, *, common: Common) -> None:
 @command(omit=("dry_run", "device", "threads"))
 def report(
     out: Annotated[
-        Path,
+        Optional[Path],
         typer.Option(
             "--out",
-            help="Where the report's files are copied [default: reports].",
+            help="Where the report's files go [default: reports; with --runs or --all-runs: "
+            "STORE-runs-report beside the store].",
             show_default=False,
         ),
-    ] = Path("reports"),
+    ] = None,
+    runs: Annotated[
+        Optional[list[str]],
+        typer.Option(
+            "--runs",
+            help="A report of your own runs instead: train-policy runs and sweep tables, by "
+            "key, unique prefix or STAGE/KEY (repeatable).",
+        ),
+    ] = None,
+    all_runs: Annotated[
+        bool,
+        typer.Option("--all-runs", help="A report of every run and sweep your commands made."),
+    ] = False,
     *,
     common: Common,
 ) -> None:
     """Rebuild the paper's tables and figures (Tables 2, 5, 44, cost; Figs. 4, 6, 7, 8) from
     whatever the store holds, beside the paper's own numbers; missing cells are marked with
     the repro command that builds them. The report is itself a cached artifact (a rerun with
-    no new artifacts is a cache hit); its files are copied to --out.
+    no new artifacts is a cache hit); its files are copied to --out. With --runs or
+    --all-runs: your own runs instead (a params × score table, the learning curves of each
+    dataset overlaid, the sweeps' summaries).
 
     \b
     Examples:
       domain-pipe report --profile smoke
       domain-pipe repro paper --profile cpu && domain-pipe report --profile cpu
+      domain-pipe report --runs 6e5b --runs 3c76
     """
-    if out.exists() and not out.is_dir():
+    if out is not None and out.exists() and not out.is_dir():
         raise UserError(f"--out {out}: not a directory")
     pipeline, prof = common.open()
+    if not any(True for _ in pipeline.store.artifacts()):
+        raise UserError(
+            f"--store {pipeline.store.root}: no artifacts there, nothing to report (build "
+            "something first, e.g. domain-pipe repro toy, or give the store that holds them)"
+        )
+    if runs or all_runs:
+        report_runs(pipeline, runs or [], all_runs, out, common.json_out)
+        return
+    out = out or Path("reports")
     planned, inputs = workflows.plan_report(pipeline, prof)
     ui.setup_compute("cpu", None)
     outcome = pipeline.execute(planned, inputs, prof, "cpu", ui.RichHooks(), user="report")
@@ -167,6 +192,27 @@ def report(
     what = "reused cached report" if outcome.cached else "built report"
     missing = outcome.ref.manifest["metrics"]["missing"]
     print(f"{what} {outcome.ref.key}: {len(inputs)} artifacts, {missing} missing")
+    print(f"  {out / 'README.md'}")
+
+
+def report_runs(
+    pipeline: ui.Pipeline, names: list[str], all_runs: bool, out: Path | None, json_out: bool
+) -> None:
+    """``report --runs`` / ``--all-runs``: ``compare.runs_report`` of the named runs (or of
+    every user run) into --out, by default ``STORE-runs-report`` beside the store."""
+    from domain_pipe.orchestration import compare
+
+    store = pipeline.store
+    named = [*names, *(compare.user_runs(store) if all_runs else [])]
+    if not named:
+        raise UserError(f"--all-runs: no train-policy run or sweep of yours in {store.root}")
+    comparison = compare.resolve_runs(store, named)
+    out = out or store.root.parent / f"{store.root.name}-runs-report"
+    written = compare.runs_report(comparison, out)
+    if json_out:
+        ui.emit_json({"out": str(out), "files": [str(out / f) for f in written]})
+        return
+    print(f"report of {len(comparison.runs)} runs, {len(comparison.tables)} sweep(s):")
     print(f"  {out / 'README.md'}")
 
 

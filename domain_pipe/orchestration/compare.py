@@ -10,15 +10,16 @@ the cells of a ``sweep-table`` artifact. (A ``train-policy`` that is still runni
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from domain_pipe.core.errors import UserError
-from domain_pipe.orchestration.catalog import find
+from domain_pipe.orchestration.catalog import find, short_value
 from domain_pipe.report.runs import SEED, Curve, differing_params, overlay_figure, param_value
 from domain_pipe.store.store import ArtifactRef, Store
 
 RUN_STAGE = "train-policy"
+TABLE_STAGE = "sweep-table"
 EVAL_LOG = "eval_log"  # the train-policy output holding the evaluation records
 FINAL = ("final_score", "final_return", "steps", "evaluations")  # the metrics columns
 
@@ -29,6 +30,7 @@ class Comparison:
 
     runs: list[ArtifactRef]
     differing: list[str]  # param paths whose value differs between the runs (seed included)
+    tables: list[ArtifactRef] = field(default_factory=list)  # the sweep tables named
 
     def rows(self) -> list[dict]:
         """One row per run: key, node, dataset, each differing param, the final metrics."""
@@ -58,8 +60,9 @@ class Comparison:
         return " ".join(named) or "all"
 
 
-def resolve_runs(store: Store, keys: list[str], sweep: str | None) -> Comparison:
-    """The train-policy runs named by ``keys`` and by the cells of the ``sweep`` table.
+def resolve_runs(store: Store, keys: list[str], sweep: str | None = None) -> Comparison:
+    """The train-policy runs named by ``keys`` (a sweep-table's key names its cells) and by
+    the cells of the ``sweep`` table.
 
     Raises:
         UserError: no run named, a key that names nothing or another stage's artifact, or a
@@ -68,19 +71,40 @@ def resolve_runs(store: Store, keys: list[str], sweep: str | None) -> Comparison
     refs = [find(store, key) for key in keys]
     if sweep is not None:
         table = find(store, sweep)
-        if table.stage != "sweep-table":
+        if table.stage != TABLE_STAGE:
             raise UserError(f"--sweep {sweep}: a {table.stage} artifact, not a sweep-table")
-        cells = sorted((table.manifest.get("inputs") or {}).items())
-        refs += [
-            find(store, f"{i['stage']}/{i['key']}") for name, i in cells if name.startswith("cell_")
-        ]
-    if not refs:
+        refs.append(table)
+    runs = [
+        cell
+        for ref in refs
+        for cell in (sweep_cells(store, ref) if ref.stage == TABLE_STAGE else [ref])
+    ]
+    if not runs:
         raise UserError("name the runs: compare KEY [KEY ...] or --sweep KEY")
-    others = [f"{r.stage}/{r.key}" for r in refs if r.stage != RUN_STAGE]
+    others = [f"{r.stage}/{r.key}" for r in runs if r.stage != RUN_STAGE]
     if others:
-        raise UserError(f"compare takes train-policy runs; {others[0]} is not one")
-    unique = list({r.key: r for r in refs}.values())
-    return Comparison(unique, differing_params([r.manifest.get("params") or {} for r in unique]))
+        raise UserError(f"takes train-policy runs and sweep tables; {others[0]} is neither")
+    unique = list({r.key: r for r in runs}.values())
+    tables = [r for r in refs if r.stage == TABLE_STAGE]
+    params = [r.manifest.get("params") or {} for r in unique]
+    return Comparison(unique, differing_params(params), list({t.key: t for t in tables}.values()))
+
+
+def sweep_cells(store: Store, table: ArtifactRef) -> list[ArtifactRef]:
+    """The train-policy cells a sweep-table was made from, in cell order."""
+    cells = sorted((table.manifest.get("inputs") or {}).items())
+    return [
+        find(store, f"{i['stage']}/{i['key']}") for name, i in cells if name.startswith("cell_")
+    ]
+
+
+def user_runs(store: Store) -> list[str]:
+    """``STAGE/KEY`` of every train-policy run and sweep table a user's command made
+    (``report --all-runs``), oldest first."""
+    made = store.user_commands()
+    refs = [r for r in store.artifacts() if r.key in made and r.stage in (RUN_STAGE, TABLE_STAGE)]
+    refs.sort(key=lambda r: (r.manifest.get("timing") or {}).get("finished") or 0.0)
+    return [f"{r.stage}/{r.key}" for r in refs]
 
 
 def sort_rows(rows: list[dict], column: str | None) -> list[dict]:
@@ -126,8 +150,9 @@ def plot(comparison: Comparison, metric: str, path: Path) -> list[str]:
     steps = sorted({m.get("total_steps") for m in methods}, key=str)
     episodes = sorted({m.get("eval_episodes") for m in methods}, key=str)
     seeds = sorted({(r.manifest.get("params") or {}).get(SEED) for r in comparison.runs}, key=str)
+    datasets = sorted({str(row["dataset"] or "?") for row in comparison.rows()})
     title = (
-        f"{metric} over training, {len(comparison.runs)} runs\n"
+        f"{metric} over training on {', '.join(datasets)}, {len(comparison.runs)} runs\n"
         f"profile {'/'.join(profiles)} · {'/'.join(map(str, steps))} steps · seeds "
         f"{','.join(map(str, seeds))} · episodes per evaluation: {'/'.join(map(str, episodes))}"
     )
@@ -136,3 +161,57 @@ def plot(comparison: Comparison, metric: str, path: Path) -> list[str]:
         return overlay_figure(curves, metric, title, path)
     except ValueError as e:
         raise UserError(f"--plot {metric}: {e}") from None
+
+
+def runs_report(comparison: Comparison, out: Path) -> list[str]:
+    """A report of a user's own runs in ``out``: ``runs.md`` / ``runs.csv`` (each run's
+    differing params and final metrics), one overlay figure per dataset of the score (the
+    return where no run has one) over training, and each sweep table's ``summary.md``.
+
+    Returns: the files written, relative to ``out``.
+    """
+    import pandas as pd
+
+    from domain_pipe.report.tables import Table, to_markdown
+
+    out.mkdir(parents=True, exist_ok=True)
+    rows = comparison.rows()
+    pd.DataFrame(rows).to_csv(out / "runs.csv", index=False)
+    header = list(rows[0])
+    table = Table("runs", header, [[short_value(r[c]) for c in header] for r in rows])
+    written = ["runs.csv", "runs.md"]
+    (out / "runs.md").write_text(to_markdown(table) + "\n")
+    by_dataset: dict[str, list[ArtifactRef]] = {}
+    for ref, row in zip(comparison.runs, rows, strict=True):
+        by_dataset.setdefault(row["dataset"] or "dataset", []).append(ref)
+    for dataset, refs in by_dataset.items():
+        part = Comparison(refs, comparison.differing)
+        records = [r for ref in refs for r in eval_records(ref)]
+        metric = (
+            "normalized_score"
+            if any(_is_number(r.get("normalized_score")) for r in records)
+            else "return_mean"
+        )
+        if not any(_is_number(r.get(metric)) for r in records):
+            continue  # no evaluation ran (a budget below eval_every)
+        name = f"curves-{dataset}.png"
+        plot(part, metric, out / name)
+        written.append(name)
+    for ref in comparison.tables:
+        name = f"sweep-{ref.key[:8]}.md"
+        (out / name).write_text(ref.file("summary").read_text())
+        written.append(name)
+    index = [
+        "# Runs",
+        "",
+        f"{len(comparison.runs)} train-policy runs; what differs between "
+        f"them: {', '.join(comparison.differing) or 'nothing'}.",
+        "",
+    ]
+    index += [f"- [{name}]({name})" for name in written]
+    (out / "README.md").write_text("\n".join(index) + "\n")
+    return ["README.md", *written]
+
+
+def _is_number(value: object) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)

@@ -1,5 +1,6 @@
-"""`domain-pipe report`: a cached stage over what the store holds; on an empty store a report of
-missing cells with the commands that build them; on a smoke store it fills what exists. Commands
+"""`domain-pipe report`: a cached stage over what the store holds; on a store with little a
+report of missing cells with the commands that build them; on a smoke store it fills what
+exists; an empty or missing store is refused. Commands
 run in process (``run_cli``)."""
 
 from __future__ import annotations
@@ -14,16 +15,22 @@ def _json(res) -> dict:
     return json.loads(res.stdout)
 
 
-def test_an_empty_store_reports_missing_cells_and_a_rerun_is_cached(run_cli, tmp_path):
-    args = (
-        "report",
-        *SMOKE,
-        "--store",
-        str(tmp_path / "s"),
-        "--out",
-        str(tmp_path / "r"),
-        "--json",
-    )
+def test_an_empty_or_missing_store_is_refused(run_cli, tmp_path):
+    """Nothing to report is an error (a misspelled --store must not give an all-missing
+    report and exit 0)."""
+    (tmp_path / "empty").mkdir()
+    for store in (tmp_path / "empty", tmp_path / "misspelled"):
+        res = run_cli("report", *SMOKE, "--store", str(store), "--out", str(tmp_path / "r"))
+        assert res.returncode == 2
+        assert res.stderr.startswith(f"error: --store {store}: no artifacts there")
+        assert not (tmp_path / "r").exists()
+
+
+def test_a_store_with_little_reports_missing_cells_and_a_rerun_is_cached(run_cli, tmp_path):
+    store = str(tmp_path / "s")
+    made = run_cli("make-dataset", "toy", "--transitions", "100", "--store", store, *SMOKE)
+    assert made.returncode == 0, made.stderr
+    args = ("report", *SMOKE, "--store", store, "--out", str(tmp_path / "r"), "--json")
     first = _json(run_cli(*args))
     assert first["cached"] is False and first["metrics"]["artifacts"] == 0
     text = (tmp_path / "r" / "README.md").read_text()

@@ -139,3 +139,27 @@ def test_compare_tabulates_what_differs_and_overlays_a_metric(run_cli, grid_stor
     ]:
         bad = run_cli("compare", *(args if args[:1] != ("--plot",) else (*two, *args)), *s)
         assert bad.returncode == 2 and message in bad.stderr, (args, bad.stderr)
+
+
+def test_report_runs_of_a_sweep_and_all_runs_go_beside_the_store(run_cli, grid_store):
+    store, made = grid_store
+    s = ("--store", str(store))
+    res = _json(run_cli("report", "--runs", made["table"]["key"][:6], *s, "--json"))
+    out = store.parent / "store-runs-report"
+    assert res["out"] == str(out)  # beside the store, not the checkout's reports/
+    names = sorted(Path(f).name for f in res["files"])
+    assert names == sorted(
+        [
+            "README.md",
+            "runs.csv",
+            "runs.md",
+            "curves-toy.png",
+            f"sweep-{made['table']['key'][:8]}.md",
+        ]
+    )
+    rows = (out / "runs.md").read_text().splitlines()
+    assert rows[0].startswith("| key | node | dataset | method.omega_at | seed | final_score")
+    assert len(rows) == 2 + 4
+    every = _json(run_cli("report", "--all-runs", *s, "--out", str(store.parent / "all"), "--json"))
+    assert (store.parent / "all" / "runs.csv").read_text() == (out / "runs.csv").read_text()
+    assert len(every["files"]) == len(res["files"])
