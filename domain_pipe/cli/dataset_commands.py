@@ -105,6 +105,8 @@ def dataset_validate(
     state = _inspect(dataset, env, common)
     if state.batch is None:
         raise UserError(_not_built(dataset, state, common))
+    if state.env_problem is not None:
+        raise UserError(f"{dataset}: {state.env_problem}")
     batch = state.batch
     if common.json_out:
         ui.emit_json(

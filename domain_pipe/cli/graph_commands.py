@@ -56,6 +56,7 @@ def repro(
     with Given({"seed": ("--seed", seed)}).named():
         plan = pipeline.plan(target, prof, overrides, seed)
     if common.dry_run:
+        ui.note_if_no_store(pipeline)
         print_status(target, prof, pipeline.status(plan, prof), common.json_out, why=True)
         return
     # a variant no target reaches is the user's: keep it
@@ -128,6 +129,7 @@ def dag(target: TargetArg, *, common: Common) -> None:
     """
     pipeline, prof = common.open()
     plan = pipeline.plan(target, prof)
+    ui.note_if_no_store(pipeline)
     print(pipeline.mermaid(plan, pipeline.status(plan, prof)))
 
 

@@ -193,6 +193,7 @@ def run_grid(
             CUDA only).
     """
     if common.dry_run:
+        ui.note_if_no_store(pipeline)
         nodes = [p for chain in plan.chains for p in chain]
         nodes += [c.planned for c in plan.cells] + [plan.table]
         print_status(name, prof, pipeline.status(nodes, prof), common.json_out, why=True)

@@ -67,6 +67,19 @@ def open_pipeline(
     return _open_pipeline(graph or find_graph(GlobalOptions.graph), root, PROJECT)
 
 
+def note_if_no_store(pipeline: Pipeline) -> None:
+    """A plan shown against a store that does not exist yet (``--dry-run``, ``dag``): say so
+    on stderr, so that a misspelled --store is not read as "everything is missing"."""
+    root = pipeline.store.root
+    if not root.is_dir():
+        err_console.print(
+            f"note: no store at {root} yet (nothing was built with this --store): every node "
+            "is missing",
+            markup=False,
+            highlight=False,
+        )
+
+
 def check_compute(device: str, threads: int | None) -> None:
     """Refuse a bad ``--device`` or ``--threads`` before anything is planned (imports no torch)."""
     if device not in ("auto", "cpu", "cuda"):

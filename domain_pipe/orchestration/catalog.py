@@ -429,6 +429,7 @@ def describe(
         "outputs": {n: str(ref.path / rel) for n, rel in sorted((m.get("outputs") or {}).items())},
         "files": files,
         "metrics": m.get("metrics") or {},
+        "resolved": m.get("resolved") or {},  # what params left at none resolved to (ω, ...)
         "provenance": {
             "commit": prov.get("commit"),
             "dirty": prov.get("dirty"),
@@ -598,6 +599,11 @@ def format_show(info: dict) -> list[str]:
         "params",
         *_aligned([(n, _value(v)) for n, v in _flatten(info.get("params") or {}).items()]),
     ]
+    if info.get("resolved"):  # a none in params is "the default": say which one it was
+        lines += [
+            "resolved (the run's defaults, as it ran)",
+            *_aligned([(n, _value(v)) for n, v in info["resolved"].items()]),
+        ]
     lines += ["inputs", *_aligned(inputs)]
     lines += ["outputs", *_aligned(list((info.get("outputs") or {}).items()))]
     lines += [

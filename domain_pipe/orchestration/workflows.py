@@ -240,6 +240,7 @@ class DatasetState:
     batch: TransitionBatch | None
     plan: Plan
     missing: list[str]
+    env_problem: str | None = None  # why no env fits the data (validate refuses it)
 
 
 def inspect_dataset(
@@ -250,12 +251,12 @@ def inspect_dataset(
     if source.kind != "generated":
         batch = read_local(source)
         try:
-            resolved = dataset_env(batch, env, source.env)
-        except UserError:
+            resolved, problem = dataset_env(batch, env, source.env), None
+        except UserError as e:
             if env or source.env:
                 raise  # the dims contradict the env given or named
-            resolved = None  # nothing tells the env: described without a score
-        return DatasetState(source, resolved, batch, [], [])
+            resolved, problem = None, str(e)  # nothing tells the env: no score in `info`
+        return DatasetState(source, resolved, batch, [], [], problem)
     plan, _ = plan_dataset(pipeline, spec, profile, env)
     statuses = pipeline.status(plan, profile)
     missing = [s.node for s in statuses if s.state != "cached"]

@@ -45,6 +45,8 @@ def _bad_files(tmp: Path) -> dict[str, tuple[Path, str]]:
     inf = _arrays()
     inf["rewards"][1] = np.inf
     empty = {k: v[:0] for k, v in _arrays().items()}
+    odd = {**_arrays(), "observations": np.zeros((N, 7), np.float32),
+           "next_observations": np.zeros((N, 7), np.float32)}  # fmt: skip
     return {
         "not-hdf5": (tmp / "text.hdf5", "not a readable HDF5 file"),
         "truncated": (truncated, "not a readable HDF5 file"),
@@ -54,6 +56,7 @@ def _bad_files(tmp: Path) -> dict[str, tuple[Path, str]]:
         "inf": (_write(tmp / "inf.hdf5", inf), "inf"),
         "empty": (_write(tmp / "empty.hdf5", empty), "empty"),
         "dims": (good, "do not match env 'walker2d'"),
+        "no-env": (_write(tmp / "odd.hdf5", odd), "dims 7/3 fit no known env"),
     }
 
 

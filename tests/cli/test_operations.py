@@ -293,6 +293,30 @@ def test_read_commands_on_a_bad_store_exit_2(bad_store_runs, command, kind) -> N
     assert list(bad_store_runs["cwd"].iterdir()) == []  # no ./artifacts either
 
 
+def test_plans_on_a_missing_store_say_there_is_none(run_cli, tmp_path) -> None:
+    """``--dry-run`` and ``dag`` plan against a store not made yet (a fresh machine's first
+    command) and say so, so a misspelled --store does not read as "all missing"."""
+    store = tmp_path / "not-yet"
+    for args in (
+        ("repro", "toy", "--dry-run"),
+        ("dag", "toy"),
+        ("make-dataset", "toy", "--dry-run"),
+    ):
+        res = ok(run_cli(*args, "--store", str(store)))
+        assert res.stderr.startswith(f"note: no store at {store} yet"), (args, res.stderr)
+        assert not store.exists()
+    built = tmp_path / "built"
+    ok(
+        run_cli(
+            "make-dataset", "toy", "--transitions", "100", "--store", str(built), "--device", "cpu"
+        )
+    )
+    assert (
+        "note: no store"
+        not in ok(run_cli("repro", "toy", "--dry-run", "--store", str(built))).stderr
+    )
+
+
 # --------------------------------------------------------------------------- --version
 
 

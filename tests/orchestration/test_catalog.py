@@ -510,3 +510,13 @@ def test_every_declared_main_param_is_a_param_of_its_stage() -> None:
         assert set(spec.param_labels) <= set(spec.main_params), name
         declaring += bool(spec.main_params)
     assert declaring >= 8
+
+
+def test_show_prints_what_the_defaults_resolved_to(store) -> None:
+    """A param left at none ("the default") is shown with what the run resolved it to."""
+    info = catalog.describe(catalog.find(store, POLICY_KEY), store, GRAPH)
+    info["resolved"] = {"omega": "kl", "omega_at": "batch"}
+    lines = catalog.format_show(info)
+    at = lines.index("resolved (the run's defaults, as it ran)")
+    assert lines[at + 1 : at + 3] == ["  omega     kl", "  omega_at  batch"]
+    assert lines[at + 3] == "inputs"
