@@ -54,6 +54,15 @@ def fig4_section(ctx: ReportContext) -> Section:
         ax.set_xticks([1, 3, 5, 7])
         if ax.get_legend_handles_labels()[0]:
             ax.legend(fontsize=7, title="± std over starts", title_fontsize=6)
+        else:
+            ax.text(0.5, 0.5, "missing", ha="center", va="center", transform=ax.transAxes,
+                    color="0.5", fontsize=12)  # fmt: skip
+    starts = sorted({str((r.manifest.get("params") or {}).get("starts")) for r in found.values()})
+    fig.suptitle(
+        f"model error of each level's ensemble; profile {ctx.profile} · {'/'.join(starts)} "
+        "start states per point (n of each error bar)",
+        fontsize=9,
+    )
     fig.tight_layout()
     files = save_png_svg(fig, ctx.out / "fig4")
     keys = ", ".join(f"`{r.key}`" for r in found.values())
@@ -130,15 +139,19 @@ def _toy_claims(claims: dict) -> tuple[str, Table, dict]:
 
 
 def fig7_section(ctx: ReportContext) -> Section:
-    """Learning curves: one panel per dataset, one line per method, mean ± std over seeds."""
+    """Learning curves: one panel per dataset, one line per method, the mean over seeds with a
+    ±1 sample-std band where n ≥ 2 (n in the legend); every panel on the normalised 0–100
+    scale (widened to hold every value), a panel without runs labelled "missing", and the
+    profile, budget, seeds and episodes in the title."""
     title = "Fig. 7: learning curves"
     found = {n: r for n, r in ctx.found.get("fig7", {}).items() if r.stage == "train-policy"}
     runs = policy_rows(found)
     if runs.empty:
         return Section(title, MISSING + ctx.missing_note("fig7"))
-    fig = Figure(figsize=(12, 9))
+    fig = Figure(figsize=(12, 9.4))
     axes = fig.subplots(3, 3)
     for ax, dataset in zip(axes.ravel(), paper.DATASETS):
+        low, high, banded = 0.0, 100.0, False
         for algo in ALGOS:
             sel = runs[(runs.dataset == dataset) & (runs.algo == algo)]
             curves = [_curve(found[n]) for n in sel.node]
@@ -146,20 +159,48 @@ def fig7_section(ctx: ReportContext) -> Section:
             if not curves:
                 continue
             steps, mean, std = _mean_curve(curves)
-            ax.plot(steps, mean, label=f"{ALGO_NAMES[algo]} ({len(curves)})")
-            ax.fill_between(steps, mean - std, mean + std, alpha=0.2, linewidth=0)
+            ax.plot(
+                steps, mean, marker="o", markersize=2, label=f"{ALGO_NAMES[algo]} (n={len(curves)})"
+            )
+            if len(curves) > 1:
+                ax.fill_between(steps, mean - std, mean + std, alpha=0.2, linewidth=0)
+                banded = True
+            band = np.concatenate([mean - np.nan_to_num(std), mean + np.nan_to_num(std)])
+            low, high = min(low, float(band.min())), max(high, float(band.max()))
         ax.set_title(dataset, fontsize=9)
-        ax.set(xlabel="gradient step", ylabel="normalised score")
+        ax.set(xlabel="gradient step", ylabel="normalised score", ylim=(low - 2, high + 2))
         ax.ticklabel_format(axis="x", style="sci", scilimits=(-3, 4))
         if ax.get_legend_handles_labels()[0]:
-            ax.legend(fontsize=7, title="mean ± std (seeds)", title_fontsize=6)
+            legend = "mean ± sample std (n seeds)" if banded else "mean over n seeds"
+            ax.legend(fontsize=7, title=legend, title_fontsize=6)
+        else:
+            ax.text(0.5, 0.5, "missing", ha="center", va="center", transform=ax.transAxes,
+                    color="0.5", fontsize=12)  # fmt: skip
+    fig.suptitle(f"normalised score over training; {budget_of(found.values(), ctx.profile)}",
+                 fontsize=10)  # fmt: skip
     fig.tight_layout()
     files = save_png_svg(fig, ctx.out / "fig7")
     md = (
         "![Fig. 7](fig7.png)\n\nFrom the `eval.jsonl` of Table 2's train-policy artifacts; "
-        "the shaded band is ± std over seeds.\n" + ctx.missing_note("fig7")
+        "the shaded band is ± 1 sample std over seeds (drawn where n ≥ 2).\n"
+        + ctx.missing_note("fig7")
     )
     return Section(title, md, extra={"files": files})
+
+
+def budget_of(refs, profile: str) -> str:
+    """``profile cpu · 20000 steps · seeds 0,1,2 · 5 episodes per evaluation`` of some runs
+    (each value as the set the runs hold)."""
+    methods = [(r.manifest.get("params") or {}).get("method") or {} for r in refs]
+    seeds = sorted({(r.manifest.get("params") or {}).get("seed") for r in refs}, key=str)
+
+    def values(name: str) -> str:
+        return "/".join(sorted({str(m.get(name)) for m in methods}))
+
+    return (
+        f"profile {profile} · {values('total_steps')} steps · seeds "
+        f"{','.join(map(str, seeds))} · {values('eval_episodes')} episodes per evaluation"
+    )
 
 
 def _curve(ref: ArtifactRef) -> pd.DataFrame:
@@ -172,10 +213,12 @@ def _curve(ref: ArtifactRef) -> pd.DataFrame:
 
 
 def _mean_curve(curves: list[pd.DataFrame]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Steps, mean and std over seeds at the steps every curve has (each of shape (steps,))."""
+    """Steps, mean and sample std (NaN for one curve) over seeds at the steps every curve has
+    (each of shape (steps,))."""
     steps = sorted(set.intersection(*(set(c.step) for c in curves)))
     values = np.array([[c.set_index("step").normalized_score[s] for s in steps] for c in curves])
-    return np.array(steps, float), values.mean(axis=0), values.std(axis=0)
+    std = values.std(axis=0, ddof=1) if len(curves) > 1 else np.full(len(steps), np.nan)
+    return np.array(steps, float), values.mean(axis=0), std
 
 
 def fig8_section(ctx: ReportContext) -> Section:

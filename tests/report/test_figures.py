@@ -212,3 +212,42 @@ def test_model_data_error_without_points_is_refused(tmp_path) -> None:
     with pytest.raises((ValueError, IndexError)):
         plot_model_data_error(data, 0.35, tmp_path / "f.png", dpi=DPI)
     assert not (tmp_path / "f.png").exists()
+
+
+def _robustness_cells(episodes: int):
+    import pandas as pd
+
+    physics = pd.DataFrame(
+        [
+            {"env": "hopper", "policy": "abcd1234ef", "gravity": g, "friction": f,
+             "episodes": episodes, "score_mean": 40.0 + g + f, "score_std": 1.0}
+            for g in (1.0, 2.0) for f in (0.5, 1.0)
+        ]
+    )  # fmt: skip
+    attacks = pd.DataFrame(
+        [
+            {"env": "hopper", "policy": "abcd1234ef", "attack": "ra", "epsilon": e,
+             "episodes": episodes, "score_mean": 44.0 - 10 * e, "score_std": 2.0}
+            for e in (0.0, 0.1, 0.2)
+        ]
+    )  # fmt: skip
+    return physics, attacks
+
+
+@pytest.mark.parametrize("episodes", [1, 5])
+def test_fig8_uses_fixed_scales_and_states_n(episodes) -> None:
+    """Scores within 41–45 are drawn on the fixed 0–100 colour scale and axis (no auto-zoom
+    into noise); the legend says n episodes, and a ±std band is drawn only where n ≥ 2."""
+    from domain_pipe.report.robustness_figures import robustness_figure
+
+    fig = robustness_figure(*_robustness_cells(episodes))
+    heatmap = fig.axes[0]
+    curves = next(ax for ax in fig.axes if "RA" in ax.get_title())
+    assert heatmap.images[0].get_clim() == (0.0, 100.0)
+    assert any("fixed scale 0–100" in ax.get_ylabel() for ax in fig.axes)  # the colour bar
+    low, high = curves.get_ylim()
+    assert low <= 0 and high >= 100
+    labels = [t.get_text() for t in curves.get_legend().get_texts()]
+    assert labels == [f"hopper (n={episodes} episodes)"]
+    assert bool(curves.collections) == (episodes >= 2)  # the band
+    assert f"{episodes} episode(s) per cell" in fig.texts[0].get_text()  # the suptitle
