@@ -151,7 +151,9 @@ def _dig(tree: Mapping, dotted: str) -> tuple[bool, Any]:
 
 
 # ------------------------------------------------------------------------------ row fields
-def _dataset(manifest: dict) -> str:
+def dataset_label(manifest: dict) -> str:
+    """``hopper-medium`` (env, then level when there is one) of an artifact's dataset; "" when
+    its manifest names none."""
     meta = manifest.get("dataset")
     if not isinstance(meta, Mapping) or not meta.get("env"):
         return ""
@@ -274,7 +276,7 @@ def row_of(
         node=str(m.get("node") or ref.stage),
         profile=str(m.get("profile") or ""),
         params=params_summary(spec, m),
-        dataset=_dataset(m),
+        dataset=dataset_label(m),
         score=score_summary(spec, m),
         created=_iso((m.get("timing") or {}).get("finished")),
         bytes=_bytes(m),
@@ -416,7 +418,7 @@ def describe(
         "key": ref.key,
         "node": str(m.get("node") or ref.stage),
         "profile": m.get("profile"),
-        "dataset": _dataset(m),
+        "dataset": dataset_label(m),
         "created": _iso((m.get("timing") or {}).get("finished")),
         "wall_s": (m.get("timing") or {}).get("wall_s"),
         "path": str(ref.path),

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from domain_pipe.core.errors import UserError
-from domain_pipe.orchestration.catalog import find, short_value
+from domain_pipe.orchestration.catalog import dataset_label, find, short_value
 from domain_pipe.report.runs import SEED, Curve, differing_params, overlay_figure, param_value
 from domain_pipe.store.store import ArtifactRef, Store
 
@@ -37,12 +37,7 @@ class Comparison:
         out = []
         for ref in self.runs:
             m, params = ref.manifest, ref.manifest.get("params") or {}
-            dataset = m.get("dataset") or {}
-            row = {
-                "key": ref.key,
-                "node": m.get("node") or ref.stage,
-                "dataset": "-".join(p for p in (dataset.get("env"), dataset.get("level")) if p),
-            }
+            row = {"key": ref.key, "node": m.get("node") or ref.stage, "dataset": dataset_label(m)}
             row.update({path: param_value(params, path) for path in self.differing})
             row.update({name: (m.get("metrics") or {}).get(name) for name in FINAL})
             out.append(row)

@@ -86,10 +86,11 @@ def test_gc_keeps_every_kind_of_user_run_and_removes_an_orphan(run_cli, smoke_st
     assert not orphan.path.exists()
 
 
-@pytest.fixture
-def grid_store(run_cli, tmp_path, monkeypatch) -> tuple[Path, dict]:
+@pytest.fixture(scope="module")
+def grid_store(tmp_path_factory, in_process_at) -> tuple[Path, dict]:
     """A 4-cell toy sweep (omega_at state / batch × seeds 0-1, one evaluation each), made in
-    process. Returns: the store, the sweep's JSON."""
+    process once for the module (tests read it, or write beside it). Returns: the store, the
+    sweep's JSON."""
     from domain_pipe.orchestration import executors
 
     def run_local(jobs, workers):  # each cell in this process, in turn (what a worker runs)
@@ -99,12 +100,17 @@ def grid_store(run_cli, tmp_path, monkeypatch) -> tuple[Path, dict]:
             yield from events
             yield from results
 
-    monkeypatch.setattr(executors, "run_local", run_local)
-    store = tmp_path / "store"
-    made = _json(
-        run_cli("sweep", "--dataset", "toy", "--grid", "method.omega_at=state,batch", "--seeds",
-                "0-1", "--steps", "100", "--store", str(store), *SMOKE, "--json")
-    )  # fmt: skip
+    root = tmp_path_factory.mktemp("grid")
+    (root / "cwd").mkdir()
+    store = root / "store"
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(executors, "run_local", run_local)
+        made = _json(
+            in_process_at(root / "cwd")(
+                "sweep", "--dataset", "toy", "--grid", "method.omega_at=state,batch", "--seeds",
+                "0-1", "--steps", "100", "--store", str(store), *SMOKE, "--json",
+            )
+        )  # fmt: skip
     return store, made
 
 
