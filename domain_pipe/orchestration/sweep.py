@@ -123,9 +123,10 @@ def plan_grid(pipeline: Pipeline, grid: Grid, profile: str) -> SweepPlan:
         for given in givens:
             with given.named():  # each value reported as the option that gave it
                 workflows.check_values(pipeline, CELL_STAGE, profile, [given.values])
-        plan = workflows.plan_many_on_model(
-            pipeline, CELL_STAGE, spec, profile, [g.values for g in givens], env=grid.env
-        )
+        with givens[0].named():  # what only the full plan checks (values derived from data)
+            plan = workflows.plan_many_on_model(
+                pipeline, CELL_STAGE, spec, profile, [g.values for g in givens], env=grid.env
+            )
         chains.append(plan[: -len(combos)])  # this dataset's upstream, planned once
         cells += [
             Cell(cell_label(spec, p, swept), p, len(chains) - 1) for p in plan[-len(combos) :]
