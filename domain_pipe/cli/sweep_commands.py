@@ -15,6 +15,7 @@ from domain_pipe.cli.options import (
     Common,
     ConfigOpt,
     EnvOpt,
+    FieldSetOpt,
     Given,
     PrecisionOpt,
     StackOpt,
@@ -404,6 +405,8 @@ def robustness_command(
     address: AddressOpt = None,
     cpus_per_cell: CpusPerCellOpt = 1.0,
     gpus_per_cell: GpusPerCellOpt = 0.0,
+    set_: FieldSetOpt = None,
+    config: ConfigOpt = None,
     *,
     common: Common,
 ) -> None:
@@ -436,7 +439,10 @@ def robustness_command(
     kinds = parse_list(attacks, "--attacks", str)
     if any(k not in ("ra", "ad", "none") for k in kinds):
         raise UserError(f"--attacks {attacks!r}: expected ra, ad or none")
-    per_cell = {"episodes": ("--episodes", episodes), "seed": ("--seed", seed)}
+    per_cell = with_fields(
+        {"episodes": ("--episodes", episodes), "seed": ("--seed", seed)},
+        field_options(set_, config),  # any other eval-robustness field (ad_steps, ...)
+    )
     physics = [
         (f"gravity×{g:g} friction×{f:g}", {"gravity": g, "friction": f})
         for g in parse_list(gravity, "--gravity", float)

@@ -102,3 +102,21 @@ def test_an_unknown_policy_is_refused(run_cli, tmp_path):
     res = run_cli("robustness", "--policy", "0" * 20, *SMOKE, "--store", str(tmp_path))
     assert res.returncode == 2
     assert "no train-policy artifact with that key" in res.stderr
+
+
+def test_set_reaches_any_field_of_the_cells(fig8):
+    """``--set FIELD=VALUE`` sets an eval-robustness field of every cell (its own keys), and
+    is checked like the others before anything runs."""
+    dp, store, built = fig8
+    policy = next(s for s in built["stages"] if s["node"] == "t2-domain-hopper-medium-s0")["key"]
+    grid = ("--gravity", "1", "--friction", "1", "--attacks", "ad", "--epsilon", "0.1")
+    where = (*SMOKE, "--store", str(store), "--dry-run", "--json")
+
+    def keys(*extra) -> list[str]:
+        res = _json(dp("robustness", "--policy", policy, *grid, *extra, *where))
+        return [s["key"] for s in res["stages"] if s["stage"] == "eval-robustness"]
+
+    assert len(keys()) == len(keys("--set", "ad_steps=2")) == 2
+    assert not set(keys()) & set(keys("--set", "ad_steps=2"))
+    res = dp("robustness", "--policy", policy, *grid, "--set", "ad_steps=-1", *where)
+    assert res.returncode == 2 and "--set ad_steps: must be >= 0" in res.stderr, res.stderr
