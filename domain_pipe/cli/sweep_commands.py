@@ -282,6 +282,7 @@ class SweepView:
         self.labels = labels
         self.state = ["queued"] * len(labels)
         self.step = [""] * len(labels)
+        self.progress: list[tuple[float, float] | None] = [None] * len(labels)  # (done, total)
         self.score = [""] * len(labels)
         self.started: list[float | None] = [None] * len(labels)
         self.wall = [""] * len(labels)
@@ -312,6 +313,7 @@ class SweepView:
         elif kind == "progress":
             description, completed, total = payload
             self.step[index] = f"{completed:.0f}/{total:.0f}" if total else f"{completed:.0f}"
+            self.progress[index] = (float(completed), float(total or 0))
             match = _SCORE.search(description)
             self.score[index] = match.group(1) if match else self.score[index]
         self._refresh()
@@ -358,14 +360,12 @@ class SweepView:
 
     def _eta(self, i: int, elapsed: float) -> str:
         """Time left of a running cell at its rate so far ("" before its first progress)."""
-        done, _, total = self.step[i].partition("/")
-        try:
-            completed, total_steps = float(done), float(total)
-        except ValueError:
+        if self.progress[i] is None:
             return ""
-        if completed <= 0 or total_steps <= completed:
+        completed, total = self.progress[i]
+        if completed <= 0 or total <= completed:
             return ""
-        return f"{elapsed * (total_steps - completed) / completed:.0f}s"
+        return f"{elapsed * (total - completed) / completed:.0f}s"
 
 
 PAPER_GRAVITY = "0.5,1,2,3,4,5"

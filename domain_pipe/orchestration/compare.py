@@ -15,7 +15,14 @@ from pathlib import Path
 
 from domain_pipe.core.errors import UserError
 from domain_pipe.orchestration.catalog import dataset_label, find, short_value
-from domain_pipe.report.runs import SEED, Curve, differing_params, overlay_figure, param_value
+from domain_pipe.report.runs import (
+    SEED,
+    Curve,
+    as_number,
+    differing_params,
+    overlay_figure,
+    param_value,
+)
 from domain_pipe.store.store import ArtifactRef, Store
 
 RUN_STAGE = "train-policy"
@@ -124,17 +131,26 @@ def eval_records(ref: ArtifactRef) -> list[dict]:
     return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
 
 
-def plot(comparison: Comparison, metric: str, path: Path) -> list[str]:
-    """``overlay_figure`` of ``metric`` for the runs, its title saying the profile(s), budget
-    (steps), seeds and evaluation episodes. Returns: the variants drawn.
+def curves_of(comparison: Comparison) -> list[Curve]:
+    """Each run's evaluation records, named by its variant (read once per run)."""
+    return [Curve(comparison.variant(r), eval_records(r)) for r in comparison.runs]
 
+
+def plot(
+    comparison: Comparison, metric: str, path: Path, curves: list[Curve] | None = None
+) -> list[str]:
+    """``overlay_figure`` of ``metric`` for the runs, its title saying the dataset(s),
+    profile(s), budget (steps), seeds and evaluation episodes. Returns: the variants drawn.
+
+    Args:
+        curves: the runs' ``curves_of`` when the caller has read them already.
     Raises:
         UserError: no run logged ``metric`` (the message lists what the logs hold), or the
             path is not .png / .svg.
     """
     if path.suffix not in (".png", ".svg"):
         raise UserError(f"--out {path}: give a .png or .svg file")
-    curves = [Curve(comparison.variant(r), eval_records(r)) for r in comparison.runs]
+    curves = curves if curves is not None else curves_of(comparison)
     known = sorted({k for c in curves for r in c.records for k in r} - {"step", "returns"})
     if metric not in known:
         raise UserError(
@@ -145,7 +161,7 @@ def plot(comparison: Comparison, metric: str, path: Path) -> list[str]:
     steps = sorted({m.get("total_steps") for m in methods}, key=str)
     episodes = sorted({m.get("eval_episodes") for m in methods}, key=str)
     seeds = sorted({(r.manifest.get("params") or {}).get(SEED) for r in comparison.runs}, key=str)
-    datasets = sorted({str(row["dataset"] or "?") for row in comparison.rows()})
+    datasets = sorted({dataset_label(r.manifest) or "?" for r in comparison.runs})
     title = (
         f"{metric} over training on {', '.join(datasets)}, {len(comparison.runs)} runs\n"
         f"profile {'/'.join(profiles)} · {'/'.join(map(str, steps))} steps · seeds "
@@ -181,16 +197,15 @@ def runs_report(comparison: Comparison, out: Path) -> list[str]:
         by_dataset.setdefault(row["dataset"] or "dataset", []).append(ref)
     for dataset, refs in by_dataset.items():
         part = Comparison(refs, comparison.differing)
-        records = [r for ref in refs for r in eval_records(ref)]
-        metric = (
-            "normalized_score"
-            if any(_is_number(r.get("normalized_score")) for r in records)
-            else "return_mean"
-        )
-        if not any(_is_number(r.get(metric)) for r in records):
+        curves = curves_of(part)
+        records = [r for curve in curves for r in curve.records]
+        logged = {m for m in ("normalized_score", "return_mean")
+                  if any(as_number(r.get(m)) is not None for r in records)}  # fmt: skip
+        if not logged:
             continue  # no evaluation ran (a budget below eval_every)
         name = f"curves-{dataset}.png"
-        plot(part, metric, out / name)
+        plot(part, "normalized_score" if "normalized_score" in logged else "return_mean",
+             out / name, curves)  # fmt: skip
         written.append(name)
     for ref in comparison.tables:
         name = f"sweep-{ref.key[:8]}.md"
@@ -206,7 +221,3 @@ def runs_report(comparison: Comparison, out: Path) -> list[str]:
     index += [f"- [{name}]({name})" for name in written]
     (out / "README.md").write_text("\n".join(index) + "\n")
     return ["README.md", *written]
-
-
-def _is_number(value: object) -> bool:
-    return isinstance(value, (int, float)) and not isinstance(value, bool)

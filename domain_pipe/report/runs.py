@@ -66,7 +66,7 @@ def overlay_figure(curves: Sequence[Curve], metric: str, title: str, path: Path)
     """
     by_variant: dict[str, list[list[dict]]] = {}
     for curve in curves:
-        points = [r for r in curve.records if _number(r.get(metric)) is not None]
+        points = [r for r in curve.records if as_number(r.get(metric)) is not None]
         if points:
             by_variant.setdefault(curve.variant, []).append(points)
     if not by_variant:
@@ -81,7 +81,7 @@ def overlay_figure(curves: Sequence[Curve], metric: str, title: str, path: Path)
     for variant, runs in by_variant.items():
         steps = sorted({r["step"] for run in runs for r in run})
         values = [
-            [_number(r[metric]) for run in runs for r in run if r["step"] == s] for s in steps
+            [as_number(r[metric]) for run in runs for r in run if r["step"] == s] for s in steps
         ]
         mean = np.array([np.mean(v) for v in values])
         std = np.array([np.std(v, ddof=1) if len(v) > 1 else np.nan for v in values])
@@ -108,7 +108,8 @@ def overlay_figure(curves: Sequence[Curve], metric: str, title: str, path: Path)
     return list(by_variant)
 
 
-def _number(value: object) -> float | None:
+def as_number(value: object) -> float | None:
+    """A logged metric as a float; None for a missing, non-numeric, boolean or NaN value."""
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         return None
     return None if math.isnan(value) else float(value)

@@ -388,7 +388,7 @@ def test_the_live_table_shows_states_as_text_and_a_running_cells_wall_and_eta(mo
     monkeypatch.setattr(sweep_commands.time, "monotonic", lambda: next(clock))
     view = sweep_commands.SweepView(["a [λ=1]", "b λ=5"], quiet=True)
     view.event((0, "start", None))
-    view.step[0] = "100/400"  # a progress event, without a redraw
+    view.event((0, "progress", ("domain step", 100, 400)))  # 100 of 400 steps done
     view.result(CellResult(1, "k1", metrics={"final_score": 61.5}, wall_s=12.0))
     console = Console(width=120, record=True)
     console.print(view._table())
