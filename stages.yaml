@@ -134,6 +134,25 @@ nodes:
     stage: train-policy
     inputs: {dataset: toy-dataset, model: toy-model}
     params: {seed: "{seed}", method: {<<: *toy_method, algo: domain, omega_at: action}}
+  # the factored reading (ĝ's mass weighs each state, its shape the actions) and the uniform-ω
+  # controls of the pair readings (ĝ ≡ 1: what the reading does without the discriminators)
+  toy-abl-domain-factored-kl-s{seed}:
+    foreach: {seed: [0, 1, 2, 3, 4]}
+    stage: train-policy
+    inputs: {dataset: toy-dataset, model: toy-model}
+    params: {seed: "{seed}", method: {<<: *toy_method, algo: domain, omega_at: factored}}
+  toy-abl-uniform-batch-s{seed}:
+    foreach: {seed: [0, 1, 2, 3, 4]}
+    stage: train-policy
+    inputs: {dataset: toy-dataset, model: toy-model}
+    params: {seed: "{seed}", method: {<<: *toy_method, algo: domain, omega: uniform,
+                                      omega_at: batch}}
+  toy-abl-uniform-factored-s{seed}:
+    foreach: {seed: [0, 1, 2, 3, 4]}
+    stage: train-policy
+    inputs: {dataset: toy-dataset, model: toy-model}
+    params: {seed: "{seed}", method: {<<: *toy_method, algo: domain, omega: uniform,
+                                      omega_at: factored}}
   toy-abl-domain-state-kl-s{seed}:
     foreach: {seed: [0, 1, 2, 3, 4]}
     stage: train-policy
@@ -199,15 +218,19 @@ nodes:
     params: {env: "{env}", level: "{level}"}
     inputs: {sac: "sac-{env}"}
 
-  # Fig. 4: the dynamics model of each of the paper's nine datasets and its cumulative error
-  model-{env}-{level}:
-    foreach: {env: [hopper, halfcheetah, walker2d], level: [medium, medium-replay, medium-expert]}
+  # The dynamics models of the paper's nine datasets, one per seed: a policy seed seeds its own
+  # model (as OfflineRL-Kit's scripts fit one per run), so the spread over seeds and the rliable
+  # intervals include the model's fitting variance. Fig. 4 measures the seed-0 models.
+  model-{env}-{level}-s{seed}:
+    foreach: {env: [hopper, halfcheetah, walker2d], level: [medium, medium-replay, medium-expert],
+              seed: [0, 1, 2, 3, 4]}
     stage: fit-model
     inputs: {dataset: "{env}-{level}"}
+    params: {seed: "{seed}"}
   model-error-{env}-{level}:
     foreach: {env: [hopper, halfcheetah, walker2d], level: [medium, medium-replay, medium-expert]}
     stage: eval-model-error
-    inputs: {dataset: "{env}-{level}", model: "model-{env}-{level}"}
+    inputs: {dataset: "{env}-{level}", model: "model-{env}-{level}-s0"}
 
   # Table 5: λ ∈ {0.5, 5} × H ∈ {1, 5} on the nine datasets; Table 44: λ ∈ {0.1, 0.5, 1, 5} at
   # the dataset's H, and H ∈ {1, 3, 5, 7} at the dataset's λ (paper §5.1, the stage's defaults).
@@ -218,19 +241,19 @@ nodes:
     foreach: {env: [hopper, halfcheetah, walker2d], level: [medium, medium-replay, medium-expert],
               lam: [0.5, 5], h: [1, 5], seed: [0, 1, 2, 3, 4]}
     stage: train-policy
-    inputs: {dataset: "{env}-{level}", model: "model-{env}-{level}"}
+    inputs: {dataset: "{env}-{level}", model: "model-{env}-{level}-s{seed}"}
     params: {seed: "{seed}", method: {cql_lambda: "{lam}", rollout_length: "{h}"}}
   t44lam-{env}-{level}-l{lam}-s{seed}:
     foreach: {env: [hopper, halfcheetah, walker2d], level: [medium, medium-replay, medium-expert],
               lam: [0.1, 0.5, 1, 5], seed: [0, 1, 2, 3, 4]}
     stage: train-policy
-    inputs: {dataset: "{env}-{level}", model: "model-{env}-{level}"}
+    inputs: {dataset: "{env}-{level}", model: "model-{env}-{level}-s{seed}"}
     params: {seed: "{seed}", method: {cql_lambda: "{lam}"}}
   t44h-{env}-{level}-h{h}-s{seed}:
     foreach: {env: [hopper, halfcheetah, walker2d], level: [medium, medium-replay, medium-expert],
               h: [1, 3, 5, 7], seed: [0, 1, 2, 3, 4]}
     stage: train-policy
-    inputs: {dataset: "{env}-{level}", model: "model-{env}-{level}"}
+    inputs: {dataset: "{env}-{level}", model: "model-{env}-{level}-s{seed}"}
     params: {seed: "{seed}", method: {rollout_length: "{h}"}}
   # the tables, one sweep-table node per profile's cells (a list of patterns wires one input
   # per matched node, named cell_<node>)
@@ -261,7 +284,7 @@ nodes:
     foreach: {algo: [domain, combo, mopo], env: [hopper, halfcheetah, walker2d],
               level: [medium, medium-replay, medium-expert], seed: [0, 1, 2, 3, 4]}
     stage: train-policy
-    inputs: {dataset: "{env}-{level}", model: "model-{env}-{level}"}
+    inputs: {dataset: "{env}-{level}", model: "model-{env}-{level}-s{seed}"}
     params: {seed: "{seed}", method: {algo: "{algo}"}}
 
   # Fig. 8: Table 2's DOMAIN policy on each env's medium data (seed 0), evaluated under physics

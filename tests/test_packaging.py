@@ -254,5 +254,5 @@ def test_wheel_install_runs_from_empty_dir(wheel: Path, tmp_path: Path) -> None:
     out = json.loads(made.stdout.strip().splitlines()[-1])
     artifact = Path(out["path"])
     assert artifact.is_dir() and artifact.resolve().is_relative_to(store.resolve()), out
-    for rel in out["outputs"].values():
-        assert (artifact / rel).exists(), rel
+    for path in out["outputs"].values():
+        assert Path(path).exists() and Path(path).parent == artifact, path

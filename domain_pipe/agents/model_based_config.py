@@ -19,7 +19,7 @@ ALGOS = ("domain", "combo", "mopo")
 # the published codes (docs/design.md §5.3).
 ALGO_NAMES = {"domain": "DOMAIN", "combo": "COMBO", "mopo": "MOPO"}
 OMEGA_MODES = ("kl", "kl3", "ratio", "uniform")
-OMEGA_AT = ("state", "action", "batch")
+OMEGA_AT = ("state", "action", "batch", "factored")
 PENALTY_STATES = ("model", "mix")
 TD_WEIGHT_MODES = ("none", "ratio")
 
@@ -31,9 +31,10 @@ class ModelBasedConfig:
     algo: str = "domain"  # "domain" | "combo" | "mopo"
     omega: str | None = None  # kl | kl3 | ratio | uniform; None: kl (domain), uniform (combo)
     # where ω weighs the penalty: "state" (g at the stored pair scales its state's LSE),
-    # "action" (g at every penalty action inside each state's LSE) or "batch" (one LSE over all
-    # pairs, Eq. 9); None: batch where ω comes from the discriminators, state where ω is
-    # uniform (COMBO) or MOPO
+    # "action" (g at every penalty action inside each state's LSE), "batch" (one LSE over all
+    # pairs, Eq. 9) or "factored" (g's mass per state weighs its LSE, g within it the actions);
+    # None: batch where ω comes from the discriminators, state where ω is uniform (COMBO) or
+    # MOPO. With ω uniform each reading is its own control (ĝ ≡ 1)
     omega_at: str | None = None
     penalty_states: str = "model"  # states of the LSE term: model rows, or "mix" (every row)
     td_weight: str = "none"  # "none" | "ratio": H2O weights clamp(exp(−ℓ), 1e-45, 1) on model TD
@@ -70,10 +71,8 @@ class ModelBasedConfig:
         if self.omega_at is not None:
             require_choice(self, "omega_at", OMEGA_AT)
         require_choice(self, "penalty_states", PENALTY_STATES)
-        if self.omega_at not in (None, "state") and self.omega_mode in ("uniform", None):
-            raise ParamError(
-                "omega_at", f"must be state with ω uniform or none, got {self.omega_at!r}"
-            )
+        if self.omega_at not in (None, "state") and self.omega_mode is None:
+            raise ParamError("omega_at", f"must be state for MOPO (no ω), got {self.omega_at!r}")
         require_choice(self, "td_weight", TD_WEIGHT_MODES)
         if self.algo == "mopo" and self.td_weight != "none":
             raise ParamError("td_weight", "must be none for MOPO (it has no discriminator)")
@@ -132,6 +131,11 @@ class ModelBasedConfig:
     def num_offline(self) -> int:
         """Offline rows of each SAC batch (the first ones)."""
         return round(self.real_ratio * self.sac.batch_size)
+
+    @property
+    def num_penalty_states(self) -> int:
+        """States of each batch in the penalty's LSE: the model rows, or all with "mix"."""
+        return self.sac.batch_size - (0 if self.penalty_states == "mix" else self.num_offline)
 
     @property
     def model_buffer_capacity(self) -> int:

@@ -36,6 +36,7 @@ from domain_pipe.agents.trainer import (
     RunRNG,
     write_result,
 )
+from domain_pipe.agents.true_error_probe import TrueErrorProbe
 from domain_pipe.core.errors import StageError
 from domain_pipe.data.batch import TransitionBatch
 from domain_pipe.data.scores import normalized_score
@@ -68,6 +69,8 @@ LOGGED_METRICS = (
     "omega_max",
     "omega_entropy",
     "model_error_mean",
+    "penalty_states_effective",  # model states the penalty's gradient on Q reaches (issue 22)
+    "g_floor_share",  # share of ĝ's pairs at the clip's floor
     "td_weight_mean",
     "disc_accuracy",
     "disc_accuracy_sa",
@@ -114,10 +117,14 @@ def collect_rollouts(
     offline_buffer: ReplayBuffer,
     model_buffer: ReplayBuffer,
     generator: torch.Generator,
+    probe: TrueErrorProbe | None = None,
+    step: int = 0,
 ) -> Metrics:
     """H-step rollouts of the current policy from random offline states into the model buffer.
 
     Rows past a termination are dropped (``alive`` mask); MOPO stores penalised rewards.
+    ``probe`` (MuJoCo runs with a discriminator) adds how well ℓ sees the model's true error
+    on the new rows; it draws from its own generator, seeded by ``step``.
 
     Returns: rollout metrics (detached scalars).
     """
@@ -144,6 +151,8 @@ def collect_rollouts(
         "rollout_reward_mean": rows["rewards"].float().mean(),
         "rollout_terminal_rate": rows["terminals"].float().mean(),
     }
+    if probe is not None:
+        metrics.update(probe.measure(agent, model_env, rows, step))
     if method.algo == "mopo":
         penalised = mopo_penalised_rewards(
             model_env, rows["observations"], rows["actions"], rows["rewards"], method.mopo_penalty
@@ -310,6 +319,13 @@ def train_offline_seeds(
             say(f"seed {run.seed}: resumed from its checkpoint at step {run.resumed_at} of "
                 f"{config.total_steps}")  # fmt: skip
     eval_env = eval_env_factory() if eval_env_factory is not None else None
+    probe = (
+        TrueErrorProbe(
+            env_name, {k: v[: len(offline_buffer)] for k, v in offline_buffer.data.items()}
+        )
+        if config.uses_discriminator and TrueErrorProbe.applies(env_name, dataset.obs_dim)
+        else None
+    )  # where ℓ meets the simulator's true error (MuJoCo only)
     stacks: dict[tuple[int, ...], SeedStack] = {}
     while behind := [run for run in runs if run.state.step < config.total_steps]:
         step = min(run.state.step for run in behind)
@@ -320,7 +336,7 @@ def train_offline_seeds(
                 say(f"compiling the update of {len(group)} seed(s) with torch.compile (once "
                     "per stack; minutes on a CPU, before the first step)")  # fmt: skip
                 stacks[group].compile_update()
-        _step_together(config, [runs[i] for i in group], stacks[group], model_env)
+        _step_together(config, [runs[i] for i in group], stacks[group], model_env, probe)
         for i in group:
             _after_step(config, runs[i], eval_env, env_name)
         if progress is not None:
@@ -369,7 +385,11 @@ def _start_seed(
 
 
 def _step_together(
-    config: ModelBasedConfig, runs: list[_SeedRun], stack: SeedStack, model_env: ModelEnvLike
+    config: ModelBasedConfig,
+    runs: list[_SeedRun],
+    stack: SeedStack,
+    model_env: ModelEnvLike,
+    probe: TrueErrorProbe | None,
 ) -> None:
     """One gradient step of seeds at the same step: rollouts where due, then the stacked
     step; each seed's metrics into its window."""
@@ -377,7 +397,13 @@ def _step_together(
         state = run.state
         if state.step % config.rollout_every == 0:
             state.rollout_metrics = collect_rollouts(
-                state.agent, model_env, state.offline_buffer, state.model_buffer, state.rng.torch
+                state.agent,
+                model_env,
+                state.offline_buffer,
+                state.model_buffer,
+                state.rng.torch,
+                probe,
+                state.step,
             )
     metrics = stack.train_step(
         runs[0].state.offline_buffer,
@@ -483,6 +509,13 @@ def final_scores(eval_log: list[dict], last: int) -> tuple[float | None, float |
     return (float(np.mean(scores)) if scores else None), (
         float(np.mean(returns)) if returns else None
     )
+
+
+def final_metric(eval_log: list[dict], name: str, last: int) -> float | None:
+    """The mean of a logged metric over the last ``last`` evaluations (the final score's window);
+    None where none of them logged it."""
+    values = [r[name] for r in (eval_log[-last:] if last > 0 else []) if r.get(name) is not None]
+    return float(np.mean(values)) if values else None
 
 
 def _finish(

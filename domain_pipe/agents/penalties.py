@@ -41,9 +41,10 @@ def kl_weights(log_ratio_samples: Tensor) -> Tensor:
 def kl3_terms(log_ratio_samples: Tensor) -> Tensor:
     """Schulman's k3 estimator terms of KL(T̂‖T): exp(−ℓ) − 1 + ℓ, each ≥ 0.
 
-    With s' ~ T̂ and r = T/T̂ = exp(−ℓ), E[r] = 1, so E[r − 1 − log r] = KL(T̂‖T): unbiased,
-    like mean ℓ, but no single sample is negative (x − 1 − log x ≥ 0), so noise cannot push a
-    pair's estimate below 0 and onto the lower clip.
+    With s' ~ T̂ and r = T/T̂ = exp(−ℓ), E[r] = 1, so E[r − 1 − log r] = KL(T̂‖T): unbiased
+    for an exact ℓ, like mean ℓ, but no single sample is negative (x − 1 − log x ≥ 0), so noise
+    cannot push a pair's estimate below 0 and onto the lower clip. A noisy learned ℓ biases it
+    upwards (ℓ ~ N(0, σ²) where T̂ = T gives e^{σ²/2} − 1 > 0; docs/design.md §6.2).
 
     Args: log_ratio_samples (m, B). Returns: (m, B) ≥ 0.
     """
@@ -140,35 +141,73 @@ def normalized_log_g(g: Tensor) -> Tensor:
     return g.log() - g.mean().log()
 
 
+PAIR_READINGS = ("action", "batch", "factored")  # the omega_at readings with g at every pair
+
+
+def factored_state_weights(log_g: Tensor) -> tuple[Tensor, Tensor]:
+    """ĝ split into a weight per state and a distribution over each state's actions.
+
+    Args: log_g (B, K) log ĝ of the pairs.
+    Returns: ω(s_i) = Σ_k ĝ_ik / Σ_ik ĝ_ik (B,), and log ω(a_k|s_i) = log ĝ_ik − log Σ_k ĝ_ik
+        (B, K); ĝ ≡ 1 gives 1/B and −log K.
+    """
+    log_g = log_g.detach()
+    per_state = torch.logsumexp(log_g, dim=-1)  # (B,) log Σ_k ĝ_ik
+    return torch.softmax(per_state, dim=0), log_g - per_state.unsqueeze(-1)
+
+
 def pairwise_weighted_penalty(
     q_actions: Tensor, log_mu: Tensor, log_g: Tensor, q_offline: Tensor, omega_at: str
-) -> Tensor:
-    """The ω-weighted CQL penalty with g evaluated at every penalty action (λ not applied).
+) -> tuple[Tensor, Tensor]:
+    """The ω-weighted CQL penalty with g evaluated at every penalty action (λ not applied), and
+    each state's share of its gradient on Q.
 
     "action": (1/B) Σ_i LSE_k[Q(s_i, a_ik) − log μ(a_ik|s_i) + log ĝ_ik] − log K: per state,
     log ∫ ω·exp Q da by importance sampling (ρ* = ω·exp Q / Z of Eq. 8, state by state).
     "batch": one LSE over every (i, k) pair, log (1/BK) Σ_ik ĝ_ik exp(Q_ik − log μ_ik): Eq. 9's
-    log E_{(s,a)~ω} exp Q read literally. Minus mean offline Q; summed over critics.
+    log E_{(s,a)~ω} exp Q read literally.
+    "factored": Σ_i ω(s_i) · log Σ_k ω(a_k|s_i) exp(Q_ik − log μ_ik) (``factored_state_weights``):
+    ĝ's mass picks the states, its shape within a state the actions; ĝ ≡ 1 gives COMBO's.
+    Minus mean offline Q; summed over critics.
 
     Args:
         q_actions: (C, B, K) critics at the K penalty actions of each of the B states.
         log_mu: (B, K) proposal log density of those actions.
         log_g: (B, K) log ĝ of those pairs (``normalized_log_g``); zeros give COMBO's penalty
-            ("action") or a batch-wide LSE ("batch").
+            ("action", "factored") or a batch-wide LSE ("batch").
         q_offline: (C, B') critics at the offline pairs.
-        omega_at: "action" or "batch".
+        omega_at: "action", "batch" or "factored".
 
-    Returns: scalar.
+    Returns: the penalty (scalar), and the states' shares of its gradient on Q (B,), summing
+        to 1 (the mean over critics; ``effective_states`` reads them).
     """
-    weighted = q_actions - log_mu + log_g.detach()  # (C, B, K)
+    log_g = log_g.detach()
+    weighted = q_actions - log_mu  # (C, B, K)
+    num_states, num_actions = log_g.shape
     if omega_at == "action":
-        pushed_down = (torch.logsumexp(weighted, dim=-1) - math.log(weighted.shape[-1])).mean(-1)
+        lse = torch.logsumexp(weighted + log_g, dim=-1) - math.log(num_actions)  # (C, B)
+        pushed_down = lse.mean(-1)
+        shares = log_g.new_full((num_states,), 1.0 / num_states)
     elif omega_at == "batch":
-        flat = weighted.flatten(start_dim=1)  # (C, B·K)
+        flat = (weighted + log_g).flatten(start_dim=1)  # (C, B·K)
         pushed_down = torch.logsumexp(flat, dim=-1) - math.log(flat.shape[-1])  # (C,)
+        pair_shares = torch.softmax(flat.detach(), dim=-1).view(-1, num_states, num_actions)
+        shares = pair_shares.sum(-1).mean(0)  # (B,)
+    elif omega_at == "factored":
+        state_weight, log_within = factored_state_weights(log_g)  # (B,), (B, K)
+        lse = torch.logsumexp(weighted + log_within, dim=-1)  # (C, B)
+        pushed_down = (lse * state_weight).sum(-1)
+        shares = state_weight
     else:
-        raise ValueError(f"omega_at must be action or batch here, got {omega_at!r}")
-    return (pushed_down - q_offline.mean(dim=-1)).sum()
+        raise ValueError(f"omega_at must be one of {PAIR_READINGS} here, got {omega_at!r}")
+    return (pushed_down - q_offline.mean(dim=-1)).sum(), shares.detach()
+
+
+def effective_states(shares: Tensor) -> Tensor:
+    """exp of the entropy of the states' shares of the penalty's gradient: how many states it
+    pushes down (B for equal shares, 1 when one state takes it all). Args: shares (B,), summing
+    to 1. Returns: scalar in [1, B]."""
+    return omega_entropy(shares).exp()
 
 
 def weighted_cql_penalty(

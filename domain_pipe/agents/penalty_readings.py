@@ -6,8 +6,13 @@ step 5, §6.4):
 - ``UniformAtState`` (COMBO, or DOMAIN with ``omega="uniform"``): Σ_i ω_i LSE_k Q(s_i, a_ik)
   with ω = 1/B, minus the mean offline Q.
 - ``OmegaAtState``: the same sum with ω_i = g_i / Σ g from the stored pair (s_i, a_i).
-- ``OmegaAtPairs``: g at every penalty action, inside each state's LSE (``at="action"``) or in
-  one LSE over all of the batch's pairs (``at="batch"``, Eq. 9 read literally).
+- ``OmegaAtPairs``: g at every penalty action, inside each state's LSE (``at="action"``), in
+  one LSE over all of the batch's pairs (``at="batch"``, Eq. 9 read literally), or factored into
+  a weight per state and one per action within it (``at="factored"``).
+- ``UniformAtPairs``: the same with ĝ ≡ 1 (``omega="uniform"``), each pair reading's control.
+
+Every reading reports ``penalty_states_effective`` (how many model states the penalty's gradient
+on Q reaches) and, where there is a g, ``g_floor_share`` (pairs at the clip's floor).
 
 Each reading has four methods. Two draw, before the step, in this order around SAC's draws
 (the order pinned by ``tests/agents/test_update_reference.py``): ``weight_noise`` (before SAC's:
@@ -25,6 +30,9 @@ import torch
 from torch import Tensor
 
 from domain_pipe.agents.penalties import (
+    KL_CLIP,
+    PAIR_READINGS,
+    effective_states,
     normalized_log_g,
     omega_entropy,
     omega_from_g,
@@ -120,7 +128,7 @@ class UniformAtState(PenaltyReading):
         value = weighted_cql_penalty(
             q_rand, q_pi, log_prob_pi, agent.act_dim, batch["omega"], q_offline
         )
-        return value, {"penalty": value.detach()}
+        return value, {"penalty": value.detach(), **shares_metrics(batch["omega"])}
 
 
 class OmegaAtState(UniformAtState):
@@ -138,11 +146,12 @@ class OmegaAtState(UniformAtState):
 
 class OmegaAtPairs(PenaltyReading):
     """g at every penalty action (K per state, drawn here, where g needs them), normalised over
-    the batch's pairs; ``at`` is "action" (per-state LSE) or "batch" (one LSE over all pairs)."""
+    the batch's pairs; ``at`` is "action" (per-state LSE), "batch" (one LSE over all pairs) or
+    "factored" (ĝ's mass per state weighs its LSE, its shape within the state the actions)."""
 
     def __init__(self, at: str) -> None:
-        if at not in ("action", "batch"):
-            raise ValueError(f"OmegaAtPairs weighs at action or batch, got {at!r}")
+        if at not in PAIR_READINGS:
+            raise ValueError(f"{type(self).__name__} weighs at one of {PAIR_READINGS}, got {at!r}")
         self.at = at
 
     def weight_noise(self, agent, num_states, model_env, generator, device):
@@ -155,23 +164,32 @@ class OmegaAtPairs(PenaltyReading):
             **model_env.next_state_noise(num_pairs, agent.config.kl_samples, generator),
         }
 
+    def pair_g(self, agent, states, penalty_actions, model_env, noise) -> Tensor | None:
+        """g at each (state, penalty action) pair. Returns: (Bp, K)."""
+        num_states, num_actions = penalty_actions.shape[:2]
+        flat_states = states.unsqueeze(1).expand(-1, num_actions, -1).reshape(-1, agent.obs_dim)
+        flat_actions = penalty_actions.reshape(-1, agent.act_dim)
+        g = agent.model_error_g(flat_states, flat_actions, model_env, noise)  # (Bp·K,)
+        return g.view(num_states, num_actions)
+
     @torch.no_grad()
     def weights(self, agent, states, actions, model_env, noise):
         """``penalty_actions`` (Bp, K, a), ``penalty_log_prob`` (Bp, K2), ``penalty_log_g``
         (Bp, K), and ω's diagnostics over the pairs (ĝ / #pairs, summing to 1)."""
         penalty_actions, log_prob_pi = agent.penalty_actions(states, noise)  # (Bp,K,a), (Bp,K2)
-        num_states, num_actions = penalty_actions.shape[:2]
-        flat_states = states.unsqueeze(1).expand(-1, num_actions, -1).reshape(-1, agent.obs_dim)
-        flat_actions = penalty_actions.reshape(-1, agent.act_dim)
-        g = agent.model_error_g(flat_states, flat_actions, model_env, noise)  # (Bp·K,)
-        log_g = normalized_log_g(g.view(num_states, num_actions))  # (Bp, K)
-        omega = log_g.exp().flatten() / g.numel()  # (Bp·K,)
+        g = self.pair_g(agent, states, penalty_actions, model_env, noise)  # (Bp, K) or None
+        log_g = (
+            penalty_actions.new_zeros(penalty_actions.shape[:2])
+            if g is None
+            else (normalized_log_g(g))
+        )  # (Bp, K); ĝ ≡ 1 without a g
+        omega = log_g.exp().flatten() / log_g.numel()  # (Bp·K,)
         weights = {
             "penalty_actions": penalty_actions,
             "penalty_log_prob": log_prob_pi,
             "penalty_log_g": log_g,
         }
-        return weights, omega_metrics(omega, g)
+        return weights, omega_metrics(omega, None if g is None else g.flatten())
 
     def penalty(self, agent, states, batch, q_offline, noise):
         """``pairwise_weighted_penalty`` at the actions ``weights`` drew."""
@@ -179,14 +197,29 @@ class OmegaAtPairs(PenaltyReading):
         log_mu = proposal_log_density(
             agent.config.num_random_actions, batch["penalty_log_prob"], agent.act_dim
         )  # (Bp, K)
-        value = pairwise_weighted_penalty(
+        value, shares = pairwise_weighted_penalty(
             q_actions, log_mu, batch["penalty_log_g"], q_offline, self.at
         )
-        return value, {"penalty": value.detach()}
+        return value, {"penalty": value.detach(), **shares_metrics(shares)}
+
+
+class UniformAtPairs(OmegaAtPairs):
+    """The control of a pair reading: the same penalty with ĝ ≡ 1 (``--omega uniform``), no
+    discriminator and no g draws; "action" and "factored" are then COMBO's penalty, "batch" the
+    batch-wide LSE without ω."""
+
+    def weight_noise(self, agent, num_states, model_env, generator, device):
+        """The penalty actions' draws only."""
+        return agent.penalty_action_noise(num_states, generator, device)
+
+    def pair_g(self, agent, states, penalty_actions, model_env, noise) -> None:
+        """No g: every pair weighs the same."""
+        return None
 
 
 def omega_metrics(omega: Tensor, g: Tensor | None) -> Metrics:
-    """ω's mean, max and entropy (nats), and g's mean where there is a g."""
+    """ω's mean, max and entropy (nats); where there is a g, its mean and the share of pairs
+    whose g sits at the clip's floor (1e-45: the estimate said T̂ is no worse than T there)."""
     metrics = {
         "omega_mean": omega.mean(),
         "omega_max": omega.max(),
@@ -194,15 +227,21 @@ def omega_metrics(omega: Tensor, g: Tensor | None) -> Metrics:
     }
     if g is not None:
         metrics["model_error_mean"] = g.mean()
+        metrics["g_floor_share"] = (g <= KL_CLIP[0]).float().mean()
     return metrics
+
+
+def shares_metrics(shares: Tensor) -> Metrics:
+    """``penalty_states_effective``: how many of the batch's model states the penalty's
+    gradient on Q goes to (``effective_states`` of each state's share)."""
+    return {"penalty_states_effective": effective_states(shares)}
 
 
 def make_reading(config: ModelBasedConfig) -> PenaltyReading:
     """The reading a config asks for (its resolved ``omega_mode`` and ``omega_at_mode``)."""
     if not config.uses_critic_penalty:
         return RewardPenalty()
-    if config.omega_mode == "uniform":
-        return UniformAtState()
+    uniform = config.omega_mode == "uniform"
     if config.omega_at_mode == "state":
-        return OmegaAtState()
-    return OmegaAtPairs(config.omega_at_mode)
+        return UniformAtState() if uniform else OmegaAtState()
+    return (UniformAtPairs if uniform else OmegaAtPairs)(config.omega_at_mode)

@@ -189,7 +189,9 @@ def report(
     outcome = pipeline.execute(planned, inputs, prof, "cpu", ui.RichHooks(), user="report")
     written = publish_report(outcome.ref, out, prof, pipeline.spec.profiles[prof])
     if common.json_out:
-        ui.emit_json({**outcome.as_json(), "out": str(out), "files": written})
+        ui.emit_json(
+            {**outcome.as_json(), "out": str(out), "files": [str(out / f) for f in written]}
+        )
         return
     what = "reused cached report" if outcome.cached else "built report"
     missing = outcome.ref.manifest["metrics"]["missing"]

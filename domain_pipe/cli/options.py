@@ -137,7 +137,17 @@ StackOpt = Annotated[
         help="Train runs that differ only in the seed as one stack (one batched update for all "
         "of them; each seed keeps its own artifact and key, its numbers within float tolerance "
         "of a lone run's), or one after another [default: stack on CUDA; one after another on "
-        "CPU, where a stack measured slower per seed].",
+        "CPU, where a stack measured slower per seed]. Only seeds on one model stack "
+        "(--shared-model or --model).",
+    ),
+]
+SharedModelOpt = Annotated[
+    bool,
+    typer.Option(
+        "--shared-model",
+        help="One dynamics model (fit-model's seed 0) for every seed, instead of a model per "
+        "seed (fit-model's seed = the run's, as the paper graph does); the model's key is part "
+        "of each run's key. Seeds on one model can stack (--stack).",
     ),
 ]
 ModelOpt = Annotated[

@@ -18,6 +18,7 @@ from domain_pipe.cli.options import (
     FieldSetOpt,
     Given,
     PrecisionOpt,
+    SharedModelOpt,
     StackOpt,
     command,
     field_options,
@@ -92,6 +93,7 @@ def sweep_command(
     ] = None,
     precision: PrecisionOpt = None,
     stack: StackOpt = None,
+    shared_model: SharedModelOpt = False,
     executor: ExecutorOpt = "local",
     workers: WorkersOpt = None,
     address: AddressOpt = None,
@@ -144,11 +146,11 @@ def sweep_command(
     pipeline, prof = common.open()
     if grid is not None:
         cell_options = (dataset, env, algo, lam, rollout_length, seeds, steps, precision)
-        if any(v is not None for v in cell_options) or grid_fields or config:
+        if any(v is not None for v in cell_options) or grid_fields or config or shared_model:
             raise UserError(
                 f"{grid} is a named grid: its cells come from stages.yaml; drop --dataset, "
                 "--env, --algo, --lambda, --rollout-length, --seeds, --steps, --precision, "
-                "--grid and --config (or use --set NODE.PARAM=VALUE)"
+                "--grid, --config and --shared-model (or use --set NODE.PARAM=VALUE)"
             )
         plan = sweep.plan_target(pipeline, grid, prof, set_overrides(set_))
     elif dataset is None:
@@ -169,6 +171,7 @@ def sweep_command(
                 field_options(set_, config),
             ),
             fields=parse_grid_fields(grid_fields),
+            shared_model=shared_model,
         )
         plan = sweep.plan_grid(pipeline, cells, prof)
     run_grid(common, pipeline, prof, plan, "sweep", grid or "sweep", where, stack)

@@ -65,7 +65,8 @@ def cumulative_errors(
 
 
 def error_table(errors: np.ndarray, alive: np.ndarray, horizons: tuple[int, ...]) -> list[dict]:
-    """Mean / std over the starts whose true episode lasted h steps, for each h in ``horizons``."""
+    """Mean / sample std over the starts whose true episode lasted h steps, for each h in
+    ``horizons`` (std NaN below 2 starts)."""
     rows = []
     for h in horizons:
         keep = alive[:, :h].all(axis=1)
@@ -74,7 +75,7 @@ def error_table(errors: np.ndarray, alive: np.ndarray, horizons: tuple[int, ...]
             {
                 "horizon": h,
                 "mean": float(values.mean()) if len(values) else float("nan"),
-                "std": float(values.std()) if len(values) else float("nan"),
+                "std": float(values.std(ddof=1)) if len(values) > 1 else float("nan"),
                 "starts": int(keep.sum()),
             }
         )

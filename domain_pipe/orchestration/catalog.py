@@ -14,6 +14,7 @@ its seed and the few params that differ from their defaults, and no score.
 from __future__ import annotations
 
 import dataclasses
+import math
 import shlex
 from collections.abc import Iterable, Iterator, Mapping
 from collections.abc import Set as AbstractSet
@@ -72,6 +73,8 @@ class ArtifactRow:
     bytes: int  # the artifact's files, manifest excluded
     user: bool  # the index records a user run of this key
     made_by: str = ""  # the user's command that made it (train-policy, sweep, ...; "" if none)
+    # the manifest's numeric metrics (final_score, steps, ...) as numbers, for --json readers
+    metrics: dict[str, float | int] = dataclasses.field(default_factory=dict)
 
     def as_json(self) -> dict:
         return dataclasses.asdict(self)
@@ -282,7 +285,20 @@ def row_of(
         bytes=_bytes(m),
         user=ref.key in users,
         made_by=made_by,
+        metrics=numeric_metrics(m),
     )
+
+
+def numeric_metrics(manifest: Mapping) -> dict[str, float | int]:
+    """The manifest's metrics that are numbers (not booleans, NaN, text or tables)."""
+    metrics = manifest.get("metrics") or {}
+    return {
+        name: value
+        for name, value in metrics.items()
+        if isinstance(value, (int, float))
+        and not isinstance(value, bool)
+        and not (isinstance(value, float) and math.isnan(value))
+    }
 
 
 # --------------------------------------------------------------------------------- queries
@@ -410,7 +426,12 @@ def describe(
             "exists": store.get(s_stage, s_key) is not None,
         }
     files = [
-        {"path": rel, "bytes": int(f.get("bytes", 0)), "sha256": str(f.get("sha256", ""))[:12]}
+        {
+            "name": rel,
+            "path": str(ref.path / rel),
+            "bytes": int(f.get("bytes", 0)),
+            "sha256": str(f.get("sha256", ""))[:12],
+        }
         for rel, f in sorted((m.get("files") or {}).items())
     ]
     return {
@@ -611,7 +632,7 @@ def format_show(info: dict) -> list[str]:
     lines += [
         "files",
         *_aligned(
-            [(f["path"], f"{human_size(f['bytes']).rjust(size_w)}  {f['sha256']}") for f in files]
+            [(f["name"], f"{human_size(f['bytes']).rjust(size_w)}  {f['sha256']}") for f in files]
         ),
     ]
     lines += ["metrics", *_aligned(_metric_pairs(info.get("metrics") or {}))]

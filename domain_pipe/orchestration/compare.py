@@ -28,7 +28,15 @@ from domain_pipe.store.store import ArtifactRef, Store
 RUN_STAGE = "train-policy"
 TABLE_STAGE = "sweep-table"
 EVAL_LOG = "eval_log"  # the train-policy output holding the evaluation records
-FINAL = ("final_score", "final_return", "steps", "evaluations")  # the metrics columns
+# the metrics columns: the final score and return, the budget, and where the penalty went
+FINAL = (
+    "final_score",
+    "final_return",
+    "steps",
+    "evaluations",
+    "penalty_states_effective",
+    "g_floor_share",
+)
 
 
 @dataclass

@@ -13,11 +13,15 @@ Progress goes back to the driver as ``(index, event, payload)`` tuples on a queu
 
 from __future__ import annotations
 
+import contextlib
+import logging
 import multiprocessing
 import os
 import queue
+import re
 import signal
 import sys
+import tempfile
 import time
 import traceback
 from collections.abc import Callable, Iterator
@@ -301,6 +305,32 @@ def _ray():
     return ray
 
 
+# an info line of Ray's C++ core (``[2026-12-17 03:17:57,023 I 10755 10755] file.cc:421: ...``)
+_RAY_INFO_LINE = re.compile(r"^\[[^\]]* I \d+ \d+\] ")
+
+
+@contextlib.contextmanager
+def _info_lines_dropped() -> Iterator[None]:
+    """Run the body with the process's stderr (fd 2, which Ray's C++ core writes to) caught,
+    then pass on every line but the core's info lines ("Generated new authentication token and
+    saved to ~/.ray/auth_token" on a machine's first local instance): warnings and errors
+    still reach the user, after the body."""
+    sys.stderr.flush()
+    saved = os.dup(2)
+    with tempfile.TemporaryFile(mode="w+b") as caught:
+        os.dup2(caught.fileno(), 2)
+        try:
+            yield
+        finally:
+            sys.stderr.flush()
+            os.dup2(saved, 2)
+            os.close(saved)
+            caught.seek(0)
+            text = caught.read().decode(errors="replace")
+            kept = [line for line in text.splitlines(True) if not _RAY_INFO_LINE.match(line)]
+            sys.stderr.write("".join(kept))
+
+
 def run_ray(
     jobs: list[CellJob],
     address: str | None,
@@ -320,7 +350,13 @@ def run_ray(
     started_here = not ray.is_initialized()
     if started_here:
         try:
-            ray.init(address=address, include_dashboard=False, log_to_driver=False)
+            with _info_lines_dropped():
+                ray.init(
+                    address=address,
+                    include_dashboard=False,
+                    log_to_driver=False,
+                    logging_level=logging.WARNING,
+                )
         except (ConnectionError, ValueError, RuntimeError) as e:
             raise UserError(f"--address {address}: no Ray cluster there ({e})") from None
     pending: dict = {}  # task ref -> its job, while not finished

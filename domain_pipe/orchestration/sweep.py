@@ -50,6 +50,7 @@ class Grid:
     options: dict = field(default_factory=dict)
     # any other swept params (--grid FIELD=V1,V2): (param path, its values), in order
     fields: tuple[tuple[str, tuple], ...] = ()
+    shared_model: bool = False  # one model for every seed (--shared-model), else one per seed
 
 
 @dataclass
@@ -125,7 +126,13 @@ def plan_grid(pipeline: Pipeline, grid: Grid, profile: str) -> SweepPlan:
                 workflows.check_values(pipeline, CELL_STAGE, profile, [given.values])
         with givens[0].named():  # what only the full plan checks (values derived from data)
             plan = workflows.plan_many_on_model(
-                pipeline, CELL_STAGE, spec, profile, [g.values for g in givens], env=grid.env
+                pipeline,
+                CELL_STAGE,
+                spec,
+                profile,
+                [g.values for g in givens],
+                env=grid.env,
+                model_per_seed=not grid.shared_model,
             )
         chains.append(plan[: -len(combos)])  # this dataset's upstream, planned once
         cells += [

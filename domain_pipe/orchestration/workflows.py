@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any
 
 from domain_pipe.core.errors import UserError
@@ -178,6 +178,7 @@ def plan_many_on_model(
     extra: dict[str, tuple[str, ArtifactRef]] | None = None,
     env: str | None = None,
     model: ArtifactRef | None = None,
+    model_per_seed: bool = False,
 ) -> Plan:
     """Dataset and model plan (resolved once: a local dataset is read and hashed once), then
     one ``stage`` node per entry of ``values`` on both, in order, after the upstream.
@@ -186,15 +187,30 @@ def plan_many_on_model(
         extra: input name -> (the option that named it, an existing artifact), e.g.
             ``{"policy": ("--agent", ref)}``; it must come from data of the same env.
         model: an existing fit-model artifact (``--model KEY``) to use instead of fitting one;
-            it must have been fitted on this very dataset.
+            it must have been fitted on this very dataset. Every entry shares it.
+        model_per_seed: fit a model per entry's ``seed`` (fit-model's seed = the run's, as the
+            graph's ``model-{env}-{level}-s{seed}`` nodes do); False: one model, fit-model's
+            default seed, for every entry (``--shared-model``).
     """
     check_values(pipeline, stage, profile, values)
     if model is None:
-        plan = plan_fit_model(pipeline, spec, profile, env=env)  # [..., dataset, model]
-        dataset, fitted = plan[-2], plan[-1]
+        plan, _ = plan_dataset(pipeline, spec, profile, env)
+        dataset = plan[-1]
+        seeds = [v.get("seed") if model_per_seed else None for v in values]
+        distinct = list(dict.fromkeys(seeds))  # one model per distinct seed, in order
+        fitted_by_seed = {}
+        for seed in distinct:
+            given = {} if seed is None else {"seed": seed}
+            check_values(pipeline, "fit-model", profile, [given])
+            fitted = pipeline.plan_stage("fit-model", profile, given, {"dataset": dataset})
+            if len(distinct) > 1:  # a plan names each node once (node names are not in keys)
+                fitted = replace(fitted, node=f"fit-model-s{seed}")
+            fitted_by_seed[seed] = fitted
+            plan.append(fitted)
+        models = [fitted_by_seed[seed] for seed in seeds]
     else:
         plan, _ = plan_dataset(pipeline, spec, profile, env)
-        dataset, fitted = plan[-1], model
+        dataset, models = plan[-1], [model] * len(values)
         fitted_on = model.manifest.get("inputs", {}).get("dataset", {}).get("key")
         if fitted_on != dataset.key:
             raise UserError(
@@ -206,8 +222,13 @@ def plan_many_on_model(
         if theirs != ours:
             raise UserError(f"{option} {ref.key} was trained on {theirs} data, not on {ours}")
     refs = {name: ref for name, (_, ref) in (extra or {}).items()}
-    inputs = {"dataset": dataset, "model": fitted, **refs}
-    return [*plan, *(pipeline.plan_stage(stage, profile, v, inputs) for v in values)]
+    return [
+        *plan,
+        *(
+            pipeline.plan_stage(stage, profile, v, {"dataset": dataset, "model": fitted, **refs})
+            for v, fitted in zip(values, models)
+        ),
+    ]
 
 
 def stored_artifact(pipeline: Pipeline, stage: str, option: str, key: str) -> ArtifactRef:

@@ -139,15 +139,30 @@ def _toy_claims(claims: dict) -> tuple[str, Table, dict]:
 
 
 def fig7_section(ctx: ReportContext) -> Section:
-    """Learning curves: one panel per dataset, one line per method, the mean over seeds with a
-    ±1 sample-std band where n ≥ 2 (n in the legend); every panel on the normalised 0–100
-    scale (widened to hold every value), a panel without runs labelled "missing", and the
-    profile, budget, seeds and episodes in the title."""
+    """Learning curves of Table 2's train-policy runs (``fig7_figure``), as PNG and SVG."""
     title = "Fig. 7: learning curves"
     found = {n: r for n, r in ctx.found.get("fig7", {}).items() if r.stage == "train-policy"}
-    runs = policy_rows(found)
-    if runs.empty:
+    if policy_rows(found).empty:
         return Section(title, MISSING + ctx.missing_note("fig7"))
+    files = save_png_svg(fig7_figure(found, ctx.profile), ctx.out / "fig7")
+    md = (
+        "![Fig. 7](fig7.png)\n\nFrom the `eval.jsonl` of Table 2's train-policy artifacts; "
+        "the shaded band is ± 1 sample std over seeds (drawn where n ≥ 2).\n"
+        + ctx.missing_note("fig7")
+    )
+    return Section(title, md, extra={"files": files})
+
+
+def fig7_figure(found: dict[str, ArtifactRef], profile: str) -> Figure:
+    """Fig. 7: one panel per dataset, one line per method, the mean over seeds with a ±1
+    sample-std band where n ≥ 2 (n in the legend); every panel on the normalised 0–100 scale
+    (widened to hold every value), a panel without runs labelled "missing", and the profile,
+    budget, seeds and episodes in the title.
+
+    Args:
+        found: node -> train-policy artifact (its ``eval_log`` is read).
+    """
+    runs = policy_rows(found)
     fig = Figure(figsize=(12, 9.4))
     axes = fig.subplots(3, 3)
     for ax, dataset in zip(axes.ravel(), paper.DATASETS):
@@ -176,16 +191,10 @@ def fig7_section(ctx: ReportContext) -> Section:
         else:
             ax.text(0.5, 0.5, "missing", ha="center", va="center", transform=ax.transAxes,
                     color="0.5", fontsize=12)  # fmt: skip
-    fig.suptitle(f"normalised score over training; {budget_of(found.values(), ctx.profile)}",
+    fig.suptitle(f"normalised score over training; {budget_of(found.values(), profile)}",
                  fontsize=10)  # fmt: skip
     fig.tight_layout()
-    files = save_png_svg(fig, ctx.out / "fig7")
-    md = (
-        "![Fig. 7](fig7.png)\n\nFrom the `eval.jsonl` of Table 2's train-policy artifacts; "
-        "the shaded band is ± 1 sample std over seeds (drawn where n ≥ 2).\n"
-        + ctx.missing_note("fig7")
-    )
-    return Section(title, md, extra={"files": files})
+    return fig
 
 
 def budget_of(refs, profile: str) -> str:

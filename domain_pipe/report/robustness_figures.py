@@ -22,12 +22,13 @@ def robustness_figure(physics: pd.DataFrame, attacks: pd.DataFrame) -> Figure:
     """Fig. 8: one heatmap per env of the physics cells (normalised
     score over gravity × friction, on one colour scale fixed from 0 to 100, or wider when a
     value lies outside, stated on the bar), then one panel per attack: score over ε, one line
-    per env, a ±1 std band over episodes where a cell ran at least 2, on the 0–100 axis. The
-    title says the episodes per cell and the policies evaluated.
+    per env, a ±1 sample-std band over episodes where a cell ran at least 2, on the 0–100 axis.
+    The title says the episodes per cell and the policies evaluated (seed, training steps).
 
     Args:
         physics: rows env, policy, gravity, friction, episodes, score_mean (attack none).
         attacks: rows env, policy, attack, epsilon, episodes, score_mean, score_std.
+        Both may carry policy_steps and policy_seed (the robustness stage's COLUMNS).
     """
     envs = sorted(physics.env.unique()) if len(physics) else []
     kinds = [k for k in ATTACK_TITLES if len(attacks) and k in set(attacks.attack)]
@@ -70,9 +71,22 @@ def robustness_figure(physics: pd.DataFrame, attacks: pd.DataFrame) -> Figure:
         ax.set_title(f"({next(letter)}) {ATTACK_TITLES[kind]}", fontsize=9)
         ax.legend(fontsize=7, title="± 1 std over episodes" if banded else None, title_fontsize=6)
     episodes = "/".join(str(int(e)) for e in sorted(set(cells.episodes)))
-    policies = ", ".join(sorted({str(k)[:8] for k in cells.policy}))
     fig.suptitle(
-        f"normalised score of policy {policies}; {episodes} episode(s) per cell", fontsize=9
+        f"normalised score of policy {_policies(cells)}; {episodes} episode(s) per cell",
+        fontsize=9,
     )
     fig.tight_layout()
     return fig
+
+
+def _policies(cells: pd.DataFrame) -> str:
+    """``abcd1234 (seed 0, 20000 training steps)`` per policy of the cells; the budget is left
+    out for cells made before eval-robustness recorded it."""
+    out = []
+    for key, rows in cells.groupby("policy", sort=True):
+        first = rows.iloc[0]
+        steps, seed = first.get("policy_steps"), first.get("policy_seed")
+        known = steps is not None and pd.notna(steps)
+        budget = f" (seed {int(seed)}, {int(steps)} training steps)" if known else ""
+        out.append(f"{str(key)[:8]}{budget}")
+    return ", ".join(out)

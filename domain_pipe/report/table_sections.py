@@ -55,6 +55,8 @@ def table2_section(ctx: ReportContext) -> Section:
         "",
         "Paper averages recomputed from its own cells: "
         + (compared or "every printed average matches (to the printed digit)."),
+        "",
+        paper_selection_note(),
         ctx.missing_note("table2"),
         artifact_list(found.values()),
     ]
@@ -64,6 +66,29 @@ def table2_section(ctx: ReportContext) -> Section:
     }
     extra = {"average_differences": differences, "runs": per_seed, "sources": sources}
     return Section(table.title, "\n".join(md), [table], numbers, extra)
+
+
+def table2_selected_on_table5() -> list[str]:
+    """The datasets whose DOMAIN cell in the paper's Table 2 equals, to its printed digit, the
+    best (λ, H) cell of that dataset's Table 5 row."""
+    return [
+        d
+        for d, row in paper.TABLE5.items()
+        if round(max(row.values()), 1) == paper.TABLE2[d]["DOMAIN"]
+    ]
+
+
+def paper_selection_note() -> str:
+    """What Table 2's DOMAIN column is, read against Table 5 (computed from the paper's cells)."""
+    selected = table2_selected_on_table5()
+    return (
+        f"Read the paper's DOMAIN column with care: in {len(selected)} of "
+        f"{len(paper.TABLE5)} datasets its Table 2 cell equals the best of the four (λ, H) "
+        "cells of that dataset's Table 5 row, so H and λ were chosen on the same evaluation "
+        "results that Table 2 reports (a per-dataset selection the baselines' columns may not "
+        "have had). Our rows run the paper's (λ, H) per dataset: that selection carried over, "
+        "not one made on our own runs."
+    )
 
 
 def _table2_numbers(runs: pd.DataFrame) -> dict:

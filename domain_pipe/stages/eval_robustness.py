@@ -47,6 +47,11 @@ def episode_seeds(seed: int, episodes: int) -> list[int]:
     return [int(s) for s in sequence.generate_state(episodes, dtype=np.uint32) >> 1]
 
 
+def _sample_std(values: list[float]) -> float | None:
+    """The std over episodes with ddof 1; None for one episode (it has no spread to show)."""
+    return float(np.std(values, ddof=1)) if len(values) > 1 else None
+
+
 def run(ctx: RunContext) -> StageResult:
     import torch
 
@@ -79,13 +84,16 @@ def run(ctx: RunContext) -> StageResult:
     (ctx.out_dir / RETURNS_FILE).write_text(
         json.dumps({"returns": returns, "lengths": lengths, "scores": scores})
     )
+    method = policy.manifest["params"]["method"]
     metrics = {
         "env": env_name,
         "return_mean": float(np.mean(returns)),
-        "return_std": float(np.std(returns)),
+        "return_std": _sample_std(returns),
         "score_mean": float(np.mean(scores)),
-        "score_std": float(np.std(scores)),
+        "score_std": _sample_std(scores),
         "episodes": len(returns),
+        "policy_steps": method.get("total_steps"),  # the evaluated policy's training budget
+        "policy_seed": policy.manifest["params"].get("seed"),
     }
     return StageResult(outputs={"returns": RETURNS_FILE}, metrics=metrics)
 

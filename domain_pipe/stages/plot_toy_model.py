@@ -46,7 +46,7 @@ def run(ctx: RunContext) -> StageResult:
     model, elites = load_model(ctx.inputs["model"].file("model"))
     table = toy_model_table(model, elites, params.grid)
     pd.DataFrame(table).to_csv(ctx.out_dir / "fig6b.csv", index=False)
-    plot_toy_model(table, ctx.out_dir / "fig6b.png", params.dpi)
+    plot_toy_model(table, len(elites), ctx.out_dir / "fig6b.png", params.dpi)
     a, spread = np.abs(table["action"]), table["model_spread"]
     inside = a < 0.2
     metrics = {

@@ -29,6 +29,8 @@ COLUMNS = [
     "score_std",
     "return_mean",
     "return_std",
+    "policy_steps",
+    "policy_seed",
     "key",
 ]
 
@@ -59,6 +61,9 @@ def cells_table(inputs: dict[str, ArtifactRef]) -> pd.DataFrame:
                         "return_std",
                     )
                 },
+                # the evaluated policy's budget and seed (absent from cells made before them)
+                "policy_steps": metrics.get("policy_steps"),
+                "policy_seed": metrics.get("policy_seed"),
                 "policy": ref.manifest["inputs"]["policy"]["key"],
                 "key": ref.key,
             }
@@ -67,7 +72,10 @@ def cells_table(inputs: dict[str, ArtifactRef]) -> pd.DataFrame:
 
 
 def markdown(physics: pd.DataFrame, attacks: pd.DataFrame, decimals: int) -> str:
-    """robustness.md: a gravity × friction table per env, then score over ε per attack."""
+    """robustness.md: a gravity × friction table per env, then score over ε per attack (± the
+    sample std over episodes; a cell of one episode says n=1)."""
+    import pandas as pd
+
     out = []
     for env, rows in physics.groupby("env"):
         grid = rows.pivot_table(index="gravity", columns="friction", values="score_mean")
@@ -79,11 +87,14 @@ def markdown(physics: pd.DataFrame, attacks: pd.DataFrame, decimals: int) -> str
         out.append("")
     for (env, kind), rows in attacks.groupby(["env", "attack"]):
         rows = rows.sort_values("epsilon")
-        out.append(f"### {env}, {kind.upper()} attack: normalised score (± std over episodes)\n")
+        out.append(
+            f"### {env}, {kind.upper()} attack: normalised score (± sample std over episodes)\n"
+        )
         out.append("| ε | " + " | ".join(f"{e:g}" for e in rows.epsilon) + " |")
         out.append("|---" * (len(rows) + 1) + "|")
         cells = [
-            f"{m:.{decimals}f} ± {s:.{decimals}f}" for m, s in zip(rows.score_mean, rows.score_std)
+            f"{m:.{decimals}f} ± {s:.{decimals}f}" if pd.notna(s) else f"{m:.{decimals}f} (n=1)"
+            for m, s in zip(rows.score_mean, rows.score_std)
         ]
         out.append("| score | " + " | ".join(cells) + " |\n")
     return "\n".join(out) + "\n"

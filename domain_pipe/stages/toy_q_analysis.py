@@ -55,6 +55,16 @@ def _q_curves(ctx: RunContext, grid: torch.Tensor) -> dict[str, list[np.ndarray]
     return curves
 
 
+def _budget(ctx: RunContext) -> str:
+    """``3000 steps`` (or ``1000/3000 steps``): the training budgets of the ``policy_*`` inputs."""
+    steps = {
+        str(ref.manifest["params"]["method"].get("total_steps"))
+        for name, ref in ctx.inputs.items()
+        if name.startswith("policy_")
+    }
+    return f"{'/'.join(sorted(steps))} steps"
+
+
 def _claims(curves: dict, a: np.ndarray, accurate: np.ndarray, halfwidth: float) -> dict:
     out: dict = {"accurate_in_distribution_actions": int(accurate.sum())}
     for algo, qs in curves.items():
@@ -63,7 +73,10 @@ def _claims(curves: dict, a: np.ndarray, accurate: np.ndarray, halfwidth: float)
         out[algo] = {
             "mean_q_accurate_in_distribution": means,
             "mean_q_accurate_in_distribution_mean": float(np.mean(means)),
-            "mean_q_accurate_in_distribution_std": float(np.std(means)),
+            # a sample std over seeds (none for one seed)
+            "mean_q_accurate_in_distribution_std": (
+                float(np.std(means, ddof=1)) if len(means) > 1 else None
+            ),
             "argmax_a": argmaxes,
             "argmax_a_mean": float(np.mean(argmaxes)),
             "argmax_inside_behaviour_region": [abs(x) < halfwidth for x in argmaxes],
@@ -128,8 +141,10 @@ def run(ctx: RunContext) -> StageResult:
         }
     ).to_csv(ctx.out_dir / "fig6d.csv", index=False)
     pd.DataFrame(data).to_csv(ctx.out_dir / "fig6c.csv", index=False)
-    plot_toy_q(a, curves, params.behaviour_halfwidth, ctx.out_dir / "fig6d.png")
-    plot_model_data_error(data, params.behaviour_halfwidth, ctx.out_dir / "fig6c.png")
+    plot_toy_q(a, curves, params.behaviour_halfwidth, _budget(ctx), ctx.out_dir / "fig6d.png")
+    plot_model_data_error(
+        data, params.behaviour_halfwidth, params.rollout_length, ctx.out_dir / "fig6c.png"
+    )
     inside = np.abs(data["action"]) < params.behaviour_halfwidth
     claims["model_data_error_inside_mean"] = (
         float(data["error"][inside].mean()) if inside.any() else None

@@ -33,6 +33,8 @@ if TYPE_CHECKING:
 AGENT_FILE = "agent.pt"
 EVAL_FILE = "eval.jsonl"
 CURVE_FILE = "learning_curve.png"
+# logged diagnostics of where the penalty goes, kept as final metrics (their last evaluations)
+PENALTY_DIAGNOSTICS = ("penalty_states_effective", "g_floor_share")
 
 
 @dataclass(frozen=True)
@@ -77,21 +79,6 @@ def _describe(algo: str):
         return f"{algo} score {score:.1f}" if isinstance(score, float) else algo
 
     return describe
-
-
-def curve_records(eval_log: list[dict], env_name: str) -> list[dict]:
-    """The eval records with ``normalized_std`` (the return std on the score's scale: the
-    normalisation is affine) where a record has a score and a return std."""
-    out = []
-    for r in eval_log:
-        mean, std = r.get("return_mean"), r.get("return_std")
-        if r.get("normalized_score") is not None and mean is not None and std is not None:
-            r = {
-                **r,
-                "normalized_std": normalized_score(env_name, mean + std) - r["normalized_score"],
-            }
-        out.append(r)
-    return out
 
 
 def run(ctx: RunContext) -> StageResult:
@@ -148,6 +135,7 @@ def run_seeds(ctxs: list[RunContext]) -> list[StageResult]:
 def _publish(ctx: RunContext, result: ModelBasedResult, meta: dict, env_name: str) -> StageResult:
     """One seed's outputs (agent, eval log, learning curve) and metrics from its finished run."""
     from domain_pipe.agents.checkpoint import write_jsonl
+    from domain_pipe.agents.model_based_trainer import final_metric
     from domain_pipe.report.figures import plot_learning_curve
 
     params: TrainPolicyParams = ctx.params
@@ -158,10 +146,13 @@ def _publish(ctx: RunContext, result: ModelBasedResult, meta: dict, env_name: st
     # the trainer logs nothing when total_steps < eval_every, and no return without episodes
     if any(r.get("return_mean") is not None for r in result.eval_log):
         label = f"{env_name}-{meta['level']}" if meta.get("level") else env_name
+        scored = normalized_score(env_name, 0.0) is not None
         plot_learning_curve(
-            curve_records(result.eval_log, env_name),
+            result.eval_log,
             ctx.out_dir / CURVE_FILE,
-            f"{method.algo} on {label}, seed {params.seed}",
+            f"{method.algo} on {label}, seed {params.seed}: {method.total_steps} steps, "
+            f"{method.eval_episodes} episodes per evaluation",
+            score=(lambda ret: normalized_score(env_name, ret)) if scored else None,
         )
         outputs["learning_curve"] = CURVE_FILE
     score_of = f"mean of the last {min(method.score_last_evals, len(result.eval_log))} evaluations"
@@ -172,6 +163,12 @@ def _publish(ctx: RunContext, result: ModelBasedResult, meta: dict, env_name: st
         "resumed_at": result.resumed_at,
         "evaluations": len(result.eval_log),
         "score_of": score_of,
+        # where the penalty went, over the same evaluations (issue 22): of how many states
+        **{
+            name: final_metric(result.eval_log, name, method.score_last_evals)
+            for name in PENALTY_DIAGNOSTICS
+        },
+        "penalty_states": method.num_penalty_states if method.uses_critic_penalty else None,
     }
     shown = result.final_score if result.final_score is not None else result.final_return
     what = "score" if result.final_score is not None else "return"
@@ -210,7 +207,7 @@ def resolved_omega(manifest: dict) -> dict:
 
 def summarise(manifest: dict) -> str:
     """``score 72.3 (last 5 evals)``, ``return 6.50 (...)`` without a normalised score, or
-    ``no evaluations``."""
+    ``no evaluations``; then ``, penalty on 7.0/128 states`` where the run measured it."""
     metrics = metrics_of(manifest)
     if metrics.get("final_score") is not None:
         text = f"score {number(metrics['final_score'], '.1f')}"
@@ -220,7 +217,11 @@ def summarise(manifest: dict) -> str:
         return "no evaluations" if metrics.get("evaluations") == 0 else ""
     of = str(metrics.get("score_of") or "")
     last = re.search(r"last (\d+)", of)
-    return f"{text} (last {last.group(1)} evals)" if last else (f"{text} ({of})" if of else text)
+    text = f"{text} (last {last.group(1)} evals)" if last else (f"{text} ({of})" if of else text)
+    reached, states = metrics.get("penalty_states_effective"), metrics.get("penalty_states")
+    if isinstance(reached, (int, float)) and states:
+        text += f", penalty on {number(reached, '.1f')}/{states} states"
+    return text
 
 
 STAGE = StageSpec(

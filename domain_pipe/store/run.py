@@ -30,7 +30,10 @@ class Outcome:
             "key": self.ref.key,
             "cached": self.cached,
             "path": str(self.ref.path),
-            "outputs": self.ref.manifest.get("outputs", {}),
+            "outputs": {
+                name: str(self.ref.path / rel)
+                for name, rel in self.ref.manifest.get("outputs", {}).items()
+            },
             "metrics": self.ref.manifest.get("metrics", {}),
         }
 

@@ -57,6 +57,10 @@ VARIANTS = {
     "domain-at-batch-kl3": replace(SMALL, omega="kl3", omega_at="batch"),
     "combo-mix": replace(SMALL, algo="combo", penalty_states="mix"),
     "domain-at-action-mix": replace(SMALL, omega_at="action", penalty_states="mix"),
+    "domain-at-factored": replace(SMALL, omega_at="factored"),
+    # the uniform-ω controls of the pair readings (ĝ ≡ 1, no discriminator)
+    "uniform-at-batch": replace(SMALL, omega="uniform", omega_at="batch"),
+    "uniform-at-factored": replace(SMALL, omega="uniform", omega_at="factored"),
 }
 
 
@@ -122,7 +126,7 @@ def test_config_resolution_and_validation() -> None:
         dict(algo="mopo", td_weight="ratio"),
         dict(omega="softmax"),
         dict(real_ratio=1.0),
-        dict(algo="combo", omega_at="action"),  # ω uniform: nothing to weigh per action
+        dict(algo="mopo", omega_at="batch"),  # MOPO has no ω to place
         dict(omega_at="pair"),
         dict(penalty_states="real"),
     ):
@@ -195,6 +199,14 @@ def test_shapes_of_one_update(name: str) -> None:
         assert value.dim() == 0 and not value.requires_grad and torch.isfinite(value), key
     assert ("penalty" in metrics) == config.uses_critic_penalty
     assert ("disc_accuracy" in metrics) == config.uses_discriminator
+    # where the penalty went: of the n_penalty states, and g's floor where there is a g
+    assert ("penalty_states_effective" in metrics) == config.uses_critic_penalty
+    if config.uses_critic_penalty:
+        assert 1.0 - 1e-4 <= metrics["penalty_states_effective"].item() <= n_penalty + 1e-3
+    has_g = config.uses_critic_penalty and config.omega_mode != "uniform"
+    assert ("g_floor_share" in metrics) == has_g
+    if has_g:
+        assert 0.0 <= metrics["g_floor_share"].item() <= 1.0
 
 
 def test_update_never_syncs_with_the_host(monkeypatch: pytest.MonkeyPatch) -> None:

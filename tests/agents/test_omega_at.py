@@ -9,15 +9,18 @@ from __future__ import annotations
 
 import math
 
+import pytest
 import torch
 
 from domain_pipe.agents.model_based import ModelBasedAgent
 from domain_pipe.agents.model_based_config import ModelBasedConfig
 from domain_pipe.agents.penalties import (
+    effective_states,
     kl3_terms,
     kl3_weights,
     kl_weights,
     normalized_log_g,
+    omega_from_g,
     pairwise_weighted_penalty,
     proposal_log_density,
     weighted_cql_penalty,
@@ -76,7 +79,7 @@ def test_action_mode_weighs_high_error_actions_more_within_a_state() -> None:
     q_offline = torch.zeros(2, 3, dtype=torch.float64)
     for mode in ("action", "batch"):
         q = _flat_q(4, 21)
-        penalty = pairwise_weighted_penalty(q, log_mu, normalized_log_g(g), q_offline, mode)
+        penalty, _ = pairwise_weighted_penalty(q, log_mu, normalized_log_g(g), q_offline, mode)
         w = _weights_on_actions(penalty, q)  # (B, K)
         assert torch.allclose(w / w.sum(dim=1, keepdim=True), g / g.sum(dim=1, keepdim=True))
         assert w[0, 0] > 10 * w[0, 10]  # |a| = 1 vs a = 0
@@ -91,7 +94,7 @@ def test_action_mode_weighs_high_error_actions_more_within_a_state() -> None:
     assert torch.allclose(w.sum(dim=1), 2 * omega)  # ... proportional to ω (2 critics)
 
 
-def test_zero_log_g_in_action_mode_is_combos_penalty() -> None:
+def test_with_g_equal_everywhere_action_factored_and_state_are_combos_penalty() -> None:
     gen = torch.Generator().manual_seed(0)
     q_rand = torch.randn(2, 5, 3, generator=gen, dtype=torch.float64)
     q_pi = torch.randn(2, 5, 4, generator=gen, dtype=torch.float64)
@@ -99,10 +102,84 @@ def test_zero_log_g_in_action_mode_is_combos_penalty() -> None:
     q_off = torch.randn(2, 6, generator=gen, dtype=torch.float64)
     combo = weighted_cql_penalty(q_rand, q_pi, log_prob, 2, torch.full((5,), 0.2), q_off)
     log_mu = proposal_log_density(3, log_prob, 2)
-    action = pairwise_weighted_penalty(
-        torch.cat([q_rand, q_pi], -1), log_mu, torch.zeros(5, 7), q_off, "action"
+    for reading in ("action", "factored"):
+        value, shares = pairwise_weighted_penalty(
+            torch.cat([q_rand, q_pi], -1), log_mu, torch.zeros(5, 7), q_off, reading
+        )
+        assert torch.allclose(combo, value), reading
+        assert torch.allclose(shares, torch.full((5,), 0.2, dtype=shares.dtype))
+    # "state" with ĝ ≡ 1: ω = g / Σ g is uniform, so it is COMBO's penalty too
+    state = weighted_cql_penalty(q_rand, q_pi, log_prob, 2, omega_from_g(torch.ones(5)), q_off)
+    assert torch.allclose(combo, state)
+
+
+def _state_shares_by_autograd(penalty: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
+    """Each state's share of d penalty / d Q (summed over its actions and the critics)."""
+    per_state = _weights_on_actions(penalty, q).sum(dim=1)  # (B,)
+    return per_state / per_state.sum()
+
+
+def test_factored_gives_each_state_its_share_of_g_and_reports_it() -> None:
+    """ĝ concentrated on state 0's actions (ĝ = 9 there, 1 elsewhere): the factored reading gives
+    state 0 the share 9K / (9K + 3K) = 0.75 of the gradient on Q, whatever Q is, and the shares
+    it returns are those autograd measures; within a state, actions get ĝ's shape."""
+    gen = torch.Generator().manual_seed(2)
+    g = torch.ones(4, 6, dtype=torch.float64)
+    g[0] = 9.0
+    g[0, 0] = 18.0  # within state 0, action 0 twice the rest
+    log_g = normalized_log_g(g)
+    q = torch.randn(2, 4, 6, generator=gen, dtype=torch.float64).requires_grad_()
+    log_mu = torch.zeros(4, 6, dtype=torch.float64)
+    penalty, shares = pairwise_weighted_penalty(
+        q, log_mu, log_g, torch.zeros(2, 3, dtype=torch.float64), "factored"
     )
-    assert torch.allclose(combo, action)
+    measured = _state_shares_by_autograd(penalty, q)
+    mass = g.sum(1) / g.sum()  # (B,) state 0: 63 / 81
+    assert torch.allclose(measured, mass) and torch.allclose(shares, mass)
+    flat = _flat_q(4, 6)
+    flat_penalty, _ = pairwise_weighted_penalty(
+        flat, log_mu, log_g, torch.zeros(2, 3, dtype=torch.float64), "factored"
+    )
+    within = _weights_on_actions(flat_penalty, flat)[0]  # flat Q: the weights are ω(a|s_0)
+    assert torch.allclose(within / within.sum(), g[0] / g[0].sum())
+
+
+def test_batch_and_action_shares_are_what_autograd_measures() -> None:
+    gen = torch.Generator().manual_seed(3)
+    q = (3.0 * torch.randn(2, 8, 5, generator=gen, dtype=torch.float64)).requires_grad_()
+    log_g = normalized_log_g(torch.rand(8, 5, generator=gen, dtype=torch.float64) + 0.1)
+    log_mu = torch.zeros(8, 5, dtype=torch.float64)
+    for reading in ("action", "batch"):
+        penalty, shares = pairwise_weighted_penalty(
+            q, log_mu, log_g, torch.zeros(2, 3, dtype=torch.float64), reading
+        )
+        assert torch.allclose(shares, _state_shares_by_autograd(penalty, q)), reading
+    assert effective_states(torch.full((8,), 1 / 8)).item() == pytest.approx(8.0)
+    assert effective_states(torch.tensor([1.0, 0.0, 0.0])).item() == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize(("across_std", "low", "high"), [(0.5, 90, 128), (20.0, 1, 3)])
+def test_the_batch_reading_reaches_few_states_when_q_spreads_across_states(
+    across_std, low, high
+) -> None:
+    """The probe of issue 22: 128 states × 20 actions, Q's std within a state 1, across states
+    ``across_std``, ĝ ≡ 1. The batch LSE's gradient goes to the states in proportion to the
+    softmax of their LSEs: ~all 128 states at a toy-like spread of 0.5, ≤ 3 at MuJoCo's tens."""
+    gen = torch.Generator().manual_seed(0)
+    counts = []
+    for _ in range(20):
+        state_q = across_std * torch.randn(128, 1, generator=gen, dtype=torch.float64)
+        q = (state_q + torch.randn(128, 20, generator=gen, dtype=torch.float64)).expand(2, -1, -1)
+        _, shares = pairwise_weighted_penalty(
+            q,
+            torch.zeros(128, 20, dtype=torch.float64),
+            torch.zeros(128, 20, dtype=torch.float64),
+            torch.zeros(2, 1, dtype=torch.float64),
+            "batch",
+        )
+        counts.append(effective_states(shares).item())
+    median = float(torch.tensor(counts).median())
+    assert low <= median <= high, (median, counts)
 
 
 class _ActionErrorModel:
@@ -145,3 +222,30 @@ def test_the_agent_puts_action_mode_weight_where_the_model_errs() -> None:
     noise = OmegaAtState().weight_noise(agent, len(obs), model_env, gen, obs.device)
     state = OmegaAtState().omega(agent, obs, torch.zeros(4, 1), model_env, noise)[0]
     assert torch.allclose(state, torch.full((4,), 0.25), atol=0.02)  # same state, same ω
+
+
+def test_each_config_gets_its_reading_and_the_controls_draw_no_g() -> None:
+    """``make_reading``: ω uniform at state is COMBO's reading, at the pair readings their
+    controls, which draw the penalty actions but none of g's next states."""
+    from domain_pipe.agents.penalty_readings import UniformAtPairs, UniformAtState, make_reading
+
+    small = dict(sac=SACConfig(actor_hidden=(8,), critic_hidden=(8,), batch_size=32))
+    expected = {
+        ("kl", "state"): OmegaAtState,
+        ("kl", "factored"): OmegaAtPairs,
+        ("uniform", "state"): UniformAtState,
+        ("uniform", "batch"): UniformAtPairs,
+        ("uniform", "factored"): UniformAtPairs,
+    }
+    for (omega, at), kind in expected.items():
+        reading = make_reading(ModelBasedConfig(omega=omega, omega_at=at, **small))
+        assert type(reading) is kind, (omega, at)
+    config = ModelBasedConfig(omega="uniform", omega_at="batch", **small)
+    agent = ModelBasedAgent(1, 1, config, torch.Generator().manual_seed(0))
+    assert agent.discriminator is None
+    reading, gen = make_reading(config), torch.Generator().manual_seed(0)
+    noise = reading.weight_noise(agent, 4, _ActionErrorModel(), gen, torch.device("cpu"))
+    assert set(noise) == set(agent.penalty_action_noise(4, gen, torch.device("cpu")))
+    weights, metrics = reading.weights(agent, torch.zeros(4, 1), None, _ActionErrorModel(), noise)
+    assert torch.equal(weights["penalty_log_g"], torch.zeros(4, 20))
+    assert "g_floor_share" not in metrics and "model_error_mean" not in metrics

@@ -125,9 +125,9 @@ def offline_fakes(monkeypatch: pytest.MonkeyPatch):
     real_collect = model_based_trainer.collect_rollouts
     real_evaluate = model_based_trainer.evaluate_policy
 
-    def collect_rollouts(agent, model_env, offline_buffer, model_buffer, generator):
+    def collect_rollouts(agent, model_env, offline_buffer, model_buffer, generator, *probe):
         state["recorder"].events.append(("rollout", len(model_buffer)))
-        return real_collect(agent, model_env, offline_buffer, model_buffer, generator)
+        return real_collect(agent, model_env, offline_buffer, model_buffer, generator, *probe)
 
     def evaluate_policy(agent, env, seeds, *args, **kwargs):
         state["recorder"].events.append(("eval", list(seeds)))

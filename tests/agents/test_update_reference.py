@@ -126,6 +126,10 @@ def tensors(state: object, prefix: str = "") -> dict[str, torch.Tensor]:
     return {}
 
 
+# metrics the engine reports since the reference was pinned (issue 22: where the penalty goes)
+DIAGNOSTICS_SINCE = {"penalty_states_effective", "g_floor_share"}
+
+
 @pytest.fixture(scope="module")
 def reference() -> dict:
     return torch.load(REFERENCE, weights_only=True)
@@ -145,7 +149,9 @@ def test_one_update_computes_what_the_pinned_engine_did(reference, name: str) ->
             torch.testing.assert_close(
                 got[key], tensor, rtol=RTOL, atol=ATOL, msg=f"{name} {when} {key}"
             )
-    assert [sorted(m) for m in now["metrics"]] == [sorted(m) for m in pinned["metrics"]]
+    for got, want in zip(now["metrics"], pinned["metrics"]):  # the pinned engine's metrics,
+        assert set(got) - set(want) <= DIAGNOSTICS_SINCE  # and the diagnostics added since
+        assert set(want) <= set(got)
     for step, (got, want) in enumerate(zip(now["metrics"], pinned["metrics"])):
         for key, value in want.items():
             assert got[key] == pytest.approx(value, rel=RTOL, abs=ATOL), (name, step, key)

@@ -29,13 +29,13 @@ def graph(tmp_path, repo_root):
             "level": ["medium", "medium-replay", "medium-expert"],
         },
         "stage": "train-policy",
-        "inputs": {"dataset": "{env}-{level}", "model": "model-{env}-{level}"},
+        "inputs": {"dataset": "{env}-{level}", "model": "model-{env}-{level}-s0"},
     }
     for algo in ("mopo", "combo"):  # baselines on hopper-medium, named in their node params
         spec["nodes"][f"{algo}-hopper-medium"] = {
             "stage": "train-policy",
             "params": {"method": {"algo": algo}},
-            "inputs": {"dataset": "hopper-medium", "model": "model-hopper-medium"},
+            "inputs": {"dataset": "hopper-medium", "model": "model-hopper-medium-s0"},
         }
     path = tmp_path / "stages.yaml"
     path.write_text(yaml.safe_dump(spec, sort_keys=False))
@@ -72,6 +72,27 @@ def test_command_and_graph_node_plan_the_same_chain_of_keys(
         "train-policy",
     ]
     assert not (tmp_path / "store").exists() or not any((tmp_path / "store").iterdir())
+
+
+def test_a_seeds_run_fits_its_own_model_as_the_graph_does_unless_shared(run_cli, graph, tmp_path):
+    """`train-policy --seeds 1-2` plans one model per seed, the keys of t2-…-s1 and t2-…-s2 (their
+    models `model-hopper-medium-s1`, `-s2`: fit-model seeded by the run's seed);
+    --shared-model plans one model for both, the seed-0 one, and so other run keys."""
+    store = ("--store", str(tmp_path / "store"))
+    nodes = {
+        seed: _plan(run_cli, graph, "repro", f"t2-domain-hopper-medium-s{seed}", *store)
+        for seed in (0, 1, 2)
+    }
+    args = ("train-policy", "--env", "hopper", "--dataset", "hopper-medium-v2", *store)
+    per_seed = _plan(run_cli, graph, *args, "--seeds", "1-2")
+    models = [s for s in per_seed if s["stage"] == "fit-model"]
+    runs = [s for s in per_seed if s["stage"] == "train-policy"]
+    assert [m["key"] for m in models] == [nodes[s][-2]["key"] for s in (1, 2)]
+    assert [r["key"] for r in runs] == [nodes[s][-1]["key"] for s in (1, 2)]
+    assert len({m["key"] for m in models} | {nodes[0][-2]["key"]}) == 3  # three models
+    shared = _plan(run_cli, graph, *args, "--seeds", "1-2", "--shared-model")
+    assert [s["key"] for s in shared if s["stage"] == "fit-model"] == [nodes[0][-2]["key"]]
+    assert {r["key"] for r in runs}.isdisjoint(s["key"] for s in shared)
 
 
 def test_the_shared_key_carries_the_papers_h_and_lambda(graph, tmp_path, monkeypatch):

@@ -216,7 +216,8 @@ def test_json_usage_error_found_by_the_code(run_cli, tmp_path) -> None:
 def test_json_stage_failure_of_a_corrupt_artifact(run_cli, tmp_path) -> None:
     s = str(tmp_path / "S")
     out = json.loads(ok(run_cli("make-dataset", "toy", *SMOKE, "--store", s, "--json")).stdout)
-    target = Path(out["path"]) / out["outputs"]["dataset"]
+    target = Path(out["outputs"]["dataset"])  # --json gives each output's path
+    assert target.parent == Path(out["path"])
     data = bytearray(target.read_bytes())
     data[len(data) // 2] ^= 0x01
     target.write_bytes(bytes(data))

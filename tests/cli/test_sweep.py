@@ -35,9 +35,16 @@ def _dry_keys(run_cli, *args) -> list[str]:
     return [s["key"] for s in _json(run_cli(*args, "--dry-run", "--json"))["stages"]]
 
 
+def _cell_keys(run_cli, *args) -> list[str]:
+    """The planned train-policy keys (the cells), in order: after the dataset and the models
+    (one per seed), before the table."""
+    stages = _json(run_cli(*args, "--dry-run", "--json"))["stages"]
+    return [s["key"] for s in stages if s["stage"] == "train-policy"]
+
+
 def test_every_cell_has_the_key_of_its_train_policy_command(run_cli, tmp_path):
     store = ("--store", str(tmp_path / "s"))
-    grid = _dry_keys(
+    cells = _cell_keys(
         run_cli,
         "sweep",
         *TOY_GRID,
@@ -49,7 +56,6 @@ def test_every_cell_has_the_key_of_its_train_policy_command(run_cli, tmp_path):
         "0-1",
         *store,
     )
-    cells = grid[2:-1]  # dataset, model, 8 cells, the table
     assert len(cells) == 8 and len(set(cells)) == 8
     commands = [
         _dry_keys(
@@ -133,7 +139,7 @@ def test_a_failing_cell_is_reported_and_the_others_finish(run_cli, tmp_path, req
     store = tmp_path / "s"
     grid = ("--dataset", "toy", "--algo", "combo", "--steps", "20", *SMOKE)  # no evaluation
     args = ("sweep", *grid, "--lambda", "1,5", "--seeds", "0-1", "--store", str(store))
-    keys = _dry_keys(run_cli, *args)[2:-1]
+    keys = _cell_keys(run_cli, *args)
     bad = _scratch_checkpoint(store, keys[2])  # a run-time failure: an unreadable checkpoint
     bad.parent.mkdir(parents=True)
     bad.write_bytes(b"not a checkpoint")
@@ -169,10 +175,21 @@ def test_stacked_cells_are_one_job_with_the_keys_of_lone_cells(
     )
     grid = ("--dataset", "toy", "--algo", "combo", "--steps", str(STEPS), *SMOKE)
     args = ("sweep", *grid, "--lambda", "1,5", "--seeds", "0-1", "--json")
-    stacked = _json(run_cli(*args, "--stack", "--store", str(tmp_path / "a")))
+    stacked = _json(run_cli(*args, "--stack", "--shared-model", "--store", str(tmp_path / "a")))
     assert [len(job.cells) for job in jobs] == [2, 2]  # λ = 1 and λ = 5, two seeds each
-    lone = _json(run_cli(*args, "--no-stack", "--store", str(tmp_path / "b")))
+    lone = _json(run_cli(*args, "--no-stack", "--shared-model", "--store", str(tmp_path / "b")))
     assert [len(job.cells) for job in jobs[2:]] == [1, 1, 1, 1]
+    # a model per seed (the default): each seed reads its own model, so nothing stacks
+    jobs.clear()
+    one_lambda = ("sweep", *grid, "--lambda", "1", "--seeds", "0-1", "--json", "--stack")
+    own = _json(run_cli(*one_lambda, "--store", str(tmp_path / "c")))
+    assert [len(job.cells) for job in jobs] == [1, 1]
+    store = Store(tmp_path / "c")
+    for job in jobs:  # cells s0 and s1, each on the model fitted with its seed
+        model = store.get(*job.inputs["model"])
+        assert model.manifest["params"]["seed"] == job.planned.params.seed
+    assert len({job.inputs["model"] for job in jobs}) == 2
+    assert all(c["ok"] for c in own["cells"])
     assert [c["key"] for c in stacked["cells"]] == [c["key"] for c in lone["cells"]]
     for got, want in zip(stacked["cells"], lone["cells"]):
         assert got["ok"] and not got["cached"]
@@ -193,7 +210,7 @@ def test_a_killed_sweep_resumes_and_trains_no_cell_twice(dp, run_cli, tmp_path, 
     assert proc.wait() == -signal.SIGKILL
     proc.stderr.close()
     assert not (store / "train-policy").exists() or not any((store / "train-policy").iterdir())
-    keys = _dry_keys(run_cli, *args)[2:-1]
+    keys = _cell_keys(run_cli, *args)
     checkpointed = {k for k in keys if _scratch_checkpoint(store, k).exists()}
     assert checkpointed  # at least the cell that hung
 
@@ -248,7 +265,7 @@ def _ctrl_c_then_rerun(dp, run_cli, tmp_path, read_until, *executor: str) -> Non
     published = {m.parent.name: json.loads(m.read_text())["timing"]["finished"]
                  for m in (store / "train-policy").glob("*/manifest.json")}  # fmt: skip
     assert all(finished < signalled for finished in published.values())
-    keys = _dry_keys(run_cli, *args)[2:-1]
+    keys = _cell_keys(run_cli, *args)
     checkpointed = {k for k in keys if _scratch_checkpoint(store, k).exists()}
     assert checkpointed - set(published)  # the interrupted cells kept their checkpoints
 
@@ -310,6 +327,13 @@ def test_repro_table5_builds_the_grid_and_sweep_finds_it_done(table5_smoke, smok
     ]
     assert set(cells.dataset) == {"hopper-medium-replay"} and set(cells.seed) == {0}
     assert cells.final_score.notna().all()
+    # each hopper run logged where its penalty went and how well ℓ saw the simulator's error
+    for stage in (s for s in built["stages"] if s["stage"] == "train-policy"):
+        records = [json.loads(line) for line in Path(stage["outputs"]["eval_log"]).open()]
+        assert all(1 <= r["penalty_states_effective"] <= 128 for r in records)
+        assert all(0 <= r["g_floor_share"] <= 1 for r in records)
+        assert all(-1 <= r["true_error_spearman"] <= 1 for r in records)
+        assert all(0 <= r["velocity_clip_share"] <= 1 for r in records)
     swept = _json(dp("sweep", "table5", *SMOKE, "--store", str(store), "--json"))
     assert all(c["cached"] for c in swept["cells"])  # the same nodes, the same keys
     assert swept["table"]["key"] == table["key"] and swept["table"]["cached"]
@@ -326,7 +350,8 @@ def test_repro_table5_builds_the_grid_and_sweep_finds_it_done(table5_smoke, smok
         (("--lambda", "1,1"), "error: --lambda '1,1': a value is given twice"),
         (
             ("--grid", "method.omega_at=state,nope"),
-            "error: --grid method.omega_at: must be one of state, action, batch, got 'nope'",
+            "error: --grid method.omega_at: must be one of state, action, batch, factored, "
+            "got 'nope'",
         ),
         (
             ("--grid", "method.cql_lambda=1,2", "--lambda", "3"),

@@ -49,6 +49,7 @@ def test_a_seed_of_a_seeds_run_equals_its_single_seed_run(run_cli, tmp_path):
     assert fit.returncode == 0, fit.stderr
     shutil.copytree(tmp_path / "a", tmp_path / "b")
     shutil.copytree(tmp_path / "a", tmp_path / "c")
+    shutil.copytree(tmp_path / "a", tmp_path / "d")
 
     many = run_cli(
         "train-policy", *SMOKE, *SHORT, "--seeds", "0-1", "--json", "--store", str(tmp_path / "a")
@@ -72,23 +73,27 @@ def test_a_seed_of_a_seeds_run_equals_its_single_seed_run(run_cli, tmp_path):
     )
     assert [r["cached"] for r in json.loads(again.stdout)["runs"]] == [True, True]
 
-    # trained as one stack: the same keys, and numbers equal within float tolerance
+    # each seed read its own model, so --stack has nothing to stack, and says so
+    own = run_cli(
+        "train-policy", *SMOKE, *SHORT, "--seeds", "0-1", "--stack", "--store", str(tmp_path / "a")
+    )
+    assert "note: --stack: each seed reads its own model" in own.stderr
+
+    # on one model (--shared-model), trained as one stack: the keys of the seeds' lone runs on
+    # that model, and numbers equal within float tolerance
+    shared = ("--seeds", "0-1", "--shared-model", "--json")
+    lone = run_cli("train-policy", *SMOKE, *SHORT, *shared, "--store", str(tmp_path / "d"))
+    lone_runs = json.loads(lone.stdout)["runs"]
+    # seed 0's own model is the shared one; seed 1 now trains on another model: another key
+    assert lone_runs[0]["key"] == runs[0]["key"] and lone_runs[1]["key"] != runs[1]["key"]
     stacked = run_cli(
-        "train-policy",
-        *SMOKE,
-        *SHORT,
-        "--seeds",
-        "0-1",
-        "--stack",
-        "--json",
-        "--store",
-        str(tmp_path / "c"),
+        "train-policy", *SMOKE, *SHORT, *shared, "--stack", "--store", str(tmp_path / "c")
     )
     assert stacked.returncode == 0, stacked.stderr
     assert "seeds 0,1 as one stack" in stacked.stderr
     stacked_runs = json.loads(stacked.stdout)["runs"]
-    assert [r["key"] for r in stacked_runs] == [r["key"] for r in runs]
-    for got, want in zip(stacked_runs, runs):
+    assert [r["key"] for r in stacked_runs] == [r["key"] for r in lone_runs]
+    for got, want in zip(stacked_runs, lone_runs):
         assert got["metrics"]["final_return"] == pytest.approx(
             want["metrics"]["final_return"], rel=1e-3
         )
@@ -132,7 +137,7 @@ def test_the_seeds_summary_is_the_mean_and_the_sample_std(capsys):
     assert capsys.readouterr().out.splitlines()[-1] == "  final normalised score over 1 seeds: 1.00"
 
 
-def test_a_score_on_generated_data_under_a_d4rl_name_says_so(capsys):
+def test_a_score_on_generated_or_minari_data_under_a_d4rl_name_says_so(capsys):
     from domain_pipe.cli.stage_commands import print_final_score
 
     metrics = {"final_score": 41.5, "final_return": 1200.0, "score_of": "mean of the last 5"}
@@ -144,4 +149,14 @@ def test_a_score_on_generated_data_under_a_d4rl_name_says_so(capsys):
         "not D4RL's)"
     )
     print_final_score(metrics, {"env": "hopper", "level": "medium", "source": "d4rl:/d/h.hdf5"})
+    assert capsys.readouterr().out.strip() == "final normalised score: 41.50 (mean of the last 5)"
+    # a D4RL name that found a local Minari dataset: scored with D4RL's references, said so
+    minari = {"env": "hopper", "level": "medium", "source": "minari:mujoco/hopper/medium-v0"}
+    print_final_score(metrics, minari)
+    assert capsys.readouterr().out.strip() == (
+        "final normalised score: 41.50 (mean of the last 5; a local Minari dataset under a D4RL "
+        "name: scored with D4RL's reference returns, which were set for D4RL's v2 data, not for "
+        "this dataset)"
+    )
+    print_final_score(metrics, {**minari, "level": None})  # a Minari id given as such
     assert capsys.readouterr().out.strip() == "final normalised score: 41.50 (mean of the last 5)"

@@ -176,11 +176,10 @@ def test_error_table_has_one_row_per_horizon_in_order() -> None:
 def test_error_table_counts_only_starts_alive_through_h() -> None:
     rows = {r["horizon"]: r for r in error_table(ERRORS, ALIVE, (1, 2, 3, 4))}
     assert [rows[h]["starts"] for h in (1, 2, 3, 4)] == [3, 2, 1, 1]
-    assert rows[1]["mean"] == pytest.approx(3.0) and rows[1]["std"] == pytest.approx(
-        np.std([1, 3, 5])
-    )
-    assert rows[2]["mean"] == pytest.approx(4.0) and rows[2]["std"] == pytest.approx(2.0)
-    assert rows[3]["mean"] == pytest.approx(3.0) and rows[3]["std"] == 0.0
+    assert rows[1]["mean"] == pytest.approx(3.0) and rows[1]["std"] == pytest.approx(2.0)
+    # a sample std (ddof 1): sqrt(8) from errors 2 and 6, and none of one start
+    assert rows[2]["mean"] == pytest.approx(4.0) and rows[2]["std"] == pytest.approx(8**0.5)
+    assert rows[3]["mean"] == pytest.approx(3.0) and math.isnan(rows[3]["std"])
     assert rows[4]["mean"] == pytest.approx(4.0)
 
 

@@ -197,7 +197,16 @@ def test_created_is_the_iso_time_the_build_finished(store) -> None:
         "bytes",
         "user",
         "made_by",
+        "metrics",
     }
+
+
+def test_json_rows_give_the_numeric_metrics_as_numbers(store) -> None:
+    """``list --json`` readers get final_return 6.5, not the text "return 6.50": the numbers
+    of the manifest's metrics, without None, text (score_of) or booleans."""
+    (policy,) = [r for r in catalog.rows(store) if r.stage == "train-policy"]
+    assert policy.as_json()["metrics"] == {"final_return": 6.5, "steps": 300, "evaluations": 3}
+    assert catalog.numeric_metrics({"metrics": {"a": True, "b": float("nan"), "c": 2}}) == {"c": 2}
 
 
 def _policy(params=None, metrics=None, **manifest):
@@ -408,7 +417,8 @@ def test_describe_a_graph_node(store) -> None:
         "curves": str(ref.path / "curves.jsonl"),
         "model": str(ref.path / "model.pt"),
     }
-    assert info["files"][1]["path"] == "model.pt" and info["files"][1]["bytes"] == 1_200_000
+    assert info["files"][1]["name"] == "model.pt" and info["files"][1]["bytes"] == 1_200_000
+    assert info["files"][1]["path"] == str(ref.path / "model.pt")
     assert re.fullmatch(r"[0-9a-f]{12}", info["files"][1]["sha256"])
     assert info["params"]["ensemble"]["hidden"] == [200, 200]
     assert info["provenance"] == {

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import pytest
 
 from domain_pipe.core.errors import UserError
@@ -66,3 +68,68 @@ def test_threads_default_to_the_environment_as_the_user_set_it(monkeypatch) -> N
 def test_a_bad_choice_is_one_usage_error(options, message) -> None:
     with pytest.raises(UserError, match=message.replace("(", r"\(").replace(")", r"\)")):
         ExecutorChoice(**options)
+
+
+def test_ray_info_lines_on_stderr_are_dropped_and_the_rest_passed_on(capfd) -> None:
+    """What Ray's C++ core writes to fd 2 while a local instance starts: its info lines (the
+    auth token it saved) are dropped; a warning still reaches the user."""
+    from domain_pipe.orchestration.executors import _info_lines_dropped
+
+    info = b"[2026-12-17 03:17:57,023 I 10755 10755] loader.cc:421: Generated new token\n"
+    warning = b"[2026-12-17 03:17:58,001 W 10755 10755] raylet.cc:12: low memory\n"
+    with _info_lines_dropped():
+        os.write(2, info + warning + b"plain text\n")
+    err = capfd.readouterr().err
+    assert err == warning.decode() + "plain text\n"
+    os.write(2, info)  # outside it, nothing is caught
+    assert capfd.readouterr().err == info.decode()
+
+
+class _Worker:
+    """A pool process as _stop_workers sees it; ``join`` may raise (a Ctrl-C while waiting)."""
+
+    def __init__(self, pid: int, stops_on_term: bool, join_raises: bool = False) -> None:
+        self.pid, self.stops_on_term, self.join_raises = pid, stops_on_term, join_raises
+        self.alive, self.joins = True, 0
+
+    def join(self, timeout: float) -> None:
+        self.joins += 1
+        if self.join_raises:
+            raise KeyboardInterrupt
+        if self.stops_on_term:
+            self.alive = False
+
+    def is_alive(self) -> bool:
+        return self.alive
+
+
+class _Pool:
+    def __init__(self) -> None:
+        self.shutdown_with = None
+
+    def shutdown(self, wait: bool, cancel_futures: bool) -> None:
+        self.shutdown_with = (wait, cancel_futures)
+
+
+@pytest.mark.parametrize("second_ctrl_c", [False, True])
+def test_stopping_workers_terms_then_kills_and_a_second_ctrl_c_ends_the_wait(
+    monkeypatch, second_ctrl_c
+) -> None:
+    """Every worker gets SIGTERM and the queued cells are cancelled; one that stops in the grace
+    time is not killed, one that does not is. A second Ctrl-C during the wait (``join``
+    interrupted) waits for no other worker and kills every one still alive at once."""
+    workers = [_Worker(11, stops_on_term=True, join_raises=second_ctrl_c), _Worker(12, False)]
+    sent: list[tuple[int, int]] = []
+    monkeypatch.setattr(executors.multiprocessing, "active_children", lambda: workers)
+    monkeypatch.setattr(executors, "_signal", lambda pid, signum: sent.append((pid, signum)))
+    pool = _Pool()
+    executors._stop_workers(pool)
+    assert pool.shutdown_with == (False, True)
+    term, kill = executors.signal.SIGTERM, executors.signal.SIGKILL
+    assert sent[:2] == [(11, term), (12, term)]
+    if second_ctrl_c:
+        assert [w.joins for w in workers] == [1, 0]  # the wait ended at the second Ctrl-C
+        assert sent[2:] == [(11, kill), (12, kill)]
+    else:
+        assert [w.joins for w in workers] == [1, 1]
+        assert sent[2:] == [(12, kill)]  # the one that stopped in time is left alone

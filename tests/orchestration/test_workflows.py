@@ -147,12 +147,25 @@ def test_toy_plan_is_the_toy_dataset_node(pipeline) -> None:
 # -- plan_fit_model / plan_on_model -------------------------------------------------------------
 def test_plan_fit_model_ends_at_the_graphs_model_key(pipeline, store) -> None:
     plan = plan_fit_model(pipeline, "hopper-medium-v2", "smoke")
-    graph = pipeline.plan("model-hopper-medium", "smoke")
+    graph = pipeline.plan("model-hopper-medium-s0", "smoke")
     assert [p.stage.name for p in plan] == ["train-sac-online", "make-dataset-mujoco", "fit-model"]
-    assert plan[-1].key == next(p.key for p in graph if p.node == "model-hopper-medium")
+    assert plan[-1].key == next(p.key for p in graph if p.node == "model-hopper-medium-s0")
     assert [p.key for p in plan[:-1]] == [p.key for p in graph[:-1]]
     assert plan[-1].material["inputs"] == {"dataset": plan[1].key}
     assert _stored_files(store) == []
+
+
+def test_the_paper_table2_plan_fits_one_model_per_dataset_and_seed(pipeline) -> None:
+    """`repro table2 --profile paper`: 9 datasets × 5 seeds = 45 fit-model nodes, each seeded
+    by its seed, and every policy reads the model of its own seed."""
+    plan = pipeline.plan("table2", "paper")
+    models = {p.node: p for p in plan if p.stage.name == "fit-model"}
+    assert len(models) == 45 and len({p.key for p in models.values()}) == 45
+    assert all(p.params.seed == int(node.rsplit("-s", 1)[1]) for node, p in models.items())
+    for policy in (p for p in plan if p.stage.name == "train-policy"):
+        seed = policy.node.rsplit("-s", 1)[1]
+        assert policy.inputs["model"].endswith(f"-s{seed}"), policy.node
+        assert models[policy.inputs["model"]].params.seed == policy.params.seed
 
 
 def test_plan_fit_model_values_change_the_model_key_only(pipeline) -> None:

@@ -13,10 +13,15 @@ from domain_pipe.data.batch import TransitionBatch
 from domain_pipe.envs.toy import toy_mean, toy_std
 from domain_pipe.report.figures import plot_model_error, save_png
 from domain_pipe.report.toy_figures import (
+    ERROR_SCALE,
+    model_data_error_figure,
     plot_model_data_error,
     plot_toy_data,
     plot_toy_model,
     plot_toy_q,
+    toy_data_figure,
+    toy_model_figure,
+    toy_q_figure,
 )
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
@@ -33,7 +38,10 @@ def _png_size(path: Path) -> tuple[int, int]:
 
 
 def _table(scale: float = 1.0) -> list[dict]:
-    return [{"horizon": h, "mean": scale * h**1.5, "std": 0.1 * scale * h} for h in (1, 3, 5, 7)]
+    return [
+        {"horizon": h, "mean": scale * h**1.5, "std": 0.1 * scale * h, "starts": 8}
+        for h in (1, 3, 5, 7)
+    ]
 
 
 def _toy_batch(n: int = 200, seed: int = 0) -> TransitionBatch:
@@ -155,62 +163,95 @@ def test_toy_data_of_an_empty_batch_draws_and_reports_nan(tmp_path) -> None:
     assert np.isnan(summary["action_share_abs_below_0.6"]) and np.isnan(summary["action_std"])
 
 
+def test_toy_data_figure_shows_the_state_space_and_n() -> None:
+    ax = toy_data_figure(_toy_batch(n=200), bins=20).axes[0]
+    assert ax.get_ylim() == (-1.1, 1.1)  # all of [-1, 1], not zoomed
+    assert "n=200 transitions" in ax.get_title()
+
+
 def test_toy_model_figure_is_a_png(tmp_path) -> None:
     path = tmp_path / "fig6b.png"
-    plot_toy_model(_model_table(), path, DPI)
+    plot_toy_model(_model_table(), 5, path, DPI)
     assert _png_size(path) == (5 * DPI, int(3.4 * DPI))
+
+
+def test_toy_model_figure_names_its_elites_and_widens_for_a_model_outside_the_states() -> None:
+    table = _model_table()
+    ax = toy_model_figure(table, 5).axes[0]
+    low, high = ax.get_ylim()
+    assert low == -1.1 and 1.1 <= high < 1.3  # the state space, and the model's top (1.15)
+    assert "spread over 5 elites" in [t.get_text() for t in ax.get_legend().get_texts()][1]
+    table["model_mean"] = table["model_mean"] + 1.0  # the model predicts s' up to ~2
+    low, high = toy_model_figure(table, 5).axes[0].get_ylim()
+    assert low == -1.1 and high >= float((table["model_mean"] + table["model_spread"]).max())
 
 
 def test_toy_model_figure_ignores_extra_columns_but_needs_its_own(tmp_path) -> None:
     table = _model_table()
     del table["model_std"]  # not plotted
-    plot_toy_model(table, tmp_path / "ok.png", DPI)
+    plot_toy_model(table, 5, tmp_path / "ok.png", DPI)
     _png_size(tmp_path / "ok.png")
     del table["model_spread"]
     with pytest.raises(KeyError, match="model_spread"):
-        plot_toy_model(table, tmp_path / "missing.png", DPI)
+        plot_toy_model(table, 5, tmp_path / "missing.png", DPI)
     assert not (tmp_path / "missing.png").exists()
 
 
 def test_toy_q_figure_is_a_png(tmp_path) -> None:
     a, curves = _q_curves()
     path = tmp_path / "fig6d.png"
-    plot_toy_q(a, curves, 0.35, path, dpi=DPI)
+    plot_toy_q(a, curves, 0.35, "300 steps", path, dpi=DPI)
     assert _png_size(path) == (5 * DPI, int(3.4 * DPI))
 
 
-def test_toy_q_figure_depends_on_the_curves(tmp_path) -> None:
+def test_toy_q_figure_bands_only_over_two_seeds_with_the_sample_std() -> None:
+    """DOMAIN has 3 seeds (a band of ±1 sample std), a 1-seed COMBO draws no band; n of each in
+    the legend, the budget in the title and 0 on the y axis (every Q here is above 0.4 but for
+    DOMAIN's, which reach 0.02 at most)."""
     a, curves = _q_curves()
-    plot_toy_q(a, curves, 0.35, tmp_path / "a.png", dpi=DPI)
-    plot_toy_q(a, {"domain": curves["domain"]}, 0.35, tmp_path / "b.png", dpi=DPI)
-    assert (tmp_path / "a.png").read_bytes() != (tmp_path / "b.png").read_bytes()
+    curves["combo"] = curves["combo"][:1]
+    ax = toy_q_figure(a, curves, 0.35, "300 steps").axes[0]
+    assert [t.get_text() for t in ax.get_legend().get_texts()][1:] == [
+        "COMBO (n=1 seeds)",
+        "DOMAIN (n=3 seeds)",
+    ]
+    bands = ax.collections  # the behaviour region is a patch, not a collection
+    assert len(bands) == 1
+    top = bands[0].get_paths()[0].vertices[:, 1].max()
+    q = np.stack(curves["domain"])
+    assert top == pytest.approx(float((q.mean(0) + q.std(0, ddof=1)).max()))
+    low, high = ax.get_ylim()
+    assert low <= float(q.min()) and high >= 0.5
+    assert ax.get_title().endswith("300 steps")
 
 
 def test_toy_q_algorithm_without_seeds_is_refused(tmp_path) -> None:
     a, _ = _q_curves()
-    with pytest.raises(ValueError):
-        plot_toy_q(a, {"domain": []}, 0.35, tmp_path / "f.png", dpi=DPI)
+    with pytest.raises(ValueError, match="no seeds"):
+        plot_toy_q(a, {"domain": []}, 0.35, "300 steps", tmp_path / "f.png", dpi=DPI)
     assert not (tmp_path / "f.png").exists()
 
 
 def test_model_data_error_figure_is_a_png(tmp_path) -> None:
     path = tmp_path / "fig6c.png"
-    plot_model_data_error(_error_data(), 0.35, path, dpi=DPI)
+    plot_model_data_error(_error_data(), 0.35, 5, path, dpi=DPI)
     assert _png_size(path) == (5 * DPI, int(3.4 * DPI))
 
 
-def test_model_data_error_with_zero_errors_still_draws(tmp_path) -> None:
-    """All errors 0 make the 98% quantile 0; the colour scale falls back to [0, 1]."""
+@pytest.mark.parametrize("scale", [0.0, 1.0, 10.0])
+def test_model_data_error_colours_on_a_fixed_scale_whatever_the_errors(scale) -> None:
     data = _error_data()
-    data["error"] = np.zeros_like(data["error"])
-    plot_model_data_error(data, 0.35, tmp_path / "f.png", dpi=DPI)
-    _png_size(tmp_path / "f.png")
+    data["error"] = scale * data["error"]
+    fig = model_data_error_figure(data, 0.35, 5)
+    assert fig.axes[0].collections[0].get_clim() == ERROR_SCALE
+    assert "fixed scale 0–0.5" in fig.axes[1].get_ylabel()  # the colour bar
+    assert "n=300 transitions, H=5" in fig.axes[0].get_title()
 
 
 def test_model_data_error_without_points_is_refused(tmp_path) -> None:
     data = {k: np.zeros(0) for k in ("action", "next_state", "error")}
-    with pytest.raises((ValueError, IndexError)):
-        plot_model_data_error(data, 0.35, tmp_path / "f.png", dpi=DPI)
+    with pytest.raises(ValueError, match="no model transitions"):
+        plot_model_data_error(data, 0.35, 5, tmp_path / "f.png", dpi=DPI)
     assert not (tmp_path / "f.png").exists()
 
 
@@ -220,14 +261,16 @@ def _robustness_cells(episodes: int):
     physics = pd.DataFrame(
         [
             {"env": "hopper", "policy": "abcd1234ef", "gravity": g, "friction": f,
-             "episodes": episodes, "score_mean": 40.0 + g + f, "score_std": 1.0}
+             "episodes": episodes, "score_mean": 40.0 + g + f, "score_std": 1.0,
+             "policy_steps": 300, "policy_seed": 0}
             for g in (1.0, 2.0) for f in (0.5, 1.0)
         ]
     )  # fmt: skip
     attacks = pd.DataFrame(
         [
             {"env": "hopper", "policy": "abcd1234ef", "attack": "ra", "epsilon": e,
-             "episodes": episodes, "score_mean": 44.0 - 10 * e, "score_std": 2.0}
+             "episodes": episodes, "score_mean": 44.0 - 10 * e, "score_std": 2.0,
+             "policy_steps": 300, "policy_seed": 0}
             for e in (0.0, 0.1, 0.2)
         ]
     )  # fmt: skip
@@ -250,4 +293,6 @@ def test_fig8_uses_fixed_scales_and_states_n(episodes) -> None:
     labels = [t.get_text() for t in curves.get_legend().get_texts()]
     assert labels == [f"hopper (n={episodes} episodes)"]
     assert bool(curves.collections) == (episodes >= 2)  # the band
-    assert f"{episodes} episode(s) per cell" in fig.texts[0].get_text()  # the suptitle
+    title = fig.texts[0].get_text()  # the suptitle
+    assert f"{episodes} episode(s) per cell" in title
+    assert "policy abcd1234 (seed 0, 300 training steps)" in title

@@ -1,66 +1,65 @@
-"""The learning curve of a policy run: a PNG for scores or returns, a clear error for no data."""
+"""The learning curve of a policy run: scores on 0–100 or returns from 0, a band only over
+≥ 2 episodes (sample std), n in the legend, and a clear error when there is nothing to plot."""
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
-from domain_pipe.report.figures import plot_learning_curve
+from domain_pipe.report.figures import learning_curve_figure, plot_learning_curve
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
 
-def _log(normalised: bool, std: bool = True) -> list[dict]:
-    records = []
-    for i, step in enumerate((100, 200, 300)):
-        ret = 10.0 + 5 * i
-        records.append(
-            {
-                "step": step,
-                "return_mean": ret,
-                "return_std": 1.0 + i if std else None,
-                "returns": [ret - 1, ret + 1],
-                "normalized_score": 20.0 + 10 * i if normalised else None,
-            }
-        )
-    return records
+def _log(episodes: int = 2) -> list[dict]:
+    """Three evaluations with returns 10, 15, 20 ± 1 (one return each when episodes is 1)."""
+    spread = (-1.0, 1.0) if episodes == 2 else (0.0,)
+    return [
+        {"step": step, "returns": [10.0 + 5 * i + d for d in spread]}
+        for i, step in enumerate((100, 200, 300))
+    ]
 
 
-def _is_png(path) -> bool:
-    data = path.read_bytes()
-    return data[:8] == PNG_SIGNATURE and len(data) > 1000
+def _score(ret: float) -> float:
+    return 2.0 * ret  # an affine map of return to score, as normalized_score is
 
 
-@pytest.mark.parametrize("normalised", [True, False])
-def test_a_three_record_log_gives_a_png(tmp_path, normalised) -> None:
-    path = tmp_path / "curve.png"
-    plot_learning_curve(_log(normalised), path, "domain on toy, seed 0", dpi=40)
-    assert _is_png(path)
+def test_a_curve_is_written_as_a_stable_png(tmp_path) -> None:
+    a, b = tmp_path / "a.png", tmp_path / "b.png"
+    plot_learning_curve(_log(), a, "t", dpi=40)
+    plot_learning_curve(_log(), b, "t", dpi=40)
+    assert a.read_bytes()[:8] == PNG_SIGNATURE and a.read_bytes() == b.read_bytes()
 
 
-def test_score_and_return_curves_differ_and_are_stable(tmp_path) -> None:
-    a, b, c = tmp_path / "a.png", tmp_path / "b.png", tmp_path / "c.png"
-    plot_learning_curve(_log(True), a, "t", dpi=40)
-    plot_learning_curve(_log(True), b, "t", dpi=40)
-    plot_learning_curve(_log(False), c, "t", dpi=40)
-    assert a.read_bytes() == b.read_bytes()
-    assert a.read_bytes() != c.read_bytes()
+def test_scores_are_drawn_on_0_to_100_with_a_sample_std_band() -> None:
+    fig = learning_curve_figure(_log(), "domain on hopper", score=_score)
+    ax = fig.axes[0]
+    np.testing.assert_allclose(ax.lines[0].get_ydata(), [20.0, 30.0, 40.0])
+    low, high = ax.get_ylim()
+    assert low <= 0 and high >= 100  # not zoomed into 20–40
+    band = ax.collections[0].get_paths()[0].vertices[:, 1]
+    sample_std = 2.0 * np.std([-1.0, 1.0], ddof=1)  # 2√2 on the score scale, not 2
+    assert band.max() == pytest.approx(40.0 + sample_std)
+    labels = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert labels == ["mean over n=2 episodes", "±1 sample std"]
+    assert ax.get_ylabel() == "normalised score"
 
 
-def test_normalised_std_draws_a_band(tmp_path) -> None:
-    plain, banded = tmp_path / "plain.png", tmp_path / "band.png"
-    log = _log(True)
-    plot_learning_curve(log, plain, "t", dpi=40)
-    plot_learning_curve([{**r, "normalized_std": 3.0} for r in log], banded, "t", dpi=40)
-    assert _is_png(banded) and plain.read_bytes() != banded.read_bytes()
+def test_one_episode_draws_no_band_and_returns_keep_zero_on_the_axis() -> None:
+    fig = learning_curve_figure(_log(episodes=1), "domain on toy")
+    ax = fig.axes[0]
+    assert not ax.collections  # no std of one episode
+    assert [t.get_text() for t in ax.get_legend().get_texts()] == ["mean over n=1 episodes"]
+    low, high = ax.get_ylim()
+    assert low <= 0 < 20 <= high and high < 100  # returns: 0 on the axis, no score range
+    assert ax.get_ylabel() == "return"
 
 
-def test_records_without_std_or_with_gaps_still_plot(tmp_path) -> None:
-    log = _log(False, std=False)
-    log.insert(1, {"step": 150, "return_mean": None, "return_std": None})
-    plot_learning_curve(log, tmp_path / "f.png", "t", dpi=40)
-    assert _is_png(tmp_path / "f.png")
-    plot_learning_curve(log[:1], tmp_path / "one.png", "one record", dpi=40)
-    assert _is_png(tmp_path / "one.png")
+def test_records_without_episodes_are_skipped() -> None:
+    log = _log()
+    log.insert(1, {"step": 150, "returns": []})
+    ax = learning_curve_figure(log, "t").axes[0]
+    np.testing.assert_allclose(ax.lines[0].get_xdata(), [100, 200, 300])
 
 
 def test_an_empty_log_is_refused(tmp_path) -> None:
@@ -70,7 +69,7 @@ def test_an_empty_log_is_refused(tmp_path) -> None:
 
 
 def test_a_log_without_returns_is_refused(tmp_path) -> None:
-    log = [{"step": 100, "return_mean": None, "return_std": None, "normalized_score": None}]
+    log = [{"step": 100, "return_mean": None, "returns": []}]
     with pytest.raises(ValueError, match="no evaluation record has a return"):
         plot_learning_curve(log, tmp_path / "f.png", "t")
     assert not (tmp_path / "f.png").exists()

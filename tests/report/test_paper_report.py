@@ -17,7 +17,7 @@ from matplotlib.figure import Figure
 from domain_pipe.report import paper_numbers as paper
 from domain_pipe.report.figures import save_png
 from domain_pipe.report.paper_report import ReportContext, build_report
-from domain_pipe.report.table_sections import score_matrices
+from domain_pipe.report.table_sections import paper_selection_note, score_matrices
 from domain_pipe.report.tables import from_json, to_latex, to_markdown
 
 REPS = 500
@@ -59,7 +59,10 @@ def policy(store: FakeStore, algo: str, dataset: str, seed: int, score: float, m
         for s in (100, 200, 300)
     )
     manifest = {
-        "params": {"seed": seed, "method": {"algo": algo}},
+        "params": {
+            "seed": seed,
+            "method": {"algo": algo, "total_steps": 300, "eval_episodes": 2},
+        },
         "dataset": {"env": env, "level": level, "source": "generated:make-dataset-mujoco/x"},
         "metrics": {"final_score": score, "steps": 300},
         "inputs": {"model": {"stage": "fit-model", "key": model_key}},
@@ -67,9 +70,11 @@ def policy(store: FakeStore, algo: str, dataset: str, seed: int, score: float, m
     return store.artifact("train-policy", manifest, {"eval_log": ("eval.jsonl", log)})
 
 
-@pytest.fixture
-def synthetic(tmp_path) -> tuple[dict, dict]:
-    """found (target -> node -> artifact) with every section's artifacts, and what is missing."""
+@pytest.fixture(scope="module")
+def synthetic(tmp_path_factory) -> tuple[dict, dict]:
+    """found (target -> node -> artifact) with every section's artifacts, and what is missing
+    (read only by the tests: one set for the module)."""
+    tmp_path = tmp_path_factory.mktemp("synthetic")
     store = FakeStore(tmp_path / "store")
     rng = np.random.default_rng(0)
     found: dict[str, dict] = {
@@ -161,6 +166,14 @@ def _report(tmp_path, found, missing, profile="smoke") -> tuple[Path, dict]:
     return out, build_report(ReportContext(profile, out, found, missing, REPS, 0))
 
 
+@pytest.fixture(scope="module")
+def report(synthetic, tmp_path_factory) -> tuple[Path, dict]:
+    """The report of ``synthetic`` (its out dir and results), built once: the tests only read
+    it, and each build runs the rliable bootstraps again."""
+    found, missing = synthetic
+    return _report(tmp_path_factory.mktemp("report"), found, missing)
+
+
 def _numbers(tree) -> list[float]:
     if isinstance(tree, dict):
         return [x for v in tree.values() for x in _numbers(v)]
@@ -194,6 +207,16 @@ def test_results_hold_the_papers_table2_exactly_as_printed(tmp_path):
     assert results["tables"]["cost"]["paper_printed_average"]["COMBO"] == 43908.6
 
 
+def test_table2_says_that_the_papers_domain_cells_are_table5s_best():
+    """Every DOMAIN cell of the paper's Table 2 is the best cell of its Table 5 row (e.g.
+    hopper-medium-replay 102.7 = λ 0.5, H 5's 102.68), and the report says so."""
+    from domain_pipe.report.table_sections import table2_selected_on_table5
+
+    assert table2_selected_on_table5() == list(paper.TABLE5)
+    assert max(paper.TABLE5["hopper-medium-replay"].values()) == 102.68
+    assert "in 9 of 9 datasets" in paper_selection_note()
+
+
 def test_an_empty_store_gives_a_report_of_missing_cells(tmp_path):
     missing = {"table2": ["t2-domain-hopper-medium-s0"], "fig4": ["model-error-hopper-medium"]}
     out, results = _report(tmp_path, {}, missing, profile="cpu")
@@ -204,9 +227,8 @@ def test_an_empty_store_gives_a_report_of_missing_cells(tmp_path):
     assert "| hopper-medium | missing | missing | missing | missing | 70.3 ± 8.9 |" in text
 
 
-def test_every_figure_renders_and_every_number_is_in_both_tables(tmp_path, synthetic):
-    found, missing = synthetic
-    out, results = _report(tmp_path, found, missing)
+def test_every_figure_renders_and_every_number_is_in_both_tables(report):
+    out, results = report
     for name in ("fig4", "fig7"):
         assert (out / f"{name}.png").stat().st_size > 5000 and (out / f"{name}.svg").exists()
     for name in ("fig6a", "fig6b", "fig6c", "fig6d", "fig8"):
@@ -222,13 +244,37 @@ def test_every_figure_renders_and_every_number_is_in_both_tables(tmp_path, synth
             assert value in shown_md, (section, value)
             assert value in shown_tex, (section, value)
     assert "Generated data is not D4RL data" in markdown
+    assert paper_selection_note() in markdown
     assert "higher than COMBO's: holds" in markdown and "0.0140 inside, 0.0280 outside" in markdown
     assert results["tables"]["table2"]["ours"]["hopper-medium-replay"]["DOMAIN"]["seeds"] == 3
 
 
-def test_results_print_each_table_as_the_readme_and_its_tex_file_show_it(tmp_path, synthetic):
-    found, missing = synthetic
-    out, results = _report(tmp_path, found, missing)
+def test_fig7_is_drawn_on_0_to_100_with_n_missing_panels_and_the_budget(synthetic):
+    """Scores of 0–55 on 2 of 9 datasets: every panel spans 0–100, the 7 others say "missing",
+    each line names its n = 3 seeds with a band, and the title carries profile and budget."""
+    from domain_pipe.report.figure_sections import fig7_figure
+
+    found, _ = synthetic
+    fig = fig7_figure(found["fig7"], "smoke")
+    panels = fig.axes
+    assert len(panels) == 9
+    for ax in panels:
+        low, high = ax.get_ylim()
+        assert low <= 0 and high >= 100, ax.get_title()
+    drawn = [ax for ax in panels if ax.get_legend() is not None]
+    assert sorted(ax.get_title() for ax in drawn) == ["hopper-medium-replay", "walker2d-medium"]
+    for ax in drawn:
+        labels = [t.get_text() for t in ax.get_legend().get_texts()]
+        assert labels == ["DOMAIN (n=3)", "COMBO (n=3)", "MOPO (n=3)"]
+        assert len(ax.collections) == 3  # one band per method
+    missing = [ax for ax in panels if ax not in drawn]
+    assert all([t.get_text() for t in ax.texts] == ["missing"] for ax in missing)
+    title = fig.texts[0].get_text()
+    assert "profile smoke · 300 steps · seeds 0,1,2 · 2 episodes per evaluation" in title
+
+
+def test_results_print_each_table_as_the_readme_and_its_tex_file_show_it(report):
+    out, results = report
     markdown = (out / "README.md").read_text()
     printed = results["printed"]
     assert set(printed) == {"table2", "rliable", "table5", "table44", "cost", "fig6_q"}
@@ -252,11 +298,11 @@ def _direct(scores: dict, aggregate):
     )
 
 
-def test_the_aggregates_equal_a_direct_rliable_call(tmp_path, synthetic):
+def test_the_aggregates_equal_a_direct_rliable_call(synthetic, report):
     from rliable import metrics
 
-    found, missing = synthetic
-    _, results = _report(tmp_path, found, missing)
+    found, _ = synthetic
+    _, results = report
     runs = pd.DataFrame(
         [
             {

@@ -91,6 +91,38 @@ def test_resumed_run_equals_uninterrupted(tmp_path, toy_inputs, monkeypatch):
         assert all(torch.equal(a[name][k], b[name][k]) for k in a[name]), name
 
 
+@pytest.mark.parametrize(
+    ("omega", "omega_at"),
+    [("kl", "batch"), ("kl", "state"), ("kl3", "factored"), ("uniform", "batch")],
+)
+def test_every_reading_logs_where_its_penalty_went(tmp_path, toy_inputs, omega, omega_at):
+    """Each evaluation logs penalty_states_effective (of the batch's model states) and, where ω
+    comes from g, g_floor_share; the run keeps their means over the final score's evaluations
+    and ``list``'s summary says how many states the penalty reached."""
+    from domain_pipe.stages.train_policy import summarise
+
+    values = {**SHORT, "method.omega": omega, "method.omega_at": omega_at}
+    ref = _train(tmp_path, toy_inputs, values)[2]().ref
+    records = _records(ref)
+    states = 256 - round(0.5 * 256)  # SAC's batch less its offline rows
+    assert ref.manifest["metrics"]["penalty_states"] == states
+    for record in records:
+        assert 1.0 <= record["penalty_states_effective"] <= states + 1e-3
+        assert (record["g_floor_share"] is None) == (omega == "uniform")
+    last = records[-5:]
+    assert ref.manifest["metrics"]["penalty_states_effective"] == pytest.approx(
+        sum(r["penalty_states_effective"] for r in last) / len(last)
+    )
+    reached = ref.manifest["metrics"]["penalty_states_effective"]
+    assert summarise(ref.manifest).endswith(f", penalty on {reached:.1f}/{states} states")
+
+
+def _records(ref) -> list[dict]:
+    import json
+
+    return [json.loads(line) for line in ref.file("eval_log").read_text().splitlines()]
+
+
 @pytest.mark.parametrize("algo", ["combo", "mopo"])
 def test_baselines_run_on_the_same_engine(tmp_path, toy_inputs, algo):
     _, planned, go = _train(tmp_path, toy_inputs, {"method.algo": algo})
@@ -112,25 +144,6 @@ def test_a_run_without_evaluations_publishes_no_learning_curve(tmp_path, toy_inp
     assert ref.manifest["metrics"]["evaluations"] == 0
     assert "learning_curve" not in ref.manifest["outputs"]
     assert not (ref.path / "learning_curve.png").exists()
-
-
-def test_curve_records_put_the_return_std_on_the_score_scale() -> None:
-    from domain_pipe.data.scores import normalized_score
-    from domain_pipe.stages.train_policy import curve_records
-
-    log = [
-        {
-            "step": 1,
-            "return_mean": 1000.0,
-            "return_std": 100.0,
-            "normalized_score": normalized_score("hopper", 1000.0),
-        },
-        {"step": 2, "return_mean": 5.0, "return_std": 1.0, "normalized_score": None},
-    ]
-    out = curve_records(log, "hopper")
-    width = normalized_score("hopper", 1100.0) - normalized_score("hopper", 1000.0)
-    assert out[0]["normalized_std"] == pytest.approx(width)
-    assert "normalized_std" not in out[1] and "normalized_std" not in log[0]
 
 
 def test_paper_defaults_pick_the_runs_own_baseline_settings() -> None:
