@@ -181,7 +181,8 @@ def test_stacked_cells_are_one_job_with_the_keys_of_lone_cells(
     assert [len(job.cells) for job in jobs[2:]] == [1, 1, 1, 1]
     # a model per seed (the default): each seed reads its own model, so nothing stacks
     jobs.clear()
-    one_lambda = ("sweep", *grid, "--lambda", "1", "--seeds", "0-1", "--json", "--stack")
+    one_lambda = ("sweep", "--dataset", "toy", "--algo", "combo", "--steps", "20", *SMOKE,
+                  "--lambda", "1", "--seeds", "0-1", "--json", "--stack")  # fmt: skip
     own = _json(run_cli(*one_lambda, "--store", str(tmp_path / "c")))
     assert [len(job.cells) for job in jobs] == [1, 1]
     store = Store(tmp_path / "c")
@@ -202,7 +203,9 @@ def test_stacked_cells_are_one_job_with_the_keys_of_lone_cells(
 @pytest.mark.slow  # a sweep driver killed with its 2 spawned workers, then rerun: ~45 s
 def test_a_killed_sweep_resumes_and_trains_no_cell_twice(dp, run_cli, tmp_path, read_until):
     store = tmp_path / "s"
-    args = ("sweep", *TOY_GRID, "--seeds", "0-2", "--store", str(store), "--workers", "2")
+    # one model for the seeds, fitted first: the first artifact to publish (and hang) is a cell
+    args = ("sweep", *TOY_GRID, "--seeds", "0-2", "--shared-model", "--store", str(store),
+            "--workers", "2")  # fmt: skip
     _json(run_cli("fit-model", "--dataset", "toy", *SMOKE, "--store", str(store), "--json"))
     proc = dp.popen(*args, env=HANG, stdout=None)  # so that a cell is the first to hang
     read_until(proc, proc.stderr, "test hang at before-publish")  # a cell trained, unpublished
