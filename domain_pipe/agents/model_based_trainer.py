@@ -503,11 +503,8 @@ def final_scores(eval_log: list[dict], last: int) -> tuple[float | None, float |
 
     Returns: (score or None without normalisation, return or None without episodes).
     """
-    tail = eval_log[-last:] if last > 0 else []
-    scores = [r["normalized_score"] for r in tail if r.get("normalized_score") is not None]
-    returns = [r["return_mean"] for r in tail if r.get("return_mean") is not None]
-    return (float(np.mean(scores)) if scores else None), (
-        float(np.mean(returns)) if returns else None
+    return final_metric(eval_log, "normalized_score", last), final_metric(
+        eval_log, "return_mean", last
     )
 
 

@@ -164,32 +164,32 @@ class OmegaAtPairs(PenaltyReading):
             **model_env.next_state_noise(num_pairs, agent.config.kl_samples, generator),
         }
 
-    def pair_g(self, agent, states, penalty_actions, model_env, noise) -> Tensor | None:
-        """g at each (state, penalty action) pair. Returns: (Bp, K)."""
+    def pair_log_g(
+        self, agent, states, penalty_actions, model_env, noise
+    ) -> tuple[Tensor, Tensor | None]:
+        """log ĝ at each (state, penalty action) pair, and g itself.
+
+        Returns: log ĝ (Bp, K) (``normalized_log_g``), g (Bp·K,).
+        """
         num_states, num_actions = penalty_actions.shape[:2]
         flat_states = states.unsqueeze(1).expand(-1, num_actions, -1).reshape(-1, agent.obs_dim)
         flat_actions = penalty_actions.reshape(-1, agent.act_dim)
         g = agent.model_error_g(flat_states, flat_actions, model_env, noise)  # (Bp·K,)
-        return g.view(num_states, num_actions)
+        return normalized_log_g(g.view(num_states, num_actions)), g
 
     @torch.no_grad()
     def weights(self, agent, states, actions, model_env, noise):
         """``penalty_actions`` (Bp, K, a), ``penalty_log_prob`` (Bp, K2), ``penalty_log_g``
         (Bp, K), and ω's diagnostics over the pairs (ĝ / #pairs, summing to 1)."""
         penalty_actions, log_prob_pi = agent.penalty_actions(states, noise)  # (Bp,K,a), (Bp,K2)
-        g = self.pair_g(agent, states, penalty_actions, model_env, noise)  # (Bp, K) or None
-        log_g = (
-            penalty_actions.new_zeros(penalty_actions.shape[:2])
-            if g is None
-            else (normalized_log_g(g))
-        )  # (Bp, K); ĝ ≡ 1 without a g
+        log_g, g = self.pair_log_g(agent, states, penalty_actions, model_env, noise)
         omega = log_g.exp().flatten() / log_g.numel()  # (Bp·K,)
         weights = {
             "penalty_actions": penalty_actions,
             "penalty_log_prob": log_prob_pi,
             "penalty_log_g": log_g,
         }
-        return weights, omega_metrics(omega, None if g is None else g.flatten())
+        return weights, omega_metrics(omega, g)
 
     def penalty(self, agent, states, batch, q_offline, noise):
         """``pairwise_weighted_penalty`` at the actions ``weights`` drew."""
@@ -212,9 +212,9 @@ class UniformAtPairs(OmegaAtPairs):
         """The penalty actions' draws only."""
         return agent.penalty_action_noise(num_states, generator, device)
 
-    def pair_g(self, agent, states, penalty_actions, model_env, noise) -> None:
-        """No g: every pair weighs the same."""
-        return None
+    def pair_log_g(self, agent, states, penalty_actions, model_env, noise) -> tuple[Tensor, None]:
+        """No g: log ĝ = 0 at every pair (each weighs the same). Returns: zeros (Bp, K), None."""
+        return penalty_actions.new_zeros(penalty_actions.shape[:2]), None
 
 
 def omega_metrics(omega: Tensor, g: Tensor | None) -> Metrics:

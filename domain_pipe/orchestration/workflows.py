@@ -193,9 +193,9 @@ def plan_many_on_model(
             default seed, for every entry (``--shared-model``).
     """
     check_values(pipeline, stage, profile, values)
+    plan, _ = plan_dataset(pipeline, spec, profile, env)
+    dataset = plan[-1]
     if model is None:
-        plan, _ = plan_dataset(pipeline, spec, profile, env)
-        dataset = plan[-1]
         seeds = [v.get("seed") if model_per_seed else None for v in values]
         distinct = list(dict.fromkeys(seeds))  # one model per distinct seed, in order
         fitted_by_seed = {}
@@ -209,8 +209,7 @@ def plan_many_on_model(
             plan.append(fitted)
         models = [fitted_by_seed[seed] for seed in seeds]
     else:
-        plan, _ = plan_dataset(pipeline, spec, profile, env)
-        dataset, models = plan[-1], [model] * len(values)
+        models = [model] * len(values)
         fitted_on = model.manifest.get("inputs", {}).get("dataset", {}).get("key")
         if fitted_on != dataset.key:
             raise UserError(
