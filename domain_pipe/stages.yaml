@@ -30,7 +30,10 @@ stages:
   train-sac-online:
     module: domain_pipe.stages.train_sac_online
     params:
-      cpu: {online: {total_steps: 120000, start_steps: 5000, eval_every: 5000, eval_episodes: 5}}
+      # cpu: until the level (mean of the last 3 evaluations) reaches D4RL's expert level, 93
+      # normalised (hopper 3006 return), or 300k steps (docs/design.md §2.4)
+      cpu: {online: {total_steps: 300000, target_score: 93, start_steps: 5000, eval_every: 5000,
+                     eval_episodes: 5}}
       smoke: {online: {total_steps: 3000, start_steps: 1000, eval_every: 1000, eval_episodes: 2,
                        checkpoint_every: 1000,
                        sac: {actor_hidden: [64, 64], critic_hidden: [64, 64]}}}
@@ -56,8 +59,9 @@ stages:
   train-policy:
     module: domain_pipe.stages.train_policy
     params:
-      cpu: {method: {total_steps: 20000, rollout_batch: 5000, eval_every: 2000, eval_episodes: 5,
-                     checkpoint_every: 2000}}
+      # cpu: 100k steps, 10 % of the paper's (issue 23); curves and budget in docs/design.md §5.6
+      cpu: {method: {total_steps: 100000, rollout_batch: 5000, eval_every: 5000, eval_episodes: 5,
+                     checkpoint_every: 5000}}
       smoke: {method: {total_steps: 300, rollout_every: 100, rollout_batch: 500, eval_every: 100,
                        eval_episodes: 1, checkpoint_every: 100, disc_hidden: 64,
                        sac: {actor_hidden: [64, 64], critic_hidden: [64, 64]}}}
@@ -301,6 +305,44 @@ nodes:
     stage: train-policy
     inputs: {dataset: "{env}-{level}", model: "model-{env}-{level}-s{seed}"}
     params: {seed: "{seed}", method: {algo: domain, omega: uniform}}
+  # DOMAIN's other penalty readings (docs/design.md §6.4) on hopper-medium-replay, beside the
+  # default (batch: the t2-domain node), the runs that choose the default reading by their
+  # scores and diagnostics (penalty_states_effective, Spearman(ℓ, true error)).
+  readings-{env}-{level}-{at}-s{seed}:
+    foreach: {env: [hopper], level: [medium-replay], at: [state, action, factored],
+              seed: [0, 1, 2, 3, 4]}
+    stage: train-policy
+    inputs: {dataset: "{env}-{level}", model: "model-{env}-{level}-s{seed}"}
+    params: {seed: "{seed}", method: {algo: domain, omega_at: "{at}"}}
+
+  # the named grids of Table 2's hopper rows and of the readings, one per profile (as table5)
+  table2-hopper-paper:
+    stage: sweep-table
+    inputs: {"cell_*": ["t2-domain-hopper-*", "t2-combo-hopper-*", "t2-mopo-hopper-*",
+                        "t2-domain-omega-uniform-hopper-*"]}
+  table2-hopper-cpu:
+    stage: sweep-table
+    inputs: {"cell_*": ["t2-domain-hopper-*-s0", "t2-combo-hopper-*-s0", "t2-mopo-hopper-*-s0",
+                        "t2-domain-omega-uniform-hopper-*-s0", "t2-domain-hopper-*-s1",
+                        "t2-combo-hopper-*-s1", "t2-mopo-hopper-*-s1",
+                        "t2-domain-omega-uniform-hopper-*-s1", "t2-domain-hopper-*-s2",
+                        "t2-combo-hopper-*-s2", "t2-mopo-hopper-*-s2",
+                        "t2-domain-omega-uniform-hopper-*-s2"]}
+  table2-hopper-smoke:
+    stage: sweep-table
+    inputs: {"cell_*": ["t2-domain-hopper-*-s0", "t2-combo-hopper-*-s0", "t2-mopo-hopper-*-s0",
+                        "t2-domain-omega-uniform-hopper-*-s0"]}
+  readings-table-hopper-paper:
+    stage: sweep-table
+    inputs: {"cell_*": ["readings-hopper-*", "t2-domain-hopper-medium-replay-*"]}
+  readings-table-hopper-cpu:
+    stage: sweep-table
+    inputs: {"cell_*": ["readings-hopper-*-s0", "readings-hopper-*-s1", "readings-hopper-*-s2",
+                        "t2-domain-hopper-medium-replay-s0", "t2-domain-hopper-medium-replay-s1",
+                        "t2-domain-hopper-medium-replay-s2"]}
+  readings-table-hopper-smoke:
+    stage: sweep-table
+    inputs: {"cell_*": ["readings-hopper-*-s0", "t2-domain-hopper-medium-replay-s0"]}
 
   # Fig. 8: Table 2's DOMAIN policy on each env's medium data (seed 0), evaluated under physics
   # changes (halfcheetah and hopper, gravity 0.5-5× × friction 0.5-1.5×) and observation
@@ -336,9 +378,14 @@ targets:
   fig4-walker2d: [model-error-walker2d-medium, model-error-walker2d-medium-replay, model-error-walker2d-medium-expert]
   fig4: [fig4-hopper, fig4-halfcheetah, fig4-walker2d]
   table2: {paper: ["t2-*"], cpu: ["t2-*-s0", "t2-*-s1", "t2-*-s2"], smoke: ["t2-*-s0"]}
+  # the hopper rows of Table 2 and the penalty readings on hopper-medium-replay (issue 23), each
+  # a named grid: `sweep table2-hopper --workers 2` trains its cells in parallel
+  table2-hopper: {paper: [table2-hopper-paper], cpu: [table2-hopper-cpu], smoke: [table2-hopper-smoke]}
+  readings-hopper: {paper: [readings-table-hopper-paper], cpu: [readings-table-hopper-cpu],
+                    smoke: [readings-table-hopper-smoke]}
   fig7: [table2]
   cost: [table2]
   table5: {paper: [table5-paper], cpu: [table5-cpu], smoke: [table5-smoke]}
   table44: {paper: [table44-paper], cpu: [table44-cpu], smoke: [table44-smoke]}
   fig8: {smoke: [fig8-smoke], default: [fig8-all]}
-  paper: [toy, toy-ablation, datasets, fig4, table2, table5, table44, fig8]
+  paper: [toy, toy-ablation, datasets, fig4, table2, readings-hopper, table5, table44, fig8]

@@ -523,8 +523,9 @@ def final_scores(eval_log: list[dict], last: int) -> tuple[float | None, float |
 
 def final_metric(eval_log: list[dict], name: str, last: int) -> float | None:
     """The mean of a logged metric over the last ``last`` evaluations (the final score's window);
-    None where none of them logged it."""
-    values = [r[name] for r in (eval_log[-last:] if last > 0 else []) if r.get(name) is not None]
+    None where none of them logged a finite value (a Spearman of constant inputs is NaN)."""
+    window = eval_log[-last:] if last > 0 else []
+    values = [r[name] for r in window if r.get(name) is not None and np.isfinite(r[name])]
     return float(np.mean(values)) if values else None
 
 

@@ -25,7 +25,7 @@ import torch
 
 from domain_pipe.agents.checkpoint import atomic_torch_save
 from domain_pipe.agents.evaluation import evaluate_policy, evaluation_seeds
-from domain_pipe.agents.online_config import OnlineSACConfig
+from domain_pipe.agents.online_config import OnlineSACConfig, run_level
 from domain_pipe.agents.replay import ReplayBuffer
 from domain_pipe.agents.sac import SAC
 from domain_pipe.agents.trainer import (
@@ -38,6 +38,7 @@ from domain_pipe.agents.trainer import (
     write_result,
 )
 from domain_pipe.core.errors import StageError, UserError
+from domain_pipe.data.scores import score_return
 from domain_pipe.envs.make import make_env
 from domain_pipe.store.stage import params_dict
 
@@ -147,12 +148,13 @@ def train_online(
         _CHECKPOINT_FORMAT,
         _RESUME_FREE_FIELDS,
     )
+    target_return = _target_return(config, env_name)
     state = _new_state(config, env, workdir, seed, torch.device(device), precision)
     saved = checkpointer.load(config.total_steps, state.agent.device)
     if saved is not None:
         state.restore(saved)
     state.eval_log.write()
-    while state.step < config.total_steps:
+    while state.step < config.total_steps and not _reached(config, state, target_return):
         _train_step(config, state, env, eval_env, workdir, seed)
         if state.obs is None and state.step - state.last_checkpoint_step >= config.checkpoint_every:
             state.last_checkpoint_step = state.step
@@ -160,6 +162,27 @@ def train_online(
         if progress is not None:
             progress(state.step, config.total_steps, state.info)
     return _finish(config, state, workdir, env_name, seed)
+
+
+def _target_return(config: OnlineSACConfig, env_name: str) -> float | None:
+    """The return that ``config.target_score`` names in ``env_name`` (None: no target)."""
+    if config.target_score is None:
+        return None
+    target = score_return(env_name, config.target_score)
+    if target is None:
+        raise UserError(f"online.target_score needs D4RL reference returns; {env_name} has none")
+    return target
+
+
+def _reached(config: OnlineSACConfig, state: _RunState, target_return: float | None) -> bool:
+    """Whether the run stops early: its level reached the target at the last evaluation
+    (the check runs after every env step; the level changes only at an evaluation)."""
+    records = state.eval_log.records
+    if target_return is None or len(records) < config.level_evals:
+        return False
+    return records[-1]["step"] == state.step and run_level(records, config.level_evals) >= (
+        target_return
+    )
 
 
 def _check_action_space(env: gym.Env) -> None:

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 from domain_pipe.agents.sac_config import SACConfig
@@ -18,7 +19,11 @@ def online_sac_defaults() -> SACConfig:
 class OnlineSACConfig:
     """Budget and schedule of one online SAC run (env, seed and device are run arguments)."""
 
-    total_steps: int = 1_000_000  # environment steps
+    total_steps: int = 1_000_000  # environment steps (the cap when target_score is set)
+    # stop at the first evaluation where the level reaches this D4RL-normalised score
+    # (docs/design.md §2.4); None: run total_steps
+    target_score: float | None = None
+    level_evals: int = 3  # evaluations averaged into the level (stop rule, expert return)
     start_steps: int = 10_000  # initial steps with uniform random actions (updates start after)
     updates_per_step: int = 1  # gradient steps per env step once updates started
     eval_every: int = 5_000  # env steps between deterministic evaluations
@@ -36,9 +41,18 @@ class OnlineSACConfig:
             "updates_per_step",
             "eval_every",
             "eval_episodes",
+            "level_evals",
             "checkpoint_every",
             "replay_capacity",
         )
         require_nonnegative(self, "start_steps")
+        if self.target_score is not None and not math.isfinite(self.target_score):
+            raise ParamError("target_score", f"must be a finite score, got {self.target_score}")
         if any(s <= 0 for s in self.snapshot_steps):
             raise ParamError("snapshot_steps", f"must be > 0, got {list(self.snapshot_steps)}")
+
+
+def run_level(eval_log: list[dict], level_evals: int) -> float:
+    """The run's level: the mean return of its last ``level_evals`` evaluations."""
+    recent = [float(r["return_mean"]) for r in eval_log[-level_evals:]]
+    return sum(recent) / len(recent)

@@ -51,7 +51,8 @@ def dataset_info(
     *,
     common: Common,
 ) -> None:
-    """Transitions, episodes, dims, returns of complete episodes, normalised score, source.
+    """Transitions, episodes, dims, returns of complete episodes, normalised score, source;
+    for generated MuJoCo data, the SAC run behind it (steps, cap, the expert level reached).
     For generated data not built yet: what would be built, and the command that builds it.
 
     \b
@@ -69,7 +70,8 @@ def dataset_info(
         return
     info = describe(state.batch, state.env)
     if common.json_out:
-        ui.emit_json({"built": True, "env": state.env, **info})
+        behaviour = {"behaviour": state.behaviour} if state.behaviour else {}
+        ui.emit_json({"built": True, "env": state.env, **info, **behaviour})
         return
     r = info["returns"]
     print(f"source:      {info['source']}")
@@ -85,6 +87,17 @@ def dataset_info(
         )
     score = info["normalized_score"]
     print(f"normalized:  {'n/a (no D4RL reference returns)' if score is None else f'{score:.2f}'}")
+    if state.behaviour:
+        print(f"behaviour:   {behaviour_text(state.behaviour)}")
+
+
+def behaviour_text(behaviour: dict) -> str:
+    """``SAC run 1a2b3c4d: expert return 3110.5 (score 95.6) after 312000 of 400000 steps,
+    target 93 reached; snapshot: medium at step 40000``: the online run behind generated data."""
+    from domain_pipe.stages.train_sac_online import reached_text
+
+    snapshots = ", ".join(f"{part} at step {s}" for part, s in behaviour["snapshot_steps"].items())
+    return f"SAC run {behaviour['sac'][:8]}: {reached_text(behaviour)}; snapshot: {snapshots}"
 
 
 @dataset_app.command("validate")

@@ -9,7 +9,7 @@ from domain_pipe.envs.registry import ENV_SPECS, env_from_name
 if TYPE_CHECKING:
     import numpy as np
 
-__all__ = ["REF_RETURNS", "env_from_name", "normalized_score"]
+__all__ = ["REF_RETURNS", "env_from_name", "normalized_score", "score_return"]
 
 # (random, expert) undiscounted returns per env: a view of the registry (D4RL's own table).
 REF_RETURNS: dict[str, tuple[float, float]] = {
@@ -29,3 +29,13 @@ def normalized_score(env: str, ret: float | np.ndarray) -> float | np.ndarray | 
     random_ret, expert_ret = spec.ref_returns
     score = 100.0 * (np.asarray(ret, dtype=np.float64) - random_ret) / (expert_ret - random_ret)
     return float(score) if np.ndim(score) == 0 else score
+
+
+def score_return(env: str, score: float) -> float | None:
+    """The undiscounted return whose normalised score is ``score`` (the inverse of
+    :func:`normalized_score`); ``None`` for envs without D4RL reference returns."""
+    spec = ENV_SPECS.get(env_from_name(env))
+    if spec is None or spec.ref_returns is None:
+        return None
+    random_ret, expert_ret = spec.ref_returns
+    return random_ret + score / 100.0 * (expert_ret - random_ret)

@@ -261,6 +261,7 @@ class DatasetState:
     plan: Plan
     missing: list[str]
     env_problem: str | None = None  # why no env fits the data (validate refuses it)
+    behaviour: dict | None = None  # generated from a trained policy: its run (make_dataset_mujoco)
 
 
 def inspect_dataset(
@@ -287,6 +288,8 @@ def inspect_dataset(
 
         batch = read_d4rl(ref.file("dataset"))
         batch.source = f"generated:{ref.stage}/{ref.key}"
+        behaviour = (ref.manifest.get("dataset") or {}).get("behaviour")
+        return DatasetState(source, source.env, batch, plan, missing, behaviour=behaviour)
     return DatasetState(source, source.env, batch, plan, missing)
 
 
@@ -307,6 +310,7 @@ def export_minari(
 # The report's targets, and the stages of each target's nodes it reads.
 REPORT_TARGETS = {
     "table2": ("train-policy",),
+    "readings-hopper": ("train-policy",),
     "table5": ("sweep-table",),
     "table44": ("sweep-table",),
     "cost": ("train-policy", "fit-model"),

@@ -60,6 +60,7 @@ POLICY_COLUMNS = (
     "seed",
     "score",
     "source",
+    "behaviour_score",
     "steps",
     "wall_s",
     "model_key",
@@ -70,7 +71,8 @@ POLICY_COLUMNS = (
 def policy_rows(artifacts: Mapping[str, ArtifactRef]) -> pd.DataFrame:
     """One row per train-policy artifact, with ``POLICY_COLUMNS`` (dataset is ``env-level``,
     method the ``METHODS`` entry of its params, score the manifest's ``final_score``, source
-    ``source_kind``'s word)."""
+    ``source_kind``'s word, behaviour_score the dataset's normalised score where its manifest
+    records it)."""
     rows = []
     for node, ref in artifacts.items():
         if ref.stage != "train-policy":
@@ -84,6 +86,7 @@ def policy_rows(artifacts: Mapping[str, ArtifactRef]) -> pd.DataFrame:
                 "seed": m["params"]["seed"],
                 "score": m["metrics"].get("final_score"),
                 "source": source_kind(data.get("source") or ""),
+                "behaviour_score": data.get("behaviour_score"),
                 "steps": m["metrics"].get("steps"),
                 "wall_s": m.get("timing", {}).get("wall_s"),
                 "model_key": m["inputs"]["model"]["key"],

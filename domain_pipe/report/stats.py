@@ -1,6 +1,7 @@
 """Aggregates the field trusts (Agarwal et al., 2021), computed by the ``rliable`` package:
 the interquartile mean (IQM) with a stratified-bootstrap 95% interval per method, and the
-probability of improvement P(X > Y) with its interval.
+probability of improvement P(X > Y) with its interval; and, for one comparison on one task,
+the bootstrap interval of a difference of means with its verdict.
 
 Scores are matrices of shape (runs, tasks): one row per seed, one column per dataset. The
 bootstrap resamples runs within each task (rliable's stratified bootstrap) with
@@ -69,3 +70,18 @@ def probability_of_improvement(
         "low": float(np.asarray(interval["pair"])[0].ravel()[0]),
         "high": float(np.asarray(interval["pair"])[1].ravel()[0]),
     }
+
+
+def bootstrap_difference(
+    a: np.ndarray, b: np.ndarray, resamples: int, rng: np.random.Generator
+) -> tuple[float, float]:
+    """95% percentile interval of mean(a) − mean(b), resampling each group's seeds."""
+    da = rng.choice(a, (resamples, len(a))).mean(axis=1)
+    db = rng.choice(b, (resamples, len(b))).mean(axis=1)
+    low, high = np.percentile(da - db, [2.5, 97.5])
+    return float(low), float(high)
+
+
+def verdict(low: float, high: float) -> str:
+    """ "holds" (interval above 0), "does not hold" (below), else "inconclusive"."""
+    return "holds" if low > 0 else "does not hold" if high < 0 else "inconclusive"

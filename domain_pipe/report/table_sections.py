@@ -12,7 +12,12 @@ import pandas as pd
 from domain_pipe.agents.model_based_config import ALGOS, METHOD_NAMES, METHODS
 from domain_pipe.report import paper_numbers as paper
 from domain_pipe.report.section import ReportContext, Section, artifact_list, policy_rows
-from domain_pipe.report.stats import iqm_intervals, probability_of_improvement
+from domain_pipe.report.stats import (
+    bootstrap_difference,
+    iqm_intervals,
+    probability_of_improvement,
+    verdict,
+)
 from domain_pipe.report.tables import MISSING, Table, fmt, rounded, to_markdown
 from domain_pipe.store.store import ArtifactRef
 
@@ -38,6 +43,7 @@ def table2_section(ctx: ReportContext) -> Section:
     }
     sources = sorted(set(runs.source)) or [MISSING]
     budgets = sorted({int(s) for s in runs.steps.dropna()}) or [MISSING]
+    verdicts = dataset_verdicts(runs, ctx.seed)
     table = _table2_table(numbers, _provenance(runs))
     md = [
         "Normalised scores: ours (mean ± std over seeds of the mean of each run's last 5 "
@@ -58,6 +64,17 @@ def table2_section(ctx: ReportContext) -> Section:
         "",
         to_markdown(table),
         "",
+        *(
+            [
+                "What the runs support, per dataset (DOMAIN's mean minus each rival's, with the "
+                '95 % bootstrap interval over seeds; "inconclusive" where it covers 0):',
+                "",
+                *verdict_sentences(verdicts, numbers["behaviour"]),
+                "",
+            ]
+            if verdicts
+            else []
+        ),
         "Paper averages recomputed from its own cells: "
         + (compared or "every printed average matches (to the printed digit)."),
         "",
@@ -69,7 +86,12 @@ def table2_section(ctx: ReportContext) -> Section:
         f"{r.dataset}/{r.method}/s{r.seed}": {"score": r.score, "key": r.key, "node": r.node}
         for r in runs.itertuples()
     }
-    extra = {"average_differences": differences, "runs": per_seed, "sources": sources}
+    extra = {
+        "average_differences": differences,
+        "runs": per_seed,
+        "sources": sources,
+        "verdicts": verdicts,
+    }
     return Section(table.title, "\n".join(md), [table], numbers, extra)
 
 
@@ -106,7 +128,7 @@ def _table2_numbers(runs: pd.DataFrame) -> dict:
             scores = cell.dropna(subset=["score"]).score.to_numpy(float)
             ours.setdefault(dataset, {})[METHOD_NAMES[method]] = {
                 "mean": rounded(scores.mean()) if len(scores) else None,
-                "std": rounded(scores.std()) if len(scores) else None,
+                "std": rounded(scores.std(ddof=1)) if len(scores) > 1 else None,  # sample std
                 "seeds": len(scores),
             }
     ours_average = {}
@@ -116,6 +138,7 @@ def _table2_numbers(runs: pd.DataFrame) -> dict:
     return {
         "ours": ours,
         "ours_average": ours_average,
+        "behaviour": behaviour_scores(runs),
         "paper": {d: dict(paper.TABLE2[d]) for d in paper.DATASETS},
         "paper_domain_std": dict(paper.TABLE2_DOMAIN_STD),
         "paper_printed_average": dict(paper.TABLE2_PRINTED_AVERAGE),
@@ -124,6 +147,16 @@ def _table2_numbers(runs: pd.DataFrame) -> dict:
             for m in paper.TABLE2_METHODS
         },
     }
+
+
+def behaviour_scores(runs: pd.DataFrame) -> dict[str, float | None]:
+    """dataset -> the behaviour data's normalised score, as its dataset manifest records it
+    (None where no run's manifest does)."""
+    out = {}
+    for dataset in paper.DATASETS:
+        known = runs[runs.dataset == dataset].behaviour_score.dropna()
+        out[dataset] = rounded(float(known.iloc[0])) if len(known) else None
+    return out
 
 
 def _provenance(runs: pd.DataFrame) -> dict[str, str]:
@@ -147,10 +180,12 @@ def _table2_table(t: dict, provenance: dict[str, str]) -> Table:
             else t["paper"][d][m]
             for m in paper.TABLE2_METHODS
         ]
-        rows.append([d, provenance.get(d), *ours, *published])
+        behaviour = t["behaviour"][d]
+        rows.append([d, provenance.get(d), behaviour, *ours, *published])
     rows.append(
         [
             "average (ours: over datasets; paper: as printed)",
+            "",
             "",
             *(t["ours_average"][m] for m in OURS),
             *(t["paper_printed_average"][m] for m in paper.TABLE2_METHODS),
@@ -160,6 +195,7 @@ def _table2_table(t: dict, provenance: dict[str, str]) -> Table:
         [
             "paper: average of its printed cells",
             "",
+            "",
             *[""] * len(OURS),
             *(fmt(t["paper_recomputed_average"][m], 2) for m in paper.TABLE2_METHODS),
         ]
@@ -167,11 +203,14 @@ def _table2_table(t: dict, provenance: dict[str, str]) -> Table:
     header = [
         "dataset",
         "our data, budget",
+        "behaviour (our data)",
         *(f"ours {OURS_LABELS.get(m, m)}" for m in OURS),
         *(f"paper {m}" for m in paper.TABLE2_METHODS),
     ]
     notes = [
-        "Ours: mean ± std (seeds). The paper's DOMAIN column carries its printed ± std.",
+        "Ours: mean ± sample std (n − 1) over seeds (the count in brackets; no std for one "
+        "seed). The paper's DOMAIN column carries its printed ± std. Behaviour: the normalised "
+        "score of our dataset's own episodes.",
         "Ours COMBO is COMBO as published (every row's state in its penalty, 10 uniform + 10 "
         "π(·|s) + 10 π(·|s′) actions, deterministic backup, 3 × 256 networks, its per-dataset "
         "β and H); ours MOPO is MOPO as published (5 % real data, max ‖σ‖ over all members, "
@@ -189,10 +228,62 @@ def _table2_table(t: dict, provenance: dict[str, str]) -> Table:
 
 
 def _ours_cell(cell: dict) -> str | None:
-    """ "mean ± std (seeds)", or None when the cell has no runs."""
+    """ "mean ± std (seeds)", "mean (1)" for one seed, or None when the cell has no runs."""
     if cell["mean"] is None:
         return None
-    return f"{fmt(cell['mean'])} ± {fmt(cell['std'])} ({cell['seeds']})"
+    spread = f" ± {fmt(cell['std'])}" if cell["std"] is not None else ""
+    return f"{fmt(cell['mean'])}{spread} ({cell['seeds']})"
+
+
+# DOMAIN against each rival per dataset: the bootstrap interval of the difference of means
+VERDICT_RESAMPLES = 10_000
+DIRECTION = {"holds": "above", "does not hold": "below"}
+
+
+def dataset_verdicts(runs: pd.DataFrame, seed: int) -> dict[str, dict]:
+    """dataset -> {rival: {difference, low, high, verdict, seeds}}: DOMAIN's mean score minus
+    the rival's (COMBO as published, and DOMAIN with ω uniform where it ran), with the 95 %
+    bootstrap interval over seeds (``report/stats.py``), and DOMAIN's against the behaviour
+    score; only where both sides have at least 2 seeds."""
+    rng = np.random.default_rng(seed)
+    out: dict = {}
+    for dataset in paper.DATASETS:
+        rows = runs[runs.dataset == dataset].dropna(subset=["score"])
+        ours = rows[rows.method == "domain"].score.to_numpy(float)
+        for rival in RIVALS:
+            theirs = rows[rows.method.map(METHOD_NAMES) == rival].score.to_numpy(float)
+            if min(len(ours), len(theirs)) < 2:
+                continue
+            low, high = bootstrap_difference(ours, theirs, VERDICT_RESAMPLES, rng)
+            out.setdefault(dataset, {})[rival] = {
+                "difference": rounded(ours.mean() - theirs.mean()),
+                "low": rounded(low),
+                "high": rounded(high),
+                "verdict": verdict(low, high),
+                "seeds": [len(ours), len(theirs)],
+            }
+    return out
+
+
+def verdict_sentences(verdicts: dict[str, dict], behaviour: dict[str, float | None]) -> list[str]:
+    """One sentence per dataset: what DOMAIN's difference to each rival supports."""
+    lines = []
+    for dataset, rivals in verdicts.items():
+        parts = []
+        for rival, v in rivals.items():
+            interval = f"{v['difference']:+.1f}, 95 % interval [{v['low']:+.1f}, {v['high']:+.1f}]"
+            if v["verdict"] == "inconclusive":
+                parts.append(f"against {rival} inconclusive ({interval} covers 0)")
+            else:
+                parts.append(f"DOMAIN scores {DIRECTION[v['verdict']]} {rival} ({interval})")
+        seeds = next(iter(rivals.values()))["seeds"]
+        base = behaviour.get(dataset)
+        where = f" (behaviour {fmt(base)})" if base is not None else ""
+        lines.append(
+            f"- **{dataset}**{where}, {seeds[0]} DOMAIN seeds: " + "; ".join(parts) + ". "
+            "This is evidence on our generated data at this budget, not on D4RL's."
+        )
+    return lines
 
 
 # -- rliable --------------------------------------------------------------------------------
@@ -260,6 +351,69 @@ def score_matrices(runs: pd.DataFrame) -> tuple[dict[str, np.ndarray], list[str]
             columns.append(cell.score.to_numpy(float)[:seeds])
         matrices[METHOD_NAMES[method]] = np.stack(columns, axis=1)
     return matrices, tasks
+
+
+# -- the penalty readings ------------------------------------------------------------------
+READINGS = ("state", "action", "batch", "factored")  # model_based_config.OMEGA_AT, in order
+READING_METRICS = {  # final metric -> column
+    "final_score": "score",
+    "penalty_states_effective": "penalty states reached",
+    "g_floor_share": "ĝ at its floor",
+    "true_error_spearman": "Spearman(ℓ, true error)",
+}
+
+
+def readings_section(ctx: ReportContext) -> Section:
+    """DOMAIN's penalty readings on one dataset: score and the diagnostics of where the penalty
+    went (docs/design.md §6.4), mean ± sample std over seeds per reading."""
+    title = "Penalty readings (the default's choice, docs/design.md §6.4)"
+    found = ctx.found.get("readings-hopper", {})
+    runs = [ref for ref in found.values() if ref.stage == "train-policy"]
+    numbers: dict = {}
+    rows = []
+    for reading in READINGS:
+        chosen = [r for r in runs if (r.manifest.get("resolved") or {}).get("omega_at") == reading]
+        cells = numbers[reading] = {"seeds": len(chosen)}
+        for metric in READING_METRICS:
+            values = np.array(
+                [r.manifest["metrics"].get(metric) for r in chosen], dtype=float
+            )  # (seeds,); NaN where a run did not record the metric
+            values = values[np.isfinite(values)]
+            cells[metric] = {
+                "mean": rounded(values.mean(), 3) if len(values) else None,
+                "std": rounded(values.std(ddof=1), 3) if len(values) > 1 else None,
+            }
+        rows.append([reading, len(chosen), *(_spread(cells[m]) for m in READING_METRICS)])
+    table = Table(
+        "readings",
+        ["reading", "seeds", *READING_METRICS.values()],
+        rows,
+        [
+            "Mean ± sample std over seeds of each run's last evaluations. Penalty states "
+            "reached: the model states the penalty's gradient on Q reaches per update (of the "
+            "batch's model rows); ĝ at its floor: the share of pairs whose weight sits at the "
+            "clip's floor; Spearman(ℓ, true error): ℓ against the simulator's true model error "
+            "on fresh rollouts (agents/true_error_probe.py)."
+        ],
+        title=title,
+        digits=3,
+    )
+    datasets = sorted({"{env}-{level}".format(**r.manifest["dataset"]) for r in runs})
+    md = [
+        f"DOMAIN (λ, H of the paper) with each reading of ω, on {', '.join(datasets) or MISSING}.",
+        "",
+        to_markdown(table),
+        ctx.missing_note("readings-hopper"),
+        artifact_list(runs),
+    ]
+    return Section(title, "\n".join(md), [table], numbers)
+
+
+def _spread(cell: dict) -> str | None:
+    """ "mean ± std", the mean alone for one seed, None for none."""
+    if cell["mean"] is None:
+        return None
+    return f"{cell['mean']:.3f}" + (f" ± {cell['std']:.3f}" if cell["std"] is not None else "")
 
 
 # -- Tables 5 and 44 ------------------------------------------------------------------------

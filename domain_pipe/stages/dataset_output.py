@@ -16,9 +16,12 @@ def publish_dataset(
     env: str,
     level: str | None,
     metadata: dict | None = None,
+    behaviour: dict | None = None,
 ) -> StageResult:
     """Write ``batch`` into the artifact; metrics = ``dataset info``'s summary (behaviour
-    returns and normalised score), manifest ``dataset`` = env, level and source."""
+    returns and normalised score), manifest ``dataset`` = env, level, source, the behaviour
+    score (normalised; None without D4RL reference returns) and, for data rolled from a trained
+    policy, ``behaviour`` (which run and snapshot, the level it reached)."""
     summary = describe(batch, env)
     write_d4rl(
         ctx.out_dir / DATASET_FILE,
@@ -34,5 +37,13 @@ def publish_dataset(
     return StageResult(
         outputs={"dataset": DATASET_FILE},
         metrics=summary,
-        extra={"dataset": {"env": env, "level": level, "source": batch.source}},
+        extra={
+            "dataset": {
+                "env": env,
+                "level": level,
+                "source": batch.source,
+                "behaviour_score": summary["normalized_score"],
+                **({"behaviour": behaviour} if behaviour else {}),
+            }
+        },
     )

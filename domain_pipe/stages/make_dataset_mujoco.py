@@ -80,6 +80,30 @@ def _rollout(ctx: RunContext, actor: TanhGaussianActor, part: str, seed: int) ->
     )
 
 
+def behaviour_of(sac: ArtifactRef, level: str) -> dict:
+    """Where a level's data came from: the SAC run (its key, steps, cap, target and the expert
+    level it reached) and the snapshot step of each policy the level rolls or replays."""
+    summary = json.loads(sac.file("snapshots").read_text())
+    metrics = sac.manifest.get("metrics") or {}
+    steps = {"medium": summary["medium_step"], "expert": summary["expert_step"]}
+    return {
+        "sac": sac.key,
+        **{
+            name: metrics.get(name)
+            for name in (
+                "sac_steps",
+                "step_cap",
+                "target_score",
+                "target_reached",
+                "expert_eval_return",
+                "expert_eval_score",
+                "medium_eval_score",
+            )
+        },
+        "snapshot_steps": {part: steps[part] for part in level.split("-") if part in steps},
+    }
+
+
 def _policy_dataset(ctx: RunContext) -> TransitionBatch:
     from domain_pipe.data.collect import concatenate
 
@@ -127,7 +151,8 @@ def _head(batch: TransitionBatch, count: int, name: str) -> TransitionBatch:
 
 def run_policy(ctx: RunContext) -> StageResult:
     params: MakeMujocoDatasetParams = ctx.params
-    return publish_dataset(ctx, _policy_dataset(ctx), params.env, params.level)
+    behaviour = behaviour_of(ctx.inputs["sac"], params.level)
+    return publish_dataset(ctx, _policy_dataset(ctx), params.env, params.level, behaviour=behaviour)
 
 
 STAGE = StageSpec(

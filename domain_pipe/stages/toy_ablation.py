@@ -33,6 +33,7 @@ import numpy as np
 from domain_pipe.core.errors import UserError
 from domain_pipe.data.checks import require_fraction, require_nonnegative, require_positive
 from domain_pipe.data.d4rl import read_d4rl
+from domain_pipe.report.stats import bootstrap_difference, verdict
 from domain_pipe.stages.plot_toy_model import toy_model_table
 from domain_pipe.store.stage import RunContext, StageResult, StageSpec
 
@@ -117,21 +118,6 @@ def _disc_report(agent, model_env, states, params, generator) -> dict:
     )
     keep = ("spearman", "spearman_in_support", "spearman_out_of_support", "floor_share_kl")
     return {k: report[k] for k in (*keep, "floor_share_k3", "log_ratio_mean")}
-
-
-def bootstrap_difference(
-    a: np.ndarray, b: np.ndarray, resamples: int, rng: np.random.Generator
-) -> tuple[float, float]:
-    """95% percentile interval of mean(a) − mean(b), resampling each group's seeds."""
-    da = rng.choice(a, (resamples, len(a))).mean(axis=1)
-    db = rng.choice(b, (resamples, len(b))).mean(axis=1)
-    low, high = np.percentile(da - db, [2.5, 97.5])
-    return float(low), float(high)
-
-
-def verdict(low: float, high: float) -> str:
-    """ "holds" (interval above 0), "does not hold" (below), else "inconclusive"."""
-    return "holds" if low > 0 else "does not hold" if high < 0 else "inconclusive"
 
 
 METRICS = ("q_accurate", "selective", "argmax_a", "q_in_support")

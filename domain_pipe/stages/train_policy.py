@@ -40,8 +40,9 @@ if TYPE_CHECKING:
 AGENT_FILE = "agent.pt"
 EVAL_FILE = "eval.jsonl"
 CURVE_FILE = "learning_curve.png"
-# logged diagnostics of where the penalty goes, kept as final metrics (their last evaluations)
-PENALTY_DIAGNOSTICS = ("penalty_states_effective", "g_floor_share")
+# logged diagnostics of where the penalty goes and whether ℓ sees the model's true error, kept as
+# final metrics (their last evaluations; absent where a run does not log them)
+PENALTY_DIAGNOSTICS = ("penalty_states_effective", "g_floor_share", "true_error_spearman")
 
 
 @dataclass(frozen=True)

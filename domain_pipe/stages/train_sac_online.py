@@ -1,9 +1,10 @@
 """Stage ``train-sac-online``: the online SAC run whose snapshots every MuJoCo dataset level uses.
 
-D4RL's recipe (docs/design.md §2): one SAC run per env; ``expert`` is its final policy,
-``medium`` an early-stopped snapshot at about a third of the expert's return, ``medium-replay``
-its replay buffer until that snapshot. The run checkpoints into the key's scratch area, so an
-interrupted ``make-dataset`` resumes it.
+D4RL's recipe (docs/design.md §2.4): one SAC run per env, trained until its level (the mean
+return of its last evaluations) reaches ``online.target_score`` or the ``online.total_steps``
+cap; ``expert`` is its final policy, ``medium`` an early-stopped snapshot at about a third of the
+expert's return, ``medium-replay`` its replay buffer until that snapshot. The run checkpoints
+into the key's scratch area, so an interrupted ``make-dataset`` resumes it.
 """
 
 from __future__ import annotations
@@ -12,9 +13,7 @@ import json
 import shutil
 from dataclasses import dataclass, field
 
-import numpy as np
-
-from domain_pipe.agents.online_config import OnlineSACConfig
+from domain_pipe.agents.online_config import OnlineSACConfig, run_level
 from domain_pipe.core.precision import PRECISIONS
 from domain_pipe.data.checks import require_choice, require_nonnegative
 from domain_pipe.data.d4rl import write_d4rl
@@ -28,7 +27,6 @@ REPLAY_FILE = "replay.hdf5"
 EVAL_FILE = "eval.jsonl"
 SUMMARY_FILE = "snapshots.json"
 MEDIUM_FRACTION = 1 / 3  # medium = earliest snapshot reaching this share of the expert's return
-EXPERT_EVALS = 3  # the expert return is the mean of the last evaluations
 
 
 def d4rl_online_config() -> OnlineSACConfig:
@@ -49,11 +47,14 @@ class TrainSACOnlineParams:
         require_choice(self, "precision", PRECISIONS)
 
 
-def choose_medium(eval_log: list[dict], snapshot_steps: list[int]) -> tuple[int, float, float]:
+def choose_medium(
+    eval_log: list[dict], snapshot_steps: list[int], level_evals: int
+) -> tuple[int, float, float]:
     """(medium step, its eval return, expert return): the earliest snapshot whose evaluation
-    reaches MEDIUM_FRACTION of the expert return (mean of the last EXPERT_EVALS evaluations)."""
+    reaches MEDIUM_FRACTION of the expert return (the run's final level: the mean of its last
+    ``level_evals`` evaluations)."""
     returns = {int(r["step"]): float(r["return_mean"]) for r in eval_log}
-    expert = float(np.mean([r["return_mean"] for r in eval_log[-EXPERT_EVALS:]]))
+    expert = run_level(eval_log, level_evals)
     candidates = [s for s in sorted(snapshot_steps) if s in returns]
     for step in candidates:
         if returns[step] >= MEDIUM_FRACTION * expert:
@@ -84,7 +85,7 @@ def run(ctx: RunContext) -> StageResult:
         precision=params.precision,
     )
     medium_step, medium_return, expert_return = choose_medium(
-        result.eval_log, list(result.snapshots)
+        result.eval_log, list(result.snapshots), params.online.level_evals
     )
     for step, path in result.snapshots.items():
         shutil.copyfile(path, ctx.out_dir / f"actor_{step}.pt")
@@ -101,16 +102,22 @@ def run(ctx: RunContext) -> StageResult:
         "snapshots": {str(s): f"actor_{s}.pt" for s in result.snapshots},
     }
     (ctx.out_dir / SUMMARY_FILE).write_text(json.dumps(summary, indent=2))
+    target = params.online.target_score
+    expert_score = normalized_score(params.env, expert_return)
     metrics = {
+        "sac_steps": result.steps,
+        "step_cap": params.online.total_steps,
+        "target_score": target,
+        "target_reached": None if target is None else bool(expert_score >= target),
         "medium_step": medium_step,
         "medium_eval_return": medium_return,
         "expert_eval_return": expert_return,
         "medium_eval_score": normalized_score(params.env, medium_return),
-        "expert_eval_score": normalized_score(params.env, expert_return),
+        "expert_eval_score": expert_score,
     }
     ctx.log(
-        f"sac {params.env}: expert eval return {expert_return:.1f}, medium = step "
-        f"{medium_step} (eval return {medium_return:.1f})"
+        f"sac {params.env}: {reached_text(metrics)}; medium = step {medium_step} "
+        f"(eval return {medium_return:.1f})"
     )
     return StageResult(
         outputs={"replay": REPLAY_FILE, "eval_log": EVAL_FILE, "snapshots": SUMMARY_FILE},
@@ -118,15 +125,24 @@ def run(ctx: RunContext) -> StageResult:
     )
 
 
-def summarise(manifest: dict) -> str:
-    """``expert return 3210.5 (score 98.7)``: the final policy's evaluation."""
-    metrics = metrics_of(manifest)
-    if metrics.get("expert_eval_return") is None:
-        return ""
+def reached_text(metrics: dict) -> str:
+    """``expert return 3110.5 (score 95.6) after 312000 of 400000 steps, target 93 reached``:
+    the level the run ended at, its steps and cap, and whether it met its target."""
     text = f"expert return {number(metrics['expert_eval_return'], '.1f')}"
     if metrics.get("expert_eval_score") is not None:
         text += f" (score {number(metrics['expert_eval_score'], '.1f')})"
+    if metrics.get("sac_steps") is not None:  # manifests made before the target existed lack it
+        text += f" after {metrics['sac_steps']} of {metrics['step_cap']} steps"
+    if metrics.get("target_score") is not None:
+        verdict = "reached" if metrics["target_reached"] else "not reached (the cap ended it)"
+        text += f", target {number(metrics['target_score'], 'g')} {verdict}"
     return text
+
+
+def summarise(manifest: dict) -> str:
+    """The final policy's evaluation (``reached_text``), as ``status`` and ``list`` show it."""
+    metrics = metrics_of(manifest)
+    return "" if metrics.get("expert_eval_return") is None else reached_text(metrics)
 
 
 STAGE = StageSpec(

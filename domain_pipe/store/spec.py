@@ -159,13 +159,20 @@ def _expand_input(key: str, value: str | list, nodes: dict, where: str) -> dict[
     """An input, or a pattern of inputs: ``run_*: toy-abl-*`` wires one input per node whose
     name matches (``run_domain-s0: toy-abl-domain-s0``, ...), the ``*`` part carried over; a
     list of patterns (``cell_*: [t5-*-s0, t5-*-s1]``) wires every node any of them matches,
-    the input named after the whole node (``cell_t5-hopper-medium-l0.5-h1-s0``)."""
+    the input named after the whole node (``cell_t5-hopper-medium-l0.5-h1-s0``); a member
+    without ``*`` names one node."""
     if isinstance(value, list):
         if key.count("*") != 1:
             raise PipelineError(f"{where}: input pattern {key} needs one *")
         out: dict[str, str] = {}
-        for pattern in value:
-            for node in _expand_input(key, str(pattern), nodes, where).values():
+        for pattern in map(str, value):
+            if "*" in pattern:
+                matched = list(_expand_input(key, pattern, nodes, where).values())
+            elif pattern in nodes:
+                matched = [pattern]
+            else:
+                raise PipelineError(f"{where}: input {pattern!r} is no node")
+            for node in matched:
                 out[key.replace("*", node)] = node
         return out
     if "*" not in key and "*" not in value:

@@ -19,6 +19,7 @@ from domain_pipe.agents.model_based_trainer import (
     CHECKPOINT_NAME,
     ModelBasedResult,
     collect_rollouts,
+    final_metric,
     final_scores,
     offline_buffer_from,
     train_offline,
@@ -425,6 +426,13 @@ def test_final_score_is_the_mean_of_the_last_evaluations_never_the_best() -> Non
     ]
     assert final_scores(log, 5) == (40.0, 400.0)
     assert final_scores([{"normalized_score": None, "return_mean": 3.0}], 5) == (None, 3.0)
+
+
+def test_a_final_metric_skips_evaluations_without_a_finite_value() -> None:
+    log = [{"true_error_spearman": v} for v in (0.9, 0.2, float("nan"), 0.4)] + [{}]
+    # the last 4: 0.2, NaN (a Spearman of constant inputs), 0.4 and a record without it
+    assert final_metric(log, "true_error_spearman", 4) == pytest.approx(0.3)
+    assert final_metric(log[2:3], "true_error_spearman", 4) is None
 
 
 @pytest.mark.parametrize("algo", ["domain", "mopo"])

@@ -28,7 +28,7 @@ from domain_pipe.agents.sac import SAC
 from domain_pipe.agents.sac_config import SACConfig
 from domain_pipe.agents.seed_stack import SeedStack
 from domain_pipe.agents.trainer import CHECKPOINT_NAME, Checkpointer
-from domain_pipe.core.errors import StageError
+from domain_pipe.core.errors import StageError, UserError
 
 OBS, ACT = 3, 2
 SEED = 11
@@ -440,3 +440,47 @@ def test_online_resume_refuses_a_different_run(tmp_path, recorder, online_fakes)
         online_fakes(tmp_path, recorder(), short, seed=SEED + 1)
     with pytest.raises(StageError, match="start_steps"):
         online_fakes(tmp_path, recorder(), replace(short, start_steps=10))
+
+
+@pytest.fixture
+def scripted_returns(monkeypatch: pytest.MonkeyPatch):
+    """Evaluation k (1, 2, ...) returns ``returns[k - 1]`` for every episode; a target score
+    is a return on the toy env (which has no D4RL reference returns)."""
+
+    def script(returns: list[float]) -> None:
+        rounds = iter(returns)
+
+        def evaluate_policy(agent, env, seeds, *args, **kwargs):
+            value = next(rounds)
+            return [value] * len(seeds), [10] * len(seeds)
+
+        monkeypatch.setattr(online, "evaluate_policy", evaluate_policy)
+        monkeypatch.setattr(online, "score_return", lambda env, score: score)
+
+    return script
+
+
+def test_online_stops_at_the_evaluation_where_the_level_reaches_the_target(
+    tmp_path, recorder, online_fakes, scripted_returns
+) -> None:
+    # level = mean of the last 2 evaluations: 1, 2.5, 3.5, 5.5 → 4.5 is first reached at the
+    # 4th evaluation (step 40), long before the cap
+    scripted_returns([1.0, 4.0, 3.0, 8.0, 9.0])
+    config = replace(ONLINE, total_steps=200, eval_every=10, target_score=4.5, level_evals=2)
+    result = online_fakes(tmp_path, recorder(), config)
+    assert result.steps == 40 and [r["step"] for r in result.eval_log] == [10, 20, 30, 40]
+    assert max(result.snapshots) == 40 and len(result.replay) == 40
+
+
+def test_online_runs_to_the_cap_when_the_target_is_never_reached(
+    tmp_path, recorder, online_fakes, scripted_returns
+) -> None:
+    scripted_returns([1.0, 4.0, 3.0, 4.0, 4.0, 4.0])
+    config = replace(ONLINE, total_steps=60, eval_every=10, target_score=4.5, level_evals=2)
+    result = online_fakes(tmp_path, recorder(), config)
+    assert result.steps == 60 and len(result.eval_log) == 6
+
+
+def test_online_target_needs_reference_returns(tmp_path, recorder, online_fakes) -> None:
+    with pytest.raises(UserError, match="reference returns"):
+        online_fakes(tmp_path, recorder(), replace(ONLINE, target_score=93.0))

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from domain_pipe.data.scores import REF_RETURNS, env_from_name, normalized_score
+from domain_pipe.data.scores import REF_RETURNS, env_from_name, normalized_score, score_return
 
 
 @pytest.mark.parametrize("env", sorted(REF_RETURNS))
@@ -32,6 +32,14 @@ def test_arrays_and_dataset_names() -> None:
 
 def test_toy_has_no_reference() -> None:
     assert normalized_score("toy", 5.0) is None
+    assert score_return("toy", 50.0) is None
+
+
+@pytest.mark.parametrize("env", sorted(REF_RETURNS))
+def test_score_return_inverts_the_normalised_score(env: str) -> None:
+    assert score_return(env, 0.0) == pytest.approx(REF_RETURNS[env][0], abs=1e-9)
+    assert normalized_score(env, score_return(env, 93.0)) == pytest.approx(93.0, abs=1e-9)
+    assert score_return("hopper-medium-v2", 93.0) == pytest.approx(3006.5, abs=0.1)  # ≥ 3000
 
 
 @pytest.mark.parametrize(

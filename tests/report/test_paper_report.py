@@ -22,6 +22,8 @@ from domain_pipe.report.table_sections import paper_selection_note, score_matric
 from domain_pipe.report.tables import from_json, to_latex, to_markdown
 
 REPS = 500
+READINGS_REACHED = {"state": 128.0, "action": 128.0, "batch": 12.0, "factored": 90.0}
+BEHAVIOUR = {"hopper-medium-replay": 21.4, "walker2d-medium": 37.0}  # datasets' own scores
 
 
 class FakeStore:
@@ -72,7 +74,12 @@ def policy(
             "seed": seed,
             "method": {"algo": algo, "omega": omega, "total_steps": 300, "eval_episodes": 2},
         },
-        "dataset": {"env": env, "level": level, "source": "generated:make-dataset-mujoco/x"},
+        "dataset": {
+            "env": env,
+            "level": level,
+            "source": "generated:make-dataset-mujoco/x",
+            "behaviour_score": BEHAVIOUR[dataset],
+        },
         "metrics": {"final_score": score, "steps": 300},
         "inputs": {"model": {"stage": "fit-model", "key": model_key}},
     }
@@ -171,6 +178,17 @@ def synthetic(tmp_path_factory) -> tuple[dict, dict]:
             },
         )
     }
+    found["readings-hopper"] = {}
+    for at, reached in READINGS_REACHED.items():
+        for seed in range(3):
+            ref = policy(store, "domain", "hopper-medium-replay", seed, 40.0 + seed, "m")
+            ref.manifest["resolved"] = {"omega": "kl", "omega_at": at}
+            ref.manifest["metrics"].update(
+                penalty_states_effective=reached + seed,
+                g_floor_share=0.1,
+                true_error_spearman=0.25 if at != "state" else None,
+            )
+            found["readings-hopper"][f"readings-hopper-medium-replay-{at}-s{seed}"] = ref
     missing = {"table2": ["t2-domain-hopper-medium-s0"], "fig8": []}
     return found, missing
 
@@ -240,7 +258,8 @@ def test_an_empty_store_gives_a_report_of_missing_cells(tmp_path):
     assert "`domain-pipe repro fig4 --profile cpu`" in text
     assert results["tables"]["table2"]["ours"]["hopper-medium"]["DOMAIN"]["mean"] is None
     assert (
-        "| hopper-medium | missing | missing | missing | missing | missing | 70.3 ± 8.9 |" in text
+        "| hopper-medium | missing | missing | missing | missing | missing | missing | 70.3 ± 8.9 |"
+        in text
     )
 
 
@@ -253,7 +272,7 @@ def test_every_figure_renders_and_every_number_is_in_both_tables(report):
     assert (out / "ablation" / "ablation.md").exists()
     markdown = (out / "README.md").read_text()
     latex = {p.stem: p.read_text() for p in (out / "tables").glob("*.tex")}
-    assert set(latex) == {"table2", "rliable", "table5", "table44", "cost"}
+    assert set(latex) == {"table2", "rliable", "readings", "table5", "table44", "cost"}
     shown_md = {float(x) for x in re.findall(r"-?\d+\.\d+", markdown)}
     for section, text in latex.items():
         shown_tex = {float(x) for x in re.findall(r"-?\d+\.\d+", text)}
@@ -264,6 +283,55 @@ def test_every_figure_renders_and_every_number_is_in_both_tables(report):
     assert paper_selection_note() in markdown
     assert "higher than COMBO's: holds" in markdown and "0.0140 inside, 0.0280 outside" in markdown
     assert results["tables"]["table2"]["ours"]["hopper-medium-replay"]["DOMAIN"]["seeds"] == 3
+
+
+def test_table2_has_the_behaviour_score_sample_stds_and_a_verdict_per_dataset(report):
+    out, results = report
+    text = (out / "README.md").read_text()
+    table = results["tables"]["table2"]
+    assert table["behaviour"]["hopper-medium-replay"] == 21.4
+    assert table["behaviour"]["hopper-medium"] is None  # no runs there
+    runs = results["extra"]["table2"]["runs"]
+    combo = [runs[f"hopper-medium-replay/combo/s{s}"]["score"] for s in range(3)]
+    cell = table["ours"]["hopper-medium-replay"]["COMBO"]
+    assert cell["std"] == round(float(np.std(combo, ddof=1)), 1) and cell["seeds"] == 3
+    # DOMAIN is 10 above COMBO and 5 above DOMAIN, ω uniform, with noise of std 1
+    verdicts = results["extra"]["table2"]["verdicts"]["hopper-medium-replay"]
+    assert verdicts["COMBO"]["verdict"] == verdicts["DOMAIN, ω uniform"]["verdict"] == "holds"
+    assert verdicts["COMBO"]["low"] > 5 and verdicts["COMBO"]["seeds"] == [3, 3]
+    assert (
+        "- **hopper-medium-replay** (behaviour 21.4), 3 DOMAIN seeds: DOMAIN scores above COMBO"
+        in text
+    )
+    assert "| hopper-medium-replay | generated, 300 steps | 21.4 |" in text
+
+
+def test_the_readings_table_shows_each_readings_diagnostics_over_its_seeds(report):
+    out, results = report
+    readings = results["tables"]["readings"]
+    assert list(readings) == ["state", "action", "batch", "factored"]
+    assert readings["batch"]["seeds"] == 3
+    assert readings["batch"]["penalty_states_effective"] == {"mean": 13.0, "std": 1.0}
+    assert readings["state"]["true_error_spearman"] == {"mean": None, "std": None}  # unlogged
+    text = (out / "README.md").read_text()
+    assert "| batch | 3 | 41.000 ± 1.000 | 13.000 ± 1.000 | 0.100 ± 0.000 | 0.250 ± 0.000 |" in text
+
+
+def test_a_dataset_verdict_is_inconclusive_when_the_interval_covers_0():
+    from domain_pipe.report.table_sections import dataset_verdicts, verdict_sentences
+
+    rows = [
+        {"dataset": "hopper-medium", "method": method, "seed": seed, "score": score}
+        for method, scores in (("domain", [40.0, 60.0, 50.0]), ("combo", [45.0, 55.0, 52.0]))
+        for seed, score in enumerate(scores)
+    ]
+    rows.append({"dataset": "walker2d-medium", "method": "domain", "seed": 0, "score": 1.0})
+    verdicts = dataset_verdicts(pd.DataFrame(rows), seed=0)
+    assert set(verdicts) == {"hopper-medium"}  # one seed and no COMBO: no verdict
+    assert verdicts["hopper-medium"]["COMBO"]["verdict"] == "inconclusive"
+    (sentence,) = verdict_sentences(verdicts, {"hopper-medium": 44.1})
+    assert "against COMBO inconclusive (-0.7, 95 % interval [" in sentence
+    assert "covers 0)" in sentence and "(behaviour 44.1)" in sentence
 
 
 def test_fig7_is_drawn_on_0_to_100_with_n_missing_panels_and_the_budget(synthetic):
@@ -299,7 +367,7 @@ def test_results_print_each_table_as_the_readme_and_its_tex_file_show_it(report)
     out, results = report
     markdown = (out / "README.md").read_text()
     printed = results["printed"]
-    assert set(printed) == {"table2", "rliable", "table5", "table44", "cost", "fig6_q"}
+    assert set(printed) == {"table2", "rliable", "readings", "table5", "table44", "cost", "fig6_q"}
     for key, data in printed.items():
         table = from_json(data)
         assert to_markdown(table) in markdown, key

@@ -52,7 +52,12 @@ def test_local_d4rl_name_is_imported_with_its_digest(pipeline, tmp_path):
     outcome, source = dataset_artifact(pipeline, "hopper-medium-v2", "smoke", "cpu", Hooks())
     assert source.kind == "d4rl" and outcome.ref.stage == "import-dataset"
     meta = outcome.ref.manifest
-    assert meta["dataset"] == {"env": "hopper", "level": "medium", "source": f"d4rl:{path}"}
+    assert meta["dataset"] == {
+        "env": "hopper",
+        "level": "medium",
+        "source": f"d4rl:{path}",
+        "behaviour_score": meta["metrics"]["normalized_score"],  # the data's own episodes
+    }
     assert meta["params"]["path"] == str(path) and len(meta["params"]["sha256"]) == 64
     np.testing.assert_array_equal(read_d4rl(outcome.ref.file("dataset")).actions, _batch().actions)
     again, _ = dataset_artifact(pipeline, "hopper-medium-v2", "smoke", "cpu", Hooks())

@@ -119,6 +119,30 @@ def test_levels_share_one_sac_run(medium, store):
     assert json.loads(again.stdout)["cached"] is True
 
 
+def test_dataset_info_names_the_sac_run_its_steps_and_the_snapshot(medium, store):
+    sac_dir = next((store / "train-sac-online").iterdir())
+    medium_step = json.loads((sac_dir / "snapshots.json").read_text())["medium_step"]
+    args = ("dataset", "info", "hopper-medium-v2", "--profile", "smoke", "--store", str(store))
+    as_json = invoke(*args, "--json")
+    assert as_json.exit_code == 0, as_json.stderr
+    behaviour = json.loads(as_json.stdout)["behaviour"]
+    assert behaviour["sac"] == sac_dir.name and behaviour["snapshot_steps"] == {
+        "medium": medium_step
+    }
+    # the smoke SAC has no target: it runs its 3000 steps, and the record says so
+    assert (behaviour["sac_steps"], behaviour["step_cap"], behaviour["target_score"]) == (
+        3000,
+        3000,
+        None,
+    )
+    text = invoke(*args).stdout
+    assert (
+        f"behaviour:   SAC run {sac_dir.name[:8]}: expert return "
+        f"{behaviour['expert_eval_return']:.1f} (score {behaviour['expert_eval_score']:.1f}) "
+        f"after 3000 of 3000 steps; snapshot: medium at step {medium_step}"
+    ) in text
+
+
 @pytest.mark.parametrize(
     "args, message",
     [

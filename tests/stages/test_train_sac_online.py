@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from domain_pipe.core.graph_file import find_graph
-from domain_pipe.stages.train_sac_online import choose_medium
+from domain_pipe.stages.train_sac_online import choose_medium, summarise
 from domain_pipe.store.pipeline import Hooks, Pipeline, load_pipeline
 from domain_pipe.store.store import Store
 
@@ -72,5 +72,23 @@ def test_choose_medium_takes_the_earliest_snapshot_at_a_third_of_expert():
         {"step": s, "return_mean": r}
         for s, r in [(1, 10), (2, 200), (3, 400), (4, 900), (5, 900), (6, 900)]
     ]
-    assert choose_medium(log, [1, 2, 3, 4, 5, 6]) == (3, 400.0, 900.0)
-    assert choose_medium(log, [1, 2, 4, 5, 6])[0] == 4  # only snapshots count
+    assert choose_medium(log, [1, 2, 3, 4, 5, 6], 3) == (3, 400.0, 900.0)
+    assert choose_medium(log, [1, 2, 4, 5, 6], 3)[0] == 4  # only snapshots count
+    assert choose_medium(log, [1, 2, 3, 4, 5, 6], 4) == (3, 400.0, 775.0)  # level: last 4 evals
+
+
+@pytest.mark.parametrize("target, steps", [(-50.0, 200), (1000.0, 400)])
+def test_the_stage_records_steps_cap_and_whether_the_target_was_reached(tmp_path, target, steps):
+    # -50: below any return, reached at the first evaluation; 1000: never, the cap ends it
+    pipeline = _pipeline(tmp_path)
+    online = {**TINY["online"], "total_steps": 400, "target_score": target, "level_evals": 1}
+    planned = pipeline.plan_stage("train-sac-online", "smoke", {**TINY, "online": online})
+    outcome = pipeline.execute(planned, {}, "smoke", "cpu", Hooks())
+    metrics = outcome.ref.manifest["metrics"]
+    assert metrics["sac_steps"] == steps and metrics["step_cap"] == 400
+    assert metrics["target_score"] == target and metrics["target_reached"] == (steps == 200)
+    assert json.loads(outcome.ref.file("snapshots").read_text())["expert_step"] == steps
+    verdict = "reached" if steps == 200 else "not reached (the cap ended it)"
+    assert f"after {steps} of 400 steps, target {target:g} {verdict}" in summarise(
+        outcome.ref.manifest
+    )

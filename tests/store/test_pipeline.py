@@ -294,6 +294,22 @@ def test_a_list_of_patterns_wires_every_match_named_after_its_node(tmp_path: Pat
     assert inputs == {f"r_{n}": n for n in names}
 
 
+def test_a_list_member_without_a_star_names_one_node(tmp_path: Path) -> None:
+    path = tmp_path / "stages.yaml"
+    text = (
+        "stages: {s: {module: m}}\n"
+        "nodes:\n"
+        "  run-{v}-s{seed}: {foreach: {v: [a, b], seed: [0, 1]}, stage: s}\n"
+        "  some: {stage: s, inputs: {'r_*': ['run-a-*', %s]}}\n"
+    )
+    path.write_text(text % "run-b-s1")
+    inputs = load_pipeline(path).nodes["some"].inputs
+    assert inputs == {f"r_{n}": n for n in ["run-a-s0", "run-a-s1", "run-b-s1"]}
+    path.write_text(text % "run-c-s0")
+    with pytest.raises(PipelineError, match="'run-c-s0' is no node"):
+        load_pipeline(path)
+
+
 def test_a_target_may_name_other_members_per_profile(tmp_path: Path) -> None:
     path = tmp_path / "stages.yaml"
     path.write_text(
