@@ -313,7 +313,15 @@ REPORT_TARGETS = {
     "readings-hopper": ("train-policy",),
     "table5": ("sweep-table",),
     "table44": ("sweep-table",),
-    "cost": ("train-policy", "fit-model"),
+    # the cost table reads the policies and models; its build-time table every stage of the chain
+    "cost": (
+        "train-policy",
+        "fit-model",
+        "train-sac-online",
+        "make-dataset-mujoco",
+        "make-dataset-random",
+        "import-dataset",
+    ),
     "fig4": ("eval-model-error",),
     "fig6": ("plot-toy-data", "plot-toy-model", "toy-q-analysis"),
     "toy-ablation": ("toy-ablation",),

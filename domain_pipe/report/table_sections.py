@@ -400,7 +400,8 @@ def readings_section(ctx: ReportContext) -> Section:
     )
     datasets = sorted({"{env}-{level}".format(**r.manifest["dataset"]) for r in runs})
     md = [
-        f"DOMAIN (λ, H of the paper) with each reading of ω, on {', '.join(datasets) or MISSING}.",
+        "DOMAIN (λ, H of the paper) with each reading of ω, "
+        + (f"on {', '.join(datasets)}." if datasets else "no runs in the store yet."),
         "",
         to_markdown(table),
         ctx.missing_note("readings-hopper"),
@@ -530,8 +531,58 @@ def cost_section(ctx: ReportContext) -> Section:
             + ", ".join(f"{m} (printed {printed[m]}, recomputed {recomputed[m]})" for m in differs)
             + "."
         )
+    build, build_table = stage_times(found), None
+    if build:
+        build_table = _build_time_table(build)
+        md += [
+            "",
+            "Build time by stage kind, every artifact of the section's targets (data, models, "
+            "policies; seconds of each artifact's last build segment, summed: core time, not "
+            "the wall time of a parallel build):",
+            "",
+            to_markdown(build_table),
+        ]
     md += [ctx.missing_note("cost"), artifact_list(found.values())]
-    return Section(table.title, "\n".join(md), [table], numbers)
+    tables = [table, build_table] if build_table else [table]
+    return Section(table.title, "\n".join(md), tables, numbers, {"build_time": build})
+
+
+def stage_times(found: dict[str, ArtifactRef]) -> dict[str, dict]:
+    """stage -> {artifacts, total_s, mean_s} over the distinct artifacts with a recorded wall
+    time, in the order the stages first appear, then "all"."""
+    walls: dict[str, dict[str, float]] = {}
+    for ref in found.values():
+        wall = ref.manifest.get("timing", {}).get("wall_s")
+        if wall is not None:
+            walls.setdefault(ref.stage, {})[ref.key] = float(wall)
+    out = {
+        stage: {
+            "artifacts": len(by_key),
+            "total_s": rounded(sum(by_key.values())),
+            "mean_s": rounded(sum(by_key.values()) / len(by_key)),
+        }
+        for stage, by_key in walls.items()
+    }
+    if out:
+        total = sum(v for by_key in walls.values() for v in by_key.values())
+        count = sum(len(by_key) for by_key in walls.values())
+        out["all"] = {"artifacts": count, "total_s": rounded(total), "mean_s": None}
+    return out
+
+
+def _build_time_table(build: dict[str, dict]) -> Table:
+    """One row per stage kind (hours in all, minutes per artifact), then all of them."""
+    rows = [
+        [
+            stage,
+            t["artifacts"],
+            fmt(t["total_s"] / 3600, 2),
+            "" if t["mean_s"] is None else fmt(t["mean_s"] / 60),
+        ]
+        for stage, t in build.items()
+    ]
+    header = ["stage", "artifacts", "total (h)", "mean per artifact (min)"]
+    return Table("build_time", header, rows, title="Build time", breaks=[len(rows) - 1], tex=False)
 
 
 def _cost_numbers(found: dict[str, ArtifactRef]) -> dict:

@@ -463,3 +463,25 @@ def test_the_live_table_shows_states_as_text_and_a_running_cells_wall_and_eta(mo
     assert "running" in running and "60s" in running and "180s" in running  # 300 steps left
     (done,) = [line for line in text.splitlines() if "b λ=5" in line]
     assert "done" in done and "61.50" in done and "12s" in done
+
+
+@pytest.mark.parametrize(
+    "grid, profile, cells, models",
+    [
+        ("table2-hopper", "cpu", 36, 9),  # 3 datasets × 4 methods × seeds 0-2, a model per seed
+        ("table2-hopper", "smoke", 12, 3),
+        ("readings-hopper", "cpu", 12, 3),  # state, action, factored + the t2 batch runs
+        ("readings-hopper", "smoke", 4, 1),
+    ],
+)
+def test_the_hopper_grids_plan_their_cells_and_a_model_per_seed(
+    run_cli, tmp_path, grid, profile, cells, models
+):
+    stages = _json(
+        run_cli(
+            "sweep", grid, "--profile", profile, "--store", str(tmp_path), "--dry-run", "--json"
+        )
+    )["stages"]
+    kinds = [s["stage"] for s in stages]
+    assert kinds.count("train-policy") == cells and kinds.count("fit-model") == models
+    assert kinds.count("train-sac-online") == 1 and kinds[-1] == "sweep-table"

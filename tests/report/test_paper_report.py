@@ -317,6 +317,25 @@ def test_the_readings_table_shows_each_readings_diagnostics_over_its_seeds(repor
     assert "| batch | 3 | 41.000 ± 1.000 | 13.000 ± 1.000 | 0.100 ± 0.000 | 0.250 ± 0.000 |" in text
 
 
+def test_the_build_time_sums_each_stage_kinds_artifacts_once(synthetic, report):
+    out, results = report
+    found, _ = synthetic
+    build = results["extra"]["cost"]["build_time"]
+    refs = {(r.stage, r.key): r for r in found["cost"].values()}  # a run may sit in many nodes
+    walls = [r.manifest["timing"]["wall_s"] for r in refs.values()]
+    policies = [r.manifest["timing"]["wall_s"] for (s, _), r in refs.items() if s == "train-policy"]
+    assert build["train-policy"] == {
+        "artifacts": 24,
+        "total_s": round(sum(policies), 1),
+        "mean_s": round(sum(policies) / 24, 1),
+    }
+    assert build["fit-model"]["artifacts"] == 2
+    assert build["all"] == {"artifacts": 26, "total_s": round(sum(walls), 1), "mean_s": None}
+    text = (out / "README.md").read_text()
+    hours = sum(policies) / 3600
+    assert f"| train-policy | 24 | {hours:.2f} | {sum(policies) / 24 / 60:.1f} |" in text
+
+
 def test_a_dataset_verdict_is_inconclusive_when_the_interval_covers_0():
     from domain_pipe.report.table_sections import dataset_verdicts, verdict_sentences
 
@@ -367,7 +386,16 @@ def test_results_print_each_table_as_the_readme_and_its_tex_file_show_it(report)
     out, results = report
     markdown = (out / "README.md").read_text()
     printed = results["printed"]
-    assert set(printed) == {"table2", "rliable", "readings", "table5", "table44", "cost", "fig6_q"}
+    assert set(printed) == {
+        "table2",
+        "rliable",
+        "readings",
+        "table5",
+        "table44",
+        "cost",
+        "build_time",
+        "fig6_q",
+    }
     for key, data in printed.items():
         table = from_json(data)
         assert to_markdown(table) in markdown, key
