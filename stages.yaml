@@ -98,7 +98,7 @@ nodes:
     # The hidden sizes are pinned (to the default) so that the toy target is the same under
     # every profile, as its policy nodes are: the smoke profile's small model is not used here.
     params: {ensemble: {lr: 0.001, batch_size: 32, max_epochs: null,
-                        hidden: [200, 200, 200, 200]}}
+                        hidden: [64, 64, 64, 64]}}
   toy-fig6b:
     stage: plot-toy-model
     inputs: {model: toy-model}

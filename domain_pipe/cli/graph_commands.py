@@ -12,6 +12,7 @@ from domain_pipe.cli import ui
 from domain_pipe.cli.options import (
     Common,
     Given,
+    JobsOpt,
     SeedOpt,
     SetOpt,
     StackOpt,
@@ -21,7 +22,9 @@ from domain_pipe.cli.options import (
 )
 from domain_pipe.cli.show import final_outputs, print_status, toy_claims
 from domain_pipe.core.errors import UserError
+from domain_pipe.core.runtime import available_cores
 from domain_pipe.orchestration import workflows
+from domain_pipe.orchestration.parallel import run_parallel
 
 TargetArg = Annotated[
     str,
@@ -39,18 +42,25 @@ def repro(
         Optional[int], typer.Option("--seed", help="Seed (>= 0) of every stage that has one.")
     ] = None,
     stack: StackOpt = None,
+    jobs: JobsOpt = None,
     *,
     common: Common,
 ) -> None:
     """Build a target: run every stale or missing stage upstream first, reuse the rest; then
     say where its figures and tables are (and, for the toy, whether the paper's claims held).
 
+    Independent nodes build side by side (--jobs, one process and one torch thread each; the
+    log says which run beside which); Ctrl-C stops them all and a rerun resumes each.
+
     \b
     Examples:
       domain-pipe repro toy
+      domain-pipe repro toy --jobs 1 --threads 2
       domain-pipe repro fig4 --profile smoke --dry-run
       domain-pipe repro toy --set toy-domain-s0.method.cql_lambda=1
     """
+    if jobs is not None and jobs < 1:
+        raise UserError(f"--jobs: must be > 0, got {jobs}")
     pipeline, prof = common.open()
     overrides = set_overrides(set_)
     with Given({"seed": ("--seed", seed)}).named():
@@ -61,10 +71,7 @@ def repro(
         return
     # a variant no target reaches is the user's: keep it
     user = "repro" if overrides or seed is not None else None
-    device = common.compute()
-    outcomes = pipeline.run(
-        plan, prof, device, ui.RichHooks(), user=user, stack=stack_seeds(stack, device)
-    )
+    outcomes = build(pipeline, plan, prof, common, jobs, user, stack)
     ran = sum(not o.cached for o in outcomes)
     outputs, claims = final_outputs(plan, outcomes), toy_claims(outcomes)
     if common.json_out:
@@ -93,6 +100,42 @@ def repro(
             print(f"  {name:<32} {path}")
     for line in claims:
         print(line)
+
+
+def build(
+    pipeline: ui.Pipeline,
+    plan: list,
+    prof: str,
+    common: Common,
+    jobs: int | None,
+    user: str | None,
+    stack: bool | None,
+) -> list:
+    """Make a plan's nodes: ``jobs`` at a time in worker processes (``run_parallel``) where
+    more than one node is to be built, else here, one after another with all the threads."""
+    jobs = jobs or available_cores()
+    missing = sum(pipeline.store.get(p.stage.name, p.key) is None for p in plan)
+    if jobs == 1 or missing < 2:
+        device = common.compute()
+        stacked = stack_seeds(stack, device)
+        return pipeline.run(plan, prof, device, ui.RichHooks(), user=user, stack=stacked)
+    threads = common.threads or 1
+    if jobs * threads > available_cores():
+        ui.err_console.print(
+            f"warning: {jobs} jobs × {threads} threads > {available_cores()} cores: OpenMP "
+            "threads will spin-wait on shared cores (10-40x slower)",
+            markup=False,
+            highlight=False,
+        )
+    device = ui.setup_compute(common.device, 1)  # the driver only plans and checks the cache
+    ui.err_console.print(
+        f"{len(plan)} node(s), {missing} to build: up to {jobs} at a time, {threads} torch "
+        "thread(s) each",
+        markup=False,
+        highlight=False,
+    )
+    stacked = stack_seeds(stack, device)
+    return run_parallel(pipeline, plan, prof, device, jobs, threads, ui.RichHooks(), user, stacked)
 
 
 @command(omit=("dry_run", "device", "threads"))

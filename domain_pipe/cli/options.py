@@ -141,6 +141,17 @@ StackOpt = Annotated[
         "(--shared-model or --model).",
     ),
 ]
+JobsOpt = Annotated[
+    Optional[int],
+    typer.Option(
+        "--jobs",
+        "-j",
+        help="Nodes built at once, each in its own process with --threads torch threads (default "
+        "1), as make -j does; 1 builds one node after another with all the cores [default: the "
+        "cores this process may use].",
+        show_default=False,
+    ),
+]
 SharedModelOpt = Annotated[
     bool,
     typer.Option(

@@ -227,6 +227,53 @@ def _run_in_worker(job: CellJob) -> list[CellResult]:
         _IN_CELL = False
 
 
+class LocalPool:
+    """``workers`` spawned processes that make jobs as they are submitted (``run_local`` submits
+    a sweep's all at once; ``repro --jobs`` submits each node when its inputs are built).
+
+    Use it as a context manager: leaving it by an exception (Ctrl-C, the consumer closing a
+    generator) stops it (``stop``), leaving it normally waits for the workers to exit.
+    """
+
+    def __init__(self, workers: int) -> None:
+        context = multiprocessing.get_context("spawn")
+        self.events = context.Queue()
+        self.pool = ProcessPoolExecutor(
+            workers, mp_context=context, initializer=_init_worker, initargs=(self.events,)
+        )
+        self.pending: dict = {}  # future -> its job, while not finished
+
+    def __enter__(self) -> LocalPool:
+        return self
+
+    def __exit__(self, kind, value, trace) -> None:
+        if kind is None:
+            self.pool.shutdown(wait=True)
+        else:
+            self.stop()
+
+    def submit(self, job: CellJob) -> None:
+        self.pending[self.pool.submit(_run_in_worker, job)] = job
+
+    def poll(self, timeout: float = 0.2) -> Iterator[Event | CellResult]:
+        """Wait up to ``timeout`` s for a job to finish; yield the events that came meanwhile,
+        then the results of every job that finished (one per cell)."""
+        done, _ = wait(self.pending, timeout=timeout, return_when=FIRST_COMPLETED)
+        yield from _drain(self.events)
+        for future in done:
+            job = self.pending.pop(future)
+            error = future.exception()
+            if error is not None:  # the worker process itself died
+                yield from failed_cells(job, f"worker died: {error}")
+            else:
+                yield from future.result()
+
+    def stop(self) -> None:
+        """Cancel what has not started; running cells get the stop request and up to
+        ``STOP_GRACE_S`` to leave (a second Ctrl-C kills them at once)."""
+        _stop_workers(self.pool)
+
+
 def run_local(jobs: list[CellJob], workers: int) -> Iterator[Event | CellResult]:
     """Run ``jobs`` in ``workers`` spawned processes; yield progress events and results as
     they come (a result once per cell).
@@ -235,28 +282,12 @@ def run_local(jobs: list[CellJob], workers: int) -> Iterator[Event | CellResult]
     cells are cancelled, running ones get the stop request and up to ``STOP_GRACE_S`` to
     leave (a second Ctrl-C kills them at once), then the interrupt goes on.
     """
-    context = multiprocessing.get_context("spawn")
-    events = context.Queue()
-    pool = ProcessPoolExecutor(
-        workers, mp_context=context, initializer=_init_worker, initargs=(events,)
-    )
-    try:
-        pending = {pool.submit(_run_in_worker, job): job for job in jobs}
-        while pending:
-            done, _ = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
-            yield from _drain(events)
-            for future in done:
-                job = pending.pop(future)
-                error = future.exception()
-                if error is not None:  # the worker process itself died
-                    yield from failed_cells(job, f"worker died: {error}")
-                else:
-                    yield from future.result()
-        yield from _drain(events)
-    except BaseException:
-        _stop_workers(pool)
-        raise
-    pool.shutdown(wait=True)
+    with LocalPool(workers) as pool:
+        for job in jobs:
+            pool.submit(job)
+        while pool.pending:
+            yield from pool.poll()
+        yield from _drain(pool.events)
 
 
 def _stop_workers(pool: ProcessPoolExecutor) -> None:

@@ -167,35 +167,47 @@ def _stats(obs_dim: int = OBS, act_dim: int = ACT) -> tuple[torch.Tensor, torch.
     return torch.linspace(-1.0, 2.0, size), torch.linspace(0.5, 3.0, size)
 
 
+# the reference was written on another CPU: its floats are compared within these tolerances
+# (docs/design.md §10), since vector units (AVX2, AVX-512, AMX) round the last bits differently
+RTOL, ATOL = 1e-5, 1e-6
+
+
+def _close(got: torch.Tensor, want: torch.Tensor, what: str) -> None:
+    torch.testing.assert_close(got, want, rtol=RTOL, atol=ATOL, msg=what)
+
+
 def test_without_stats_reproduces_the_pre_normalisation_outputs() -> None:
     """``reference/discriminator_reference.pt`` holds the outputs of the discriminator as it was
     before input normalisation existed (written by that code: obs 2, act 1, hidden 8, lr 1e-3,
     noise 0.1, init seed 11; loss with noise seed 5; three updates with seed 7, then 4 more draws
-    from that generator). Without stats every value and every generator draw must be identical."""
+    from that generator). Without stats every value must match within float tolerance and the
+    generator must have made as many draws (its next draws agree)."""
     ref = torch.load(REFERENCE, weights_only=True)
     probe, offline, model = (ref["inputs"][k] for k in ("probe", "offline", "model"))
     probe_args = (probe["observations"], probe["actions"], probe["next_observations"])
     disc = DynamicsDiscriminator(2, 1, 8, 1e-3, 0.1, torch.Generator().manual_seed(11))
     assert not disc.normalizes_inputs and disc.state_dict().keys() == ref["init"].keys()
-    assert all(torch.equal(v, ref["init"][k]) for k, v in disc.state_dict().items())
+    for k, v in disc.state_dict().items():
+        _close(v, ref["init"][k], f"init {k}")
     z_sa, z_sas = disc.logits(*probe_args)
-    assert torch.equal(z_sa, ref["logits_sa"]) and torch.equal(z_sas, ref["logits_sas"])
-    assert torch.equal(disc.log_ratio(*probe_args), ref["log_ratio"])
+    _close(z_sa, ref["logits_sa"], "logits_sa")
+    _close(z_sas, ref["logits_sas"], "logits_sas")
+    _close(disc.log_ratio(*probe_args), ref["log_ratio"], "log_ratio")
     loss, metrics = _loss(disc, offline, model, 5)
-    assert torch.equal(loss.detach(), ref["loss"])
-    assert all(torch.equal(metrics[k], ref["loss_metrics"][k]) for k in ref["loss_metrics"])
+    _close(loss.detach(), ref["loss"], "loss")
+    for k in ref["loss_metrics"]:
+        _close(metrics[k], ref["loss_metrics"][k], f"loss metric {k}")
     g = torch.Generator().manual_seed(7)
-    for expected in ref["update_metrics"]:
+    for step, expected in enumerate(ref["update_metrics"]):
         got = disc.update(offline, model, g)
-        assert all(torch.equal(got[k], expected[k]) for k in expected)
-    assert torch.equal(torch.randn(4, generator=g), ref["after_generator_draw"])
+        for k in expected:
+            _close(got[k], expected[k], f"update {step} {k}")
+    _close(torch.randn(4, generator=g), ref["after_generator_draw"], "next generator draws")
     state = disc.full_state_dict()
     assert state["networks"].keys() == ref["trained_full_state"]["networks"].keys()
-    assert all(
-        torch.equal(v, ref["trained_full_state"]["networks"][k])
-        for k, v in state["networks"].items()
-    )
-    assert torch.equal(disc.log_ratio(*probe_args), ref["trained_log_ratio"])
+    for k, v in state["networks"].items():
+        _close(v, ref["trained_full_state"]["networks"][k], f"trained {k}")
+    _close(disc.log_ratio(*probe_args), ref["trained_log_ratio"], "trained log_ratio")
 
 
 def test_input_stats_from_the_offline_arrays() -> None:

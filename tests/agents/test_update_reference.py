@@ -1,10 +1,11 @@
 """Today's update, pinned: issue 20 rewrites the engine, and at fp32 and one seed the new one must
-compute what this one does (1e-5 relative). ``update_reference.pt`` holds, for each penalty
-reading, the agent's state before and after two ``train_step``s on fixed buffers, a fixed
-generator and a small real ensemble, and the metrics of both steps. It was written by this
-engine (``python tests/agents/test_update_reference.py --write``); the rewrite keeps the draw
-order of one step (batch, discriminator rows, discriminator noise, penalty actions, the g
-draws, SAC's two action noises) or maps its own onto these states.
+compute what this one does (1e-5 relative; ω's diagnostics 1e-4, see ``METRIC_RTOL``).
+``update_reference.pt`` holds, for each penalty reading, the agent's state before and after two
+``train_step``s on fixed buffers, a fixed generator and a small real ensemble, and the metrics of
+both steps. It was written by this engine
+(``python tests/agents/test_update_reference.py --write``); the rewrite keeps the draw order of
+one step (batch, discriminator rows, discriminator noise, penalty actions, the g draws, SAC's two
+action noises) or maps its own onto these states.
 """
 
 from __future__ import annotations
@@ -26,7 +27,14 @@ from domain_pipe.dynamics.model_env import ModelEnv
 
 REFERENCE = Path(__file__).with_name("update_reference.pt")
 OBS_DIM, ACT_DIM, STEPS = 11, 3, 2  # hopper's dims: its termination function applies
+# the reference was written on another CPU: its floats are compared within these tolerances
+# (docs/design.md §10), since vector units (AVX2, AVX-512, AMX) round the last bits differently
 RTOL, ATOL = 1e-5, 1e-6
+# ω's max and entropy need more: a small ω entry is a g near the clip's floor, the mean of
+# log-ratios that nearly cancel (domain-state, step 2: the mean of -0.18, 0.12, 0.29, -0.22 is
+# 0.0027), so it carries ~3e-5 relative error from float32 rounding of its terms, and the entropy
+# 0.05 of the nearly one-hot ω inherits it (measured 3e-5 with ATEN_CPU_CAPABILITY=default)
+METRIC_RTOL = {"omega_max": 1e-4, "omega_entropy": 1e-4}
 CASES: dict[str, dict] = {  # name -> ModelBasedConfig fields besides the small sizes
     "domain": {},  # kl ω, one LSE over the batch's pairs
     "domain-action": {"omega_at": "action"},
@@ -154,7 +162,8 @@ def test_one_update_computes_what_the_pinned_engine_did(reference, name: str) ->
         assert set(want) <= set(got)
     for step, (got, want) in enumerate(zip(now["metrics"], pinned["metrics"])):
         for key, value in want.items():
-            assert got[key] == pytest.approx(value, rel=RTOL, abs=ATOL), (name, step, key)
+            rel = METRIC_RTOL.get(key, RTOL)
+            assert got[key] == pytest.approx(value, rel=rel, abs=ATOL), (name, step, key)
 
 
 def test_the_update_moves_every_trained_tensor(reference) -> None:

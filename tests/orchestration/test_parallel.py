@@ -1,0 +1,329 @@
+"""``repro --jobs N`` (``orchestration/parallel.py``): independent nodes are built side by side in
+worker processes, never more than N at once and never before their inputs; a rerun reuses
+them; a failure names its node; Ctrl-C stops every worker within seconds and a rerun resumes
+each node from its scratch state.
+
+The graph is a throw-away package (``tmp_package``): three ``count`` nodes that each count to
+``steps`` (``pause`` seconds a step, the count kept in the key's scratch, so an interrupted node
+resumes where it was), a ``join`` over them, and a node that fails. Every stage appends
+``start NAME t`` / ``end NAME t`` lines to ``$DPT_EVENTS``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import time
+from pathlib import Path
+
+import pytest
+
+from domain_pipe.core.errors import StageError
+from domain_pipe.core.project import PROJECT
+from domain_pipe.orchestration.executors import run_cell
+from domain_pipe.orchestration.parallel import run_parallel
+from domain_pipe.store.pipeline import Hooks, open_pipeline
+
+COUNT = '''\
+"""Counts to ``steps``, one step every ``pause`` s, its count kept in scratch (resumable)."""
+from __future__ import annotations
+
+import json
+import os
+import time
+from dataclasses import dataclass
+
+from domain_pipe.store.stage import RunContext, StageResult, StageSpec
+
+
+@dataclass(frozen=True)
+class Params:
+    name: str = "c"
+    steps: int = 3
+    pause: float = 0.3
+
+
+def _event(what: str, name: str) -> None:
+    with open(os.environ["DPT_EVENTS"], "a") as f:
+        f.write(f"{what} {name} {time.time()}\\n")
+
+
+def run(ctx: RunContext) -> StageResult:
+    _event("start", ctx.params.name)
+    saved = ctx.scratch_dir / "count.json"
+    done = json.loads(saved.read_text())["count"] if saved.exists() else 0
+    resumed_at = done
+    while done < ctx.params.steps:
+        time.sleep(ctx.params.pause)
+        done += 1
+        saved.write_text(json.dumps({"count": done}))
+        ctx.progress("count", done, ctx.params.steps)
+    (ctx.out_dir / "count.json").write_text(json.dumps({"count": done}))
+    _event("end", ctx.params.name)
+    return StageResult(
+        outputs={"count": "count.json"}, metrics={"count": done, "resumed_at": resumed_at}
+    )
+
+
+STAGE = StageSpec(name="count", params_type=Params, inputs=(), run=run, module=__name__)
+'''
+
+JOIN = '''\
+"""The sum of its inputs' counts."""
+from __future__ import annotations
+
+import json
+import os
+import time
+from dataclasses import dataclass
+
+from domain_pipe.store.stage import RunContext, StageResult, StageSpec
+
+
+@dataclass(frozen=True)
+class Params:
+    pass
+
+
+def run(ctx: RunContext) -> StageResult:
+    with open(os.environ["DPT_EVENTS"], "a") as f:
+        f.write(f"start join {time.time()}\\n")
+    total = sum(json.loads(ref.file("count").read_text())["count"] for ref in ctx.inputs.values())
+    (ctx.out_dir / "total.json").write_text(json.dumps({"total": total}))
+    return StageResult(outputs={"total": "total.json"}, metrics={"total": total})
+
+
+STAGE = StageSpec(name="join", params_type=Params, inputs=("x", "y", "z"), run=run, module=__name__)
+'''
+
+BOOM = """\
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from domain_pipe.store.stage import RunContext, StageResult, StageSpec
+
+
+@dataclass(frozen=True)
+class Params:
+    pass
+
+
+def run(ctx: RunContext) -> StageResult:
+    raise RuntimeError("boom: deliberate failure")
+
+
+STAGE = StageSpec(name="boom", params_type=Params, inputs=(), run=run, module=__name__)
+"""
+
+GRAPH = """\
+default_profile: dev
+profiles:
+  dev: small
+  long: a count long enough to be interrupted
+stages:
+  count:
+    module: PKG.count
+    params:
+      long: {steps: 60, pause: 0.25}
+  join:
+    module: PKG.join
+  boom:
+    module: PKG.boom
+nodes:
+  c{i}:
+    foreach: {i: [1, 2, 3]}
+    stage: count
+    params: {name: "c{i}"}
+  total: {stage: join, inputs: {x: c1, y: c2, z: c3}}
+  nboom: {stage: boom}
+targets:
+  fan: [total]
+  fails: [c1, nboom]
+"""
+
+
+@pytest.fixture
+def fan(tmp_package, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> dict:
+    pkg = tmp_package()
+    for name, text in (("count.py", COUNT), ("join.py", JOIN), ("boom.py", BOOM)):
+        pkg.write(name, text)
+    graph = pkg.src / "stages.yaml"
+    graph.write_text(GRAPH.replace("PKG", pkg.name))
+    events = tmp_path / "events.log"
+    env = {
+        "DOMAIN_PIPE_GRAPH": str(graph),
+        "PYTHONPATH": os.pathsep.join(p for p in (str(pkg.src), os.environ.get("PYTHONPATH")) if p),
+        "DPT_EVENTS": str(events),
+    }
+    for name, value in env.items():
+        monkeypatch.setenv(name, value)
+    return {"graph": graph, "events": events, "env": env, "store": tmp_path / "S"}
+
+
+def _events(path: Path) -> dict[str, dict[str, float]]:
+    """{"start": {name: t}, "end": {name: t}} (the last of each)."""
+    out: dict[str, dict[str, float]] = {"start": {}, "end": {}}
+    for line in path.read_text().splitlines():
+        what, name, t = line.split()
+        out[what][name] = float(t)
+    return out
+
+
+def _most_at_once(events: dict) -> int:
+    """The most nodes between their start and their end at one time."""
+    edges = sorted(
+        [(t, 1) for n, t in events["start"].items() if n in events["end"]]
+        + [(t, -1) for t in events["end"].values()]
+    )
+    running = most = 0
+    for _, change in edges:
+        running += change
+        most = max(most, running)
+    return most
+
+
+def test_jobs_build_side_by_side_never_more_than_asked_and_inputs_first(run_cli, fan) -> None:
+    store = str(fan["store"])
+    env = fan["env"]
+    res = run_cli("repro", "fan", "--jobs", "2", "--store", store, "--json", env=env)
+    assert res.returncode == 0, res.stderr
+    out = json.loads(res.stdout)
+    assert out["ran"] == 4
+    total = next(s for s in out["stages"] if s["node"] == "total")
+    assert total["metrics"]["total"] == 9
+    events = _events(fan["events"])
+    assert _most_at_once(events) == 2  # two counts side by side, never three
+    assert events["start"]["join"] >= max(events["end"].values())  # after all its inputs
+    assert "runs beside: c1" in res.stderr  # the log says which run side by side
+    again = json.loads(
+        run_cli("repro", "fan", "--jobs", "2", "--store", store, "--json", env=env).stdout
+    )
+    assert again["ran"] == 0 and all(s["cached"] for s in again["stages"])
+
+
+def test_jobs_1_builds_one_after_another_with_the_same_keys(run_cli, fan, tmp_path) -> None:
+    env = fan["env"]
+    two = json.loads(
+        run_cli("repro", "fan", "--store", str(fan["store"]), "--json", env=env).stdout
+    )
+    fan["events"].write_text("")
+    one_store = str(tmp_path / "one")
+    one = run_cli("repro", "fan", "--jobs", "1", "--store", one_store, "--json", env=env)
+    one = json.loads(one.stdout)
+    assert _most_at_once(_events(fan["events"])) == 1
+    assert [(s["node"], s["key"]) for s in one["stages"]] == [
+        (s["node"], s["key"]) for s in two["stages"]
+    ]
+
+
+class InlinePool:
+    """A pool of ``workers`` that runs each job in this process when polled (the scheduler's
+    logic without processes); records how many jobs were out at once."""
+
+    def __init__(self, workers: int) -> None:
+        self.workers, self.queued, self.most = workers, [], 0
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        pass
+
+    def submit(self, job) -> None:
+        self.queued.append(job)
+        self.most = max(self.most, len(self.queued))
+        assert len(self.queued) <= self.workers
+
+    def poll(self, timeout: float = 0.2):
+        job = self.queued.pop(0)
+        yield from run_cell(job, lambda event: None)
+
+
+def test_a_failed_node_is_named_and_nothing_new_starts_after_it(fan) -> None:
+    pipeline = open_pipeline(fan["graph"], fan["store"], PROJECT)
+    plan = pipeline.plan("fails", "dev")
+    pools: list[InlinePool] = []
+
+    def pool(workers: int) -> InlinePool:
+        pools.append(InlinePool(workers))
+        return pools[-1]
+
+    with pytest.raises(StageError, match=r"nboom \(\w+\): RuntimeError: boom"):
+        run_parallel(pipeline, plan, "dev", "cpu", 2, 1, Hooks(), pool=pool)
+    assert pools[0].most == 2  # c1 and nboom were out together
+    assert pipeline.store.get("count", plan[0].key) is not None  # c1 still finished
+
+
+def test_jobs_must_be_positive(run_cli, fan) -> None:
+    res = run_cli("repro", "fan", "--jobs", "0", "--store", str(fan["store"]), env=fan["env"])
+    assert res.returncode == 2 and res.stderr.strip() == "error: --jobs: must be > 0, got 0"
+    assert not fan["store"].exists() or not list(fan["store"].glob("count/*"))
+
+
+def test_ctrl_c_stops_every_job_within_seconds_and_a_rerun_resumes_each(dp, fan) -> None:
+    store = fan["store"]
+    args = ("repro", "fan", "--profile", "long", "--jobs", "2", "--store", str(store))
+
+    def as_a_terminal_would() -> None:  # its own process group, Ctrl-C not ignored
+        os.setpgrp()
+        signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+    proc = dp.popen(*args, env=fan["env"], preexec_fn=as_a_terminal_would)
+    deadline = time.monotonic() + 120
+    scratch = store / ".scratch" / "count"
+    while len(list(scratch.glob("*/count.json"))) < 2:  # both jobs have counted
+        assert time.monotonic() < deadline and proc.poll() is None, proc.stderr.read()
+        time.sleep(0.2)
+    time.sleep(1.0)
+    signalled = time.monotonic()
+    os.killpg(proc.pid, signal.SIGINT)
+    try:
+        code = proc.wait(timeout=30)
+    finally:
+        proc.kill()
+    took = time.monotonic() - signalled
+    err = proc.stderr.read()
+    assert code == 130, err
+    assert took < 10, f"exited {took:.1f} s after the signal"
+    assert "interrupted; rerun the same command to resume" in err
+    assert not list(store.glob("count/*/manifest.json"))  # nothing published
+    time.sleep(0.5)
+    counted = [json.loads(p.read_text())["count"] for p in scratch.glob("*/count.json")]
+    assert len(counted) == 2 and all(0 < c < 60 for c in counted)
+    assert _alive_workers(fan["graph"]) == []  # no orphan worker goes on counting
+
+    rerun = dp(*args, "--json", env=fan["env"])
+    assert rerun.returncode == 0, rerun.stderr
+    counts = [s for s in json.loads(rerun.stdout)["stages"] if s["stage"] == "count"]
+    resumed = sorted(s["metrics"]["resumed_at"] for s in counts)
+    assert resumed[0] == 0 and sorted(resumed[1:]) == sorted(counted)  # two went on, one new
+    assert all(s["metrics"]["count"] == 60 for s in counts)
+
+
+def _alive_workers(graph: Path) -> list[int]:
+    """Processes whose environment names this test's graph (the build's workers)."""
+    alive = []
+    for proc in Path("/proc").glob("[0-9]*"):
+        try:
+            environ = (proc / "environ").read_bytes()
+        except OSError:
+            continue
+        if f"DOMAIN_PIPE_GRAPH={graph}".encode() in environ and int(proc.name) != os.getpid():
+            alive.append(int(proc.name))
+    return alive
+
+
+def test_the_log_says_how_many_at_once_and_names_progress_by_node(run_cli, fan) -> None:
+    res = run_cli("repro", "fan", "--jobs", "3", "--store", str(fan["store"]), env=fan["env"])
+    assert res.returncode == 0, res.stderr
+    assert "4 node(s), 4 to build: up to 3 at a time, 1 torch thread(s) each" in res.stderr
+    lines = res.stderr.splitlines()
+    assert {
+        name for name in ("c1", "c2", "c3") if any(ln.startswith(f"{name} 1/3") for ln in lines)
+    } == {
+        "c1",
+        "c2",
+        "c3",
+    }
