@@ -40,7 +40,6 @@ from pathlib import Path
 
 import torch
 import yaml
-from torch import Tensor
 
 from domain_pipe.agents.model_based import ModelBasedAgent
 from domain_pipe.agents.model_based_config import PUBLISHED_SETTINGS, published_config
@@ -416,6 +415,10 @@ def main(argv: list[str] | None = None) -> dict:
     options = parse_args(argv)
     if options.threads:
         torch.set_num_threads(options.threads)
+    from domain_pipe.core import runtime
+
+    if hasattr(runtime, "retain_freed_memory"):  # as every building command sets it (an older
+        runtime.retain_freed_memory()  # checkout, benchmarked beside this one, has none)
     result = report(options, torch.device(options.device))
     if options.json:
         print(json.dumps(result, indent=2))

@@ -95,8 +95,9 @@ nodes:
     # 5-epoch patience ends the fit long before it fits (measured: elite holdout MSE 0.016,
     # |error| 0.13 at s=0 in the data region); lr 1e-3 (MBPO's) with batch 32 fits (MSE 8e-4,
     # |error| 0.016). Trained to early stopping under every profile.
-    # The hidden sizes are pinned (to the default) so that the toy target is the same under
-    # every profile, as its policy nodes are: the smoke profile's small model is not used here.
+    # 4 x 64, not the D4RL model's 4 x 200, for a one-dimensional MDP: a toy DOMAIN update runs
+    # about 4x faster and both toy claims hold (docs/design.md §6.10b); pinned so that the toy
+    # target is the same under every profile, as its policy nodes are.
     params: {ensemble: {lr: 0.001, batch_size: 32, max_epochs: null,
                         hidden: [64, 64, 64, 64]}}
   toy-fig6b:

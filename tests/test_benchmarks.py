@@ -10,6 +10,8 @@ import runpy
 import sys
 from pathlib import Path
 
+import pytest
+
 REPO = Path(__file__).resolve().parents[1]
 
 
@@ -27,40 +29,49 @@ def _bench_in_process(script: str, *args: str, monkeypatch, capsys) -> str:
     return capsys.readouterr().out
 
 
-def test_bench_update_json_has_every_method_and_the_papers_work_per_update(
+def test_bench_update_json_has_every_size_and_method_and_the_papers_work_per_update(
     monkeypatch, capsys
 ) -> None:
     out = _bench_in_process(
         "bench_update.py",
         "--json",
+        "--quick",
         "--updates",
         "1",
-        "--rounds",
-        "1",
+        "--sizes",
+        "paper,cpu,smoke",
+        "--bf16",
+        "--stacked",
         monkeypatch=monkeypatch,
         capsys=capsys,
     )
     report = json.loads(out)
     assert report["device"] == "cpu" and report["threads"] == 1 and report["matmul_gflops"] > 0
-    methods = report["methods"]
-    assert {
-        "domain",
-        "domain_state",
-        "domain_action",
-        "domain_omega_uniform",
-        "combo",
-        "mopo",
-    } <= set(methods)
-    assert {"domain_bf16", "combo_bf16", "mopo_bf16", "domain_seeds5_bf16"} <= set(methods)
     assert report["matmul_gflops_bf16"] > 0
-    for name, row in methods.items():
-        assert row["updates_per_s"] > 0, name
-        assert row["gflops"] == row["gflop_per_update"] * row["updates_per_s"], name
+    assert set(report["cpu"]) == {"model", "flags"}
+    assert set(report["cpu"]["flags"]) <= {"avx512f", "amx_bf16", "avx512_bf16"}
+    assert list(report["sizes"]) == ["paper", "cpu", "smoke"]
+    paper, smoke = report["sizes"]["paper"], report["sizes"]["smoke"]
+    assert paper["networks"] == {"hidden": 256, "disc_hidden": 256, "ensemble": [200] * 4}
+    assert smoke["networks"] == {"hidden": 64, "disc_hidden": 64, "ensemble": [64] * 4}
+    if report["sizes"]["cpu"].get("same_as") is None:  # the cpu profile has its own networks
+        assert report["sizes"]["cpu"]["networks"] != paper["networks"]
+    methods = {"domain", "domain_state", "domain_action", "domain_omega_uniform", "combo", "mopo"}
+    rows = methods | {"domain_bf16", "combo_bf16", "mopo_bf16", "sac_online"}
+    rows |= {"domain_seeds5", "combo_seeds5", "mopo_seeds5"}
+    for size in (paper, smoke):
+        assert set(size["methods"]) == rows
+        for name, row in size["methods"].items():
+            assert row["updates_per_s"] > 0, name
+            assert row["gflops"] == row["gflop_per_update"] * row["updates_per_s"], name
+            fraction = row["gflops"] / report["matmul_gflops"]
+            assert row["fraction_of_bare_matmul"] == pytest.approx(fraction), name
+            assert 0 < row["matmul_share"] <= 1, name
     # matmul GFLOP per update (FlopCounterMode, forward + backward) at the paper's sizes: the
     # batch reading evaluates g at 20 actions per state, so it adds a 5-elite ensemble forward
     # on 2560 pairs to the state reading's work; COMBO as published values 3×256 critics at 30
     # actions on all 256 rows (COMBO's penalty on DOMAIN's settings: 20 on 128 rows, 2×256)
-    gflop = {name: round(row["gflop_per_update"], 2) for name, row in methods.items()}
+    gflop = {name: round(row["gflop_per_update"], 2) for name, row in paper["methods"].items()}
     assert gflop == {
         "domain": 6.48,
         "domain_state": 3.04,
@@ -73,7 +84,55 @@ def test_bench_update_json_has_every_method_and_the_papers_work_per_update(
         "mopo_bf16": 0.56,
         # 5 seeds as one stack: 5 seeds' matmuls, counted (vmap adds no matmul work)
         "domain_seeds5": 32.41,
-        "domain_seeds5_bf16": 32.41,
         "combo_seeds5": 74.06,
         "mopo_seeds5": 2.82,
+        "sac_online": 0.56,  # one SAC update (2×256, as MOPO's) per env step, acting on one state
     }
+    # at the smoke sizes COMBO keeps its third layer: 3 × 64 against the others' 2 × 64
+    assert (
+        smoke["methods"]["combo"]["gflop_per_update"]
+        > smoke["methods"]["domain_omega_uniform"]["gflop_per_update"]
+    )
+
+
+def test_bench_update_times_bf16_only_where_the_cpu_has_bf16_units(monkeypatch) -> None:
+    bench = runpy.run_path(str(REPO / "benchmarks" / "bench_update.py"))
+    monkeypatch.setitem(bench["parse_args"].__globals__, "cpu_info", lambda: {"flags": []})
+    assert not bench["parse_args"]([]).bf16_rows
+    assert bench["parse_args"](["--bf16"]).bf16_rows
+    assert bench["parse_args"](["--device", "cuda"]).bf16_rows
+    flags = {"flags": ["avx512f", "amx_bf16"]}
+    monkeypatch.setitem(bench["parse_args"].__globals__, "cpu_info", lambda: flags)
+    assert bench["parse_args"]([]).bf16_rows
+
+
+def test_gpu_check_quick_on_the_cpu_runs_every_part(tmp_path, monkeypatch) -> None:
+    """``gpu_check.py --device cpu --quick`` (what a GPU window runs, small): the reference on
+    CPU against CPU is exact, the bench rows are there, the end-to-end run scored, and the JSON
+    and the log are written under --out."""
+    import torch
+
+    threads = torch.get_num_threads()
+    monkeypatch.setenv("OMP_NUM_THREADS", "1")
+    torch.set_num_threads(1)
+    try:
+        check = runpy.run_path(str(REPO / "benchmarks" / "gpu_check.py"))
+        result = check["main"](["--device", "cpu", "--quick", "--out", str(tmp_path / "out")])
+    finally:
+        torch.set_num_threads(threads)
+    written = json.loads((tmp_path / "out" / "gpu_check.json").read_text())
+    assert written == json.loads(json.dumps(result))
+    assert "end_to_end" in (tmp_path / "out" / "gpu_check.log").read_text()
+    for part in ("reference", "bench", "end_to_end"):
+        assert "error" not in result[part], result[part]
+    reference = result["reference"]
+    assert reference["passed"] and len(reference["cases"]) == 11
+    for case in reference["cases"].values():  # the same draws on the same device: bit for bit
+        assert case["state"]["max_abs"] == 0 and case["metrics"]["max_abs"] == 0
+        assert case["cpu_vs_pinned"]["close"]
+    assert {"domain", "combo", "mopo", "domain_seeds5"} <= set(
+        result["bench"]["sizes"]["smoke"]["methods"]
+    )
+    end = result["end_to_end"]
+    assert end["steps"] == 200 and end["final_score"] is not None
+    assert set(end["wall_s"]) == {"make-dataset", "fit-model", "train-policy", "report"}

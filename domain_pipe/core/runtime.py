@@ -1,4 +1,5 @@
-"""Process-wide compute settings: how many intra-op threads torch uses.
+"""Process-wide compute settings: how many intra-op threads torch uses, and how the C heap
+keeps the memory of freed tensors.
 
 Every building command sets them explicitly (``--threads``), because torch's own default (all
 cores) is wrong as soon as two processes share a machine: their OpenMP threads spin-wait on the
@@ -48,11 +49,39 @@ def set_threads(threads: int | None = None, workers: int = 1) -> int:
     count = threads if threads is not None else default_threads(workers)
     if count < 1:
         raise ValueError(f"threads must be >= 1, got {count}")
+    retain_freed_memory()
     os.environ["OMP_NUM_THREADS"] = str(count)
     torch = sys.modules.get("torch")
     if torch is not None:
         torch.set_num_threads(count)
     return count
+
+
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3  # glibc's mallopt parameters (malloc.h)
+_HEAP_LIMIT = 1 << 30  # blocks below 1 GiB come from the heap and stay there once freed
+
+
+def retain_freed_memory() -> bool:
+    """Keep freed tensor memory in this process's heap (glibc ``mallopt``), so that an update's
+    large temporaries reuse it instead of mapping fresh pages (each page faulted in and zeroed by
+    the kernel) on every step: torch's CPU allocator has no cache of its own. Measured +11-17 %
+    updates/s for DOMAIN at the smoke and paper sizes (docs/design.md §5.5); the cost is that
+    the process keeps its peak heap until it exits. A no-op off glibc.
+
+    Returns: whether the setting was made.
+    """
+    if not sys.platform.startswith("linux"):
+        return False
+    import ctypes
+
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+        mallopt = libc.mallopt
+    except (OSError, AttributeError):  # musl or another libc: nothing to set
+        return False
+    return bool(mallopt(_M_MMAP_THRESHOLD, _HEAP_LIMIT)) and bool(
+        mallopt(_M_TRIM_THRESHOLD, _HEAP_LIMIT)
+    )
 
 
 def runtime_info() -> dict:

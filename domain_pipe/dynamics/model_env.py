@@ -86,9 +86,17 @@ class ModelEnv:
         """
         mean, logvar = self.model(obs, act, members=self.elites)  # (K, N, o + 1) each
         choice = noise["elite_choice"]  # (m, N)
-        rows = torch.arange(obs.shape[0], device=self.device).expand_as(choice)  # (m, N)
-        mean, std = mean[choice, rows], torch.exp(0.5 * logvar[choice, rows])  # (m, N, o + 1)
-        return obs + (mean + std * noise["normal"])[..., :-1]
+        num_pairs, width = obs.shape[0], mean.shape[-1]
+        rows = torch.arange(num_pairs, device=self.device)  # (N,)
+        flat = (choice * num_pairs + rows).flatten()  # (m·N,) rows of the (K·N, o + 1) outputs
+        std = torch.exp(0.5 * logvar)  # (K, N, o + 1): on K elites, not on m ≥ K samples
+        # contiguous row gathers (index_select), not advanced indexing over two dims; the
+        # reward column is dropped before the arithmetic (the same values, elementwise)
+        mean, std = (
+            x.reshape(-1, width).index_select(0, flat).view(*choice.shape, width)[..., :-1]
+            for x in (mean, std)
+        )  # (m, N, o) each
+        return obs + (mean + std * noise["normal"][..., :-1])  # (m, N, o)
 
     def _own_elite_forward(self, obs: Tensor, act: Tensor, choice: Tensor) -> tuple[Tensor, Tensor]:
         """Each row through its own elite only, in one forward over a (K, cap, ·) grouped batch.

@@ -1,6 +1,10 @@
-"""Thread settings: the default never oversubscribes, explicit settings win, torch obeys."""
+"""Thread settings: the default never oversubscribes, explicit settings win, torch obeys; freed
+tensor memory stays in the heap."""
 
 from __future__ import annotations
+
+import subprocess
+import sys
 
 import pytest
 import torch
@@ -42,3 +46,54 @@ def test_set_threads_sets_torch_and_refuses_zero(clean_env: pytest.MonkeyPatch) 
             runtime.set_threads(0)
     finally:
         torch.set_num_threads(before)
+
+
+_FAULTS = """
+import resource, sys, torch
+from domain_pipe.agents.model_based import ModelBasedAgent
+from domain_pipe.agents.model_based_config import ModelBasedConfig
+from domain_pipe.agents.replay import ReplayBuffer
+from domain_pipe.agents.sac_config import SACConfig
+from domain_pipe.core import runtime
+from domain_pipe.dynamics.ensemble import GaussianEnsemble
+from domain_pipe.dynamics.ensemble_config import EnsembleConfig
+from domain_pipe.dynamics.model_env import ModelEnv
+if sys.argv[1] == "retain":
+    assert runtime.retain_freed_memory()
+torch.set_num_threads(1)
+g = torch.Generator().manual_seed(0)
+def buffer(rows):
+    b = ReplayBuffer(rows, 11, 3, "cpu")
+    never = torch.zeros(rows, dtype=torch.bool)
+    b.add_batch(observations=torch.randn(rows, 11, generator=g),
+                actions=torch.rand(rows, 3, generator=g), rewards=torch.randn(rows, generator=g),
+                next_observations=torch.randn(rows, 11, generator=g), terminals=never,
+                timeouts=never)
+    return b
+sac = SACConfig(actor_hidden=(64, 64), critic_hidden=(64, 64))
+agent = ModelBasedAgent(11, 3, ModelBasedConfig(sac=sac, disc_hidden=64), g)
+ensemble = GaussianEnsemble(11, 3, EnsembleConfig(hidden=(64,) * 4), g)
+env, offline, model = ModelEnv(ensemble, range(5), "hopper"), buffer(2000), buffer(2000)
+for _ in range(3):
+    agent.train_step(offline, model, env, g)
+before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+for _ in range(5):
+    agent.train_step(offline, model, env, g)
+print(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's mallopt")
+def test_freed_tensor_memory_is_reused_instead_of_faulted_in_again() -> None:
+    """With ``retain_freed_memory`` the temporaries of a DOMAIN update (smoke sizes) come back
+    from the heap: far fewer pages are faulted in (and zeroed by the kernel) per step than in a
+    process without it (two fresh processes: the setting is process-wide)."""
+
+    def faults(mode: str) -> int:
+        run = subprocess.run([sys.executable, "-c", _FAULTS, mode], capture_output=True, text=True)
+        assert run.returncode == 0, run.stderr
+        return int(run.stdout.split()[-1])
+
+    unset, retained = faults("unset"), faults("retain")
+    assert unset > 1000  # five steps without it map fresh pages every step (≈ 800 each here)
+    assert retained < unset / 4
