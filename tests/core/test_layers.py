@@ -30,10 +30,13 @@ def test_members_compute_what_each_would_alone() -> None:
         torch.testing.assert_close(out[s : s + 1], _member(stack, s)(x[s : s + 1]))
 
 
-def test_adam_on_the_stack_is_exactly_adam_on_each_member() -> None:
+def test_adam_on_the_stack_is_adam_on_each_member() -> None:
     """Three Adam steps (fused, as the agents use it) on the stacked parameters leave every
-    member where torch.optim.Adam on that member alone leaves it, bit for bit, though the
-    members' losses differ in scale by 1000x (no state is shared across members)."""
+    member where torch.optim.Adam on that member alone leaves it, though the members' losses
+    differ in scale by 1000x (no state is shared across members: shared moments would move the
+    small-loss members by orders of magnitude more than the tolerance). Within float tolerance,
+    not bit for bit: a batched matmul of 3 members and one of 1 may take different BLAS kernels
+    on another CPU (docs/design.md §10)."""
     g = torch.Generator().manual_seed(1)
     stack = StackedMLP(3, 5, 1, (8,), generator=g)
     alone = [_member(stack, s) for s in range(3)]
@@ -51,5 +54,7 @@ def test_adam_on_the_stack_is_exactly_adam_on_each_member() -> None:
             member_optim.step()
     for s, member in enumerate(alone):
         for stacked, single in zip(stack.layers, member.layers):
-            assert torch.equal(stacked.weight[s : s + 1], single.weight), s
-            assert torch.equal(stacked.bias[s : s + 1], single.bias), s
+            torch.testing.assert_close(
+                stacked.weight[s : s + 1], single.weight, rtol=1e-6, atol=1e-7
+            )
+            torch.testing.assert_close(stacked.bias[s : s + 1], single.bias, rtol=1e-6, atol=1e-7)
