@@ -13,7 +13,7 @@
 default_profile: cpu
 profiles:
   paper: the paper's budgets (1M gradient steps, 1M-sample datasets, 5 seeds); needs a GPU
-  cpu: a reduced but meaningful budget that a 2-core machine finishes in hours
+  cpu: a reduced budget (100k gradient steps at the paper's network sizes); table2-hopper alone is about 97 core-hours on 2 cores (docs/design.md §7.1), not hours
   smoke: minutes; what CI runs end to end (its numbers show that the pipeline runs, not how the methods compare)
 
 stages:
@@ -59,7 +59,7 @@ stages:
   train-policy:
     module: domain_pipe.stages.train_policy
     params:
-      # cpu: 100k steps, 10 % of the paper's (issue 23); curves and budget in docs/design.md §5.6
+      # cpu: 100k steps, 10 % of the paper's (issue 23); its cost in docs/design.md §7.1
       cpu: {method: {total_steps: 100000, rollout_batch: 5000, eval_every: 5000, eval_episodes: 5,
                      checkpoint_every: 5000}}
       smoke: {method: {total_steps: 300, rollout_every: 100, rollout_batch: 500, eval_every: 100,

@@ -136,3 +136,43 @@ def test_gpu_check_quick_on_the_cpu_runs_every_part(tmp_path, monkeypatch) -> No
     end = result["end_to_end"]
     assert end["steps"] == 200 and end["final_score"] is not None
     assert set(end["wall_s"]) == {"make-dataset", "fit-model", "train-policy", "report"}
+
+
+def test_verdicts_before_after_recomputes_both_intervals_from_the_runs(tmp_path, capsys) -> None:
+    """``verdicts_before_after.py`` on a per-run table: the old percentile bootstrap and
+    Welch's interval side by side; a variant whose 2 seeds differ little from the baseline's is
+    a claim under the bootstrap and inconclusive under Welch (the audit's failure mode)."""
+    import pandas as pd
+
+    config = {"omega_at": "state", "penalty_states": "model", "next_actions": 0}
+    runs = pd.DataFrame(
+        [
+            {
+                "variant": v,
+                "seed": s,
+                "omega": o,
+                "cql_lambda": 5.0,
+                "backup": "entropy",
+                **config,
+                "q_accurate": q,
+                "selective": sel,
+            }  # fmt: skip
+            for v, o, values in (
+                ("baseline", "uniform", [(16.0, 1.0), (16.2, 1.1)]),
+                ("close", "kl", [(16.3, 1.12), (16.5, 1.2)]),
+            )
+            for s, (q, sel) in enumerate(values)
+        ]
+    )
+    runs.to_csv(tmp_path / "ablation_runs.csv", index=False)
+    bench = runpy.run_path(str(REPO / "benchmarks" / "verdicts_before_after.py"))
+    found = bench["main"]([str(tmp_path / "ablation_runs.csv")])
+    assert [(r["variant"], r["claim"]) for r in found] == [
+        ("close", "q_accurate"),
+        ("close", "selective"),
+    ]
+    q = found[0]
+    assert q["difference"] == pytest.approx(0.3)
+    assert q["bootstrap_verdict"] == "holds" and q["welch_verdict"] == "inconclusive"
+    assert q["welch"][0] < q["bootstrap"][0] and q["welch"][1] > q["bootstrap"][1]
+    assert "2 comparisons" in capsys.readouterr().out

@@ -174,8 +174,9 @@ class ModelBasedConfig:
 
     @property
     def num_offline(self) -> int:
-        """Offline rows of each SAC batch (the first ones)."""
-        return round(self.real_ratio * self.sac.batch_size)
+        """Offline rows of each SAC batch (the first ones): real_ratio · batch truncated, as
+        MOPO's and OfflineRL-Kit's code do (``int(batch_size * real_ratio)``: 0.05 · 256 → 12)."""
+        return int(self.real_ratio * self.sac.batch_size)
 
     @property
     def num_penalty_states(self) -> int:

@@ -32,7 +32,7 @@ def final_outputs(plan: list[PlannedNode], outcomes: list[Outcome]) -> list[tupl
 
 def toy_claims(outcomes: list[Outcome]) -> list[str]:
     """The paper's toy claims as a run measured them: toy-q-analysis (3 seeds, means only) and
-    toy-ablation (5 seeds per variant, bootstrap intervals, a verdict per claim)."""
+    toy-ablation (5 seeds per variant, Welch t intervals, a verdict per claim)."""
     lines = []
     for o in outcomes:
         metrics = o.ref.manifest.get("metrics", {})
@@ -64,11 +64,14 @@ def _ablation_claims(m: dict) -> list[str]:
         f"({model['error_inside']:.3g} vs {model['error_outside']:.3g})"
     ]
     for variant, found in m["variants"].items():
-        parts = [
-            f"{found[k]['verdict']} ({found[k]['difference']:+.2f}, 95% "
-            f"[{found[k]['ci95'][0]:+.2f}, {found[k]['ci95'][1]:+.2f}])"
-            for k in ("q_accurate", "selective")
-        ]
+        parts = []
+        for k in ("q_accurate", "selective"):  # "ci95": a percentile bootstrap, before issue 33
+            low, high = found[k].get("interval") or found[k]["ci95"]
+            level = f"{found[k]['level']:.0%}" if "level" in found[k] else "95%"
+            parts.append(
+                f"{found[k]['verdict']} ({found[k]['difference']:+.2f}, {level} "
+                f"[{low:+.2f}, {high:+.2f}])"
+            )
         lines.append(
             f"{variant} vs {found['baseline']}: less conservative on accurate actions "
             f"{parts[0]}; more selective {parts[1]}; argmax inside {found['argmax_a']['verdict']}"

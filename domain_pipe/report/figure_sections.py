@@ -261,7 +261,7 @@ ABLATION_FILES = {  # toy-ablation output -> its name under ablation/
 
 
 def toy_ablation_section(ctx: ReportContext) -> Section:
-    """The toy claims tested (5 seeds per variant, bootstrap intervals, verdicts): the
+    """The toy claims tested (5 seeds per variant, Welch t intervals, verdicts): the
     toy-ablation artifact's table, its files copied under ``ablation/``."""
     title = "The toy claims tested (ablation)"
     found = [r for r in ctx.found.get("toy-ablation", {}).values() if r.stage == "toy-ablation"]

@@ -1,7 +1,7 @@
 """Aggregates the field trusts (Agarwal et al., 2021), computed by the ``rliable`` package:
 the interquartile mean (IQM) with a stratified-bootstrap 95% interval per method, and the
 probability of improvement P(X > Y) with its interval; and, for one comparison on one task,
-the bootstrap interval of a difference of means with its verdict.
+Welch's t interval of a difference of means with its verdict.
 
 Scores are matrices of shape (runs, tasks): one row per seed, one column per dataset. The
 bootstrap resamples runs within each task (rliable's stratified bootstrap) with
@@ -72,14 +72,29 @@ def probability_of_improvement(
     }
 
 
-def bootstrap_difference(
-    a: np.ndarray, b: np.ndarray, resamples: int, rng: np.random.Generator
-) -> tuple[float, float]:
-    """95% percentile interval of mean(a) − mean(b), resampling each group's seeds."""
-    da = rng.choice(a, (resamples, len(a))).mean(axis=1)
-    db = rng.choice(b, (resamples, len(b))).mean(axis=1)
-    low, high = np.percentile(da - db, [2.5, 97.5])
-    return float(low), float(high)
+def difference_interval(a: np.ndarray, b: np.ndarray, level: float = 0.95) -> tuple[float, float]:
+    """Welch's t interval of mean(a) − mean(b) at ``level`` (two-sided), from each group's
+    sample variance (ddof 1) and the Welch–Satterthwaite degrees of freedom.
+
+    Chosen over a percentile bootstrap because its coverage holds at 2–5 seeds: with both groups
+    from one distribution, a bootstrap interval of 2, 3 or 5 seeds a side excluded 0 in 33 %, 20 %
+    and 13 % of draws at a nominal 5 % (docs/design.md §6.4); Welch's stays at or below 5 %
+    (``tests/report/test_stats.py`` draws it). Needs at least 2 values a side, else ValueError.
+    Where both groups are constant the interval is the point difference itself.
+    """
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    if min(len(a), len(b)) < 2:
+        raise ValueError(f"difference_interval needs >= 2 values a side, got {len(a)} and {len(b)}")
+    from scipy import stats  # heavy: imported when used
+
+    va, vb = a.var(ddof=1) / len(a), b.var(ddof=1) / len(b)  # squared standard errors
+    difference = float(a.mean() - b.mean())
+    se = float(np.sqrt(va + vb))
+    if se == 0.0:
+        return difference, difference
+    dof = (va + vb) ** 2 / (va**2 / (len(a) - 1) + vb**2 / (len(b) - 1))
+    half = float(stats.t.ppf(0.5 + level / 2, dof)) * se
+    return difference - half, difference + half
 
 
 def verdict(low: float, high: float) -> str:

@@ -13,7 +13,7 @@ from domain_pipe.agents.model_based_config import ALGOS, METHOD_NAMES, METHODS
 from domain_pipe.report import paper_numbers as paper
 from domain_pipe.report.section import ReportContext, Section, artifact_list, policy_rows
 from domain_pipe.report.stats import (
-    bootstrap_difference,
+    difference_interval,
     iqm_intervals,
     probability_of_improvement,
     verdict,
@@ -43,7 +43,7 @@ def table2_section(ctx: ReportContext) -> Section:
     }
     sources = sorted(set(runs.source)) or [MISSING]
     budgets = sorted({int(s) for s in runs.steps.dropna()}) or [MISSING]
-    verdicts = dataset_verdicts(runs, ctx.seed)
+    verdicts = dataset_verdicts(runs)
     table = _table2_table(numbers, _provenance(runs))
     md = [
         "Normalised scores: ours (mean ± std over seeds of the mean of each run's last 5 "
@@ -66,8 +66,10 @@ def table2_section(ctx: ReportContext) -> Section:
         "",
         *(
             [
-                "What the runs support, per dataset (DOMAIN's mean minus each rival's, with the "
-                '95 % bootstrap interval over seeds; "inconclusive" where it covers 0):',
+                "What the runs support, per dataset (DOMAIN's mean minus each rival's, with "
+                'Welch\'s 95 % t interval over seeds; "inconclusive" where it covers 0; '
+                f"{sum(map(len, verdicts.values()))} comparisons, each at 95 % with no "
+                "correction for their number):",
                 "",
                 *verdict_sentences(verdicts, numbers["behaviour"]),
                 "",
@@ -235,17 +237,14 @@ def _ours_cell(cell: dict) -> str | None:
     return f"{fmt(cell['mean'])}{spread} ({cell['seeds']})"
 
 
-# DOMAIN against each rival per dataset: the bootstrap interval of the difference of means
-VERDICT_RESAMPLES = 10_000
 DIRECTION = {"holds": "above", "does not hold": "below"}
 
 
-def dataset_verdicts(runs: pd.DataFrame, seed: int) -> dict[str, dict]:
+def dataset_verdicts(runs: pd.DataFrame) -> dict[str, dict]:
     """dataset -> {rival: {difference, low, high, verdict, seeds}}: DOMAIN's mean score minus
-    the rival's (COMBO as published, and DOMAIN with ω uniform where it ran), with the 95 %
-    bootstrap interval over seeds (``report/stats.py``), and DOMAIN's against the behaviour
-    score; only where both sides have at least 2 seeds."""
-    rng = np.random.default_rng(seed)
+    the rival's (COMBO as published, and DOMAIN with ω uniform where it ran), with Welch's 95 %
+    t interval over seeds (``report/stats.py: difference_interval``), and DOMAIN's against the
+    behaviour score; only where both sides have at least 2 seeds."""
     out: dict = {}
     for dataset in paper.DATASETS:
         rows = runs[runs.dataset == dataset].dropna(subset=["score"])
@@ -254,7 +253,7 @@ def dataset_verdicts(runs: pd.DataFrame, seed: int) -> dict[str, dict]:
             theirs = rows[rows.method.map(METHOD_NAMES) == rival].score.to_numpy(float)
             if min(len(ours), len(theirs)) < 2:
                 continue
-            low, high = bootstrap_difference(ours, theirs, VERDICT_RESAMPLES, rng)
+            low, high = difference_interval(ours, theirs)
             out.setdefault(dataset, {})[rival] = {
                 "difference": rounded(ours.mean() - theirs.mean()),
                 "low": rounded(low),

@@ -14,11 +14,13 @@ published; a λ = 0 control). Per run, at s = 0 over an action grid (min of the 
 - with a discriminator: Spearman(ℓ̄, true model error) overall, in support (|a| < 0.35) and out
   of it, and the share of pairs at the 1e-45 floor under kl and kl3 (``agents/diagnostics.py``).
 
-Per variant: mean and std (ddof = 1) over seeds; against the baseline with the same backup, a
-bootstrap 95% interval of the difference of means. The baseline is COMBO's penalty on DOMAIN's
-engine (ω uniform at state, model states, no π(·|s′) actions; ``is_baseline``), so a verdict
-measures the reading and ω alone. A claim "holds" when the interval lies above 0, "does not
-hold" when below, else "inconclusive".
+Per variant: mean and std (ddof = 1) over seeds; against the baseline with the same backup,
+Welch's t interval of the difference of means at ``level`` (``report/stats.py:
+difference_interval``; its coverage holds at 2–5 seeds, where the percentile bootstrap used
+before issue 33 did not); ``comparisons`` in ``claims.json`` says how many were made. The
+baseline is COMBO's penalty on DOMAIN's engine (ω uniform at state, model states, no π(·|s′)
+actions; ``is_baseline``), so a verdict measures the reading and ω alone. A claim "holds"
+when the interval lies above 0, "does not hold" when below, else "inconclusive".
 """
 
 from __future__ import annotations
@@ -33,7 +35,7 @@ import numpy as np
 from domain_pipe.core.errors import UserError
 from domain_pipe.data.checks import require_fraction, require_nonnegative, require_positive
 from domain_pipe.data.d4rl import read_d4rl
-from domain_pipe.report.stats import bootstrap_difference, verdict
+from domain_pipe.report.stats import difference_interval, verdict
 from domain_pipe.stages.plot_toy_model import toy_model_table
 from domain_pipe.store.stage import RunContext, StageResult, StageSpec
 
@@ -51,16 +53,17 @@ class ToyAblationParams:
     grid: int = 201  # actions over [-1, 1] where Q(0, a) and the model error are evaluated
     behaviour_halfwidth: float = 0.35  # |a| below this is in the behaviour support (its std)
     accurate_fraction: float = 0.3  # share of grid actions with the lowest (highest) model error
-    bootstrap: int = 10_000  # resamples of the seeds for the 95% intervals
+    level: float = 0.95  # two-sided level of the verdicts' Welch t intervals
     disc_states: int = 200  # offline states in the discriminator diagnostics
     disc_actions: int = 41  # grid actions per state in the discriminator diagnostics
     kl_samples: int = 10  # model next states per pair in the diagnostics (m)
-    seed: int = 0  # seeds the bootstrap and the diagnostics' model samples
+    seed: int = 0  # seeds the diagnostics' model samples
 
     def __post_init__(self) -> None:
-        require_positive(self, "grid", "behaviour_halfwidth", "bootstrap", "disc_states")
+        require_positive(self, "grid", "behaviour_halfwidth", "disc_states")
         require_positive(self, "disc_actions", "kl_samples")
         require_fraction(self, "accurate_fraction", high_open=False)
+        require_fraction(self, "level")
         require_nonnegative(self, "seed")
 
 
@@ -128,7 +131,6 @@ def summarise(rows: pd.DataFrame, params: ToyAblationParams) -> tuple[pd.DataFra
     """Per-variant mean / std (ddof 1) and, against the same-backup baseline, the claims."""
     import pandas as pd
 
-    rng = np.random.default_rng(params.seed)
     summary, claims = [], {}
     for variant, runs in rows.groupby("variant", sort=False):
         entry = {"variant": variant, "seeds": len(runs), **runs.iloc[0][list(_CONFIG)].to_dict()}
@@ -141,7 +143,7 @@ def summarise(rows: pd.DataFrame, params: ToyAblationParams) -> tuple[pd.DataFra
         baseline = rows[is_baseline(rows) & (rows["backup"] == entry["backup"])]
         if is_baseline(runs).all() or baseline.empty:
             continue
-        claims[variant] = _claims_against(runs, baseline, params, rng)
+        claims[variant] = _claims_against(runs, baseline, params)
     return pd.DataFrame(summary), claims
 
 
@@ -169,19 +171,20 @@ def is_baseline(rows: pd.DataFrame) -> pd.Series:
     )
 
 
-def _claims_against(runs, baseline, params, rng) -> dict:
+def _claims_against(runs, baseline, params) -> dict:
     out = {"baseline": str(baseline["variant"].iloc[0])}
     for metric, claim in (
         ("q_accurate", "less conservative than COMBO's penalty on accurate actions"),
         ("selective", "penalty more selective than COMBO's (Q accurate − Q inaccurate)"),
     ):
-        low, high = bootstrap_difference(
-            runs[metric].to_numpy(), baseline[metric].to_numpy(), params.bootstrap, rng
+        low, high = difference_interval(
+            runs[metric].to_numpy(), baseline[metric].to_numpy(), params.level
         )
         out[metric] = {
             "claim": claim,
             "difference": float(runs[metric].mean() - baseline[metric].mean()),
-            "ci95": [low, high],
+            "interval": [low, high],
+            "level": params.level,
             "verdict": verdict(low, high),
         }
     inside = runs["argmax_inside"]
@@ -247,7 +250,7 @@ def run(ctx: RunContext) -> StageResult:
         )
     table = pd.DataFrame(rows)
     summary, claims = summarise(table, params)
-    result = {"model": model_claim, "variants": claims}
+    result = {"model": model_claim, "variants": claims, "comparisons": comparisons(claims)}
     table.to_csv(ctx.out_dir / "ablation_runs.csv", index=False)
     summary.to_csv(ctx.out_dir / "ablation.csv", index=False)
     (ctx.out_dir / "claims.json").write_text(json.dumps(result, indent=2))
@@ -266,6 +269,13 @@ def run(ctx: RunContext) -> StageResult:
         },
         metrics=result,
     )
+
+
+def comparisons(claims: dict) -> int:
+    """How many difference intervals the verdicts rest on (two claims per variant): each is
+    at its own level, with no correction for their number, so among many "inconclusive"
+    comparisons about 5 % may come out "holds" or "does not hold" by chance."""
+    return sum(1 for found in claims.values() for m in ("q_accurate", "selective") if m in found)
 
 
 def _pm(entry: dict, metric: str, fmt: str = ".2f") -> str:
@@ -302,7 +312,7 @@ def markdown(summary: pd.DataFrame, claims: dict, model_claim: dict) -> str:
         if found:
             verdicts = [
                 f"{found[m]['verdict']} ({found[m]['difference']:+.2f}, "
-                f"[{found[m]['ci95'][0]:+.2f}, {found[m]['ci95'][1]:+.2f}])"
+                f"[{found[m]['interval'][0]:+.2f}, {found[m]['interval'][1]:+.2f}])"
                 for m in ("q_accurate", "selective")
             ]
         floors = (
@@ -329,7 +339,13 @@ def markdown(summary: pd.DataFrame, claims: dict, model_claim: dict) -> str:
         f"{model_claim['error_outside']:.3g}: {model_claim['verdict']}; "
         f"{model_claim['accurate_actions_in_support']:.0%} of the accurate actions are in it."
     )
-    return to_markdown(Table("toy-ablation", header, rows, notes=[model])) + "\n"
+    levels = {found[m]["level"] for found in claims.values() for m in ("q_accurate", "selective")}
+    tests = (
+        f"Verdicts: Welch's t interval of the difference to ω uniform at state at "
+        f"{', '.join(f'{level:.0%}' for level in sorted(levels)) or '95%'}; "
+        f"{comparisons(claims)} comparisons, each at its own level (no multiplicity correction)."
+    )
+    return to_markdown(Table("toy-ablation", header, rows, notes=[model, tests])) + "\n"
 
 
 STAGE = StageSpec(

@@ -3,7 +3,10 @@
 Kept: every artifact whose key some target of stages.yaml plans to under some profile, and
 the scratch areas of those keys (their runs may resume). A user run (a key with a "run" or
 "start" event recorded with ``user`` true) is kept too, artifact and scratch, unless gc is
-asked to include runs (and then only those whose latest user event is old enough). A scratch
+asked to include runs (and then only those whose latest user event is old enough). And what
+any kept artifact was made from, transitively (its manifest's inputs: a robustness grid keeps
+the policy it read, a sweep table its cells and their models and data), as DVC keeps a
+pipeline's closure. A scratch
 area is never removed while its key's lock is held or within ``SCRATCH_GRACE_S`` of its last
 modification, whatever was asked. Removed: the rest of the artifacts and scratch areas, and
 temp dirs of dead processes.
@@ -61,6 +64,22 @@ def reachable_keys(planner: Planner) -> set[str]:
     return keys
 
 
+def with_upstream(store: Store, roots: set[str]) -> set[str]:
+    """``roots`` and the key of every artifact they were made from, transitively (the inputs
+    recorded in each manifest; keys without an artifact in the store end the walk)."""
+    by_key = {ref.key: ref for ref in store.artifacts()}
+    kept: set[str] = set()
+    todo = list(roots)
+    while todo:
+        key = todo.pop()
+        if key in kept:
+            continue
+        kept.add(key)
+        if (ref := by_key.get(key)) is not None:
+            todo.extend(source["key"] for source in ref.manifest.get("inputs", {}).values())
+    return kept
+
+
 def tree_stats(path: Path) -> tuple[int, float]:
     """(total bytes of the files, newest mtime in s) of a directory tree, the dir included;
     symlinks are not followed, entries vanishing meanwhile are skipped."""
@@ -109,14 +128,16 @@ def find_garbage(
         latest = max(mtime, runs.get(key, 0.0)) if key else mtime
         return GarbageItem(kind, label, path, size, max(0.0, now - latest), ref)
 
+    artifacts = list(store.artifacts())
+    kept = with_upstream(store, keep | {r.key for r in artifacts if not unprotected(r.key)})
     items = [
         item("artifact", f"{ref.stage}/{ref.key}", ref.path, ref.key, ref)
-        for ref in store.artifacts()
-        if ref.key not in keep and unprotected(ref.key)
+        for ref in artifacts
+        if ref.key not in kept
     ]
     items += [item("temp", str(path), path, None) for path in store.stray_paths()]
     for _, key, path in store.scratch_areas():
-        if key in keep or not unprotected(key) or store.is_locked(key):
+        if key in kept or not unprotected(key) or store.is_locked(key):
             continue
         if now - tree_stats(path)[1] >= SCRATCH_GRACE_S:  # else it may be a live run's
             items.append(item("scratch", str(path), path, key))

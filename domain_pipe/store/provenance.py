@@ -49,9 +49,23 @@ def git_state(repo: Path) -> dict:
     return {"commit": commit, "dirty": None if status is None else bool(status)}
 
 
+def cpu_model() -> str:
+    """The CPU's model name (/proc/cpuinfo's first "model name"; else ``platform.processor()``,
+    else "unknown CPU")."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            key, _, value = line.partition(":")
+            if key.strip() == "model name" and value.strip():
+                return value.strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown CPU"
+
+
 def host_info() -> dict:
     return {
         "host": socket.gethostname(),
+        "cpu": cpu_model(),
         "pid": os.getpid(),
         "python": sys.version.split()[0],
         "platform": platform.platform(),

@@ -151,7 +151,13 @@ def _coerce(value: Any, annotation: Any, where: str) -> Any:
     if annotation is str:
         return str(value)
     if origin in (tuple, list):
-        items = value.split(",") if isinstance(value, str) else list(value)
+        if isinstance(value, str):  # "64,64", or YAML's and Hydra's list form "[64, 64]"
+            text = value.strip()
+            if text[:1] + text[-1:] in ("[]", "()"):
+                text = text[1:-1]
+            items = [part.strip() for part in text.split(",")] if text.strip() else []
+        else:
+            items = list(value)
         (inner, *_rest) = typing.get_args(annotation) or (str,)
         return tuple(_coerce(v, inner, where) for v in items)
     if origin is typing.Literal:

@@ -162,7 +162,7 @@ def test_published_configs_are_the_baselines_as_their_authors_ran_them() -> None
     assert combo.sac.actor_hidden == combo.sac.critic_hidden == (256, 256, 256)
     mopo = published_config("mopo")
     assert (mopo.real_ratio, mopo.mopo_members, mopo.sac.lr_actor) == (0.05, "all", 3e-4)
-    assert mopo.sac.target_entropy == -3.0 and mopo.num_offline == 13
+    assert mopo.sac.target_entropy == -3.0 and mopo.num_offline == 12  # int(0.05 · 256), as MOPO
     assert published_config("combo", cql_lambda=0.5).cql_lambda == 0.5
 
 

@@ -43,6 +43,23 @@ def test_a_store_with_little_reports_missing_cells_and_a_rerun_is_cached(run_cli
     assert second["cached"] is True and second["key"] == first["key"]
 
 
+def test_the_header_names_the_store_as_given_and_the_machine_by_its_cpu(run_cli, tmp_path):
+    """A store under the working directory is named relative to it (not by an absolute scratch
+    path); one outside it by its absolute path; the machine by its CPU model, not hostname."""
+    import socket
+
+    from domain_pipe.store.provenance import cpu_model
+
+    for store, shown in (("s", "s"), (str(tmp_path / "outside"), str(tmp_path / "outside"))):
+        made = run_cli("make-dataset", "toy", "--transitions", "100", "--store", store, *SMOKE)
+        assert made.returncode == 0, made.stderr
+        res = run_cli("report", *SMOKE, "--store", store, "--out", str(tmp_path / "r"))
+        assert res.returncode == 0, res.stderr
+        head = (tmp_path / "r" / "README.md").read_text().split("\n\n")[1]
+        assert f"(store `{shown}`)" in head and f" on {cpu_model()}, from " in head, head
+        assert cpu_model() == socket.gethostname() or socket.gethostname() not in head
+
+
 def test_a_smoke_store_fills_what_exists(table5_smoke, smoke_store, tmp_path):
     dp, _, _ = table5_smoke  # repro table5 --profile smoke ran there
     store = smoke_store.copy(tmp_path / "store")  # the report is an artifact of the store

@@ -345,7 +345,7 @@ def test_a_dataset_verdict_is_inconclusive_when_the_interval_covers_0():
         for seed, score in enumerate(scores)
     ]
     rows.append({"dataset": "walker2d-medium", "method": "domain", "seed": 0, "score": 1.0})
-    verdicts = dataset_verdicts(pd.DataFrame(rows), seed=0)
+    verdicts = dataset_verdicts(pd.DataFrame(rows))
     assert set(verdicts) == {"hopper-medium"}  # one seed and no COMBO: no verdict
     assert verdicts["hopper-medium"]["COMBO"]["verdict"] == "inconclusive"
     (sentence,) = verdict_sentences(verdicts, {"hopper-medium": 44.1})

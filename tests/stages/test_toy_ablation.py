@@ -5,7 +5,7 @@ from __future__ import annotations
 import pandas as pd
 import pytest
 
-from domain_pipe.stages.toy_ablation import ToyAblationParams, markdown, summarise
+from domain_pipe.stages.toy_ablation import ToyAblationParams, comparisons, markdown, summarise
 
 
 def _rows(variant: str, algo: str, q: list[float], selective: list[float], **extra) -> list[dict]:
@@ -59,7 +59,7 @@ def test_summary_uses_ddof_1_and_claims_against_the_same_backup_baseline() -> No
             next_actions=10,
         )
     )
-    summary, claims = summarise(rows, ToyAblationParams(bootstrap=4000))
+    summary, claims = summarise(rows, ToyAblationParams())
     baseline = summary.set_index("variant").loc["uniform-state"]
     assert baseline["q_accurate_mean"] == pytest.approx(1.0)
     assert baseline["q_accurate_std"] == pytest.approx(0.2)  # ddof = 1 (ddof 0 gives 0.163)
@@ -85,3 +85,8 @@ def test_summary_uses_ddof_1_and_claims_against_the_same_backup_baseline() -> No
         },
     )
     assert "| domain-a | 3 | 3.00 ± 0.10 |" in text and "holds (+2.00" in text
+    # Welch's t interval at the stated level; how many comparisons the verdicts rest on
+    found = claims["domain-a"]["q_accurate"]
+    assert found["level"] == 0.95 and found["interval"][0] < 2.0 < found["interval"][1]
+    assert comparisons(claims) == 8
+    assert "Welch's t interval" in text and "8 comparisons" in text

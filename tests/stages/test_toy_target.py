@@ -101,18 +101,18 @@ def test_toy_ablation_reads_the_runs_and_gives_a_verdict_per_claim(toy):
     inputs = {"dataset": outcomes["toy-dataset"].ref, "model": outcomes["toy-model"].ref}
     runs = {n.removeprefix("toy-abl-").removeprefix("toy-"): n for n in POLICIES + BASELINES}
     inputs.update({f"run_{name}": outcomes[n].ref for name, n in runs.items()})
-    values = {"bootstrap": 500, "disc_states": 20, "disc_actions": 7}
+    values = {"disc_states": 20, "disc_actions": 7}
     planned = pipeline.plan_stage("toy-ablation", "cpu", values, inputs)
     result = pipeline.execute(planned, inputs, "cpu").ref
     claims = json.loads(result.file("claims").read_text())
     # published COMBO (deterministic backup) has no baseline with its backup; DOMAIN is measured
     # against COMBO's penalty on its own engine
-    assert set(claims["variants"]) == {"domain"}
+    assert set(claims["variants"]) == {"domain"} and claims["comparisons"] == 2
     domain = claims["variants"]["domain"]
     assert domain["baseline"] == "uniform-state"
     for metric in ("q_accurate", "selective"):
-        low, high = domain[metric]["ci95"]
-        assert low <= domain[metric]["difference"] <= high
+        low, high = domain[metric]["interval"]  # Welch's, at the stated level
+        assert low <= domain[metric]["difference"] <= high and domain[metric]["level"] == 0.95
         assert domain[metric]["verdict"] in ("holds", "does not hold", "inconclusive")
     summary = pd.read_csv(result.file("summary")).set_index("variant")
     assert summary.loc["domain", "seeds"] == summary.loc["combo", "seeds"] == 3

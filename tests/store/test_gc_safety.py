@@ -197,6 +197,32 @@ def test_gc_include_runs_takes_old_user_runs_but_never_live_or_fresh_scratch(sto
         assert m[name].is_dir(), name  # the lock and the hour rule hold even with include_runs
 
 
+def _made_from(store: Store, key: str, *sources: str, user: str | None = None) -> None:
+    """An artifact ``key`` whose manifest names ``sources`` (keys of stage st) as inputs."""
+    inputs = {f"in_{s}": {"stage": "st", "key": s} for s in sources}
+    store.build("st", key, {"inputs": inputs}, writer(), {}, user=user)
+
+
+def test_gc_keeps_what_a_kept_artifact_was_made_from(store: Store) -> None:
+    """The closure: a user's grid keeps the policy it read and that policy's data; a
+    reachable table keeps its cells and theirs; with runs included and old, all of it goes."""
+    _made_from(store, "data")
+    _made_from(store, "policy", "data")
+    _made_from(store, "grid", "policy", user="robustness")
+    _made_from(store, "cell_data")
+    _made_from(store, "cell", "cell_data")
+    _made_from(store, "table", "cell")
+    _made_from(store, "junk")
+    assert _labels(find_garbage(store, {"table"})) == {("artifact", "st/junk")}
+    everything_old = find_garbage(store, {"table"}, include_runs=True, older_than_s=0)
+    assert _labels(everything_old) == {
+        ("artifact", f"st/{key}") for key in ("junk", "grid", "policy", "data")
+    }
+    assert _labels(find_garbage(store, set())) == {
+        ("artifact", f"st/{key}") for key in ("junk", "table", "cell", "cell_data")
+    }
+
+
 def test_scratch_locked_after_listing_is_not_removed(store: Store) -> None:
     old = interrupted(store, "train", "old1", user=None)
     age_tree(old, 2 * HOUR)

@@ -78,6 +78,15 @@ def test_str_and_tuples() -> None:
         _coerce("1,x", tuple[int, ...], "w")
 
 
+def test_tuples_take_the_yaml_and_hydra_list_form() -> None:
+    """``--set ensemble.hidden=[64,64]`` (and ``[64, 64]``, ``(64, 64)``) is ``64,64``."""
+    for text in ("[64,64]", "[64, 64]", " (64, 64) ", "64, 64"):
+        assert _coerce(text, tuple[int, ...], "hidden") == (64, 64), text
+    assert _coerce("[]", tuple[int, ...], "hidden") == ()
+    with pytest.raises(ValueError, match="hidden: expected int, got '64]'"):
+        _coerce("[64,64]]", tuple[int, ...], "hidden")
+
+
 def test_literal() -> None:
     assert _coerce("ratio", Literal["kl", "ratio"], "w") == "ratio"
     with pytest.raises(ValueError, match=r"w: expected one of \('kl', 'ratio'\), got 'KL'"):

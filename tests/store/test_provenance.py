@@ -13,7 +13,13 @@ from pathlib import Path
 
 import pytest
 
-from domain_pipe.store.provenance import git_state, host_info, major_versions, package_version
+from domain_pipe.store.provenance import (
+    cpu_model,
+    git_state,
+    host_info,
+    major_versions,
+    package_version,
+)
 
 needs_git = pytest.mark.skipif(shutil.which("git") is None, reason="git is not installed")
 
@@ -103,7 +109,8 @@ def test_package_versions() -> None:
 
 def test_host_info() -> None:
     info = host_info()
-    assert set(info) == {"host", "pid", "python", "platform", "argv"}
+    assert set(info) == {"host", "cpu", "pid", "python", "platform", "argv"}
+    assert info["cpu"] and info["cpu"] == cpu_model()  # /proc/cpuinfo's model name here
     assert info["host"] == socket.gethostname() and info["pid"] == os.getpid()
     assert info["python"].startswith(f"{sys.version_info.major}.{sys.version_info.minor}.")
     assert info["platform"] == platform.platform() and info["argv"] == sys.argv
