@@ -67,7 +67,9 @@ PAPER_SIZES = {"hidden": 256, "disc_hidden": 256, "ensemble": (200, 200, 200, 20
 # ----------------------------------------------------------------------------- the machine
 def cpu_info() -> dict:
     """``{"model", "flags"}``: the CPU's model name and which of avx512f / amx_bf16 /
-    avx512_bf16 it has (/proc/cpuinfo; empty off Linux)."""
+    avx512_bf16 it has (/proc/cpuinfo; empty off Linux). Read here, not through
+    ``store/provenance.py: cpu_model``, so that the script also runs against older checkouts
+    (``PYTHONPATH=<worktree>``, the before/after runs of docs/design.md §5.5)."""
     model, flags = "unknown", set()
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
