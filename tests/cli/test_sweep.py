@@ -282,7 +282,9 @@ def _ctrl_c_then_rerun(dp, run_cli, tmp_path, read_until, *executor: str) -> pd.
         if cell["key"] in published:
             assert cell["cached"]
         elif cell["key"] in checkpointed:
-            assert 0 < metrics["resumed_at"] < steps  # went on from its checkpoint
+            # went on from its checkpoint; at ``steps`` when the signal came after its last
+            # step's checkpoint and before its publish (the rerun then trains nothing)
+            assert 0 < metrics["resumed_at"] <= steps
         else:
             assert metrics["resumed_at"] == 0  # had not started
     assert rerun["table"] is not None
