@@ -202,6 +202,9 @@ def main(argv: list[str] | None = None) -> dict:
     device = torch.device(options.device)
     if device.type == "cuda" and not torch.cuda.is_available():
         raise SystemExit("gpu_check: --device cuda, but torch sees no CUDA device here")
+    # fp32 matmuls as fp32 (torch's default, made explicit): TF32 would put the reference
+    # part's differences at ~1e-3, and the bench would time another precision
+    torch.backends.cuda.matmul.allow_tf32 = False
     options.out.mkdir(parents=True, exist_ok=True)
     log_path = options.out / "gpu_check.log"
     log_file = log_path.open("w")
@@ -218,6 +221,7 @@ def main(argv: list[str] | None = None) -> dict:
         "torch": torch.__version__,
         "python": platform.python_version(),
         "quick": options.quick,
+        "tf32": torch.backends.cuda.matmul.allow_tf32,
         "wall_s": {},
     }
     parts = {
