@@ -6,10 +6,9 @@ the scratch areas of those keys (their runs may resume). A user run (a key with 
 asked to include runs (and then only those whose latest user event is old enough). And what
 any kept artifact was made from, transitively (its manifest's inputs: a robustness grid keeps
 the policy it read, a sweep table its cells and their models and data), as DVC keeps a
-pipeline's closure. A scratch
-area is never removed while its key's lock is held or within ``SCRATCH_GRACE_S`` of its last
-modification, whatever was asked. Removed: the rest of the artifacts and scratch areas, and
-temp dirs of dead processes.
+pipeline's closure. A scratch area is never removed while its key's lock is held or within
+``SCRATCH_GRACE_S`` of its last modification, whatever was asked. Removed: the rest of the
+artifacts and scratch areas, and temp dirs of dead processes.
 """
 
 from __future__ import annotations
@@ -64,10 +63,10 @@ def reachable_keys(planner: Planner) -> set[str]:
     return keys
 
 
-def with_upstream(store: Store, roots: set[str]) -> set[str]:
+def with_upstream(artifacts: list[ArtifactRef], roots: set[str]) -> set[str]:
     """``roots`` and the key of every artifact they were made from, transitively (the inputs
-    recorded in each manifest; keys without an artifact in the store end the walk)."""
-    by_key = {ref.key: ref for ref in store.artifacts()}
+    recorded in each manifest of ``artifacts``; a key without an artifact ends the walk)."""
+    by_key = {ref.key: ref for ref in artifacts}
     kept: set[str] = set()
     todo = list(roots)
     while todo:
@@ -129,7 +128,7 @@ def find_garbage(
         return GarbageItem(kind, label, path, size, max(0.0, now - latest), ref)
 
     artifacts = list(store.artifacts())
-    kept = with_upstream(store, keep | {r.key for r in artifacts if not unprotected(r.key)})
+    kept = with_upstream(artifacts, keep | {r.key for r in artifacts if not unprotected(r.key)})
     items = [
         item("artifact", f"{ref.stage}/{ref.key}", ref.path, ref.key, ref)
         for ref in artifacts
