@@ -49,7 +49,7 @@ def test_set_threads_sets_torch_and_refuses_zero(clean_env: pytest.MonkeyPatch) 
 
 
 _FAULTS = """
-import resource, sys, torch
+import ctypes, resource, sys, torch
 from domain_pipe.agents.model_based import ModelBasedAgent
 from domain_pipe.agents.model_based_config import ModelBasedConfig
 from domain_pipe.agents.replay import ReplayBuffer
@@ -60,6 +60,9 @@ from domain_pipe.dynamics.ensemble_config import EnsembleConfig
 from domain_pipe.dynamics.model_env import ModelEnv
 if sys.argv[1] == "retain":
     assert runtime.retain_freed_memory()
+else:  # glibc's default 128 KiB mmap threshold, held fixed: left alone, glibc raises it after
+    # the first frees (its sliding threshold), so how much a plain process faults varies by run
+    assert ctypes.CDLL("libc.so.6").mallopt(-3, 128 * 1024)
 torch.set_num_threads(1)
 g = torch.Generator().manual_seed(0)
 def buffer(rows):
@@ -74,7 +77,7 @@ sac = SACConfig(actor_hidden=(64, 64), critic_hidden=(64, 64))
 agent = ModelBasedAgent(11, 3, ModelBasedConfig(sac=sac, disc_hidden=64), g)
 ensemble = GaussianEnsemble(11, 3, EnsembleConfig(hidden=(64,) * 4), g)
 env, offline, model = ModelEnv(ensemble, range(5), "hopper"), buffer(2000), buffer(2000)
-for _ in range(3):
+for _ in range(10):
     agent.train_step(offline, model, env, g)
 before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
 for _ in range(5):
@@ -94,6 +97,6 @@ def test_freed_tensor_memory_is_reused_instead_of_faulted_in_again() -> None:
         assert run.returncode == 0, run.stderr
         return int(run.stdout.split()[-1])
 
-    unset, retained = faults("unset"), faults("retain")
-    assert unset > 1000  # five steps without it map fresh pages every step (≈ 800 each here)
-    assert retained < unset / 4
+    default, retained = faults("default"), faults("retain")
+    assert default > 1000  # five steps at glibc's 128 KiB threshold map fresh pages every step
+    assert retained < default / 4
