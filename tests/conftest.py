@@ -9,11 +9,13 @@ import io
 import json
 import os
 import shutil
+import signal
 import subprocess
 import sys
 import tempfile
 import textwrap
 import threading
+import time
 import uuid
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -387,6 +389,35 @@ def tmp_package(tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
     yield make
     for pkg in made:
         pkg.purge()
+
+
+class Terminal:
+    """Ctrl-C as a terminal sends it: ``preexec`` starts a child in its own process group with
+    SIGINT not ignored; ``ctrl_c`` sends SIGINT to that group and waits for the process."""
+
+    @staticmethod
+    def preexec() -> None:
+        os.setpgrp()
+        signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+    @staticmethod
+    def ctrl_c(proc: subprocess.Popen, wait_s: float) -> tuple[int, float, float, str]:
+        """(exit code, time.time() of the signal, seconds to exit, its stderr, then closed)."""
+        signalled, start = time.time(), time.monotonic()
+        os.killpg(proc.pid, signal.SIGINT)
+        try:
+            code = proc.wait(timeout=wait_s)
+        finally:
+            proc.kill()
+        took = time.monotonic() - start
+        err = proc.stderr.read()
+        proc.stderr.close()
+        return code, signalled, took, err
+
+
+@pytest.fixture(scope="session")
+def terminal() -> type[Terminal]:
+    return Terminal
 
 
 @pytest.fixture(name="read_until", scope="session")  # a function: fixtures of any scope take it

@@ -232,7 +232,7 @@ def test_a_killed_sweep_resumes_and_trains_no_cell_twice(dp, run_cli, tmp_path, 
     assert all(steps_run[k] == STEPS for k in set(keys) - checkpointed)  # not checkpointed
 
 
-def _ctrl_c_then_rerun(dp, run_cli, tmp_path, read_until, *executor: str) -> pd.DataFrame:
+def _ctrl_c_then_rerun(dp, run_cli, tmp_path, read_until, terminal, *executor: str) -> pd.DataFrame:
     """A 4-cell sweep, Ctrl-C'd (SIGINT to its process group, as a terminal sends it) 10 s
     after its first cell started (later if no cell has checkpointed yet): it exits 130 within
     10 s, no cell is published after the signal, and the rerun resumes the interrupted cells
@@ -244,11 +244,7 @@ def _ctrl_c_then_rerun(dp, run_cli, tmp_path, read_until, *executor: str) -> pd.
     args = ("sweep", *grid, "--seeds", "0-3", "--workers", "2", "--store", str(store), *executor)
     _json(run_cli("fit-model", "--dataset", "toy", *SMOKE, "--store", str(store), "--json"))
 
-    def as_a_terminal_would() -> None:  # its own process group, Ctrl-C not ignored
-        os.setpgrp()
-        signal.signal(signal.SIGINT, signal.SIG_DFL)
-
-    proc = dp.popen(*args, stdout=subprocess.DEVNULL, preexec_fn=as_a_terminal_would)
+    proc = dp.popen(*args, stdout=subprocess.DEVNULL, preexec_fn=terminal.preexec)
     read_until(proc, proc.stderr, "running:", limit_s=180)
     started = time.monotonic()
     while time.monotonic() - started < 10 or not any(
@@ -256,15 +252,7 @@ def _ctrl_c_then_rerun(dp, run_cli, tmp_path, read_until, *executor: str) -> pd.
     ):  # 10 s in, and a cell has checkpointed (so that the rerun has one to resume from)
         assert time.monotonic() - started < 120, "no cell checkpointed in 2 min"
         time.sleep(0.5)
-    signalled = time.time()
-    os.killpg(proc.pid, signal.SIGINT)
-    try:
-        code = proc.wait(timeout=60)
-    finally:
-        proc.kill()
-    took = time.time() - signalled
-    err = proc.stderr.read()
-    proc.stderr.close()
+    code, signalled, took, err = terminal.ctrl_c(proc, wait_s=60)
     assert code == 130, err
     assert took < 10, f"exited {took:.1f} s after the signal"
     assert "interrupted; rerun the same command to resume" in err
@@ -292,13 +280,15 @@ def _ctrl_c_then_rerun(dp, run_cli, tmp_path, read_until, *executor: str) -> pd.
 
 
 @pytest.fixture(scope="module")
-def local_ctrl_c_table(tmp_path_factory, cli_at, in_process_at, read_until) -> pd.DataFrame:
+def local_ctrl_c_table(
+    tmp_path_factory, cli_at, in_process_at, read_until, terminal
+) -> pd.DataFrame:
     """The local executor's Ctrl-C'd and resumed sweep (its checks run here), once per module:
     its table is also the reference of the Ray executor's."""
     root = tmp_path_factory.mktemp("ctrl-c-local")
     cwd = root / "cwd"
     cwd.mkdir()
-    return _ctrl_c_then_rerun(cli_at(cwd), in_process_at(cwd), root, read_until)
+    return _ctrl_c_then_rerun(cli_at(cwd), in_process_at(cwd), root, read_until, terminal)
 
 
 @pytest.mark.slow  # a sweep on 2 spawned workers, Ctrl-C'd 10 s in, then rerun: ~50 s
@@ -308,12 +298,12 @@ def test_ctrl_c_stops_a_local_sweep_within_seconds_and_the_rerun_resumes(local_c
 
 @pytest.mark.slow  # the same on a local Ray instance: ~2 min on 2 cores
 def test_ctrl_c_stops_a_ray_sweep_within_seconds_and_resumes_to_the_local_table(
-    dp, run_cli, tmp_path, read_until, local_ctrl_c_table
+    dp, run_cli, tmp_path, read_until, terminal, local_ctrl_c_table
 ):
     """Ray's Ctrl-C'd and resumed sweep ends in the local one's table: the same keys and, on
     CPU, the same scores (exact resume, and the executor changes no number)."""
     pytest.importorskip("ray", reason="the test extra installs ray; CI runs this test")
-    ray = _ctrl_c_then_rerun(dp, run_cli, tmp_path, read_until, "--executor", "ray")
+    ray = _ctrl_c_then_rerun(dp, run_cli, tmp_path, read_until, terminal, "--executor", "ray")
     pd.testing.assert_frame_equal(local_ctrl_c_table, ray)
 
 

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import json
 import os
-import signal
 import time
 from pathlib import Path
 
@@ -262,29 +261,17 @@ def test_jobs_must_be_positive(run_cli, fan) -> None:
     assert not fan["store"].exists() or not list(fan["store"].glob("count/*"))
 
 
-def test_ctrl_c_stops_every_job_within_seconds_and_a_rerun_resumes_each(dp, fan) -> None:
+def test_ctrl_c_stops_every_job_within_seconds_and_a_rerun_resumes_each(dp, fan, terminal) -> None:
     store = fan["store"]
     args = ("repro", "fan", "--profile", "long", "--jobs", "2", "--store", str(store))
-
-    def as_a_terminal_would() -> None:  # its own process group, Ctrl-C not ignored
-        os.setpgrp()
-        signal.signal(signal.SIGINT, signal.SIG_DFL)
-
-    proc = dp.popen(*args, env=fan["env"], preexec_fn=as_a_terminal_would)
+    proc = dp.popen(*args, env=fan["env"], preexec_fn=terminal.preexec)
     deadline = time.monotonic() + 120
     scratch = store / ".scratch" / "count"
     while len(list(scratch.glob("*/count.json"))) < 2:  # both jobs have counted
         assert time.monotonic() < deadline and proc.poll() is None, proc.stderr.read()
         time.sleep(0.2)
     time.sleep(1.0)
-    signalled = time.monotonic()
-    os.killpg(proc.pid, signal.SIGINT)
-    try:
-        code = proc.wait(timeout=30)
-    finally:
-        proc.kill()
-    took = time.monotonic() - signalled
-    err = proc.stderr.read()
+    code, _, took, err = terminal.ctrl_c(proc, wait_s=30)
     assert code == 130, err
     assert took < 10, f"exited {took:.1f} s after the signal"
     assert "interrupted; rerun the same command to resume" in err
