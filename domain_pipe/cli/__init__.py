@@ -82,6 +82,7 @@ for _name, _command in {
     "compare": store_commands.compare,
     "verify": store_commands.verify,
     "gc": store_commands.gc,
+    "export-results": store_commands.export_results,
 }.items():
     app.command(_name)(_command)
 app.add_typer(dataset_commands.dataset_app, name="dataset")

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import os
 import shutil
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Annotated, Optional
 
@@ -199,6 +201,15 @@ def report(
         bool,
         typer.Option("--all-runs", help="A report of every run and sweep your commands made."),
     ] = False,
+    results: Annotated[
+        Optional[list[Path]],
+        typer.Option(
+            "--results",
+            help="Results bundles (from export-results) to build the report from (repeatable); "
+            "alone, or with --store beside them. A run in several counts once, by key; a "
+            "bundle's record of a node built by other code is taken by node and params.",
+        ),
+    ] = None,
     *,
     common: Common,
 ) -> None:
@@ -213,11 +224,18 @@ def report(
     Examples:
       domain-pipe report --profile smoke
       domain-pipe repro paper --profile cpu && domain-pipe report --profile cpu
+      domain-pipe report --profile cpu --results reports/runs/hopper --results reports/runs/toy
       domain-pipe report --runs 6e5b --runs 3c76
     """
     if out is not None and out.exists() and not out.is_dir():
         raise UserError(f"--out {out}: not a directory")
+    if results and (runs or all_runs):
+        raise UserError("--results builds the paper's report; --runs and --all-runs read a store")
     pipeline, prof = common.open()
+    if results:
+        use_store = common.store is not None or bool(os.environ.get(ui.STORE_ENV))
+        report_from_results(pipeline, prof, results, use_store, out, common.json_out)
+        return
     if not any(True for _ in pipeline.store.artifacts()):
         raise UserError(
             f"--store {pipeline.store.root}: no artifacts there, nothing to report (build "
@@ -230,9 +248,11 @@ def report(
     planned, inputs = workflows.plan_report(pipeline, prof)
     ui.setup_compute("cpu", None)
     outcome = pipeline.execute(planned, inputs, prof, "cpu", ui.RichHooks(), user="report")
-    written = publish_report(
-        outcome.ref, out, prof, pipeline.spec.profiles[prof], store_label(pipeline.store.root)
-    )
+    ref = outcome.ref
+    prov = ref.manifest["provenance"]
+    source = f"report artifact `{ref.key}` (store `{store_label(pipeline.store.root)}`)"
+    head = report_head(prof, pipeline.spec.profiles[prof], prov, source)
+    written = publish_report(ref.path, ref.manifest["outputs"].values(), out, head)
     if common.json_out:
         ui.emit_json(
             {**outcome.as_json(), "out": str(out), "files": [str(out / f) for f in written]}
@@ -277,36 +297,95 @@ def store_label(root: Path) -> str:
         return str(root.resolve())
 
 
-def publish_report(ref, out: Path, profile: str, budget: str, store: str) -> list[str]:
-    """Copy the report artifact's files to ``out``, README.md headed by where it came from
-    (commit, the machine's CPU model, ``store`` as the user named it); files the previous
-    report wrote there and this one does not are removed, nothing else."""
+def report_from_results(
+    pipeline: ui.Pipeline,
+    profile: str,
+    bundles: list[Path],
+    use_store: bool,
+    out: Path | None,
+    json_out: bool,
+) -> None:
+    """``report --results``: the paper's report from results bundles (and the store, when one
+    was named), written straight to --out (not cached: the bundles are not store artifacts);
+    the header lists the commits and machines the artifacts were built at."""
+    import tempfile
+
+    from domain_pipe.orchestration import results
+    from domain_pipe.stages.report import write_report
+
+    records = results.load(bundles)
+    inputs, missing = workflows.report_inputs(pipeline, profile, records, use_store)
+    planned = pipeline.plan_stage(
+        "report", profile, {"profile": profile, "missing": missing}, inputs
+    )
+    used = list({ref.key: ref for ref in inputs.values()}.values())
+    built = "; ".join(
+        f"`{(c['commit'] or 'unknown')[:12]}` ({', '.join(c['cpus'])}; {c['artifacts']} "
+        f"artifacts, {c['first'] or '?'} to {c['last'] or '?'})"
+        for c in results.commits(used)
+    )
+    names = ", ".join(f"`{store_label(b)}`" for b in bundles)
+    store = f" and store `{store_label(pipeline.store.root)}`" if use_store else ""
+    source = f"results bundles {names}{store}; the artifacts were built at commit {built or '-'}"
+    out = out or Path("reports")
+    with tempfile.TemporaryDirectory(prefix="domain-pipe-report-") as tmp:
+        write_report(Path(tmp), planned.params, inputs)
+        files = sorted(p.relative_to(tmp).as_posix() for p in Path(tmp).rglob("*") if p.is_file())
+        head = report_head(
+            profile, pipeline.spec.profiles[profile], pipeline.runner.provenance("cpu"), source
+        )
+        written = publish_report(Path(tmp), files, out, head)
+    if json_out:
+        ui.emit_json(
+            {
+                "out": str(out),
+                "files": [str(out / f) for f in written],
+                "artifacts": len(used),
+                "missing": len(missing),
+                "commits": results.commits(used),
+            }
+        )
+        return
+    print(
+        f"built report from {len(bundles)} bundle(s): {len(used)} artifacts, {len(missing)} missing"
+    )
+    print(f"  {out / 'README.md'}")
+
+
+def report_head(profile: str, budget: str, prov: dict, source: str) -> str:
+    """The lines under the report's title: the command, the commit and CPU it ran at, where its
+    artifacts came from (``source``), and the profile's budget."""
+    dirty = " (with uncommitted changes)" if prov.get("dirty") else ""
+    return (
+        f"<!-- generated by `domain-pipe report --profile {profile}`: do not edit -->\n"
+        f"Generated by `domain-pipe report --profile {profile}` at commit "
+        f"`{prov.get('commit')}`{dirty} on {prov.get('cpu') or 'an unknown CPU'}, from "
+        f"{source}.\n\n"
+        f"Profile `{profile}`: {budget}. Each section names the artifacts it read; "
+        "each of our rows its data and budget.\n\n"
+    )
+
+
+def publish_report(src: Path, files: Iterable[str], out: Path, head: str) -> list[str]:
+    """Copy a report's ``files`` (relative paths under ``src``) to ``out``, README.md with
+    ``head`` under its title; files the previous report wrote there and this one does not are
+    removed, nothing else."""
+    files = list(files)
     out.mkdir(parents=True, exist_ok=True)
     index = out / REPORT_INDEX
     previous = index.read_text().split("\n") if index.exists() else []
     for rel in previous:
-        if rel and rel not in ref.manifest["outputs"].values():
+        if rel and rel not in files:
             (out / rel).unlink(missing_ok=True)
     written = []
-    for name, rel in ref.manifest["outputs"].items():
+    for rel in files:
         target = out / rel
         target.parent.mkdir(parents=True, exist_ok=True)
-        if name == "README.md":
-            prov = ref.manifest["provenance"]
-            dirty = " (with uncommitted changes)" if prov.get("dirty") else ""
-            head = (
-                f"<!-- generated by `domain-pipe report --profile {profile}`: do not edit -->\n"
-                f"Generated by `domain-pipe report --profile {profile}` at commit "
-                f"`{prov.get('commit')}`{dirty} on {prov.get('cpu') or 'an unknown CPU'}, from "
-                f"report artifact `{ref.key}` (store `{store}`).\n\n"
-                f"Profile `{profile}`: {budget}. Each section names the artifacts it read; "
-                "each of our rows its data and budget.\n\n"
-            )
-            body = ref.file(name).read_text()
-            title, _, rest = body.partition("\n")
+        if rel == "README.md":
+            title, _, rest = (src / rel).read_text().partition("\n")
             target.write_text(f"{title}\n\n{head}{rest.lstrip()}")
         else:
-            shutil.copyfile(ref.path / rel, target)
+            shutil.copyfile(src / rel, target)
         written.append(str(target))
-    index.write_text("\n".join(ref.manifest["outputs"].values()) + "\n")
+    index.write_text("\n".join(files) + "\n")
     return written

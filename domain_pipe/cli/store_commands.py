@@ -244,3 +244,76 @@ def gc(
         f"{verb} {len(garbage)} item(s), {catalog.human_size(garbage.bytes)}"
         + (" (dry run: pass --delete to remove)" if common.dry_run else "")
     )
+
+
+@command(omit=("dry_run", "device", "threads"))
+def export_results(
+    keys: Annotated[
+        Optional[list[str]],
+        typer.Argument(help="Artifacts: keys, unique key prefixes (>= 4) or STAGE/KEY."),
+    ] = None,
+    to: Annotated[
+        Optional[Path],
+        typer.Option("--to", help="The bundle directory: new, empty, or a bundle to add to."),
+    ] = None,
+    target: Annotated[
+        Optional[list[str]],
+        typer.Option(
+            "--target", help="Every built artifact of this target under --profile (repeatable)."
+        ),
+    ] = None,
+    sweep: Annotated[
+        Optional[list[str]],
+        typer.Option("--sweep", help="A sweep-table's key: the table and its cells (repeatable)."),
+    ] = None,
+    *,
+    common: Common,
+) -> None:
+    """Write runs as a results bundle: per artifact its manifest (params, dataset and its
+    behaviour score, commit, CPU and threads, wall time, metrics), a readable record.json
+    and its small files (eval.jsonl, tables, figures), with everything it was made from;
+    no weights, checkpoints, replay buffers or datasets. `report --results DIR` builds the
+    paper's tables and figures from bundles, so a build can span days and machines.
+
+    \b
+    Examples:
+      domain-pipe export-results --target table2-hopper --profile cpu --to reports/runs/hopper
+      domain-pipe export-results --sweep 6e5b --to my-sweep
+      domain-pipe export-results 3c76 9f2a --to shared-runs
+    """
+    from domain_pipe.orchestration import results
+
+    if to is None:
+        raise UserError("--to DIR is required: where the bundle goes")
+    if not (keys or target or sweep):
+        raise UserError("name what to export: KEY [KEY ...], --target T or --sweep KEY")
+    results.check_target(to)
+    pipeline, prof = common.open(existing=True)
+    store = pipeline.store
+    roots = [catalog.find(store, key) for key in keys or []]
+    for key in sweep or []:
+        table = catalog.find(store, key)
+        if table.stage != "sweep-table":
+            raise UserError(f"--sweep {key}: a {table.stage} artifact, not a sweep-table")
+        roots.append(table)
+    unbuilt = 0
+    for name in target or []:
+        plan = pipeline.plan(name, prof)
+        for planned, state in zip(plan, pipeline.status(plan, prof), strict=True):
+            ref = store.get(planned.stage.name, planned.key) if state.state == "cached" else None
+            unbuilt += ref is None
+            roots += [ref] if ref is not None else []
+    if not roots:
+        raise UserError(
+            f"--target {', '.join(target or [])}: nothing of it is built in {store.root}"
+        )
+    done = results.export(roots, list(store.artifacts()), to)
+    if common.json_out:
+        ui.emit_json({**done.as_json(), "unbuilt": unbuilt})
+        return
+    print(
+        f"exported {len(done.written)} artifact(s) to {to} ({catalog.human_size(done.kept_bytes)}"
+        f"; left out {catalog.human_size(done.omitted_bytes)} of weights, buffers and data)"
+        + (f"; {len(done.present)} already there" if done.present else "")
+        + (f"; {unbuilt} node(s) of the target not built yet" if unbuilt else "")
+    )

@@ -10,7 +10,7 @@ and the equivalent command plan the same key.
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any
@@ -334,24 +334,53 @@ def plan_report(pipeline: Pipeline, profile: str) -> tuple[PlannedNode, dict[str
     """The report node over what the store holds of the report's targets under ``profile``:
     each existing artifact an input (``in_<target>/<node>``), each missing one named in its
     params. Returns the planned node and its inputs (input name -> artifact)."""
+    inputs, missing = report_inputs(pipeline, profile)
+    values = {"profile": profile, "missing": missing}
+    planned = pipeline.plan_stage("report", profile, values, inputs)
+    return planned, inputs
+
+
+def report_inputs(
+    pipeline: Pipeline,
+    profile: str,
+    results: Sequence[ArtifactRef] = (),
+    use_store: bool = True,
+) -> tuple[dict[str, ArtifactRef], list[str]]:
+    """The artifacts of the report's targets under ``profile`` (input name -> artifact) and the
+    ``<target>/<node>`` of those missing.
+
+    A node's artifact is the store's (``use_store``) or a results bundle's record with its key;
+    else a record of the same node with the same resolved params, built by other code (another
+    commit: its key differs by the code fingerprint alone).
+    """
+    from domain_pipe.orchestration.results import params_match
     from domain_pipe.stages.report import input_name
 
+    by_key = {ref.key: ref for ref in results}
     inputs: dict[str, ArtifactRef] = {}
     missing: list[str] = []
     for target, stages in REPORT_TARGETS.items():
         plan = pipeline.plan(target, profile)
-        for planned, state in zip(plan, pipeline.status(plan, profile)):
+        states = pipeline.status(plan, profile) if use_store else [None] * len(plan)
+        for planned, state in zip(plan, states, strict=True):
             if planned.stage.name not in stages:
                 continue
-            ref = (
-                pipeline.store.get(planned.stage.name, planned.key)
-                if state.state == "cached"
-                else None
-            )
+            ref = None
+            if state is not None and state.state == "cached":
+                ref = pipeline.store.get(planned.stage.name, planned.key)
+            ref = ref or by_key.get(planned.key)
+            if ref is None:
+                params = planned.material["params"]
+                ref = next(
+                    (
+                        r
+                        for r in results
+                        if r.stage == planned.stage.name and params_match(r, planned.node, params)
+                    ),
+                    None,
+                )
             if ref is None:
                 missing.append(f"{target}/{planned.node}")
             else:
                 inputs[input_name(target, planned.node)] = ref
-    values = {"profile": profile, "missing": missing}
-    planned = pipeline.plan_stage("report", profile, values, inputs)
-    return planned, inputs
+    return inputs, missing

@@ -16,10 +16,19 @@ def save_png(fig: Figure, path: Path, dpi: int = 120) -> None:
     fig.savefig(path, dpi=dpi, metadata={"Software": None})
 
 
+def save_svg(fig: Figure, path: Path) -> None:
+    """Save as SVG without a date and with fixed element ids (matplotlib salts them with a
+    random value per process unless ``svg.hashsalt`` is set): stable bytes for equal figures."""
+    from matplotlib import rc_context
+
+    with rc_context({"svg.hashsalt": "domain-pipe"}):
+        fig.savefig(path, metadata={"Date": None})
+
+
 def save_png_svg(fig: Figure, stem: Path) -> list[str]:
-    """``stem``.png (as ``save_png``) and ``stem``.svg without a date; returns the file names."""
+    """``stem``.png and ``stem``.svg (as ``save_png``, ``save_svg``); returns the file names."""
     save_png(fig, stem.with_suffix(".png"))
-    fig.savefig(stem.with_suffix(".svg"), metadata={"Date": None})
+    save_svg(fig, stem.with_suffix(".svg"))
     return [stem.with_suffix(".png").name, stem.with_suffix(".svg").name]
 
 

@@ -73,7 +73,7 @@ def overlay_figure(curves: Sequence[Curve], metric: str, title: str, path: Path)
         raise ValueError(f"no run logged {metric!r}")
     from matplotlib.figure import Figure  # drawn only here: the table needs no matplotlib
 
-    from domain_pipe.report.figures import save_png
+    from domain_pipe.report.figures import save_png, save_svg
 
     fig = Figure(figsize=(6.4, 4.0))
     ax = fig.subplots()
@@ -102,7 +102,7 @@ def overlay_figure(curves: Sequence[Curve], metric: str, title: str, path: Path)
     ax.legend(fontsize=7, title=legend_title, title_fontsize=7)
     fig.tight_layout()
     if path.suffix == ".svg":
-        fig.savefig(path, metadata={"Date": None})
+        save_svg(fig, path)
     else:
         save_png(fig, path)
     return list(by_variant)

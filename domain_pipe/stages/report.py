@@ -8,10 +8,13 @@ rerun with nothing new is a cache hit. ``report/paper_report.py`` writes the fil
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
+from pathlib import Path
 
 from domain_pipe.data.checks import require_nonnegative, require_positive
 from domain_pipe.store.stage import RunContext, StageResult, StageSpec
+from domain_pipe.store.store import ArtifactRef
 
 INPUT_PREFIX = "in_"
 
@@ -33,21 +36,8 @@ def input_name(target: str, node: str) -> str:
 
 
 def run(ctx: RunContext) -> StageResult:
-    from domain_pipe.report.paper_report import ReportContext, build_report
-
     params: ReportParams = ctx.params
-    found: dict[str, dict] = {}
-    for name, ref in ctx.inputs.items():
-        target, _, node = name[len(INPUT_PREFIX) :].partition("/")
-        found.setdefault(target, {})[node] = ref
-    missing: dict[str, list[str]] = {}
-    for item in params.missing:
-        target, _, node = item.partition("/")
-        missing.setdefault(target, []).append(node)
-    report = ReportContext(
-        params.profile, ctx.out_dir, found, missing, params.bootstrap, params.seed
-    )
-    results = build_report(report)
+    results = write_report(ctx.out_dir, params, ctx.inputs)
     outputs = {
         p.relative_to(ctx.out_dir).as_posix(): p.relative_to(ctx.out_dir).as_posix()
         for p in sorted(ctx.out_dir.rglob("*"))
@@ -62,6 +52,23 @@ def run(ctx: RunContext) -> StageResult:
             "sections": sorted(results["tables"]),
         },
     )
+
+
+def write_report(out_dir: Path, params: ReportParams, inputs: Mapping[str, ArtifactRef]) -> dict:
+    """The report's files in ``out_dir`` from ``inputs`` (``in_<target>/<node>`` -> artifact,
+    from a store or from results bundles alike). Returns: results.json's content."""
+    from domain_pipe.report.paper_report import ReportContext, build_report
+
+    found: dict[str, dict] = {}
+    for name, ref in inputs.items():
+        target, _, node = name[len(INPUT_PREFIX) :].partition("/")
+        found.setdefault(target, {})[node] = ref
+    missing: dict[str, list[str]] = {}
+    for item in params.missing:
+        target, _, node = item.partition("/")
+        missing.setdefault(target, []).append(node)
+    report = ReportContext(params.profile, out_dir, found, missing, params.bootstrap, params.seed)
+    return build_report(report)
 
 
 STAGE = StageSpec(

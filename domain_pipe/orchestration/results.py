@@ -1,0 +1,273 @@
+"""Results bundles: what a build learned, without its weights, buffers or data.
+
+A bundle is a directory that a report reads as it reads a store (``report --results DIR``), so
+a build can span days and machines, and a user can share results without weights:
+
+    DIR/bundle.json                   the format, and a line per artifact (stage, key, node,
+                                      commit, CPU); rewritten from the records after each export
+    DIR/<stage>/<key>/manifest.json   the store's manifest, unchanged (params, inputs, dataset,
+                                      provenance, timing, metrics)
+    DIR/<stage>/<key>/record.json     the same run as a reader wants it (``run_record``)
+    DIR/<stage>/<key>/<file>          the artifact's small files (``KEPT_SUFFIXES``: its
+                                      eval.jsonl, tables, figures); weights, checkpoints,
+                                      replay buffers and datasets stay in the store
+
+An artifact is exported with everything it was made from (its inputs' records, transitively),
+so a train-policy run carries its dataset's and model's manifests: the dataset description,
+the behaviour score and the cost of each stage. Records are written whole or not at all (a
+temp directory renamed into place); exporting into an existing bundle adds to it.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import time
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+from domain_pipe.core.errors import UserError
+from domain_pipe.report.runs import flat_params
+from domain_pipe.store.gc import with_upstream
+from domain_pipe.store.store import ArtifactRef
+
+FORMAT = "domain-pipe-results/1"
+INDEX = "bundle.json"
+RECORD = "record.json"
+MANIFEST = "manifest.json"
+# the files a record keeps: logs, tables and figures (weights .pt, data .hdf5, parquet stay)
+KEPT_SUFFIXES = frozenset({".json", ".jsonl", ".csv", ".md", ".tex", ".txt", ".png", ".svg"})
+
+
+@dataclass
+class Exported:
+    """What one export did."""
+
+    to: Path
+    written: list[str]  # "stage/key" of the records written now
+    present: list[str]  # "stage/key" already in the bundle (same key: same content)
+    kept_bytes: int  # bytes of the files copied now
+    omitted_bytes: int  # bytes of the files left in the store (weights, buffers, data)
+
+    def as_json(self) -> dict:
+        return {
+            "to": str(self.to),
+            "written": self.written,
+            "present": self.present,
+            "kept_bytes": self.kept_bytes,
+            "omitted_bytes": self.omitted_bytes,
+        }
+
+
+def export(
+    roots: Iterable[ArtifactRef], store_artifacts: Sequence[ArtifactRef], to: Path
+) -> Exported:
+    """Write ``roots`` and everything they were made from as records of the bundle ``to``.
+
+    Args:
+        roots: the artifacts asked for (artifacts of the store).
+        store_artifacts: every artifact of that store (where the inputs are looked up; an
+            input no longer in the store is named in the manifest but not exported).
+        to: the bundle directory: new, empty, or a bundle to add to.
+    Raises:
+        UserError: ``to`` is a file or a non-empty directory that is no bundle; a kept file
+            whose bytes differ from its manifest's digest (the store needs ``verify``).
+    """
+    check_target(to)
+    keys = with_upstream(list(store_artifacts), {ref.key for ref in roots})
+    chosen = sorted((r for r in store_artifacts if r.key in keys), key=lambda r: (r.stage, r.key))
+    new = [ref for ref in chosen if not (to / ref.stage / ref.key / MANIFEST).is_file()]
+    kept_files = {ref.key: _kept_files(ref) for ref in new}  # all checked before any is written
+    to.mkdir(parents=True, exist_ok=True)
+    done = Exported(to, [], [], 0, 0)
+    fresh = {ref.key for ref in new}
+    done.present = [f"{r.stage}/{r.key}" for r in chosen if r.key not in fresh]
+    for ref in new:
+        name = f"{ref.stage}/{ref.key}"
+        kept, omitted = _write_record(ref, kept_files[ref.key], to / ref.stage)
+        done.written.append(name)
+        done.kept_bytes += kept
+        done.omitted_bytes += omitted
+    write_index(to)
+    return done
+
+
+def check_target(to: Path) -> None:
+    """Refuse a bundle destination that is a file, or a directory holding something else."""
+    if to.exists() and not to.is_dir():
+        raise UserError(f"--to {to}: a file, not a directory")
+    if to.is_dir() and any(to.iterdir()) and not (to / INDEX).is_file():
+        raise UserError(
+            f"--to {to}: a non-empty directory that is no results bundle (no {INDEX}); give a "
+            "new directory or an existing bundle"
+        )
+
+
+def _kept_files(ref: ArtifactRef) -> dict[str, bytes]:
+    """The artifact's files a record keeps (``KEPT_SUFFIXES``), their bytes checked against the
+    manifest's digests."""
+    kept = {}
+    for rel, info in sorted((ref.manifest.get("files") or {}).items()):
+        if Path(rel).suffix.lower() not in KEPT_SUFFIXES or rel in (MANIFEST, RECORD):
+            continue
+        data = (ref.path / rel).read_bytes()
+        if info.get("sha256") and hashlib.sha256(data).hexdigest() != info["sha256"]:
+            raise UserError(
+                f"{ref.stage}/{ref.key}: {rel} differs from its manifest's digest; run "
+                "domain-pipe verify on the store before exporting"
+            )
+        kept[rel] = data
+    return kept
+
+
+def _write_record(ref: ArtifactRef, kept: dict[str, bytes], stage_dir: Path) -> tuple[int, int]:
+    """The record of one artifact under ``stage_dir/<key>`` with its ``kept`` files, via a temp
+    directory renamed into place. Returns: (bytes kept, bytes omitted)."""
+    files = ref.manifest.get("files") or {}
+    omitted = {rel: int(info.get("bytes", 0)) for rel, info in files.items() if rel not in kept}
+    tmp = stage_dir / f".{ref.key}.tmp-{os.getpid()}"
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    try:
+        for rel, data in kept.items():
+            (tmp / rel).parent.mkdir(parents=True, exist_ok=True)
+            (tmp / rel).write_bytes(data)
+        (tmp / MANIFEST).write_text(json.dumps(ref.manifest, indent=1, sort_keys=True) + "\n")
+        (tmp / RECORD).write_text(json.dumps(run_record(ref, omitted), indent=1) + "\n")
+        os.replace(tmp, stage_dir / ref.key)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return sum(len(d) for d in kept.values()), sum(omitted.values())
+
+
+def run_record(ref: ArtifactRef, omitted: dict[str, int]) -> dict:
+    """One artifact as a reader wants it: what ran (node, params as dotted paths), on what data,
+    where (commit, CPU, threads), how long, and what it scored; the files left out by size."""
+    m = ref.manifest
+    prov = m.get("provenance") or {}
+    timing = m.get("timing") or {}
+    return {
+        "stage": ref.stage,
+        "key": ref.key,
+        "node": m.get("node"),
+        "profile": m.get("profile"),
+        "params": {k: json.loads(v) for k, v in flat_params(m.get("params") or {}).items()},
+        "resolved": m.get("resolved") or {},
+        "dataset": m.get("dataset"),
+        "inputs": {
+            n: f"{i.get('stage')}/{i.get('key')}" for n, i in (m.get("inputs") or {}).items()
+        },
+        "commit": prov.get("commit"),
+        "dirty": prov.get("dirty"),
+        "machine": {
+            "cpu": prov.get("cpu"),
+            "torch_threads": prov.get("torch_threads"),
+            "device": prov.get("device"),
+        },  # fmt: skip
+        "wall_s": timing.get("wall_s"),
+        "finished": _iso(timing.get("finished")),
+        "metrics": m.get("metrics") or {},
+        "omitted_files": omitted,
+    }
+
+
+def write_index(bundle: Path) -> None:
+    """``bundle.json`` from the records present (so an interrupted export leaves a bundle whose
+    index says what it holds)."""
+    rows = []
+    for ref in _records(bundle):
+        prov = ref.manifest.get("provenance") or {}
+        rows.append(
+            {
+                "stage": ref.stage,
+                "key": ref.key,
+                "node": ref.manifest.get("node"),
+                "commit": prov.get("commit"),
+                "cpu": prov.get("cpu"),
+                "finished": _iso((ref.manifest.get("timing") or {}).get("finished")),
+            }
+        )
+    index = {"format": FORMAT, "artifacts": rows}
+    tmp = bundle / f".{INDEX}.tmp-{os.getpid()}"
+    tmp.write_text(json.dumps(index, indent=1) + "\n")
+    os.replace(tmp, bundle / INDEX)
+
+
+def load(bundles: Sequence[Path]) -> list[ArtifactRef]:
+    """The records of the bundles as artifacts (``path`` is the record's directory, so
+    ``ref.file(name)`` reads a kept file); an artifact in several bundles counts once, by key.
+
+    Raises:
+        UserError: a path that is no bundle, of another format, or a malformed record.
+    """
+    found: dict[str, ArtifactRef] = {}
+    for bundle in bundles:
+        index = bundle / INDEX
+        if not index.is_file():
+            raise UserError(
+                f"--results {bundle}: not a results bundle (no {INDEX}; make one with "
+                "domain-pipe export-results)"
+            )
+        try:
+            fmt = json.loads(index.read_text()).get("format")
+        except (json.JSONDecodeError, AttributeError):
+            raise UserError(f"--results {bundle}: {INDEX} is not a JSON object") from None
+        if fmt != FORMAT:
+            raise UserError(f"--results {bundle}: format {fmt!r}, this version reads {FORMAT}")
+        for ref in _records(bundle):
+            found.setdefault(ref.key, ref)
+    return list(found.values())
+
+
+def _records(bundle: Path) -> list[ArtifactRef]:
+    refs = []
+    for path in sorted(bundle.glob(f"*/*/{MANIFEST}")):
+        try:
+            manifest = json.loads(path.read_text())
+        except json.JSONDecodeError:
+            raise UserError(f"{path}: not JSON (a damaged results bundle)") from None
+        stage, key = path.parent.parent.name, path.parent.name
+        if not isinstance(manifest, dict) or (manifest.get("stage"), manifest.get("key")) != (
+            stage,
+            key,
+        ):
+            raise UserError(f"{path}: its stage/key is not {stage}/{key} (a damaged bundle)")
+        refs.append(ArtifactRef(stage, key, path.parent, manifest))
+    return refs
+
+
+def params_match(ref: ArtifactRef, node: str, params: dict) -> bool:
+    """Whether a record is a node's result made by other code: the same node and the same
+    resolved params (its key differs only by the code and versions it was built with)."""
+    return ref.manifest.get("node") == node and ref.manifest.get("params") == params
+
+
+def commits(refs: Iterable[ArtifactRef]) -> list[dict]:
+    """The commits the artifacts were built at, oldest first: commit, CPU models, how many
+    artifacts and the dates (first, last) they finished."""
+    by_commit: dict[str | None, list[ArtifactRef]] = {}
+    for ref in refs:
+        by_commit.setdefault((ref.manifest.get("provenance") or {}).get("commit"), []).append(ref)
+    rows = []
+    for commit, group in by_commit.items():
+        finished = sorted((r.manifest.get("timing") or {}).get("finished") or 0.0 for r in group)
+        cpus = sorted({(r.manifest.get("provenance") or {}).get("cpu") or "?" for r in group})
+        rows.append(
+            {
+                "commit": commit,
+                "cpus": cpus,
+                "artifacts": len(group),
+                "first": _iso(finished[0]),
+                "last": _iso(finished[-1]),
+            }
+        )
+    return sorted(rows, key=lambda r: r["first"] or "")
+
+
+def _iso(stamp: float | None) -> str | None:
+    if not stamp:
+        return None
+    return time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(stamp))
