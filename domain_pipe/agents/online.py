@@ -25,7 +25,7 @@ import torch
 
 from domain_pipe.agents.checkpoint import atomic_torch_save
 from domain_pipe.agents.evaluation import evaluate_policy, evaluation_seeds
-from domain_pipe.agents.online_config import OnlineSACConfig, run_level
+from domain_pipe.agents.online_config import OnlineSACConfig, run_level, target_score_of
 from domain_pipe.agents.replay import ReplayBuffer
 from domain_pipe.agents.sac import SAC
 from domain_pipe.agents.trainer import (
@@ -165,10 +165,11 @@ def train_online(
 
 
 def _target_return(config: OnlineSACConfig, env_name: str) -> float | None:
-    """The return that ``config.target_score`` names in ``env_name`` (None: no target)."""
-    if config.target_score is None:
+    """The return that the run's target score names in ``env_name`` (None: no target)."""
+    score = target_score_of(config, env_name)
+    if score is None:
         return None
-    target = score_return(env_name, config.target_score)
+    target = score_return(env_name, score)
     if target is None:
         raise UserError(f"online.target_score needs D4RL reference returns; {env_name} has none")
     return target

@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 
 from domain_pipe.agents.sac_config import SACConfig
 from domain_pipe.data.checks import ParamError, require_nonnegative, require_positive
+from domain_pipe.envs.registry import get_env_spec
 
 
 def online_sac_defaults() -> SACConfig:
@@ -21,8 +22,11 @@ class OnlineSACConfig:
 
     total_steps: int = 1_000_000  # environment steps (the cap when target_score is set)
     # stop at the first evaluation where the level reaches this D4RL-normalised score
-    # (docs/design.md §2.4); None: run total_steps
+    # (docs/design.md §2.4); None: run total_steps (or target_level's score)
     target_score: float | None = None
+    # "medium": stop at the env's D4RL medium level (envs/registry.py: d4rl_medium), and the
+    # medium snapshot is the first to reach it; None: target_score. Not both.
+    target_level: str | None = None
     level_evals: int = 3  # evaluations averaged into the level (stop rule, expert return)
     start_steps: int = 10_000  # initial steps with uniform random actions (updates start after)
     updates_per_step: int = 1  # gradient steps per env step once updates started
@@ -48,8 +52,23 @@ class OnlineSACConfig:
         require_nonnegative(self, "start_steps")
         if self.target_score is not None and not math.isfinite(self.target_score):
             raise ParamError("target_score", f"must be a finite score, got {self.target_score}")
+        if self.target_level not in (None, "medium"):
+            raise ParamError("target_level", f"must be medium or none, got {self.target_level!r}")
+        if self.target_level is not None and self.target_score is not None:
+            raise ParamError("target_level", "set target_level or target_score, not both")
         if any(s <= 0 for s in self.snapshot_steps):
             raise ParamError("snapshot_steps", f"must be > 0, got {list(self.snapshot_steps)}")
+
+
+def target_score_of(config: OnlineSACConfig, env: str) -> float | None:
+    """The normalised score the run stops at in ``env``: ``target_score``, or the env's D4RL
+    medium level when ``target_level`` is "medium" (None: no target)."""
+    if config.target_level is None:
+        return config.target_score
+    medium = get_env_spec(env).d4rl_medium
+    if medium is None:
+        raise ParamError("target_level", f"{env} has no D4RL medium level")
+    return medium
 
 
 def run_level(eval_log: list[dict], level_evals: int) -> float:

@@ -31,6 +31,8 @@ class EnvSpec:
         kwargs: extra ``gym.make`` keyword arguments (read-only).
         obs_dim, act_dim: observation and action widths (gymnasium v5 and D4RL v2 agree).
         ref_random, ref_expert: D4RL reference returns of the normalised score; None for the toy.
+        d4rl_medium: the normalised score of D4RL's medium data for the env (its v2 datasets'
+            mean return, rounded): the level an online run stopping at "medium" aims for.
         termination_name: the name of its true done(s') in ``domain_pipe.envs.termination``
             (looked up by ``termination``, so reading env facts does not import torch).
         aliases: other spellings found in dataset and gym names (``cheetah``, ``walker``).
@@ -43,6 +45,7 @@ class EnvSpec:
     termination_name: str
     ref_random: float | None = None
     ref_expert: float | None = None
+    d4rl_medium: float | None = None
     kwargs: Mapping[str, Any] = field(default_factory=lambda: MappingProxyType({}))
     aliases: tuple[str, ...] = ()
 
@@ -83,6 +86,7 @@ ENV_SPECS: Mapping[str, EnvSpec] = MappingProxyType(
                 termination_name="hopper_termination",
                 ref_random=-20.272305,
                 ref_expert=3234.3,
+                d4rl_medium=44.0,
             ),
             EnvSpec(
                 "halfcheetah",
@@ -92,6 +96,7 @@ ENV_SPECS: Mapping[str, EnvSpec] = MappingProxyType(
                 termination_name="halfcheetah_termination",
                 ref_random=-280.178953,
                 ref_expert=12135.0,
+                d4rl_medium=40.0,
                 aliases=("half_cheetah", "cheetah"),
             ),
             EnvSpec(
@@ -102,6 +107,7 @@ ENV_SPECS: Mapping[str, EnvSpec] = MappingProxyType(
                 termination_name="walker2d_termination",
                 ref_random=1.629008,
                 ref_expert=4592.3,
+                d4rl_medium=62.0,
                 kwargs=MappingProxyType({"xml_file": "walker2d.xml"}),
                 aliases=("walker",),
             ),

@@ -94,6 +94,7 @@ def behaviour_of(sac: ArtifactRef, level: str) -> dict:
                 "sac_steps",
                 "step_cap",
                 "target_score",
+                "target_level",
                 "target_reached",
                 "expert_eval_return",
                 "expert_eval_score",
@@ -112,6 +113,14 @@ def _policy_dataset(ctx: RunContext) -> TransitionBatch:
     if sac.manifest["params"]["env"] != params.env:
         raise UserError(
             f"SAC run is for {sac.manifest['params']['env']}, dataset asks {params.env}"
+        )
+    online = sac.manifest["params"]["online"]
+    if "expert" in params.level and online.get("target_level") == "medium":
+        raise UserError(
+            f"{params.env}-{params.level}: the SAC run {sac.key} stopped at D4RL's medium level "
+            "(the cpu profile's online.target_level=medium), so it has no expert policy; build "
+            f"expert data with --set sac-{params.env}.online.target_level=null (and a "
+            "target_score) or under --profile paper"
         )
     summary = json.loads(sac.file("snapshots").read_text())
     medium, expert = summary["medium_step"], summary["expert_step"]

@@ -1,10 +1,11 @@
 """Stage ``train-sac-online``: the online SAC run whose snapshots every MuJoCo dataset level uses.
 
 D4RL's recipe (docs/design.md §2.4): one SAC run per env, trained until its level (the mean
-return of its last evaluations) reaches ``online.target_score`` or the ``online.total_steps``
-cap; ``expert`` is its final policy, ``medium`` an early-stopped snapshot at about a third of the
-expert's return, ``medium-replay`` its replay buffer until that snapshot. The run checkpoints
-into the key's scratch area, so an interrupted ``make-dataset`` resumes it.
+return of its last evaluations) reaches ``online.target_score`` (or, with ``online.target_level``
+"medium", D4RL's medium level for the env) or the ``online.total_steps`` cap; ``expert`` is its
+final policy, ``medium`` an early-stopped snapshot at about a third of the expert's return (or
+the first to reach the medium level), ``medium-replay`` its replay buffer until that snapshot.
+The run checkpoints into the key's scratch area, so an interrupted ``make-dataset`` resumes it.
 """
 
 from __future__ import annotations
@@ -13,11 +14,11 @@ import json
 import shutil
 from dataclasses import dataclass, field
 
-from domain_pipe.agents.online_config import OnlineSACConfig, run_level
+from domain_pipe.agents.online_config import OnlineSACConfig, run_level, target_score_of
 from domain_pipe.core.precision import PRECISIONS
 from domain_pipe.data.checks import require_choice, require_nonnegative
 from domain_pipe.data.d4rl import write_d4rl
-from domain_pipe.data.scores import normalized_score
+from domain_pipe.data.scores import normalized_score, score_return
 from domain_pipe.envs.registry import MUJOCO_ENVS
 from domain_pipe.stages.progress import throttled_progress
 from domain_pipe.stages.summaries import metrics_of, number
@@ -48,16 +49,21 @@ class TrainSACOnlineParams:
 
 
 def choose_medium(
-    eval_log: list[dict], snapshot_steps: list[int], level_evals: int
+    eval_log: list[dict],
+    snapshot_steps: list[int],
+    level_evals: int,
+    medium_return: float | None = None,
 ) -> tuple[int, float, float]:
     """(medium step, its eval return, expert return): the earliest snapshot whose evaluation
-    reaches MEDIUM_FRACTION of the expert return (the run's final level: the mean of its last
-    ``level_evals`` evaluations)."""
+    reaches ``medium_return`` when given (D4RL's medium level), else MEDIUM_FRACTION of the
+    expert return (the run's final level: the mean of its last ``level_evals`` evaluations);
+    the last snapshot if none does."""
     returns = {int(r["step"]): float(r["return_mean"]) for r in eval_log}
     expert = run_level(eval_log, level_evals)
+    threshold = MEDIUM_FRACTION * expert if medium_return is None else medium_return
     candidates = [s for s in sorted(snapshot_steps) if s in returns]
     for step in candidates:
-        if returns[step] >= MEDIUM_FRACTION * expert:
+        if returns[step] >= threshold:
             return step, returns[step], expert
     return candidates[-1], returns[candidates[-1]], expert
 
@@ -84,8 +90,13 @@ def run(ctx: RunContext) -> StageResult:
         throttled_progress(ctx.progress, _describe(params.env), 250),
         precision=params.precision,
     )
+    target = target_score_of(params.online, params.env)
+    at_medium = params.online.target_level == "medium"  # medium: the snapshot at that level
     medium_step, medium_return, expert_return = choose_medium(
-        result.eval_log, list(result.snapshots), params.online.level_evals
+        result.eval_log,
+        list(result.snapshots),
+        params.online.level_evals,
+        score_return(params.env, target) if at_medium else None,
     )
     for step, path in result.snapshots.items():
         shutil.copyfile(path, ctx.out_dir / f"actor_{step}.pt")
@@ -102,12 +113,12 @@ def run(ctx: RunContext) -> StageResult:
         "snapshots": {str(s): f"actor_{s}.pt" for s in result.snapshots},
     }
     (ctx.out_dir / SUMMARY_FILE).write_text(json.dumps(summary, indent=2))
-    target = params.online.target_score
     expert_score = normalized_score(params.env, expert_return)
     metrics = {
         "sac_steps": result.steps,
         "step_cap": params.online.total_steps,
         "target_score": target,
+        "target_level": params.online.target_level,
         "target_reached": None if target is None else bool(expert_score >= target),
         "medium_step": medium_step,
         "medium_eval_return": medium_return,

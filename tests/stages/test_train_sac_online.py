@@ -92,3 +92,57 @@ def test_the_stage_records_steps_cap_and_whether_the_target_was_reached(tmp_path
     assert f"after {steps} of 400 steps, target {target:g} {verdict}" in summarise(
         outcome.ref.manifest
     )
+
+
+def test_choose_medium_at_a_given_return_takes_the_first_snapshot_reaching_it():
+    log = [{"step": s, "return_mean": r} for s, r in [(1, 10), (2, 200), (3, 400), (4, 300)]]
+    assert choose_medium(log, [1, 2, 3, 4], 3, medium_return=200.0) == (2, 200.0, 300.0)
+    assert choose_medium(log, [1, 3, 4], 3, medium_return=200.0)[0] == 3  # only snapshots count
+    assert choose_medium(log, [1, 2, 3, 4], 3, medium_return=500.0)[0] == 4  # none: the last
+
+
+def test_target_level_medium_is_the_envs_d4rl_medium_score_and_excludes_target_score():
+    from domain_pipe.agents.online_config import OnlineSACConfig, target_score_of
+    from domain_pipe.data.checks import ParamError
+
+    medium = OnlineSACConfig(target_level="medium")
+    assert target_score_of(medium, "hopper") == 44.0
+    assert target_score_of(medium, "halfcheetah") == 40.0
+    assert target_score_of(OnlineSACConfig(target_score=93.0), "hopper") == 93.0
+    assert target_score_of(OnlineSACConfig(), "hopper") is None
+    with pytest.raises(ParamError, match="not both"):
+        OnlineSACConfig(target_level="medium", target_score=40.0)
+    with pytest.raises(ParamError, match="must be medium or none"):
+        OnlineSACConfig(target_level="expert")
+    with pytest.raises(ParamError, match="no D4RL medium level"):
+        target_score_of(medium, "toy")
+
+
+def test_a_run_to_the_medium_level_gives_medium_replay_and_refuses_expert_data(tmp_path):
+    """hopper's medium level (44, a return of about 1412) is out of a 400-step run's reach: the
+    cap ends it, the record says which target it had, medium-replay is its whole buffer, and
+    expert data from it is refused (it has no expert policy)."""
+    from domain_pipe.core.errors import UserError
+
+    pipeline = _pipeline(tmp_path)
+    online = {**TINY["online"], "total_steps": 400, "target_level": "medium", "level_evals": 1}
+    planned = pipeline.plan_stage("train-sac-online", "smoke", {**TINY, "online": online})
+    sac = pipeline.execute(planned, {}, "smoke", "cpu", Hooks()).ref
+    metrics = sac.manifest["metrics"]
+    assert (metrics["target_score"], metrics["target_level"]) == (44.0, "medium")
+    assert metrics["target_reached"] is False and metrics["sac_steps"] == 400
+    summary = json.loads(sac.file("snapshots").read_text())
+    assert summary["medium_step"] == 400  # nothing reached 44: the last snapshot
+    replay = pipeline.plan_stage(
+        "make-dataset-mujoco", "smoke", {"env": "hopper", "level": "medium-replay"}, {"sac": sac}
+    )
+    data = pipeline.execute(replay, {"sac": sac}, "smoke", "cpu", Hooks()).ref
+    behaviour = data.manifest["dataset"]["behaviour"]
+    assert behaviour["target_level"] == "medium" and behaviour["snapshot_steps"] == {"medium": 400}
+    assert data.manifest["metrics"]["transitions"] == summary["replay_counts"]["400"]
+    expert = pipeline.plan_stage(
+        "make-dataset-mujoco", "smoke", {"env": "hopper", "level": "expert"}, {"sac": sac}
+    )
+    with pytest.raises(UserError, match="stopped at D4RL's medium level"):
+        pipeline.execute(expert, {"sac": sac}, "smoke", "cpu", Hooks())
+    assert pipeline.store.get("make-dataset-mujoco", expert.key) is None
