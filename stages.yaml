@@ -13,7 +13,7 @@
 default_profile: cpu
 profiles:
   paper: the paper's budgets (1M gradient steps, 1M-sample datasets, 5 seeds); needs a GPU
-  cpu: a reduced budget (100k gradient steps at the paper's network sizes); table2-hopper alone is about 97 core-hours on 2 cores (docs/design.md §7.1), not hours
+  cpu: a reduced budget (data to D4RL's medium level, 100k gradient steps at the paper's network sizes); the evidence target is to be sized to 12 core-hours (docs/design.md §7.1); table2-hopper at these sizes is about 97 core-hours
   smoke: minutes; what CI runs end to end (its numbers show that the pipeline runs, not how the methods compare)
 
 stages:

@@ -272,8 +272,10 @@ def export_results(
     """Write runs as a results bundle: per artifact its manifest (params, dataset and its
     behaviour score, commit, CPU and threads, wall time, metrics), a readable record.json
     and its small files (eval.jsonl, tables, figures), with everything it was made from;
-    no weights, checkpoints, replay buffers or datasets. `report --results DIR` builds the
-    paper's tables and figures from bundles, so a build can span days and machines.
+    no weights, checkpoints, replay buffers or datasets. --target takes each node's artifact
+    by key, else the newest one of the same node and params (built at another commit).
+    `report --results DIR` builds the paper's tables and figures from bundles, so a build can
+    span days and machines.
 
     \b
     Examples:
@@ -296,18 +298,16 @@ def export_results(
         if table.stage != "sweep-table":
             raise UserError(f"--sweep {key}: a {table.stage} artifact, not a sweep-table")
         roots.append(table)
-    unbuilt = 0
+    artifacts, unbuilt = list(store.artifacts()), 0
     for name in target or []:
         plan = pipeline.plan(name, prof)
-        for planned, state in zip(plan, pipeline.status(plan, prof), strict=True):
-            ref = store.get(planned.stage.name, planned.key) if state.state == "cached" else None
-            unbuilt += ref is None
-            roots += [ref] if ref is not None else []
+        built, missing = results.built_nodes(plan, pipeline.status(plan, prof), artifacts)
+        roots, unbuilt = roots + built, unbuilt + missing
     if not roots:
         raise UserError(
             f"--target {', '.join(target or [])}: nothing of it is built in {store.root}"
         )
-    done = results.export(roots, list(store.artifacts()), to)
+    done = results.export(roots, artifacts, to)
     if common.json_out:
         ui.emit_json({**done.as_json(), "unbuilt": unbuilt})
         return

@@ -245,6 +245,36 @@ def params_match(ref: ArtifactRef, node: str, params: dict) -> bool:
     return ref.manifest.get("node") == node and ref.manifest.get("params") == params
 
 
+def built_nodes(
+    plan: Sequence, states: Sequence, artifacts: Sequence[ArtifactRef]
+) -> tuple[list[ArtifactRef], int]:
+    """The artifacts of a plan's nodes: the one with the node's key when cached, else the
+    newest of the same node with the same params (built by other code: a store that spans
+    commits). Returns: (those artifacts, how many nodes have none).
+
+    Args:
+        plan, states: a target's ``PlannedNode`` list and its ``Pipeline.status``.
+        artifacts: every artifact of the store.
+    """
+    by_key = {ref.key: ref for ref in artifacts}
+    found, unbuilt = [], 0
+    for planned, state in zip(plan, states, strict=True):
+        ref = by_key.get(planned.key) if state.state == "cached" else None
+        if ref is None:
+            params = planned.material["params"]
+            same = [
+                r
+                for r in artifacts
+                if r.stage == planned.stage.name and params_match(r, planned.node, params)
+            ]
+            ref = max(same, key=_finished, default=None)
+        if ref is None:
+            unbuilt += 1
+        else:
+            found.append(ref)
+    return found, unbuilt
+
+
 def commits(refs: Iterable[ArtifactRef]) -> list[dict]:
     """The commits the artifacts were built at, oldest first: commit, CPU models, how many
     artifacts and the dates (first, last) they finished."""
@@ -253,7 +283,7 @@ def commits(refs: Iterable[ArtifactRef]) -> list[dict]:
         by_commit.setdefault((ref.manifest.get("provenance") or {}).get("commit"), []).append(ref)
     rows = []
     for commit, group in by_commit.items():
-        finished = sorted((r.manifest.get("timing") or {}).get("finished") or 0.0 for r in group)
+        finished = sorted(_finished(r) for r in group)
         cpus = sorted({(r.manifest.get("provenance") or {}).get("cpu") or "?" for r in group})
         rows.append(
             {
@@ -265,6 +295,10 @@ def commits(refs: Iterable[ArtifactRef]) -> list[dict]:
             }
         )
     return sorted(rows, key=lambda r: r["first"] or "")
+
+
+def _finished(ref: ArtifactRef) -> float:
+    return (ref.manifest.get("timing") or {}).get("finished") or 0.0
 
 
 def _iso(stamp: float | None) -> str | None:

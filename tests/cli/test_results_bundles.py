@@ -162,6 +162,18 @@ def test_a_record_built_by_other_code_is_found_by_node_and_params(exported, run_
     assert reseeded["missing"] == base["missing"] + 3  # table2, fig7 and cost each lack it
 
 
+def test_a_target_exports_a_node_built_by_other_code(smoke_store, run_cli, tmp_path):
+    """A store that spans commits: --target takes a node's artifact by node and params where
+    no artifact has the node's key."""
+    store = smoke_store.copy(tmp_path / "store")
+    old = _rekeyed(store, tmp_path / "spans", "t2-domain-hopper-medium-s0", "2" * 20)
+    shutil.rmtree(store)
+    to = tmp_path / "bundle"
+    args = ("--target", "table2", *SMOKE, "--store", str(old), "--to", str(to), "--json")
+    done = _ok(run_cli("export-results", *args))
+    assert f"train-policy/{'2' * 20}" in done["written"]
+
+
 def test_bad_input_is_one_line_and_writes_nothing(exported, run_cli, tmp_path):
     store, bundle = exported
     where = ("--store", str(store))
