@@ -176,3 +176,39 @@ def test_verdicts_before_after_recomputes_both_intervals_from_the_runs(tmp_path,
     assert q["bootstrap_verdict"] == "holds" and q["welch_verdict"] == "inconclusive"
     assert q["welch"][0] < q["bootstrap"][0] and q["welch"][1] > q["bootstrap"][1]
     assert "2 comparisons" in capsys.readouterr().out
+
+
+def _peer_check():
+    return runpy.run_path(str(REPO / "benchmarks" / "peer_check.py"))
+
+
+def test_peer_check_gives_both_sides_kits_suggested_h_and_weight_per_algo_and_dataset() -> None:
+    """Kit's side is run_combo.py's or run_mopo.py's defaults with the dataset's suggested H
+    and weight; ours gets the same H and weight (the only settings forced on both)."""
+    check = _peer_check()
+    mopo = check["kit_defaults"]("mopo", "hopper-medium-replay")
+    assert mopo == {"rollout_length": 5, "penalty_coef": 2.5, "hidden_dims": (256, 256),
+                    "real_ratio": 0.05}  # fmt: skip
+    assert check["kit_defaults"]("mopo", "halfcheetah-medium-replay")["penalty_coef"] == 0.5
+    assert check["kit_defaults"]("combo", "hopper-medium-replay") == {
+        "rollout_length": 5,
+        "cql_weight": 0.5,
+    }
+    settings = check["KitSettings"](
+        algo="mopo", dataset="halfcheetah-medium-replay", epoch=3, step_per_epoch=1000,
+        eval_episodes=5, **check["kit_defaults"]("mopo", "halfcheetah-medium-replay"),
+    )  # fmt: skip
+    assert (settings.env, settings.task, settings.steps) == (
+        "halfcheetah",
+        "halfcheetah-medium-replay-v2",
+        3000,
+    )
+    args = check["parse_args"](["--algo", "mopo", "--dataset", "halfcheetah-medium-replay"])
+    assert args.out == Path("docs/peer-check-mopo-halfcheetah-medium-replay.png")
+
+
+def test_peer_check_without_a_kit_checkout_is_one_line_and_exit_2(tmp_path, capsys) -> None:
+    main = _peer_check()["main"]
+    code = main(["--algo", "mopo", "--kit", str(tmp_path / "none"), "--store", str(tmp_path)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and err[0].startswith("error: --kit"), err
