@@ -212,3 +212,18 @@ def test_peer_check_without_a_kit_checkout_is_one_line_and_exit_2(tmp_path, caps
     code = main(["--algo", "mopo", "--kit", str(tmp_path / "none"), "--store", str(tmp_path)])
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(err) == 1 and err[0].startswith("error: --kit"), err
+
+
+def test_sizing_check_reads_candidates_as_nets_and_ensemble_apart() -> None:
+    import argparse
+
+    sizing = runpy.run_path(str(REPO / "benchmarks" / "sizing_check.py"))
+    c = sizing["parse_candidate"]("n128e64=128x2/64x4")
+    assert (c.name, c.nets, c.ensemble) == ("n128e64", (128, 128), (64, 64, 64, 64))
+    assert c.label == "n128e64: nets 2 x 128, ensemble 4 x 64"
+    for bad in ("n128=128x2", "=128x2/64x4", "n=0x2/64x4", "n=ax2/64x4"):
+        with pytest.raises(argparse.ArgumentTypeError):
+            sizing["parse_candidate"](bad)
+    args = sizing["parse_args"](["--store", "s"])
+    assert args.methods == ["mopo", "domain-omega-uniform"]
+    assert [c.name for c in args.candidates] == ["paper"]
