@@ -13,7 +13,7 @@
 default_profile: cpu
 profiles:
   paper: the paper's budgets (1M gradient steps, 1M-sample datasets, 5 seeds); needs a GPU
-  cpu: a reduced budget (100k gradient steps at the paper's network sizes); table2-hopper alone is about 97 core-hours on 2 cores (docs/design.md §7.1), not hours
+  cpu: a reduced budget (data to D4RL's medium level, 100k gradient steps at the paper's network sizes); the evidence target is to be sized to 12 core-hours (docs/design.md §7.1); table2-hopper at these sizes is about 97 core-hours
   smoke: minutes; what CI runs end to end (its numbers show that the pipeline runs, not how the methods compare)
 
 stages:
@@ -30,9 +30,10 @@ stages:
   train-sac-online:
     module: domain_pipe.stages.train_sac_online
     params:
-      # cpu: until the level (mean of the last 3 evaluations) reaches D4RL's expert level, 93
-      # normalised (hopper 3006 return), or 300k steps (docs/design.md §2.4)
-      cpu: {online: {total_steps: 300000, target_score: 93, start_steps: 5000, eval_every: 5000,
+      # cpu: until the level (mean of the last 3 evaluations) reaches D4RL's medium level for
+      # the env (normalised 44 hopper, 40 halfcheetah, 62 walker2d), or 300k steps: the data of
+      # the medium and medium-replay levels, no expert (docs/design.md §2.4, issue 33)
+      cpu: {online: {total_steps: 300000, target_level: medium, start_steps: 5000, eval_every: 5000,
                      eval_episodes: 5}}
       smoke: {online: {total_steps: 3000, start_steps: 1000, eval_every: 1000, eval_episodes: 2,
                        checkpoint_every: 1000,
@@ -310,7 +311,7 @@ nodes:
   # default (batch: the t2-domain node), the runs that choose the default reading by their
   # scores and diagnostics (penalty_states_effective, Spearman(ℓ, true error)).
   readings-{env}-{level}-{at}-s{seed}:
-    foreach: {env: [hopper], level: [medium-replay], at: [state, action, factored],
+    foreach: {env: [hopper, halfcheetah], level: [medium-replay], at: [state, action, factored],
               seed: [0, 1, 2, 3, 4]}
     stage: train-policy
     inputs: {dataset: "{env}-{level}", model: "model-{env}-{level}-s{seed}"}
@@ -378,7 +379,10 @@ targets:
   fig4-halfcheetah: [model-error-halfcheetah-medium, model-error-halfcheetah-medium-replay, model-error-halfcheetah-medium-expert]
   fig4-walker2d: [model-error-walker2d-medium, model-error-walker2d-medium-replay, model-error-walker2d-medium-expert]
   fig4: [fig4-hopper, fig4-halfcheetah, fig4-walker2d]
-  table2: {paper: ["t2-*"], cpu: ["t2-*-s0", "t2-*-s1", "t2-*-s2"], smoke: ["t2-*-s0"]}
+  # cpu: the medium and medium-replay rows (its SAC runs stop at the medium level: no expert data)
+  table2: {paper: ["t2-*"], cpu: ["t2-*-medium-s0", "t2-*-medium-s1", "t2-*-medium-s2",
+                                  "t2-*-medium-replay-s0", "t2-*-medium-replay-s1",
+                                  "t2-*-medium-replay-s2"], smoke: ["t2-*-s0"]}
   # the hopper rows of Table 2 and the penalty readings on hopper-medium-replay (issue 23), each
   # a named grid: `sweep table2-hopper --workers 2` trains its cells in parallel
   table2-hopper: {paper: [table2-hopper-paper], cpu: [table2-hopper-cpu], smoke: [table2-hopper-smoke]}
@@ -389,4 +393,22 @@ targets:
   table5: {paper: [table5-paper], cpu: [table5-cpu], smoke: [table5-smoke]}
   table44: {paper: [table44-paper], cpu: [table44-cpu], smoke: [table44-smoke]}
   fig8: {smoke: [fig8-smoke], default: [fig8-all]}
+  # The locomotion evidence (issue 33, docs/design.md §7.1): on halfcheetah- and
+  # hopper-medium-replay, DOMAIN (default reading), DOMAIN ω uniform, COMBO and MOPO as
+  # published x seeds 0-2, a model per seed; on halfcheetah-medium-replay also the state and
+  # factored readings. Built in pieces: evidence-data (each env's SAC run and dataset), then
+  # evidence-halfcheetah and evidence-hopper (models and policies), each exported as a results
+  # bundle under reports/runs/.
+  evidence-data: [halfcheetah-medium-replay, hopper-medium-replay]
+  evidence-halfcheetah: ["t2-*-halfcheetah-medium-replay-s0", "t2-*-halfcheetah-medium-replay-s1",
+                         "t2-*-halfcheetah-medium-replay-s2",
+                         "readings-halfcheetah-medium-replay-state-s0",
+                         "readings-halfcheetah-medium-replay-state-s1",
+                         "readings-halfcheetah-medium-replay-state-s2",
+                         "readings-halfcheetah-medium-replay-factored-s0",
+                         "readings-halfcheetah-medium-replay-factored-s1",
+                         "readings-halfcheetah-medium-replay-factored-s2"]
+  evidence-hopper: ["t2-*-hopper-medium-replay-s0", "t2-*-hopper-medium-replay-s1",
+                    "t2-*-hopper-medium-replay-s2"]
+  evidence: [evidence-halfcheetah, evidence-hopper]
   paper: [toy, toy-ablation, datasets, fig4, table2, readings-hopper, table5, table44, fig8]
