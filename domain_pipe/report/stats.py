@@ -97,6 +97,22 @@ def difference_interval(a: np.ndarray, b: np.ndarray, level: float = 0.95) -> tu
     return difference - half, difference + half
 
 
+def mean_interval(a: np.ndarray, level: float = 0.95) -> tuple[float, float]:
+    """The one-sample t interval of mean(a) at ``level`` (two-sided; sample variance, ddof 1,
+    n − 1 degrees of freedom): e.g. of a method's scores minus the behaviour data's score.
+    Needs at least 2 values, else ValueError; constant values give the point itself."""
+    a = np.asarray(a, float)
+    if len(a) < 2:
+        raise ValueError(f"mean_interval needs >= 2 values, got {len(a)}")
+    from scipy import stats  # heavy: imported when used
+
+    mean, se = float(a.mean()), float(np.sqrt(a.var(ddof=1) / len(a)))
+    if se == 0.0:
+        return mean, mean
+    half = float(stats.t.ppf(0.5 + level / 2, len(a) - 1)) * se
+    return mean - half, mean + half
+
+
 def verdict(low: float, high: float) -> str:
     """ "holds" (interval above 0), "does not hold" (below), else "inconclusive"."""
     return "holds" if low > 0 else "does not hold" if high < 0 else "inconclusive"

@@ -15,6 +15,7 @@ from domain_pipe.report.section import ReportContext, Section, artifact_list, po
 from domain_pipe.report.stats import (
     difference_interval,
     iqm_intervals,
+    mean_interval,
     probability_of_improvement,
     verdict,
 )
@@ -44,6 +45,7 @@ def table2_section(ctx: ReportContext) -> Section:
     sources = sorted(set(runs.source)) or [MISSING]
     budgets = sorted({int(s) for s in runs.steps.dropna()}) or [MISSING]
     verdicts = dataset_verdicts(runs)
+    beyond = behaviour_verdicts(runs, numbers["behaviour"])
     table = _table2_table(numbers, _provenance(runs))
     md = [
         "Normalised scores: ours (mean ± std over seeds of the mean of each run's last 5 "
@@ -77,6 +79,19 @@ def table2_section(ctx: ReportContext) -> Section:
             if verdicts
             else []
         ),
+        *(
+            [
+                "Against the behaviour data (each method's mean minus the dataset's behaviour "
+                "score, one-sample 95 % t interval over seeds, whose level holds for roughly "
+                "symmetric seed scores and not for strongly skewed ones, docs/design.md §6.4f; "
+                f"{sum(map(len, beyond.values()))} comparisons, each at 95 %):",
+                "",
+                *behaviour_sentences(beyond, numbers["behaviour"]),
+                "",
+            ]
+            if beyond
+            else []
+        ),
         "Paper averages recomputed from its own cells: "
         + (compared or "every printed average matches (to the printed digit)."),
         "",
@@ -93,6 +108,7 @@ def table2_section(ctx: ReportContext) -> Section:
         "runs": per_seed,
         "sources": sources,
         "verdicts": verdicts,
+        "behaviour_verdicts": beyond,
     }
     return Section(table.title, "\n".join(md), [table], numbers, extra)
 
@@ -262,6 +278,54 @@ def dataset_verdicts(runs: pd.DataFrame) -> dict[str, dict]:
                 "seeds": [len(ours), len(theirs)],
             }
     return out
+
+
+def behaviour_verdicts(runs: pd.DataFrame, behaviour: dict[str, float | None]) -> dict:
+    """dataset -> {method name: {difference, low, high, verdict, seeds}}: each method's mean
+    score minus the behaviour data's score, with the one-sample 95 % t interval over seeds
+    (``report/stats.py: mean_interval``); where the behaviour score is known and the method
+    has at least 2 seeds."""
+    out: dict = {}
+    for dataset in paper.DATASETS:
+        base = behaviour.get(dataset)
+        rows = runs[runs.dataset == dataset].dropna(subset=["score"])
+        if base is None or rows.empty:
+            continue
+        for method in METHOD_NAMES:
+            scores = rows[rows.method == method].score.to_numpy(float) - base
+            if len(scores) < 2:
+                continue
+            low, high = mean_interval(scores)
+            out.setdefault(dataset, {})[METHOD_NAMES[method]] = {
+                "difference": rounded(scores.mean()),
+                "low": rounded(low),
+                "high": rounded(high),
+                "verdict": verdict(low, high),
+                "seeds": len(scores),
+            }
+    return out
+
+
+BEYOND = {
+    "holds": "learns beyond the behaviour policy",
+    "does not hold": "scores below the behaviour policy",
+    "inconclusive": "inconclusive against the behaviour policy",
+}
+
+
+def behaviour_sentences(verdicts: dict, behaviour: dict[str, float | None]) -> list[str]:
+    """One sentence per dataset: what each method's scores support against its data's."""
+    lines = []
+    for dataset, methods in verdicts.items():
+        parts = [
+            f"{name} {BEYOND[v['verdict']]} ({v['difference']:+.1f}, 95 % interval "
+            f"[{v['low']:+.1f}, {v['high']:+.1f}], {v['seeds']} seeds)"
+            for name, v in methods.items()
+        ]
+        lines.append(
+            f"- **{dataset}** (behaviour {fmt(behaviour[dataset])}): " + "; ".join(parts) + "."
+        )
+    return lines
 
 
 def verdict_sentences(verdicts: dict[str, dict], behaviour: dict[str, float | None]) -> list[str]:

@@ -353,6 +353,37 @@ def test_a_dataset_verdict_is_inconclusive_when_the_interval_covers_0():
     assert "covers 0)" in sentence and "(behaviour 44.1)" in sentence
 
 
+def test_each_method_is_judged_against_its_datas_behaviour_score(report):
+    """The synthetic runs score about 50 + shift on data whose behaviour score is 21.4:
+    every method learns beyond it, with its one-sample interval, and the sentence says so."""
+    out, results = report
+    beyond = results["extra"]["table2"]["behaviour_verdicts"]["hopper-medium-replay"]
+    assert set(beyond) == {"DOMAIN", "COMBO", "MOPO", "DOMAIN, ω uniform"}
+    assert all(v["verdict"] == "holds" and v["seeds"] == 3 for v in beyond.values())
+    runs = results["extra"]["table2"]["runs"]
+    mopo = [runs[f"hopper-medium-replay/mopo/s{s}"]["score"] - 21.4 for s in range(3)]
+    assert beyond["MOPO"]["difference"] == round(float(np.mean(mopo)), 1)
+    text = (out / "README.md").read_text()
+    assert "- **hopper-medium-replay** (behaviour 21.4): DOMAIN learns beyond the behaviour" in text
+
+
+def test_a_method_near_its_behaviour_score_is_inconclusive_and_one_below_says_so():
+    from domain_pipe.report.table_sections import behaviour_sentences, behaviour_verdicts
+
+    rows = [
+        {"dataset": "hopper-medium", "method": method, "seed": seed, "score": score}
+        for method, scores in (("mopo", [43.0, 46.0, 44.0]), ("combo", [20.0, 21.0, 22.0]))
+        for seed, score in enumerate(scores)
+    ]
+    verdicts = behaviour_verdicts(pd.DataFrame(rows), {"hopper-medium": 44.0})
+    assert verdicts["hopper-medium"]["MOPO"]["verdict"] == "inconclusive"
+    assert verdicts["hopper-medium"]["COMBO"]["verdict"] == "does not hold"
+    assert behaviour_verdicts(pd.DataFrame(rows), {"hopper-medium": None}) == {}
+    (sentence,) = behaviour_sentences(verdicts, {"hopper-medium": 44.0})
+    assert "MOPO inconclusive against the behaviour policy (+0.3, 95 % interval [" in sentence
+    assert "COMBO scores below the behaviour policy (-23.0" in sentence
+
+
 def test_fig7_is_drawn_on_0_to_100_with_n_missing_panels_and_the_budget(synthetic):
     """Scores of 0–55 on 2 of 9 datasets: every panel spans 0–100, the 7 others say "missing",
     each line names its n = 3 seeds with a band, and the title carries profile and budget."""
