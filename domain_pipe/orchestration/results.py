@@ -82,16 +82,16 @@ def export(
     new = [ref for ref in chosen if not (to / ref.stage / ref.key / MANIFEST).is_file()]
     kept_files = {ref.key: _kept_files(ref) for ref in new}  # all checked before any is written
     to.mkdir(parents=True, exist_ok=True)
-    done = Exported(to, [], [], 0, 0)
-    fresh = {ref.key for ref in new}
-    done.present = [f"{r.stage}/{r.key}" for r in chosen if r.key not in fresh]
-    for ref in new:
-        name = f"{ref.stage}/{ref.key}"
-        kept, omitted = _write_record(ref, kept_files[ref.key], to / ref.stage)
-        done.written.append(name)
-        done.kept_bytes += kept
-        done.omitted_bytes += omitted
-    write_index(to)
+    present = [f"{r.stage}/{r.key}" for r in chosen if r.key not in kept_files]
+    done = Exported(to, [], present, 0, 0)
+    try:
+        for ref in new:
+            kept, omitted = _write_record(ref, kept_files[ref.key], to / ref.stage)
+            done.written.append(f"{ref.stage}/{ref.key}")
+            done.kept_bytes += kept
+            done.omitted_bytes += omitted
+    finally:  # an export cut short still leaves a bundle that lists what it holds
+        write_index(to)
     return done
 
 
