@@ -55,7 +55,10 @@ stages:
   fit-model:
     module: domain_pipe.stages.fit_model
     params:
-      cpu: {ensemble: {max_epochs: 60}}
+      # cpu: 60 epochs at lr 1e-3 (MBPO's, and the published baselines' code): at the paper's
+      # 1e-4 the cap leaves the model at twice the holdout MSE, still falling, and MOPO does not
+      # learn on it (halfcheetah-medium-replay: 1.155 vs 0.533, score -2.1 vs 36.3; docs/design.md §5.3)
+      cpu: {ensemble: {max_epochs: 60, lr: 0.001}}
       smoke: {ensemble: {max_epochs: 3, hidden: [64, 64, 64, 64]}}
   train-policy:
     module: domain_pipe.stages.train_policy

@@ -227,3 +227,25 @@ def test_sizing_check_reads_candidates_as_nets_and_ensemble_apart() -> None:
     args = sizing["parse_args"](["--store", "s"])
     assert args.methods == ["mopo", "domain-omega-uniform"]
     assert [c.name for c in args.candidates] == ["paper"]
+
+
+def test_plot_curves_labels_runs_of_a_bundle_and_refuses_an_unknown_key(tmp_path) -> None:
+    main = runpy.run_path(str(REPO / "benchmarks" / "plot_curves.py"))["main"]
+    for key, scores in (("aaaa1111", [1.0, 5.0]), ("bbbb2222", [2.0, 3.0])):
+        run = tmp_path / "train-policy" / key
+        run.mkdir(parents=True)
+        lines = [
+            json.dumps({"step": 1000 * (i + 1), "normalized_score": s})
+            for i, s in enumerate(scores)
+        ]
+        (run / "eval.jsonl").write_text("\n".join(lines) + "\n")
+    out = tmp_path / "fig.png"
+    assert (
+        main([str(tmp_path), "aaaa=lr 1e-4", "bbbb=lr 1e-3", "--title", "t", "--out", str(out)])
+        == 0
+    )
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    with pytest.raises(SystemExit, match="names 0 train-policy runs"):
+        main([str(tmp_path), "cccc=x", "--title", "t", "--out", str(out)])
+    with pytest.raises(SystemExit, match="give KEY=LABEL"):
+        main([str(tmp_path), "aaaa", "--title", "t", "--out", str(out)])

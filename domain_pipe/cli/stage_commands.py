@@ -174,7 +174,10 @@ def fit_model(
         ),
     ] = None,
     lr: Annotated[
-        Optional[float], typer.Option(help="Adam learning rate (> 0) [default: 1e-4, the paper's].")
+        Optional[float],
+        typer.Option(
+            help="Adam learning rate (> 0) [default: cpu 1e-3, paper and smoke 1e-4 (the paper's)]."
+        ),
     ] = None,
     precision: PrecisionOpt = None,
     seed: SeedOpt = None,

@@ -138,15 +138,20 @@ def run(ctx: RunContext) -> StageResult:
 
 def reached_text(metrics: dict) -> str:
     """``expert return 3110.5 (score 95.6) after 312000 of 400000 steps, target 93 reached``:
-    the level the run ended at, its steps and cap, and whether it met its target."""
-    text = f"expert return {number(metrics['expert_eval_return'], '.1f')}"
+    the level the run ended at, its steps and cap, and whether it met its target (a run to the
+    medium level: ``final return ..., target 40 (D4RL's medium level) reached``)."""
+    medium = metrics.get("target_level") == "medium"
+    text = (
+        f"{'final' if medium else 'expert'} return {number(metrics['expert_eval_return'], '.1f')}"
+    )
     if metrics.get("expert_eval_score") is not None:
         text += f" (score {number(metrics['expert_eval_score'], '.1f')})"
     if metrics.get("sac_steps") is not None:  # manifests made before the target existed lack it
         text += f" after {metrics['sac_steps']} of {metrics['step_cap']} steps"
     if metrics.get("target_score") is not None:
         verdict = "reached" if metrics["target_reached"] else "not reached (the cap ended it)"
-        text += f", target {number(metrics['target_score'], 'g')} {verdict}"
+        level = " (D4RL's medium level)" if medium else ""
+        text += f", target {number(metrics['target_score'], 'g')}{level} {verdict}"
     return text
 
 

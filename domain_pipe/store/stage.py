@@ -241,7 +241,7 @@ def _make(params_type: type, values: dict[str, Any], prefix: str, base: Any) -> 
     coerced = {}
     for key, value in values.items():
         if dataclasses.is_dataclass(hints[key]) and isinstance(value, dict):
-            current = getattr(base, key) if base is not None else None
+            current = getattr(base, key) if base is not None else _field_default(params_type, key)
             coerced[key] = _make(hints[key], value, f"{prefix}{key}.", current)
         else:
             coerced[key] = _coerce(value, hints[key], f"{prefix}{key}")
@@ -253,6 +253,17 @@ def _make(params_type: type, values: dict[str, Any], prefix: str, base: Any) -> 
         raise ParamError(f"{prefix}{e.field}", e.problem) from None
     except (TypeError, ValueError) as e:  # a check that names no single field
         raise ParamError(prefix.rstrip(".") or params_type.__name__, f"is invalid: {e}") from None
+
+
+def _field_default(params_type: type, name: str) -> Any:
+    """The default of a dataclass field (its ``default_factory()`` or ``default``; None for
+    none): what values for a nested params dataclass are laid over, so that a layer naming
+    some of its fields keeps the field's own default for the rest (``online``'s
+    ``d4rl_online_config()``, not ``OnlineSACConfig()``'s class defaults)."""
+    field = next(f for f in dataclasses.fields(params_type) if f.name == name)
+    if field.default_factory is not dataclasses.MISSING:
+        return field.default_factory()
+    return None if field.default is dataclasses.MISSING else field.default
 
 
 def params_dict(params: Any) -> dict:

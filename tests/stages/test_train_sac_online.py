@@ -131,6 +131,8 @@ def test_a_run_to_the_medium_level_gives_medium_replay_and_refuses_expert_data(t
     metrics = sac.manifest["metrics"]
     assert (metrics["target_score"], metrics["target_level"]) == (44.0, "medium")
     assert metrics["target_reached"] is False and metrics["sac_steps"] == 400
+    assert "final return" in summarise(sac.manifest)
+    assert "target 44 (D4RL's medium level) not reached" in summarise(sac.manifest)
     summary = json.loads(sac.file("snapshots").read_text())
     assert summary["medium_step"] == 400  # nothing reached 44: the last snapshot
     replay = pipeline.plan_stage(

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Literal, Optional
 
 import pytest
@@ -172,3 +173,36 @@ def test_params_dict_is_plain_json() -> None:
         "limit": 1.5,
         "inner": {"lr": 0.001, "layers": 2},
     }
+
+
+def _tuned_inner() -> Inner:
+    return Inner(lr=0.5, layers=7)
+
+
+@dataclass(frozen=True)
+class Tuned:
+    inner: Inner = field(default_factory=_tuned_inner)  # a default other than Inner()'s
+
+
+def test_a_layer_naming_some_nested_fields_keeps_the_fields_own_default_for_the_rest() -> None:
+    """Values for a nested params dataclass lie over the field's default (its
+    default_factory), not over the nested class's defaults: naming ``inner.lr`` keeps the
+    tuned ``layers`` (the online SAC's snapshot_at_evals was lost this way under cpu and smoke)."""
+    assert make_params(Tuned, {}, "t").inner == Inner(0.5, 7)
+    assert make_params(Tuned, {"inner": {"lr": 0.1}}, "t").inner == Inner(0.1, 7)
+    assert make_params(Tuned, {"inner.layers": 3}, "t").inner == Inner(0.5, 3)
+
+
+@pytest.mark.parametrize("profile", ["cpu", "smoke"])
+def test_a_profiles_online_values_keep_the_d4rl_recipe_for_the_rest(profile) -> None:
+    """The SAC data run saves the actor at every evaluation under every profile (medium is
+    chosen among those snapshots), and keeps the online SAC's lr 3e-4 where a profile names
+    other SAC fields."""
+    from domain_pipe.core.graph_file import find_graph
+    from domain_pipe.store.pipeline import Pipeline, load_pipeline
+    from domain_pipe.store.store import Store
+
+    pipeline = Pipeline(load_pipeline(find_graph()), Store(Path("/nonexistent-store")))
+    (sac,) = [p for p in pipeline.plan("sac-hopper", profile) if p.node == "sac-hopper"]
+    assert sac.params.online.snapshot_at_evals is True
+    assert (sac.params.online.sac.lr_actor, sac.params.online.sac.lr_alpha) == (3e-4, 3e-4)
