@@ -468,21 +468,7 @@ def build_kit_policy(
         scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(actor_optim, s.epoch)
     log_alpha = torch.zeros(1, requires_grad=True, device=device)
     alpha = (-act_dim, log_alpha, torch.optim.Adam([log_alpha], lr=s.alpha_lr))
-    if s.algo == "mopo":
-        policy = kit.MOPOPolicy(
-            build_kit_dynamics(kit, s, obs_dim, act_dim, device),
-            actor,
-            critics[0],
-            critics[1],
-            actor_optim,
-            critic_optims[0],
-            critic_optims[1],
-            tau=s.tau,
-            gamma=s.gamma,
-            alpha=alpha,
-        )
-        return policy, scheduler
-    policy = kit.COMBOPolicy(
+    parts = (  # what both policies take first, in Kit's constructor order
         build_kit_dynamics(kit, s, obs_dim, act_dim, device),
         actor,
         critics[0],
@@ -490,10 +476,14 @@ def build_kit_policy(
         actor_optim,
         critic_optims[0],
         critic_optims[1],
+    )
+    sac = {"tau": s.tau, "gamma": s.gamma, "alpha": alpha}
+    if s.algo == "mopo":
+        return kit.MOPOPolicy(*parts, **sac), scheduler
+    policy = kit.COMBOPolicy(
+        *parts,
         action_space=env.action_space,
-        tau=s.tau,
-        gamma=s.gamma,
-        alpha=alpha,
+        **sac,
         cql_weight=s.cql_weight,
         temperature=s.temperature,
         max_q_backup=s.max_q_backup,

@@ -289,7 +289,6 @@ def export_results(
         raise UserError("--to DIR is required: where the bundle goes")
     if not (keys or target or sweep):
         raise UserError("name what to export: KEY [KEY ...], --target T or --sweep KEY")
-    results.check_target(to)
     pipeline, prof = common.open(existing=True)
     store = pipeline.store
     roots = [catalog.find(store, key) for key in keys or []]
