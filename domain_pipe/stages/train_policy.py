@@ -175,8 +175,8 @@ def _publish(ctx: RunContext, result: ModelBasedResult, meta: dict, env_name: st
         plot_learning_curve(
             result.eval_log,
             ctx.out_dir / CURVE_FILE,
-            f"{method.algo} on {label}, seed {params.seed}: {method.total_steps} steps, "
-            f"{method.eval_episodes} episodes per evaluation",
+            f"{method.algo} on {label}, seed {params.seed}\n{method.total_steps} steps, "
+            f"{method.eval_episodes} episodes per evaluation",  # two lines: long names fit
             score=(lambda ret: normalized_score(env_name, ret)) if scored else None,
         )
         outputs["learning_curve"] = CURVE_FILE
