@@ -214,6 +214,72 @@ def test_peer_check_without_a_kit_checkout_is_one_line_and_exit_2(tmp_path, caps
     assert code == 2 and len(err) == 1 and err[0].startswith("error: --kit"), err
 
 
+def _peer_part(check: dict, seeds: list[int], ours: list[float], kit: list[float]) -> dict:
+    """A peer-check JSON of one or more seeds: flat curves of 6 evaluations at the given
+    scores (so each seed's score, the mean of its last 5, is that score)."""
+    from dataclasses import asdict
+
+    settings = check["KitSettings"](
+        algo="mopo", dataset="hopper-medium-replay", epoch=6, step_per_epoch=1000,
+        eval_episodes=5, **check["kit_defaults"]("mopo", "hopper-medium-replay"),
+    )  # fmt: skip
+
+    def curve(score: float) -> list[list[float]]:
+        return [[1000 * (i + 1), score + (10.0 if i == 0 else 0.0)] for i in range(6)]
+
+    return {
+        "algo": "mopo", "profile": "cpu", "steps": 6000, "eval_every": 1000,
+        "eval_episodes": 5, "seeds": seeds,
+        "dataset": {"name": "hopper-medium-replay", "key": "k", "source": "generated: x"},
+        "ours": {"settings": {"lr": 1}, "runs": [{"seed": s, "curve": curve(x)}
+                                                  for s, x in zip(seeds, ours)]},
+        "kit": {"commit": "e3ce697", "settings": json.loads(json.dumps(asdict(settings))),
+                "runs": [{"seed": s, "curve": curve(x)} for s, x in zip(seeds, kit)]},
+        "wall_s": {"total": 1.0},
+    }  # fmt: skip
+
+
+def test_peer_check_merges_seeds_run_apart_into_scores_with_welchs_interval(
+    tmp_path, capsys
+) -> None:
+    """Seeds run in separate processes merge into one check: each seed's score is the mean of
+    its last 5 evaluations, ours − Kit gets Welch's interval (here ours [20, 22, 24] vs Kit
+    [10, 11, 12]: difference 11, standard error √(5/3), 2.94 dof, half-width 4.16 → ahead),
+    and parts that ran other settings, or a seed twice, are refused with one line, exit 2."""
+    check = _peer_check()
+    parts = [
+        _peer_part(check, [0], [20.0], [10.0]),
+        _peer_part(check, [1, 2], [22.0, 24.0], [11.0, 12.0]),
+    ]
+    paths = []
+    for i, part in enumerate(parts):
+        paths.append(tmp_path / f"part{i}.json")
+        paths[-1].write_text(json.dumps(part))
+    out = tmp_path / "merged.png"
+    assert check["main"](["--merge", *map(str, paths), "--out", str(out)]) == 0
+    merged = json.loads(out.with_suffix(".json").read_text())
+    final = merged["difference_ours_minus_kit"]["final"]
+    assert merged["seeds"] == [0, 1, 2] and out.stat().st_size > 0
+    assert final["ours"] == [20.0, 22.0, 24.0] and final["kit"] == [10.0, 11.0, 12.0]
+    low, high = final["interval_95"]
+    assert final["difference"] == pytest.approx(11.0) and final["verdict"] == "ours ahead"
+    assert (low, high) == pytest.approx((11.0 - 4.155, 11.0 + 4.155), abs=0.01)
+    assert "Welch 95 % interval" in capsys.readouterr().out
+
+    one = _peer_part(check, [0], [20.0], [10.0])
+    (tmp_path / "one.json").write_text(json.dumps(one))
+    assert check["main"](["--merge", str(tmp_path / "one.json"), "--out", str(out)]) == 0
+    assert "no interval (it needs 2 seeds a side)" in capsys.readouterr().out
+
+    other = _peer_part(check, [3], [20.0], [10.0])
+    other["kit"]["settings"]["penalty_coef"] = 1.0
+    (tmp_path / "other.json").write_text(json.dumps(other))
+    for bad in (["other.json"], ["part0.json"]):  # other settings; seed 0 twice
+        code = check["main"](["--merge", str(paths[0]), *(str(tmp_path / b) for b in bad)])
+        err = capsys.readouterr().err.strip().splitlines()
+        assert code == 2 and len(err) == 1 and err[0].startswith("error: --merge"), err
+
+
 def test_sizing_check_reads_candidates_as_nets_and_ensemble_apart() -> None:
     import argparse
 
