@@ -87,6 +87,7 @@ class Runner:
         self.store = store
         self.project = project
         self.stages_file = stages_file
+        self._git: dict | None = None  # the checkout's state at this runner's first build
 
     def run(
         self,
@@ -259,12 +260,19 @@ class Runner:
             "provenance": self.provenance(device),
         }
 
+    def git_state(self) -> dict:
+        """The checkout's commit and dirty flag, read once: at this runner's first build, the
+        code this process imported and runs. A commit made while a long build runs does not
+        change what its later artifacts record (they were not built by that commit's code)."""
+        if self._git is None:
+            root = self.project.repo_root
+            self._git = git_state(root) if root is not None else {"commit": None, "dirty": None}
+        return self._git
+
     def provenance(self, device: str) -> dict:
         """Git state, host, device, stages file and package versions of a run."""
-        root = self.project.repo_root
-        git = git_state(root) if root is not None else {"commit": None, "dirty": None}
         return {
-            **git,
+            **self.git_state(),
             **host_info(),
             "device": device,
             **(self.project.runtime() if self.project.runtime else {}),

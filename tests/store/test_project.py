@@ -106,3 +106,36 @@ def test_env_hang_hook_blocks_only_at_the_named_point(tmp_path) -> None:
     )
     assert done.stdout.splitlines() == ["passed elsewhere", "not reached"]
     env_hang_hook("X_TEST_HANG", "mytool")("anything")  # unset here: returns at once
+
+
+def test_manifests_record_the_commit_of_the_runners_first_build(mini, tmp_path) -> None:
+    """A commit made while a build runs does not enter the manifests of the nodes built after
+    it by the same runner: their code is the one the process loaded."""
+
+    def git(*args: str) -> str:
+        return subprocess.run(
+            ["git", "-C", str(repo), *args], check=True, capture_output=True, text=True
+        ).stdout.strip()
+
+    repo = tmp_path / "repo"
+    repo.mkdir()
+    git("init", "-q")
+    git("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-q", "--allow-empty", "-m", "a")
+    first = git("rev-parse", "HEAD")
+    project = Project(package=mini.pkg.name, repo_root=repo)
+    p = Pipeline(load_pipeline(mini.yaml), Store(tmp_path / "S"), project)
+    plan = p.plan("t", "dev")
+    assert len(plan) >= 2
+    built = []
+
+    def on_done(outcome) -> None:  # after the first node: a commit lands
+        built.append(outcome.ref)
+        if len(built) == 1:
+            git("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-q", "--allow-empty",
+                "-m", "b")  # fmt: skip
+
+    from domain_pipe.store.run import Hooks
+
+    p.run(plan, "dev", hooks=Hooks(on_done=on_done))
+    assert git("rev-parse", "HEAD") != first
+    assert [r.manifest["provenance"]["commit"] for r in built] == [first] * len(built)
