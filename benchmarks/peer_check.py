@@ -85,6 +85,11 @@ evaluations, as the report's) and Welch's 95 % interval of ours − Kit over see
 have run the same dataset file, schedule and settings on both sides. A single check of two or
 more seeds prints the same.
 
+``--bundle DIR`` (with a check or a merge) also puts the check into a results bundle
+(``DIR/peer-checks/ALGO-DATASET.json`` and ``.png``; a check that ran exports our runs' records
+there too), and ``domain-pipe report --results DIR`` shows it beside the paper's tables: each
+side's score, the difference with its interval, and the figure (docs/design.md §9.5).
+
 Exit codes: 0 done, 2 a usage or input error (no Kit checkout, dataset not built with
 --no-build, a schedule that gives no evaluation), 1 a stage of our pipeline failed.
 """
@@ -1003,8 +1008,10 @@ def plot(
     kit: dict[int, list[float]],
     title: str,
     labels: tuple[str, str],
+    behaviour: float | None = None,
 ) -> None:
-    """Both curves (mean, and a ±1 sample-std band over seeds when there are several)."""
+    """Both curves (mean, and a ±1 sample-std band over seeds when there are several), and
+    the dataset's behaviour score as a dashed line when it is known."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -1027,6 +1034,10 @@ def plot(
             ax.fill_between(steps, means - sds, means + sds, color=color, alpha=0.2)
             lowest = min(lowest, float((means - sds).min()))
         lowest = min(lowest, float(means.min()))
+    if behaviour is not None:
+        ax.axhline(
+            behaviour, color="0.4", ls="--", lw=1, label=f"behaviour (the data) {behaviour:.1f}"
+        )
     ax.set_ylim(bottom=lowest)
     ax.set_xlim(left=0)
     ax.set_xlabel("gradient steps")
@@ -1147,6 +1158,12 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     )
     p.add_argument(
         "--json-out", type=Path, help="the JSON of both curves [default: --out with .json]"
+    )
+    p.add_argument(
+        "--bundle",
+        type=Path,
+        help="also put the check (JSON and PNG, as peer-checks/ALGO-DATASET.*) and our runs' "
+        "records into this results bundle, which `domain-pipe report --results` reads",
     )
     p.add_argument(
         "--merge",
@@ -1285,7 +1302,7 @@ def payload(c: Comparison, difference: dict) -> dict:
 
 def write_outputs(
     payload_: dict, out: Path, json_out: Path | None, seeds: list[int], s: KitSettings
-) -> None:
+) -> Path:
     """The PNG of both curves and the JSON beside it."""
     ours = by_step([r["curve"] for r in payload_["ours"]["runs"]])
     kit = by_step([k["curve"] for k in payload_["kit"]["runs"]])
@@ -1299,11 +1316,33 @@ def write_outputs(
         f"OfflineRL-Kit {payload_['kit']['commit']} {payload_['algo'].upper()} "
         f"(actor LR {s.lr_schedule})",
     )
-    plot(out, ours, kit, title, labels)
+    plot(out, ours, kit, title, labels, dataset.get("behaviour_score"))
     json_path = json_out or out.with_suffix(".json")
     json_path.parent.mkdir(parents=True, exist_ok=True)
     json_path.write_text(json.dumps(payload_, indent=1, default=str) + "\n")
     print(f"\nwrote {out} and {json_path}")
+    return json_path
+
+
+def to_bundle(bundle: Path, json_path: Path, png: Path, algo: str, dataset: str) -> None:
+    """The check's JSON and PNG into a results bundle, as ``peer-checks/ALGO-DATASET.*``
+    (``report --results BUNDLE`` shows them: ``domain_pipe/report/peer_checks.py``); a new
+    directory becomes a bundle. A later check of the same algorithm and dataset (a merge of
+    more seeds) replaces the earlier one."""
+    from domain_pipe.core.errors import UserError
+    from domain_pipe.orchestration import results
+    from domain_pipe.report.peer_checks import PEER_DIR
+
+    try:
+        results.check_target(bundle)
+    except UserError as e:
+        raise CheckError(f"--bundle: {e}") from None
+    (bundle / PEER_DIR).mkdir(parents=True, exist_ok=True)
+    if not (bundle / results.INDEX).is_file():
+        results.write_index(bundle)
+    for src, suffix in ((json_path, ".json"), (png, ".png")):
+        shutil.copyfile(src, bundle / PEER_DIR / f"{algo}-{dataset}{suffix}")
+    print(f"added to the results bundle {bundle}: {PEER_DIR}/{algo}-{dataset}.json and .png")
 
 
 def check(args: argparse.Namespace) -> None:
@@ -1311,7 +1350,13 @@ def check(args: argparse.Namespace) -> None:
     args.device = resolve_device(args.device)
     c = run_both(args)
     difference = report(c)
-    write_outputs(payload(c, difference), args.out, args.json_out, args.seeds, c.settings)
+    json_path = write_outputs(
+        payload(c, difference), args.out, args.json_out, args.seeds, c.settings
+    )
+    if args.bundle:  # our runs' records (with their models and data) and the check itself
+        keys = [r.key for r in c.ours]
+        run_cli(["export-results", *keys, *store_args(args), "--to", str(args.bundle), "--json"])
+        to_bundle(args.bundle, json_path, args.out, args.algo, args.dataset)
     w = c.wall_s
     print(f"wall time: ours {w['ours']:.0f} s, Kit {w['kit']:.0f} s, total {w['total']:.0f} s")
 
@@ -1319,7 +1364,7 @@ def check(args: argparse.Namespace) -> None:
 MERGED_SAME = ("algo", "profile", "steps", "eval_every", "eval_episodes")  # must agree to merge
 
 
-def merge(paths: list[Path], out: Path, json_out: Path | None) -> None:
+def merge(paths: list[Path], out: Path, json_out: Path | None, bundle: Path | None) -> None:
     """One check from several runs of it (e.g. one seed per process, or per session): the
     table, the scores with their interval and the plot over all their seeds. The parts must
     have run the same algorithm, dataset file, schedule and settings on both sides, and no seed
@@ -1352,13 +1397,15 @@ def merge(paths: list[Path], out: Path, json_out: Path | None) -> None:
     difference["final"] = print_final(ours, kit)
     merged["difference_ours_minus_kit"] = difference
     settings = KitSettings(**first["kit"]["settings"])
-    write_outputs(merged, out, json_out, seeds, settings)
+    json_path = write_outputs(merged, out, json_out, seeds, settings)
+    if bundle:
+        to_bundle(bundle, json_path, out, first["algo"], first["dataset"]["name"])
 
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     try:
-        merge(args.merge, args.out, args.json_out) if args.merge else check(args)
+        merge(args.merge, args.out, args.json_out, args.bundle) if args.merge else check(args)
     except CheckError as e:
         print(f"error: {e}", file=sys.stderr)
         return e.code

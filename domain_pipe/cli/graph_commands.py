@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 from collections.abc import Iterable
@@ -330,6 +331,7 @@ def report_from_results(
     out = out or Path("reports")
     with tempfile.TemporaryDirectory(prefix="domain-pipe-report-") as tmp:
         write_report(Path(tmp), planned.params, inputs)
+        add_peer_checks(Path(tmp), bundles)
         files = sorted(p.relative_to(tmp).as_posix() for p in Path(tmp).rglob("*") if p.is_file())
         head = report_head(
             profile, pipeline.spec.profiles[profile], pipeline.runner.provenance("cpu"), source
@@ -350,6 +352,22 @@ def report_from_results(
         f"built report from {len(bundles)} bundle(s): {len(used)} artifacts, {len(missing)} missing"
     )
     print(f"  {out / 'README.md'}")
+
+
+def add_peer_checks(report_dir: Path, bundles: list[Path]) -> None:
+    """The bundles' peer checks (``report/peer_checks.py``) as the report's last section, and
+    their numbers in results.json; nothing when the bundles hold none."""
+    from domain_pipe.report.peer_checks import peer_checks, peer_section
+
+    checks = peer_checks(bundles)
+    if not checks:
+        return
+    text, numbers = peer_section(checks, report_dir)
+    readme = report_dir / "README.md"
+    readme.write_text(readme.read_text().rstrip("\n") + "\n\n\n" + text)
+    results_json = report_dir / "results.json"
+    results = json.loads(results_json.read_text()) | {"peer_checks": numbers}
+    results_json.write_text(json.dumps(results, indent=2))
 
 
 def report_head(profile: str, budget: str, prov: dict, source: str) -> str:

@@ -11,6 +11,8 @@ a build can span days and machines, and a user can share results without weights
     DIR/<stage>/<key>/<file>          the artifact's small files (``KEPT_SUFFIXES``: its
                                       eval.jsonl, tables, figures); weights, checkpoints,
                                       replay buffers and datasets stay in the store
+    DIR/peer-checks/ALGO-DATASET.json optional: a peer check (``benchmarks/peer_check.py
+                                      --bundle``), shown by the report (``report/peer_checks``)
 
 An artifact is exported with everything it was made from (its inputs' records, transitively),
 so a train-policy run carries its dataset's and model's manifests: the dataset description,

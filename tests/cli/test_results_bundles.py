@@ -13,6 +13,7 @@ import shutil
 from pathlib import Path
 
 import pytest
+from peer_check_fakes import peer_json, write_check
 
 SMOKE = ("--profile", "smoke")
 
@@ -210,3 +211,26 @@ def test_a_file_that_differs_from_its_digest_is_not_exported(smoke_store, run_cl
                   "--to", str(to))  # fmt: skip
     _refused(res, f"train-policy/{run.name}: eval.jsonl differs")
     assert not to.exists() or not any(to.iterdir()), "an export that failed wrote records"
+
+
+def test_a_bundles_peer_checks_are_the_reports_last_section(exported, run_cli, tmp_path):
+    """`peer_check.py --bundle` puts a check under peer-checks/; `report --results` shows it as
+    a row with Welch's interval and its figure, and its numbers in results.json; a damaged
+    check is one line, exit 2, no report."""
+    _, bundle = exported
+    write_check(bundle, peer_json([20.0, 22.0, 24.0], [10.0, 11.0, 12.0]))
+    png = next(bundle.rglob("*.png"))
+    shutil.copyfile(png, bundle / "peer-checks" / "mopo-hopper-medium-replay.png")
+    out = tmp_path / "r"
+    _ok(run_cli("report", *SMOKE, "--results", str(bundle), "--out", str(out), "--json"))
+    readme = (out / "README.md").read_text()
+    section = readme[readme.index("## Peer checks") :]
+    assert "| MOPO | hopper-medium-replay (10.8) |" in section and "ours ahead |" in section
+    assert (out / "peer-mopo-hopper-medium-replay.png").read_bytes() == png.read_bytes()
+    assert "peer-mopo-hopper-medium-replay.png" in (out / ".report-files").read_text()
+    (check,) = json.loads((out / "results.json").read_text())["peer_checks"]
+    assert check["reads"] == "ours ahead" and check["interval_95"][0] > 0
+    write_check(bundle, {"algo": "mopo"}, "broken")
+    _refused(run_cli("report", *SMOKE, "--results", str(bundle), "--out", str(tmp_path / "r2")),
+             str(bundle / "peer-checks" / "broken.json"))  # fmt: skip
+    assert not (tmp_path / "r2").exists()
