@@ -838,36 +838,25 @@ def print_table(ours: dict[int, list[float]], kit: dict[int, list[float]]) -> di
     return result
 
 
-LAST_EVALS = 5  # a run's score: the mean of its last 5 evaluations, as the report's
-
-
-def final_score(curve: Curve) -> float:
-    """A run's score as the report gives it: the mean of its last ``LAST_EVALS`` evaluations."""
-    return statistics.fmean(score for _, score in curve[-LAST_EVALS:])
-
-
 def print_final(ours: list[Curve], kit: list[Curve]) -> dict:
-    """Each seed's score (mean of its last evaluations), each side's mean, and Welch's 95 %
-    interval of ours − Kit over seeds with its verdict (``report/stats.py``; needs 2 seeds a
-    side, else no interval). Returns them for the JSON."""
-    from domain_pipe.report.stats import difference_interval, verdict
+    """Each seed's score (the mean of its last evaluations, as the report's), each side's mean,
+    and ours − Kit with Welch's 95 % interval over seeds and what it supports
+    (``report/peer_checks.py: compare``; no interval under 2 seeds a side). Returns them for
+    the JSON."""
+    from domain_pipe.report.peer_checks import LAST_EVALS, compare, seed_score
 
-    a, b = [final_score(c) for c in ours if c], [final_score(c) for c in kit if c]
-    result: dict[str, Any] = {"last_evals": LAST_EVALS, "ours": a, "kit": b}
+    a, b = [seed_score(c) for c in ours if c], [seed_score(c) for c in kit if c]
+    result = {"last_evals": LAST_EVALS} | compare(a, b)
     print(f"\nscore per seed (mean of its last {LAST_EVALS} evaluations):")
     print(f"  ours: {', '.join(f'{x:.2f}' for x in a)}   mean {cell(a).strip()}")
     print(f"  Kit:  {', '.join(f'{x:.2f}' for x in b)}   mean {cell(b).strip()}")
-    if a and b:
-        result["difference"] = statistics.fmean(a) - statistics.fmean(b)
-    if min(len(a), len(b)) < 2:
+    if result["interval_95"] is None:
         print("  ours − Kit: no interval (it needs 2 seeds a side)")
         return result
-    low, high = difference_interval(np.array(a), np.array(b))
-    word = {"holds": "ours ahead", "does not hold": "Kit ahead"}.get(verdict(low, high))
-    result |= {"interval_95": [low, high], "verdict": word or "inconclusive"}
+    low, high = result["interval_95"]
     print(
         f"  ours − Kit: {result['difference']:+.2f}, Welch 95 % interval [{low:+.2f}, "
-        f"{high:+.2f}] over {len(a)} and {len(b)} seeds: {result['verdict']}"
+        f"{high:+.2f}] over {len(a)} and {len(b)} seeds: {result['reads']}"
     )
     return result
 

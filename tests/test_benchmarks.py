@@ -262,7 +262,7 @@ def test_peer_check_merges_seeds_run_apart_into_scores_with_welchs_interval(
     assert merged["seeds"] == [0, 1, 2] and out.stat().st_size > 0
     assert final["ours"] == [20.0, 22.0, 24.0] and final["kit"] == [10.0, 11.0, 12.0]
     low, high = final["interval_95"]
-    assert final["difference"] == pytest.approx(11.0) and final["verdict"] == "ours ahead"
+    assert final["difference"] == pytest.approx(11.0) and final["reads"] == "ours ahead"
     assert (low, high) == pytest.approx((11.0 - 4.155, 11.0 + 4.155), abs=0.01)
     assert "Welch 95 % interval" in capsys.readouterr().out
 

@@ -46,12 +46,18 @@ class PeerCheck:
         return self.bundle / PEER_DIR / f"{self.name}.png"
 
 
-def _score(curve: list) -> float:
+def seed_score(curve: list) -> float:
+    """A seed's score from its curve of (step, score): the mean of its last ``LAST_EVALS``
+    evaluations."""
     return statistics.fmean(float(score) for _, score in curve[-LAST_EVALS:])
 
 
 def read_peer_check(path: Path) -> PeerCheck:
     """A peer check's JSON. Raises UserError (one line) on a file that is not one."""
+
+    def scores(side: dict) -> dict[int, float]:
+        return {int(r["seed"]): seed_score(r["curve"]) for r in side["runs"] if r["curve"]}
+
     try:
         data = json.loads(path.read_text())
         return PeerCheck(
@@ -64,8 +70,8 @@ def read_peer_check(path: Path) -> PeerCheck:
             eval_every=int(data["eval_every"]),
             eval_episodes=int(data["eval_episodes"]),
             kit_commit=str(data["kit"]["commit"]),
-            ours={int(r["seed"]): _score(r["curve"]) for r in data["ours"]["runs"] if r["curve"]},
-            kit={int(r["seed"]): _score(r["curve"]) for r in data["kit"]["runs"] if r["curve"]},
+            ours=scores(data["ours"]),
+            kit=scores(data["kit"]),
         )
     except (OSError, ValueError, KeyError, TypeError) as e:
         raise UserError(f"{path}: not a peer-check JSON ({type(e).__name__}: {e})") from None
@@ -88,10 +94,9 @@ def _cell(scores: list[float]) -> str:
     return f"{statistics.fmean(scores):.1f} ± {statistics.stdev(scores):.1f} ({len(scores)})"
 
 
-def comparison(check: PeerCheck) -> dict:
-    """Each side's scores, the difference of means and Welch's 95 % interval with what it
+def compare(ours: list[float], kit: list[float]) -> dict:
+    """Each side's seed scores, the difference of means and Welch's 95 % interval with what it
     supports ("ours ahead", "Kit ahead", "inconclusive"; no interval under 2 seeds a side)."""
-    ours, kit = list(check.ours.values()), list(check.kit.values())
     out: dict = {"ours": ours, "kit": kit, "interval_95": None}
     out["difference"] = statistics.fmean(ours) - statistics.fmean(kit) if ours and kit else None
     if min(len(ours), len(kit)) < 2:
@@ -103,6 +108,11 @@ def comparison(check: PeerCheck) -> dict:
         verdict(low, high), "inconclusive"
     )
     return out
+
+
+def comparison(check: PeerCheck) -> dict:
+    """``compare`` on a check's seed scores."""
+    return compare(list(check.ours.values()), list(check.kit.values()))
 
 
 def peer_section(checks: list[PeerCheck], out_dir: Path) -> tuple[str, list[dict]]:
