@@ -78,7 +78,7 @@ Run (hours on a CPU at the cpu profile; the smoke profile is a minutes-long plum
         --seeds 0 --store /tmp/peer_store --dynamics-max-epochs 2 --out /tmp/peer.png
 
 Seeds run apart (one process per core, or one session after another) merge into one check:
-``--merge a.json b.json c.json --out docs/peer-check-mopo-hopper-medium-replay.png`` runs
+``--merge a.json b.json c.json --out docs/peer-check/mopo-hopper-medium-replay.png`` runs
 nothing and prints the table over all their seeds, each seed's score (the mean of its last 5
 evaluations, as the report's) and Welch's 95 % interval of ours − Kit over seeds
 (``report/stats.py: difference_interval``, whose coverage holds at 2–5 seeds); the parts must
@@ -1365,11 +1365,14 @@ def merge(paths: list[Path], out: Path, json_out: Path | None, bundle: Path | No
         except (OSError, ValueError) as e:
             raise CheckError(f"--merge {path}: not a peer-check JSON ({e})") from None
     first = parts[0]
-    for path, part in zip(paths[1:], parts[1:], strict=True):
-        same = [k for k in MERGED_SAME if part.get(k) != first.get(k)]
-        same += ["dataset"] * (part["dataset"].get("key") != first["dataset"].get("key"))
-        same += ["our settings"] * (part["ours"]["settings"] != first["ours"]["settings"])
-        same += ["Kit's settings"] * (part["kit"]["settings"] != first["kit"]["settings"])
+    for path, part in zip(paths, parts, strict=True):
+        try:
+            same = [k for k in MERGED_SAME if part.get(k) != first.get(k)]
+            same += ["dataset"] * (part["dataset"].get("key") != first["dataset"].get("key"))
+            same += ["our settings"] * (part["ours"]["settings"] != first["ours"]["settings"])
+            same += ["Kit's settings"] * (part["kit"]["settings"] != first["kit"]["settings"])
+        except (AttributeError, KeyError, TypeError) as e:
+            raise CheckError(f"--merge {path}: not a peer-check JSON (no {e})") from None
         if same:
             raise CheckError(f"--merge {path} ran another {', '.join(same)} than {paths[0]}")
     seeds = [seed for part in parts for seed in part["seeds"]]

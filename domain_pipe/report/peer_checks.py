@@ -18,11 +18,13 @@ from pathlib import Path
 
 import numpy as np
 
+from domain_pipe.agents.model_based_config import ModelBasedConfig
 from domain_pipe.core.errors import UserError
 from domain_pipe.report.stats import difference_interval, verdict
 
 PEER_DIR = "peer-checks"  # in a results bundle
-LAST_EVALS = 5  # a seed's score: the mean of its last 5 evaluations (the report's rule)
+# a seed's score: the mean of its last evaluations, as many as a run's final score takes
+LAST_EVALS = ModelBasedConfig.score_last_evals
 
 
 @dataclass(frozen=True)
