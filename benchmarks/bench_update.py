@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import statistics
 import tempfile
 import time
@@ -91,9 +92,15 @@ def device_name(device: torch.device) -> str:
 # ----------------------------------------------------------------------------- sizes
 def profile_sizes(profile: str, graph: Path = GRAPH) -> dict:
     """The networks of ``profile`` as stages.yaml sets them over the paper's defaults:
-    ``{"hidden": critic/actor width, "disc_hidden", "ensemble": hidden layers}``."""
+    ``{"hidden": critic/actor width, "disc_hidden", "ensemble": hidden layers}``; or a
+    candidate written ``WIDTH/UNITSxLAYERS`` (every network WIDTH wide, discriminators too;
+    the ensemble's hidden layers), as ``sizing_check.py`` tries them: ``128/200x4``."""
     if profile == "paper":
         return dict(PAPER_SIZES)
+    candidate = re.fullmatch(r"(\d+)/(\d+)x(\d+)", profile)
+    if candidate:
+        width, units, layers = map(int, candidate.groups())
+        return {"hidden": width, "disc_hidden": width, "ensemble": (units,) * layers}
     stages = yaml.safe_load(graph.read_text())["stages"]
     method = stages["train-policy"].get("params", {}).get(profile, {}).get("method", {})
     ensemble = stages["fit-model"].get("params", {}).get(profile, {}).get("ensemble", {})
@@ -390,7 +397,9 @@ def print_text(result: dict) -> None:
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument(
-        "--sizes", default="paper,cpu,smoke", help="size sets: paper, or a stages.yaml profile"
+        "--sizes",
+        default="paper,cpu,smoke",
+        help="size sets: paper, a stages.yaml profile, or WIDTH/UNITSxLAYERS (e.g. 128/200x4)",
     )
     parser.add_argument("--quick", action="store_true", help="few updates (noisy numbers)")
     parser.add_argument("--threads", type=int, default=None, help="torch intra-op threads")

@@ -1353,6 +1353,12 @@ def check(args: argparse.Namespace) -> None:
 MERGED_SAME = ("algo", "profile", "steps", "eval_every", "eval_episodes")  # must agree to merge
 
 
+def _data_of(part: dict) -> dict:
+    """What a part's dataset was, but where its file lay: its key names the code and inputs,
+    not the bytes (a rebuild on another CPU keeps the key; its behaviour and rows differ)."""
+    return {k: v for k, v in part["dataset"].items() if k != "path"}
+
+
 def merge(paths: list[Path], out: Path, json_out: Path | None, bundle: Path | None) -> None:
     """One check from several runs of it (e.g. one seed per process, or per session): the
     table, the scores with their interval and the plot over all their seeds. The parts must
@@ -1368,7 +1374,7 @@ def merge(paths: list[Path], out: Path, json_out: Path | None, bundle: Path | No
     for path, part in zip(paths, parts, strict=True):
         try:
             same = [k for k in MERGED_SAME if part.get(k) != first.get(k)]
-            same += ["dataset"] * (part["dataset"].get("key") != first["dataset"].get("key"))
+            same += ["dataset"] * (_data_of(part) != _data_of(first))
             same += ["our settings"] * (part["ours"]["settings"] != first["ours"]["settings"])
             same += ["Kit's settings"] * (part["kit"]["settings"] != first["kit"]["settings"])
         except (AttributeError, KeyError, TypeError) as e:

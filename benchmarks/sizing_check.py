@@ -31,6 +31,9 @@ import sys
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+from domain_pipe.agents.model_based_config import ModelBasedConfig
+
+LAST_EVALS = ModelBasedConfig.score_last_evals  # a run's score: mean of its last evaluations
 METHODS = {  # name -> train-policy arguments
     "mopo": ["--algo", "mopo"],
     "domain-omega-uniform": ["--algo", "domain", "--omega", "uniform"],
@@ -42,10 +45,12 @@ class Candidate:
     name: str
     nets: tuple[int, ...]  # actor and critic hidden layers
     ensemble: tuple[int, ...]  # dynamics ensemble hidden layers
+    precision: str = "fp32"  # the policy updates' matmuls (train-policy's precision)
 
     @property
     def label(self) -> str:
-        return f"{self.name}: nets {_dims(self.nets)}, ensemble {_dims(self.ensemble)}"
+        bf16 = "" if self.precision == "fp32" else f", {self.precision}"
+        return f"{self.name}: nets {_dims(self.nets)}, ensemble {_dims(self.ensemble)}{bf16}"
 
 
 @dataclass
@@ -71,19 +76,23 @@ def _dims(layers: tuple[int, ...]) -> str:
 
 
 def parse_candidate(text: str) -> Candidate:
-    """``NAME=UNITSxLAYERS/UNITSxLAYERS`` (nets / ensemble), e.g. ``n128=128x2/200x4``."""
+    """``NAME=UNITSxLAYERS/UNITSxLAYERS[:bf16]`` (nets / ensemble, the policy's precision),
+    e.g. ``n128=128x2/200x4`` or ``paper16=256x2/200x4:bf16``."""
     try:
         name, sizes = text.split("=", 1)
+        sizes, _, precision = sizes.partition(":")
+        if precision not in ("", "fp32", "bf16"):
+            raise ValueError(precision)
         nets, ensemble = (part.split("x") for part in sizes.split("/"))
         n_units, n_layers = int(nets[0]), int(nets[1])
         e_units, e_layers = int(ensemble[0]), int(ensemble[1])
     except (ValueError, IndexError):
         raise argparse.ArgumentTypeError(
-            f"a candidate is NAME=UNITSxLAYERS/UNITSxLAYERS (nets/ensemble), got {text!r}"
+            f"a candidate is NAME=UNITSxLAYERS/UNITSxLAYERS[:bf16] (nets/ensemble), got {text!r}"
         ) from None
     if not name or min(n_units, n_layers, e_units, e_layers) <= 0:
         raise argparse.ArgumentTypeError(f"a candidate needs a name and sizes > 0, got {text!r}")
-    return Candidate(name, (n_units,) * n_layers, (e_units,) * e_layers)
+    return Candidate(name, (n_units,) * n_layers, (e_units,) * e_layers, precision or "fp32")
 
 
 def run_cli(argv: list[str]) -> dict:
@@ -119,7 +128,8 @@ def run_candidate(args: argparse.Namespace, c: Candidate) -> list[Run]:
                 model["key"], "--seed", str(args.seed), "--steps", str(args.steps),
                 "--set", f"method.sac.actor_hidden={nets}",
                 "--set", f"method.sac.critic_hidden={nets}",
-                "--set", f"method.eval_every={args.eval_every}", *where]  # fmt: skip
+                "--set", f"method.eval_every={args.eval_every}",
+                "--set", f"precision={c.precision}", *where]  # fmt: skip
         result = run_cli(argv)
         ref = Store(args.store).get("train-policy", result["key"])
         records = [json.loads(x) for x in ref.file("eval_log").read_text().splitlines() if x]
@@ -131,11 +141,38 @@ def run_candidate(args: argparse.Namespace, c: Candidate) -> list[Run]:
     return runs
 
 
+def score_at(curve: list[dict], step: int) -> float | None:
+    """The score a run of ``step`` steps ends with: the mean normalised score of the last
+    ``LAST_EVALS`` evaluations up to ``step`` (the trainer's rule); None before ``LAST_EVALS``
+    evaluations. A run's updates do not read its total, so its first ``step`` steps are the
+    ``step``-step run (``model_based_trainer.py``: total_steps is free on resume)."""
+    from domain_pipe.agents.model_based_trainer import final_scores
+
+    upto = [r for r in curve if r["step"] <= step]
+    if len(upto) < LAST_EVALS:
+        return None
+    return final_scores(upto, LAST_EVALS)[0]
+
+
+def behaviour_line(args: argparse.Namespace) -> tuple[str, float] | None:
+    """("behaviour data (23.0)", 23.0): the dataset's own score, as its manifest records it."""
+    from domain_pipe.store.store import Store
+
+    for ref in Store(args.store).artifacts():
+        data = ref.manifest.get("dataset") or {}
+        if ref.manifest.get("node") == args.dataset and data.get("behaviour_score") is not None:
+            score = float(data["behaviour_score"])
+            return f"behaviour data ({score:.1f})", score
+    return None
+
+
 def report(args: argparse.Namespace, candidates: list[Candidate], runs: list[Run]) -> dict:
     """The table on stdout, a figure per method, and the JSON of everything."""
     from domain_pipe.report.runs import Curve, overlay_figure
 
     base = {r.method: r.final_score for r in runs if r.candidate == candidates[0].name}
+    at = sorted({*(args.at or []), args.steps})
+    scores_at = {id(r): {step: score_at(r.curve, step) for step in at} for r in runs}
     print(f"\n{args.dataset}, seed {args.seed}, {args.steps} steps, profile {args.profile}")
     print(f"{'candidate':<34} {'method':<22} {'final':>7} {'vs ' + candidates[0].name:>10} "
           f"{'wall s':>8}")  # fmt: skip
@@ -146,6 +183,18 @@ def report(args: argparse.Namespace, candidates: list[Candidate], runs: list[Run
         )  # fmt: skip
         print(f"{labels[r.candidate]:<34} {r.method:<22} {r.final_score or float('nan'):7.2f} "
               f"{'' if gap is None else f'{gap:+.2f}':>10} {r.wall_s or 0:8.0f}")  # fmt: skip
+    if len(at) > 1:  # a shorter run is the first steps of a longer one (nothing reads the total)
+        print(f"\nscore after S steps (mean of the last {LAST_EVALS} evaluations up to S), "
+              f"gap to {candidates[0].name} at S")  # fmt: skip
+        print(f"{'candidate':<10} {'method':<22} " + " ".join(f"{s:>14}" for s in at))
+        baseline = {r.method: scores_at[id(r)] for r in runs if r.candidate == candidates[0].name}
+        for r in runs:
+            cells = []
+            for step in at:
+                score, ref = scores_at[id(r)][step], baseline.get(r.method, {}).get(step)
+                gap = "" if score is None or ref is None else f" ({score - ref:+.1f})"
+                cells.append(f"{'' if score is None else f'{score:.1f}'}{gap}".rjust(14))
+            print(f"{r.candidate:<10} {r.method:<22} " + " ".join(cells))
     args.out.mkdir(parents=True, exist_ok=True)
     figures = []
     for method in args.methods:
@@ -153,7 +202,7 @@ def report(args: argparse.Namespace, candidates: list[Candidate], runs: list[Run
         path = args.out / f"sizing-{method}-{args.dataset}.png"
         title = (f"{method} on {args.dataset} (generated), seed {args.seed}, {args.steps} "
                  "steps\nnetwork and ensemble sizes; score: D4RL normalised")  # fmt: skip
-        overlay_figure(curves, "normalized_score", title, path)
+        overlay_figure(curves, "normalized_score", title, path, behaviour_line(args))
         figures.append(str(path))
     payload = {
         "dataset": args.dataset,
@@ -161,7 +210,7 @@ def report(args: argparse.Namespace, candidates: list[Candidate], runs: list[Run
         "steps": args.steps,
         "profile": args.profile,
         "candidates": [asdict(c) for c in candidates],
-        "runs": [asdict(r) for r in runs],
+        "runs": [asdict(r) | {"score_at": scores_at[id(r)]} for r in runs],
         "figures": figures,
     }
     (args.out / f"sizing-{args.dataset}.json").write_text(json.dumps(payload, indent=1) + "\n")
@@ -187,6 +236,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--candidate", dest="candidates", action="append", type=parse_candidate,
                    help="NAME=UNITSxLAYERS/UNITSxLAYERS, nets/ensemble (repeatable; the first "
                    "is the baseline) [default: paper=256x2/200x4]")  # fmt: skip
+    p.add_argument("--at", type=lambda t: [int(x) for x in t.split(",")], default=None,
+                   help="also the scores after these step counts, e.g. 10000,20000 (read from "
+                   "the same curves)")  # fmt: skip
     p.add_argument("--out", type=Path, default=Path("docs/sizing"))
     args = p.parse_args(argv)
     args.methods = args.methods or list(METHODS)

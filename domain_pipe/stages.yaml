@@ -13,7 +13,7 @@
 default_profile: cpu
 profiles:
   paper: the paper's budgets (1M gradient steps, 1M-sample datasets, 5 seeds); needs a GPU
-  cpu: a reduced budget (data to D4RL's medium level, 100k gradient steps at the paper's network sizes); the evidence target is to be sized to 12 core-hours (docs/design.md §7.1); table2-hopper at these sizes is about 97 core-hours
+  cpu: a reduced budget (data to D4RL's medium level, 16k gradient steps at the paper's network and ensemble sizes, fp32); the evidence target is about 11 core-hours on a 2-core Zen 5 (docs/design.md §7.2); table2 (72 runs) at these sizes is about 28 core-hours
   smoke: minutes; what CI runs end to end (its numbers show that the pipeline runs, not how the methods compare)
 
 stages:
@@ -63,9 +63,11 @@ stages:
   train-policy:
     module: domain_pipe.stages.train_policy
     params:
-      # cpu: 100k steps, 10 % of the paper's (issue 23); its cost in docs/design.md §7.1
-      cpu: {method: {total_steps: 100000, rollout_batch: 5000, eval_every: 5000, eval_episodes: 5,
-                     checkpoint_every: 5000}}
+      # cpu: 16k steps at the paper's sizes, what 12 core-hours buy the evidence (issue 33):
+      # smaller networks lost MOPO 6-14 points at every step count (the sizing check,
+      # docs/design.md §7.2); evaluated every 1000 steps, so a score is its last 4k steps'
+      cpu: {method: {total_steps: 16000, rollout_batch: 5000, eval_every: 1000, eval_episodes: 5,
+                     checkpoint_every: 4000}}
       smoke: {method: {total_steps: 300, rollout_every: 100, rollout_batch: 500, eval_every: 100,
                        eval_episodes: 1, checkpoint_every: 100, disc_hidden: 64,
                        sac: {actor_hidden: [64, 64], critic_hidden: [64, 64]}}}
@@ -396,22 +398,23 @@ targets:
   table5: {paper: [table5-paper], cpu: [table5-cpu], smoke: [table5-smoke]}
   table44: {paper: [table44-paper], cpu: [table44-cpu], smoke: [table44-smoke]}
   fig8: {smoke: [fig8-smoke], default: [fig8-all]}
-  # The locomotion evidence (issue 33, docs/design.md §7.1): on halfcheetah- and
+  # The locomotion evidence (issue 33, docs/design.md §7.2): on halfcheetah- and
   # hopper-medium-replay, DOMAIN (default reading), DOMAIN ω uniform, COMBO and MOPO as
   # published x seeds 0-2, a model per seed; on halfcheetah-medium-replay also the state and
-  # factored readings. Built in pieces: evidence-data (each env's SAC run and dataset), then
-  # evidence-halfcheetah and evidence-hopper (models and policies), each exported as a results
-  # bundle under reports/runs/.
+  # factored readings. Built in pieces of at most 2.5 h on 2 cores (`--jobs 2 --threads 1`),
+  # each exported as a results bundle under reports/runs/: evidence-data (each env's SAC run and
+  # dataset, 0.6 core-h), evidence-halfcheetah and evidence-hopper (models and the four methods,
+  # about 4.5 core-h each), evidence-readings (halfcheetah's two other readings, 1.7 core-h).
   evidence-data: [halfcheetah-medium-replay, hopper-medium-replay]
   evidence-halfcheetah: ["t2-*-halfcheetah-medium-replay-s0", "t2-*-halfcheetah-medium-replay-s1",
-                         "t2-*-halfcheetah-medium-replay-s2",
-                         "readings-halfcheetah-medium-replay-state-s0",
-                         "readings-halfcheetah-medium-replay-state-s1",
-                         "readings-halfcheetah-medium-replay-state-s2",
-                         "readings-halfcheetah-medium-replay-factored-s0",
-                         "readings-halfcheetah-medium-replay-factored-s1",
-                         "readings-halfcheetah-medium-replay-factored-s2"]
+                         "t2-*-halfcheetah-medium-replay-s2"]
+  evidence-readings: ["readings-halfcheetah-medium-replay-state-s0",
+                      "readings-halfcheetah-medium-replay-state-s1",
+                      "readings-halfcheetah-medium-replay-state-s2",
+                      "readings-halfcheetah-medium-replay-factored-s0",
+                      "readings-halfcheetah-medium-replay-factored-s1",
+                      "readings-halfcheetah-medium-replay-factored-s2"]
   evidence-hopper: ["t2-*-hopper-medium-replay-s0", "t2-*-hopper-medium-replay-s1",
                     "t2-*-hopper-medium-replay-s2"]
-  evidence: [evidence-halfcheetah, evidence-hopper]
+  evidence: [evidence-halfcheetah, evidence-readings, evidence-hopper]
   paper: [toy, toy-ablation, datasets, fig4, table2, readings-hopper, table5, table44, fig8]

@@ -95,6 +95,20 @@ def test_bench_update_json_has_every_size_and_method_and_the_papers_work_per_upd
     )
 
 
+def test_bench_update_reads_a_profiles_sizes_or_a_candidates(tmp_path) -> None:
+    """``--sizes`` names the paper's, a stages.yaml profile's (over the paper's defaults), or
+    a sizing candidate ``WIDTH/UNITSxLAYERS``, discriminators as wide as the networks."""
+    sizes = runpy.run_path(str(REPO / "benchmarks" / "bench_update.py"))["profile_sizes"]
+    assert sizes("128/200x4") == {"hidden": 128, "disc_hidden": 128, "ensemble": (200,) * 4}
+    assert sizes("paper") == {"hidden": 256, "disc_hidden": 256, "ensemble": (200,) * 4}
+    graph = tmp_path / "stages.yaml"
+    graph.write_text(
+        "stages:\n  train-policy: {params: {p: {method: {sac: {critic_hidden: [64, 64]}}}}}\n"
+        "  fit-model: {params: {p: {ensemble: {hidden: [32, 32]}}}}\n"
+    )
+    assert sizes("p", graph) == {"hidden": 64, "disc_hidden": 256, "ensemble": (32, 32)}
+
+
 def test_bench_update_times_bf16_only_where_the_cpu_has_bf16_units(monkeypatch) -> None:
     bench = runpy.run_path(str(REPO / "benchmarks" / "bench_update.py"))
     monkeypatch.setitem(bench["parse_args"].__globals__, "cpu_info", lambda: {"flags": []})
@@ -271,10 +285,19 @@ def test_peer_check_merges_seeds_run_apart_into_scores_with_welchs_interval(
     assert check["main"](["--merge", str(tmp_path / "one.json"), "--out", str(out)]) == 0
     assert "no interval (it needs 2 seeds a side)" in capsys.readouterr().out
 
+    moved = _peer_part(check, [4], [20.0], [10.0])
+    moved["dataset"]["path"] = "/elsewhere/dataset.hdf5"  # the same data in another store
+    (tmp_path / "moved.json").write_text(json.dumps(moved))
+    moved_out = ["--out", str(tmp_path / "moved.png")]
+    assert check["main"](["--merge", str(paths[0]), str(tmp_path / "moved.json"), *moved_out]) == 0
     other = _peer_part(check, [3], [20.0], [10.0])
     other["kit"]["settings"]["penalty_coef"] = 1.0
     (tmp_path / "other.json").write_text(json.dumps(other))
-    for bad in (["other.json"], ["part0.json"]):  # other settings; seed 0 twice
+    rebuilt = _peer_part(check, [5], [20.0], [10.0])
+    rebuilt["dataset"]["behaviour_score"] = 11.2  # one key, other bytes (another CPU's build)
+    (tmp_path / "rebuilt.json").write_text(json.dumps(rebuilt))
+    # other settings; the dataset rebuilt under its key; seed 0 twice
+    for bad in (["other.json"], ["rebuilt.json"], ["part0.json"]):
         code = check["main"](["--merge", str(paths[0]), *(str(tmp_path / b) for b in bad)])
         err = capsys.readouterr().err.strip().splitlines()
         assert code == 2 and len(err) == 1 and err[0].startswith("error: --merge"), err
@@ -293,6 +316,22 @@ def test_sizing_check_reads_candidates_as_nets_and_ensemble_apart() -> None:
     args = sizing["parse_args"](["--store", "s"])
     assert args.methods == ["mopo", "domain-omega-uniform"]
     assert [c.name for c in args.candidates] == ["paper"]
+    assert args.candidates[0].precision == "fp32"
+    b = sizing["parse_candidate"]("p16=256x2/200x4:bf16")
+    assert (b.precision, b.label) == ("bf16", "p16: nets 2 x 256, ensemble 4 x 200, bf16")
+    with pytest.raises(argparse.ArgumentTypeError):
+        sizing["parse_candidate"]("p=256x2/200x4:fp16")
+    assert sizing["parse_args"](["--store", "s", "--at", "10000,20000"]).at == [10000, 20000]
+
+
+def test_sizing_checks_score_after_s_steps_is_the_trainers_rule_on_the_first_s_steps() -> None:
+    """A shorter run is the first steps of a longer one: its score is the mean of the last 5
+    evaluations up to S, none before 5 evaluations."""
+    sizing = runpy.run_path(str(REPO / "benchmarks" / "sizing_check.py"))
+    curve = [{"step": 1000 * i, "normalized_score": float(i)} for i in range(1, 9)]
+    assert sizing["score_at"](curve, 8000) == pytest.approx(6.0)  # (4 + … + 8) / 5
+    assert sizing["score_at"](curve, 6500) == pytest.approx(4.0)  # evaluations 2-6
+    assert sizing["score_at"](curve, 4000) is None
 
 
 def test_plot_curves_labels_runs_of_a_bundle_and_refuses_an_unknown_key(tmp_path) -> None:

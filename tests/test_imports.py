@@ -131,5 +131,5 @@ def test_help_loads_no_stage_module_until_a_command_asks_for_its_defaults() -> N
     assert found["--help code"] == 0 and found["train-policy --help code"] == 0
     assert found["--help loaded"] == []
     assert "<per-profile" not in found["train-policy --help"]
-    assert "smoke 300, cpu 100000" in " ".join(found["train-policy --help"].split())
+    assert "smoke 300, cpu 16000" in " ".join(found["train-policy --help"].split())
     assert "domain_pipe.stages.train_policy" in found["train-policy --help loaded"]

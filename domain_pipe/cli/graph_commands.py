@@ -314,8 +314,8 @@ def report_from_results(
     from domain_pipe.orchestration import results
     from domain_pipe.stages.report import write_report
 
-    records = results.load(bundles)
-    inputs, missing = workflows.report_inputs(pipeline, profile, records, use_store)
+    loaded = results.load(bundles)
+    inputs, missing = workflows.report_inputs(pipeline, profile, loaded.refs, use_store)
     planned = pipeline.plan_stage(
         "report", profile, {"profile": profile, "missing": missing}, inputs
     )
@@ -328,6 +328,8 @@ def report_from_results(
     names = ", ".join(f"`{store_label(b)}`" for b in bundles)
     store = f" and store `{store_label(pipeline.store.root)}`" if use_store else ""
     source = f"results bundles {names}{store}; the artifacts were built at commit {built or '-'}"
+    if loaded.conflicts:
+        source += ". Bundles that disagree: " + "; ".join(loaded.conflicts)
     out = out or Path("reports")
     with tempfile.TemporaryDirectory(prefix="domain-pipe-report-") as tmp:
         write_report(Path(tmp), planned.params, inputs)

@@ -198,14 +198,27 @@ def write_index(bundle: Path) -> None:
     os.replace(tmp, bundle / INDEX)
 
 
-def load(bundles: Sequence[Path]) -> list[ArtifactRef]:
+@dataclass
+class Loaded:
+    """The records of some bundles, each key once."""
+
+    refs: list[ArtifactRef]
+    # one line per key that two bundles hold with other bytes (a key names the code and the
+    # inputs, not the bytes: a build on another CPU rounds otherwise); the first bundle's counts
+    conflicts: list[str]
+
+
+def load(bundles: Sequence[Path]) -> Loaded:
     """The records of the bundles as artifacts (``path`` is the record's directory, so
-    ``ref.file(name)`` reads a kept file); an artifact in several bundles counts once, by key.
+    ``ref.file(name)`` reads a kept file); an artifact in several bundles counts once, by key,
+    from the first bundle that holds it; where another holds the key with other file digests
+    the conflict is named, not hidden.
 
     Raises:
         UserError: a path that is no bundle, of another format, or a malformed record.
     """
-    found: dict[str, ArtifactRef] = {}
+    found: dict[str, tuple[ArtifactRef, Path]] = {}
+    conflicts: list[str] = []
     for bundle in bundles:
         index = bundle / INDEX
         if not index.is_file():
@@ -220,8 +233,22 @@ def load(bundles: Sequence[Path]) -> list[ArtifactRef]:
         if fmt != FORMAT:
             raise UserError(f"--results {bundle}: format {fmt!r}, this version reads {FORMAT}")
         for ref in _records(bundle):
-            found.setdefault(ref.key, ref)
-    return list(found.values())
+            first = found.setdefault(ref.key, (ref, bundle))
+            if first[0] is not ref and _digests(first[0]) != _digests(ref):
+                conflicts.append(
+                    f"{ref.stage}/{ref.key[:8]} ({ref.manifest.get('node') or 'no node'}) is in "
+                    f"{first[1]} (built on {_cpu(first[0])}) and in {bundle} (on {_cpu(ref)}) "
+                    f"with other bytes; this report reads {first[1]}'s"
+                )
+    return Loaded([ref for ref, _ in found.values()], conflicts)
+
+
+def _digests(ref: ArtifactRef) -> dict[str, str | None]:
+    return {rel: info.get("sha256") for rel, info in (ref.manifest.get("files") or {}).items()}
+
+
+def _cpu(ref: ArtifactRef) -> str:
+    return (ref.manifest.get("provenance") or {}).get("cpu") or "an unknown CPU"
 
 
 def _records(bundle: Path) -> list[ArtifactRef]:

@@ -54,11 +54,18 @@ class Curve:
     records: list[dict]
 
 
-def overlay_figure(curves: Sequence[Curve], metric: str, title: str, path: Path) -> list[str]:
+def overlay_figure(
+    curves: Sequence[Curve],
+    metric: str,
+    title: str,
+    path: Path,
+    reference: tuple[str, float] | None = None,
+) -> list[str]:
     """``metric`` over gradient steps, one line per variant: the mean over its seeds at each
     step, a ±1 std band (sample std) where at least two seeds have the step, and ``n`` seeds in
     the legend; ``title`` may hold a second line; written as ``path`` (.png, or .svg by its
-    suffix). The y axis spans 0 and every value, so that no difference is zoomed into a trend.
+    suffix). The y axis spans 0 and every value, so that no difference is zoomed into a trend;
+    ``reference`` (label, value) is a dashed line across, e.g. the data's behaviour score.
 
     Returns: the variants drawn, in order.
     Raises:
@@ -91,6 +98,9 @@ def overlay_figure(curves: Sequence[Curve], metric: str, title: str, path: Path)
                             color=line[0].get_color())  # fmt: skip
         band = np.concatenate([mean, mean - np.nan_to_num(std), mean + np.nan_to_num(std)])
         low, high = min(low, float(np.min(band))), max(high, float(np.max(band)))
+    if reference is not None:
+        ax.axhline(reference[1], color="0.3", linestyle="--", linewidth=1.0, label=reference[0])
+        low, high = min(low, reference[1]), max(high, reference[1])
     margin = 0.05 * ((high - low) or 1.0)
     ax.set_ylim(low - margin, high + margin)
     ax.axhline(0.0, color="0.6", linewidth=0.6)

@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from domain_pipe.agents.model_based_config import ALGOS, METHOD_NAMES, METHODS
+from domain_pipe.agents.model_based_config import ALGOS, METHOD_NAMES, METHODS, method_of
 from domain_pipe.report import paper_numbers as paper
 from domain_pipe.report.section import ReportContext, Section, artifact_list, policy_rows
 from domain_pipe.report.stats import (
@@ -52,6 +52,7 @@ def table2_section(ctx: ReportContext) -> Section:
         "evaluations; never the best) beside the paper's published Table 2.",
         f"Our data: **{', '.join(sources)}**; budget: {', '.join(map(str, budgets))} gradient "
         f"steps per run; profile `{ctx.profile}`.",
+        sizes_sentence(found.values(), ctx.found),
     ]
     if "generated" in sources:
         md.append(
@@ -167,6 +168,49 @@ def _table2_numbers(runs: pd.DataFrame) -> dict:
     }
 
 
+# the paper's sizes (its implementation details: SAC 2 × 256; N = 7 models of 4 × 200, the
+# best 5 kept) and COMBO's as published (OfflineRL-Kit run_combo.py: 3 × 256)
+PAPER_SIZES = "networks 2 × 256 (COMBO, as published, 3 × 256), ensemble 7 × (4 × 200), 5 elites"
+
+
+def layers(hidden) -> str:
+    """``"2 × 128"`` for [128, 128]; ``"256-128"`` where the widths differ."""
+    hidden = list(hidden)
+    if len(set(hidden)) == 1:
+        return f"{len(hidden)} × {hidden[0]}"
+    return "-".join(map(str, hidden))
+
+
+def sizes_sentence(policies, found) -> str:
+    """What sizes our runs had against the paper's: each method's actor and critic hidden
+    layers (from its params) and its models' ensembles (the fit-model records among
+    ``found``, any target's, matched by the runs' model keys); "" without runs."""
+    policies = [r for r in policies if r.stage == "train-policy"]
+    if not policies:
+        return ""
+    models = {r.key: r for refs in found.values() for r in refs.values() if r.stage == "fit-model"}
+    nets: dict[str, set[str]] = {}
+    ensembles: set[str] = set()
+    for ref in policies:
+        params = ref.manifest["params"]
+        sac = params["method"]["sac"]
+        shape = layers(sac["critic_hidden"])
+        if list(sac["actor_hidden"]) != list(sac["critic_hidden"]):
+            shape = f"actor {layers(sac['actor_hidden'])}, critics {shape}"
+        nets.setdefault(METHOD_NAMES[method_of(params["method"])], set()).add(shape)
+        model = models.get(ref.manifest["inputs"]["model"]["key"])
+        if model is not None:
+            e = model.manifest["params"]["ensemble"]
+            members = f"{e['num_members']} × ({layers(e['hidden'])})"
+            ensembles.add(f"{members}, {e['num_elites']} elites")
+    per_method = ", ".join(f"{m} {' / '.join(sorted(v))}" for m, v in sorted(nets.items()))
+    ensemble = " / ".join(sorted(ensembles)) or "not in these records"
+    return (
+        f"Sizes: ours networks (hidden layers of the actor and of each critic) {per_method}; "
+        f"ensemble {ensemble}. The paper's: {PAPER_SIZES}."
+    )
+
+
 def behaviour_scores(runs: pd.DataFrame) -> dict[str, float | None]:
     """dataset -> the behaviour data's normalised score, as its dataset manifest records it
     (None where no run's manifest does)."""
@@ -230,7 +274,8 @@ def _table2_table(t: dict, provenance: dict[str, str]) -> Table:
         "seed). The paper's DOMAIN column carries its printed ± std. Behaviour: the normalised "
         "score of our dataset's own episodes.",
         "Ours COMBO is COMBO as published (every row's state in its penalty, 10 uniform + 10 "
-        "π(·|s) + 10 π(·|s′) actions, deterministic backup, 3 × 256 networks, its per-dataset "
+        "π(·|s) + 10 π(·|s′) actions, deterministic backup, one hidden layer more than the "
+        "other methods' networks, its per-dataset "
         "β and H); ours MOPO is MOPO as published (5 % real data, max ‖σ‖ over all members, "
         "lr 3e-4, its per-dataset c and H). DOMAIN, ω uniform is COMBO's penalty on DOMAIN's "
         "engine (model states, 10 + 10 actions, entropy backup): DOMAIN minus its ω.",

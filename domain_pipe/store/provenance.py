@@ -49,17 +49,46 @@ def git_state(repo: Path) -> dict:
     return {"commit": commit, "dirty": None if status is None else bool(status)}
 
 
+# the widest vector unit a matmul can use, by /proc/cpuinfo flag (first match): what sets the
+# speed of an update and the rounding of its sums, so two machines of one model name differ here
+_VECTOR_UNITS = (("amx_bf16", "AMX"), ("avx512_bf16", "AVX-512 bf16"), ("avx512f", "AVX-512"),
+                 ("avx2", "AVX2"))  # fmt: skip
+
+
 def cpu_model() -> str:
-    """The CPU's model name (/proc/cpuinfo's first "model name"; else ``platform.processor()``,
-    else "unknown CPU")."""
+    """The CPU as a reader tells machines apart: /proc/cpuinfo's model name, family and model,
+    and its vector unit (``describe_cpu``); else ``platform.processor()``, else "unknown CPU"."""
     try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            key, _, value = line.partition(":")
-            if key.strip() == "model name" and value.strip():
-                return value.strip()
+        return (
+            describe_cpu(Path("/proc/cpuinfo").read_text())
+            or platform.processor()
+            or ("unknown CPU")
+        )
     except OSError:
-        pass
-    return platform.processor() or "unknown CPU"
+        return platform.processor() or "unknown CPU"
+
+
+def describe_cpu(cpuinfo: str) -> str | None:
+    """``"AMD EPYC (family 26 model 2, AVX-512 bf16)"`` from the first processor of a
+    /proc/cpuinfo text; None without a model name. A cloud CPU's model name alone ("AMD EPYC")
+    does not tell a Zen 3 from a Zen 5."""
+    first: dict[str, str] = {}
+    for line in cpuinfo.splitlines():
+        if not line.strip():
+            if first:
+                break
+            continue
+        key, _, value = line.partition(":")
+        first.setdefault(key.strip(), value.strip())
+    name = first.get("model name")
+    if not name:
+        return None
+    flags = set(first.get("flags", "").split())
+    unit = next((label for flag, label in _VECTOR_UNITS if flag in flags), None)
+    family, model = first.get("cpu family"), first.get("model")
+    detail = [f"family {family} model {model}"] if family and model else []
+    detail += [unit] if unit else []
+    return f"{name} ({', '.join(detail)})" if detail else name
 
 
 def host_info() -> dict:

@@ -536,7 +536,7 @@ def test_profile_defaults_in_help_match_stages_yaml(helps, graph) -> None:
     # the ones the brief names, so a silent change of both sides still shows
     assert quoted_defaults(helps["train-policy"].stdout, "--steps") == {
         "smoke": "300",
-        "cpu": "100000",
+        "cpu": "16000",
         "paper": "1000000",
     }
 

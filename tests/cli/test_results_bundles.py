@@ -163,6 +163,37 @@ def test_a_record_built_by_other_code_is_found_by_node_and_params(exported, run_
     assert reseeded["missing"] == base["missing"] + 3  # table2, fig7 and cost each lack it
 
 
+def test_one_key_with_other_bytes_in_two_bundles_is_named_and_read_from_the_first(
+    exported, run_cli, tmp_path
+):
+    """A key names code and inputs, not bytes: a dataset rebuilt on another CPU has the key of
+    the first build and other digests. The report reads the first bundle's record and its
+    header names the conflict (which key, which bundles, which CPUs); equal copies are silent."""
+    _, bundle = exported
+    other = tmp_path / "other-cpu"
+    shutil.copytree(bundle, other)
+    path = next(other.glob("make-dataset-mujoco/*/manifest.json"))
+    manifest = json.loads(path.read_text())
+    name = next(iter(manifest["files"]))
+    manifest["files"][name]["sha256"] = "0" * 64
+    manifest["provenance"]["cpu"] = "Other CPU (family 1 model 1, AVX2)"
+    path.write_text(json.dumps(manifest))
+
+    def head(*bundles: Path) -> str:
+        out = tmp_path / f"r-{len(list(tmp_path.iterdir()))}"
+        args = [arg for b in bundles for arg in ("--results", str(b))]
+        _ok(run_cli("report", *SMOKE, *args, "--out", str(out), "--json"))
+        return (out / "README.md").read_text().split("\n\n")[1]
+
+    assert "disagree" not in head(bundle, bundle)
+    text = head(bundle, other)
+    key = path.parent.name
+    assert f"Bundles that disagree: make-dataset-mujoco/{key[:8]} (" in text, text
+    assert f"in {bundle} (built on " in text and "Other CPU (family 1 model 1, AVX2)" in text
+    assert text.count(f"this report reads {bundle}'s") == 1
+    assert f"this report reads {other}'s" in head(other, bundle)
+
+
 def test_a_target_exports_a_node_built_by_other_code(smoke_store, run_cli, tmp_path):
     """A store that spans commits: --target takes a node's artifact by node and params where
     no artifact has the node's key."""

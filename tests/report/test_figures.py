@@ -296,3 +296,21 @@ def test_fig8_uses_fixed_scales_and_states_n(episodes) -> None:
     title = fig.texts[0].get_text()  # the suptitle
     assert f"{episodes} episode(s) per cell" in title
     assert "policy abcd1234 (seed 0, 300 training steps)" in title
+
+
+def test_an_overlay_draws_its_reference_line_inside_the_axis(tmp_path, monkeypatch) -> None:
+    """The behaviour score as a dashed line across: in the legend, and the y axis spans it
+    even when every curve stays below it."""
+    import domain_pipe.report.figures as figures
+    from domain_pipe.report.runs import Curve, overlay_figure
+
+    drawn = []
+    monkeypatch.setattr(figures, "save_png", lambda fig, path: drawn.append(fig))
+    curves = [Curve("a", [{"step": s, "score": 2.0 * s} for s in (1, 2, 3)])]
+    assert overlay_figure(curves, "score", "t", tmp_path / "f.png", ("behaviour (40.0)", 40.0))
+    ax = drawn[0].axes[0]
+    assert ax.get_ylim()[1] > 40.0 > 6.0
+    assert "behaviour (40.0)" in [t.get_text() for t in ax.get_legend().get_texts()]
+    drawn.clear()
+    overlay_figure(curves, "score", "t", tmp_path / "g.png")
+    assert drawn[0].axes[0].get_ylim()[1] < 40.0

@@ -65,6 +65,7 @@ def policy(
     omega: str | None = None,
 ):
     env, level = dataset.split("-", 1)
+    hidden = [128] * (3 if algo == "combo" else 2)  # COMBO keeps its extra layer
     log = "\n".join(
         json.dumps({"step": s, "normalized_score": score * s / 300, "return_mean": 1.0})
         for s in (100, 200, 300)
@@ -72,7 +73,13 @@ def policy(
     manifest = {
         "params": {
             "seed": seed,
-            "method": {"algo": algo, "omega": omega, "total_steps": 300, "eval_episodes": 2},
+            "method": {
+                "algo": algo,
+                "omega": omega,
+                "total_steps": 300,
+                "eval_episodes": 2,
+                "sac": {"actor_hidden": hidden, "critic_hidden": hidden},
+            },
         },
         "dataset": {
             "env": env,
@@ -97,7 +104,8 @@ def synthetic(tmp_path_factory) -> tuple[dict, dict]:
         t: {} for t in ("table2", "cost", "fig7", "table5", "table44", "fig4", "fig6", "fig8")
     }
     for dataset in ("hopper-medium-replay", "walker2d-medium"):
-        model = store.artifact("fit-model", {"dataset": {}}, {})
+        ensemble = {"hidden": [200] * 4, "num_members": 7, "num_elites": 5}
+        model = store.artifact("fit-model", {"dataset": {}, "params": {"ensemble": ensemble}}, {})
         found["cost"][f"model-{dataset}"] = model
         for algo, omega, shift in (
             ("domain", None, 10.0),
@@ -304,6 +312,19 @@ def test_table2_has_the_behaviour_score_sample_stds_and_a_verdict_per_dataset(re
         in text
     )
     assert "| hopper-medium-replay | generated, 300 steps | 21.4 |" in text
+
+
+def test_table2_says_our_sizes_beside_the_papers(report):
+    """Each method's networks from its runs' params, the ensemble from their models' records,
+    and the paper's sizes beside them."""
+    out, _ = report
+    text = (out / "README.md").read_text()
+    assert (
+        "Sizes: ours networks (hidden layers of the actor and of each critic) COMBO 3 × 128, "
+        "DOMAIN 2 × 128, DOMAIN, ω uniform 2 × 128, MOPO 2 × 128; ensemble 7 × (4 × 200), 5 "
+        "elites. The paper's: networks 2 × 256 (COMBO, as published, 3 × 256), ensemble "
+        "7 × (4 × 200), 5 elites." in text
+    ), text
 
 
 def test_the_readings_table_shows_each_readings_diagnostics_over_its_seeds(report):

@@ -15,6 +15,7 @@ import pytest
 
 from domain_pipe.store.provenance import (
     cpu_model,
+    describe_cpu,
     git_state,
     host_info,
     major_versions,
@@ -110,7 +111,24 @@ def test_package_versions() -> None:
 def test_host_info() -> None:
     info = host_info()
     assert set(info) == {"host", "cpu", "pid", "python", "platform", "argv"}
-    assert info["cpu"] and info["cpu"] == cpu_model()  # /proc/cpuinfo's model name here
+    assert info["cpu"] and info["cpu"] == cpu_model()  # /proc/cpuinfo's, described
     assert info["host"] == socket.gethostname() and info["pid"] == os.getpid()
     assert info["python"].startswith(f"{sys.version_info.major}.{sys.version_info.minor}.")
     assert info["platform"] == platform.platform() and info["argv"] == sys.argv
+
+
+def _cpuinfo(name: str, family: str, model: str, flags: str) -> str:
+    one = f"processor\t: {{}}\nmodel name\t: {name}\ncpu family\t: {family}\nmodel\t\t: {model}\n"
+    return "\n".join(one.format(i) + f"flags\t\t: {flags}\n" for i in range(2))
+
+
+def test_describe_cpu_tells_two_machines_of_one_model_name_apart() -> None:
+    zen3 = describe_cpu(_cpuinfo("AMD EPYC", "25", "1", "fpu sse2 avx avx2 fma"))
+    zen5 = describe_cpu(_cpuinfo("AMD EPYC", "26", "2", "avx2 avx512f avx512_bf16"))
+    spr = describe_cpu(_cpuinfo("Intel Xeon", "6", "143", "avx2 avx512f avx512_bf16 amx_bf16"))
+    assert zen3 == "AMD EPYC (family 25 model 1, AVX2)"
+    assert zen5 == "AMD EPYC (family 26 model 2, AVX-512 bf16)"
+    assert spr == "Intel Xeon (family 6 model 143, AMX)"
+    assert describe_cpu(_cpuinfo("Old", "6", "15", "sse2")) == "Old (family 6 model 15)"
+    assert describe_cpu("processor\t: 0\nflags\t: avx2\n") is None  # no model name
+    assert describe_cpu("") is None
