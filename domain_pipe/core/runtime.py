@@ -85,6 +85,15 @@ def retain_freed_memory() -> bool:
 
 
 def runtime_info() -> dict:
-    """What a manifest records of this process's compute settings (torch already imported)."""
+    """What a manifest records of this process's compute settings (torch already imported):
+    its thread count, the vector unit ATen's kernels dispatch to ("AVX512", "AVX2"; pinned by
+    $ATEN_CPU_CAPABILITY) and MKL's code path ($MKL_CBWR, None when unpinned). Two CPUs give
+    one build's bytes only on one kernel path (docs/design.md §9.5)."""
     torch = sys.modules.get("torch")
-    return {"torch_threads": torch.get_num_threads()} if torch is not None else {}
+    if torch is None:
+        return {}
+    return {
+        "torch_threads": torch.get_num_threads(),
+        "cpu_kernels": torch.backends.cpu.get_cpu_capability(),
+        "mkl_cbwr": os.environ.get("MKL_CBWR") or None,
+    }

@@ -167,6 +167,8 @@ def run_record(ref: ArtifactRef, omitted: dict[str, int]) -> dict:
         "machine": {
             "cpu": prov.get("cpu"),
             "torch_threads": prov.get("torch_threads"),
+            "cpu_kernels": prov.get("cpu_kernels"),  # absent (None) before session 38
+            "mkl_cbwr": prov.get("mkl_cbwr"),
             "device": prov.get("device"),
         },  # fmt: skip
         "wall_s": timing.get("wall_s"),

@@ -96,6 +96,7 @@ def test_a_record_holds_the_run_without_its_weights(exported):
     assert record["dataset"]["behaviour_score"] == manifest["dataset"]["behaviour_score"]
     assert record["commit"] == manifest["provenance"]["commit"]
     assert record["machine"]["cpu"] and record["machine"]["torch_threads"] >= 1
+    assert record["machine"]["cpu_kernels"] == manifest["provenance"]["cpu_kernels"]
     assert record["wall_s"] > 0 and record["metrics"]["final_score"] is not None
     assert "agent.pt" in record["omitted_files"]
     assert (run / "eval.jsonl").read_bytes() == (

@@ -41,7 +41,14 @@ def test_set_threads_sets_torch_and_refuses_zero(clean_env: pytest.MonkeyPatch) 
         assert runtime.os.environ["OMP_NUM_THREADS"] == "1" and runtime.default_threads(4) == 1
         clean_env.delenv("OMP_NUM_THREADS")
         assert runtime.set_threads(None, workers=4) == 2 and torch.get_num_threads() == 2
-        assert runtime.runtime_info() == {"torch_threads": 2}
+        clean_env.setenv("MKL_CBWR", "AVX2")
+        assert runtime.runtime_info() == {
+            "torch_threads": 2,
+            "cpu_kernels": torch.backends.cpu.get_cpu_capability(),
+            "mkl_cbwr": "AVX2",
+        }
+        clean_env.delenv("MKL_CBWR")
+        assert runtime.runtime_info()["mkl_cbwr"] is None
         with pytest.raises(ValueError):
             runtime.set_threads(0)
     finally:
