@@ -196,13 +196,13 @@ def report(args: argparse.Namespace, candidates: list[Candidate], runs: list[Run
                 cells.append(f"{'' if score is None else f'{score:.1f}'}{gap}".rjust(14))
             print(f"{r.candidate:<10} {r.method:<22} " + " ".join(cells))
     args.out.mkdir(parents=True, exist_ok=True)
-    figures = []
+    figures, behaviour = [], behaviour_line(args)  # one pass over the store's manifests
     for method in args.methods:
         curves = [Curve(labels[r.candidate], r.curve) for r in runs if r.method == method]
         path = args.out / f"sizing-{method}-{args.dataset}.png"
         title = (f"{method} on {args.dataset} (generated), seed {args.seed}, {args.steps} "
                  "steps\nnetwork and ensemble sizes; score: D4RL normalised")  # fmt: skip
-        overlay_figure(curves, "normalized_score", title, path, behaviour_line(args))
+        overlay_figure(curves, "normalized_score", title, path, behaviour)
         figures.append(str(path))
     payload = {
         "dataset": args.dataset,
