@@ -416,5 +416,10 @@ targets:
                       "readings-halfcheetah-medium-replay-factored-s2"]
   evidence-hopper: ["t2-*-hopper-medium-replay-s0", "t2-*-hopper-medium-replay-s1",
                     "t2-*-hopper-medium-replay-s2"]
+  # the readings table of the evidence: state and factored beside the batch default (Table 2's
+  # DOMAIN runs), on halfcheetah-medium-replay; the report reads it (docs/design.md §6.4e)
+  readings-halfcheetah: [evidence-readings, "t2-domain-halfcheetah-medium-replay-s0",
+                         "t2-domain-halfcheetah-medium-replay-s1",
+                         "t2-domain-halfcheetah-medium-replay-s2"]
   evidence: [evidence-halfcheetah, evidence-readings, evidence-hopper]
   paper: [toy, toy-ablation, datasets, fig4, table2, readings-hopper, table5, table44, fig8]

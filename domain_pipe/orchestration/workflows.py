@@ -310,6 +310,7 @@ def export_minari(
 # The report's targets, and the stages of each target's nodes it reads.
 REPORT_TARGETS = {
     "table2": ("train-policy",),
+    "readings-halfcheetah": ("train-policy",),
     "readings-hopper": ("train-policy",),
     "table5": ("sweep-table",),
     "table44": ("sweep-table",),
@@ -321,6 +322,13 @@ REPORT_TARGETS = {
         "make-dataset-mujoco",
         "make-dataset-random",
         "import-dataset",
+    ),
+    # the evidence build's cost (docs/design.md §7.2): every stage of its chain
+    "evidence": (
+        "train-policy",
+        "fit-model",
+        "train-sac-online",
+        "make-dataset-mujoco",
     ),
     "fig4": ("eval-model-error",),
     "fig6": ("plot-toy-data", "plot-toy-model", "toy-q-analysis"),

@@ -155,7 +155,8 @@ def fig7_section(ctx: ReportContext) -> Section:
 
 def fig7_figure(found: dict[str, ArtifactRef], profile: str) -> Figure:
     """Fig. 7: one panel per dataset, one line per method, the mean over seeds with a ±1
-    sample-std band where n ≥ 2 (n in the legend); every panel on the normalised 0–100 scale
+    sample-std band where n ≥ 2 (n in the legend), the behaviour data's score dashed where its
+    manifest records it; every panel on the normalised 0–100 scale
     (widened to hold every value), a panel without runs labelled "missing", and the profile,
     budget, seeds and episodes in the title.
 
@@ -186,6 +187,10 @@ def fig7_figure(found: dict[str, ArtifactRef], profile: str) -> Figure:
                 banded = True
             band = np.concatenate([mean - np.nan_to_num(std), mean + np.nan_to_num(std)])
             low, high = min(low, float(band.min())), max(high, float(band.max()))
+        behaviour = runs[runs.dataset == dataset].behaviour_score.dropna()
+        if ax.lines and len(behaviour):  # the data's own level, what "learns beyond" means
+            ax.axhline(float(behaviour.iloc[0]), color="0.35", linestyle="--", linewidth=1,
+                       label=f"behaviour data ({behaviour.iloc[0]:.1f})")  # fmt: skip
         ax.set_title(dataset, fontsize=9)
         ax.set(xlabel="gradient step", ylabel="normalised score", ylim=(low - 2, high + 2))
         ax.ticklabel_format(axis="x", style="sci", scilimits=(-3, 4))

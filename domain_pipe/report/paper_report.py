@@ -26,6 +26,7 @@ from domain_pipe.report.figure_sections import (
 from domain_pipe.report.section import Found, ReportContext, Section
 from domain_pipe.report.table_sections import (
     cost_section,
+    halfcheetah_readings_section,
     readings_section,
     rliable_section,
     table2_section,
@@ -39,6 +40,7 @@ __all__ = ["Found", "ReportContext", "SECTIONS", "build_report"]
 SECTIONS = (  # (name in results.json, builder), in the README's order
     ("table2", table2_section),
     ("rliable", rliable_section),
+    ("readings-halfcheetah", halfcheetah_readings_section),
     ("readings", readings_section),
     ("table5", table5_section),
     ("table44", table44_section),

@@ -303,7 +303,7 @@ DIRECTION = {"holds": "above", "does not hold": "below"}
 
 def dataset_verdicts(runs: pd.DataFrame) -> dict[str, dict]:
     """dataset -> {rival: {difference, low, high, verdict, seeds}}: DOMAIN's mean score minus
-    the rival's (COMBO as published, and DOMAIN with ω uniform where it ran), with Welch's 95 %
+    the rival's (COMBO and MOPO as published, DOMAIN with ω uniform where it ran), with Welch's 95 %
     t interval over seeds (``report/stats.py: difference_interval``), and DOMAIN's against the
     behaviour score; only where both sides have at least 2 seeds."""
     out: dict = {}
@@ -314,15 +314,21 @@ def dataset_verdicts(runs: pd.DataFrame) -> dict[str, dict]:
             theirs = rows[rows.method.map(METHOD_NAMES) == rival].score.to_numpy(float)
             if min(len(ours), len(theirs)) < 2:
                 continue
-            low, high = difference_interval(ours, theirs)
-            out.setdefault(dataset, {})[rival] = {
-                "difference": rounded(ours.mean() - theirs.mean()),
-                "low": rounded(low),
-                "high": rounded(high),
-                "verdict": verdict(low, high),
-                "seeds": [len(ours), len(theirs)],
-            }
+            out.setdefault(dataset, {})[rival] = welch_comparison(ours, theirs)
     return out
+
+
+def welch_comparison(ours: np.ndarray, theirs: np.ndarray) -> dict:
+    """{difference, low, high, verdict, seeds}: mean(ours) − mean(theirs) with Welch's 95 % t
+    interval (at least 2 values a side) and what it supports."""
+    low, high = difference_interval(ours, theirs)
+    return {
+        "difference": rounded(ours.mean() - theirs.mean()),
+        "low": rounded(low),
+        "high": rounded(high),
+        "verdict": verdict(low, high),
+        "seeds": [len(ours), len(theirs)],
+    }
 
 
 def behaviour_verdicts(runs: pd.DataFrame, behaviour: dict[str, float | None]) -> dict:
@@ -396,12 +402,16 @@ def verdict_sentences(verdicts: dict[str, dict], behaviour: dict[str, float | No
 
 # -- rliable --------------------------------------------------------------------------------
 # DOMAIN against each COMBO column (as published; its penalty on DOMAIN's engine), by number key
-RIVALS = {"COMBO": "p_domain_over_combo", "DOMAIN, ω uniform": "p_domain_over_omega_uniform"}
+RIVALS = {
+    "COMBO": "p_domain_over_combo",
+    "MOPO": "p_domain_over_mopo",
+    "DOMAIN, ω uniform": "p_domain_over_omega_uniform",
+}
 
 
 def rliable_section(ctx: ReportContext) -> Section:
-    """IQM with stratified-bootstrap 95% intervals per method, and P(DOMAIN > COMBO) (and
-    P(DOMAIN > DOMAIN, ω uniform) where that ablation ran), over the datasets where every method
+    """IQM with stratified-bootstrap 95% intervals per method, and P(DOMAIN > X) for X in COMBO,
+    MOPO (and DOMAIN, ω uniform where that ablation ran), over the datasets where every method
     has the same number of seeds (at least 1)."""
     title = "Aggregates (rliable)"
     runs = policy_rows(ctx.found.get("table2", {})).dropna(subset=["score"])
@@ -472,38 +482,69 @@ READING_METRICS = {  # final metric -> column
 
 
 def readings_section(ctx: ReportContext) -> Section:
-    """DOMAIN's penalty readings on one dataset: score and the diagnostics of where the penalty
-    went (docs/design.md §6.4), mean ± sample std over seeds per reading."""
-    title = "Penalty readings (the default's choice, docs/design.md §6.4)"
-    found = ctx.found.get("readings-hopper", {})
+    """DOMAIN's four penalty readings on hopper-medium-replay (``readings-hopper``)."""
+    return _readings_section(ctx, "readings-hopper", "readings", READINGS)
+
+
+def halfcheetah_readings_section(ctx: ReportContext) -> Section:
+    """The evidence's readings on halfcheetah-medium-replay (``readings-halfcheetah``: state and
+    factored beside the batch default, Table 2's DOMAIN runs), for the default's choice
+    (docs/design.md §6.4e)."""
+    return _readings_section(
+        ctx, "readings-halfcheetah", "readings-halfcheetah", ("state", "batch", "factored")
+    )
+
+
+BESIDE_BATCH = {"holds": "above batch", "does not hold": "below batch"}
+
+
+def _readings_section(
+    ctx: ReportContext, target: str, key: str, readings: tuple[str, ...]
+) -> Section:
+    """DOMAIN's penalty readings of one target: score and the diagnostics of where the penalty
+    went (docs/design.md §6.4), mean ± sample std over seeds per reading, and each reading's
+    score minus the batch default's with Welch's 95 % interval over seeds."""
+    found = ctx.found.get(target, {})
     runs = [ref for ref in found.values() if ref.stage == "train-policy"]
+    by_reading = {
+        reading: [r for r in runs if (r.manifest.get("resolved") or {}).get("omega_at") == reading]
+        for reading in readings
+    }
     numbers: dict = {}
     rows = []
-    for reading in READINGS:
-        chosen = [r for r in runs if (r.manifest.get("resolved") or {}).get("omega_at") == reading]
+    for reading, chosen in by_reading.items():
         cells = numbers[reading] = {"seeds": len(chosen)}
         for metric in READING_METRICS:
-            values = np.array(
-                [r.manifest["metrics"].get(metric) for r in chosen], dtype=float
-            )  # (seeds,); NaN where a run did not record the metric
-            values = values[np.isfinite(values)]
+            values = _metric(chosen, metric)
             cells[metric] = {
                 "mean": rounded(values.mean(), 3) if len(values) else None,
                 "std": rounded(values.std(ddof=1), 3) if len(values) > 1 else None,
             }
-        rows.append([reading, len(chosen), *(_spread(cells[m]) for m in READING_METRICS)])
+        beside = cells["beside_batch"] = _beside_batch(chosen, by_reading.get("batch", []))
+        rows.append(
+            [
+                reading,
+                len(chosen),
+                *(_spread(cells[m]) for m in READING_METRICS),
+                None if beside is None else _interval_text(beside),
+                None if beside is None else BESIDE_BATCH.get(beside["verdict"], "inconclusive"),
+            ]
+        )
+    compared = sum(cells["beside_batch"] is not None for cells in numbers.values())
     table = Table(
-        "readings",
-        ["reading", "seeds", *READING_METRICS.values()],
+        key,
+        ["reading", "seeds", *READING_METRICS.values(), "score − batch [95 %]", "supports"],
         rows,
         [
             "Mean ± sample std over seeds of each run's last evaluations. Penalty states "
             "reached: the model states the penalty's gradient on Q reaches per update (of the "
             "batch's model rows); ĝ at its floor: the share of pairs whose weight sits at the "
             "clip's floor; Spearman(ℓ, true error): ℓ against the simulator's true model error "
-            "on fresh rollouts (agents/true_error_probe.py)."
+            "on fresh rollouts (agents/true_error_probe.py). Score − batch: the reading's mean "
+            "score minus the batch default's, Welch's 95 % t interval over seeds (where both "
+            f"have at least 2; {compared} comparisons, each at 95 %)."
         ],
-        title=title,
+        title=f"Penalty readings ({target})",
         digits=3,
     )
     datasets = sorted({"{env}-{level}".format(**r.manifest["dataset"]) for r in runs})
@@ -512,10 +553,37 @@ def readings_section(ctx: ReportContext) -> Section:
         + (f"on {', '.join(datasets)}." if datasets else "no runs in the store yet."),
         "",
         to_markdown(table),
-        ctx.missing_note("readings-hopper"),
+        ctx.missing_note(target),
         artifact_list(runs),
     ]
-    return Section(title, "\n".join(md), [table], numbers)
+    return Section(_READINGS_TITLES[target], "\n".join(md), [table], numbers)
+
+
+_READINGS_TITLES = {
+    "readings-hopper": "Penalty readings (the default's choice, docs/design.md §6.4)",
+    "readings-halfcheetah": "Penalty readings on halfcheetah-medium-replay (the evidence's, "
+    "docs/design.md §6.4e)",
+}
+
+
+def _metric(runs: list[ArtifactRef], metric: str) -> np.ndarray:
+    """(seeds,) the runs' final values of ``metric``, those that did not record it left out."""
+    values = np.array([r.manifest["metrics"].get(metric) for r in runs], dtype=float)
+    return values[np.isfinite(values)]
+
+
+def _beside_batch(runs: list[ArtifactRef], batch: list[ArtifactRef]) -> dict | None:
+    """The reading's mean score minus the batch reading's with Welch's 95 % interval, or None
+    (the batch reading itself, or fewer than 2 seeds a side)."""
+    ours, theirs = _metric(runs, "final_score"), _metric(batch, "final_score")
+    if runs is batch or min(len(ours), len(theirs)) < 2:
+        return None
+    return welch_comparison(ours, theirs)
+
+
+def _interval_text(v: dict) -> str:
+    """ "+1.2 [-0.3, +2.7]"."""
+    return f"{v['difference']:+.1f} [{v['low']:+.1f}, {v['high']:+.1f}]"
 
 
 def _spread(cell: dict) -> str | None:
@@ -652,7 +720,54 @@ def cost_section(ctx: ReportContext) -> Section:
         ]
     md += [ctx.missing_note("cost"), artifact_list(found.values())]
     tables = [table, build_table] if build_table else [table]
-    return Section(table.title, "\n".join(md), tables, numbers, {"build_time": build})
+    evidence, evidence_table, evidence_md = evidence_build(ctx)
+    if evidence_table:
+        tables.append(evidence_table)
+        md += evidence_md
+    extra = {"build_time": build, "evidence_build": evidence}
+    return Section(table.title, "\n".join(md), tables, numbers, extra)
+
+
+EVIDENCE_BUDGET_H = 12.0  # issue 33: the evidence target from a clean store, data and models in
+
+
+def evidence_build(ctx: ReportContext) -> tuple[dict | None, Table | None, list[str]]:
+    """What the evidence target (docs/design.md §7.2) has cost so far, per stage kind, against
+    its budget: ({stages, built, missing, total_h, budget_h}, its table, its Markdown), or
+    (None, None, []) where none of it is built."""
+    found = ctx.found.get("evidence", {})
+    stages = stage_times(found)
+    if not stages:
+        return None, None, []
+    missing = len(ctx.missing.get("evidence", []))
+    built = len({ref.key for ref in found.values()})
+    total_h = stages["all"]["total_s"] / 3600
+    numbers = {
+        "stages": stages,
+        "built": built,
+        "missing": missing,
+        "total_h": rounded(total_h, 2),
+        "budget_h": EVIDENCE_BUDGET_H,
+    }
+    status = (
+        "all of it built"
+        if not missing
+        else f"{built} of its {built + missing} artifacts built, the {missing} missing not counted"
+    )
+    table = _build_time_table(stages, "evidence_build_time")
+    md = [
+        "",
+        "The evidence build (`domain-pipe repro evidence`, docs/design.md §7.2: both "
+        "medium-replay datasets from their SAC runs, a model per seed, the four methods × 3 "
+        "seeds and halfcheetah's two other readings), core time per stage kind as above: "
+        f"{status}; **{total_h:.2f} core-hours** against a budget of {EVIDENCE_BUDGET_H:g} "
+        "(the artifacts' own CPUs, named in the header; one thread per run, two runs side by "
+        "side).",
+        "",
+        to_markdown(table),
+        ctx.missing_note("evidence"),
+    ]
+    return numbers, table, md
 
 
 def stage_times(found: dict[str, ArtifactRef]) -> dict[str, dict]:
@@ -678,7 +793,7 @@ def stage_times(found: dict[str, ArtifactRef]) -> dict[str, dict]:
     return out
 
 
-def _build_time_table(build: dict[str, dict]) -> Table:
+def _build_time_table(build: dict[str, dict], key: str = "build_time") -> Table:
     """One row per stage kind (hours in all, minutes per artifact), then all of them."""
     rows = [
         [
@@ -690,7 +805,7 @@ def _build_time_table(build: dict[str, dict]) -> Table:
         for stage, t in build.items()
     ]
     header = ["stage", "artifacts", "total (h)", "mean per artifact (min)"]
-    return Table("build_time", header, rows, title="Build time", breaks=[len(rows) - 1], tex=False)
+    return Table(key, header, rows, title="Build time", breaks=[len(rows) - 1], tex=False)
 
 
 def _cost_numbers(found: dict[str, ArtifactRef]) -> dict:

@@ -23,7 +23,17 @@ from domain_pipe.report.tables import from_json, to_latex, to_markdown
 
 REPS = 500
 READINGS_REACHED = {"state": 128.0, "action": 128.0, "batch": 12.0, "factored": 90.0}
-BEHAVIOUR = {"hopper-medium-replay": 21.4, "walker2d-medium": 37.0}  # datasets' own scores
+BEHAVIOUR = {  # datasets' own scores
+    "hopper-medium-replay": 21.4,
+    "walker2d-medium": 37.0,
+    "halfcheetah-medium-replay": 23.0,
+}
+# the halfcheetah readings' seed scores: state 10 above batch (sd 1), factored 0.5 above
+HALFCHEETAH_READINGS = {
+    "state": (50.0, 51.0, 52.0),
+    "batch": (40.0, 41.0, 42.0),
+    "factored": (40.5, 41.5, 42.5),
+}
 
 
 class FakeStore:
@@ -197,6 +207,13 @@ def synthetic(tmp_path_factory) -> tuple[dict, dict]:
                 true_error_spearman=0.25 if at != "state" else None,
             )
             found["readings-hopper"][f"readings-hopper-medium-replay-{at}-s{seed}"] = ref
+    found["readings-halfcheetah"] = {}
+    for at, scores in HALFCHEETAH_READINGS.items():
+        for seed, score in enumerate(scores):
+            ref = policy(store, "domain", "halfcheetah-medium-replay", seed, score, "m")
+            ref.manifest["resolved"] = {"omega": "kl", "omega_at": at}
+            node = f"readings-halfcheetah-medium-replay-{at}-s{seed}"
+            found["readings-halfcheetah"][node] = ref
     missing = {"table2": ["t2-domain-hopper-medium-s0"], "fig8": []}
     return found, missing
 
@@ -280,7 +297,15 @@ def test_every_figure_renders_and_every_number_is_in_both_tables(report):
     assert (out / "ablation" / "ablation.md").exists()
     markdown = (out / "README.md").read_text()
     latex = {p.stem: p.read_text() for p in (out / "tables").glob("*.tex")}
-    assert set(latex) == {"table2", "rliable", "readings", "table5", "table44", "cost"}
+    assert set(latex) == {
+        "table2",
+        "rliable",
+        "readings-halfcheetah",
+        "readings",
+        "table5",
+        "table44",
+        "cost",
+    }
     shown_md = {float(x) for x in re.findall(r"-?\d+\.\d+", markdown)}
     for section, text in latex.items():
         shown_tex = {float(x) for x in re.findall(r"-?\d+\.\d+", text)}
@@ -305,7 +330,9 @@ def test_table2_has_the_behaviour_score_sample_stds_and_a_verdict_per_dataset(re
     assert cell["std"] == round(float(np.std(combo, ddof=1)), 1) and cell["seeds"] == 3
     # DOMAIN is 10 above COMBO and 5 above DOMAIN, ω uniform, with noise of std 1
     verdicts = results["extra"]["table2"]["verdicts"]["hopper-medium-replay"]
-    assert verdicts["COMBO"]["verdict"] == verdicts["DOMAIN, ω uniform"]["verdict"] == "holds"
+    # and 15 above MOPO: each rival gets its verdict, the count of comparisons said
+    assert {v["verdict"] for v in verdicts.values()} == {"holds"} and len(verdicts) == 3
+    assert "6 comparisons, each at 95 %" in text  # 3 rivals on each of 2 datasets
     assert verdicts["COMBO"]["low"] > 5 and verdicts["COMBO"]["seeds"] == [3, 3]
     assert (
         "- **hopper-medium-replay** (behaviour 21.4), 3 DOMAIN seeds: DOMAIN scores above COMBO"
@@ -338,6 +365,28 @@ def test_the_readings_table_shows_each_readings_diagnostics_over_its_seeds(repor
     assert "| batch | 3 | 41.000 ± 1.000 | 13.000 ± 1.000 | 0.100 ± 0.000 | 0.250 ± 0.000 |" in text
 
 
+def test_each_reading_is_compared_with_the_batch_default_by_welchs_interval(report):
+    """The halfcheetah readings: state 10 above batch (sd 1 a side, 3 seeds) holds, factored
+    0.5 above is inconclusive; batch is not compared with itself."""
+    from scipy import stats as scipy_stats
+
+    out, results = report
+    readings = results["tables"]["readings-halfcheetah"]
+    assert list(readings) == ["state", "batch", "factored"]
+    assert readings["batch"]["beside_batch"] is None
+    state, factored = readings["state"]["beside_batch"], readings["factored"]["beside_batch"]
+    welch = scipy_stats.ttest_ind(
+        HALFCHEETAH_READINGS["factored"], HALFCHEETAH_READINGS["batch"], equal_var=False
+    ).confidence_interval(0.95)
+    assert (factored["low"], factored["high"]) == (round(welch.low, 1), round(welch.high, 1))
+    assert factored["verdict"] == "inconclusive" and factored["difference"] == 0.5
+    assert state["verdict"] == "holds" and state["difference"] == 10.0 and state["seeds"] == [3, 3]
+    text = (out / "README.md").read_text()
+    assert "## Penalty readings on halfcheetah-medium-replay" in text
+    assert "| state | 3 | 51.000 ± 1.000 |" in text and "| above batch |" in text
+    assert "2 comparisons, each at 95 %" in text
+
+
 def test_the_build_time_sums_each_stage_kinds_artifacts_once(synthetic, report):
     out, results = report
     found, _ = synthetic
@@ -355,6 +404,29 @@ def test_the_build_time_sums_each_stage_kinds_artifacts_once(synthetic, report):
     text = (out / "README.md").read_text()
     hours = sum(policies) / 3600
     assert f"| train-policy | 24 | {hours:.2f} | {sum(policies) / 24 / 60:.1f} |" in text
+
+
+def test_the_evidence_build_counts_each_artifact_once_against_its_budget(tmp_path):
+    """The cost section's evidence table: core time per stage kind over the evidence target's
+    distinct artifacts, how many are built and missing, the total against 12 core-hours."""
+    store = FakeStore(tmp_path / "store")
+    model = store.artifact("fit-model", {"dataset": {}, "params": {}}, {})
+    run = policy(store, "domain", "hopper-medium-replay", 0, 30.0, model.key)
+    model.manifest["timing"]["wall_s"], run.manifest["timing"]["wall_s"] = 1800.0, 5400.0
+    found = {"evidence": {"model-s0": model, "t2-domain-s0": run, "readings-batch-s0": run}}
+    missing = {"evidence": ["t2-combo-s0", "t2-mopo-s0"]}
+    _, results = _report(tmp_path, found, missing, profile="cpu")
+    evidence = results["extra"]["cost"]["evidence_build"]
+    assert evidence["built"] == 2 and evidence["missing"] == 2
+    assert evidence["total_h"] == 2.0 and evidence["budget_h"] == 12.0
+    assert evidence["stages"]["train-policy"]["artifacts"] == 1
+    text = (tmp_path / "out" / "README.md").read_text()
+    assert "2 of its 4 artifacts built, the 2 missing not counted; **2.00 core-hours**" in text
+    assert "`domain-pipe repro evidence --profile cpu`" in text
+    assert results["printed"]["evidence_build_time"]["rows"][-1][0] == "all"
+    (tmp_path / "empty").mkdir()
+    _, none_built = _report(tmp_path / "empty", {}, missing, profile="cpu")
+    assert none_built["extra"]["cost"]["evidence_build"] is None
 
 
 def test_a_dataset_verdict_is_inconclusive_when_the_interval_covers_0():
@@ -407,7 +479,8 @@ def test_a_method_near_its_behaviour_score_is_inconclusive_and_one_below_says_so
 
 def test_fig7_is_drawn_on_0_to_100_with_n_missing_panels_and_the_budget(synthetic):
     """Scores of 0–55 on 2 of 9 datasets: every panel spans 0–100, the 7 others say "missing",
-    each line names its n = 3 seeds with a band, and the title carries profile and budget."""
+    each line names its n = 3 seeds with a band, the behaviour data's score is a flat line, and
+    the title carries profile and budget."""
     from domain_pipe.report.figure_sections import fig7_figure
 
     found, _ = synthetic
@@ -426,8 +499,10 @@ def test_fig7_is_drawn_on_0_to_100_with_n_missing_panels_and_the_budget(syntheti
             "COMBO (n=3)",
             "MOPO (n=3)",
             "DOMAIN, ω uniform (n=3)",
+            f"behaviour data ({BEHAVIOUR[ax.get_title()]:.1f})",
         ]
         assert len(ax.collections) == 4  # one band per method
+        assert ax.lines[-1].get_ydata()[0] == BEHAVIOUR[ax.get_title()]  # dashed, flat
     missing = [ax for ax in panels if ax not in drawn]
     assert all([t.get_text() for t in ax.texts] == ["missing"] for ax in missing)
     title = fig.texts[0].get_text()
@@ -441,6 +516,7 @@ def test_results_print_each_table_as_the_readme_and_its_tex_file_show_it(report)
     assert set(printed) == {
         "table2",
         "rliable",
+        "readings-halfcheetah",
         "readings",
         "table5",
         "table44",
@@ -499,6 +575,7 @@ def test_the_aggregates_equal_a_direct_rliable_call(synthetic, report):
     assert poi["p"] == round(float(np.ravel(p_point["pair"])[0]), 2) == 1.0  # shifted by 10
     assert poi["low"] == round(float(np.ravel(p_interval["pair"][0])[0]), 2)
     assert iqm["DOMAIN"]["low"] > iqm["COMBO"]["high"]  # the known answer: DOMAIN ≈ COMBO + 10
+    assert results["tables"]["rliable"]["p_domain_over_mopo"]["p"] == 1.0  # DOMAIN ≈ MOPO + 15
     ablation = results["tables"]["rliable"]["p_domain_over_omega_uniform"]
     assert ablation["p"] == 1.0  # DOMAIN ≈ its ω-uniform ablation + 5
 
