@@ -520,15 +520,17 @@ def _readings_section(
                 "mean": rounded(values.mean(), 3) if len(values) else None,
                 "std": rounded(values.std(ddof=1), 3) if len(values) > 1 else None,
             }
-        beside = cells["beside_batch"] = _beside_batch(chosen, by_reading.get("batch", []))
+        beside = None if reading == "batch" else _beside_batch(chosen, by_reading.get("batch", []))
+        cells["beside_batch"] = beside
+        if reading == "batch":
+            compared_cells = ["", "the default"]
+        elif beside is None:
+            compared_cells = ["", "needs 2 seeds a side"]
+        else:
+            supports = BESIDE_BATCH.get(beside["verdict"], "inconclusive")
+            compared_cells = [_interval_text(beside), supports]
         rows.append(
-            [
-                reading,
-                len(chosen),
-                *(_spread(cells[m]) for m in READING_METRICS),
-                None if beside is None else _interval_text(beside),
-                None if beside is None else BESIDE_BATCH.get(beside["verdict"], "inconclusive"),
-            ]
+            [reading, len(chosen), *(_spread(cells[m]) for m in READING_METRICS), *compared_cells]
         )
     compared = sum(cells["beside_batch"] is not None for cells in numbers.values())
     table = Table(
@@ -574,9 +576,9 @@ def _metric(runs: list[ArtifactRef], metric: str) -> np.ndarray:
 
 def _beside_batch(runs: list[ArtifactRef], batch: list[ArtifactRef]) -> dict | None:
     """The reading's mean score minus the batch reading's with Welch's 95 % interval, or None
-    (the batch reading itself, or fewer than 2 seeds a side)."""
+    (fewer than 2 seeds a side)."""
     ours, theirs = _metric(runs, "final_score"), _metric(batch, "final_score")
-    if runs is batch or min(len(ours), len(theirs)) < 2:
+    if min(len(ours), len(theirs)) < 2:
         return None
     return welch_comparison(ours, theirs)
 

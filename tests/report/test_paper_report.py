@@ -384,6 +384,7 @@ def test_each_reading_is_compared_with_the_batch_default_by_welchs_interval(repo
     text = (out / "README.md").read_text()
     assert "## Penalty readings on halfcheetah-medium-replay" in text
     assert "| state | 3 | 51.000 ± 1.000 |" in text and "| above batch |" in text
+    assert "| inconclusive |" in text and "| the default |" in text
     assert "2 comparisons, each at 95 %" in text
 
 
