@@ -145,15 +145,20 @@ def fig7_section(ctx: ReportContext) -> Section:
     if policy_rows(found).empty:
         return Section(title, MISSING + ctx.missing_note("fig7"))
     files = save_png_svg(fig7_figure(found, ctx.profile), ctx.out / "fig7")
+    ran = [d for d in paper.DATASETS if d in set(policy_rows(found).dataset)]
+    files += save_png_svg(fig7_figure(found, ctx.profile, ran), ctx.out / "fig7-ran")
     md = (
         "![Fig. 7](fig7.png)\n\nFrom the `eval.jsonl` of Table 2's train-policy artifacts; "
-        "the shaded band is ± 1 sample std over seeds (drawn where n ≥ 2).\n"
-        + ctx.missing_note("fig7")
+        "the shaded band is ± 1 sample std over seeds (drawn where n ≥ 2), the dashed line "
+        "the behaviour data's score. The datasets with runs alone: [fig7-ran.png](fig7-ran.png)."
+        "\n" + ctx.missing_note("fig7")
     )
     return Section(title, md, extra={"files": files})
 
 
-def fig7_figure(found: dict[str, ArtifactRef], profile: str) -> Figure:
+def fig7_figure(
+    found: dict[str, ArtifactRef], profile: str, datasets: list[str] | None = None
+) -> Figure:
     """Fig. 7: one panel per dataset, one line per method, the mean over seeds with a ±1
     sample-std band where n ≥ 2 (n in the legend), the behaviour data's score dashed where its
     manifest records it; every panel on the normalised 0–100 scale
@@ -162,11 +167,17 @@ def fig7_figure(found: dict[str, ArtifactRef], profile: str) -> Figure:
 
     Args:
         found: node -> train-policy artifact (its ``eval_log`` is read).
+        datasets: the panels, in a row (default: the paper's nine, 3 × 3).
     """
     runs = policy_rows(found)
-    fig = Figure(figsize=(12, 9.4))
-    axes = fig.subplots(3, 3)
-    for ax, dataset in zip(axes.ravel(), paper.DATASETS):
+    if datasets is None:
+        datasets, fig = paper.DATASETS, Figure(figsize=(12, 9.4))
+        axes = fig.subplots(3, 3)
+    else:
+        fig = Figure(figsize=(4.6 * len(datasets), 3.8))
+        axes = np.atleast_1d(fig.subplots(1, len(datasets)))
+    colours = {m: f"C{i}" for i, m in enumerate(METHODS)}  # one colour per method, every panel
+    for ax, dataset in zip(axes.ravel(), datasets):
         low, high, banded = 0.0, 100.0, False
         for method in METHODS:
             sel = runs[(runs.dataset == dataset) & (runs.method == method)]
@@ -180,10 +191,13 @@ def fig7_figure(found: dict[str, ArtifactRef], profile: str) -> Figure:
                 mean,
                 marker="o",
                 markersize=2,
+                color=colours[method],
                 label=f"{METHOD_NAMES[method]} (n={len(curves)})",
             )
             if len(curves) > 1:
-                ax.fill_between(steps, mean - std, mean + std, alpha=0.2, linewidth=0)
+                ax.fill_between(
+                    steps, mean - std, mean + std, color=colours[method], alpha=0.2, linewidth=0
+                )
                 banded = True
             band = np.concatenate([mean - np.nan_to_num(std), mean + np.nan_to_num(std)])
             low, high = min(low, float(band.min())), max(high, float(band.max()))

@@ -510,6 +510,25 @@ def test_fig7_is_drawn_on_0_to_100_with_n_missing_panels_and_the_budget(syntheti
     assert "profile smoke · 300 steps · seeds 0,1,2 · 2 episodes per evaluation" in title
 
 
+def test_fig7_of_the_datasets_that_ran_is_one_row_with_a_colour_per_method(synthetic, report):
+    """The README's picture: only the panels with runs, in a row; a method keeps its colour in
+    every panel (matplotlib's cycle would colour by plotting order)."""
+    from domain_pipe.report.figure_sections import fig7_figure
+
+    found, _ = synthetic
+    datasets = ["hopper-medium-replay", "walker2d-medium"]
+    runs = {n: r for n, r in found["fig7"].items() if n != "t2-domain-walker2d-medium-s0"}
+    fig = fig7_figure(runs, "smoke", datasets)
+    assert [ax.get_title() for ax in fig.axes] == datasets
+    assert fig.axes[0].get_position().y0 == fig.axes[1].get_position().y0  # one row
+    colours = [{ln.get_label(): ln.get_color() for ln in ax.lines} for ax in fig.axes]
+    assert colours[0]["COMBO (n=3)"] == colours[1]["COMBO (n=3)"]
+    assert colours[0]["DOMAIN (n=3)"] == colours[1]["DOMAIN (n=2)"]
+    out, _ = report
+    assert (out / "fig7-ran.png").stat().st_size > 5000
+    assert "[fig7-ran.png](fig7-ran.png)" in (out / "README.md").read_text()
+
+
 def test_results_print_each_table_as_the_readme_and_its_tex_file_show_it(report):
     out, results = report
     markdown = (out / "README.md").read_text()
