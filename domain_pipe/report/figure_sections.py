@@ -142,10 +142,10 @@ def fig7_section(ctx: ReportContext) -> Section:
     """Learning curves of Table 2's train-policy runs (``fig7_figure``), as PNG and SVG."""
     title = "Fig. 7: learning curves"
     found = {n: r for n, r in ctx.found.get("fig7", {}).items() if r.stage == "train-policy"}
-    if policy_rows(found).empty:
+    ran = [d for d in paper.DATASETS if d in set(policy_rows(found).dataset)]
+    if not ran:
         return Section(title, MISSING + ctx.missing_note("fig7"))
     files = save_png_svg(fig7_figure(found, ctx.profile), ctx.out / "fig7")
-    ran = [d for d in paper.DATASETS if d in set(policy_rows(found).dataset)]
     files += save_png_svg(fig7_figure(found, ctx.profile, ran), ctx.out / "fig7-ran")
     md = (
         "![Fig. 7](fig7.png)\n\nFrom the `eval.jsonl` of Table 2's train-policy artifacts; "
