@@ -28,6 +28,8 @@ BEHAVIOUR = {  # datasets' own scores
     "walker2d-medium": 37.0,
     "halfcheetah-medium-replay": 23.0,
 }
+# the tables the synthetic report writes as LaTeX
+TEX_TABLES = {"table2", "rliable", "readings-halfcheetah", "readings", "table5", "table44", "cost"}
 # the halfcheetah readings' seed scores: state 10 above batch (sd 1), factored 0.5 above
 HALFCHEETAH_READINGS = {
     "state": (50.0, 51.0, 52.0),
@@ -297,15 +299,7 @@ def test_every_figure_renders_and_every_number_is_in_both_tables(report):
     assert (out / "ablation" / "ablation.md").exists()
     markdown = (out / "README.md").read_text()
     latex = {p.stem: p.read_text() for p in (out / "tables").glob("*.tex")}
-    assert set(latex) == {
-        "table2",
-        "rliable",
-        "readings-halfcheetah",
-        "readings",
-        "table5",
-        "table44",
-        "cost",
-    }
+    assert set(latex) == TEX_TABLES
     shown_md = {float(x) for x in re.findall(r"-?\d+\.\d+", markdown)}
     for section, text in latex.items():
         shown_tex = {float(x) for x in re.findall(r"-?\d+\.\d+", text)}
@@ -533,17 +527,7 @@ def test_results_print_each_table_as_the_readme_and_its_tex_file_show_it(report)
     out, results = report
     markdown = (out / "README.md").read_text()
     printed = results["printed"]
-    assert set(printed) == {
-        "table2",
-        "rliable",
-        "readings-halfcheetah",
-        "readings",
-        "table5",
-        "table44",
-        "cost",
-        "build_time",
-        "fig6_q",
-    }
+    assert set(printed) == TEX_TABLES | {"build_time", "fig6_q"}  # the last two: no .tex
     for key, data in printed.items():
         table = from_json(data)
         assert to_markdown(table) in markdown, key
