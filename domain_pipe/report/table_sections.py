@@ -555,10 +555,29 @@ def _readings_section(
         + (f"on {', '.join(datasets)}." if datasets else "no runs in the store yet."),
         "",
         to_markdown(table),
+        readings_decision(numbers),
         ctx.missing_note(target),
         artifact_list(runs),
     ]
     return Section(_READINGS_TITLES[target], "\n".join(md), [table], numbers)
+
+
+def readings_decision(numbers: dict) -> str:
+    """What the comparisons with batch say for the default (docs/design.md §6.4e's rule): the
+    readings above batch, or that none is; empty before any comparison."""
+    compared = {r: c["beside_batch"] for r, c in numbers.items() if c.get("beside_batch")}
+    if not compared:
+        return ""
+    above = [r for r, v in compared.items() if v["verdict"] == "holds"]
+    if above:
+        return (
+            f"\n{' and '.join(above)} above batch at these seeds: by docs/design.md §6.4e's "
+            "rule the default should become the cheapest of them (the code's default is batch)."
+        )
+    return (
+        "\nNo reading is above batch at these seeds, so the default stays batch "
+        "(docs/design.md §6.4e: the decision, its numbers and what would overturn it)."
+    )
 
 
 _READINGS_TITLES = {

@@ -380,6 +380,22 @@ def test_each_reading_is_compared_with_the_batch_default_by_welchs_interval(repo
     assert "| state | 3 | 51.000 ± 1.000 |" in text and "| above batch |" in text
     assert "| inconclusive |" in text and "| the default |" in text
     assert "2 comparisons, each at 95 %" in text
+    assert "state above batch at these seeds: by docs/design.md §6.4e's rule" in text
+
+
+def test_the_readings_decision_names_the_readings_above_batch_or_keeps_batch():
+    from domain_pipe.report.table_sections import readings_decision
+
+    def numbers(**verdicts):
+        return {"batch": {"beside_batch": None}} | {
+            r: {"beside_batch": {"verdict": v} if v else None} for r, v in verdicts.items()
+        }
+
+    assert readings_decision(numbers(state=None)) == ""  # no comparison yet
+    kept = readings_decision(numbers(state="inconclusive", factored="does not hold"))
+    assert "the default stays batch" in kept
+    both = readings_decision(numbers(state="holds", factored="holds"))
+    assert both.startswith("\nstate and factored above batch")
 
 
 def test_the_build_time_sums_each_stage_kinds_artifacts_once(synthetic, report):
