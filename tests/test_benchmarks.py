@@ -120,6 +120,33 @@ def test_bench_update_times_bf16_only_where_the_cpu_has_bf16_units(monkeypatch) 
     assert bench["parse_args"]([]).bf16_rows
 
 
+def test_bench_beside_times_every_row_alone_and_beside_each_load(monkeypatch, capsys) -> None:
+    """One run gives each row's ms alone and beside every load (a second process), so the
+    ratio is measured side by side; an unknown row is one line."""
+    import torch
+
+    threads = torch.get_num_threads()
+    argv = ["bench_beside.py", "--sizes", "smoke", "--updates", "1", "--rounds", "1"]
+    monkeypatch.setattr(sys, "argv", [*argv, "--beside", "matmul", "--settle", "1", "--json"])
+    capsys.readouterr()
+    try:
+        runpy.run_path(str(REPO / "benchmarks" / "bench_beside.py"), run_name="__main__")
+    finally:
+        torch.set_num_threads(threads)
+    report = json.loads(capsys.readouterr().out)
+    rows = {
+        f"{m}{p}"
+        for p in ("", "-bf16")
+        for m in ("domain", "domain-state", "domain-omega-uniform", "combo", "mopo", "matmul")
+    }
+    assert set(report["alone"]) == rows and list(report["beside"]) == ["matmul"]
+    assert set(report["beside"]["matmul"]) == rows
+    assert all(ms > 0 for ms in report["alone"].values())
+    bench = runpy.run_path(str(REPO / "benchmarks" / "bench_beside.py"))
+    with pytest.raises(SystemExit, match="unknown row 'sac'"):
+        bench["make_runners"](bench["profile_sizes"]("smoke"), ["sac"])
+
+
 def test_gpu_check_quick_on_the_cpu_runs_every_part(tmp_path, monkeypatch) -> None:
     """``gpu_check.py --device cpu --quick`` (what a GPU window runs, small): the reference on
     CPU against CPU is exact, the bench rows are there, the end-to-end run scored, and the JSON
@@ -354,3 +381,36 @@ def test_plot_curves_labels_runs_of_a_bundle_and_refuses_an_unknown_key(tmp_path
         main([str(tmp_path), "cccc=x", "--title", "t", "--out", str(out)])
     with pytest.raises(SystemExit, match="give KEY=LABEL"):
         main([str(tmp_path), "aaaa", "--title", "t", "--out", str(out)])
+
+
+def test_precision_check_compares_each_node_family_built_at_both_precisions(tmp_path, capsys):
+    """bf16 − fp32 per node family from bundle records, Welch's interval where both sides have
+    2+ seeds; a family at one precision only is left out; a key in two bundles counts once."""
+
+    def record(bundle: str, key: str, node: str, precision: str, seed: int, score, wall):
+        path = tmp_path / bundle / "train-policy" / key / "record.json"
+        path.parent.mkdir(parents=True)
+        path.write_text(json.dumps({
+            "key": key, "node": node, "params": {"precision": precision, "seed": seed},
+            "metrics": {"final_score": score}, "wall_s": wall, "machine": {"cpu": "cpu X"},
+        }))  # fmt: skip
+
+    for seed, (new, old) in enumerate([(10.0, 11.0), (12.0, 12.5), (14.0, 13.0)]):
+        record("bf16", f"b{seed}", f"t2-mopo-hopper-medium-replay-s{seed}", "bf16", seed, new, 50)
+        record("fp32", f"f{seed}", f"t2-mopo-hopper-medium-replay-s{seed}", "fp32", seed, old, 100)
+    record("fp32", "c0", "t2-combo-hopper-medium-replay-s0", "fp32", 0, 1.0, 10)
+    record("again", "b0", "t2-mopo-hopper-medium-replay-s0", "bf16", 0, 10.0, 50)
+    check = runpy.run_path(str(REPO / "benchmarks" / "precision_check.py"))
+    bundles = [str(tmp_path / b) for b in ("bf16", "fp32", "again")]
+    rows = check["main"]([*bundles, "--json", str(tmp_path / "rows.json")])
+    assert [r["family"] for r in rows] == ["t2-mopo-hopper-medium-replay"]
+    (row,) = rows
+    assert row["score_bf16"] == [10.0, 12.0, 14.0] and row["difference"] == pytest.approx(-1 / 6)
+    low, high = row["interval"]
+    assert low < row["difference"] < high and row["verdict"] == "inconclusive"
+    assert row["wall_ratio"] == pytest.approx(0.5)
+    assert json.loads((tmp_path / "rows.json").read_text()) == rows
+    assert "1 comparisons" in capsys.readouterr().out
+    with pytest.raises(SystemExit) as exit_:
+        check["main"]([str(tmp_path / "absent")])
+    assert exit_.value.code == 2

@@ -120,6 +120,7 @@ def build(
     missing = sum(pipeline.store.get(p.stage.name, p.key) is None for p in plan)
     if jobs == 1 or missing < 2:
         device = common.compute()
+        ui.warn_emulated_bf16(pipeline, plan, device)
         stacked = stack_seeds(stack, device)
         return pipeline.run(plan, prof, device, ui.RichHooks(), user=user, stack=stacked)
     threads = common.threads or 1
@@ -131,6 +132,7 @@ def build(
             highlight=False,
         )
     device = ui.setup_compute(common.device, 1)  # the driver only plans and checks the cache
+    ui.warn_emulated_bf16(pipeline, plan, device)
     ui.err_console.print(
         f"{len(plan)} node(s), {missing} to build: up to {jobs} at a time, {threads} torch "
         "thread(s) each",

@@ -61,6 +61,7 @@ def build(
         print_status(name, profile, pipeline.status(plan, profile), common.json_out, why=True)
         return None
     device = common.compute()
+    ui.warn_emulated_bf16(pipeline, plan, device)
     return pipeline.run(
         plan,
         profile,

@@ -214,6 +214,7 @@ def run_grid(
     )
     hooks = sweep.SweepHooks(ui.RichHooks(), view.event, view.result)
     device = common.compute()
+    ui.warn_emulated_bf16(pipeline, [c.planned for c in plan.cells], device)
     with view:
         outcome = sweep.run_sweep(
             pipeline,

@@ -109,6 +109,43 @@ def setup_compute(device: str, threads: int | None = None) -> str:
     return "cpu"
 
 
+BF16_UNITS = ("amx_bf16", "avx512_bf16")  # /proc/cpuinfo flags of native bf16 matmuls
+
+
+def cpu_has_bf16_units(cpuinfo: Path = Path("/proc/cpuinfo")) -> bool | None:
+    """Whether the CPU multiplies bf16 natively (AMX or AVX512-BF16); None where ``cpuinfo``
+    cannot be read (not Linux), so that no warning guesses."""
+    try:
+        text = cpuinfo.read_text()
+    except OSError:
+        return None
+    flags = next((line for line in text.splitlines() if line.startswith("flags")), "")
+    return any(flag in flags.split() for flag in BF16_UNITS)
+
+
+def warn_emulated_bf16(pipeline: Pipeline, plan: list[PlannedNode], device: str) -> None:
+    """One line on stderr where ``plan`` is about to train at bf16 (a ``precision`` param,
+    as the ``cpu`` profile sets for train-policy) on a CPU that has no bf16 units: torch then
+    emulates them, several times slower than fp32 (docs/design.md §7.2)."""
+    if device != "cpu" or cpu_has_bf16_units() is not False:
+        return
+    bf16 = [
+        p.node
+        for p in plan
+        if getattr(p.params, "precision", None) == "bf16"
+        and pipeline.store.get(p.stage.name, p.key) is None
+    ]
+    if bf16:
+        err_console.print(
+            f"warning: {len(bf16)} run(s) ({bf16[0]}{', ...' if len(bf16) > 1 else ''}) train at "
+            "bf16 and this CPU has no bf16 units (no amx_bf16 or avx512_bf16 in /proc/cpuinfo): "
+            "torch emulates them, several times slower than fp32; --set NODE.precision=fp32 "
+            "trains fp32 (other keys, other numbers)",
+            markup=False,
+            highlight=False,
+        )
+
+
 class RichHooks(Hooks):
     """Runner callbacks drawing one progress bar per running stage on stderr."""
 

@@ -183,14 +183,15 @@ def layers(hidden) -> str:
 
 def sizes_sentence(policies, found) -> str:
     """What sizes our runs had against the paper's: each method's actor and critic hidden
-    layers (from its params) and its models' ensembles (the fit-model records among
-    ``found``, any target's, matched by the runs' model keys); "" without runs."""
+    layers (from its params), its models' ensembles (the fit-model records among ``found``,
+    any target's, matched by the runs' model keys) and the runs' precision; "" without runs."""
     policies = [r for r in policies if r.stage == "train-policy"]
     if not policies:
         return ""
     models = {r.key: r for refs in found.values() for r in refs.values() if r.stage == "fit-model"}
     nets: dict[str, set[str]] = {}
     ensembles: set[str] = set()
+    precisions = sorted({ref.manifest["params"].get("precision", "fp32") for ref in policies})
     for ref in policies:
         params = ref.manifest["params"]
         sac = params["method"]["sac"]
@@ -205,9 +206,11 @@ def sizes_sentence(policies, found) -> str:
             ensembles.add(f"{members}, {e['num_elites']} elites")
     per_method = ", ".join(f"{m} {' / '.join(sorted(v))}" for m, v in sorted(nets.items()))
     ensemble = " / ".join(sorted(ensembles)) or "not in these records"
+    bf16 = " (bf16: the matmuls under autocast; weights, losses and optimiser state fp32)"
     return (
         f"Sizes: ours networks (hidden layers of the actor and of each critic) {per_method}; "
-        f"ensemble {ensemble}. The paper's: {PAPER_SIZES}."
+        f"ensemble {ensemble}; policies trained at {' / '.join(precisions)}"
+        f"{bf16 if 'bf16' in precisions else ''}. The paper's: {PAPER_SIZES}."
     )
 
 

@@ -1,12 +1,11 @@
-"""``ui.PlainProgress``: the plain progress lines written when stderr is a log file, not a TTY.
-
-Driven by a fake clock, so every rate and ETA is exact.
-"""
+"""``ui.PlainProgress``: the plain progress lines written when stderr is a log file, not a TTY
+(driven by a fake clock, so every rate and ETA is exact); ``ui.warn_emulated_bf16``."""
 
 from __future__ import annotations
 
 import re
 
+from domain_pipe.cli import ui
 from domain_pipe.cli.ui import PlainProgress
 
 
@@ -134,3 +133,39 @@ def test_reset_starts_over() -> None:
     assert (
         p.at(121.0, "domain score 2", 61, 100) == "domain 61/100 (61%) score 2 | 1/s | ETA 00:00:39"
     )
+
+
+def test_cpu_has_bf16_units_reads_the_flags_and_says_none_without_cpuinfo(tmp_path) -> None:
+    cpuinfo = tmp_path / "cpuinfo"
+    cpuinfo.write_text("processor\t: 0\nflags\t\t: fpu avx2 avx512f avx512_bf16\n")
+    assert ui.cpu_has_bf16_units(cpuinfo) is True
+    cpuinfo.write_text("processor\t: 0\nflags\t\t: fpu avx2 avx512f avx512_bf16x\n")
+    assert ui.cpu_has_bf16_units(cpuinfo) is False
+    assert ui.cpu_has_bf16_units(tmp_path / "absent") is None
+
+
+def test_warn_emulated_bf16_names_the_bf16_runs_to_build_on_a_cpu_without_units(
+    monkeypatch, capsys
+) -> None:
+    from types import SimpleNamespace as NS
+
+    def planned(node: str, precision: str | None, stored: bool = False):
+        params = NS(precision=precision) if precision else NS()
+        return NS(node=node, params=params, stage=NS(name="train-policy"), key=node, stored=stored)
+
+    plan = [planned("a", "fp32"), planned("b", "bf16", stored=True), planned("c", "bf16"),
+            planned("d", None), planned("e", "bf16")]  # fmt: skip
+    stored = {p.key for p in plan if p.stored}
+    pipeline = NS(store=NS(get=lambda stage, key: key if key in stored else None))
+    monkeypatch.setattr(ui, "cpu_has_bf16_units", lambda: False)
+    capsys.readouterr()
+    ui.warn_emulated_bf16(pipeline, plan, "cpu")
+    err = capsys.readouterr().err
+    assert err.startswith("warning: 2 run(s) (c, ...) train at bf16") and err.count("\n") == 1
+    ui.warn_emulated_bf16(pipeline, plan, "cuda")  # a GPU has its own bf16 units
+    ui.warn_emulated_bf16(pipeline, plan[:2], "cpu")  # nothing at bf16 left to build
+    monkeypatch.setattr(ui, "cpu_has_bf16_units", lambda: True)
+    ui.warn_emulated_bf16(pipeline, plan, "cpu")
+    monkeypatch.setattr(ui, "cpu_has_bf16_units", lambda: None)  # cannot tell: no guess
+    ui.warn_emulated_bf16(pipeline, plan, "cpu")
+    assert capsys.readouterr().err == ""

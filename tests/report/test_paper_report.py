@@ -343,9 +343,28 @@ def test_table2_says_our_sizes_beside_the_papers(report):
     assert (
         "Sizes: ours networks (hidden layers of the actor and of each critic) COMBO 3 × 128, "
         "DOMAIN 2 × 128, DOMAIN, ω uniform 2 × 128, MOPO 2 × 128; ensemble 7 × (4 × 200), 5 "
-        "elites. The paper's: networks 2 × 256 (COMBO, as published, 3 × 256), ensemble "
-        "7 × (4 × 200), 5 elites." in text
+        "elites; policies trained at fp32. The paper's: networks 2 × 256 (COMBO, as published, "
+        "3 × 256), ensemble 7 × (4 × 200), 5 elites." in text
     ), text
+
+
+def test_the_sizes_sentence_says_each_precision_the_runs_trained_at() -> None:
+    from types import SimpleNamespace as NS
+
+    from domain_pipe.report.table_sections import sizes_sentence
+
+    def run(algo: str, precision: str | None):
+        params = {"method": {"algo": algo, "sac": {"actor_hidden": [8], "critic_hidden": [8]}}}
+        if precision:
+            params["precision"] = precision
+        manifest = {"params": params, "inputs": {"model": {"key": "m"}}}
+        return NS(stage="train-policy", manifest=manifest)
+
+    bf16 = sizes_sentence([run("mopo", "bf16"), run("combo", "bf16")], {})
+    assert "; policies trained at bf16 (bf16: the matmuls under autocast;" in bf16
+    mixed = sizes_sentence([run("mopo", "bf16"), run("combo", None)], {})  # old: no field
+    assert "policies trained at bf16 / fp32 (bf16:" in mixed
+    assert "trained at fp32. The paper's" in sizes_sentence([run("mopo", "fp32")], {})
 
 
 def test_the_readings_table_shows_each_readings_diagnostics_over_its_seeds(report):
