@@ -13,7 +13,7 @@
 default_profile: cpu
 profiles:
   paper: the paper's budgets (1M gradient steps, 1M-sample datasets, 5 seeds); needs a GPU
-  cpu: a reduced budget (data to D4RL's medium level, 16k gradient steps at the paper's network and ensemble sizes, fp32); the evidence target is about 12 core-hours on a 2-core Zen 5 (26 of its 40 artifacts measured at 7.0, docs/design.md §7.2); table2 (72 runs) at these sizes is about 28 core-hours
+  cpu: a reduced budget (data to D4RL's medium level, 16k gradient steps at the paper's network and ensemble sizes, policies at bf16); the evidence target is about 7 core-hours on a 2-core Zen 5 with avx512_bf16 (fp32 cost 13.7 measured, docs/design.md §7.2); on a CPU without bf16 units bf16 is emulated and several times slower than fp32
   smoke: minutes; what CI runs end to end (its numbers show that the pipeline runs, not how the methods compare)
 
 stages:
@@ -63,10 +63,11 @@ stages:
   train-policy:
     module: domain_pipe.stages.train_policy
     params:
-      # cpu: 16k steps at the paper's sizes, what 12 core-hours buy the evidence (issue 33):
+      # cpu: 16k steps at the paper's sizes, within the evidence's 12 core-hours (issue 33):
       # smaller networks lost MOPO 6-14 points at every step count (the sizing check,
-      # docs/design.md §7.2); evaluated every 1000 steps, so a score is its last 4k steps'
-      cpu: {method: {total_steps: 16000, rollout_batch: 5000, eval_every: 1000, eval_episodes: 5,
+      # docs/design.md §7.2); bf16 matmuls (2.2-3.5x faster updates on a bf16 CPU; at fp32 the
+      # build measured 13.7 core-hours); evaluated every 1000 steps, so a score is its last 4k steps'
+      cpu: {precision: bf16, method: {total_steps: 16000, rollout_batch: 5000, eval_every: 1000, eval_episodes: 5,
                      checkpoint_every: 4000}}
       smoke: {method: {total_steps: 300, rollout_every: 100, rollout_batch: 500, eval_every: 100,
                        eval_episodes: 1, checkpoint_every: 100, disc_hidden: 64,
@@ -110,12 +111,13 @@ nodes:
     stage: plot-toy-model
     inputs: {model: toy-model}
   # DOMAIN vs COMBO on the toy MDP, 3 seeds each: 3000 iterations as in the paper's Fig. 6;
-  # 64-unit networks (a 1-D problem; the whole toy target stays within minutes on 2 cores)
+  # 64-unit networks (a 1-D problem; the whole toy target stays within minutes on 2 cores);
+  # fp32 under every profile, as every toy policy node (the cpu profile's bf16 is its MuJoCo runs')
   toy-{algo}-s{seed}:
     foreach: {algo: [domain, combo], seed: [0, 1, 2]}
     stage: train-policy
     inputs: {dataset: toy-dataset, model: toy-model}
-    params: {seed: "{seed}",
+    params: {seed: "{seed}", precision: fp32,
              method: &toy_method {algo: "{algo}", total_steps: 3000, rollout_every: 1000,
                       rollout_batch: 1000, rollout_length: 5, cql_lambda: 5.0, eval_every: 1000,
                       eval_episodes: 10, checkpoint_every: 1000, disc_hidden: 64,
@@ -141,82 +143,82 @@ nodes:
     foreach: {seed: [0, 1, 2, 3, 4]}
     stage: train-policy
     inputs: {dataset: toy-dataset, model: toy-model}
-    params: {seed: "{seed}", method: {<<: *toy_method, algo: domain}}
+    params: {seed: "{seed}", precision: fp32, method: {<<: *toy_method, algo: domain}}
   toy-abl-domain-action-kl-s{seed}:
     foreach: {seed: [0, 1, 2, 3, 4]}
     stage: train-policy
     inputs: {dataset: toy-dataset, model: toy-model}
-    params: {seed: "{seed}", method: {<<: *toy_method, algo: domain, omega_at: action}}
+    params: {seed: "{seed}", precision: fp32, method: {<<: *toy_method, algo: domain, omega_at: action}}
   # the factored reading (ĝ's mass weighs each state, its shape the actions) and the uniform-ω
   # controls of the pair readings (ĝ ≡ 1: what the reading does without the discriminators)
   toy-abl-domain-factored-kl-s{seed}:
     foreach: {seed: [0, 1, 2, 3, 4]}
     stage: train-policy
     inputs: {dataset: toy-dataset, model: toy-model}
-    params: {seed: "{seed}", method: {<<: *toy_method, algo: domain, omega_at: factored}}
+    params: {seed: "{seed}", precision: fp32, method: {<<: *toy_method, algo: domain, omega_at: factored}}
   toy-abl-uniform-batch-s{seed}:
     foreach: {seed: [0, 1, 2, 3, 4]}
     stage: train-policy
     inputs: {dataset: toy-dataset, model: toy-model}
-    params: {seed: "{seed}", method: {<<: *toy_method, algo: domain, omega: uniform,
+    params: {seed: "{seed}", precision: fp32, method: {<<: *toy_method, algo: domain, omega: uniform,
                                       omega_at: batch}}
   toy-abl-uniform-factored-s{seed}:
     foreach: {seed: [0, 1, 2, 3, 4]}
     stage: train-policy
     inputs: {dataset: toy-dataset, model: toy-model}
-    params: {seed: "{seed}", method: {<<: *toy_method, algo: domain, omega: uniform,
+    params: {seed: "{seed}", precision: fp32, method: {<<: *toy_method, algo: domain, omega: uniform,
                                       omega_at: factored}}
   toy-abl-domain-state-kl-s{seed}:
     foreach: {seed: [0, 1, 2, 3, 4]}
     stage: train-policy
     inputs: {dataset: toy-dataset, model: toy-model}
-    params: {seed: "{seed}", method: {<<: *toy_method, algo: domain, omega_at: state}}
+    params: {seed: "{seed}", precision: fp32, method: {<<: *toy_method, algo: domain, omega_at: state}}
   toy-abl-domain-state-kl3-s{seed}:
     foreach: {seed: [0, 1, 2, 3, 4]}
     stage: train-policy
     inputs: {dataset: toy-dataset, model: toy-model}
-    params: {seed: "{seed}", method: {<<: *toy_method, algo: domain, omega_at: state, omega: kl3}}
+    params: {seed: "{seed}", precision: fp32, method: {<<: *toy_method, algo: domain, omega_at: state, omega: kl3}}
   toy-abl-domain-state-ratio-s{seed}:
     foreach: {seed: [0, 1, 2, 3, 4]}
     stage: train-policy
     inputs: {dataset: toy-dataset, model: toy-model}
-    params: {seed: "{seed}", method: {<<: *toy_method, algo: domain, omega_at: state, omega: ratio}}
+    params: {seed: "{seed}", precision: fp32, method: {<<: *toy_method, algo: domain, omega_at: state, omega: ratio}}
   toy-abl-domain-state-kl-norm-s{seed}:
     foreach: {seed: [0, 1, 2, 3, 4]}
     stage: train-policy
     inputs: {dataset: toy-dataset, model: toy-model}
-    params: {seed: "{seed}", method: {<<: *toy_method, algo: domain, omega_at: state,
+    params: {seed: "{seed}", precision: fp32, method: {<<: *toy_method, algo: domain, omega_at: state,
                                       disc_normalize: true}}
   toy-abl-domain-state-kl-det-s{seed}:
     foreach: {seed: [0, 1, 2, 3, 4]}
     stage: train-policy
     inputs: {dataset: toy-dataset, model: toy-model}
-    params: {seed: "{seed}", method: {<<: *toy_method, algo: domain, omega_at: state,
+    params: {seed: "{seed}", precision: fp32, method: {<<: *toy_method, algo: domain, omega_at: state,
                                       sac: {actor_hidden: [64, 64], critic_hidden: [64, 64],
                                             backup_entropy: false}}}
   toy-abl-domain-lambda0-s{seed}:
     foreach: {seed: [0, 1, 2, 3, 4]}
     stage: train-policy
     inputs: {dataset: toy-dataset, model: toy-model}
-    params: {seed: "{seed}", method: {<<: *toy_method, algo: domain, omega_at: state,
+    params: {seed: "{seed}", precision: fp32, method: {<<: *toy_method, algo: domain, omega_at: state,
                                       cql_lambda: 0.0}}
   toy-abl-uniform-state-s{seed}:
     foreach: {seed: [0, 1, 2, 3, 4]}
     stage: train-policy
     inputs: {dataset: toy-dataset, model: toy-model}
-    params: {seed: "{seed}", method: {<<: *toy_method, algo: domain, omega: uniform}}
+    params: {seed: "{seed}", precision: fp32, method: {<<: *toy_method, algo: domain, omega: uniform}}
   toy-abl-uniform-state-det-s{seed}:
     foreach: {seed: [0, 1, 2, 3, 4]}
     stage: train-policy
     inputs: {dataset: toy-dataset, model: toy-model}
-    params: {seed: "{seed}", method: {<<: *toy_method, algo: domain, omega: uniform,
+    params: {seed: "{seed}", precision: fp32, method: {<<: *toy_method, algo: domain, omega: uniform,
                                       sac: {actor_hidden: [64, 64], critic_hidden: [64, 64],
                                             backup_entropy: false}}}
   toy-abl-combo-s{seed}:
     foreach: {seed: [0, 1, 2, 3, 4]}
     stage: train-policy
     inputs: {dataset: toy-dataset, model: toy-model}
-    params: {seed: "{seed}", method: {<<: *toy_method, algo: combo}}
+    params: {seed: "{seed}", precision: fp32, method: {<<: *toy_method, algo: combo}}
   toy-ablation:
     stage: toy-ablation
     inputs: {dataset: toy-dataset, model: toy-model, "run_*": "toy-abl-*"}
