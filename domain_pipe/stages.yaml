@@ -13,7 +13,7 @@
 default_profile: cpu
 profiles:
   paper: the paper's budgets (1M gradient steps, 1M-sample datasets, 5 seeds); needs a GPU
-  cpu: a reduced budget (data to D4RL's medium level, 16k gradient steps at the paper's network and ensemble sizes, fp32); the evidence target is about 12 core-hours on a 2-core Zen 5 (26 of its 40 artifacts measured at 7.0, docs/design.md §7.2); table2 (72 runs) at these sizes is about 28 core-hours
+  cpu: a reduced budget (data to D4RL's medium level, 16k gradient steps at the paper's network and ensemble sizes, fp32); the evidence target measured 13.7 core-hours on a 2-core Zen 5, over its 12 (docs/design.md §7.2); table2 (72 runs) at these sizes is about 28 core-hours
   smoke: minutes; what CI runs end to end (its numbers show that the pipeline runs, not how the methods compare)
 
 stages:
