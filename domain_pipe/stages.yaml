@@ -13,7 +13,7 @@
 default_profile: cpu
 profiles:
   paper: the paper's budgets (1M gradient steps, 1M-sample datasets, 5 seeds); needs a GPU
-  cpu: a reduced budget (data to D4RL's medium level, 16k gradient steps at the paper's network and ensemble sizes, policies at bf16); the evidence target is about 7 core-hours on a 2-core Zen 5 with avx512_bf16 (fp32 cost 13.7 measured, docs/design.md §7.2); on a CPU without bf16 units bf16 is emulated and several times slower than fp32
+  cpu: a reduced budget (data to D4RL's medium level, 16k gradient steps at the paper's network and ensemble sizes, policies at bf16); the evidence target measured 5.4 core-hours on a 2-core Zen 5 with avx512_bf16 (13.7 at fp32, docs/design.md §7.2); on a CPU without bf16 units bf16 is emulated and several times slower than fp32
   smoke: minutes; what CI runs end to end (its numbers show that the pipeline runs, not how the methods compare)
 
 stages:
