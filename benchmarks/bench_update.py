@@ -23,10 +23,12 @@ under ``--precision bf16``) are timed only where the CPU has bf16 matmul units (
 and it is several times slower than fp32. ``*-seeds5`` rows (5 seeds as one ``SeedStack``; their
 updates/s counts stack steps, so a seed's throughput is 5× it) are timed on CUDA or with
 ``--stacked``, at the paper's sizes; ``domain-compiled`` (``torch.compile``d update) with
-``--compile``.
+``--compile``. ``--flops-only`` counts each row's GFLOP per update (one update each) and times
+nothing: the work per update at the paper's sizes in seconds, on any CPU.
 
 Usage: python benchmarks/bench_update.py [--sizes paper,cpu,smoke] [--threads N] [--json]
        [--device cpu|cuda] [--bf16] [--stacked] [--compile] [--quick] [--updates N] [--rounds N]
+       [--flops-only]
 """
 
 from __future__ import annotations
@@ -313,10 +315,18 @@ def size_runners(sizes: dict, device: torch.device, options: argparse.Namespace)
     return runners
 
 
-def measure(sizes: dict, device: torch.device, options: argparse.Namespace, bare: float) -> dict:
+def measure(
+    sizes: dict, device: torch.device, options: argparse.Namespace, bare: float | None
+) -> dict:
     """Every row of one size set: ``{name: {updates_per_s, ms_per_update, gflop_per_update,
-    gflops, fraction_of_bare_matmul, matmul_share}}``."""
+    gflops, fraction_of_bare_matmul, matmul_share}}`` (``--flops-only``: ``gflop_per_update``
+    alone)."""
     runners = size_runners(sizes, device, options)
+    if options.flops_only:
+        return {
+            name.replace("-", "_"): {"gflop_per_update": gflop_per_update(runner)}
+            for name, runner in runners.items()
+        }
     small = sizes["hidden"] < 256
     base = options.updates or (50 if small else 20)
     updates = {name: max(2, base // 5) if "seeds" in name else base for name in runners}
@@ -338,7 +348,7 @@ def measure(sizes: dict, device: torch.device, options: argparse.Namespace, bare
 
 def report(options: argparse.Namespace, device: torch.device) -> dict:
     """The whole run as one JSON-able dict (module docstring)."""
-    bare = bare_matmul_gflops(device, options.rounds)
+    bare = None if options.flops_only else bare_matmul_gflops(device, options.rounds)
     out = {
         "cpu": cpu_info(),
         "device": device_name(device),
@@ -347,7 +357,7 @@ def report(options: argparse.Namespace, device: torch.device) -> dict:
         "matmul_gflops": bare,
         "sizes": {},
     }
-    if options.bf16_rows:
+    if options.bf16_rows and not options.flops_only:
         out["matmul_gflops_bf16"] = bare_matmul_gflops(device, options.rounds, torch.bfloat16)
     measured: dict[str, str] = {}  # repr of sizes -> the size set first measured with them
     for name in options.sizes:
@@ -370,11 +380,12 @@ def print_text(result: dict) -> None:
         f"device {result['device']} ({cpu['model']}; flags: {', '.join(cpu['flags']) or 'none'}),"
         f" torch {result['torch']}, threads {result['threads']}"
     )
-    line = f"bare matmul 8064x256x256: {result['matmul_gflops']:.1f} GFLOP/s fp32"
-    if "matmul_gflops_bf16" in result:
-        bf16 = result["matmul_gflops_bf16"]
-        line += f", {bf16:.1f} bf16 ({bf16 / result['matmul_gflops']:.2f}x)"
-    print(line)
+    if result["matmul_gflops"] is not None:  # None with --flops-only
+        line = f"bare matmul 8064x256x256: {result['matmul_gflops']:.1f} GFLOP/s fp32"
+        if "matmul_gflops_bf16" in result:
+            bf16 = result["matmul_gflops_bf16"]
+            line += f", {bf16:.1f} bf16 ({bf16 / result['matmul_gflops']:.2f}x)"
+        print(line)
     for name, size in result["sizes"].items():
         if "same_as" in size:
             print(f"[{name}] the same networks as [{size['same_as']}]")
@@ -385,6 +396,9 @@ def print_text(result: dict) -> None:
             f"discriminators {nets['disc_hidden']}, ensemble {'x'.join(map(str, nets['ensemble']))}"
         )
         for method, row in size["methods"].items():
+            if "updates_per_s" not in row:  # --flops-only
+                print(f"  {method:22s} {row['gflop_per_update']:6.2f} GFLOP per update")
+                continue
             unit = "env steps/s" if method == "sac_online" else "updates/s"
             print(
                 f"  {method:22s} {row['updates_per_s']:8.1f} {unit:11s} "
@@ -410,6 +424,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--compile", action="store_true", help="time the compiled DOMAIN update")
     parser.add_argument("--updates", type=int, default=None, help="updates per timed round")
     parser.add_argument("--rounds", type=int, default=None, help="interleaved timed rounds")
+    parser.add_argument(
+        "--flops-only", action="store_true", help="count GFLOP per update, time nothing"
+    )
     options = parser.parse_args(argv)
     options.sizes = [s.strip() for s in options.sizes.split(",") if s.strip()]
     options.rounds = options.rounds or (1 if options.quick else 3)

@@ -29,9 +29,16 @@ def _bench_in_process(script: str, *args: str, monkeypatch, capsys) -> str:
     return capsys.readouterr().out
 
 
-def test_bench_update_json_has_every_size_and_method_and_the_papers_work_per_update(
+FP32_ROWS = {"domain", "domain_state", "domain_action", "domain_omega_uniform", "combo", "mopo"}
+BF16_ROWS = {"domain_bf16", "combo_bf16", "mopo_bf16"}
+STACKED_ROWS = {"domain_seeds5", "combo_seeds5", "mopo_seeds5"}
+
+
+def test_bench_update_json_times_every_method_and_row_at_the_smoke_sizes(
     monkeypatch, capsys
 ) -> None:
+    """The timed report (smoke sizes only: a bf16 row at the paper's sizes is 16–24× slower on a
+    CPU without bf16 units, and the paper sizes' work is pinned by the next test)."""
     out = _bench_in_process(
         "bench_update.py",
         "--json",
@@ -39,7 +46,7 @@ def test_bench_update_json_has_every_size_and_method_and_the_papers_work_per_upd
         "--updates",
         "1",
         "--sizes",
-        "paper,cpu,smoke",
+        "smoke",
         "--bf16",
         "--stacked",
         monkeypatch=monkeypatch,
@@ -50,49 +57,65 @@ def test_bench_update_json_has_every_size_and_method_and_the_papers_work_per_upd
     assert report["matmul_gflops_bf16"] > 0
     assert set(report["cpu"]) == {"model", "flags"}
     assert set(report["cpu"]["flags"]) <= {"avx512f", "amx_bf16", "avx512_bf16"}
-    assert list(report["sizes"]) == ["paper", "cpu", "smoke"]
-    paper, smoke = report["sizes"]["paper"], report["sizes"]["smoke"]
-    assert paper["networks"] == {"hidden": 256, "disc_hidden": 256, "ensemble": [200] * 4}
+    assert list(report["sizes"]) == ["smoke"]
+    smoke = report["sizes"]["smoke"]
     assert smoke["networks"] == {"hidden": 64, "disc_hidden": 64, "ensemble": [64] * 4}
+    assert set(smoke["methods"]) == FP32_ROWS | BF16_ROWS | STACKED_ROWS | {"sac_online"}
+    for name, row in smoke["methods"].items():
+        assert row["updates_per_s"] > 0, name
+        assert row["gflops"] == row["gflop_per_update"] * row["updates_per_s"], name
+        fraction = row["gflops"] / report["matmul_gflops"]
+        assert row["fraction_of_bare_matmul"] == pytest.approx(fraction), name
+        assert 0 < row["matmul_share"] <= 1, name
+    # at the smoke sizes COMBO keeps its third layer: 3 × 64 against the others' 2 × 64
+    methods = smoke["methods"]
+    assert (
+        methods["combo"]["gflop_per_update"] > methods["domain_omega_uniform"]["gflop_per_update"]
+    )
+
+
+def test_bench_update_flops_only_pins_the_papers_work_per_update(monkeypatch, capsys) -> None:
+    """``--flops-only`` times nothing and counts each row's matmul GFLOP (one update each); the
+    cpu profile has the paper's networks, so it is not measured twice."""
+    out = _bench_in_process(
+        "bench_update.py",
+        "--json",
+        "--flops-only",
+        "--sizes",
+        "paper,cpu",
+        "--stacked",
+        monkeypatch=monkeypatch,
+        capsys=capsys,
+    )
+    report = json.loads(out)
+    assert report["matmul_gflops"] is None and "matmul_gflops_bf16" not in report
+    assert list(report["sizes"]) == ["paper", "cpu"]
+    paper = report["sizes"]["paper"]
+    assert paper["networks"] == {"hidden": 256, "disc_hidden": 256, "ensemble": [200] * 4}
     if report["sizes"]["cpu"].get("same_as") is None:  # the cpu profile has its own networks
         assert report["sizes"]["cpu"]["networks"] != paper["networks"]
-    methods = {"domain", "domain_state", "domain_action", "domain_omega_uniform", "combo", "mopo"}
-    rows = methods | {"domain_bf16", "combo_bf16", "mopo_bf16", "sac_online"}
-    rows |= {"domain_seeds5", "combo_seeds5", "mopo_seeds5"}
-    for size in (paper, smoke):
-        assert set(size["methods"]) == rows
-        for name, row in size["methods"].items():
-            assert row["updates_per_s"] > 0, name
-            assert row["gflops"] == row["gflop_per_update"] * row["updates_per_s"], name
-            fraction = row["gflops"] / report["matmul_gflops"]
-            assert row["fraction_of_bare_matmul"] == pytest.approx(fraction), name
-            assert 0 < row["matmul_share"] <= 1, name
+    assert all(set(row) == {"gflop_per_update"} for row in paper["methods"].values())
     # matmul GFLOP per update (FlopCounterMode, forward + backward) at the paper's sizes: the
     # batch reading evaluates g at 20 actions per state, so it adds a 5-elite ensemble forward
     # on 2560 pairs to the state reading's work; COMBO as published values 3×256 critics at 30
-    # actions on all 256 rows (COMBO's penalty on DOMAIN's settings: 20 on 128 rows, 2×256)
+    # actions on all 256 rows (COMBO's penalty on DOMAIN's settings: 20 on 128 rows, 2×256).
+    # bf16 rows count the same matmuls (not rerun here: emulated bf16 is slow on most CPUs).
     gflop = {name: round(row["gflop_per_update"], 2) for name, row in paper["methods"].items()}
-    assert gflop == {
+    expected = {
         "domain": 6.48,
         "domain_state": 3.04,
         "domain_action": 6.48,
         "domain_omega_uniform": 2.84,
         "combo": 14.81,
         "mopo": 0.56,
-        "domain_bf16": 6.48,  # the same matmuls, in bf16
-        "combo_bf16": 14.81,
-        "mopo_bf16": 0.56,
         # 5 seeds as one stack: 5 seeds' matmuls, counted (vmap adds no matmul work)
         "domain_seeds5": 32.41,
         "combo_seeds5": 74.06,
         "mopo_seeds5": 2.82,
         "sac_online": 0.56,  # one SAC update (2×256, as MOPO's) per env step, acting on one state
     }
-    # at the smoke sizes COMBO keeps its third layer: 3 × 64 against the others' 2 × 64
-    assert (
-        smoke["methods"]["combo"]["gflop_per_update"]
-        > smoke["methods"]["domain_omega_uniform"]["gflop_per_update"]
-    )
+    bf16 = {name: expected[name.removesuffix("_bf16")] for name in BF16_ROWS}
+    assert gflop in (expected, {**expected, **bf16})  # bf16 rows where the CPU has bf16 units
 
 
 def test_bench_update_reads_a_profiles_sizes_or_a_candidates(tmp_path) -> None:
@@ -147,6 +170,7 @@ def test_bench_beside_times_every_row_alone_and_beside_each_load(monkeypatch, ca
         bench["make_runners"](bench["profile_sizes"]("smoke"), ["sac"])
 
 
+@pytest.mark.slow  # ~60 s: each of its parts has its fast test (reference, bench, CLI end to end)
 def test_gpu_check_quick_on_the_cpu_runs_every_part(tmp_path, monkeypatch) -> None:
     """``gpu_check.py --device cpu --quick`` (what a GPU window runs, small): the reference on
     CPU against CPU is exact, the bench rows are there, the end-to-end run scored, and the JSON
