@@ -13,7 +13,7 @@
 default_profile: cpu
 profiles:
   paper: the paper's budgets (1M gradient steps, 1M-sample datasets, 5 seeds); needs a GPU
-  cpu: a reduced budget (data to D4RL's medium level, 16k gradient steps at the paper's network and ensemble sizes, policies at bf16); the evidence target measured 5.4 core-hours on a 2-core Zen 5 with avx512_bf16 (13.7 at fp32, docs/design.md §7.2); on a CPU without bf16 units bf16 is emulated and several times slower than fp32
+  cpu: a reduced budget (data to D4RL's medium level, 16k gradient steps at the paper's network and ensemble sizes, policies at precision auto = bf16 where the hardware multiplies it natively (a CPU with amx_bf16 or avx512_bf16, a CUDA device with bf16), else fp32, chosen when a run is planned, so keys hold the value); the evidence target measured 5.4 core-hours on a 2-core Zen 5 with avx512_bf16 at bf16 (13.7 at fp32, docs/design.md §7.2); emulated bf16 would be 16-24x slower than fp32
   smoke: minutes; what CI runs end to end (its numbers show that the pipeline runs, not how the methods compare)
 
 stages:
@@ -65,9 +65,11 @@ stages:
     params:
       # cpu: 16k steps at the paper's sizes, within the evidence's 12 core-hours (issue 33):
       # smaller networks lost MOPO 6-14 points at every step count (the sizing check,
-      # docs/design.md §7.2); bf16 matmuls (2.2-3.5x faster updates on a bf16 CPU; at fp32 the
-      # build measured 13.7 core-hours); evaluated every 1000 steps, so a score is its last 4k steps'
-      cpu: {precision: bf16, method: {total_steps: 16000, rollout_batch: 5000, eval_every: 1000, eval_episodes: 5,
+      # docs/design.md §7.2); precision auto: bf16 matmuls where the hardware has bf16 units
+      # (2.2-3.5x faster updates on a bf16 CPU; at fp32 the build measured 13.7 core-hours), fp32
+      # elsewhere (emulated bf16 is 16-24x slower), chosen at plan time: keys hold fp32 or bf16
+      # (docs/design.md §7.2, issue 42); evaluated every 1000 steps, so a score is its last 4k steps'
+      cpu: {precision: auto, method: {total_steps: 16000, rollout_batch: 5000, eval_every: 1000, eval_episodes: 5,
                      checkpoint_every: 4000}}
       smoke: {method: {total_steps: 300, rollout_every: 100, rollout_batch: 500, eval_every: 100,
                        eval_episodes: 1, checkpoint_every: 100, disc_hidden: 64,
@@ -112,7 +114,7 @@ nodes:
     inputs: {model: toy-model}
   # DOMAIN vs COMBO on the toy MDP, 3 seeds each: 3000 iterations as in the paper's Fig. 6;
   # 64-unit networks (a 1-D problem; the whole toy target stays within minutes on 2 cores);
-  # fp32 under every profile, as every toy policy node (the cpu profile's bf16 is its MuJoCo runs')
+  # fp32 under every profile, as every toy policy node (the cpu profile's auto is its MuJoCo runs')
   toy-{algo}-s{seed}:
     foreach: {algo: [domain, combo], seed: [0, 1, 2]}
     stage: train-policy

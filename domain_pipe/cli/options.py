@@ -18,8 +18,9 @@ from domain_pipe.core.errors import UserError
 from domain_pipe.core.graph_file import find_graph
 from domain_pipe.core.project import PROJECT
 from domain_pipe.orchestration.workflows import Given
-from domain_pipe.store.plan import Planner
+from domain_pipe.store.plan import AUTO, Planner
 from domain_pipe.store.spec import load_pipeline
+from domain_pipe.store.stage import nest_params
 
 if TYPE_CHECKING:
     import click  # typer's own copy at run time
@@ -121,15 +122,6 @@ DatasetOpt = Annotated[
         "(local D4RL file, else local Minari, else generated on demand).",
     ),
 ]
-PrecisionOpt = Annotated[
-    Optional[str],
-    typer.Option(
-        "--precision",
-        help="fp32 | bf16: the training matmuls in bfloat16 under autocast (weights, Adam state, "
-        "losses stay fp32), its own artifact. Faster only where the hardware has bf16 matmul "
-        "units (AMX CPUs, GPUs; benchmarks/bench_update.py measures it) [default: fp32].",
-    ),
-]
 StackOpt = Annotated[
     Optional[bool],
     typer.Option(
@@ -185,7 +177,7 @@ class Common:
     def open(self, *, existing: bool = False) -> tuple[ui.Pipeline, str]:
         """The pipeline on --store and the checked --profile (``existing``: the store must be
         there already, for commands that only read it)."""
-        pipeline = ui.open_pipeline(self.store, existing=existing)
+        pipeline = ui.open_pipeline(self.store, existing=existing, device=self.device)
         return pipeline, profile_of(pipeline, self.profile)
 
     def compute(self) -> str:
@@ -265,6 +257,27 @@ def profile_defaults(stage: str, field: str) -> str:
     return f"<per-profile {stage} {field}>"
 
 
+def precision_option(stage: str) -> Any:
+    """``--precision`` of a command whose runs are ``stage``'s, its default per profile."""
+    return Annotated[
+        Optional[str],
+        typer.Option(
+            "--precision",
+            help="auto | fp32 | bf16: bf16 runs the training matmuls in bfloat16 under autocast "
+            "(weights, Adam state, losses stay fp32), its own artifact; faster only where the "
+            "hardware multiplies bf16 natively, 16–24× slower where torch emulates it. auto "
+            "picks when the run is planned: bf16 on a CPU with amx_bf16 or avx512_bf16 "
+            "(--device cpu) or a CUDA device with bf16 (--device cuda, or auto with a GPU), "
+            "else fp32; the key holds the value picked, and --dry-run says which and why "
+            f"[default: {profile_defaults(stage, 'precision')}].",
+        ),
+    ]
+
+
+PrecisionOpt = precision_option("train-policy")  # train-policy, sweep
+FitPrecisionOpt = precision_option("fit-model")
+
+
 def fill_profile_defaults(command: click.Command, args: list[str]) -> None:
     """Replace the ``profile_defaults`` placeholders in the help of ``command``'s options, and of
     the subcommands ``args`` names, by ``smoke 300, cpu 20000, paper 1000000``: the value under
@@ -286,6 +299,10 @@ def _per_profile(stage: str, field: str) -> str:
         planner = _default_planner()
         shown = []
         for profile in planner.spec.profiles:
+            asked = nest_params(planner.spec.stages[stage].profile_params.get(profile, {}))
+            if asked.get(field) == AUTO:  # the host's choice when the run is planned
+                shown.append(f"{profile} {AUTO}")
+                continue
             value = planner.resolve_params(stage, profile)
             for name in field.split("."):
                 value = getattr(value, name)

@@ -18,6 +18,7 @@ from domain_pipe.cli.options import (
     DatasetOpt,
     EnvOpt,
     FieldSetOpt,
+    FitPrecisionOpt,
     Given,
     ModelOpt,
     PrecisionOpt,
@@ -180,7 +181,7 @@ def fit_model(
             help="Adam learning rate (> 0) [default: cpu 1e-3, paper and smoke 1e-4 (the paper's)]."
         ),
     ] = None,
-    precision: PrecisionOpt = None,
+    precision: FitPrecisionOpt = None,
     seed: SeedOpt = None,
     set_: FieldSetOpt = None,
     config: ConfigOpt = None,

@@ -17,6 +17,7 @@ from rich.markup import escape
 
 from domain_pipe.core.errors import CommandError, UserError
 from domain_pipe.core.graph_file import find_graph
+from domain_pipe.core.host import EMULATED, Host, cpu_has_bf16_units
 from domain_pipe.core.project import PROJECT
 from domain_pipe.core.runtime import set_threads
 from domain_pipe.store.pipeline import Hooks, Outcome, Pipeline, PlannedNode
@@ -43,7 +44,11 @@ def store_root(store: Path | None) -> Path:
 
 
 def open_pipeline(
-    store: Path | None, *, existing: bool = False, graph: Path | None = None
+    store: Path | None,
+    *,
+    existing: bool = False,
+    graph: Path | None = None,
+    device: str = "auto",
 ) -> Pipeline:
     """This project's pipeline, on the graph of ``find_graph(--graph)``.
 
@@ -52,6 +57,8 @@ def open_pipeline(
         existing: the command only reads the store (status, verify, gc, list, show), so it must
             exist already.
         graph: the pipeline graph [default: ``find_graph(--graph)``].
+        device: the command's --device: params left at ``auto`` (the cpu profile's precision)
+            are chosen for it when planning (``core/host.py``).
     Raises:
         UserError: the store path, or the nearest existing path above it, is a file, or
             (``existing``) there is no store there.
@@ -64,7 +71,7 @@ def open_pipeline(
         raise UserError(f"--store {root}: {above} is a file, not a directory")
     if existing and not root.is_dir():
         raise UserError(f"--store {root}: no store there (nothing was built with this --store)")
-    return _open_pipeline(graph or find_graph(GlobalOptions.graph), root, PROJECT)
+    return _open_pipeline(graph or find_graph(GlobalOptions.graph), root, PROJECT, Host(device))
 
 
 def note_if_no_store(pipeline: Pipeline) -> None:
@@ -109,24 +116,10 @@ def setup_compute(device: str, threads: int | None = None) -> str:
     return "cpu"
 
 
-BF16_UNITS = ("amx_bf16", "avx512_bf16")  # /proc/cpuinfo flags of native bf16 matmuls
-
-
-def cpu_has_bf16_units(cpuinfo: Path = Path("/proc/cpuinfo")) -> bool | None:
-    """Whether the CPU multiplies bf16 natively (AMX or AVX512-BF16); None where ``cpuinfo``
-    cannot be read (not Linux), so that no warning guesses."""
-    try:
-        text = cpuinfo.read_text()
-    except OSError:
-        return None
-    flags = next((line for line in text.splitlines() if line.startswith("flags")), "")
-    return any(flag in flags.split() for flag in BF16_UNITS)
-
-
 def warn_emulated_bf16(pipeline: Pipeline, plan: list[PlannedNode], device: str) -> None:
-    """One line on stderr where ``plan`` is about to train at bf16 (a ``precision`` param,
-    as the ``cpu`` profile sets for train-policy) on a CPU that has no bf16 units: torch then
-    emulates them, several times slower than fp32 (docs/design.md §7.2)."""
+    """One line on stderr where ``plan`` is about to train at a forced bf16 (``--precision
+    bf16``, ``--set NODE.precision=bf16``; ``auto`` never picks bf16 there) on a CPU that has
+    no bf16 units: torch then emulates them, 16–24× slower than fp32 (docs/design.md §7.2)."""
     if device != "cpu" or cpu_has_bf16_units() is not False:
         return
     bf16 = [
@@ -139,8 +132,8 @@ def warn_emulated_bf16(pipeline: Pipeline, plan: list[PlannedNode], device: str)
         err_console.print(
             f"warning: {len(bf16)} run(s) ({bf16[0]}{', ...' if len(bf16) > 1 else ''}) train at "
             "bf16 and this CPU has no bf16 units (no amx_bf16 or avx512_bf16 in /proc/cpuinfo): "
-            "torch emulates them, several times slower than fp32; --set NODE.precision=fp32 "
-            "trains fp32 (other keys, other numbers)",
+            f"torch emulates them, {EMULATED}; --precision auto or fp32 (--set "
+            "NODE.precision=auto) trains fp32 (other keys, other numbers)",
             markup=False,
             highlight=False,
         )

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .lock import KeyLock, LockTimeout
-from .plan import Planner
+from .plan import HostChoice, Planner
 from .store import ArtifactRef, Store
 
 SCRATCH_GRACE_S = 3600.0  # a scratch area modified this recently (s) may belong to a live run
@@ -56,11 +56,40 @@ class Garbage(list[GarbageItem]):
 
 
 def reachable_keys(planner: Planner) -> set[str]:
-    """Keys of every node of every target under every profile (what gc keeps)."""
+    """Keys of every node of every target under every profile (what gc keeps), and where the
+    host chose a param left at ``auto``, the keys of each other value it may choose on
+    another host or device (a store built with ``--device cuda``, or copied from a machine
+    with other hardware, is as reachable)."""
+    targets = list(planner.spec.targets)
     keys = set()
     for profile in planner.spec.profiles:
-        keys.update(p.key for p in planner.plan_targets(list(planner.spec.targets), profile))
+        plan = planner.plan_targets(targets, profile)
+        keys.update(p.key for p in plan)
+        others = {
+            (name, option)
+            for p in plan
+            for name, choice in p.chosen.items()
+            for option in choice.options
+            if option != choice.value
+        }
+        for name, option in sorted(others, key=repr):
+            forced = Planner(
+                planner.spec, planner.project, planner.stages, _forcing(planner, name, option)
+            )
+            keys.update(p.key for p in forced.plan_targets(targets, profile))
     return keys
+
+
+def _forcing(planner: Planner, name: str, option: object):
+    """``planner``'s host chooser, but ``option`` for ``name``."""
+    host = planner.host
+
+    def choose(field: str) -> HostChoice | None:
+        if field == name:
+            return HostChoice(option, "another host's choice")
+        return host(field) if host is not None else None
+
+    return choose
 
 
 def with_upstream(artifacts: list[ArtifactRef], roots: set[str]) -> set[str]:

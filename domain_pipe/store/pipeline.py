@@ -12,7 +12,15 @@ from pathlib import Path
 
 from .errors import CorruptArtifact, StoreReadOnly
 from .gc import Garbage, GarbageItem, find_garbage, reachable_keys
-from .plan import NodeStatus, PlannedNode, Planner, check_inputs, first_difference
+from .plan import (
+    HostChoice,
+    HostChooser,
+    NodeStatus,
+    PlannedNode,
+    Planner,
+    check_inputs,
+    first_difference,
+)
 from .plan import status as plan_status
 from .project import NEUTRAL, Project
 from .render import mermaid
@@ -26,6 +34,8 @@ __all__ = [
     "CorruptArtifact",
     "Garbage",
     "GarbageItem",
+    "HostChoice",
+    "HostChooser",
     "Hooks",
     "NodeStatus",
     "Outcome",
@@ -50,14 +60,22 @@ class Pipeline:
         store: where artifacts live.
         project: package, fingerprint exclusions, keyed/recorded packages, git checkout
             (the default is neutral: nothing project-specific).
+        host: chooses the value of params left at ``auto`` when planning (``plan.py``);
+            None: no choice.
     """
 
-    def __init__(self, spec: PipelineSpec, store: Store, project: Project = NEUTRAL):
+    def __init__(
+        self,
+        spec: PipelineSpec,
+        store: Store,
+        project: Project = NEUTRAL,
+        host: HostChooser | None = None,
+    ):
         self.spec = spec
         self.store = store
         self.project = project
         self.stages = StageRegistry(spec)
-        self.planner = Planner(spec, project, self.stages)
+        self.planner = Planner(spec, project, self.stages, host)
         self.runner = Runner(store, project, spec.path)
         # planning and running are the planner's and the runner's own methods, not wrappers
         self.check_profile = self.planner.check_profile
@@ -110,6 +128,12 @@ class Pipeline:
         return mermaid(plan, statuses)
 
 
-def open_pipeline(stages_file: Path, store_root: Path, project: Project = NEUTRAL) -> Pipeline:
-    """Load ``stages_file`` and bind it to the store at ``store_root``, both for ``project``."""
-    return Pipeline(load_pipeline(stages_file), project.open_store(store_root), project)
+def open_pipeline(
+    stages_file: Path,
+    store_root: Path,
+    project: Project = NEUTRAL,
+    host: HostChooser | None = None,
+) -> Pipeline:
+    """Load ``stages_file`` and bind it to the store at ``store_root``, both for ``project``
+    (``host``: the chooser of params left at ``auto``)."""
+    return Pipeline(load_pipeline(stages_file), project.open_store(store_root), project, host)

@@ -4,14 +4,20 @@ Parameters of a node, lowest layer first: the params dataclass defaults, the sta
 for the profile in stages.yaml, the stage's ``input_defaults`` (derived from its upstream
 artifacts), the node's values, ``--seed``, and ``--set`` overrides (a stage command's values
 take the place of the last three). ``status`` compares a plan with the store, so it is free.
+
+A top-level parameter whose resolved value is ``auto`` is the host's to choose: where the
+caller gave the planner a ``HostChooser`` that answers for that field, the choice replaces
+``auto`` before the params are made, so keys and manifests hold the concrete value (a run
+where ``auto`` chose a value and one that asked for it are the same computation, the same
+key), and ``PlannedNode.chosen`` says which fields the host chose and why.
 """
 
 from __future__ import annotations
 
 import copy
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 from .hashing import code_fingerprint, digest_json
@@ -22,6 +28,37 @@ from .stage import ParamError, StageSpec, deep_merge, make_params, nest_params, 
 from .store import ArtifactRef, Store
 
 KEY_SCHEME = 1  # bump when the meaning of a key changes; every artifact then rebuilds
+AUTO = "auto"  # a top-level param at this value is the host's to choose (HostChooser)
+
+
+@dataclass(frozen=True)
+class HostChoice:
+    """The value a host chose for a parameter left at ``auto``, and why.
+
+    Attributes:
+        value: the concrete value that enters the params and the key.
+        reason: why this host chose it (``this CPU has avx512_bf16``).
+        options: every value ``auto`` may become on some host (gc keeps each one's keys; a
+            record made where the host chose another of them is the same node's result).
+    """
+
+    value: Any
+    reason: str
+    options: tuple = ()
+
+    def __str__(self) -> str:
+        return f"{self.value} (auto: {self.reason})"
+
+    @classmethod
+    def parse(cls, value: Any, text: str) -> HostChoice:
+        """The choice ``str(choice)`` wrote (a manifest's ``chosen`` entry) for ``value``."""
+        head = f"{value} (auto: "
+        reason = text[len(head) : -1] if text.startswith(head) and text.endswith(")") else text
+        return cls(value, reason)
+
+
+# field name -> the host's choice for a param of that name left at ``auto``, None: no choice
+HostChooser = Callable[[str], "HostChoice | None"]
 
 
 class BadParam(PipelineError):
@@ -49,6 +86,7 @@ class PlannedNode:
     inputs: dict[str, str]
     key: str
     material: dict
+    chosen: dict[str, HostChoice] = field(default_factory=dict)  # fields the host chose (auto)
 
 
 class Planner:
@@ -58,12 +96,21 @@ class Planner:
         spec: the parsed stages.yaml.
         project: package, fingerprint exclusions and keyed package versions.
         stages: the stage registry (a new one over ``spec`` when None).
+        host: chooses the value of a top-level param left at ``auto`` (see the module's
+            docstring); None: no choice, so ``auto`` stays and the params' checks judge it.
     """
 
-    def __init__(self, spec: PipelineSpec, project: Project, stages: StageRegistry | None = None):
+    def __init__(
+        self,
+        spec: PipelineSpec,
+        project: Project,
+        stages: StageRegistry | None = None,
+        host: HostChooser | None = None,
+    ):
         self.spec = spec
         self.project = project
         self.stages = stages or StageRegistry(spec)
+        self.host = host
         self._code_memo: dict[str, dict[str, str]] | None = None  # see _one_pass
 
     def check_profile(self, profile: str) -> str:
@@ -73,16 +120,38 @@ class Planner:
         return profile
 
     def resolve_params(self, stage_name: str, profile: str, *layers: dict, where: str = "") -> Any:
-        """Dataclass defaults <- stages.yaml profile values <- each layer in turn."""
+        """Dataclass defaults <- stages.yaml profile values <- each layer in turn (a param left
+        at ``auto`` takes the host's choice)."""
+        return self._resolve(stage_name, profile, layers, where)[0]
+
+    def _resolve(
+        self, stage_name: str, profile: str, layers: tuple[dict, ...], where: str = ""
+    ) -> tuple[Any, dict[str, HostChoice]]:
+        """``resolve_params``, and the fields the host chose (field -> its choice)."""
         stage = self.stages.get(stage_name)
         decl = self.spec.stages[stage_name]
         values = nest_params(decl.profile_params.get(self.check_profile(profile), {}))
         for layer in layers:
             values = deep_merge(values, nest_params(layer))
+        chosen = self.choose(values)
+        values.update((name, choice.value) for name, choice in chosen.items())
         try:
-            return make_params(stage.params_type, values, where or stage_name)
+            return make_params(stage.params_type, values, where or stage_name), chosen
         except ParamError as e:
             raise BadParam(e) from None
+
+    def choose(self, values: dict) -> dict[str, HostChoice]:
+        """The host's choice for each top-level value of ``values`` that is ``auto`` (those
+        the host has no choice for are left out)."""
+        if self.host is None:
+            return {}
+        chosen = {}
+        for name, value in values.items():
+            if isinstance(value, str) and value == AUTO:
+                choice = self.host(name)
+                if choice is not None:
+                    chosen[name] = choice
+        return chosen
 
     @contextmanager
     def _one_pass(self) -> Iterator[None]:
@@ -172,16 +241,12 @@ class Planner:
             {"seed": seed} if seed is not None and has_field(stage.params_type, "seed") else {}
         )
         requested = (decl.params, seed_layer, override)
-        params = self.resolve_params(
-            decl.stage,
-            profile,
-            self._derived(stage, decl.stage, profile, upstream, requested, name),
-            *requested,
-            where=name,
-        )
+        derived = self._derived(stage, decl.stage, profile, upstream, requested, name)
+        params, chosen = self._resolve(decl.stage, profile, (derived, *requested), name)
         input_keys = {inp: done[up].key for inp, up in decl.inputs.items()}
         material = self.key_material(stage, params, input_keys)
-        return PlannedNode(name, stage, params, dict(decl.inputs), digest_json(material), material)
+        key = digest_json(material)
+        return PlannedNode(name, stage, params, dict(decl.inputs), key, material, chosen)
 
     def plan_stage(
         self,
@@ -204,17 +269,19 @@ class Planner:
         check_inputs(stage, inputs, f"stage {stage_name}")
         upstream = {n: _stage_and_params(source) for n, source in inputs.items()}
         derived = self._derived(stage, stage_name, profile, upstream, (values,), stage_name)
-        params = self.resolve_params(stage_name, profile, derived, values)
+        params, chosen = self._resolve(stage_name, profile, (derived, values))
         material = self.key_material(stage, params, {n: s.key for n, s in inputs.items()})
         sources = {n: s.node if isinstance(s, PlannedNode) else s.key for n, s in inputs.items()}
-        return PlannedNode(stage_name, stage, params, sources, digest_json(material), material)
+        key = digest_json(material)
+        return PlannedNode(stage_name, stage, params, sources, key, material, chosen)
 
     def replan(self, ref_manifest: dict) -> PlannedNode:
         """Re-plan a finished artifact from its manifest alone (to rebuild it in place).
 
         Every parameter is taken from the manifest, so profiles and ``input_defaults`` play
-        no part; inputs are named by key (``PlannedNode.inputs``: input name -> key), as a
-        stage command's given artifacts are.
+        no part (nor the host: what it chose is in the params; the manifest's ``chosen``
+        says so again); inputs are named by key (``PlannedNode.inputs``: input name -> key),
+        as a stage command's given artifacts are.
 
         Raises:
             PipelineError: the manifest lacks a field, or the key recomputed with today's
@@ -239,7 +306,11 @@ class Planner:
                 f"cannot rebuild {where} to the same key: the code or package versions changed "
                 f"since it was built ({why}); rebuild it with repro"
             )
-        return PlannedNode(m["node"], stage, params, dict(input_keys), key, material)
+        chosen = {
+            name: HostChoice.parse(material["params"].get(name), text)
+            for name, text in (m.get("chosen") or {}).items()
+        }
+        return PlannedNode(m["node"], stage, params, dict(input_keys), key, material, chosen)
 
     def _derived(
         self,

@@ -250,7 +250,7 @@ class Runner:
     ) -> dict:
         """The manifest fields of a node's artifact, before the store adds files and timing."""
         params = planned.material["params"]
-        return {
+        manifest = {
             "node": planned.node,
             "profile": profile,
             "material": planned.material,
@@ -259,6 +259,9 @@ class Runner:
             "inputs": {n: {"stage": r.stage, "key": r.key} for n, r in inputs.items()},
             "provenance": self.provenance(device),
         }
+        if planned.chosen:  # params left at auto: the value the host chose and why
+            manifest["chosen"] = {name: str(c) for name, c in sorted(planned.chosen.items())}
+        return manifest
 
     def git_state(self) -> dict:
         """The checkout's commit and dirty flag, read once: at this runner's first build, the
