@@ -70,7 +70,7 @@ def repro(
         plan = pipeline.plan(target, prof, overrides, seed)
     if common.dry_run:
         ui.note_if_no_store(pipeline)
-        print_status(target, prof, pipeline.status(plan, prof), common.json_out, why=True)
+        print_status(target, prof, pipeline.status(plan, prof), common.json_out, True, plan)
         return
     # a variant no target reaches is the user's: keep it
     user = "repro" if overrides or seed is not None else None
@@ -164,7 +164,7 @@ def status(
     pipeline, prof = common.open(existing=True)
     with Given({"seed": ("--seed", seed)}).named():
         plan = pipeline.plan(target, prof, set_overrides(set_), seed)
-    print_status(target, prof, pipeline.status(plan, prof), common.json_out, why)
+    print_status(target, prof, pipeline.status(plan, prof), common.json_out, why, plan)
 
 
 @command(omit=("dry_run", "device", "threads", "json_out"))
@@ -216,7 +216,7 @@ def report(
     *,
     common: Common,
 ) -> None:
-    """Rebuild the paper's tables and figures (Tables 2, 5, 44, cost; Figs. 4, 6, 7, 8) from
+    """Rebuild the paper's tables and figures (Tables 2, 5, 44, cost; Figures 4, 6, 7, 8) from
     whatever the store holds, beside the paper's own numbers; missing cells are marked with
     the repro command that builds them. The report is itself a cached artifact (a rerun with
     no new artifacts is a cache hit); its files are copied to --out. With --runs or

@@ -7,15 +7,50 @@ from domain_pipe.store.pipeline import NodeStatus, Outcome, PlannedNode
 
 
 def print_status(
-    target: str, profile: str, statuses: list[NodeStatus], json_out: bool, why: bool
+    target: str,
+    profile: str,
+    statuses: list[NodeStatus],
+    json_out: bool,
+    why: bool,
+    plan: list[PlannedNode] = (),
 ) -> None:
-    """One line per planned node: state, node, stage/key (and why it is stale)."""
+    """One line per planned node: state, node, stage/key (and why it is stale); then a line
+    per param the host chose for nodes of ``plan`` left at ``auto`` (``precision bf16 (auto:
+    this CPU has avx512_bf16), 30 node(s)``), none when nothing was at auto. ``--json``: the
+    same as ``chosen`` ({field: "bf16 (auto: ...)"}, empty when nothing was)."""
+    chosen = host_choices(plan)
     if json_out:
-        ui.emit_json({"target": target, "profile": profile, "stages": [vars(s) for s in statuses]})
+        ui.emit_json(
+            {
+                "target": target,
+                "profile": profile,
+                "stages": [vars(s) for s in statuses],
+                "chosen": {name: text for name, (text, _) in chosen.items()},
+            }
+        )
         return
     for s in statuses:
         reason = f"  ({s.why})" if why and s.why else ""
         print(f"{s.state:<8} {s.node:<24} {s.stage}/{s.key}{reason}")
+    for name, (text, count) in chosen.items():
+        print(f"{name} {text}, {count} node(s)")
+
+
+def host_choices(plan: list[PlannedNode]) -> dict[str, tuple[str, int]]:
+    """field -> (what the host chose for it, ``bf16 (auto: ...)``; how many nodes of ``plan``
+    took it), in field order."""
+    found: dict[str, dict[str, int]] = {}
+    for planned in plan:
+        for name, choice in getattr(planned, "chosen", {}).items():
+            texts = found.setdefault(name, {})
+            texts[str(choice)] = texts.get(str(choice), 0) + 1
+    return {name: ("; ".join(texts), sum(texts.values())) for name, texts in sorted(found.items())}
+
+
+def precision_text(planned: PlannedNode) -> str:
+    """A planned run's precision, with the host's reason where ``auto`` chose it."""
+    choice = getattr(planned, "chosen", {}).get("precision")
+    return str(choice) if choice is not None else str(planned.params.precision)
 
 
 def final_outputs(plan: list[PlannedNode], outcomes: list[Outcome]) -> list[tuple[str, str]]:

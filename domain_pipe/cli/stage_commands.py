@@ -32,7 +32,7 @@ from domain_pipe.cli.options import (
     stack_seeds,
     with_fields,
 )
-from domain_pipe.cli.show import headline, print_status
+from domain_pipe.cli.show import headline, precision_text, print_status
 from domain_pipe.core.errors import UserError
 from domain_pipe.orchestration import workflows
 from domain_pipe.store.pipeline import ArtifactRef, PlannedNode
@@ -59,7 +59,7 @@ def build(
     """
     if common.dry_run:
         ui.note_if_no_store(pipeline)
-        print_status(name, profile, pipeline.status(plan, profile), common.json_out, why=True)
+        print_status(name, profile, pipeline.status(plan, profile), common.json_out, True, plan)
         return None
     device = common.compute()
     ui.warn_emulated_bf16(pipeline, plan, device)
@@ -237,7 +237,7 @@ def eval_model_error(
     *,
     common: Common,
 ) -> None:
-    """Cumulative model error vs the true simulator for H = 1, 3, 5, 7 (paper Fig. 4).
+    """Cumulative model error vs the true simulator for H = 1, 3, 5, 7 (the paper's Figure 4).
 
     \b
     Examples:
@@ -488,7 +488,7 @@ def describe_training(plan: list[PlannedNode], spec: str) -> str:
     backup = "entropy" if method.sac.backup_entropy else "deterministic"
     return (
         f"train-policy: {ALGO_NAMES[method.algo]} {penalty} H={method.rollout_length} "
-        f"{backup} backup steps={method.total_steps} {plan[-1].params.precision} "
+        f"{backup} backup steps={method.total_steps} {precision_text(plan[-1])} "
         f"{seeds} on {spec} ({where})"
     )
 

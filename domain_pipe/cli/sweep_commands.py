@@ -200,7 +200,7 @@ def run_grid(
         ui.note_if_no_store(pipeline)
         nodes = [p for chain in plan.chains for p in chain]
         nodes += [c.planned for c in plan.cells] + [plan.table]
-        print_status(name, prof, pipeline.status(nodes, prof), common.json_out, why=True)
+        print_status(name, prof, pipeline.status(nodes, prof), common.json_out, True, nodes)
         return
     cell_threads, run, warning = where.resolve(len(plan.cells))
     if warning:
@@ -414,9 +414,10 @@ def robustness_command(
     *,
     common: Common,
 ) -> None:
-    """Fig. 8 for one policy: its normalised score under a gravity × friction grid, and under
-    RA and AD observation attacks over ε. Each cell is its own cached artifact
-    (eval-robustness); the tables and the figure are the robustness artifact.
+    """Test one policy's robustness (the paper's Figure 8): its normalised score under a
+    gravity × friction grid, and under RA and AD observation attacks over ε. Each cell is its
+    own cached artifact (eval-robustness); the tables and the figure are the robustness
+    artifact.
 
     \b
     Examples:

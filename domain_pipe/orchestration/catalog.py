@@ -453,6 +453,7 @@ def describe(
         "files": files,
         "metrics": m.get("metrics") or {},
         "resolved": m.get("resolved") or {},  # what params left at none resolved to (ω, ...)
+        "chosen": m.get("chosen") or {},  # params left at auto: what the host chose, and why
         "provenance": {
             "commit": prov.get("commit"),
             "dirty": prov.get("dirty"),
@@ -589,6 +590,16 @@ def _provenance(p: Mapping) -> str:
     return ", ".join(parts)
 
 
+def _ran_at(info: Mapping[str, Any]) -> list[tuple[str, str]]:
+    """``show``'s line of the precision a run trained at (``bf16 (auto: this CPU has
+    avx512_bf16)`` where the host chose it), and of any other param the host chose."""
+    chosen = dict(info.get("chosen") or {})
+    params = info.get("params") or {}
+    if "precision" in params:
+        chosen.setdefault("precision", str(params["precision"]))
+    return sorted(chosen.items())
+
+
 def format_show(info: dict) -> list[str]:
     """``describe``'s dict as plain-text lines: a summary block, then params, inputs, outputs,
     files and metrics, each aligned."""
@@ -604,6 +615,7 @@ def format_show(info: dict) -> list[str]:
             for label, name in (("main params", "params"), ("score", "score"))
             if stage_summary.get(name)
         ],
+        *_ran_at(info),
         ("created", f"{created} (took {wall})" if wall else created),
         ("size", human_size(int(info.get("bytes", 0)))),
         ("user run", _made_by(info)),

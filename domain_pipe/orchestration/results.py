@@ -270,10 +270,26 @@ def _records(bundle: Path) -> list[ArtifactRef]:
     return refs
 
 
-def params_match(ref: ArtifactRef, node: str, params: dict) -> bool:
+def params_match(ref: ArtifactRef, node: str, params: dict, chosen: Iterable[str] = ()) -> bool:
     """Whether a record is a node's result made by other code: the same node and the same
-    resolved params (its key differs only by the code and versions it was built with)."""
-    return ref.manifest.get("node") == node and ref.manifest.get("params") == params
+    resolved params (its key differs only by the code and versions it was built with).
+
+    Args:
+        chosen: top-level params the host chose for the plan (left at ``auto``: the cpu
+            profile's precision); a record that differs in those alone matches too (built
+            where the host chose otherwise: bf16 on a CPU with bf16 units).
+    """
+    if ref.manifest.get("node") != node:
+        return False
+    theirs = ref.manifest.get("params")
+    if theirs == params:
+        return True
+    skip = set(chosen)
+    if not skip or not isinstance(theirs, dict):
+        return False
+    return {k: v for k, v in theirs.items() if k not in skip} == {
+        k: v for k, v in params.items() if k not in skip
+    }
 
 
 def built_nodes(
@@ -281,7 +297,9 @@ def built_nodes(
 ) -> tuple[list[ArtifactRef], int]:
     """The artifacts of a plan's nodes: the one with the node's key when cached, else the
     newest of the same node with the same params (built by other code: a store that spans
-    commits). Returns: (those artifacts, how many nodes have none).
+    commits), else the newest whose params differ only in those the host chose for the plan
+    (``PlannedNode.chosen``: built where ``precision: auto`` chose otherwise). Returns: (those
+    artifacts, how many nodes have none).
 
     Args:
         plan, states: a target's ``PlannedNode`` list and its ``Pipeline.status``.
@@ -291,14 +309,16 @@ def built_nodes(
     found, unbuilt = [], 0
     for planned, state in zip(plan, states, strict=True):
         ref = by_key.get(planned.key) if state.state == "cached" else None
-        if ref is None:
-            params = planned.material["params"]
-            same = [
-                r
-                for r in artifacts
-                if r.stage == planned.stage.name and params_match(r, planned.node, params)
-            ]
-            ref = max(same, key=_finished, default=None)
+        params = planned.material["params"]
+        for chosen in ((), getattr(planned, "chosen", {})):
+            if ref is None:
+                same = [
+                    r
+                    for r in artifacts
+                    if r.stage == planned.stage.name
+                    and params_match(r, planned.node, params, chosen)
+                ]
+                ref = max(same, key=_finished, default=None)
         if ref is None:
             unbuilt += 1
         else:

@@ -359,7 +359,8 @@ def report_inputs(
 
     A node's artifact is the store's (``use_store``) or a results bundle's record with its key;
     else a record of the same node with the same resolved params, built by other code (another
-    commit: its key differs by the code fingerprint alone).
+    commit: its key differs by the code fingerprint alone); else one whose params differ only
+    in those the host chose (``precision: auto``: bf16 records read on a CPU without bf16 units).
     """
     from domain_pipe.orchestration.results import params_match
     from domain_pipe.stages.report import input_name
@@ -377,13 +378,14 @@ def report_inputs(
             if state is not None and state.state == "cached":
                 ref = pipeline.store.get(planned.stage.name, planned.key)
             ref = ref or by_key.get(planned.key)
-            if ref is None:
-                params = planned.material["params"]
-                ref = next(
+            params = planned.material["params"]
+            for chosen in ((), planned.chosen):
+                ref = ref or next(
                     (
                         r
                         for r in results
-                        if r.stage == planned.stage.name and params_match(r, planned.node, params)
+                        if r.stage == planned.stage.name
+                        and params_match(r, planned.node, params, chosen)
                     ),
                     None,
                 )
