@@ -243,8 +243,10 @@ def command(
 
 @functools.cache
 def _default_planner() -> Planner:
-    """A planner over the graph a command uses without --graph (loaded once per process)."""
-    return Planner(load_pipeline(find_graph(None)), PROJECT)
+    """A planner over the graph a command uses without --graph (loaded once per process); a
+    param at ``auto`` resolves as for ``--device cpu`` (no torch; help shows ``auto`` itself)."""
+    host = PROJECT.host("cpu") if PROJECT.host else None
+    return Planner(load_pipeline(find_graph(None)), PROJECT, host=host)
 
 
 _PROFILE_MARK = re.compile(r"<per-profile ([\w-]+) ([\w.]+)>")

@@ -17,7 +17,7 @@ from rich.markup import escape
 
 from domain_pipe.core.errors import CommandError, UserError
 from domain_pipe.core.graph_file import find_graph
-from domain_pipe.core.host import EMULATED, Host, cpu_has_bf16_units
+from domain_pipe.core.host import EMULATED, cpu_has_bf16_units
 from domain_pipe.core.project import PROJECT
 from domain_pipe.core.runtime import set_threads
 from domain_pipe.store.pipeline import Hooks, Outcome, Pipeline, PlannedNode
@@ -71,7 +71,8 @@ def open_pipeline(
         raise UserError(f"--store {root}: {above} is a file, not a directory")
     if existing and not root.is_dir():
         raise UserError(f"--store {root}: no store there (nothing was built with this --store)")
-    return _open_pipeline(graph or find_graph(GlobalOptions.graph), root, PROJECT, Host(device))
+    host = PROJECT.host(device) if PROJECT.host else None
+    return _open_pipeline(graph or find_graph(GlobalOptions.graph), root, PROJECT, host)
 
 
 def note_if_no_store(pipeline: Pipeline) -> None:

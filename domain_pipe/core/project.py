@@ -7,6 +7,7 @@ The store (``domain_pipe.store``) knows nothing of this project; every caller ha
 from __future__ import annotations
 
 from domain_pipe.core.graph_file import source_root
+from domain_pipe.core.host import Host
 from domain_pipe.core.runtime import runtime_info
 from domain_pipe.store.project import Project
 
@@ -35,5 +36,6 @@ PROJECT = Project(
     verify_hint="run `domain-pipe verify --repair` to rebuild it",
     hang_env="DOMAIN_PIPE_TEST_HANG_AT",  # test hook: block at a named point so a test can kill -9
     runtime=runtime_info,  # torch's thread count in every manifest
+    host=Host,  # precision: auto -> bf16 where the device multiplies it natively, else fp32
 )
 """What enters keys and manifests, and the store's messages, for domain-pipe."""

@@ -60,8 +60,8 @@ class Pipeline:
         store: where artifacts live.
         project: package, fingerprint exclusions, keyed/recorded packages, git checkout
             (the default is neutral: nothing project-specific).
-        host: chooses the value of params left at ``auto`` when planning (``plan.py``);
-            None: no choice.
+        host: chooses the value of params left at ``auto`` when planning (``plan.py``)
+            [default: the project's, for device ``auto``; none without one].
     """
 
     def __init__(
@@ -75,6 +75,8 @@ class Pipeline:
         self.store = store
         self.project = project
         self.stages = StageRegistry(spec)
+        if host is None and project.host is not None:
+            host = project.host("auto")
         self.planner = Planner(spec, project, self.stages, host)
         self.runner = Runner(store, project, spec.path)
         # planning and running are the planner's and the runner's own methods, not wrappers

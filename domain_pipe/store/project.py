@@ -31,6 +31,9 @@ class Project:
             (so a test can kill it there); None disables the hook.
         runtime: returns the process's compute settings for each manifest's provenance
             (e.g. thread counts); None records none.
+        host: for a device (``auto``, ``cpu``, ``cuda``), the chooser of the params a plan
+            leaves at ``auto`` (``plan.HostChooser``); a ``Pipeline`` given none uses
+            ``host("auto")``. None: no choice (``auto`` stays, and the params' checks judge it).
     """
 
     package: str | None = None
@@ -42,6 +45,7 @@ class Project:
     verify_hint: str = "verify the store"
     hang_env: str | None = None
     runtime: Callable[[], dict] | None = None
+    host: Callable[[str], Callable] | None = None
 
     def package_of(self, module: str) -> str:
         """The package fingerprinted for a stage implemented in ``module``."""

@@ -162,6 +162,7 @@ def test_warn_emulated_bf16_names_the_bf16_runs_to_build_on_a_cpu_without_units(
     ui.warn_emulated_bf16(pipeline, plan, "cpu")
     err = capsys.readouterr().err
     assert err.startswith("warning: 2 run(s) (c, ...) train at bf16") and err.count("\n") == 1
+    assert "16–24× slower than fp32 (measured on an AVX2 Zen 3)" in " ".join(err.split())
     ui.warn_emulated_bf16(pipeline, plan, "cuda")  # a GPU has its own bf16 units
     ui.warn_emulated_bf16(pipeline, plan[:2], "cpu")  # nothing at bf16 left to build
     monkeypatch.setattr(ui, "cpu_has_bf16_units", lambda: True)

@@ -104,7 +104,9 @@ def test_auto_device_asks_cuda_only_with_a_sign_of_a_gpu(tmp_path) -> None:
     # a driver but no usable device: the CPU's flags decide, as setup_compute falls back to cpu
     gone = Host("auto", cpuinfo=zen3, driver=driver, cuda=lambda: (False, False, ""))
     assert gone("precision").value == "fp32" and "CPU" in gone("precision").reason
-    smi = Host("auto", cpuinfo=zen3, which=lambda n: f"/usr/bin/{n}", cuda=lambda: (True, True, "A"))
+    smi = Host(
+        "auto", cpuinfo=zen3, which=lambda n: f"/usr/bin/{n}", cuda=lambda: (True, True, "A")
+    )
     assert smi("precision").value == "bf16"
 
 
@@ -153,7 +155,9 @@ def test_an_evidence_run_follows_the_host_and_records_why(spec) -> None:
     forced = _planner(spec, "fp32").plan(node, "cpu", {node: {"precision": "bf16"}})[-1]
     assert forced.key == by["bf16"].key and not forced.chosen
     # --set NODE.precision=auto asks the host again, over a node's own value
-    toy = _planner(spec, "bf16").plan("toy-domain-s0", "cpu", {"toy-domain-s0": {"precision": "auto"}})
+    toy = _planner(spec, "bf16").plan(
+        "toy-domain-s0", "cpu", {"toy-domain-s0": {"precision": "auto"}}
+    )
     assert toy[-1].params.precision == "bf16" and "precision" in toy[-1].chosen
     # upstream stages have no precision at auto: the same keys under either host
     assert _keys(_planner(spec, "bf16").plan(node, "cpu")[:-1]) == _keys(

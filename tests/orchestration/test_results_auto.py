@@ -22,7 +22,9 @@ NODE = "t2-mopo-hopper-medium-replay-s0"
 
 def _fixed(value: str):
     def choose(field: str) -> HostChoice | None:
-        return HostChoice(value, f"faked {value}", ("fp32", "bf16")) if field == "precision" else None
+        return (
+            HostChoice(value, f"faked {value}", ("fp32", "bf16")) if field == "precision" else None
+        )
 
     return choose
 
