@@ -20,10 +20,10 @@ run's bare 8064×256×256 matmul) and ``matmul_share`` (matmul self time / every
 under torch.profiler; aten::addmm / mm / bmm / baddbmm). bf16 rows (``NAME-bf16``: the update
 under ``--precision bf16``) are timed only where the CPU has bf16 matmul units (``amx_bf16`` or
 ``avx512_bf16`` in /proc/cpuinfo), on a GPU, or with ``--bf16``: elsewhere torch emulates bf16
-and it is much slower than fp32 (updates 16–24× slower on an AVX2 Zen 3). ``*-seeds5`` rows (5
-seeds as one ``SeedStack``; their updates/s counts stack steps, so a seed's throughput is 5× it)
-are timed on CUDA or with ``--stacked``, at the paper's sizes; ``domain-compiled``
-(``torch.compile``d update) with ``--compile``.
+and it is 16–24× slower than fp32. ``*-seeds5`` rows (5 seeds as one ``SeedStack``; their
+updates/s counts stack steps, so a seed's throughput is 5× it) are timed on CUDA or with
+``--stacked``, at the paper's sizes; ``domain-compiled`` (``torch.compile``d update) with
+``--compile``.
 
 Usage: python benchmarks/bench_update.py [--sizes paper,cpu,smoke] [--threads N] [--json]
        [--device cpu|cuda] [--bf16] [--stacked] [--compile] [--quick] [--updates N] [--rounds N]
