@@ -129,11 +129,13 @@ def run_seeds(ctxs: list[RunContext]) -> list[StageResult]:
     if not env_name:
         raise UserError("train-policy needs a dataset whose env is known")
     seeds = [ctx.params.seed for ctx in ctxs]
+    penalty = (  # the fields the algo's penalty reads: MOPO has no λ and no ω
+        f"λ={method.cql_lambda} ω={method.omega_mode} at {method.omega_at_mode}"
+        if method.uses_critic_penalty
+        else f"c={method.mopo_penalty} (reward penalty)"
+    )
     first.log(
-        f"{method.algo}: λ={method.cql_lambda} H={method.rollout_length} "
-        f"ω={method.omega_mode or 'none (reward penalty)'}"
-        f"{f' at {method.omega_at_mode}' if method.uses_critic_penalty else ''} "
-        f"on {meta.get('source') or env_name}"
+        f"{method.algo}: {penalty} H={method.rollout_length} on {meta.get('source') or env_name}"
         + (f", seeds {','.join(map(str, seeds))} as one stack" if len(ctxs) > 1 else "")
     )
     for ctx in ctxs:  # readable while the run goes on (compare --plot reads published runs)

@@ -7,6 +7,7 @@ import torch
 
 from domain_pipe.agents.model_based_config import PUBLISHED_SETTINGS
 from domain_pipe.core.graph_file import find_graph
+from domain_pipe.core.project import PROJECT
 from domain_pipe.data.resolve import MOPO_HYPERPARAMETERS, paper_hyperparameters
 from domain_pipe.stages.train_policy import run_defaults
 from domain_pipe.store.pipeline import Hooks, Pipeline, load_pipeline
@@ -126,8 +127,18 @@ def _records(ref) -> list[dict]:
 
 @pytest.mark.parametrize("algo", ["combo", "mopo"])
 def test_baselines_run_on_the_same_engine(tmp_path, toy_inputs, algo):
-    _, planned, go = _train(tmp_path, toy_inputs, {"method.algo": algo})
+    hooks = Hooks()
+    lines: list[str] = []
+    hooks.log = lines.append
+    _, planned, go = _train(tmp_path, toy_inputs, {"method.algo": algo}, hooks)
     outcome = go()
+    method = planned.params.method
+    # the run's first line names the fields its penalty reads: MOPO's c, not λ or ω
+    if algo == "mopo":
+        assert lines[0].startswith(f"mopo: c={method.mopo_penalty} (reward penalty) H=")
+        assert "λ" not in lines[0] and "ω" not in lines[0]
+    else:
+        assert lines[0].startswith(f"combo: λ={method.cql_lambda} ω={method.omega_mode} at ")
     assert outcome.ref.manifest["params"]["method"]["algo"] == algo
     assert outcome.ref.manifest["metrics"]["evaluations"] == 3
     curve = outcome.ref.file("learning_curve")
@@ -185,8 +196,8 @@ def test_run_defaults_pick_the_runs_own_baseline_settings() -> None:
 def test_the_graphs_baselines_plan_as_published_and_the_profiles_sizes_win(tmp_path) -> None:
     """Table 2's COMBO and MOPO nodes get their published settings and per-dataset weights;
     the smoke profile's 64-unit networks win over COMBO's 3 × 256; the same-engine ablation
-    keeps DOMAIN's settings."""
-    pipeline = Pipeline(load_pipeline(find_graph()), Store(tmp_path / "store"))
+    keeps DOMAIN's settings (the project's host resolves the cpu profile's precision: auto)."""
+    pipeline = Pipeline(load_pipeline(find_graph()), Store(tmp_path / "store"), PROJECT)
 
     def method(node: str, profile: str):
         return next(p for p in pipeline.plan(node, profile) if p.node == node).params.method
