@@ -2,7 +2,8 @@
 
 Imports point down: a module imports from its own layer or a lower one, never a higher one;
 ``agents`` and ``dynamics`` share a layer but do not import each other (agents take a
-``ModelEnvLike`` protocol); ``store`` imports nothing of the project outside itself.
+``ModelEnvLike`` protocol); ``probes`` (tools that look at the engine) sit above them, so the
+engine never imports them; ``store`` imports nothing of the project outside itself.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("envs",),
     ("data",),
     ("agents", "dynamics"),
+    ("probes",),
     ("report",),
     ("stages",),
     ("orchestration",),

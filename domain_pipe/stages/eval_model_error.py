@@ -40,8 +40,8 @@ def _policy(params: EvalModelErrorParams, ctx: RunContext, act_dim: int):
     actions, or behaviour cloning of the dataset."""
     import torch
 
-    from domain_pipe.agents.bc import fit_bc
     from domain_pipe.agents.model_based import ModelBasedAgent
+    from domain_pipe.probes.bc import fit_bc
 
     if ("policy" in ctx.inputs) != (params.policy == "agent"):
         raise UserError("eval-model-error: policy 'agent' and a policy input go together")

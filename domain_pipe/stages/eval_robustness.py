@@ -2,7 +2,7 @@
 
 Inputs ``policy`` (a train-policy artifact) and ``dataset`` (its data: the per-dimension
 observation std that scales the attacks). A cell scales gravity and friction
-(``envs/physics.py``) and/or attacks the observations the policy sees (``agents/attacks.py``:
+(``envs/physics.py``) and/or attacks the observations the policy sees (``probes/attacks.py``:
 RA or AD with the box ±ε·std), then runs ``episodes`` deterministic episodes from reset seeds
 that are the same for every cell of a seed, so cells differ only in the perturbation (at
 ε = 0 and scales 1 every cell equals the clean score).
@@ -15,11 +15,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from domain_pipe.agents.attack_config import ATTACKS
 from domain_pipe.core.errors import UserError
 from domain_pipe.data.checks import require_choice, require_nonnegative, require_positive
 from domain_pipe.data.d4rl import read_d4rl
 from domain_pipe.data.scores import normalized_score
+from domain_pipe.probes.attack_config import ATTACKS
 from domain_pipe.store.stage import RunContext, StageResult, StageSpec
 
 RETURNS_FILE = "returns.json"
@@ -55,11 +55,11 @@ def _sample_std(values: list[float]) -> float | None:
 def run(ctx: RunContext) -> StageResult:
     import torch
 
-    from domain_pipe.agents.attacks import ObservationAttack
     from domain_pipe.agents.evaluation import evaluate_policy
     from domain_pipe.agents.model_based import ModelBasedAgent
     from domain_pipe.envs.make import make_env
     from domain_pipe.envs.physics import scale_physics
+    from domain_pipe.probes.attacks import ObservationAttack
 
     params: RobustnessCellParams = ctx.params
     policy, dataset = ctx.inputs["policy"], ctx.inputs["dataset"]

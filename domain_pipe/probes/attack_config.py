@@ -1,4 +1,4 @@
-"""The observation attacks' names, apart from their torch implementation (``agents/attacks.py``)
+"""The observation attacks' names, apart from their torch implementation (``probes/attacks.py``)
 so that planning a robustness cell, which validates its params, imports no torch."""
 
 from __future__ import annotations

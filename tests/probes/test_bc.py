@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 import torch
 
-from domain_pipe.agents.bc import BCPolicy, fit_bc
 from domain_pipe.data.batch import TransitionBatch
+from domain_pipe.probes.bc import BCPolicy, fit_bc
 
 OBS_DIM, ACT_DIM, SIZE = 4, 2, 512
 HIDDEN = 32

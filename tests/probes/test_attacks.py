@@ -6,13 +6,13 @@ import numpy as np
 import pytest
 import torch
 
-from domain_pipe.agents.attacks import (
+from domain_pipe.agents.networks import TanhGaussianActor
+from domain_pipe.probes.attacks import (
     ObservationAttack,
     adversarial_delta,
     jeffreys,
     random_delta,
 )
-from domain_pipe.agents.networks import TanhGaussianActor
 
 OBS, ACT = 11, 3
 

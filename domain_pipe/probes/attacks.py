@@ -17,8 +17,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from domain_pipe.agents.attack_config import ATTACKS
 from domain_pipe.agents.networks import TanhGaussianActor
+from domain_pipe.probes.attack_config import ATTACKS
 
 
 def jeffreys(mean_p: Tensor, std_p: Tensor, mean_q: Tensor, std_q: Tensor) -> Tensor:
