@@ -6,6 +6,7 @@ only then runs it; what it builds is recorded as a user run, which ``gc`` keeps.
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Annotated, Optional
 
 import typer
@@ -89,6 +90,11 @@ def build_one(
     return outcomes[-1]
 
 
+def _given(options: dict[str, tuple], set_: list[str] | None, config: Path | None) -> Given:
+    """A command's own options (field path -> (option, value)) over its --config and --set."""
+    return Given(with_fields(options, field_options(set_, config)))
+
+
 @command()
 def make_dataset(
     env: Annotated[
@@ -141,16 +147,15 @@ def make_dataset(
     toy_only = {"episode_length": episode_length, "behaviour_std": behaviour_std}
     if env != "toy" and any(v is not None for v in toy_only.values()):
         raise UserError("--episode-length and --behaviour-std apply to the toy MDP only")
-    given = Given(
-        with_fields(
-            {
-                "transitions": ("--transitions", transitions),
-                "seed": ("--seed", seed),
-                "episode_length": ("--episode-length", episode_length),
-                "behaviour_std": ("--behaviour-std", behaviour_std),
-            },
-            field_options(set_, config),
-        )
+    given = _given(
+        {
+            "transitions": ("--transitions", transitions),
+            "seed": ("--seed", seed),
+            "episode_length": ("--episode-length", episode_length),
+            "behaviour_std": ("--behaviour-std", behaviour_std),
+        },
+        set_,
+        config,
     )
     with given.named():
         plan = workflows.plan_generated(pipeline, env, level, prof, given.values)
@@ -196,16 +201,15 @@ def fit_model(
       domain-pipe fit-model --dataset ~/data/mydata.hdf5 --env hopper --profile smoke
     """
     pipeline, prof = common.open()
-    given = Given(
-        with_fields(
-            {
-                "ensemble.max_epochs": ("--max-epochs", max_epochs),
-                "ensemble.lr": ("--lr", lr),
-                "precision": ("--precision", precision),
-                "seed": ("--seed", seed),
-            },
-            field_options(set_, config),
-        )
+    given = _given(
+        {
+            "ensemble.max_epochs": ("--max-epochs", max_epochs),
+            "ensemble.lr": ("--lr", lr),
+            "precision": ("--precision", precision),
+            "seed": ("--seed", seed),
+        },
+        set_,
+        config,
     )
     with given.named():
         plan = workflows.plan_fit_model(pipeline, dataset, prof, given.values, env)
@@ -246,15 +250,14 @@ def eval_model_error(
     if agent is not None and policy is not None:
         raise UserError("give --policy or --agent, not both")
     pipeline, prof = common.open()
-    given = Given(
-        with_fields(
-            {
-                "policy": ("--policy", policy),
-                "starts": ("--starts", starts),
-                "seed": ("--seed", seed),
-            },
-            field_options(set_, config),
-        )
+    given = _given(
+        {
+            "policy": ("--policy", policy),
+            "starts": ("--starts", starts),
+            "seed": ("--seed", seed),
+        },
+        set_,
+        config,
     )
     extra = {}
     if agent is not None:

@@ -135,14 +135,7 @@ def sweep_command(
       domain-pipe sweep table5 --profile smoke
       domain-pipe sweep table44 --executor ray --address auto --store /shared/artifacts
     """
-    where = ExecutorChoice.from_options(
-        executor,
-        common.threads,
-        workers=workers,
-        address=address,
-        cpus_per_cell=cpus_per_cell,
-        gpus_per_cell=gpus_per_cell,
-    )
+    where = _executor(common, executor, workers, address, cpus_per_cell, gpus_per_cell)
     pipeline, prof = common.open()
     if grid is not None:
         cell_options = (dataset, env, algo, lam, rollout_length, seeds, steps, precision)
@@ -175,6 +168,25 @@ def sweep_command(
         )
         plan = sweep.plan_grid(pipeline, cells, prof)
     run_grid(common, pipeline, prof, plan, "sweep", grid or "sweep", where, stack)
+
+
+def _executor(
+    common: Common,
+    kind: str,
+    workers: int | None,
+    address: str | None,
+    cpus_per_cell: float,
+    gpus_per_cell: float,
+) -> ExecutorChoice:
+    """Where the cells run, from the executor options sweep and robustness share."""
+    return ExecutorChoice.from_options(
+        kind,
+        common.threads,
+        workers=workers,
+        address=address,
+        cpus_per_cell=cpus_per_cell,
+        gpus_per_cell=gpus_per_cell,
+    )
 
 
 def run_grid(
@@ -423,14 +435,7 @@ def robustness_command(
       domain-pipe robustness --policy 3f2a... --profile smoke
       domain-pipe robustness --policy 3f2a... --gravity 1,2 --friction 1 --attacks none
     """
-    where = ExecutorChoice.from_options(
-        executor,
-        common.threads,
-        workers=workers,
-        address=address,
-        cpus_per_cell=cpus_per_cell,
-        gpus_per_cell=gpus_per_cell,
-    )
+    where = _executor(common, executor, workers, address, cpus_per_cell, gpus_per_cell)
     pipeline, prof = common.open()
     trained = workflows.stored_artifact(pipeline, "train-policy", "--policy", policy)
     env_name = (trained.manifest.get("dataset") or {}).get("env")
