@@ -117,3 +117,85 @@ def test_a_planted_import_is_caught(tmp_path: Path, importer: str, source: str, 
         assert problems == []
     else:
         assert len(problems) == 1 and why in problems[0], problems
+
+
+# Import circles, TYPE_CHECKING and function-level imports included. The one known circle is
+# type-only (the agent and SAC types named back in annotations); docs/architecture.md ("The
+# house") writes down the edit that breaks it, which waits for an engine change that moves
+# train-policy's keys anyway. A new circle fails here; the edit that breaks the known one
+# empties this list.
+KNOWN_CIRCLES = [
+    {
+        "domain_pipe.agents.model_based",
+        "domain_pipe.agents.penalty_readings",
+        "domain_pipe.agents.sac",
+        "domain_pipe.agents.seed_stack",
+    }
+]
+
+
+def _module_graph(root: Path) -> dict[str, set[str]]:
+    """{module: the project modules it imports}; ``from a import b`` counts as importing
+    ``a.b`` where that is a module (a package's submodule is not the package itself)."""
+    files = {_module_name(path, root): path for path in sorted(root.rglob("*.py"))}
+    graph = {}
+    for name, path in files.items():
+        package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+        found = set()
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Import):
+                found.update(alias.name for alias in node.names)
+            elif isinstance(node, ast.ImportFrom):
+                if node.level:
+                    base = package.split(".")[: len(package.split(".")) - node.level + 1]
+                    module = ".".join(base + ([node.module] if node.module else []))
+                else:
+                    module = node.module or ""
+                subs = [f"{module}.{alias.name}" for alias in node.names]
+                found.update([s for s in subs if s in files] or [module])
+        graph[name] = {m for m in found if m in files and m != name}
+    return graph
+
+
+def import_circles(root: Path = PACKAGE) -> list[set[str]]:
+    """The strongly connected sets of more than one module (Tarjan), in the import graph."""
+    graph, index, low, stack, on_stack, circles = _module_graph(root), {}, {}, [], set(), []
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on_stack.add(v)
+        for w in sorted(graph[v]):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on_stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            circle = set()
+            while v not in circle:
+                circle.add(stack.pop())
+            on_stack.difference_update(circle)
+            if len(circle) > 1:
+                circles.append(circle)
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return circles
+
+
+def test_no_import_circle_but_the_known_type_only_one() -> None:
+    assert import_circles() == KNOWN_CIRCLES
+
+
+def test_a_planted_import_circle_is_found(tmp_path: Path) -> None:
+    root = tmp_path / "domain_pipe"
+    (root / "core").mkdir(parents=True)
+    for name in ("__init__.py", "core/__init__.py"):
+        (root / name).write_text("")
+    (root / "core" / "a.py").write_text("from domain_pipe.core import b\n")
+    (root / "core" / "b.py").write_text(
+        "from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    from .a import X\n"
+    )
+    assert import_circles(root) == [{"domain_pipe.core.a", "domain_pipe.core.b"}]
