@@ -92,6 +92,13 @@ side's score, the difference with its interval, and the figure (docs/design.md Â
 
 Exit codes: 0 done, 2 a usage or input error (no Kit checkout, dataset not built with
 --no-build, a schedule that gives no evaluation), 1 a stage of our pipeline failed.
+
+Where each part lives (sibling scripts beside this one, which holds the command line, the run
+of both sides and ``main``): ``peer_check_settings.py`` (Kit's commit, ``KIT_SUGGESTED``,
+``KitSettings``, ``CheckError``), ``peer_check_kit.py`` (the checkout, the shims, the adapters,
+one Kit seed), ``peer_check_ours.py`` (our train-policy through the CLI; Kit's schedule from
+ours), ``peer_check_report.py`` (the table, the scores and interval, the settings, Kit's
+quirks, the plot, the JSON, the bundle) and ``peer_check_merge.py`` (``--merge``).
 """
 
 from __future__ import annotations
