@@ -17,7 +17,23 @@ a build can span days and machines, and a user can share results without weights
 An artifact is exported with everything it was made from (its inputs' records, transitively),
 so a train-policy run carries its dataset's and model's manifests: the dataset description,
 the behaviour score and the cost of each stage. Records are written whole or not at all (a
-temp directory renamed into place); exporting into an existing bundle adds to it.
+temp directory renamed into place).
+
+Rules (docs/design.md §9.5):
+
+- A bundle is read as the store is: ``load`` checks each bundle's ``bundle.json`` against its
+  records (a listed record missing, or a record not listed, refuses) and each kept file
+  against its manifest's size and sha256 (each file hashed once); a file the record left out
+  on purpose (``record.json``'s ``omitted_files``: weights, buffers, data) is not missing.
+  Anything damaged is one ``UserError`` line naming the bundle, the record (stage/key, node)
+  and the file, before anything is written.
+- Exporting into an existing bundle merges by key: the bundle is checked first, a key already
+  there with the same digests is left as it is, a key there with other bytes refuses (one key,
+  one content per bundle), and ``bundle.json`` is rewritten from the records.
+- ``--results DIR`` with no ``bundle.json`` but an ``index.json`` (``INDEX_FORMAT``) is a
+  directory of bundles: its ``read`` list, in order, is what the report reads (the first
+  bundle holding a key is read); ``not_read`` names the others with a reason. A directory of
+  bundles without index.json refuses (the order decides which copy of a key is read).
 """
 
 from __future__ import annotations
@@ -34,10 +50,13 @@ from pathlib import Path
 from domain_pipe.core.errors import UserError
 from domain_pipe.report.runs import flat_params
 from domain_pipe.store.gc import with_upstream
+from domain_pipe.store.hashing import file_sha256
 from domain_pipe.store.store import ArtifactRef
 
 FORMAT = "domain-pipe-results/1"
 INDEX = "bundle.json"
+DIR_INDEX = "index.json"  # a directory of bundles: which it holds, which a report reads, in order
+INDEX_FORMAT = "domain-pipe-results-index/1"
 RECORD = "record.json"
 MANIFEST = "manifest.json"
 # the files a record keeps: logs, tables and figures (weights .pt, data .hdf5, parquet stay)
@@ -75,12 +94,24 @@ def export(
             input no longer in the store is named in the manifest but not exported).
         to: the bundle directory: new, empty, or a bundle to add to.
     Raises:
-        UserError: ``to`` is a file or a non-empty directory that is no bundle; a kept file
+        UserError: ``to`` is a file or a non-empty directory that is no bundle; a bundle that
+            is damaged (``read_bundle``) or holds one of the keys with other bytes; a kept file
             whose bytes differ from its manifest's digest (the store needs ``verify``).
     """
     check_target(to)
     keys = with_upstream(list(store_artifacts), {ref.key for ref in roots})
     chosen = sorted((r for r in store_artifacts if r.key in keys), key=lambda r: (r.stage, r.key))
+    if (to / INDEX).is_file():  # adding to a bundle: it must be sound, and agree key by key
+        held = {ref.key: ref for ref in read_bundle(to, flag="--to")}
+        for ref in chosen:
+            there = held.get(ref.key)
+            if there is not None and _digests(there) != _digests(ref):
+                raise UserError(
+                    f"--to {to}: {ref.stage}/{ref.key} ({_node(ref)}) is already there with "
+                    f"other bytes (built on {_cpu(there)} at commit {_commit(there)}; the "
+                    f"store's on {_cpu(ref)} at {_commit(ref)}); a bundle holds one content per "
+                    "key: export into another bundle"
+                )
     new = [ref for ref in chosen if not (to / ref.stage / ref.key / MANIFEST).is_file()]
     kept_files = {ref.key: _kept_files(ref) for ref in new}  # all checked before any is written
     to.mkdir(parents=True, exist_ok=True)
@@ -208,33 +239,24 @@ class Loaded:
     # one line per key that two bundles hold with other bytes (a key names the code and the
     # inputs, not the bytes: a build on another CPU rounds otherwise); the first bundle's counts
     conflicts: list[str]
+    bundles: list[Path]  # the bundles read, in order (a directory of bundles expanded)
 
 
-def load(bundles: Sequence[Path]) -> Loaded:
+def load(paths: Sequence[Path]) -> Loaded:
     """The records of the bundles as artifacts (``path`` is the record's directory, so
     ``ref.file(name)`` reads a kept file); an artifact in several bundles counts once, by key,
     from the first bundle that holds it; where another holds the key with other file digests
-    the conflict is named, not hidden.
+    the conflict is named, not hidden. A path may be a directory of bundles (``bundles``).
 
     Raises:
-        UserError: a path that is no bundle, of another format, or a malformed record.
+        UserError: a path that is no bundle, of another format, or a damaged bundle
+            (``read_bundle``).
     """
     found: dict[str, tuple[ArtifactRef, Path]] = {}
     conflicts: list[str] = []
+    bundles = [b for path in paths for b in expand(path).read]
     for bundle in bundles:
-        index = bundle / INDEX
-        if not index.is_file():
-            raise UserError(
-                f"--results {bundle}: not a results bundle (no {INDEX}; make one with "
-                "domain-pipe export-results)"
-            )
-        try:
-            fmt = json.loads(index.read_text()).get("format")
-        except (json.JSONDecodeError, AttributeError):
-            raise UserError(f"--results {bundle}: {INDEX} is not a JSON object") from None
-        if fmt != FORMAT:
-            raise UserError(f"--results {bundle}: format {fmt!r}, this version reads {FORMAT}")
-        for ref in _records(bundle):
+        for ref in read_bundle(bundle):
             first = found.setdefault(ref.key, (ref, bundle))
             if first[0] is not ref and _digests(first[0]) != _digests(ref):
                 conflicts.append(
@@ -242,7 +264,135 @@ def load(bundles: Sequence[Path]) -> Loaded:
                     f"{first[1]} (built on {_cpu(first[0])}) and in {bundle} (on {_cpu(ref)}) "
                     f"with other bytes; this report reads {first[1]}'s"
                 )
-    return Loaded([ref for ref, _ in found.values()], conflicts)
+    return Loaded([ref for ref, _ in found.values()], conflicts, bundles)
+
+
+@dataclass
+class Bundles:
+    """What one ``--results`` path names: the bundles to read, in order, and those a directory
+    of bundles holds but does not read (name -> why)."""
+
+    read: list[Path]
+    not_read: dict[str, str]
+
+
+def expand(path: Path) -> Bundles:
+    """A bundle as itself; a directory of bundles as its ``index.json`` orders them.
+
+    Raises:
+        UserError: no bundle and no index.json; an index.json that is not this format, names a
+            bundle that is not there, or leaves out one that is.
+    """
+    if (path / INDEX).is_file():
+        return Bundles([path], {})
+    index = path / DIR_INDEX
+    held = sorted(p.parent.name for p in path.glob(f"*/{INDEX}")) if path.is_dir() else []
+    if not index.is_file():
+        if held:
+            raise UserError(
+                f"--results {path}: a directory of {len(held)} bundles but no {DIR_INDEX} to "
+                f"say which a report reads, in which order; write one ({INDEX_FORMAT}: "
+                '{"read": [...], "not_read": {name: why}}, docs/design.md §9.5) or name '
+                "each bundle with --results"
+            )
+        raise UserError(
+            f"--results {path}: not a results bundle (no {INDEX}; make one with "
+            "domain-pipe export-results) and no directory of bundles (no index.json)"
+        )
+    try:
+        data = json.loads(index.read_text())
+        fmt, read, not_read = data.get("format"), data["read"], data.get("not_read") or {}
+        if not (isinstance(read, list) and isinstance(not_read, dict)):
+            raise TypeError
+        read, not_read = [str(n) for n in read], {str(k): str(v) for k, v in not_read.items()}
+    except (json.JSONDecodeError, AttributeError, KeyError, TypeError):
+        raise UserError(
+            f"--results {index}: not a bundle index (a JSON object with format, read: [names], "
+            "not_read: {name: why})"
+        ) from None
+    if fmt != INDEX_FORMAT:
+        raise UserError(f"--results {index}: format {fmt!r}, this version reads {INDEX_FORMAT}")
+    absent = [n for n in [*read, *not_read] if n not in held]
+    if absent:
+        raise UserError(f"--results {index}: names {', '.join(absent)}, not a bundle in {path}")
+    unlisted = [n for n in held if n not in read and n not in not_read]
+    if unlisted:
+        raise UserError(
+            f"--results {index}: bundle(s) {', '.join(unlisted)} in {path} are neither in "
+            "read nor in not_read; add each to one of them"
+        )
+    return Bundles([path / n for n in read], not_read)
+
+
+def read_bundle(bundle: Path, flag: str = "--results") -> list[ArtifactRef]:
+    """A bundle's records, checked as the store checks an artifact: its bundle.json (format,
+    and the records it lists are the records there), and each record's kept files against its
+    manifest (size, then sha256; each file read once).
+
+    Raises:
+        UserError: one line naming the bundle, the record (stage/key, node) and the file.
+    """
+    index = bundle / INDEX
+    if not index.is_file():
+        raise UserError(
+            f"{flag} {bundle}: not a results bundle (no {INDEX}; make one with "
+            "domain-pipe export-results)"
+        )
+    try:
+        data = json.loads(index.read_text())
+        fmt = data.get("format")
+        listed = {f"{row['stage']}/{row['key']}": row for row in data.get("artifacts") or []}
+    except (json.JSONDecodeError, AttributeError, KeyError, TypeError):
+        raise UserError(f"{flag} {bundle}: {INDEX} is not a bundle index (damaged)") from None
+    if fmt != FORMAT:
+        raise UserError(f"{flag} {bundle}: format {fmt!r}, this version reads {FORMAT}")
+    refs = _records(bundle)
+    present = {f"{ref.stage}/{ref.key}": ref for ref in refs}
+    for name, row in listed.items():
+        if name not in present:
+            raise UserError(
+                f"{flag} {bundle}: {name} ({row.get('node') or 'no node'}) is listed in {INDEX} "
+                "but its record is missing (a damaged bundle: restore it or export it again)"
+            )
+    for name, ref in present.items():
+        if name not in listed:
+            raise UserError(
+                f"{flag} {bundle}: {name} ({_node(ref)}) is there but not listed in {INDEX} (a "
+                "record added by hand, or an export cut short: export it again)"
+            )
+    for ref in refs:
+        problem = _record_problem(ref)
+        if problem:
+            raise UserError(
+                f"{flag} {bundle}: {ref.stage}/{ref.key} ({_node(ref)}): {problem} (a damaged "
+                "bundle: restore it or export it again)"
+            )
+    return refs
+
+
+def _record_problem(ref: ArtifactRef) -> str | None:
+    """The first way a record's files differ from its manifest, or None: a kept file missing,
+    of another size or sha256; record.json unreadable. Files the record omitted are not
+    looked for."""
+    try:
+        record = json.loads((ref.path / RECORD).read_text())
+        omitted = record.get("omitted_files") or {}
+    except FileNotFoundError:
+        return f"{RECORD} is missing"
+    except (json.JSONDecodeError, UnicodeDecodeError, AttributeError):
+        return f"{RECORD} is not JSON"
+    for rel, info in sorted((ref.manifest.get("files") or {}).items()):
+        if rel in omitted:
+            continue
+        path = ref.path / rel
+        if not path.is_file():
+            return f"{rel} is missing (not among the record's omitted files)"
+        size = path.stat().st_size
+        if info.get("bytes") is not None and size != int(info["bytes"]):
+            return f"{rel} is {size} bytes, its manifest says {info['bytes']} (cut short or changed)"
+        if info.get("sha256") and file_sha256(path) != info["sha256"]:
+            return f"{rel} differs from its manifest's sha256 (changed)"
+    return None
 
 
 def _digests(ref: ArtifactRef) -> dict[str, str | None]:
@@ -253,12 +403,21 @@ def _cpu(ref: ArtifactRef) -> str:
     return (ref.manifest.get("provenance") or {}).get("cpu") or "an unknown CPU"
 
 
+def _commit(ref: ArtifactRef) -> str:
+    return ((ref.manifest.get("provenance") or {}).get("commit") or "unknown")[:12]
+
+
+def _node(ref: ArtifactRef) -> str:
+    node = ref.manifest.get("node")
+    return f"node {node}" if node else "no node"
+
+
 def _records(bundle: Path) -> list[ArtifactRef]:
     refs = []
     for path in sorted(bundle.glob(f"*/*/{MANIFEST}")):
         try:
             manifest = json.loads(path.read_text())
-        except json.JSONDecodeError:
+        except (json.JSONDecodeError, UnicodeDecodeError):
             raise UserError(f"{path}: not JSON (a damaged results bundle)") from None
         stage, key = path.parent.parent.name, path.parent.name
         if not isinstance(manifest, dict) or (manifest.get("stage"), manifest.get("key")) != (
