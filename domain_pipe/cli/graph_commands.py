@@ -208,9 +208,12 @@ def report(
         Optional[list[Path]],
         typer.Option(
             "--results",
-            help="Results bundles (from export-results) to build the report from (repeatable); "
-            "alone, or with --store beside them. A run in several counts once, by key; a "
-            "bundle's record of a node built by other code is taken by node and params.",
+            help="Results bundles (from export-results) to build the report from (repeatable), "
+            "or a directory of bundles whose index.json orders them (reports/runs); alone, or "
+            "with --store beside them. Each bundle is checked first (its index, each file's "
+            "size and sha256): a damaged one refuses. A run in several counts once, by key, "
+            "read from the first; a bundle's record of a node built by other code is taken by "
+            "node and params.",
         ),
     ] = None,
     *,
@@ -227,7 +230,8 @@ def report(
     Examples:
       domain-pipe report --profile smoke
       domain-pipe repro paper --profile cpu && domain-pipe report --profile cpu
-      domain-pipe report --profile cpu --results reports/runs/hopper --results reports/runs/toy
+      domain-pipe report --profile cpu --results reports/runs --out reports
+      domain-pipe report --profile cpu --results reports/runs/toy --out /tmp/toy-report
       domain-pipe report --runs 6e5b --runs 3c76
     """
     if out is not None and out.exists() and not out.is_dir():
@@ -240,10 +244,7 @@ def report(
         report_from_results(pipeline, prof, results, use_store, out, common.json_out)
         return
     if not any(True for _ in pipeline.store.artifacts()):
-        raise UserError(
-            f"--store {pipeline.store.root}: no artifacts there, nothing to report (build "
-            "something first, e.g. domain-pipe repro toy, or give the store that holds them)"
-        )
+        raise UserError(no_store_message(pipeline.store.root, prof))
     if runs or all_runs:
         report_runs(pipeline, runs or [], all_runs, out, common.json_out)
         return
@@ -253,9 +254,14 @@ def report(
     outcome = pipeline.execute(planned, inputs, prof, "cpu", ui.RichHooks(), user="report")
     ref = outcome.ref
     prov = ref.manifest["provenance"]
-    source = f"report artifact `{ref.key}` (store `{store_label(pipeline.store.root)}`)"
+    used = list({r.key: r for r in inputs.values()}.values())
+    source = (
+        f"{len(used)} artifacts of store `{store_label(pipeline.store.root)}` (report artifact "
+        f"`{ref.key}`)"
+    )
     head = report_head(prof, pipeline.spec.profiles[prof], prov, source)
-    written = publish_report(ref.path, ref.manifest["outputs"].values(), out, head)
+    provenance = provenance_block(results_commits(used), [], {}, [])
+    written = publish_report(ref.path, ref.manifest["outputs"].values(), out, head, provenance)
     if common.json_out:
         ui.emit_json(
             {**outcome.as_json(), "out": str(out), "files": [str(out / f) for f in written]}
@@ -322,25 +328,30 @@ def report_from_results(
         "report", profile, {"profile": profile, "missing": missing}, inputs
     )
     used = list({ref.key: ref for ref in inputs.values()}.values())
-    built = "; ".join(
-        f"`{(c['commit'] or 'unknown')[:12]}` ({', '.join(c['cpus'])}; {c['artifacts']} "
-        f"artifacts, {c['first'] or '?'} to {c['last'] or '?'})"
-        for c in results.commits(used)
-    )
+    not_read = {
+        path / name: why for path in bundles for name, why in results.expand(path).not_read.items()
+    }
     names = ", ".join(f"`{store_label(b)}`" for b in bundles)
     store = f" and store `{store_label(pipeline.store.root)}`" if use_store else ""
-    source = f"results bundles {names}{store}; the artifacts were built at commit {built or '-'}"
-    if loaded.conflicts:
-        source += ". Bundles that disagree: " + "; ".join(loaded.conflicts)
+    source = f"{len(used)} artifacts of {len(loaded.bundles)} results bundle(s) in {names}{store}"
+    provenance = provenance_block(
+        results.commits(used), [store_label(b) for b in loaded.bundles], not_read,
+        loaded.conflicts,
+    )  # fmt: skip
     out = out or Path("reports")
     with tempfile.TemporaryDirectory(prefix="domain-pipe-report-") as tmp:
         write_report(Path(tmp), planned.params, inputs)
-        add_peer_checks(Path(tmp), bundles)
+        add_peer_checks(Path(tmp), loaded.bundles)
         files = sorted(p.relative_to(tmp).as_posix() for p in Path(tmp).rglob("*") if p.is_file())
+        command = " ".join(f"--results {store_label(b)}" for b in bundles)
         head = report_head(
-            profile, pipeline.spec.profiles[profile], pipeline.runner.provenance("cpu"), source
+            profile,
+            pipeline.spec.profiles[profile],
+            pipeline.runner.provenance("cpu"),
+            source,
+            command,
         )
-        written = publish_report(Path(tmp), files, out, head)
+        written = publish_report(Path(tmp), files, out, head, provenance)
     if json_out:
         ui.emit_json(
             {
@@ -353,7 +364,8 @@ def report_from_results(
         )
         return
     print(
-        f"built report from {len(bundles)} bundle(s): {len(used)} artifacts, {len(missing)} missing"
+        f"built report from {len(loaded.bundles)} bundle(s): {len(used)} artifacts, "
+        f"{len(missing)} missing"
     )
     print(f"  {out / 'README.md'}")
 
@@ -374,24 +386,102 @@ def add_peer_checks(report_dir: Path, bundles: list[Path]) -> None:
     results_json.write_text(json.dumps(results, indent=2))
 
 
-def report_head(profile: str, budget: str, prov: dict, source: str) -> str:
-    """The lines under the report's title: the command, the commit and CPU it ran at, where its
-    artifacts came from (``source``), and the profile's budget."""
+COMMITTED_REPORT = "domain-pipe report --profile cpu --results reports/runs --out reports"
+
+
+def no_store_message(root: Path, profile: str) -> str:
+    """``report`` on an empty store, in one line: where a clone's bundles are (reports/runs
+    under the working directory), the command that rebuilds the committed report from them."""
+    if (Path("reports/runs") / "index.json").is_file():
+        return (
+            f"--store {store_label(root)}: no artifacts there, nothing to report; the committed "
+            f"report rebuilds from its results bundles in seconds: {COMMITTED_REPORT}"
+        )
+    return (
+        f"--store {root}: no artifacts there, nothing to report (build something first, e.g. "
+        f"domain-pipe repro toy --profile {profile}, give the store that holds them, or "
+        "--results DIR for results bundles)"
+    )
+
+
+def results_commits(refs) -> list[dict]:
+    from domain_pipe.orchestration import results
+
+    return results.commits(refs)
+
+
+def report_head(profile: str, budget: str, prov: dict, source: str, results_flags: str = "") -> str:
+    """The lines under the report's title: the command, the commit and CPU it ran at, how many
+    artifacts it read from where (``source``; the details are in ``provenance_block``), and the
+    profile's budget."""
     dirty = " (with uncommitted changes)" if prov.get("dirty") else ""
+    flags = f" {results_flags}" if results_flags else ""
     return (
         f"<!-- generated by `domain-pipe report --profile {profile}`: do not edit -->\n"
-        f"Generated by `domain-pipe report --profile {profile}` at commit "
+        f"Generated by `domain-pipe report --profile {profile}{flags}` at commit "
         f"`{prov.get('commit')}`{dirty} on {prov.get('cpu') or 'an unknown CPU'}, from "
-        f"{source}.\n\n"
+        f"{source} (Provenance, below the summary, says where and when each was built).\n\n"
         f"Profile `{profile}`: {budget}. Each section names the artifacts it read; "
         "each of our rows its data and budget.\n\n"
     )
 
 
-def publish_report(src: Path, files: Iterable[str], out: Path, head: str) -> list[str]:
+def provenance_block(
+    commits: list[dict], bundles: list[str], not_read: dict, conflicts: list[dict]
+) -> str:
+    """A collapsed block: the bundles read (in order) and those not read with why, one row per
+    commit the artifacts were built at (CPUs, count, dates), and the keys two bundles hold with
+    other bytes (which was read)."""
+    lines = ["<details><summary>Provenance</summary>", ""]
+    if bundles:
+        lines += [
+            "Results bundles read, in this order (a key in two is read from the first): "
+            + ", ".join(f"`{b}`" for b in bundles)
+            + ".",
+            "",
+        ]
+    if not_read:
+        lines += [
+            "Present, not read: "
+            + "; ".join(f"`{store_label(Path(p))}` ({why})" for p, why in not_read.items())
+            + ".",
+            "",
+        ]
+    lines += [
+        "| built at commit | CPU | artifacts | first finished | last finished |",
+        "|---|---|---|---|---|",
+        *(
+            f"| `{(c['commit'] or 'unknown')[:12]}` | {', '.join(c['cpus'])} | {c['artifacts']} "
+            f"| {c['first'] or '?'} | {c['last'] or '?'} |"
+            for c in commits
+        ),
+        "",
+    ]
+    if conflicts:
+        lines += [
+            "Keys two bundles hold with other bytes (a key names the code and the inputs, not "
+            "the bytes: a build on another CPU rounds otherwise); the report reads the first:",
+            "",
+            "| artifact | node | read from (built on) | also in (built on) |",
+            "|---|---|---|---|",
+            *(
+                f"| `{c['stage']}/{c['key'][:8]}` | {c['node'] or '-'} | "
+                f"`{store_label(c['read'])}` ({c['read_cpu']}) | `{store_label(c['other'])}` "
+                f"({c['other_cpu']}) |"
+                for c in conflicts
+            ),
+            "",
+        ]
+    lines += ["</details>", ""]
+    return "\n".join(lines)
+
+
+def publish_report(
+    src: Path, files: Iterable[str], out: Path, head: str, provenance: str = ""
+) -> list[str]:
     """Copy a report's ``files`` (relative paths under ``src``) to ``out``, README.md with
-    ``head`` under its title; files the previous report wrote there and this one does not are
-    removed, nothing else."""
+    ``head`` under its title and ``provenance`` after its summary (the first section); files
+    the previous report wrote there and this one does not are removed, nothing else."""
     files = list(files)
     out.mkdir(parents=True, exist_ok=True)
     index = out / REPORT_INDEX
@@ -405,7 +495,11 @@ def publish_report(src: Path, files: Iterable[str], out: Path, head: str) -> lis
         target.parent.mkdir(parents=True, exist_ok=True)
         if rel == "README.md":
             title, _, rest = (src / rel).read_text().partition("\n")
-            target.write_text(f"{title}\n\n{head}{rest.lstrip()}")
+            rest = rest.lstrip()
+            if provenance:
+                cut = rest.find("\n## ", 1) + 1 if rest.startswith("## Summary") else 0
+                rest = rest[:cut] + provenance + "\n" + rest[cut:]
+            target.write_text(f"{title}\n\n{head}{rest}")
         else:
             shutil.copyfile(src / rel, target)
         written.append(str(target))

@@ -254,7 +254,11 @@ def export_results(
     ] = None,
     to: Annotated[
         Optional[Path],
-        typer.Option("--to", help="The bundle directory: new, empty, or a bundle to add to."),
+        typer.Option(
+            "--to",
+            help="The bundle directory: new, empty, or a bundle to add to (merged by key; a "
+            "key already there with other bytes refuses).",
+        ),
     ] = None,
     target: Annotated[
         Optional[list[str]],
@@ -276,6 +280,11 @@ def export_results(
     by key, else the newest one of the same node and params (built at another commit).
     `report --results DIR` builds the paper's tables and figures from bundles, so a build can
     span days and machines.
+
+    Into an existing bundle (any target, or keys): the bundle is checked first (a damaged one
+    refuses); records merge by key: a key already there with the same file digests is kept as
+    it is, one there with other bytes (a rebuild on another CPU) refuses, naming it, since a
+    bundle holds one content per key; bundle.json is rewritten from the records.
 
     \b
     Examples:

@@ -236,9 +236,10 @@ class Loaded:
     """The records of some bundles, each key once."""
 
     refs: list[ArtifactRef]
-    # one line per key that two bundles hold with other bytes (a key names the code and the
-    # inputs, not the bytes: a build on another CPU rounds otherwise); the first bundle's counts
-    conflicts: list[str]
+    # one per key that two bundles hold with other bytes (a key names the code and the inputs,
+    # not the bytes: a build on another CPU rounds otherwise); the first bundle's counts:
+    # {stage, key, node, read (bundle), read_cpu, other (bundle), other_cpu}
+    conflicts: list[dict]
     bundles: list[Path]  # the bundles read, in order (a directory of bundles expanded)
 
 
@@ -260,9 +261,15 @@ def load(paths: Sequence[Path]) -> Loaded:
             first = found.setdefault(ref.key, (ref, bundle))
             if first[0] is not ref and _digests(first[0]) != _digests(ref):
                 conflicts.append(
-                    f"{ref.stage}/{ref.key[:8]} ({ref.manifest.get('node') or 'no node'}) is in "
-                    f"{first[1]} (built on {_cpu(first[0])}) and in {bundle} (on {_cpu(ref)}) "
-                    f"with other bytes; this report reads {first[1]}'s"
+                    {
+                        "stage": ref.stage,
+                        "key": ref.key,
+                        "node": ref.manifest.get("node"),
+                        "read": first[1],
+                        "read_cpu": _cpu(first[0]),
+                        "other": bundle,
+                        "other_cpu": _cpu(ref),
+                    }
                 )
     return Loaded([ref for ref, _ in found.values()], conflicts, bundles)
 
@@ -389,7 +396,7 @@ def _record_problem(ref: ArtifactRef) -> str | None:
             return f"{rel} is missing (not among the record's omitted files)"
         size = path.stat().st_size
         if info.get("bytes") is not None and size != int(info["bytes"]):
-            return f"{rel} is {size} bytes, its manifest says {info['bytes']} (cut short or changed)"
+            return f"{rel} is {size} bytes, its manifest says {info['bytes']} (cut short?)"
         if info.get("sha256") and file_sha256(path) != info["sha256"]:
             return f"{rel} differs from its manifest's sha256 (changed)"
     return None
