@@ -373,14 +373,16 @@ def report_from_results(
 def add_peer_checks(report_dir: Path, bundles: list[Path]) -> None:
     """The bundles' peer checks (``report/peer_checks.py``) as the report's last section, and
     their numbers in results.json; nothing when the bundles hold none."""
-    from domain_pipe.report.peer_checks import peer_checks, peer_section
+    from domain_pipe.report.paper_report import add_section
+    from domain_pipe.report.peer_checks import peer_checks, peer_section, peer_summary
 
     checks = peer_checks(bundles)
     if not checks:
         return
     text, numbers = peer_section(checks, report_dir)
     readme = report_dir / "README.md"
-    readme.write_text(readme.read_text().rstrip("\n") + "\n\n\n" + text)
+    title = text.partition("\n")[0].removeprefix("## ")
+    readme.write_text(add_section(readme.read_text(), title, text, peer_summary(checks)))
     results_json = report_dir / "results.json"
     results = json.loads(results_json.read_text()) | {"peer_checks": numbers}
     results_json.write_text(json.dumps(results, indent=2))

@@ -7,6 +7,7 @@ copied from the artifacts that drew them.
 from __future__ import annotations
 
 import json
+import re
 import shutil
 
 import numpy as np
@@ -27,7 +28,7 @@ def fig4_section(ctx: ReportContext) -> Section:
     title = "Fig. 4: cumulative model error"
     found = {n: r for n, r in ctx.found.get("fig4", {}).items() if r.stage == "eval-model-error"}
     if not found:
-        return Section(title, MISSING + ctx.missing_note("fig4"))
+        return Section(title, MISSING + ctx.missing_note("fig4"), built=False)
     fig = Figure(figsize=(12, 3.4))
     axes = fig.subplots(1, 3)
     means = {}
@@ -99,7 +100,20 @@ def fig6_section(ctx: ReportContext) -> Section:
         md += text
         tables.append(table)
     md += "\n" + ctx.missing_note("fig6")
-    return Section("Fig. 6: the toy MDP", md, tables, numbers, {"files": copied})
+    built = bool(copied) or analysis is not None
+    extra = {"files": copied, "seeds": _toy_seeds(analysis)}
+    return Section("Fig. 6: the toy MDP", md, tables, numbers, extra, built=built)
+
+
+def _toy_seeds(ref: ArtifactRef | None) -> dict[str, int]:
+    """variant -> how many seeds' policies an artifact read (its inputs ``policy_VARIANT_sN``
+    or ``run_VARIANT-sN``); {} for None."""
+    seeds: dict[str, int] = {}
+    for name in (ref.manifest.get("inputs") or {}) if ref is not None else ():
+        match = re.fullmatch(r"(?:policy|run)_(.+)[-_]s\d+", name)
+        if match:
+            seeds[match[1]] = seeds.get(match[1], 0) + 1
+    return seeds
 
 
 def _toy_claims(claims: dict) -> tuple[str, Table, dict]:
@@ -144,16 +158,19 @@ def fig7_section(ctx: ReportContext) -> Section:
     found = {n: r for n, r in ctx.found.get("fig7", {}).items() if r.stage == "train-policy"}
     ran = [d for d in paper.DATASETS if d in set(policy_rows(found).dataset)]
     if not ran:
-        return Section(title, MISSING + ctx.missing_note("fig7"))
+        return Section(title, MISSING + ctx.missing_note("fig7"), built=False)
     files = save_png_svg(fig7_figure(found, ctx.profile), ctx.out / "fig7")
     files += save_png_svg(fig7_figure(found, ctx.profile, ran), ctx.out / "fig7-ran")
+    empty = len(paper.DATASETS) - len(ran)
     md = (
-        "![Fig. 7](fig7.png)\n\nFrom the `eval.jsonl` of Table 2's train-policy artifacts; "
-        "the shaded band is ± 1 sample std over seeds (drawn where n ≥ 2), the dashed line "
-        "the behaviour data's score. The datasets with runs alone: [fig7-ran.png](fig7-ran.png)."
-        "\n" + ctx.missing_note("fig7")
+        f"![Fig. 7, the datasets with runs](fig7-ran.png)\n\nThe {len(ran)} dataset(s) with "
+        f"runs ({', '.join(ran)}), from the `eval.jsonl` of Table 2's train-policy artifacts "
+        f"({budget_of(found.values(), ctx.profile)}); the shaded band is ± 1 sample std over "
+        "seeds (drawn where n ≥ 2), the dashed line the behaviour data's score. The full "
+        f"figure, the paper's {len(paper.DATASETS)} datasets: [fig7.png](fig7.png) ({empty} of "
+        f"its {len(paper.DATASETS)} panels empty, no runs).\n" + ctx.missing_note("fig7")
     )
-    return Section(title, md, extra={"files": files})
+    return Section(title, md, extra={"files": files, "datasets": ran})
 
 
 def fig7_figure(
@@ -258,7 +275,7 @@ def fig8_section(ctx: ReportContext) -> Section:
     title = "Fig. 8: robustness"
     tables = [r for r in ctx.found.get("fig8", {}).values() if r.stage == "robustness"]
     if not tables:
-        return Section(title, MISSING + ctx.missing_note("fig8"))
+        return Section(title, MISSING + ctx.missing_note("fig8"), built=False)
     ref = tables[0]
     for output, name in (("figure_png", "fig8.png"), ("figure_svg", "fig8.svg")):
         shutil.copyfile(ref.file(output), ctx.out / name)
@@ -285,7 +302,7 @@ def toy_ablation_section(ctx: ReportContext) -> Section:
     title = "The toy claims tested (ablation)"
     found = [r for r in ctx.found.get("toy-ablation", {}).values() if r.stage == "toy-ablation"]
     if not found:
-        return Section(title, MISSING + ctx.missing_note("toy-ablation"))
+        return Section(title, MISSING + ctx.missing_note("toy-ablation"), built=False)
     ref = found[0]
     (ctx.out / "ablation").mkdir(exist_ok=True)
     for output, name in ABLATION_FILES.items():
@@ -294,4 +311,8 @@ def toy_ablation_section(ctx: ReportContext) -> Section:
         f"From `toy-ablation/{ref.key}` (files in `ablation/`; docs/design.md §6.4 says what "
         "each variant changes).\n\n" + ref.file("table").read_text()
     )
-    return Section(title, md, extra={"files": [f"ablation/{n}" for n in ABLATION_FILES.values()]})
+    extra = {
+        "files": [f"ablation/{n}" for n in ABLATION_FILES.values()],
+        "seeds": _toy_seeds(ref),
+    }
+    return Section(title, md, extra=extra)

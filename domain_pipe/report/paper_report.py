@@ -24,6 +24,7 @@ from domain_pipe.report.figure_sections import (
     toy_ablation_section,
 )
 from domain_pipe.report.section import Found, ReportContext, Section
+from domain_pipe.report.summary import summary_lines
 from domain_pipe.report.table_sections import (
     cost_section,
     halfcheetah_readings_section,
@@ -35,22 +36,23 @@ from domain_pipe.report.table_sections import (
 )
 from domain_pipe.report.tables import to_json, to_latex
 
-__all__ = ["Found", "ReportContext", "SECTIONS", "build_report"]
+__all__ = ["Found", "ReportContext", "SECTIONS", "add_section", "build_report"]
 
-SECTIONS = (  # (name in results.json, builder), in the README's order
-    ("table2", table2_section),
-    ("rliable", rliable_section),
-    ("readings-halfcheetah", halfcheetah_readings_section),
-    ("readings", readings_section),
-    ("table5", table5_section),
-    ("table44", table44_section),
-    ("cost", cost_section),
-    ("fig4", fig4_section),
-    ("fig6", fig6_section),
-    ("toy-ablation", toy_ablation_section),
-    ("fig7", fig7_section),
-    ("fig8", fig8_section),
+SECTIONS = (  # (name in results.json, builder, the target that builds it), in the README's order
+    ("table2", table2_section, "table2"),
+    ("rliable", rliable_section, "table2"),
+    ("readings-halfcheetah", halfcheetah_readings_section, "readings-halfcheetah"),
+    ("readings", readings_section, "readings-hopper"),
+    ("table5", table5_section, "table5"),
+    ("table44", table44_section, "table44"),
+    ("cost", cost_section, "cost"),
+    ("fig4", fig4_section, "fig4"),
+    ("fig6", fig6_section, "fig6"),
+    ("toy-ablation", toy_ablation_section, "toy-ablation"),
+    ("fig7", fig7_section, "fig7"),
+    ("fig8", fig8_section, "fig8"),
 )
+TARGETS = {name: target for name, _, target in SECTIONS}
 
 
 def build_report(ctx: ReportContext) -> dict:
@@ -60,8 +62,8 @@ def build_report(ctx: ReportContext) -> dict:
     ``printed`` (table key -> the table as ``tables.to_json`` prints it), ``extra``, ``missing``.
     """
     (ctx.out / "tables").mkdir(parents=True, exist_ok=True)
-    sections: dict[str, Section] = {name: make(ctx) for name, make in SECTIONS}
-    (ctx.out / "README.md").write_text(_readme(ctx, sections.values()))
+    sections: dict[str, Section] = {name: make(ctx) for name, make, _ in SECTIONS}
+    (ctx.out / "README.md").write_text(_readme(ctx, sections))
     for section in sections.values():
         for table in section.tables:
             if table.tex:
@@ -78,19 +80,63 @@ def build_report(ctx: ReportContext) -> dict:
     return results
 
 
-def _readme(ctx: ReportContext, sections) -> str:
-    """The README: the profile, what is missing, then each section under its heading."""
-    body = [f"# Report ({ctx.profile} profile)", ""]
-    missing = {t: len(n) for t, n in ctx.missing.items() if n}
-    if missing:
-        body.append(
-            "Missing artifacts (build each with `domain-pipe repro TARGET --profile "
-            f"{ctx.profile}`): " + ", ".join(f"{t} {n}" for t, n in missing.items()) + "."
-        )
-        body.append("")
-    for section in sections:
-        body += [f"## {section.title}", "", section.markdown, ""]
+def _readme(ctx: ReportContext, sections: dict[str, Section]) -> str:
+    """The README: a summary (a sentence per built section, ``summary.py``), each built section
+    under its heading, then "Not built here": the sections with nothing built and the targets
+    still missing artifacts, each with the command that builds it."""
+    body = [f"# Report ({ctx.profile} profile)", "", "## Summary", ""]
+    body += [*summary_lines(ctx, sections), ""]
+    for section in sections.values():
+        if section.built:
+            body += [f"## {section.title}", "", section.markdown, ""]
+    body += not_built(ctx, sections)
     return "\n".join(body)
+
+
+def not_built(ctx: ReportContext, sections: dict[str, Section]) -> list[str]:
+    """The "Not built here" section's lines ([] when everything is built)."""
+    command = "`domain-pipe repro {} --profile " + ctx.profile + "`"
+    empty = [(s.title, TARGETS[n]) for n, s in sections.items() if not s.built]
+    shown = {TARGETS[n] for n, s in sections.items() if s.built}
+    partial = {t: len(nodes) for t, nodes in ctx.missing.items() if nodes and t in shown}
+    if not (empty or partial):
+        return []
+    lines = ["## Not built here", ""]
+    for title, target in empty:
+        count = len(ctx.missing.get(target, []))
+        lines.append(
+            f"- {title}: {command.format(target)}"
+            + (f" ({count} artifact(s) to build)" if count else "")
+        )
+    if partial:
+        lines += [
+            "",
+            "Still missing in the sections above (each section says which of its cells): "
+            + "; ".join(f"{t} {n} artifact(s), {command.format(t)}" for t, n in partial.items())
+            + ".",
+        ]
+    return [*lines, ""]
+
+
+def add_section(readme: str, title: str, markdown: str, sentence: str) -> str:
+    """``readme`` with one more section (``markdown``, starting at its ``## `` heading) before
+    "Not built here" (else at the end) and its summary bullet before the summary's "Not built
+    here" bullet (else after its last bullet)."""
+    cut = readme.find("\n## Not built here\n")
+    if cut < 0:
+        readme = readme.rstrip("\n") + "\n\n\n" + markdown
+    else:
+        readme = readme[: cut + 1] + markdown.rstrip("\n") + "\n\n" + readme[cut + 1 :]
+    lines = readme.split("\n")
+    start = lines.index("## Summary") if "## Summary" in lines else None
+    if start is None:
+        return readme
+    end = start + 2
+    while end < len(lines) and lines[end].startswith("- "):
+        end += 1
+    at = end - 1 if lines[end - 1].startswith("- Not built here") else end
+    lines.insert(at, f"- **{title}**: {sentence}")
+    return "\n".join(lines)
 
 
 def _plain(value):

@@ -153,3 +153,19 @@ def peer_section(checks: list[PeerCheck], out_dir: Path) -> tuple[str, list[dict
             shutil.copyfile(check.figure, out_dir / name)
             lines += [f"![{name}]({name}) (from `{check.bundle}/{PEER_DIR}/{check.name}.json`)", ""]
     return "\n".join(lines) + "\n", numbers
+
+
+def peer_summary(checks: list[PeerCheck]) -> str:
+    """The summary's sentence: each check's difference, interval and reading, with its budget
+    and seeds."""
+    parts = []
+    for check in checks:
+        c = comparison(check)
+        diff = "–" if c["difference"] is None else f"{c['difference']:+.1f}"
+        if c["interval_95"]:
+            diff += f" [{c['interval_95'][0]:+.1f}, {c['interval_95'][1]:+.1f}]"
+        parts.append(
+            f"{check.algo.upper()} on {check.dataset} ({check.steps} steps, "
+            f"{len(c['ours'])}/{len(c['kit'])} seeds): ours − Kit {diff}, {c['reads']}"
+        )
+    return "; ".join(parts) + "."

@@ -22,7 +22,8 @@ class Section:
 
     ``markdown`` shows ``tables`` (each rendered by ``tables.to_markdown``) among its prose;
     ``numbers`` is every number the tables print (``results.json["tables"][name]``), ``extra``
-    the other numbers (per-seed values, keys, files).
+    the other numbers (per-seed values, keys, files); a section with ``built`` False has no
+    artifact to show (the README names it, and its command, once).
     """
 
     title: str
@@ -30,6 +31,7 @@ class Section:
     tables: list[Table] = field(default_factory=list)
     numbers: dict = field(default_factory=dict)
     extra: dict = field(default_factory=dict)
+    built: bool = True  # False: nothing of it is built (the README lists it under "Not built here")
 
 
 @dataclass

@@ -111,7 +111,7 @@ def table2_section(ctx: ReportContext) -> Section:
         "verdicts": verdicts,
         "behaviour_verdicts": beyond,
     }
-    return Section(table.title, "\n".join(md), [table], numbers, extra)
+    return Section(table.title, "\n".join(md), [table], numbers, extra, built=not runs.empty)
 
 
 def table2_selected_on_table5() -> list[str]:
@@ -421,7 +421,9 @@ def rliable_section(ctx: ReportContext) -> Section:
     matrices, tasks = score_matrices(runs)
     if not tasks:
         return Section(
-            title, "No dataset has runs of every method yet." + ctx.missing_note("table2")
+            title,
+            "No dataset has runs of every method yet." + ctx.missing_note("table2"),
+            built=False,
         )
     iqm = iqm_intervals(matrices, ctx.reps, ctx.seed)
     numbers = {"iqm": {m: {k: rounded(v) for k, v in row.items()} for m, row in iqm.items()}}
@@ -562,7 +564,8 @@ def _readings_section(
         ctx.missing_note(target),
         artifact_list(runs),
     ]
-    return Section(_READINGS_TITLES[target], "\n".join(md), [table], numbers)
+    extra = {"datasets": datasets, "keys": sorted(r.key for r in runs)}
+    return Section(_READINGS_TITLES[target], "\n".join(md), [table], numbers, extra, bool(runs))
 
 
 def readings_decision(numbers: dict) -> str:
@@ -659,7 +662,7 @@ def table5_section(ctx: ReportContext) -> Section:
         + artifact_list(ctx.found.get("table5", {}).values())
     )
     keys = sorted(cells.key) if len(cells) else []
-    return Section(table.title, md, [table], numbers, {"keys": keys})
+    return Section(table.title, md, [table], numbers, {"keys": keys}, built=bool(len(cells)))
 
 
 def table44_section(ctx: ReportContext) -> Section:
@@ -683,7 +686,7 @@ def table44_section(ctx: ReportContext) -> Section:
         + ctx.missing_note("table44")
         + artifact_list(ctx.found.get("table44", {}).values())
     )
-    return Section(table.title, md, [table], numbers)
+    return Section(table.title, md, [table], numbers, built=bool(len(cells)))
 
 
 def _table44_row(cells: pd.DataFrame, d: str, numbers: dict) -> list:
@@ -720,7 +723,9 @@ def cost_section(ctx: ReportContext) -> Section:
         "over the env's datasets and seeds, from each artifact's manifest (this machine and "
         "its load, one thread per run unless the manifests say otherwise; a resumed run "
         "counts only its last segment). The paper's numbers are from its own hardware. For "
-        "ours, 'average' is the mean over envs; the ratio row compares averages.",
+        "ours, 'average' is the mean over envs (missing unless every env has runs); our ratio "
+        "row divides DOMAIN's mean by COMBO's over the envs where both have runs, named in "
+        "its cell; the paper's divides its averages.",
         "",
         to_markdown(table),
         "",
@@ -749,7 +754,7 @@ def cost_section(ctx: ReportContext) -> Section:
         tables.append(evidence_table)
         md += evidence_md
     extra = {"build_time": build, "evidence_build": evidence}
-    return Section(table.title, "\n".join(md), tables, numbers, extra)
+    return Section(table.title, "\n".join(md), tables, numbers, extra, built=bool(found))
 
 
 EVIDENCE_BUDGET_H = 12.0  # issue 33: the evidence target from a clean store, data and models in
@@ -834,7 +839,8 @@ def _build_time_table(build: dict[str, dict], key: str = "build_time") -> Table:
 
 def _cost_numbers(found: dict[str, ArtifactRef]) -> dict:
     """ours (method -> env -> seconds, and average), the paper's cells with its printed and
-    recomputed averages, and the DOMAIN / COMBO ratio of the averages."""
+    recomputed averages, and the DOMAIN / COMBO ratio: ours of the means over the envs where
+    both have runs (``ours_envs``), the paper's of its averages."""
     runs = policy_rows(found)
     model_wall = {
         ref.key: ref.manifest.get("timing", {}).get("wall_s")
@@ -854,7 +860,9 @@ def _cost_numbers(found: dict[str, ArtifactRef]) -> dict:
         ours[METHOD_NAMES[algo]] = {**dict(zip(paper.COST_ENVS, values)), "average": average}
     printed = paper.COST_PRINTED_AVERAGE
     recomputed = {m: rounded(np.mean(list(v.values())), 1) for m, v in paper.COST.items()}
-    ours_d, ours_c = ours["DOMAIN"]["average"], ours["COMBO"]["average"]
+    both = [e for e in paper.COST_ENVS if None not in (ours["DOMAIN"][e], ours["COMBO"][e])]
+    ours_d = np.mean([ours["DOMAIN"][e] for e in both]) if both else None
+    ours_c = np.mean([ours["COMBO"][e] for e in both]) if both else None
     return {
         "ours": ours,
         "paper": {m: dict(v) for m, v in paper.COST.items()},
@@ -862,6 +870,7 @@ def _cost_numbers(found: dict[str, ArtifactRef]) -> dict:
         "paper_recomputed_average": recomputed,
         "ratio_domain_combo": {
             "ours": rounded(ours_d / ours_c, 2) if ours_d and ours_c else None,
+            "ours_envs": both,  # the envs where both methods have runs: what "ours" is over
             "paper_printed": rounded(printed["DOMAIN"] / printed["COMBO"], 2),
             "paper_recomputed": rounded(recomputed["DOMAIN"] / recomputed["COMBO"], 2),
         },
@@ -886,7 +895,8 @@ def _cost_table(t: dict) -> Table:
         recomputed = t["paper_recomputed_average"][method]
         rows.append([method, *(by_env[e] for e in paper.COST_ENVS), average, recomputed, "paper"])
     r = t["ratio_domain_combo"]
-    rows.append(["DOMAIN / COMBO", *blank, fmt(r["ours"], 2), "", "ours"])
+    over = f" (over {', '.join(r['ours_envs'])})" if r["ours"] is not None else ""
+    rows.append(["DOMAIN / COMBO", *blank, fmt(r["ours"], 2) + over, "", "ours"])
     rows.append(
         [
             "DOMAIN / COMBO",
