@@ -165,6 +165,8 @@ def toy_ablation(ctx: ReportContext, s: Section) -> str:
         for name, claim in variant.items():
             if isinstance(claim, dict) and "verdict" in claim:
                 counts.setdefault(name, []).append(claim["verdict"])
+    if not variants:
+        return "its table below (its claims.json records no variant)."
     seeds = "/".join(str(v) for v in sorted(set(s.extra["seeds"].values()))) or "?"
     parts = "; ".join(
         f"{ABLATION_CLAIMS.get(name, name)} holds for {v.count('holds')} of {len(v)}"

@@ -754,7 +754,8 @@ def cost_section(ctx: ReportContext) -> Section:
         tables.append(evidence_table)
         md += evidence_md
     extra = {"build_time": build, "evidence_build": evidence}
-    return Section(table.title, "\n".join(md), tables, numbers, extra, built=bool(found))
+    built = bool(found) or evidence is not None
+    return Section(table.title, "\n".join(md), tables, numbers, extra, built=built)
 
 
 EVIDENCE_BUDGET_H = 12.0  # issue 33: the evidence target from a clean store, data and models in

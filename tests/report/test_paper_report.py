@@ -277,17 +277,24 @@ def test_table2_says_that_the_papers_domain_cells_are_table5s_best():
     assert "in 9 of 9 datasets" in paper_selection_note()
 
 
-def test_an_empty_store_gives_a_report_of_missing_cells(tmp_path):
+def test_an_empty_store_gives_a_report_of_what_is_not_built(tmp_path):
+    """Nothing built: the README is a summary that says so and one "Not built here" list, each
+    section with the command that builds it; no all-"missing" tables. The paper's numbers
+    stay in results.json and the LaTeX tables."""
     missing = {"table2": ["t2-domain-hopper-medium-s0"], "fig4": ["model-error-hopper-medium"]}
     out, results = _report(tmp_path, {}, missing, profile="cpu")
     text = (out / "README.md").read_text()
-    assert "`domain-pipe repro table2 --profile cpu`" in text
-    assert "`domain-pipe repro fig4 --profile cpu`" in text
+    headings = [line for line in text.splitlines() if line.startswith("## ")]
+    assert headings == ["## Summary", "## Not built here"], headings
+    summary = text.split("## Not built here")[0]
+    assert summary.count("\n- ") == 1 and "- Not built here: Table 2: D4RL-style scores;" in text
+    assert "- Table 2: D4RL-style scores: `domain-pipe repro table2 --profile cpu` (1 " in text
+    assert "- Fig. 4: cumulative model error: `domain-pipe repro fig4 --profile cpu` (1 " in text
+    assert "- Fig. 8: robustness: `domain-pipe repro fig8 --profile cpu`\n" in text
+    assert "| hopper-medium |" not in text
     assert results["tables"]["table2"]["ours"]["hopper-medium"]["DOMAIN"]["mean"] is None
-    assert (
-        "| hopper-medium | missing | missing | missing | missing | missing | missing | 70.3 ± 8.9 |"
-        in text
-    )
+    assert results["tables"]["table2"]["paper"]["hopper-medium"]["DOMAIN"] == 70.3
+    assert "70.3" in (out / "tables" / "table2.tex").read_text()
 
 
 def test_every_figure_renders_and_every_number_is_in_both_tables(report):
@@ -541,7 +548,8 @@ def test_fig7_is_drawn_on_0_to_100_with_n_missing_panels_and_the_budget(syntheti
 
 def test_fig7_of_the_datasets_that_ran_is_one_row_with_a_colour_per_method(synthetic, report):
     """The README's picture: only the panels with runs, in a row; a method keeps its colour in
-    every panel (matplotlib's cycle would colour by plotting order)."""
+    every panel (matplotlib's cycle would colour by plotting order); the full figure's link
+    counts its empty panels."""
     from domain_pipe.report.figure_sections import fig7_figure
 
     found, _ = synthetic
@@ -553,9 +561,14 @@ def test_fig7_of_the_datasets_that_ran_is_one_row_with_a_colour_per_method(synth
     colours = [{ln.get_label(): ln.get_color() for ln in ax.lines} for ax in fig.axes]
     assert colours[0]["COMBO (n=3)"] == colours[1]["COMBO (n=3)"]
     assert colours[0]["DOMAIN (n=3)"] == colours[1]["DOMAIN (n=2)"]
-    out, _ = report
+    out, results = report
     assert (out / "fig7-ran.png").stat().st_size > 5000
-    assert "[fig7-ran.png](fig7-ran.png)" in (out / "README.md").read_text()
+    text = (out / "README.md").read_text()
+    section = text[text.index("## Fig. 7") :].split("\n## ")[0]
+    assert section.startswith("## Fig. 7: learning curves\n\n![Fig. 7, the datasets with runs]"
+                              "(fig7-ran.png)")  # fmt: skip
+    ran = results["extra"]["fig7"]["datasets"]
+    assert f"[fig7.png](fig7.png) ({9 - len(ran)} of its 9 panels empty, no runs)" in section
 
 
 def test_results_print_each_table_as_the_readme_and_its_tex_file_show_it(report):
@@ -628,3 +641,48 @@ def test_the_intervals_are_reproducible_and_leave_numpys_global_rng_alone():
     first, second = iqm_intervals(scores, 200, 7), iqm_intervals(scores, 200, 7)
     assert first == second
     assert (np.random.get_state()[1] == before).all()
+
+
+def test_the_summary_comes_first_a_sentence_per_built_section_from_its_numbers(report):
+    """The README opens with a summary: one bullet per section with something built, its
+    finding computed from the section's numbers with the runs' budget and seeds; the sections
+    with nothing built in one bullet, and at the end one list with the command of each."""
+    out, results = report
+    text = (out / "README.md").read_text()
+    headings = [line for line in text.splitlines() if line.startswith("## ")]
+    assert headings[0] == "## Summary" and headings[-1] == "## Not built here", headings
+    summary = text.split("## Summary\n\n")[1].split("\n\n")[0].splitlines()
+    assert all(line.startswith("- ") for line in summary) and len(summary) <= 12, summary
+    shown = headings[1:-1]
+    assert len(summary) == len(shown), (summary, shown)  # every section built here but none
+    table2 = next(line for line in summary if line.startswith("- **Table 2"))
+    domain = results["tables"]["table2"]["ours"]["hopper-medium-replay"]["DOMAIN"]["mean"]
+    assert "DOMAIN scores " in table2 and f"{domain:.1f} on hopper-medium-replay" in table2
+    assert "profile smoke · 300 steps · seeds 0,1,2" in table2
+    verdicts = results["extra"]["table2"]["verdicts"]
+    assert f"of {sum(map(len, verdicts.values()))} comparisons" in table2
+    fig6 = next(line for line in summary if line.startswith("- **Fig. 6"))
+    assert "(19.90 vs 17.20) holds" in fig6
+    cost = next(line for line in summary if line.startswith("- **Cost"))
+    ratio = results["tables"]["cost"]["ratio_domain_combo"]
+    assert f"DOMAIN / COMBO wall time {ratio['ours']:.2f} over walker2d, hopper" in cost
+    # the one target still missing a node is named with its command after the sections
+    tail = text.split("## Not built here\n\n")[1]
+    assert "table2 1 artifact(s), `domain-pipe repro table2 --profile smoke`" in tail
+
+
+def test_the_cost_ratio_is_over_the_envs_where_both_methods_have_runs(report):
+    """Our DOMAIN / COMBO row divides the methods' means over the envs where both ran (walker2d
+    and hopper here; halfcheetah has none), named in its cell, though our averages (over every
+    env) are missing."""
+    _, results = report
+    cost = results["tables"]["cost"]
+    ours = cost["ours"]
+    envs = cost["ratio_domain_combo"]["ours_envs"]
+    assert envs == ["walker2d", "hopper"] and ours["DOMAIN"]["average"] is None
+    expected = np.mean([ours["DOMAIN"][e] for e in envs]) / np.mean(
+        [ours["COMBO"][e] for e in envs]
+    )
+    assert cost["ratio_domain_combo"]["ours"] == round(expected, 2)
+    row = next(r for r in results["printed"]["cost"]["rows"] if r[0] == "DOMAIN / COMBO")
+    assert f"{expected:.2f} (over walker2d, hopper)" in row
