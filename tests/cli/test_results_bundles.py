@@ -8,6 +8,7 @@ Commands run in process; each test works on its own copy of the session's smoke 
 
 from __future__ import annotations
 
+import hashlib
 import json
 import shutil
 from pathlib import Path
@@ -174,6 +175,19 @@ def test_a_record_built_by_other_code_is_found_by_node_and_params(exported, run_
     assert reseeded["missing"] == base["missing"] + 3  # table2, fig7 and cost each lack it
 
 
+def _rebuilt(record: Path, cpu: str = "Other CPU") -> str:
+    """The record as a rebuild on another CPU gives it: one kept file with other bytes, its
+    manifest's digest and size to match (a sound record of the same key). Returns the file."""
+    manifest = json.loads((record / "manifest.json").read_text())
+    name = next(rel for rel in sorted(manifest["files"]) if (record / rel).is_file())
+    data = (record / name).read_bytes() + b"\n"
+    (record / name).write_bytes(data)
+    manifest["files"][name] = {"bytes": len(data), "sha256": hashlib.sha256(data).hexdigest()}
+    manifest["provenance"]["cpu"] = cpu
+    (record / "manifest.json").write_text(json.dumps(manifest))
+    return name
+
+
 def test_one_key_with_other_bytes_in_two_bundles_is_named_and_read_from_the_first(
     exported, run_cli, tmp_path
 ):
@@ -184,11 +198,7 @@ def test_one_key_with_other_bytes_in_two_bundles_is_named_and_read_from_the_firs
     other = tmp_path / "other-cpu"
     shutil.copytree(bundle, other)
     path = next(other.glob("make-dataset-mujoco/*/manifest.json"))
-    manifest = json.loads(path.read_text())
-    name = next(iter(manifest["files"]))
-    manifest["files"][name]["sha256"] = "0" * 64
-    manifest["provenance"]["cpu"] = "Other CPU (family 1 model 1, AVX2)"
-    path.write_text(json.dumps(manifest))
+    _rebuilt(path.parent, cpu="Other CPU (family 1 model 1, AVX2)")
 
     def provenance(*bundles: Path) -> str:
         out = tmp_path / f"r-{len(list(tmp_path.iterdir()))}"
@@ -279,3 +289,156 @@ def test_a_bundles_peer_checks_are_the_reports_last_section(exported, run_cli, t
     _refused(run_cli("report", *SMOKE, "--results", str(bundle), "--out", str(tmp_path / "r2")),
              str(bundle / "peer-checks" / "broken.json"))  # fmt: skip
     assert not (tmp_path / "r2").exists()
+
+
+def _tree(path: Path) -> dict[str, bytes]:
+    return {p.relative_to(path).as_posix(): p.read_bytes() for p in path.rglob("*") if p.is_file()}
+
+
+def _record(bundle: Path, suffix: str) -> tuple[Path, str, str]:
+    """(a record holding a kept file of this suffix, the file, the record's node)."""
+    for path in sorted(bundle.glob(f"*/*/*{suffix}")):
+        if path.name not in ("manifest.json", "record.json"):
+            node = json.loads((path.parent / "manifest.json").read_text())["node"]
+            return path.parent, path.name, node
+    raise AssertionError(f"no {suffix} in {bundle}")
+
+
+def test_a_damaged_bundle_is_one_line_naming_the_file_and_no_report_is_written(
+    exported, run_cli, tmp_path
+):
+    """A bundle is checked as the store is: a kept file cut short, changed or missing, a record
+    that bundle.json lists but that is gone, or one it does not list, is one line naming the
+    bundle, the record (stage/key, node) and the file; exit 2, nothing in --out (an earlier
+    report there stays as it was). Files the record omitted on purpose are not missing."""
+    _, bundle = exported
+    out = tmp_path / "r"
+    _ok(run_cli("report", *SMOKE, "--results", str(bundle), "--out", str(out), "--json"))
+    before = _tree(out)
+    run = next(bundle.glob("train-policy/*"))
+    assert "agent.pt" in json.loads((run / "record.json").read_text())["omitted_files"]
+    assert not (run / "agent.pt").exists()  # omitted, and the report above was built
+
+    def refused(damaged: Path, *start: str) -> str:
+        fresh = tmp_path / f"fresh-{damaged.name}"
+        for dest in (out, fresh):
+            res = run_cli("report", *SMOKE, "--results", str(damaged), "--out", str(dest))
+            _refused(res, f"--results {damaged}: ")
+        assert _tree(out) == before and not fresh.exists()
+        line = res.stderr.strip()
+        for part in start:
+            assert part in line, (part, line)
+        return line
+
+    def copy(name: str) -> Path:
+        return Path(shutil.copytree(bundle, tmp_path / name))
+
+    cut = copy("cut")  # a JSON file cut in half (as the committed toy bundle's claims.json was)
+    record, name, node = _record(cut, ".json")
+    data = (record / name).read_bytes()
+    (record / name).write_bytes(data[: len(data) // 2])
+    refused(cut, f"{record.parent.name}/{record.name} (node {node}): {name} is "
+            f"{len(data) // 2} bytes, its manifest says {len(data)} (cut short?)")  # fmt: skip
+    changed = copy("changed")  # a CSV or PNG of the same size, other bytes
+    for suffix in (".csv", ".png"):
+        try:
+            record, name, node = _record(changed, suffix)
+            break
+        except AssertionError:
+            continue
+    data = bytearray((record / name).read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    (record / name).write_bytes(bytes(data))
+    refused(changed, f"(node {node}): {name} differs from its manifest's sha256")
+    gone = copy("gone")  # a kept file missing
+    record, name, node = _record(gone, ".jsonl")
+    (record / name).unlink()
+    refused(gone, f"(node {node}): {name} is missing (not among the record's omitted files)")
+    lost = copy("lost")  # a listed record missing
+    record = next(lost.glob("fit-model/*"))
+    shutil.rmtree(record)
+    refused(lost, f"fit-model/{record.name} (", "is listed in bundle.json but its record is")
+    extra = copy("extra")  # a record the index does not list
+    index = json.loads((extra / "bundle.json").read_text())
+    dropped = index["artifacts"].pop()
+    (extra / "bundle.json").write_text(json.dumps(index))
+    refused(extra, f"{dropped['stage']}/{dropped['key']} (", "is there but not listed in bundle")
+
+
+def test_a_directory_of_bundles_is_read_in_its_index_order(exported, run_cli, tmp_path):
+    """``--results DIR`` with an index.json reads its ``read`` bundles in order (the same
+    report as naming each), not its ``not_read`` ones (named in the provenance with why); a
+    directory of bundles without index.json, or an index naming a bundle that is not there or
+    leaving one out, is one line, exit 2."""
+    _, bundle = exported
+    runs = tmp_path / "runs"
+    runs.mkdir()
+    shutil.copytree(bundle, runs / "a")
+    shutil.copytree(bundle, runs / "b")
+    _rebuilt(next((runs / "b").glob("make-dataset-mujoco/*")))
+    shutil.copytree(bundle, runs / "control")
+    shutil.rmtree(next((runs / "control").glob("fit-model/*")))  # damaged, but not read
+
+    def index(read, not_read) -> None:
+        text = {"format": "domain-pipe-results-index/1", "read": read, "not_read": not_read}
+        (runs / "index.json").write_text(json.dumps(text))
+
+    out, named = tmp_path / "r-dir", tmp_path / "r-named"
+    _refused(run_cli("report", *SMOKE, "--results", str(runs), "--out", str(out)),
+             f"--results {runs}: a directory of 3 bundles but no index.json")  # fmt: skip
+    index(["b", "a"], {"control": "the fp32 control"})
+    res = _ok(run_cli("report", *SMOKE, "--results", str(runs), "--out", str(out), "--json"))
+    _ok(run_cli("report", *SMOKE, "--results", str(runs / "b"), "--results", str(runs / "a"),
+                "--out", str(named), "--json"))  # fmt: skip
+    assert _files(out) == _files(named) and res["artifacts"] > 0
+    readme = (out / "README.md").read_text()
+    assert f"`domain-pipe report --profile smoke --results {runs}`" in readme
+    provenance = _provenance(readme)[0]
+    assert f"(a key in two is read from the first): `{runs / 'b'}`, `{runs / 'a'}`." in provenance
+    assert f"Present, not read: `{runs / 'control'}` (the fp32 control)." in provenance
+    assert f"| `{runs / 'b'}` (Other CPU) | `{runs / 'a'}` (" in provenance
+    for read, not_read, says in (
+        (["b", "a", "nowhere"], {"control": "x"}, "names nowhere, not a bundle in"),
+        (["b"], {"control": "x"}, "bundle(s) a in"),
+        ({"b": 1}, {}, "not a bundle index"),
+    ):
+        index(read, not_read)
+        _refused(run_cli("report", *SMOKE, "--results", str(runs), "--out", str(tmp_path / "x")),
+                 f"--results {runs / 'index.json'}: {says}")  # fmt: skip
+    assert not (tmp_path / "x").exists()
+
+
+def test_export_into_a_bundle_merges_by_key_and_refuses_a_key_with_other_bytes(
+    exported, run_cli, tmp_path
+):
+    """Another target into an existing bundle adds its records (bundle.json lists exactly the
+    records there); a key already there with other bytes refuses, naming it, and writes
+    nothing; so does a damaged bundle."""
+    store, bundle = exported
+    where = ("--store", str(store), "--json")
+    merged = tmp_path / "merged"
+    first = _ok(
+        run_cli("export-results", "--target", "table5", *SMOKE, *where, "--to", str(merged))
+    )
+    then = _ok(run_cli("export-results", "--target", "fig8", *SMOKE, *where, "--to", str(merged)))
+    assert first["written"] and then["written"] and not set(first["written"]) & set(then["written"])
+    listed = {
+        f"{r['stage']}/{r['key']}"
+        for r in json.loads((merged / "bundle.json").read_text())["artifacts"]
+    }
+    on_disk = {p.parent.relative_to(merged).as_posix() for p in merged.glob("*/*/manifest.json")}
+    assert listed == on_disk == {*first["written"], *then["written"], *then["present"]}
+    _ok(run_cli("report", *SMOKE, "--results", str(merged), "--out", str(tmp_path / "r"), "--json"))
+    # the same key with other bytes (a rebuild on another CPU) is not mixed in
+    record = next(bundle.glob("make-dataset-mujoco/*"))
+    _rebuilt(record)
+    before = _tree(bundle)
+    res = run_cli("export-results", "--target", "paper", *SMOKE, *where, "--to", str(bundle))
+    _refused(res, f"--to {bundle}: make-dataset-mujoco/{record.name} (node ")
+    assert "is already there with other bytes" in res.stderr and _tree(bundle) == before
+    # a damaged bundle is not added to
+    (merged / next(iter(first["written"])) / "record.json").unlink()
+    before = _tree(merged)
+    res = run_cli("export-results", "--target", "paper", *SMOKE, *where, "--to", str(merged))
+    _refused(res, f"--to {merged}: ")
+    assert "record.json is missing" in res.stderr and _tree(merged) == before
