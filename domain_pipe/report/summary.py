@@ -143,10 +143,10 @@ def fig6(ctx: ReportContext, s: Section) -> str:
     held = "holds" if n["domain_less_conservative"] else "does not hold"
     inside = "holds" if n["model_error_inside"] < n["model_error_outside"] else "does not hold"
     return (
-        f"on the toy MDP ({seeds} seeds a method, means, no interval): DOMAIN's Q on accurate "
-        f"actions above COMBO's ({fmt(n['domain']['q_accurate_mean'], 2)} vs "
-        f"{fmt(n['combo']['q_accurate_mean'], 2)}) {held}; the model more accurate inside the "
-        f"behaviour region {inside}."
+        f"{seeds} seeds a method (means, no interval): DOMAIN's Q on accurate actions above "
+        f"COMBO's ({fmt(n['domain']['q_accurate_mean'], 2)} vs "
+        f"{fmt(n['combo']['q_accurate_mean'], 2)}): {held}; the model more accurate inside the "
+        f"behaviour region: {inside}."
     )
 
 
@@ -174,8 +174,8 @@ def toy_ablation(ctx: ReportContext, s: Section) -> str:
     )
     model = (claims.get("model") or {}).get("verdict")
     return (
-        f"{len(variants)} variants × {seeds} seeds on the toy MDP (Welch 95 %; docs/design.md "
-        f"§6.4): {parts}" + (f"; the model more accurate inside: {model}." if model else ".")
+        f"{len(variants)} variants × {seeds} seeds on the toy MDP, each against its baseline "
+        f"(Welch 95 %): {parts}" + (f"; the model more accurate inside: {model}." if model else ".")
     )
 
 
@@ -186,6 +186,20 @@ def fig7(ctx: ReportContext, s: Section) -> str:
         f"({', '.join(ran)}; {_budget(ctx, 'fig7')})."
     )
 
+
+LABELS = {  # a section's name in the summary (its heading is below)
+    "table2": "Table 2",
+    "rliable": "Aggregates (rliable)",
+    "readings-halfcheetah": "Penalty readings, halfcheetah",
+    "readings": "Penalty readings, hopper",
+    "table5": "Table 5",
+    "table44": "Table 44",
+    "cost": "Cost",
+    "fig4": "Fig. 4",
+    "fig6": "Fig. 6, the toy MDP",
+    "toy-ablation": "The toy claims tested",
+    "fig7": "Fig. 7",
+}
 
 SUMMARIES: dict[str, Callable[[ReportContext, Section], str]] = {
     "table2": table2,
@@ -210,8 +224,9 @@ def summary_lines(ctx: ReportContext, sections: Mapping[str, Section]) -> list[s
         if not section.built:
             continue
         make = SUMMARIES.get(name)
-        lines.append(f"- **{section.title}**: {make(ctx, section) if make else 'see below.'}")
-    empty = [s.title for s in sections.values() if not s.built]
+        label = LABELS.get(name, section.title)
+        lines.append(f"- **{label}**: {make(ctx, section) if make else 'see below.'}")
+    empty = [LABELS.get(n, s.title) for n, s in sections.items() if not s.built]
     if empty:
         lines.append(
             f"- Not built here: {'; '.join(empty)} (the commands: "

@@ -287,7 +287,7 @@ def test_an_empty_store_gives_a_report_of_what_is_not_built(tmp_path):
     headings = [line for line in text.splitlines() if line.startswith("## ")]
     assert headings == ["## Summary", "## Not built here"], headings
     summary = text.split("## Not built here")[0]
-    assert summary.count("\n- ") == 1 and "- Not built here: Table 2: D4RL-style scores;" in text
+    assert summary.count("\n- ") == 1 and "- Not built here: Table 2; Aggregates (rliable);" in text
     assert "- Table 2: D4RL-style scores: `domain-pipe repro table2 --profile cpu` (1 " in text
     assert "- Fig. 4: cumulative model error: `domain-pipe repro fig4 --profile cpu` (1 " in text
     assert "- Fig. 8: robustness: `domain-pipe repro fig8 --profile cpu`\n" in text
@@ -655,14 +655,14 @@ def test_the_summary_comes_first_a_sentence_per_built_section_from_its_numbers(r
     assert all(line.startswith("- ") for line in summary) and len(summary) <= 12, summary
     shown = headings[1:-1]
     assert len(summary) == len(shown), (summary, shown)  # every section built here but none
-    table2 = next(line for line in summary if line.startswith("- **Table 2"))
+    table2 = next(line for line in summary if line.startswith("- **Table 2**: "))
     domain = results["tables"]["table2"]["ours"]["hopper-medium-replay"]["DOMAIN"]["mean"]
     assert "DOMAIN scores " in table2 and f"{domain:.1f} on hopper-medium-replay" in table2
     assert "profile smoke · 300 steps · seeds 0,1,2" in table2
     verdicts = results["extra"]["table2"]["verdicts"]
     assert f"of {sum(map(len, verdicts.values()))} comparisons" in table2
     fig6 = next(line for line in summary if line.startswith("- **Fig. 6"))
-    assert "(19.90 vs 17.20) holds" in fig6
+    assert "(19.90 vs 17.20): holds" in fig6
     cost = next(line for line in summary if line.startswith("- **Cost"))
     ratio = results["tables"]["cost"]["ratio_domain_combo"]
     assert f"DOMAIN / COMBO wall time {ratio['ours']:.2f} over walker2d, hopper" in cost
