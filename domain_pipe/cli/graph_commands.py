@@ -381,8 +381,7 @@ def add_peer_checks(report_dir: Path, bundles: list[Path]) -> None:
         return
     text, numbers = peer_section(checks, report_dir)
     readme = report_dir / "README.md"
-    title = text.partition("\n")[0].removeprefix("## ")
-    readme.write_text(add_section(readme.read_text(), title, text, peer_summary(checks)))
+    readme.write_text(add_section(readme.read_text(), "Peer checks", text, peer_summary(checks)))
     results_json = report_dir / "results.json"
     results = json.loads(results_json.read_text()) | {"peer_checks": numbers}
     results_json.write_text(json.dumps(results, indent=2))

@@ -118,10 +118,10 @@ def not_built(ctx: ReportContext, sections: dict[str, Section]) -> list[str]:
     return [*lines, ""]
 
 
-def add_section(readme: str, title: str, markdown: str, sentence: str) -> str:
+def add_section(readme: str, label: str, markdown: str, sentence: str) -> str:
     """``readme`` with one more section (``markdown``, starting at its ``## `` heading) before
-    "Not built here" (else at the end) and its summary bullet before the summary's "Not built
-    here" bullet (else after its last bullet)."""
+    "Not built here" (else at the end) and its summary bullet (``label``: ``sentence``) before
+    the summary's "Not built here" bullet (else after its last bullet)."""
     cut = readme.find("\n## Not built here\n")
     if cut < 0:
         readme = readme.rstrip("\n") + "\n\n\n" + markdown
@@ -135,7 +135,7 @@ def add_section(readme: str, title: str, markdown: str, sentence: str) -> str:
     while end < len(lines) and lines[end].startswith("- "):
         end += 1
     at = end - 1 if lines[end - 1].startswith("- Not built here") else end
-    lines.insert(at, f"- **{title}**: {sentence}")
+    lines.insert(at, f"- **{label}**: {sentence}")
     return "\n".join(lines)
 
 

@@ -199,6 +199,7 @@ LABELS = {  # a section's name in the summary (its heading is below)
     "fig6": "Fig. 6, the toy MDP",
     "toy-ablation": "The toy claims tested",
     "fig7": "Fig. 7",
+    "fig8": "Fig. 8",
 }
 
 SUMMARIES: dict[str, Callable[[ReportContext, Section], str]] = {

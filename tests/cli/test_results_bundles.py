@@ -269,6 +269,7 @@ def test_a_file_that_differs_from_its_digest_is_not_exported(smoke_store, run_cl
 
 
 def test_a_bundles_peer_checks_are_the_reports_last_section(exported, run_cli, tmp_path):
+    # (the last section built: "Not built here" follows; its summary bullet the summary's last)
     """`peer_check.py --bundle` puts a check under peer-checks/; `report --results` shows it as
     a row with Welch's interval and its figure, and its numbers in results.json; a damaged
     check is one line, exit 2, no report."""
@@ -279,8 +280,13 @@ def test_a_bundles_peer_checks_are_the_reports_last_section(exported, run_cli, t
     out = tmp_path / "r"
     _ok(run_cli("report", *SMOKE, "--results", str(bundle), "--out", str(out), "--json"))
     readme = (out / "README.md").read_text()
-    section = readme[readme.index("## Peer checks") :]
+    section = readme[readme.index("## Peer checks") :].split("\n## Not built here")[0]
     assert "| MOPO | hopper-medium-replay (10.8) |" in section and "ours ahead |" in section
+    summary = readme.split("## Summary\n\n")[1].split("\n\n")[0].splitlines()
+    assert summary[-2].startswith("- **Peer checks**: MOPO on hopper-medium-replay (") and (
+        summary[-1].startswith("- Not built here: ")
+    ), summary
+    assert "ours − Kit +10.0 [" in summary[-2] and summary[-2].endswith(", ours ahead.")
     assert (out / "peer-mopo-hopper-medium-replay.png").read_bytes() == png.read_bytes()
     assert "peer-mopo-hopper-medium-replay.png" in (out / ".report-files").read_text()
     (check,) = json.loads((out / "results.json").read_text())["peer_checks"]
