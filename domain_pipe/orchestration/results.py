@@ -358,7 +358,7 @@ def read_bundle(bundle: Path, flag: str = "--results") -> list[ArtifactRef]:
     for name, row in listed.items():
         if name not in present:
             raise UserError(
-                f"{flag} {bundle}: {name} ({row.get('node') or 'no node'}) is listed in {INDEX} "
+                f"{flag} {bundle}: {name} ({_row_node(row)}) is listed in {INDEX} "
                 "but its record is missing (a damaged bundle: restore it or export it again)"
             )
     for name, ref in present.items():
@@ -415,8 +415,12 @@ def _commit(ref: ArtifactRef) -> str:
 
 
 def _node(ref: ArtifactRef) -> str:
-    node = ref.manifest.get("node")
-    return f"node {node}" if node else "no node"
+    return _row_node(ref.manifest)
+
+
+def _row_node(row: dict) -> str:
+    """ "node NAME" of a manifest or a bundle.json row ("no node" for a user run)."""
+    return f"node {row['node']}" if row.get("node") else "no node"
 
 
 def _records(bundle: Path) -> list[ArtifactRef]:

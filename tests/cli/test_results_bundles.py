@@ -146,6 +146,10 @@ def _rekeyed(bundle: Path, dst: Path, node: str, key: str, **changes) -> Path:
         manifest["params"]["seed"] = changes["seed"]
     path.write_text(json.dumps(manifest))
     path.parent.rename(path.parent.with_name(key))
+    if (dst / "bundle.json").is_file():  # a bundle's index lists its records as they are now
+        from domain_pipe.orchestration.results import write_index
+
+        write_index(dst)
     return dst
 
 
