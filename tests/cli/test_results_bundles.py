@@ -180,12 +180,15 @@ def test_a_record_built_by_other_code_is_found_by_node_and_params(exported, run_
 
 
 def _rebuilt(record: Path, cpu: str = "Other CPU") -> str:
-    """The record as a rebuild on another CPU gives it: one kept file with other bytes, its
-    manifest's digest and size to match (a sound record of the same key). Returns the file."""
+    """The record as a rebuild on another CPU gives it, still a sound record of the same key:
+    a kept file with other bytes and its manifest's digest and size to match, else (a record
+    that keeps none: a dataset) another digest for a file it left out. Returns the file."""
     manifest = json.loads((record / "manifest.json").read_text())
-    name = next(rel for rel in sorted(manifest["files"]) if (record / rel).is_file())
-    data = (record / name).read_bytes() + b"\n"
-    (record / name).write_bytes(data)
+    kept = [rel for rel in sorted(manifest["files"]) if (record / rel).is_file()]
+    name = kept[0] if kept else sorted(manifest["files"])[0]
+    data = (record / name).read_bytes() + b"\n" if kept else b"other bytes"
+    if kept:
+        (record / name).write_bytes(data)
     manifest["files"][name] = {"bytes": len(data), "sha256": hashlib.sha256(data).hexdigest()}
     manifest["provenance"]["cpu"] = cpu
     (record / "manifest.json").write_text(json.dumps(manifest))
