@@ -16,6 +16,7 @@ import json
 
 import numpy as np
 
+from domain_pipe.report.cost_sections import cost_section
 from domain_pipe.report.figure_sections import (
     fig4_section,
     fig6_section,
@@ -23,17 +24,11 @@ from domain_pipe.report.figure_sections import (
     fig8_section,
     toy_ablation_section,
 )
+from domain_pipe.report.readings_sections import halfcheetah_readings_section, readings_section
 from domain_pipe.report.section import Found, ReportContext, Section
 from domain_pipe.report.summary import summary_lines
-from domain_pipe.report.table_sections import (
-    cost_section,
-    halfcheetah_readings_section,
-    readings_section,
-    rliable_section,
-    table2_section,
-    table5_section,
-    table44_section,
-)
+from domain_pipe.report.sweep_sections import table5_section, table44_section
+from domain_pipe.report.table2_sections import rliable_section, table2_section
 from domain_pipe.report.tables import to_json, to_latex
 
 __all__ = ["Found", "ReportContext", "SECTIONS", "add_section", "build_report"]

@@ -18,7 +18,7 @@ from domain_pipe.agents.model_based_config import method_of
 from domain_pipe.report import paper_numbers as paper
 from domain_pipe.report.figures import save_png
 from domain_pipe.report.paper_report import ReportContext, build_report
-from domain_pipe.report.table_sections import paper_selection_note, score_matrices
+from domain_pipe.report.table2_sections import paper_selection_note, score_matrices
 from domain_pipe.report.tables import from_json, to_latex, to_markdown
 
 REPS = 500
@@ -270,7 +270,7 @@ def test_results_hold_the_papers_table2_exactly_as_printed(tmp_path):
 def test_table2_says_that_the_papers_domain_cells_are_table5s_best():
     """Every DOMAIN cell of the paper's Table 2 is the best cell of its Table 5 row (e.g.
     hopper-medium-replay 102.7 = λ 0.5, H 5's 102.68), and the report says so."""
-    from domain_pipe.report.table_sections import table2_selected_on_table5
+    from domain_pipe.report.table2_sections import table2_selected_on_table5
 
     assert table2_selected_on_table5() == list(paper.TABLE5)
     assert max(paper.TABLE5["hopper-medium-replay"].values()) == 102.68
@@ -358,7 +358,7 @@ def test_table2_says_our_sizes_beside_the_papers(report):
 def test_the_sizes_sentence_says_each_precision_the_runs_trained_at() -> None:
     from types import SimpleNamespace as NS
 
-    from domain_pipe.report.table_sections import sizes_sentence
+    from domain_pipe.report.table2_sections import sizes_sentence
 
     def run(algo: str, precision: str | None):
         params = {"method": {"algo": algo, "sac": {"actor_hidden": [8], "critic_hidden": [8]}}}
@@ -410,7 +410,7 @@ def test_each_reading_is_compared_with_the_batch_default_by_welchs_interval(repo
 
 
 def test_the_readings_decision_names_the_readings_above_batch_or_keeps_batch():
-    from domain_pipe.report.table_sections import readings_decision
+    from domain_pipe.report.readings_sections import readings_decision
 
     def numbers(**verdicts):
         return {"batch": {"beside_batch": None}} | {
@@ -467,7 +467,7 @@ def test_the_evidence_build_counts_each_artifact_once_against_its_budget(tmp_pat
 
 
 def test_a_dataset_verdict_is_inconclusive_when_the_interval_covers_0():
-    from domain_pipe.report.table_sections import dataset_verdicts, verdict_sentences
+    from domain_pipe.report.table2_sections import dataset_verdicts, verdict_sentences
 
     rows = [
         {"dataset": "hopper-medium", "method": method, "seed": seed, "score": score}
@@ -498,7 +498,7 @@ def test_each_method_is_judged_against_its_datas_behaviour_score(report):
 
 
 def test_a_method_near_its_behaviour_score_is_inconclusive_and_one_below_says_so():
-    from domain_pipe.report.table_sections import behaviour_sentences, behaviour_verdicts
+    from domain_pipe.report.table2_sections import behaviour_sentences, behaviour_verdicts
 
     rows = [
         {"dataset": "hopper-medium", "method": method, "seed": seed, "score": score}
