@@ -26,12 +26,32 @@ from domain_pipe.cli.options import (
 from domain_pipe.cli.show import final_outputs, print_status, toy_claims
 from domain_pipe.core.errors import UserError
 from domain_pipe.core.runtime import available_cores
-from domain_pipe.orchestration import workflows
+from domain_pipe.orchestration import executors, workflows
 from domain_pipe.orchestration.parallel import run_parallel
 
 TargetArg = Annotated[
     str,
     typer.Argument(help="A target or node of stages.yaml (e.g. toy, fig4)."),
+]
+ReproExecutorOpt = Annotated[
+    str,
+    typer.Option(
+        "--executor",
+        help="Where nodes build: local (worker processes here, --jobs) | ray (Ray tasks on a "
+        "cluster: one CPU per --threads thread each, and one GPU with --device cuda; --store "
+        "and the graph file must be at the same path on every node, e.g. a shared "
+        "filesystem).",
+    ),
+]
+ReproAddressOpt = Annotated[
+    Optional[str],
+    typer.Option(
+        "--address",
+        help="ray: the cluster to run on: auto (the one `ray start` runs on this machine, or "
+        "$RAY_ADDRESS) | HOST:PORT (its head node) [default: start a local Ray instance on "
+        "this machine's cores, shut down after].",
+        show_default=False,
+    ),
 ]
 
 
@@ -46,6 +66,8 @@ def repro(
     ] = None,
     stack: StackOpt = None,
     jobs: JobsOpt = None,
+    executor: ReproExecutorOpt = "local",
+    address: ReproAddressOpt = None,
     *,
     common: Common,
 ) -> None:
@@ -53,7 +75,10 @@ def repro(
     say where its figures and tables are (and, for the toy, whether the paper's claims held).
 
     Independent nodes build side by side (--jobs, one process and one torch thread each; the
-    log says which run beside which); Ctrl-C stops them all and a rerun resumes each.
+    log says which run beside which), or as Ray tasks on a cluster (--executor ray, each
+    node as soon as its inputs are published). A failing node stops the nodes that need it,
+    the others go on; the error names both (exit 1, or 2 for bad input). Ctrl-C stops them
+    all and a rerun resumes each.
 
     \b
     Examples:
@@ -61,9 +86,18 @@ def repro(
       domain-pipe repro toy --jobs 1 --threads 2
       domain-pipe repro fig4 --profile smoke --dry-run
       domain-pipe repro toy --set toy-domain-s0.method.cql_lambda=1
+      domain-pipe repro paper --executor ray --address auto --device cuda --store /shared/artifacts
     """
     if jobs is not None and jobs < 1:
         raise UserError(f"--jobs: must be > 0, got {jobs}")
+    if executor not in executors.EXECUTORS:
+        raise UserError(
+            f"--executor: must be one of {', '.join(executors.EXECUTORS)}, got {executor!r}"
+        )
+    if address is not None and executor != "ray":
+        raise UserError("--address: a Ray cluster's address, only with --executor ray")
+    if executor == "ray":
+        executors.require_ray()
     pipeline, prof = common.open()
     overrides = set_overrides(set_)
     with Given({"seed": ("--seed", seed)}).named():
@@ -74,7 +108,10 @@ def repro(
         return
     # a variant no target reaches is the user's: keep it
     user = "repro" if overrides or seed is not None else None
-    outcomes = build(pipeline, plan, prof, common, jobs, user, stack)
+    if executor == "ray":
+        outcomes = build_on_ray(pipeline, plan, prof, common, jobs, user, stack, address)
+    else:
+        outcomes = build(pipeline, plan, prof, common, jobs, user, stack)
     ran = sum(not o.cached for o in outcomes)
     outputs, claims = final_outputs(plan, outcomes), toy_claims(outcomes)
     if common.json_out:
@@ -141,6 +178,48 @@ def build(
     )
     stacked = stack_seeds(stack, device)
     return run_parallel(pipeline, plan, prof, device, jobs, threads, ui.RichHooks(), user, stacked)
+
+
+def build_on_ray(
+    pipeline: ui.Pipeline,
+    plan: list,
+    prof: str,
+    common: Common,
+    jobs: int | None,
+    user: str | None,
+    stack: bool | None,
+    address: str | None,
+) -> list:
+    """Make a plan's missing nodes as Ray tasks (``run_parallel`` on a ``RayPool``): each holds
+    --threads CPUs (default 1) and, on CUDA, one GPU; at most --jobs out at once [default: as
+    many as the cluster holds]. With nothing to build, no cluster is needed."""
+    ui.setup_compute("cpu", 1)  # the driver only plans and checks the cache: no torch
+    missing = sum(pipeline.store.get(p.stage.name, p.key) is None for p in plan)
+    if missing == 0:
+        return pipeline.run(plan, prof, "cpu", ui.RichHooks(), user=user)
+    threads = common.threads or 1
+    with executors.ray_cluster(address) as cluster:
+        device = cluster.device(common.device)
+        gpus = 1.0 if device == "cuda" else 0.0
+        slots = jobs or cluster.slots(threads, gpus)
+        ui.warn_emulated_bf16(pipeline, plan, device)
+        gpu = ", 1 GPU" if gpus else ""
+        ui.err_console.print(
+            f"{len(plan)} node(s), {missing} to build on Ray ({cluster.where}: "
+            f"{cluster.cpus:g} CPUs, {cluster.gpus:g} GPUs): up to {slots} at a time, "
+            f"{threads} CPU(s){gpu} and {threads} torch thread(s) each; store "
+            f"{pipeline.store.root} (every node must see it at this path)",
+            markup=False,
+            highlight=False,
+        )
+        stacked = stack_seeds(stack, device)
+
+        def pool(n: int) -> executors.RayPool:
+            return executors.RayPool(n, cpus=float(threads), gpus=gpus)
+
+        return run_parallel(
+            pipeline, plan, prof, device, slots, threads, ui.RichHooks(), user, stacked, pool
+        )
 
 
 @command(omit=("dry_run", "device", "threads"))

@@ -140,7 +140,8 @@ JobsOpt = Annotated[
         "-j",
         help="Nodes built at once, each in its own process with --threads torch threads (default "
         "1), as make -j does; 1 builds one node after another with all the cores [default: the "
-        "cores this process may use].",
+        "cores this process may use; with --executor ray, the tasks the cluster holds at "
+        "once].",
         show_default=False,
     ),
 ]

@@ -26,7 +26,7 @@ import time
 import traceback
 from collections.abc import Callable, Iterator
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 from domain_pipe.core.errors import UserError
@@ -326,14 +326,24 @@ def _drain(events) -> Iterator[Event]:
 
 
 # -- Ray ------------------------------------------------------------------------------------
+RAY_MISSING = "--executor ray needs Ray: pip install 'domain-pipe[ray]' (or pip install ray)"
+
+
 def _ray():
     try:
         import ray
     except ImportError:
-        raise UserError(
-            "--executor ray needs Ray: pip install 'domain-pipe[ray]' (or pip install ray)"
-        ) from None
+        raise UserError(RAY_MISSING) from None
     return ray
+
+
+def require_ray() -> None:
+    """Refuse ``--executor ray`` where Ray is not installed, before anything is planned (looks
+    for the package without importing it)."""
+    import importlib.util
+
+    if importlib.util.find_spec("ray") is None:
+        raise UserError(RAY_MISSING)
 
 
 # an info line of Ray's C++ core (``[2026-12-17 03:17:57,023 I 10755 10755] file.cc:421: ...``)
@@ -362,6 +372,137 @@ def _info_lines_dropped() -> Iterator[None]:
             sys.stderr.write("".join(kept))
 
 
+@dataclass(frozen=True)
+class RayCluster:
+    """The Ray cluster a build runs on, as it was when the driver connected."""
+
+    address: str | None  # as given (None: a local instance started here)
+    cpus: float  # CPUs of every node together
+    gpus: float  # GPUs of every node together
+
+    def device(self, device: str) -> str:
+        """``--device`` resolved against the cluster, not the driver (which may have no GPU):
+        auto -> cuda where the cluster has a GPU, else cpu.
+
+        Raises:
+            UserError: cuda on a cluster without a GPU (a task asking for one would wait
+                forever).
+        """
+        if device == "cuda" and self.gpus < 1:
+            raise UserError(f"--device cuda: the Ray cluster ({self.where}) has no GPU")
+        if device == "auto":
+            return "cuda" if self.gpus >= 1 else "cpu"
+        return device
+
+    def slots(self, cpus: float, gpus: float) -> int:
+        """How many tasks of ``cpus`` CPUs and ``gpus`` GPUs the cluster holds at once.
+
+        Raises:
+            UserError: not even one (a task would wait forever).
+        """
+        fits = int(self.cpus // cpus) if cpus > 0 else 1 << 30
+        if gpus > 0:
+            fits = min(fits, int(self.gpus // gpus))
+        if fits < 1:
+            raise UserError(
+                f"the Ray cluster ({self.where}: {self.cpus:g} CPUs, {self.gpus:g} GPUs) cannot "
+                f"hold one task of {cpus:g} CPU(s) and {gpus:g} GPU(s) (lower --threads)"
+            )
+        return fits
+
+    @property
+    def where(self) -> str:
+        return self.address or "a local instance"
+
+
+@contextlib.contextmanager
+def ray_cluster(address: str | None) -> Iterator[RayCluster]:
+    """Ray for the body: connected to ``address`` ("auto", "HOST:PORT"), or, for None, a new
+    local instance on this process's cores (shut down after the body). Already initialised
+    (a caller's ``ray_cluster``), it is used as it is and left running.
+
+    Raises:
+        UserError: Ray is not installed, or there is no cluster at ``address``.
+    """
+    ray = _ray()
+    started_here = not ray.is_initialized()
+    if started_here:
+        local = {"num_cpus": available_cores()} if address is None else {}
+        try:
+            with _info_lines_dropped():
+                ray.init(
+                    address=address or "local",  # not a cluster found in $RAY_ADDRESS or /tmp
+                    include_dashboard=False,
+                    log_to_driver=False,
+                    logging_level=logging.WARNING,
+                    **local,
+                )
+        except (ConnectionError, ValueError, RuntimeError) as e:
+            raise UserError(f"--address {address}: no Ray cluster there ({e})") from None
+    try:
+        resources = ray.cluster_resources()
+        yield RayCluster(address, resources.get("CPU", 0.0), resources.get("GPU", 0.0))
+    finally:
+        if started_here:
+            ray.shutdown()
+
+
+class RayPool:
+    """Ray tasks that make jobs as they are submitted, each holding ``cpus`` CPUs and ``gpus``
+    GPUs (``run_ray`` submits a sweep's all at once; ``repro --executor ray`` submits each
+    node when its inputs are built). Ray must be initialised (``ray_cluster``).
+
+    The interface is ``LocalPool``'s: a context manager (leaving it by an exception stops it)
+    with submit / poll / stop. ``slots`` is the caller's limit (``run_parallel``'s jobs); Ray
+    queues what its resources cannot hold yet.
+    """
+
+    def __init__(self, slots: int, cpus: float = 1.0, gpus: float = 0.0) -> None:
+        self.ray = _ray()
+        from ray.util.queue import Queue
+
+        self.slots = slots
+        self.events = Queue()
+        self.task = self.ray.remote(num_cpus=cpus, num_gpus=gpus)(_run_ray_task)
+        self.pending: dict = {}  # task ref -> its job, while not finished
+
+    def __enter__(self) -> RayPool:
+        return self
+
+    def __exit__(self, kind, value, trace) -> None:
+        if kind is not None:
+            self.stop()
+
+    def submit(self, job: CellJob) -> None:
+        """Submit ``job`` as a task; its paths are made absolute here (a worker's working
+        directory is not the driver's): every node must see them at the same path."""
+        job = replace(job, graph=Path(job.graph).absolute())
+        self.pending[self.task.remote(job, self.events)] = job
+
+    def poll(self, timeout: float = 0.2) -> Iterator[Event | CellResult]:
+        """Wait up to ``timeout`` s for a task to finish; yield the events that came
+        meanwhile, then the results of the task that finished (one per cell)."""
+        done, _ = self.ray.wait(list(self.pending), num_returns=1, timeout=timeout)
+        yield from _drain_ray(self.events)
+        for ref in done:
+            job = self.pending.pop(ref)
+            try:
+                results = self.ray.get(ref)
+            except Exception as e:  # noqa: BLE001 - the task's worker died
+                results = failed_cells(job, f"ray task failed: {_first_line(e)}")
+            yield from results
+
+    def stop(self) -> None:
+        """Cancel every unfinished task (``_cancel_ray_tasks``)."""
+        _cancel_ray_tasks(self.ray, list(self.pending))
+        self.pending.clear()
+
+
+def _first_line(error: BaseException) -> str:
+    text = str(error).strip()
+    return f"{type(error).__name__}: {text.splitlines()[0] if text else ''}"
+
+
 def run_ray(
     jobs: list[CellJob],
     address: str | None,
@@ -375,43 +516,12 @@ def run_ray(
         address: a running cluster ("auto", "HOST:PORT"); None starts a local Ray instance
             on this machine's cores.
     """
-    ray = _ray()
-    from ray.util.queue import Queue
-
-    started_here = not ray.is_initialized()
-    if started_here:
-        try:
-            with _info_lines_dropped():
-                ray.init(
-                    address=address,
-                    include_dashboard=False,
-                    log_to_driver=False,
-                    logging_level=logging.WARNING,
-                )
-        except (ConnectionError, ValueError, RuntimeError) as e:
-            raise UserError(f"--address {address}: no Ray cluster there ({e})") from None
-    pending: dict = {}  # task ref -> its job, while not finished
-    try:
-        events = Queue()
-        task = ray.remote(num_cpus=cpus_per_cell, num_gpus=gpus_per_cell)(_run_ray_task)
-        pending = {task.remote(job, events): job for job in jobs}
-        while pending:
-            done, _ = ray.wait(list(pending), num_returns=1, timeout=0.2)
-            yield from _drain_ray(events)
-            for ref in done:
-                job = pending.pop(ref)
-                try:
-                    results = ray.get(ref)
-                except Exception as e:  # noqa: BLE001 - the task's worker died
-                    results = failed_cells(job, f"ray task failed: {e}")
-                yield from results
-        yield from _drain_ray(events)
-    except BaseException:
-        _cancel_ray_tasks(ray, list(pending))
-        raise
-    finally:
-        if started_here:
-            ray.shutdown()
+    with ray_cluster(address), RayPool(len(jobs), cpus_per_cell, gpus_per_cell) as pool:
+        for job in jobs:
+            pool.submit(job)
+        while pool.pending:
+            yield from pool.poll()
+        yield from _drain_ray(pool.events)
 
 
 def _cancel_ray_tasks(ray, refs: list) -> None:
@@ -423,6 +533,8 @@ def _cancel_ray_tasks(ray, refs: list) -> None:
             ray.cancel(ref)
         except Exception:  # noqa: BLE001 - finished or unknown meanwhile: nothing to cancel
             pass
+    if not refs:
+        return
     try:
         ray.wait(refs, num_returns=len(refs), timeout=STOP_GRACE_S)
     except KeyboardInterrupt:

@@ -1,13 +1,15 @@
-"""``repro TARGET --jobs N``: a plan's nodes made N at a time, each as soon as its inputs are
-built, as ``make -j`` and Snakemake's ``--cores`` do.
+"""``repro TARGET --jobs N`` / ``--executor ray``: a plan's nodes made N at a time, each as soon
+as its inputs are built, as ``make -j`` and Snakemake's ``--cores`` do.
 
 The plan is fixed before anything runs (every key known). The driver walks it in plan order:
 a node whose inputs are all built is ready; a cached one is taken here (the runner's cache
-check, no process), a missing one goes to a ``LocalPool`` worker as a ``CellJob`` (the sweep's
-unit: the ordinary runner in that process, so its per-key lock, atomic publish and resume are
-those of a sequential build). At most ``jobs`` nodes build at once, each with ``threads`` torch
-threads. A failure lets the running nodes finish and starts nothing new (make's rule); Ctrl-C
-stops every worker (``LocalPool.stop``), and a rerun resumes each node from its checkpoints.
+check, no process), a missing one goes to the pool as a ``CellJob`` (the sweep's unit: the
+ordinary runner in a worker, so its per-key lock, atomic publish and resume are those of a
+sequential build). The pool is a ``LocalPool`` (worker processes here) or a ``RayPool`` (Ray
+tasks on a cluster): both submit / poll / stop, so the walk is one. At most ``jobs`` nodes
+build at once, each with ``threads`` torch threads. A failed node stops its dependants (they
+are skipped, and named) and not the others, which go on (Snakemake's ``--keep-going``); Ctrl-C
+stops every worker (the pool's ``stop``), and a rerun resumes each node from its checkpoints.
 """
 
 from __future__ import annotations
@@ -17,11 +19,11 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 
 from domain_pipe.core.errors import StageError, UserError
-from domain_pipe.orchestration.executors import CellJob, CellResult, Event, LocalPool
+from domain_pipe.orchestration.executors import CellJob, CellResult, Event, LocalPool, RayPool
 from domain_pipe.store.pipeline import Hooks, Outcome, Pipeline, PlannedNode
 from domain_pipe.store.run import stack_mates
 
-Pool = Callable[[int], "LocalPool"]  # workers -> a pool (a test passes one that runs in-process)
+Pool = Callable[[int], "LocalPool | RayPool"]  # jobs -> a pool (a test's may run in-process)
 
 
 @dataclass(frozen=True)
@@ -47,15 +49,18 @@ def run_parallel(
 ) -> list[Outcome]:
     """Make every node of ``plan``, up to ``jobs`` at a time (``Runner.run``'s result).
 
+    A node that fails stops the nodes that need it (directly or not: they are skipped); every
+    other node is still made, so a rerun has only the failed branch left.
+
     Args:
-        jobs: nodes built at once (worker processes).
+        jobs: nodes built at once (worker processes, or Ray tasks out at once).
         threads: torch threads of each worker.
         stack: nodes that may be stacked (``stack_mates``) are one job, as in ``Runner.run``.
-        pool: makes the worker pool (``LocalPool``).
+        pool: makes the pool of ``jobs`` workers (``LocalPool``; ``RayPool`` on a cluster).
 
     Raises:
-        UserError: a node failed on bad input (the first failure's line).
-        StageError: a node failed otherwise; every failure is named.
+        UserError: every failed node failed on bad input; the failed and skipped nodes named.
+        StageError: a node failed otherwise; the failed and skipped nodes named.
         KeyboardInterrupt: after the workers are stopped.
     """
     hooks = hooks or Hooks()
@@ -63,17 +68,14 @@ def run_parallel(
     build = _Build(pipeline, plan, profile, device, hooks, user)
     with pool(jobs) as workers:
         while build.waiting or build.running:
-            if not build.failures:
-                for job in build.ready(jobs - len(build.running), stack):
-                    workers.submit(build.start(job, threads))
+            for job in build.ready(jobs - len(build.running), stack):
+                workers.submit(build.start(job, threads))
             if not build.running:
-                if build.failures:
-                    break
-                continue  # only cached nodes were ready: look again
+                continue  # only cached or skipped nodes were ready: look again
             for item in workers.poll():
                 build.take(item)
     if build.failures:
-        raise _failed(build.failures)
+        raise _failed(build.failures, build.skipped)
     return [build.outcomes[id(planned)] for planned in plan]
 
 
@@ -94,6 +96,7 @@ class _Build:
         self.cells: dict[int, PlannedNode] = {}  # a running node's cell index -> the node
         self.running: dict[int, set[int]] = {}  # a job's index -> its cells still running
         self.failures: list[Failure] = []
+        self.skipped: list[str] = []  # nodes not made: an input failed or was skipped
         self._indexes = itertools.count()
 
     def ready(self, free: int, stack: bool) -> Iterator[list[PlannedNode]]:
@@ -101,6 +104,10 @@ class _Build:
         ``stack``, its stack mates), at most ``free`` to build; cached ones are taken here."""
         for planned in list(self.waiting):
             if planned not in self.waiting:  # taken as an earlier node's stack mate
+                continue
+            if any(up in self.lost for up in planned.inputs.values()):
+                self.waiting.remove(planned)  # its dependants come later in plan order
+                self.skipped.append(planned.node)
                 continue
             if not all(up in self.refs for up in planned.inputs.values()):
                 continue
@@ -118,6 +125,11 @@ class _Build:
             yield job
         if not self.running and self.waiting and not self._any_ready():
             raise StageError(f"{self.waiting[0].node}: its inputs are not in the plan")
+
+    @property
+    def lost(self) -> set[str]:
+        """The nodes that will not be made in this build: failed, or skipped for it."""
+        return {f.node for f in self.failures} | set(self.skipped)
 
     def _any_ready(self) -> bool:
         return any(all(up in self.refs for up in p.inputs.values()) for p in self.waiting)
@@ -169,6 +181,7 @@ class _Build:
             del self.running[job]
         if not item.ok:
             self.failures.append(Failure(planned.node, planned.key, item.error or ""))
+            self.hooks.log(f"  {planned.node} failed ({item.error}): its dependants are skipped")
             return
         ref = self.pipeline.store.get(planned.stage.name, planned.key)
         self.refs[planned.node] = ref
@@ -176,9 +189,20 @@ class _Build:
         self.hooks.on_done(self.outcomes[id(planned)])
 
 
-def _failed(failures: list[Failure]) -> Exception:
-    """The error of a build with failed nodes: the first one's, as bad input when it was."""
-    lines = [f"{f.node} ({f.key}): {f.error}" for f in failures]
-    if failures[0].error.startswith("UserError: "):
-        return UserError(lines[0].replace("UserError: ", "", 1))
-    return StageError(f"{len(failures)} node(s) failed: " + "; ".join(lines))
+SKIPPED_NAMED = 10  # the skipped nodes an error names, then how many more
+
+
+def _failed(failures: list[Failure], skipped: list[str]) -> Exception:
+    """The error of a build with failed nodes, naming them and the nodes skipped for them: bad
+    input (exit 2) when every failure was, else a stage failure (exit 1)."""
+    bad_input = all(f.error.startswith("UserError: ") for f in failures)
+    lines = [f"{f.node} ({f.key}): {f.error.replace('UserError: ', '', 1)}" for f in failures]
+    if bad_input and len(lines) == 1:
+        message = lines[0]
+    else:
+        message = f"{len(failures)} node(s) failed: " + "; ".join(lines)
+    if skipped:
+        names = ", ".join(skipped[:SKIPPED_NAMED])
+        more = f" and {len(skipped) - SKIPPED_NAMED} more" if len(skipped) > SKIPPED_NAMED else ""
+        message += f"; {len(skipped)} node(s) skipped, as they need a failed one: {names}{more}"
+    return UserError(message) if bad_input else StageError(message)

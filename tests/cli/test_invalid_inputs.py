@@ -80,6 +80,7 @@ WRONG_CHOICE = [
     case("make-device", "make-dataset toy --device tpu", "--device"),
     case("train-profile", "train-policy --env toy --profile nope", "--profile"),
     case("repro-profile", "repro toy --profile nope", "--profile"),
+    case("repro-executor", "repro toy --executor slurm", "--executor", "slurm"),
     case("make-level-typo", "make-dataset hopper mediun", "mediun"),
     case("make-env-unknown", "make-dataset cheetah medium", "cheetah"),
     case("eval-policy", "eval-model-error --dataset toy --policy nope", "--policy"),
@@ -87,6 +88,7 @@ WRONG_CHOICE = [
 ]
 
 MISMATCHED = [
+    case("repro-address-without-ray", "repro toy --address auto", "--address", "--executor ray"),
     case(
         "train-env-vs-dataset",
         "train-policy --env hopper --dataset walker2d-medium-v2",

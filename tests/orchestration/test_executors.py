@@ -133,3 +133,29 @@ def test_stopping_workers_terms_then_kills_and_a_second_ctrl_c_ends_the_wait(
     else:
         assert [w.joins for w in workers] == [1, 1]
         assert sent[2:] == [(12, kill)]  # the one that stopped in time is left alone
+
+
+@pytest.mark.parametrize(
+    "gpus,device,expected",
+    [(0, "auto", "cpu"), (2, "auto", "cuda"), (2, "cpu", "cpu"), (1, "cuda", "cuda")],
+)
+def test_the_device_is_the_clusters_not_the_drivers(gpus, device, expected) -> None:
+    assert executors.RayCluster("auto", 8, gpus).device(device) == expected
+
+
+def test_cuda_on_a_cluster_without_gpus_is_a_usage_error() -> None:
+    with pytest.raises(UserError, match=r"--device cuda: the Ray cluster \(a local instance\)"):
+        executors.RayCluster(None, 8, 0).device("cuda")
+
+
+@pytest.mark.parametrize(
+    "cpus,gpus,task,expected",
+    [(8, 0, (1, 0), 8), (8, 0, (3, 0), 2), (8, 2, (1, 1), 2), (8, 4, (4, 1), 2)],
+)
+def test_slots_are_the_tasks_the_cluster_holds_at_once(cpus, gpus, task, expected) -> None:
+    assert executors.RayCluster(None, cpus, gpus).slots(*task) == expected
+
+
+def test_a_ray_pool_is_the_local_pools_interface() -> None:
+    for name in ("submit", "poll", "stop", "__enter__", "__exit__"):
+        assert callable(getattr(executors.RayPool, name))

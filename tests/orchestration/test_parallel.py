@@ -5,8 +5,12 @@ each node from its scratch state.
 
 The graph is a throw-away package (``tmp_package``): three ``count`` nodes that each count to
 ``steps`` (``pause`` seconds a step, the count kept in the key's scratch, so an interrupted node
-resumes where it was), a ``join`` over them, and a node that fails. Every stage appends
+resumes where it was), a ``join`` over them, a node that fails, one that fails on bad input,
+and joins that need the failing node (directly or not). Every stage appends
 ``start NAME t`` / ``end NAME t`` lines to ``$DPT_EVENTS``.
+
+The same walk runs on Ray (``--executor ray``: ``RayPool``): its Ctrl-C test, and a smoke build
+of a model and two runs that read it, are at the end (slow: a local Ray instance).
 """
 
 from __future__ import annotations
@@ -18,10 +22,10 @@ from pathlib import Path
 
 import pytest
 
-from domain_pipe.core.errors import StageError
+from domain_pipe.core.errors import StageError, UserError
 from domain_pipe.core.project import PROJECT
 from domain_pipe.orchestration.executors import run_cell
-from domain_pipe.orchestration.parallel import run_parallel
+from domain_pipe.orchestration.parallel import Failure, _failed, run_parallel
 from domain_pipe.store.pipeline import Hooks, open_pipeline
 
 COUNT = '''\
@@ -116,6 +120,27 @@ def run(ctx: RunContext) -> StageResult:
 STAGE = StageSpec(name="boom", params_type=Params, inputs=(), run=run, module=__name__)
 """
 
+BAD = """\
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from domain_pipe.core.errors import UserError
+from domain_pipe.store.stage import RunContext, StageResult, StageSpec
+
+
+@dataclass(frozen=True)
+class Params:
+    pass
+
+
+def run(ctx: RunContext) -> StageResult:
+    raise UserError("bad input: the dataset is empty")
+
+
+STAGE = StageSpec(name="bad", params_type=Params, inputs=(), run=run, module=__name__)
+"""
+
 GRAPH = """\
 default_profile: dev
 profiles:
@@ -130,6 +155,8 @@ stages:
     module: PKG.join
   boom:
     module: PKG.boom
+  bad:
+    module: PKG.bad
 nodes:
   c{i}:
     foreach: {i: [1, 2, 3]}
@@ -137,16 +164,22 @@ nodes:
     params: {name: "c{i}"}
   total: {stage: join, inputs: {x: c1, y: c2, z: c3}}
   nboom: {stage: boom}
+  nbad: {stage: bad}
+  after: {stage: join, inputs: {x: nboom, y: c1, z: c2}}
+  after2: {stage: join, inputs: {x: after, y: c1, z: c3}}
+  after-bad: {stage: join, inputs: {x: nbad, y: c1, z: c2}}
 targets:
   fan: [total]
   fails: [c1, nboom]
+  keeps-going: [after2, total]
+  bad-input: [after-bad, total]
 """
 
 
 @pytest.fixture
 def fan(tmp_package, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> dict:
     pkg = tmp_package()
-    for name, text in (("count.py", COUNT), ("join.py", JOIN), ("boom.py", BOOM)):
+    for name, text in (("count.py", COUNT), ("join.py", JOIN), ("boom.py", BOOM), ("bad.py", BAD)):
         pkg.write(name, text)
     graph = pkg.src / "stages.yaml"
     graph.write_text(GRAPH.replace("PKG", pkg.name))
@@ -219,10 +252,10 @@ def test_jobs_1_builds_one_after_another_with_the_same_keys(run_cli, fan, tmp_pa
 
 class InlinePool:
     """A pool of ``workers`` that runs each job in this process when polled (the scheduler's
-    logic without processes); records how many jobs were out at once."""
+    logic without processes); records how many jobs were out at once, and what ran."""
 
     def __init__(self, workers: int) -> None:
-        self.workers, self.queued, self.most = workers, [], 0
+        self.workers, self.queued, self.most, self.ran = workers, [], 0, []
 
     def __enter__(self):
         return self
@@ -237,22 +270,89 @@ class InlinePool:
 
     def poll(self, timeout: float = 0.2):
         job = self.queued.pop(0)
+        self.ran.append(job.planned.node)
         yield from run_cell(job, lambda event: None)
 
 
-def test_a_failed_node_is_named_and_nothing_new_starts_after_it(fan) -> None:
-    pipeline = open_pipeline(fan["graph"], fan["store"], PROJECT)
-    plan = pipeline.plan("fails", "dev")
-    pools: list[InlinePool] = []
-
+def _inline(pools: list[InlinePool]):
     def pool(workers: int) -> InlinePool:
         pools.append(InlinePool(workers))
         return pools[-1]
 
-    with pytest.raises(StageError, match=r"nboom \(\w+\): RuntimeError: boom"):
-        run_parallel(pipeline, plan, "dev", "cpu", 2, 1, Hooks(), pool=pool)
+    return pool
+
+
+def test_a_failed_node_is_named_and_the_nodes_beside_it_finish(fan) -> None:
+    pipeline = open_pipeline(fan["graph"], fan["store"], PROJECT)
+    plan = pipeline.plan("fails", "dev")
+    pools: list[InlinePool] = []
+    with pytest.raises(StageError, match=r"1 node\(s\) failed: nboom \(\w+\): RuntimeError: boom"):
+        run_parallel(pipeline, plan, "dev", "cpu", 2, 1, Hooks(), pool=_inline(pools))
     assert pools[0].most == 2  # c1 and nboom were out together
     assert pipeline.store.get("count", plan[0].key) is not None  # c1 still finished
+
+
+def test_a_failed_node_skips_its_dependants_and_the_others_go_on(fan) -> None:
+    """nboom fails: after (needs it) and after2 (needs after) are skipped and named; the
+    independent c1-c3 and total are all built, even those that start after the failure."""
+    pipeline = open_pipeline(fan["graph"], fan["store"], PROJECT)
+    plan = pipeline.plan("keeps-going", "dev")
+    pools: list[InlinePool] = []
+    logged: list[str] = []
+    with pytest.raises(StageError) as caught:
+        run_parallel(
+            pipeline, plan, "dev", "cpu", 1, 1, Hooks(log=logged.append), pool=_inline(pools)
+        )
+    message = str(caught.value)
+    assert message.startswith("1 node(s) failed: nboom (")
+    assert message.endswith("2 node(s) skipped, as they need a failed one: after, after2")
+    assert caught.value.exit_code == 1
+    assert pools[0].ran.index("nboom") < pools[0].ran.index("total")  # went on after it
+    assert sorted(pools[0].ran) == ["c1", "c2", "c3", "nboom", "total"]
+    built = {p.node for p in plan if pipeline.store.get(p.stage.name, p.key) is not None}
+    assert built == {"c1", "c2", "c3", "total"}
+    assert any("nboom failed (RuntimeError: boom" in line for line in logged)
+    # a rerun has only the failed branch left: the rest is cached
+    with pytest.raises(StageError, match="nboom"):
+        run_parallel(pipeline, plan, "dev", "cpu", 1, 1, Hooks(), pool=_inline(pools))
+    assert pools[1].ran == ["nboom"]
+
+
+def test_a_node_failing_on_bad_input_is_exit_2_and_names_what_it_skipped(run_cli, fan) -> None:
+    res = run_cli("repro", "bad-input", "--jobs", "2", "--store", str(fan["store"]), env=fan["env"])
+    assert res.code == 2, res.stderr
+    line = res.stderr.strip().splitlines()[-1]
+    assert line.startswith("error: nbad (")
+    assert line.endswith(
+        "bad input: the dataset is empty; 1 node(s) skipped, as they need a failed one: after-bad"
+    )
+    pipeline = open_pipeline(fan["graph"], fan["store"], PROJECT)
+    total = next(p for p in pipeline.plan("fan", "dev") if p.node == "total")
+    assert pipeline.store.get("join", total.key) is not None  # the other branch was built
+
+
+@pytest.mark.parametrize(
+    "errors,kind,message",
+    [
+        (["UserError: empty"], UserError, "n0 (k0): empty"),
+        (["UserError: a", "UserError: b"], UserError, "2 node(s) failed: n0 (k0): a; n1 (k1): b"),
+        (
+            ["UserError: a", "RuntimeError: b"],
+            StageError,
+            "2 node(s) failed: n0 (k0): a; n1 (k1): ",
+        ),
+    ],
+)
+def test_the_exit_code_is_2_only_when_every_failure_was_bad_input(errors, kind, message) -> None:
+    failures = [Failure(f"n{i}", f"k{i}", e) for i, e in enumerate(errors)]
+    error = _failed(failures, [])
+    assert type(error) is kind and str(error).startswith(message)
+
+
+def test_an_error_names_ten_skipped_nodes_then_counts_the_rest() -> None:
+    error = _failed([Failure("n", "k", "RuntimeError: x")], [f"s{i}" for i in range(12)])
+    assert str(error).endswith("12 node(s) skipped, as they need a failed one: s0, s1, s2, s3, "
+                               "s4, s5, s6, s7, s8, s9 and 2 more")  # fmt: skip
 
 
 def test_jobs_must_be_positive(run_cli, fan) -> None:
