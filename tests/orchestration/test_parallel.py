@@ -361,9 +361,24 @@ def test_jobs_must_be_positive(run_cli, fan) -> None:
     assert not fan["store"].exists() or not list(fan["store"].glob("count/*"))
 
 
-def test_ctrl_c_stops_every_job_within_seconds_and_a_rerun_resumes_each(dp, fan, terminal) -> None:
+@pytest.mark.parametrize(
+    "executor",
+    [
+        ("--jobs", "2"),
+        pytest.param(("--executor", "ray"), marks=pytest.mark.slow),  # a local Ray instance
+    ],
+    ids=["local", "ray"],
+)
+def test_ctrl_c_stops_every_job_within_seconds_and_a_rerun_resumes_each(
+    dp, fan, terminal, executor
+) -> None:
+    """Two nodes counting when the signal comes (on Ray: the local instance's two CPUs hold
+    two tasks): exit 130 within 10 s, nothing published, no worker left counting; the rerun
+    resumes both where they were and counts the third from 0."""
+    if "ray" in executor:
+        pytest.importorskip("ray", reason="the test extra installs ray; CI runs this test")
     store = fan["store"]
-    args = ("repro", "fan", "--profile", "long", "--jobs", "2", "--store", str(store))
+    args = ("repro", "fan", "--profile", "long", *executor, "--store", str(store))
     proc = dp.popen(*args, env=fan["env"], preexec_fn=terminal.preexec)
     deadline = time.monotonic() + 120
     scratch = store / ".scratch" / "count"
@@ -414,3 +429,57 @@ def test_the_log_says_how_many_at_once_and_names_progress_by_node(run_cli, fan) 
         "c2",
         "c3",
     }
+
+
+# a model and two runs that read it, at the smoke profile: the repo's profiles and stages, these
+# nodes (the toy's, without the toy target's pinned params, so that the smoke budget applies)
+SMOKE_NODES = {
+    "toy-dataset": {"stage": "make-dataset-toy"},
+    "toy-model": {"stage": "fit-model", "inputs": {"dataset": "toy-dataset"}},
+    **{
+        f"run-s{seed}": {
+            "stage": "train-policy",
+            "inputs": {"dataset": "toy-dataset", "model": "toy-model"},
+            "params": {"seed": seed, "method": {"algo": "combo"}},
+        }
+        for seed in (0, 1)
+    },
+}
+
+
+def smoke_graph(repo: Path, path: Path) -> Path:
+    """``path``: the repo's stages.yaml with only SMOKE_NODES and the target model-and-runs."""
+    import yaml
+
+    graph = yaml.safe_load((repo / "stages.yaml").read_text())
+    graph["nodes"] = SMOKE_NODES
+    graph["targets"] = {"model-and-runs": ["run-s0", "run-s1"]}
+    path.write_text(yaml.safe_dump(graph, sort_keys=False))
+    return path
+
+
+@pytest.mark.slow  # a local Ray instance and a smoke model and two runs: ~1 min on 2 cores
+def test_ray_builds_a_model_then_the_runs_that_read_it_and_a_rerun_is_all_cached(
+    run_cli, repo_root, tmp_path
+) -> None:
+    pytest.importorskip("ray", reason="the test extra installs ray; CI runs this test")
+    graph = smoke_graph(repo_root, tmp_path / "smoke.yaml")
+    store = tmp_path / "store"
+    args = ("--graph", str(graph), "repro", "model-and-runs", "--profile", "smoke")
+    args += ("--device", "cpu", "--store", str(store), "--executor", "ray", "--json")
+    built = run_cli(*args)
+    assert built.code == 0, built.stderr
+    out = json.loads(built.stdout)
+    assert out["ran"] == 4 and [s["node"] for s in out["stages"]] == list(SMOKE_NODES)
+    assert "4 node(s), 4 to build on Ray (a local instance: 2 CPUs" in built.stderr
+    assert "run-s1 runs beside: run-s0" in built.stderr  # the two runs side by side
+    model = next(s for s in out["stages"] if s["node"] == "toy-model")
+    for run in (s for s in out["stages"] if s["node"].startswith("run-")):
+        manifest = json.loads((Path(run["path"]) / "manifest.json").read_text())
+        assert manifest["inputs"]["model"]["key"] == model["key"]  # read the published model
+        assert run["metrics"]["steps"] == 300  # the smoke budget
+    again = run_cli(*args)
+    assert again.code == 0, again.stderr
+    rerun = json.loads(again.stdout)
+    assert rerun["ran"] == 0 and all(s["cached"] for s in rerun["stages"])
+    assert "on Ray" not in again.stderr  # nothing to build: no cluster needed
