@@ -7,6 +7,11 @@ publish, resume from the key's scratch checkpoints) and returns a ``CellResult``
 inside a cell is caught and returned, so the other cells go on. Both executors run the same
 ``run_cell``, so their artifacts are the same.
 
+Each executor is a pool with one interface, submit / poll / stop, used as a context manager
+that stops on an exception: ``LocalPool`` (spawned processes) and ``RayPool`` (Ray tasks, in a
+``ray_cluster``). A sweep submits its cells at once (``run_local``, ``run_ray``); ``repro``
+submits each node when its inputs are built (``orchestration/parallel.py``).
+
 Progress goes back to the driver as ``(index, event, payload)`` tuples on a queue: ``start``,
 ``progress`` ``(description, completed, total)``.
 """
