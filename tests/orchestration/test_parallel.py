@@ -431,6 +431,27 @@ def test_the_log_says_how_many_at_once_and_names_progress_by_node(run_cli, fan) 
     }
 
 
+@pytest.mark.slow  # a local Ray instance: ~20 s
+def test_on_ray_a_failed_node_skips_its_dependants_and_the_others_are_built(run_cli, fan) -> None:
+    pytest.importorskip("ray", reason="the test extra installs ray; CI runs this test")
+    store = fan["store"]
+    res = run_cli(
+        "repro", "keeps-going", "--executor", "ray", "--store", str(store), env=fan["env"]
+    )
+    assert res.code == 1, res.stderr
+    line = res.stderr.strip().splitlines()[-1]
+    assert line.startswith("error: 1 node(s) failed: nboom (")
+    assert "RuntimeError: boom: deliberate failure" in line
+    assert line.endswith("2 node(s) skipped, as they need a failed one: after, after2")
+    pipeline = open_pipeline(fan["graph"], store, PROJECT)
+    built = {
+        p.node
+        for p in pipeline.plan("keeps-going", "dev")
+        if pipeline.store.get(p.stage.name, p.key)
+    }
+    assert built == {"c1", "c2", "c3", "total"}
+
+
 # a model and two runs that read it, at the smoke profile: the repo's profiles and stages, these
 # nodes (the toy's, without the toy target's pinned params, so that the smoke budget applies)
 SMOKE_NODES = {
