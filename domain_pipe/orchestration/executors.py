@@ -25,6 +25,7 @@ import os
 import queue
 import re
 import signal
+import socket
 import sys
 import tempfile
 import time
@@ -432,6 +433,7 @@ def ray_cluster(address: str | None) -> Iterator[RayCluster]:
     ray = _ray()
     started_here = not ray.is_initialized()
     if started_here:
+        _check_reachable(address)
         local = {"num_cpus": available_cores()} if address is None else {}
         try:
             with _info_lines_dropped():
@@ -450,6 +452,22 @@ def ray_cluster(address: str | None) -> Iterator[RayCluster]:
     finally:
         if started_here:
             ray.shutdown()
+
+
+CONNECT_TIMEOUT_S = 5.0  # for a HOST:PORT address to answer before Ray is asked to join it
+
+
+def _check_reachable(address: str | None) -> None:
+    """Refuse a HOST:PORT (or ray://HOST:PORT) address where nothing answers, in seconds (Ray
+    itself retries such an address for minutes); other addresses are left to Ray."""
+    host, _, port = (address or "").removeprefix("ray://").rpartition(":")
+    if not host or not port.isdigit():
+        return
+    try:
+        socket.create_connection((host, int(port)), timeout=CONNECT_TIMEOUT_S).close()
+    except OSError as e:
+        reason = e.strerror or type(e).__name__
+        raise UserError(f"--address {address}: no Ray cluster there ({reason})") from None
 
 
 class RayPool:

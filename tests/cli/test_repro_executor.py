@@ -6,7 +6,11 @@ from __future__ import annotations
 
 import contextlib
 import importlib.util
+import socket
+import time
 from pathlib import Path
+
+import pytest
 
 from domain_pipe.orchestration import executors
 from domain_pipe.orchestration.executors import RayCluster
@@ -71,3 +75,21 @@ def test_a_cluster_too_small_for_one_task_is_refused(run_cli, monkeypatch, tmp_p
         "error: the Ray cluster (a local instance: 2 CPUs, 0 GPUs) cannot hold one task of 4 "
         "CPU(s) and 0 GPU(s) (lower --threads)"
     )
+
+
+def test_an_address_where_nothing_answers_is_refused_in_seconds(run_cli, tmp_path) -> None:
+    """Ray itself retries such an address for minutes; the build is refused at once."""
+    pytest.importorskip("ray", reason="the test extra installs ray")
+    with socket.socket() as s:  # a port nothing listens on once this closes
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    store = tmp_path / "s"
+    started = time.monotonic()
+    args = ("repro", "toy", *SMOKE, "--store", str(store), "--executor", "ray")
+    res = run_cli(*args, "--address", f"127.0.0.1:{port}")
+    assert res.code == 2, res.stderr
+    assert res.stderr.strip() == (
+        f"error: --address 127.0.0.1:{port}: no Ray cluster there (Connection refused)"
+    )
+    assert time.monotonic() - started < 30
+    assert not store.exists() or not list(store.glob("*/*/manifest.json"))
