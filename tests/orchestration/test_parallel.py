@@ -150,7 +150,7 @@ stages:
   count:
     module: PKG.count
     params:
-      long: {steps: 60, pause: 0.25}
+      long: {steps: 40, pause: 0.2}  # 8 s a count: interrupted after ~1 s
   join:
     module: PKG.join
   boom:
@@ -393,7 +393,7 @@ def test_ctrl_c_stops_every_job_within_seconds_and_a_rerun_resumes_each(
     assert not list(store.glob("count/*/manifest.json"))  # nothing published
     time.sleep(0.5)
     counted = [json.loads(p.read_text())["count"] for p in scratch.glob("*/count.json")]
-    assert len(counted) == 2 and all(0 < c < 60 for c in counted)
+    assert len(counted) == 2 and all(0 < c < 40 for c in counted)
     assert _alive_workers(fan["graph"]) == []  # no orphan worker goes on counting
 
     rerun = dp(*args, "--json", env=fan["env"])
@@ -401,7 +401,7 @@ def test_ctrl_c_stops_every_job_within_seconds_and_a_rerun_resumes_each(
     counts = [s for s in json.loads(rerun.stdout)["stages"] if s["stage"] == "count"]
     resumed = sorted(s["metrics"]["resumed_at"] for s in counts)
     assert resumed[0] == 0 and sorted(resumed[1:]) == sorted(counted)  # two went on, one new
-    assert all(s["metrics"]["count"] == 60 for s in counts)
+    assert all(s["metrics"]["count"] == 40 for s in counts)
 
 
 def _alive_workers(graph: Path) -> list[int]:
