@@ -72,9 +72,10 @@ LOGGED_METRICS = (
     "penalty_states_effective",  # model states the penalty's gradient on Q reaches (issue 22)
     "g_floor_share",  # share of ĝ's pairs at the clip's floor
     "td_weight_mean",
-    "disc_accuracy",
-    "disc_accuracy_sa",
-    "disc_loss_sas",
+    "disc_accuracy",  # D_sas's (s, a, s') accuracy on the discriminator batch
+    "disc_accuracy_sa",  # D_sa's (s, a)
+    "disc_loss_sa",  # D_sa's cross-entropy (issue 43: whether (s, a) alone separates the rows)
+    "disc_loss_sas",  # D_sas's
 )
 
 
@@ -132,7 +133,9 @@ def collect_rollouts(
 
     Rows past a termination are dropped (``alive`` mask); MOPO stores penalised rewards.
     ``probe`` (MuJoCo runs with a discriminator) adds how well ℓ sees the model's true error
-    on the new rows; it draws from its own generator, seeded by ``step``.
+    on the new rows (each with its rollout step h), measured with the discriminators of
+    ``step``, the step the rollout is made at; it draws from its own generator, seeded by
+    ``step``.
 
     Returns: rollout metrics (detached scalars).
     """
@@ -160,7 +163,10 @@ def collect_rollouts(
         "rollout_terminal_rate": rows["terminals"].float().mean(),
     }
     if probe is not None:
-        metrics.update(probe.measure(agent, model_env, rows, step))
+        horizon, count = rollout["alive"].shape  # (H, N)
+        steps = torch.arange(1, horizon + 1, device=alive.device).repeat_interleave(count)
+        probed = {**rows, "horizon": steps[alive]}  # (n,) each row's rollout step h in 1..H
+        metrics.update(probe.measure(agent, model_env, probed, step))
     if method.algo == "mopo":
         penalised = mopo_penalised_rewards(
             model_env,
@@ -505,7 +511,9 @@ def _evaluate(
             for name in LOGGED_METRICS
         }
     )
-    record.update({name: float(value) for name, value in state.rollout_metrics.items()})
+    # the latest rollout's (made at step − rollout_every or earlier: its probe says which);
+    # 0-d tensors as numbers (the probe's steps and counts as ints), the probe's per-h as lists
+    record.update({name: value.tolist() for name, value in state.rollout_metrics.items()})
     state.eval_log.append(record)
     state.metric_sums, state.metric_count = {}, 0
     state.info.update({k: v for k, v in record.items() if isinstance(v, float)})
