@@ -119,19 +119,11 @@ def test_a_planted_import_is_caught(tmp_path: Path, importer: str, source: str, 
         assert len(problems) == 1 and why in problems[0], problems
 
 
-# Import circles, TYPE_CHECKING and function-level imports included. The one known circle is
-# type-only (the agent and SAC types named back in annotations); docs/architecture.md ("The
-# house") writes down the edit that breaks it, which waits for an engine change that moves
-# train-policy's keys anyway. A new circle fails here; the edit that breaks the known one
-# empties this list.
-KNOWN_CIRCLES = [
-    {
-        "domain_pipe.agents.model_based",
-        "domain_pipe.agents.penalty_readings",
-        "domain_pipe.agents.sac",
-        "domain_pipe.agents.seed_stack",
-    }
-]
+# Import circles, TYPE_CHECKING and function-level imports included. The type-only circle of
+# model_based, penalty_readings, seed_stack and sac went with issue 43 (agents/protocols.py holds
+# the types both sides name, docs/architecture.md "The house"), so the list is empty: any circle
+# fails here.
+KNOWN_CIRCLES: list[set[str]] = []
 
 
 def _module_graph(root: Path) -> dict[str, set[str]]:
@@ -185,7 +177,7 @@ def import_circles(root: Path = PACKAGE) -> list[set[str]]:
     return circles
 
 
-def test_no_import_circle_but_the_known_type_only_one() -> None:
+def test_no_import_circle() -> None:
     assert import_circles() == KNOWN_CIRCLES
 
 

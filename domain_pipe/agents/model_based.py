@@ -19,10 +19,8 @@ offline, the rest model data. The training loop lives in ``model_based_trainer.p
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import asdict
 from pathlib import Path
-from typing import Protocol
 
 import torch
 from torch import Tensor
@@ -32,46 +30,15 @@ from domain_pipe.agents.discriminator import DynamicsDiscriminator
 from domain_pipe.agents.model_based_config import ModelBasedConfig
 from domain_pipe.agents.penalties import RATIO_CLIP, g_from_log_ratio
 from domain_pipe.agents.penalty_readings import make_reading
+from domain_pipe.agents.protocols import Metrics, ModelEnvLike, RolloutPolicy
 from domain_pipe.agents.replay import ReplayBuffer
-from domain_pipe.agents.sac import SAC, Metrics
+from domain_pipe.agents.sac import SAC
 from domain_pipe.agents.sac_config import SACConfig
 from domain_pipe.agents.seed_stack import seed_slice
 from domain_pipe.store.stage import make_params
 
 # the fields of the penalty's rows a reading reads: (Bp, o), (Bp, a), (Bp, o)
 PENALTY_ROW_FIELDS = ("observations", "actions", "next_observations")
-RolloutPolicy = Callable[[Tensor], Tensor]  # obs (N, o) -> action (N, a); brings its generator
-
-
-class ModelEnvLike(Protocol):
-    """What the engine needs from the learned dynamics (``domain_pipe.dynamics``)."""
-
-    elites: Tensor | list[int]  # (M,) indices of the elite members
-
-    def step(
-        self, obs: Tensor, act: Tensor, generator: torch.Generator
-    ) -> tuple[Tensor, Tensor, Tensor]:
-        """(N, o), (N, a) → next_obs (N, o), reward (N,), done (N,) bool; one random elite per
-        row."""
-
-    def rollout(
-        self, policy: RolloutPolicy, start_obs: Tensor, horizon: int, generator: torch.Generator
-    ) -> dict[str, Tensor]:
-        """H steps from (N, o): observations, actions, rewards, next_observations, terminals
-        (H, N, ·); alive (H, N) bool, True where step t is a real transition (the row had not
-        terminated before)."""
-
-    def next_state_noise(
-        self, num_pairs: int, num_samples: int, generator: torch.Generator
-    ) -> dict[str, Tensor]:
-        """The draws of ``next_states`` for m samples at N pairs."""
-
-    def next_states(self, obs: Tensor, act: Tensor, noise: dict[str, Tensor]) -> Tensor:
-        """m next states from the ensemble Gaussian at given draws: (N, o), (N, a) → (m, N, o);
-        draws nothing (a stacked update runs it under ``vmap``)."""
-
-    def model(self, obs: Tensor, act: Tensor) -> tuple[Tensor, Tensor]:
-        """Every member's mean and log-variance of [Δs, r]: each (E, N, o+1)."""
 
 
 def _concat_batches(first: dict[str, Tensor], second: dict[str, Tensor]) -> dict[str, Tensor]:

@@ -21,11 +21,11 @@ from torch import Tensor
 
 from domain_pipe.agents.discriminator import discriminator_input_stats
 from domain_pipe.agents.evaluation import evaluate_policy, evaluation_seeds
-from domain_pipe.agents.model_based import ModelBasedAgent, ModelEnvLike
+from domain_pipe.agents.model_based import ModelBasedAgent
 from domain_pipe.agents.model_based_config import ModelBasedConfig
 from domain_pipe.agents.penalties import mopo_reward
+from domain_pipe.agents.protocols import Metrics, ModelEnvLike
 from domain_pipe.agents.replay import ReplayBuffer
-from domain_pipe.agents.sac import Metrics
 from domain_pipe.agents.seed_stack import SeedStack, seed_slice
 from domain_pipe.agents.trainer import (
     CHECKPOINT_NAME,

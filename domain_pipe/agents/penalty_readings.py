@@ -41,12 +41,11 @@ from domain_pipe.agents.penalties import (
     uniform_omega,
     weighted_cql_penalty,
 )
+from domain_pipe.agents.protocols import Metrics
 
 if TYPE_CHECKING:
-    from domain_pipe.agents.model_based import ModelBasedAgent, ModelEnvLike
     from domain_pipe.agents.model_based_config import ModelBasedConfig
-
-Metrics = dict[str, Tensor]
+    from domain_pipe.agents.protocols import AgentLike, ModelEnvLike
 
 
 class PenaltyReading:
@@ -54,7 +53,7 @@ class PenaltyReading:
 
     def weight_noise(
         self,
-        agent: ModelBasedAgent,
+        agent: AgentLike,
         num_states: int,
         model_env: ModelEnvLike,
         generator: torch.Generator,
@@ -65,7 +64,7 @@ class PenaltyReading:
 
     def weights(
         self,
-        agent: ModelBasedAgent,
+        agent: AgentLike,
         rows: dict[str, Tensor],
         model_env: ModelEnvLike,
         noise: dict[str, Tensor],
@@ -75,14 +74,14 @@ class PenaltyReading:
         return {}, {}
 
     def noise(
-        self, agent: ModelBasedAgent, num_states: int, generator: torch.Generator, device
+        self, agent: AgentLike, num_states: int, generator: torch.Generator, device
     ) -> dict[str, Tensor]:
         """No penalty actions. Returns: {}."""
         return {}
 
     def penalty(
         self,
-        agent: ModelBasedAgent,
+        agent: AgentLike,
         rows: dict[str, Tensor],
         batch: dict[str, Tensor],
         q_offline: Tensor,
@@ -103,7 +102,7 @@ class UniformAtState(PenaltyReading):
 
     def omega(
         self,
-        agent: ModelBasedAgent,
+        agent: AgentLike,
         rows: dict[str, Tensor],
         model_env: ModelEnvLike,
         noise: dict[str, Tensor],

@@ -30,11 +30,10 @@ import torch
 from torch import Tensor, nn
 
 from domain_pipe.agents.networks import TanhGaussianActor, TwinCritic
+from domain_pipe.agents.protocols import Metrics
 from domain_pipe.agents.sac_config import SACConfig
 from domain_pipe.agents.seed_stack import SeedStack, add_seed_dim, seed_slice
 from domain_pipe.core.precision import autocast
-
-Metrics = dict[str, Tensor]
 
 
 class Networks(nn.Module):

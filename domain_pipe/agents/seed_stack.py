@@ -27,9 +27,8 @@ from torch.func import functional_call, vmap
 from domain_pipe.core.precision import autocast
 
 if TYPE_CHECKING:
-    from domain_pipe.agents.model_based import ModelBasedAgent, ModelEnvLike
+    from domain_pipe.agents.protocols import AgentLike, Metrics, ModelEnvLike, SeedLike
     from domain_pipe.agents.replay import ReplayBuffer
-    from domain_pipe.agents.sac import SAC, Metrics
 
 Tree = Any  # a tensor, or a dict / tuple / list of them
 
@@ -95,7 +94,7 @@ class SeedStack:
             parameters differ: each was initialised from its own seed's generator).
     """
 
-    def __init__(self, agents: Sequence[SAC]) -> None:
+    def __init__(self, agents: Sequence[SeedLike]) -> None:
         if not agents:
             raise ValueError("a SeedStack needs at least one agent")
         self.agents = list(agents)
@@ -272,7 +271,7 @@ class SeedStack:
 
         Returns: detached metrics, (S,) each.
         """
-        lead: ModelBasedAgent = self.lead  # type: ignore[assignment]
+        lead: AgentLike = self.lead  # type: ignore[assignment]
         batch, metrics = draws["batch"], {}
         if lead.discriminator is not None:
             with autocast(lead.precision, lead.device):
