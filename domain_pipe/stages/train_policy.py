@@ -43,6 +43,7 @@ CURVE_FILE = "learning_curve.png"
 # logged diagnostics of where the penalty goes and whether ℓ sees the model's true error, kept as
 # final metrics (their last evaluations; absent where a run does not log them)
 PENALTY_DIAGNOSTICS = ("penalty_states_effective", "g_floor_share", "true_error_spearman")
+PROBE_DIAGNOSTICS = ("true_error_spearman",)  # of those, the true-error probe's
 
 
 @dataclass(frozen=True)
@@ -96,6 +97,13 @@ def _unnamed(layer: dict, asked: dict) -> dict:
         elif name not in asked:
             out[name] = value
     return out
+
+
+def trained_records(eval_log: list[dict]) -> list[dict]:
+    """The evaluation records whose true-error probe measured trained discriminators: a record
+    with ``probe_disc_step`` 0 measured untrained ones (the first rollout's); records without
+    the field (no probe) are kept."""
+    return [r for r in eval_log if r.get("probe_disc_step") != 0]
 
 
 def _describe(algo: str):
@@ -194,6 +202,13 @@ def _publish(ctx: RunContext, result: ModelBasedResult, meta: dict, env_name: st
         **{
             name: final_metric(result.eval_log, name, method.score_last_evals)
             for name in PENALTY_DIAGNOSTICS
+            if name not in PROBE_DIAGNOSTICS
+        },
+        # the probe's: over the last evaluations whose discriminators had trained (a record
+        # with probe_disc_step 0 measured untrained ones; design §6.4c)
+        **{
+            name: final_metric(trained_records(result.eval_log), name, method.score_last_evals)
+            for name in PROBE_DIAGNOSTICS
         },
         "penalty_states": method.num_penalty_states if method.uses_critic_penalty else None,
     }

@@ -9,7 +9,7 @@ from domain_pipe.agents.model_based_config import PUBLISHED_SETTINGS
 from domain_pipe.core.graph_file import find_graph
 from domain_pipe.core.project import PROJECT
 from domain_pipe.data.resolve import MOPO_HYPERPARAMETERS, paper_hyperparameters
-from domain_pipe.stages.train_policy import run_defaults
+from domain_pipe.stages.train_policy import run_defaults, trained_records
 from domain_pipe.store.pipeline import Hooks, Pipeline, load_pipeline
 from domain_pipe.store.store import Store
 
@@ -216,3 +216,18 @@ def test_the_graphs_baselines_plan_as_published_and_the_profiles_sizes_win(tmp_p
         "model",
     )
     assert ablation.sac.backup_entropy and ablation.num_next_actions == 0
+
+
+def test_the_probes_final_metric_leaves_out_the_untrained_discriminators_record() -> None:
+    """The first record's probe measured untrained discriminators (``probe_disc_step`` 0): the
+    run's final Spearman is over the others; records of runs without a probe are kept."""
+    from domain_pipe.agents.model_based_trainer import final_metric
+
+    log = [
+        {"probe_disc_step": 0, "true_error_spearman": 0.9},
+        {"probe_disc_step": 100, "true_error_spearman": 0.1},
+        {"probe_disc_step": 200, "true_error_spearman": 0.3},
+    ]
+    assert final_metric(trained_records(log), "true_error_spearman", 5) == pytest.approx(0.2)
+    assert final_metric(log, "true_error_spearman", 5) == pytest.approx(1.3 / 3)
+    assert trained_records([{"step": 1}, {"step": 2}]) == [{"step": 1}, {"step": 2}]
