@@ -325,6 +325,14 @@ nodes:
     stage: train-policy
     inputs: {dataset: "{env}-{level}", model: "model-{env}-{level}-s{seed}"}
     params: {seed: "{seed}", method: {algo: domain, omega_at: "{at}"}}
+  # DOMAIN with a perfect error signal (issue 43, docs/design.md §6.4c): g at each stored model
+  # pair is the simulator's true error of that pair, at the state reading, no discriminators; a
+  # control no published method has. Not named t2-*: Table 2's globs would take it in.
+  oracle-{env}-{level}-s{seed}:
+    foreach: {env: [halfcheetah], level: [medium-replay], seed: [0, 1, 2, 3, 4]}
+    stage: train-policy
+    inputs: {dataset: "{env}-{level}", model: "model-{env}-{level}-s{seed}"}
+    params: {seed: "{seed}", method: {algo: domain, omega: oracle, omega_at: state}}
 
   # the named grids of Table 2's hopper rows and of the readings, one per profile (as table5)
   table2-hopper-paper:
@@ -425,5 +433,9 @@ targets:
   readings-halfcheetah: [evidence-readings, "t2-domain-halfcheetah-medium-replay-s0",
                          "t2-domain-halfcheetah-medium-replay-s1",
                          "t2-domain-halfcheetah-medium-replay-s2"]
+  # the oracle control beside evidence-halfcheetah's runs (same models): seeds 0-2, about 250 s
+  # each at the cpu profile (ω uniform's ~200 s and the simulator's ~3 s per rollout, 16 of them)
+  oracle-halfcheetah: ["oracle-halfcheetah-medium-replay-s0", "oracle-halfcheetah-medium-replay-s1",
+                       "oracle-halfcheetah-medium-replay-s2"]
   evidence: [evidence-halfcheetah, evidence-readings, evidence-hopper]
   paper: [toy, toy-ablation, datasets, fig4, table2, readings-hopper, table5, table44, fig8]

@@ -29,7 +29,7 @@ from domain_pipe.agents.checkpoint import atomic_torch_save
 from domain_pipe.agents.discriminator import DynamicsDiscriminator
 from domain_pipe.agents.model_based_config import ModelBasedConfig
 from domain_pipe.agents.penalties import RATIO_CLIP, g_from_log_ratio
-from domain_pipe.agents.penalty_readings import make_reading
+from domain_pipe.agents.penalty_readings import TRUE_ERROR, make_reading
 from domain_pipe.agents.protocols import Metrics, ModelEnvLike, RolloutPolicy
 from domain_pipe.agents.replay import ReplayBuffer
 from domain_pipe.agents.sac import SAC
@@ -42,8 +42,13 @@ PENALTY_ROW_FIELDS = ("observations", "actions", "next_observations")
 
 
 def _concat_batches(first: dict[str, Tensor], second: dict[str, Tensor]) -> dict[str, Tensor]:
-    """Row-wise concatenation of two batches with the same keys."""
-    return {name: torch.cat([first[name], second[name]]) for name in first}
+    """Row-wise concatenation of two batches; a (B,) column only ``second`` has (the oracle's
+    ``true_error`` of model rows) is 0 on ``first``'s rows (offline rows: s' is the true one)."""
+    joined = {name: torch.cat([first[name], second[name]]) for name in first}
+    num_first = first["observations"].shape[0]
+    for name in second.keys() - first.keys():
+        joined[name] = torch.cat([second[name].new_zeros(num_first), second[name]])
+    return joined
 
 
 class ModelBasedAgent(SAC):
@@ -229,8 +234,9 @@ class ModelBasedAgent(SAC):
 
     def penalty_rows(self, batch: dict[str, Tensor]) -> dict[str, Tensor]:
         """The rows whose states enter the penalty (``penalty_start`` on): (Bp, ·) each of
-        ``PENALTY_ROW_FIELDS``."""
-        return {name: batch[name][self.penalty_start :] for name in PENALTY_ROW_FIELDS}
+        ``PENALTY_ROW_FIELDS``, and the oracle's ``true_error`` (Bp,) where the batch has it."""
+        names = (*PENALTY_ROW_FIELDS, TRUE_ERROR) if TRUE_ERROR in batch else PENALTY_ROW_FIELDS
+        return {name: batch[name][self.penalty_start :] for name in names}
 
     # ----------------------------------------------------------------------------- SAC hook
     def extra_critic_penalty(

@@ -6,6 +6,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from domain_pipe.agents.sac_config import SACConfig
+from domain_pipe.core.errors import UserError
 from domain_pipe.data.checks import (
     ParamError,
     require_choice,
@@ -13,6 +14,7 @@ from domain_pipe.data.checks import (
     require_nonnegative,
     require_positive,
 )
+from domain_pipe.envs.registry import get_env_spec
 
 ALGOS = ("domain", "combo", "mopo")
 ALGO_NAMES = {"domain": "DOMAIN", "combo": "COMBO", "mopo": "MOPO"}  # in tables and logs
@@ -43,21 +45,53 @@ PUBLISHED_SETTINGS: dict[str, dict] = {
 # The runs Table 2 compares: the three algos, and COMBO's penalty on DOMAIN's engine (DOMAIN
 # with ω uniform: model states, 10 + 10 actions, entropy backup), the same-engine ablation
 METHODS = ("domain", "combo", "mopo", "domain-omega-uniform")
-METHOD_NAMES = {**ALGO_NAMES, "domain-omega-uniform": "DOMAIN, ω uniform"}
+METHOD_NAMES = {
+    **ALGO_NAMES,
+    "domain-omega-uniform": "DOMAIN, ω uniform",
+    "domain-oracle": "DOMAIN, ω oracle",
+}
 
 
 def method_of(method: dict) -> str:
     """The ``METHODS`` entry of a run's method params (``asdict`` of its config)."""
     if method.get("algo") == "domain" and method.get("omega") == "uniform":
         return "domain-omega-uniform"
+    if method.get("algo") == "domain" and method.get("omega") == "oracle":
+        return "domain-oracle"  # a control, in no table of the paper (issue 43)
     return method.get("algo", "domain")
 
 
-OMEGA_MODES = ("kl", "kl3", "ratio", "uniform")
+# "oracle": g at each stored model pair is the simulator's true error ‖ŝ' − s'‖₂ of that pair,
+# computed when the rollout is made and stored with it (issue 43; docs/design.md §6.4c)
+OMEGA_MODES = ("kl", "kl3", "ratio", "uniform", "oracle")
+# the envs whose true next state the oracle can compute: the MuJoCo tasks of
+# envs/true_dynamics.py (VELOCITY_CLIP) and the toy (its mean next state; agents/oracle.py)
+ORACLE_ENVS = ("hopper", "halfcheetah", "walker2d", "toy")
 OMEGA_AT = ("state", "action", "batch", "factored")
 PENALTY_STATES = ("model", "mix")
 TD_WEIGHT_MODES = ("none", "ratio")
 MOPO_MEMBERS = ("elites", "all")
+
+
+def oracle_env(env_name: str | None) -> str | None:
+    """The ``ORACLE_ENVS`` entry ``env_name`` names (aliases resolved); None where it names no
+    env with a true next state (a user's env, the random env, an unknown name, None)."""
+    if env_name is None:
+        return None
+    try:
+        name = get_env_spec(env_name).name
+    except UserError:
+        return None
+    return name if name in ORACLE_ENVS else None
+
+
+def refuse_without_oracle(env_name: str | None) -> None:
+    """UserError (exit 2) unless ``env_name`` has a true next state for the oracle."""
+    if oracle_env(env_name) is None:
+        raise UserError(
+            f"--omega oracle needs the env's true dynamics; {env_name or 'the dataset'!r} has "
+            f"none (one of {', '.join(ORACLE_ENVS)})"
+        )
 
 
 @dataclass(frozen=True)
@@ -69,7 +103,8 @@ class ModelBasedConfig:
     """
 
     algo: str = "domain"  # "domain" | "combo" | "mopo"
-    omega: str | None = None  # kl | kl3 | ratio | uniform; None: kl (domain), uniform (combo)
+    # kl | kl3 | ratio | uniform | oracle; None: kl (domain), uniform (combo)
+    omega: str | None = None
     # where ω weighs the penalty: "state" (g at the stored pair scales its state's LSE),
     # "action" (g at every penalty action inside each state's LSE), "batch" (one LSE over all
     # pairs, Eq. 9) or "factored" (g's mass per state weighs its LSE, g within it the actions);
@@ -114,6 +149,12 @@ class ModelBasedConfig:
             raise ParamError("omega", "must be uniform for COMBO; use algo domain for other ω")
         if self.omega_at is not None:
             require_choice(self, "omega_at", OMEGA_AT)
+        if self.omega_mode == "oracle" and self.omega_at not in (None, "state"):
+            raise ParamError(
+                "omega_at",
+                f"must be state for omega oracle (the true error is stored per model pair, "
+                f"not at the penalty's actions), got {self.omega_at!r}",
+            )
         require_choice(self, "penalty_states", PENALTY_STATES)
         if self.omega_at not in (None, "state") and self.omega_mode is None:
             raise ParamError("omega_at", f"must be state for MOPO (no ω), got {self.omega_at!r}")
@@ -157,10 +198,16 @@ class ModelBasedConfig:
 
     @property
     def omega_at_mode(self) -> str:
-        """The resolved ``omega_at``: batch with a discriminator ω, state with uniform ω or MOPO."""
+        """The resolved ``omega_at``: batch with a discriminator ω, state with uniform or oracle ω
+        or MOPO."""
         if self.omega_at is not None:
             return self.omega_at
-        return "state" if self.omega_mode in ("uniform", None) else "batch"
+        return "state" if self.omega_mode in ("uniform", "oracle", None) else "batch"
+
+    @property
+    def uses_oracle(self) -> bool:
+        """ω from the simulator's true error, stored with each model pair at rollout time."""
+        return self.omega_mode == "oracle"
 
     @property
     def uses_critic_penalty(self) -> bool:

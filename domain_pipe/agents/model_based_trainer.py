@@ -23,7 +23,9 @@ from domain_pipe.agents.discriminator import discriminator_input_stats
 from domain_pipe.agents.evaluation import evaluate_policy, evaluation_seeds
 from domain_pipe.agents.model_based import ModelBasedAgent
 from domain_pipe.agents.model_based_config import ModelBasedConfig
+from domain_pipe.agents.oracle import OracleBuffer, TrueNextState
 from domain_pipe.agents.penalties import mopo_reward
+from domain_pipe.agents.penalty_readings import TRUE_ERROR
 from domain_pipe.agents.protocols import Metrics, ModelEnvLike
 from domain_pipe.agents.replay import ReplayBuffer
 from domain_pipe.agents.seed_stack import SeedStack, seed_slice
@@ -128,6 +130,7 @@ def collect_rollouts(
     generator: torch.Generator,
     probe: TrueErrorProbe | None = None,
     step: int = 0,
+    oracle: TrueNextState | None = None,
 ) -> Metrics:
     """H-step rollouts of the current policy from random offline states into the model buffer.
 
@@ -135,7 +138,9 @@ def collect_rollouts(
     ``probe`` (MuJoCo runs with a discriminator) adds how well ℓ sees the model's true error
     on the new rows (each with its rollout step h), measured with the discriminators of
     ``step``, the step the rollout is made at; it draws from its own generator, seeded by
-    ``step``.
+    ``step``. ``oracle`` (``omega="oracle"``) stores each new row's true error ‖ŝ' − s'‖₂ with
+    it (the ``OracleBuffer``'s ``true_error``), s' its true next state, and logs their mean
+    (``oracle_error_mean``).
 
     Returns: rollout metrics (detached scalars).
     """
@@ -167,6 +172,11 @@ def collect_rollouts(
         steps = torch.arange(1, horizon + 1, device=alive.device).repeat_interleave(count)
         probed = {**rows, "horizon": steps[alive]}  # (n,) each row's rollout step h in 1..H
         metrics.update(probe.measure(agent, model_env, probed, step))
+    if oracle is not None:
+        rows[TRUE_ERROR] = oracle.true_error(
+            rows["observations"], rows["actions"], rows["next_observations"]
+        )  # (n,)
+        metrics["oracle_error_mean"] = rows[TRUE_ERROR].mean()
     if method.algo == "mopo":
         penalised = mopo_penalised_rewards(
             model_env,
@@ -326,6 +336,8 @@ def train_offline_seeds(
     """
     if len(set(seeds)) != len(seeds) or len(workdirs) != len(seeds) or not seeds:
         raise ValueError(f"need distinct seeds, one workdir each: {list(seeds)}, {list(workdirs)}")
+    # omega oracle: the true next state of every stored model pair (a UserError without one)
+    oracle = TrueNextState(env_name) if config.uses_oracle else None
     device = torch.device(device)
     offline_buffer = offline_buffer_from(dataset, device)
     runs = [
@@ -355,7 +367,7 @@ def train_offline_seeds(
                 say(f"compiling the update of {len(group)} seed(s) with torch.compile (once "
                     "per stack; minutes on a CPU, before the first step)")  # fmt: skip
                 stacks[group].compile_update()
-        _step_together(config, [runs[i] for i in group], stacks[group], model_env, probe)
+        _step_together(config, [runs[i] for i in group], stacks[group], model_env, probe, oracle)
         for i in group:
             _after_step(config, runs[i], eval_env, env_name)
         if progress is not None:
@@ -390,9 +402,9 @@ def _start_seed(
     state = _RunState(
         agent=_new_agent(config, dataset, rng.torch, device, precision),
         offline_buffer=offline_buffer,
-        model_buffer=ReplayBuffer(
+        model_buffer=(OracleBuffer if config.uses_oracle else ReplayBuffer)(
             config.model_buffer_capacity, dataset.obs_dim, dataset.act_dim, device
-        ),
+        ),  # an oracle run's rows carry their true error (in the checkpoint with them)
         rng=rng,
         eval_log=EvalLog(workdir),
     )
@@ -409,9 +421,10 @@ def _step_together(
     stack: SeedStack,
     model_env: ModelEnvLike,
     probe: TrueErrorProbe | None,
+    oracle: TrueNextState | None = None,
 ) -> None:
-    """One gradient step of seeds at the same step: rollouts where due, then the stacked
-    step; each seed's metrics into its window."""
+    """One gradient step of seeds at the same step: rollouts where due (with the oracle's true
+    errors where it is given), then the stacked step; each seed's metrics into its window."""
     for run in runs:
         state = run.state
         if state.step % config.rollout_every == 0:
@@ -423,6 +436,7 @@ def _step_together(
                 state.rng.torch,
                 probe,
                 state.step,
+                oracle,
             )
     metrics = stack.train_step(
         runs[0].state.offline_buffer,

@@ -6,6 +6,8 @@ step 5, §6.4):
 - ``UniformAtState`` (COMBO, or DOMAIN with ``omega="uniform"``): Σ_i ω_i LSE_k Q(s_i, a_ik)
   with ω = 1/B, minus the mean offline Q.
 - ``OmegaAtState``: the same sum with ω_i = g_i / Σ g from the stored pair (s_i, a_i).
+- ``OracleAtState`` (``omega="oracle"``): the same sum with g_i the simulator's true error of
+  the stored pair, computed at rollout time and stored with it (``agents/oracle.py``).
 - ``OmegaAtPairs``: g at every penalty action, inside each state's LSE (``at="action"``), in
   one LSE over all of the batch's pairs (``at="batch"``, Eq. 9 read literally), or factored into
   a weight per state and one per action within it (``at="factored"``).
@@ -42,6 +44,8 @@ from domain_pipe.agents.penalties import (
     weighted_cql_penalty,
 )
 from domain_pipe.agents.protocols import Metrics
+
+TRUE_ERROR = "true_error"  # the oracle's column of the batch (agents/oracle.py; no torch import)
 
 if TYPE_CHECKING:
     from domain_pipe.agents.model_based_config import ModelBasedConfig
@@ -143,6 +147,17 @@ class OmegaAtState(UniformAtState):
     def omega(self, agent, rows, model_env, noise):
         """Returns: ω (Bp,), g (Bp,) from ``kl_samples`` model next states per pair."""
         g = agent.model_error_g(rows["observations"], rows["actions"], model_env, noise)  # (Bp,)
+        return omega_from_g(g), g
+
+
+class OracleAtState(UniformAtState):
+    """ω_i = g_i / Σ g with g_i the stored pair's true error ‖ŝ' − s'‖₂ (the model buffer's
+    ``true_error`` column; 0 on offline rows, whose s' is the true one): DOMAIN's state reading
+    with a perfect error signal. No draws, no discriminator."""
+
+    def omega(self, agent, rows, model_env, noise):
+        """Returns: ω (Bp,), g (Bp,) the rows' stored true errors."""
+        g = rows[TRUE_ERROR]  # (Bp,)
         return omega_from_g(g), g
 
 
@@ -248,6 +263,8 @@ def make_reading(config: ModelBasedConfig) -> PenaltyReading:
     if not config.uses_critic_penalty:
         return RewardPenalty()
     uniform = config.omega_mode == "uniform"
+    if config.uses_oracle:  # the config allows only the state reading
+        return OracleAtState()
     if config.omega_at_mode == "state":
         return UniformAtState() if uniform else OmegaAtState()
     return (UniformAtPairs if uniform else OmegaAtPairs)(config.omega_at_mode)

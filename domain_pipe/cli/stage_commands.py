@@ -313,8 +313,10 @@ def train_policy(
     omega: Annotated[
         Optional[str],
         typer.Option(
-            help="kl | kl3 | ratio | uniform: g from mean ℓ, from the k3 KL estimator, or the "
-            "clipped ratio [default: kl; uniform = COMBO; MOPO: none]."
+            help="kl | kl3 | ratio | uniform | oracle: g from mean ℓ, from the k3 KL estimator, "
+            "or the clipped ratio; oracle: g the simulator's true error of each stored model "
+            "pair, at the state reading only (MuJoCo and the toy; no discriminators) "
+            "[default: kl; uniform = COMBO; MOPO: none]."
         ),
     ] = None,
     omega_at: Annotated[

@@ -1,7 +1,8 @@
 """Stage ``train-policy``: DOMAIN, COMBO or MOPO on one dataset with its fitted dynamics model.
 
 The three share every line of the engine (``agents/model_based*.py``) but the penalty: ω (kl /
-kl3 / ratio / uniform) for DOMAIN and COMBO, MOPO's reward penalty. Resumable: the engine
+kl3 / ratio / uniform, or oracle: the simulator's true error of each stored pair) for DOMAIN and
+COMBO, MOPO's reward penalty. Resumable: the engine
 checkpoints into the key's scratch area; a rerun after a crash continues from the last
 checkpoint.
 
@@ -19,7 +20,11 @@ import shutil
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
-from domain_pipe.agents.model_based_config import PUBLISHED_SETTINGS, ModelBasedConfig
+from domain_pipe.agents.model_based_config import (
+    PUBLISHED_SETTINGS,
+    ModelBasedConfig,
+    refuse_without_oracle,
+)
 from domain_pipe.core.errors import UserError
 from domain_pipe.core.precision import PRECISIONS
 from domain_pipe.data.checks import require_choice, require_nonnegative
@@ -69,11 +74,16 @@ def run_defaults(upstream: dict[str, tuple[str, dict]], requested: dict) -> dict
     - the dataset's H and penalty weight: the DOMAIN paper's H and λ (§5.1) for domain,
       COMBO's H and β for combo, MOPO's own H and c for mopo (``mopo_hyperparameters``: MOPO
       has no λ). None for the toy or an unknown env (MOPO: a dataset it never ran).
+
+    Raises: UserError where ``method.omega`` is oracle and the dataset's env has no true
+    dynamics (``ORACLE_ENVS``: a user's or an unknown env), before anything runs.
     """
     method = requested.get("method")
     algo = method.get("algo", "domain") if isinstance(method, dict) else "domain"
     layer = copy.deepcopy(PUBLISHED_SETTINGS.get(algo, {}))
     env, level = dataset_identity(*upstream["dataset"])
+    if isinstance(method, dict) and method.get("omega") == "oracle" and algo == "domain":
+        refuse_without_oracle(env)  # exit 2 at planning: no true next state, no oracle
     if env is not None and env != "toy":
         if algo == "mopo":
             mopo = mopo_hyperparameters(env, level)

@@ -64,7 +64,12 @@ SHORT = {
 }
 
 
-def test_resumed_run_equals_uninterrupted(tmp_path, toy_inputs, monkeypatch):
+@pytest.mark.parametrize(
+    "method", [{}, {"method.omega": "oracle", "method.omega_at": "state"}], ids=["kl", "oracle"]
+)
+def test_resumed_run_equals_uninterrupted(tmp_path, toy_inputs, monkeypatch, method):
+    """A crash after a checkpoint, then a rerun, equals the uninterrupted run; the oracle's
+    checkpoint holds its model buffer's true_error column (what the resumed ω reads)."""
     from domain_pipe.agents.trainer import Checkpointer
 
     save = Checkpointer.save
@@ -74,15 +79,21 @@ def test_resumed_run_equals_uninterrupted(tmp_path, toy_inputs, monkeypatch):
         if state["step"] == 40:
             raise Interrupt
 
-    pipeline, planned, go = _train(tmp_path / "a", toy_inputs, SHORT)
+    values = {**SHORT, **method}
+    pipeline, planned, go = _train(tmp_path / "a", toy_inputs, values)
     with monkeypatch.context() as crashing:
         crashing.setattr(Checkpointer, "save", save_then_crash)
         with pytest.raises(Interrupt):
             go()
     assert pipeline.store.get("train-policy", planned.key) is None
-    assert (pipeline.store.scratch_dir("train-policy", planned.key) / "run").is_dir()
+    run_dir = pipeline.store.scratch_dir("train-policy", planned.key) / "run"
+    assert run_dir.is_dir()
+    saved = torch.load(run_dir / "checkpoint.pt", weights_only=True)["model_buffer"]["data"]
+    assert ("true_error" in saved) == bool(method)
+    if method:  # the toy model's error is never exactly 0
+        assert saved["true_error"].shape == saved["rewards"].shape and saved["true_error"].min() > 0
     resumed = pipeline.execute(planned, toy_inputs, "smoke", "cpu", Hooks())
-    _, _, straight_go = _train(tmp_path / "b", toy_inputs, SHORT)
+    _, _, straight_go = _train(tmp_path / "b", toy_inputs, values)
     straight = straight_go()
     assert resumed.ref.key == straight.ref.key
     assert resumed.ref.manifest["metrics"]["resumed_at"] == 40
@@ -231,3 +242,49 @@ def test_the_probes_final_metric_leaves_out_the_untrained_discriminators_record(
     assert final_metric(trained_records(log), "true_error_spearman", 5) == pytest.approx(0.2)
     assert final_metric(log, "true_error_spearman", 5) == pytest.approx(1.3 / 3)
     assert trained_records([{"step": 1}, {"step": 2}]) == [{"step": 1}, {"step": 2}]
+
+
+# --------------------------------------------------------------------------- omega oracle
+
+
+def test_oracle_is_refused_at_planning_where_no_env_has_true_dynamics() -> None:
+    """run_defaults (planning) refuses ``omega: oracle`` on a dataset whose env has no true
+    dynamics, before anything runs; the MuJoCo tasks and the toy plan."""
+    from domain_pipe.core.errors import UserError
+
+    oracle = {"method": {"omega": "oracle"}}
+    for upstream in (("import-dataset", {"env": ""}), ("import-dataset", {"env": "Ant-v5"})):
+        with pytest.raises(UserError, match="--omega oracle needs the env's true dynamics"):
+            run_defaults({"dataset": upstream}, oracle)
+    for upstream in (
+        ("make-dataset-toy", {}),
+        ("make-dataset-mujoco", {"env": "hopper", "level": "medium"}),
+        ("make-dataset-random", {"env": "halfcheetah"}),
+        ("import-dataset", {"env": "walker2d", "level": "medium"}),
+    ):
+        run_defaults({"dataset": upstream}, oracle)  # no error
+    run_defaults({"dataset": ("import-dataset", {"env": ""})}, {"method": {"omega": "kl"}})
+
+
+@pytest.mark.parametrize(
+    ("argv", "needles"),
+    [
+        (["--env", "toy", "--omega", "oracle", "--omega-at", "batch"], ("--omega-at", "oracle")),
+        (["--dataset", "{odd}", "--omega", "oracle"], ("--env",)),
+    ],
+    ids=["oracle-at-batch", "oracle-on-a-dataset-of-no-env"],
+)
+def test_oracle_refusals_exit_2_with_one_line(
+    tmp_path, run_cli, write_random_d4rl, argv, needles
+) -> None:
+    """Through the CLI every train-policy dataset has a known env (or the command refuses it
+    first, as here: dims of no env); the oracle's own refusal is run_defaults' (above)."""
+    odd = write_random_d4rl(tmp_path / "odd" / "mine.hdf5", 5, 2, n=12, episode=6)
+    store = tmp_path / "store"
+    args = [str(odd) if a == "{odd}" else a for a in argv]
+    result = run_cli("train-policy", *args, "--store", str(store), "--dry-run")
+    assert result.code == 2, (result.stdout, result.stderr)
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error:"), result.stderr
+    assert all(needle in lines[0] for needle in needles), lines[0]
+    assert not (store / "train-policy").exists()
