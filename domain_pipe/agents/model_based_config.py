@@ -160,6 +160,8 @@ class ModelBasedConfig:
             raise ParamError("omega_at", f"must be state for MOPO (no ω), got {self.omega_at!r}")
         require_choice(self, "td_weight", TD_WEIGHT_MODES)
         require_choice(self, "mopo_members", MOPO_MEMBERS)
+        if self.omega_mode == "oracle" and self.td_weight != "none":
+            raise ParamError("td_weight", "must be none for omega oracle (it has no discriminator)")
         if self.algo == "mopo" and self.td_weight != "none":
             raise ParamError("td_weight", "must be none for MOPO (it has no discriminator)")
         require_nonnegative(self, "cql_lambda", "disc_noise", "mopo_penalty", "num_next_actions")

@@ -140,6 +140,8 @@ def test_the_oracle_weighs_at_the_state_only_and_needs_no_discriminator() -> Non
     assert isinstance(make_reading(config), OracleAtState)
     with pytest.raises(ParamError, match="must be uniform for COMBO"):
         ModelBasedConfig(algo="combo", omega="oracle")
+    with pytest.raises(ParamError, match="td_weight: must be none for omega oracle"):
+        ModelBasedConfig(omega="oracle", td_weight="ratio")
     # its runs are their own method in tables, never DOMAIN's rows
     assert method_of({"algo": "domain", "omega": "oracle"}) == "domain-oracle"
     assert METHOD_NAMES["domain-oracle"] == "DOMAIN, ω oracle"
