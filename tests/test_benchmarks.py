@@ -438,3 +438,66 @@ def test_precision_check_compares_each_node_family_built_at_both_precisions(tmp_
     with pytest.raises(SystemExit) as exit_:
         check["main"]([str(tmp_path / "absent")])
     assert exit_.value.code == 2
+
+
+# ----------------------------------------------------------------------------- disc_control.py
+# The positive control of ℓ (issue 43; docs/design.md §6.4c): at the size below (4000 synthetic
+# hopper-dimension rows, 1000 held out, 20000 model rows, 1000 updates of 256 + 256 rows, one
+# hidden layer of 64, noise 0.1, raw inputs), 30 seeds (data, u, ε, initialisation, batches)
+# measured (Zen 5, one thread): σ = 3, Spearman(ℓ, u) 0.838–0.890 with data pairs (mean 0.875,
+# sd 0.010), 0.842–0.893 shifted (against the realised ‖ŝ′ − s′‖ ≥ 0.95); σ = 0 with data
+# pairs mean −0.036, sd 0.088, range −0.158…+0.137 (ℓ is a smooth function of (s, a), so the
+# null spreads wider than 1/√1000 = 0.03); shifted −0.366…+0.158 (sd 0.105; not asserted).
+# D_sa's AUC on shifted pairs 0.743–0.780, D_sas's within 0.003 of it at σ = 0. The bounds:
+# 0.6 is 24 points under σ = 3's lowest, 0.35 about 4 null sds from the null's mean.
+CONTROL_RANKS, CONTROL_NULL = 0.6, 0.35
+
+
+def _control_cells(model_sa: str, sigmas: tuple[float, ...]) -> list[dict]:
+    import torch
+
+    control = runpy.run_path(str(REPO / "benchmarks" / "disc_control.py"))
+    rows = control["synthetic_rows"](4000, torch.Generator().manual_seed(7919))
+    budget = control["Budget"](steps=1000, batch=256, lr=3e-4, model_rows=20_000)
+    fixed = control["build_control"](rows, model_sa, 0, 1000, budget.model_rows)
+    return [
+        control["run_cell"](fixed, control["Cell"](sigma, 0.1, "raw", 64), budget, 1)
+        for sigma in sigmas
+    ]
+
+
+def test_disc_control_ranks_a_large_injected_error_and_not_a_null_one() -> None:
+    """Model rows = the offline pairs with s′ + σ·u(s, a)·ε: at σ = 3 ℓ ranks u (the error's
+    size) on held-out pairs and D_sas tells the rows apart; at σ = 0 neither (D_sa never can:
+    the pairs are the same)."""
+    large, null = _control_cells("data", (3.0, 0.0))
+    assert large["spearman"] > CONTROL_RANKS and large["spearman_realised"] > CONTROL_RANKS
+    assert large["auc_sas"] > 0.9 and large["auc_sa"] == 0.5
+    assert abs(null["spearman"]) < CONTROL_NULL and abs(null["auc_sas"] - 0.5) < 0.02
+
+
+def test_disc_control_shifted_pairs_teach_d_sa_and_l_cancels_it() -> None:
+    """Model pairs drawn with weight exp(p(s, a)): D_sa learns the shift (AUC well above 0.5),
+    D_sas adds to it only where s′ carries the error, and ℓ still ranks σ = 3's error."""
+    large, null = _control_cells("shifted", (3.0, 0.0))
+    assert null["auc_sa"] > 0.65 and abs(null["auc_sas"] - null["auc_sa"]) < 0.03
+    assert large["spearman"] > CONTROL_RANKS and large["auc_sas"] > 0.9
+
+
+def test_disc_control_reads_the_profiles_budget_and_prints_a_table_and_json(
+    tmp_path, capsys
+) -> None:
+    """The default budget is a cpu-profile DOMAIN run's discriminators'; the CLI writes the
+    table and the JSON it promises (a tiny run: the numbers are not checked here)."""
+    control = runpy.run_path(str(REPO / "benchmarks" / "disc_control.py"))
+    budget = control["profile_budget"]("cpu")
+    assert (budget.steps, budget.batch, budget.lr, budget.model_rows) == (16000, 256, 3e-4, 125000)
+    out = tmp_path / "control.json"
+    args = ["--synthetic", "600", "--holdout", "200", "--steps", "3", "--model-rows", "500"]
+    report = control["main"]([*args, "--quick", "--model-sa", "shifted", "--json", str(out)])
+    assert json.loads(out.read_text()) == json.loads(json.dumps(report))
+    assert [c["sigma"] for c in report["cells"]] == [0.0, 0.3, 3.0]
+    assert report["settings"]["steps"] == 3 and report["settings"]["model_sa"] == "shifted"
+    cell = report["cells"][0]
+    assert set(cell) >= {"spearman", "auc_sa", "auc_sas", "bound_share", "spearman_realised"}
+    assert "spearman" in capsys.readouterr().out
