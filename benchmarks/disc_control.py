@@ -41,13 +41,16 @@ offline + as many model rows (256 + 256), ``disc_lr``; the model buffer holds th
 its first rollouts; not modelled). The grid: σ × input noise × raw / standardised inputs
 (``disc_normalize``) × hidden width. The classes have one hidden layer each (``hidden`` is its
 width) and no depth option, so the grid varies width, not depth. Every draw comes from a
-``torch.Generator`` seeded from ``--seed`` (data split, u, tilt, ε, initialisation, batches,
-noise); nothing touches the global RNG.
+``torch.Generator`` seeded from ``--seed`` (data split, u, tilt, ε; the cell's initialisation,
+batches and noise from seed + 1); nothing touches the global RNG. ``--seed 0,1,2`` runs the grid
+once per seed (each cell carries its seed) and the table adds each cell's mean ± sd over seeds:
+a single seed's Spearman at σ = 0 spreads by about ±0.1 (ℓ is a smooth function of (s, a), so
+its chance correlation with u is wider than 1/√n), so weak cells need seeds.
 
 Usage: python benchmarks/disc_control.py (--dataset FILE | --store DIR --dataset-key KEY |
        --synthetic N) [--model-sa data|shifted] [--sigmas 0,0.03,0.1,0.3,1,3]
        [--noises 0,0.01,0.1] [--normalize raw,std] [--hidden 64,256] [--steps N] [--batch N]
-       [--holdout N] [--seed S] [--profile cpu] [--quick] [--threads N] [--json [FILE]]
+       [--holdout N] [--seed S[,S…]] [--profile cpu] [--quick] [--threads N] [--json [FILE]]
 """
 
 from __future__ import annotations
@@ -125,7 +128,7 @@ def load_rows(options: argparse.Namespace) -> tuple[dict[str, torch.Tensor], str
     """The offline rows of ``--dataset`` / ``--store --dataset-key`` / ``--synthetic`` and a
     label of their source."""
     if options.synthetic:
-        generator = torch.Generator().manual_seed(options.seed + 7919)
+        generator = torch.Generator().manual_seed(options.seeds[0] + 7919)
         return synthetic_rows(options.synthetic, generator), f"synthetic:{options.synthetic}"
     from domain_pipe.data.d4rl import read_d4rl
 
@@ -311,10 +314,8 @@ def run_cell(
 def run_grid(
     rows: dict[str, torch.Tensor], options: argparse.Namespace, budget: Budget, progress=None
 ) -> dict:
-    """Every cell of the grid on one seed's control. Returns the report (settings and cells)."""
-    control = build_control(
-        rows, options.model_sa, options.seed, options.holdout, budget.model_rows, options.shift
-    )
+    """Every cell of the grid on each seed's control. Returns the report (settings, data, cells:
+    seed-major, each with its ``seed``)."""
     cells = [
         Cell(sigma, noise, normalize, hidden)
         for hidden in options.hidden
@@ -322,19 +323,24 @@ def run_grid(
         for noise in options.noises
         for sigma in options.sigmas
     ]
-    results = []
-    for i, cell in enumerate(cells):
-        results.append(run_cell(control, cell, budget, options.seed + 1, options.precision))
-        if progress:
-            progress(i + 1, len(cells), results[-1])
-    held_sa = torch.cat(
-        [rows["observations"][control.eval_offline], rows["actions"][control.eval_offline]], -1
-    )
-    return {
+    results, corrs = [], []
+    for seed in options.seeds:
+        control = build_control(
+            rows, options.model_sa, seed, options.holdout, budget.model_rows, options.shift
+        )
+        corrs.append(control.tilt_u_corr)
+        for cell in cells:
+            results.append(
+                {"seed": seed, **run_cell(control, cell, budget, seed + 1, options.precision)}
+            )
+            if progress:
+                progress(len(results), len(cells) * len(options.seeds), results[-1])
+    sa = torch.cat([rows["observations"], rows["actions"]], dim=-1)
+    report = {
         "settings": {
             "model_sa": options.model_sa,
             "shift": options.shift if options.model_sa == "shifted" else None,
-            "seed": options.seed,
+            "seeds": list(options.seeds),
             "profile": options.profile,
             "steps": budget.steps,
             "batch": budget.batch,
@@ -350,38 +356,81 @@ def run_grid(
             "obs_dim": rows["observations"].shape[1],
             "act_dim": rows["actions"].shape[1],
             "next_obs_std_median": float(rows["next_observations"].std(dim=0).median()),
-            "sa_std_median": float(held_sa.std(dim=0).median()),
-            "tilt_u_corr": control.tilt_u_corr,
+            "sa_std_median": float(sa.std(dim=0).median()),
+            "tilt_u_corr": max(corrs, key=abs),  # Pearson(p, q) over the rows: 0 by construction
         },
         "cells": results,
     }
+    report["summary"] = summary(report)  # per cell over seeds
+    return report
 
 
 def _fmt(x: float, spec: str = "+.2f") -> str:
     return "-" if x is None else format(x, spec)
 
 
+CELL_KEYS = ("hidden", "normalize", "noise", "sigma")
+
+
+def summary(report: dict) -> list[dict]:
+    """Per cell of the grid (over seeds): n, mean and sample sd of spearman, mean AUCs and
+    bound share (a cell whose spearman is undefined on a seed counts the others)."""
+    groups: dict[tuple, list[dict]] = {}
+    for c in report["cells"]:
+        groups.setdefault(tuple(c[k] for k in CELL_KEYS), []).append(c)
+    out = []
+    for key, cells in groups.items():
+        values = [c["spearman"] for c in cells if c["spearman"] is not None]
+        out.append(
+            {
+                **dict(zip(CELL_KEYS, key)),
+                "n": len(values),
+                "spearman_mean": float(np.mean(values)) if values else None,
+                "spearman_sd": float(np.std(values, ddof=1)) if len(values) > 1 else None,
+                **{
+                    f"{name}_mean": float(np.mean([c[name] for c in cells]))
+                    for name in ("auc_sa", "auc_sas", "bound_share")
+                },
+            }
+        )
+    return out
+
+
 def table(report: dict) -> str:
-    """The cells as a text table, a header line of the settings first."""
+    """The cells as a text table, a header line of the settings first; with several seeds a
+    seed column, then each cell's mean ± sd over seeds."""
     s, d = report["settings"], report["data"]
+    seeded = len(s["seeds"]) > 1
     lines = [
         f"control of ℓ: {d['source']} ({d['rows']} rows, o={d['obs_dim']}, a={d['act_dim']}, "
         f"median std of s′ {d['next_obs_std_median']:.3g}); model-sa {s['model_sa']}"
         + (f" (shift {s['shift']})" if s["shift"] is not None else "")
         + f"; {s['steps']} steps of {s['batch']} + {s['batch']} rows, lr {s['lr']:g}, "
-        f"{s['model_rows']} model rows, {s['holdout']} held-out pairs, seed {s['seed']}",
-        f"{'hidden':>6} {'inputs':>6} {'noise':>5} {'sigma':>5}  {'spearman':>8} "
+        f"{s['model_rows']} model rows, {s['holdout']} held-out pairs, "
+        f"seed {','.join(map(str, s['seeds']))}",
+        ("seed " if seeded else "")
+        + f"{'hidden':>6} {'inputs':>6} {'noise':>5} {'sigma':>5}  {'spearman':>8} "
         f"{'sp_real':>7} {'auc_sa':>6} {'auc_sas':>7} {'at±4':>5} {'ℓ_model':>7} "
         f"{'ℓ_off':>6} {'s':>5}",
     ]
     for c in report["cells"]:
         lines.append(
-            f"{c['hidden']:>6} {c['normalize']:>6} {c['noise']:>5g} {c['sigma']:>5g}  "
+            (f"{c['seed']:>4} " if seeded else "")
+            + f"{c['hidden']:>6} {c['normalize']:>6} {c['noise']:>5g} {c['sigma']:>5g}  "
             f"{_fmt(c['spearman']):>8} {_fmt(c['spearman_realised']):>7} "
             f"{_fmt(c['auc_sa'], '.3f'):>6} {_fmt(c['auc_sas'], '.3f'):>7} "
             f"{c['bound_share']:>5.2f} {_fmt(c['ell_model_mean']):>7} "
             f"{_fmt(c['ell_offline_mean']):>6} {c['seconds']:>5.0f}"
         )
+    if seeded:
+        lines.append("over seeds: spearman mean ± sd (n), mean auc_sa, auc_sas, at±4")
+        for c in summary(report):
+            sd = "" if c["spearman_sd"] is None else f" ± {c['spearman_sd']:.2f}"
+            lines.append(
+                f"{c['hidden']:>6} {c['normalize']:>6} {c['noise']:>5g} {c['sigma']:>5g}  "
+                f"{_fmt(c['spearman_mean'])}{sd} ({c['n']})  {c['auc_sa_mean']:.3f} "
+                f"{c['auc_sas_mean']:.3f} {c['bound_share_mean']:.2f}"
+            )
     return "\n".join(lines)
 
 
@@ -421,7 +470,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--batch", type=int, default=None, help="offline (= model) rows per step")
     parser.add_argument("--model-rows", type=int, default=None, help="model buffer rows")
     parser.add_argument("--holdout", type=int, default=2000, help="held-out pairs")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--seed", type=_ints, dest="seeds", default=(0,), help="seed, or seeds: 0,1,2"
+    )
     parser.add_argument("--precision", choices=("fp32", "bf16"), default="fp32")
     parser.add_argument("--quick", action="store_true", help=f"tiny grid, {QUICK_STEPS} steps")
     parser.add_argument("--threads", type=int, default=None, help="torch intra-op threads")

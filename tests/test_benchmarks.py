@@ -494,10 +494,16 @@ def test_disc_control_reads_the_profiles_budget_and_prints_a_table_and_json(
     assert (budget.steps, budget.batch, budget.lr, budget.model_rows) == (16000, 256, 3e-4, 125000)
     out = tmp_path / "control.json"
     args = ["--synthetic", "600", "--holdout", "200", "--steps", "3", "--model-rows", "500"]
-    report = control["main"]([*args, "--quick", "--model-sa", "shifted", "--json", str(out)])
+    report = control["main"](
+        [*args, "--quick", "--model-sa", "shifted", "--seed", "0,1", "--json", str(out)]
+    )
     assert json.loads(out.read_text()) == json.loads(json.dumps(report))
-    assert [c["sigma"] for c in report["cells"]] == [0.0, 0.3, 3.0]
+    assert [(c["seed"], c["sigma"]) for c in report["cells"]] == [
+        (seed, sigma) for seed in (0, 1) for sigma in (0.0, 0.3, 3.0)
+    ]
     assert report["settings"]["steps"] == 3 and report["settings"]["model_sa"] == "shifted"
     cell = report["cells"][0]
     assert set(cell) >= {"spearman", "auc_sa", "auc_sas", "bound_share", "spearman_realised"}
-    assert "spearman" in capsys.readouterr().out
+    assert cell["spearman_realised"] is None  # σ = 0: no error to rank
+    assert [(c["sigma"], c["n"]) for c in report["summary"]] == [(0.0, 2), (0.3, 2), (3.0, 2)]
+    assert "over seeds: spearman mean ± sd" in capsys.readouterr().out
