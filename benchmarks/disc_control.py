@@ -27,7 +27,9 @@ Where the model rows' (s, a) come from (``--model-sa``):
 - ``shifted``: pairs drawn with weight exp(β·p(s, a)), p another fixed random projection
   (decorrelated from q over the dataset), β = ``--shift`` (1.0). In DOMAIN model rows come from
   rollouts, whose (s, a) differ from the data's; that is why D_sa exists and why ℓ must cancel
-  it (ℓ = z_sas − z_sa). The held-out model pairs are drawn with the same weights.
+  it (ℓ = z_sas − z_sa). The held-out model pairs are drawn with the same weights. Each cell
+  also reports Spearman of ℓ and of D_sa's margin against p (``spearman_tilt``,
+  ``spearman_tilt_sa``): D_sa's follows the shift, ℓ's should not.
 
 Rows: ``--dataset FILE`` (D4RL-layout HDF5, ``read_d4rl``), ``--store DIR --dataset-key KEY`` (a
 dataset artifact, key or unique prefix), or ``--synthetic N`` (hopper dims, deterministic smooth
@@ -164,6 +166,7 @@ class Control:
     eval_model: torch.Tensor  # (H,) held-out row indices of the model eval pairs
     eval_eps: torch.Tensor  # (H, o)
     u: torch.Tensor  # (N,) the error's size per pair, in (0, 2)
+    tilt: torch.Tensor  # (N,) p(s, a), the projection the shifted pairs are drawn by
     tilt_u_corr: float  # Pearson(p, q) over the rows after decorrelation (0 up to rounding)
 
 
@@ -198,7 +201,9 @@ def build_control(
     eval_model = held if model_sa == "data" else draw(held, holdout)
     eval_eps = torch.randn(holdout, obs_dim, generator=generator)
     corr = float((p * q).mean())
-    return Control(rows, train, model_index, model_eps, held, eval_model, eval_eps, u, corr)
+    return Control(
+        rows, train, model_index, model_eps, held, eval_model, eval_eps, u, p.float(), corr
+    )
 
 
 def _buffer(obs: torch.Tensor, act: torch.Tensor, next_obs: torch.Tensor) -> ReplayBuffer:
@@ -299,6 +304,9 @@ def run_cell(
         **asdict(cell),
         "spearman": _number(spearman(ell, u)),
         "spearman_realised": _number(spearman(ell, realised)) if cell.sigma > 0 else None,
+        # ℓ against the shift's projection: D_sa's margin follows it, ℓ should not
+        "spearman_tilt": _number(spearman(ell, control.tilt[control.eval_model])),
+        "spearman_tilt_sa": _number(spearman(margin(z_sa_mod), control.tilt[control.eval_model])),
         "auc_sa": auc(margin(z_sa_mod), margin(z_sa_off)),
         "auc_sas": auc(margin(z_sas_mod), margin(z_sas_off)),
         "bound_share": float((ell.abs() >= BOUND - BOUND_TOL).float().mean()),

@@ -448,9 +448,12 @@ def test_precision_check_compares_each_node_family_built_at_both_precisions(tmp_
 # sd 0.010), 0.842–0.893 shifted (against the realised ‖ŝ′ − s′‖ ≥ 0.95); σ = 0 with data
 # pairs mean −0.036, sd 0.088, range −0.158…+0.137 (ℓ is a smooth function of (s, a), so the
 # null spreads wider than 1/√1000 = 0.03); shifted −0.366…+0.158 (sd 0.105; not asserted).
-# D_sa's AUC on shifted pairs 0.743–0.780, D_sas's within 0.003 of it at σ = 0. The bounds:
-# 0.6 is 24 points under σ = 3's lowest, 0.35 about 4 null sds from the null's mean.
-CONTROL_RANKS, CONTROL_NULL = 0.6, 0.35
+# D_sa's AUC on shifted pairs 0.743–0.780, D_sas's within 0.003 of it at σ = 0; at σ = 0
+# Spearman against the shift's projection p: D_sa's margin 0.976–0.991, ℓ's 0.16 ± 0.14
+# (−0.13…+0.41, 28 seeds: ℓ keeps a little of the shift; ℓ = z_sas's margin would follow D_sa).
+# The bounds: 0.6 is 24 points under σ = 3's lowest, 0.35 about 4 null sds from the null's
+# mean, 0.7 (ℓ against p) about 4 sds above ℓ's mean and far under D_sa's.
+CONTROL_RANKS, CONTROL_NULL, CONTROL_CANCELS = 0.6, 0.35, 0.7
 
 
 def _control_cells(model_sa: str, sigmas: tuple[float, ...]) -> list[dict]:
@@ -481,6 +484,7 @@ def test_disc_control_shifted_pairs_teach_d_sa_and_l_cancels_it() -> None:
     D_sas adds to it only where s′ carries the error, and ℓ still ranks σ = 3's error."""
     large, null = _control_cells("shifted", (3.0, 0.0))
     assert null["auc_sa"] > 0.65 and abs(null["auc_sas"] - null["auc_sa"]) < 0.03
+    assert null["spearman_tilt_sa"] > 0.9 and null["spearman_tilt"] < CONTROL_CANCELS
     assert large["spearman"] > CONTROL_RANKS and large["auc_sas"] > 0.9
 
 
