@@ -525,7 +525,12 @@ def main(argv: list[str] | None = None) -> dict:
     options = parse_args(argv)
     if options.threads:
         torch.set_num_threads(options.threads)
-    rows, options.source = load_rows(options)
+    from domain_pipe.core.errors import UserError
+
+    try:
+        rows, options.source = load_rows(options)
+    except UserError as error:  # an unknown key, an unreadable file: one line, exit 1
+        raise SystemExit(f"error: {error}") from None
     budget = budget_of(options)
 
     def progress(done: int, total: int, cell: dict) -> None:

@@ -511,3 +511,5 @@ def test_disc_control_reads_the_profiles_budget_and_prints_a_table_and_json(
     assert cell["spearman_realised"] is None  # σ = 0: no error to rank
     assert [(c["sigma"], c["n"]) for c in report["summary"]] == [(0.0, 2), (0.3, 2), (3.0, 2)]
     assert "over seeds: spearman mean ± sd" in capsys.readouterr().out
+    with pytest.raises(SystemExit, match="^error: D4RL dataset .*: file not found"):
+        control["main"](["--dataset", str(tmp_path / "absent.hdf5")])
