@@ -444,7 +444,7 @@ def test_precision_check_compares_each_node_family_built_at_both_precisions(tmp_
 # The positive control of ℓ (issue 43; docs/design.md §6.4c): at the size below (4000 synthetic
 # hopper-dimension rows, 1000 held out, 20000 model rows, 1000 updates of 256 + 256 rows, one
 # hidden layer of 64, noise 0.1, raw inputs), 30 seeds (data, u, ε, initialisation, batches)
-# measured (Zen 5, one thread): σ = 3, Spearman(ℓ, u) 0.838–0.890 with data pairs (mean 0.875,
+# measured (this machine: an AMD EPYC, one thread): σ = 3, Spearman(ℓ, u) 0.838–0.890 with data pairs (mean 0.875,
 # sd 0.010), 0.842–0.893 shifted (against the realised ‖ŝ′ − s′‖ ≥ 0.95); σ = 0 with data
 # pairs mean −0.036, sd 0.088, range −0.158…+0.137 (ℓ is a smooth function of (s, a), so the
 # null spreads wider than 1/√1000 = 0.03); shifted −0.366…+0.158 (sd 0.105; not asserted).
