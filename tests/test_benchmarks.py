@@ -444,15 +444,15 @@ def test_precision_check_compares_each_node_family_built_at_both_precisions(tmp_
 # The positive control of ℓ (issue 43; docs/design.md §6.4c): at the size below (4000 synthetic
 # hopper-dimension rows, 1000 held out, 20000 model rows, 1000 updates of 256 + 256 rows, one
 # hidden layer of 64, noise 0.1, raw inputs), 30 seeds (data, u, ε, initialisation, batches)
-# measured (this machine: an AMD EPYC, one thread): σ = 3, Spearman(ℓ, u) 0.838–0.890 with data pairs (mean 0.875,
-# sd 0.010), 0.842–0.893 shifted (against the realised ‖ŝ′ − s′‖ ≥ 0.95); σ = 0 with data
+# measured on an AMD EPYC, one thread: σ = 3, Spearman(ℓ, u) 0.838–0.890 with data pairs (mean
+# 0.875, sd 0.010), 0.842–0.893 shifted (against the realised ‖ŝ′ − s′‖ ≥ 0.95); σ = 0 with data
 # pairs mean −0.036, sd 0.088, range −0.158…+0.137 (ℓ is a smooth function of (s, a), so the
 # null spreads wider than 1/√1000 = 0.03); shifted −0.366…+0.158 (sd 0.105; not asserted).
 # D_sa's AUC on shifted pairs 0.743–0.780, D_sas's within 0.003 of it at σ = 0; at σ = 0
 # Spearman against the shift's projection p: D_sa's margin 0.976–0.991, ℓ's 0.16 ± 0.14
 # (−0.13…+0.41, 28 seeds: ℓ keeps a little of the shift; ℓ = z_sas's margin would follow D_sa).
-# The bounds: 0.6 is 24 points under σ = 3's lowest, 0.35 about 4 null sds from the null's
-# mean, 0.7 (ℓ against p) about 4 sds above ℓ's mean and far under D_sa's.
+# The bounds: 0.6 is 24 points under σ = 3's lowest, 0.35 about 4 null sds from the null's mean,
+# 0.7 (ℓ against p) about 4 sds above ℓ's mean and far under D_sa's.
 CONTROL_RANKS, CONTROL_NULL, CONTROL_CANCELS = 0.6, 0.35, 0.7
 
 
