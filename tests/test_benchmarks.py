@@ -449,8 +449,8 @@ def test_precision_check_compares_each_node_family_built_at_both_precisions(tmp_
 # pairs mean −0.036, sd 0.088, range −0.158…+0.137 (ℓ is a smooth function of (s, a), so the
 # null spreads wider than 1/√1000 = 0.03); shifted −0.366…+0.158 (sd 0.105; not asserted).
 # D_sa's AUC on shifted pairs 0.743–0.780, D_sas's within 0.003 of it at σ = 0; at σ = 0
-# Spearman against the shift's projection p: D_sa's margin 0.976–0.991, ℓ's 0.16 ± 0.14
-# (−0.13…+0.41, 28 seeds: ℓ keeps a little of the shift; ℓ = z_sas's margin would follow D_sa).
+# Spearman against the shift's projection p: D_sa's margin 0.976–0.991, ℓ's 0.16 ± 0.13
+# (−0.13…+0.41, 30 seeds: ℓ keeps a little of the shift; ℓ = z_sas's margin would follow D_sa).
 # The bounds: 0.6 is 24 points under σ = 3's lowest, 0.35 about 4 null sds from the null's mean,
 # 0.7 (ℓ against p) about 4 sds above ℓ's mean and far under D_sa's.
 CONTROL_RANKS, CONTROL_NULL, CONTROL_CANCELS = 0.6, 0.35, 0.7
