@@ -45,12 +45,12 @@ its first rollouts; not modelled). The grid: σ × input noise × raw / standard
 width) and no depth option, so the grid varies width, not depth. Every draw comes from a
 ``torch.Generator`` seeded from ``--seed`` (data split, u, tilt, ε; the cell's initialisation,
 batches and noise from seed + 1); nothing touches the global RNG. ``--seed 0,1,2`` runs the grid
-once per seed (each cell carries its seed) and the table adds each cell's mean ± sd over seeds:
-a single seed's Spearman at σ = 0 spreads with sd 0.09 at 1000 updates (the test's synthetic
-rows) and 0.24 at the cpu budget (smoke hopper-random), far wider than 1/√n (ℓ is a smooth
-function of (s, a), so its chance correlation with u has few degrees of freedom): weak cells
-need seeds. Cost: about 45–90 s a cell at the cpu budget and hidden 256 on one core, so the
-default grid (72 cells) is about 1–2 hours a seed; ``--quick`` is 3 cells of 1000 updates.
+once per seed (each cell carries its seed) and the table adds each cell's mean ± sd over seeds: a
+single seed's Spearman at σ = 0 spreads with sd 0.09 at 1000 updates (the test's synthetic rows)
+and 0.24 at the cpu budget (smoke hopper-random), far wider than 1/√n (ℓ is a smooth function of
+(s, a), so its chance correlation with u has few degrees of freedom): weak cells need seeds. Cost:
+30–160 s a cell (35 s when the 2-core machine was quiet) at the cpu budget and hidden 256 on one
+core, so the default grid (72 cells) is 0.6–3 hours a seed; ``--quick`` is 3 cells of 1000 updates.
 
 Usage: python benchmarks/disc_control.py (--dataset FILE | --store DIR --dataset-key KEY |
        --synthetic N) [--model-sa data|shifted] [--sigmas 0,0.03,0.1,0.3,1,3]
