@@ -440,17 +440,15 @@ def _records(bundle: Path) -> list[ArtifactRef]:
     return refs
 
 
-def params_match(ref: ArtifactRef, node: str, params: dict, chosen: Iterable[str] = ()) -> bool:
-    """Whether a record is a node's result made by other code: the same node and the same
-    resolved params (its key differs only by the code and versions it was built with).
+def params_match(ref: ArtifactRef, params: dict, chosen: Iterable[str] = ()) -> bool:
+    """Whether a record has a planned node's resolved params (its key may differ by the code and
+    versions it was built with).
 
     Args:
         chosen: top-level params the host chose for the plan (left at ``auto``: the cpu
             profile's precision); a record that differs in those alone matches too (built
             where the host chose otherwise: bf16 on a CPU with bf16 units).
     """
-    if ref.manifest.get("node") != node:
-        return False
     theirs = ref.manifest.get("params")
     if theirs == params:
         return True
@@ -462,36 +460,66 @@ def params_match(ref: ArtifactRef, node: str, params: dict, chosen: Iterable[str
     }
 
 
+def _input_keys(ref: ArtifactRef) -> dict[str, str | None]:
+    return {name: (i or {}).get("key") for name, i in (ref.manifest.get("inputs") or {}).items()}
+
+
+def find_record(
+    planned, records: Sequence[ArtifactRef], matched: dict[str, str]
+) -> ArtifactRef | None:
+    """A planned node's result among ``records`` (a store's artifacts or bundles' records),
+    the first of: the one with its key; the newest of the same node with the same resolved
+    params (built by other code: its key differs by the code and versions alone); the newest
+    of the same stage and params, under another node name, whose inputs are the records found
+    for the node's inputs (a stage command's run, node ``fit-model``, standing for the graph's
+    model node). Params may also differ in those the host chose (``PlannedNode.chosen``:
+    ``precision: auto`` read on a CPU that chooses otherwise), after the plan's own.
+
+    Args:
+        planned: a ``PlannedNode`` whose inputs name upstream nodes (``Pipeline.plan``).
+        matched: upstream node -> the key of the record found for it (filled upstream first).
+    """
+    exact = next((r for r in records if r.key == planned.key), None)
+    if exact is not None:
+        return exact
+    params = planned.material["params"]
+    stage = [r for r in records if r.stage == planned.stage.name]
+    alternatives = ((), tuple(getattr(planned, "chosen", {})))
+    for chosen in alternatives:
+        same = [
+            r
+            for r in stage
+            if r.manifest.get("node") == planned.node and params_match(r, params, chosen)
+        ]
+        if same:
+            return max(same, key=_finished)
+    wanted = {name: matched.get(node) for name, node in planned.inputs.items()}
+    if None in wanted.values():  # an input without a record: no result of this node can be told
+        return None
+    for chosen in alternatives:
+        same = [r for r in stage if params_match(r, params, chosen) and _input_keys(r) == wanted]
+        if same:
+            return max(same, key=_finished)
+    return None
+
+
 def built_nodes(
     plan: Sequence, states: Sequence, artifacts: Sequence[ArtifactRef]
 ) -> tuple[list[ArtifactRef], int]:
-    """The artifacts of a plan's nodes: the one with the node's key when cached, else the
-    newest of the same node with the same params (built by other code: a store that spans
-    commits), else the newest whose params differ only in those the host chose for the plan
-    (``PlannedNode.chosen``: built where ``precision: auto`` chose otherwise). Returns: (those
-    artifacts, how many nodes have none).
+    """The artifacts of a plan's nodes (``find_record``: the node's key, else the same
+    computation by other code). Returns: (those artifacts, how many nodes have none).
 
     Args:
         plan, states: a target's ``PlannedNode`` list and its ``Pipeline.status``.
         artifacts: every artifact of the store.
     """
-    by_key = {ref.key: ref for ref in artifacts}
-    found, unbuilt = [], 0
-    for planned, state in zip(plan, states, strict=True):
-        ref = by_key.get(planned.key) if state.state == "cached" else None
-        params = planned.material["params"]
-        for chosen in ((), getattr(planned, "chosen", {})):
-            if ref is None:
-                same = [
-                    r
-                    for r in artifacts
-                    if r.stage == planned.stage.name
-                    and params_match(r, planned.node, params, chosen)
-                ]
-                ref = max(same, key=_finished, default=None)
+    found, unbuilt, matched = [], 0, {}
+    for planned, _state in zip(plan, states, strict=True):
+        ref = find_record(planned, artifacts, matched)
         if ref is None:
             unbuilt += 1
         else:
+            matched[planned.node] = ref.key
             found.append(ref)
     return found, unbuilt
 

@@ -358,37 +358,27 @@ def report_inputs(
     ``<target>/<node>`` of those missing.
 
     A node's artifact is the store's (``use_store``) or a results bundle's record with its key;
-    else a record of the same node with the same resolved params, built by other code (another
-    commit: its key differs by the code fingerprint alone); else one whose params differ only
-    in those the host chose (``precision: auto``: bf16 records read on a CPU without bf16 units).
+    else the same computation built by other code (``results.find_record``: the same stage,
+    params and inputs; params may differ in those the host chose, ``precision: auto``).
     """
-    from domain_pipe.orchestration.results import params_match
+    from domain_pipe.orchestration.results import find_record
     from domain_pipe.stages.report import input_name
 
-    by_key = {ref.key: ref for ref in results}
     inputs: dict[str, ArtifactRef] = {}
     missing: list[str] = []
     for target, stages in REPORT_TARGETS.items():
         plan = pipeline.plan(target, profile)
         states = pipeline.status(plan, profile) if use_store else [None] * len(plan)
+        matched: dict[str, str] = {}  # node -> the key found for it (upstream first)
         for planned, state in zip(plan, states, strict=True):
-            if planned.stage.name not in stages:
-                continue
             ref = None
             if state is not None and state.state == "cached":
                 ref = pipeline.store.get(planned.stage.name, planned.key)
-            ref = ref or by_key.get(planned.key)
-            params = planned.material["params"]
-            for chosen in ((), planned.chosen):
-                ref = ref or next(
-                    (
-                        r
-                        for r in results
-                        if r.stage == planned.stage.name
-                        and params_match(r, planned.node, params, chosen)
-                    ),
-                    None,
-                )
+            ref = ref or find_record(planned, results, matched)
+            if ref is not None:
+                matched[planned.node] = ref.key
+            if planned.stage.name not in stages:
+                continue
             if ref is None:
                 missing.append(f"{target}/{planned.node}")
             else:

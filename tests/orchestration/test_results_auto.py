@@ -39,12 +39,14 @@ def _pipeline(spec, tmp_path: Path, value: str) -> Pipeline:
 
 
 def _record(planned, key: str | None = None, finished: float = 1.0, **params) -> ArtifactRef:
-    """A bundle's record of ``planned`` (its params, ``params`` changed), under ``key``."""
+    """A bundle's record of ``planned`` (its params, ``params`` changed), under ``key``; its
+    inputs are the planned inputs' keys (``material``), as a build of that plan records them."""
     manifest = {
         "stage": planned.stage.name,
         "key": key or planned.key,
         "node": planned.node,
         "params": {**planned.material["params"], **params},
+        "inputs": {name: {"key": k} for name, k in planned.material["inputs"].items()},
         "timing": {"finished": finished},
     }
     return ArtifactRef(planned.stage.name, manifest["key"], Path("/nowhere"), manifest)
@@ -58,11 +60,10 @@ def test_params_match_skips_only_the_host_chosen_fields(spec, tmp_path) -> None:
     planned = _pipeline(spec, tmp_path, "fp32").plan(NODE, "cpu")[-1]
     params = planned.material["params"]
     bf16 = _record(planned, "b" * 20, precision="bf16")
-    assert not params_match(bf16, NODE, params)
-    assert params_match(bf16, NODE, params, planned.chosen)
-    assert not params_match(bf16, "t2-mopo-hopper-medium-replay-s1", params, planned.chosen)
+    assert not params_match(bf16, params)
+    assert params_match(bf16, params, planned.chosen)
     reseeded = _record(planned, "c" * 20, precision="bf16", seed=7)
-    assert not params_match(reseeded, NODE, params, planned.chosen)
+    assert not params_match(reseeded, params, planned.chosen)
 
 
 def test_built_nodes_finds_a_bf16_record_for_a_plan_at_fp32(spec, tmp_path) -> None:
@@ -92,3 +93,28 @@ def test_the_report_reads_the_bf16_records_on_a_cpu_without_bf16_units(spec, tmp
     assert {n: r.key for n, r in by_fp32.items()} == {n: r.key for n, r in by_bf16.items()}
     assert missing_fp32 == missing_bf16
     assert any(r.manifest["params"].get("precision") == "bf16" for r in by_fp32.values())
+
+
+def test_a_record_made_by_other_code_is_found_through_its_inputs_whatever_its_node(
+    spec, tmp_path
+) -> None:
+    """A build by other code (every key differs) is the plan's result: by node and params, and
+    a stage command's run (node ``fit-model``) stands for the graph's model node where its
+    stage, params and inputs agree; one whose input is another record is not taken."""
+    plan = _pipeline(spec, tmp_path, "bf16").plan(NODE, "cpu")
+    other = {p.node: f"{i:020d}" for i, p in enumerate(plan)}  # the old build's keys
+    records = []
+    for p in plan:
+        ref = _record(p, other[p.node])
+        ref.manifest["inputs"] = {n: {"key": other[up]} for n, up in p.inputs.items()}
+        if p.stage.name == "fit-model":
+            ref.manifest["node"] = "fit-model"  # built by `domain-pipe fit-model`
+        records.append(ref)
+    found, unbuilt = built_nodes(plan, _missing(plan), records)
+    assert unbuilt == 0 and [r.key for r in found] == [other[p.node] for p in plan]
+    # under another node name, a model made on another dataset is not the plan's model (a
+    # record of the plan's own node name is taken by its params, as before: the run)
+    model = next(r for r in records if r.stage == "fit-model")
+    model.manifest["inputs"] = {n: {"key": "9" * 20} for n in model.manifest["inputs"]}
+    found, unbuilt = built_nodes(plan, _missing(plan), records)
+    assert unbuilt == 1 and "fit-model" not in {r.stage for r in found}
