@@ -9,6 +9,7 @@ engine never imports them; ``store`` imports nothing of the project outside itse
 from __future__ import annotations
 
 import ast
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -40,22 +41,29 @@ def _module_name(path: Path, root: Path) -> str:
 def _imports(path: Path, root: Path) -> set[str]:
     """Absolute names of the project modules a file imports, at any depth (function bodies and
     TYPE_CHECKING blocks included)."""
-    module = _module_name(path, root)
-    package = module if path.name == "__init__.py" else module.rpartition(".")[0]
     found = set()
+    for name, names in _import_statements(path, _module_name(path, root)):
+        found.add(name)
+        if name == "domain_pipe" and names:  # from domain_pipe import cli
+            found.update(f"domain_pipe.{alias}" for alias in names)
+    return {n for n in found if n.startswith("domain_pipe.")}
+
+
+def _import_statements(path: Path, module: str) -> Iterator[tuple[str, list[str] | None]]:
+    """Each import of a file as (the absolute module it names, the names ``from`` takes from
+    it, or None for ``import m``), relative imports resolved against ``module``."""
+    package = module if path.name == "__init__.py" else module.rpartition(".")[0]
     for node in ast.walk(ast.parse(path.read_text())):
         if isinstance(node, ast.Import):
-            found.update(alias.name for alias in node.names)
+            for alias in node.names:
+                yield alias.name, None
         elif isinstance(node, ast.ImportFrom):
             if node.level:
                 base = package.split(".")[: len(package.split(".")) - node.level + 1]
                 name = ".".join(base + ([node.module] if node.module else []))
             else:
                 name = node.module or ""
-            found.add(name)
-            if name == "domain_pipe":  # from domain_pipe import cli
-                found.update(f"domain_pipe.{alias.name}" for alias in node.names)
-    return {n for n in found if n.startswith("domain_pipe.")}
+            yield name, [alias.name for alias in node.names]
 
 
 def _layer_of(module: str) -> str:
@@ -132,19 +140,10 @@ def _module_graph(root: Path) -> dict[str, set[str]]:
     files = {_module_name(path, root): path for path in sorted(root.rglob("*.py"))}
     graph = {}
     for name, path in files.items():
-        package = name if path.name == "__init__.py" else name.rpartition(".")[0]
         found = set()
-        for node in ast.walk(ast.parse(path.read_text())):
-            if isinstance(node, ast.Import):
-                found.update(alias.name for alias in node.names)
-            elif isinstance(node, ast.ImportFrom):
-                if node.level:
-                    base = package.split(".")[: len(package.split(".")) - node.level + 1]
-                    module = ".".join(base + ([node.module] if node.module else []))
-                else:
-                    module = node.module or ""
-                subs = [f"{module}.{alias.name}" for alias in node.names]
-                found.update([s for s in subs if s in files] or [module])
+        for module, names in _import_statements(path, name):
+            subs = [f"{module}.{alias}" for alias in names or ()]
+            found.update([s for s in subs if s in files] or [module])
         graph[name] = {m for m in found if m in files and m != name}
     return graph
 
