@@ -41,8 +41,11 @@ discriminator step per gradient step, so ``total_steps`` steps (16000), ``disc_b
 offline + as many model rows (256 + 256), ``disc_lr``; the model buffer holds the profile's
 ``model_buffer_capacity`` rows (5000 · 5 · 5 = 125000) from the start (a run's buffer fills over
 its first rollouts; not modelled). The grid: σ × input noise × raw / standardised inputs
-(``disc_normalize``) × hidden width. The classes have one hidden layer each (``hidden`` is its
-width) and no depth option, so the grid varies width, not depth. Every draw comes from a
+(``disc_normalize``) × hidden width × depth. The engine's classes have one hidden layer each
+(``hidden`` is its width); ``--layers 2`` gives both classifiers of a cell two hidden layers of
+that width (``deepen``: the same ``DynamicsDiscriminator`` — its loss, noise, residual and
+update — with its two nets rebuilt deeper and its Adam over them; a control of the setting the
+paper leaves open, not an option of the engine). Every draw comes from a
 ``torch.Generator`` seeded from ``--seed`` (data split, u, tilt, ε; the cell's initialisation,
 batches and noise from seed + 1); nothing touches the global RNG. ``--seed 0,1,2`` runs the grid
 once per seed (each cell carries its seed) and the table adds each cell's mean ± sd over seeds: a
@@ -54,7 +57,8 @@ core, so the default grid (72 cells) is 0.6–3 hours a seed; ``--quick`` is 3 c
 
 Usage: python benchmarks/disc_control.py (--dataset FILE | --store DIR --dataset-key KEY |
        --synthetic N) [--model-sa data|shifted] [--sigmas 0,0.03,0.1,0.3,1,3]
-       [--noises 0,0.01,0.1] [--normalize raw,std] [--hidden 64,256] [--steps N] [--batch N]
+       [--noises 0,0.01,0.1] [--normalize raw,std] [--hidden 64,256] [--layers 1,2]
+       [--steps N] [--batch N]
        [--holdout N] [--seed S[,S…]] [--profile cpu] [--quick] [--threads N] [--json [FILE]]
 """
 
@@ -71,6 +75,7 @@ from pathlib import Path
 import numpy as np
 import torch
 import yaml
+from torch import nn
 
 from domain_pipe.agents.diagnostics import spearman
 from domain_pipe.agents.discriminator import (
@@ -81,13 +86,21 @@ from domain_pipe.agents.discriminator import (
 )
 from domain_pipe.agents.model_based_config import ModelBasedConfig
 from domain_pipe.agents.replay import ReplayBuffer
+from domain_pipe.core.layers import linear_init_
 
 GRAPH = Path(__file__).resolve().parents[1] / "stages.yaml"
 SIGMAS = (0.0, 0.03, 0.1, 0.3, 1.0, 3.0)
 NOISES = (0.0, 0.01, 0.1)
 NORMALIZE = ("raw", "std")
 HIDDEN = (64, 256)
-QUICK = {"sigmas": (0.0, 0.3, 3.0), "noises": (0.1,), "normalize": ("raw",), "hidden": (64,)}
+LAYERS = (1,)  # hidden layers per classifier: the engine's one; --layers 1,2 adds the deeper
+QUICK = {
+    "sigmas": (0.0, 0.3, 3.0),
+    "noises": (0.1,),
+    "normalize": ("raw",),
+    "hidden": (64,),
+    "layers": (1,),
+}
 QUICK_STEPS = 1000
 BOUND, BOUND_TOL = 4.0, 0.01  # |ℓ| ≤ 4; "at the bound": |ℓ| ≥ 3.99
 U_SLOPE = 1.7  # u = 2·sigmoid(1.7 q): logistic ≈ normal CDF, so u is close to uniform on (0, 2)
@@ -252,7 +265,32 @@ class Cell:
     sigma: float
     noise: float
     normalize: str  # "raw" | "std"
-    hidden: int
+    hidden: int  # width of each hidden layer
+    layers: int = 1  # hidden layers per classifier (the engine's: 1)
+
+
+def _mlp(in_dim: int, hidden: int, layers: int, generator: torch.Generator) -> nn.Sequential:
+    """``layers`` × (Linear → ReLU), then Linear(hidden, 2); nn.Linear-style init from
+    ``generator`` (as the engine's one-layer nets)."""
+    modules: list[nn.Module] = []
+    for i in range(layers):
+        modules += [nn.Linear(in_dim if i == 0 else hidden, hidden), nn.ReLU()]
+    modules.append(nn.Linear(hidden, 2))
+    for module in modules:
+        if isinstance(module, nn.Linear):
+            linear_init_(module, generator)
+    return nn.Sequential(*modules)
+
+
+def deepen(
+    disc: DynamicsDiscriminator, hidden: int, layers: int, lr: float, generator: torch.Generator
+) -> None:
+    """Rebuild ``disc``'s D_sa and D_sas with ``layers`` hidden layers of ``hidden`` units and
+    its Adam over them; everything else (inputs, noise, residual logits, loss) stays the class's."""
+    obs_dim, act_dim = disc.obs_dim, disc.act_dim
+    disc.sa_net = _mlp(obs_dim + act_dim, hidden, layers, generator)
+    disc.sas_net = _mlp(2 * obs_dim + act_dim, hidden, layers, generator)
+    disc.optimizer = torch.optim.Adam(disc.parameters(), lr=lr, fused=True)
 
 
 def run_cell(
@@ -287,6 +325,8 @@ def run_cell(
         input_std=stats[1],
         precision=precision,
     )
+    if cell.layers != 1:
+        deepen(disc, cell.hidden, cell.layers, budget.lr, generator)
     metrics: dict = {}
     for _ in range(budget.steps):  # ModelBasedAgent.draw_step's order: offline, model, noise
         offline_rows = offline.sample(budget.batch, generator)
@@ -328,7 +368,8 @@ def run_grid(
     """Every cell of the grid on each seed's control. Returns the report (settings, data, cells:
     seed-major, each with its ``seed``)."""
     cells = [
-        Cell(sigma, noise, normalize, hidden)
+        Cell(sigma, noise, normalize, hidden, layers)
+        for layers in options.layers
         for hidden in options.hidden
         for normalize in options.normalize
         for noise in options.noises
@@ -380,7 +421,12 @@ def _fmt(x: float, spec: str = "+.2f") -> str:
     return "-" if x is None else format(x, spec)
 
 
-CELL_KEYS = ("hidden", "normalize", "noise", "sigma")
+CELL_KEYS = ("layers", "hidden", "normalize", "noise", "sigma")
+
+
+def _cell_key(cell: dict) -> tuple:
+    """A cell's grid coordinates (files written before ``layers`` existed are one-layer)."""
+    return tuple(cell.get(k, 1) if k == "layers" else cell[k] for k in CELL_KEYS)
 
 
 def summary(report: dict) -> list[dict]:
@@ -388,7 +434,7 @@ def summary(report: dict) -> list[dict]:
     bound share (a cell whose spearman is undefined on a seed counts the others)."""
     groups: dict[tuple, list[dict]] = {}
     for c in report["cells"]:
-        groups.setdefault(tuple(c[k] for k in CELL_KEYS), []).append(c)
+        groups.setdefault(_cell_key(c), []).append(c)
     out = []
     for key, cells in groups.items():
         values = [c["spearman"] for c in cells if c["spearman"] is not None]
@@ -420,15 +466,15 @@ def table(report: dict) -> str:
         f"{s['model_rows']} model rows, {s['holdout']} held-out pairs, "
         f"seed {','.join(map(str, s['seeds']))}",
         ("seed " if seeded else "")
-        + f"{'hidden':>6} {'inputs':>6} {'noise':>5} {'sigma':>5}  {'spearman':>8} "
+        + f"{'layers':>6} {'hidden':>6} {'inputs':>6} {'noise':>5} {'sigma':>5}  {'spearman':>8} "
         f"{'sp_real':>7} {'auc_sa':>6} {'auc_sas':>7} {'at±4':>5} {'ℓ_model':>7} "
         f"{'ℓ_off':>6} {'s':>5}",
     ]
     for c in report["cells"]:
         lines.append(
             (f"{c['seed']:>4} " if seeded else "")
-            + f"{c['hidden']:>6} {c['normalize']:>6} {c['noise']:>5g} {c['sigma']:>5g}  "
-            f"{_fmt(c['spearman']):>8} {_fmt(c['spearman_realised']):>7} "
+            + f"{c.get('layers', 1):>6} {c['hidden']:>6} {c['normalize']:>6} {c['noise']:>5g} "
+            f"{c['sigma']:>5g}  {_fmt(c['spearman']):>8} {_fmt(c['spearman_realised']):>7} "
             f"{_fmt(c['auc_sa'], '.3f'):>6} {_fmt(c['auc_sas'], '.3f'):>7} "
             f"{c['bound_share']:>5.2f} {_fmt(c['ell_model_mean']):>7} "
             f"{_fmt(c['ell_offline_mean']):>6} {c['seconds']:>5.0f}"
@@ -438,8 +484,8 @@ def table(report: dict) -> str:
         for c in summary(report):
             sd = "" if c["spearman_sd"] is None else f" ± {c['spearman_sd']:.2f}"
             lines.append(
-                f"{c['hidden']:>6} {c['normalize']:>6} {c['noise']:>5g} {c['sigma']:>5g}  "
-                f"{_fmt(c['spearman_mean'])}{sd} ({c['n']})  {c['auc_sa_mean']:.3f} "
+                f"{c['layers']:>6} {c['hidden']:>6} {c['normalize']:>6} {c['noise']:>5g} "
+                f"{c['sigma']:>5g}  {_fmt(c['spearman_mean'])}{sd} ({c['n']})  {c['auc_sa_mean']:.3f} "
                 f"{c['auc_sas_mean']:.3f} {c['bound_share_mean']:.2f}"
             )
     return "\n".join(lines)
@@ -476,6 +522,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--noises", type=_floats, default=None, help=f"default {NOISES}")
     parser.add_argument("--normalize", type=_choices(NORMALIZE), default=None)
     parser.add_argument("--hidden", type=_ints, default=None, help=f"default {HIDDEN}")
+    parser.add_argument(
+        "--layers", type=_ints, default=None, help=f"hidden layers per classifier, default {LAYERS}"
+    )
     parser.add_argument("--profile", default="cpu", help="the stages.yaml profile's budget")
     parser.add_argument("--steps", type=int, default=None, help="updates per cell")
     parser.add_argument("--batch", type=int, default=None, help="offline (= model) rows per step")
@@ -498,6 +547,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         ("noises", NOISES),
         ("normalize", NORMALIZE),
         ("hidden", HIDDEN),
+        ("layers", LAYERS),
     ):
         if getattr(options, name) is None:
             setattr(options, name, QUICK[name] if options.quick else default)
@@ -506,6 +556,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     for name in ("steps", "batch", "model_rows"):
         if getattr(options, name) is not None and getattr(options, name) <= 0:
             parser.error(f"--{name.replace('_', '-')} must be > 0")
+    if min(options.layers) < 1:
+        parser.error("--layers must be >= 1")
     return options
 
 
@@ -538,7 +590,8 @@ def main(argv: list[str] | None = None) -> dict:
 
     def progress(done: int, total: int, cell: dict) -> None:
         print(
-            f"[{done}/{total}] hidden {cell['hidden']} {cell['normalize']} noise "
+            f"[{done}/{total}] layers {cell['layers']} hidden {cell['hidden']} "
+            f"{cell['normalize']} noise "
             f"{cell['noise']:g} sigma {cell['sigma']:g}: spearman {_fmt(cell['spearman'])} "
             f"({cell['seconds']:.0f} s)",
             file=sys.stderr,

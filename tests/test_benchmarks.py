@@ -488,6 +488,30 @@ def test_disc_control_shifted_pairs_teach_d_sa_and_l_cancels_it() -> None:
     assert large["spearman"] > CONTROL_RANKS and large["auc_sas"] > 0.9
 
 
+def test_disc_control_deeper_cells_have_two_hidden_layers_and_still_rank_the_error() -> None:
+    """``--layers 2``: both classifiers get two hidden layers (their Adam over the new weights:
+    training moves them) and the same large error is ranked, the null not."""
+    import torch
+
+    control = runpy.run_path(str(REPO / "benchmarks" / "disc_control.py"))
+    disc = control["DynamicsDiscriminator"](11, 3, 64, generator=torch.Generator().manual_seed(0))
+    control["deepen"](disc, 64, 2, 3e-4, torch.Generator().manual_seed(1))
+    linears = [m for m in disc.sas_net if isinstance(m, torch.nn.Linear)]
+    assert [tuple(m.weight.shape) for m in linears] == [(64, 25), (64, 64), (2, 64)]
+    assert {id(p) for g in disc.optimizer.param_groups for p in g["params"]} == {
+        id(p) for p in disc.parameters()
+    }
+    rows = control["synthetic_rows"](4000, torch.Generator().manual_seed(7919))
+    budget = control["Budget"](steps=1000, batch=256, lr=3e-4, model_rows=20_000)
+    fixed = control["build_control"](rows, "data", 0, 1000, budget.model_rows)
+    large, null = (
+        control["run_cell"](fixed, control["Cell"](sigma, 0.1, "raw", 64, 2), budget, 1)
+        for sigma in (3.0, 0.0)
+    )
+    assert large["layers"] == 2 and large["spearman"] > CONTROL_RANKS
+    assert abs(null["spearman"]) < CONTROL_NULL
+
+
 def test_disc_control_reads_the_profiles_budget_and_prints_a_table_and_json(
     tmp_path, capsys
 ) -> None:
