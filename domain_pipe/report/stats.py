@@ -116,3 +116,55 @@ def mean_interval(a: np.ndarray, level: float = 0.95) -> tuple[float, float]:
 def verdict(low: float, high: float) -> str:
     """ "holds" (interval above 0), "does not hold" (below), else "inconclusive"."""
     return "holds" if low > 0 else "does not hold" if high < 0 else "inconclusive"
+
+def difference_p_value(a: np.ndarray, b: np.ndarray) -> float:
+    """The two-sided p-value of mean(a) − mean(b) = 0 by the test behind ``difference_interval``
+    (Welch's t), or by ``mean_interval``'s one-sample t where ``b`` holds one value (a known
+    reference, e.g. the data's mean score). Constant groups: 0 where the means differ, else 1."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    if len(a) < 2 or len(b) < 1:
+        raise ValueError(f"difference_p_value needs >= 2 values in a and >= 1 in b, got {len(a)}, {len(b)}")
+    from scipy import stats  # heavy: imported when used
+
+    difference = float(a.mean() - b.mean())
+    va = a.var(ddof=1) / len(a)
+    vb = b.var(ddof=1) / len(b) if len(b) > 1 else 0.0
+    se = float(np.sqrt(va + vb))
+    if se == 0.0:
+        return 0.0 if difference != 0.0 else 1.0
+    if len(b) > 1:
+        dof = (va + vb) ** 2 / (va**2 / (len(a) - 1) + vb**2 / (len(b) - 1)) if va + vb else 1.0
+    else:
+        dof = len(a) - 1
+    return float(2 * stats.t.sf(abs(difference) / se, dof))
+
+
+def family_verdicts(
+    pairs: list[tuple[np.ndarray, np.ndarray]], level: float = 0.95
+) -> list[str]:
+    """One verdict per (a, b) pair, the pairs read as one family: Holm's step-down rule on
+    ``difference_p_value`` at a family-wise error of 1 − ``level``. The pairs' p-values in
+    ascending order are compared with (1 − level) / k, / (k − 1), …; each below its bound
+    says "holds" (mean(a) above mean(b)) or "does not hold" (below), as ``verdict`` does, until
+    the first that is not; it and the rest say "inconclusive". Holm's rule holds the family's
+    level under any dependence between the pairs (they may share a group), so at most
+    1 − ``level`` of families with no real difference say anything but "inconclusive"
+    (``tests/report/test_stats.py`` draws it at 3 and 5 seeds). A pair whose b holds one value
+    compares a with that known reference (one-sample t)."""
+    alpha = 1.0 - level
+    p_values = [difference_p_value(a, b) for a, b in pairs]
+    out = ["inconclusive"] * len(pairs)
+    for rank, index in enumerate(np.argsort(p_values, kind="stable")):
+        if p_values[index] >= alpha / (len(pairs) - rank):
+            break
+        a, b = (np.asarray(x, float) for x in pairs[index])
+        out[index] = "holds" if a.mean() > b.mean() else "does not hold"
+    return out
+
+
+def equivalent(a: np.ndarray, b: np.ndarray, margin: float, level: float = 0.95) -> bool:
+    """TOST: mean(a) − mean(b) lies within ±``margin`` (declared before the runs) by both
+    one-sided Welch tests at 1 − ``level``, i.e. Welch's (2·level − 1) interval inside the
+    margin. False is "not shown equal", not "different"."""
+    low, high = difference_interval(a, b, level=2 * level - 1)
+    return -margin < low and high < margin

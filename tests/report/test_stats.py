@@ -5,7 +5,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from domain_pipe.report.stats import difference_interval, mean_interval, verdict
+from domain_pipe.report.stats import (
+    difference_interval,
+    difference_p_value,
+    equivalent,
+    family_verdicts,
+    mean_interval,
+    verdict,
+)
 
 DRAWS = 2000  # simulated pairs of groups per (distribution, n)
 MAX_FALSE_VERDICTS = 0.07  # nominal 5 %; 2000 draws give a standard error of 0.5 %
@@ -128,3 +135,97 @@ def test_behaviour_verdicts_lose_their_level_on_strongly_skewed_scores(n: int) -
     rate = _false_beyond_rate(SAMPLERS["lognormal"], float(np.exp(0.5)), n,
                               np.random.default_rng(20 + n))  # fmt: skip
     assert rate > MAX_FALSE_VERDICTS * 1.5, rate
+
+
+# ----------------------------------------------------------------------------- families
+FAMILY_DRAWS = 1000
+
+
+def _null_family(rng: np.random.Generator, sampler, n: int) -> list[tuple[np.ndarray, np.ndarray]]:
+    """A family as a report section makes one under the null: four methods of one distribution,
+    every pair of them (6 comparisons sharing groups), and each against a known reference equal
+    to the distribution's mean (4 one-sample comparisons)."""
+    groups = [sampler(rng, n) for _ in range(4)]
+    reference = np.array([float(sampler(rng, 200_000).mean())])
+    pairs = [(groups[i], groups[j]) for i in range(4) for j in range(i + 1, 4)]
+    return pairs + [(g, reference) for g in groups]
+
+
+def _false_family_rate(read, sampler, n: int, rng: np.random.Generator) -> float:
+    """Share of null families in which at least one verdict is not "inconclusive"."""
+    false = 0
+    for _ in range(FAMILY_DRAWS):
+        false += any(v != "inconclusive" for v in read(_null_family(rng, sampler, n)))
+    return false / FAMILY_DRAWS
+
+
+def _one_by_one(pairs) -> list[str]:
+    """The reading before issue 44: each pair at its own 95 %."""
+    return [
+        verdict(*(difference_interval(a, b) if len(b) > 1 else mean_interval(a - b[0])))
+        for a, b in pairs
+    ]
+
+
+@pytest.mark.parametrize("n", [3, 5])
+@pytest.mark.parametrize("distribution", ["normal", "gamma4"])
+def test_family_verdicts_hold_the_family_level_at_few_seeds(distribution: str, n: int) -> None:
+    """Under the null at most 7 % of 10-comparison families say anything but "inconclusive"
+    (Holm at a family-wise 5 %), at 3 and 5 seeds; the one-sample comparisons need roughly
+    symmetric scores (as ``mean_interval``'s), so the skewed case is gamma shape 4."""
+    sampler = {
+        "normal": SAMPLERS["normal"],
+        "gamma4": lambda rng, n: rng.gamma(4.0, 1.0, n),
+    }[distribution]
+    rate = _false_family_rate(family_verdicts, sampler, n, np.random.default_rng(40 + n))
+    assert rate <= MAX_FALSE_VERDICTS, rate
+
+
+@pytest.mark.parametrize("n", [3, 5])
+def test_verdicts_read_one_by_one_fail_the_family_check(n: int) -> None:
+    """The check above can fail: the same families read pair by pair at 95 % each make a claim
+    in far more than 7 % of them."""
+    rate = _false_family_rate(_one_by_one, SAMPLERS["normal"], n, np.random.default_rng(60 + n))
+    assert rate > 2 * MAX_FALSE_VERDICTS, rate
+
+
+def test_family_verdicts_step_down_as_holm_does() -> None:
+    """Holm's bounds 0.05/k, 0.05/(k−1), …: a clear difference holds, one whose p sits between
+    its uncorrected 5 % and its Holm bound stays inconclusive, and the signs are kept."""
+    clear_up = (np.array([10.0, 10.1, 9.9]), np.array([0.0, 0.1, -0.1]))
+    clear_down = (clear_up[1], clear_up[0])
+    none = (np.array([1.0, 2.0, 3.0]), np.array([1.5, 2.5, 2.0]))
+    marginal = (np.array([2.0, 3.0, 4.0, 3.0, 2.5]), np.array([1.0, 2.0, 3.0, 1.5, 1.0]))
+    p = difference_p_value(*marginal)
+    assert 0.05 / 2 < p < 0.05  # holds alone, not as the third of a family (bound 0.05/2)
+    assert family_verdicts([marginal]) == ["holds"]
+    assert family_verdicts([clear_up, none, clear_down, marginal]) == [
+        "holds",
+        "inconclusive",
+        "does not hold",
+        "inconclusive",
+    ]
+    assert family_verdicts([]) == []
+
+
+def test_p_value_agrees_with_the_intervals() -> None:
+    """p < 0.05 exactly where the 95 % interval excludes 0: Welch's for two groups, the
+    one-sample t against a reference of one value."""
+    rng = np.random.default_rng(5)
+    for _ in range(200):
+        a, b = rng.normal(1.0, 1.0, 3), rng.normal(0.0, 1.0, 4)
+        low, high = difference_interval(a, b)
+        assert (difference_p_value(a, b) < 0.05) == (low > 0 or high < 0)
+        low, high = mean_interval(a - 0.3)
+        assert (difference_p_value(a, np.array([0.3])) < 0.05) == (low > 0 or high < 0)
+
+
+def test_equivalence_needs_the_90_interval_inside_the_margin() -> None:
+    """TOST at ±3: close, tight groups are equal; the same means with a wide spread are not
+    shown equal (which is not "different")."""
+    tight = (np.array([10.0, 10.2, 9.9]), np.array([10.5, 10.4, 10.6]))
+    wide = (np.array([5.0, 10.0, 15.0]), np.array([6.0, 11.0, 14.0]))
+    assert equivalent(*tight, margin=3.0)
+    assert not equivalent(*wide, margin=3.0)
+    low, high = difference_interval(*tight, level=0.90)
+    assert -3 < low < high < 3
