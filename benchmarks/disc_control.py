@@ -53,7 +53,9 @@ single seed's Spearman at σ = 0 spreads with sd 0.09 at 1000 updates (the test'
 and 0.24 at the cpu budget (smoke hopper-random), far wider than 1/√n (ℓ is a smooth function of
 (s, a), so its chance correlation with u has few degrees of freedom): weak cells need seeds. Cost:
 30–160 s a cell (35 s when the 2-core machine was quiet) at the cpu budget and hidden 256 on one
-core, so the default grid (72 cells) is 0.6–3 hours a seed; ``--quick`` is 3 cells of 1000 updates.
+core, so the default grid (72 cells) is 0.6–3 hours a seed; ``--quick`` is 3 cells of 1000 updates. With ``--json FILE`` each
+finished cell is also appended to ``FILE.cells.jsonl`` (removed once FILE is written), so a grid
+cut short keeps what it measured.
 
 Usage: python benchmarks/disc_control.py (--dataset FILE | --store DIR --dataset-key KEY |
        --synthetic N) [--model-sa data|shifted] [--sigmas 0,0.03,0.1,0.3,1,3]
@@ -587,8 +589,15 @@ def main(argv: list[str] | None = None) -> dict:
     except UserError as error:  # an unknown key, an unreadable file: one line, exit 1
         raise SystemExit(f"error: {error}") from None
     budget = budget_of(options)
+    # each finished cell as a line beside the JSON file, so a grid cut short keeps its cells
+    partial = Path(f"{options.json}.cells.jsonl") if options.json not in (None, "-") else None
+    if partial:
+        partial.write_text("", encoding="utf-8")
 
     def progress(done: int, total: int, cell: dict) -> None:
+        if partial:
+            with partial.open("a", encoding="utf-8") as out:
+                out.write(json.dumps(cell) + "\n")
         print(
             f"[{done}/{total}] layers {cell['layers']} hidden {cell['hidden']} "
             f"{cell['normalize']} noise "
@@ -604,6 +613,7 @@ def main(argv: list[str] | None = None) -> dict:
         print(table(report))
         if options.json:
             Path(options.json).write_text(json.dumps(report, indent=2) + "\n", encoding="utf-8")
+            partial.unlink()
     return report
 
 

@@ -526,6 +526,7 @@ def test_disc_control_reads_the_profiles_budget_and_prints_a_table_and_json(
         [*args, "--quick", "--model-sa", "shifted", "--seed", "0,1", "--json", str(out)]
     )
     assert json.loads(out.read_text()) == json.loads(json.dumps(report))
+    assert not (tmp_path / "control.json.cells.jsonl").exists()  # kept only while the grid runs
     assert [(c["seed"], c["sigma"]) for c in report["cells"]] == [
         (seed, sigma) for seed in (0, 1) for sigma in (0.0, 0.3, 3.0)
     ]
