@@ -157,7 +157,10 @@ def load_rows(options: argparse.Namespace) -> tuple[dict[str, torch.Tensor], str
         from domain_pipe.store.store import Store
 
         ref = find(Store(Path(options.store)), options.dataset_key)
-        path, label = ref.file("dataset"), f"{ref.stage}/{ref.key}"
+        # the artifact and, where its manifest names them, the data's env and level
+        data = ref.manifest.get("dataset") or {}
+        named = f" ({data['env']}-{data['level']})" if {"env", "level"} <= set(data) else ""
+        path, label = ref.file("dataset"), f"{ref.stage}/{ref.key}{named}"
     else:
         path, label = Path(options.dataset), str(options.dataset)
     batch = read_d4rl(path)

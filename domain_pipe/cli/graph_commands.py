@@ -419,7 +419,7 @@ def report_from_results(
     )  # fmt: skip
     out = out or Path("reports")
     with tempfile.TemporaryDirectory(prefix="domain-pipe-report-") as tmp:
-        write_report(Path(tmp), planned.params, inputs)
+        write_report(Path(tmp), planned.params, inputs, results.side_files(loaded.bundles))
         add_peer_checks(Path(tmp), loaded.bundles)
         files = sorted(p.relative_to(tmp).as_posix() for p in Path(tmp).rglob("*") if p.is_file())
         command = " ".join(f"--results {store_label(b)}" for b in bundles)

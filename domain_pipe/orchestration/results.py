@@ -283,6 +283,19 @@ class Bundles:
     not_read: dict[str, str]
 
 
+def side_files(bundles: Sequence[Path]) -> dict[str, list[Path]]:
+    """The bundles' side folders (benchmarks' JSON beside the records, e.g. ``peer-checks``,
+    ``mechanism-checks``: a folder holding ``*.json`` files itself, where a stage's folder holds
+    only key folders) -> their JSON files, over every bundle given, in order."""
+    out: dict[str, list[Path]] = {}
+    for bundle in bundles:
+        for folder in sorted(p for p in bundle.iterdir() if p.is_dir()):
+            files = sorted(folder.glob("*.json"))
+            if files:
+                out.setdefault(folder.name, []).extend(files)
+    return out
+
+
 def expand(path: Path) -> Bundles:
     """A bundle as itself; a directory of bundles as its ``index.json`` orders them.
 

@@ -24,6 +24,7 @@ from domain_pipe.report.figure_sections import (
     fig8_section,
     toy_ablation_section,
 )
+from domain_pipe.report.mechanism_sections import mechanism_section
 from domain_pipe.report.readings_sections import halfcheetah_readings_section, readings_section
 from domain_pipe.report.section import Found, ReportContext, Section
 from domain_pipe.report.summary import summary_lines
@@ -37,6 +38,7 @@ SECTIONS = (  # (name in results.json, builder, the target that builds it), in t
     ("table2", table2_section, "table2"),
     ("rliable", rliable_section, "table2"),
     ("readings-halfcheetah", halfcheetah_readings_section, "readings-halfcheetah"),
+    ("mechanism", mechanism_section, "mechanism"),
     ("readings", readings_section, "readings-hopper"),
     ("table5", table5_section, "table5"),
     ("table44", table44_section, "table44"),

@@ -42,6 +42,9 @@ class ReportContext:
     missing: Mapping[str, list[str]]  # target -> nodes not in the store
     reps: int  # rliable's bootstrap resamples
     seed: int
+    # a results bundle's side folders (not artifacts: benchmarks' JSON) -> their files, e.g.
+    # "mechanism-checks" -> [paired-*.json, control-*.json]; empty for a report from a store
+    checks: Mapping[str, list[Path]] = field(default_factory=dict)
 
     def missing_note(self, target: str) -> str:
         """An italic line naming the ``repro`` command that builds the target's missing nodes,

@@ -187,10 +187,24 @@ def fig7(ctx: ReportContext, s: Section) -> str:
     )
 
 
+def mechanism(ctx: ReportContext, s: Section) -> str:
+    oracle = s.numbers["oracle"]
+    primary = next((c for c in oracle["comparisons"] if (c["a"], c["b"]) == ("oracle", "ω uniform")), None)
+    said = (
+        f"oracle − ω uniform {_interval(primary)} on halfcheetah-medium-replay "
+        f"({primary['seeds'][0]} and {primary['seeds'][1]} seeds, {_budget(ctx, 'mechanism')}; "
+        f"{primary['verdict']}, Holm over {oracle['family']}); "
+        if primary
+        else ""
+    )
+    return f"{said}conclusion: {s.numbers['conclusion']['text']}."
+
+
 LABELS = {  # a section's name in the summary (its heading is below)
     "table2": "Table 2",
     "rliable": "Aggregates (rliable)",
     "readings-halfcheetah": "Penalty readings, halfcheetah",
+    "mechanism": "Does ℓ see the model's error?",
     "readings": "Penalty readings, hopper",
     "table5": "Table 5",
     "table44": "Table 44",
@@ -206,6 +220,7 @@ SUMMARIES: dict[str, Callable[[ReportContext, Section], str]] = {
     "table2": table2,
     "rliable": rliable,
     "readings-halfcheetah": _readings("readings-halfcheetah"),
+    "mechanism": mechanism,
     "readings": _readings("readings-hopper"),
     "table5": _sweep("λ × H"),
     "table44": _sweep("λ at H, H at λ"),

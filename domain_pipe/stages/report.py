@@ -54,9 +54,15 @@ def run(ctx: RunContext) -> StageResult:
     )
 
 
-def write_report(out_dir: Path, params: ReportParams, inputs: Mapping[str, ArtifactRef]) -> dict:
+def write_report(
+    out_dir: Path,
+    params: ReportParams,
+    inputs: Mapping[str, ArtifactRef],
+    checks: Mapping[str, list[Path]] | None = None,
+) -> dict:
     """The report's files in ``out_dir`` from ``inputs`` (``in_<target>/<node>`` -> artifact,
-    from a store or from results bundles alike). Returns: results.json's content."""
+    from a store or from results bundles alike) and ``checks`` (the bundles' side folders ->
+    their files, ``ReportContext.checks``). Returns: results.json's content."""
     from domain_pipe.report.paper_report import ReportContext, build_report
 
     found: dict[str, dict] = {}
@@ -67,7 +73,9 @@ def write_report(out_dir: Path, params: ReportParams, inputs: Mapping[str, Artif
     for item in params.missing:
         target, _, node = item.partition("/")
         missing.setdefault(target, []).append(node)
-    report = ReportContext(params.profile, out_dir, found, missing, params.bootstrap, params.seed)
+    report = ReportContext(
+        params.profile, out_dir, found, missing, params.bootstrap, params.seed, checks or {}
+    )
     return build_report(report)
 
 

@@ -216,6 +216,15 @@ def synthetic(tmp_path_factory) -> tuple[dict, dict]:
             ref.manifest["resolved"] = {"omega": "kl", "omega_at": at}
             node = f"readings-halfcheetah-medium-replay-{at}-s{seed}"
             found["readings-halfcheetah"][node] = ref
+    found["mechanism"] = {}  # the oracle beside ω uniform and DOMAIN's state reading
+    for prefix, scores in (
+        ("oracle-hopper-medium-replay", (20.0, 21.0, 22.0)),
+        ("t2-domain-omega-uniform-hopper-medium-replay", (14.0, 15.0, 16.0)),
+        ("readings-hopper-medium-replay-state", (15.0, 16.0, 18.0)),
+    ):
+        for seed, score in enumerate(scores):
+            ref = policy(store, "domain", "hopper-medium-replay", seed, score, "m")
+            found["mechanism"][f"{prefix}-s{seed}"] = ref
     missing = {"table2": ["t2-domain-hopper-medium-s0"], "fig8": []}
     return found, missing
 
@@ -575,7 +584,8 @@ def test_results_print_each_table_as_the_readme_and_its_tex_file_show_it(report)
     out, results = report
     markdown = (out / "README.md").read_text()
     printed = results["printed"]
-    assert set(printed) == TEX_TABLES | {"build_time", "fig6_q"}  # the last two: no .tex
+    # without .tex: the build time, the toy's Q table and the mechanism section's tables
+    assert set(printed) == TEX_TABLES | {"build_time", "fig6_q", "mechanism-oracle", "mechanism-probe"}
     for key, data in printed.items():
         table = from_json(data)
         assert to_markdown(table) in markdown, key
@@ -652,7 +662,7 @@ def test_the_summary_comes_first_a_sentence_per_built_section_from_its_numbers(r
     headings = [line for line in text.splitlines() if line.startswith("## ")]
     assert headings[0] == "## Summary" and headings[-1] == "## Not built here", headings
     summary = text.split("## Summary\n\n")[1].split("\n\n")[0].splitlines()
-    assert all(line.startswith("- ") for line in summary) and len(summary) <= 12, summary
+    assert all(line.startswith("- ") for line in summary) and len(summary) <= 13, summary
     shown = headings[1:-1]
     assert len(summary) == len(shown), (summary, shown)  # every section built here but none
     table2 = next(line for line in summary if line.startswith("- **Table 2**: "))

@@ -1,0 +1,490 @@
+"""The mechanism section (issue 43, docs/design.md §6.4c): does ℓ see the model's error?
+
+DOMAIN's ω is meant to put the penalty where the model is wrong, through ℓ = log T̂/T from two
+discriminators. Four measurements answer whether it can, each read here:
+
+- the **oracle** (``--omega oracle``: g is the simulator's true error of each stored model pair)
+  beside ω uniform and DOMAIN at the same (state) reading, same engine and models, per seed;
+  the three differences are one family (Holm, ``report/stats.py: family_verdicts``), each with
+  its own Welch 95 % interval, and "equal" only by TOST at the margin declared in §6.4c;
+- the **probe** in the DOMAIN runs (``agents/true_error_probe.py``): Spearman(ℓ, true error)
+  and the true error's size, over each run's records whose discriminators had trained;
+- the **paired test** (``benchmarks/paired_ell.py``): the AUC of ℓ(s, a, ŝ′) against
+  ℓ(s, a, s′_true) on one run's fresh model pairs;
+- the **control grid** (``benchmarks/disc_control.py``): the same discriminators on the
+  dataset's own pairs with an injected error of known size σ per dimension.
+
+The two benchmarks are not artifacts: their JSON files travel in a results bundle's
+``mechanism-checks/`` folder (``ReportContext.checks``). The conclusion is the rule of §6.4c,
+declared before the runs, applied by ``decide``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+
+import numpy as np
+
+from domain_pipe.core.errors import UserError
+from domain_pipe.envs.registry import get_env_spec
+from domain_pipe.report.section import ReportContext, Section, artifact_list
+from domain_pipe.report.stats import difference_interval, equivalent, family_verdicts
+from domain_pipe.report.tables import Table, rounded, to_markdown
+from domain_pipe.store.store import ArtifactRef
+
+TARGET = "mechanism"
+CHECKS_DIR = "mechanism-checks"  # in a results bundle: paired-*.json, control-*.json
+EQUIVALENCE_MARGIN = 3.0  # normalised points (TOST), declared in §6.4c before the runs
+RANKS_AT = 0.3  # a control cell ranks: Spearman(ℓ, u) mean over seeds at least this…
+NULL_BELOW = 0.15  # …and its σ = 0 twin's |mean| under this (§6.4c's rule)
+OURS = (1, "raw", 0.1)  # (layers, inputs, noise) of the engine's discriminators (cpu profile)
+
+# graph node prefixes of the target's runs -> what they are (stages.yaml: mechanism)
+ROLES = (
+    ("oracle-", "oracle"),
+    ("t2-domain-omega-uniform-", "ω uniform"),
+    ("readings-", "DOMAIN (state)"),
+    ("worse-model-domain-", "DOMAIN, poorer model"),
+    ("t2-domain-", "DOMAIN (batch)"),
+)
+COMPARED = (("oracle", "ω uniform"), ("oracle", "DOMAIN (state)"), ("DOMAIN (state)", "ω uniform"))
+
+
+def role_of(node: str) -> str | None:
+    """What a ``mechanism`` node's run is, from its graph name (None: not a run of the section)."""
+    return next((role for prefix, role in ROLES if node.startswith(prefix)), None)
+
+
+def _runs(found: Mapping[str, ArtifactRef]) -> list[tuple[str, ArtifactRef]]:
+    return sorted(
+        ((role_of(node), ref) for node, ref in found.items() if ref.stage == "train-policy"),
+        key=lambda pair: (pair[1].manifest["params"]["seed"], pair[0] or ""),
+    )
+
+
+def _dataset(ref: ArtifactRef) -> str:
+    data = ref.manifest.get("dataset") or {}
+    return f"{data.get('env')}-{data.get('level')}"
+
+
+def _score(ref: ArtifactRef) -> float:
+    return float(ref.manifest["metrics"]["final_score"])
+
+
+# -- the oracle comparison -----------------------------------------------------------------
+def oracle_comparison(runs: list[tuple[str, ArtifactRef]]) -> dict:
+    """Per role its seeds' scores on halfcheetah-medium-replay, and the three differences as one
+    Holm family: {scores: {role: {seed: score}}, comparisons: [{a, b, difference, low, high,
+    verdict, equal}] } (comparisons only where both sides have at least 2 seeds)."""
+    scores: dict[str, dict[int, float]] = {}
+    for role, ref in runs:
+        if role in {"oracle", "ω uniform", "DOMAIN (state)"}:
+            scores.setdefault(role, {})[int(ref.manifest["params"]["seed"])] = _score(ref)
+    ready = [(a, b) for a, b in COMPARED if min(len(scores.get(a, {})), len(scores.get(b, {}))) >= 2]
+    arrays = [(np.array(list(scores[a].values())), np.array(list(scores[b].values()))) for a, b in ready]
+    verdicts = family_verdicts(arrays)
+    comparisons = []
+    for (a, b), (xa, xb), said in zip(ready, arrays, verdicts):
+        low, high = difference_interval(xa, xb)
+        comparisons.append(
+            {
+                "a": a,
+                "b": b,
+                "difference": rounded(xa.mean() - xb.mean()),
+                "low": rounded(low),
+                "high": rounded(high),
+                "verdict": said,
+                "equal": equivalent(xa, xb, EQUIVALENCE_MARGIN),
+                "seeds": [len(xa), len(xb)],
+            }
+        )
+    return {"scores": scores, "comparisons": comparisons, "family": len(ready)}
+
+
+def _comparison_words(c: dict) -> str:
+    if c["verdict"] == "holds":
+        return f"{c['a']} above {c['b']}"
+    if c["verdict"] == "does not hold":
+        return f"{c['a']} below {c['b']}"
+    if c["equal"]:
+        return f"equal within ±{EQUIVALENCE_MARGIN:g} (TOST)"
+    return "inconclusive (not shown different, not shown equal)"
+
+
+# -- the probe ------------------------------------------------------------------------------
+def trained_records(ref: ArtifactRef) -> list[dict]:
+    """A run's evaluation records whose probe measured trained discriminators: those with
+    ``probe_disc_step`` > 0, or, in runs logged before that field, all but the first (the
+    rollout of step 0, measured with untrained discriminators, §6.4c). The first rule is
+    ``stages/train_policy.py: trained_records``'s (a higher layer: not importable here)."""
+    path = ref.file("eval_log")
+    if not path.is_file():
+        return []
+    records = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    records = [r for r in records if r.get("true_error_spearman") is not None]
+    if any("probe_disc_step" in r for r in records):
+        return [r for r in records if (r.get("probe_disc_step") or 0) > 0]
+    return records[1:]
+
+
+def _mean(records: list[dict], field: str) -> float | None:
+    values = [r[field] for r in records if isinstance(r.get(field), (int, float))]
+    values = [v for v in values if not math.isnan(v)]
+    return float(np.mean(values)) if values else None
+
+
+def probe_row(ref: ArtifactRef) -> dict:
+    """One DOMAIN run's probe over its trained records: the true error's mean ‖ŝ′ − s′‖₂, its
+    size per dimension (σ_model = mean / √obs_dim, the control grid's σ), quantiles, and
+    Spearman of ℓ and g with it; the classifiers' accuracies."""
+    records = trained_records(ref)
+    obs_dim = get_env_spec((ref.manifest.get("dataset") or {}).get("env", "")).obs_dim
+    error = _mean(records, "true_error_mean")
+    return {
+        "records": len(records),
+        "score": rounded(_score(ref)),
+        "true_error_mean": rounded(error, 3),
+        "sigma_model": rounded(error / math.sqrt(obs_dim), 3) if error is not None else None,
+        "q10": rounded(_mean(records, "true_error_q10"), 3),
+        "q90": rounded(_mean(records, "true_error_q90"), 3),
+        "spearman_ell": rounded(_mean(records, "true_error_spearman"), 3),
+        "spearman_g": rounded(_mean(records, "true_error_spearman_g"), 3),
+        "disc_accuracy_sas": rounded(_mean(records, "disc_accuracy"), 3),
+        "disc_accuracy_sa": rounded(_mean(records, "disc_accuracy_sa"), 3),
+    }
+
+
+# -- the benchmarks' files ------------------------------------------------------------------
+def read_checks(paths: Iterable[Path]) -> dict:
+    """{paired: [report], control: [report]} from the bundles' ``mechanism-checks`` files
+    (``paired-*.json``: paired_ell.py --json; ``control-*.json``: disc_control.py --json).
+    Raises UserError (one line) on a file that is not one of those."""
+    out: dict[str, list] = {"paired": [], "control": []}
+    for path in sorted(paths):
+        kind = "paired" if path.name.startswith("paired-") else "control"
+        try:
+            report = json.loads(path.read_text())
+            needed = ("auc", "auc_ci_delong", "run") if kind == "paired" else ("cells", "settings", "data")
+            if not all(k in report for k in needed):
+                raise KeyError(needed)
+        except (json.JSONDecodeError, KeyError, TypeError):
+            raise UserError(f"{path}: not a {kind} report of benchmarks/ (damaged?)") from None
+        out[kind].append({**report, "file": path.name})
+    return out
+
+
+def control_summary(report: dict) -> list[dict]:
+    """The grid's cells over seeds: (layers, inputs, noise, σ) -> mean and sd of Spearman(ℓ, u),
+    D_sas's AUC, the share of ℓ at ±4, and whether it "ranks" by §6.4c's rule."""
+    groups: dict[tuple, list[dict]] = {}
+    for c in report["cells"]:
+        key = (c.get("layers", 1), c["normalize"], float(c["noise"]), float(c["sigma"]))
+        groups.setdefault(key, []).append(c)
+    null = {
+        key[:3]: np.mean([c["spearman"] for c in cells if c["spearman"] is not None])
+        for key, cells in groups.items()
+        if key[3] == 0.0
+    }
+    rows = []
+    for key, cells in sorted(groups.items()):
+        values = [c["spearman"] for c in cells if c["spearman"] is not None]
+        mean = float(np.mean(values)) if values else None
+        twin = null.get(key[:3])
+        ranks = (
+            key[3] > 0
+            and mean is not None
+            and mean >= RANKS_AT
+            and twin is not None
+            and abs(twin) < NULL_BELOW
+        )
+        rows.append(
+            {
+                "layers": key[0],
+                "inputs": key[1],
+                "noise": key[2],
+                "sigma": key[3],
+                "seeds": len(values),
+                "spearman_mean": rounded(mean, 3),
+                "spearman_sd": rounded(float(np.std(values, ddof=1)), 3) if len(values) > 1 else None,
+                "auc_sas": rounded(float(np.mean([c["auc_sas"] for c in cells])), 3),
+                "bound_share": rounded(float(np.mean([c["bound_share"] for c in cells])), 3),
+                "ranks": bool(ranks),
+            }
+        )
+    return rows
+
+
+def nearest_sigma(sigmas: Iterable[float], size: float) -> float | None:
+    """The grid's σ nearest ``size`` on a log scale (σ = 0, the null, never)."""
+    positive = [s for s in sigmas if s > 0]
+    if not positive or size is None or size <= 0:
+        return None
+    return min(positive, key=lambda s: abs(math.log(s / size)))
+
+
+# -- the decision ---------------------------------------------------------------------------
+def decide(oracle: dict, grids: dict[str, dict], paired: list[dict]) -> tuple[int, str]:
+    """§6.4c's rule as declared: the first of 1–4 that applies, and its sentence.
+
+    Args:
+        oracle: ``oracle_comparison``'s result.
+        grids: dataset -> {"our_sigma": σ nearest σ_model, "rows": control_summary rows}.
+        paired: the paired tests' reports (``auc`` with ``delong``'s interval).
+    """
+    blind, other = [], []
+    for dataset, grid in grids.items():
+        at = [r for r in grid["rows"] if r["sigma"] == grid["our_sigma"]]
+        ours = [r for r in at if (r["layers"], r["inputs"], r["noise"]) == OURS]
+        if ours and not ours[0]["ranks"]:
+            blind.append(dataset)
+            other += [
+                f"{dataset}: {r['layers']} layer(s), {r['inputs']} inputs, noise {r['noise']:g}"
+                for r in at
+                if r["ranks"]
+            ]
+    if other:
+        return 1, (
+            "a setting the paper leaves open makes ℓ see the error: at our models' error size "
+            f"the engine's discriminators do not rank it, and {'; '.join(other)} does; it must be "
+            "measured with DOMAIN (3 seeds, one dataset) before it can become a default"
+        )
+    primary = next((c for c in oracle["comparisons"] if c["b"] == "ω uniform" and c["a"] == "oracle"), None)
+    paired_reaches_half = [p for p in paired if _auc_low(p) is not None and _auc_low(p) <= 0.5]
+    if primary and primary["verdict"] == "holds" and (blind or paired_reaches_half):
+        return 2, (
+            "the estimator misses an error the method could use: the oracle scores above ω "
+            "uniform, and ℓ does not see the error at our models' error size"
+        )
+    if primary and primary["equal"]:
+        return 3, (
+            "the method's signal does not pay at this budget: the oracle's score equals ω "
+            f"uniform's within ±{EQUIVALENCE_MARGIN:g} points (TOST)"
+        )
+    if primary is None:
+        why = "the oracle comparison is not built"
+    elif primary["verdict"] == "holds":
+        why = "the oracle scores above ω uniform, but ℓ is not shown blind at our error size"
+    elif primary["verdict"] == "does not hold":
+        why = "the oracle scores below ω uniform: weighing by the true error did not help here"
+    else:
+        why = (
+            f"oracle − ω uniform is {primary['difference']:+.1f} "
+            f"[{primary['low']:+.1f}, {primary['high']:+.1f}] over "
+            f"{primary['seeds'][0]} and {primary['seeds'][1]} seeds: neither above nor shown "
+            f"equal within ±{EQUIVALENCE_MARGIN:g}; more seeds (or a longer budget) would decide"
+        )
+    return 4, f"undecided at this budget: {why}"
+
+
+def _auc_low(report: dict) -> float | None:
+    interval = report.get("auc_ci_delong")
+    return float(interval[0]) if interval else None
+
+
+# -- the section ----------------------------------------------------------------------------
+def mechanism_section(ctx: ReportContext) -> Section:
+    """``mechanism``'s runs and the bundles' ``mechanism-checks`` as one section."""
+    found = ctx.found.get(TARGET, {})
+    runs = _runs(found)
+    oracle = oracle_comparison(runs)
+    checks = read_checks(ctx.checks.get(CHECKS_DIR, []))
+    probes = [
+        {"role": role, "dataset": _dataset(ref), "seed": ref.manifest["params"]["seed"], "key": ref.key, **probe_row(ref)}
+        for role, ref in runs
+        if role is not None and role.startswith("DOMAIN")
+    ]
+    sigma_of = {
+        p["dataset"]: p["sigma_model"]
+        for p in sorted(probes, key=lambda p: p["seed"], reverse=True)
+        if p["role"] != "DOMAIN, poorer model" and p["sigma_model"] is not None
+    }
+    grids = {}
+    for report in checks["control"]:
+        dataset = grid_dataset(report)
+        grid = grids.setdefault(dataset, {"rows": [], "files": []})
+        grid["rows"] += control_summary(report)
+        grid["files"].append(report["file"])
+        grid["our_sigma"] = nearest_sigma({r["sigma"] for r in grid["rows"]}, sigma_of.get(dataset))
+    number, conclusion = decide(oracle, grids, checks["paired"])
+    run_of = {ref.key: (role, _dataset(ref)) for role, ref in runs}
+    tables = [_oracle_table(oracle), _probe_table(probes)]
+    if checks["paired"]:
+        tables.append(_paired_table(checks["paired"], run_of))
+    tables += [_grid_table(dataset, grid) for dataset, grid in sorted(grids.items())]
+    md = [
+        "DOMAIN's ω is meant to put the penalty where the model is wrong (ℓ from the two "
+        "discriminators, Eqs. 12–13). The oracle gives DOMAIN the simulator's true error of each "
+        "model pair in ℓ's place; the probe, the paired test and the control grid ask whether ℓ "
+        "sees the error (docs/design.md §6.4c).",
+        "",
+        *(to_markdown(t) for t in tables),
+        f"**Conclusion (rule {number} of docs/design.md §6.4c, declared before the runs):** "
+        f"{conclusion}.",
+        ctx.missing_note(TARGET),
+        artifact_list(ref for _, ref in runs),
+    ]
+    numbers = {
+        "oracle": oracle,
+        "probes": probes,
+        "paired": [_paired_numbers(p) for p in checks["paired"]],
+        "grids": grids,
+        "conclusion": {"rule": number, "text": conclusion},
+    }
+    built = bool(runs) or bool(checks["paired"]) or bool(checks["control"])
+    return Section(TITLE, "\n".join(md), tables, numbers, {"keys": [r.key for _, r in runs]}, built)
+
+
+TITLE = "Does ℓ see the model's error? (docs/design.md §6.4c)"
+
+
+def grid_dataset(report: dict) -> str:
+    """The grid's dataset: the ``(env-level)`` its source label ends with (a store's dataset
+    artifact, ``disc_control.py --store``), else the source itself (a file, ``synthetic:N``)."""
+    source = str(report["data"]["source"])
+    named = re.search(r"\(([^()]+)\)$", source)
+    return named.group(1) if named else source
+
+
+def _oracle_table(oracle: dict) -> Table:
+    seeds = sorted({s for by_seed in oracle["scores"].values() for s in by_seed})
+    rows = [
+        [role, *(rounded(by_seed.get(s)) for s in seeds), _mean_sd(list(by_seed.values()))]
+        for role, by_seed in oracle["scores"].items()
+    ]
+    rows += [
+        [
+            f"{c['a']} − {c['b']}",
+            *([""] * len(seeds)),
+            f"{c['difference']:+.1f} [{c['low']:+.1f}, {c['high']:+.1f}]: {_comparison_words(c)}",
+        ]
+        for c in oracle["comparisons"]
+    ]
+    return Table(
+        "mechanism-oracle",
+        ["halfcheetah-medium-replay", *(f"seed {s}" for s in seeds), "mean ± sd / difference [95 %]"],
+        rows,
+        [
+            "Normalised score of each run (the mean of its last evaluations), the same seed's "
+            "model for every method. Differences: Welch's 95 % t interval each; the verdicts "
+            f"read the {oracle['family']} comparisons as one family (Holm, family-wise 5 %); "
+            f"'equal' only by TOST within ±{EQUIVALENCE_MARGIN:g} points (declared before the runs)."
+        ],
+        title="The oracle beside ω uniform and DOMAIN",
+        tex=False,  # not a table of the paper: README and results.json only
+        digits=1,
+    )
+
+
+def _mean_sd(values: list[float]) -> str:
+    if not values:
+        return "missing"
+    sd = f" ± {np.std(values, ddof=1):.1f}" if len(values) > 1 else ""
+    return f"{np.mean(values):.1f}{sd}"
+
+
+def _probe_table(probes: list[dict]) -> Table:
+    rows = [
+        [
+            p["dataset"],
+            p["role"],
+            p["seed"],
+            p["records"],
+            p["true_error_mean"],
+            p["sigma_model"],
+            p["spearman_ell"],
+            p["spearman_g"],
+            p["disc_accuracy_sas"],
+            p["disc_accuracy_sa"],
+        ]
+        for p in probes
+    ]
+    return Table(
+        "mechanism-probe",
+        ["dataset", "run", "seed", "records", "‖ŝ′ − s′‖₂", "σ_model", "Spearman(ℓ)", "Spearman(g)", "acc D_sas", "acc D_sa"],
+        rows,
+        [
+            "Means over each run's evaluation records whose discriminators had trained (1000 fresh "
+            "model pairs each, agents/true_error_probe.py). σ_model = ‖ŝ′ − s′‖₂ / √obs_dim, the "
+            "error per dimension, the control grid's σ. Spearman(g): the weight g = exp(ℓ) clipped "
+            "(ties at the floor share their rank; '-' where a run predates the field)."
+        ],
+        title="ℓ against the simulator's error in the runs (the probe)",
+        tex=False,  # not a table of the paper: README and results.json only
+        digits=3,
+    )
+
+
+PAIRED_FIELDS = ("file", "run", "env", "auc", "auc_ci_delong", "paired_win_share", "pairs")
+
+
+def _paired_numbers(p: dict) -> dict:
+    return {k: p.get(k) for k in PAIRED_FIELDS}
+
+
+def _paired_table(paired: list[dict], run_of: Mapping[str, tuple[str, str]]) -> Table:
+    rows = []
+    for p in paired:
+        role, dataset = run_of.get(p["run"], ("", p.get("env", "")))
+        low, high = p["auc_ci_delong"]
+        ell = p.get("log_ratio") or {}
+        rows.append(
+            [
+                dataset,
+                f"{role} `{str(p['run'])[:8]}`".strip(),
+                p.get("pairs"),
+                f"{p['auc']:.3f} [{low:.3f}, {high:.3f}]",
+                rounded(p.get("paired_win_share"), 3),
+                rounded((ell.get("model") or {}).get("mean"), 2),
+                rounded((ell.get("true") or {}).get("mean"), 2),
+                rounded((ell.get("model") or {}).get("share_at_plus4"), 3),
+            ]
+        )
+    return Table(
+        "mechanism-paired",
+        ["dataset", "run", "pairs", "AUC [DeLong 95 %]", "own ŝ′ higher", "ℓ mean, model s′", "ℓ mean, true s′", "ℓ at +4, model s′"],
+        rows,
+        [
+            "benchmarks/paired_ell.py on the run's fresh model pairs: P(ℓ(s, a, ŝ′) > ℓ(s, a, "
+            "s′_true)) over all couples (0.5: ℓ cannot tell the model's next state from the "
+            "world's); own ŝ′ higher: the share of pairs whose own model next state scores higher."
+        ],
+        title="The paired test",
+        tex=False,  # not a table of the paper: README and results.json only
+        digits=3,
+    )
+
+
+def _grid_table(dataset: str, grid: dict) -> Table:
+    rows = [
+        [
+            r["layers"],
+            r["inputs"],
+            f"{r['noise']:g}",
+            f"{r['sigma']:g}" + (" ◀ our error" if r["sigma"] == grid.get("our_sigma") else ""),
+            r["seeds"],
+            f"{r['spearman_mean']:+.2f}" + (f" ± {r['spearman_sd']:.2f}" if r["spearman_sd"] is not None else ""),
+            r["auc_sas"],
+            r["bound_share"],
+            "ranks" if r["ranks"] else "",
+        ]
+        for r in grid["rows"]
+    ]
+    return Table(
+        f"mechanism-control-{dataset}",
+        ["layers", "inputs", "noise", "σ", "seeds", "Spearman(ℓ, u)", "AUC D_sas", "ℓ at ±4", ""],
+        rows,
+        [
+            f"benchmarks/disc_control.py on {dataset}'s own pairs ({', '.join(grid['files'])}): "
+            "the discriminators at the cpu budget, model rows = the data's s′ + σ·u(s, a)·ε. "
+            f"A cell ranks when its mean over seeds is ≥ {RANKS_AT:g} and its σ = 0 twin's |mean| "
+            f"< {NULL_BELOW:g} (§6.4c). ◀: the σ nearest the seed-0 DOMAIN run's σ_model. The "
+            "engine's setting: 1 layer, raw inputs, noise 0.1."
+        ],
+        title=f"The control grid ({dataset})",
+        tex=False,  # not a table of the paper: README and results.json only
+        digits=3,
+    )
