@@ -1,0 +1,156 @@
+"""Have the learning curves flattened where they are scored? (issue 44 item 1, docs/design.md
+§7.2's flattening rule.)
+
+Reads the train-policy records of results bundles (or a store's artifacts through a bundle
+exported from it), groups the runs by dataset and method (the graph node's name without its
+seed: ``t2-mopo-halfcheetah-medium-replay-s1`` → ``t2-mopo-halfcheetah-medium-replay``; a node
+named after its stage, as the sizing check's, groups by its params instead), averages each
+group's curves over seeds at each evaluation step, and fits a least-squares line through the
+mean curve's last ``--window`` evaluations up to each step: its slope in normalised points per
+1000 gradient steps. The rule (declared in §7.2 before the runs it judges): a dataset's scores
+are taken where the curves have flattened at step N when, for every method of the dataset,
+that slope at N is below ``--threshold``.
+
+Prints, per dataset and method: seeds, the last step, the score there (the mean of the last 5
+evaluations, as every score of the report), the slope at the last step, and the slope's
+standard error from the line's residuals; then per dataset whether the rule holds at its last
+common step. ``--json`` prints the same as one object.
+
+Usage: python benchmarks/flattening.py BUNDLE [BUNDLE ...] [--window 8] [--threshold 0.5]
+       [--json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import sys
+from pathlib import Path
+
+import numpy as np
+
+WINDOW = 8  # evaluations the slope is fitted over (8 × 1000 steps at the cpu profile)
+THRESHOLD = 0.5  # normalised points per 1000 steps
+SCORE_EVALS = 5  # a run's score: the mean of its last 5 evaluations (ModelBasedConfig)
+
+
+def read_runs(bundles: list[Path]) -> list[dict]:
+    """Every train-policy record of the bundles: node, dataset, method label, seed, curve
+    [(step, normalised score)]; a key in two bundles counts once (the first)."""
+    runs, seen = [], set()
+    for bundle in bundles:
+        for manifest_path in sorted((bundle / "train-policy").glob("*/manifest.json")):
+            manifest = json.loads(manifest_path.read_text())
+            if manifest["key"] in seen:
+                continue
+            seen.add(manifest["key"])
+            log = manifest_path.parent / "eval.jsonl"
+            records = [json.loads(x) for x in log.read_text().splitlines() if x.strip()]
+            data = manifest.get("dataset") or {}
+            runs.append(
+                {
+                    "node": manifest.get("node", ""),
+                    "dataset": f"{data.get('env')}-{data.get('level')}",
+                    "group": group_of(manifest),
+                    "seed": manifest["params"]["seed"],
+                    "curve": [(r["step"], r["normalized_score"]) for r in records],
+                }
+            )
+    return runs
+
+
+def group_of(manifest: dict) -> str:
+    """The node without its seed suffix; a stage command's run (node = stage name) by its
+    method's params that are not the seed's."""
+    node = manifest.get("node", "")
+    if node and node != manifest.get("stage"):
+        return re.sub(r"-s\d+$", "", node)
+    method = manifest["params"].get("method", {})
+    sac = method.get("sac", {})
+    return (
+        f"{method.get('algo')}{'-omega-' + method['omega'] if method.get('omega') else ''}"
+        f" {method.get('total_steps')} steps, actor {sac.get('actor_hidden')}, "
+        f"{manifest['params'].get('precision', 'fp32')}"
+    )
+
+
+def slope(steps: np.ndarray, scores: np.ndarray) -> tuple[float, float]:
+    """Least-squares slope of ``scores`` on ``steps`` per 1000 steps, and its standard error
+    (from the residuals, n − 2 degrees of freedom; nan with fewer than 3 points)."""
+    x = np.asarray(steps, float) / 1000.0
+    y = np.asarray(scores, float)
+    if len(x) < 3:
+        return float("nan"), float("nan")
+    xc = x - x.mean()
+    b = float((xc * (y - y.mean())).sum() / (xc**2).sum())
+    residual = y - (y.mean() + b * xc)
+    se = float(np.sqrt((residual**2).sum() / (len(x) - 2) / (xc**2).sum()))
+    return b, se
+
+
+def mean_curve(curves: list[list[tuple[int, float]]]) -> tuple[np.ndarray, np.ndarray]:
+    """Steps every curve has, and the mean score over the curves at each."""
+    common = sorted(set.intersection(*(set(s for s, _ in c) for c in curves)))
+    by = [dict(c) for c in curves]
+    return np.array(common), np.array([np.mean([c[s] for c in by]) for s in common])
+
+
+def measure(runs: list[dict], window: int = WINDOW, threshold: float = THRESHOLD) -> dict:
+    """{datasets: {dataset: {groups: {group: {...}}, flat: bool, step}}}."""
+    out: dict = {"window": window, "threshold": threshold, "datasets": {}}
+    by_group: dict[tuple[str, str], list[dict]] = {}
+    for run in runs:
+        by_group.setdefault((run["dataset"], run["group"]), []).append(run)
+    for (dataset, group), members in sorted(by_group.items()):
+        steps, scores = mean_curve([m["curve"] for m in members])
+        b, se = slope(steps[-window:], scores[-window:])
+        entry = out["datasets"].setdefault(dataset, {"groups": {}})
+        entry["groups"][group] = {
+            "seeds": sorted(m["seed"] for m in members),
+            "last_step": int(steps[-1]),
+            "score": float(np.mean(scores[-SCORE_EVALS:])),
+            "slope": b,
+            "slope_se": se,
+            "flat": bool(b < threshold),
+        }
+    for entry in out["datasets"].values():
+        entry["flat"] = all(g["flat"] for g in entry["groups"].values())
+    return out
+
+
+def table(result: dict) -> str:
+    lines = [
+        f"slope: least-squares line through the mean curve's last {result['window']} "
+        f"evaluations, points per 1000 steps; flat: slope < {result['threshold']:g}"
+    ]
+    for dataset, entry in result["datasets"].items():
+        lines.append(f"\n{dataset}: {'flattened' if entry['flat'] else 'NOT flattened'} (every method)")
+        lines.append(f"  {'method':<58} {'seeds':>7} {'step':>6} {'score':>6} {'slope':>6} {'± se':>5}")
+        for group, g in entry["groups"].items():
+            lines.append(
+                f"  {group[:58]:<58} {','.join(map(str, g['seeds'])):>7} {g['last_step']:>6} "
+                f"{g['score']:>6.1f} {g['slope']:>+6.2f} {g['slope_se']:>5.2f}"
+            )
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("bundles", nargs="+", type=Path)
+    parser.add_argument("--window", type=int, default=WINDOW)
+    parser.add_argument("--threshold", type=float, default=THRESHOLD)
+    parser.add_argument("--json", action="store_true")
+    options = parser.parse_args(argv)
+    if options.window < 3:
+        parser.error("--window must be >= 3 (a line through fewer points has no residual)")
+    missing = [str(b) for b in options.bundles if not (b / "bundle.json").is_file()]
+    if missing:
+        raise SystemExit(f"error: not a results bundle: {', '.join(missing)}")
+    result = measure(read_runs(options.bundles), options.window, options.threshold)
+    print(json.dumps(result, indent=2) if options.json else table(result), file=sys.stdout)
+    return result
+
+
+if __name__ == "__main__":
+    main()
