@@ -53,9 +53,9 @@ single seed's Spearman at σ = 0 spreads with sd 0.09 at 1000 updates (the test'
 and 0.24 at the cpu budget (smoke hopper-random), far wider than 1/√n (ℓ is a smooth function of
 (s, a), so its chance correlation with u has few degrees of freedom): weak cells need seeds. Cost:
 30–160 s a cell (35 s when the 2-core machine was quiet) at the cpu budget and hidden 256 on one
-core, so the default grid (72 cells) is 0.6–3 hours a seed; ``--quick`` is 3 cells of 1000 updates. With ``--json FILE`` each
-finished cell is also appended to ``FILE.cells.jsonl`` (removed once FILE is written), so a grid
-cut short keeps what it measured.
+core, so the default grid (72 cells) is 0.6–3 hours a seed; ``--quick`` is 3 cells of 1000
+updates. With ``--json FILE`` each finished cell is also appended to ``FILE.cells.jsonl``
+(removed once FILE is written), so a grid cut short keeps what it measured.
 
 Usage: python benchmarks/disc_control.py (--dataset FILE | --store DIR --dataset-key KEY |
        --synthetic N) [--model-sa data|shifted] [--sigmas 0,0.03,0.1,0.3,1,3]
@@ -490,8 +490,8 @@ def table(report: dict) -> str:
             sd = "" if c["spearman_sd"] is None else f" ± {c['spearman_sd']:.2f}"
             lines.append(
                 f"{c['layers']:>6} {c['hidden']:>6} {c['normalize']:>6} {c['noise']:>5g} "
-                f"{c['sigma']:>5g}  {_fmt(c['spearman_mean'])}{sd} ({c['n']})  {c['auc_sa_mean']:.3f} "
-                f"{c['auc_sas_mean']:.3f} {c['bound_share_mean']:.2f}"
+                f"{c['sigma']:>5g}  {_fmt(c['spearman_mean'])}{sd} ({c['n']})  "
+                f"{c['auc_sa_mean']:.3f} {c['auc_sas_mean']:.3f} {c['bound_share_mean']:.2f}"
             )
     return "\n".join(lines)
 

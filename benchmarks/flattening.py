@@ -125,8 +125,12 @@ def table(result: dict) -> str:
         f"evaluations, points per 1000 steps; flat: slope < {result['threshold']:g}"
     ]
     for dataset, entry in result["datasets"].items():
-        lines.append(f"\n{dataset}: {'flattened' if entry['flat'] else 'NOT flattened'} (every method)")
-        lines.append(f"  {'method':<58} {'seeds':>7} {'step':>6} {'score':>6} {'slope':>6} {'± se':>5}")
+        lines.append(
+            f"\n{dataset}: {'flattened' if entry['flat'] else 'NOT flattened'} (every method)"
+        )
+        lines.append(
+            f"  {'method':<58} {'seeds':>7} {'step':>6} {'score':>6} {'slope':>6} {'± se':>5}"
+        )
         for group, g in entry["groups"].items():
             lines.append(
                 f"  {group[:58]:<58} {','.join(map(str, g['seeds'])):>7} {g['last_step']:>6} "

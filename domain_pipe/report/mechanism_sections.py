@@ -84,8 +84,12 @@ def oracle_comparison(runs: list[tuple[str, ArtifactRef]]) -> dict:
     for role, ref in runs:
         if role in {"oracle", "ω uniform", "DOMAIN (state)"}:
             scores.setdefault(role, {})[int(ref.manifest["params"]["seed"])] = _score(ref)
-    ready = [(a, b) for a, b in COMPARED if min(len(scores.get(a, {})), len(scores.get(b, {}))) >= 2]
-    arrays = [(np.array(list(scores[a].values())), np.array(list(scores[b].values()))) for a, b in ready]
+    ready = [
+        (a, b) for a, b in COMPARED if min(len(scores.get(a, {})), len(scores.get(b, {}))) >= 2
+    ]
+    arrays = [
+        (np.array(list(scores[a].values())), np.array(list(scores[b].values()))) for a, b in ready
+    ]
     verdicts = family_verdicts(arrays)
     comparisons = []
     for (a, b), (xa, xb), said in zip(ready, arrays, verdicts):
@@ -168,7 +172,11 @@ def read_checks(paths: Iterable[Path]) -> dict:
         kind = "paired" if path.name.startswith("paired-") else "control"
         try:
             report = json.loads(path.read_text())
-            needed = ("auc", "auc_ci_delong", "run") if kind == "paired" else ("cells", "settings", "data")
+            needed = (
+                ("auc", "auc_ci_delong", "run")
+                if kind == "paired"
+                else ("cells", "settings", "data")
+            )
             if not all(k in report for k in needed):
                 raise KeyError(needed)
         except (json.JSONDecodeError, KeyError, TypeError):
@@ -209,13 +217,25 @@ def control_summary(report: dict) -> list[dict]:
                 "sigma": key[3],
                 "seeds": len(values),
                 "spearman_mean": rounded(mean, 3),
-                "spearman_sd": rounded(float(np.std(values, ddof=1)), 3) if len(values) > 1 else None,
+                "spearman_sd": rounded(float(np.std(values, ddof=1)), 3)
+                if len(values) > 1
+                else None,
                 "auc_sas": rounded(float(np.mean([c["auc_sas"] for c in cells])), 3),
                 "bound_share": rounded(float(np.mean([c["bound_share"] for c in cells])), 3),
                 "ranks": bool(ranks),
             }
         )
     return rows
+
+
+def seed0_error_size(probes: list[dict]) -> dict[str, float]:
+    """dataset -> σ_model of our models (§6.4c's rule: the mean over the seed-0 DOMAIN runs on
+    the evidence's model; the poorer model's run is context, not ours)."""
+    sizes: dict[str, list[float]] = {}
+    for p in probes:
+        if p["seed"] == 0 and p["role"] != "DOMAIN, poorer model" and p["sigma_model"] is not None:
+            sizes.setdefault(p["dataset"], []).append(p["sigma_model"])
+    return {dataset: float(np.mean(values)) for dataset, values in sizes.items()}
 
 
 def nearest_sigma(sigmas: Iterable[float], size: float) -> float | None:
@@ -252,7 +272,9 @@ def decide(oracle: dict, grids: dict[str, dict], paired: list[dict]) -> tuple[in
             f"the engine's discriminators do not rank it, and {'; '.join(other)} does; it must be "
             "measured with DOMAIN (3 seeds, one dataset) before it can become a default"
         )
-    primary = next((c for c in oracle["comparisons"] if c["b"] == "ω uniform" and c["a"] == "oracle"), None)
+    primary = next(
+        (c for c in oracle["comparisons"] if c["b"] == "ω uniform" and c["a"] == "oracle"), None
+    )
     paired_reaches_half = [p for p in paired if _auc_low(p) is not None and _auc_low(p) <= 0.5]
     if primary and primary["verdict"] == "holds" and (blind or paired_reaches_half):
         return 2, (
@@ -293,15 +315,17 @@ def mechanism_section(ctx: ReportContext) -> Section:
     oracle = oracle_comparison(runs)
     checks = read_checks(ctx.checks.get(CHECKS_DIR, []))
     probes = [
-        {"role": role, "dataset": _dataset(ref), "seed": ref.manifest["params"]["seed"], "key": ref.key, **probe_row(ref)}
+        {
+            "role": role,
+            "dataset": _dataset(ref),
+            "seed": ref.manifest["params"]["seed"],
+            "key": ref.key,
+            **probe_row(ref),
+        }
         for role, ref in runs
         if role is not None and role.startswith("DOMAIN")
     ]
-    sigma_of = {
-        p["dataset"]: p["sigma_model"]
-        for p in sorted(probes, key=lambda p: p["seed"], reverse=True)
-        if p["role"] != "DOMAIN, poorer model" and p["sigma_model"] is not None
-    }
+    sigma_of = seed0_error_size(probes)
     grids = {}
     for report in checks["control"]:
         dataset = grid_dataset(report)
@@ -365,13 +389,18 @@ def _oracle_table(oracle: dict) -> Table:
     ]
     return Table(
         "mechanism-oracle",
-        ["halfcheetah-medium-replay", *(f"seed {s}" for s in seeds), "mean ± sd / difference [95 %]"],
+        [
+            "halfcheetah-medium-replay",
+            *(f"seed {s}" for s in seeds),
+            "mean ± sd / difference [95 %]",
+        ],
         rows,
         [
             "Normalised score of each run (the mean of its last evaluations), the same seed's "
             "model for every method. Differences: Welch's 95 % t interval each; the verdicts "
             f"read the {oracle['family']} comparisons as one family (Holm, family-wise 5 %); "
-            f"'equal' only by TOST within ±{EQUIVALENCE_MARGIN:g} points (declared before the runs)."
+            f"'equal' only by TOST within ±{EQUIVALENCE_MARGIN:g} points (declared before the "
+            "runs)."
         ],
         title="The oracle beside ω uniform and DOMAIN",
         tex=False,  # not a table of the paper: README and results.json only
@@ -404,7 +433,18 @@ def _probe_table(probes: list[dict]) -> Table:
     ]
     return Table(
         "mechanism-probe",
-        ["dataset", "run", "seed", "records", "‖ŝ′ − s′‖₂", "σ_model", "Spearman(ℓ)", "Spearman(g)", "acc D_sas", "acc D_sa"],
+        [
+            "dataset",
+            "run",
+            "seed",
+            "records",
+            "‖ŝ′ − s′‖₂",
+            "σ_model",
+            "Spearman(ℓ)",
+            "Spearman(g)",
+            "acc D_sas",
+            "acc D_sa",
+        ],
         rows,
         [
             "Means over each run's evaluation records whose discriminators had trained (1000 fresh "
@@ -445,7 +485,16 @@ def _paired_table(paired: list[dict], run_of: Mapping[str, tuple[str, str]]) -> 
         )
     return Table(
         "mechanism-paired",
-        ["dataset", "run", "pairs", "AUC [DeLong 95 %]", "own ŝ′ higher", "ℓ mean, model s′", "ℓ mean, true s′", "ℓ at +4, model s′"],
+        [
+            "dataset",
+            "run",
+            "pairs",
+            "AUC [DeLong 95 %]",
+            "own ŝ′ higher",
+            "ℓ mean, model s′",
+            "ℓ mean, true s′",
+            "ℓ at +4, model s′",
+        ],
         rows,
         [
             "benchmarks/paired_ell.py on the run's fresh model pairs: P(ℓ(s, a, ŝ′) > ℓ(s, a, "
@@ -466,7 +515,8 @@ def _grid_table(dataset: str, grid: dict) -> Table:
             f"{r['noise']:g}",
             f"{r['sigma']:g}" + (" ◀ our error" if r["sigma"] == grid.get("our_sigma") else ""),
             r["seeds"],
-            f"{r['spearman_mean']:+.2f}" + (f" ± {r['spearman_sd']:.2f}" if r["spearman_sd"] is not None else ""),
+            f"{r['spearman_mean']:+.2f}"
+            + (f" ± {r['spearman_sd']:.2f}" if r["spearman_sd"] is not None else ""),
             r["auc_sas"],
             r["bound_share"],
             "ranks" if r["ranks"] else "",
@@ -481,8 +531,8 @@ def _grid_table(dataset: str, grid: dict) -> Table:
             f"benchmarks/disc_control.py on {dataset}'s own pairs ({', '.join(grid['files'])}): "
             "the discriminators at the cpu budget, model rows = the data's s′ + σ·u(s, a)·ε. "
             f"A cell ranks when its mean over seeds is ≥ {RANKS_AT:g} and its σ = 0 twin's |mean| "
-            f"< {NULL_BELOW:g} (§6.4c). ◀: the σ nearest the seed-0 DOMAIN run's σ_model. The "
-            "engine's setting: 1 layer, raw inputs, noise 0.1."
+            f"< {NULL_BELOW:g} (§6.4c). ◀: the σ nearest our models' σ_model (the seed-0 "
+            "DOMAIN runs'). The engine's setting: 1 layer, raw inputs, noise 0.1."
         ],
         title=f"The control grid ({dataset})",
         tex=False,  # not a table of the paper: README and results.json only

@@ -117,13 +117,16 @@ def verdict(low: float, high: float) -> str:
     """ "holds" (interval above 0), "does not hold" (below), else "inconclusive"."""
     return "holds" if low > 0 else "does not hold" if high < 0 else "inconclusive"
 
+
 def difference_p_value(a: np.ndarray, b: np.ndarray) -> float:
     """The two-sided p-value of mean(a) − mean(b) = 0 by the test behind ``difference_interval``
     (Welch's t), or by ``mean_interval``'s one-sample t where ``b`` holds one value (a known
     reference, e.g. the data's mean score). Constant groups: 0 where the means differ, else 1."""
     a, b = np.asarray(a, float), np.asarray(b, float)
     if len(a) < 2 or len(b) < 1:
-        raise ValueError(f"difference_p_value needs >= 2 values in a and >= 1 in b, got {len(a)}, {len(b)}")
+        raise ValueError(
+            f"difference_p_value needs >= 2 values in a and >= 1 in b, got {len(a)}, {len(b)}"
+        )
     from scipy import stats  # heavy: imported when used
 
     difference = float(a.mean() - b.mean())
@@ -139,9 +142,7 @@ def difference_p_value(a: np.ndarray, b: np.ndarray) -> float:
     return float(2 * stats.t.sf(abs(difference) / se, dof))
 
 
-def family_verdicts(
-    pairs: list[tuple[np.ndarray, np.ndarray]], level: float = 0.95
-) -> list[str]:
+def family_verdicts(pairs: list[tuple[np.ndarray, np.ndarray]], level: float = 0.95) -> list[str]:
     """One verdict per (a, b) pair, the pairs read as one family: Holm's step-down rule on
     ``difference_p_value`` at a family-wise error of 1 − ``level``. The pairs' p-values in
     ascending order are compared with (1 − level) / k, / (k − 1), …; each below its bound

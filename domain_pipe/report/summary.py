@@ -189,7 +189,9 @@ def fig7(ctx: ReportContext, s: Section) -> str:
 
 def mechanism(ctx: ReportContext, s: Section) -> str:
     oracle = s.numbers["oracle"]
-    primary = next((c for c in oracle["comparisons"] if (c["a"], c["b"]) == ("oracle", "ω uniform")), None)
+    primary = next(
+        (c for c in oracle["comparisons"] if (c["a"], c["b"]) == ("oracle", "ω uniform")), None
+    )
     said = (
         f"oracle − ω uniform {_interval(primary)} on halfcheetah-medium-replay "
         f"({primary['seeds'][0]} and {primary['seeds'][1]} seeds, {_budget(ctx, 'mechanism')}; "

@@ -20,7 +20,9 @@ STATE = (13.0, 16.5, 19.0)  # wide: neither different from uniform nor shown equ
 ORACLE_CLEAR = (30.0, 31.0, 32.0)  # far above both: holds under Holm
 
 
-def _run(tmp: Path, node: str, seed: int, score: float, env="halfcheetah", records=()) -> SimpleNamespace:
+def _run(
+    tmp: Path, node: str, seed: int, score: float, env="halfcheetah", records=()
+) -> SimpleNamespace:
     path = tmp / node
     path.mkdir(parents=True)
     (path / "eval.jsonl").write_text("".join(json.dumps(r) + "\n" for r in records))
@@ -46,7 +48,9 @@ def _found(tmp: Path, oracle=ORACLE_CLEAR, records=()) -> dict:
     ):
         for seed, score in enumerate(scores):
             node = f"{prefix}-s{seed}"
-            found[node] = _run(tmp, node, seed, score, records=records if "readings" in node else ())
+            found[node] = _run(
+                tmp, node, seed, score, records=records if "readings" in node else ()
+            )
     return found
 
 
@@ -61,7 +65,8 @@ def test_roles_come_from_the_graphs_node_names() -> None:
 
 def test_the_oracle_comparisons_are_one_holm_family_with_welch_intervals(tmp_path) -> None:
     """Three comparisons; the clear oracle holds against both, state − uniform (+1.2 over 3
-    seeds, sd 3 against 1) is inconclusive and not shown equal; each interval is Welch's own 95 %."""
+    seeds, sd 3 against 1) is inconclusive and not shown equal; each interval is Welch's own
+    95 %."""
     result = mech.oracle_comparison(mech._runs(_found(tmp_path)))
     assert result["family"] == 3
     said = {(c["a"], c["b"]): c for c in result["comparisons"]}
@@ -77,15 +82,26 @@ def test_the_oracle_comparisons_are_one_holm_family_with_welch_intervals(tmp_pat
 def test_trained_records_drop_the_untrained_probe(tmp_path) -> None:
     """probe_disc_step 0 is an untrained discriminator's record; a run logged before the field
     drops its first record (the rollout of step 0)."""
-    new = [{"true_error_spearman": s, "probe_disc_step": d} for s, d in ((0.9, 0), (0.1, 1000), (0.3, 2000))]
+    new = [
+        {"true_error_spearman": s, "probe_disc_step": d}
+        for s, d in ((0.9, 0), (0.1, 1000), (0.3, 2000))
+    ]
     old = [{"true_error_spearman": s} for s in (0.9, 0.1, 0.3)]
-    assert [r["true_error_spearman"] for r in mech.trained_records(_run(tmp_path, "a", 0, 1, records=new))] == [0.1, 0.3]
-    assert [r["true_error_spearman"] for r in mech.trained_records(_run(tmp_path, "b", 0, 1, records=old))] == [0.1, 0.3]
+    assert [
+        r["true_error_spearman"]
+        for r in mech.trained_records(_run(tmp_path, "a", 0, 1, records=new))
+    ] == [0.1, 0.3]
+    assert [
+        r["true_error_spearman"]
+        for r in mech.trained_records(_run(tmp_path, "b", 0, 1, records=old))
+    ] == [0.1, 0.3]
 
 
 def test_the_probe_row_gives_the_error_per_dimension(tmp_path) -> None:
     """σ_model = mean ‖ŝ′ − s′‖₂ / √obs_dim (halfcheetah: 17)."""
-    records = [{"true_error_spearman": 0.1, "true_error_mean": e, "probe_disc_step": 1} for e in (3.4, 3.4)]
+    records = [
+        {"true_error_spearman": 0.1, "true_error_mean": e, "probe_disc_step": 1} for e in (3.4, 3.4)
+    ]
     row = mech.probe_row(_run(tmp_path, "r", 0, 5.0, records=records))
     assert row["records"] == 2 and row["true_error_mean"] == 3.4
     assert row["sigma_model"] == round(3.4 / np.sqrt(17), 3)
@@ -103,8 +119,15 @@ def _grid(ours_at_1: float, std_at_1: float, null: float = 0.02) -> dict:
     cells = []
     for seed in (0, 1):
         cells += [_cell(0.0, null, seed), _cell(1.0, ours_at_1, seed), _cell(0.3, 0.05, seed)]
-        cells += [_cell(0.0, -null, seed, normalize="std"), _cell(1.0, std_at_1, seed, normalize="std")]
-    return {"cells": cells, "settings": {}, "data": {"source": "make-dataset-mujoco/abc (halfcheetah-medium-replay)"}}
+        cells += [
+            _cell(0.0, -null, seed, normalize="std"),
+            _cell(1.0, std_at_1, seed, normalize="std"),
+        ]
+    return {
+        "cells": cells,
+        "settings": {},
+        "data": {"source": "make-dataset-mujoco/abc (halfcheetah-medium-replay)"},
+    }
 
 
 def test_a_control_cell_ranks_only_above_the_threshold_with_a_quiet_null() -> None:
@@ -147,7 +170,9 @@ def test_the_decision_applies_the_declared_rules_in_order() -> None:
     assert mech.decide(_oracle("inconclusive", equal=True), _grids(0.6, 0.6), [])[0] == 3
     number, text = mech.decide(_oracle("inconclusive"), _grids(0.6, 0.6), [])
     assert number == 4 and "+1.0 [-4.0, +6.0]" in text and "neither above nor shown equal" in text
-    assert mech.decide({"comparisons": [], "family": 0, "scores": {}}, {}, [])[1].endswith("not built")
+    assert mech.decide({"comparisons": [], "family": 0, "scores": {}}, {}, [])[1].endswith(
+        "not built"
+    )
 
 
 def test_a_check_file_that_is_not_a_report_is_one_clear_error(tmp_path) -> None:
@@ -159,14 +184,20 @@ def test_a_check_file_that_is_not_a_report_is_one_clear_error(tmp_path) -> None:
 
 def test_the_section_shows_the_runs_checks_and_conclusion(tmp_path) -> None:
     records = [
-        {"true_error_spearman": 0.05, "true_error_mean": 3.4, "probe_disc_step": d} for d in (0, 1000, 2000)
+        {"true_error_spearman": 0.05, "true_error_mean": 3.4, "probe_disc_step": d}
+        for d in (0, 1000, 2000)
     ]
     found = _found(tmp_path / "runs", records=records)
     checks = tmp_path / "checks"
     checks.mkdir()
     (checks / "control-halfcheetah.json").write_text(json.dumps(_grid(0.05, 0.05)))
-    paired = {**PAIRED_HALF, "run": found["readings-halfcheetah-medium-replay-state-s0"].key,
-              "pairs": 1000, "paired_win_share": 0.5, "log_ratio": {"model": {"mean": 0.1}, "true": {"mean": 0.0}}}  # fmt: skip
+    paired = {
+        **PAIRED_HALF,
+        "run": found["readings-halfcheetah-medium-replay-state-s0"].key,
+        "pairs": 1000,
+        "paired_win_share": 0.5,
+        "log_ratio": {"model": {"mean": 0.1}, "true": {"mean": 0.0}},
+    }
     (checks / "paired-halfcheetah.json").write_text(json.dumps(paired))
     ctx = ReportContext("cpu", tmp_path, {"mechanism": found}, {}, 10, 0,
                         {mech.CHECKS_DIR: sorted(checks.glob("*.json"))})  # fmt: skip

@@ -585,7 +585,12 @@ def test_results_print_each_table_as_the_readme_and_its_tex_file_show_it(report)
     markdown = (out / "README.md").read_text()
     printed = results["printed"]
     # without .tex: the build time, the toy's Q table and the mechanism section's tables
-    assert set(printed) == TEX_TABLES | {"build_time", "fig6_q", "mechanism-oracle", "mechanism-probe"}
+    assert set(printed) == TEX_TABLES | {
+        "build_time",
+        "fig6_q",
+        "mechanism-oracle",
+        "mechanism-probe",
+    }
     for key, data in printed.items():
         table = from_json(data)
         assert to_markdown(table) in markdown, key
