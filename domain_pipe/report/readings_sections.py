@@ -6,7 +6,12 @@ from __future__ import annotations
 import numpy as np
 
 from domain_pipe.report.section import ReportContext, Section, artifact_list
-from domain_pipe.report.table2_sections import welch_comparison
+from domain_pipe.report.table2_sections import (
+    DIRECTION,
+    family_sentence,
+    read_as_family,
+    welch_comparison,
+)
 from domain_pipe.report.tables import Table, rounded, to_markdown
 from domain_pipe.store.store import ArtifactRef
 
@@ -42,7 +47,9 @@ def _readings_section(
 ) -> Section:
     """DOMAIN's penalty readings of one target: score and the diagnostics of where the penalty
     went (docs/design.md §6.4), mean ± sample std over seeds per reading, and each reading's
-    score minus the batch default's with Welch's 95 % interval over seeds."""
+    score minus the batch default's with Welch's 95 % interval over seeds, the section's
+    comparisons read as one Holm family (``read_as_family``: ``verdict`` the family's,
+    ``verdict_alone`` the interval's)."""
     found = ctx.found.get(target, {})
     runs = [ref for ref in found.values() if ref.stage == "train-policy"]
     by_reading = {
@@ -50,7 +57,7 @@ def _readings_section(
         for reading in readings
     }
     numbers: dict = {}
-    rows = []
+    compared = []
     for reading, chosen in by_reading.items():
         cells = numbers[reading] = {"seeds": len(chosen)}
         for metric in READING_METRICS:
@@ -59,19 +66,22 @@ def _readings_section(
                 "mean": rounded(values.mean(), 3) if len(values) else None,
                 "std": rounded(values.std(ddof=1), 3) if len(values) > 1 else None,
             }
-        beside = None if reading == "batch" else _beside_batch(chosen, by_reading.get("batch", []))
-        cells["beside_batch"] = beside
+        pair = None if reading == "batch" else _beside_batch(chosen, by_reading.get("batch", []))
+        cells["beside_batch"] = None if pair is None else welch_comparison(*pair)
+        if pair is not None:
+            compared.append((cells["beside_batch"], *pair))
+    family = read_as_family(compared)  # the section's comparisons with batch: one Holm family
+    rows = []
+    for reading, cells in numbers.items():
+        beside = cells["beside_batch"]
         if reading == "batch":
             compared_cells = ["", "the default"]
         elif beside is None:
             compared_cells = ["", "needs 2 seeds a side"]
         else:
-            supports = BESIDE_BATCH.get(beside["verdict"], "inconclusive")
-            compared_cells = [_interval_text(beside), supports]
-        rows.append(
-            [reading, len(chosen), *(_spread(cells[m]) for m in READING_METRICS), *compared_cells]
-        )
-    compared = sum(cells["beside_batch"] is not None for cells in numbers.values())
+            compared_cells = [_interval_text(beside), _supports(beside)]
+        spreads = [_spread(cells[m]) for m in READING_METRICS]
+        rows.append([reading, cells["seeds"], *spreads, *compared_cells])
     table = Table(
         key,
         ["reading", "seeds", *READING_METRICS.values(), "score − batch [95 %]", "supports"],
@@ -83,7 +93,12 @@ def _readings_section(
             "clip's floor; Spearman(ℓ, true error): ℓ against the simulator's true model error "
             "on fresh rollouts (agents/true_error_probe.py). Score − batch: the reading's mean "
             "score minus the batch default's, Welch's 95 % t interval over seeds (where both "
-            f"have at least 2; {compared} comparisons, each at 95 %)."
+            "have at least 2); supports: "
+            + (
+                f"{family_sentence(family)} (the readings' comparisons with batch)."
+                if family
+                else "no reading compared with batch yet."
+            )
         ],
         title=f"Penalty readings ({target})",
         digits=3,
@@ -98,7 +113,7 @@ def _readings_section(
         ctx.missing_note(target),
         artifact_list(runs),
     ]
-    extra = {"datasets": datasets, "keys": sorted(r.key for r in runs)}
+    extra = {"datasets": datasets, "keys": sorted(r.key for r in runs), "family": family}
     return Section(_READINGS_TITLES[target], "\n".join(md), [table], numbers, extra, bool(runs))
 
 
@@ -133,13 +148,24 @@ def _metric(runs: list[ArtifactRef], metric: str) -> np.ndarray:
     return values[np.isfinite(values)]
 
 
-def _beside_batch(runs: list[ArtifactRef], batch: list[ArtifactRef]) -> dict | None:
-    """The reading's mean score minus the batch reading's with Welch's 95 % interval, or None
-    (fewer than 2 seeds a side)."""
+def _beside_batch(
+    runs: list[ArtifactRef], batch: list[ArtifactRef]
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """The reading's scores and the batch reading's, or None (fewer than 2 seeds a side)."""
     ours, theirs = _metric(runs, "final_score"), _metric(batch, "final_score")
     if min(len(ours), len(theirs)) < 2:
         return None
-    return welch_comparison(ours, theirs)
+    return ours, theirs
+
+
+def _supports(v: dict) -> str:
+    """The family's verdict in the table's words; an interval that excludes 0 alone but not
+    under Holm says so."""
+    if v["verdict"] in BESIDE_BATCH:
+        return BESIDE_BATCH[v["verdict"]]
+    if v.get("verdict_alone", "inconclusive") != "inconclusive":
+        return f"inconclusive ({DIRECTION[v['verdict_alone']]} batch alone, not under Holm)"
+    return "inconclusive"
 
 
 def _interval_text(v: dict) -> str:

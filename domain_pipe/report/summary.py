@@ -14,6 +14,7 @@ from collections.abc import Callable, Mapping
 from domain_pipe.report import paper_numbers as paper
 from domain_pipe.report.figure_sections import budget_of
 from domain_pipe.report.section import ReportContext, Section, policy_rows
+from domain_pipe.report.table2_sections import rliable_caveat
 from domain_pipe.report.tables import fmt
 
 
@@ -30,6 +31,15 @@ def _interval(v: Mapping) -> str:
     return f"{v['difference']:+.1f} [{v['low']:+.1f}, {v['high']:+.1f}]"
 
 
+def _alone(v: Mapping) -> str:
+    """ " (above 0 alone, not under Holm)" where the family's verdict is inconclusive but the
+    comparison's own interval excludes 0; else ""."""
+    alone = v.get("verdict_alone", v["verdict"])
+    if v["verdict"] != "inconclusive" or alone == "inconclusive":
+        return ""
+    return f" ({'above' if alone == 'holds' else 'below'} 0 alone, not under Holm)"
+
+
 def table2(ctx: ReportContext, s: Section) -> str:
     runs = policy_rows(ctx.found.get("table2", {})).dropna(subset=["score"])
     datasets = [d for d in paper.DATASETS if d in set(runs.dataset)]
@@ -38,14 +48,22 @@ def table2(ctx: ReportContext, s: Section) -> str:
     verdicts = [
         (d, rival, v["verdict"]) for d, rs in s.extra["verdicts"].items() for rival, v in rs.items()
     ]
+    alone = [
+        f"{rival} on {d} {_alone(v).strip(' ()')}"
+        for d, rs in s.extra["verdicts"].items()
+        for rival, v in rs.items()
+        if _alone(v)
+    ]
     above = [f"{r} on {d}" for d, r, v in verdicts if v == "holds"]
     below = [f"{r} on {d}" for d, r, v in verdicts if v == "does not hold"]
     inconclusive = sum(v == "inconclusive" for _, _, v in verdicts)
     tested = (
-        f"; of {len(verdicts)} comparisons with its rivals (Welch 95 %) DOMAIN is above in "
+        f"; of {len(verdicts)} comparisons with its rivals (Welch 95 % intervals, verdicts by "
+        f"Holm over the section's {s.extra['family']} comparisons at a family-wise 5 %) DOMAIN "
+        "is above in "
         f"{len(above)}{' (' + ', '.join(above) + ')' if above else ''}, below in "
         f"{len(below)}{' (' + ', '.join(below) + ')' if below else ''}, inconclusive in "
-        f"{inconclusive}"
+        f"{inconclusive}{' (' + ', '.join(alone) + ')' if alone else ''}"
         if verdicts
         else "; too few seeds to compare"
     )
@@ -67,9 +85,10 @@ def rliable(ctx: ReportContext, s: Section) -> str:
         if p
         else ""
     )
+    caveat = rliable_caveat(s.extra["seeds"]).split(". ")[0]  # descriptive: no verdict word
     return (
         f"IQM over {len(s.extra['tasks'])} dataset(s) ({_budget(ctx, 'table2')}), 95 % "
-        f"bootstrap: {methods}{poi}."
+        f"bootstrap intervals ({caveat[0].lower()}{caveat[1:]}): {methods}{poi}."
     )
 
 
@@ -84,14 +103,15 @@ def _readings(target: str) -> Callable[[ReportContext, Section], str]:
                 f" ({', '.join(absent)} not built)." if absent else "."
             )
         above = [r for r, v in compared.items() if v["verdict"] == "holds"]
-        parts = ", ".join(f"{r} {_interval(v)}" for r, v in compared.items())
+        parts = ", ".join(f"{r} {_interval(v)}{_alone(v)}" for r, v in compared.items())
         decision = (
             f"{' and '.join(above)} above batch"
             if above
             else "none above batch: the default stays batch"
         )
         rest = f"; {', '.join(absent)} not built" if absent else ""
-        return f"{where}: score minus batch (Welch 95 %) {parts}; {decision}{rest}."
+        rule = f"Welch 95 % intervals, verdicts by Holm over the {len(compared)}"
+        return f"{where}: score minus batch ({rule}) {parts}; {decision}{rest}."
 
     return sentence
 

@@ -15,6 +15,7 @@ from domain_pipe.report import paper_numbers as paper
 from domain_pipe.report.section import ReportContext, Section, artifact_list, policy_rows
 from domain_pipe.report.stats import (
     difference_interval,
+    family_verdicts,
     iqm_intervals,
     mean_interval,
     probability_of_improvement,
@@ -44,8 +45,8 @@ def table2_section(ctx: ReportContext) -> Section:
     }
     sources = sorted(set(runs.source)) or [MISSING]
     budgets = sorted({int(s) for s in runs.steps.dropna()}) or [MISSING]
-    verdicts = dataset_verdicts(runs)
-    beyond = behaviour_verdicts(runs, numbers["behaviour"])
+    verdicts, beyond = table2_verdicts(runs, numbers["behaviour"])
+    family = sum(map(len, verdicts.values())) + sum(map(len, beyond.values()))
     table = _table2_table(numbers, _provenance(runs))
     md = [
         "Normalised scores: ours (mean ± std over seeds of the mean of each run's last 5 "
@@ -69,10 +70,21 @@ def table2_section(ctx: ReportContext) -> Section:
         "",
         *(
             [
+                "How the verdicts are read: DOMAIN against each rival and each method against "
+                "its data's mean episode score are the section's comparisons, both lists "
+                f"together; {family_sentence(family)}. A comparison whose own interval excludes "
+                "0 but whose p-value misses its Holm bound is inconclusive, and says so "
+                "(`verdict_alone` in results.json is its reading alone).",
+                "",
+            ]
+            if family
+            else []
+        ),
+        *(
+            [
                 "What the runs support, per dataset (DOMAIN's mean minus each rival's, with "
-                'Welch\'s 95 % t interval over seeds; "inconclusive" where it covers 0; '
-                f"{sum(map(len, verdicts.values()))} comparisons, each at 95 % with no "
-                "correction for their number):",
+                'Welch\'s 95 % t interval over seeds; "inconclusive" where it covers 0 or '
+                "Holm's rule does not clear it):",
                 "",
                 *verdict_sentences(verdicts, numbers["behaviour"]),
                 "",
@@ -82,10 +94,10 @@ def table2_section(ctx: ReportContext) -> Section:
         ),
         *(
             [
-                "Against the behaviour data (each method's mean minus the dataset's behaviour "
-                "score, one-sample 95 % t interval over seeds, whose level holds for roughly "
-                "symmetric seed scores and not for strongly skewed ones, docs/design.md §6.4f; "
-                f"{sum(map(len, beyond.values()))} comparisons, each at 95 %):",
+                "Against the data's mean episode score (each method's mean minus the mean "
+                "normalised score over every episode in its dataset's file, one-sample 95 % t "
+                "interval over seeds, whose level holds for roughly symmetric seed scores and "
+                "not for strongly skewed ones, docs/design.md §6.4f):",
                 "",
                 *behaviour_sentences(beyond, numbers["behaviour"]),
                 "",
@@ -110,6 +122,7 @@ def table2_section(ctx: ReportContext) -> Section:
         "sources": sources,
         "verdicts": verdicts,
         "behaviour_verdicts": beyond,
+        "family": family,
     }
     return Section(table.title, "\n".join(md), [table], numbers, extra, built=not runs.empty)
 
@@ -274,8 +287,9 @@ def _table2_table(t: dict, provenance: dict[str, str]) -> Table:
     ]
     notes = [
         "Ours: mean ± sample std (n − 1) over seeds (the count in brackets; no std for one "
-        "seed). The paper's DOMAIN column carries its printed ± std. Behaviour: the normalised "
-        "score of our dataset's own episodes.",
+        "seed). The paper's DOMAIN column carries its printed ± std. Behaviour: the mean "
+        "normalised score over every episode in our dataset's file (a buffer's mean, not one "
+        "policy's).",
         "Ours COMBO is COMBO as published (every row's state in its penalty, 10 uniform + 10 "
         "π(·|s) + 10 π(·|s′) actions, deterministic backup, one hidden layer more than the "
         "other methods' networks, its per-dataset "
@@ -302,28 +316,117 @@ def _ours_cell(cell: dict) -> str | None:
 
 
 DIRECTION = {"holds": "above", "does not hold": "below"}
+FAMILY_LEVEL = 0.95  # Holm's family-wise error is 1 − this; each interval is at this level alone
 
 
-def dataset_verdicts(runs: pd.DataFrame) -> dict[str, dict]:
-    """dataset -> {rival: {difference, low, high, verdict, seeds}}: DOMAIN's mean score minus
-    the rival's (COMBO and MOPO as published, DOMAIN with ω uniform where it ran), with Welch's 95 %
-    t interval over seeds (``report/stats.py: difference_interval``), and DOMAIN's against the
-    behaviour score; only where both sides have at least 2 seeds."""
-    out: dict = {}
+def comparison(a: np.ndarray, b: np.ndarray) -> dict:
+    """{difference, low, high, verdict, seeds}: mean(a) − mean(b) with its own 95 % t interval
+    and the verdict that interval alone supports: Welch's (``difference_interval``; seeds
+    [len(a), len(b)]) where b has at least 2 values, else the one-sample t of a − b[0]
+    (``mean_interval``; seeds len(a)) against a known reference of one value."""
+    if len(b) > 1:
+        return welch_comparison(a, b)
+    low, high = mean_interval(a - b[0])
+    return {
+        "difference": rounded((a - b[0]).mean()),
+        "low": rounded(low),
+        "high": rounded(high),
+        "verdict": verdict(low, high),
+        "seeds": len(a),
+    }
+
+
+def read_as_family(compared: list[tuple[dict, np.ndarray, np.ndarray]]) -> int:
+    """Read comparisons as one family (docs/design.md §6.4f): each (dict, a, b) of ``compared``
+    keeps its own 95 % interval, its verdict read alone moves to ``verdict_alone`` and
+    ``verdict`` becomes Holm's over the family at a family-wise 5 % (``report/stats.py:
+    family_verdicts``); returns the family's size."""
+    said = family_verdicts([(a, b) for _, a, b in compared], level=FAMILY_LEVEL)
+    for (entry, _, _), v in zip(compared, said):
+        entry["verdict_alone"] = entry.pop("verdict")
+        entry["verdict"] = v
+    return len(compared)
+
+
+def family_sentence(count: int) -> str:
+    """The rule the section's verdicts are read by, with the family's size."""
+    return (
+        f"{count} comparison{'s' if count != 1 else ''} read as one family: Holm's rule at a "
+        f"family-wise {100 * (1 - FAMILY_LEVEL):.0f} %; each interval is its own "
+        f"{100 * FAMILY_LEVEL:.0f} %"
+    )
+
+
+def _rival_pairs(runs: pd.DataFrame) -> list[tuple[str, str, np.ndarray, np.ndarray]]:
+    """(dataset, rival, DOMAIN's scores, the rival's) where both sides have at least 2 seeds."""
+    pairs = []
     for dataset in paper.DATASETS:
         rows = runs[runs.dataset == dataset].dropna(subset=["score"])
         ours = rows[rows.method == "domain"].score.to_numpy(float)
         for rival in RIVALS:
             theirs = rows[rows.method.map(METHOD_NAMES) == rival].score.to_numpy(float)
-            if min(len(ours), len(theirs)) < 2:
-                continue
-            out.setdefault(dataset, {})[rival] = welch_comparison(ours, theirs)
+            if min(len(ours), len(theirs)) >= 2:
+                pairs.append((dataset, rival, ours, theirs))
+    return pairs
+
+
+def _behaviour_pairs(
+    runs: pd.DataFrame, behaviour: dict[str, float | None]
+) -> list[tuple[str, str, np.ndarray, np.ndarray]]:
+    """(dataset, method name, its scores, [the data's mean episode score]) where that score is
+    known and the method has at least 2 seeds."""
+    pairs = []
+    for dataset in paper.DATASETS:
+        base = behaviour.get(dataset)
+        rows = runs[runs.dataset == dataset].dropna(subset=["score"])
+        if base is None or rows.empty:
+            continue
+        for method in METHOD_NAMES:
+            scores = rows[rows.method == method].score.to_numpy(float)
+            if len(scores) >= 2:
+                pairs.append((dataset, METHOD_NAMES[method], scores, np.array([float(base)])))
+    return pairs
+
+
+def table2_verdicts(
+    runs: pd.DataFrame, behaviour: dict[str, float | None]
+) -> tuple[dict[str, dict], dict[str, dict]]:
+    """Table 2's comparisons, both lists read as ONE family (Holm, ``read_as_family``):
+    (dataset -> {rival: comparison}: DOMAIN's mean score minus each rival's, COMBO and MOPO as
+    published and DOMAIN with ω uniform where it ran, Welch's 95 % interval; dataset ->
+    {method name: comparison}: each method's mean minus the data's mean episode score, the
+    one-sample 95 % t interval). Each comparison: {difference, low, high, seeds, verdict_alone
+    (its own interval's), verdict (the family's)}; only where both sides have the seeds."""
+    rivals, beyond, compared = {}, {}, []
+    for out, pairs in ((rivals, _rival_pairs(runs)), (beyond, _behaviour_pairs(runs, behaviour))):
+        for dataset, name, a, b in pairs:
+            entry = out.setdefault(dataset, {})[name] = comparison(a, b)
+            compared.append((entry, a, b))
+    read_as_family(compared)
+    return rivals, beyond
+
+
+def dataset_verdicts(runs: pd.DataFrame) -> dict[str, dict]:
+    """The rival comparisons of ``table2_verdicts`` read as a family of their own (no behaviour
+    score known): dataset -> {rival: comparison}."""
+    return table2_verdicts(runs, {})[0]
+
+
+def behaviour_verdicts(runs: pd.DataFrame, behaviour: dict[str, float | None]) -> dict:
+    """The comparisons against the data's mean episode score of ``table2_verdicts`` read as a
+    family of their own: dataset -> {method name: comparison}."""
+    compared = []
+    out: dict = {}
+    for dataset, name, a, b in _behaviour_pairs(runs, behaviour):
+        entry = out.setdefault(dataset, {})[name] = comparison(a, b)
+        compared.append((entry, a, b))
+    read_as_family(compared)
     return out
 
 
 def welch_comparison(ours: np.ndarray, theirs: np.ndarray) -> dict:
     """{difference, low, high, verdict, seeds}: mean(ours) − mean(theirs) with Welch's 95 % t
-    interval (at least 2 values a side) and what it supports."""
+    interval (at least 2 values a side) and what it supports read alone."""
     low, high = difference_interval(ours, theirs)
     return {
         "difference": rounded(ours.mean() - theirs.mean()),
@@ -334,68 +437,54 @@ def welch_comparison(ours: np.ndarray, theirs: np.ndarray) -> dict:
     }
 
 
-def behaviour_verdicts(runs: pd.DataFrame, behaviour: dict[str, float | None]) -> dict:
-    """dataset -> {method name: {difference, low, high, verdict, seeds}}: each method's mean
-    score minus the behaviour data's score, with the one-sample 95 % t interval over seeds
-    (``report/stats.py: mean_interval``); where the behaviour score is known and the method
-    has at least 2 seeds."""
-    out: dict = {}
-    for dataset in paper.DATASETS:
-        base = behaviour.get(dataset)
-        rows = runs[runs.dataset == dataset].dropna(subset=["score"])
-        if base is None or rows.empty:
-            continue
-        for method in METHOD_NAMES:
-            scores = rows[rows.method == method].score.to_numpy(float) - base
-            if len(scores) < 2:
-                continue
-            low, high = mean_interval(scores)
-            out.setdefault(dataset, {})[METHOD_NAMES[method]] = {
-                "difference": rounded(scores.mean()),
-                "low": rounded(low),
-                "high": rounded(high),
-                "verdict": verdict(low, high),
-                "seeds": len(scores),
-            }
-    return out
+def _not_under_holm(v: dict) -> str:
+    """ ": above 0 alone, not under Holm" where the family's verdict is inconclusive and the
+    interval's alone is not; else ""."""
+    alone = v.get("verdict_alone", v["verdict"])
+    if v["verdict"] != "inconclusive" or alone == "inconclusive":
+        return ""
+    return f"; {DIRECTION[alone]} 0 alone, not under Holm"
 
 
-BEYOND = {
-    "holds": "learns beyond the behaviour policy",
-    "does not hold": "scores below the behaviour policy",
-    "inconclusive": "inconclusive against the behaviour policy",
+BEYOND = {  # the data's behaviour score is the mean over every episode in its file
+    "holds": "scores above the data's mean episode score",
+    "does not hold": "scores below the data's mean",
+    "inconclusive": "inconclusive against the data's mean",
 }
 
 
 def behaviour_sentences(verdicts: dict, behaviour: dict[str, float | None]) -> list[str]:
-    """One sentence per dataset: what each method's scores support against its data's."""
+    """One sentence per dataset: what each method's scores support against its data's mean
+    episode score (the family's verdict beside each comparison's own 95 % interval)."""
     lines = []
     for dataset, methods in verdicts.items():
         parts = [
             f"{name} {BEYOND[v['verdict']]} ({v['difference']:+.1f}, 95 % interval "
-            f"[{v['low']:+.1f}, {v['high']:+.1f}], {v['seeds']} seeds)"
+            f"[{v['low']:+.1f}, {v['high']:+.1f}], {v['seeds']} seeds{_not_under_holm(v)})"
             for name, v in methods.items()
         ]
         lines.append(
-            f"- **{dataset}** (behaviour {fmt(behaviour[dataset])}): " + "; ".join(parts) + "."
+            f"- **{dataset}** (data's mean {fmt(behaviour[dataset])}): " + "; ".join(parts) + "."
         )
     return lines
 
 
 def verdict_sentences(verdicts: dict[str, dict], behaviour: dict[str, float | None]) -> list[str]:
-    """One sentence per dataset: what DOMAIN's difference to each rival supports."""
+    """One sentence per dataset: what DOMAIN's difference to each rival supports (the family's
+    verdict beside each comparison's own 95 % interval)."""
     lines = []
     for dataset, rivals in verdicts.items():
         parts = []
         for rival, v in rivals.items():
             interval = f"{v['difference']:+.1f}, 95 % interval [{v['low']:+.1f}, {v['high']:+.1f}]"
             if v["verdict"] == "inconclusive":
-                parts.append(f"against {rival} inconclusive ({interval} covers 0)")
+                why = _not_under_holm(v) or " covers 0"
+                parts.append(f"against {rival} inconclusive ({interval}{why})")
             else:
                 parts.append(f"DOMAIN scores {DIRECTION[v['verdict']]} {rival} ({interval})")
         seeds = next(iter(rivals.values()))["seeds"]
         base = behaviour.get(dataset)
-        where = f" (behaviour {fmt(base)})" if base is not None else ""
+        where = f" (data's mean {fmt(base)})" if base is not None else ""
         lines.append(
             f"- **{dataset}**{where}, {seeds[0]} DOMAIN seeds: " + "; ".join(parts) + ". "
             "This is evidence on our generated data at this budget, not on D4RL's."
@@ -438,18 +527,35 @@ def rliable_section(ctx: ReportContext) -> Section:
         rows.append(
             [f"P(DOMAIN > {rival})", fmt(p["p"], 2), f"[{fmt(p['low'], 2)}, {fmt(p['high'], 2)}]"]
         )
+    seeds = matrices["DOMAIN"].shape[0]
     table = Table(
-        "rliable", ["method", "IQM", "95% interval"], rows, title=title, breaks=[len(iqm)]
+        "rliable",
+        ["method", "IQM", "95% interval (descriptive)"],
+        rows,
+        [rliable_caveat(seeds)],
+        title=title,
+        breaks=[len(iqm)],
     )
     md = [
-        f"Over {len(tasks)} dataset(s) ({', '.join(tasks)}) × {matrices['DOMAIN'].shape[0]} "
-        f"seed(s); stratified bootstrap with {ctx.reps} resamples (rliable). With few seeds the "
-        "intervals are wide; they are shown anyway.",
+        f"Over {len(tasks)} dataset(s) ({', '.join(tasks)}) × {seeds} seed(s); stratified "
+        f"bootstrap with {ctx.reps} resamples (rliable), pooled over datasets on different "
+        "scales. The intervals are descriptive and wide; they are shown anyway.",
         "",
         to_markdown(table),
         ctx.missing_note("table2"),
     ]
-    return Section(title, "\n".join(md), [table], numbers, {"tasks": tasks})
+    return Section(title, "\n".join(md), [table], numbers, {"tasks": tasks, "seeds": seeds})
+
+
+def rliable_caveat(seeds: int) -> str:
+    """What the aggregates' intervals are: descriptive, no verdict read from them (their
+    coverage at these seed counts is untested, unlike the Welch and one-sample t intervals of
+    docs/design.md §6.4f)."""
+    return (
+        f"Descriptive: a percentile bootstrap at {seeds} seed{'s' if seeds != 1 else ''}, "
+        "coverage not tested; no verdict rests on it. The verdicts are Table 2's (Holm over its "
+        "Welch and one-sample t comparisons)."
+    )
 
 
 def score_matrices(runs: pd.DataFrame) -> tuple[dict[str, np.ndarray], list[str]]:

@@ -340,12 +340,18 @@ def test_table2_has_the_behaviour_score_sample_stds_and_a_verdict_per_dataset(re
     assert cell["std"] == round(float(np.std(combo, ddof=1)), 1) and cell["seeds"] == 3
     # DOMAIN is 10 above COMBO and 5 above DOMAIN, ω uniform, with noise of std 1
     verdicts = results["extra"]["table2"]["verdicts"]["hopper-medium-replay"]
-    # and 15 above MOPO: each rival gets its verdict, the count of comparisons said
+    # and 15 above MOPO: each rival gets its verdict, the family's rule and size said
     assert {v["verdict"] for v in verdicts.values()} == {"holds"} and len(verdicts) == 3
-    assert "6 comparisons, each at 95 %" in text  # 3 rivals on each of 2 datasets
+    assert {v["verdict_alone"] for v in verdicts.values()} == {"holds"}
+    # 3 rivals and 4 methods against the data's mean on each of 2 datasets: one family
+    assert results["extra"]["table2"]["family"] == 14
+    assert (
+        "14 comparisons read as one family: Holm's rule at a family-wise 5 %; each interval is "
+        "its own 95 %" in text
+    )
     assert verdicts["COMBO"]["low"] > 5 and verdicts["COMBO"]["seeds"] == [3, 3]
     assert (
-        "- **hopper-medium-replay** (behaviour 21.4), 3 DOMAIN seeds: DOMAIN scores above COMBO"
+        "- **hopper-medium-replay** (data's mean 21.4), 3 DOMAIN seeds: DOMAIN scores above COMBO"
         in text
     )
     assert "| hopper-medium-replay | generated, 300 steps | 21.4 |" in text
@@ -414,7 +420,9 @@ def test_each_reading_is_compared_with_the_batch_default_by_welchs_interval(repo
     assert "## Penalty readings on halfcheetah-medium-replay" in text
     assert "| state | 3 | 51.000 ± 1.000 |" in text and "| above batch |" in text
     assert "| inconclusive |" in text and "| the default |" in text
-    assert "2 comparisons, each at 95 %" in text
+    assert "supports: 2 comparisons read as one family: Holm's rule at a family-wise 5 %" in text
+    assert state["verdict_alone"] == "holds" and factored["verdict_alone"] == "inconclusive"
+    assert "supports: 3 comparisons read as one family" in text  # hopper's 3 beside batch
     assert "state above batch at these seeds: by docs/design.md §6.4e's rule" in text
 
 
@@ -489,12 +497,12 @@ def test_a_dataset_verdict_is_inconclusive_when_the_interval_covers_0():
     assert verdicts["hopper-medium"]["COMBO"]["verdict"] == "inconclusive"
     (sentence,) = verdict_sentences(verdicts, {"hopper-medium": 44.1})
     assert "against COMBO inconclusive (-0.7, 95 % interval [" in sentence
-    assert "covers 0)" in sentence and "(behaviour 44.1)" in sentence
+    assert "covers 0)" in sentence and "(data's mean 44.1)" in sentence
 
 
 def test_each_method_is_judged_against_its_datas_behaviour_score(report):
     """The synthetic runs score about 50 + shift on data whose behaviour score is 21.4:
-    every method learns beyond it, with its one-sample interval, and the sentence says so."""
+    every method scores above it, with its one-sample interval, and the sentence says so."""
     out, results = report
     beyond = results["extra"]["table2"]["behaviour_verdicts"]["hopper-medium-replay"]
     assert set(beyond) == {"DOMAIN", "COMBO", "MOPO", "DOMAIN, ω uniform"}
@@ -503,7 +511,11 @@ def test_each_method_is_judged_against_its_datas_behaviour_score(report):
     mopo = [runs[f"hopper-medium-replay/mopo/s{s}"]["score"] - 21.4 for s in range(3)]
     assert beyond["MOPO"]["difference"] == round(float(np.mean(mopo)), 1)
     text = (out / "README.md").read_text()
-    assert "- **hopper-medium-replay** (behaviour 21.4): DOMAIN learns beyond the behaviour" in text
+    assert (
+        "- **hopper-medium-replay** (data's mean 21.4): DOMAIN scores above the data's mean "
+        "episode score (" in text
+    )
+    assert "behaviour policy" not in text.split("## Table 2")[1].split("\n## ")[0]
 
 
 def test_a_method_near_its_behaviour_score_is_inconclusive_and_one_below_says_so():
@@ -519,8 +531,79 @@ def test_a_method_near_its_behaviour_score_is_inconclusive_and_one_below_says_so
     assert verdicts["hopper-medium"]["COMBO"]["verdict"] == "does not hold"
     assert behaviour_verdicts(pd.DataFrame(rows), {"hopper-medium": None}) == {}
     (sentence,) = behaviour_sentences(verdicts, {"hopper-medium": 44.0})
-    assert "MOPO inconclusive against the behaviour policy (+0.3, 95 % interval [" in sentence
-    assert "COMBO scores below the behaviour policy (-23.0" in sentence
+    assert "MOPO inconclusive against the data's mean (+0.3, 95 % interval [" in sentence
+    assert "COMBO scores below the data's mean (-23.0" in sentence
+
+
+# DOMAIN against COMBO: p between 0.05 / 3 and 0.05 (near test_stats' marginal pair), shifted
+# so that DOMAIN's mean is the data's (21.4); MOPO far below both
+MARGINAL = {
+    "domain": (20.5, 21.5, 22.5, 21.5, 21.0),
+    "combo": (19.3, 20.3, 21.3, 19.8, 19.3),
+    "mopo": (0.0, 0.1, -0.1, 0.2, -0.2),
+}
+
+
+def test_table2s_comparisons_are_one_holm_family(tmp_path):
+    """DOMAIN − MOPO is clear and holds; DOMAIN − COMBO excludes 0 at its own 95 % (so
+    ``verdict_alone`` holds) but misses its Holm bound in the section's family of 5 (2 rivals,
+    3 methods against the data's mean), so its verdict is inconclusive and the sentence says
+    why; the lead-in names Holm and the family's size, and so does the summary."""
+    from domain_pipe.report.stats import difference_p_value
+
+    store = FakeStore(tmp_path / "store")
+    found = {"table2": {}}
+    for algo, scores in MARGINAL.items():
+        for seed, score in enumerate(scores):
+            ref = policy(store, algo, "hopper-medium-replay", seed, score, "m")
+            found["table2"][f"t2-{algo}-hopper-medium-replay-s{seed}"] = ref
+    p = difference_p_value(np.array(MARGINAL["domain"]), np.array(MARGINAL["combo"]))
+    assert 0.05 / 3 < p < 0.05  # Holm's third bound in a family of 5 is 0.05 / 3
+    out, results = _report(tmp_path, found, {}, profile="cpu")
+    extra = results["extra"]["table2"]
+    rivals, beyond = extra["verdicts"]["hopper-medium-replay"], extra["behaviour_verdicts"]
+    assert extra["family"] == 5
+    assert rivals["MOPO"]["verdict"] == rivals["MOPO"]["verdict_alone"] == "holds"
+    assert rivals["COMBO"]["verdict_alone"] == "holds" and rivals["COMBO"]["low"] > 0
+    assert rivals["COMBO"]["verdict"] == "inconclusive"
+    data = beyond["hopper-medium-replay"]  # COMBO 1.4 below the data's mean: p about 0.02
+    assert data["COMBO"]["verdict_alone"] == "does not hold"
+    assert data["COMBO"]["verdict"] == "inconclusive"
+    assert data["MOPO"]["verdict"] == "does not hold"
+    assert data["DOMAIN"]["verdict"] == "inconclusive"
+    text = (out / "README.md").read_text()
+    assert (
+        "5 comparisons read as one family: Holm's rule at a family-wise 5 %; each interval is "
+        "its own 95 %" in text
+    )
+    assert (
+        f"against COMBO inconclusive (+1.4, 95 % interval [{rivals['COMBO']['low']:+.1f}, "
+        f"{rivals['COMBO']['high']:+.1f}]; above 0 alone, not under Holm)" in text
+    )
+    assert "DOMAIN scores above MOPO (+21.4, 95 % interval [" in text
+    assert "COMBO inconclusive against the data's mean (-1.4, 95 % interval [" in text
+    assert "5 seeds; below 0 alone, not under Holm)" in text
+    summary = next(line for line in text.splitlines() if line.startswith("- **Table 2**: "))
+    assert "verdicts by Holm over the section's 5 comparisons at a family-wise 5 %" in summary
+    assert "above in 1 (MOPO on hopper-medium-replay)" in summary
+    assert (
+        "inconclusive in 1 (COMBO on hopper-medium-replay above 0 alone, not under Holm)" in summary
+    )
+
+
+def test_the_aggregates_are_labelled_descriptive_and_carry_no_verdict(report):
+    """The rliable intervals (a percentile bootstrap at 3 seeds, coverage untested) say so in
+    the table's note and the summary, and no verdict word is read from them."""
+    out, results = report
+    text = (out / "README.md").read_text()
+    caveat = "a percentile bootstrap at 3 seeds, coverage not tested; no verdict rests on it"
+    section = text.split("## Aggregates (rliable)")[1].split("\n## ")[0]
+    assert f"Descriptive: {caveat}." in section
+    assert results["printed"]["rliable"]["header"][2] == "95% interval (descriptive)"
+    summary = next(line for line in text.splitlines() if line.startswith("- **Aggregates"))
+    assert f"(descriptive: {caveat})" in summary
+    for word in ("holds", "does not hold", "inconclusive", "above", "below"):
+        assert word not in summary and word not in section, word
 
 
 def test_fig7_is_drawn_on_0_to_100_with_n_missing_panels_and_the_budget(synthetic):
