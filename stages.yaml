@@ -224,6 +224,18 @@ nodes:
   toy-ablation:
     stage: toy-ablation
     inputs: {dataset: toy-dataset, model: toy-model, "run_*": "toy-abl-*"}
+  # The toy target's first claim, what ω alone does: the ablation's default (domain-batch-kl)
+  # against its baseline (uniform-state: ω uniform at state, COMBO's penalty on DOMAIN's engine),
+  # 5 seeds each, on the same runs (keys) and at the stage's defaults, so its claims.json holds
+  # the full ablation's numbers for that comparison (docs/design.md §6.10c). The default's seeds
+  # 0-2 are the toy target's toy-domain-s0..2 (the same keys as toy-abl-domain-batch-kl-s0..2).
+  toy-omega:
+    stage: toy-ablation
+    inputs: {dataset: toy-dataset, model: toy-model,
+             run_domain-batch-kl-s0: toy-domain-s0, run_domain-batch-kl-s1: toy-domain-s1,
+             run_domain-batch-kl-s2: toy-domain-s2, run_domain-batch-kl-s3: toy-abl-domain-batch-kl-s3,
+             run_domain-batch-kl-s4: toy-abl-domain-batch-kl-s4,
+             "run_uniform-state-s*": "toy-abl-uniform-state-s*"}
 
   # D4RL-style MuJoCo datasets: one online SAC run per env feeds every level
   sac-{env}:
@@ -399,7 +411,7 @@ nodes:
                         "rob-ad-hopper-*"]}
 
 targets:
-  toy: [toy-fig6a, toy-fig6b, toy-fig6cd]
+  toy: [toy-fig6a, toy-fig6b, toy-fig6cd, toy-omega]
   toy-ablation: [toy-ablation]
   fig6: [toy]
   datasets-hopper: [hopper-random, hopper-medium, hopper-medium-replay, hopper-expert, hopper-medium-expert]

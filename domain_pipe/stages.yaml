@@ -224,6 +224,18 @@ nodes:
   toy-ablation:
     stage: toy-ablation
     inputs: {dataset: toy-dataset, model: toy-model, "run_*": "toy-abl-*"}
+  # The toy target's first claim, what ω alone does: the ablation's default (domain-batch-kl)
+  # against its baseline (uniform-state: ω uniform at state, COMBO's penalty on DOMAIN's engine),
+  # 5 seeds each, on the same runs (keys) and at the stage's defaults, so its claims.json holds
+  # the full ablation's numbers for that comparison (docs/design.md §6.10c). The default's seeds
+  # 0-2 are the toy target's toy-domain-s0..2 (the same keys as toy-abl-domain-batch-kl-s0..2).
+  toy-omega:
+    stage: toy-ablation
+    inputs: {dataset: toy-dataset, model: toy-model,
+             run_domain-batch-kl-s0: toy-domain-s0, run_domain-batch-kl-s1: toy-domain-s1,
+             run_domain-batch-kl-s2: toy-domain-s2, run_domain-batch-kl-s3: toy-abl-domain-batch-kl-s3,
+             run_domain-batch-kl-s4: toy-abl-domain-batch-kl-s4,
+             "run_uniform-state-s*": "toy-abl-uniform-state-s*"}
 
   # D4RL-style MuJoCo datasets: one online SAC run per env feeds every level
   sac-{env}:
@@ -333,6 +345,20 @@ nodes:
     stage: train-policy
     inputs: {dataset: "{env}-{level}", model: "model-{env}-{level}-s{seed}"}
     params: {seed: "{seed}", method: {algo: domain, omega: oracle, omega_at: state}}
+  # A deliberately poorer model of the same data (issue 43 item 5, docs/design.md §6.4c): the
+  # paper's model lr 1e-4 under the cpu profile's 60-epoch cap (holdout MSE about 1.15 on
+  # halfcheetah-medium-replay against 0.53 at the profile's 1e-3, §5.3), and DOMAIN (its default
+  # reading) on it, one seed: does ℓ rank the model's error once the error is larger?
+  model-lr1e-4-{env}-{level}-s{seed}:
+    foreach: {env: [halfcheetah], level: [medium-replay], seed: [0]}
+    stage: fit-model
+    inputs: {dataset: "{env}-{level}"}
+    params: {seed: "{seed}", ensemble: {lr: 0.0001}}
+  worse-model-domain-{env}-{level}-s{seed}:
+    foreach: {env: [halfcheetah], level: [medium-replay], seed: [0]}
+    stage: train-policy
+    inputs: {dataset: "{env}-{level}", model: "model-lr1e-4-{env}-{level}-s{seed}"}
+    params: {seed: "{seed}", method: {algo: domain}}
 
   # the named grids of Table 2's hopper rows and of the readings, one per profile (as table5)
   table2-hopper-paper:
@@ -385,7 +411,7 @@ nodes:
                         "rob-ad-hopper-*"]}
 
 targets:
-  toy: [toy-fig6a, toy-fig6b, toy-fig6cd]
+  toy: [toy-fig6a, toy-fig6b, toy-fig6cd, toy-omega]
   toy-ablation: [toy-ablation]
   fig6: [toy]
   datasets-hopper: [hopper-random, hopper-medium, hopper-medium-replay, hopper-expert, hopper-medium-expert]
@@ -437,5 +463,14 @@ targets:
   # each at the cpu profile (ω uniform's ~200 s and the simulator's ~3 s per rollout, 16 of them)
   oracle-halfcheetah: ["oracle-halfcheetah-medium-replay-s0", "oracle-halfcheetah-medium-replay-s1",
                        "oracle-halfcheetah-medium-replay-s2"]
+  # issue 43's runs (docs/design.md §6.4c), one piece of about 2.3 core-hours at bf16: the oracle
+  # beside ω uniform and the state reading (seeds 0-2, the same models), DOMAIN's seed-0 runs on
+  # both datasets (the paired test's), and DOMAIN on the poorer model
+  mechanism: [oracle-halfcheetah, "t2-domain-omega-uniform-halfcheetah-medium-replay-s0",
+              "t2-domain-omega-uniform-halfcheetah-medium-replay-s1",
+              "t2-domain-omega-uniform-halfcheetah-medium-replay-s2",
+              "readings-halfcheetah-medium-replay-state-s0", "readings-halfcheetah-medium-replay-state-s1",
+              "readings-halfcheetah-medium-replay-state-s2", "t2-domain-halfcheetah-medium-replay-s0",
+              "t2-domain-hopper-medium-replay-s0", "worse-model-domain-halfcheetah-medium-replay-s0"]
   evidence: [evidence-halfcheetah, evidence-readings, evidence-hopper]
   paper: [toy, toy-ablation, datasets, fig4, table2, readings-hopper, table5, table44, fig8]

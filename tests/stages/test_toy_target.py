@@ -1,5 +1,7 @@
-"""The README's main job, `repro toy`: Fig. 6(a, b) from the toy MDP and its model, and
-Fig. 6(c, d) with the paper's two claims recorded from DOMAIN vs COMBO over 3 seeds.
+"""The README's main job, `repro toy`: Fig. 6(a, b) from the toy MDP and its model,
+Fig. 6(c, d) with the paper's two claims recorded from DOMAIN vs COMBO over 3 seeds, and
+toy-omega, DOMAIN's default against ω uniform on the same engine over 5 seeds (the first claim
+line).
 
 The policies here run 150 iterations instead of the graph's 3000 (the test checks the pipeline,
 not the claims; the README reports the full run)."""
@@ -11,16 +13,21 @@ import json
 import pandas as pd
 import pytest
 
+from domain_pipe.cli.show import toy_claims
 from domain_pipe.core.graph_file import find_graph
 from domain_pipe.store.pipeline import Pipeline, load_pipeline
 from domain_pipe.store.store import Store
 
-# The target's toy model (fit to early stopping) and six policies: ~2 min on 2 cores.
+# The target's toy model (fit to early stopping) and 13 short policies: ~3 min on 2 cores.
 pytestmark = pytest.mark.slow
 
 POLICIES = [f"toy-{algo}-s{seed}" for algo in ("domain", "combo") for seed in range(3)]
-# the toy ablation's baseline (COMBO's penalty on DOMAIN's engine), beside the target's runs
-BASELINES = [f"toy-abl-uniform-state-s{seed}" for seed in range(3)]
+# toy-omega's other runs: the default's seeds 3-4 and the toy ablation's baseline (COMBO's
+# penalty on DOMAIN's engine), 5 seeds
+OMEGA_RUNS = [f"toy-abl-domain-batch-kl-s{seed}" for seed in (3, 4)] + [
+    f"toy-abl-uniform-state-s{seed}" for seed in range(5)
+]
+BASELINES = OMEGA_RUNS[2:5]
 SHORT = {
     "method.total_steps": 150,
     "method.rollout_every": 50,
@@ -29,16 +36,14 @@ SHORT = {
     "method.rollout_batch": 200,
     "method.eval_episodes": 2,
 }
+SHORTENED = {node: dict(SHORT) for node in POLICIES + OMEGA_RUNS}
 
 
 @pytest.fixture(scope="module")
 def toy(tmp_path_factory):
     pipeline = Pipeline(load_pipeline(find_graph()), Store(tmp_path_factory.mktemp("toy")))
-    plan = pipeline.plan("toy", "cpu", {node: dict(SHORT) for node in POLICIES})
+    plan = pipeline.plan("toy", "cpu", SHORTENED)
     outcomes = {o.node: o for o in pipeline.run(plan, "cpu")}
-    for node in BASELINES:
-        planned = pipeline.plan(node, "cpu", {node: dict(SHORT)})
-        outcomes.update({o.node: o for o in pipeline.run(planned, "cpu") if o.node == node})
     return pipeline, plan, outcomes
 
 
@@ -51,12 +56,23 @@ def test_toy_target_builds_every_figure_then_is_a_cache_hit(toy):
         "toy-fig6b",
         *POLICIES,
         "toy-fig6cd",
+        *OMEGA_RUNS,
+        "toy-omega",
     ]
     assert not any(outcomes[p.node].cached for p in plan)
-    again = pipeline.run(
-        pipeline.plan("toy", "cpu", {node: dict(SHORT) for node in POLICIES}), "cpu"
-    )
+    again = pipeline.run(pipeline.plan("toy", "cpu", SHORTENED), "cpu")
     assert all(o.cached for o in again)
+
+
+def test_the_first_claim_line_is_omega_alone_from_toy_omega(toy):
+    _, plan, outcomes = toy
+    claims = outcomes["toy-omega"].ref.manifest["metrics"]
+    assert set(claims["variants"]) == {"domain-batch-kl"} and claims["comparisons"] == 2
+    assert claims["variants"]["domain-batch-kl"]["baseline"] == "uniform-state"
+    lines = toy_claims([outcomes[p.node] for p in plan])
+    assert lines[0].startswith("claim 1, ω alone (5 seeds a side, Welch's t interval)")
+    assert lines[1].startswith("claim 1 against COMBO as published (3 seeds a side")
+    assert lines[2].startswith("claim 2, model error") and len(lines) == 3
 
 
 def test_toy_model_is_accurate_in_the_data_and_uncertain_outside(toy):

@@ -338,6 +338,11 @@ def test_real_pipeline_keys(repo_root, store) -> None:
         "toy-fig6b",
         *(f"toy-{algo}-s{seed}" for algo in ("domain", "combo") for seed in range(3)),
         "toy-fig6cd",
+        # the first claim's node: DOMAIN's default (seeds 0-2 the runs above) vs ω uniform
+        "toy-abl-domain-batch-kl-s3",
+        "toy-abl-domain-batch-kl-s4",
+        *(f"toy-abl-uniform-state-s{seed}" for seed in range(5)),
+        "toy-omega",
     ]
     plan = p.plan("toy-fig6a", "cpu")
     assert [n.node for n in plan] == ["toy-dataset", "toy-fig6a"]
