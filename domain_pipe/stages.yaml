@@ -74,6 +74,13 @@ stages:
       smoke: {method: {total_steps: 300, rollout_every: 100, rollout_batch: 500, eval_every: 100,
                        eval_episodes: 1, checkpoint_every: 100, disc_hidden: 64,
                        sac: {actor_hidden: [64, 64], critic_hidden: [64, 64]}}}
+  train-bc:
+    module: domain_pipe.stages.train_bc
+    params:
+      # behaviour cloning, a reference of Table 2 (docs/design.md §5.6): train-policy's steps
+      # and evaluation schedule per profile, so its score is read as theirs
+      cpu: {method: {total_steps: 16000, eval_every: 1000, eval_episodes: 5}}
+      smoke: {method: {total_steps: 300, eval_every: 100, eval_episodes: 1, hidden: [64, 64]}}
   sweep-table:
     module: domain_pipe.stages.sweep_table
   eval-robustness:
@@ -360,6 +367,16 @@ nodes:
     inputs: {dataset: "{env}-{level}", model: "model-lr1e-4-{env}-{level}-s{seed}"}
     params: {seed: "{seed}", method: {algo: domain}}
 
+  # Behaviour cloning on the same data for the same steps, a policy-level reference of Table 2
+  # (issue 44 item 2, docs/design.md §5.6): no model. Not named t2-*: Table 2's globs take
+  # train-policy nodes; the report reads these through the references target.
+  ref-bc-{env}-{level}-s{seed}:
+    foreach: {env: [hopper, halfcheetah, walker2d], level: [medium, medium-replay, medium-expert],
+              seed: [0, 1, 2, 3, 4]}
+    stage: train-bc
+    inputs: {dataset: "{env}-{level}"}
+    params: {seed: "{seed}"}
+
   # the named grids of Table 2's hopper rows and of the readings, one per profile (as table5)
   table2-hopper-paper:
     stage: sweep-table
@@ -473,4 +490,11 @@ targets:
               "readings-halfcheetah-medium-replay-state-s2", "t2-domain-halfcheetah-medium-replay-s0",
               "t2-domain-hopper-medium-replay-s0", "worse-model-domain-halfcheetah-medium-replay-s0"]
   evidence: [evidence-halfcheetah, evidence-readings, evidence-hopper]
+  # Table 2's policy-level references on the evidence's datasets (issue 44 item 2): BC seeds
+  # 0-2 on halfcheetah- and hopper-medium-replay (the medium policy's score is in each dataset's
+  # manifest, built by evidence-data); smoke: seed 0 on hopper-medium-replay
+  references: {smoke: ["ref-bc-hopper-medium-replay-s0"],
+               default: ["ref-bc-halfcheetah-medium-replay-s0", "ref-bc-halfcheetah-medium-replay-s1",
+                         "ref-bc-halfcheetah-medium-replay-s2", "ref-bc-hopper-medium-replay-s0",
+                         "ref-bc-hopper-medium-replay-s1", "ref-bc-hopper-medium-replay-s2"]}
   paper: [toy, toy-ablation, datasets, fig4, table2, readings-hopper, table5, table44, fig8]

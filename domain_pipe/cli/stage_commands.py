@@ -293,10 +293,11 @@ def train_policy(
         Optional[str],
         typer.Option(
             "--algo",
-            help="domain | combo | mopo [default: domain]; combo and mopo run as their "
+            help="domain | combo | mopo | bc [default: domain]; combo and mopo run as their "
             "authors ran them (published settings, per-dataset H and β / c; docs/design.md "
             "§5.3) on DOMAIN's engine; COMBO's penalty with DOMAIN's settings is --algo domain "
-            "--omega uniform.",
+            "--omega uniform; bc: behaviour cloning on the dataset alone (stage train-bc, no "
+            "model; --steps, --seed(s), --set method.* only).",
         ),
     ] = None,
     lam: Annotated[
@@ -399,6 +400,25 @@ def train_policy(
     seed_list = parse_seeds(seeds, "--seeds") if seeds is not None else [seed]
     seed_option = "--seeds" if seeds is not None else "--seed"
     spec = dataset or ("toy" if env == "toy" else f"{env}-medium-v2")
+    if algo == "bc":
+        refuse_for_bc(
+            {
+                "--lambda": lam,
+                "--rollout-length": rollout_length,
+                "--omega": omega,
+                "--omega-at": omega_at,
+                "--penalty-states": penalty_states,
+                "--backup": backup,
+                "--td-weight": td_weight,
+                "--compile/--eager": compile_update,
+                "--precision": precision,
+                "--model": model,
+                "--stack": stack,
+                "--shared-model": shared_model or None,
+            }
+        )
+        train_bc(common, spec, env, steps, seed_list, seed_option, set_, config)
+        return
     pipeline, prof = common.open()
     options = with_fields(
         {
@@ -446,6 +466,57 @@ def train_policy(
             print_final_score(outcome.ref.manifest["metrics"], outcome.ref.manifest.get("dataset"))
         return
     outcomes = build(common, pipeline, "train-policy", prof, plan, refs, stack)
+    if outcomes is not None:
+        print_seed_runs(outcomes[-len(seed_list) :], seed_list, common.json_out)
+
+
+BC_STAGE = "train-bc"  # what train-policy --algo bc plans (docs/design.md §5.6)
+
+
+def refuse_for_bc(given: dict[str, object]) -> None:
+    """UserError (exit 2, one line) naming the first option given that BC has no use for."""
+    for option, value in given.items():
+        if value is not None:
+            raise UserError(
+                f"{option} has no meaning for --algo bc (behaviour cloning: no critic, "
+                "penalty or model); it takes --steps, --seed(s) and --set method.* only"
+            )
+
+
+def train_bc(
+    common: Common,
+    spec: str,
+    env: str | None,
+    steps: int | None,
+    seed_list: list,
+    seed_option: str,
+    set_: list[str] | None,
+    config: Path | None,
+) -> None:
+    """train-policy --algo bc: the train-bc stage on the dataset, one artifact per seed (each
+    the graph's ``ref-bc-*`` node's key where the data and params are the same)."""
+    pipeline, prof = common.open()
+    options = with_fields({"method.total_steps": ("--steps", steps)}, field_options(set_, config))
+    givens = [Given(with_fields({"seed": (seed_option, s)}, options)) for s in seed_list]
+    with givens[0].named():
+        plan = workflows.plan_many_on_dataset(
+            pipeline, BC_STAGE, spec, prof, [g.values for g in givens], env=env
+        )
+    if not common.dry_run:
+        method, runs = plan[-1].params.method, [p for p in plan if p.stage.name == BC_STAGE]
+        seeds = ",".join(str(p.params.seed) for p in runs)
+        ui.err_console.print(
+            f"train-policy: BC (stage {BC_STAGE}, no model) steps={method.total_steps} "
+            f"seed{'s' if len(runs) > 1 else ''}={seeds} on {spec}",
+            markup=False,
+            highlight=False,
+        )
+    if len(seed_list) == 1:
+        outcome = build_one(common, pipeline, "train-policy", prof, plan)
+        if outcome is not None and not common.json_out:
+            print_final_score(outcome.ref.manifest["metrics"], outcome.ref.manifest.get("dataset"))
+        return
+    outcomes = build(common, pipeline, "train-policy", prof, plan)
     if outcomes is not None:
         print_seed_runs(outcomes[-len(seed_list) :], seed_list, common.json_out)
 

@@ -154,6 +154,22 @@ def plan_fit_model(
     return [*plan, pipeline.plan_stage("fit-model", profile, values or {}, inputs)]
 
 
+def plan_many_on_dataset(
+    pipeline: Pipeline,
+    stage: str,
+    spec: str,
+    profile: str,
+    values: list[dict],
+    env: str | None = None,
+) -> Plan:
+    """Dataset plan (resolved once), then one ``stage`` node per entry of ``values`` on it
+    alone, in order: a stage with no model input (``train-bc``)."""
+    check_values(pipeline, stage, profile, values)
+    plan, _ = plan_dataset(pipeline, spec, profile, env)
+    inputs = {"dataset": plan[-1]}
+    return [*plan, *(pipeline.plan_stage(stage, profile, v, inputs) for v in values)]
+
+
 def plan_on_model(
     pipeline: Pipeline,
     stage: str,
@@ -310,6 +326,7 @@ def export_minari(
 # The report's targets, and the stages of each target's nodes it reads.
 REPORT_TARGETS = {
     "table2": ("train-policy",),
+    "references": ("train-bc",),  # Table 2's BC reference (docs/design.md §5.6)
     "readings-halfcheetah": ("train-policy",),
     "readings-hopper": ("train-policy",),
     "table5": ("sweep-table",),

@@ -45,8 +45,16 @@ def table2_section(ctx: ReportContext) -> Section:
     }
     sources = sorted(set(runs.source)) or [MISSING]
     budgets = sorted({int(s) for s in runs.steps.dropna()}) or [MISSING]
-    verdicts, beyond = table2_verdicts(runs, numbers["behaviour"])
-    family = sum(map(len, verdicts.values())) + sum(map(len, beyond.values()))
+    refs = ctx.found.get("references", {})
+    bc = bc_rows(refs)
+    medium = medium_policies(ctx.found)
+    numbers["references"] = reference_numbers(bc, medium)
+    verdicts, beyond, against = table2_verdicts(runs, numbers["behaviour"], bc, medium)
+    family = (
+        sum(map(len, verdicts.values()))
+        + sum(map(len, beyond.values()))
+        + sum(len(v) for methods in against.values() for v in methods.values())
+    )
     table = _table2_table(numbers, _provenance(runs))
     md = [
         "Normalised scores: ours (mean ± std over seeds of the mean of each run's last 5 "
@@ -71,8 +79,11 @@ def table2_section(ctx: ReportContext) -> Section:
         *(
             [
                 "How the verdicts are read: DOMAIN against each rival and each method against "
-                "its data's mean episode score are the section's comparisons, both lists "
-                f"together; {family_sentence(family)}. A comparison whose own interval excludes "
+                "its data's mean episode score"
+                + (" and against the policy references (BC, the medium policy)" if against else "")
+                + " are the section's comparisons, "
+                + ("every list" if against else "both lists")
+                + f" together; {family_sentence(family)}. A comparison whose own interval excludes "
                 "0 but whose p-value misses its Holm bound is inconclusive, and says so "
                 "(`verdict_alone` in results.json is its reading alone).",
                 "",
@@ -105,12 +116,27 @@ def table2_section(ctx: ReportContext) -> Section:
             if beyond
             else []
         ),
+        *(
+            [
+                "Against the policy-level references (each method's mean minus BC's, trained on "
+                "the same data for the same steps and evaluated as the methods are, Welch's 95 % "
+                "interval over seeds; minus the medium policy's score, the policy the dataset's "
+                "SAC run stopped at, one evaluation, a known value as the data's mean is, "
+                "one-sample 95 % t interval; docs/design.md §5.6):",
+                "",
+                *reference_sentences(against, numbers["references"]),
+                "",
+            ]
+            if against
+            else []
+        ),
         "Paper averages recomputed from its own cells: "
         + (compared or "every printed average matches (to the printed digit)."),
         "",
         paper_selection_note(),
         ctx.missing_note("table2"),
-        artifact_list(found.values()),
+        ctx.missing_note("references"),
+        artifact_list([*found.values(), *(r for r in refs.values() if r.stage == BC_STAGE)]),
     ]
     per_seed = {
         f"{r.dataset}/{r.method}/s{r.seed}": {"score": r.score, "key": r.key, "node": r.node}
@@ -122,6 +148,11 @@ def table2_section(ctx: ReportContext) -> Section:
         "sources": sources,
         "verdicts": verdicts,
         "behaviour_verdicts": beyond,
+        "reference_verdicts": against,
+        "bc_runs": {
+            f"{r.dataset}/s{r.seed}": {"score": r.score, "key": r.key, "node": r.node}
+            for r in bc.itertuples()
+        },
         "family": family,
     }
     return Section(table.title, "\n".join(md), [table], numbers, extra, built=not runs.empty)
@@ -259,10 +290,14 @@ def _table2_table(t: dict, provenance: dict[str, str]) -> Table:
             for m in paper.TABLE2_METHODS
         ]
         behaviour = t["behaviour"][d]
-        rows.append([d, provenance.get(d), behaviour, *ours, *published])
+        ref = t["references"][d]
+        references = [_ours_cell(ref[BC]), _medium_cell(ref[MEDIUM])]
+        rows.append([d, provenance.get(d), behaviour, *references, *ours, *published])
     rows.append(
         [
             "average (ours: over datasets; paper: as printed)",
+            "",
+            "",
             "",
             "",
             *(t["ours_average"][m] for m in OURS),
@@ -274,6 +309,8 @@ def _table2_table(t: dict, provenance: dict[str, str]) -> Table:
             "paper: average of its printed cells",
             "",
             "",
+            "",
+            "",
             *[""] * len(OURS),
             *(fmt(t["paper_recomputed_average"][m], 2) for m in paper.TABLE2_METHODS),
         ]
@@ -282,6 +319,8 @@ def _table2_table(t: dict, provenance: dict[str, str]) -> Table:
         "dataset",
         "our data, budget",
         "behaviour (our data)",
+        "BC (ours, same data and steps)",
+        "medium policy (its SAC run's evaluation)",
         *(f"ours {OURS_LABELS.get(m, m)}" for m in OURS),
         *(f"paper {m}" for m in paper.TABLE2_METHODS),
     ]
@@ -289,7 +328,10 @@ def _table2_table(t: dict, provenance: dict[str, str]) -> Table:
         "Ours: mean ± sample std (n − 1) over seeds (the count in brackets; no std for one "
         "seed). The paper's DOMAIN column carries its printed ± std. Behaviour: the mean "
         "normalised score over every episode in our dataset's file (a buffer's mean, not one "
-        "policy's).",
+        "policy's). BC: behaviour cloning on the same data for the same steps, evaluated as "
+        "ours are, mean ± std over its seeds. Medium policy: the SAC policy the dataset's run "
+        "stopped at (the medium level), its one evaluation's mean score over the episodes in "
+        "brackets, as the dataset's manifest records it (a reference of one value, not seeds).",
         "Ours COMBO is COMBO as published (every row's state in its penalty, 10 uniform + 10 "
         "π(·|s) + 10 π(·|s′) actions, deterministic backup, one hidden layer more than the "
         "other methods' networks, its per-dataset "
@@ -389,27 +431,37 @@ def _behaviour_pairs(
 
 
 def table2_verdicts(
-    runs: pd.DataFrame, behaviour: dict[str, float | None]
-) -> tuple[dict[str, dict], dict[str, dict]]:
+    runs: pd.DataFrame,
+    behaviour: dict[str, float | None],
+    bc: pd.DataFrame | None = None,
+    medium: dict[str, dict] | None = None,
+) -> tuple[dict[str, dict], dict[str, dict], dict[str, dict]]:
     """Table 2's comparisons, both lists read as ONE family (Holm, ``read_as_family``):
     (dataset -> {rival: comparison}: DOMAIN's mean score minus each rival's, COMBO and MOPO as
     published and DOMAIN with ω uniform where it ran, Welch's 95 % interval; dataset ->
     {method name: comparison}: each method's mean minus the data's mean episode score, the
     one-sample 95 % t interval). Each comparison: {difference, low, high, seeds, verdict_alone
-    (its own interval's), verdict (the family's)}; only where both sides have the seeds."""
-    rivals, beyond, compared = {}, {}, []
+    (its own interval's), verdict (the family's)}; only where both sides have the seeds.
+
+    Third, in the same family: dataset -> {method name: {reference: comparison}} against the
+    policy references (``_reference_pairs``): BC's runs (``bc``, ``bc_rows``; Welch) and the
+    medium policy's score (``medium``, ``medium_policies``; a known value, b of length 1)."""
+    rivals, beyond, against, compared = {}, {}, {}, []
     for out, pairs in ((rivals, _rival_pairs(runs)), (beyond, _behaviour_pairs(runs, behaviour))):
         for dataset, name, a, b in pairs:
             entry = out.setdefault(dataset, {})[name] = comparison(a, b)
             compared.append((entry, a, b))
+    for dataset, name, ref, a, b in _reference_pairs(runs, bc, medium or {}):
+        entry = against.setdefault(dataset, {}).setdefault(name, {})[ref] = comparison(a, b)
+        compared.append((entry, a, b))
     read_as_family(compared)
-    return rivals, beyond
+    return rivals, beyond, against
 
 
 def dataset_verdicts(runs: pd.DataFrame) -> dict[str, dict]:
     """The rival comparisons of ``table2_verdicts`` read as a family of their own (no behaviour
     score known): dataset -> {rival: comparison}."""
-    return table2_verdicts(runs, {})[0]
+    return table2_verdicts(runs, {})[0]  # no references either
 
 
 def behaviour_verdicts(runs: pd.DataFrame, behaviour: dict[str, float | None]) -> dict:
@@ -489,6 +541,141 @@ def verdict_sentences(verdicts: dict[str, dict], behaviour: dict[str, float | No
             f"- **{dataset}**{where}, {seeds[0]} DOMAIN seeds: " + "; ".join(parts) + ". "
             "This is evidence on our generated data at this budget, not on D4RL's."
         )
+    return lines
+
+
+# -- policy-level references (issue 44 item 2, docs/design.md §5.6) -------------------------
+BC_STAGE = "train-bc"
+BC = "BC"  # behaviour cloning on the same data for the same steps, seeds
+MEDIUM = "medium policy"  # the SAC policy the dataset's run stopped at, one evaluation
+REFERENCE_NAMES = {BC: "BC", MEDIUM: "the medium policy"}  # in sentences
+
+
+def bc_rows(artifacts) -> pd.DataFrame:
+    """One row per train-bc artifact: node, dataset (``env-level``), seed, score (the manifest's
+    ``final_score``), key."""
+    rows = []
+    for node, ref in artifacts.items():
+        if ref.stage != BC_STAGE:
+            continue
+        data = ref.manifest.get("dataset") or {}
+        rows.append(
+            {
+                "node": node,
+                "dataset": f"{data.get('env')}-{data.get('level')}",
+                "seed": ref.manifest["params"]["seed"],
+                "score": ref.manifest["metrics"].get("final_score"),
+                "key": ref.key,
+            }
+        )
+    return pd.DataFrame(rows, columns=["node", "dataset", "seed", "score", "key"])
+
+
+def medium_policies(found) -> dict[str, dict]:
+    """dataset -> {score, episodes, sac}: the medium policy's normalised score as any found
+    artifact's dataset manifest records it (``behaviour.medium_eval_score``), and the episodes
+    of that evaluation (the SAC run's ``online.eval_episodes``, where a found train-sac-online
+    record has the run's key; None where none does)."""
+    refs = [r for target in found.values() for r in target.values()]
+    sac = {r.key: r for r in refs if r.stage == "train-sac-online"}
+    out: dict[str, dict] = {}
+    for ref in refs:
+        data = ref.manifest.get("dataset") or {}
+        behaviour = data.get("behaviour") or {}
+        score = behaviour.get("medium_eval_score")
+        dataset = f"{data.get('env')}-{data.get('level')}"
+        if score is None or dataset in out:
+            continue
+        run = sac.get(behaviour.get("sac"))
+        online = ((run.manifest.get("params") or {}).get("online") or {}) if run else {}
+        out[dataset] = {
+            "score": float(score),
+            "episodes": online.get("eval_episodes"),
+            "sac": behaviour.get("sac"),
+        }
+    return out
+
+
+def reference_numbers(bc: pd.DataFrame, medium: dict[str, dict]) -> dict:
+    """dataset -> {BC: {mean, std, seeds}, medium policy: {score, episodes}} (None where not
+    built or not recorded)."""
+    out = {}
+    for dataset in paper.DATASETS:
+        scores = bc[bc.dataset == dataset].dropna(subset=["score"]).score.to_numpy(float)
+        m = medium.get(dataset)
+        out[dataset] = {
+            BC: {
+                "mean": rounded(scores.mean()) if len(scores) else None,
+                "std": rounded(scores.std(ddof=1)) if len(scores) > 1 else None,
+                "seeds": len(scores),
+            },
+            MEDIUM: {"score": rounded(m["score"]), "episodes": m["episodes"]} if m else None,
+        }
+    return out
+
+
+def _medium_cell(cell: dict | None) -> str | None:
+    """ "81.3 (5 episodes)", the score alone where the episodes are not recorded, or None."""
+    if cell is None:
+        return None
+    episodes = f" ({cell['episodes']} episodes)" if cell["episodes"] else ""
+    return f"{fmt(cell['score'])}{episodes}"
+
+
+def _reference_pairs(
+    runs: pd.DataFrame, bc: pd.DataFrame | None, medium: dict[str, dict]
+) -> list[tuple[str, str, str, np.ndarray, np.ndarray]]:
+    """(dataset, method name, reference, its scores, the reference's): each method with at
+    least 2 seeds against BC's scores (at least 2 seeds) and the medium policy's score (one
+    known value)."""
+    pairs = []
+    for dataset in paper.DATASETS:
+        rows = runs[runs.dataset == dataset].dropna(subset=["score"])
+        theirs = np.array([])
+        if bc is not None and not bc.empty:
+            theirs = bc[bc.dataset == dataset].dropna(subset=["score"]).score.to_numpy(float)
+        known = medium.get(dataset)
+        for method in METHOD_NAMES:
+            scores = rows[rows.method == method].score.to_numpy(float)
+            if len(scores) < 2:
+                continue
+            if len(theirs) >= 2:
+                pairs.append((dataset, METHOD_NAMES[method], BC, scores, theirs))
+            if known is not None:
+                base = np.array([known["score"]])
+                pairs.append((dataset, METHOD_NAMES[method], MEDIUM, scores, base))
+    return pairs
+
+
+def reference_sentences(verdicts: dict, references: dict) -> list[str]:
+    """One sentence per dataset: what each method's scores support against BC and against the
+    medium policy, each by name (the family's verdict beside the comparison's own interval)."""
+    words = {
+        "holds": "scores above {}",
+        "does not hold": "scores below {}",
+        "inconclusive": "inconclusive against {}",
+    }
+    lines = []
+    for dataset, methods in verdicts.items():
+        ref = references[dataset]
+        known = []
+        if ref[BC]["mean"] is not None:
+            spread = f" ± {fmt(ref[BC]['std'])}" if ref[BC]["std"] is not None else ""
+            known.append(f"BC {fmt(ref[BC]['mean'])}{spread} over {ref[BC]['seeds']} seeds")
+        if ref[MEDIUM] is not None:
+            episodes = ref[MEDIUM]["episodes"]
+            of = f"one evaluation of {episodes} episodes" if episodes else "one evaluation"
+            known.append(f"medium policy {fmt(ref[MEDIUM]['score'])}, {of}")
+        parts = []
+        for name, against in methods.items():
+            for reference, v in against.items():
+                seeds = v["seeds"] if isinstance(v["seeds"], int) else v["seeds"][0]
+                parts.append(
+                    f"{name} {words[v['verdict']].format(REFERENCE_NAMES[reference])} "
+                    f"({v['difference']:+.1f}, 95 % interval [{v['low']:+.1f}, "
+                    f"{v['high']:+.1f}], {seeds} seeds{_not_under_holm(v)})"
+                )
+        lines.append(f"- **{dataset}** ({'; '.join(known)}): " + "; ".join(parts) + ".")
     return lines
 
 
