@@ -328,6 +328,7 @@ REPORT_TARGETS = {
     "table2": ("train-policy",),
     "references": ("train-bc",),  # Table 2's BC reference (docs/design.md §5.6)
     "readings-halfcheetah": ("train-policy",),
+    "mechanism": ("train-policy",),  # does ℓ see the model's error (docs/design.md §6.4c)
     "readings-hopper": ("train-policy",),
     "table5": ("sweep-table",),
     "table44": ("sweep-table",),

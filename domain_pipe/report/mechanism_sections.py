@@ -202,8 +202,9 @@ def control_summary(report: dict) -> list[dict]:
         values = [c["spearman"] for c in cells if c["spearman"] is not None]
         mean = float(np.mean(values)) if values else None
         twin = null.get(key[:3])
-        ranks = (
+        ranks = (  # the rule's: 2 seeds at least, a mean ≥ RANKS_AT, a quiet null twin
             key[3] > 0
+            and len(values) >= 2
             and mean is not None
             and mean >= RANKS_AT
             and twin is not None
@@ -345,7 +346,7 @@ def mechanism_section(ctx: ReportContext) -> Section:
         "model pair in ℓ's place; the probe, the paired test and the control grid ask whether ℓ "
         "sees the error (docs/design.md §6.4c).",
         "",
-        *(to_markdown(t) for t in tables),
+        *(part for t in tables for part in (to_markdown(t), "")),
         f"**Conclusion (rule {number} of docs/design.md §6.4c, declared before the runs):** "
         f"{conclusion}.",
         ctx.missing_note(TARGET),
