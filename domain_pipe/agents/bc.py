@@ -19,39 +19,12 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
+from domain_pipe.agents.bc_config import BCConfig
 from domain_pipe.agents.evaluation import evaluate_policy, evaluation_seeds
 from domain_pipe.agents.trainer import EvalLog
 from domain_pipe.core.layers import linear_init_
 from domain_pipe.data.batch import TransitionBatch
-from domain_pipe.data.checks import require_all_positive, require_positive
 from domain_pipe.data.scores import normalized_score
-
-
-@dataclass(frozen=True)
-class BCConfig:
-    """Network, optimiser and schedule of one behaviour-cloning run (seed and device are
-    arguments of the run). The schedule fields carry ModelBasedConfig's names and defaults, so
-    a profile's and ``--set method.*`` values read the same for both stages."""
-
-    hidden: tuple[int, ...] = (256, 256)  # hidden widths of the policy MLP (ReLU; SAC's actor's)
-    lr: float = 1e-3  # Adam learning rate of the MSE regression
-    batch_size: int = 256  # dataset rows per gradient step, drawn uniformly with replacement
-    total_steps: int = 1_000_000  # gradient steps (train-policy's budget)
-    eval_every: int = 1000  # gradient steps between evaluations (one epoch)
-    eval_episodes: int = 10  # deterministic episodes per evaluation
-    score_last_evals: int = 5  # final score = mean normalised score of the last evaluations
-
-    def __post_init__(self) -> None:
-        require_all_positive(self, "hidden")
-        require_positive(
-            self,
-            "lr",
-            "batch_size",
-            "total_steps",
-            "eval_every",
-            "eval_episodes",
-            "score_last_evals",
-        )
 
 
 class BCActor(nn.Module):

@@ -190,6 +190,12 @@ def plan_target(
     cell_nodes = [p for p in taken if p.node not in upstream]
     in_cells = {p.node for p in cell_nodes}
     chain = [p for p in plan if p.node not in in_cells and p is not table]
+    beyond = [p.node for p in chain if in_cells & set(p.inputs.values())]
+    if beyond:  # e.g. toy: its figures read the runs its toy-omega node collects
+        raise UserError(
+            f"{target} is not a named grid: {', '.join(beyond)} read(s) its cells; build it "
+            f"with `domain-pipe repro {target}`"
+        )
     cells: list[Cell] = []
     position: dict[str, int] = {}  # cell node -> index of the cell with its key (built once)
     by_key: dict[str, int] = {}

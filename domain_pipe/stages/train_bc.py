@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from domain_pipe.agents.bc import BCConfig
+from domain_pipe.agents.bc_config import BCConfig
 from domain_pipe.core.errors import UserError
 from domain_pipe.data.checks import require_nonnegative
 from domain_pipe.data.scores import normalized_score

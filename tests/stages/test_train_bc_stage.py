@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from domain_pipe.agents.bc import BCConfig
+from domain_pipe.agents.bc_config import BCConfig
 from domain_pipe.stages.train_bc import STAGE, TrainBCParams, summarise
 from domain_pipe.store.stage import ParamError
 
