@@ -367,6 +367,16 @@ nodes:
     inputs: {dataset: "{env}-{level}", model: "model-lr1e-4-{env}-{level}-s{seed}"}
     params: {seed: "{seed}", method: {algo: domain}}
 
+  # Rule 1's next step (issue 43, docs/design.md §6.4c): DOMAIN (its default reading) with the
+  # discriminators' input noise off, the setting under which the control grid's discriminators
+  # rank an injected error of our model's size on hopper; 3 seeds, measured before any default
+  # changes (the paper-literal 0.1 stays the default until then).
+  noise0-domain-{env}-{level}-s{seed}:
+    foreach: {env: [hopper], level: [medium-replay], seed: [0, 1, 2, 3, 4]}
+    stage: train-policy
+    inputs: {dataset: "{env}-{level}", model: "model-{env}-{level}-s{seed}"}
+    params: {seed: "{seed}", method: {algo: domain, disc_noise: 0}}
+
   # Behaviour cloning on the same data for the same steps, a policy-level reference of Table 2
   # (issue 44 item 2, docs/design.md §5.6): no model. Not named t2-*: Table 2's globs take
   # train-policy nodes; the report reads these through the references target.
@@ -490,6 +500,11 @@ targets:
               "readings-halfcheetah-medium-replay-state-s2", "t2-domain-halfcheetah-medium-replay-s0",
               "t2-domain-hopper-medium-replay-s0", "worse-model-domain-halfcheetah-medium-replay-s0"]
   evidence: [evidence-halfcheetah, evidence-readings, evidence-hopper]
+  # rule 1's runs (issue 43): DOMAIN without input noise beside the default DOMAIN runs on
+  # hopper-medium-replay, seeds 0-2 (two more hopper models, about 1.3 core-hours at bf16)
+  mechanism-noise0: ["noise0-domain-hopper-medium-replay-s0", "noise0-domain-hopper-medium-replay-s1",
+                     "noise0-domain-hopper-medium-replay-s2", "t2-domain-hopper-medium-replay-s0",
+                     "t2-domain-hopper-medium-replay-s1", "t2-domain-hopper-medium-replay-s2"]
   # Table 2's policy-level references on the evidence's datasets (issue 44 item 2): BC seeds
   # 0-2 on halfcheetah- and hopper-medium-replay (the medium policy's score is in each dataset's
   # manifest, built by evidence-data); smoke: seed 0 on hopper-medium-replay
