@@ -500,11 +500,12 @@ targets:
               "readings-halfcheetah-medium-replay-state-s2", "t2-domain-halfcheetah-medium-replay-s0",
               "t2-domain-hopper-medium-replay-s0", "worse-model-domain-halfcheetah-medium-replay-s0"]
   evidence: [evidence-halfcheetah, evidence-readings, evidence-hopper]
-  # rule 1's runs (issue 43): DOMAIN without input noise beside the default DOMAIN runs on
-  # hopper-medium-replay, seeds 0-2 (two more hopper models, about 1.3 core-hours at bf16)
+  # rule 1's runs (issue 43): DOMAIN without input noise on hopper-medium-replay, seeds 0-2
+  # (two more hopper models; about 1 core-hour at bf16), read beside the default DOMAIN runs
+  # of evidence-hopper (the same seeds' models; t2-domain-hopper-medium-replay-s0 is the
+  # paired test's). `repro evidence-hopper` rebuilds those too.
   mechanism-noise0: ["noise0-domain-hopper-medium-replay-s0", "noise0-domain-hopper-medium-replay-s1",
-                     "noise0-domain-hopper-medium-replay-s2", "t2-domain-hopper-medium-replay-s0",
-                     "t2-domain-hopper-medium-replay-s1", "t2-domain-hopper-medium-replay-s2"]
+                     "noise0-domain-hopper-medium-replay-s2", "t2-domain-hopper-medium-replay-s0"]
   # Table 2's policy-level references on the evidence's datasets (issue 44 item 2): BC seeds
   # 0-2 on halfcheetah- and hopper-medium-replay (the medium policy's score is in each dataset's
   # manifest, built by evidence-data); smoke: seed 0 on hopper-medium-replay
