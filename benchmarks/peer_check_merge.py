@@ -7,9 +7,9 @@ import json
 from pathlib import Path
 
 from peer_check_report import by_step, print_final, print_table, to_bundle, write_outputs
-from peer_check_settings import CheckError, KitSettings
+from peer_check_settings import CheckError, KitSettings, check_name
 
-MERGED_SAME = ("algo", "profile", "steps", "eval_every", "eval_episodes")  # must agree to merge
+MERGED_SAME = ("algo", "settings", "profile", "steps", "eval_every", "eval_episodes")  # must agree to merge
 
 
 def _data_of(part: dict) -> dict:
@@ -56,4 +56,5 @@ def merge(paths: list[Path], out: Path, json_out: Path | None, bundle: Path | No
     settings = KitSettings(**first["kit"]["settings"])
     json_path = write_outputs(merged, out, json_out, seeds, settings)
     if bundle:
-        to_bundle(bundle, json_path, out, first["algo"], first["dataset"]["name"])
+        name = check_name(first["algo"], first["dataset"]["name"], first.get("settings", "kit"))
+        to_bundle(bundle, json_path, out, name)

@@ -1,5 +1,5 @@
 """Peer check (``peer_check.py``): our side. ``train-policy`` through the in-process CLI at
-Kit's suggested H and weight, its curve, params, model and dataset read from the store, and
+Kit's suggested H and weight or at the evidence's settings, its curve, params, model and dataset read from the store, and
 Kit's schedule mapped from ours (``kit_settings``)."""
 
 from __future__ import annotations
@@ -13,7 +13,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from peer_check_settings import (
+    KIT_ROLLOUT_BATCH,
     KIT_SUGGESTED,
+    KIT_WEIGHT,
     OUR_WEIGHT,
     CheckError,
     Curve,
@@ -79,15 +81,17 @@ def ensure_dataset(args: argparse.Namespace) -> None:
 
 
 def run_ours(args: argparse.Namespace, seed: int) -> OurRun:
-    """Our COMBO or MOPO, one seed, through the CLI, at Kit's suggested H and weight for the
-    dataset (``KIT_SUGGESTED``; a --set of the same field wins); its curve, params, model and
-    dataset."""
+    """Our COMBO or MOPO, one seed, through the CLI: under ``--settings kit`` at Kit's
+    suggested H and weight for the dataset (``KIT_SUGGESTED``; a --set of the same field
+    wins), under ``--settings evidence`` as the evidence runs it (no --set: the key of the
+    graph's ``t2-ALGO-DATASET-sSEED`` node); its curve, params, model and dataset."""
     from domain_pipe.store.store import Store
 
-    horizon, weight = KIT_SUGGESTED[(args.algo, args.dataset)]
     argv = ["train-policy", "--dataset", args.dataset, "--algo", args.algo, "--seed", str(seed)]
-    argv += ["--set", f"method.rollout_length={horizon}"]
-    argv += ["--set", f"method.{OUR_WEIGHT[args.algo]}={weight}"]
+    if args.settings == "kit":
+        horizon, weight = KIT_SUGGESTED[(args.algo, args.dataset)]
+        argv += ["--set", f"method.rollout_length={horizon}"]
+        argv += ["--set", f"method.{OUR_WEIGHT[args.algo]}={weight}"]
     argv += store_args(args) + ["--threads", str(args.threads), "--device", args.device]
     argv += (["--steps", str(args.steps)] if args.steps else []) + ["--json"]
     for assignment in args.set or []:
@@ -124,9 +128,20 @@ def read_our_curve(path: Path) -> Curve:
 
 
 def kit_settings(args: argparse.Namespace, runs: list[OurRun]) -> KitSettings:
-    """Kit's schedule from ours (step_per_epoch = eval_every, epoch = steps // eval_every)."""
+    """Kit's schedule from ours (step_per_epoch = eval_every, epoch = steps // eval_every);
+    under ``--settings evidence`` also ours's H, weight and rollout batch (an explicit
+    --kit-rollout-batch wins), else Kit's suggested H and weight and its 50 000."""
     methods = [r.params["method"] for r in runs]
     schedule = {(m["total_steps"], m["eval_every"], m["eval_episodes"]) for m in methods}
+    fields = kit_defaults(args.algo, args.dataset)
+    rollout_batch = args.kit_rollout_batch or KIT_ROLLOUT_BATCH
+    if args.settings == "evidence":
+        ran = {(m["rollout_length"], m[OUR_WEIGHT[args.algo]], m["rollout_batch"]) for m in methods}
+        if len(ran) != 1:
+            raise CheckError(f"our seeds ran different H, weight or rollout batch: {sorted(ran)}")
+        horizon, weight, batch = ran.pop()
+        fields |= {"rollout_length": horizon, KIT_WEIGHT[args.algo]: weight}
+        rollout_batch = args.kit_rollout_batch or batch
     if len(schedule) != 1 or len({r.dataset_key for r in runs}) != 1:
         raise CheckError(f"our seeds ran different schedules or datasets: {sorted(schedule)}")
     total, every, episodes = schedule.pop()
@@ -141,12 +156,12 @@ def kit_settings(args: argparse.Namespace, runs: list[OurRun]) -> KitSettings:
     return KitSettings(
         algo=args.algo,
         dataset=args.dataset,
-        **kit_defaults(args.algo, args.dataset),
+        **fields,
         epoch=total // every,
         step_per_epoch=every,
         eval_episodes=episodes,
         lr_schedule=args.kit_lr_schedule,
         dynamics_max_epochs=args.dynamics_max_epochs,
-        rollout_batch_size=args.kit_rollout_batch,
+        rollout_batch_size=rollout_batch,
         rollout_freq=args.kit_rollout_freq,
     )

@@ -311,11 +311,12 @@ def write_outputs(
     return json_path
 
 
-def to_bundle(bundle: Path, json_path: Path, png: Path, algo: str, dataset: str) -> None:
-    """The check's JSON and PNG into a results bundle, as ``peer-checks/ALGO-DATASET.*``
+def to_bundle(bundle: Path, json_path: Path, png: Path, name: str) -> None:
+    """The check's JSON and PNG into a results bundle, as ``peer-checks/NAME.*`` (NAME:
+    ``check_name``, ALGO-DATASET[-evidence])
     (``report --results BUNDLE`` shows them: ``domain_pipe/report/peer_checks.py``); a new
-    directory becomes a bundle. A later check of the same algorithm and dataset (a merge of
-    more seeds) replaces the earlier one."""
+    directory becomes a bundle. A later check of the same name (a merge of more seeds)
+    replaces the earlier one."""
     from domain_pipe.core.errors import UserError
     from domain_pipe.orchestration import results
     from domain_pipe.report.peer_checks import PEER_DIR
@@ -328,5 +329,5 @@ def to_bundle(bundle: Path, json_path: Path, png: Path, algo: str, dataset: str)
     if not (bundle / results.INDEX).is_file():
         results.write_index(bundle)
     for src, suffix in ((json_path, ".json"), (png, ".png")):
-        shutil.copyfile(src, bundle / PEER_DIR / f"{algo}-{dataset}{suffix}")
-    print(f"added to the results bundle {bundle}: {PEER_DIR}/{algo}-{dataset}.json and .png")
+        shutil.copyfile(src, bundle / PEER_DIR / f"{name}{suffix}")
+    print(f"added to the results bundle {bundle}: {PEER_DIR}/{name}.json and .png")

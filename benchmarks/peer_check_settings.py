@@ -1,6 +1,6 @@
 """Peer check (``peer_check.py``): what both sides agree on. Kit's commit and mirror, the two
 algorithms and datasets, Kit's suggested H and weight per dataset (``KIT_SUGGESTED``, given to
-both sides), ``KitSettings`` (Kit's run script's defaults) and the one-line ``CheckError``."""
+both sides under ``--settings kit``), ``KitSettings`` (Kit's run script's defaults) and the one-line ``CheckError``."""
 
 from __future__ import annotations
 
@@ -23,6 +23,11 @@ KIT_SUGGESTED = {
     ("mopo", "halfcheetah-medium-replay"): (5, 0.5),
 }
 OUR_WEIGHT = {"combo": "cql_lambda", "mopo": "mopo_penalty"}  # our field for the weight
+KIT_WEIGHT = {"combo": "cql_weight", "mopo": "penalty_coef"}  # Kit's field for it
+# kit: Kit's suggested H and weight given to both sides (issue 33); evidence: ours exactly as
+# the evidence ran it, its H, weight and rollout batch given to Kit (issue 44, design §5.3)
+SETTINGS = ("kit", "evidence")
+KIT_ROLLOUT_BATCH = 50_000  # run_combo.py's and run_mopo.py's
 KIT_OUTPUTS = {  # run_combo.py's output_config without "tb" (nothing to write it with)
     "consoleout_backup": "stdout",
     "policy_training_progress": "csv",
@@ -99,6 +104,12 @@ class KitSettings:
     def task(self) -> str:
         """Kit's task name (it picks its termination function by it)."""
         return f"{self.dataset}-v2"
+
+
+def check_name(algo: str, dataset: str, settings: str = "kit") -> str:
+    """The check's name in a bundle and in the report: ALGO-DATASET at Kit's suggested
+    settings, ALGO-DATASET-evidence at the evidence's."""
+    return f"{algo}-{dataset}" + ("" if settings == "kit" else f"-{settings}")
 
 
 def kit_defaults(algo: str, dataset: str) -> dict:

@@ -272,6 +272,46 @@ def test_peer_check_gives_both_sides_kits_suggested_h_and_weight_per_algo_and_da
     assert args.out == Path("docs/peer-check-mopo-halfcheetah-medium-replay.png")
 
 
+def test_peer_check_at_the_evidences_settings_gives_kit_ours_h_weight_and_rollout_batch(
+    monkeypatch,
+) -> None:
+    """--settings evidence: ours runs with no --set (the evidence's own run, its key the
+    graph node's) and Kit gets what ours ran (H, c, rollout batch) with ours's schedule; the
+    default (kit) forces Kit's suggested H and c on ours and keeps Kit's 50 000 rollouts."""
+    import sys
+
+    check = _peer_check()
+    ours_module = sys.modules["peer_check_ours"]
+    seen: list[list[str]] = []
+
+    def fake_cli(argv):
+        seen.append(argv)
+        raise check["CheckError"]("stop here")
+
+    monkeypatch.setattr(ours_module, "run_cli", fake_cli)
+    for settings in ("kit", "evidence"):
+        args = check["parse_args"](["--algo", "mopo", "--settings", settings])
+        with pytest.raises(check["CheckError"]):
+            check["run_ours"](args, 0)
+    assert "method.mopo_penalty=2.5" in seen[0] and "--set" not in seen[1]
+    assert args.out == Path("docs/peer-check-mopo-hopper-medium-replay-evidence.png")
+
+    method = {"total_steps": 16000, "eval_every": 1000, "eval_episodes": 5,
+              "rollout_length": 5, "mopo_penalty": 1.0, "rollout_batch": 5000}  # fmt: skip
+
+    def run(seed, **changed):
+        return check["OurRun"](seed, "k", False, [], {"method": method | changed}, {}, Path("d"),
+                               "dk", {}, None)  # fmt: skip
+
+    evidence = check["kit_settings"](args, [run(0), run(1)])
+    assert (evidence.rollout_length, evidence.penalty_coef, evidence.rollout_batch_size) == (5, 1.0, 5000)
+    assert (evidence.epoch, evidence.step_per_epoch, evidence.eval_episodes) == (16, 1000, 5)
+    kit = check["kit_settings"](check["parse_args"](["--algo", "mopo"]), [run(0)])
+    assert (kit.penalty_coef, kit.rollout_batch_size) == (2.5, 50_000)
+    with pytest.raises(check["CheckError"], match="different H, weight or rollout batch"):
+        check["kit_settings"](args, [run(0), run(1, mopo_penalty=2.0)])
+
+
 def test_peer_check_without_a_kit_checkout_is_one_line_and_exit_2(tmp_path, capsys) -> None:
     main = _peer_check()["main"]
     code = main(["--algo", "mopo", "--kit", str(tmp_path / "none"), "--store", str(tmp_path)])

@@ -329,6 +329,7 @@ REPORT_TARGETS = {
     "references": ("train-bc",),  # Table 2's BC reference (docs/design.md §5.6)
     "readings-halfcheetah": ("train-policy",),
     "mechanism": ("train-policy",),  # does ℓ see the model's error (docs/design.md §6.4c)
+    "mechanism-noise0": ("train-policy",),  # rule 1's next step: DOMAIN with disc_noise 0
     "readings-hopper": ("train-policy",),
     "table5": ("sweep-table",),
     "table44": ("sweep-table",),

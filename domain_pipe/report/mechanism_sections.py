@@ -16,7 +16,9 @@ discriminators. Four measurements answer whether it can, each read here:
 
 The two benchmarks are not artifacts: their JSON files travel in a results bundle's
 ``mechanism-checks/`` folder (``ReportContext.checks``). The conclusion is the rule of §6.4c,
-declared before the runs, applied by ``decide``.
+declared before the runs, applied by ``decide``. Rule 1's next step (target
+``mechanism-noise0``: DOMAIN with ``disc_noise: 0`` beside the default DOMAIN runs of the same
+dataset and seeds) is read by ``noise0_decision``, by its own rule declared before its runs.
 """
 
 from __future__ import annotations
@@ -42,6 +44,11 @@ EQUIVALENCE_MARGIN = 3.0  # normalised points (TOST), declared in §6.4c before 
 RANKS_AT = 0.3  # a control cell ranks: Spearman(ℓ, u) mean over seeds at least this…
 NULL_BELOW = 0.15  # …and its σ = 0 twin's |mean| under this (§6.4c's rule)
 OURS = (1, "raw", 0.1)  # (layers, inputs, noise) of the engine's discriminators (cpu profile)
+NOISE0_TARGET = "mechanism-noise0"  # rule 1's next step: DOMAIN with disc_noise 0 (§6.4c)
+NOISE0_PREFIX = "noise0-domain-"  # its nodes: noise0-domain-ENV-LEVEL-sSEED
+DEFAULT_PREFIX = "t2-domain-"  # the default DOMAIN run of the same dataset and seed
+NOISE0_SEES_AT = 0.10  # "ℓ sees the error in the runs": mean probe Spearman at least this…
+NOISE0_LEVEL = 0.90  # …and "not worse": Welch's 90 % interval of noise 0 − default above −margin
 
 # graph node prefixes of the target's runs -> what they are (stages.yaml: mechanism)
 ROLES = (
@@ -303,6 +310,133 @@ def decide(oracle: dict, grids: dict[str, dict], paired: list[dict]) -> tuple[in
     return 4, f"undecided at this budget: {why}"
 
 
+# -- rule 1's next step ---------------------------------------------------------------------
+def noise0_pairs(found: Mapping[str, Mapping[str, ArtifactRef]]) -> tuple[dict, dict]:
+    """({seed: run}, {seed: run}): the noise-0 DOMAIN runs of ``mechanism-noise0`` and, for
+    each, the default DOMAIN run of its dataset and seed (node ``t2-domain-ENV-LEVEL-sSEED``),
+    wherever a report target found it (the evidence's bundle holds seeds 0-2)."""
+    every = {node: ref for nodes in found.values() for node, ref in nodes.items()}
+    noise0, default = {}, {}
+    for node, ref in found.get(NOISE0_TARGET, {}).items():
+        if node.startswith(NOISE0_PREFIX) and ref.stage == "train-policy":
+            seed = int(ref.manifest["params"]["seed"])
+            noise0[seed] = ref
+            twin = every.get(DEFAULT_PREFIX + node[len(NOISE0_PREFIX):])
+            if twin is not None:
+                default[seed] = twin
+    return noise0, default
+
+
+def noise0_decision(noise0: Mapping[int, ArtifactRef], default: Mapping[int, ArtifactRef],
+                    paired: list[dict]) -> dict:  # fmt: skip
+    """§6.4c's rule for rule 1's next step, as declared: (A) ℓ sees the error in the runs
+    (the noise-0 seed-0 run's paired AUC with its DeLong interval above 0.5, and the mean over
+    the noise-0 runs of the probe's Spearman(ℓ, true error) ≥ NOISE0_SEES_AT); (B) not worse
+    (noise 0 − default, Welch's 90 % interval above −EQUIVALENCE_MARGIN). A and B: adopt;
+    A alone: keep, it sees the error; not A: keep, it does not. Needs 2 seeds a side."""
+    scores = {
+        "DOMAIN (noise 0.1, default)": {s: _score(r) for s, r in sorted(default.items())},
+        "DOMAIN (noise 0)": {s: _score(r) for s, r in sorted(noise0.items())},
+    }
+    spearman = {s: probe_row(r)["spearman_ell"] for s, r in sorted(noise0.items())}
+    seed0 = noise0.get(0)
+    report = next((p for p in paired if seed0 is not None and p["run"] == seed0.key), None)
+    out: dict = {"scores": scores, "spearman_ell": spearman, "paired_auc": None,
+                 "paired_low": None, "decision": "not built"}  # fmt: skip
+    if report is not None:
+        out["paired_auc"], out["paired_low"] = rounded(report["auc"], 3), _auc_low(report)
+    if min(len(noise0), len(default)) < 2:
+        out["text"] = "not built: it needs 2 seeds a side (3 planned)"
+        return out
+    a = np.array(list(scores["DOMAIN (noise 0)"].values()))
+    b = np.array(list(scores["DOMAIN (noise 0.1, default)"].values()))
+    low95, high95 = difference_interval(a, b)
+    low90, high90 = difference_interval(a, b, level=NOISE0_LEVEL)
+    values = [v for v in spearman.values() if v is not None]
+    mean_spearman = float(np.mean(values)) if values else None
+    sees = (
+        out["paired_low"] is not None
+        and out["paired_low"] > 0.5
+        and mean_spearman is not None
+        and mean_spearman >= NOISE0_SEES_AT
+    )
+    not_worse = low90 > -EQUIVALENCE_MARGIN
+    out |= {
+        "difference": rounded(a.mean() - b.mean()),
+        "interval_95": [rounded(low95), rounded(high95)],
+        "interval_90": [rounded(low90), rounded(high90)],
+        "spearman_mean": rounded(mean_spearman, 3),
+        "sees": bool(sees),
+        "not_worse": bool(not_worse),
+        "decision": "adopt" if sees and not_worse else ("keep: sees" if sees else "keep: blind"),
+    }
+    auc = "no paired test" if report is None else (
+        f"paired AUC {report['auc']:.3f} (DeLong low {out['paired_low']:.3f})"
+    )  # fmt: skip
+    seen = (
+        f"{auc}, mean Spearman(ℓ, true error) {mean_spearman:+.3f} over {len(values)} runs"
+        if mean_spearman is not None
+        else auc
+    )
+    gap = (
+        f"noise 0 − default {out['difference']:+.1f} (90 % [{low90:+.1f}, {high90:+.1f}], "
+        f"95 % [{low95:+.1f}, {high95:+.1f}], {len(a)} and {len(b)} seeds)"
+    )
+    if sees and not_worse:
+        out["text"] = (
+            f"adopt: without input noise ℓ sees the error in the runs ({seen}) and the score is "
+            f"not worse ({gap}, above −{EQUIVALENCE_MARGIN:g}): `disc_noise: 0` becomes the "
+            "default, 0.1 stays selectable"
+        )
+    elif sees:
+        out["text"] = (
+            f"keep 0.1: without input noise ℓ sees the error in the runs ({seen}), but the "
+            f"score is not shown not worse ({gap}: its 90 % interval reaches "
+            f"−{EQUIVALENCE_MARGIN:g})"
+        )
+    else:
+        out["text"] = (
+            f"keep 0.1: the grid's setting did not make ℓ see the error in the runs ({seen}; "
+            f"the rule needs the AUC's interval above 0.5 and a mean ≥ {NOISE0_SEES_AT:g}); "
+            f"score {gap}"
+        )
+    return out
+
+
+def _noise0_table(n0: dict) -> Table:
+    seeds = sorted({s for by_seed in n0["scores"].values() for s in by_seed})
+    rows = [
+        [role, *(rounded(by_seed.get(s)) for s in seeds), _mean_sd(list(by_seed.values()))]
+        for role, by_seed in n0["scores"].items()
+    ]
+    rows.append(
+        ["Spearman(ℓ, true error), noise 0", *(n0["spearman_ell"].get(s) for s in seeds),
+         "" if n0.get("spearman_mean") is None else f"{n0['spearman_mean']:+.3f}"]
+    )  # fmt: skip
+    if n0.get("interval_90"):
+        (l90, h90), (l95, h95) = n0["interval_90"], n0["interval_95"]
+        rows.append(
+            ["noise 0 − default", *([""] * len(seeds)),
+             f"{n0['difference']:+.1f} [90 %: {l90:+.1f}, {h90:+.1f}; 95 %: {l95:+.1f}, {h95:+.1f}]"]
+        )  # fmt: skip
+    return Table(
+        "mechanism-noise0",
+        ["hopper-medium-replay", *(f"seed {s}" for s in seeds), "mean ± sd / difference"],
+        rows,
+        [
+            "DOMAIN (default reading, the paper's H and λ, 16k steps) with the discriminators' "
+            "input noise off, beside the default DOMAIN runs on the same seeds' models. "
+            "Spearman: the probe's, over each run's trained records. The rule (§6.4c, declared "
+            f"before the runs): adopt when the seed-0 paired AUC's DeLong interval is above 0.5, "
+            f"the mean Spearman ≥ {NOISE0_SEES_AT:g} and the 90 % interval of the difference is "
+            f"above −{EQUIVALENCE_MARGIN:g}."
+        ],
+        title="Rule 1's next step: DOMAIN without input noise",
+        tex=False,  # not a table of the paper: README and results.json only
+        digits=2,
+    )
+
+
 def _auc_low(report: dict) -> float | None:
     interval = report.get("auc_ci_delong")
     return float(interval[0]) if interval else None
@@ -335,7 +469,10 @@ def mechanism_section(ctx: ReportContext) -> Section:
         grid["files"].append(report["file"])
         grid["our_sigma"] = nearest_sigma({r["sigma"] for r in grid["rows"]}, sigma_of.get(dataset))
     number, conclusion = decide(oracle, grids, checks["paired"])
+    noise0, default = noise0_pairs(ctx.found)
+    n0 = noise0_decision(noise0, default, checks["paired"])
     run_of = {ref.key: (role, _dataset(ref)) for role, ref in runs}
+    run_of |= {ref.key: ("DOMAIN, noise 0", _dataset(ref)) for ref in noise0.values()}
     tables = [_oracle_table(oracle), _probe_table(probes)]
     if checks["paired"]:
         tables.append(_paired_table(checks["paired"], run_of))
@@ -349,8 +486,13 @@ def mechanism_section(ctx: ReportContext) -> Section:
         *(part for t in tables for part in (to_markdown(t), "")),
         f"**Conclusion (rule {number} of docs/design.md §6.4c, declared before the runs):** "
         f"{conclusion}.",
+        "",
+        *((to_markdown(_noise0_table(n0)), "") if noise0 else ()),
+        "**Rule 1's next step (DOMAIN with `disc_noise: 0`, its rule declared in §6.4c before "
+        f"its runs):** {n0['text']}.",
         ctx.missing_note(TARGET),
-        artifact_list(ref for _, ref in runs),
+        ctx.missing_note(NOISE0_TARGET),
+        artifact_list([*(ref for _, ref in runs), *noise0.values(), *default.values()]),
     ]
     numbers = {
         "oracle": oracle,
@@ -358,9 +500,13 @@ def mechanism_section(ctx: ReportContext) -> Section:
         "paired": [_paired_numbers(p) for p in checks["paired"]],
         "grids": grids,
         "conclusion": {"rule": number, "text": conclusion},
+        "noise0": n0,
     }
     built = bool(runs) or bool(checks["paired"]) or bool(checks["control"])
-    return Section(TITLE, "\n".join(md), tables, numbers, {"keys": [r.key for _, r in runs]}, built)
+    if noise0:
+        tables.append(_noise0_table(n0))
+    keys = [r.key for _, r in runs] + [r.key for r in [*noise0.values(), *default.values()]]
+    return Section(TITLE, "\n".join(md), tables, numbers, {"keys": keys}, built or bool(noise0))
 
 
 TITLE = "Does ℓ see the model's error? (docs/design.md §6.4c)"

@@ -210,6 +210,62 @@ def test_the_section_shows_the_runs_checks_and_conclusion(tmp_path) -> None:
     assert [p["records"] for p in section.numbers["probes"]] == [2, 2, 2]
 
 
+def _noise0_found(tmp: Path, noise0, default, spearman) -> dict:
+    """mechanism-noise0's runs (hopper) and the default runs as the evidence target finds them."""
+    records = [{"true_error_spearman": spearman, "true_error_mean": 0.23, "probe_disc_step": d}
+               for d in (0, 1000)]  # fmt: skip
+    found: dict = {"mechanism-noise0": {}, "evidence": {}}
+    for seed, (x, y) in enumerate(zip(noise0, default)):
+        node = f"noise0-domain-hopper-medium-replay-s{seed}"
+        found["mechanism-noise0"][node] = _run(tmp, node, seed, x, "hopper", records)
+        node = f"t2-domain-hopper-medium-replay-s{seed}"
+        found["evidence"][node] = _run(tmp, node, seed, y, "hopper")
+    return found
+
+
+def _paired_for(run, low: float) -> dict:
+    return {"run": run.key, "auc": low + 0.01, "auc_ci_delong": [low, low + 0.02]}
+
+
+@pytest.mark.parametrize(
+    ("noise0", "spearman", "low", "decision"),
+    [
+        ((12.0, 12.5, 13.0), 0.2, 0.55, "adopt"),  # sees, 90 % low about −0.9: not worse
+        ((9.0, 11.0, 14.0), 0.2, 0.55, "keep: sees"),  # sees, 90 % low below −3
+        ((12.0, 12.5, 13.0), 0.05, 0.55, "keep: blind"),  # Spearman under 0.10
+        ((12.0, 12.5, 13.0), 0.2, 0.49, "keep: blind"),  # the AUC's interval reaches 0.5
+    ],
+)
+def test_rule_1s_next_step_applies_its_declared_rule(tmp_path, noise0, spearman, low, decision):
+    default = (12.2, 12.6, 12.4)
+    found = _noise0_found(tmp_path, noise0, default, spearman)
+    runs, twins = mech.noise0_pairs(found)
+    assert sorted(runs) == sorted(twins) == [0, 1, 2]
+    out = mech.noise0_decision(runs, twins, [_paired_for(runs[0], low)])
+    assert out["decision"] == decision, out["text"]
+    a, b = np.array(noise0), np.array(default)
+    assert out["interval_90"][0] == pytest.approx(difference_interval(a, b, 0.90)[0], abs=0.05)
+    assert out["spearman_mean"] == pytest.approx(spearman)  # the untrained record is dropped
+
+
+def test_rule_1s_next_step_needs_two_seeds_a_side_and_shows_in_the_section(tmp_path) -> None:
+    found = _noise0_found(tmp_path, (12.0,), (12.2,), 0.2)
+    runs, twins = mech.noise0_pairs(found)
+    assert mech.noise0_decision(runs, twins, [])["decision"] == "not built"
+    found = _noise0_found(tmp_path / "three", (12.0, 12.5, 13.0), (12.2, 12.6, 12.4), 0.2)
+    runs, _ = mech.noise0_pairs(found)
+    checks = tmp_path / "checks"
+    checks.mkdir()
+    (checks / "paired-hopper.json").write_text(json.dumps(_paired_for(runs[0], 0.55)))
+    ctx = ReportContext("cpu", tmp_path, found, {}, 10, 0,
+                        {mech.CHECKS_DIR: sorted(checks.glob("*.json"))})  # fmt: skip
+    section = mech.mechanism_section(ctx)
+    assert section.built and section.numbers["noise0"]["decision"] == "adopt"
+    assert "| noise 0 − default |" in section.markdown and "| DOMAIN (noise 0) |" in section.markdown
+    assert "**Rule 1's next step" in section.markdown and "adopt: without input noise" in section.markdown
+    assert "DOMAIN, noise 0 `" in section.markdown  # the paired table names the run
+
+
 def test_an_empty_section_is_not_built(tmp_path) -> None:
     ctx = ReportContext("cpu", tmp_path, {}, {"mechanism": ["oracle-x"]}, 10, 0)
     section = mech.mechanism_section(ctx)

@@ -1,6 +1,7 @@
 """The report's peer-check section (report/peer_checks.py): each seed's score is the mean of its
-last 5 evaluations, the difference gets Welch's interval only with 2 seeds a side, and a file
-that is not a peer check is one clear error."""
+last 5 evaluations, the difference gets Welch's interval only with 2 seeds a side, the checks at
+the evidence's settings read as one family (Holm; TOST at ±3 with Bonferroni), and a file that
+is not a peer check is one clear error."""
 
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ from domain_pipe.core.errors import UserError
 from domain_pipe.report.peer_checks import (
     PEER_DIR,
     comparison,
+    comparisons,
     peer_checks,
     peer_section,
     read_peer_check,
@@ -30,7 +32,8 @@ def test_scores_are_the_last_five_evaluations_and_welch_needs_two_seeds_a_side(t
         read_peer_check(write_check(tmp_path, peer_json([20.0, 30.0], [24.0, 27.0])))
     )
     assert (
-        close["reads"] == "inconclusive" and close["interval_95"][0] < 0 < close["interval_95"][1]
+        close["reads"] == "not shown different"
+        and close["interval_95"][0] < 0 < close["interval_95"][1]
     )
 
     one = comparison(read_peer_check(write_check(tmp_path, peer_json([20.0], [16.0]))))
@@ -50,12 +53,44 @@ def test_the_section_has_a_row_per_check_and_copies_its_figure(tmp_path) -> None
     out.mkdir()
     text, numbers = peer_section(checks, out)
     rows = [line for line in text.splitlines() if line.startswith("| MOPO")]
-    assert rows[0].startswith("| MOPO | hopper-medium-replay (10.8) | 7000 steps, eval every 1000")
+    assert rows[0].startswith(
+        "| MOPO | Kit's suggested | hopper-medium-replay (10.8) | 7000 steps, eval every 1000"
+    )
     assert "| 21.0 ± 1.4 (2) | 16.5 ± 0.7 (2) (Kit e3ce697) | +4.5 [" in rows[0]
-    assert "(?)" in rows[1] and rows[1].endswith("one seed a side: a size of effect, no interval |")
+    assert "(?)" in rows[1]
+    assert rows[1].endswith("one seed a side: a size of effect, no interval (alone) |")
     assert (out / "peer-mopo-hopper-medium-replay.png").read_bytes() == b"png"
     assert "![peer-mopo-hopper-medium-replay.png]" in text and "peer-mopo-halfcheetah" not in text
     assert [n["name"] for n in numbers] == [c.name for c in checks]
+
+
+def _evidence(bundle, ours, kit, name):
+    data = peer_json(ours, kit) | {"settings": "evidence"}
+    return read_peer_check(write_check(bundle, data, name))
+
+
+def test_evidence_checks_are_one_family_and_equality_needs_tost_inside_the_margin(tmp_path) -> None:
+    """Alone, ours [20, 22, 24] vs Kit [16, 17, 18] is ahead (Welch p about 0.02); in a family
+    of 3 whose other p-values are large it misses Holm's 0.05/3 and is "not shown different".
+    [10.0, 10.2, 9.8] vs [10.1, 9.9, 10.0]: the 90 % interval lies inside ±3, equal alone and
+    under Bonferroni over 3 (the 1 − 0.1/3 interval is about ±0.6); [10, 14, 12] vs [11, 9, 13]
+    alone (90 %: about [−2.4, +4.4]) is not shown equal."""
+    ahead = _evidence(tmp_path, [20.0, 22.0, 24.0], [16.0, 17.0, 18.0], "a")
+    same = _evidence(tmp_path, [10.0, 10.2, 9.8], [10.1, 9.9, 10.0], "b")
+    wide = _evidence(tmp_path, [10.0, 14.0, 12.0], [11.0, 9.0, 13.0], "c")
+    kit_settings = read_peer_check(write_check(tmp_path, peer_json([20.0, 22.0, 24.0],
+                                                                   [16.0, 17.0, 18.0]), "d"))  # fmt: skip
+    assert [c.in_family for c in (ahead, same, wide, kit_settings)] == [True, True, True, False]
+    assert comparison(ahead)["reads"] == "ours ahead"
+    family = comparisons([ahead, same, wide, kit_settings])
+    assert [c["reads"] for c in family] == [
+        "not shown different", "equal within ±3", "not shown different", "ours ahead",
+    ]  # fmt: skip
+    assert [c["family_size"] for c in family] == [3, 3, 3, 1]
+    assert comparisons([ahead, same])[0]["reads"] == "not shown different"  # p 0.02 > 0.05/2
+    assert comparisons([ahead])[0]["reads"] == "ours ahead"
+    one_seed = _evidence(tmp_path, [20.0], [16.0, 17.0], "e")
+    assert not one_seed.in_family and comparisons([one_seed, ahead])[1]["reads"] == "ours ahead"
 
 
 @pytest.mark.parametrize("content", ["not json", "{}", '{"algo": "mopo"}', "[]"])
