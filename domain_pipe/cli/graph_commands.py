@@ -26,7 +26,7 @@ from domain_pipe.cli.options import (
 from domain_pipe.cli.show import final_outputs, print_status, toy_claims
 from domain_pipe.core.errors import UserError
 from domain_pipe.core.runtime import available_cores
-from domain_pipe.orchestration import executors, workflows
+from domain_pipe.orchestration import cost_estimate, executors, workflows
 from domain_pipe.orchestration.parallel import run_parallel
 
 TargetArg = Annotated[
@@ -102,10 +102,20 @@ def repro(
     overrides = set_overrides(set_)
     with Given({"seed": ("--seed", seed)}).named():
         plan = pipeline.plan(target, prof, overrides, seed)
+    statuses = pipeline.status(plan, prof)
+    records = cost_estimate.built_records(pipeline.store.artifacts(), pipeline.runner.stages_file)
+    cost = cost_estimate.estimate(plan, statuses, records)
+    cores = 1 if executor == "ray" else (jobs or available_cores())
     if common.dry_run:
         ui.note_if_no_store(pipeline)
-        print_status(target, prof, pipeline.status(plan, prof), common.json_out, True, plan)
+        extra = {"estimate": cost.as_json()}
+        print_status(target, prof, statuses, common.json_out, True, plan, extra)
+        if not common.json_out:
+            print(cost.line(cores, cost_estimate.cpu_model()))
         return
+    if cost.to_build and not common.json_out:
+        ui.err_console.print(cost.line(cores, cost_estimate.cpu_model()), markup=False,
+                             highlight=False)  # fmt: skip
     # a variant no target reaches is the user's: keep it
     user = "repro" if overrides or seed is not None else None
     if executor == "ray":

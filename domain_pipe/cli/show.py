@@ -15,11 +15,13 @@ def print_status(
     json_out: bool,
     why: bool,
     plan: list[PlannedNode] = (),
+    extra: dict | None = None,
 ) -> None:
     """One line per planned node: state, node, stage/key (and why it is stale); then a line
     per param the host chose for nodes of ``plan`` left at ``auto`` (``precision bf16 (auto:
     this CPU has avx512_bf16), 30 node(s)``), none when nothing was at auto. ``--json``: the
-    same as ``chosen`` ({field: "bf16 (auto: ...)"}, empty when nothing was)."""
+    same as ``chosen`` ({field: "bf16 (auto: ...)"}, empty when nothing was), and ``extra``'s
+    fields (repro --dry-run's cost ``estimate``)."""
     chosen = host_choices(plan)
     if json_out:
         ui.emit_json(
@@ -28,6 +30,7 @@ def print_status(
                 "profile": profile,
                 "stages": [vars(s) for s in statuses],
                 "chosen": {name: text for name, (text, _) in chosen.items()},
+                **(extra or {}),
             }
         )
         return

@@ -108,8 +108,8 @@ def export(
             if there is not None and _digests(there) != _digests(ref):
                 raise UserError(
                     f"--to {to}: {ref.stage}/{ref.key} ({_node(ref)}) is already there with "
-                    f"other bytes (built on {_cpu(there)} at commit {_commit(there)}; the "
-                    f"store's on {_cpu(ref)} at {_commit(ref)}); a bundle holds one content per "
+                    f"other bytes (built on {cpu_of(there)} at commit {_commit(there)}; the "
+                    f"store's on {cpu_of(ref)} at {_commit(ref)}); a bundle holds one content per "
                     "key: export into another bundle"
                 )
     new = [ref for ref in chosen if not (to / ref.stage / ref.key / MANIFEST).is_file()]
@@ -266,9 +266,9 @@ def load(paths: Sequence[Path]) -> Loaded:
                         "key": ref.key,
                         "node": ref.manifest.get("node"),
                         "read": first[1],
-                        "read_cpu": _cpu(first[0]),
+                        "read_cpu": cpu_of(first[0]),
                         "other": bundle,
-                        "other_cpu": _cpu(ref),
+                        "other_cpu": cpu_of(ref),
                     }
                 )
     return Loaded([ref for ref, _ in found.values()], conflicts, bundles)
@@ -419,7 +419,8 @@ def _digests(ref: ArtifactRef) -> dict[str, str | None]:
     return {rel: info.get("sha256") for rel, info in (ref.manifest.get("files") or {}).items()}
 
 
-def _cpu(ref: ArtifactRef) -> str:
+def cpu_of(ref: ArtifactRef) -> str:
+    """The CPU a record was built on, as its provenance names it."""
     return (ref.manifest.get("provenance") or {}).get("cpu") or "an unknown CPU"
 
 
