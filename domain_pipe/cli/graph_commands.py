@@ -26,7 +26,7 @@ from domain_pipe.cli.options import (
 from domain_pipe.cli.show import final_outputs, print_status, toy_claims
 from domain_pipe.core.errors import UserError
 from domain_pipe.core.runtime import available_cores
-from domain_pipe.orchestration import cost_estimate, executors, workflows
+from domain_pipe.orchestration import executors, workflows
 from domain_pipe.orchestration.parallel import run_parallel
 
 TargetArg = Annotated[
@@ -102,6 +102,8 @@ def repro(
     overrides = set_overrides(set_)
     with Given({"seed": ("--seed", seed)}).named():
         plan = pipeline.plan(target, prof, overrides, seed)
+    from domain_pipe.orchestration import cost_estimate  # numpy, via the bundles: not for --help
+
     statuses = pipeline.status(plan, prof)
     records = cost_estimate.built_records(pipeline.store.artifacts(), pipeline.runner.stages_file)
     cost = cost_estimate.estimate(plan, statuses, records)
