@@ -362,9 +362,9 @@ def noise0_decision(noise0: Mapping[int, ArtifactRef], default: Mapping[int, Art
     )
     not_worse = low90 > -EQUIVALENCE_MARGIN
     out |= {
-        "difference": rounded(a.mean() - b.mean()),
-        "interval_95": [rounded(low95), rounded(high95)],
-        "interval_90": [rounded(low90), rounded(high90)],
+        "difference": rounded(a.mean() - b.mean(), 2),
+        "interval_95": [rounded(low95, 2), rounded(high95, 2)],
+        "interval_90": [rounded(low90, 2), rounded(high90, 2)],
         "spearman_mean": rounded(mean_spearman, 3),
         "sees": bool(sees),
         "not_worse": bool(not_worse),
@@ -379,8 +379,8 @@ def noise0_decision(noise0: Mapping[int, ArtifactRef], default: Mapping[int, Art
         else auc
     )
     gap = (
-        f"noise 0 − default {out['difference']:+.1f} (90 % [{low90:+.1f}, {high90:+.1f}], "
-        f"95 % [{low95:+.1f}, {high95:+.1f}], {len(a)} and {len(b)} seeds)"
+        f"noise 0 − default {out['difference']:+.2f} (90 % [{low90:+.2f}, {high90:+.2f}], "
+        f"95 % [{low95:+.2f}, {high95:+.2f}], {len(a)} and {len(b)} seeds)"
     )
     if sees and not_worse:
         out["text"] = (
@@ -406,7 +406,7 @@ def noise0_decision(noise0: Mapping[int, ArtifactRef], default: Mapping[int, Art
 def _noise0_table(n0: dict) -> Table:
     seeds = sorted({s for by_seed in n0["scores"].values() for s in by_seed})
     rows = [
-        [role, *(rounded(by_seed.get(s)) for s in seeds), _mean_sd(list(by_seed.values()))]
+        [role, *(rounded(by_seed.get(s), 2) for s in seeds), _mean_sd(list(by_seed.values()), 2)]
         for role, by_seed in n0["scores"].items()
     ]
     rows.append(
@@ -417,7 +417,7 @@ def _noise0_table(n0: dict) -> Table:
         (l90, h90), (l95, h95) = n0["interval_90"], n0["interval_95"]
         rows.append(
             ["noise 0 − default", *([""] * len(seeds)),
-             f"{n0['difference']:+.1f} [90 %: {l90:+.1f}, {h90:+.1f}; 95 %: {l95:+.1f}, {h95:+.1f}]"]
+             f"{n0['difference']:+.2f} [90 %: {l90:+.2f}, {h90:+.2f}; 95 %: {l95:+.2f}, {h95:+.2f}]"]
         )  # fmt: skip
     return Table(
         "mechanism-noise0",
@@ -555,11 +555,11 @@ def _oracle_table(oracle: dict) -> Table:
     )
 
 
-def _mean_sd(values: list[float]) -> str:
+def _mean_sd(values: list[float], digits: int = 1) -> str:
     if not values:
         return "missing"
-    sd = f" ± {np.std(values, ddof=1):.1f}" if len(values) > 1 else ""
-    return f"{np.mean(values):.1f}{sd}"
+    sd = f" ± {np.std(values, ddof=1):.{digits}f}" if len(values) > 1 else ""
+    return f"{np.mean(values):.{digits}f}{sd}"
 
 
 def _probe_table(probes: list[dict]) -> Table:
