@@ -58,6 +58,7 @@ ROLES = (
     ("worse-model-domain-", "DOMAIN, poorer model"),
     ("t2-domain-", "DOMAIN (batch)"),
 )
+CONTEXT = ("DOMAIN, poorer model", "DOMAIN, noise 0")  # read beside the rule, not by it
 COMPARED = (("oracle", "ω uniform"), ("oracle", "DOMAIN (state)"), ("DOMAIN (state)", "ω uniform"))
 
 
@@ -310,6 +311,29 @@ def decide(oracle: dict, grids: dict[str, dict], paired: list[dict]) -> tuple[in
     return 4, f"undecided at this budget: {why}"
 
 
+def poorer_model_note(probes: list[dict], paired: list[dict]) -> str:
+    """Item 5's context sentence: ℓ on the poorer model's run beside the evidence models' ("" if
+    it is not built)."""
+    poorer = [p for p in probes if p["role"] == "DOMAIN, poorer model"]
+    if not poorer or poorer[0]["spearman_ell"] is None:
+        return ""
+    p = poorer[0]
+    ours = [q for q in probes if q["dataset"] == p["dataset"] and q["role"] not in CONTEXT]
+    spread = [q["spearman_ell"] for q in ours if q["spearman_ell"] is not None]
+    auc = next((r for r in paired if r["run"] == p["key"]), None)
+    text = (
+        f"\nContext, not a term of the rule: on a poorer model of {p['dataset']} (‖ŝ′ − s′‖₂ "
+        f"{p['true_error_mean']:.2f}, σ_model {p['sigma_model']:.2f}) DOMAIN scores "
+        f"{p['score']:.1f} and Spearman(ℓ, true error) is {p['spearman_ell']:+.3f}"
+    )
+    if spread:
+        text += f" (the evidence's models: {min(spread):+.3f} to {max(spread):+.3f})"
+    if auc is not None:
+        low, high = auc["auc_ci_delong"]
+        text += f"; its paired AUC {auc['auc']:.3f} [{low:.3f}, {high:.3f}]"
+    return text + "."
+
+
 # -- rule 1's next step ---------------------------------------------------------------------
 def noise0_pairs(found: Mapping[str, Mapping[str, ArtifactRef]]) -> tuple[dict, dict]:
     """({seed: run}, {seed: run}): the noise-0 DOMAIN runs of ``mechanism-noise0`` and, for
@@ -468,11 +492,14 @@ def mechanism_section(ctx: ReportContext) -> Section:
         grid["rows"] += control_summary(report)
         grid["files"].append(report["file"])
         grid["our_sigma"] = nearest_sigma({r["sigma"] for r in grid["rows"]}, sigma_of.get(dataset))
-    number, conclusion = decide(oracle, grids, checks["paired"])
     noise0, default = noise0_pairs(ctx.found)
-    n0 = noise0_decision(noise0, default, checks["paired"])
     run_of = {ref.key: (role, _dataset(ref)) for role, ref in runs}
     run_of |= {ref.key: ("DOMAIN, noise 0", _dataset(ref)) for ref in noise0.values()}
+    # the rule reads the paired tests of the evidence's models at the engine's setting; the
+    # poorer model's and the noise-0 run's are context (§6.4c)
+    ruled = [p for p in checks["paired"] if run_of.get(p["run"], ("",))[0] not in CONTEXT]
+    number, conclusion = decide(oracle, grids, ruled)
+    n0 = noise0_decision(noise0, default, checks["paired"])
     tables = [_oracle_table(oracle), _probe_table(probes)]
     if checks["paired"]:
         tables.append(_paired_table(checks["paired"], run_of))
@@ -486,6 +513,7 @@ def mechanism_section(ctx: ReportContext) -> Section:
         *(part for t in tables for part in (to_markdown(t), "")),
         f"**Conclusion (rule {number} of docs/design.md §6.4c, declared before the runs):** "
         f"{conclusion}.",
+        poorer_model_note(probes, checks["paired"]),
         "",
         *((to_markdown(_noise0_table(n0)), "") if noise0 else ()),
         "**Rule 1's next step (DOMAIN with `disc_noise: 0`, its rule declared in §6.4c before "

@@ -270,3 +270,17 @@ def test_an_empty_section_is_not_built(tmp_path) -> None:
     ctx = ReportContext("cpu", tmp_path, {}, {"mechanism": ["oracle-x"]}, 10, 0)
     section = mech.mechanism_section(ctx)
     assert not section.built and section.numbers["conclusion"]["rule"] == 4
+
+
+def test_the_poorer_models_run_is_context_beside_the_evidences_models() -> None:
+    def probe(role, spearman, key="k"):
+        return {"role": role, "dataset": "halfcheetah-medium-replay", "key": key, "score": 6.1,
+                "spearman_ell": spearman, "true_error_mean": 6.2, "sigma_model": 1.5}  # fmt: skip
+
+    probes = [probe("DOMAIN (state)", 0.06), probe("DOMAIN (batch)", 0.08),
+              probe("DOMAIN, poorer model", 0.11, key="poor")]  # fmt: skip
+    paired = [{"run": "poor", "auc": 0.594, "auc_ci_delong": [0.58, 0.609]}]
+    note = mech.poorer_model_note(probes, paired)
+    assert "Spearman(ℓ, true error) is +0.110 (the evidence's models: +0.060 to +0.080)" in note
+    assert "paired AUC 0.594 [0.580, 0.609]" in note
+    assert mech.poorer_model_note(probes[:2], paired) == ""
