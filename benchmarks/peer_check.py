@@ -8,8 +8,9 @@ gradient steps at the same rollout length H and penalty weight and are evaluated
 steps with the same number of episodes. ``--settings kit`` (the default) gives both sides Kit's
 suggested hypers for the dataset (``KIT_SUGGESTED``, given to ours by --set); ``--settings
 evidence`` runs ours exactly as the evidence does (no --set) and gives Kit ours's H, weight and
-rollout batch (docs/design.md §5.3, issue 44). Everything else each side runs as its own code does (ours: the
-profile's and the published settings, docs/design.md §5.3; Kit: its run script's defaults).
+rollout batch (docs/design.md §5.3, issue 44). Everything else each side runs as its own code
+does (ours: the profile's and the published settings, docs/design.md §5.3; Kit: its run
+script's defaults).
 It prints both learning curves (D4RL normalised score) side by side with their difference,
 the settings each side used and Kit's known quirks, and writes the curves as JSON and a PNG.
 
@@ -408,7 +409,9 @@ def check(args: argparse.Namespace) -> None:
     if args.bundle:  # our runs' records (with their models and data) and the check itself
         keys = [r.key for r in c.ours]
         run_cli(["export-results", *keys, *store_args(args), "--to", str(args.bundle), "--json"])
-        to_bundle(args.bundle, json_path, args.out, check_name(args.algo, args.dataset, args.settings))
+        to_bundle(
+            args.bundle, json_path, args.out, check_name(args.algo, args.dataset, args.settings)
+        )
     w = c.wall_s
     print(f"wall time: ours {w['ours']:.0f} s, Kit {w['kit']:.0f} s, total {w['total']:.0f} s")
 

@@ -9,7 +9,14 @@ from pathlib import Path
 from peer_check_report import by_step, print_final, print_table, to_bundle, write_outputs
 from peer_check_settings import CheckError, KitSettings, check_name
 
-MERGED_SAME = ("algo", "settings", "profile", "steps", "eval_every", "eval_episodes")  # must agree to merge
+MERGED_SAME = (
+    "algo",
+    "settings",
+    "profile",
+    "steps",
+    "eval_every",
+    "eval_episodes",
+)  # must agree to merge
 
 
 def _data_of(part: dict) -> dict:

@@ -1,6 +1,6 @@
 """Peer check (``peer_check.py``): our side. ``train-policy`` through the in-process CLI at
-Kit's suggested H and weight or at the evidence's settings, its curve, params, model and dataset read from the store, and
-Kit's schedule mapped from ours (``kit_settings``)."""
+Kit's suggested H and weight or at the evidence's settings, its curve, params, model and
+dataset read from the store, and Kit's schedule mapped from ours (``kit_settings``)."""
 
 from __future__ import annotations
 

@@ -1,6 +1,7 @@
 """Peer check (``peer_check.py``): what both sides agree on. Kit's commit and mirror, the two
 algorithms and datasets, Kit's suggested H and weight per dataset (``KIT_SUGGESTED``, given to
-both sides under ``--settings kit``), ``KitSettings`` (Kit's run script's defaults) and the one-line ``CheckError``."""
+both sides under ``--settings kit``), ``KitSettings`` (Kit's run script's defaults) and the
+one-line ``CheckError``."""
 
 from __future__ import annotations
 

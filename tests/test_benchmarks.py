@@ -304,7 +304,11 @@ def test_peer_check_at_the_evidences_settings_gives_kit_ours_h_weight_and_rollou
                                "dk", {}, None)  # fmt: skip
 
     evidence = check["kit_settings"](args, [run(0), run(1)])
-    assert (evidence.rollout_length, evidence.penalty_coef, evidence.rollout_batch_size) == (5, 1.0, 5000)
+    assert (evidence.rollout_length, evidence.penalty_coef, evidence.rollout_batch_size) == (
+        5,
+        1.0,
+        5000,
+    )
     assert (evidence.epoch, evidence.step_per_epoch, evidence.eval_episodes) == (16, 1000, 5)
     kit = check["kit_settings"](check["parse_args"](["--algo", "mopo"]), [run(0)])
     assert (kit.penalty_coef, kit.rollout_batch_size) == (2.5, 50_000)

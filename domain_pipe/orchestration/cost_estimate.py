@@ -6,10 +6,13 @@ the same stage, the same node family (its graph name without the ``-sSEED`` suff
 seed, found in the store and in the committed results bundles (``reports/runs`` beside the
 graph file). Walls measured on this CPU are preferred; where only another CPU's exist, the
 estimate says whose they are (a Zen 3 without bf16 units runs the cpu profile's bf16 several
-times slower). The median of the like walls is the node's estimate; the sum over nodes is
-core-seconds (one torch thread a node), and ``--jobs J`` needs at least sum / J of wall. A
-node nothing like has been built is counted as unknown, never guessed. A resumable (partial)
-node is counted whole: the estimate is an upper bound there.
+times slower). Where no run like it exists at the node's step count (``method.total_steps``),
+runs like it at another step count are scaled by the ratio of steps (updates, rollouts and
+evaluations all grow with it; the model fit upstream is its own node), and the estimate says
+how many nodes were scaled. The median of the like walls is the node's estimate; the sum over
+nodes is core-seconds (one torch thread a node), and ``--jobs J`` needs at least sum / J of
+wall. A node nothing like has been built is counted as unknown, never guessed. A resumable
+(partial) node is counted whole: the estimate is an upper bound there.
 """
 
 from __future__ import annotations
@@ -38,6 +41,21 @@ def _without_seed(params: object) -> object:
     return {k: v for k, v in params.items() if k != "seed"} if isinstance(params, dict) else params
 
 
+def _steps(params: object) -> int | None:
+    """A run's gradient steps (``method.total_steps``), None where it has none."""
+    method = params.get("method") if isinstance(params, dict) else None
+    steps = method.get("total_steps") if isinstance(method, dict) else None
+    return steps if isinstance(steps, int) and steps > 0 else None
+
+
+def _without_steps(params: object) -> object:
+    """``params`` but the seed and ``method.total_steps``."""
+    rest = _without_seed(params)
+    if _steps(params) is None:
+        return rest
+    return rest | {"method": {k: v for k, v in rest["method"].items() if k != "total_steps"}}
+
+
 def _wall(ref: ArtifactRef) -> float | None:
     wall = (ref.manifest.get("timing") or {}).get("wall_s")
     return float(wall) if isinstance(wall, (int, float)) and wall > 0 else None
@@ -50,6 +68,7 @@ class Estimate:
     to_build: int = 0
     core_s: float = 0.0  # the summed estimates of the nodes with like runs
     measured: int = 0  # nodes with like runs
+    scaled: int = 0  # of them, estimated from like runs at another step count
     cpus: dict[str, int] = field(default_factory=dict)  # CPU of the like runs -> nodes
     unknown: list[str] = field(default_factory=list)  # nodes with no like run
 
@@ -67,13 +86,16 @@ class Estimate:
             f"for the {self.measured} with like runs built before ({where or 'none'}): at "
             f"--jobs {jobs} at least {hours / max(jobs, 1):.2f} h wall"
         )
+        if self.scaled:
+            text += f"; {self.scaled} scaled by steps from like runs at another step count"
         if self.unknown:
             text += f"; {len(self.unknown)} with no like run, not counted ({self.unknown[0]}, …)"
         return text
 
     def as_json(self) -> dict:
         return {"to_build": self.to_build, "core_hours": round(self.core_s / 3600, 3),
-                "measured": self.measured, "cpus": self.cpus, "unknown": self.unknown}  # fmt: skip
+                "measured": self.measured, "scaled": self.scaled, "cpus": self.cpus,
+                "unknown": self.unknown}  # fmt: skip
 
 
 def estimate(plan: Sequence, states: Sequence, records: Iterable[ArtifactRef],
@@ -97,18 +119,25 @@ def estimate(plan: Sequence, states: Sequence, records: Iterable[ArtifactRef],
         if state.state == "cached":
             continue
         out.to_build += 1
-        params = _without_seed(planned.material["params"])
-        like = [
-            r
-            for r in by_family.get((planned.stage.name, family(planned.node)), [])
-            if _without_seed(r.manifest.get("params")) == params
-        ]
+        params = planned.material["params"]
+        kin = by_family.get((planned.stage.name, family(planned.node)), [])
+        like = [r for r in kin if _without_seed(r.manifest.get("params")) == _without_seed(params)]
+        steps = _steps(params)
+        if not like and steps is not None:
+            rest = _without_steps(params)
+            like = [r for r in kin if _steps(r.manifest.get("params"))
+                    and _without_steps(r.manifest.get("params")) == rest]  # fmt: skip
+            out.scaled += bool(like)
         if not like:
             out.unknown.append(planned.node)
             continue
         cpus = {results.cpu_of(r) for r in like}
         cpu = here if here in cpus else sorted(cpus)[0]
-        out.core_s += statistics.median(_wall(r) for r in like if results.cpu_of(r) == cpu)
+        out.core_s += statistics.median(
+            _wall(r) * (steps or 1) / (_steps(r.manifest.get("params")) or steps or 1)
+            for r in like
+            if results.cpu_of(r) == cpu
+        )
         out.measured += 1
         out.cpus[cpu] = out.cpus.get(cpu, 0) + 1
     return out

@@ -345,7 +345,7 @@ def noise0_pairs(found: Mapping[str, Mapping[str, ArtifactRef]]) -> tuple[dict, 
         if node.startswith(NOISE0_PREFIX) and ref.stage == "train-policy":
             seed = int(ref.manifest["params"]["seed"])
             noise0[seed] = ref
-            twin = every.get(DEFAULT_PREFIX + node[len(NOISE0_PREFIX):])
+            twin = every.get(DEFAULT_PREFIX + node[len(NOISE0_PREFIX) :])
             if twin is not None:
                 default[seed] = twin
     return noise0, default
@@ -439,10 +439,10 @@ def _noise0_table(n0: dict) -> Table:
     )  # fmt: skip
     if n0.get("interval_90"):
         (l90, h90), (l95, h95) = n0["interval_90"], n0["interval_95"]
+        interval = f"[90 %: {l90:+.2f}, {h90:+.2f}; 95 %: {l95:+.2f}, {h95:+.2f}]"
         rows.append(
-            ["noise 0 − default", *([""] * len(seeds)),
-             f"{n0['difference']:+.2f} [90 %: {l90:+.2f}, {h90:+.2f}; 95 %: {l95:+.2f}, {h95:+.2f}]"]
-        )  # fmt: skip
+            ["noise 0 − default", *([""] * len(seeds)), f"{n0['difference']:+.2f} {interval}"]
+        )
     return Table(
         "mechanism-noise0",
         ["hopper-medium-replay", *(f"seed {s}" for s in seeds), "mean ± sd / difference"],

@@ -184,9 +184,9 @@ def peer_section(checks: list[PeerCheck], out_dir: Path) -> tuple[str, list[dict
         f"its last {LAST_EVALS} evaluations; mean ± sample std over seeds (the count in "
         "brackets); the difference's interval is Welch's 95 % over seeds. What a row supports "
         f"(the rule declared before the runs): the {k} check(s) at the evidence's settings with "
-        f"2 seeds a side are one family, \"ours ahead\" / \"Kit ahead\" by Holm at a "
-        f"family-wise {FAMILY_ERROR:.0%}, \"equal within ±{MARGIN:g}\" (normalised points) by "
-        f"TOST at {FAMILY_ERROR:.0%}/{max(k, 1)} each, else \"not shown different\"; the checks "
+        f'2 seeds a side are one family, "ours ahead" / "Kit ahead" by Holm at a '
+        f'family-wise {FAMILY_ERROR:.0%}, "equal within ±{MARGIN:g}" (normalised points) by '
+        f'TOST at {FAMILY_ERROR:.0%}/{max(k, 1)} each, else "not shown different"; the checks '
         "at Kit's suggested settings are context, each read alone by the same rule.",
         "",
         "| check | settings | data (behaviour score) | budget | ours | OfflineRL-Kit | "

@@ -76,3 +76,15 @@ def test_repro_dry_run_prints_the_estimate_from_the_committed_bundles(run_cli, t
 
     estimate = json.loads(res.stdout)["estimate"]
     assert estimate["to_build"] == 19 and estimate["measured"] + len(estimate["unknown"]) == 19
+
+
+def test_a_new_step_count_is_scaled_from_like_runs_at_another() -> None:
+    """No run at 40k steps: the 16k runs' walls × 40/16, said as scaled; exact runs first."""
+    at_16k = PARAMS["method"]
+    records = [_record("t2-mopo-hopper-medium-replay-s0", 0, 100.0)]
+    plan = [_planned("t2-mopo-hopper-medium-replay-s1", 1, method=at_16k | {"total_steps": 40000})]
+    out = cost_estimate.estimate(plan, [_state("missing")], records, here=HERE)
+    assert out.core_s == pytest.approx(250.0) and (out.measured, out.scaled) == (1, 1)
+    assert "1 scaled by steps from like runs at another step count" in out.line(1, HERE)
+    other = [_planned("t2-mopo-hopper-medium-replay-s1", 1, method=at_16k | {"lr": 1.0})]
+    assert cost_estimate.estimate(other, [_state("missing")], records, here=HERE).unknown

@@ -261,8 +261,13 @@ def test_rule_1s_next_step_needs_two_seeds_a_side_and_shows_in_the_section(tmp_p
                         {mech.CHECKS_DIR: sorted(checks.glob("*.json"))})  # fmt: skip
     section = mech.mechanism_section(ctx)
     assert section.built and section.numbers["noise0"]["decision"] == "adopt"
-    assert "| noise 0 − default |" in section.markdown and "| DOMAIN (noise 0) |" in section.markdown
-    assert "**Rule 1's next step" in section.markdown and "adopt: without input noise" in section.markdown
+    assert (
+        "| noise 0 − default |" in section.markdown and "| DOMAIN (noise 0) |" in section.markdown
+    )
+    assert (
+        "**Rule 1's next step" in section.markdown
+        and "adopt: without input noise" in section.markdown
+    )
     assert "DOMAIN, noise 0 `" in section.markdown  # the paired table names the run
 
 

@@ -78,8 +78,8 @@ def test_evidence_checks_are_one_family_and_equality_needs_tost_inside_the_margi
     ahead = _evidence(tmp_path, [20.0, 22.0, 24.0], [16.0, 17.0, 18.0], "a")
     same = _evidence(tmp_path, [10.0, 10.2, 9.8], [10.1, 9.9, 10.0], "b")
     wide = _evidence(tmp_path, [10.0, 14.0, 12.0], [11.0, 9.0, 13.0], "c")
-    kit_settings = read_peer_check(write_check(tmp_path, peer_json([20.0, 22.0, 24.0],
-                                                                   [16.0, 17.0, 18.0]), "d"))  # fmt: skip
+    kit_data = peer_json([20.0, 22.0, 24.0], [16.0, 17.0, 18.0])
+    kit_settings = read_peer_check(write_check(tmp_path, kit_data, "d"))
     assert [c.in_family for c in (ahead, same, wide, kit_settings)] == [True, True, True, False]
     assert comparison(ahead)["reads"] == "ours ahead"
     family = comparisons([ahead, same, wide, kit_settings])
