@@ -394,37 +394,38 @@ def noise0_decision(noise0: Mapping[int, ArtifactRef], default: Mapping[int, Art
         "not_worse": bool(not_worse),
         "decision": "adopt" if sees and not_worse else ("keep: sees" if sees else "keep: blind"),
     }
-    auc = "no paired test" if report is None else (
-        f"paired AUC {report['auc']:.3f} (DeLong low {out['paired_low']:.3f})"
+    out["text"] = _noise0_text(out, len(values), (len(a), len(b)))
+    return out
+
+
+def _noise0_text(n0: dict, runs: int, seeds: tuple[int, int]) -> str:
+    """The decision's sentence from ``noise0_decision``'s numbers."""
+    auc = "no paired test" if n0["paired_auc"] is None else (
+        f"paired AUC {n0['paired_auc']:.3f} (DeLong low {n0['paired_low']:.3f})"
     )  # fmt: skip
-    seen = (
-        f"{auc}, mean Spearman(ℓ, true error) {mean_spearman:+.3f} over {len(values)} runs"
-        if mean_spearman is not None
-        else auc
-    )
+    if n0["spearman_mean"] is not None:
+        auc += f", mean Spearman(ℓ, true error) {n0['spearman_mean']:+.3f} over {runs} runs"
+    (l90, h90), (l95, h95) = n0["interval_90"], n0["interval_95"]
     gap = (
-        f"noise 0 − default {out['difference']:+.2f} (90 % [{low90:+.2f}, {high90:+.2f}], "
-        f"95 % [{low95:+.2f}, {high95:+.2f}], {len(a)} and {len(b)} seeds)"
+        f"noise 0 − default {n0['difference']:+.2f} (90 % [{l90:+.2f}, {h90:+.2f}], "
+        f"95 % [{l95:+.2f}, {h95:+.2f}], {seeds[0]} and {seeds[1]} seeds)"
     )
-    if sees and not_worse:
-        out["text"] = (
-            f"adopt: without input noise ℓ sees the error in the runs ({seen}) and the score is "
+    if n0["decision"] == "adopt":
+        return (
+            f"adopt: without input noise ℓ sees the error in the runs ({auc}) and the score is "
             f"not worse ({gap}, above −{EQUIVALENCE_MARGIN:g}): `disc_noise: 0` becomes the "
             "default, 0.1 stays selectable"
         )
-    elif sees:
-        out["text"] = (
-            f"keep 0.1: without input noise ℓ sees the error in the runs ({seen}), but the "
+    if n0["decision"] == "keep: sees":
+        return (
+            f"keep 0.1: without input noise ℓ sees the error in the runs ({auc}), but the "
             f"score is not shown not worse ({gap}: its 90 % interval reaches "
             f"−{EQUIVALENCE_MARGIN:g})"
         )
-    else:
-        out["text"] = (
-            f"keep 0.1: the grid's setting did not make ℓ see the error in the runs ({seen}; "
-            f"the rule needs the AUC's interval above 0.5 and a mean ≥ {NOISE0_SEES_AT:g}); "
-            f"score {gap}"
-        )
-    return out
+    return (
+        f"keep 0.1: the grid's setting did not make ℓ see the error in the runs ({auc}; the "
+        f"rule needs the AUC's interval above 0.5 and a mean ≥ {NOISE0_SEES_AT:g}); score {gap}"
+    )
 
 
 def _noise0_table(n0: dict) -> Table:
