@@ -252,7 +252,11 @@ def plot(
         lowest = min(lowest, float(means.min()))
     if behaviour is not None:
         ax.axhline(
-            behaviour, color="0.4", ls="--", lw=1, label=f"behaviour (the data) {behaviour:.1f}"
+            behaviour,
+            color="0.4",
+            ls="--",
+            lw=1,
+            label=f"the data's mean episode score {behaviour:.1f}",
         )
     ax.set_ylim(bottom=lowest)
     ax.set_xlim(left=0)

@@ -189,7 +189,7 @@ def peer_section(checks: list[PeerCheck], out_dir: Path) -> tuple[str, list[dict
         f'TOST at {FAMILY_ERROR:.0%}/{max(k, 1)} each, else "not shown different"; the checks '
         "at Kit's suggested settings are context, each read alone by the same rule.",
         "",
-        "| check | settings | data (behaviour score) | budget | ours | OfflineRL-Kit | "
+        "| check | settings | data (its mean episode score) | budget | ours | OfflineRL-Kit | "
         "ours − Kit [95 %] | supports |",
         "|---|---|---|---|---|---|---|---|",
     ]
