@@ -318,7 +318,7 @@ def _table2_table(t: dict, provenance: dict[str, str]) -> Table:
     header = [
         "dataset",
         "our data, budget",
-        "behaviour (our data)",
+        "the data's mean episode score",
         "BC (ours, same data and steps)",
         "medium policy (its SAC run's evaluation)",
         *(f"ours {OURS_LABELS.get(m, m)}" for m in OURS),
@@ -326,9 +326,9 @@ def _table2_table(t: dict, provenance: dict[str, str]) -> Table:
     ]
     notes = [
         "Ours: mean ± sample std (n − 1) over seeds (the count in brackets; no std for one "
-        "seed). The paper's DOMAIN column carries its printed ± std. Behaviour: the mean "
-        "normalised score over every episode in our dataset's file (a buffer's mean, not one "
-        "policy's). BC: behaviour cloning on the same data for the same steps, evaluated as "
+        "seed). The paper's DOMAIN column carries its printed ± std. The data's mean episode "
+        "score: the mean normalised score over every episode in our dataset's file (a buffer's "
+        "mean, not one policy's). BC: behaviour cloning on the same data for the same steps, evaluated as "
         "ours are, mean ± std over its seeds. Medium policy: the SAC policy the dataset's run "
         "stopped at (the medium level), its one evaluation's mean score over the episodes in "
         "brackets, as the dataset's manifest records it (a reference of one value, not seeds).",
