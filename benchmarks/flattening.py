@@ -7,7 +7,8 @@ seed: ``t2-mopo-halfcheetah-medium-replay-s1`` → ``t2-mopo-halfcheetah-medium-
 named after its stage, as the sizing check's, groups by its params instead), averages each
 group's curves over seeds at each evaluation step, and fits a least-squares line through the
 mean curve's last ``--window`` evaluations up to each step: its slope in normalised points per
-1000 gradient steps. The rule (declared in §7.2 before the runs it judges): a dataset's scores
+1000 gradient steps. The rule (declared in §7.2 before the runs it judges; applied by
+``domain_pipe/report/flattening.py``, which the report's Table 2 reads too): a dataset's scores
 are taken where the curves have flattened at step N when, for every method of the dataset,
 that slope at N is below ``--threshold``.
 
@@ -28,11 +29,7 @@ import re
 import sys
 from pathlib import Path
 
-import numpy as np
-
-WINDOW = 8  # evaluations the slope is fitted over (8 × 1000 steps at the cpu profile)
-THRESHOLD = 0.5  # normalised points per 1000 steps
-SCORE_EVALS = 5  # a run's score: the mean of its last 5 evaluations (ModelBasedConfig)
+from domain_pipe.report.flattening import THRESHOLD, WINDOW, measure
 
 
 def read_runs(bundles: list[Path]) -> list[dict]:
@@ -73,50 +70,6 @@ def group_of(manifest: dict) -> str:
         f" {method.get('total_steps')} steps, actor {sac.get('actor_hidden')}, "
         f"{manifest['params'].get('precision', 'fp32')}"
     )
-
-
-def slope(steps: np.ndarray, scores: np.ndarray) -> tuple[float, float]:
-    """Least-squares slope of ``scores`` on ``steps`` per 1000 steps, and its standard error
-    (from the residuals, n − 2 degrees of freedom; nan with fewer than 3 points)."""
-    x = np.asarray(steps, float) / 1000.0
-    y = np.asarray(scores, float)
-    if len(x) < 3:
-        return float("nan"), float("nan")
-    xc = x - x.mean()
-    b = float((xc * (y - y.mean())).sum() / (xc**2).sum())
-    residual = y - (y.mean() + b * xc)
-    se = float(np.sqrt((residual**2).sum() / (len(x) - 2) / (xc**2).sum()))
-    return b, se
-
-
-def mean_curve(curves: list[list[tuple[int, float]]]) -> tuple[np.ndarray, np.ndarray]:
-    """Steps every curve has, and the mean score over the curves at each."""
-    common = sorted(set.intersection(*(set(s for s, _ in c) for c in curves)))
-    by = [dict(c) for c in curves]
-    return np.array(common), np.array([np.mean([c[s] for c in by]) for s in common])
-
-
-def measure(runs: list[dict], window: int = WINDOW, threshold: float = THRESHOLD) -> dict:
-    """{datasets: {dataset: {groups: {group: {...}}, flat: bool, step}}}."""
-    out: dict = {"window": window, "threshold": threshold, "datasets": {}}
-    by_group: dict[tuple[str, str], list[dict]] = {}
-    for run in runs:
-        by_group.setdefault((run["dataset"], run["group"]), []).append(run)
-    for (dataset, group), members in sorted(by_group.items()):
-        steps, scores = mean_curve([m["curve"] for m in members])
-        b, se = slope(steps[-window:], scores[-window:])
-        entry = out["datasets"].setdefault(dataset, {"groups": {}})
-        entry["groups"][group] = {
-            "seeds": sorted(m["seed"] for m in members),
-            "last_step": int(steps[-1]),
-            "score": float(np.mean(scores[-SCORE_EVALS:])),
-            "slope": b,
-            "slope_se": se,
-            "flat": bool(b < threshold),
-        }
-    for entry in out["datasets"].values():
-        entry["flat"] = all(g["flat"] for g in entry["groups"].values())
-    return out
 
 
 def table(result: dict) -> str:

@@ -13,6 +13,7 @@ from collections.abc import Callable, Mapping
 
 from domain_pipe.report import paper_numbers as paper
 from domain_pipe.report.figure_sections import budget_of
+from domain_pipe.report.flattening import early_learning
 from domain_pipe.report.section import ReportContext, Section, policy_rows
 from domain_pipe.report.table2_sections import rliable_caveat
 from domain_pipe.report.tables import fmt
@@ -68,8 +69,11 @@ def table2(ctx: ReportContext, s: Section) -> str:
         else "; too few seeds to compare"
     )
     data = "/".join(s.extra["sources"])
+    flat = s.extra.get("flattening") or {"datasets": {}}
+    early = [flat["datasets"][d]["step"] for d in datasets if d in early_learning(flat)]
+    head = f"early learning at {max(early)} steps (no flattening by §7.2's rule); " if early else ""
     return (
-        f"{len(datasets)} of the paper's {len(paper.DATASETS)} datasets ({data} data, "
+        f"{head}{len(datasets)} of the paper's {len(paper.DATASETS)} datasets ({data} data, "
         f"{_budget(ctx, 'table2')}): DOMAIN scores {domain}{tested}."
     )
 

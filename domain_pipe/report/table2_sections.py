@@ -11,6 +11,7 @@ import numpy as np
 import pandas as pd
 
 from domain_pipe.agents.model_based_config import ALGOS, METHOD_NAMES, METHODS, method_of
+from domain_pipe.report import flattening
 from domain_pipe.report import paper_numbers as paper
 from domain_pipe.report.section import ReportContext, Section, artifact_list, policy_rows
 from domain_pipe.report.stats import (
@@ -56,11 +57,19 @@ def table2_section(ctx: ReportContext) -> Section:
         + sum(len(v) for methods in against.values() for v in methods.values())
     )
     table = _table2_table(numbers, _provenance(runs))
+    flat = flattening.measure(
+        [
+            {"dataset": r.dataset, "group": METHOD_NAMES.get(r.method, r.method), "seed": r.seed,
+             "curve": flattening.read_curve(found[r.node])}
+            for r in runs.itertuples()
+        ]
+    )  # fmt: skip
     md = [
         "Normalised scores: ours (mean ± std over seeds of the mean of each run's last 5 "
         "evaluations; never the best) beside the paper's published Table 2.",
         f"Our data: **{', '.join(sources)}**; budget: {', '.join(map(str, budgets))} gradient "
         f"steps per run; profile `{ctx.profile}`.",
+        *([flattening.sentence(flat)] if flat["datasets"] else []),
         sizes_sentence(found.values(), ctx.found),
     ]
     if "generated" in sources:
@@ -154,6 +163,7 @@ def table2_section(ctx: ReportContext) -> Section:
             for r in bc.itertuples()
         },
         "family": family,
+        "flattening": flat,  # §7.2's rule over these runs (not a number the tables show)
     }
     return Section(table.title, "\n".join(md), [table], numbers, extra, built=not runs.empty)
 
@@ -328,10 +338,11 @@ def _table2_table(t: dict, provenance: dict[str, str]) -> Table:
         "Ours: mean ± sample std (n − 1) over seeds (the count in brackets; no std for one "
         "seed). The paper's DOMAIN column carries its printed ± std. The data's mean episode "
         "score: the mean normalised score over every episode in our dataset's file (a buffer's "
-        "mean, not one policy's). BC: behaviour cloning on the same data for the same steps, evaluated as "
-        "ours are, mean ± std over its seeds. Medium policy: the SAC policy the dataset's run "
-        "stopped at (the medium level), its one evaluation's mean score over the episodes in "
-        "brackets, as the dataset's manifest records it (a reference of one value, not seeds).",
+        "mean, not one policy's). BC: behaviour cloning on the same data for the same steps, "
+        "evaluated as ours are, mean ± std over its seeds. Medium policy: the SAC policy the "
+        "dataset's run stopped at (the medium level), its one evaluation's mean score over the "
+        "episodes in brackets, as the dataset's manifest records it (a reference of one value, "
+        "not seeds).",
         "Ours COMBO is COMBO as published (every row's state in its penalty, 10 uniform + 10 "
         "π(·|s) + 10 π(·|s′) actions, deterministic backup, one hidden layer more than the "
         "other methods' networks, its per-dataset "

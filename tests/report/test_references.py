@@ -4,6 +4,7 @@ in the section's one Holm family."""
 
 from __future__ import annotations
 
+from pathlib import Path
 from types import SimpleNamespace
 
 from domain_pipe.report.section import ReportContext
@@ -14,7 +15,13 @@ BEHAVIOUR = {"medium_eval_score": 60.0, "sac": "sackey"}
 
 
 def _ref(stage, key, manifest):
-    return SimpleNamespace(stage=stage, key=key, manifest=manifest, path=None, file=None)
+    return SimpleNamespace(
+        stage=stage,
+        key=key,
+        manifest=manifest,
+        path=None,
+        file=lambda name: Path("/nonexistent") / name,
+    )
 
 
 def _data() -> dict:
