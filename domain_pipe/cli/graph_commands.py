@@ -107,7 +107,7 @@ def repro(
     statuses = pipeline.status(plan, prof)
     records = cost_estimate.built_records(pipeline.store.artifacts(), pipeline.runner.stages_file)
     cost = cost_estimate.estimate(plan, statuses, records)
-    cores = 1 if executor == "ray" else (jobs or available_cores())
+    cores = jobs or (1 if executor == "ray" else available_cores())
     if common.dry_run:
         ui.note_if_no_store(pipeline)
         extra = {"estimate": cost.as_json()}
