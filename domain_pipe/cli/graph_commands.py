@@ -107,23 +107,20 @@ def repro(
     statuses = pipeline.status(plan, prof)
     records = cost_estimate.built_records(pipeline.store.artifacts(), pipeline.runner.stages_file)
     cost = cost_estimate.estimate(plan, statuses, records)
-    cores = jobs or (1 if executor == "ray" else available_cores())
     if common.dry_run:
         ui.note_if_no_store(pipeline)
         extra = {"estimate": cost.as_json()}
         print_status(target, prof, statuses, common.json_out, True, plan, extra)
         if not common.json_out:
-            print(cost.line(cores, cost_estimate.cpu_model()))
+            print(cost.line(jobs or (1 if executor == "ray" else available_cores()), cost.here))
         return
-    if cost.to_build and not common.json_out:
-        ui.err_console.print(cost.line(cores, cost_estimate.cpu_model()), markup=False,
-                             highlight=False)  # fmt: skip
+    said = None if common.json_out or not cost.to_build else cost  # said once the build starts
     # a variant no target reaches is the user's: keep it
     user = "repro" if overrides or seed is not None else None
     if executor == "ray":
-        outcomes = build_on_ray(pipeline, plan, prof, common, jobs, user, stack, address)
+        outcomes = build_on_ray(pipeline, plan, prof, common, jobs, user, stack, address, said)
     else:
-        outcomes = build(pipeline, plan, prof, common, jobs, user, stack)
+        outcomes = build(pipeline, plan, prof, common, jobs, user, stack, said)
     ran = sum(not o.cached for o in outcomes)
     outputs, claims = final_outputs(plan, outcomes), toy_claims(outcomes)
     if common.json_out:
@@ -162,14 +159,17 @@ def build(
     jobs: int | None,
     user: str | None,
     stack: bool | None,
+    cost: object | None = None,
 ) -> list:
     """Make a plan's nodes: ``jobs`` at a time in worker processes (``run_parallel``) where
-    more than one node is to be built, else here, one after another with all the threads."""
+    more than one node is to be built, else here, one after another with all the threads.
+    ``cost`` (a ``cost_estimate.Estimate``) is said as the build starts."""
     jobs = jobs or available_cores()
     missing = sum(pipeline.store.get(p.stage.name, p.key) is None for p in plan)
     if jobs == 1 or missing < 2:
         device = common.compute()
         ui.warn_emulated_bf16(pipeline, plan, device)
+        _say_cost(cost, 1)
         stacked = stack_seeds(stack, device)
         return pipeline.run(plan, prof, device, ui.RichHooks(), user=user, stack=stacked)
     threads = common.threads or 1
@@ -188,8 +188,15 @@ def build(
         markup=False,
         highlight=False,
     )
+    _say_cost(cost, jobs)
     stacked = stack_seeds(stack, device)
     return run_parallel(pipeline, plan, prof, device, jobs, threads, ui.RichHooks(), user, stacked)
+
+
+def _say_cost(cost, jobs: int) -> None:
+    """The plan's cost estimate on stderr (nothing when ``cost`` is None)."""
+    if cost is not None:
+        ui.err_console.print(cost.line(jobs, cost.here), markup=False, highlight=False)
 
 
 def build_on_ray(
@@ -201,6 +208,7 @@ def build_on_ray(
     user: str | None,
     stack: bool | None,
     address: str | None,
+    cost: object | None = None,
 ) -> list:
     """Make a plan's missing nodes as Ray tasks (``run_parallel`` on a ``RayPool``): each holds
     --threads CPUs (default 1) and, on CUDA, one GPU; at most --jobs out at once [default: as
@@ -224,6 +232,7 @@ def build_on_ray(
             markup=False,
             highlight=False,
         )
+        _say_cost(cost, slots)
         stacked = stack_seeds(stack, device)
 
         def pool(n: int) -> executors.RayPool:

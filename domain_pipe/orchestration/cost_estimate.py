@@ -71,6 +71,7 @@ class Estimate:
     scaled: int = 0  # of them, estimated from like runs at another step count
     cpus: dict[str, int] = field(default_factory=dict)  # CPU of the like runs -> nodes
     unknown: list[str] = field(default_factory=list)  # nodes with no like run
+    here: str = ""  # this CPU, as provenance names it
 
     def line(self, jobs: int, here: str) -> str:
         """One sentence: the core-hours, the wall at ``jobs`` and whose walls they are."""
@@ -114,7 +115,7 @@ def estimate(plan: Sequence, states: Sequence, records: Iterable[ArtifactRef],
         node = ref.manifest.get("node")
         if node and _wall(ref) is not None:
             by_family.setdefault((ref.stage, family(node)), []).append(ref)
-    out = Estimate()
+    out = Estimate(here=here)
     for planned, state in zip(plan, states, strict=True):
         if state.state == "cached":
             continue

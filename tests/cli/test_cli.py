@@ -400,7 +400,9 @@ def test_failing_stage_exits_1_with_one_line_and_a_traceback_with_debug(
     ]
     assert "Traceback" not in res.stderr
     assert [
-        line for line in res.stderr.splitlines() if not line.startswith(("error:", "running "))
+        line
+        for line in res.stderr.splitlines()
+        if not line.startswith(("error:", "running ", "cost estimate:"))
     ] == []
     assert stage_keys(s, "boom") == [] and tmp_dirs(s) == []
 

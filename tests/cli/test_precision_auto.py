@@ -48,12 +48,12 @@ def test_dry_run_says_which_precision_auto_chose_and_why(run_cli, cpu, tmp_path)
     cpu(ZEN5)
     res = run_cli("repro", NODE, "--dry-run", *CPU, *store)
     assert res.returncode == 0, res.stderr
-    assert res.stdout.splitlines()[-1] == f"{BF16_LINE}, 1 node(s)"
+    assert res.stdout.splitlines()[-2] == f"{BF16_LINE}, 1 node(s)"  # then the cost line
     bf16 = _plan(run_cli, "repro", NODE, *store)
     assert bf16["chosen"] == {"precision": BF16_LINE.removeprefix("precision ")}
     cpu(ZEN3)
     res = run_cli("repro", NODE, "--dry-run", *CPU, *store)
-    assert res.stdout.splitlines()[-1] == f"{FP32_LINE}, 1 node(s)"
+    assert res.stdout.splitlines()[-2] == f"{FP32_LINE}, 1 node(s)"
     fp32 = _plan(run_cli, "repro", NODE, *store)
     assert fp32["chosen"] == {"precision": FP32_LINE.removeprefix("precision ")}
     assert fp32["stages"][-1]["key"] != bf16["stages"][-1]["key"]
