@@ -77,7 +77,6 @@ from pathlib import Path
 import numpy as np
 import torch
 import yaml
-from torch import nn
 
 from domain_pipe.agents.diagnostics import spearman
 from domain_pipe.agents.discriminator import (
@@ -85,10 +84,10 @@ from domain_pipe.agents.discriminator import (
     OFFLINE,
     DynamicsDiscriminator,
     discriminator_input_stats,
+    hidden_mlp,
 )
 from domain_pipe.agents.model_based_config import ModelBasedConfig
 from domain_pipe.agents.replay import ReplayBuffer
-from domain_pipe.core.layers import linear_init_
 
 GRAPH = Path(__file__).resolve().parents[1] / "stages.yaml"
 SIGMAS = (0.0, 0.03, 0.1, 0.3, 1.0, 3.0)
@@ -274,27 +273,16 @@ class Cell:
     layers: int = 1  # hidden layers per classifier (the engine's: 1)
 
 
-def _mlp(in_dim: int, hidden: int, layers: int, generator: torch.Generator) -> nn.Sequential:
-    """``layers`` × (Linear → ReLU), then Linear(hidden, 2); nn.Linear-style init from
-    ``generator`` (as the engine's one-layer nets)."""
-    modules: list[nn.Module] = []
-    for i in range(layers):
-        modules += [nn.Linear(in_dim if i == 0 else hidden, hidden), nn.ReLU()]
-    modules.append(nn.Linear(hidden, 2))
-    for module in modules:
-        if isinstance(module, nn.Linear):
-            linear_init_(module, generator)
-    return nn.Sequential(*modules)
-
-
 def deepen(
     disc: DynamicsDiscriminator, hidden: int, layers: int, lr: float, generator: torch.Generator
 ) -> None:
     """Rebuild ``disc``'s D_sa and D_sas with ``layers`` hidden layers of ``hidden`` units and
-    its Adam over them; everything else (inputs, noise, residual logits, loss) stays the class's."""
+    its Adam over them; everything else (inputs, noise, residual logits, loss) stays the class's.
+    The engine's ``disc_layers`` builds the same networks with fewer draws (no one-layer pair
+    first); the grid keeps this order so that its committed JSON reruns to the digit."""
     obs_dim, act_dim = disc.obs_dim, disc.act_dim
-    disc.sa_net = _mlp(obs_dim + act_dim, hidden, layers, generator)
-    disc.sas_net = _mlp(2 * obs_dim + act_dim, hidden, layers, generator)
+    disc.sa_net = hidden_mlp(obs_dim + act_dim, hidden, layers, generator=generator)
+    disc.sas_net = hidden_mlp(2 * obs_dim + act_dim, hidden, layers, generator=generator)
     disc.optimizer = torch.optim.Adam(disc.parameters(), lr=lr, fused=True)
 
 

@@ -377,6 +377,17 @@ nodes:
     inputs: {dataset: "{env}-{level}", model: "model-{env}-{level}-s{seed}"}
     params: {seed: "{seed}", method: {algo: domain, disc_noise: 0}}
 
+  # Rule 1's second setting (issue 43, docs/design.md §6.4c): DOMAIN (its default reading) with
+  # two hidden layers in each discriminator and standardised inputs (noise 0.1), the other
+  # setting under which the control grid's discriminators rank an injected error of our
+  # model's size on hopper; 3 seeds, measured by its rule before any default changes (the
+  # paper's Table states 1 hidden layer: that stays the default until then).
+  layers2-domain-{env}-{level}-s{seed}:
+    foreach: {env: [hopper], level: [medium-replay], seed: [0, 1, 2, 3, 4]}
+    stage: train-policy
+    inputs: {dataset: "{env}-{level}", model: "model-{env}-{level}-s{seed}"}
+    params: {seed: "{seed}", method: {algo: domain, disc_layers: 2, disc_normalize: true}}
+
   # Behaviour cloning on the same data for the same steps, a policy-level reference of Table 2
   # (issue 44 item 2, docs/design.md §5.6): no model. Not named t2-*: Table 2's globs take
   # train-policy nodes; the report reads these through the references target.
@@ -506,6 +517,12 @@ targets:
   # paired test's). `repro evidence-hopper` rebuilds those too.
   mechanism-noise0: ["noise0-domain-hopper-medium-replay-s0", "noise0-domain-hopper-medium-replay-s1",
                      "noise0-domain-hopper-medium-replay-s2", "t2-domain-hopper-medium-replay-s0"]
+  # rule 1's second setting (issue 43): DOMAIN with 2-layer discriminators on standardised
+  # inputs, hopper-medium-replay, seeds 0-2 (about 45 core-min at bf16), read beside the
+  # default DOMAIN runs of evidence-hopper (the same seeds' models)
+  mechanism-2layers: ["layers2-domain-hopper-medium-replay-s0",
+                      "layers2-domain-hopper-medium-replay-s1",
+                      "layers2-domain-hopper-medium-replay-s2"]
   # Table 2's policy-level references on the evidence's datasets (issue 44 item 2): BC seeds
   # 0-2 on halfcheetah- and hopper-medium-replay (the medium policy's score is in each dataset's
   # manifest, built by evidence-data); smoke: seed 0 on hopper-medium-replay

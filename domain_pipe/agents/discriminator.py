@@ -2,8 +2,9 @@
 docs/design.md §5.2 step 2–3).
 
 ``D_sa(s, a)`` and ``D_sas(s, a, s')`` classify a transition as offline (class 0) or model
-(class 1). Each is one hidden layer (ReLU) with ``2·tanh`` output logits. ``D_sas`` is residual,
-as in DARC / H2O: ``z_sas = 2·tanh(f_sas(s, a, s')) + z_sa``. By Bayes (Eq. 12)
+(class 1). Each is ``layers`` hidden ReLU layers (the paper's Table: one, the default) with
+``2·tanh`` output logits. ``D_sas`` is residual, as in DARC / H2O:
+``z_sas = 2·tanh(f_sas(s, a, s')) + z_sa``. By Bayes (Eq. 12)
 
     ℓ(s, a, s') = log T̂/T = (z_sas,1 − z_sas,0) − (z_sa,1 − z_sa,0)
                 = 2·(tanh f_sas,1 − tanh f_sas,0),
@@ -57,18 +58,24 @@ def discriminator_input_stats(
     return mean.to(torch.float32), std.to(torch.float32)
 
 
-def _one_hidden_mlp(
-    in_dim: int, hidden: int, device: torch.device, generator: torch.Generator | None
+def hidden_mlp(
+    in_dim: int,
+    hidden: int,
+    layers: int,
+    device: torch.device | str = "cpu",
+    generator: torch.Generator | None = None,
 ) -> nn.Sequential:
-    """Linear(in, hidden) → ReLU → Linear(hidden, 2), nn.Linear-style init from ``generator``."""
-    net = nn.Sequential(
-        nn.Linear(in_dim, hidden, device=device),
-        nn.ReLU(inplace=True),  # over Linear's fresh output: one allocation less
-        nn.Linear(hidden, 2, device=device),
-    )
-    for layer in (net[0], net[2]):
-        linear_init_(layer, generator)
-    return net
+    """``layers`` × (Linear → ReLU), then Linear(hidden, 2); nn.Linear-style init from
+    ``generator``, layer by layer (one layer: Linear(in, hidden) → ReLU → Linear(hidden, 2))."""
+    modules: list[nn.Module] = []
+    for i in range(layers):
+        modules.append(nn.Linear(in_dim if i == 0 else hidden, hidden, device=device))
+        modules.append(nn.ReLU(inplace=True))  # over Linear's fresh output: one allocation less
+    modules.append(nn.Linear(hidden, 2, device=device))
+    for module in modules:
+        if isinstance(module, nn.Linear):
+            linear_init_(module, generator)
+    return nn.Sequential(*modules)
 
 
 class DynamicsDiscriminator(nn.Module):
@@ -76,7 +83,7 @@ class DynamicsDiscriminator(nn.Module):
 
     Args:
         obs_dim, act_dim: sizes of s and a.
-        hidden: width of the single hidden layer (paper: 256).
+        hidden: width of each hidden layer (paper: 256).
         lr: Adam learning rate (paper: 3e-4).
         noise_std: std of the Gaussian input noise during training (0.1); in standardised
             units (noise ``noise_std · input_std`` per raw dimension) when the stats are given.
@@ -87,6 +94,7 @@ class DynamicsDiscriminator(nn.Module):
             input is standardised, (x − mean) / max(std, 1e-6), before the networks. None: raw
             inputs and absolute noise.
         precision: "fp32" or "bf16", the forward pass of ``update`` (``core/precision.py``).
+        layers: hidden layers of each classifier (the paper's Table: 1, the default).
     """
 
     def __init__(
@@ -101,14 +109,15 @@ class DynamicsDiscriminator(nn.Module):
         input_mean: Tensor | None = None,
         input_std: Tensor | None = None,
         precision: str = "fp32",
+        layers: int = 1,
     ) -> None:
         super().__init__()
         device = torch.device(device)
         self.precision, self._device = precision, device
         self.obs_dim, self.act_dim = obs_dim, act_dim
         self.noise_std = noise_std
-        self.sa_net = _one_hidden_mlp(obs_dim + act_dim, hidden, device, generator)
-        self.sas_net = _one_hidden_mlp(2 * obs_dim + act_dim, hidden, device, generator)
+        self.sa_net = hidden_mlp(obs_dim + act_dim, hidden, layers, device, generator)
+        self.sas_net = hidden_mlp(2 * obs_dim + act_dim, hidden, layers, device, generator)
         self.optimizer = torch.optim.Adam(self.parameters(), lr=lr, fused=True)
         self.input_mean: Tensor | None
         self.input_std: Tensor | None

@@ -92,6 +92,7 @@ class ModelBasedAgent(SAC):
                 input_mean=mean,
                 input_std=std,
                 precision=precision,
+                layers=config.disc_layers,
             )
             if config.uses_discriminator
             else None

@@ -119,7 +119,8 @@ class ModelBasedConfig:
     # actions from π(·|s′) per penalty state, valued at Q(s, ·) (published COMBO's third set)
     num_next_actions: int = 0
     kl_samples: int = 10  # m next states drawn from the ensemble per model pair for g(s, a)
-    disc_hidden: int = 256  # hidden width of D_sa and D_sas (one layer each)
+    disc_hidden: int = 256  # width of each hidden layer of D_sa and D_sas
+    disc_layers: int = 1  # hidden layers of D_sa and D_sas (the paper's Table: 1)
     disc_lr: float = 3e-4  # Adam learning rate of the discriminators
     disc_noise: float = 0.1  # std of the Gaussian noise on discriminator inputs in training
     # discriminator inputs standardised by the offline data's per-dimension mean and std, and
@@ -171,6 +172,7 @@ class ModelBasedConfig:
             "num_policy_actions",
             "kl_samples",
             "disc_hidden",
+            "disc_layers",
             "disc_lr",
             "disc_batch_size",
             "rollout_length",

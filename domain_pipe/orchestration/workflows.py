@@ -330,6 +330,7 @@ REPORT_TARGETS = {
     "readings-halfcheetah": ("train-policy",),
     "mechanism": ("train-policy",),  # does ℓ see the model's error (docs/design.md §6.4c)
     "mechanism-noise0": ("train-policy",),  # rule 1's next step: DOMAIN with disc_noise 0
+    "mechanism-2layers": ("train-policy",),  # its second setting: 2-layer discriminators
     "readings-hopper": ("train-policy",),
     "table5": ("sweep-table",),
     "table44": ("sweep-table",),

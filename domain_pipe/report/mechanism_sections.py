@@ -16,9 +16,10 @@ discriminators. Four measurements answer whether it can, each read here:
 
 The two benchmarks are not artifacts: their JSON files travel in a results bundle's
 ``mechanism-checks/`` folder (``ReportContext.checks``). The conclusion is the rule of §6.4c,
-declared before the runs, applied by ``decide``. Rule 1's next step (target
-``mechanism-noise0``: DOMAIN with ``disc_noise: 0`` beside the default DOMAIN runs of the same
-dataset and seeds) is read by ``noise0_decision``, by its own rule declared before its runs.
+declared before the runs, applied by ``decide``. The settings rule 1 named (``VARIANTS``:
+targets ``mechanism-noise0``, DOMAIN with ``disc_noise: 0``, and ``mechanism-2layers``, with
+2-layer discriminators on standardised inputs, each beside the default DOMAIN runs of the same
+dataset and seeds) are read by ``variant_decision``, by the rule declared before their runs.
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ import json
 import math
 import re
 from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -44,11 +46,9 @@ EQUIVALENCE_MARGIN = 3.0  # normalised points (TOST), declared in §6.4c before 
 RANKS_AT = 0.3  # a control cell ranks: Spearman(ℓ, u) mean over seeds at least this…
 NULL_BELOW = 0.15  # …and its σ = 0 twin's |mean| under this (§6.4c's rule)
 OURS = (1, "raw", 0.1)  # (layers, inputs, noise) of the engine's discriminators (cpu profile)
-NOISE0_TARGET = "mechanism-noise0"  # rule 1's next step: DOMAIN with disc_noise 0 (§6.4c)
-NOISE0_PREFIX = "noise0-domain-"  # its nodes: noise0-domain-ENV-LEVEL-sSEED
-DEFAULT_PREFIX = "t2-domain-"  # the default DOMAIN run of the same dataset and seed
-NOISE0_SEES_AT = 0.10  # "ℓ sees the error in the runs": mean probe Spearman at least this…
-NOISE0_LEVEL = 0.90  # …and "not worse": Welch's 90 % interval of noise 0 − default above −margin
+DEFAULT_PREFIX = "t2-domain-"  # the default DOMAIN run of a variant's dataset and seed
+SEES_AT = 0.10  # a variant: "ℓ sees the error in the runs": mean probe Spearman at least this…
+NOT_WORSE_LEVEL = 0.90  # …and "not worse": Welch's 90 % interval of it − default above −margin
 
 # graph node prefixes of the target's runs -> what they are (stages.yaml: mechanism)
 ROLES = (
@@ -58,7 +58,6 @@ ROLES = (
     ("worse-model-domain-", "DOMAIN, poorer model"),
     ("t2-domain-", "DOMAIN (batch)"),
 )
-CONTEXT = ("DOMAIN, poorer model", "DOMAIN, noise 0")  # read beside the rule, not by it
 COMPARED = (("oracle", "ω uniform"), ("oracle", "DOMAIN (state)"), ("DOMAIN (state)", "ω uniform"))
 
 
@@ -334,55 +333,106 @@ def poorer_model_note(probes: list[dict], paired: list[dict]) -> str:
     return text + "."
 
 
-# -- rule 1's next step ---------------------------------------------------------------------
-def noise0_pairs(found: Mapping[str, Mapping[str, ArtifactRef]]) -> tuple[dict, dict]:
-    """({seed: run}, {seed: run}): the noise-0 DOMAIN runs of ``mechanism-noise0`` and, for
-    each, the default DOMAIN run of its dataset and seed (node ``t2-domain-ENV-LEVEL-sSEED``),
-    wherever a report target found it (the evidence's bundle holds seeds 0-2)."""
+# -- rule 1's settings, each measured with DOMAIN ---------------------------------------------
+@dataclass(frozen=True)
+class Variant:
+    """A setting rule 1 named, measured with DOMAIN beside the default runs by §6.4c's rule
+    for it (declared before its runs): the same rule for every variant, its words its own."""
+
+    target: str  # stages.yaml's target of its runs
+    prefix: str  # its nodes: PREFIX-ENV-LEVEL-sSEED
+    numbers_key: str  # its entry in the section's numbers (results.json)
+    role: str  # its runs' name in the paired table (read beside the rule, CONTEXT)
+    label: str  # its score row
+    default_label: str  # the default runs' score row
+    short: str  # its name in a difference: "noise 0 − default"
+    setting: str  # its config, as the sentences say it
+    phrase: str  # what it changes, after "DOMAIN" / "ℓ sees the error in the runs"
+    kept: str  # what stays the default when it is not adopted
+    heading: str  # the bold lead of its paragraph and its table's title
+
+
+VARIANTS = (
+    Variant(
+        target="mechanism-noise0",
+        prefix="noise0-domain-",
+        numbers_key="noise0",
+        role="DOMAIN, noise 0",
+        label="DOMAIN (noise 0)",
+        default_label="DOMAIN (noise 0.1, default)",
+        short="noise 0",
+        setting="`disc_noise: 0`",
+        phrase="without input noise",
+        kept="0.1",
+        heading="Rule 1's next step",
+    ),
+    Variant(
+        target="mechanism-2layers",
+        prefix="layers2-domain-",
+        numbers_key="layers2",
+        role="DOMAIN, 2 layers",
+        label="DOMAIN (2 layers, standardised inputs)",
+        default_label="DOMAIN (1 layer, raw inputs, default)",
+        short="2 layers",
+        setting="`disc_layers: 2` and `disc_normalize: true`",
+        phrase="with 2-layer discriminators on standardised inputs",
+        kept="1 layer on raw inputs",
+        heading="Rule 1's second setting",
+    ),
+)
+CONTEXT = ("DOMAIN, poorer model", *(v.role for v in VARIANTS))  # read beside the rule, not by it
+
+
+def variant_pairs(
+    variant: Variant, found: Mapping[str, Mapping[str, ArtifactRef]]
+) -> tuple[dict, dict]:
+    """({seed: run}, {seed: run}): the variant's DOMAIN runs of its target and, for each, the
+    default DOMAIN run of its dataset and seed (node ``t2-domain-ENV-LEVEL-sSEED``), wherever a
+    report target found it (the evidence's bundle holds seeds 0-2)."""
     every = {node: ref for nodes in found.values() for node, ref in nodes.items()}
-    noise0, default = {}, {}
-    for node, ref in found.get(NOISE0_TARGET, {}).items():
-        if node.startswith(NOISE0_PREFIX) and ref.stage == "train-policy":
+    runs, default = {}, {}
+    for node, ref in found.get(variant.target, {}).items():
+        if node.startswith(variant.prefix) and ref.stage == "train-policy":
             seed = int(ref.manifest["params"]["seed"])
-            noise0[seed] = ref
-            twin = every.get(DEFAULT_PREFIX + node[len(NOISE0_PREFIX) :])
+            runs[seed] = ref
+            twin = every.get(DEFAULT_PREFIX + node[len(variant.prefix) :])
             if twin is not None:
                 default[seed] = twin
-    return noise0, default
+    return runs, default
 
 
-def noise0_decision(noise0: Mapping[int, ArtifactRef], default: Mapping[int, ArtifactRef],
-                    paired: list[dict]) -> dict:  # fmt: skip
-    """§6.4c's rule for rule 1's next step, as declared: (A) ℓ sees the error in the runs
-    (the noise-0 seed-0 run's paired AUC with its DeLong interval above 0.5, and the mean over
-    the noise-0 runs of the probe's Spearman(ℓ, true error) ≥ NOISE0_SEES_AT); (B) not worse
-    (noise 0 − default, Welch's 90 % interval above −EQUIVALENCE_MARGIN). A and B: adopt;
-    A alone: keep, it sees the error; not A: keep, it does not. Needs 2 seeds a side."""
+def variant_decision(variant: Variant, runs: Mapping[int, ArtifactRef],
+                     default: Mapping[int, ArtifactRef], paired: list[dict]) -> dict:  # fmt: skip
+    """§6.4c's rule for a setting rule 1 named, as declared: (A) ℓ sees the error in the runs
+    (the variant's seed-0 run's paired AUC with its DeLong interval above 0.5, and the mean over
+    its runs of the probe's Spearman(ℓ, true error) ≥ SEES_AT); (B) not worse (variant −
+    default, Welch's 90 % interval above −EQUIVALENCE_MARGIN). A and B: adopt; A alone: keep,
+    it sees the error; not A: keep, it does not. Needs 2 seeds a side."""
     scores = {
-        "DOMAIN (noise 0.1, default)": {s: _score(r) for s, r in sorted(default.items())},
-        "DOMAIN (noise 0)": {s: _score(r) for s, r in sorted(noise0.items())},
+        variant.default_label: {s: _score(r) for s, r in sorted(default.items())},
+        variant.label: {s: _score(r) for s, r in sorted(runs.items())},
     }
-    spearman = {s: probe_row(r)["spearman_ell"] for s, r in sorted(noise0.items())}
-    seed0 = noise0.get(0)
+    spearman = {s: probe_row(r)["spearman_ell"] for s, r in sorted(runs.items())}
+    seed0 = runs.get(0)
     report = next((p for p in paired if seed0 is not None and p["run"] == seed0.key), None)
     out: dict = {"scores": scores, "spearman_ell": spearman, "paired_auc": None,
                  "paired_low": None, "decision": "not built"}  # fmt: skip
     if report is not None:
         out["paired_auc"], out["paired_low"] = rounded(report["auc"], 3), _auc_low(report)
-    if min(len(noise0), len(default)) < 2:
+    if min(len(runs), len(default)) < 2:
         out["text"] = "not built: it needs 2 seeds a side (3 planned)"
         return out
-    a = np.array(list(scores["DOMAIN (noise 0)"].values()))
-    b = np.array(list(scores["DOMAIN (noise 0.1, default)"].values()))
+    a = np.array(list(scores[variant.label].values()))
+    b = np.array(list(scores[variant.default_label].values()))
     low95, high95 = difference_interval(a, b)
-    low90, high90 = difference_interval(a, b, level=NOISE0_LEVEL)
+    low90, high90 = difference_interval(a, b, level=NOT_WORSE_LEVEL)
     values = [v for v in spearman.values() if v is not None]
     mean_spearman = float(np.mean(values)) if values else None
     sees = (
         out["paired_low"] is not None
         and out["paired_low"] > 0.5
         and mean_spearman is not None
-        and mean_spearman >= NOISE0_SEES_AT
+        and mean_spearman >= SEES_AT
     )
     not_worse = low90 > -EQUIVALENCE_MARGIN
     out |= {
@@ -394,69 +444,69 @@ def noise0_decision(noise0: Mapping[int, ArtifactRef], default: Mapping[int, Art
         "not_worse": bool(not_worse),
         "decision": "adopt" if sees and not_worse else ("keep: sees" if sees else "keep: blind"),
     }
-    out["text"] = _noise0_text(out, len(values), (len(a), len(b)))
+    out["text"] = _variant_text(variant, out, len(values), (len(a), len(b)))
     return out
 
 
-def _noise0_text(n0: dict, runs: int, seeds: tuple[int, int]) -> str:
-    """The decision's sentence from ``noise0_decision``'s numbers."""
-    auc = "no paired test" if n0["paired_auc"] is None else (
-        f"paired AUC {n0['paired_auc']:.3f} (DeLong low {n0['paired_low']:.3f})"
+def _variant_text(v: Variant, out: dict, runs: int, seeds: tuple[int, int]) -> str:
+    """The decision's sentence from ``variant_decision``'s numbers."""
+    auc = "no paired test" if out["paired_auc"] is None else (
+        f"paired AUC {out['paired_auc']:.3f} (DeLong low {out['paired_low']:.3f})"
     )  # fmt: skip
-    if n0["spearman_mean"] is not None:
-        auc += f", mean Spearman(ℓ, true error) {n0['spearman_mean']:+.3f} over {runs} runs"
-    (l90, h90), (l95, h95) = n0["interval_90"], n0["interval_95"]
+    if out["spearman_mean"] is not None:
+        auc += f", mean Spearman(ℓ, true error) {out['spearman_mean']:+.3f} over {runs} runs"
+    (l90, h90), (l95, h95) = out["interval_90"], out["interval_95"]
     gap = (
-        f"noise 0 − default {n0['difference']:+.2f} (90 % [{l90:+.2f}, {h90:+.2f}], "
+        f"{v.short} − default {out['difference']:+.2f} (90 % [{l90:+.2f}, {h90:+.2f}], "
         f"95 % [{l95:+.2f}, {h95:+.2f}], {seeds[0]} and {seeds[1]} seeds)"
     )
-    if n0["decision"] == "adopt":
+    if out["decision"] == "adopt":
         return (
-            f"adopt: without input noise ℓ sees the error in the runs ({auc}) and the score is "
-            f"not worse ({gap}, above −{EQUIVALENCE_MARGIN:g}): `disc_noise: 0` becomes the "
-            "default, 0.1 stays selectable"
+            f"adopt: {v.phrase} ℓ sees the error in the runs ({auc}) and the score is "
+            f"not worse ({gap}, above −{EQUIVALENCE_MARGIN:g}): {v.setting} becomes the "
+            f"default, {v.kept} stays selectable"
         )
-    if n0["decision"] == "keep: sees":
+    if out["decision"] == "keep: sees":
         return (
-            f"keep 0.1: without input noise ℓ sees the error in the runs ({auc}), but the "
+            f"keep {v.kept}: {v.phrase} ℓ sees the error in the runs ({auc}), but the "
             f"score is not shown not worse ({gap}: its 90 % interval reaches "
             f"−{EQUIVALENCE_MARGIN:g})"
         )
     return (
-        f"keep 0.1: the grid's setting did not make ℓ see the error in the runs ({auc}; the "
-        f"rule needs the AUC's interval above 0.5 and a mean ≥ {NOISE0_SEES_AT:g}); score {gap}"
+        f"keep {v.kept}: the grid's setting did not make ℓ see the error in the runs ({auc}; "
+        f"the rule needs the AUC's interval above 0.5 and a mean ≥ {SEES_AT:g}); score {gap}"
     )
 
 
-def _noise0_table(n0: dict) -> Table:
-    seeds = sorted({s for by_seed in n0["scores"].values() for s in by_seed})
+def _variant_table(v: Variant, out: dict, dataset: str) -> Table:
+    seeds = sorted({s for by_seed in out["scores"].values() for s in by_seed})
     rows = [
         [role, *(rounded(by_seed.get(s), 2) for s in seeds), _mean_sd(list(by_seed.values()), 2)]
-        for role, by_seed in n0["scores"].items()
+        for role, by_seed in out["scores"].items()
     ]
     rows.append(
-        ["Spearman(ℓ, true error), noise 0", *(n0["spearman_ell"].get(s) for s in seeds),
-         "" if n0.get("spearman_mean") is None else f"{n0['spearman_mean']:+.3f}"]
+        [f"Spearman(ℓ, true error), {v.short}", *(out["spearman_ell"].get(s) for s in seeds),
+         "" if out.get("spearman_mean") is None else f"{out['spearman_mean']:+.3f}"]
     )  # fmt: skip
-    if n0.get("interval_90"):
-        (l90, h90), (l95, h95) = n0["interval_90"], n0["interval_95"]
+    if out.get("interval_90"):
+        (l90, h90), (l95, h95) = out["interval_90"], out["interval_95"]
         interval = f"[90 %: {l90:+.2f}, {h90:+.2f}; 95 %: {l95:+.2f}, {h95:+.2f}]"
         rows.append(
-            ["noise 0 − default", *([""] * len(seeds)), f"{n0['difference']:+.2f} {interval}"]
+            [f"{v.short} − default", *([""] * len(seeds)), f"{out['difference']:+.2f} {interval}"]
         )
     return Table(
-        "mechanism-noise0",
-        ["hopper-medium-replay", *(f"seed {s}" for s in seeds), "mean ± sd / difference"],
+        v.target,
+        [dataset, *(f"seed {s}" for s in seeds), "mean ± sd / difference"],
         rows,
         [
-            "DOMAIN (default reading, the paper's H and λ, 16k steps) with the discriminators' "
-            "input noise off, beside the default DOMAIN runs on the same seeds' models. "
-            "Spearman: the probe's, over each run's trained records. The rule (§6.4c, declared "
-            f"before the runs): adopt when the seed-0 paired AUC's DeLong interval is above 0.5, "
-            f"the mean Spearman ≥ {NOISE0_SEES_AT:g} and the 90 % interval of the difference is "
-            f"above −{EQUIVALENCE_MARGIN:g}."
+            f"DOMAIN (default reading, the paper's H and λ) {v.phrase} ({v.setting}), beside "
+            "the default DOMAIN runs on the same seeds' models. Spearman: the probe's, over "
+            "each run's trained records. The rule (§6.4c, declared before the runs): adopt when "
+            "the seed-0 paired AUC's DeLong interval is above 0.5, the mean Spearman ≥ "
+            f"{SEES_AT:g} and the 90 % interval of the difference is above "
+            f"−{EQUIVALENCE_MARGIN:g}."
         ],
-        title="Rule 1's next step: DOMAIN without input noise",
+        title=f"{v.heading}: DOMAIN {v.phrase}",
         tex=False,  # not a table of the paper: README and results.json only
         digits=2,
     )
@@ -493,14 +543,14 @@ def mechanism_section(ctx: ReportContext) -> Section:
         grid["rows"] += control_summary(report)
         grid["files"].append(report["file"])
         grid["our_sigma"] = nearest_sigma({r["sigma"] for r in grid["rows"]}, sigma_of.get(dataset))
-    noise0, default = noise0_pairs(ctx.found)
+    variants = [(v, *variant_pairs(v, ctx.found)) for v in VARIANTS]
     run_of = {ref.key: (role, _dataset(ref)) for role, ref in runs}
-    run_of |= {ref.key: ("DOMAIN, noise 0", _dataset(ref)) for ref in noise0.values()}
+    for v, measured, _ in variants:
+        run_of |= {ref.key: (v.role, _dataset(ref)) for ref in measured.values()}
     # the rule reads the paired tests of the evidence's models at the engine's setting; the
-    # poorer model's and the noise-0 run's are context (§6.4c)
+    # poorer model's and the variants' runs are context (§6.4c)
     ruled = [p for p in checks["paired"] if run_of.get(p["run"], ("",))[0] not in CONTEXT]
     number, conclusion = decide(oracle, grids, ruled)
-    n0 = noise0_decision(noise0, default, checks["paired"])
     tables = [_oracle_table(oracle), _probe_table(probes)]
     if checks["paired"]:
         tables.append(_paired_table(checks["paired"], run_of))
@@ -515,13 +565,8 @@ def mechanism_section(ctx: ReportContext) -> Section:
         f"**Conclusion (rule {number} of docs/design.md §6.4c, declared before the runs):** "
         f"{conclusion}.",
         poorer_model_note(probes, checks["paired"]),
-        "",
-        *((to_markdown(_noise0_table(n0)), "") if noise0 else ()),
-        "**Rule 1's next step (DOMAIN with `disc_noise: 0`, its rule declared in §6.4c before "
-        f"its runs):** {n0['text']}.",
         ctx.missing_note(TARGET),
-        ctx.missing_note(NOISE0_TARGET),
-        artifact_list([*(ref for _, ref in runs), *noise0.values(), *default.values()]),
+        "",
     ]
     numbers = {
         "oracle": oracle,
@@ -529,13 +574,29 @@ def mechanism_section(ctx: ReportContext) -> Section:
         "paired": [_paired_numbers(p) for p in checks["paired"]],
         "grids": grids,
         "conclusion": {"rule": number, "text": conclusion},
-        "noise0": n0,
     }
+    measured_refs = []
+    for v, measured, default in variants:
+        out = variant_decision(v, measured, default, checks["paired"])
+        numbers[v.numbers_key] = out
+        if measured:
+            dataset = _dataset(next(iter(measured.values())))
+            table = _variant_table(v, out, dataset)
+            tables.append(table)
+            md += [to_markdown(table), ""]
+        md += [
+            f"**{v.heading} (DOMAIN with {v.setting}, its rule declared in §6.4c before its "
+            f"runs):** {out['text']}.",
+            ctx.missing_note(v.target),
+            "",
+        ]
+        measured_refs += [*measured.values(), *default.values()]
+    md.append(artifact_list([*(ref for _, ref in runs), *measured_refs]))
     built = bool(runs) or bool(checks["paired"]) or bool(checks["control"])
-    if noise0:
-        tables.append(_noise0_table(n0))
-    keys = [r.key for _, r in runs] + [r.key for r in [*noise0.values(), *default.values()]]
-    return Section(TITLE, "\n".join(md), tables, numbers, {"keys": keys}, built or bool(noise0))
+    keys = [r.key for _, r in runs] + list(dict.fromkeys(r.key for r in measured_refs))
+    return Section(
+        TITLE, "\n".join(md), tables, numbers, {"keys": keys}, built or bool(measured_refs)
+    )
 
 
 TITLE = "Does ℓ see the model's error? (docs/design.md §6.4c)"

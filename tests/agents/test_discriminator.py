@@ -46,12 +46,14 @@ def _batch(system: LinearModelEnv, size: int, g: torch.Generator) -> dict[str, t
     return {"observations": obs, "actions": act, "next_observations": system.step(obs, act, g)[0]}
 
 
-def _trained(offset: float, seed: int = 0) -> tuple[DynamicsDiscriminator, LinearModelEnv, dict]:
+def _trained(
+    offset: float, seed: int = 0, layers: int = 1
+) -> tuple[DynamicsDiscriminator, LinearModelEnv, dict]:
     """Discriminator trained on true-system (offline) vs model-system transitions."""
     true_system = LinearModelEnv(OBS, ACT, noise_std=SIGMA)
     model_system = LinearModelEnv(OBS, ACT, noise_std=SIGMA, offset=offset)
     g = torch.Generator().manual_seed(seed)
-    disc = DynamicsDiscriminator(OBS, ACT, HIDDEN, LR, 0.1, g)
+    disc = DynamicsDiscriminator(OBS, ACT, HIDDEN, LR, 0.1, g, layers=layers)
     for _ in range(TRAIN_STEPS):
         metrics = disc.update(_batch(true_system, 256, g), _batch(model_system, 256, g), g)
     return disc, model_system, metrics
@@ -369,3 +371,53 @@ def test_normalised_training_on_a_toy_like_problem() -> None:
         f"sa {metrics['disc_accuracy_sa']:.3f}"
     )
     assert ell[shifted].mean() > ell[~shifted].mean()
+
+
+def _linear_shapes(net: torch.nn.Sequential) -> list[tuple[int, int]]:
+    return [(m.in_features, m.out_features) for m in net if isinstance(m, torch.nn.Linear)]
+
+
+def test_two_hidden_layers_are_two_linear_relu_blocks_and_keep_the_identity() -> None:
+    """``layers=2``: each classifier is (in→h) ReLU (h→h) ReLU (h→2), the log ratio still equals
+    the logits' difference (Eq. 12), and the default (one layer) keeps its former shapes."""
+    g = torch.Generator().manual_seed(3)
+    deep = DynamicsDiscriminator(OBS, ACT, 16, generator=g, layers=2)
+    assert _linear_shapes(deep.sa_net) == [(OBS + ACT, 16), (16, 16), (16, 2)]
+    assert _linear_shapes(deep.sas_net) == [(2 * OBS + ACT, 16), (16, 16), (16, 2)]
+    one = DynamicsDiscriminator(OBS, ACT, 16, generator=torch.Generator().manual_seed(3))
+    assert _linear_shapes(one.sa_net) == [(OBS + ACT, 16), (16, 2)]
+    probe = _batch(LinearModelEnv(OBS, ACT), 64, torch.Generator().manual_seed(4))
+    args = (probe["observations"], probe["actions"], probe["next_observations"])
+    z_sa, z_sas = deep.logits(*args)
+    want = (z_sas[..., 1] - z_sas[..., 0]) - (z_sa[..., 1] - z_sa[..., 0])
+    torch.testing.assert_close(deep.log_ratio(*args), want)
+    assert not torch.equal(deep.log_ratio(*args), one.log_ratio(*args))
+
+
+def test_a_two_layer_discriminator_learns_the_perturbed_region() -> None:
+    """The deeper classifier trains as the default one does: on the pair of linear systems its
+    KL estimate is about 0 where the dynamics agree and large where the model is offset."""
+    disc, model_system, metrics = _trained(OFFSET, layers=2)
+    assert metrics["disc_accuracy"] > 0.6
+    obs, g, omega = _omega_on_model_batch(disc, model_system)
+    differs = obs[:, 0] > 0
+    assert g[~differs].mean() < 0.1 and g[differs].mean() > 1.0
+    assert omega[differs].sum() > 0.9
+
+
+def test_disc_layers_reaches_the_agent_survives_a_save_and_must_be_positive(tmp_path) -> None:
+    from domain_pipe.agents.model_based import ModelBasedAgent
+    from domain_pipe.agents.model_based_config import ModelBasedConfig
+    from domain_pipe.agents.sac_config import SACConfig
+    from domain_pipe.store.stage import ParamError
+
+    sac = SACConfig(actor_hidden=(8,), critic_hidden=(8,), batch_size=16)
+    agent = ModelBasedAgent(
+        OBS, ACT, ModelBasedConfig(disc_hidden=8, disc_layers=2, sac=sac), torch.Generator()
+    )
+    assert _linear_shapes(agent.discriminator.sas_net) == [(2 * OBS + ACT, 8), (8, 8), (8, 2)]
+    agent.save(tmp_path / "agent.pt")
+    loaded = ModelBasedAgent.load(tmp_path / "agent.pt")
+    assert _linear_shapes(loaded.discriminator.sas_net) == [(2 * OBS + ACT, 8), (8, 8), (8, 2)]
+    with pytest.raises(ParamError, match="disc_layers"):
+        ModelBasedConfig(disc_layers=0)

@@ -210,14 +210,16 @@ def test_the_section_shows_the_runs_checks_and_conclusion(tmp_path) -> None:
     assert [p["records"] for p in section.numbers["probes"]] == [2, 2, 2]
 
 
-def _noise0_found(tmp: Path, noise0, default, spearman) -> dict:
-    """mechanism-noise0's runs (hopper) and the default runs as the evidence target finds them."""
+def _noise0_found(tmp: Path, noise0, default, spearman, variant=None) -> dict:
+    """A variant's runs (hopper; mechanism-noise0's by default) and the default runs as the
+    evidence target finds them."""
+    variant = variant or mech.VARIANTS[0]
     records = [{"true_error_spearman": spearman, "true_error_mean": 0.23, "probe_disc_step": d}
                for d in (0, 1000)]  # fmt: skip
-    found: dict = {"mechanism-noise0": {}, "evidence": {}}
+    found: dict = {variant.target: {}, "evidence": {}}
     for seed, (x, y) in enumerate(zip(noise0, default)):
-        node = f"noise0-domain-hopper-medium-replay-s{seed}"
-        found["mechanism-noise0"][node] = _run(tmp, node, seed, x, "hopper", records)
+        node = f"{variant.prefix}hopper-medium-replay-s{seed}"
+        found[variant.target][node] = _run(tmp, node, seed, x, "hopper", records)
         node = f"t2-domain-hopper-medium-replay-s{seed}"
         found["evidence"][node] = _run(tmp, node, seed, y, "hopper")
     return found
@@ -239,9 +241,9 @@ def _paired_for(run, low: float) -> dict:
 def test_rule_1s_next_step_applies_its_declared_rule(tmp_path, noise0, spearman, low, decision):
     default = (12.2, 12.6, 12.4)
     found = _noise0_found(tmp_path, noise0, default, spearman)
-    runs, twins = mech.noise0_pairs(found)
+    runs, twins = mech.variant_pairs(mech.VARIANTS[0], found)
     assert sorted(runs) == sorted(twins) == [0, 1, 2]
-    out = mech.noise0_decision(runs, twins, [_paired_for(runs[0], low)])
+    out = mech.variant_decision(mech.VARIANTS[0], runs, twins, [_paired_for(runs[0], low)])
     assert out["decision"] == decision, out["text"]
     a, b = np.array(noise0), np.array(default)
     assert out["interval_90"][0] == pytest.approx(difference_interval(a, b, 0.90)[0], abs=0.05)
@@ -250,10 +252,10 @@ def test_rule_1s_next_step_applies_its_declared_rule(tmp_path, noise0, spearman,
 
 def test_rule_1s_next_step_needs_two_seeds_a_side_and_shows_in_the_section(tmp_path) -> None:
     found = _noise0_found(tmp_path, (12.0,), (12.2,), 0.2)
-    runs, twins = mech.noise0_pairs(found)
-    assert mech.noise0_decision(runs, twins, [])["decision"] == "not built"
+    runs, twins = mech.variant_pairs(mech.VARIANTS[0], found)
+    assert mech.variant_decision(mech.VARIANTS[0], runs, twins, [])["decision"] == "not built"
     found = _noise0_found(tmp_path / "three", (12.0, 12.5, 13.0), (12.2, 12.6, 12.4), 0.2)
-    runs, _ = mech.noise0_pairs(found)
+    runs, _ = mech.variant_pairs(mech.VARIANTS[0], found)
     checks = tmp_path / "checks"
     checks.mkdir()
     (checks / "paired-hopper.json").write_text(json.dumps(_paired_for(runs[0], 0.55)))
@@ -269,6 +271,32 @@ def test_rule_1s_next_step_needs_two_seeds_a_side_and_shows_in_the_section(tmp_p
         and "adopt: without input noise" in section.markdown
     )
     assert "DOMAIN, noise 0 `" in section.markdown  # the paired table names the run
+
+
+def test_the_two_layer_setting_is_read_by_the_same_rule_in_its_own_words(tmp_path) -> None:
+    """mechanism-2layers beside mechanism-noise0: each its own table, sentence and numbers, the
+    same default runs for both, and neither variant's paired test enters the main rule."""
+    layers2 = mech.VARIANTS[1]
+    assert layers2.target == "mechanism-2layers" and layers2.prefix == "layers2-domain-"
+    found = _noise0_found(tmp_path / "n0", (12.0, 12.5, 13.0), (12.2, 12.6, 12.4), 0.02)
+    deep = _noise0_found(tmp_path / "l2", (12.3, 12.9, 12.5), (12.2, 12.6, 12.4), 0.2, layers2)
+    found[layers2.target] = deep[layers2.target]
+    runs, twins = mech.variant_pairs(layers2, found)
+    assert sorted(runs) == sorted(twins) == [0, 1, 2]
+    assert all(r.manifest["node"].startswith("layers2-") for r in runs.values())
+    checks = tmp_path / "checks"
+    checks.mkdir()
+    (checks / "paired-hopper-2layers.json").write_text(json.dumps(_paired_for(runs[0], 0.55)))
+    ctx = ReportContext("cpu", tmp_path, found, {}, 10, 0,
+                        {mech.CHECKS_DIR: sorted(checks.glob("*.json"))})  # fmt: skip
+    section = mech.mechanism_section(ctx)
+    assert section.numbers["layers2"]["decision"] == "adopt"
+    assert section.numbers["noise0"]["decision"] == "keep: blind"  # no paired test, 0.02
+    assert "| 2 layers − default |" in section.markdown
+    assert "adopt: with 2-layer discriminators on standardised inputs ℓ sees" in section.markdown
+    assert "keep 0.1: the grid's setting did not make ℓ see" in section.markdown
+    assert "DOMAIN, 2 layers `" in section.markdown
+    assert section.numbers["conclusion"]["rule"] != 2  # the variant's AUC is context only
 
 
 def test_an_empty_section_is_not_built(tmp_path) -> None:
