@@ -492,6 +492,16 @@ targets:
                       "readings-halfcheetah-medium-replay-factored-s2"]
   evidence-hopper: ["t2-*-hopper-medium-replay-s0", "t2-*-hopper-medium-replay-s1",
                     "t2-*-hopper-medium-replay-s2"]
+  # the readings on hopper-medium-replay at the evidence budget (issue 44 item 5): state and
+  # factored × seeds 0-2 as on halfcheetah (evidence-readings), beside evidence-hopper's batch
+  # runs (the same seeds' models); `repro readings-hopper` adds action, the batch runs and the
+  # readings table
+  evidence-readings-hopper: ["readings-hopper-medium-replay-state-s0",
+                             "readings-hopper-medium-replay-state-s1",
+                             "readings-hopper-medium-replay-state-s2",
+                             "readings-hopper-medium-replay-factored-s0",
+                             "readings-hopper-medium-replay-factored-s1",
+                             "readings-hopper-medium-replay-factored-s2"]
   # the readings table of the evidence: state and factored beside the batch default (Table 2's
   # DOMAIN runs), on halfcheetah-medium-replay; the report reads it (docs/design.md §6.4e)
   readings-halfcheetah: [evidence-readings, "t2-domain-halfcheetah-medium-replay-s0",

@@ -26,8 +26,9 @@ READING_METRICS = {  # final metric -> column
 
 
 def readings_section(ctx: ReportContext) -> Section:
-    """DOMAIN's four penalty readings on hopper-medium-replay (``readings-hopper``)."""
-    return _readings_section(ctx, "readings-hopper", "readings", READINGS)
+    """DOMAIN's four penalty readings on hopper-medium-replay (``readings-hopper``), with the
+    default reading §6.4e's rule gives over every evidence dataset's pick."""
+    return _readings_section(ctx, "readings-hopper", "readings", READINGS, with_default=True)
 
 
 def halfcheetah_readings_section(ctx: ReportContext) -> Section:
@@ -39,17 +40,29 @@ def halfcheetah_readings_section(ctx: ReportContext) -> Section:
     )
 
 
+# the evidence's readings targets, one per dataset, and the readings each compares with batch
+EVIDENCE_READINGS = {
+    "readings-halfcheetah": ("state", "batch", "factored"),
+    "readings-hopper": ("state", "batch", "factored"),  # as halfcheetah's (§6.4e)
+}
+# cheapest per update first, by docs/design.md §7.2's bench at the paper's sizes: state 40.9 ms,
+# action 82.4 and batch 82.5 (the same cost within the bench's noise: the tie goes to the code's
+# default, batch), factored batch's g work and more (§6.4e)
+CHEAPEST_FIRST = ("state", "batch", "action", "factored")
+RULE_SEEDS = 3  # §6.4e: at least 3 seeds a side for a dataset to pick
+DEFAULT_READING = "batch"  # the code's default (ModelBasedConfig.omega_at resolves to it)
+
+
 BESIDE_BATCH = {"holds": "above batch", "does not hold": "below batch"}
 
 
-def _readings_section(
-    ctx: ReportContext, target: str, key: str, readings: tuple[str, ...]
-) -> Section:
-    """DOMAIN's penalty readings of one target: score and the diagnostics of where the penalty
-    went (docs/design.md §6.4), mean ± sample std over seeds per reading, and each reading's
-    score minus the batch default's with Welch's 95 % interval over seeds, the section's
-    comparisons read as one Holm family (``read_as_family``: ``verdict`` the family's,
-    ``verdict_alone`` the interval's)."""
+def readings_numbers(
+    ctx: ReportContext, target: str, readings: tuple[str, ...]
+) -> tuple[dict, list[ArtifactRef], int]:
+    """(numbers, runs, family size) of one target's readings: per reading its seeds and the mean
+    ± sample std of each final metric, and its score minus the batch default's with Welch's
+    95 % interval over seeds, the target's comparisons read as one Holm family
+    (``read_as_family``: ``verdict`` the family's, ``verdict_alone`` the interval's)."""
     found = ctx.found.get(target, {})
     runs = [ref for ref in found.values() if ref.stage == "train-policy"]
     by_reading = {
@@ -71,6 +84,20 @@ def _readings_section(
         if pair is not None:
             compared.append((cells["beside_batch"], *pair))
     family = read_as_family(compared)  # the section's comparisons with batch: one Holm family
+    return numbers, runs, family
+
+
+def _readings_section(
+    ctx: ReportContext,
+    target: str,
+    key: str,
+    readings: tuple[str, ...],
+    with_default: bool = False,
+) -> Section:
+    """DOMAIN's penalty readings of one target: score and the diagnostics of where the penalty
+    went (docs/design.md §6.4) per reading, its comparisons with batch, the dataset's pick by
+    §6.4e's rule and (``with_default``) the default the rule gives over every dataset."""
+    numbers, runs, family = readings_numbers(ctx, target, readings)
     rows = []
     for reading, cells in numbers.items():
         beside = cells["beside_batch"]
@@ -104,35 +131,83 @@ def _readings_section(
         digits=3,
     )
     datasets = sorted({"{env}-{level}".format(**r.manifest["dataset"]) for r in runs})
+    pick = dataset_pick(ctx, target)
     md = [
         "DOMAIN (λ, H of the paper) with each reading of ω, "
         + (f"on {', '.join(datasets)}." if datasets else "no runs in the store yet."),
         "",
         to_markdown(table),
-        readings_decision(numbers),
-        ctx.missing_note(target),
-        artifact_list(runs),
+        "",
+        f"**The dataset's pick (docs/design.md §6.4e's rule):** {pick['text']}.",
     ]
-    extra = {"datasets": datasets, "keys": sorted(r.key for r in runs), "family": family}
+    keys = sorted(r.key for r in runs)
+    extra = {"datasets": datasets, "keys": keys, "family": family, "pick": pick}
+    if with_default:
+        picks = {t: dataset_pick(ctx, t) for t in EVIDENCE_READINGS}
+        extra["default"] = default = default_reading(picks)
+        md += [
+            "",
+            "**The default reading (§6.4e's rule over the evidence's datasets):** "
+            f"{default['text']}.",
+        ]
+    md += [ctx.missing_note(target), artifact_list(runs)]
     return Section(_READINGS_TITLES[target], "\n".join(md), [table], numbers, extra, bool(runs))
 
 
-def readings_decision(numbers: dict) -> str:
-    """What the comparisons with batch say for the default (docs/design.md §6.4e's rule): the
-    readings above batch, or that none is; empty before any comparison."""
-    compared = {r: c["beside_batch"] for r, c in numbers.items() if c.get("beside_batch")}
-    if not compared:
-        return ""
+def dataset_pick(ctx: ReportContext, target: str) -> dict:
+    """An evidence dataset's pick (``reading_pick``) from its readings target, over the readings
+    the rule reads there (``EVIDENCE_READINGS``, their comparisons with batch one family)."""
+    return reading_pick(readings_numbers(ctx, target, EVIDENCE_READINGS[target])[0])
+
+
+def reading_pick(numbers: dict) -> dict:
+    """One dataset's pick by docs/design.md §6.4e's rule as declared: with at least RULE_SEEDS
+    seeds a side, the readings above batch under the family are the candidates; if none is,
+    every reading not shown below batch and batch itself; the cheapest candidate per update.
+    Returns {"pick": reading or None, "candidates": [...], "text": the sentence}."""
+    compared = {r: c["beside_batch"] for r, c in numbers.items() if r != DEFAULT_READING}
+    short = [r for r, c in numbers.items() if c["seeds"] < RULE_SEEDS]
+    if short or any(v is None for v in compared.values()):
+        missing = ", ".join(short) or "a comparison"
+        text = f"none yet: the rule needs {RULE_SEEDS} seeds a side ({missing} short)"
+        return {"pick": None, "candidates": [], "text": text}
     above = [r for r, v in compared.items() if v["verdict"] == "holds"]
     if above:
-        return (
-            f"\n{' and '.join(above)} above batch at these seeds: by docs/design.md §6.4e's "
-            "rule the default should become the cheapest of them (the code's default is batch)."
+        candidates, why = above, f"{' and '.join(above)} above batch under the family"
+    else:
+        kept = [r for r, v in compared.items() if v["verdict"] != "does not hold"]
+        below = [r for r in compared if r not in kept]
+        candidates = [DEFAULT_READING, *kept]
+        why = (
+            "no reading above batch under the family; "
+            + (f"{', '.join(below)} below it, " if below else "")
+            + f"so the candidates are {', '.join(candidates)}"
         )
-    return (
-        "\nNo reading is above batch at these seeds, so the default stays batch "
-        "(docs/design.md §6.4e: the decision, its numbers and what would overturn it)."
+    pick = min(candidates, key=CHEAPEST_FIRST.index)
+    text = f"{pick} ({why}; the cheapest per update)"
+    return {"pick": pick, "candidates": candidates, "text": text}
+
+
+def default_reading(picks: dict[str, dict]) -> dict:
+    """The default by §6.4e's rule from each evidence dataset's pick (``reading_pick``): the
+    reading every dataset picks; where they differ, the one more datasets pick, then the
+    cheaper. Returns {"reading": reading or None, "picks": {target: reading}, "text": ...}."""
+    chosen = {t: p["pick"] for t, p in picks.items()}
+    said = ", ".join(
+        f"{t.removeprefix('readings-')} picks {r or 'nothing yet'}" for t, r in chosen.items()
     )
+    if any(r is None for r in chosen.values()):
+        text = f"not decided ({said}); the code's default stays {DEFAULT_READING}"
+        return {"reading": None, "picks": chosen, "text": text}
+    counts = {r: list(chosen.values()).count(r) for r in chosen.values()}
+    reading = min(counts, key=lambda r: (-counts[r], CHEAPEST_FIRST.index(r)))
+    change = "it stays the code's default"
+    if reading != DEFAULT_READING:
+        change = (
+            f"it replaces {DEFAULT_READING} as the default, and the evidence's DOMAIN rows "
+            "are rebuilt with it"
+        )
+    return {"reading": reading, "picks": chosen, "text": f"{reading} ({said}): {change}"}
 
 
 _READINGS_TITLES = {

@@ -106,13 +106,10 @@ def _readings(target: str) -> Callable[[ReportContext, Section], str]:
             return f"{where}: only {', '.join(built)} built, no reading compared with batch yet" + (
                 f" ({', '.join(absent)} not built)." if absent else "."
             )
-        above = [r for r, v in compared.items() if v["verdict"] == "holds"]
         parts = ", ".join(f"{r} {_interval(v)}{_alone(v)}" for r, v in compared.items())
-        decision = (
-            f"{' and '.join(above)} above batch"
-            if above
-            else "none above batch: the default stays batch"
-        )
+        decision = f"the dataset picks {s.extra['pick']['text']} (§6.4e's rule)"
+        if "default" in s.extra:
+            decision += f"; the default: {s.extra['default']['text']}"
         rest = f"; {', '.join(absent)} not built" if absent else ""
         rule = f"Welch 95 % intervals, verdicts by Holm over the {len(compared)}"
         return f"{where}: score minus batch ({rule}) {parts}; {decision}{rest}."

@@ -291,12 +291,11 @@ def test_a_bundles_peer_checks_are_the_reports_last_section(exported, run_cli, t
     assert "| MOPO | Kit's suggested | hopper-medium-replay (10.8) |" in section
     assert "ours ahead (alone) |" in section
     summary = readme.split("## Summary\n\n")[1].split("\n\n")[0].splitlines()
-    assert summary[-2].startswith("- **Peer checks**: MOPO on hopper-medium-replay (") and (
-        summary[-1].startswith("- Not built here: ")
-    ), summary
-    assert "at Kit's suggested settings (7000 steps, 3/3 seeds): ours − Kit +11.0 [" in summary[
-        -2
-    ] and summary[-2].endswith(", ours ahead.")
+    assert summary[-2].startswith(
+        "- **Peer checks**: MOPO on hopper-medium-replay at Kit's suggested settings (7000 "
+        "steps, 3/3 seeds): ours − Kit +11.0 ["
+    ) and summary[-1].startswith("- Not built here: "), summary
+    assert summary[-2].endswith(", ours ahead.")
     assert (out / "peer-mopo-hopper-medium-replay.png").read_bytes() == png.read_bytes()
     assert "peer-mopo-hopper-medium-replay.png" in (out / ".report-files").read_text()
     (check,) = json.loads((out / "results.json").read_text())["peer_checks"]

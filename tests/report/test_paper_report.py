@@ -423,22 +423,55 @@ def test_each_reading_is_compared_with_the_batch_default_by_welchs_interval(repo
     assert "supports: 2 comparisons read as one family: Holm's rule at a family-wise 5 %" in text
     assert state["verdict_alone"] == "holds" and factored["verdict_alone"] == "inconclusive"
     assert "supports: 3 comparisons read as one family" in text  # hopper's 3 beside batch
-    assert "state above batch at these seeds: by docs/design.md §6.4e's rule" in text
+    assert "**The dataset's pick (docs/design.md §6.4e's rule):** state (state above batch" in text
+    # hopper's readings tie with batch: every one is a candidate, state the cheapest; both pick
+    # state, so the rule's default is state
+    assert results["extra"]["readings"]["default"]["reading"] == "state"
+    assert "it replaces batch as the default" in text
 
 
-def test_the_readings_decision_names_the_readings_above_batch_or_keeps_batch():
-    from domain_pipe.report.readings_sections import readings_decision
+def _reading_numbers(seeds=3, **verdicts):
+    """A readings section's numbers: batch and each reading with ``seeds`` seeds and the family's
+    verdict against batch (None: not compared)."""
+    cells = {"batch": {"seeds": seeds, "beside_batch": None}}
+    for reading, v in verdicts.items():
+        cells[reading] = {"seeds": seeds, "beside_batch": {"verdict": v} if v else None}
+    return cells
 
-    def numbers(**verdicts):
-        return {"batch": {"beside_batch": None}} | {
-            r: {"beside_batch": {"verdict": v} if v else None} for r, v in verdicts.items()
-        }
 
-    assert readings_decision(numbers(state=None)) == ""  # no comparison yet
-    kept = readings_decision(numbers(state="inconclusive", factored="does not hold"))
-    assert "the default stays batch" in kept
-    both = readings_decision(numbers(state="holds", factored="holds"))
-    assert both.startswith("\nstate and factored above batch")
+def test_a_dataset_picks_by_the_declared_rule():
+    """§6.4e: above batch under the family → the cheapest of those; none above → the cheapest
+    of batch and every reading not shown below; fewer than 3 seeds a side → no pick."""
+    from domain_pipe.report.readings_sections import reading_pick
+
+    assert reading_pick(_reading_numbers(state=None))["pick"] is None  # not compared yet
+    assert reading_pick(_reading_numbers(seeds=2, state="holds"))["pick"] is None  # 3 seeds a side
+    tie = reading_pick(_reading_numbers(state="inconclusive", factored="inconclusive"))
+    assert tie["pick"] == "state" and tie["candidates"] == ["batch", "state", "factored"]
+    below = reading_pick(_reading_numbers(state="does not hold", factored="inconclusive"))
+    assert below["pick"] == "batch" and "state below it" in below["text"]
+    above = reading_pick(_reading_numbers(state="inconclusive", action="holds", factored="holds"))
+    assert above["pick"] == "action" and above["candidates"] == ["action", "factored"]
+    # action costs batch's per update (82.4 vs 82.5 ms): the tie goes to the code's default
+    assert (
+        reading_pick(_reading_numbers(action="inconclusive", state="does not hold"))["pick"]
+        == "batch"
+    )
+
+
+def test_the_default_is_what_every_dataset_picks_then_the_majority_then_the_cheaper():
+    from domain_pipe.report.readings_sections import default_reading
+
+    def picks(*chosen):
+        return {f"readings-d{i}": {"pick": r} for i, r in enumerate(chosen)}
+
+    assert default_reading(picks("state", "state"))["reading"] == "state"
+    assert default_reading(picks("state", "batch"))["reading"] == "state"  # tie: the cheaper
+    assert default_reading(picks("factored", "factored", "state"))["reading"] == "factored"
+    undecided = default_reading(picks("state", None))
+    assert undecided["reading"] is None and "the code's default stays batch" in undecided["text"]
+    kept = default_reading(picks("batch", "batch"))
+    assert "it stays the code's default" in kept["text"]
 
 
 def test_the_build_time_sums_each_stage_kinds_artifacts_once(synthetic, report):
