@@ -44,7 +44,7 @@ import os
 import shutil
 import time
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass
+from dataclasses import MISSING, dataclass, fields, is_dataclass
 from pathlib import Path
 
 from domain_pipe.core.errors import UserError
@@ -454,7 +454,9 @@ def _records(bundle: Path) -> list[ArtifactRef]:
     return refs
 
 
-def params_match(ref: ArtifactRef, params: dict, chosen: Iterable[str] = ()) -> bool:
+def params_match(
+    ref: ArtifactRef, params: dict, chosen: Iterable[str] = (), defaults: dict | None = None
+) -> bool:
     """Whether a record has a planned node's resolved params (its key may differ by the code and
     versions it was built with).
 
@@ -462,8 +464,13 @@ def params_match(ref: ArtifactRef, params: dict, chosen: Iterable[str] = ()) -> 
         chosen: top-level params the host chose for the plan (left at ``auto``: the cpu
             profile's precision); a record that differs in those alone matches too (built
             where the host chose otherwise: bf16 on a CPU with bf16 units).
+        defaults: the stage's params at their code defaults (``field_defaults``): a field the
+            record lacks (built before the field existed) counts at its default, since a new
+            field's default keeps the computation it had before (docs/design.md §3.2).
     """
     theirs = ref.manifest.get("params")
+    if isinstance(theirs, dict) and defaults:
+        theirs = _with_defaults(theirs, params, defaults)
     if theirs == params:
         return True
     skip = set(chosen)
@@ -472,6 +479,34 @@ def params_match(ref: ArtifactRef, params: dict, chosen: Iterable[str] = ()) -> 
     return {k: v for k, v in theirs.items() if k not in skip} == {
         k: v for k, v in params.items() if k not in skip
     }
+
+
+def field_defaults(params_type: type) -> dict:
+    """A params dataclass's fields at their code defaults, nested dataclasses as dicts (a field
+    with no default is left out)."""
+    out: dict = {}
+    for f in fields(params_type):
+        if f.default is not MISSING:
+            value = f.default
+        elif f.default_factory is not MISSING:
+            value = f.default_factory()
+        else:
+            continue
+        out[f.name] = field_defaults(type(value)) if is_dataclass(value) else value
+    return out
+
+
+def _with_defaults(theirs: dict, ours: dict, defaults: dict) -> dict:
+    """``theirs`` with each key that ``ours`` has and it lacks taken from ``defaults``, nested."""
+    out = dict(theirs)
+    for name, value in ours.items():
+        default = defaults.get(name, MISSING)
+        if name not in out:
+            if default is not MISSING and not isinstance(default, dict):
+                out[name] = default
+        elif isinstance(value, dict) and isinstance(out[name], dict) and isinstance(default, dict):
+            out[name] = _with_defaults(out[name], value, default)
+    return out
 
 
 def _input_keys(ref: ArtifactRef) -> dict[str, str | None]:
@@ -497,13 +532,14 @@ def find_record(
     if exact is not None:
         return exact
     params = planned.material["params"]
+    defaults = field_defaults(planned.stage.params_type)
     stage = [r for r in records if r.stage == planned.stage.name]
     alternatives = ((), tuple(getattr(planned, "chosen", {})))
     for chosen in alternatives:
         same = [
             r
             for r in stage
-            if r.manifest.get("node") == planned.node and params_match(r, params, chosen)
+            if r.manifest.get("node") == planned.node and params_match(r, params, chosen, defaults)
         ]
         if same:
             return max(same, key=_finished)
@@ -511,7 +547,11 @@ def find_record(
     if None in wanted.values():  # an input without a record: no result of this node can be told
         return None
     for chosen in alternatives:
-        same = [r for r in stage if params_match(r, params, chosen) and _input_keys(r) == wanted]
+        same = [
+            r
+            for r in stage
+            if params_match(r, params, chosen, defaults) and _input_keys(r) == wanted
+        ]
         if same:
             return max(same, key=_finished)
     return None

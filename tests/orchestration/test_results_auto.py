@@ -118,3 +118,20 @@ def test_a_record_made_by_other_code_is_found_through_its_inputs_whatever_its_no
     model.manifest["inputs"] = {n: {"key": "9" * 20} for n in model.manifest["inputs"]}
     found, unbuilt = built_nodes(plan, _missing(plan), records)
     assert unbuilt == 1 and "fit-model" not in {r.stage for r in found}
+
+
+def test_a_record_built_before_a_field_existed_counts_it_at_its_default(spec, tmp_path) -> None:
+    """A train-policy record without ``method.disc_layers`` (built before the field) is the plan
+    of a node at the default (1), and not the plan of one that sets 2."""
+    from domain_pipe.orchestration.results import field_defaults, find_record
+
+    planned = _pipeline(spec, tmp_path, "bf16").plan(NODE, "cpu")[-1]
+    method = {k: v for k, v in planned.material["params"]["method"].items() if k != "disc_layers"}
+    old = _record(planned, "d" * 20, method=method)
+    defaults = field_defaults(planned.stage.params_type)
+    assert defaults["method"]["disc_layers"] == 1 and defaults["method"]["sac"]["tau"] == 0.005
+    assert not params_match(old, planned.material["params"])
+    assert params_match(old, planned.material["params"], defaults=defaults)
+    assert find_record(planned, [old], {}) is old
+    deeper = _pipeline(spec, tmp_path, "bf16").plan(NODE, "cpu", {NODE: {"method.disc_layers": 2}})
+    assert find_record(deeper[-1], [old], {}) is None
