@@ -14,6 +14,7 @@ from collections.abc import Callable, Mapping
 from domain_pipe.report import paper_numbers as paper
 from domain_pipe.report.figure_sections import budget_of
 from domain_pipe.report.flattening import early_learning
+from domain_pipe.report.mechanism_sections import VARIANTS
 from domain_pipe.report.section import ReportContext, Section, policy_rows
 from domain_pipe.report.table2_sections import rliable_caveat
 from domain_pipe.report.tables import fmt
@@ -220,8 +221,24 @@ def mechanism(ctx: ReportContext, s: Section) -> str:
         if primary
         else ""
     )
-    return f"{said}conclusion: {s.numbers['conclusion']['text']}."
+    measured = [
+        f"{v.short}: {VARIANT_WORDS[out['decision']]}"
+        for v in VARIANTS
+        if (out := s.numbers.get(v.numbers_key)) and out["decision"] in VARIANT_WORDS
+    ]
+    then = (
+        f"; rule 1's settings measured with DOMAIN (§6.4c's rule): {'; '.join(measured)}"
+        if measured
+        else ""
+    )
+    return f"{said}conclusion: {s.numbers['conclusion']['text']}{then}."
 
+
+VARIANT_WORDS = {  # variant_decision's decisions, as the summary says them
+    "adopt": "the new default (ℓ sees the error in the runs, not worse)",
+    "keep: sees": "not adopted (ℓ sees the error in the runs; not shown not worse)",
+    "keep: blind": "not adopted (ℓ does not see the error in the runs)",
+}
 
 LABELS = {  # a section's name in the summary (its heading is below)
     "table2": "Table 2",

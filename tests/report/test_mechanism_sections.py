@@ -297,6 +297,11 @@ def test_the_two_layer_setting_is_read_by_the_same_rule_in_its_own_words(tmp_pat
     assert "keep 0.1: the grid's setting did not make ℓ see" in section.markdown
     assert "DOMAIN, 2 layers `" in section.markdown
     assert section.numbers["conclusion"]["rule"] != 2  # the variant's AUC is context only
+    from domain_pipe.report.summary import mechanism as summary_of
+
+    said = summary_of(ctx, section)
+    assert "rule 1's settings measured with DOMAIN" in said
+    assert "noise 0: not adopted (ℓ does not see" in said and "2 layers: the new default" in said
 
 
 def test_an_empty_section_is_not_built(tmp_path) -> None:
