@@ -179,9 +179,9 @@ def reading_pick(numbers: dict) -> dict:
         below = [r for r in compared if r not in kept]
         candidates = [DEFAULT_READING, *kept]
         why = (
-            "no reading above batch under the family; "
-            + (f"{', '.join(below)} below it, " if below else "")
-            + f"so the candidates are {', '.join(candidates)}"
+            "no reading above batch under the family"
+            + (f", {', '.join(below)} below it" if below else "")
+            + f"; the candidates: {', '.join(candidates)}"
         )
     pick = min(candidates, key=CHEAPEST_FIRST.index)
     text = f"{pick} ({why}; the cheapest per update)"
@@ -204,8 +204,8 @@ def default_reading(picks: dict[str, dict]) -> dict:
     change = "it stays the code's default"
     if reading != DEFAULT_READING:
         change = (
-            f"it replaces {DEFAULT_READING} as the default, and the evidence's DOMAIN rows "
-            "are rebuilt with it"
+            f"by the rule it replaces {DEFAULT_READING}; the code's default and the evidence's "
+            f"DOMAIN rows follow once rebuilt with it (until then the code's is {DEFAULT_READING})"
         )
     return {"reading": reading, "picks": chosen, "text": f"{reading} ({said}): {change}"}
 

@@ -427,7 +427,7 @@ def test_each_reading_is_compared_with_the_batch_default_by_welchs_interval(repo
     # hopper's readings tie with batch: every one is a candidate, state the cheapest; both pick
     # state, so the rule's default is state
     assert results["extra"]["readings"]["default"]["reading"] == "state"
-    assert "it replaces batch as the default" in text
+    assert "by the rule it replaces batch" in text
 
 
 def _reading_numbers(seeds=3, **verdicts):
