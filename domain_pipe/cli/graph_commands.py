@@ -112,7 +112,7 @@ def repro(
         extra = {"estimate": cost.as_json()}
         print_status(target, prof, statuses, common.json_out, True, plan, extra)
         if not common.json_out:
-            print(cost.line(jobs or (1 if executor == "ray" else available_cores()), cost.here))
+            print(cost.line(jobs or (1 if executor == "ray" else available_cores())))
         return
     said = None if common.json_out or not cost.to_build else cost  # said once the build starts
     # a variant no target reaches is the user's: keep it
@@ -196,7 +196,7 @@ def build(
 def _say_cost(cost, jobs: int) -> None:
     """The plan's cost estimate on stderr (nothing when ``cost`` is None)."""
     if cost is not None:
-        ui.err_console.print(cost.line(jobs, cost.here), markup=False, highlight=False)
+        ui.err_console.print(cost.line(jobs), markup=False, highlight=False)
 
 
 def build_on_ray(

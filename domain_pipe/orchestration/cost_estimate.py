@@ -73,8 +73,10 @@ class Estimate:
     unknown: list[str] = field(default_factory=list)  # nodes with no like run
     here: str = ""  # this CPU, as provenance names it
 
-    def line(self, jobs: int, here: str) -> str:
-        """One sentence: the core-hours, the wall at ``jobs`` and whose walls they are."""
+    def line(self, jobs: int, here: str | None = None) -> str:
+        """One sentence: the core-hours, the wall at ``jobs`` and whose walls they are (on
+        ``here``, this CPU by default: the one the estimate was made on)."""
+        here = here or self.here
         if not self.to_build:
             return "cost estimate: nothing to build"
         hours = self.core_s / 3600

@@ -17,6 +17,7 @@ from matplotlib.figure import Figure
 from domain_pipe.agents.model_based_config import ALGO_NAMES, METHOD_NAMES, METHODS
 from domain_pipe.report import paper_numbers as paper
 from domain_pipe.report.figures import save_png_svg
+from domain_pipe.report.flattening import read_curve
 from domain_pipe.report.section import ReportContext, Section, policy_rows
 from domain_pipe.report.tables import MISSING, Table, fmt, rounded, to_markdown
 from domain_pipe.store.store import ArtifactRef
@@ -253,12 +254,10 @@ def budget_of(refs, profile: str) -> str:
 
 
 def _curve(ref: ArtifactRef) -> pd.DataFrame:
-    """The run's (step, normalized_score) evaluations; empty when its log has none."""
-    records = [json.loads(line) for line in ref.file("eval_log").read_text().splitlines() if line]
-    frame = pd.DataFrame(records)
-    if frame.empty or "normalized_score" not in frame:
-        return pd.DataFrame()
-    return frame[["step", "normalized_score"]].dropna()
+    """The run's (step, normalized_score) evaluations (``flattening.read_curve``); empty when
+    its log has none."""
+    curve = read_curve(ref)
+    return pd.DataFrame(curve, columns=["step", "normalized_score"]) if curve else pd.DataFrame()
 
 
 def _mean_curve(curves: list[pd.DataFrame]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -143,7 +143,7 @@ def _readings_section(
     keys = sorted(r.key for r in runs)
     extra = {"datasets": datasets, "keys": keys, "family": family, "pick": pick}
     if with_default:
-        picks = {t: dataset_pick(ctx, t) for t in EVIDENCE_READINGS}
+        picks = {t: pick if t == target else dataset_pick(ctx, t) for t in EVIDENCE_READINGS}
         extra["default"] = default = default_reading(picks)
         md += [
             "",
